@@ -29,18 +29,26 @@ mod chunk_targets {
     use super::MAX_CHUNK_LEN;
     use crate::joint::JointVector;
 
-    pub fn serialize<S: Serializer>(t: &[JointVector; MAX_CHUNK_LEN], s: S) -> Result<S::Ok, S::Error> {
+    pub fn serialize<S: Serializer>(
+        t: &[JointVector; MAX_CHUNK_LEN],
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
         t.as_slice().serialize(s)
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[JointVector; MAX_CHUNK_LEN], D::Error> {
+    pub fn deserialize<'de, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<[JointVector; MAX_CHUNK_LEN], D::Error> {
         struct V;
         impl<'de> serde::de::Visitor<'de> for V {
             type Value = [JointVector; MAX_CHUNK_LEN];
             fn expecting(&self, f: &mut core::fmt::Formatter) -> core::fmt::Result {
                 write!(f, "at most {MAX_CHUNK_LEN} joint vectors")
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<Self::Value, A::Error> {
                 let mut out = [JointVector::ZERO; MAX_CHUNK_LEN];
                 let mut n = 0;
                 while let Some(v) = seq.next_element::<JointVector>()? {
@@ -65,7 +73,11 @@ impl ActionChunk {
         }
         let mut t = [JointVector::ZERO; MAX_CHUNK_LEN];
         t[..targets.len()].copy_from_slice(targets);
-        Ok(ActionChunk { start_step, len: targets.len() as u16, targets: t })
+        Ok(ActionChunk {
+            start_step,
+            len: targets.len() as u16,
+            targets: t,
+        })
     }
 
     /// The valid targets.
@@ -83,7 +95,13 @@ impl ActionChunk {
         Ok(())
     }
 
-    /// Target at fractional policy step `step` (linear between steps, first / last held outside).
+    /// Target at fractional policy step `step`: a Catmull-Rom (cubic Hermite) curve
+    /// through the targets, first / last held outside the chunk.
+    ///
+    /// Linear interpolation would be simpler but its velocity jumps at every policy
+    /// step; at a 500 Hz to 1 kHz tick that is an acceleration spike of
+    /// (change of slope) / tick, which the limiter would have to clamp every step.
+    /// The cubic keeps the velocity continuous and passes through every target.
     fn target_at(&self, step: f64) -> JointVector {
         let steps = self.steps();
         let f = step - self.start_step as f64;
@@ -94,7 +112,32 @@ impl ActionChunk {
         if i + 1 >= steps.len() {
             return steps[steps.len() - 1];
         }
-        steps[i].lerp(&steps[i + 1], f - i as f64)
+        let u = f - i as f64;
+        let (u2, u3) = (u * u, u * u * u);
+        let h00 = 2.0 * u3 - 3.0 * u2 + 1.0;
+        let h10 = u3 - 2.0 * u2 + u;
+        let h01 = -2.0 * u3 + 3.0 * u2;
+        let h11 = u3 - u2;
+        let (p1, p2) = (&steps[i], &steps[i + 1]);
+        let p0 = if i > 0 { &steps[i - 1] } else { p1 };
+        let p3 = if i + 2 < steps.len() {
+            &steps[i + 2]
+        } else {
+            p2
+        };
+        // One-sided tangents at the chunk's ends: the curve starts and ends with the
+        // slope of its first / last segment.
+        let (s0, s3) = (
+            if i > 0 { 0.5 } else { 1.0 },
+            if i + 2 < steps.len() { 0.5 } else { 1.0 },
+        );
+        let mut out = *p1;
+        for j in 0..out.0.len() {
+            let m1 = s0 * (p2[j] - p0[j]);
+            let m2 = s3 * (p3[j] - p1[j]);
+            out[j] = h00 * p1[j] + h10 * m1 + h01 * p2[j] + h11 * m2;
+        }
+        out
     }
 }
 
@@ -151,7 +194,8 @@ impl ChunkScheduler {
 
     /// Loop time at which policy step `step` is due, ns.
     pub fn time_of_step(&self, step: u64) -> u64 {
-        self.origin_ns.saturating_add(step.saturating_mul(self.step_ns))
+        self.origin_ns
+            .saturating_add(step.saturating_mul(self.step_ns))
     }
 
     /// Accepts a chunk; returns the loop time until which it provides targets.
@@ -209,18 +253,28 @@ mod tests {
         for (i, v) in t.iter_mut().take(len).enumerate() {
             *v = JointVector::splat(offset + (start_step as usize + i) as f64 * 0.01);
         }
-        ActionChunk { start_step, len: len as u16, targets: t }
+        ActionChunk {
+            start_step,
+            len: len as u16,
+            targets: t,
+        }
     }
 
     #[test]
-    fn targets_are_interpolated_between_steps() {
+    fn targets_are_interpolated_through_every_step() {
         let mut s = ChunkScheduler::new(STEP, 0);
         s.restart(0);
         s.accept(&ramp(0, 50, 0.0), 0).unwrap();
         assert_eq!(s.target_at(0).unwrap()[0], 0.0);
-        let mid = s.target_at(STEP / 2).unwrap()[0];
-        assert!((mid - 0.005).abs() < 1e-12);
-        assert_eq!(s.target_at(100 * STEP).unwrap()[0], 0.49, "holds the last step");
+        assert!((s.target_at(7 * STEP).unwrap()[0] - 0.07).abs() < 1e-12);
+        // A ramp stays a ramp under the cubic.
+        let mid = s.target_at(10 * STEP + STEP / 2).unwrap()[0];
+        assert!((mid - 0.105).abs() < 1e-12, "{mid}");
+        assert_eq!(
+            s.target_at(100 * STEP).unwrap()[0],
+            0.49,
+            "holds the last step"
+        );
     }
 
     #[test]

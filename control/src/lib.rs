@@ -45,15 +45,17 @@ pub use chunk_scheduler::{ActionChunk, ChunkScheduler, MAX_CHUNK_LEN};
 pub use command::{Gains, JointCommand};
 pub use config::{ConfigError, LoopConfig, LoopSettings};
 pub use control_loop::ControlLoop;
-pub use events::{ControlInput, Event, RejectReason, Source, StopCause, TickFlags, TickRecord, TimedEvent};
+pub use events::{
+    ControlInput, Event, RejectReason, Source, StopCause, TickFlags, TickRecord, TimedEvent,
+};
 pub use gates::{DecisionKind, GateReason, GateVerdict, Gates, MonitorDecision};
 pub use ideal_robot::IdealRobot;
 pub use joint::{ARM_DOF, Arm, DOF, JOINT_NAMES, JointMask, JointVector};
 pub use limiter::{Interventions, Limiter};
 pub use limits::{ArmLimits, JointLimit, JointLimits, StationLimits};
-pub use pacer::{LockstepPacer, Pacer, TickStart};
 #[cfg(feature = "std")]
 pub use pacer::WallClockPacer;
+pub use pacer::{LockstepPacer, Pacer, TickStart};
 pub use robot::{FaultSet, Robot};
 pub use state::RobotState;
 pub use timing::{DurationHistogram, LoopTiming};

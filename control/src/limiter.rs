@@ -83,7 +83,12 @@ fn braking_speed(distance: f64, accel: f64, dt: f64) -> f64 {
 impl Limiter {
     /// A limiter for a loop of period `dt_s` (s, > 0), starting from the measured
     /// `position` and `velocity` (the velocity is clamped to the limits).
-    pub fn new(limits: JointLimits, dt_s: f64, position: JointVector, velocity: JointVector) -> Self {
+    pub fn new(
+        limits: JointLimits,
+        dt_s: f64,
+        position: JointVector,
+        velocity: JointVector,
+    ) -> Self {
         let mut l = Limiter {
             limits,
             dt_s,
@@ -101,7 +106,11 @@ impl Limiter {
     pub fn reset(&mut self, position: JointVector, velocity: JointVector) {
         self.position = position;
         for i in 0..DOF {
-            let v = if velocity[i].is_finite() { velocity[i] } else { 0.0 };
+            let v = if velocity[i].is_finite() {
+                velocity[i]
+            } else {
+                0.0
+            };
             let vmax = self.limits.joint(i).velocity;
             self.velocity[i] = v.clamp(-vmax, vmax);
         }
@@ -137,8 +146,7 @@ impl Limiter {
     /// Limits `desired` into a safe command for this tick.
     pub fn limit(&mut self, desired: &JointCommand) -> (JointCommand, Interventions) {
         let mut iv = Interventions::default();
-        let finite = desired.position.is_finite()
-            && desired.velocity.is_none_or(|v| v.is_finite());
+        let finite = desired.position.is_finite() && desired.velocity.is_none_or(|v| v.is_finite());
         let target = if finite {
             desired.position
         } else {
@@ -168,7 +176,11 @@ impl Limiter {
             self.step_joint(i, clamped_target[i], &mut iv);
         }
         self.count(&iv);
-        let command = JointCommand { position: self.position, velocity: Some(self.velocity), gains };
+        let command = JointCommand {
+            position: self.position,
+            velocity: Some(self.velocity),
+            gains,
+        };
         (command, iv)
     }
 
@@ -184,7 +196,14 @@ impl Limiter {
         iv.velocity = JointMask::NONE;
         iv.acceleration = JointMask::NONE;
         self.count(&iv);
-        (JointCommand { position: self.position, velocity: Some(self.velocity), gains: None }, iv)
+        (
+            JointCommand {
+                position: self.position,
+                velocity: Some(self.velocity),
+                gains: None,
+            },
+            iv,
+        )
     }
 
     fn count(&mut self, iv: &Interventions) {
@@ -260,7 +279,10 @@ mod tests {
     use super::*;
 
     fn limiter() -> Limiter {
-        let home = JointVector::from_arms([0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5], [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5]);
+        let home = JointVector::from_arms(
+            [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5],
+            [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5],
+        );
         Limiter::new(JointLimits::default(), 0.002, home, JointVector::ZERO)
     }
 
@@ -329,7 +351,10 @@ mod tests {
     fn invalid_gains_are_dropped() {
         let mut l = limiter();
         let mut cmd = JointCommand::position(*l.position());
-        cmd.gains = Some(crate::command::Gains { kp: JointVector::splat(-1.0), kd: JointVector::ZERO });
+        cmd.gains = Some(crate::command::Gains {
+            kp: JointVector::splat(-1.0),
+            kd: JointVector::ZERO,
+        });
         let (out, iv) = l.limit(&cmd);
         assert!(iv.bad_gains);
         assert!(out.gains.is_none());

@@ -27,28 +27,52 @@ pub struct JointLimit {
 
 impl JointLimit {
     const fn revolute(min: f64, max: f64, velocity: f64, acceleration: f64) -> Self {
-        JointLimit { min, max, velocity, acceleration, jerk: None }
+        JointLimit {
+            min,
+            max,
+            velocity,
+            acceleration,
+            jerk: None,
+        }
     }
 
     /// Checks the limit is usable; `what` names the offending quantity.
     pub fn check(&self) -> Result<(), LimitProblem> {
-        let all = [self.min, self.max, self.velocity, self.acceleration, self.jerk.unwrap_or(1.0)];
+        let all = [
+            self.min,
+            self.max,
+            self.velocity,
+            self.acceleration,
+            self.jerk.unwrap_or(1.0),
+        ];
         if all.iter().any(|x| !x.is_finite()) {
             return Err(LimitProblem::NotFinite);
         }
         if self.min > self.max {
-            return Err(LimitProblem::MinAboveMax { min: self.min, max: self.max });
+            return Err(LimitProblem::MinAboveMax {
+                min: self.min,
+                max: self.max,
+            });
         }
         if self.velocity <= 0.0 {
-            return Err(LimitProblem::NotPositive { what: "velocity", value: self.velocity });
+            return Err(LimitProblem::NotPositive {
+                what: "velocity",
+                value: self.velocity,
+            });
         }
         if self.acceleration <= 0.0 {
-            return Err(LimitProblem::NotPositive { what: "acceleration", value: self.acceleration });
+            return Err(LimitProblem::NotPositive {
+                what: "acceleration",
+                value: self.acceleration,
+            });
         }
         if let Some(j) = self.jerk
             && j <= 0.0
         {
-            return Err(LimitProblem::NotPositive { what: "jerk", value: j });
+            return Err(LimitProblem::NotPositive {
+                what: "jerk",
+                value: j,
+            });
         }
         Ok(())
     }
@@ -165,7 +189,10 @@ pub struct StationLimits {
 
 impl Default for StationLimits {
     fn default() -> Self {
-        StationLimits { left: ArmLimits::PIPER, right: ArmLimits::PIPER }
+        StationLimits {
+            left: ArmLimits::PIPER,
+            right: ArmLimits::PIPER,
+        }
     }
 }
 
@@ -175,9 +202,11 @@ impl StationLimits {
         let mut out = [self.left.waist; DOF];
         for (arm, limits) in [(Arm::Left, &self.left), (Arm::Right, &self.right)] {
             for (i, limit) in limits.as_array().iter().enumerate() {
-                limit
-                    .check()
-                    .map_err(|problem| LimitsError { arm, joint: ARM_JOINT_NAMES[i], problem })?;
+                limit.check().map_err(|problem| LimitsError {
+                    arm,
+                    joint: ARM_JOINT_NAMES[i],
+                    problem,
+                })?;
                 out[arm.offset() + i] = *limit;
             }
         }
@@ -230,7 +259,10 @@ mod tests {
         s.right.elbow.max = 0.1;
         let err = s.to_joint_limits().unwrap_err();
         let text = std::format!("{err}");
-        assert_eq!(text, "limits.right.elbow: min (0.5) is greater than max (0.1)");
+        assert_eq!(
+            text,
+            "limits.right.elbow: min (0.5) is greater than max (0.1)"
+        );
     }
 
     #[test]
@@ -238,6 +270,9 @@ mod tests {
         let mut s = StationLimits::default();
         s.left.gripper.velocity = 0.0;
         let text = std::format!("{}", s.to_joint_limits().unwrap_err());
-        assert!(text.starts_with("limits.left.gripper: velocity must be > 0"), "{text}");
+        assert!(
+            text.starts_with("limits.left.gripper: velocity must be > 0"),
+            "{text}"
+        );
     }
 }

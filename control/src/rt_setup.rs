@@ -117,11 +117,20 @@ pub fn apply(config: &RtConfig) -> RtReport {
                 libc::CPU_SET(c, &mut set);
                 libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) == 0
             };
-            if ok { RtOutcome::Applied } else { last_os_error() }
+            if ok {
+                RtOutcome::Applied
+            } else {
+                last_os_error()
+            }
         }
     };
 
-    RtReport { lock_memory, fifo_priority, cpu, timer_slack }
+    RtReport {
+        lock_memory,
+        fifo_priority,
+        cpu,
+        timer_slack,
+    }
 }
 
 #[cfg(test)]
@@ -130,11 +139,19 @@ mod tests {
 
     #[test]
     fn out_of_range_requests_are_refused_with_a_reason() {
-        let report = std::thread::spawn(|| apply(&RtConfig { lock_memory: false, fifo_priority: Some(120), cpu: Some(1 << 20) }))
-            .join()
-            .unwrap();
+        let report = std::thread::spawn(|| {
+            apply(&RtConfig {
+                lock_memory: false,
+                fifo_priority: Some(120),
+                cpu: Some(1 << 20),
+            })
+        })
+        .join()
+        .unwrap();
         assert_eq!(report.lock_memory, RtOutcome::NotRequested);
-        assert!(matches!(report.fifo_priority, RtOutcome::Refused(ref why) if why.contains("1..=99")));
+        assert!(
+            matches!(report.fifo_priority, RtOutcome::Refused(ref why) if why.contains("1..=99"))
+        );
         assert!(matches!(report.cpu, RtOutcome::Refused(ref why) if why.contains("CPU_SETSIZE")));
         assert_eq!(report.timer_slack, RtOutcome::Applied);
     }

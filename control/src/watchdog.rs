@@ -43,8 +43,17 @@ fn slot(source: Source) -> Option<usize> {
 
 impl Watchdog {
     /// A watchdog with the budgets of the three streaming sources.
-    pub fn new(policy: StalenessBudget, recovery: StalenessBudget, operator: StalenessBudget) -> Self {
-        Watchdog { policy, recovery, operator, fresh_until_ns: [0; 3] }
+    pub fn new(
+        policy: StalenessBudget,
+        recovery: StalenessBudget,
+        operator: StalenessBudget,
+    ) -> Self {
+        Watchdog {
+            policy,
+            recovery,
+            operator,
+            fresh_until_ns: [0; 3],
+        }
     }
 
     /// `source` has valid targets until `until_ns` (loop time). Never moves backwards.
@@ -64,7 +73,9 @@ impl Watchdog {
     /// Staleness of `source` at `now_ns`. Hold and Stop begin at the tick whose time
     /// reaches the budget (age >= budget). Hold and Stopped never go stale.
     pub fn check(&self, source: Source, now_ns: u64) -> Staleness {
-        let Some(i) = slot(source) else { return Staleness::Fresh };
+        let Some(i) = slot(source) else {
+            return Staleness::Fresh;
+        };
         let budget = match source {
             Source::Policy => self.policy,
             Source::Recovery => self.recovery,
@@ -87,7 +98,10 @@ mod tests {
 
     #[test]
     fn stale_policy_holds_then_stops_at_the_budgets() {
-        let b = StalenessBudget { hold_after_ns: 100, stop_after_ns: 300 };
+        let b = StalenessBudget {
+            hold_after_ns: 100,
+            stop_after_ns: 300,
+        };
         let mut w = Watchdog::new(b, b, b);
         w.restart(Source::Policy, 1000);
         w.feed(Source::Policy, 2000);
