@@ -4,6 +4,12 @@
 //! differences of consecutive commanded positions at the tick period. The
 //! position limit is enforced with braking distance, so a joint moving towards a
 //! limit is decelerated in time and never has to stop faster than allowed.
+//!
+//! A target the joint cannot follow (a step, or a target moving faster than the
+//! limits) is chased without overshoot: the joint moves with the target's own
+//! velocity plus the largest speed at which the remaining error can still be
+//! braked away. A plain clamp of `(target - q) / dt` would instead overshoot and
+//! ring around a static target forever (bang-bang without braking).
 
 use serde::{Deserialize, Serialize};
 
@@ -67,6 +73,7 @@ pub struct Limiter {
     velocity: JointVector,
     acceleration: JointVector,
     last_safe_target: JointVector,
+    last_target: JointVector,
     counts: InterventionCounts,
 }
 
@@ -96,6 +103,7 @@ impl Limiter {
             velocity,
             acceleration: JointVector::ZERO,
             last_safe_target: position,
+            last_target: position,
             counts: InterventionCounts::default(),
         };
         l.reset(position, velocity);
@@ -116,6 +124,7 @@ impl Limiter {
         }
         self.acceleration = JointVector::ZERO;
         self.last_safe_target = position;
+        self.last_target = position;
     }
 
     /// The limits in force.
@@ -189,6 +198,7 @@ impl Limiter {
     pub fn brake(&mut self) -> (JointCommand, Interventions) {
         let mut iv = Interventions::default();
         let here = self.position;
+        self.last_target = here;
         for i in 0..DOF {
             self.step_joint(i, here[i], &mut iv);
         }
@@ -238,13 +248,23 @@ impl Limiter {
             hi = v;
         }
 
-        let wanted = (target - q0) / dt;
+        // Follow the target's velocity, and close the error left from earlier ticks
+        // no faster than it can be braked away (no overshoot, no ringing).
+        let target_velocity = (target - self.last_target[i]) / dt;
+        let error = self.last_target[i] - q0;
+        let chase = if error >= 0.0 {
+            braking_speed(error, lim.acceleration, dt)
+        } else {
+            -braking_speed(-error, lim.acceleration, dt)
+        };
+        self.last_target[i] = target;
+        let wanted = target_velocity + chase;
         let mut v = wanted.clamp(lo, hi);
-        if v != wanted {
+        if v != wanted || libm::fabs(chase * dt - error) > 1e-12 {
             if wanted > lim.velocity || wanted < -lim.velocity {
                 iv.velocity.insert(i);
             }
-            if wanted > v0 + a_dt || wanted < v0 - a_dt {
+            if wanted > v0 + a_dt || wanted < v0 - a_dt || libm::fabs(chase * dt - error) > 1e-12 {
                 iv.acceleration.insert(i);
             }
             if (wanted > brake_hi && v == brake_hi) || (wanted < brake_lo && v == brake_lo) {
@@ -326,6 +346,24 @@ mod tests {
         assert!(peak <= 0.0, "elbow went past its max: {peak}");
         assert!((l.position()[2] - 0.0).abs() < 1e-9, "settles at the limit");
         assert!(l.counts().position > 0);
+    }
+
+    #[test]
+    fn a_step_target_is_reached_without_overshoot_or_ringing() {
+        let mut l = limiter();
+        let mut step = *l.position();
+        step[0] = 1.0;
+        step[9] = -1.8;
+        let mut peak: f64 = 0.0;
+        for _ in 0..1000 {
+            let (out, _) = l.limit(&JointCommand::position(step));
+            peak = peak.max(out.position[0]);
+            assert!(out.position[9] >= -1.8 - 1e-12);
+        }
+        assert!(peak <= 1.0 + 1e-12, "overshoot to {peak}");
+        assert_eq!(l.position()[0], 1.0);
+        assert_eq!(l.position()[9], -1.8);
+        assert_eq!(l.velocity()[0], 0.0);
     }
 
     #[test]

@@ -429,7 +429,10 @@ fn operator_takeover_blends_in_and_hands_back_to_the_policy() {
     );
     assert!(
         records[999].command.position.max_abs_diff(&leader) < 1e-9,
-        "the follower reached the leader"
+        "the follower reached the leader: {:?} vs {:?}, {:?}",
+        records[999].command.position,
+        leader,
+        records[999].flags
     );
     for w in records.windows(2) {
         for j in 0..14 {
