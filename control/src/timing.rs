@@ -2,16 +2,12 @@
 
 use crate::pacer::TickStart;
 
-const FINE_BINS: usize = 1000; // 100 ns wide: 0 .. 100 us
-const FINE_WIDTH_NS: u64 = 100;
-const COARSE_BINS: usize = 990; // 10 us wide: 100 us .. 10 ms
-const COARSE_WIDTH_NS: u64 = 10_000;
-const FINE_END_NS: u64 = FINE_BINS as u64 * FINE_WIDTH_NS;
-const COARSE_END_NS: u64 = FINE_END_NS + COARSE_BINS as u64 * COARSE_WIDTH_NS;
-const BINS: usize = FINE_BINS + COARSE_BINS + 1; // last bin: >= 10 ms
+// Three linear tiers, so resolution stays ~1 % of the value from 1 us to 100 ms.
+const TIERS: [(u64, usize); 3] = [(10, 1000), (1_000, 990), (100_000, 990)]; // (bin width ns, bins)
+const BINS: usize = 1000 + 990 + 990 + 1; // last bin: >= 100 ms
 
-/// A fixed-size histogram of durations (ns): 100 ns bins up to 100 us, 10 us bins
-/// up to 10 ms, one overflow bin. Recording allocates nothing; the exact maximum
+/// A fixed-size histogram of durations (ns): 10 ns bins up to 10 us, 1 us bins up
+/// to 1 ms, 100 us bins up to 100 ms, one overflow bin. Recording allocates nothing; the exact maximum
 /// is kept beside the bins.
 #[derive(Clone, Debug)]
 pub struct DurationHistogram {
@@ -34,23 +30,28 @@ impl Default for DurationHistogram {
 
 impl DurationHistogram {
     fn bin_of(ns: u64) -> usize {
-        if ns < FINE_END_NS {
-            (ns / FINE_WIDTH_NS) as usize
-        } else if ns < COARSE_END_NS {
-            FINE_BINS + ((ns - FINE_END_NS) / COARSE_WIDTH_NS) as usize
-        } else {
-            BINS - 1
+        let (mut first_bin, mut tier_start) = (0usize, 0u64);
+        for (width, bins) in TIERS {
+            let tier_end = tier_start + width * bins as u64;
+            if ns < tier_end {
+                return first_bin + ((ns - tier_start) / width) as usize;
+            }
+            first_bin += bins;
+            tier_start = tier_end;
         }
+        BINS - 1
     }
 
     fn upper_edge(bin: usize) -> u64 {
-        if bin < FINE_BINS {
-            (bin as u64 + 1) * FINE_WIDTH_NS
-        } else if bin < BINS - 1 {
-            FINE_END_NS + (bin - FINE_BINS) as u64 * COARSE_WIDTH_NS + COARSE_WIDTH_NS
-        } else {
-            u64::MAX
+        let (mut first_bin, mut tier_start) = (0usize, 0u64);
+        for (width, bins) in TIERS {
+            if bin < first_bin + bins {
+                return tier_start + (bin - first_bin + 1) as u64 * width;
+            }
+            first_bin += bins;
+            tier_start += width * bins as u64;
         }
+        u64::MAX
     }
 
     /// Adds one sample, ns.
@@ -161,13 +162,14 @@ mod tests {
     fn quantiles_come_from_the_bins_and_never_exceed_the_max() {
         let mut h = DurationHistogram::default();
         for ns in 1..=1000u64 {
-            h.record(ns * 10); // 10 ns .. 10 us
+            h.record(ns * 100); // 100 ns .. 100 us
         }
         assert_eq!(h.count(), 1000);
-        // 5000 ns lies in the bin [5000, 5100): quantiles report the bin's upper edge.
-        assert_eq!(h.quantile_ns(0.5), 5_100);
-        assert_eq!(h.quantile_ns(0.99), 10_000);
-        assert_eq!(h.quantile_ns(1.0), 10_000);
+        // 50 us lies in the bin [50 us, 51 us): quantiles report the bin's upper edge.
+        assert_eq!(h.quantile_ns(0.5), 51_000);
+        assert_eq!(h.quantile_ns(0.99), 99_000 + 1_000);
+        assert_eq!(h.quantile_ns(1.0), 100_000);
+        assert_eq!(h.quantile_ns(0.01), 1_010);
         h.record(20_000_000);
         assert_eq!(h.max_ns(), 20_000_000);
         assert_eq!(h.quantile_ns(1.0), 20_000_000);

@@ -1,0 +1,3 @@
+//! Benchmarks behind `embodirsi bench ...`: each prints a table and, last on stdout, one JSON line.
+
+pub mod control_loop;
