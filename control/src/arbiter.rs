@@ -109,18 +109,8 @@ impl Arbiter {
         self.estop_latched
     }
 
-    fn switch(
-        &mut self,
-        to: Source,
-        cause: Option<StopCause>,
-        now_ns: u64,
-        position: &JointVector,
-    ) -> Transition {
-        let t = Transition {
-            from: self.source,
-            to,
-            stop_cause: cause,
-        };
+    fn switch(&mut self, to: Source, cause: Option<StopCause>, now_ns: u64, position: &JointVector) -> Transition {
+        let t = Transition { from: self.source, to, stop_cause: cause };
         self.source = to;
         self.stop_cause = cause;
         self.blend_from = *position;
@@ -150,12 +140,7 @@ impl Arbiter {
                     return Ok(None);
                 }
                 self.estop_latched = true;
-                Ok(Some(self.switch(
-                    S::Stopped,
-                    Some(StopCause::EStop),
-                    now_ns,
-                    position,
-                )))
+                Ok(Some(self.switch(S::Stopped, Some(StopCause::EStop), now_ns, position)))
             }
             I::ResetEStop => {
                 if !self.estop_latched {
@@ -198,9 +183,7 @@ impl Arbiter {
                 let to = self.resume_after_operator;
                 Ok(Some(self.switch(to, None, now_ns, position)))
             }
-            _ if self.source == S::Operator && input != I::EndEpisode => {
-                Err(RejectReason::OperatorActive)
-            }
+            _ if self.source == S::Operator && input != I::EndEpisode => Err(RejectReason::OperatorActive),
             I::StartPolicy => match self.source {
                 S::Hold | S::Stopped => Ok(Some(self.switch(S::Policy, None, now_ns, position))),
                 _ => Err(RejectReason::WrongState),
@@ -282,30 +265,12 @@ mod tests {
     fn operator_outranks_policy_and_recovery_but_not_estop() {
         let mut a = Arbiter::new(RunMode::HilCollection, 0);
         a.handle(I::StartPolicy, 0, &Z, false).unwrap();
-        assert_eq!(
-            a.handle(I::OperatorTakeover, 1, &Z, false)
-                .unwrap()
-                .unwrap()
-                .to,
-            Source::Operator
-        );
-        assert_eq!(
-            a.handle(I::StartPolicy, 2, &Z, false),
-            Err(RejectReason::OperatorActive)
-        );
+        assert_eq!(a.handle(I::OperatorTakeover, 1, &Z, false).unwrap().unwrap().to, Source::Operator);
+        assert_eq!(a.handle(I::StartPolicy, 2, &Z, false), Err(RejectReason::OperatorActive));
         assert!(a.begin_recovery(3, &Z).is_none());
-        assert_eq!(
-            a.handle(I::OperatorRelease, 4, &Z, false)
-                .unwrap()
-                .unwrap()
-                .to,
-            Source::Policy
-        );
+        assert_eq!(a.handle(I::OperatorRelease, 4, &Z, false).unwrap().unwrap().to, Source::Policy);
         a.handle(I::EStop, 5, &Z, false).unwrap();
-        assert_eq!(
-            a.handle(I::OperatorTakeover, 6, &Z, false),
-            Err(RejectReason::EStopLatched)
-        );
+        assert_eq!(a.handle(I::OperatorTakeover, 6, &Z, false), Err(RejectReason::EStopLatched));
     }
 
     #[test]
@@ -313,45 +278,26 @@ mod tests {
         let mut a = Arbiter::new(RunMode::SimCollection, 0);
         a.handle(I::StartPolicy, 0, &Z, false).unwrap();
         a.handle(I::EStop, 1, &Z, false).unwrap();
-        for input in [
-            I::StartPolicy,
-            I::EndEpisode,
-            I::ClearFault,
-            I::RecoveryDone,
-        ] {
-            assert_eq!(
-                a.handle(input, 2, &Z, false),
-                Err(RejectReason::EStopLatched)
-            );
+        for input in [I::StartPolicy, I::EndEpisode, I::ClearFault, I::RecoveryDone] {
+            assert_eq!(a.handle(input, 2, &Z, false), Err(RejectReason::EStopLatched));
         }
         assert!(a.fault(3, &Z).is_none());
         assert_eq!(a.source(), Source::Stopped);
-        assert_eq!(
-            a.handle(I::ResetEStop, 4, &Z, true),
-            Err(RejectReason::FaultActive)
-        );
-        assert_eq!(
-            a.handle(I::ResetEStop, 4, &Z, false).unwrap().unwrap().to,
-            Source::Hold
-        );
+        assert_eq!(a.handle(I::ResetEStop, 4, &Z, true), Err(RejectReason::FaultActive));
+        assert_eq!(a.handle(I::ResetEStop, 4, &Z, false).unwrap().unwrap().to, Source::Hold);
     }
 
     #[test]
     fn recovery_only_where_the_mode_permits() {
-        for (mode, ok) in [
-            (RunMode::SimCollection, true),
-            (RunMode::Evaluation, false),
-            (RunMode::HilCollection, false),
-        ] {
+        for (mode, ok) in
+            [(RunMode::SimCollection, true), (RunMode::Evaluation, false), (RunMode::HilCollection, false)]
+        {
             let mut a = Arbiter::new(mode, 0);
             a.handle(I::StartPolicy, 0, &Z, false).unwrap();
             assert_eq!(a.begin_recovery(1, &Z).is_some(), ok, "{mode:?}");
         }
         let mut eval = Arbiter::new(RunMode::Evaluation, 0);
-        assert_eq!(
-            eval.handle(I::OperatorTakeover, 0, &Z, false),
-            Err(RejectReason::NotPermittedInMode)
-        );
+        assert_eq!(eval.handle(I::OperatorTakeover, 0, &Z, false), Err(RejectReason::NotPermittedInMode));
     }
 
     #[test]
@@ -359,35 +305,19 @@ mod tests {
         let mut a = Arbiter::new(RunMode::HilCollection, 0);
         a.handle(I::StartPolicy, 0, &Z, false).unwrap();
         assert_eq!(a.fault(1, &Z).unwrap().stop_cause, Some(StopCause::Fault));
-        assert_eq!(
-            a.handle(I::OperatorTakeover, 2, &Z, true),
-            Err(RejectReason::FaultActive)
-        );
-        assert_eq!(
-            a.handle(I::ClearFault, 3, &Z, true),
-            Err(RejectReason::FaultActive)
-        );
-        assert_eq!(
-            a.handle(I::ClearFault, 3, &Z, false).unwrap().unwrap().to,
-            Source::Hold
-        );
+        assert_eq!(a.handle(I::OperatorTakeover, 2, &Z, true), Err(RejectReason::FaultActive));
+        assert_eq!(a.handle(I::ClearFault, 3, &Z, true), Err(RejectReason::FaultActive));
+        assert_eq!(a.handle(I::ClearFault, 3, &Z, false).unwrap().unwrap().to, Source::Hold);
     }
 
     #[test]
     fn handover_blends_from_the_last_position() {
         let mut a = Arbiter::new(RunMode::SimCollection, 100);
-        a.handle(I::StartPolicy, 0, &JointVector::splat(1.0), false)
-            .unwrap();
+        a.handle(I::StartPolicy, 0, &JointVector::splat(1.0), false).unwrap();
         let live = Some(JointVector::splat(3.0));
         assert_eq!(a.desired(0, live), Desired::Target(JointVector::splat(1.0)));
-        assert_eq!(
-            a.desired(50, live),
-            Desired::Target(JointVector::splat(2.0))
-        );
-        assert_eq!(
-            a.desired(100, live),
-            Desired::Target(JointVector::splat(3.0))
-        );
+        assert_eq!(a.desired(50, live), Desired::Target(JointVector::splat(2.0)));
+        assert_eq!(a.desired(100, live), Desired::Target(JointVector::splat(3.0)));
         assert_eq!(a.desired(100, None), Desired::Brake);
     }
 }

@@ -29,26 +29,18 @@ mod chunk_targets {
     use super::MAX_CHUNK_LEN;
     use crate::joint::JointVector;
 
-    pub fn serialize<S: Serializer>(
-        t: &[JointVector; MAX_CHUNK_LEN],
-        s: S,
-    ) -> Result<S::Ok, S::Error> {
+    pub fn serialize<S: Serializer>(t: &[JointVector; MAX_CHUNK_LEN], s: S) -> Result<S::Ok, S::Error> {
         t.as_slice().serialize(s)
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>>(
-        d: D,
-    ) -> Result<[JointVector; MAX_CHUNK_LEN], D::Error> {
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[JointVector; MAX_CHUNK_LEN], D::Error> {
         struct V;
         impl<'de> serde::de::Visitor<'de> for V {
             type Value = [JointVector; MAX_CHUNK_LEN];
             fn expecting(&self, f: &mut core::fmt::Formatter) -> core::fmt::Result {
                 write!(f, "at most {MAX_CHUNK_LEN} joint vectors")
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(
-                self,
-                mut seq: A,
-            ) -> Result<Self::Value, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
                 let mut out = [JointVector::ZERO; MAX_CHUNK_LEN];
                 let mut n = 0;
                 while let Some(v) = seq.next_element::<JointVector>()? {
@@ -73,11 +65,7 @@ impl ActionChunk {
         }
         let mut t = [JointVector::ZERO; MAX_CHUNK_LEN];
         t[..targets.len()].copy_from_slice(targets);
-        Ok(ActionChunk {
-            start_step,
-            len: targets.len() as u16,
-            targets: t,
-        })
+        Ok(ActionChunk { start_step, len: targets.len() as u16, targets: t })
     }
 
     /// The valid targets.
@@ -120,17 +108,10 @@ impl ActionChunk {
         let h11 = u3 - u2;
         let (p1, p2) = (&steps[i], &steps[i + 1]);
         let p0 = if i > 0 { &steps[i - 1] } else { p1 };
-        let p3 = if i + 2 < steps.len() {
-            &steps[i + 2]
-        } else {
-            p2
-        };
+        let p3 = if i + 2 < steps.len() { &steps[i + 2] } else { p2 };
         // One-sided tangents at the chunk's ends: the curve starts and ends with the
         // slope of its first / last segment.
-        let (s0, s3) = (
-            if i > 0 { 0.5 } else { 1.0 },
-            if i + 2 < steps.len() { 0.5 } else { 1.0 },
-        );
+        let (s0, s3) = (if i > 0 { 0.5 } else { 1.0 }, if i + 2 < steps.len() { 0.5 } else { 1.0 });
         let mut out = *p1;
         for j in 0..out.0.len() {
             let m1 = s0 * (p2[j] - p0[j]);
@@ -194,8 +175,7 @@ impl ChunkScheduler {
 
     /// Loop time at which policy step `step` is due, ns.
     pub fn time_of_step(&self, step: u64) -> u64 {
-        self.origin_ns
-            .saturating_add(step.saturating_mul(self.step_ns))
+        self.origin_ns.saturating_add(step.saturating_mul(self.step_ns))
     }
 
     /// Accepts a chunk; returns the loop time until which it provides targets.
@@ -253,11 +233,7 @@ mod tests {
         for (i, v) in t.iter_mut().take(len).enumerate() {
             *v = JointVector::splat(offset + (start_step as usize + i) as f64 * 0.01);
         }
-        ActionChunk {
-            start_step,
-            len: len as u16,
-            targets: t,
-        }
+        ActionChunk { start_step, len: len as u16, targets: t }
     }
 
     #[test]
@@ -270,11 +246,7 @@ mod tests {
         // A ramp stays a ramp under the cubic.
         let mid = s.target_at(10 * STEP + STEP / 2).unwrap()[0];
         assert!((mid - 0.105).abs() < 1e-12, "{mid}");
-        assert_eq!(
-            s.target_at(100 * STEP).unwrap()[0],
-            0.49,
-            "holds the last step"
-        );
+        assert_eq!(s.target_at(100 * STEP).unwrap()[0], 0.49, "holds the last step");
     }
 
     #[test]

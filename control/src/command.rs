@@ -16,11 +16,7 @@ pub struct Gains {
 impl Gains {
     /// True when every gain is finite and non-negative.
     pub fn is_valid(&self) -> bool {
-        self.kp
-            .0
-            .iter()
-            .chain(self.kd.0.iter())
-            .all(|g| g.is_finite() && *g >= 0.0)
+        self.kp.0.iter().chain(self.kd.0.iter()).all(|g| g.is_finite() && *g >= 0.0)
     }
 }
 
@@ -39,10 +35,6 @@ pub struct JointCommand {
 impl JointCommand {
     /// A pure position command.
     pub const fn position(position: JointVector) -> Self {
-        JointCommand {
-            position,
-            velocity: None,
-            gains: None,
-        }
+        JointCommand { position, velocity: None, gains: None }
     }
 }

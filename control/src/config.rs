@@ -77,10 +77,7 @@ pub struct ChunkConfig {
 
 impl Default for ChunkConfig {
     fn default() -> Self {
-        ChunkConfig {
-            rate_hz: 50.0,
-            blend_s: 0.06,
-        }
+        ChunkConfig { rate_hz: 50.0, blend_s: 0.06 }
     }
 }
 
@@ -123,18 +120,9 @@ pub struct WatchdogConfig {
 impl Default for WatchdogConfig {
     fn default() -> Self {
         WatchdogConfig {
-            policy: BudgetConfig {
-                hold_after_s: 0.1,
-                stop_after_s: 1.0,
-            },
-            recovery: BudgetConfig {
-                hold_after_s: 0.1,
-                stop_after_s: 1.0,
-            },
-            operator: BudgetConfig {
-                hold_after_s: 0.05,
-                stop_after_s: 0.5,
-            },
+            policy: BudgetConfig { hold_after_s: 0.1, stop_after_s: 1.0 },
+            recovery: BudgetConfig { hold_after_s: 0.1, stop_after_s: 1.0 },
+            operator: BudgetConfig { hold_after_s: 0.05, stop_after_s: 0.5 },
         }
     }
 }
@@ -155,12 +143,7 @@ pub struct GateConfig {
 
 impl Default for GateConfig {
     fn default() -> Self {
-        GateConfig {
-            recover_confidence: 0.7,
-            complete_confidence: 0.7,
-            cooldown_s: 2.0,
-            max_recoveries_per_episode: 3,
-        }
+        GateConfig { recover_confidence: 0.7, complete_confidence: 0.7, cooldown_s: 2.0, max_recoveries_per_episode: 3 }
     }
 }
 
@@ -211,18 +194,9 @@ pub struct LoopSettings {
     pub limits: JointLimits,
 }
 
-fn seconds_to_ns(
-    field: &'static str,
-    s: f64,
-    expected: &'static str,
-    allow_zero: bool,
-) -> Result<u64, ConfigError> {
+fn seconds_to_ns(field: &'static str, s: f64, expected: &'static str, allow_zero: bool) -> Result<u64, ConfigError> {
     if !s.is_finite() || s < 0.0 || (!allow_zero && s == 0.0) || s > 1e6 {
-        return Err(ConfigError::Field {
-            field,
-            value: s,
-            expected,
-        });
+        return Err(ConfigError::Field { field, value: s, expected });
     }
     Ok(libm::round(s * 1e9) as u64)
 }
@@ -237,10 +211,7 @@ fn budget(name: [&'static str; 2], b: &BudgetConfig) -> Result<StalenessBudget, 
             expected: "greater than hold_after_s",
         });
     }
-    Ok(StalenessBudget {
-        hold_after_ns,
-        stop_after_ns,
-    })
+    Ok(StalenessBudget { hold_after_ns, stop_after_ns })
 }
 
 impl LoopConfig {
@@ -253,12 +224,8 @@ impl LoopConfig {
     /// Checks every field and converts to the loop's settings.
     pub fn validate(&self) -> Result<LoopSettings, ConfigError> {
         let rate = self.rate_hz;
-        if !rate.is_finite() || rate < 1.0 || rate > MAX_RATE_HZ {
-            return Err(ConfigError::Field {
-                field: "rate_hz",
-                value: rate,
-                expected: "a rate in 1..=4000 Hz",
-            });
+        if !(1.0..=MAX_RATE_HZ).contains(&rate) {
+            return Err(ConfigError::Field { field: "rate_hz", value: rate, expected: "a rate in 1..=4000 Hz" });
         }
         let chunk_rate = self.chunks.rate_hz;
         if !chunk_rate.is_finite() || chunk_rate < 1.0 || chunk_rate > rate {
@@ -269,16 +236,11 @@ impl LoopConfig {
             });
         }
         let g = &self.gates;
-        for (field, c) in [
-            ("gates.recover_confidence", g.recover_confidence),
-            ("gates.complete_confidence", g.complete_confidence),
-        ] {
+        for (field, c) in
+            [("gates.recover_confidence", g.recover_confidence), ("gates.complete_confidence", g.complete_confidence)]
+        {
             if !(0.0..=1.0).contains(&c) {
-                return Err(ConfigError::Field {
-                    field,
-                    value: c as f64,
-                    expected: "a confidence in [0, 1]",
-                });
+                return Err(ConfigError::Field { field, value: c as f64, expected: "a confidence in [0, 1]" });
             }
         }
         let w = &self.watchdog;
@@ -286,48 +248,15 @@ impl LoopConfig {
             period_ns: libm::round(1e9 / rate) as u64,
             mode: self.mode,
             chunk_step_ns: libm::round(1e9 / chunk_rate) as u64,
-            chunk_blend_ns: seconds_to_ns(
-                "chunks.blend_s",
-                self.chunks.blend_s,
-                "a time in s >= 0",
-                true,
-            )?,
-            handover_blend_ns: seconds_to_ns(
-                "handover.blend_s",
-                self.handover.blend_s,
-                "a time in s >= 0",
-                true,
-            )?,
-            policy_budget: budget(
-                [
-                    "watchdog.policy.hold_after_s",
-                    "watchdog.policy.stop_after_s",
-                ],
-                &w.policy,
-            )?,
-            recovery_budget: budget(
-                [
-                    "watchdog.recovery.hold_after_s",
-                    "watchdog.recovery.stop_after_s",
-                ],
-                &w.recovery,
-            )?,
-            operator_budget: budget(
-                [
-                    "watchdog.operator.hold_after_s",
-                    "watchdog.operator.stop_after_s",
-                ],
-                &w.operator,
-            )?,
+            chunk_blend_ns: seconds_to_ns("chunks.blend_s", self.chunks.blend_s, "a time in s >= 0", true)?,
+            handover_blend_ns: seconds_to_ns("handover.blend_s", self.handover.blend_s, "a time in s >= 0", true)?,
+            policy_budget: budget(["watchdog.policy.hold_after_s", "watchdog.policy.stop_after_s"], &w.policy)?,
+            recovery_budget: budget(["watchdog.recovery.hold_after_s", "watchdog.recovery.stop_after_s"], &w.recovery)?,
+            operator_budget: budget(["watchdog.operator.hold_after_s", "watchdog.operator.stop_after_s"], &w.operator)?,
             gates: GateSettings {
                 recover_confidence: g.recover_confidence,
                 complete_confidence: g.complete_confidence,
-                cooldown_ns: seconds_to_ns(
-                    "gates.cooldown_s",
-                    g.cooldown_s,
-                    "a time in s >= 0",
-                    true,
-                )?,
+                cooldown_ns: seconds_to_ns("gates.cooldown_s", g.cooldown_s, "a time in s >= 0", true)?,
                 max_recoveries_per_episode: g.max_recoveries_per_episode,
             },
             limits: self.limits.to_joint_limits()?,
@@ -355,8 +284,7 @@ mod tests {
 
     #[test]
     fn an_unknown_field_is_named() {
-        let err =
-            LoopConfig::from_toml_str("rate_hz = 1000.0\n[gates]\ncooldown = 1.0\n").unwrap_err();
+        let err = LoopConfig::from_toml_str("rate_hz = 1000.0\n[gates]\ncooldown = 1.0\n").unwrap_err();
         let text = err.to_string();
         assert!(text.contains("cooldown"), "{text}");
     }
@@ -370,24 +298,15 @@ mod tests {
 
     #[test]
     fn limits_with_min_above_max_are_named() {
-        let text =
-            "[limits.left.shoulder]\nmin = 1.0\nmax = 0.0\nvelocity = 1.0\nacceleration = 1.0\n";
-        let err = LoopConfig::from_toml_str(text)
-            .unwrap()
-            .validate()
-            .unwrap_err()
-            .to_string();
+        let text = "[limits.left.shoulder]\nmin = 1.0\nmax = 0.0\nvelocity = 1.0\nacceleration = 1.0\n";
+        let err = LoopConfig::from_toml_str(text).unwrap().validate().unwrap_err().to_string();
         assert_eq!(err, "limits.left.shoulder: min (1) is greater than max (0)");
     }
 
     #[test]
     fn stop_budget_must_exceed_hold_budget() {
         let text = "[watchdog.policy]\nhold_after_s = 0.5\nstop_after_s = 0.2\n";
-        let err = LoopConfig::from_toml_str(text)
-            .unwrap()
-            .validate()
-            .unwrap_err()
-            .to_string();
+        let err = LoopConfig::from_toml_str(text).unwrap().validate().unwrap_err().to_string();
         assert!(err.starts_with("watchdog.policy.stop_after_s"), "{err}");
     }
 }

@@ -7,9 +7,7 @@ use crate::channels::LoopPorts;
 use crate::chunk_scheduler::ChunkScheduler;
 use crate::command::JointCommand;
 use crate::config::LoopSettings;
-use crate::events::{
-    ControlInput, Event, RejectReason, Source, StopCause, TickFlags, TickRecord, TimedEvent,
-};
+use crate::events::{ControlInput, Event, RejectReason, Source, StopCause, TickFlags, TickRecord, TimedEvent};
 use crate::gates::{GateVerdict, Gates};
 use crate::joint::JointVector;
 use crate::limiter::{InterventionCounts, Limiter};
@@ -50,11 +48,7 @@ impl<'q> ControlLoop<'q> {
             limiter: Limiter::new(settings.limits, dt_s, initial.position, initial.velocity),
             arbiter: Arbiter::new(settings.mode, settings.handover_blend_ns),
             gates: Gates::new(settings.gates),
-            watchdog: Watchdog::new(
-                settings.policy_budget,
-                settings.recovery_budget,
-                settings.operator_budget,
-            ),
+            watchdog: Watchdog::new(settings.policy_budget, settings.recovery_budget, settings.operator_budget),
             policy: ChunkScheduler::new(settings.chunk_step_ns, settings.chunk_blend_ns),
             recovery: ChunkScheduler::new(settings.chunk_step_ns, settings.chunk_blend_ns),
             operator_target: None,
@@ -107,11 +101,7 @@ impl<'q> ControlLoop<'q> {
     }
 
     fn emit(&mut self, event: Event) {
-        let e = TimedEvent {
-            tick: self.tick,
-            time_ns: self.now_ns,
-            event,
-        };
+        let e = TimedEvent { tick: self.tick, time_ns: self.now_ns, event };
         if self.ports.events.enqueue(e).is_err() {
             self.events_dropped += 1;
             self.events_dropped_unreported += 1;
@@ -185,9 +175,7 @@ impl<'q> ControlLoop<'q> {
             let report = TimedEvent {
                 tick: self.tick,
                 time_ns: now,
-                event: Event::EventsDropped {
-                    count: self.events_dropped_unreported,
-                },
+                event: Event::EventsDropped { count: self.events_dropped_unreported },
             };
             if self.ports.events.enqueue(report).is_ok() {
                 self.events_dropped_unreported = 0;
@@ -227,10 +215,7 @@ impl<'q> ControlLoop<'q> {
     }
 
     fn on_fault(&mut self, faults: FaultSet, robot_error: bool) {
-        self.emit(Event::Fault {
-            faults,
-            robot_error,
-        });
+        self.emit(Event::Fault { faults, robot_error });
         let position = *self.limiter.position();
         if let Some(t) = self.arbiter.fault(self.now_ns, &position) {
             self.on_transition(t, None);
@@ -252,18 +237,12 @@ impl<'q> ControlLoop<'q> {
     fn take_policy_chunks(&mut self) {
         while let Some(chunk) = self.ports.policy_chunks.dequeue() {
             if self.arbiter.source() != Source::Policy {
-                self.emit(Event::TargetRejected {
-                    source: Source::Policy,
-                    reason: RejectReason::WrongState,
-                });
+                self.emit(Event::TargetRejected { source: Source::Policy, reason: RejectReason::WrongState });
                 continue;
             }
             match self.policy.accept(&chunk, self.now_ns) {
                 Ok(until) => self.watchdog.feed(Source::Policy, until),
-                Err(reason) => self.emit(Event::TargetRejected {
-                    source: Source::Policy,
-                    reason,
-                }),
+                Err(reason) => self.emit(Event::TargetRejected { source: Source::Policy, reason }),
             }
         }
     }
@@ -271,18 +250,12 @@ impl<'q> ControlLoop<'q> {
     fn take_recovery_chunks(&mut self) {
         while let Some(chunk) = self.ports.recovery_chunks.dequeue() {
             if self.arbiter.source() != Source::Recovery {
-                self.emit(Event::TargetRejected {
-                    source: Source::Recovery,
-                    reason: RejectReason::WrongState,
-                });
+                self.emit(Event::TargetRejected { source: Source::Recovery, reason: RejectReason::WrongState });
                 continue;
             }
             match self.recovery.accept(&chunk, self.now_ns) {
                 Ok(until) => self.watchdog.feed(Source::Recovery, until),
-                Err(reason) => self.emit(Event::TargetRejected {
-                    source: Source::Recovery,
-                    reason,
-                }),
+                Err(reason) => self.emit(Event::TargetRejected { source: Source::Recovery, reason }),
             }
         }
     }
@@ -292,10 +265,7 @@ impl<'q> ControlLoop<'q> {
         // takeover blends towards where the leader is now.
         while let Some(sample) = self.ports.operator.dequeue() {
             if !sample.position.is_finite() {
-                self.emit(Event::TargetRejected {
-                    source: Source::Operator,
-                    reason: RejectReason::NonFinite,
-                });
+                self.emit(Event::TargetRejected { source: Source::Operator, reason: RejectReason::NonFinite });
                 continue;
             }
             self.operator_target = Some(sample.position);
@@ -322,12 +292,8 @@ impl<'q> ControlLoop<'q> {
                 GateVerdict::CompleteAccepted => {
                     self.emit(Event::EpisodeComplete);
                     let faulted = !self.robot_faults.is_empty();
-                    if let Ok(Some(t)) = self.arbiter.handle(
-                        ControlInput::EndEpisode,
-                        self.now_ns,
-                        &position,
-                        faulted,
-                    ) {
+                    if let Ok(Some(t)) = self.arbiter.handle(ControlInput::EndEpisode, self.now_ns, &position, faulted)
+                    {
                         self.on_transition(t, Some(ControlInput::EndEpisode));
                     }
                 }
@@ -357,27 +323,17 @@ impl<'q> ControlLoop<'q> {
     /// Side effects of a change of source.
     fn on_transition(&mut self, t: Transition, input: Option<ControlInput>) {
         let now = self.now_ns;
-        self.emit(Event::SourceChanged {
-            from: t.from,
-            to: t.to,
-            stop_cause: t.stop_cause,
-        });
+        self.emit(Event::SourceChanged { from: t.from, to: t.to, stop_cause: t.stop_cause });
         if t.stop_cause == Some(StopCause::EStop) {
             self.emit(Event::EStopLatched);
         }
         if input == Some(ControlInput::ResetEStop) {
             self.emit(Event::EStopReset);
         }
-        if t.from == Source::Stopped
-            && matches!(
-                input,
-                Some(ControlInput::ResetEStop | ControlInput::ClearFault)
-            )
-        {
+        if t.from == Source::Stopped && matches!(input, Some(ControlInput::ResetEStop | ControlInput::ClearFault)) {
             // The arm may have moved while stopped (a drive's own e-stop lets it sag):
             // restart the limiter from where it is, not from the last command.
-            self.limiter
-                .reset(self.last_state.position, self.last_state.velocity);
+            self.limiter.reset(self.last_state.position, self.last_state.velocity);
         }
         if t.from == Source::Recovery {
             self.gates.recovery_ended(now);
@@ -389,9 +345,7 @@ impl<'q> ControlLoop<'q> {
             }
             (_, Source::Policy) => self.policy.clear(),
             (_, Source::Recovery) => self.recovery.restart(now),
-            (_, Source::Hold) if input == Some(ControlInput::EndEpisode) => {
-                self.gates.reset_episode()
-            }
+            (_, Source::Hold) if input == Some(ControlInput::EndEpisode) => self.gates.reset_episode(),
             _ => {}
         }
         self.watchdog.restart(t.to, now);

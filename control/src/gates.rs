@@ -96,11 +96,7 @@ pub struct Gates {
 impl Gates {
     /// Gates with fresh episode state.
     pub fn new(settings: GateSettings) -> Self {
-        Gates {
-            settings,
-            recoveries_this_episode: 0,
-            last_recovery_end_ns: None,
-        }
+        Gates { settings, recoveries_this_episode: 0, last_recovery_end_ns: None }
     }
 
     /// Recoveries accepted in this episode.
@@ -204,39 +200,18 @@ mod tests {
     fn recovery_needs_confidence_cooldown_budget_and_no_transport() {
         let mut g = gates();
         let p = Source::Policy;
-        assert_eq!(
-            g.evaluate(&recover(0.5), 0, p, true),
-            GateVerdict::Rejected(GateReason::LowConfidence)
-        );
+        assert_eq!(g.evaluate(&recover(0.5), 0, p, true), GateVerdict::Rejected(GateReason::LowConfidence));
         let mut holding = recover(0.9);
         holding.valid_transport = true;
-        assert_eq!(
-            g.evaluate(&holding, 0, p, true),
-            GateVerdict::Rejected(GateReason::TransportUnderWay)
-        );
-        assert_eq!(
-            g.evaluate(&recover(0.9), 0, p, true),
-            GateVerdict::RecoverAccepted
-        );
+        assert_eq!(g.evaluate(&holding, 0, p, true), GateVerdict::Rejected(GateReason::TransportUnderWay));
+        assert_eq!(g.evaluate(&recover(0.9), 0, p, true), GateVerdict::RecoverAccepted);
         g.recovery_ended(10);
-        assert_eq!(
-            g.evaluate(&recover(0.9), 500_000_000, p, true),
-            GateVerdict::Rejected(GateReason::Cooldown)
-        );
-        assert_eq!(
-            g.evaluate(&recover(0.9), 1_000_000_010, p, true),
-            GateVerdict::RecoverAccepted
-        );
+        assert_eq!(g.evaluate(&recover(0.9), 500_000_000, p, true), GateVerdict::Rejected(GateReason::Cooldown));
+        assert_eq!(g.evaluate(&recover(0.9), 1_000_000_010, p, true), GateVerdict::RecoverAccepted);
         g.recovery_ended(2_000_000_000);
-        assert_eq!(
-            g.evaluate(&recover(0.9), 9_000_000_000, p, true),
-            GateVerdict::Rejected(GateReason::BudgetSpent)
-        );
+        assert_eq!(g.evaluate(&recover(0.9), 9_000_000_000, p, true), GateVerdict::Rejected(GateReason::BudgetSpent));
         g.reset_episode();
-        assert_eq!(
-            g.evaluate(&recover(0.9), 9_000_000_000, p, true),
-            GateVerdict::RecoverAccepted
-        );
+        assert_eq!(g.evaluate(&recover(0.9), 9_000_000_000, p, true), GateVerdict::RecoverAccepted);
     }
 
     #[test]
@@ -253,19 +228,10 @@ mod tests {
         let mut g = gates();
         let mut d = recover(0.9);
         d.kind = DecisionKind::Complete;
-        assert_eq!(
-            g.evaluate(&d, 0, Source::Policy, true),
-            GateVerdict::Rejected(GateReason::NoGeometricSuccess)
-        );
+        assert_eq!(g.evaluate(&d, 0, Source::Policy, true), GateVerdict::Rejected(GateReason::NoGeometricSuccess));
         d.geometric_success = true;
-        assert_eq!(
-            g.evaluate(&d, 0, Source::Policy, true),
-            GateVerdict::CompleteAccepted
-        );
+        assert_eq!(g.evaluate(&d, 0, Source::Policy, true), GateVerdict::CompleteAccepted);
         d.confidence = f32::NAN;
-        assert_eq!(
-            g.evaluate(&d, 0, Source::Policy, true),
-            GateVerdict::Rejected(GateReason::InvalidConfidence)
-        );
+        assert_eq!(g.evaluate(&d, 0, Source::Policy, true), GateVerdict::Rejected(GateReason::InvalidConfidence));
     }
 }

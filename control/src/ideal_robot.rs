@@ -23,10 +23,7 @@ impl IdealRobot {
     /// A robot at rest at `position` (rad; grippers normalized), time 0.
     pub fn new(position: JointVector) -> Self {
         IdealRobot {
-            state: RobotState {
-                position,
-                ..RobotState::default()
-            },
+            state: RobotState { position, ..RobotState::default() },
             enabled: false,
             faults: FaultSet::NONE,
             commands_received: 0,
@@ -92,11 +89,7 @@ impl Robot for IdealRobot {
         let dt = dt_ns as f64 * 1e-9;
         if let Some(target) = self.pending.take() {
             for i in 0..target.0.len() {
-                self.state.velocity[i] = if dt > 0.0 {
-                    (target[i] - self.state.position[i]) / dt
-                } else {
-                    0.0
-                };
+                self.state.velocity[i] = if dt > 0.0 { (target[i] - self.state.position[i]) / dt } else { 0.0 };
             }
             self.state.position = target;
         } else {

@@ -14,15 +14,8 @@ pub const GRIPPER_IN_ARM: usize = 6;
 pub const GRIPPERS: [usize; 2] = [GRIPPER_IN_ARM, ARM_DOF + GRIPPER_IN_ARM];
 
 /// Names of one arm's joints in ALOHA order.
-pub const ARM_JOINT_NAMES: [&str; ARM_DOF] = [
-    "waist",
-    "shoulder",
-    "elbow",
-    "forearm_roll",
-    "wrist_angle",
-    "wrist_rotate",
-    "gripper",
-];
+pub const ARM_JOINT_NAMES: [&str; ARM_DOF] =
+    ["waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "gripper"];
 
 /// Names of all 14 joints in ALOHA order, prefixed by arm (`left_waist`, ..., `right_gripper`).
 pub const JOINT_NAMES: [&str; DOF] = [
@@ -119,10 +112,7 @@ impl JointVector {
 
     /// Largest absolute per-joint difference to `other`.
     pub fn max_abs_diff(&self, other: &JointVector) -> f64 {
-        self.0
-            .iter()
-            .zip(other.0.iter())
-            .fold(0.0, |m, (a, b)| f64::max(m, libm::fabs(a - b)))
+        self.0.iter().zip(other.0.iter()).fold(0.0, |m, (a, b)| f64::max(m, libm::fabs(a - b)))
     }
 }
 

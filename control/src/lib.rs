@@ -45,9 +45,7 @@ pub use chunk_scheduler::{ActionChunk, ChunkScheduler, MAX_CHUNK_LEN};
 pub use command::{Gains, JointCommand};
 pub use config::{ConfigError, LoopConfig, LoopSettings};
 pub use control_loop::ControlLoop;
-pub use events::{
-    ControlInput, Event, RejectReason, Source, StopCause, TickFlags, TickRecord, TimedEvent,
-};
+pub use events::{ControlInput, Event, RejectReason, Source, StopCause, TickFlags, TickRecord, TimedEvent};
 pub use gates::{DecisionKind, GateReason, GateVerdict, Gates, MonitorDecision};
 pub use ideal_robot::IdealRobot;
 pub use joint::{ARM_DOF, Arm, DOF, JOINT_NAMES, JointMask, JointVector};

@@ -90,12 +90,7 @@ fn braking_speed(distance: f64, accel: f64, dt: f64) -> f64 {
 impl Limiter {
     /// A limiter for a loop of period `dt_s` (s, > 0), starting from the measured
     /// `position` and `velocity` (the velocity is clamped to the limits).
-    pub fn new(
-        limits: JointLimits,
-        dt_s: f64,
-        position: JointVector,
-        velocity: JointVector,
-    ) -> Self {
+    pub fn new(limits: JointLimits, dt_s: f64, position: JointVector, velocity: JointVector) -> Self {
         let mut l = Limiter {
             limits,
             dt_s,
@@ -114,11 +109,7 @@ impl Limiter {
     pub fn reset(&mut self, position: JointVector, velocity: JointVector) {
         self.position = position;
         for i in 0..DOF {
-            let v = if velocity[i].is_finite() {
-                velocity[i]
-            } else {
-                0.0
-            };
+            let v = if velocity[i].is_finite() { velocity[i] } else { 0.0 };
             let vmax = self.limits.joint(i).velocity;
             self.velocity[i] = v.clamp(-vmax, vmax);
         }
@@ -185,11 +176,7 @@ impl Limiter {
             self.step_joint(i, clamped_target[i], &mut iv);
         }
         self.count(&iv);
-        let command = JointCommand {
-            position: self.position,
-            velocity: Some(self.velocity),
-            gains,
-        };
+        let command = JointCommand { position: self.position, velocity: Some(self.velocity), gains };
         (command, iv)
     }
 
@@ -206,14 +193,7 @@ impl Limiter {
         iv.velocity = JointMask::NONE;
         iv.acceleration = JointMask::NONE;
         self.count(&iv);
-        (
-            JointCommand {
-                position: self.position,
-                velocity: Some(self.velocity),
-                gains: None,
-            },
-            iv,
-        )
+        (JointCommand { position: self.position, velocity: Some(self.velocity), gains: None }, iv)
     }
 
     fn count(&mut self, iv: &Interventions) {
@@ -299,10 +279,7 @@ mod tests {
     use super::*;
 
     fn limiter() -> Limiter {
-        let home = JointVector::from_arms(
-            [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5],
-            [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5],
-        );
+        let home = JointVector::from_arms([0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5], [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5]);
         Limiter::new(JointLimits::default(), 0.002, home, JointVector::ZERO)
     }
 
@@ -389,10 +366,7 @@ mod tests {
     fn invalid_gains_are_dropped() {
         let mut l = limiter();
         let mut cmd = JointCommand::position(*l.position());
-        cmd.gains = Some(crate::command::Gains {
-            kp: JointVector::splat(-1.0),
-            kd: JointVector::ZERO,
-        });
+        cmd.gains = Some(crate::command::Gains { kp: JointVector::splat(-1.0), kd: JointVector::ZERO });
         let (out, iv) = l.limit(&cmd);
         assert!(iv.bad_gains);
         assert!(out.gains.is_none());

@@ -27,52 +27,28 @@ pub struct JointLimit {
 
 impl JointLimit {
     const fn revolute(min: f64, max: f64, velocity: f64, acceleration: f64) -> Self {
-        JointLimit {
-            min,
-            max,
-            velocity,
-            acceleration,
-            jerk: None,
-        }
+        JointLimit { min, max, velocity, acceleration, jerk: None }
     }
 
     /// Checks the limit is usable; `what` names the offending quantity.
     pub fn check(&self) -> Result<(), LimitProblem> {
-        let all = [
-            self.min,
-            self.max,
-            self.velocity,
-            self.acceleration,
-            self.jerk.unwrap_or(1.0),
-        ];
+        let all = [self.min, self.max, self.velocity, self.acceleration, self.jerk.unwrap_or(1.0)];
         if all.iter().any(|x| !x.is_finite()) {
             return Err(LimitProblem::NotFinite);
         }
         if self.min > self.max {
-            return Err(LimitProblem::MinAboveMax {
-                min: self.min,
-                max: self.max,
-            });
+            return Err(LimitProblem::MinAboveMax { min: self.min, max: self.max });
         }
         if self.velocity <= 0.0 {
-            return Err(LimitProblem::NotPositive {
-                what: "velocity",
-                value: self.velocity,
-            });
+            return Err(LimitProblem::NotPositive { what: "velocity", value: self.velocity });
         }
         if self.acceleration <= 0.0 {
-            return Err(LimitProblem::NotPositive {
-                what: "acceleration",
-                value: self.acceleration,
-            });
+            return Err(LimitProblem::NotPositive { what: "acceleration", value: self.acceleration });
         }
         if let Some(j) = self.jerk
             && j <= 0.0
         {
-            return Err(LimitProblem::NotPositive {
-                what: "jerk",
-                value: j,
-            });
+            return Err(LimitProblem::NotPositive { what: "jerk", value: j });
         }
         Ok(())
     }
@@ -155,7 +131,7 @@ impl ArmLimits {
     /// conservative rate limits (3 rad/s, 10 rad/s^2); gripper 0..1 at 2 /s, 20 /s^2.
     pub const PIPER: ArmLimits = ArmLimits {
         waist: JointLimit::revolute(-2.618, 2.618, 3.0, 10.0),
-        shoulder: JointLimit::revolute(0.0, 3.14, 3.0, 10.0),
+        shoulder: JointLimit::revolute(0.0, core::f64::consts::PI, 3.0, 10.0),
         elbow: JointLimit::revolute(-2.967, 0.0, 3.0, 10.0),
         forearm_roll: JointLimit::revolute(-1.745, 1.745, 3.0, 10.0),
         wrist_angle: JointLimit::revolute(-1.22, 1.22, 3.0, 10.0),
@@ -165,15 +141,7 @@ impl ArmLimits {
 
     /// The seven limits in ALOHA order.
     pub const fn as_array(&self) -> [JointLimit; ARM_DOF] {
-        [
-            self.waist,
-            self.shoulder,
-            self.elbow,
-            self.forearm_roll,
-            self.wrist_angle,
-            self.wrist_rotate,
-            self.gripper,
-        ]
+        [self.waist, self.shoulder, self.elbow, self.forearm_roll, self.wrist_angle, self.wrist_rotate, self.gripper]
     }
 }
 
@@ -189,10 +157,7 @@ pub struct StationLimits {
 
 impl Default for StationLimits {
     fn default() -> Self {
-        StationLimits {
-            left: ArmLimits::PIPER,
-            right: ArmLimits::PIPER,
-        }
+        StationLimits { left: ArmLimits::PIPER, right: ArmLimits::PIPER }
     }
 }
 
@@ -202,11 +167,7 @@ impl StationLimits {
         let mut out = [self.left.waist; DOF];
         for (arm, limits) in [(Arm::Left, &self.left), (Arm::Right, &self.right)] {
             for (i, limit) in limits.as_array().iter().enumerate() {
-                limit.check().map_err(|problem| LimitsError {
-                    arm,
-                    joint: ARM_JOINT_NAMES[i],
-                    problem,
-                })?;
+                limit.check().map_err(|problem| LimitsError { arm, joint: ARM_JOINT_NAMES[i], problem })?;
                 out[arm.offset() + i] = *limit;
             }
         }
@@ -259,10 +220,7 @@ mod tests {
         s.right.elbow.max = 0.1;
         let err = s.to_joint_limits().unwrap_err();
         let text = std::format!("{err}");
-        assert_eq!(
-            text,
-            "limits.right.elbow: min (0.5) is greater than max (0.1)"
-        );
+        assert_eq!(text, "limits.right.elbow: min (0.5) is greater than max (0.1)");
     }
 
     #[test]
@@ -270,9 +228,6 @@ mod tests {
         let mut s = StationLimits::default();
         s.left.gripper.velocity = 0.0;
         let text = std::format!("{}", s.to_joint_limits().unwrap_err());
-        assert!(
-            text.starts_with("limits.left.gripper: velocity must be > 0"),
-            "{text}"
-        );
+        assert!(text.starts_with("limits.left.gripper: velocity must be > 0"), "{text}");
     }
 }

@@ -91,9 +91,7 @@ pub fn apply(config: &RtConfig) -> RtReport {
 
     let fifo_priority = match config.fifo_priority {
         None => RtOutcome::NotRequested,
-        Some(p) if !(1..=99).contains(&p) => {
-            RtOutcome::Refused(std::format!("priority {p} is outside 1..=99"))
-        }
+        Some(p) if !(1..=99).contains(&p) => RtOutcome::Refused(std::format!("priority {p} is outside 1..=99")),
         Some(p) => {
             let param = libc::sched_param { sched_priority: p };
             // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
@@ -107,9 +105,7 @@ pub fn apply(config: &RtConfig) -> RtReport {
 
     let cpu = match config.cpu {
         None => RtOutcome::NotRequested,
-        Some(c) if c >= libc::CPU_SETSIZE as usize => {
-            RtOutcome::Refused(std::format!("cpu {c} is beyond CPU_SETSIZE"))
-        }
+        Some(c) if c >= libc::CPU_SETSIZE as usize => RtOutcome::Refused(std::format!("cpu {c} is beyond CPU_SETSIZE")),
         Some(c) => {
             // SAFETY: cpu_set_t is plain data; zeroed is the empty set; CPU_SET stays in bounds (checked above).
             let ok = unsafe {
@@ -117,20 +113,11 @@ pub fn apply(config: &RtConfig) -> RtReport {
                 libc::CPU_SET(c, &mut set);
                 libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) == 0
             };
-            if ok {
-                RtOutcome::Applied
-            } else {
-                last_os_error()
-            }
+            if ok { RtOutcome::Applied } else { last_os_error() }
         }
     };
 
-    RtReport {
-        lock_memory,
-        fifo_priority,
-        cpu,
-        timer_slack,
-    }
+    RtReport { lock_memory, fifo_priority, cpu, timer_slack }
 }
 
 #[cfg(test)]
@@ -140,18 +127,12 @@ mod tests {
     #[test]
     fn out_of_range_requests_are_refused_with_a_reason() {
         let report = std::thread::spawn(|| {
-            apply(&RtConfig {
-                lock_memory: false,
-                fifo_priority: Some(120),
-                cpu: Some(1 << 20),
-            })
+            apply(&RtConfig { lock_memory: false, fifo_priority: Some(120), cpu: Some(1 << 20) })
         })
         .join()
         .unwrap();
         assert_eq!(report.lock_memory, RtOutcome::NotRequested);
-        assert!(
-            matches!(report.fifo_priority, RtOutcome::Refused(ref why) if why.contains("1..=99"))
-        );
+        assert!(matches!(report.fifo_priority, RtOutcome::Refused(ref why) if why.contains("1..=99")));
         assert!(matches!(report.cpu, RtOutcome::Refused(ref why) if why.contains("CPU_SETSIZE")));
         assert_eq!(report.timer_slack, RtOutcome::Applied);
     }

@@ -19,12 +19,7 @@ pub struct DurationHistogram {
 
 impl Default for DurationHistogram {
     fn default() -> Self {
-        DurationHistogram {
-            bins: [0; BINS],
-            count: 0,
-            max_ns: 0,
-            sum_ns: 0,
-        }
+        DurationHistogram { bins: [0; BINS], count: 0, max_ns: 0, sum_ns: 0 }
     }
 }
 
@@ -74,11 +69,7 @@ impl DurationHistogram {
 
     /// Mean sample, ns (0 when empty).
     pub fn mean_ns(&self) -> f64 {
-        if self.count == 0 {
-            0.0
-        } else {
-            self.sum_ns as f64 / self.count as f64
-        }
+        if self.count == 0 { 0.0 } else { self.sum_ns as f64 / self.count as f64 }
     }
 
     /// Quantile `q` in [0, 1], ns: the upper edge of the bin holding it, capped by the
@@ -100,18 +91,10 @@ impl DurationHistogram {
 
     /// Non-empty bins as (lower edge ns, upper edge ns, count), for plots and reports.
     pub fn nonzero_bins(&self) -> impl Iterator<Item = (u64, u64, u64)> + '_ {
-        self.bins
-            .iter()
-            .enumerate()
-            .filter(|(_, n)| **n > 0)
-            .map(|(bin, n)| {
-                let lower = if bin == 0 {
-                    0
-                } else {
-                    Self::upper_edge(bin - 1)
-                };
-                (lower, Self::upper_edge(bin), *n)
-            })
+        self.bins.iter().enumerate().filter(|(_, n)| **n > 0).map(|(bin, n)| {
+            let lower = if bin == 0 { 0 } else { Self::upper_edge(bin - 1) };
+            (lower, Self::upper_edge(bin), *n)
+        })
     }
 }
 
@@ -139,8 +122,7 @@ impl LoopTiming {
             self.period_error.record(actual.abs_diff(period_ns));
         }
         self.last_start_ns = Some(start.start_ns);
-        self.lateness
-            .record(start.start_ns.saturating_sub(start.deadline_ns));
+        self.lateness.record(start.start_ns.saturating_sub(start.deadline_ns));
         self.compute.record(end_ns.saturating_sub(start.start_ns));
         if end_ns > start.deadline_ns + period_ns {
             self.overruns += 1;
@@ -179,36 +161,9 @@ mod tests {
     fn an_overrun_is_counted() {
         let mut t = LoopTiming::default();
         let p = 1_000_000;
-        t.record(
-            &TickStart {
-                tick: 0,
-                deadline_ns: 0,
-                start_ns: 10,
-                skipped: 0,
-            },
-            p,
-            500_000,
-        );
-        t.record(
-            &TickStart {
-                tick: 1,
-                deadline_ns: p,
-                start_ns: p + 20,
-                skipped: 0,
-            },
-            p,
-            3 * p,
-        );
-        t.record(
-            &TickStart {
-                tick: 3,
-                deadline_ns: 3 * p,
-                start_ns: 3 * p,
-                skipped: 1,
-            },
-            p,
-            3 * p + 5,
-        );
+        t.record(&TickStart { tick: 0, deadline_ns: 0, start_ns: 10, skipped: 0 }, p, 500_000);
+        t.record(&TickStart { tick: 1, deadline_ns: p, start_ns: p + 20, skipped: 0 }, p, 3 * p);
+        t.record(&TickStart { tick: 3, deadline_ns: 3 * p, start_ns: 3 * p, skipped: 1 }, p, 3 * p + 5);
         assert_eq!(t.overruns, 1);
         assert_eq!(t.skipped_ticks, 1);
         assert_eq!(t.worst_lateness_ns(), 20);

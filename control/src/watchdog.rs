@@ -43,17 +43,8 @@ fn slot(source: Source) -> Option<usize> {
 
 impl Watchdog {
     /// A watchdog with the budgets of the three streaming sources.
-    pub fn new(
-        policy: StalenessBudget,
-        recovery: StalenessBudget,
-        operator: StalenessBudget,
-    ) -> Self {
-        Watchdog {
-            policy,
-            recovery,
-            operator,
-            fresh_until_ns: [0; 3],
-        }
+    pub fn new(policy: StalenessBudget, recovery: StalenessBudget, operator: StalenessBudget) -> Self {
+        Watchdog { policy, recovery, operator, fresh_until_ns: [0; 3] }
     }
 
     /// `source` has valid targets until `until_ns` (loop time). Never moves backwards.
@@ -98,10 +89,7 @@ mod tests {
 
     #[test]
     fn stale_policy_holds_then_stops_at_the_budgets() {
-        let b = StalenessBudget {
-            hold_after_ns: 100,
-            stop_after_ns: 300,
-        };
+        let b = StalenessBudget { hold_after_ns: 100, stop_after_ns: 300 };
         let mut w = Watchdog::new(b, b, b);
         w.restart(Source::Policy, 1000);
         w.feed(Source::Policy, 2000);

@@ -1,16 +1,14 @@
 //! Behaviour of the whole loop in lockstep against the ideal in-memory robot.
+#![allow(clippy::needless_range_loop)] // joints are addressed by index, as in the limits
 
 use control::{
-    ActionChunk, ControlInput, ControlLoop, DecisionKind, Event, GateReason, GateVerdict,
-    IdealRobot, JointVector, LockstepPacer, LoopChannels, LoopConfig, MonitorDecision, Pacer,
-    Robot, RunMode, Source, StopCause, TickFlags, TickRecord,
+    ActionChunk, ControlInput, ControlLoop, DecisionKind, Event, GateReason, GateVerdict, IdealRobot, JointVector,
+    LockstepPacer, LoopChannels, LoopConfig, MonitorDecision, Pacer, Robot, RunMode, Source, StopCause, TickFlags,
+    TickRecord,
 };
 
 fn home() -> JointVector {
-    JointVector::from_arms(
-        [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5],
-        [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5],
-    )
+    JointVector::from_arms([0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5], [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5])
 }
 
 /// A chunk whose targets sway around home, deterministic in `seed` and `start_step`.
@@ -36,20 +34,13 @@ struct Rig {
 
 impl Rig {
     fn new(config: LoopConfig) -> Self {
-        Rig {
-            channels: Box::new(LoopChannels::new()),
-            config,
-        }
+        Rig { channels: Box::new(LoopChannels::new()), config }
     }
 }
 
 /// Runs a scripted episode: start the policy, a new chunk every 25 policy steps
 /// until `chunks_until_step`, then nothing. Returns every tick record and event.
-fn scripted_run(
-    rig: &mut Rig,
-    ticks: u64,
-    chunks_until_step: u64,
-) -> (Vec<TickRecord>, Vec<control::TimedEvent>) {
+fn scripted_run(rig: &mut Rig, ticks: u64, chunks_until_step: u64) -> (Vec<TickRecord>, Vec<control::TimedEvent>) {
     let settings = rig.config.validate().unwrap();
     let period = settings.period_ns;
     let (ports, mut client) = rig.channels.split();
@@ -64,12 +55,9 @@ fn scripted_run(
     let mut next_chunk_step = 0;
     for _ in 0..ticks {
         let start = pacer.wait_next();
-        let step = (start.start_ns / 20_000_000) as u64;
+        let step = start.start_ns / 20_000_000;
         if step >= next_chunk_step && next_chunk_step <= chunks_until_step {
-            client
-                .policy_chunks
-                .enqueue(sway_chunk(next_chunk_step, 7))
-                .unwrap();
+            client.policy_chunks.enqueue(sway_chunk(next_chunk_step, 7)).unwrap();
             next_chunk_step += 25;
         }
         cl.tick(&mut robot, &start);
@@ -90,14 +78,7 @@ fn same_inputs_give_bit_identical_tick_records() {
     assert_eq!(a.len(), 3000);
     let bits = |r: &[TickRecord]| -> Vec<u64> {
         r.iter()
-            .flat_map(|x| {
-                x.command
-                    .position
-                    .0
-                    .iter()
-                    .chain(x.state.position.0.iter())
-                    .map(|f| f.to_bits())
-            })
+            .flat_map(|x| x.command.position.0.iter().chain(x.state.position.0.iter()).map(|f| f.to_bits()))
             .collect()
     };
     assert_eq!(bits(&a), bits(&b));
@@ -113,41 +94,12 @@ fn stale_policy_holds_then_stops_at_the_budgets_to_the_tick() {
     config.watchdog.policy.stop_after_s = 0.5;
     // One chunk at step 0 (50 steps): valid until step 49 = 0.98 s = tick 490.
     let (records, events) = scripted_run(&mut Rig::new(config), 1000, 0);
-    let hold_tick = events
-        .iter()
-        .find(|e| matches!(e.event, Event::WatchdogHold { .. }))
-        .unwrap()
-        .tick;
-    let stop = events
-        .iter()
-        .find(|e| {
-            matches!(
-                e.event,
-                Event::SourceChanged {
-                    to: Source::Stopped,
-                    ..
-                }
-            )
-        })
-        .unwrap();
-    assert_eq!(
-        hold_tick,
-        490 + 50,
-        "hold 0.1 s (50 ticks) after the last valid step"
-    );
-    assert_eq!(
-        stop.tick,
-        490 + 250,
-        "stop 0.5 s (250 ticks) after the last valid step"
-    );
-    assert!(matches!(
-        stop.event,
-        Event::SourceChanged {
-            stop_cause: Some(StopCause::Watchdog),
-            ..
-        }
-    ));
-    assert!(records[539].flags.contains(TickFlags::STALE_HOLD) == false);
+    let hold_tick = events.iter().find(|e| matches!(e.event, Event::WatchdogHold { .. })).unwrap().tick;
+    let stop = events.iter().find(|e| matches!(e.event, Event::SourceChanged { to: Source::Stopped, .. })).unwrap();
+    assert_eq!(hold_tick, 490 + 50, "hold 0.1 s (50 ticks) after the last valid step");
+    assert_eq!(stop.tick, 490 + 250, "stop 0.5 s (250 ticks) after the last valid step");
+    assert!(matches!(stop.event, Event::SourceChanged { stop_cause: Some(StopCause::Watchdog), .. }));
+    assert!(!records[539].flags.contains(TickFlags::STALE_HOLD));
     assert!(records[540].flags.contains(TickFlags::STALE_HOLD));
     assert_eq!(records[740].source, Source::Stopped);
     // Drives stay powered and the arm comes to rest.
@@ -163,23 +115,13 @@ fn a_new_chunk_and_the_handover_never_jump() {
     for w in records.windows(2) {
         for j in 0..14 {
             let v = (w[1].command.position[j] - w[0].command.position[j]) / dt;
-            assert!(
-                v.abs() <= limits.joint(j).velocity * (1.0 + 1e-9) + 1e-9,
-                "joint {j} tick {}",
-                w[1].tick
-            );
+            assert!(v.abs() <= limits.joint(j).velocity * (1.0 + 1e-9) + 1e-9, "joint {j} tick {}", w[1].tick);
         }
     }
     // The policy's targets are smooth, so between the first handover and the end
     // of the last chunk (step 149, tick 1490) the limiter has nothing to do.
-    let late_limited = records[500..1490]
-        .iter()
-        .filter(|r| r.flags.contains(TickFlags::LIMITED))
-        .count();
-    assert_eq!(
-        late_limited, 0,
-        "chunk changes should be absorbed by the cross-fade"
-    );
+    let late_limited = records[500..1490].iter().filter(|r| r.flags.contains(TickFlags::LIMITED)).count();
+    assert_eq!(late_limited, 0, "chunk changes should be absorbed by the cross-fade");
 }
 
 #[test]
@@ -203,19 +145,11 @@ fn estop_latches_through_everything_until_reset() {
     client.inputs.enqueue(ControlInput::EStop).unwrap();
     run(&mut cl, &mut robot, 10);
     assert_eq!(cl.stop_cause(), Some(StopCause::EStop));
-    for input in [
-        ControlInput::StartPolicy,
-        ControlInput::EndEpisode,
-        ControlInput::ClearFault,
-    ] {
+    for input in [ControlInput::StartPolicy, ControlInput::EndEpisode, ControlInput::ClearFault] {
         client.inputs.enqueue(input).unwrap();
     }
     run(&mut cl, &mut robot, 5000);
-    assert_eq!(
-        cl.stop_cause(),
-        Some(StopCause::EStop),
-        "nothing resets the e-stop automatically"
-    );
+    assert_eq!(cl.stop_cause(), Some(StopCause::EStop), "nothing resets the e-stop automatically");
     client.inputs.enqueue(ControlInput::ResetEStop).unwrap();
     run(&mut cl, &mut robot, 1);
     assert_eq!(cl.source(), Source::Hold);
@@ -248,18 +182,12 @@ fn recovery_is_gated_executed_and_handed_back() {
             100 => client.decisions.enqueue(recover).unwrap(),
             101 => client.recovery_chunks.enqueue(sway_chunk(0, 3)).unwrap(),
             300 => client.inputs.enqueue(ControlInput::RecoveryDone).unwrap(),
-            301 => client
-                .policy_chunks
-                .enqueue(sway_chunk(cl_step(k), 1))
-                .unwrap(),
+            301 => client.policy_chunks.enqueue(sway_chunk(cl_step(k), 1)).unwrap(),
             400 => client.decisions.enqueue(recover).unwrap(), // inside the 1 s cooldown
             1000 => client.decisions.enqueue(recover).unwrap(), // cooldown over: second recovery
             1001 => client.recovery_chunks.enqueue(sway_chunk(0, 3)).unwrap(),
             1100 => client.inputs.enqueue(ControlInput::RecoveryFailed).unwrap(),
-            1101 => client
-                .policy_chunks
-                .enqueue(sway_chunk(cl_step(k), 1))
-                .unwrap(),
+            1101 => client.policy_chunks.enqueue(sway_chunk(cl_step(k), 1)).unwrap(),
             1400 => client.decisions.enqueue(recover).unwrap(), // budget of 2 spent
             _ => {}
         }
@@ -292,8 +220,7 @@ fn cl_step(tick: u64) -> u64 {
 
 #[test]
 fn evaluation_mode_rejects_recovery_and_takeover() {
-    let mut config = LoopConfig::default();
-    config.mode = RunMode::Evaluation;
+    let config = LoopConfig { mode: RunMode::Evaluation, ..LoopConfig::default() };
     let settings = config.validate().unwrap();
     let mut channels = Box::new(LoopChannels::new());
     let (ports, mut client) = channels.split();
@@ -303,10 +230,7 @@ fn evaluation_mode_rejects_recovery_and_takeover() {
     let mut pacer = LockstepPacer::new(cl.settings().period_ns);
     client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
     client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
-    client
-        .inputs
-        .enqueue(ControlInput::OperatorTakeover)
-        .unwrap();
+    client.inputs.enqueue(ControlInput::OperatorTakeover).unwrap();
     client
         .decisions
         .enqueue(MonitorDecision {
@@ -332,10 +256,7 @@ fn evaluation_mode_rejects_recovery_and_takeover() {
     )));
     assert!(events.iter().any(|e| matches!(
         e.event,
-        Event::Gate {
-            verdict: GateVerdict::Rejected(GateReason::NotPermittedInMode),
-            ..
-        }
+        Event::Gate { verdict: GateVerdict::Rejected(GateReason::NotPermittedInMode), .. }
     )));
 }
 
@@ -372,8 +293,7 @@ fn a_robot_fault_stops_and_needs_an_explicit_clear() {
 
 #[test]
 fn operator_takeover_blends_in_and_hands_back_to_the_policy() {
-    let mut config = LoopConfig::default();
-    config.mode = RunMode::HilCollection;
+    let config = LoopConfig { mode: RunMode::HilCollection, ..LoopConfig::default() };
     let settings = config.validate().unwrap();
     let limits = settings.limits;
     let mut channels = Box::new(LoopChannels::new());
@@ -392,41 +312,20 @@ fn operator_takeover_blends_in_and_hands_back_to_the_policy() {
     let mut records = Vec::new();
     for k in 0..1500u64 {
         let now = pacer.now_ns();
-        client
-            .operator
-            .enqueue(control::OperatorTarget {
-                time_ns: now,
-                position: leader,
-            })
-            .unwrap();
+        client.operator.enqueue(control::OperatorTarget { time_ns: now, position: leader }).unwrap();
         match k {
-            200 => client
-                .inputs
-                .enqueue(ControlInput::OperatorTakeover)
-                .unwrap(),
-            1000 => client
-                .inputs
-                .enqueue(ControlInput::OperatorRelease)
-                .unwrap(),
-            1001 => client
-                .policy_chunks
-                .enqueue(sway_chunk(cl_step(k), 1))
-                .unwrap(),
+            200 => client.inputs.enqueue(ControlInput::OperatorTakeover).unwrap(),
+            1000 => client.inputs.enqueue(ControlInput::OperatorRelease).unwrap(),
+            1001 => client.policy_chunks.enqueue(sway_chunk(cl_step(k), 1)).unwrap(),
             _ => {}
         }
         let s = pacer.wait_next();
         records.push(cl.tick(&mut robot, &s));
     }
     assert!(
-        records[201..1000]
-            .iter()
-            .all(|r| r.source == Source::Operator && r.flags.contains(TickFlags::INTERVENTION))
+        records[201..1000].iter().all(|r| r.source == Source::Operator && r.flags.contains(TickFlags::INTERVENTION))
     );
-    assert!(
-        records[1001..]
-            .iter()
-            .all(|r| r.source == Source::Policy && !r.flags.contains(TickFlags::INTERVENTION))
-    );
+    assert!(records[1001..].iter().all(|r| r.source == Source::Policy && !r.flags.contains(TickFlags::INTERVENTION)));
     assert!(
         records[999].command.position.max_abs_diff(&leader) < 1e-9,
         "the follower reached the leader: {:?} vs {:?}, {:?}",
@@ -437,11 +336,7 @@ fn operator_takeover_blends_in_and_hands_back_to_the_policy() {
     for w in records.windows(2) {
         for j in 0..14 {
             let v = (w[1].command.position[j] - w[0].command.position[j]) / 0.002;
-            assert!(
-                v.abs() <= limits.joint(j).velocity * (1.0 + 1e-9),
-                "jump at tick {}",
-                w[1].tick
-            );
+            assert!(v.abs() <= limits.joint(j).velocity * (1.0 + 1e-9), "jump at tick {}", w[1].tick);
         }
     }
 }

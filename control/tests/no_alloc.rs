@@ -5,9 +5,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use control::{
-    ActionChunk, ControlInput, ControlLoop, DecisionKind, FaultSet, IdealRobot, JointVector,
-    LockstepPacer, LoopChannels, LoopConfig, MonitorDecision, OperatorTarget, Pacer, Robot,
-    RunMode,
+    ActionChunk, ControlInput, ControlLoop, DecisionKind, FaultSet, IdealRobot, JointVector, LockstepPacer,
+    LoopChannels, LoopConfig, MonitorDecision, OperatorTarget, Pacer, Robot, RunMode,
 };
 
 struct CountingAllocator;
@@ -65,9 +64,7 @@ fn chunk(start_step: u64, amplitude: f64) -> ActionChunk {
 #[test]
 fn ticks_allocate_nothing() {
     for mode in [RunMode::SimCollection, RunMode::HilCollection] {
-        let mut config = LoopConfig::default();
-        config.rate_hz = 1000.0;
-        config.mode = mode;
+        let mut config = LoopConfig { rate_hz: 1000.0, mode, ..LoopConfig::default() };
         config.gates.cooldown_s = 0.2;
         let settings = config.validate().unwrap();
         let mut channels = Box::new(LoopChannels::new());
@@ -102,14 +99,8 @@ fn ticks_allocate_nothing() {
                     .unwrap(),
                 501 => client.recovery_chunks.enqueue(chunk(0, -1.0)).unwrap(),
                 700 => client.inputs.enqueue(ControlInput::RecoveryDone).unwrap(),
-                800 => client
-                    .inputs
-                    .enqueue(ControlInput::OperatorTakeover)
-                    .unwrap(),
-                1000 => client
-                    .inputs
-                    .enqueue(ControlInput::OperatorRelease)
-                    .unwrap(),
+                800 => client.inputs.enqueue(ControlInput::OperatorTakeover).unwrap(),
+                1000 => client.inputs.enqueue(ControlInput::OperatorRelease).unwrap(),
                 1100 => robot.inject_faults(FaultSet::MOTOR),
                 1200 => {
                     robot.inject_faults(FaultSet::NONE);
@@ -123,10 +114,7 @@ fn ticks_allocate_nothing() {
             if k % 5 == 0 {
                 let mut position = JointVector::splat(0.4);
                 position[0] = (k as f64 * 1e-3).sin();
-                let _ = client.operator.enqueue(OperatorTarget {
-                    time_ns: pacer.now_ns(),
-                    position,
-                });
+                let _ = client.operator.enqueue(OperatorTarget { time_ns: pacer.now_ns(), position });
             }
             let start = pacer.wait_next();
             let (_, n) = counted(|| cl.tick(&mut robot, &start));
@@ -138,10 +126,7 @@ fn ticks_allocate_nothing() {
                 while client.events.dequeue().is_some() {}
             }
         }
-        assert!(
-            cl.records_dropped() > 0,
-            "the full-queue path was exercised"
-        );
+        assert!(cl.records_dropped() > 0, "the full-queue path was exercised");
         assert_eq!(total, 0, "{mode:?}: {total} allocations in {ticks} ticks");
     }
 }

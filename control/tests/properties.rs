@@ -1,10 +1,11 @@
 //! Property tests: the limiter, the arbitration and the gates hold their guarantees for arbitrary inputs.
+#![allow(clippy::needless_range_loop)] // joints are addressed by index, as in the limits
 
 use control::gates::GateSettings;
 use control::{
-    ActionChunk, ControlInput, ControlLoop, DecisionKind, FaultSet, GateVerdict, Gates, IdealRobot,
-    JointCommand, JointLimits, JointVector, Limiter, LockstepPacer, LoopChannels, LoopConfig,
-    MonitorDecision, OperatorTarget, Pacer, Robot, RunMode, Source,
+    ActionChunk, ControlInput, ControlLoop, DecisionKind, FaultSet, GateVerdict, Gates, IdealRobot, JointCommand,
+    JointLimits, JointVector, Limiter, LockstepPacer, LoopChannels, LoopConfig, MonitorDecision, OperatorTarget, Pacer,
+    Robot, RunMode, Source,
 };
 use proptest::prelude::*;
 
@@ -27,8 +28,7 @@ fn wild_vector() -> impl Strategy<Value = JointVector> {
 
 /// Finite targets, some far outside every joint range.
 fn finite_vector() -> impl Strategy<Value = JointVector> {
-    proptest::array::uniform14(prop_oneof![9 => -4.0f64..4.0, 1 => -1e6f64..1e6])
-        .prop_map(JointVector)
+    proptest::array::uniform14(prop_oneof![9 => -4.0f64..4.0, 1 => -1e6f64..1e6]).prop_map(JointVector)
 }
 
 fn inside_limits(limits: &JointLimits) -> impl Strategy<Value = JointVector> {
@@ -41,30 +41,17 @@ fn inside_limits(limits: &JointLimits) -> impl Strategy<Value = JointVector> {
 }
 
 /// Checks consecutive commanded positions against the limits by finite differences.
-fn assert_within_limits(
-    limits: &JointLimits,
-    dt: f64,
-    positions: &[JointVector],
-) -> Result<(), TestCaseError> {
+fn assert_within_limits(limits: &JointLimits, dt: f64, positions: &[JointVector]) -> Result<(), TestCaseError> {
     for (k, w) in positions.windows(3).enumerate() {
         for j in 0..14 {
             let l = limits.joint(j);
             let (q0, q1, q2) = (w[0][j], w[1][j], w[2][j]);
             prop_assert!(q2.is_finite(), "tick {k} joint {j}: not finite");
-            prop_assert!(
-                q2 >= l.min - 1e-12 && q2 <= l.max + 1e-12,
-                "tick {k} joint {j}: position {q2}"
-            );
+            prop_assert!(q2 >= l.min - 1e-12 && q2 <= l.max + 1e-12, "tick {k} joint {j}: position {q2}");
             let (v1, v2) = ((q1 - q0) / dt, (q2 - q1) / dt);
-            prop_assert!(
-                v2.abs() <= l.velocity * (1.0 + 1e-9) + 1e-9,
-                "tick {k} joint {j}: velocity {v2}"
-            );
+            prop_assert!(v2.abs() <= l.velocity * (1.0 + 1e-9) + 1e-9, "tick {k} joint {j}: velocity {v2}");
             let a = (v2 - v1) / dt;
-            prop_assert!(
-                a.abs() <= l.acceleration * (1.0 + 1e-6) + 1e-6,
-                "tick {k} joint {j}: acceleration {a}"
-            );
+            prop_assert!(a.abs() <= l.acceleration * (1.0 + 1e-6) + 1e-6, "tick {k} joint {j}: acceleration {a}");
         }
     }
     Ok(())
@@ -94,11 +81,7 @@ proptest! {
 #[derive(Clone, Debug)]
 enum Stimulus {
     Input(ControlInput),
-    Chunk {
-        recovery: bool,
-        start_back: u64,
-        targets: Vec<JointVector>,
-    },
+    Chunk { recovery: bool, start_back: u64, targets: Vec<JointVector> },
     Operator(JointVector),
     Decision(DecisionKind, f32, bool, bool),
     Fault(bool),
@@ -117,11 +100,7 @@ fn stimulus() -> impl Strategy<Value = Stimulus> {
         Just(ControlInput::ResetEStop),
         Just(ControlInput::ClearFault),
     ];
-    let kind = prop_oneof![
-        Just(DecisionKind::Continue),
-        Just(DecisionKind::Recover),
-        Just(DecisionKind::Complete)
-    ];
+    let kind = prop_oneof![Just(DecisionKind::Continue), Just(DecisionKind::Recover), Just(DecisionKind::Complete)];
     prop_oneof![
         3 => input.prop_map(Stimulus::Input),
         3 => (any::<bool>(), 0u64..30, proptest::collection::vec(finite_vector(), 1..50))
@@ -141,8 +120,7 @@ proptest! {
         mode in prop_oneof![Just(RunMode::SimCollection), Just(RunMode::HilCollection), Just(RunMode::Evaluation)],
         script in proptest::collection::vec(stimulus(), 1..60),
     ) {
-        let mut config = LoopConfig::default();
-        config.mode = mode;
+        let config = LoopConfig { mode, ..LoopConfig::default() };
         let settings = config.validate().unwrap();
         let limits = settings.limits;
         let dt = settings.period_ns as f64 * 1e-9;
@@ -157,7 +135,7 @@ proptest! {
         let mut sources = std::collections::HashSet::new();
         for s in &script {
             let mut idle = 1;
-            let step = (pacer.now_ns() / 20_000_000) as u64;
+            let step = pacer.now_ns() / 20_000_000;
             match s {
                 Stimulus::Input(i) => { let _ = client.inputs.enqueue(*i); }
                 Stimulus::Chunk { recovery, start_back, targets } => {

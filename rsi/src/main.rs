@@ -68,8 +68,7 @@ fn load_config(path: Option<&PathBuf>) -> Result<LoopConfig> {
     let Some(path) = path else {
         return Ok(LoopConfig::default());
     };
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     LoopConfig::from_toml_str(&text).with_context(|| format!("in {}", path.display()))
 }
 
@@ -78,41 +77,20 @@ fn bench_loop(args: &LoopArgs) -> Result<bool> {
     if let Some(rate) = args.rate {
         config.rate_hz = rate;
     }
-    let settings = config.validate().context(if args.rate.is_some() {
-        "--rate"
-    } else {
-        "loop configuration"
-    })?;
+    let settings = config.validate().context(if args.rate.is_some() { "--rate" } else { "loop configuration" })?;
     if !args.seconds.is_finite() || args.seconds <= 0.0 || args.seconds > 3600.0 {
-        bail!(
-            "--seconds: {} is invalid, expected a duration in (0, 3600] s",
-            args.seconds
-        );
+        bail!("--seconds: {} is invalid, expected a duration in (0, 3600] s", args.seconds);
     }
-    if !args.spin_us.is_finite()
-        || args.spin_us < 0.0
-        || args.spin_us * 1e3 > settings.period_ns as f64
-    {
-        bail!(
-            "--spin-us: {} is invalid, expected 0 ..= one period ({} us)",
-            args.spin_us,
-            settings.period_ns / 1000
-        );
+    if !args.spin_us.is_finite() || args.spin_us < 0.0 || args.spin_us * 1e3 > settings.period_ns as f64 {
+        bail!("--spin-us: {} is invalid, expected 0 ..= one period ({} us)", args.spin_us, settings.period_ns / 1000);
     }
     let options = LoopBenchOptions {
         settings,
         seconds: args.seconds,
         spin_ns: (args.spin_us * 1e3) as u64,
-        rt: RtConfig {
-            lock_memory: args.lock_memory,
-            fifo_priority: args.fifo_priority,
-            cpu: args.cpu,
-        },
+        rt: RtConfig { lock_memory: args.lock_memory, fifo_priority: args.fifo_priority, cpu: args.cpu },
     };
-    eprintln!(
-        "running the real-time loop, then the baseline, {:.1} s each ...",
-        args.seconds
-    );
+    eprintln!("running the real-time loop, then the baseline, {:.1} s each ...", args.seconds);
     let report = control_loop::run(&options)?;
     print!("{}", control_loop::table(&report));
     println!("{}", serde_json::to_string(&report)?);
@@ -123,15 +101,11 @@ fn bench_loop(args: &LoopArgs) -> Result<bool> {
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .init();
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Bench {
-            which: Bench::Loop(args),
-        } => bench_loop(args),
+        Command::Bench { which: Bench::Loop(args) } => bench_loop(args),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -13,10 +13,7 @@ pub struct LockstepPacer {
 impl LockstepPacer {
     /// A pacer with the given period (ns, > 0); the first tick starts at time 0.
     pub fn new(period_ns: u64) -> Self {
-        LockstepPacer {
-            period_ns: period_ns.max(1),
-            next_tick: 0,
-        }
+        LockstepPacer { period_ns: period_ns.max(1), next_tick: 0 }
     }
 }
 
@@ -29,12 +26,7 @@ impl Pacer for LockstepPacer {
         let tick = self.next_tick;
         self.next_tick += 1;
         let t = tick * self.period_ns;
-        TickStart {
-            tick,
-            deadline_ns: t,
-            start_ns: t,
-            skipped: 0,
-        }
+        TickStart { tick, deadline_ns: t, start_ns: t, skipped: 0 }
     }
 
     fn now_ns(&self) -> u64 {

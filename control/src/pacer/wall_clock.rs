@@ -4,10 +4,7 @@ use super::{Pacer, TickStart};
 
 /// Current CLOCK_MONOTONIC time, ns.
 pub fn monotonic_now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
@@ -20,14 +17,8 @@ fn sleep_until_ns(t_ns: u64) {
     };
     loop {
         // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                core::ptr::null_mut(),
-            )
-        };
+        let rc =
+            unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, core::ptr::null_mut()) };
         // Absolute sleeps restart cleanly after a signal: retry on EINTR only.
         if rc != libc::EINTR {
             break;
@@ -92,12 +83,7 @@ impl Pacer for WallClockPacer {
         }
         let tick = self.next_tick;
         self.next_tick += 1;
-        TickStart {
-            tick,
-            deadline_ns: deadline,
-            start_ns: start,
-            skipped,
-        }
+        TickStart { tick, deadline_ns: deadline, start_ns: start, skipped }
     }
 
     fn now_ns(&self) -> u64 {

@@ -16,8 +16,8 @@ use anyhow::{Context, Result};
 use control::pacer::{TickStart, monotonic_now_ns};
 use control::rt_setup::{self, RtConfig, RtReport};
 use control::{
-    ActionChunk, ClientPorts, ControlInput, ControlLoop, IdealRobot, JointVector, LoopChannels,
-    LoopSettings, LoopTiming, Robot, WallClockPacer,
+    ActionChunk, ClientPorts, ControlInput, ControlLoop, IdealRobot, JointVector, LoopChannels, LoopSettings,
+    LoopTiming, Robot, WallClockPacer,
 };
 use serde::Serialize;
 
@@ -100,21 +100,14 @@ fn figures(t: &LoopTiming, ticks: u64, elapsed_s: f64, received: u64, dropped: u
         p50_compute_us: us(t.compute.quantile_ns(0.5)),
         p99_compute_us: us(t.compute.quantile_ns(0.99)),
         max_compute_us: us(t.compute.max_ns()),
-        achieved_rate_hz: if elapsed_s > 0.0 {
-            ticks as f64 / elapsed_s
-        } else {
-            0.0
-        },
+        achieved_rate_hz: if elapsed_s > 0.0 { ticks as f64 / elapsed_s } else { 0.0 },
         records_received: received,
         records_dropped: dropped,
     }
 }
 
 fn home() -> JointVector {
-    JointVector::from_arms(
-        [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5],
-        [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5],
-    )
+    JointVector::from_arms([0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5], [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5])
 }
 
 fn sway_chunk(start_step: u64) -> ActionChunk {
@@ -130,19 +123,8 @@ fn sway_chunk(start_step: u64) -> ActionChunk {
 }
 
 /// The policy and recorder threads around a loop: chunks every 25 policy steps, records drained at 100 Hz.
-fn run_clients(
-    client: ClientPorts<'_>,
-    stop: &AtomicBool,
-    policy_step: &AtomicU64,
-    received: &AtomicU64,
-) {
-    let ClientPorts {
-        mut records,
-        mut events,
-        mut policy_chunks,
-        mut inputs,
-        ..
-    } = client;
+fn run_clients(client: ClientPorts<'_>, stop: &AtomicBool, policy_step: &AtomicU64, received: &AtomicU64) {
+    let ClientPorts { mut records, mut events, mut policy_chunks, mut inputs, .. } = client;
     thread::scope(|s| {
         s.spawn(move || {
             let _ = inputs.enqueue(ControlInput::StartPolicy);
@@ -175,11 +157,7 @@ enum Pacing {
     NaiveSleep,
 }
 
-fn run_one(
-    settings: &LoopSettings,
-    seconds: f64,
-    pacing: Pacing,
-) -> Result<(LoopFigures, Option<RtReport>)> {
+fn run_one(settings: &LoopSettings, seconds: f64, pacing: Pacing) -> Result<(LoopFigures, Option<RtReport>)> {
     let mut channels = Box::new(LoopChannels::new());
     let (ports, client) = channels.split();
     let stop = AtomicBool::new(false);
@@ -209,23 +187,11 @@ fn run_one(
                     let mut prev = monotonic_now_ns();
                     for tick in 0..ticks {
                         let start_ns = monotonic_now_ns();
-                        let start = TickStart {
-                            tick,
-                            deadline_ns: prev + period,
-                            start_ns,
-                            skipped: 0,
-                        };
+                        let start = TickStart { tick, deadline_ns: prev + period, start_ns, skipped: 0 };
                         cl.tick(&mut robot, &start);
                         let end = monotonic_now_ns();
                         // Relative pacing has no absolute deadline: "due" is one period after the last start.
-                        timing.record(
-                            &TickStart {
-                                deadline_ns: start_ns.min(prev + period),
-                                ..start
-                            },
-                            period,
-                            end,
-                        );
+                        timing.record(&TickStart { deadline_ns: start_ns.min(prev + period), ..start }, period, end);
                         prev = start_ns;
                         let spent = end - start_ns;
                         if spent < period {
@@ -252,17 +218,9 @@ fn run_one(
 /// Runs the real loop, then the baseline, and reports both.
 pub fn run(options: &LoopBenchOptions) -> Result<LoopBenchReport> {
     let s = &options.settings;
-    let (realtime, report) = run_one(
-        s,
-        options.seconds,
-        Pacing::Realtime {
-            spin_ns: options.spin_ns,
-            rt: options.rt,
-        },
-    )
-    .context("running the real-time loop")?;
-    let (baseline, _) =
-        run_one(s, options.seconds, Pacing::NaiveSleep).context("running the baseline loop")?;
+    let (realtime, report) = run_one(s, options.seconds, Pacing::Realtime { spin_ns: options.spin_ns, rt: options.rt })
+        .context("running the real-time loop")?;
+    let (baseline, _) = run_one(s, options.seconds, Pacing::NaiveSleep).context("running the baseline loop")?;
     let ratio = if realtime.p99_period_error_us > 0.0 {
         baseline.p99_period_error_us / realtime.p99_period_error_us
     } else {
@@ -291,29 +249,17 @@ pub fn table(r: &LoopBenchReport) -> String {
     );
     out += &format!("{:<28}{:>16}{:>16}\n", "", "real-time loop", "naive sleep");
     out += &row("ticks", &|f| f.ticks.to_string());
-    out += &row("achieved rate (Hz)", &|f| {
-        format!("{:.1}", f.achieved_rate_hz)
-    });
-    out += &row("period error p50 (us)", &|f| {
-        format!("{:.2}", f.p50_period_error_us)
-    });
-    out += &row("period error p99 (us)", &|f| {
-        format!("{:.2}", f.p99_period_error_us)
-    });
-    out += &row("period error max (us)", &|f| {
-        format!("{:.1}", f.max_period_error_us)
-    });
+    out += &row("achieved rate (Hz)", &|f| format!("{:.1}", f.achieved_rate_hz));
+    out += &row("period error p50 (us)", &|f| format!("{:.2}", f.p50_period_error_us));
+    out += &row("period error p99 (us)", &|f| format!("{:.2}", f.p99_period_error_us));
+    out += &row("period error max (us)", &|f| format!("{:.1}", f.max_period_error_us));
     out += &row("overruns", &|f| f.overruns.to_string());
     out += &row("skipped ticks", &|f| f.skipped_ticks.to_string());
-    out += &row("worst lateness (us)", &|f| {
-        format!("{:.1}", f.worst_lateness_us)
-    });
+    out += &row("worst lateness (us)", &|f| format!("{:.1}", f.worst_lateness_us));
     out += &row("compute p50 (us)", &|f| format!("{:.2}", f.p50_compute_us));
     out += &row("compute p99 (us)", &|f| format!("{:.2}", f.p99_compute_us));
     out += &row("compute max (us)", &|f| format!("{:.1}", f.max_compute_us));
-    out += &row("records received / dropped", &|f| {
-        format!("{}/{}", f.records_received, f.records_dropped)
-    });
+    out += &row("records received / dropped", &|f| format!("{}/{}", f.records_received, f.records_dropped));
     out += &format!(
         "\np99 period error: baseline / real-time = {:.1}x (target >= 20x); real-time p99 {:.2} us (target <= 10 us)\n",
         r.p99_period_error_ratio, r.realtime.p99_period_error_us
