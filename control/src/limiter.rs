@@ -189,6 +189,9 @@ impl Limiter {
         for i in 0..DOF {
             self.step_joint(i, here[i], &mut iv);
         }
+        // Where the arm comes to rest is now the safe target: a later watchdog hold
+        // must keep it there, not drive back to a target from before the stop.
+        self.last_safe_target = self.position;
         // Braking is asked for, not a correction of a bad command: only report hard clamps.
         iv.velocity = JointMask::NONE;
         iv.acceleration = JointMask::NONE;
@@ -360,6 +363,7 @@ mod tests {
             last = out.position[0];
         }
         assert_eq!(l.velocity()[0], 0.0);
+        assert_eq!(l.last_safe_target(), l.position(), "a later hold keeps the rest position");
     }
 
     #[test]
