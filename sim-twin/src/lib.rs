@@ -6,6 +6,7 @@
 
 pub mod error;
 pub mod model;
+pub mod scene;
 
 pub use error::{Result, TwinError};
 pub use model::{ArmKind, ArmModel};

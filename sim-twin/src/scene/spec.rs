@@ -1,0 +1,198 @@
+//! The TOML form of a scene: objects, tasks, reset groups and success tolerances.
+
+use serde::{Deserialize, Serialize};
+
+/// A scene file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneSpec {
+    /// Short id (`s1_office`).
+    pub name: String,
+    /// Human title.
+    #[serde(default)]
+    pub title: String,
+    /// Objects on the table.
+    pub objects: Vec<ObjectSpec>,
+    /// The subtasks of the scene (paper table si-tab:task_definitions).
+    #[serde(default)]
+    pub tasks: Vec<TaskSpec>,
+    /// Reset groups with their admissible ranges (paper appendix A.1).
+    #[serde(default)]
+    pub reset_groups: Vec<ResetGroupSpec>,
+    /// Tolerances of the success predicates.
+    #[serde(default)]
+    pub success: SuccessTolerances,
+}
+
+/// One object.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectSpec {
+    /// Unique name (`green_cup`).
+    pub name: String,
+    /// Category (`cup`, `marker`), for attribution and reports.
+    #[serde(default)]
+    pub category: String,
+    /// Collision (and rendering) shape.
+    pub shape: ShapeSpec,
+    /// Mass, kg (ignored when `fixed`).
+    #[serde(default = "default_mass")]
+    pub mass: f64,
+    /// Coulomb friction coefficient.
+    #[serde(default = "default_friction")]
+    pub friction: f64,
+    /// Linear RGB colour in [0, 1].
+    #[serde(default = "default_color")]
+    pub color: [f64; 3],
+    /// Initial pose: the object's frame sits at the centre of its bottom face.
+    pub pose: PoseSpec,
+    /// True for furniture that never moves (shelf).
+    #[serde(default)]
+    pub fixed: bool,
+}
+
+fn default_mass() -> f64 {
+    0.1
+}
+fn default_friction() -> f64 {
+    0.8
+}
+fn default_color() -> [f64; 3] {
+    [0.6, 0.6, 0.6]
+}
+
+/// A pose on the table: position of the bottom-face centre (m, world frame) and yaw (rad, about z).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseSpec {
+    /// Position, m.
+    pub xyz: [f64; 3],
+    /// Rotation about z, rad.
+    #[serde(default)]
+    pub yaw: f64,
+}
+
+/// Axis of an elongated shape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Axis {
+    /// Along x (lying on the table).
+    X,
+    /// Along y (lying on the table).
+    Y,
+    /// Along z (upright).
+    #[default]
+    Z,
+}
+
+/// Shapes, all with their frame at the centre of the bottom face (m).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ShapeSpec {
+    /// A box of full size x, y, z.
+    Box {
+        /// Full extents.
+        size: [f64; 3],
+    },
+    /// An upright cylinder.
+    Cylinder {
+        /// Radius.
+        radius: f64,
+        /// Height.
+        height: f64,
+    },
+    /// A sphere.
+    Sphere {
+        /// Radius.
+        radius: f64,
+    },
+    /// A capsule (pens, markers, carrots), total length including the caps.
+    Capsule {
+        /// Radius.
+        radius: f64,
+        /// Total length.
+        length: f64,
+        /// Axis of the capsule.
+        #[serde(default)]
+        axis: Axis,
+    },
+    /// An open-top cylindrical container (cup, pen holder, can, bowl).
+    Cup {
+        /// Outer radius.
+        radius: f64,
+        /// Outer height.
+        height: f64,
+        /// Wall and bottom thickness.
+        wall: f64,
+    },
+    /// An open-top box container (basket, green box, metal box).
+    Tray {
+        /// Outer full extents.
+        size: [f64; 3],
+        /// Wall and bottom thickness.
+        wall: f64,
+    },
+}
+
+/// Spatial relation of a task's goal.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Relation {
+    /// Resting on the target's top, within its footprint.
+    OnTopOf,
+    /// Resting within the target container's interior.
+    Inside,
+}
+
+/// One subtask.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSpec {
+    /// Id as in the paper (`S1-2`).
+    pub id: String,
+    /// Language instruction.
+    pub instruction: String,
+    /// Object to move.
+    pub source: String,
+    /// Anchor of the goal.
+    pub target: String,
+    /// Goal relation.
+    pub relation: Relation,
+}
+
+/// Members that share one sampled planar transform on reset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResetGroupSpec {
+    /// Group name.
+    pub name: String,
+    /// Object names.
+    pub members: Vec<String>,
+    /// Admissible x offset range, m.
+    pub x: [f64; 2],
+    /// Admissible y offset range, m.
+    pub y: [f64; 2],
+    /// Admissible yaw range about the group's centre, rad.
+    #[serde(default)]
+    pub yaw: [f64; 2],
+}
+
+/// Tolerances of the success predicates.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SuccessTolerances {
+    /// Inside: how far (m) the source's centre may lie beyond the container's inner walls.
+    pub inside_margin: f64,
+    /// On top: how far (m) the source's centre may lie beyond the target's footprint.
+    pub footprint_margin: f64,
+    /// On top: largest gap (m) between the source's bottom and the target's top.
+    pub support_gap: f64,
+    /// Both: largest speed (m/s) of a source that counts as resting.
+    pub rest_speed: f64,
+}
+
+impl Default for SuccessTolerances {
+    fn default() -> Self {
+        SuccessTolerances { inside_margin: 0.005, footprint_margin: 0.0, support_gap: 0.01, rest_speed: 0.05 }
+    }
+}
