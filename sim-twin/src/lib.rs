@@ -1,12 +1,24 @@
 //! rapier3d simulation twin of a dual-arm ALOHA station.
 //!
-//! The twin implements [`control::Robot`], so the control loop drives it exactly
-//! as it drives the CAN arms. Arm models come from URDF ([`model`]).
+//! The twin ([`Twin`]) implements [`control::Robot`], so the control loop drives it
+//! exactly as it drives the CAN arms; in lockstep the loop's ticks advance its
+//! physics. Arm models come from URDF ([`model`]), scenes from TOML ([`scene`]),
+//! resets are seeded draws inside each reset group's ranges ([`reset_sampler`]), and
+//! [`success`] holds the task predicates. Object poses and contacts are for
+//! training tools only, never for the policy.
 #![warn(missing_docs)]
 
 pub mod error;
 pub mod model;
+pub mod physics;
+pub mod reset_sampler;
 pub mod scene;
+pub mod station;
+pub mod success;
+pub mod twin;
 
 pub use error::{Result, TwinError};
 pub use model::{ArmKind, ArmModel};
+pub use scene::Scene;
+pub use station::Station;
+pub use twin::{Twin, TwinSnapshot};

@@ -2,7 +2,8 @@
 <!-- AgileX Piper (6 revolute joints + parallel gripper), written for the EmbodiRSI twin
      from the vendor's published kinematics (joint origins, axes and limits of
      piper_description) with primitive collision geometry of our own.
-     Link frames follow the vendor's; `tcp` marks the point between the finger pads. -->
+     Link frames follow the vendor's; `tcp` marks the point between the finger pads:
+     z out of the palm (approach), x along the finger travel. -->
 <robot name="piper">
   <link name="base_link">
     <inertial><origin xyz="-0.0098 0 0.041"/><mass value="0.16"/><inertia ixx="2.3e-4" ixy="0" ixz="0" iyy="2.7e-4" iyz="0" izz="2.2e-4"/></inertial>

@@ -2,7 +2,7 @@
 <!-- Trossen / Interbotix ViperX 300 6DoF (the arm of the original ALOHA), written for
      the EmbodiRSI twin from its published kinematics (joint origins, axes and limits
      of the vx300s description) with primitive collision geometry of our own.
-     `tcp` marks the point between the finger pads. -->
+     `tcp` marks the point between the finger pads: z out of the palm, x along the finger travel. -->
 <robot name="vx300s">
   <link name="base_link">
     <inertial><origin xyz="0 0 0.03"/><mass value="0.97"/><inertia ixx="3e-3" ixy="0" ixz="0" iyy="3e-3" iyz="0" izz="4e-3"/></inertial>
@@ -91,8 +91,9 @@
     <limit lower="-0.057" upper="-0.021" effort="5" velocity="0.2"/>
   </joint>
   <link name="tcp"/>
+  <!-- tcp axes as on the Piper: z out of the palm (approach), x along the finger travel. -->
   <joint name="tcp_joint" type="fixed">
-    <origin xyz="0.1 0 0"/>
+    <origin xyz="0.1 0 0" rpy="1.5708 0 1.5708"/>
     <parent link="gripper_link"/><child link="tcp"/>
   </joint>
 </robot>

@@ -1,6 +1,7 @@
 //! Arm models: the kinematic chain, limits and collision primitives of one arm, loaded from URDF.
 
 mod fk;
+mod ik;
 mod urdf;
 
 use std::path::Path;
@@ -10,6 +11,7 @@ use nalgebra::{Isometry3, Unit, Vector3};
 use crate::error::{Result, TwinError};
 
 pub use fk::ArmPose;
+pub use ik::{IkOptions, IkSolution};
 
 /// The arm models shipped with the twin.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, Default)]

@@ -85,7 +85,8 @@ impl Scene {
             if let Err((what, msg)) = o.shape.check() {
                 return bad(f(&format!("shape.{what}")), msg);
             }
-            if !o.fixed && !(o.mass.is_finite() && o.mass > 0.0) {
+            let mass_ok = o.mass.is_finite() && o.mass > 0.0;
+            if !o.fixed && !mass_ok {
                 return bad(f("mass"), format!("{} must be a mass in kg > 0", o.mass));
             }
             if !(o.friction.is_finite() && o.friction >= 0.0) {

@@ -1,0 +1,106 @@
+//! Scene objects and the table as rapier bodies.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use rapier3d::prelude::*;
+
+use super::convert::{to_pose, to_vector};
+use super::{PhysicsState, groups};
+use crate::scene::shapes::Part;
+use crate::scene::{ObjectSpec, PoseSpec};
+
+/// Half extents of the table top (m); its top face is z = 0, centred in front of the arms.
+pub const TABLE_HALF: [f64; 3] = [0.45, 0.6, 0.02];
+/// Centre of the table top in x (m).
+pub const TABLE_CENTER_X: f64 = 0.3;
+
+/// World pose of an object's frame (bottom-face centre) from its scene pose.
+pub fn object_pose(p: &PoseSpec) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(p.xyz[0], p.xyz[1], p.xyz[2]),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, p.yaw),
+    )
+}
+
+/// Adds the table.
+pub fn build_table(state: &mut PhysicsState) -> RigidBodyHandle {
+    let body = state.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(
+        TABLE_CENTER_X as f32,
+        0.0,
+        -TABLE_HALF[2] as f32,
+    )));
+    let collider = ColliderBuilder::cuboid(TABLE_HALF[0] as f32, TABLE_HALF[1] as f32, TABLE_HALF[2] as f32)
+        .friction(0.7)
+        .collision_groups(InteractionGroups::new(groups::TABLE, Group::ALL, InteractionTestMode::And));
+    state.colliders.insert_with_parent(collider, body, &mut state.bodies);
+    body
+}
+
+fn shape_for(part: &Part) -> (Pose, SharedShape) {
+    match *part {
+        Part::Cuboid { pose, half } => {
+            (to_pose(&pose), SharedShape::cuboid(half.x as f32, half.y as f32, half.z as f32))
+        }
+        Part::Cylinder { pose, radius, half_height } => (to_pose(&pose), prism(radius, half_height)),
+        Part::Sphere { center, radius } => {
+            (Pose::from_translation(to_vector(&center)), SharedShape::ball(radius as f32))
+        }
+        Part::Capsule { a, b, radius } => {
+            (Pose::IDENTITY, SharedShape::capsule(to_vector(&a), to_vector(&b), radius as f32))
+        }
+    }
+}
+
+/// Angular damping of scene objects, 1/s (a proxy for rolling resistance).
+pub const OBJECT_ANGULAR_DAMPING: f32 = 1.0;
+
+/// Sides of the prism that stands in for a cylinder.
+const CYLINDER_SIDES: usize = 16;
+
+/// A cylinder along z as a 16-sided convex prism: polyhedral contacts give full contact
+/// manifolds (a bottle standing on the table, pinched between two pads), where parry's
+/// exact cylinder gives one or two points and objects pivot in the grasp.
+fn prism(radius: f64, half_height: f64) -> SharedShape {
+    let mut points = Vec::with_capacity(2 * CYLINDER_SIDES);
+    // Vertices on the circle: the flats sit cos(pi/16) = 98 % of the radius in.
+    for k in 0..CYLINDER_SIDES {
+        let a = k as f64 * std::f64::consts::TAU / CYLINDER_SIDES as f64;
+        for z in [-half_height, half_height] {
+            points.push(Vector::new((radius * a.cos()) as f32, (radius * a.sin()) as f32, z as f32));
+        }
+    }
+    match SharedShape::convex_hull(&points) {
+        Some(s) => s,
+        // A regular prism always has a hull; keep the exact cylinder as the fallback.
+        None => SharedShape::cylinder(half_height as f32, radius as f32),
+    }
+}
+
+/// Adds one object at `pose` (world, bottom-face centre), as one collider (a compound
+/// for containers, which keeps the broad phase small) of the object's mass.
+pub fn build_object(
+    state: &mut PhysicsState,
+    spec: &ObjectSpec,
+    pose: &Isometry3<f64>,
+    index: usize,
+) -> RigidBodyHandle {
+    let builder = if spec.fixed { RigidBodyBuilder::fixed() } else { RigidBodyBuilder::dynamic() };
+    // rapier has no rolling resistance: a little angular damping stands in for it, or
+    // capsules (pens, carrots) roll for ever on a flat surface.
+    let body = state.bodies.insert(
+        builder.pose(to_pose(pose)).angular_damping(OBJECT_ANGULAR_DAMPING).can_sleep(false).user_data(index as u128),
+    );
+    let mut parts: Vec<(Pose, SharedShape)> = spec.shape.parts().iter().map(shape_for).collect();
+    let collider = if parts.len() == 1 {
+        let (local, shape) = parts.remove(0);
+        ColliderBuilder::new(shape).position(local)
+    } else {
+        ColliderBuilder::compound(parts)
+    };
+    let collider = collider
+        .mass(spec.mass as f32)
+        .friction(spec.friction as f32)
+        .collision_groups(InteractionGroups::new(groups::OBJECTS, Group::ALL, InteractionTestMode::And))
+        .user_data(index as u128);
+    state.colliders.insert_with_parent(collider, body, &mut state.bodies);
+    body
+}

@@ -1,0 +1,74 @@
+//! The dual-arm station: which arm model, where the two arms are mounted, their home pose.
+
+use control::{ARM_DOF, Arm, JointVector};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+use crate::error::Result;
+use crate::model::{ArmKind, ArmModel};
+use crate::physics::arm::{ArmDrive, MotorGains, ServoResponse};
+
+/// Two arms side by side behind the table, facing +x (Cobot Magic / Mobile ALOHA layout).
+#[derive(Clone, Debug)]
+pub struct Station {
+    /// Arm model kind.
+    pub kind: ArmKind,
+    /// The model (both arms use it).
+    pub model: ArmModel,
+    /// Base poses in the world frame, left then right.
+    pub mounts: [Isometry3<f64>; 2],
+    /// Home pose in ALOHA order (rad; grippers normalized, 1 = open).
+    pub home: JointVector,
+    /// Motor gains of the joints and fingers.
+    pub gains: MotorGains,
+    /// How the arm joints move.
+    pub drive: ArmDrive,
+    /// Response of the servo drive.
+    pub servo: ServoResponse,
+}
+
+/// Lateral offset of each arm base from the centre line, m.
+pub const ARM_SPACING_Y: f64 = 0.3;
+
+impl Station {
+    /// The station of `kind` with its default home pose.
+    pub fn new(kind: ArmKind) -> Result<Station> {
+        let model = kind.load()?;
+        let arm_home: [f64; 6] = match kind {
+            // Piper's zero is its folded rest pose.
+            ArmKind::Piper => [0.0; 6],
+            // ALOHA's start pose for the ViperX.
+            ArmKind::Vx300s => [0.0, -0.96, 1.16, 0.0, -0.3, 0.0],
+        };
+        let mut left = [1.0; ARM_DOF];
+        left[..6].copy_from_slice(&arm_home);
+        let mount = |y: f64| Isometry3::from_parts(Translation3::new(0.0, y, 0.0), UnitQuaternion::identity());
+        Ok(Station {
+            kind,
+            model,
+            mounts: [mount(ARM_SPACING_Y), mount(-ARM_SPACING_Y)],
+            home: JointVector::from_arms(left, left),
+            gains: MotorGains::default(),
+            drive: ArmDrive::default(),
+            servo: ServoResponse::default(),
+        })
+    }
+
+    /// Mount pose of one arm.
+    pub fn mount(&self, arm: Arm) -> &Isometry3<f64> {
+        match arm {
+            Arm::Left => &self.mounts[0],
+            Arm::Right => &self.mounts[1],
+        }
+    }
+
+    /// The six joint angles of one arm in a 14-vector.
+    pub fn arm_joints(v: &JointVector, arm: Arm) -> [f64; 6] {
+        let a = v.arm(arm);
+        [a[0], a[1], a[2], a[3], a[4], a[5]]
+    }
+
+    /// Finger coordinates (m) for a normalized opening.
+    pub fn finger_coordinates(&self, opening: f64) -> [f64; 2] {
+        [self.model.fingers[0].coordinate(opening), self.model.fingers[1].coordinate(opening)]
+    }
+}

@@ -1,0 +1,109 @@
+//! Success predicates per relation: `inside` (resting within a container's interior) and
+//! `on_top_of` (supported by the target, within its footprint), with the scene's tolerances.
+
+use serde::Serialize;
+
+use crate::scene::shapes::Interior;
+use crate::scene::{Relation, TaskSpec};
+use crate::twin::Twin;
+
+/// The verdict of a success predicate, with the evidence.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SuccessReport {
+    /// Task id.
+    pub task: String,
+    /// True when the goal relation holds.
+    pub success: bool,
+    /// Why not (empty on success).
+    pub reason: String,
+    /// Source centre in the target's frame (m).
+    pub source_in_target: [f64; 3],
+    /// Source speed (m/s).
+    pub source_speed: f64,
+}
+
+/// Evaluates `task` on the twin's current state.
+pub fn check(twin: &Twin, task: &TaskSpec) -> SuccessReport {
+    let scene = twin.scene();
+    let tol = scene.spec.success;
+    let (Some(si), Some(ti)) = (scene.object_index(&task.source), scene.object_index(&task.target)) else {
+        // A validated scene never gets here.
+        return fail(task, "the task's objects are not in the scene", [0.0; 3], 0.0);
+    };
+    let target = &scene.spec.objects[ti];
+    let (lo, hi) = twin.object_aabb(si);
+    let center = (lo + hi) / 2.0;
+    let target_pose = twin.object_pose(ti);
+    let local = target_pose.inverse_transform_point(&center.into());
+    let p = [local.x, local.y, local.z];
+    let speed = twin.object_velocity(si).norm();
+    if speed > tol.rest_speed {
+        return fail(task, &format!("the {} is still moving ({speed:.3} m/s)", task.source), p, speed);
+    }
+    match task.relation {
+        Relation::Inside => {
+            let Some(interior) = target.shape.interior() else {
+                return fail(task, "the target is not a container", p, speed);
+            };
+            let m = tol.inside_margin;
+            let (inside_xy, bottom, top) = match interior {
+                Interior::Cylinder { radius, bottom, top } => {
+                    ((p[0] * p[0] + p[1] * p[1]).sqrt() <= radius + m, bottom, top)
+                }
+                Interior::Box { half_xy, bottom, top } => {
+                    (p[0].abs() <= half_xy[0] + m && p[1].abs() <= half_xy[1] + m, bottom, top)
+                }
+            };
+            // Long objects (a pen in a holder) may stick out: what counts is that the
+            // centre is within the walls and the lowest point rests below the rim.
+            let lowest = target_pose.inverse_transform_point(&nalgebra::Point3::new(center.x, center.y, lo.z)).z;
+            if !inside_xy {
+                fail(task, &format!("the {} is outside the {}'s walls", task.source, task.target), p, speed)
+            } else if lowest < bottom - m || lowest > top - m {
+                fail(task, &format!("the {} does not reach below the {}'s rim", task.source, task.target), p, speed)
+            } else {
+                pass(task, p, speed)
+            }
+        }
+        Relation::OnTopOf => {
+            let half = target.shape.footprint_half();
+            let m = tol.footprint_margin;
+            let within = if target.shape.round_footprint() {
+                (p[0] * p[0] + p[1] * p[1]).sqrt() <= half[0] + m
+            } else {
+                p[0].abs() <= half[0] + m && p[1].abs() <= half[1] + m
+            };
+            let top = target_pose.transform_point(&nalgebra::Point3::new(0.0, 0.0, target.shape.height())).z;
+            let gap = lo.z - top;
+            if !within {
+                fail(task, &format!("the {} is beyond the {}'s footprint", task.source, task.target), p, speed)
+            } else if gap.abs() > tol.support_gap {
+                fail(task, &format!("the {} is {gap:.3} m from the {}'s top", task.source, task.target), p, speed)
+            } else if !twin.objects_touch(si, ti) {
+                fail(task, &format!("the {} does not rest on the {}", task.source, task.target), p, speed)
+            } else {
+                pass(task, p, speed)
+            }
+        }
+    }
+}
+
+fn pass(task: &TaskSpec, p: [f64; 3], speed: f64) -> SuccessReport {
+    SuccessReport {
+        task: task.id.clone(),
+        success: true,
+        reason: String::new(),
+        source_in_target: p,
+        source_speed: speed,
+    }
+}
+
+fn fail(task: &TaskSpec, reason: &str, p: [f64; 3], speed: f64) -> SuccessReport {
+    SuccessReport {
+        task: task.id.clone(),
+        success: false,
+        reason: reason.to_string(),
+        source_in_target: p,
+        source_speed: speed,
+    }
+}

@@ -1,0 +1,48 @@
+//! Each of the paper's 14 subtasks can be solved by scripted joint targets in the twin and its
+//! success predicate fires; a deliberately wrong placement does not fire it.
+
+mod common;
+
+use sim_twin::{ArmKind, Scene, Station, Twin, success};
+
+fn solve_task(scene: &str, id: &str, offset: [f64; 2]) -> success::SuccessReport {
+    let scene = Scene::load(scene).unwrap();
+    let task = scene.task(id).unwrap().clone();
+    let mut twin = Twin::new(scene, Station::new(ArmKind::Piper).unwrap(), 11).unwrap();
+    let before = success::check(&twin, &task);
+    assert!(!before.success, "{id} must not start solved");
+    common::pick_and_place(&mut twin, &task, offset);
+    success::check(&twin, &task)
+}
+
+macro_rules! subtask {
+    ($name:ident, $scene:literal, $id:literal) => {
+        #[test]
+        fn $name() {
+            let report = solve_task($scene, $id, [0.0, 0.0]);
+            assert!(report.success, "{}: {} ({:?})", $id, report.reason, report.source_in_target);
+        }
+    };
+}
+
+subtask!(s1_1_glasses_on_the_stand, "s1", "S1-1");
+subtask!(s1_2_red_marker_in_the_green_cup, "s1", "S1-2");
+subtask!(s1_3_yellow_marker_in_the_basket, "s1", "S1-3");
+subtask!(s1_4_mouse_on_the_mouse_pad, "s1", "S1-4");
+subtask!(s1_5_red_pen_in_the_green_box, "s1", "S1-5");
+subtask!(s1_6_black_pen_in_the_pen_holder, "s1", "S1-6");
+subtask!(s2_1_bowl_on_the_plate, "s2", "S2-1");
+subtask!(s2_2_carrot_in_the_basket, "s2", "S2-2");
+subtask!(s2_3_eggplant_in_the_basket, "s2", "S2-3");
+subtask!(s2_4_chili_in_the_basket, "s2", "S2-4");
+subtask!(s3_1_bottle_on_the_shelf, "s3", "S3-1");
+subtask!(s3_2_pencil_case_in_the_metal_box, "s3", "S3-2");
+subtask!(s3_3_snack_bag_on_the_shelf, "s3", "S3-3");
+subtask!(s3_4_candy_wrapper_in_the_can, "s3", "S3-4");
+
+#[test]
+fn a_wrong_placement_does_not_fire_the_predicate() {
+    // The marker is dropped 15 cm beside the cup.
+    let report = solve_task("s1", "S1-2", [-0.15, 0.0]);
+    assert!(!report.success, "{:?}", report);
+}
