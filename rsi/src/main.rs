@@ -20,6 +20,11 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Runs the control loop against the simulation twin in lockstep and prints the
+    /// real-time factor (table, then one JSON line).
+    Sim(SimArgs),
+    /// Renders one camera of a freshly reset scene to a PNG.
+    Render(RenderArgs),
     /// Kinematics of the shipped arm models.
     Kin {
         #[command(subcommand)]
@@ -57,6 +62,84 @@ enum Bench {
     /// The fixed-rate control loop against an in-memory robot, beside a naive
     /// relative-sleep loop doing the same work in the same run.
     Loop(LoopArgs),
+    /// Physics steps per second of a scene (2 ms steps, sleeping off), servo-driven
+    /// arms against multibody-motor arms in the same run.
+    Sim(BenchSimArgs),
+    /// Frames per second of the three cameras at 224x224 on one core.
+    Render(BenchRenderArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct RenderArgs {
+    /// Scene: s1 (office), s2 (kitchen), s3 (household) or a scene TOML file.
+    #[arg(long, default_value = "s1")]
+    scene: String,
+    /// Seed of the reset draw.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Camera: cam_high, cam_left_wrist or cam_right_wrist.
+    #[arg(long, default_value = "cam_high")]
+    camera: String,
+    /// Output PNG file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Image width, px.
+    #[arg(long, default_value_t = 640)]
+    width: usize,
+    /// Image height, px.
+    #[arg(long, default_value_t = 480)]
+    height: usize,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    arm: String,
+}
+
+#[derive(clap::Args, Debug)]
+struct BenchRenderArgs {
+    /// Scene: s1 (office), s2 (kitchen), s3 (household) or a scene TOML file.
+    #[arg(long, default_value = "s1")]
+    scene: String,
+    /// Frames (each: all three cameras) to render.
+    #[arg(long, default_value_t = 300)]
+    frames: usize,
+    /// Image side, px.
+    #[arg(long, default_value_t = 224)]
+    size: usize,
+}
+
+#[derive(clap::Args, Debug)]
+struct SimArgs {
+    /// Scene: s1 (office), s2 (kitchen), s3 (household) or a scene TOML file.
+    #[arg(long, default_value = "s1")]
+    scene: String,
+    /// Seed of the reset draw.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Simulated seconds to run.
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    arm: String,
+    /// What the arms do: hold the home pose, or sway under a scripted chunk policy.
+    #[arg(long, value_enum, default_value = "sway")]
+    motion: rsi::twin_run::Motion,
+}
+
+#[derive(clap::Args, Debug)]
+struct BenchSimArgs {
+    /// Scene: s1 (office), s2 (kitchen), s3 (household) or a scene TOML file.
+    #[arg(long, default_value = "s1")]
+    scene: String,
+    /// Simulated seconds per drive.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    arm: String,
+    /// Seed of the reset draw.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(clap::Args, Debug)]
@@ -165,6 +248,75 @@ fn kin_fk(args: &FkArgs) -> Result<bool> {
     Ok(true)
 }
 
+fn check_seconds(flag: &str, seconds: f64) -> Result<()> {
+    if !seconds.is_finite() || seconds <= 0.0 || seconds > 3600.0 {
+        bail!("{flag}: {seconds} is invalid, expected a duration in (0, 3600] s");
+    }
+    Ok(())
+}
+
+fn sim(args: &SimArgs) -> Result<bool> {
+    check_seconds("--seconds", args.seconds)?;
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    let r = rsi::twin_run::run(scene, arm, args.seed, args.seconds, args.motion)?;
+    emit(&format!(
+        "scene {} seed {}: {:.2} s simulated in {:.2} s wall, real-time factor {:.1}\n\
+         {} ticks at 500 Hz, {} limited, {} objects moved, state hash {:016x}",
+        r.scene,
+        r.seed,
+        r.sim_seconds,
+        r.wall_seconds,
+        r.real_time_factor,
+        r.ticks,
+        r.limited_ticks,
+        r.objects_moved,
+        r.state_hash
+    ));
+    emit(&serde_json::to_string(&r)?);
+    Ok(true)
+}
+
+fn bench_sim(args: &BenchSimArgs) -> Result<bool> {
+    check_seconds("--seconds", args.seconds)?;
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    eprintln!("simulating {:.1} s per drive ...", args.seconds);
+    let r = rsi::bench::sim::run(&scene, arm, args.seed, args.seconds)?;
+    emit(rsi::bench::sim::table(&r).trim_end());
+    emit(&serde_json::to_string(&r)?);
+    Ok(true)
+}
+
+fn render(args: &RenderArgs) -> Result<bool> {
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    let name = sim_twin::render::CameraName::from_name(&args.camera).context("--camera")?;
+    let twin = sim_twin::Twin::new(scene, sim_twin::Station::new(arm)?, args.seed)?;
+    let rig = sim_twin::render::Camera::default_rig(args.width, args.height);
+    let camera = rig.iter().find(|c| c.name == name).ok_or_else(|| anyhow::anyhow!("--camera: not in the rig"))?;
+    let renderer = sim_twin::render::Renderer::new(&twin);
+    let mut frame = sim_twin::render::Frame::new(args.width, args.height);
+    renderer.render(&twin, camera, &mut frame).context("--width / --height")?;
+    frame.write_png(&args.out)?;
+    emit(&serde_json::to_string(&serde_json::json!({
+        "scene": twin.scene().spec.name, "seed": args.seed, "camera": args.camera,
+        "width": args.width, "height": args.height, "out": args.out,
+    }))?);
+    Ok(true)
+}
+
+fn bench_render(args: &BenchRenderArgs) -> Result<bool> {
+    if args.frames == 0 || args.size == 0 || args.size > 4096 {
+        bail!("--frames must be > 0 and --size within 1..=4096");
+    }
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let r = rsi::bench::render::run(scene, args.frames, args.size)?;
+    emit(rsi::bench::render::table(&r).trim_end());
+    emit(&serde_json::to_string(&r)?);
+    Ok(true)
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -173,6 +325,10 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Bench { which: Bench::Loop(args) } => bench_loop(args),
+        Command::Bench { which: Bench::Sim(args) } => bench_sim(args),
+        Command::Sim(args) => sim(args),
+        Command::Render(args) => render(args),
+        Command::Bench { which: Bench::Render(args) } => bench_render(args),
         Command::Kin { which: Kin::Fk(args) } => kin_fk(args),
     };
     match result {

@@ -69,3 +69,58 @@ fn bench_loop_prints_a_table_and_a_json_last_line() {
     }
     assert!(json["p99_period_error_ratio"].as_f64().unwrap() > 0.0);
 }
+
+fn last_json(out: &std::process::Output) -> serde_json::Value {
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout.clone()).unwrap();
+    serde_json::from_str(text.lines().last().unwrap()).unwrap()
+}
+
+#[test]
+fn kin_fk_prints_the_tool_pose_of_both_models() {
+    let out = embodirsi().args(["kin", "fk", "--arm", "vx300s", "--joints", "0,0,0,0,0,0"]).output().unwrap();
+    let json = last_json(&out);
+    let x = json["tcp"]["position_m"][0].as_f64().unwrap();
+    assert!((x - 0.529294).abs() < 1e-9, "{json}");
+    let out = embodirsi().args(["kin", "fk", "--arm", "piper", "--joints", "0,1.2,-1,0,0.3,0"]).output().unwrap();
+    let q = last_json(&out)["tcp"]["quaternion_wxyz"].as_array().unwrap().len();
+    assert_eq!(q, 4);
+    let out = embodirsi().args(["kin", "fk", "--arm", "ur5", "--joints", "0,0,0,0,0,0"]).output().unwrap();
+    assert!(String::from_utf8(out.stderr).unwrap().contains("unknown arm `ur5` (known: piper, vx300s)"));
+    let out = embodirsi().args(["kin", "fk", "--joints", "0,0,0"]).output().unwrap();
+    assert!(String::from_utf8(out.stderr).unwrap().contains("expected 6 angles"));
+}
+
+#[test]
+fn sim_runs_deterministically_and_reports_its_real_time_factor() {
+    let run = || embodirsi().args(["sim", "--scene", "s3", "--seed", "1", "--seconds", "0.5"]).output().unwrap();
+    let (a, b) = (last_json(&run()), last_json(&run()));
+    assert!(a["real_time_factor"].as_f64().unwrap() > 0.0);
+    assert_eq!(a["ticks"], 250);
+    assert_eq!(a["state_hash"], b["state_hash"]);
+    let out = embodirsi().args(["sim", "--scene", "s9"]).output().unwrap();
+    assert!(String::from_utf8(out.stderr).unwrap().contains("unknown scene `s9`"));
+}
+
+#[test]
+fn render_writes_a_png_and_names_a_bad_camera() {
+    let path = std::env::temp_dir().join(format!("embodirsi-cli-{}-s1.png", std::process::id()));
+    let out = embodirsi()
+        .args(["render", "--scene", "s1", "--camera", "cam_high", "--width", "64", "--height", "48", "--out"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    last_json(&out);
+    assert_eq!(&std::fs::read(&path).unwrap()[1..4], b"PNG");
+    let out = embodirsi().args(["render", "--camera", "cam_top", "--out"]).arg(&path).output().unwrap();
+    assert!(String::from_utf8(out.stderr).unwrap().contains("unknown camera `cam_top`"));
+}
+
+#[test]
+fn bench_sim_and_render_print_their_figures() {
+    let json = last_json(&embodirsi().args(["bench", "sim", "--scene", "s1", "--seconds", "0.2"]).output().unwrap());
+    assert!(json["servo"]["steps_per_s"].as_f64().unwrap() > 0.0);
+    assert!(json["speedup"].as_f64().unwrap() > 0.0);
+    let json = last_json(&embodirsi().args(["bench", "render", "--frames", "5", "--size", "64"]).output().unwrap());
+    assert!(json["frames_per_s"].as_f64().unwrap() > 0.0);
+}

@@ -248,6 +248,21 @@ impl Twin {
             .collect()
     }
 
+    /// The rapier body of object `index`.
+    pub fn object_body(&self, index: usize) -> RigidBodyHandle {
+        self.objects[index]
+    }
+
+    /// The table's body.
+    pub fn table_body(&self) -> RigidBodyHandle {
+        self.table
+    }
+
+    /// The bodies and joints of one arm.
+    pub fn arm_bodies(&self, arm: Arm) -> &ArmBodies {
+        &self.arms[arm_index(arm)]
+    }
+
     /// Saves the full state.
     pub fn snapshot(&self) -> TwinSnapshot {
         TwinSnapshot {

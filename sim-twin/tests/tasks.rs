@@ -5,14 +5,19 @@ mod common;
 
 use sim_twin::{ArmKind, Scene, Station, Twin, success};
 
-fn solve_task(scene: &str, id: &str, offset: [f64; 2]) -> success::SuccessReport {
+fn solve_task_in(scene: &str, id: &str, offset: [f64; 2]) -> (Twin, success::SuccessReport) {
     let scene = Scene::load(scene).unwrap();
     let task = scene.task(id).unwrap().clone();
     let mut twin = Twin::new(scene, Station::new(ArmKind::Piper).unwrap(), 11).unwrap();
     let before = success::check(&twin, &task);
     assert!(!before.success, "{id} must not start solved");
     common::pick_and_place(&mut twin, &task, offset);
-    success::check(&twin, &task)
+    let report = success::check(&twin, &task);
+    (twin, report)
+}
+
+fn solve_task(scene: &str, id: &str, offset: [f64; 2]) -> success::SuccessReport {
+    solve_task_in(scene, id, offset).1
 }
 
 macro_rules! subtask {
@@ -41,8 +46,11 @@ subtask!(s3_3_snack_bag_on_the_shelf, "s3", "S3-3");
 subtask!(s3_4_candy_wrapper_in_the_can, "s3", "S3-4");
 
 #[test]
-fn a_wrong_placement_does_not_fire_the_predicate() {
-    // The marker is dropped 15 cm beside the cup.
-    let report = solve_task("s1", "S1-2", [-0.15, 0.0]);
+fn a_wrong_placement_does_not_fire_the_predicate_and_the_released_object_falls() {
+    // The marker is let go above the table, 15 cm beside the cup.
+    let (twin, report) = solve_task_in("s1", "S1-2", [-0.15, 0.0]);
     assert!(!report.success, "{:?}", report);
+    let marker = twin.scene().object_index("red_cap_marker").unwrap();
+    assert!(twin.object_touches_table(marker), "the marker fell to the table");
+    assert!(twin.object_pose(marker).translation.vector.z < 0.02);
 }

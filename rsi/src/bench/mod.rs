@@ -1,3 +1,5 @@
 //! Benchmarks behind `embodirsi bench ...`: each prints a table and, last on stdout, one JSON line.
 
 pub mod control_loop;
+pub mod render;
+pub mod sim;

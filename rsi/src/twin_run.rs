@@ -1,0 +1,120 @@
+//! `embodirsi sim`: the control loop driving the twin in lockstep, as collection will run it.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use control::{
+    ActionChunk, ControlInput, ControlLoop, JointVector, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot,
+};
+use serde::Serialize;
+use sim_twin::{ArmKind, Scene, Station, Twin};
+
+/// What the arms do during the run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Motion {
+    /// Hold the home pose.
+    Hold,
+    /// A scripted policy that sways both arms through 50-step chunks at 50 Hz.
+    Sway,
+}
+
+/// Result of a run.
+#[derive(Clone, Debug, Serialize)]
+pub struct SimRunReport {
+    /// Scene id.
+    pub scene: String,
+    /// Seed of the reset.
+    pub seed: u64,
+    /// Simulated seconds.
+    pub sim_seconds: f64,
+    /// Wall seconds.
+    pub wall_seconds: f64,
+    /// Simulated seconds per wall second.
+    pub real_time_factor: f64,
+    /// Control ticks run.
+    pub ticks: u64,
+    /// Ticks on which the limiter changed the command.
+    pub limited_ticks: u64,
+    /// Objects that moved more than 1 cm.
+    pub objects_moved: usize,
+    /// Hash of the final state (same seed and inputs, same hash).
+    pub state_hash: u64,
+}
+
+fn sway_chunk(home: &JointVector, start_step: u64) -> ActionChunk {
+    let mut targets = [*home; 50];
+    for (i, t) in targets.iter_mut().enumerate() {
+        let phase = (start_step + i as u64) as f64 * 0.02;
+        for base in [0, 7] {
+            t[base + 1] = home[base + 1] + 0.6 * (1.0 - (phase * 1.2).cos());
+            t[base + 2] = home[base + 2] - 0.6 * (1.0 - (phase * 1.2).cos());
+            t[base + 6] = 0.5 + 0.5 * (phase * 2.0).cos();
+        }
+    }
+    ActionChunk::from_slice(start_step, &targets).unwrap_or_else(|_| unreachable!("50 targets fit a chunk"))
+}
+
+/// Runs the loop (500 Hz, lockstep) against the twin for `seconds` of simulated time.
+pub fn run(scene: Scene, arm: ArmKind, seed: u64, seconds: f64, motion: Motion) -> Result<SimRunReport> {
+    let name = scene.spec.name.clone();
+    let mut twin = Twin::new(scene, Station::new(arm)?, seed)?;
+    let start_poses: Vec<_> = (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect();
+    let settings = LoopConfig::default().validate().context("loop configuration")?;
+    let period = settings.period_ns;
+    let mut channels = Box::new(LoopChannels::new());
+    let (ports, mut client) = channels.split();
+    twin.enable().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let initial = twin.read_state().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut cl = ControlLoop::new(settings, ports, &initial);
+    let mut pacer = LockstepPacer::new(period);
+    let home = twin.station().home;
+    if motion == Motion::Sway {
+        let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    }
+    let ticks = (seconds * 1e9 / period as f64).ceil() as u64;
+    let bar = indicatif::ProgressBar::new(ticks);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} ticks {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut limited = 0;
+    let mut next_chunk_step = 0;
+    let t0 = Instant::now();
+    for k in 0..ticks {
+        let start = pacer.wait_next();
+        let step = start.start_ns / 20_000_000;
+        if motion == Motion::Sway && step >= next_chunk_step {
+            let _ = client.policy_chunks.enqueue(sway_chunk(&home, step));
+            next_chunk_step = step + 25;
+        }
+        let record = cl.tick(&mut twin, &start);
+        if record.flags.contains(control::TickFlags::LIMITED) {
+            limited += 1;
+        }
+        while client.records.dequeue().is_some() {}
+        while client.events.dequeue().is_some() {}
+        if k % 500 == 0 {
+            bar.set_position(k);
+        }
+    }
+    bar.finish_and_clear();
+    let wall = t0.elapsed().as_secs_f64();
+    let moved = start_poses
+        .iter()
+        .enumerate()
+        .filter(|(i, p)| (twin.object_pose(*i).translation.vector - p.translation.vector).norm() > 0.01)
+        .count();
+    let sim_seconds = ticks as f64 * period as f64 * 1e-9;
+    Ok(SimRunReport {
+        scene: name,
+        seed,
+        sim_seconds,
+        wall_seconds: wall,
+        real_time_factor: sim_seconds / wall,
+        ticks,
+        limited_ticks: limited,
+        objects_moved: moved,
+        state_hash: twin.state_hash(),
+    })
+}

@@ -1,0 +1,103 @@
+//! The twin as a robot: determinism, snapshots, gravity, and the robot interface.
+
+use control::{Arm, JointCommand, Robot};
+use sim_twin::physics::arm::ArmDrive;
+use sim_twin::{ArmKind, Scene, Station, Twin};
+
+fn twin(scene: &str, seed: u64) -> Twin {
+    Twin::new(Scene::load(scene).unwrap(), Station::new(ArmKind::Piper).unwrap(), seed).unwrap()
+}
+
+/// Drives both arms through a fixed motion for `steps` physics steps.
+fn drive(twin: &mut Twin, steps: usize) {
+    let home = twin.station().home;
+    for k in 0..steps {
+        let mut target = home;
+        let t = k as f64 * 0.002;
+        target[1] = 0.8 + 0.4 * (t * 2.0).sin();
+        target[2] = -0.8 - 0.3 * (t * 1.5).sin();
+        target[8] = 0.9;
+        target[9] = -0.9 + 0.2 * t.sin();
+        target[6] = 0.5 + 0.5 * (t * 3.0).cos();
+        twin.write_command(&JointCommand::position(target)).unwrap();
+        twin.advance_time(2_000_000);
+    }
+}
+
+#[test]
+fn two_runs_with_one_seed_give_equal_state_hashes() {
+    let mut a = twin("s1", 5);
+    let mut b = twin("s1", 5);
+    assert_eq!(a.state_hash(), b.state_hash());
+    drive(&mut a, 1500);
+    drive(&mut b, 1500);
+    assert_eq!(a.state_hash(), b.state_hash());
+    assert_eq!(a.read_state().unwrap(), b.read_state().unwrap());
+    let c = twin("s1", 6);
+    assert_ne!(twin("s1", 5).state_hash(), c.state_hash(), "another seed, another reset");
+}
+
+#[test]
+fn snapshot_and_restore_round_trip_exactly() {
+    let mut t = twin("s2", 3);
+    drive(&mut t, 300);
+    let snap = t.snapshot();
+    let at_snapshot = t.state_hash();
+    drive(&mut t, 700);
+    let continued = t.state_hash();
+    let continued_state = t.read_state().unwrap();
+    // Probe something else, then come back: the simulation continues as if never probed.
+    t.restore(&snap);
+    assert_eq!(t.state_hash(), at_snapshot);
+    drive(&mut t, 700);
+    assert_eq!(t.state_hash(), continued);
+    assert_eq!(t.read_state().unwrap(), continued_state);
+}
+
+#[test]
+fn the_arms_follow_commands_through_the_robot_interface() {
+    for drive_kind in [ArmDrive::Servo, ArmDrive::Motors] {
+        let mut station = Station::new(ArmKind::Piper).unwrap();
+        station.drive = drive_kind;
+        let mut t = Twin::new(Scene::load("s3").unwrap(), station, 2).unwrap();
+        let mut target = t.station().home;
+        target[1] = 1.0;
+        target[2] = -1.0;
+        target[4] = 0.4;
+        target[6] = 0.2;
+        target[7 + 1] = 0.6;
+        t.write_command(&JointCommand::position(target)).unwrap();
+        for _ in 0..1500 {
+            t.advance_time(2_000_000);
+        }
+        let s = t.read_state().unwrap();
+        for j in [1, 2, 4, 8] {
+            assert!(
+                (s.position[j] - target[j]).abs() < 0.02,
+                "{drive_kind:?} joint {j}: {} vs {}",
+                s.position[j],
+                target[j]
+            );
+        }
+        assert!((s.position[6] - 0.2).abs() < 0.05, "{drive_kind:?} gripper {}", s.position[6]);
+        assert!(s.velocity.0.iter().all(|v| v.abs() < 0.05), "{drive_kind:?} at rest");
+        assert_eq!(s.time_ns, 3_000_000_000);
+        // The tool frame of the model matches the twin's own link poses.
+        let links = t.link_poses(Arm::Left);
+        let q: [f64; 6] = s.position.0[..6].try_into().unwrap();
+        let fk = t.station().model.forward_kinematics(&q, s.position[6]);
+        for (k, pose) in links.iter().enumerate().take(7) {
+            let d = (pose.translation.vector - (t.station().mount(Arm::Left) * fk.links[k]).translation.vector).norm();
+            assert!(d < 2e-3, "{drive_kind:?} link {k} is {d} m off the model");
+        }
+    }
+}
+
+#[test]
+fn a_disabled_twin_refuses_commands() {
+    let mut t = twin("s1", 1);
+    t.disable().unwrap();
+    assert!(t.write_command(&JointCommand::position(t.station().home)).is_err());
+    t.enable().unwrap();
+    assert!(t.write_command(&JointCommand::position(t.station().home)).is_ok());
+}
