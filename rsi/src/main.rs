@@ -25,6 +25,11 @@ enum Command {
     Sim(SimArgs),
     /// Renders one camera of a freshly reset scene to a PNG.
     Render(RenderArgs),
+    /// Real2Sim tools for reconstruction manifests.
+    Real2sim {
+        #[command(subcommand)]
+        which: Real2Sim,
+    },
     /// Kinematics of the shipped arm models.
     Kin {
         #[command(subcommand)]
@@ -67,6 +72,23 @@ enum Bench {
     Sim(BenchSimArgs),
     /// Frames per second of the three cameras at 224x224 on one core.
     Render(BenchRenderArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum Real2Sim {
+    /// Removes interpenetration from a manifest: Parallel Horizontal Rectification between
+    /// support groups, then Adaptive Intra-group Rectification (vertical and horizontal).
+    Rectify(RectifyArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct RectifyArgs {
+    /// Reconstruction manifest (JSON; meshes relative to it).
+    #[arg(long)]
+    manifest: PathBuf,
+    /// Where to write the rectified manifest (JSON); not written when absent.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -317,6 +339,39 @@ fn bench_render(args: &BenchRenderArgs) -> Result<bool> {
     Ok(true)
 }
 
+fn real2sim_rectify(args: &RectifyArgs) -> Result<bool> {
+    let loaded = sim_twin::real2sim::LoadedManifest::load(&args.manifest)?;
+    let (rectified, report) = sim_twin::real2sim::rectify(&loaded)?;
+    let mut table = format!(
+        "{}: {} objects in {} support groups, root `{}`, {} parallel batches\n\
+         overlapping pairs: {} before, {} after\n\n{:<12}{:>12}{:>22}{:>28}\n",
+        rectified.name,
+        report.objects.len(),
+        report.groups.len(),
+        report.root,
+        report.batches.len(),
+        report.overlaps_before.len(),
+        report.overlaps_after.len(),
+        "object",
+        "table dz (m)",
+        "PHR dx, dy (m)",
+        "AIR dx, dy, dz (m)"
+    );
+    for o in &report.objects {
+        table += &format!(
+            "{:<12}{:>12.4}{:>11.4}{:>11.4}{:>10.4}{:>9.4}{:>9.4}\n",
+            o.name, o.table_dz, o.phr[0], o.phr[1], o.air[0], o.air[1], o.air[2]
+        );
+    }
+    emit(table.trim_end());
+    if let Some(out) = &args.out {
+        std::fs::write(out, serde_json::to_string_pretty(&rectified)?)
+            .with_context(|| format!("writing {}", out.display()))?;
+    }
+    emit(&serde_json::to_string(&report)?);
+    Ok(report.overlaps_after.is_empty())
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -328,6 +383,7 @@ fn main() -> ExitCode {
         Command::Bench { which: Bench::Sim(args) } => bench_sim(args),
         Command::Sim(args) => sim(args),
         Command::Render(args) => render(args),
+        Command::Real2sim { which: Real2Sim::Rectify(args) } => real2sim_rectify(args),
         Command::Bench { which: Bench::Render(args) } => bench_render(args),
         Command::Kin { which: Kin::Fk(args) } => kin_fk(args),
     };

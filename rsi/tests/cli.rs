@@ -124,3 +124,16 @@ fn bench_sim_and_render_print_their_figures() {
     let json = last_json(&embodirsi().args(["bench", "render", "--frames", "5", "--size", "64"]).output().unwrap());
     assert!(json["frames_per_s"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn real2sim_rectify_separates_the_shipped_scan() {
+    let manifest = concat!(env!("CARGO_MANIFEST_DIR"), "/../sim-twin/assets/real2sim/desk_scan/manifest.json");
+    let out_path = std::env::temp_dir().join(format!("embodirsi-rect-{}.json", std::process::id()));
+    let out =
+        embodirsi().args(["real2sim", "rectify", "--manifest", manifest, "--out"]).arg(&out_path).output().unwrap();
+    let json = last_json(&out);
+    assert!(!json["overlaps_before"].as_array().unwrap().is_empty());
+    assert!(json["overlaps_after"].as_array().unwrap().is_empty());
+    let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+    assert_eq!(written["objects"].as_array().unwrap().len(), 8);
+}

@@ -11,6 +11,7 @@
 pub mod error;
 pub mod model;
 pub mod physics;
+pub mod real2sim;
 pub mod render;
 pub mod reset_sampler;
 pub mod scene;
