@@ -79,6 +79,19 @@ enum Real2Sim {
     /// Removes interpenetration from a manifest: Parallel Horizontal Rectification between
     /// support groups, then Adaptive Intra-group Rectification (vertical and horizontal).
     Rectify(RectifyArgs),
+    /// Rectifies a manifest and writes it as a twin scene (TOML, mesh objects), ready for
+    /// `embodirsi sim --scene` and `embodirsi render --scene`.
+    Scene(ManifestSceneArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ManifestSceneArgs {
+    /// Reconstruction manifest (JSON; meshes relative to it).
+    #[arg(long)]
+    manifest: PathBuf,
+    /// Scene file to write (TOML).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -372,6 +385,25 @@ fn real2sim_rectify(args: &RectifyArgs) -> Result<bool> {
     Ok(report.overlaps_after.is_empty())
 }
 
+fn real2sim_scene(args: &ManifestSceneArgs) -> Result<bool> {
+    let loaded = sim_twin::real2sim::LoadedManifest::load(&args.manifest)?;
+    let (rectified, report) = sim_twin::real2sim::rectify(&loaded)?;
+    if !report.overlaps_after.is_empty() {
+        bail!("{}: overlaps remain after rectification: {:?}", args.manifest.display(), report.overlaps_after);
+    }
+    let dir = args.manifest.parent().unwrap_or(std::path::Path::new("."));
+    let spec = sim_twin::real2sim::to_scene(&rectified, dir);
+    let text = toml::to_string(&spec).context("encoding the scene")?;
+    std::fs::write(&args.out, &text).with_context(|| format!("writing {}", args.out.display()))?;
+    // Load it back the way `--scene` will: a scene we cannot load is not written silently.
+    let scene = sim_twin::Scene::load(&args.out.display().to_string())?;
+    emit(&serde_json::to_string(&serde_json::json!({
+        "scene": scene.spec.name, "objects": scene.spec.objects.len(), "out": args.out,
+        "overlaps_before": report.overlaps_before.len(), "overlaps_after": 0,
+    }))?);
+    Ok(true)
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -384,6 +416,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => sim(args),
         Command::Render(args) => render(args),
         Command::Real2sim { which: Real2Sim::Rectify(args) } => real2sim_rectify(args),
+        Command::Real2sim { which: Real2Sim::Scene(args) } => real2sim_scene(args),
         Command::Bench { which: Bench::Render(args) } => bench_render(args),
         Command::Kin { which: Kin::Fk(args) } => kin_fk(args),
     };

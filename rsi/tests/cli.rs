@@ -137,3 +137,25 @@ fn real2sim_rectify_separates_the_shipped_scan() {
     let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
     assert_eq!(written["objects"].as_array().unwrap().len(), 8);
 }
+
+#[test]
+fn a_rectified_scan_becomes_a_scene_that_simulates_and_renders() {
+    let manifest = concat!(env!("CARGO_MANIFEST_DIR"), "/../sim-twin/assets/real2sim/desk_scan/manifest.json");
+    let scene = std::env::temp_dir().join(format!("embodirsi-desk-{}.toml", std::process::id()));
+    last_json(&embodirsi().args(["real2sim", "scene", "--manifest", manifest, "--out"]).arg(&scene).output().unwrap());
+    let run = last_json(
+        &embodirsi().args(["sim", "--motion", "hold", "--seconds", "1", "--scene"]).arg(&scene).output().unwrap(),
+    );
+    // Rectified objects settle where they are: nothing is thrown apart by interpenetration.
+    assert_eq!(run["objects_moved"], 0, "{run}");
+    let png = scene.with_extension("png");
+    last_json(
+        &embodirsi()
+            .args(["render", "--width", "64", "--height", "48", "--scene"])
+            .arg(&scene)
+            .arg("--out")
+            .arg(&png)
+            .output()
+            .unwrap(),
+    );
+}

@@ -47,6 +47,12 @@ fn shape_for(part: &Part) -> (Pose, SharedShape) {
         Part::Capsule { a, b, radius } => {
             (Pose::IDENTITY, SharedShape::capsule(to_vector(&a), to_vector(&b), radius as f32))
         }
+        Part::Mesh { ref data } => {
+            let vertices: Vec<Vector> =
+                data.vertices.iter().map(|v| Vector::new(v[0] as f32, v[1] as f32, v[2] as f32)).collect();
+            // Reconstructed meshes are concave in general: V-HACD splits them into convex parts.
+            (Pose::IDENTITY, SharedShape::convex_decomposition(&vertices, &data.triangles))
+        }
     }
 }
 

@@ -2,6 +2,8 @@
 
 pub mod manifest;
 pub mod rectify;
+pub mod to_scene;
 
 pub use manifest::{LoadedManifest, Manifest, ManifestObject, SupportRelation};
 pub use rectify::{RectifyReport, rectify};
+pub use to_scene::to_scene;

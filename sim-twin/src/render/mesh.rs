@@ -100,3 +100,16 @@ pub fn capsule(a: Vector, b: Vector, r: f32) -> Vec<[Vector; 3]> {
     tris.extend(sphere(r, b));
     tris
 }
+
+/// Triangles of a loaded mesh, oriented away from its vertex centroid (right for convex and
+/// star-shaped reconstructions, whatever the file's winding).
+pub fn from_triangles(vertices: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec<[Vector; 3]> {
+    let v: Vec<Vector> = vertices.iter().map(|p| Vector::new(p[0] as f32, p[1] as f32, p[2] as f32)).collect();
+    let center = v.iter().copied().sum::<Vector>() / v.len().max(1) as f32;
+    let tris = triangles
+        .iter()
+        .filter(|t| t.iter().all(|i| (*i as usize) < v.len()))
+        .map(|t| [v[t[0] as usize], v[t[1] as usize], v[t[2] as usize]])
+        .collect();
+    outward(tris, center)
+}

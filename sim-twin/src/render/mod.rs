@@ -42,6 +42,7 @@ fn part_triangles(part: &Part) -> Vec<[rapier3d::math::Vector; 3]> {
         }
         Part::Sphere { center, radius } => mesh::sphere(radius as f32, to_vector(&center)),
         Part::Capsule { a, b, radius } => mesh::capsule(to_vector(&a), to_vector(&b), radius as f32),
+        Part::Mesh { ref data } => mesh::from_triangles(&data.vertices, &data.triangles),
     }
 }
 

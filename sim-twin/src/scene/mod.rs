@@ -49,8 +49,16 @@ impl Scene {
 
     /// Parses and validates TOML text; `path` is used in messages.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Scene> {
-        let spec: SceneSpec =
+        let mut spec: SceneSpec =
             toml::from_str(text).map_err(|e| TwinError::Parse { path: path.into(), message: e.to_string() })?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        for o in &mut spec.objects {
+            if let ShapeSpec::Mesh { file, scale, data } = &mut o.shape {
+                let loaded = spec::MeshData::load_obj(&dir.join(&*file), *scale)
+                    .map_err(|m| TwinError::invalid(path, format!("objects.{}.shape.file", o.name), m))?;
+                *data = Some(std::sync::Arc::new(loaded));
+            }
+        }
         let scene = Scene { spec, path: path.into() };
         scene.validate()?;
         Ok(scene)

@@ -10,7 +10,7 @@ use super::spec::{Axis, ShapeSpec};
 const CUP_WALL_SEGMENTS: usize = 12;
 
 /// One convex primitive of an object, posed in the object frame (m).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Part {
     /// A box with half extents.
     Cuboid {
@@ -34,6 +34,11 @@ pub enum Part {
         center: Vector3<f64>,
         /// Radius.
         radius: f64,
+    },
+    /// A triangle mesh (collides by convex decomposition).
+    Mesh {
+        /// The mesh, in the object frame.
+        data: std::sync::Arc<super::spec::MeshData>,
     },
     /// A capsule between two points.
     Capsule {
@@ -84,6 +89,7 @@ impl ShapeSpec {
                 Axis::Z => length,
                 _ => 2.0 * radius,
             },
+            ShapeSpec::Mesh { ref data, .. } => data.as_ref().map_or(0.0, |d| d.max[2]),
         }
     }
 
@@ -99,6 +105,9 @@ impl ShapeSpec {
                 Axis::Y => [radius, length / 2.0],
                 Axis::Z => [radius, radius],
             },
+            ShapeSpec::Mesh { ref data, .. } => data
+                .as_ref()
+                .map_or([0.0; 2], |d| [d.min[0].abs().max(d.max[0].abs()), d.min[1].abs().max(d.max[1].abs())]),
         }
     }
 
@@ -164,12 +173,20 @@ impl ShapeSpec {
                 }
                 Ok(())
             }
+            ShapeSpec::Mesh { scale, ref data, .. } => {
+                pos("scale", scale)?;
+                if data.is_none() {
+                    return Err(("file", "the mesh was not loaded".into()));
+                }
+                Ok(())
+            }
         }
     }
 
-    /// Convex parts making up the shape.
+    /// Convex parts making up the shape (a mesh is one `Part::Mesh`).
     pub fn parts(&self) -> Vec<Part> {
         match *self {
+            ShapeSpec::Mesh { ref data, .. } => data.iter().map(|d| Part::Mesh { data: d.clone() }).collect(),
             ShapeSpec::Box { size } => {
                 vec![Part::Cuboid { pose: at(0.0, 0.0, size[2] / 2.0), half: Vector3::from(size) / 2.0 }]
             }

@@ -132,6 +132,67 @@ pub enum ShapeSpec {
         /// Wall and bottom thickness.
         wall: f64,
     },
+    /// A triangle mesh from an OBJ file (a reconstruction), relative to the scene file;
+    /// its frame is the object frame. Collides by convex decomposition.
+    Mesh {
+        /// OBJ file.
+        file: String,
+        /// Uniform scale applied to the vertices.
+        #[serde(default = "unit_scale")]
+        scale: f64,
+        /// The loaded mesh (filled when the scene is loaded).
+        #[serde(skip)]
+        data: Option<std::sync::Arc<MeshData>>,
+    },
+}
+
+fn unit_scale() -> f64 {
+    1.0
+}
+
+/// A loaded triangle mesh, scaled, in the object frame (m).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MeshData {
+    /// Vertices.
+    pub vertices: Vec<[f64; 3]>,
+    /// Triangles as vertex indices.
+    pub triangles: Vec<[u32; 3]>,
+    /// Bounding box corners.
+    pub min: [f64; 3],
+    /// Bounding box corners.
+    pub max: [f64; 3],
+}
+
+impl MeshData {
+    /// Loads an OBJ file, triangulated and scaled.
+    pub fn load_obj(path: &std::path::Path, scale: f64) -> Result<MeshData, String> {
+        let options = tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() };
+        let (models, _) = tobj::load_obj(path, &options).map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut vertices = Vec::new();
+        let mut triangles = Vec::new();
+        for m in &models {
+            let base = vertices.len() as u32;
+            vertices.extend(
+                m.mesh
+                    .positions
+                    .chunks_exact(3)
+                    .map(|p| [p[0] as f64 * scale, p[1] as f64 * scale, p[2] as f64 * scale]),
+            );
+            triangles.extend(m.mesh.indices.chunks_exact(3).map(|t| [base + t[0], base + t[1], base + t[2]]));
+        }
+        if vertices.len() < 4 || triangles.is_empty() || vertices.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(format!("{}: needs at least 4 finite vertices and one face", path.display()));
+        }
+        let mut min = [f64::INFINITY; 3];
+        let mut max = [f64::NEG_INFINITY; 3];
+        for v in &vertices {
+            for k in 0..3 {
+                min[k] = min[k].min(v[k]);
+                max[k] = max[k].max(v[k]);
+            }
+        }
+        Ok(MeshData { vertices, triangles, min, max })
+    }
 }
 
 /// Spatial relation of a task's goal.
