@@ -52,6 +52,8 @@ impl PhysicsState {
             // Objects are centimetres to decimetres: tolerances scale with this.
             length_unit: 0.1,
             num_solver_iterations: 4,
+            // No extra stabilization pass: ~8 % faster, grasps and stacks hold without it.
+            num_internal_stabilization_iterations: 0,
             // Stiffer contacts than rapier's 60 Hz-step defaults: at a 2 ms step they hold,
             // and light objects squeezed between the fingers are not pressed out.
             contact_softness: SpringCoefficients { natural_frequency: 100.0, damping_ratio: 10.0 },

@@ -153,21 +153,28 @@ fn fill(frame: &mut Frame, k: &Intrinsics, c: &[Vector; 3], rgb: [u8; 3]) {
         for e in 0..3 {
             l[e] = start[e] + steps[e].0 * x_lo as f32;
         }
+        // 1/z along the row is linear in x: step it instead of re-evaluating per pixel.
+        let dz_dx = steps[0].0 * p[0].2 + steps[1].0 * p[1].2 + steps[2].0 * p[2].2;
+        let mut inv_z = l[0] * p[0].2 + l[1] * p[1].2 + l[2] * p[2].2;
+        // Pixels more than one pixel inside the solved span need no edge test.
+        let (sure_lo, sure_hi) = ((lo + 2.0).max(0.0) as usize, (hi - 2.0).max(-1.0));
         let row = y * frame.width + min_x;
         let depth = &mut frame.depth[row + x_lo..=row + x_hi];
         let rgb_row = &mut frame.rgb[3 * (row + x_lo)..3 * (row + x_hi + 1)];
-        for (d, px) in depth.iter_mut().zip(rgb_row.chunks_exact_mut(3)) {
-            if l[0] >= 0.0 && l[1] >= 0.0 && l[2] >= 0.0 {
-                // The buffer holds 1/z while drawing (nearer is larger): no division per pixel.
-                let inv_z = l[0] * p[0].2 + l[1] * p[1].2 + l[2] * p[2].2;
-                if inv_z > *d {
-                    *d = inv_z;
-                    px.copy_from_slice(&rgb);
-                }
+        for (dx, (d, px)) in depth.iter_mut().zip(rgb_row.chunks_exact_mut(3)).enumerate() {
+            let x = x_lo + dx;
+            let inside = (x >= sure_lo && (x as f32) <= sure_hi) || (l[0] >= 0.0 && l[1] >= 0.0 && l[2] >= 0.0);
+            // The buffer holds 1/z while drawing (nearer is larger): no division per pixel.
+            if inside && inv_z > *d {
+                *d = inv_z;
+                px[0] = rgb[0];
+                px[1] = rgb[1];
+                px[2] = rgb[2];
             }
             for e in 0..3 {
                 l[e] += steps[e].0;
             }
+            inv_z += dz_dx;
         }
     }
 }
