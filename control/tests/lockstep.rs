@@ -27,6 +27,38 @@ fn sway_chunk(start_step: u64, seed: u64) -> ActionChunk {
     ActionChunk::from_slice(start_step, &t).unwrap()
 }
 
+/// A loop, its client ports, an ideal robot at home and a lockstep pacer.
+struct Setup<'q> {
+    cl: ControlLoop<'q>,
+    client: control::ClientPorts<'q>,
+    robot: IdealRobot,
+    pacer: LockstepPacer,
+}
+
+fn setup(channels: &mut LoopChannels, settings: control::LoopSettings) -> Setup<'_> {
+    let (ports, client) = channels.split();
+    let mut robot = IdealRobot::new(home());
+    robot.enable().unwrap();
+    let cl = ControlLoop::new(settings, ports, &robot.read_state().unwrap());
+    let pacer = LockstepPacer::new(cl.settings().period_ns);
+    Setup { cl, client, robot, pacer }
+}
+
+impl Setup<'_> {
+    /// Runs one tick.
+    fn tick(&mut self) -> TickRecord {
+        let start = self.pacer.wait_next();
+        self.cl.tick(&mut self.robot, &start)
+    }
+
+    /// Runs `n` ticks.
+    fn run(&mut self, n: usize) {
+        for _ in 0..n {
+            self.tick();
+        }
+    }
+}
+
 struct Rig {
     channels: Box<LoopChannels>,
     config: LoopConfig,
@@ -128,31 +160,21 @@ fn a_new_chunk_and_the_handover_never_jump() {
 fn estop_latches_through_everything_until_reset() {
     let settings = LoopConfig::default().validate().unwrap();
     let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    let mut robot = IdealRobot::new(home());
-    robot.enable().unwrap();
-    let mut cl = ControlLoop::new(settings, ports, &robot.read_state().unwrap());
-    let mut pacer = LockstepPacer::new(cl.settings().period_ns);
-    let mut run = |cl: &mut ControlLoop, robot: &mut IdealRobot, n: usize| {
-        for _ in 0..n {
-            let s = pacer.wait_next();
-            cl.tick(robot, &s);
-        }
-    };
-    client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
-    client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
-    run(&mut cl, &mut robot, 100);
-    client.inputs.enqueue(ControlInput::EStop).unwrap();
-    run(&mut cl, &mut robot, 10);
-    assert_eq!(cl.stop_cause(), Some(StopCause::EStop));
+    let mut t = setup(&mut channels, settings);
+    t.client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
+    t.client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
+    t.run(100);
+    t.client.inputs.enqueue(ControlInput::EStop).unwrap();
+    t.run(10);
+    assert_eq!(t.cl.stop_cause(), Some(StopCause::EStop));
     for input in [ControlInput::StartPolicy, ControlInput::EndEpisode, ControlInput::ClearFault] {
-        client.inputs.enqueue(input).unwrap();
+        t.client.inputs.enqueue(input).unwrap();
     }
-    run(&mut cl, &mut robot, 5000);
-    assert_eq!(cl.stop_cause(), Some(StopCause::EStop), "nothing resets the e-stop automatically");
-    client.inputs.enqueue(ControlInput::ResetEStop).unwrap();
-    run(&mut cl, &mut robot, 1);
-    assert_eq!(cl.source(), Source::Hold);
+    t.run(5000);
+    assert_eq!(t.cl.stop_cause(), Some(StopCause::EStop), "nothing resets the e-stop automatically");
+    t.client.inputs.enqueue(ControlInput::ResetEStop).unwrap();
+    t.run(1);
+    assert_eq!(t.cl.source(), Source::Hold);
 }
 
 #[test]
@@ -162,11 +184,7 @@ fn recovery_is_gated_executed_and_handed_back() {
     config.gates.max_recoveries_per_episode = 2;
     let settings = config.validate().unwrap();
     let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    let mut robot = IdealRobot::new(home());
-    robot.enable().unwrap();
-    let mut cl = ControlLoop::new(settings, ports, &robot.read_state().unwrap());
-    let mut pacer = LockstepPacer::new(cl.settings().period_ns);
+    let mut t = setup(&mut channels, settings);
     let recover = MonitorDecision {
         kind: DecisionKind::Recover,
         confidence: 0.9,
@@ -174,30 +192,29 @@ fn recovery_is_gated_executed_and_handed_back() {
         valid_transport: false,
         observed_ns: 0,
     };
-    client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
-    client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
+    t.client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
+    t.client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
     let mut verdicts = Vec::new();
     for k in 0..1500u64 {
         match k {
-            100 => client.decisions.enqueue(recover).unwrap(),
-            101 => client.recovery_chunks.enqueue(sway_chunk(0, 3)).unwrap(),
-            300 => client.inputs.enqueue(ControlInput::RecoveryDone).unwrap(),
-            301 => client.policy_chunks.enqueue(sway_chunk(cl_step(k), 1)).unwrap(),
-            400 => client.decisions.enqueue(recover).unwrap(), // inside the 1 s cooldown
-            1000 => client.decisions.enqueue(recover).unwrap(), // cooldown over: second recovery
-            1001 => client.recovery_chunks.enqueue(sway_chunk(0, 3)).unwrap(),
-            1100 => client.inputs.enqueue(ControlInput::RecoveryFailed).unwrap(),
-            1101 => client.policy_chunks.enqueue(sway_chunk(cl_step(k), 1)).unwrap(),
-            1400 => client.decisions.enqueue(recover).unwrap(), // budget of 2 spent
+            100 => t.client.decisions.enqueue(recover).unwrap(),
+            101 => t.client.recovery_chunks.enqueue(sway_chunk(0, 3)).unwrap(),
+            300 => t.client.inputs.enqueue(ControlInput::RecoveryDone).unwrap(),
+            301 => t.client.policy_chunks.enqueue(sway_chunk(cl_step(k), 1)).unwrap(),
+            400 => t.client.decisions.enqueue(recover).unwrap(), // inside the 1 s cooldown
+            1000 => t.client.decisions.enqueue(recover).unwrap(), // cooldown over: second recovery
+            1001 => t.client.recovery_chunks.enqueue(sway_chunk(0, 3)).unwrap(),
+            1100 => t.client.inputs.enqueue(ControlInput::RecoveryFailed).unwrap(),
+            1101 => t.client.policy_chunks.enqueue(sway_chunk(cl_step(k), 1)).unwrap(),
+            1400 => t.client.decisions.enqueue(recover).unwrap(), // budget of 2 spent
             _ => {}
         }
-        let s = pacer.wait_next();
-        let r = cl.tick(&mut robot, &s);
+        let r = t.tick();
         if (102..300).contains(&k) {
             assert_eq!(r.source, Source::Recovery);
             assert!(r.flags.contains(TickFlags::RECOVERY));
         }
-        while let Some(e) = client.events.dequeue() {
+        while let Some(e) = t.client.events.dequeue() {
             if let Event::Gate { verdict, .. } = e.event {
                 verdicts.push(verdict);
             }
@@ -223,15 +240,11 @@ fn evaluation_mode_rejects_recovery_and_takeover() {
     let config = LoopConfig { mode: RunMode::Evaluation, ..LoopConfig::default() };
     let settings = config.validate().unwrap();
     let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    let mut robot = IdealRobot::new(home());
-    robot.enable().unwrap();
-    let mut cl = ControlLoop::new(settings, ports, &robot.read_state().unwrap());
-    let mut pacer = LockstepPacer::new(cl.settings().period_ns);
-    client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
-    client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
-    client.inputs.enqueue(ControlInput::OperatorTakeover).unwrap();
-    client
+    let mut t = setup(&mut channels, settings);
+    t.client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
+    t.client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
+    t.client.inputs.enqueue(ControlInput::OperatorTakeover).unwrap();
+    t.client
         .decisions
         .enqueue(MonitorDecision {
             kind: DecisionKind::Recover,
@@ -242,11 +255,10 @@ fn evaluation_mode_rejects_recovery_and_takeover() {
         })
         .unwrap();
     for _ in 0..10 {
-        let s = pacer.wait_next();
-        cl.tick(&mut robot, &s);
+        t.tick();
     }
-    assert_eq!(cl.source(), Source::Policy);
-    let events: Vec<_> = std::iter::from_fn(|| client.events.dequeue()).collect();
+    assert_eq!(t.cl.source(), Source::Policy);
+    let events: Vec<_> = std::iter::from_fn(|| t.client.events.dequeue()).collect();
     assert!(events.iter().any(|e| matches!(
         e.event,
         Event::InputRejected {
@@ -264,31 +276,26 @@ fn evaluation_mode_rejects_recovery_and_takeover() {
 fn a_robot_fault_stops_and_needs_an_explicit_clear() {
     let settings = LoopConfig::default().validate().unwrap();
     let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    let mut robot = IdealRobot::new(home());
-    robot.enable().unwrap();
-    let mut cl = ControlLoop::new(settings, ports, &robot.read_state().unwrap());
-    let mut pacer = LockstepPacer::new(cl.settings().period_ns);
-    client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
-    client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
+    let mut t = setup(&mut channels, settings);
+    t.client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
+    t.client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
     for k in 0..400 {
         if k == 50 {
-            robot.inject_faults(control::FaultSet::COLLISION);
+            t.robot.inject_faults(control::FaultSet::COLLISION);
         }
         if k == 100 {
-            client.inputs.enqueue(ControlInput::ClearFault).unwrap(); // still faulted: refused
+            t.client.inputs.enqueue(ControlInput::ClearFault).unwrap(); // still faulted: refused
         }
         if k == 200 {
-            robot.inject_faults(control::FaultSet::NONE);
-            client.inputs.enqueue(ControlInput::ClearFault).unwrap();
+            t.robot.inject_faults(control::FaultSet::NONE);
+            t.client.inputs.enqueue(ControlInput::ClearFault).unwrap();
         }
-        let s = pacer.wait_next();
-        let r = cl.tick(&mut robot, &s);
+        let r = t.tick();
         if (51..200).contains(&k) {
             assert_eq!(r.source, Source::Stopped, "tick {k}");
         }
     }
-    assert_eq!(cl.source(), Source::Hold);
+    assert_eq!(t.cl.source(), Source::Hold);
 }
 
 #[test]
@@ -297,13 +304,9 @@ fn operator_takeover_blends_in_and_hands_back_to_the_policy() {
     let settings = config.validate().unwrap();
     let limits = settings.limits;
     let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    let mut robot = IdealRobot::new(home());
-    robot.enable().unwrap();
-    let mut cl = ControlLoop::new(settings, ports, &robot.read_state().unwrap());
-    let mut pacer = LockstepPacer::new(cl.settings().period_ns);
-    client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
-    client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
+    let mut t = setup(&mut channels, settings);
+    t.client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
+    t.client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
     // The leader is 0.8 rad away from the follower on every arm joint.
     let mut leader = home();
     for j in [0, 3, 7, 10] {
@@ -311,16 +314,15 @@ fn operator_takeover_blends_in_and_hands_back_to_the_policy() {
     }
     let mut records = Vec::new();
     for k in 0..1500u64 {
-        let now = pacer.now_ns();
-        client.operator.enqueue(control::OperatorTarget { time_ns: now, position: leader }).unwrap();
+        let now = t.pacer.now_ns();
+        t.client.operator.enqueue(control::OperatorTarget { time_ns: now, position: leader }).unwrap();
         match k {
-            200 => client.inputs.enqueue(ControlInput::OperatorTakeover).unwrap(),
-            1000 => client.inputs.enqueue(ControlInput::OperatorRelease).unwrap(),
-            1001 => client.policy_chunks.enqueue(sway_chunk(cl_step(k), 1)).unwrap(),
+            200 => t.client.inputs.enqueue(ControlInput::OperatorTakeover).unwrap(),
+            1000 => t.client.inputs.enqueue(ControlInput::OperatorRelease).unwrap(),
+            1001 => t.client.policy_chunks.enqueue(sway_chunk(cl_step(k), 1)).unwrap(),
             _ => {}
         }
-        let s = pacer.wait_next();
-        records.push(cl.tick(&mut robot, &s));
+        records.push(t.tick());
     }
     assert!(
         records[201..1000].iter().all(|r| r.source == Source::Operator && r.flags.contains(TickFlags::INTERVENTION))
