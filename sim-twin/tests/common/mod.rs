@@ -285,44 +285,13 @@ pub fn pick_and_place(twin: &mut Twin, task: &TaskSpec, place_offset: [f64; 2]) 
     settle(twin, target, 2.0);
     follow(twin, &mut target, arm, &segments[0], 1.0, 0.8);
     settle(twin, target, 2.0);
-    if std::env::var("TWIN_TRACE").is_ok() {
-        let links = twin.link_poses(arm);
-        let tcp = links[6] * twin.station().model.tcp;
-        eprintln!(
-            "{}: before close tcp {:?}; object at {:?}",
-            task.id,
-            tcp.translation.vector.as_slice(),
-            twin.object_pose(si).translation.vector.as_slice()
-        );
-    }
     let closed = with_arm(target, arm, &q_grasp, 0.0);
     hold(twin, closed, 0.6);
     target = closed;
     follow(twin, &mut target, arm, &segments[1], 0.0, 0.8);
-    if std::env::var("TWIN_TRACE").is_ok() {
-        eprintln!(
-            "{}: touch {} object z after lift {:.3} gripper {:.3}",
-            task.id,
-            twin.fingers_touch(arm, si),
-            twin.object_pose(si).translation.vector.z,
-            twin.read_state().unwrap().position[arm.offset() + 6]
-        );
-    }
     follow(twin, &mut target, arm, &segments[2], 0.0, 1.5);
     follow(twin, &mut target, arm, &segments[3], 0.0, 0.6);
     settle(twin, target, 2.0);
-    if std::env::var("TWIN_TRACE").is_ok() {
-        let links = twin.link_poses(arm);
-        let tcp = links[6] * twin.station().model.tcp;
-        eprintln!(
-            "{}: before release object at {:?}, tcp {:?}, drop {:?}, arm {:?}",
-            task.id,
-            twin.object_pose(si).translation.vector.as_slice(),
-            tcp.translation.vector.as_slice(),
-            drop.as_slice(),
-            arm
-        );
-    }
     let q_place = *segments[3].last().unwrap_or(&q_grasp);
     let open = with_arm(target, arm, &q_place, 1.0);
     hold(twin, open, 0.5);
