@@ -9,6 +9,18 @@ pub struct Mesh {
     pub triangles: Vec<[Vector; 3]>,
     /// Colour.
     pub color: [f32; 3],
+    /// Bounding sphere in the body frame: centre and radius, for frustum culling.
+    pub bounds: (Vector, f32),
+}
+
+impl Mesh {
+    /// A mesh of these triangles and colour, with its bounding sphere.
+    pub fn new(triangles: Vec<[Vector; 3]>, color: [f32; 3]) -> Mesh {
+        let n = (3 * triangles.len()).max(1) as f32;
+        let center = triangles.iter().flatten().copied().sum::<Vector>() / n;
+        let radius = triangles.iter().flatten().map(|v| (*v - center).length()).fold(0.0, f32::max);
+        Mesh { triangles, color, bounds: (center, radius) }
+    }
 }
 
 /// Orients every triangle of a convex part outwards (away from `center`).
@@ -68,7 +80,7 @@ pub fn prism(radius: f32, half_height: f32, sides: usize, pose: &Pose) -> Vec<[V
 
 /// A UV sphere of radius `r` at `center`.
 pub fn sphere(r: f32, center: Vector) -> Vec<[Vector; 3]> {
-    let (rings, segments) = (4usize, 8usize);
+    let (rings, segments) = (3usize, 6usize);
     let point = |i: usize, j: usize| {
         let theta = std::f32::consts::PI * i as f32 / rings as f32;
         let phi = std::f32::consts::TAU * j as f32 / segments as f32;
@@ -112,4 +124,33 @@ pub fn from_triangles(vertices: &[[f64; 3]], triangles: &[[u32; 3]]) -> Vec<[Vec
         .map(|t| [v[t[0] as usize], v[t[1] as usize], v[t[2] as usize]])
         .collect();
     outward(tris, center)
+}
+
+/// An open-top cup (outer wall, inner wall, rim, floor, base) of `sides` sides, frame at
+/// the base centre: fewer triangles than its collision parts (one box per wall segment).
+pub fn cup(radius: f32, height: f32, wall: f32, sides: usize) -> Vec<[Vector; 3]> {
+    let inner = radius - wall;
+    let at = |r: f32, k: usize, z: f32| {
+        let a = (k % sides) as f32 * std::f32::consts::TAU / sides as f32;
+        Vector::new(r * a.cos(), r * a.sin(), z)
+    };
+    let (floor, base) = (Vector::new(0.0, 0.0, wall), Vector::ZERO);
+    let mut tris = Vec::with_capacity(8 * sides);
+    for k in 0..sides {
+        let n = k + 1;
+        let (ob_k, ob_n, ot_k, ot_n) =
+            (at(radius, k, 0.0), at(radius, n, 0.0), at(radius, k, height), at(radius, n, height));
+        let (ib_k, ib_n, it_k, it_n) =
+            (at(inner, k, wall), at(inner, n, wall), at(inner, k, height), at(inner, n, height));
+        // Winding is explicit (the cup is not convex): counter-clockwise seen from the side it faces.
+        tris.push([ob_k, ob_n, ot_n]);
+        tris.push([ob_k, ot_n, ot_k]);
+        tris.push([ib_k, it_n, ib_n]);
+        tris.push([ib_k, it_k, it_n]);
+        tris.push([ot_k, ot_n, it_n]);
+        tris.push([ot_k, it_n, it_k]);
+        tris.push([floor, ib_k, ib_n]);
+        tris.push([base, ob_n, ob_k]);
+    }
+    tris
 }

@@ -49,7 +49,7 @@ fn part_triangles(part: &Part) -> Vec<[rapier3d::math::Vector; 3]> {
 fn primitive_triangles(p: &Primitive, pose: &Pose) -> Vec<[rapier3d::math::Vector; 3]> {
     match *p {
         Primitive::Cuboid { half } => mesh::cuboid(to_vector(&half), pose),
-        Primitive::Cylinder { radius, half_length } => mesh::prism(radius as f32, half_length as f32, 16, pose),
+        Primitive::Cylinder { radius, half_length } => mesh::prism(radius as f32, half_length as f32, 12, pose),
         Primitive::Capsule { radius, half_length } => {
             let a = pose.transform_point(rapier3d::math::Vector::new(0.0, 0.0, -half_length as f32));
             let b = pose.transform_point(rapier3d::math::Vector::new(0.0, 0.0, half_length as f32));
@@ -63,12 +63,15 @@ impl Renderer {
     /// Meshes of the twin's table, objects and arm links.
     pub fn new(twin: &Twin) -> Renderer {
         let mut items = Vec::new();
-        let table = mesh::cuboid(to_vector(&nalgebra::Vector3::from(TABLE_HALF)), &Pose::IDENTITY);
-        items.push((twin.table_body(), Mesh { triangles: table, color: TABLE_COLOR }));
         for (i, o) in twin.scene().spec.objects.iter().enumerate() {
-            let triangles = o.shape.parts().iter().flat_map(part_triangles).collect();
+            let triangles = match o.shape {
+                crate::scene::ShapeSpec::Cup { radius, height, wall } => {
+                    mesh::cup(radius as f32, height as f32, wall as f32, 16)
+                }
+                _ => o.shape.parts().iter().flat_map(part_triangles).collect(),
+            };
             let color = o.color.map(|c| c as f32);
-            items.push((twin.object_body(i), Mesh { triangles, color }));
+            items.push((twin.object_body(i), Mesh::new(triangles, color)));
         }
         let model = &twin.station().model;
         for arm in Arm::BOTH {
@@ -82,9 +85,12 @@ impl Renderer {
                     .flat_map(|c| primitive_triangles(&c.primitive, &to_pose(&c.origin)))
                     .collect();
                 let color = if k >= 7 { FINGER_COLOR } else { LINK_COLOR };
-                items.push((h, Mesh { triangles, color }));
+                items.push((h, Mesh::new(triangles, color)));
             }
         }
+        // The table last: most of its pixels behind objects then fail the depth test unwritten.
+        let table = mesh::cuboid(to_vector(&nalgebra::Vector3::from(TABLE_HALF)), &Pose::IDENTITY);
+        items.push((twin.table_body(), Mesh::new(table, TABLE_COLOR)));
         Renderer { items }
     }
 
@@ -116,8 +122,20 @@ impl Renderer {
         let f = camera.height as f32 / 2.0 / (camera.fov_y / 2.0).tan();
         let k = Intrinsics { f, cx: camera.width as f32 / 2.0, cy: camera.height as f32 / 2.0 };
         let bodies = &twin.physics().bodies;
+        // Half-extents of the view per unit depth, for culling whole bodies outside the frustum.
+        let (tan_x, tan_y) = (camera.width as f32 / 2.0 / f, camera.height as f32 / 2.0 / f);
         for (h, mesh) in &self.items {
             let Some(body) = bodies.get(*h) else { continue };
+            let (center, r) = mesh.bounds;
+            let c = camera_from_world.transform_point(body.position().transform_point(center));
+            let outside = c.z + r < 0.0
+                || c.x - r > (c.z + r) * tan_x
+                || -c.x - r > (c.z + r) * tan_x
+                || c.y - r > (c.z + r) * tan_y
+                || -c.y - r > (c.z + r) * tan_y;
+            if outside {
+                continue;
+            }
             raster::draw(frame, &camera_from_world, &k, &mesh.triangles, body.position(), mesh.color);
         }
         frame.finish_depth();

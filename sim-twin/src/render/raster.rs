@@ -23,8 +23,13 @@ impl Frame {
 
     /// Fills with the background colour; the depth buffer is set up for drawing (1/z = 0).
     pub fn clear(&mut self, background: [u8; 3]) {
-        for px in self.rgb.chunks_exact_mut(3) {
+        // One row by hand, the rest as block copies.
+        let row = 3 * self.width;
+        for px in self.rgb[..row].chunks_exact_mut(3) {
             px.copy_from_slice(&background);
+        }
+        for y in 1..self.height {
+            self.rgb.copy_within(0..row, y * row);
         }
         self.depth.fill(0.0);
     }
@@ -62,42 +67,52 @@ pub fn draw(
     body: &Pose,
     color: [f32; 3],
 ) {
-    let light = LIGHT.normalize();
-    let eye = camera_from_world.inverse().translation;
+    // Everything happens in camera space: one transform per vertex, the eye at the origin.
+    let camera_from_body = *camera_from_world * *body;
+    let light = camera_from_world.rotation * LIGHT.normalize();
     for t in triangles {
-        let w = t.map(|v| body.transform_point(v));
-        let normal = (w[1] - w[0]).cross(w[2] - w[0]);
+        let c = [
+            camera_from_body.transform_point(t[0]),
+            camera_from_body.transform_point(t[1]),
+            camera_from_body.transform_point(t[2]),
+        ];
+        let normal = (c[1] - c[0]).cross(c[2] - c[0]);
         // Back faces of closed convex parts are never visible.
-        if normal.dot(eye - w[0]) <= 0.0 {
+        if normal.dot(c[0]) >= 0.0 {
             continue;
         }
-        let n = normal.normalize_or_zero();
-        let shade = 0.35 + 0.65 * n.dot(light).max(0.0);
-        let rgb = color.map(|c| (c * shade * 255.0).clamp(0.0, 255.0) as u8);
-        let c = w.map(|v| camera_from_world.transform_point(v));
+        let shade = 0.35 + 0.65 * (normal.dot(light) / normal.length()).max(0.0);
+        let rgb = [
+            (color[0] * shade * 255.0).clamp(0.0, 255.0) as u8,
+            (color[1] * shade * 255.0).clamp(0.0, 255.0) as u8,
+            (color[2] * shade * 255.0).clamp(0.0, 255.0) as u8,
+        ];
         clip_and_fill(frame, k, &c, rgb);
     }
 }
 
 fn clip_and_fill(frame: &mut Frame, k: &Intrinsics, c: &[Vector; 3], rgb: [u8; 3]) {
-    let inside = c.map(|v| v.z >= NEAR);
+    let inside = [c[0].z >= NEAR, c[1].z >= NEAR, c[2].z >= NEAR];
     match inside.iter().filter(|x| **x).count() {
         3 => fill(frame, k, c, rgb),
         0 => {}
         _ => {
             // Sutherland-Hodgman against z = NEAR: a triangle becomes one or two.
-            let mut poly: Vec<Vector> = Vec::with_capacity(4);
+            let mut poly = [Vector::ZERO; 4];
+            let mut n = 0;
             for i in 0..3 {
                 let (a, b) = (c[i], c[(i + 1) % 3]);
                 if a.z >= NEAR {
-                    poly.push(a);
+                    poly[n] = a;
+                    n += 1;
                 }
                 if (a.z >= NEAR) != (b.z >= NEAR) {
                     let s = (NEAR - a.z) / (b.z - a.z);
-                    poly.push(a + (b - a) * s);
+                    poly[n] = a + (b - a) * s;
+                    n += 1;
                 }
             }
-            for i in 1..poly.len().saturating_sub(1) {
+            for i in 1..n.saturating_sub(1) {
                 fill(frame, k, &[poly[0], poly[i], poly[i + 1]], rgb);
             }
         }
@@ -105,65 +120,71 @@ fn clip_and_fill(frame: &mut Frame, k: &Intrinsics, c: &[Vector; 3], rgb: [u8; 3
 }
 
 fn fill(frame: &mut Frame, k: &Intrinsics, c: &[Vector; 3], rgb: [u8; 3]) {
-    let p = c.map(|v| (k.f * v.x / v.z + k.cx, k.f * v.y / v.z + k.cy, 1.0 / v.z));
+    let project = |v: Vector| {
+        let iz = 1.0 / v.z;
+        (k.f * v.x * iz + k.cx, k.f * v.y * iz + k.cy, iz)
+    };
+    let p = [project(c[0]), project(c[1]), project(c[2])];
     let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
     if area.abs() < 1e-9 {
         return;
     }
     let (w, h) = (frame.width as f32, frame.height as f32);
-    let min_x = p.iter().map(|q| q.0).fold(f32::INFINITY, f32::min).max(0.0).floor() as usize;
-    let max_x = p.iter().map(|q| q.0).fold(f32::NEG_INFINITY, f32::max).min(w - 1.0).ceil() as isize;
-    let min_y = p.iter().map(|q| q.1).fold(f32::INFINITY, f32::min).max(0.0).floor() as usize;
-    let max_y = p.iter().map(|q| q.1).fold(f32::NEG_INFINITY, f32::max).min(h - 1.0).ceil() as isize;
-    if max_x < 0 || max_y < 0 || min_x as isize > max_x || min_y as isize > max_y {
+    let (x0, x1) = (p[0].0.min(p[1].0).min(p[2].0), p[0].0.max(p[1].0).max(p[2].0));
+    let (y0, y1) = (p[0].1.min(p[1].1).min(p[2].1), p[0].1.max(p[1].1).max(p[2].1));
+    if x1 < 0.0 || y1 < 0.0 || x0 >= w || y0 >= h {
         return;
     }
+    // Truncation is floor here: every value is clamped to >= 0 first.
+    let (min_x, max_x) = (x0.max(0.0) as usize, x1.min(w - 1.0) as usize);
+    let (min_y, max_y) = (y0.max(0.0) as usize, y1.min(h - 1.0) as usize);
     let inv_area = 1.0 / area;
-    // Edge functions, evaluated at pixel centres and stepped incrementally.
-    let edge =
-        |a: (f32, f32, f32), b: (f32, f32, f32), x: f32, y: f32| (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0);
-    let steps =
-        [(p[1], p[2]), (p[2], p[0]), (p[0], p[1])].map(|(a, b)| (-(b.1 - a.1) * inv_area, (b.0 - a.0) * inv_area));
-    for y in min_y..=max_y as usize {
+    // Edge functions (barycentric weights), evaluated at pixel centres and stepped along x.
+    let edge = |a: (f32, f32, f32), b: (f32, f32, f32), x: f32, y: f32| {
+        ((b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0)) * inv_area
+    };
+    let pairs = [(p[1], p[2]), (p[2], p[0]), (p[0], p[1])];
+    let dx = [
+        -(pairs[0].1.1 - pairs[0].0.1) * inv_area,
+        -(pairs[1].1.1 - pairs[1].0.1) * inv_area,
+        -(pairs[2].1.1 - pairs[2].0.1) * inv_area,
+    ];
+    let inv_dx = dx.map(|d| if d != 0.0 { 1.0 / d } else { 0.0 });
+    let dz_dx = dx[0] * p[0].2 + dx[1] * p[1].2 + dx[2] * p[2].2;
+    let span_last = (max_x - min_x) as f32;
+    let px0 = min_x as f32 + 0.5;
+    for y in min_y..=max_y {
         let py = y as f32 + 0.5;
-        let px0 = min_x as f32 + 0.5;
-        let start = [
-            edge(p[1], p[2], px0, py) * inv_area,
-            edge(p[2], p[0], px0, py) * inv_area,
-            edge(p[0], p[1], px0, py) * inv_area,
-        ];
+        let start = [edge(p[1], p[2], px0, py), edge(p[2], p[0], px0, py), edge(p[0], p[1], px0, py)];
         // The span of this row inside all three edges, solved from the edge equations
         // (one pixel of slack each way; the per-pixel test below stays exact).
-        let (mut lo, mut hi) = (0.0f32, (max_x as usize - min_x) as f32);
+        let (mut lo, mut hi) = (0.0f32, span_last);
         for e in 0..3 {
-            let (v, step) = (start[e], steps[e].0);
-            if step > 0.0 {
-                lo = lo.max(-v / step - 1.0);
-            } else if step < 0.0 {
-                hi = hi.min(-v / step + 1.0);
-            } else if v < 0.0 {
+            let cross = -start[e] * inv_dx[e];
+            if dx[e] > 0.0 {
+                lo = lo.max(cross - 1.0);
+            } else if dx[e] < 0.0 {
+                hi = hi.min(cross + 1.0);
+            } else if start[e] < 0.0 {
                 hi = -1.0;
             }
         }
         if lo > hi {
             continue;
         }
-        let (x_lo, x_hi) = (lo.max(0.0).floor() as usize, hi.floor() as usize);
-        let mut l = [0.0f32; 3];
-        for e in 0..3 {
-            l[e] = start[e] + steps[e].0 * x_lo as f32;
-        }
+        let (x_lo, x_hi) = (lo.max(0.0) as usize, hi as usize);
+        let xf = x_lo as f32;
+        let mut l = [start[0] + dx[0] * xf, start[1] + dx[1] * xf, start[2] + dx[2] * xf];
         // 1/z along the row is linear in x: step it instead of re-evaluating per pixel.
-        let dz_dx = steps[0].0 * p[0].2 + steps[1].0 * p[1].2 + steps[2].0 * p[2].2;
         let mut inv_z = l[0] * p[0].2 + l[1] * p[1].2 + l[2] * p[2].2;
         // Pixels more than one pixel inside the solved span need no edge test.
-        let (sure_lo, sure_hi) = ((lo + 2.0).max(0.0) as usize, (hi - 2.0).max(-1.0));
+        let (sure_lo, sure_hi) = (lo + 2.0, hi - 2.0);
         let row = y * frame.width + min_x;
         let depth = &mut frame.depth[row + x_lo..=row + x_hi];
         let rgb_row = &mut frame.rgb[3 * (row + x_lo)..3 * (row + x_hi + 1)];
-        for (dx, (d, px)) in depth.iter_mut().zip(rgb_row.chunks_exact_mut(3)).enumerate() {
-            let x = x_lo + dx;
-            let inside = (x >= sure_lo && (x as f32) <= sure_hi) || (l[0] >= 0.0 && l[1] >= 0.0 && l[2] >= 0.0);
+        let mut x = xf;
+        for (d, px) in depth.iter_mut().zip(rgb_row.chunks_exact_mut(3)) {
+            let inside = (x >= sure_lo && x <= sure_hi) || (l[0] >= 0.0 && l[1] >= 0.0 && l[2] >= 0.0);
             // The buffer holds 1/z while drawing (nearer is larger): no division per pixel.
             if inside && inv_z > *d {
                 *d = inv_z;
@@ -171,10 +192,11 @@ fn fill(frame: &mut Frame, k: &Intrinsics, c: &[Vector; 3], rgb: [u8; 3]) {
                 px[1] = rgb[1];
                 px[2] = rgb[2];
             }
-            for e in 0..3 {
-                l[e] += steps[e].0;
-            }
+            l[0] += dx[0];
+            l[1] += dx[1];
+            l[2] += dx[2];
             inv_z += dz_dx;
+            x += 1.0;
         }
     }
 }
