@@ -24,7 +24,14 @@ pub struct Station {
     pub drive: ArmDrive,
     /// Response of the servo drive.
     pub servo: ServoResponse,
+    /// Velocity iterations of the rapier solver per step. 4 (default) holds light objects
+    /// (a 5 g wrapper) firmly between the fingers; 2 runs ~25-40 % faster, and light or long
+    /// objects then slip in the grasp more often (one of the 14 scripted subtasks fails).
+    pub solver_iterations: usize,
 }
+
+/// Solver iterations of [`Station::new`].
+pub const DEFAULT_SOLVER_ITERATIONS: usize = 4;
 
 /// Lateral offset of each arm base from the centre line, m.
 pub const ARM_SPACING_Y: f64 = 0.3;
@@ -50,6 +57,7 @@ impl Station {
             gains: MotorGains::default(),
             drive: ArmDrive::default(),
             servo: ServoResponse::default(),
+            solver_iterations: DEFAULT_SOLVER_ITERATIONS,
         })
     }
 

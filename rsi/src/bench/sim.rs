@@ -10,11 +10,13 @@ use sim_twin::physics::arm::ArmDrive;
 use sim_twin::twin::PHYSICS_DT_S;
 use sim_twin::{ArmKind, Scene, Station, Twin};
 
-/// Figures of one drive.
+/// Figures of one configuration.
 #[derive(Clone, Debug, Serialize)]
 pub struct SimFigures {
     /// Arm drive.
     pub drive: ArmDrive,
+    /// Solver velocity iterations per step.
+    pub solver_iterations: usize,
     /// Physics steps run.
     pub steps: u64,
     /// Physics steps per wall second (one core).
@@ -38,12 +40,16 @@ pub struct SimBenchReport {
     pub bodies: usize,
     /// Colliders in the world.
     pub colliders: usize,
-    /// The servo drive (default).
+    /// The servo drive, default solver iterations.
     pub servo: SimFigures,
-    /// The multibody-motor drive.
+    /// The servo drive, 2 solver iterations (fast, grasps less firm).
+    pub servo_fast: SimFigures,
+    /// The multibody-motor drive, default solver iterations (the baseline).
     pub motors: SimFigures,
     /// servo steps/s over motors steps/s.
     pub speedup: f64,
+    /// servo_fast steps/s over motors steps/s.
+    pub fast_speedup: f64,
 }
 
 /// Runs `seconds` of simulated time per drive, both arms swaying so contacts and
@@ -51,9 +57,11 @@ pub struct SimBenchReport {
 pub fn run(scene: &Scene, arm: ArmKind, seed: u64, seconds: f64) -> Result<SimBenchReport> {
     let mut figures = Vec::new();
     let mut sizes = (0, 0);
-    for drive in [ArmDrive::Servo, ArmDrive::Motors] {
+    let defaults = sim_twin::station::DEFAULT_SOLVER_ITERATIONS;
+    for (drive, iterations) in [(ArmDrive::Servo, defaults), (ArmDrive::Servo, 2), (ArmDrive::Motors, defaults)] {
         let mut station = Station::new(arm)?;
         station.drive = drive;
+        station.solver_iterations = iterations;
         let mut twin = Twin::new(scene.clone(), station, seed)?;
         sizes = (twin.physics().bodies.len(), twin.physics().colliders.len());
         let steps = (seconds / PHYSICS_DT_S).ceil() as u64;
@@ -73,6 +81,7 @@ pub fn run(scene: &Scene, arm: ArmKind, seed: u64, seconds: f64) -> Result<SimBe
         let wall = t0.elapsed().as_secs_f64();
         figures.push(SimFigures {
             drive,
+            solver_iterations: iterations,
             steps,
             steps_per_s: steps as f64 / wall,
             real_time_factor: steps as f64 * PHYSICS_DT_S / wall,
@@ -80,6 +89,7 @@ pub fn run(scene: &Scene, arm: ArmKind, seed: u64, seconds: f64) -> Result<SimBe
         });
     }
     let motors = figures.pop().ok_or_else(|| anyhow::anyhow!("no motor run"))?;
+    let servo_fast = figures.pop().ok_or_else(|| anyhow::anyhow!("no fast servo run"))?;
     let servo = figures.pop().ok_or_else(|| anyhow::anyhow!("no servo run"))?;
     Ok(SimBenchReport {
         scene: scene.spec.name.clone(),
@@ -88,7 +98,9 @@ pub fn run(scene: &Scene, arm: ArmKind, seed: u64, seconds: f64) -> Result<SimBe
         bodies: sizes.0,
         colliders: sizes.1,
         speedup: servo.steps_per_s / motors.steps_per_s,
+        fast_speedup: servo_fast.steps_per_s / motors.steps_per_s,
         servo,
+        servo_fast,
         motors,
     })
 }
@@ -103,15 +115,28 @@ pub fn table(r: &SimBenchReport) -> String {
         r.colliders,
         r.step_ms
     );
-    out += &format!("{:<24}{:>16}{:>18}\n", "", "servo arms", "multibody motors");
-    out += &format!("{:<24}{:>16}{:>18}\n", "steps", r.servo.steps, r.motors.steps);
-    out += &format!("{:<24}{:>16.0}{:>18.0}\n", "physics steps / s", r.servo.steps_per_s, r.motors.steps_per_s);
-    out +=
-        &format!("{:<24}{:>16.1}{:>18.1}\n", "real-time factor", r.servo.real_time_factor, r.motors.real_time_factor);
-    out += &format!("{:<24}{:>16.1}{:>18.1}\n", "mean step (us)", r.servo.mean_step_us, r.motors.mean_step_us);
+    let cols = [&r.servo, &r.servo_fast, &r.motors];
+    out += &format!("{:<24}{:>16}{:>18}{:>18}\n", "", "servo arms", "servo, 2 iters", "multibody motors");
     out += &format!(
-        "\nservo / multibody motors = {:.1}x steps/s (target: >= 30000 steps/s on one core for S1)\n",
-        r.speedup
+        "{:<24}{:>16}{:>18}{:>18}\n",
+        "solver iterations", cols[0].solver_iterations, cols[1].solver_iterations, cols[2].solver_iterations
+    );
+    out += &format!("{:<24}{:>16}{:>18}{:>18}\n", "steps", cols[0].steps, cols[1].steps, cols[2].steps);
+    out += &format!(
+        "{:<24}{:>16.0}{:>18.0}{:>18.0}\n",
+        "physics steps / s", cols[0].steps_per_s, cols[1].steps_per_s, cols[2].steps_per_s
+    );
+    out += &format!(
+        "{:<24}{:>16.1}{:>18.1}{:>18.1}\n",
+        "real-time factor", cols[0].real_time_factor, cols[1].real_time_factor, cols[2].real_time_factor
+    );
+    out += &format!(
+        "{:<24}{:>16.1}{:>18.1}{:>18.1}\n",
+        "mean step (us)", cols[0].mean_step_us, cols[1].mean_step_us, cols[2].mean_step_us
+    );
+    out += &format!(
+        "\nover the multibody-motor baseline: servo {:.1}x, servo with 2 iterations {:.1}x steps/s\n(target: >= 30000 steps/s on one core for S1)\n",
+        r.speedup, r.fast_speedup
     );
     out
 }

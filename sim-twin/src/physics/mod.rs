@@ -45,13 +45,14 @@ pub struct PhysicsState {
 }
 
 impl PhysicsState {
-    /// An empty world stepping `dt_s` seconds, z up, sized for table-top objects.
-    pub fn new(dt_s: f32) -> Self {
+    /// An empty world stepping `dt_s` seconds with `solver_iterations` velocity iterations
+    /// (see [`crate::station::Station::solver_iterations`]), z up, sized for table-top objects.
+    pub fn new(dt_s: f32, solver_iterations: usize) -> Self {
         let params = IntegrationParameters {
             dt: dt_s,
             // Objects are centimetres to decimetres: tolerances scale with this.
             length_unit: 0.1,
-            num_solver_iterations: 4,
+            num_solver_iterations: solver_iterations.max(1),
             // No extra stabilization pass: ~8 % faster, grasps and stacks hold without it.
             num_internal_stabilization_iterations: 0,
             // Stiffer contacts than rapier's 60 Hz-step defaults: at a 2 ms step they hold,
