@@ -347,6 +347,11 @@ fn arm_index(arm: Arm) -> usize {
     }
 }
 
+/// The twin as a robot. Positions and velocities are the joints' own; efforts are what a
+/// drive's current sensor would show for the configured PD gains (joint torque from the
+/// tracking error, clamped to the torque limit; the gripper reports its squeeze force in N).
+/// In the servo drive this is a model of the drive, not a physics measurement: contact
+/// loads on the links do not show in it (they do with `ArmDrive::Motors`).
 impl Robot for Twin {
     type Error = TwinRobotError;
 
