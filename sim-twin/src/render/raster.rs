@@ -153,9 +153,20 @@ fn fill(frame: &mut Frame, k: &Intrinsics, c: &[Vector; 3], rgb: [u8; 3]) {
     let dz_dx = dx[0] * p[0].2 + dx[1] * p[1].2 + dx[2] * p[2].2;
     let span_last = (max_x - min_x) as f32;
     let px0 = min_x as f32 + 0.5;
+    // Edge values at the row's first pixel centre, stepped down the rows.
+    let dy = [
+        (pairs[0].1.0 - pairs[0].0.0) * inv_area,
+        (pairs[1].1.0 - pairs[1].0.0) * inv_area,
+        (pairs[2].1.0 - pairs[2].0.0) * inv_area,
+    ];
+    let py0 = min_y as f32 + 0.5;
+    let mut start = [edge(p[1], p[2], px0, py0), edge(p[2], p[0], px0, py0), edge(p[0], p[1], px0, py0)];
     for y in min_y..=max_y {
-        let py = y as f32 + 0.5;
-        let start = [edge(p[1], p[2], px0, py), edge(p[2], p[0], px0, py), edge(p[0], p[1], px0, py)];
+        if y > min_y {
+            start[0] += dy[0];
+            start[1] += dy[1];
+            start[2] += dy[2];
+        }
         // The span of this row inside all three edges, solved from the edge equations
         // (one pixel of slack each way; the per-pixel test below stays exact).
         let (mut lo, mut hi) = (0.0f32, span_last);
