@@ -25,6 +25,11 @@ enum Command {
     Sim(SimArgs),
     /// Renders one camera of a freshly reset scene to a PNG.
     Render(RenderArgs),
+    /// LeRobot v3.0 dataset tools.
+    Dataset {
+        #[command(subcommand)]
+        which: DatasetCmd,
+    },
     /// Real2Sim tools for reconstruction manifests.
     Real2sim {
         #[command(subcommand)]
@@ -72,6 +77,21 @@ enum Bench {
     Sim(BenchSimArgs),
     /// Frames per second of the three cameras at 224x224 on one core.
     Render(BenchRenderArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum DatasetCmd {
+    /// Prints a dataset's description: fps, features, episodes, frames, tasks (JSON).
+    Info {
+        /// Dataset root (the folder holding meta/ and data/).
+        root: PathBuf,
+    },
+    /// Checks every committed episode: files readable, indices contiguous, timestamps
+    /// exactly frame_index / fps. Exits 1 with the offending file named.
+    Validate {
+        /// Dataset root (the folder holding meta/ and data/).
+        root: PathBuf,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -404,6 +424,32 @@ fn real2sim_scene(args: &ManifestSceneArgs) -> Result<bool> {
     Ok(true)
 }
 
+fn dataset(which: &DatasetCmd) -> Result<bool> {
+    match which {
+        DatasetCmd::Info { root } => {
+            let ds = record::lerobot::Dataset::open(root)?;
+            let tasks: std::collections::BTreeSet<&String> = ds.episodes.iter().flat_map(|e| &e.tasks).collect();
+            emit(&serde_json::to_string(&serde_json::json!({
+                "root": root, "codebase_version": ds.info.codebase_version, "fps": ds.info.fps,
+                "robot_type": ds.info.robot_type, "episodes": ds.info.total_episodes, "frames": ds.info.total_frames,
+                "tasks": tasks, "features": ds.info.features.keys().collect::<Vec<_>>(),
+            }))?);
+            Ok(true)
+        }
+        DatasetCmd::Validate { root } => {
+            let ds = record::lerobot::Dataset::open(root)?;
+            let frames = ds.validate()?;
+            emit(&format!(
+                "{}: valid LeRobot v3.0 dataset, {} episodes, {frames} frames at {} fps",
+                root.display(),
+                ds.info.total_episodes,
+                ds.info.fps
+            ));
+            Ok(true)
+        }
+    }
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -415,6 +461,7 @@ fn main() -> ExitCode {
         Command::Bench { which: Bench::Sim(args) } => bench_sim(args),
         Command::Sim(args) => sim(args),
         Command::Render(args) => render(args),
+        Command::Dataset { which } => dataset(which),
         Command::Real2sim { which: Real2Sim::Rectify(args) } => real2sim_rectify(args),
         Command::Real2sim { which: Real2Sim::Scene(args) } => real2sim_scene(args),
         Command::Bench { which: Bench::Render(args) } => bench_render(args),

@@ -159,3 +159,17 @@ fn a_rectified_scan_becomes_a_scene_that_simulates_and_renders() {
             .unwrap(),
     );
 }
+
+#[test]
+fn dataset_validate_accepts_lerobots_data_and_names_a_missing_file() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/aloha-tiny-image");
+    let out = embodirsi().args(["dataset", "validate", root]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8(out.stdout).unwrap().contains("2 episodes, 40 frames at 50 fps"));
+    let json = last_json(&embodirsi().args(["dataset", "info", root]).output().unwrap());
+    assert_eq!(json["frames"], 40);
+    let missing = std::env::temp_dir().join("embodirsi-no-dataset-here");
+    let out = embodirsi().args(["dataset", "validate"]).arg(&missing).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8(out.stderr).unwrap().contains("meta/info.json"));
+}

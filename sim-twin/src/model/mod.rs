@@ -176,7 +176,7 @@ pub struct ArmModel {
 impl ArmModel {
     /// Loads a URDF file; errors name the file and the joint or link.
     pub fn from_urdf_file(path: &Path) -> Result<ArmModel> {
-        let text = std::fs::read_to_string(path).map_err(|source| TwinError::Io { path: path.into(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|cause| TwinError::Io { path: path.into(), cause })?;
         Self::from_urdf_str(&text, path)
     }
 

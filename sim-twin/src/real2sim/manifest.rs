@@ -89,7 +89,7 @@ pub struct LoadedManifest {
 impl LoadedManifest {
     /// Reads a manifest and its OBJ meshes; errors name the file and the object.
     pub fn load(path: &Path) -> Result<LoadedManifest> {
-        let text = std::fs::read_to_string(path).map_err(|source| TwinError::Io { path: path.into(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|cause| TwinError::Io { path: path.into(), cause })?;
         let manifest: Manifest =
             serde_json::from_str(&text).map_err(|e| TwinError::Parse { path: path.into(), message: e.to_string() })?;
         let dir = path.parent().unwrap_or(Path::new("."));

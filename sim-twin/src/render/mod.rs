@@ -146,7 +146,7 @@ impl Renderer {
 impl Frame {
     /// Writes the RGB image as PNG.
     pub fn write_png(&self, path: &std::path::Path) -> Result<()> {
-        let file = std::fs::File::create(path).map_err(|source| TwinError::Io { path: path.into(), source })?;
+        let file = std::fs::File::create(path).map_err(|cause| TwinError::Io { path: path.into(), cause })?;
         let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);

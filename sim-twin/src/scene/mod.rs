@@ -41,7 +41,7 @@ impl Scene {
         }
         let path = Path::new(name_or_path);
         if path.extension().is_some_and(|e| e == "toml") || path.exists() {
-            let text = std::fs::read_to_string(path).map_err(|source| TwinError::Io { path: path.into(), source })?;
+            let text = std::fs::read_to_string(path).map_err(|cause| TwinError::Io { path: path.into(), cause })?;
             return Scene::from_toml_str(&text, path);
         }
         Err(TwinError::unknown("scene", name_or_path, &["s1", "s2", "s3", "<file>.toml"]))

@@ -1,0 +1,15 @@
+//! LeRobot v3.0 datasets: `meta/info.json`, `meta/stats.json`, `meta/tasks.parquet`,
+//! `meta/episodes/chunk-*/file-*.parquet`, `data/chunk-*/file-*.parquet`.
+
+pub mod info;
+pub mod reader;
+pub mod writer;
+
+pub use info::{Feature, Info};
+pub use reader::{Dataset, EpisodeRow};
+pub use writer::{DatasetSpec, DatasetWriter};
+
+/// Names of the 14 joints as LeRobot's ALOHA features list them.
+pub fn joint_names() -> Vec<String> {
+    control::JOINT_NAMES.iter().map(|s| s.to_string()).collect()
+}

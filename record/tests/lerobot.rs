@@ -1,0 +1,139 @@
+//! LeRobot v3.0 datasets: ours load with pyarrow and our reader, LeRobot's load with our
+//! reader, validation names the file, and interrupted writes never show half an episode.
+
+use std::path::{Path, PathBuf};
+
+use control::Source;
+use record::lerobot::{Dataset, DatasetSpec, DatasetWriter};
+use record::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("embodirsi-rec-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn spec() -> DatasetSpec {
+    DatasetSpec {
+        fps: 50,
+        robot_type: "aloha".into(),
+        cameras: vec![("cam_high".into(), 6, 8), ("cam_left_wrist".into(), 6, 8), ("cam_right_wrist".into(), 6, 8)],
+    }
+}
+
+fn frames(n: usize, seed: f32) -> Vec<RecordedFrame> {
+    (0..n)
+        .map(|i| {
+            let mut state = [0f32; 14];
+            for (j, s) in state.iter_mut().enumerate() {
+                *s = 0.5 * (j as f32 + 0.1 * i as f32 + seed).sin();
+            }
+            let image = CameraImage { width: 8, height: 6, rgb: (0..144).map(|k| ((k + i) % 256) as u8).collect() };
+            RecordedFrame {
+                state,
+                velocity: [0.1; 14],
+                effort: [0.2; 14],
+                action: state.map(|s| s + 0.01),
+                source: if i > n / 2 { Source::Operator } else { Source::Policy },
+                intervention: i > n / 2,
+                recovery: false,
+                limited: false,
+                images: vec![image.clone(), image.clone(), image],
+            }
+        })
+        .collect()
+}
+
+fn meta(task: &str, id: &str) -> EpisodeMeta {
+    EpisodeMeta {
+        task: task.into(),
+        scene: "s3_household".into(),
+        config_id: "cell-0".into(),
+        seed: 1,
+        round: 0,
+        data_source: DataSource::Demo,
+        success: Some(true),
+        episode_id: id.into(),
+    }
+}
+
+fn write_two(root: &Path) {
+    let mut w = DatasetWriter::create(root, spec()).unwrap();
+    w.write_episode(&meta("Put the pencil case in the metal box.", "a"), &frames(20, 0.0)).unwrap();
+    w.write_episode(&meta("Place the soda bottle on the shelf.", "b"), &frames(15, 1.0)).unwrap();
+}
+
+#[test]
+fn our_dataset_reads_back_and_validates() {
+    let root = tmp("ours");
+    write_two(&root);
+    let ds = Dataset::open(&root).unwrap();
+    assert_eq!((ds.info.total_episodes, ds.info.total_frames, ds.info.total_tasks), (2, 35, 2));
+    assert_eq!(ds.episodes[1].from, 20);
+    assert_eq!(ds.episodes[1].tasks, vec!["Place the soda bottle on the shelf.".to_string()]);
+    assert_eq!(ds.validate().unwrap(), 35);
+}
+
+#[test]
+fn our_dataset_loads_with_pyarrow_with_the_documented_schema() {
+    let root = tmp("pyarrow");
+    write_two(&root);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/check_lerobot.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&root)
+        .output()
+        .expect("python3 runs (CI installs pyarrow)");
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("ok 2 35"));
+}
+
+#[test]
+fn lerobots_own_datasets_open_and_validate() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/aloha-tiny-image");
+    let ds = Dataset::open(&root).unwrap();
+    assert_eq!(ds.info.total_episodes, 2);
+    assert_eq!(ds.episodes[0].tasks, vec!["Put the pencil case in the metal box.".to_string()]);
+    assert_eq!(ds.validate().unwrap(), 40);
+}
+
+#[test]
+fn validate_names_the_file_of_a_truncated_parquet_a_wrong_info_and_a_timestamp_gap() {
+    let root = tmp("bad");
+    write_two(&root);
+    let data = root.join("data/chunk-000/file-001.parquet");
+    let bytes = std::fs::read(&data).unwrap();
+    std::fs::write(&data, &bytes[..bytes.len() / 2]).unwrap();
+    let err = Dataset::open(&root).unwrap().validate().unwrap_err().to_string();
+    assert!(err.contains("file-001.parquet") && err.contains("parquet"), "{err}");
+    std::fs::write(&data, &bytes).unwrap();
+
+    let info = root.join("meta/info.json");
+    let text = std::fs::read_to_string(&info).unwrap();
+    std::fs::write(&info, text.replace("\"v3.0\"", "\"v2.1\"")).unwrap();
+    let err = Dataset::open(&root).unwrap_err().to_string();
+    assert!(err.contains("info.json") && err.contains("v2.1"), "{err}");
+
+    // The same frames claimed at 25 fps: every timestamp is off.
+    std::fs::write(&info, text.replace("\"fps\": 50", "\"fps\": 25")).unwrap();
+    let err = Dataset::open(&root).unwrap().validate().unwrap_err().to_string();
+    assert!(err.contains("file-000.parquet") && err.contains("timestamp"), "{err}");
+}
+
+#[test]
+fn an_interrupted_episode_is_absent_and_earlier_ones_stay_loadable() {
+    let root = tmp("crash");
+    write_two(&root);
+    // A crash while writing episode 2: its data file half written, a temporary meta file.
+    std::fs::write(root.join("data/chunk-000/file-002.parquet"), b"PAR1 half").unwrap();
+    std::fs::write(root.join("meta/info.tmp"), b"{").unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    assert_eq!(ds.info.total_episodes, 2);
+    assert_eq!(ds.validate().unwrap(), 35);
+    // A bad episode is refused without touching the dataset.
+    let mut w_frames = frames(3, 0.0);
+    w_frames[1].state[3] = f32::NAN;
+    let mut again = DatasetWriter::create(&tmp("refuse"), spec()).unwrap();
+    assert!(again.write_episode(&meta("x", "c"), &w_frames).is_err());
+    assert_eq!(again.episodes(), 0);
+}
