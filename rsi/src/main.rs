@@ -179,6 +179,12 @@ struct SimArgs {
     /// What the arms do: hold the home pose, or sway under a scripted chunk policy.
     #[arg(long, value_enum, default_value = "sway")]
     motion: rsi::twin_run::Motion,
+    /// Record the run (50 Hz, three cameras) as a LeRobot v3.0 dataset in this new folder.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Side of the recorded camera images, px.
+    #[arg(long, default_value_t = 224)]
+    image_size: usize,
 }
 
 #[derive(clap::Args, Debug)]
@@ -314,7 +320,14 @@ fn sim(args: &SimArgs) -> Result<bool> {
     check_seconds("--seconds", args.seconds)?;
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
     let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
-    let r = rsi::twin_run::run(scene, arm, args.seed, args.seconds, args.motion)?;
+    if !(1..=4096).contains(&args.image_size) {
+        bail!("--image-size: {} is invalid, expected 1..=4096 px", args.image_size);
+    }
+    let record = args
+        .record
+        .as_ref()
+        .map(|root| rsi::twin_run::RecordOptions { root: root.clone(), image_size: args.image_size });
+    let r = rsi::twin_run::run(scene, arm, args.seed, args.seconds, args.motion, record.as_ref())?;
     emit(&format!(
         "scene {} seed {}: {:.2} s simulated in {:.2} s wall, real-time factor {:.1}\n\
          {} ticks at 500 Hz, {} limited, {} objects moved, state hash {:016x}",

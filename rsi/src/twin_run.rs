@@ -6,7 +6,10 @@ use anyhow::{Context, Result};
 use control::{
     ActionChunk, ControlInput, ControlLoop, JointVector, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot,
 };
+use record::lerobot::{DatasetSpec, DatasetWriter};
+use record::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
 use serde::Serialize;
+use sim_twin::render::{Camera, Frame, Renderer};
 use sim_twin::{ArmKind, Scene, Station, Twin};
 
 /// What the arms do during the run.
@@ -17,6 +20,15 @@ pub enum Motion {
     Hold,
     /// A scripted policy that sways both arms through 50-step chunks at 50 Hz.
     Sway,
+}
+
+/// Where and how to record the run as a LeRobot v3.0 dataset.
+#[derive(Clone, Debug)]
+pub struct RecordOptions {
+    /// Dataset root (must not hold a dataset yet).
+    pub root: std::path::PathBuf,
+    /// Camera image side, px (square images).
+    pub image_size: usize,
 }
 
 /// Result of a run.
@@ -40,6 +52,8 @@ pub struct SimRunReport {
     pub objects_moved: usize,
     /// Hash of the final state (same seed and inputs, same hash).
     pub state_hash: u64,
+    /// Frames recorded (50 Hz), when recording.
+    pub frames_recorded: usize,
 }
 
 fn sway_chunk(home: &JointVector, start_step: u64) -> ActionChunk {
@@ -56,7 +70,14 @@ fn sway_chunk(home: &JointVector, start_step: u64) -> ActionChunk {
 }
 
 /// Runs the loop (500 Hz, lockstep) against the twin for `seconds` of simulated time.
-pub fn run(scene: Scene, arm: ArmKind, seed: u64, seconds: f64, motion: Motion) -> Result<SimRunReport> {
+pub fn run(
+    scene: Scene,
+    arm: ArmKind,
+    seed: u64,
+    seconds: f64,
+    motion: Motion,
+    record: Option<&RecordOptions>,
+) -> Result<SimRunReport> {
     let name = scene.spec.name.clone();
     let mut twin = Twin::new(scene, Station::new(arm)?, seed)?;
     let start_poses: Vec<_> = (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect();
@@ -80,6 +101,21 @@ pub fn run(scene: Scene, arm: ArmKind, seed: u64, seconds: f64, motion: Motion) 
     );
     let mut limited = 0;
     let mut next_chunk_step = 0;
+    // Recording runs between ticks: in lockstep the simulation waits for it.
+    let mut recorder = match record {
+        Some(opts) => {
+            let cams = Camera::default_rig(opts.image_size, opts.image_size);
+            let spec = DatasetSpec {
+                fps: 50,
+                robot_type: "aloha".into(),
+                cameras: cams.iter().map(|c| (c.name.as_str().to_string(), c.height, c.width)).collect(),
+            };
+            let writer = DatasetWriter::create(&opts.root, spec)?;
+            Some((writer, Renderer::new(&twin), cams, Vec::new()))
+        }
+        None => None,
+    };
+    let ticks_per_frame = (20_000_000 / period).max(1);
     let t0 = Instant::now();
     for k in 0..ticks {
         let start = pacer.wait_next();
@@ -91,6 +127,11 @@ pub fn run(scene: Scene, arm: ArmKind, seed: u64, seconds: f64, motion: Motion) 
         let record = cl.tick(&mut twin, &start);
         if record.flags.contains(control::TickFlags::LIMITED) {
             limited += 1;
+        }
+        if let Some((_, renderer, cams, frames)) = recorder.as_mut()
+            && k % ticks_per_frame == 0
+        {
+            frames.push(recorded_frame(&twin, renderer, cams, &record)?);
         }
         while client.records.dequeue().is_some() {}
         while client.events.dequeue().is_some() {}
@@ -106,6 +147,23 @@ pub fn run(scene: Scene, arm: ArmKind, seed: u64, seconds: f64, motion: Motion) 
         .filter(|(i, p)| (twin.object_pose(*i).translation.vector - p.translation.vector).norm() > 0.01)
         .count();
     let sim_seconds = ticks as f64 * period as f64 * 1e-9;
+    let mut frames_recorded = 0;
+    if let Some((mut writer, _, _, frames)) = recorder {
+        let task =
+            twin.scene().spec.tasks.first().map_or_else(|| twin.scene().spec.title.clone(), |t| t.instruction.clone());
+        let meta = EpisodeMeta {
+            task,
+            scene: twin.scene().spec.name.clone(),
+            config_id: format!("seed-{seed}"),
+            seed,
+            round: 0,
+            data_source: DataSource::Rollout,
+            success: None,
+            episode_id: format!("{}-{seed}-{:016x}", twin.scene().spec.name, twin.state_hash()),
+        };
+        frames_recorded = frames.len();
+        writer.write_episode(&meta, &frames)?;
+    }
     Ok(SimRunReport {
         scene: name,
         seed,
@@ -116,5 +174,27 @@ pub fn run(scene: Scene, arm: ArmKind, seed: u64, seconds: f64, motion: Motion) 
         limited_ticks: limited,
         objects_moved: moved,
         state_hash: twin.state_hash(),
+        frames_recorded,
+    })
+}
+
+fn recorded_frame(twin: &Twin, renderer: &Renderer, cams: &[Camera], r: &control::TickRecord) -> Result<RecordedFrame> {
+    let to32 = |v: &control::JointVector| v.0.map(|x| x as f32);
+    let mut images = Vec::with_capacity(cams.len());
+    for c in cams {
+        let mut frame = Frame::new(c.width, c.height);
+        renderer.render(twin, c, &mut frame)?;
+        images.push(CameraImage { width: frame.width, height: frame.height, rgb: frame.rgb });
+    }
+    Ok(RecordedFrame {
+        state: to32(&r.state.position),
+        velocity: to32(&r.state.velocity),
+        effort: to32(&r.state.effort),
+        action: to32(&r.command.position),
+        source: r.source,
+        intervention: r.flags.contains(control::TickFlags::INTERVENTION),
+        recovery: r.flags.contains(control::TickFlags::RECOVERY),
+        limited: r.flags.contains(control::TickFlags::LIMITED),
+        images,
     })
 }

@@ -173,3 +173,24 @@ fn dataset_validate_accepts_lerobots_data_and_names_a_missing_file() {
     assert!(!out.status.success());
     assert!(String::from_utf8(out.stderr).unwrap().contains("meta/info.json"));
 }
+
+#[test]
+fn sim_records_a_lerobot_dataset_that_validates() {
+    let root = std::env::temp_dir().join(format!("embodirsi-simrec-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let json = last_json(
+        &embodirsi()
+            .args(["sim", "--scene", "s2", "--seconds", "0.5", "--image-size", "32", "--record"])
+            .arg(&root)
+            .output()
+            .unwrap(),
+    );
+    assert_eq!(json["frames_recorded"], 25);
+    let out = embodirsi().args(["dataset", "validate"]).arg(&root).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Recording into an existing dataset is refused, and it stays intact.
+    let out = embodirsi().args(["sim", "--scene", "s2", "--seconds", "0.1", "--record"]).arg(&root).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8(out.stderr).unwrap().contains("a dataset exists here already"));
+    assert!(embodirsi().args(["dataset", "validate"]).arg(&root).output().unwrap().status.success());
+}
