@@ -8,6 +8,7 @@
 pub mod episode;
 pub mod error;
 pub mod lerobot;
+pub mod mcap_log;
 
 pub use episode::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
 pub use error::{RecordError, Result};

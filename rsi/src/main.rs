@@ -185,6 +185,10 @@ struct SimArgs {
     /// Side of the recorded camera images, px.
     #[arg(long, default_value_t = 224)]
     image_size: usize,
+    /// Also log the run to this MCAP file for Foxglove (joint states, events, object
+    /// poses, cam_high at 10 Hz).
+    #[arg(long)]
+    mcap: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -327,7 +331,8 @@ fn sim(args: &SimArgs) -> Result<bool> {
         .record
         .as_ref()
         .map(|root| rsi::twin_run::RecordOptions { root: root.clone(), image_size: args.image_size });
-    let r = rsi::twin_run::run(scene, arm, args.seed, args.seconds, args.motion, record.as_ref())?;
+    let mcap = args.mcap.as_ref().map(|path| rsi::twin_run::McapOptions { path: path.clone() });
+    let r = rsi::twin_run::run(scene, arm, args.seed, args.seconds, args.motion, record.as_ref(), mcap.as_ref())?;
     emit(&format!(
         "scene {} seed {}: {:.2} s simulated in {:.2} s wall, real-time factor {:.1}\n\
          {} ticks at 500 Hz, {} limited, {} objects moved, state hash {:016x}",

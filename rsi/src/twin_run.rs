@@ -7,6 +7,7 @@ use control::{
     ActionChunk, ControlInput, ControlLoop, JointVector, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot,
 };
 use record::lerobot::{DatasetSpec, DatasetWriter};
+use record::mcap_log::McapLog;
 use record::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
 use serde::Serialize;
 use sim_twin::render::{Camera, Frame, Renderer};
@@ -29,6 +30,14 @@ pub struct RecordOptions {
     pub root: std::path::PathBuf,
     /// Camera image side, px (square images).
     pub image_size: usize,
+}
+
+/// Also log the run to an MCAP file (Foxglove): joint states every tick, events, object
+/// poses at 50 Hz, `cam_high` at 10 Hz.
+#[derive(Clone, Debug)]
+pub struct McapOptions {
+    /// Output file.
+    pub path: std::path::PathBuf,
 }
 
 /// Result of a run.
@@ -77,6 +86,7 @@ pub fn run(
     seconds: f64,
     motion: Motion,
     record: Option<&RecordOptions>,
+    mcap: Option<&McapOptions>,
 ) -> Result<SimRunReport> {
     let name = scene.spec.name.clone();
     let mut twin = Twin::new(scene, Station::new(arm)?, seed)?;
@@ -116,6 +126,10 @@ pub fn run(
         None => None,
     };
     let ticks_per_frame = (20_000_000 / period).max(1);
+    let mut log = match mcap {
+        Some(o) => Some((McapLog::create(&o.path)?, Renderer::new(&twin), Camera::default_rig(320, 240)[0])),
+        None => None,
+    };
     let t0 = Instant::now();
     for k in 0..ticks {
         let start = pacer.wait_next();
@@ -133,8 +147,35 @@ pub fn run(
         {
             frames.push(recorded_frame(&twin, renderer, cams, &record)?);
         }
-        while client.records.dequeue().is_some() {}
-        while client.events.dequeue().is_some() {}
+        // The loop's queues feed the log, as a recorder thread would on the robot.
+        while let Some(r) = client.records.dequeue() {
+            if let Some((l, _, _)) = log.as_mut() {
+                l.log_tick(&r)?;
+            }
+        }
+        while let Some(e) = client.events.dequeue() {
+            if let Some((l, _, _)) = log.as_mut() {
+                l.log_event(&e)?;
+            }
+        }
+        if let Some((l, renderer, cam)) = log.as_mut() {
+            if k % ticks_per_frame == 0 {
+                let objects: Vec<(String, [f64; 3], [f64; 4])> = (0..twin.scene().spec.objects.len())
+                    .map(|i| {
+                        let p = twin.object_pose(i);
+                        let (t, q) = (p.translation.vector, p.rotation);
+                        (twin.scene().spec.objects[i].name.clone(), [t.x, t.y, t.z], [q.i, q.j, q.k, q.w])
+                    })
+                    .collect();
+                l.log_objects(start.start_ns, &objects)?;
+            }
+            if k % (5 * ticks_per_frame) == 0 {
+                let mut frame = Frame::new(cam.width, cam.height);
+                renderer.render(&twin, cam, &mut frame)?;
+                let png = png_bytes(&frame)?;
+                l.log_image(cam.name.as_str(), start.start_ns, "png", &png)?;
+            }
+        }
         if k % 500 == 0 {
             bar.set_position(k);
         }
@@ -164,6 +205,9 @@ pub fn run(
         frames_recorded = frames.len();
         writer.write_episode(&meta, &frames)?;
     }
+    if let Some((l, _, _)) = log {
+        l.finish()?;
+    }
     Ok(SimRunReport {
         scene: name,
         seed,
@@ -176,6 +220,17 @@ pub fn run(
         state_hash: twin.state_hash(),
         frames_recorded,
     })
+}
+
+fn png_bytes(frame: &Frame) -> Result<Vec<u8>> {
+    let mut out = Vec::new();
+    let mut enc = png::Encoder::new(&mut out, frame.width as u32, frame.height as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc.write_header()?;
+    w.write_image_data(&frame.rgb)?;
+    drop(w);
+    Ok(out)
 }
 
 fn recorded_frame(twin: &Twin, renderer: &Renderer, cams: &[Camera], r: &control::TickRecord) -> Result<RecordedFrame> {

@@ -194,3 +194,15 @@ fn sim_records_a_lerobot_dataset_that_validates() {
     assert!(String::from_utf8(out.stderr).unwrap().contains("a dataset exists here already"));
     assert!(embodirsi().args(["dataset", "validate"]).arg(&root).output().unwrap().status.success());
 }
+
+#[test]
+fn sim_logs_an_mcap_that_the_official_reader_opens() {
+    let path = std::env::temp_dir().join(format!("embodirsi-sim-{}.mcap", std::process::id()));
+    last_json(&embodirsi().args(["sim", "--scene", "s3", "--seconds", "0.4", "--mcap"]).arg(&path).output().unwrap());
+    let check = "import sys\nfrom mcap.reader import make_reader\nr = make_reader(open(sys.argv[1], 'rb'))\ns = r.get_summary()\n\
+                 t = {c.topic: s.schemas[c.schema_id].name for c in s.channels.values()}\n\
+                 assert t['/camera/cam_high'] == 'foxglove.CompressedImage' and t['/tf'] == 'foxglove.FrameTransforms', t\n\
+                 assert s.statistics.message_count > 200, s.statistics.message_count\nprint('ok')\n";
+    let out = std::process::Command::new("python3").args(["-c", check]).arg(&path).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}

@@ -1,0 +1,191 @@
+//! MCAP logs with Foxglove schemas (JSON encoding): joint states, compressed camera images,
+//! object poses as frame transforms, events as log messages, episode metadata.
+//!
+//! Written outside the real-time path (from the loop's record and event queues); drops
+//! counted by the loop arrive in every tick record and end up in the log's summary.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use base64::Engine;
+use control::{Event, JOINT_NAMES, TickRecord, TimedEvent};
+use serde_json::json;
+
+use crate::episode::{EpisodeMeta, source_name};
+use crate::error::{RecordError, Result};
+
+/// Topics written.
+pub mod topics {
+    /// Joint states and commands, every recorded tick.
+    pub const JOINT_STATES: &str = "/joint_states";
+    /// Loop events (source changes, gates, limiter, faults) as log messages.
+    pub const EVENTS: &str = "/events";
+    /// Object poses in the twin.
+    pub const TF: &str = "/tf";
+    /// Episode metadata.
+    pub const EPISODE: &str = "/episode";
+    /// Camera images: `/camera/<name>`.
+    pub const CAMERA_PREFIX: &str = "/camera/";
+}
+
+const JOINT_STATES_SCHEMA: &str = r#"{"title":"embodirsi.JointStates","type":"object","properties":{
+"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
+"tick":{"type":"integer"},"name":{"type":"array","items":{"type":"string"}},
+"position":{"type":"array","items":{"type":"number"}},"velocity":{"type":"array","items":{"type":"number"}},
+"effort":{"type":"array","items":{"type":"number"}},"command":{"type":"array","items":{"type":"number"}},
+"source":{"type":"string"},"flags":{"type":"integer"},"records_dropped":{"type":"integer"}}}"#;
+
+const COMPRESSED_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.CompressedImage","type":"object","properties":{
+"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
+"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#;
+
+const FRAME_TRANSFORMS_SCHEMA: &str = r#"{"title":"foxglove.FrameTransforms","type":"object","properties":{
+"transforms":{"type":"array","items":{"type":"object","properties":{
+"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
+"parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},
+"translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},
+"rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}}"#;
+
+const LOG_SCHEMA: &str = r#"{"title":"foxglove.Log","type":"object","properties":{
+"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
+"level":{"type":"integer"},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#;
+
+const EPISODE_SCHEMA: &str = r#"{"title":"embodirsi.Episode","type":"object"}"#;
+
+fn stamp(ns: u64) -> serde_json::Value {
+    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+}
+
+/// An open MCAP log.
+pub struct McapLog {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    channels: BTreeMap<String, u16>,
+    image_schema: u16,
+    sequence: u32,
+    records_dropped: u64,
+    messages: u64,
+}
+
+impl McapLog {
+    /// Creates the file and registers the fixed channels.
+    pub fn create(path: &Path) -> Result<McapLog> {
+        let file = File::create(path).map_err(|e| RecordError::io(path, e))?;
+        let err = |e: mcap::McapError| RecordError::invalid(path, format!("MCAP: {e}"));
+        let mut writer = mcap::WriteOptions::new()
+            .profile("")
+            .compression(Some(mcap::Compression::Lz4))
+            .create(BufWriter::new(file))
+            .map_err(err)?;
+        let mut channels = BTreeMap::new();
+        let none = BTreeMap::new();
+        for (topic, schema, text) in [
+            (topics::JOINT_STATES, "embodirsi.JointStates", JOINT_STATES_SCHEMA),
+            (topics::EVENTS, "foxglove.Log", LOG_SCHEMA),
+            (topics::TF, "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
+            (topics::EPISODE, "embodirsi.Episode", EPISODE_SCHEMA),
+        ] {
+            let sid = writer.add_schema(schema, "jsonschema", text.as_bytes()).map_err(err)?;
+            let cid = writer.add_channel(sid, topic, "json", &none).map_err(err)?;
+            channels.insert(topic.to_string(), cid);
+        }
+        let image_schema = writer
+            .add_schema("foxglove.CompressedImage", "jsonschema", COMPRESSED_IMAGE_SCHEMA.as_bytes())
+            .map_err(err)?;
+        Ok(McapLog { path: path.into(), writer, channels, image_schema, sequence: 0, records_dropped: 0, messages: 0 })
+    }
+
+    fn write(&mut self, topic: &str, time_ns: u64, value: &serde_json::Value) -> Result<()> {
+        let Some(&channel_id) = self.channels.get(topic) else {
+            return Err(RecordError::invalid(&self.path, format!("no channel {topic}")));
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.messages += 1;
+        let bytes = serde_json::to_vec(value).map_err(|e| RecordError::invalid(&self.path, e.to_string()))?;
+        self.writer
+            .write_to_known_channel(&header, &bytes)
+            .map_err(|e| RecordError::invalid(&self.path, format!("MCAP: {e}")))
+    }
+
+    /// Logs one tick record as joint states.
+    pub fn log_tick(&mut self, r: &TickRecord) -> Result<()> {
+        self.records_dropped = self.records_dropped.max(r.records_dropped);
+        let v = json!({
+            "timestamp": stamp(r.time_ns), "tick": r.tick, "name": JOINT_NAMES,
+            "position": r.state.position.0, "velocity": r.state.velocity.0, "effort": r.state.effort.0,
+            "command": r.command.position.0, "source": source_name(r.source), "flags": r.flags.0,
+            "records_dropped": r.records_dropped,
+        });
+        self.write(topics::JOINT_STATES, r.time_ns, &v)
+    }
+
+    /// Logs one loop event as a foxglove.Log message (level: 2 info, 3 warning, 4 error).
+    pub fn log_event(&mut self, e: &TimedEvent) -> Result<()> {
+        let level = match e.event {
+            Event::Fault { .. } | Event::EStopLatched => 4,
+            Event::WatchdogHold { .. }
+            | Event::InputRejected { .. }
+            | Event::TargetRejected { .. }
+            | Event::EventsDropped { .. } => 3,
+            _ => 2,
+        };
+        let message = serde_json::to_string(&e.event).unwrap_or_default();
+        let v = json!({"timestamp": stamp(e.time_ns), "level": level, "message": message, "name": "control_loop", "file": "", "line": e.tick});
+        self.write(topics::EVENTS, e.time_ns, &v)
+    }
+
+    /// Logs object poses (world frame: position m, quaternion xyzw) as frame transforms.
+    pub fn log_objects(&mut self, time_ns: u64, objects: &[(String, [f64; 3], [f64; 4])]) -> Result<()> {
+        let transforms: Vec<_> = objects
+            .iter()
+            .map(|(name, t, q)| {
+                json!({"timestamp": stamp(time_ns), "parent_frame_id": "world", "child_frame_id": name,
+                       "translation": {"x": t[0], "y": t[1], "z": t[2]}, "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}})
+            })
+            .collect();
+        self.write(topics::TF, time_ns, &json!({ "transforms": transforms }))
+    }
+
+    /// Logs an encoded camera image (`format`: `png` or `jpeg`) on `/camera/<name>`.
+    pub fn log_image(&mut self, camera: &str, time_ns: u64, format: &str, data: &[u8]) -> Result<()> {
+        let topic = format!("{}{camera}", topics::CAMERA_PREFIX);
+        if !self.channels.contains_key(&topic) {
+            let cid = self
+                .writer
+                .add_channel(self.image_schema, &topic, "json", &BTreeMap::new())
+                .map_err(|e| RecordError::invalid(&self.path, format!("MCAP: {e}")))?;
+            self.channels.insert(topic.clone(), cid);
+        }
+        let v = json!({"timestamp": stamp(time_ns), "frame_id": camera, "format": format,
+                       "data": base64::engine::general_purpose::STANDARD.encode(data)});
+        self.write(&topic, time_ns, &v)
+    }
+
+    /// Logs the episode's metadata.
+    pub fn log_episode(&mut self, time_ns: u64, meta: &EpisodeMeta) -> Result<()> {
+        let v = serde_json::to_value(meta).map_err(|e| RecordError::invalid(&self.path, e.to_string()))?;
+        self.write(topics::EPISODE, time_ns, &v)
+    }
+
+    /// Finishes the file (summary, index, footer) and reports messages written and
+    /// records the loop dropped.
+    pub fn finish(mut self) -> Result<(u64, u64)> {
+        let mut meta = BTreeMap::new();
+        meta.insert("records_dropped".to_string(), self.records_dropped.to_string());
+        meta.insert("messages".to_string(), self.messages.to_string());
+        let err = |e: mcap::McapError| RecordError::invalid(&self.path, format!("MCAP: {e}"));
+        self.writer
+            .write_metadata(&mcap::records::Metadata { name: "embodirsi".into(), metadata: meta })
+            .map_err(err)?;
+        self.writer.finish().map_err(|e| RecordError::invalid(&self.path, format!("MCAP: {e}")))?;
+        Ok((self.messages, self.records_dropped))
+    }
+}
