@@ -125,6 +125,17 @@ pub struct DatasetWriter {
 /// Reads one 14-vector feature of a frame.
 type VectorOf = dyn Fn(&RecordedFrame) -> [f32; 14];
 
+/// Per-frame scalar columns and their dtypes: LeRobot's, then ours.
+const SCALAR_FEATURES: [(&str, &str); 7] = [
+    ("timestamp", "float32"),
+    ("frame_index", "int64"),
+    ("episode_index", "int64"),
+    ("index", "int64"),
+    ("task_index", "int64"),
+    ("intervention", "bool"),
+    ("control_source", "string"),
+];
+
 const VECTOR_FEATURES: [&str; 4] = ["observation.state", "action", "observation.velocity", "observation.effort"];
 const CHUNKS_SIZE: u64 = 1000;
 
@@ -194,15 +205,7 @@ impl DatasetWriter {
                 json!({"dtype": "image", "shape": [h, w, 3], "names": ["height", "width", "channels"]}),
             );
         }
-        for (name, dtype) in [
-            ("timestamp", "float32"),
-            ("frame_index", "int64"),
-            ("episode_index", "int64"),
-            ("index", "int64"),
-            ("task_index", "int64"),
-            ("intervention", "bool"),
-            ("control_source", "string"),
-        ] {
+        for (name, dtype) in SCALAR_FEATURES {
             features.insert(name.into(), json!({"dtype": dtype, "shape": [1], "names": null}));
         }
         let info = Info {
@@ -418,15 +421,7 @@ impl DatasetWriter {
         for (cam, _, _) in &self.spec.cameras {
             f.insert(format!("observation.images.{cam}"), json!({"_type": "Image"}));
         }
-        for (name, dtype) in [
-            ("timestamp", "float32"),
-            ("frame_index", "int64"),
-            ("episode_index", "int64"),
-            ("index", "int64"),
-            ("task_index", "int64"),
-            ("intervention", "bool"),
-            ("control_source", "string"),
-        ] {
+        for (name, dtype) in SCALAR_FEATURES {
             f.insert(name.into(), json!({"dtype": dtype, "_type": "Value"}));
         }
         json!({"info": {"features": f}})
