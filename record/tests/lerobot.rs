@@ -137,3 +137,43 @@ fn an_interrupted_episode_is_absent_and_earlier_ones_stay_loadable() {
     assert!(again.write_episode(&meta("x", "c"), &w_frames).is_err());
     assert_eq!(again.episodes(), 0);
 }
+
+#[test]
+fn merging_two_datasets_with_one_shared_episode_counts_it_once() {
+    let (a, b, out) = (tmp("merge-a"), tmp("merge-b"), tmp("merge-out"));
+    let mut wa = DatasetWriter::create(&a, spec()).unwrap();
+    wa.write_episode(&meta("Put the pencil case in the metal box.", "ep-1"), &frames(12, 0.0)).unwrap();
+    wa.write_episode(&meta("Put the pencil case in the metal box.", "ep-2"), &frames(10, 0.5)).unwrap();
+    let mut wb = DatasetWriter::create(&b, spec()).unwrap();
+    // The next round's dataset carries ep-2 again (accumulated) and one new episode.
+    wb.write_episode(&meta("Put the pencil case in the metal box.", "ep-2"), &frames(10, 0.5)).unwrap();
+    let mut failed = meta("Place the soda bottle on the shelf.", "ep-3");
+    failed.success = Some(false);
+    wb.write_episode(&failed, &frames(8, 1.0)).unwrap();
+
+    let report = record::lerobot::merge(&[a.clone(), b.clone()], &out, &Default::default()).unwrap();
+    assert_eq!((report.episodes_read, report.episodes_written, report.duplicates), (4, 3, 1));
+    let merged = Dataset::open(&out).unwrap();
+    assert_eq!(merged.info.total_episodes, 3);
+    assert_eq!(merged.validate().unwrap(), 12 + 10 + 8);
+    // Frames survive the round trip, images included.
+    assert_eq!(merged.read_episode(1).unwrap(), Dataset::open(&a).unwrap().read_episode(1).unwrap());
+
+    let successes = tmp("merge-success");
+    let filter = record::lerobot::MergeFilter { successful_only: true, max_per_task: Some(1) };
+    let report = record::lerobot::merge(&[a, b], &successes, &filter).unwrap();
+    assert_eq!((report.episodes_written, report.filtered, report.duplicates), (1, 2, 1));
+}
+
+#[test]
+fn lerobots_own_episodes_read_back_frame_for_frame() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/aloha-tiny-image");
+    let ds = Dataset::open(&root).unwrap();
+    let frames = ds.read_episode(1).unwrap();
+    assert_eq!(frames.len(), 20);
+    // The data README: frame i has state[j] = 0.5 * sin(j + 0.1 i) and action = state + 0.01.
+    let (i, j) = (7usize, 3usize);
+    assert!((frames[i].state[j] - 0.5 * (j as f32 + 0.1 * i as f32).sin()).abs() < 1e-5);
+    assert!((frames[i].action[j] - frames[i].state[j] - 0.01).abs() < 1e-5);
+    assert_eq!((frames[0].images[0].width, frames[0].images[0].height), (64, 48));
+}

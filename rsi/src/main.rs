@@ -92,6 +92,22 @@ enum DatasetCmd {
         /// Dataset root (the folder holding meta/ and data/).
         root: PathBuf,
     },
+    /// Merges datasets into a new one, each episode counted once (by its episode id), with
+    /// optional filters, as rounds accumulate (paper eq. data_update).
+    Merge {
+        /// New dataset to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Keep only successful episodes.
+        #[arg(long)]
+        successful_only: bool,
+        /// At most this many episodes per task.
+        #[arg(long)]
+        max_per_task: Option<usize>,
+        /// Input datasets, in order (the first sets fps and cameras).
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -452,6 +468,21 @@ fn dataset(which: &DatasetCmd) -> Result<bool> {
                 "robot_type": ds.info.robot_type, "episodes": ds.info.total_episodes, "frames": ds.info.total_frames,
                 "tasks": tasks, "features": ds.info.features.keys().collect::<Vec<_>>(),
             }))?);
+            Ok(true)
+        }
+        DatasetCmd::Merge { out, successful_only, max_per_task, inputs } => {
+            let filter =
+                record::lerobot::MergeFilter { successful_only: *successful_only, max_per_task: *max_per_task };
+            let report = record::lerobot::merge(inputs, out, &filter)?;
+            emit(&format!(
+                "{}: {} episodes written of {} read ({} duplicates, {} filtered)",
+                out.display(),
+                report.episodes_written,
+                report.episodes_read,
+                report.duplicates,
+                report.filtered
+            ));
+            emit(&serde_json::to_string(&report)?);
             Ok(true)
         }
         DatasetCmd::Validate { root } => {

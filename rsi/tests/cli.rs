@@ -206,3 +206,17 @@ fn sim_logs_an_mcap_that_the_official_reader_opens() {
     let out = std::process::Command::new("python3").args(["-c", check]).arg(&path).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+#[test]
+fn dataset_merge_takes_lerobots_data_and_counts_each_episode_once() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/aloha-tiny-image");
+    let out = std::env::temp_dir().join(format!("embodirsi-merge-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let json =
+        last_json(&embodirsi().args(["dataset", "merge", "--out"]).arg(&out).args([root, root]).output().unwrap());
+    assert_eq!(
+        (json["episodes_read"].as_u64(), json["episodes_written"].as_u64(), json["duplicates"].as_u64()),
+        (Some(4), Some(2), Some(2))
+    );
+    assert!(embodirsi().args(["dataset", "validate"]).arg(&out).output().unwrap().status.success());
+}

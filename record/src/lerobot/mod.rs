@@ -2,10 +2,12 @@
 //! `meta/episodes/chunk-*/file-*.parquet`, `data/chunk-*/file-*.parquet`.
 
 pub mod info;
+pub mod merge;
 pub mod reader;
 pub mod writer;
 
 pub use info::{Feature, Info};
+pub use merge::{MergeFilter, MergeReport, merge};
 pub use reader::{Dataset, EpisodeRow};
 pub use writer::{DatasetSpec, DatasetWriter};
 

@@ -2,13 +2,30 @@
 
 use std::path::{Path, PathBuf};
 
-use arrow_array::RecordBatch;
 use arrow_array::cast::AsArray;
 use arrow_array::types::{Float32Type, Int64Type};
+use arrow_array::{Array, RecordBatch};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
 use super::info::Info;
+use crate::episode::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
 use crate::error::{RecordError, Result};
+
+fn string_column(batch: &RecordBatch, name: &str) -> Option<Vec<String>> {
+    let col = batch.column_by_name(name)?;
+    let a = col.as_string_opt::<i32>()?;
+    Some(a.iter().map(|v| v.unwrap_or_default().to_string()).collect())
+}
+
+fn data_source(name: &str) -> DataSource {
+    match name {
+        "rollout" => DataSource::Rollout,
+        "rollout_with_correction" => DataSource::RolloutWithCorrection,
+        "hil" => DataSource::Hil,
+        "evaluation" => DataSource::Evaluation,
+        _ => DataSource::Demo,
+    }
+}
 
 /// Tolerance of the timestamp check, s (LeRobot's `tolerance_s`).
 pub const TIMESTAMP_TOLERANCE_S: f64 = 1e-4;
@@ -30,6 +47,9 @@ pub struct EpisodeRow {
     pub from: u64,
     /// One past the last global frame index.
     pub to: u64,
+    /// Our per-episode columns, where the dataset has them (LeRobot's own do not: then the
+    /// identity is the dataset folder and index, the source `demo`, the rest empty).
+    pub meta: EpisodeMeta,
 }
 
 /// An opened dataset.
@@ -101,6 +121,13 @@ impl Dataset {
                     let tasks = tasks_col
                         .as_list_opt::<i32>()
                         .ok_or_else(|| RecordError::invalid(&path, "column `tasks` is not a list"))?;
+                    let ids = string_column(&batch, "episode_id");
+                    let sources = string_column(&batch, "data_source");
+                    let configs = string_column(&batch, "config_id");
+                    let scenes = string_column(&batch, "scene");
+                    let rounds = i64_column(&batch, "round", &path).ok();
+                    let seeds = i64_column(&batch, "seed", &path).ok();
+                    let success = batch.column_by_name("success").and_then(|c| c.as_boolean_opt().cloned());
                     for r in 0..batch.num_rows() {
                         let t = tasks.value(r);
                         let names: Vec<String> = match t.as_string_opt::<i32>() {
@@ -110,7 +137,22 @@ impl Dataset {
                                 .map(|s| s.iter().flatten().map(str::to_string).collect())
                                 .unwrap_or_default(),
                         };
+                        let pick = |v: &Option<Vec<String>>| v.as_ref().map(|v| v[r].clone()).unwrap_or_default();
+                        let meta = EpisodeMeta {
+                            task: names.first().cloned().unwrap_or_default(),
+                            scene: pick(&scenes),
+                            config_id: pick(&configs),
+                            seed: seeds.as_ref().map_or(0, |v| v[r] as u64),
+                            round: rounds.as_ref().map_or(0, |v| v[r] as u32),
+                            data_source: data_source(&pick(&sources)),
+                            success: success.as_ref().and_then(|b| if b.is_null(r) { None } else { Some(b.value(r)) }),
+                            episode_id: ids
+                                .as_ref()
+                                .map(|v| v[r].clone())
+                                .unwrap_or_else(|| format!("{}#{}", root.display(), idx[r])),
+                        };
                         episodes.push(EpisodeRow {
+                            meta,
                             index: idx[r] as u64,
                             tasks: names,
                             length: len[r] as u64,
@@ -203,6 +245,120 @@ impl Dataset {
         let _ = seen_frames;
         Ok(checked)
     }
+}
+
+impl Dataset {
+    /// Image features (`observation.images.<name>`): name, height, width, in info order.
+    pub fn cameras(&self) -> Vec<(String, usize, usize)> {
+        self.info
+            .features
+            .keys()
+            .filter_map(|k| {
+                let f = self.info.feature(k)?;
+                let cam = k.strip_prefix("observation.images.")?;
+                (f.dtype == "image" && f.shape.len() == 3).then(|| (cam.to_string(), f.shape[0], f.shape[1]))
+            })
+            .collect()
+    }
+
+    /// All frames of committed episode `index`, images decoded to RGB. Columns LeRobot's
+    /// datasets lack (velocity, intervention, control_source) read as zeros / false / policy.
+    pub fn read_episode(&self, index: u64) -> Result<Vec<RecordedFrame>> {
+        let e = self.episodes.iter().find(|e| e.index == index).ok_or_else(|| {
+            RecordError::invalid(self.root.join("meta/episodes"), format!("no committed episode {index}"))
+        })?;
+        let path = self.root.join(self.info.data_file(e.chunk, e.file));
+        let cameras = self.cameras();
+        let mut frames = Vec::with_capacity(e.length as usize);
+        for batch in read_parquet(&path)? {
+            let ep = i64_column(&batch, "episode_index", &path)?;
+            let vec14 = |name: &str| -> Result<Option<Vec<f32>>> {
+                let Some(col) = batch.column_by_name(name) else { return Ok(None) };
+                let list = col
+                    .as_fixed_size_list_opt()
+                    .ok_or_else(|| RecordError::invalid(&path, format!("`{name}` is not a fixed-size list")))?;
+                let values = list
+                    .values()
+                    .as_primitive_opt::<Float32Type>()
+                    .ok_or_else(|| RecordError::invalid(&path, format!("`{name}` is not float32")))?;
+                Ok(Some(values.values().to_vec()))
+            };
+            let (state, action) = (vec14("observation.state")?, vec14("action")?);
+            let (velocity, effort) = (vec14("observation.velocity")?, vec14("observation.effort")?);
+            let intervention = batch.column_by_name("intervention").and_then(|c| c.as_boolean_opt().cloned());
+            let sources = string_column(&batch, "control_source");
+            let mut images = Vec::new();
+            for (cam, _, _) in &cameras {
+                let col = batch
+                    .column_by_name(&format!("observation.images.{cam}"))
+                    .ok_or_else(|| RecordError::invalid(&path, format!("no column for camera {cam}")))?;
+                let st = col
+                    .as_struct_opt()
+                    .ok_or_else(|| RecordError::invalid(&path, format!("camera {cam} is not an image struct")))?;
+                let bytes = st
+                    .column_by_name("bytes")
+                    .and_then(|b| b.as_binary_opt::<i32>().cloned())
+                    .ok_or_else(|| RecordError::invalid(&path, format!("camera {cam} has no bytes")))?;
+                images.push(bytes);
+            }
+            let row = |v: &Option<Vec<f32>>, r: usize| -> [f32; 14] {
+                let mut out = [0.0; 14];
+                if let Some(v) = v {
+                    out.copy_from_slice(&v[14 * r..14 * r + 14]);
+                }
+                out
+            };
+            for r in 0..batch.num_rows() {
+                if ep[r] as u64 != index {
+                    continue;
+                }
+                let mut imgs = Vec::with_capacity(images.len());
+                for b in &images {
+                    imgs.push(decode_png(b.value(r), &path)?);
+                }
+                let source = match sources.as_ref().map(|s| s[r].as_str()) {
+                    Some("hold") => control::Source::Hold,
+                    Some("recovery") => control::Source::Recovery,
+                    Some("operator") => control::Source::Operator,
+                    Some("stopped") => control::Source::Stopped,
+                    _ => control::Source::Policy,
+                };
+                frames.push(RecordedFrame {
+                    state: row(&state, r),
+                    velocity: row(&velocity, r),
+                    effort: row(&effort, r),
+                    action: row(&action, r),
+                    source,
+                    intervention: intervention.as_ref().is_some_and(|b| b.value(r)),
+                    recovery: source == control::Source::Recovery,
+                    limited: false,
+                    images: imgs,
+                });
+            }
+        }
+        if frames.len() as u64 != e.length {
+            return Err(RecordError::invalid(
+                &path,
+                format!("episode {index}: {} frames for length {}", frames.len(), e.length),
+            ));
+        }
+        Ok(frames)
+    }
+}
+
+fn decode_png(bytes: &[u8], path: &Path) -> Result<CameraImage> {
+    let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    let mut reader = decoder.read_info().map_err(|e| RecordError::invalid(path, format!("image: {e}")))?;
+    let mut buf = vec![0; reader.output_buffer_size().unwrap_or(0)];
+    let info = reader.next_frame(&mut buf).map_err(|e| RecordError::invalid(path, format!("image: {e}")))?;
+    if info.color_type != png::ColorType::Rgb || info.bit_depth != png::BitDepth::Eight {
+        return Err(RecordError::invalid(
+            path,
+            format!("image: {:?} {:?}, expected 8-bit RGB", info.color_type, info.bit_depth),
+        ));
+    }
+    buf.truncate(info.buffer_size());
+    Ok(CameraImage { width: info.width as usize, height: info.height as usize, rgb: buf })
 }
 
 fn walk_parquet(dir: &Path) -> Result<Vec<PathBuf>> {

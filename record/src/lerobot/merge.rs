@@ -1,0 +1,87 @@
+//! Accumulating datasets across rounds (paper eq. data_update): each saved episode is
+//! counted once (by its stable `episode_id`), with per-task budgets and filters.
+
+use std::collections::{BTreeMap, HashSet};
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::reader::Dataset;
+use super::writer::{DatasetSpec, DatasetWriter};
+use crate::error::{RecordError, Result};
+
+/// Which episodes to take.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MergeFilter {
+    /// Only episodes whose outcome is a success (as the paper trains).
+    pub successful_only: bool,
+    /// At most this many episodes per task (the paper's budgets: 50 / 200 / 400).
+    pub max_per_task: Option<usize>,
+}
+
+/// What a merge did.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MergeReport {
+    /// Episodes found in the inputs.
+    pub episodes_read: u64,
+    /// Episodes written.
+    pub episodes_written: u64,
+    /// Episodes skipped because an earlier input already had them.
+    pub duplicates: u64,
+    /// Episodes skipped by the filter or the budget.
+    pub filtered: u64,
+    /// Episodes written per task.
+    pub per_task: BTreeMap<String, usize>,
+}
+
+/// Merges `inputs` (in order) into a new dataset at `out`.
+pub fn merge(inputs: &[PathBuf], out: &Path, filter: &MergeFilter) -> Result<MergeReport> {
+    let datasets: Vec<Dataset> = inputs.iter().map(|p| Dataset::open(p)).collect::<Result<_>>()?;
+    let Some(first) = datasets.first() else {
+        return Err(RecordError::invalid(out, "no input datasets"));
+    };
+    let spec = DatasetSpec {
+        fps: first.info.fps,
+        robot_type: first.info.robot_type.clone().unwrap_or_else(|| "aloha".into()),
+        cameras: first.cameras(),
+    };
+    for d in &datasets[1..] {
+        if d.info.fps != spec.fps || d.cameras() != spec.cameras {
+            return Err(RecordError::invalid(
+                d.root.join("meta/info.json"),
+                format!(
+                    "fps {} and cameras {:?} differ from {}'s ({} fps, {:?})",
+                    d.info.fps,
+                    d.cameras(),
+                    first.root.display(),
+                    spec.fps,
+                    spec.cameras
+                ),
+            ));
+        }
+    }
+    let mut writer = DatasetWriter::create(out, spec)?;
+    let mut seen = HashSet::new();
+    let mut report =
+        MergeReport { episodes_read: 0, episodes_written: 0, duplicates: 0, filtered: 0, per_task: BTreeMap::new() };
+    for d in &datasets {
+        for e in &d.episodes {
+            report.episodes_read += 1;
+            if !seen.insert(e.meta.episode_id.clone()) {
+                report.duplicates += 1;
+                continue;
+            }
+            let count = report.per_task.get(&e.meta.task).copied().unwrap_or(0);
+            let over_budget = filter.max_per_task.is_some_and(|m| count >= m);
+            if (filter.successful_only && e.meta.success != Some(true)) || over_budget {
+                report.filtered += 1;
+                continue;
+            }
+            let frames = d.read_episode(e.index)?;
+            writer.write_episode(&e.meta, &frames)?;
+            report.episodes_written += 1;
+            *report.per_task.entry(e.meta.task.clone()).or_insert(0) += 1;
+        }
+    }
+    Ok(report)
+}
