@@ -177,3 +177,21 @@ fn lerobots_own_episodes_read_back_frame_for_frame() {
     assert!((frames[i].action[j] - frames[i].state[j] - 0.01).abs() < 1e-5);
     assert_eq!((frames[0].images[0].width, frames[0].images[0].height), (64, 48));
 }
+
+#[test]
+fn a_full_disk_is_a_clear_error_and_loses_no_completed_episode() {
+    let root = tmp("full");
+    let mut w = DatasetWriter::create(&root, spec()).unwrap();
+    w.write_episode(&meta("Put the pencil case in the metal box.", "a"), &frames(20, 0.0)).unwrap();
+    w.write_episode(&meta("Place the soda bottle on the shelf.", "b"), &frames(15, 1.0)).unwrap();
+    // The next data file's temporary lands on /dev/full: every write fails with ENOSPC,
+    // as on a full disk.
+    std::os::unix::fs::symlink("/dev/full", root.join("data/chunk-000/file-002.tmp")).unwrap();
+    let err =
+        w.write_episode(&meta("Place the soda bottle on the shelf.", "c"), &frames(5, 2.0)).unwrap_err().to_string();
+    assert!(err.contains("file-002.tmp") && err.contains("No space left on device"), "{err}");
+    assert_eq!(w.episodes(), 2);
+    let ds = Dataset::open(&root).unwrap();
+    assert_eq!(ds.info.total_episodes, 2);
+    assert_eq!(ds.validate().unwrap(), 35);
+}
