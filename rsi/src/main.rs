@@ -284,6 +284,9 @@ fn bench_loop(args: &LoopArgs) -> Result<bool> {
     emit(control_loop::table(&report).trim_end());
     emit(&serde_json::to_string(&report)?);
     let met = report.realtime.p99_period_error_us <= 10.0 && report.p99_period_error_ratio >= 20.0;
+    if !met && args.check {
+        eprintln!("error: benchmark targets missed (see the table)");
+    }
     Ok(met || !args.check)
 }
 
@@ -348,7 +351,19 @@ fn sim(args: &SimArgs) -> Result<bool> {
         .as_ref()
         .map(|root| rsi::twin_run::RecordOptions { root: root.clone(), image_size: args.image_size });
     let mcap = args.mcap.as_ref().map(|path| rsi::twin_run::McapOptions { path: path.clone() });
-    let r = rsi::twin_run::run(scene, arm, args.seed, args.seconds, args.motion, record.as_ref(), mcap.as_ref())?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone()).context("installing the signal handler")?;
+    }
+    let run = rsi::twin_run::SimRun {
+        arm,
+        seed: args.seed,
+        seconds: args.seconds,
+        motion: args.motion,
+        record: record.as_ref(),
+        mcap: mcap.as_ref(),
+    };
+    let r = rsi::twin_run::run(scene, &run, &stop)?;
     emit(&format!(
         "scene {} seed {}: {:.2} s simulated in {:.2} s wall, real-time factor {:.1}\n\
          {} ticks at 500 Hz, {} limited, {} objects moved, state hash {:016x}",
@@ -363,7 +378,13 @@ fn sim(args: &SimArgs) -> Result<bool> {
         r.state_hash
     ));
     emit(&serde_json::to_string(&r)?);
-    Ok(true)
+    if r.interrupted {
+        eprintln!(
+            "interrupted after {:.2} s: logs finished cleanly, the unfinished episode not recorded",
+            r.sim_seconds
+        );
+    }
+    Ok(!r.interrupted)
 }
 
 fn bench_sim(args: &BenchSimArgs) -> Result<bool> {
@@ -518,10 +539,8 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => {
-            eprintln!("error: benchmark targets missed (see the table)");
-            ExitCode::FAILURE
-        }
+        // The command said why itself.
+        Ok(false) => ExitCode::FAILURE,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -40,6 +40,23 @@ pub struct McapOptions {
     pub path: std::path::PathBuf,
 }
 
+/// What `embodirsi sim` runs.
+#[derive(Clone, Copy, Debug)]
+pub struct SimRun<'a> {
+    /// Arm model.
+    pub arm: ArmKind,
+    /// Seed of the reset draw.
+    pub seed: u64,
+    /// Simulated seconds.
+    pub seconds: f64,
+    /// What the arms do.
+    pub motion: Motion,
+    /// Record a LeRobot dataset.
+    pub record: Option<&'a RecordOptions>,
+    /// Log to MCAP.
+    pub mcap: Option<&'a McapOptions>,
+}
+
 /// Result of a run.
 #[derive(Clone, Debug, Serialize)]
 pub struct SimRunReport {
@@ -55,6 +72,8 @@ pub struct SimRunReport {
     pub real_time_factor: f64,
     /// Control ticks run.
     pub ticks: u64,
+    /// True when a signal stopped the run early (the episode was then not recorded).
+    pub interrupted: bool,
     /// Ticks on which the limiter changed the command.
     pub limited_ticks: u64,
     /// Objects that moved more than 1 cm.
@@ -79,15 +98,8 @@ fn sway_chunk(home: &JointVector, start_step: u64) -> ActionChunk {
 }
 
 /// Runs the loop (500 Hz, lockstep) against the twin for `seconds` of simulated time.
-pub fn run(
-    scene: Scene,
-    arm: ArmKind,
-    seed: u64,
-    seconds: f64,
-    motion: Motion,
-    record: Option<&RecordOptions>,
-    mcap: Option<&McapOptions>,
-) -> Result<SimRunReport> {
+pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicBool) -> Result<SimRunReport> {
+    let SimRun { arm, seed, seconds, motion, record, mcap } = *options;
     let name = scene.spec.name.clone();
     let mut twin = Twin::new(scene, Station::new(arm)?, seed)?;
     let start_poses: Vec<_> = (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect();
@@ -131,7 +143,13 @@ pub fn run(
         None => None,
     };
     let t0 = Instant::now();
+    let mut ran = 0;
     for k in 0..ticks {
+        // SIGINT / SIGTERM: stop between ticks, finish the log cleanly.
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
+        ran += 1;
         let start = pacer.wait_next();
         let step = start.start_ns / 20_000_000;
         if motion == Motion::Sway && step >= next_chunk_step {
@@ -187,9 +205,11 @@ pub fn run(
         .enumerate()
         .filter(|(i, p)| (twin.object_pose(*i).translation.vector - p.translation.vector).norm() > 0.01)
         .count();
-    let sim_seconds = ticks as f64 * period as f64 * 1e-9;
+    let interrupted = ran < ticks;
+    let sim_seconds = ran as f64 * period as f64 * 1e-9;
     let mut frames_recorded = 0;
-    if let Some((mut writer, _, _, frames)) = recorder {
+    // An interrupted episode is not written: the dataset keeps only complete episodes.
+    if let Some((mut writer, _, _, frames)) = recorder.filter(|_| !interrupted) {
         let task =
             twin.scene().spec.tasks.first().map_or_else(|| twin.scene().spec.title.clone(), |t| t.instruction.clone());
         let meta = EpisodeMeta {
@@ -214,7 +234,8 @@ pub fn run(
         sim_seconds,
         wall_seconds: wall,
         real_time_factor: sim_seconds / wall,
-        ticks,
+        ticks: ran,
+        interrupted,
         limited_ticks: limited,
         objects_moved: moved,
         state_hash: twin.state_hash(),

@@ -220,3 +220,35 @@ fn dataset_merge_takes_lerobots_data_and_counts_each_episode_once() {
     );
     assert!(embodirsi().args(["dataset", "validate"]).arg(&out).output().unwrap().status.success());
 }
+
+#[test]
+fn sigint_during_a_logged_run_finishes_the_mcap_and_records_no_half_episode() {
+    let dir = std::env::temp_dir().join(format!("embodirsi-sigint-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let (mcap, dataset) = (dir.join("run.mcap"), dir.join("dataset"));
+    let child = embodirsi()
+        .args(["sim", "--scene", "s1", "--seconds", "600", "--image-size", "16", "--mcap"])
+        .arg(&mcap)
+        .arg("--record")
+        .arg(&dataset)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    assert!(std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("interrupted"));
+    // The log has its summary (finished cleanly), and the dataset holds no episode.
+    let check = "import sys\nfrom mcap.reader import make_reader\ns = make_reader(open(sys.argv[1], 'rb')).get_summary()\nassert s is not None and s.statistics.message_count > 0\nprint('ok')\n";
+    let py = std::process::Command::new("python3").args(["-c", check]).arg(&mcap).output().unwrap();
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let info = embodirsi().args(["dataset", "info"]).arg(&dataset).output().unwrap();
+    assert!(
+        String::from_utf8_lossy(&info.stdout).contains("\"episodes\":0"),
+        "{}",
+        String::from_utf8_lossy(&info.stdout)
+    );
+}
