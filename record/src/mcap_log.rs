@@ -189,3 +189,45 @@ impl McapLog {
         Ok((self.messages, self.records_dropped))
     }
 }
+
+/// What [`recover`] salvaged.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct RecoverReport {
+    /// Messages copied.
+    pub messages: u64,
+    /// True when the input read to its end (it was not damaged).
+    pub input_complete: bool,
+}
+
+/// Salvages an MCAP file cut short (a killed recorder): copies every message of every
+/// complete chunk, in order, into a new, finished file.
+pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
+    let bytes = std::fs::read(input).map_err(|e| RecordError::io(input, e))?;
+    let options = mcap::read::Options::IgnoreEndMagic | mcap::read::Options::ValidateChunkCrcs;
+    let stream = mcap::MessageStream::new_with_options(&bytes, options)
+        .map_err(|e| RecordError::invalid(input, format!("not an MCAP file: {e}")))?;
+    let file = File::create(output).map_err(|e| RecordError::io(output, e))?;
+    let err = |e: mcap::McapError| RecordError::invalid(output, format!("MCAP: {e}"));
+    let mut writer = mcap::WriteOptions::new()
+        .profile("")
+        .compression(Some(mcap::Compression::Lz4))
+        .create(BufWriter::new(file))
+        .map_err(err)?;
+    let mut messages = 0;
+    let mut input_complete = true;
+    for message in stream {
+        match message {
+            Ok(m) => {
+                writer.write(&m).map_err(err)?;
+                messages += 1;
+            }
+            // The first damaged record ends what can be trusted.
+            Err(_) => {
+                input_complete = false;
+                break;
+            }
+        }
+    }
+    writer.finish().map_err(err)?;
+    Ok(RecoverReport { messages, input_complete })
+}

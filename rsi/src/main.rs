@@ -92,6 +92,16 @@ enum DatasetCmd {
         /// Dataset root (the folder holding meta/ and data/).
         root: PathBuf,
     },
+    /// Salvages an MCAP log cut short (a killed recorder): every message of every complete
+    /// chunk goes into a new, finished file.
+    Recover {
+        /// The damaged MCAP file.
+        #[arg(long)]
+        mcap: PathBuf,
+        /// Where to write the salvaged log.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Merges datasets into a new one, each episode counted once (by its episode id), with
     /// optional filters, as rounds accumulate (paper eq. data_update).
     Merge {
@@ -504,6 +514,18 @@ fn dataset(which: &DatasetCmd) -> Result<bool> {
                 report.filtered
             ));
             emit(&serde_json::to_string(&report)?);
+            Ok(true)
+        }
+        DatasetCmd::Recover { mcap, out } => {
+            let r = record::mcap_log::recover(mcap, out)?;
+            emit(&format!(
+                "{}: {} messages salvaged into {}{}",
+                mcap.display(),
+                r.messages,
+                out.display(),
+                if r.input_complete { " (the input was complete)" } else { "" }
+            ));
+            emit(&serde_json::to_string(&r)?);
             Ok(true)
         }
         DatasetCmd::Validate { root } => {

@@ -252,3 +252,29 @@ fn sigint_during_a_logged_run_finishes_the_mcap_and_records_no_half_episode() {
         String::from_utf8_lossy(&info.stdout)
     );
 }
+
+#[test]
+fn kill_9_during_logging_leaves_an_mcap_that_recover_salvages() {
+    let dir = std::env::temp_dir().join(format!("embodirsi-kill9-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let (mcap, saved) = (dir.join("run.mcap"), dir.join("saved.mcap"));
+    let mut child = embodirsi()
+        .args(["sim", "--scene", "s1", "--seconds", "600", "--mcap"])
+        .arg(&mcap)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(2000));
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let json = last_json(
+        &embodirsi().args(["dataset", "recover", "--mcap"]).arg(&mcap).arg("--out").arg(&saved).output().unwrap(),
+    );
+    assert_eq!(json["input_complete"], false);
+    assert!(json["messages"].as_u64().unwrap() > 100, "{json}");
+    let check = "import sys\nfrom mcap.reader import make_reader\ns = make_reader(open(sys.argv[1], 'rb')).get_summary()\nassert s.statistics.message_count > 100\nprint('ok')\n";
+    let py = std::process::Command::new("python3").args(["-c", check]).arg(&saved).output().unwrap();
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+}
