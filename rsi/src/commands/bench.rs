@@ -1,0 +1,70 @@
+//! `embodirsi bench loop|sim|render`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use control::LoopConfig;
+use control::rt_setup::RtConfig;
+use rsi::bench::control_loop::{self, LoopBenchOptions};
+
+use super::{check_seconds, emit};
+use crate::{BenchRenderArgs, BenchSimArgs, LoopArgs};
+
+pub fn load_config(path: Option<&PathBuf>) -> Result<LoopConfig> {
+    let Some(path) = path else {
+        return Ok(LoopConfig::default());
+    };
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    LoopConfig::from_toml_str(&text).with_context(|| format!("in {}", path.display()))
+}
+
+pub fn bench_loop(args: &LoopArgs) -> Result<bool> {
+    let mut config = load_config(args.config.as_ref())?;
+    if let Some(rate) = args.rate {
+        config.rate_hz = rate;
+    }
+    let settings = config.validate().context(if args.rate.is_some() { "--rate" } else { "loop configuration" })?;
+    if !args.seconds.is_finite() || args.seconds <= 0.0 || args.seconds > 3600.0 {
+        bail!("--seconds: {} is invalid, expected a duration in (0, 3600] s", args.seconds);
+    }
+    if !args.spin_us.is_finite() || args.spin_us < 0.0 || args.spin_us * 1e3 > settings.period_ns as f64 {
+        bail!("--spin-us: {} is invalid, expected 0 ..= one period ({} us)", args.spin_us, settings.period_ns / 1000);
+    }
+    let options = LoopBenchOptions {
+        settings,
+        seconds: args.seconds,
+        spin_ns: (args.spin_us * 1e3) as u64,
+        rt: RtConfig { lock_memory: args.lock_memory, fifo_priority: args.fifo_priority, cpu: args.cpu },
+    };
+    eprintln!("running the real-time loop, then the baseline, {:.1} s each ...", args.seconds);
+    let report = control_loop::run(&options)?;
+    emit(control_loop::table(&report).trim_end());
+    emit(&serde_json::to_string(&report)?);
+    let met = report.realtime.p99_period_error_us <= 10.0 && report.p99_period_error_ratio >= 20.0;
+    if !met && args.check {
+        eprintln!("error: benchmark targets missed (see the table)");
+    }
+    Ok(met || !args.check)
+}
+
+pub fn bench_sim(args: &BenchSimArgs) -> Result<bool> {
+    check_seconds("--seconds", args.seconds)?;
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    eprintln!("simulating {:.1} s per drive ...", args.seconds);
+    let r = rsi::bench::sim::run(&scene, arm, args.seed, args.seconds)?;
+    emit(rsi::bench::sim::table(&r).trim_end());
+    emit(&serde_json::to_string(&r)?);
+    Ok(true)
+}
+
+pub fn bench_render(args: &BenchRenderArgs) -> Result<bool> {
+    if args.frames == 0 || args.size == 0 || args.size > 4096 {
+        bail!("--frames must be > 0 and --size within 1..=4096");
+    }
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let r = rsi::bench::render::run(scene, args.frames, args.size)?;
+    emit(rsi::bench::render::table(&r).trim_end());
+    emit(&serde_json::to_string(&r)?);
+    Ok(true)
+}

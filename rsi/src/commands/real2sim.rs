@@ -1,0 +1,58 @@
+//! `embodirsi real2sim rectify|scene`.
+
+use anyhow::{Context, Result, bail};
+
+use super::emit;
+use crate::{ManifestSceneArgs, RectifyArgs};
+
+pub fn real2sim_rectify(args: &RectifyArgs) -> Result<bool> {
+    let loaded = sim_twin::real2sim::LoadedManifest::load(&args.manifest)?;
+    let (rectified, report) = sim_twin::real2sim::rectify(&loaded)?;
+    let mut table = format!(
+        "{}: {} objects in {} support groups, root `{}`, {} parallel batches\n\
+         overlapping pairs: {} before, {} after\n\n{:<12}{:>12}{:>22}{:>28}\n",
+        rectified.name,
+        report.objects.len(),
+        report.groups.len(),
+        report.root,
+        report.batches.len(),
+        report.overlaps_before.len(),
+        report.overlaps_after.len(),
+        "object",
+        "table dz (m)",
+        "PHR dx, dy (m)",
+        "AIR dx, dy, dz (m)"
+    );
+    for o in &report.objects {
+        table += &format!(
+            "{:<12}{:>12.4}{:>11.4}{:>11.4}{:>10.4}{:>9.4}{:>9.4}\n",
+            o.name, o.table_dz, o.phr[0], o.phr[1], o.air[0], o.air[1], o.air[2]
+        );
+    }
+    emit(table.trim_end());
+    if let Some(out) = &args.out {
+        std::fs::write(out, serde_json::to_string_pretty(&rectified)?)
+            .with_context(|| format!("writing {}", out.display()))?;
+    }
+    emit(&serde_json::to_string(&report)?);
+    Ok(report.overlaps_after.is_empty())
+}
+
+pub fn real2sim_scene(args: &ManifestSceneArgs) -> Result<bool> {
+    let loaded = sim_twin::real2sim::LoadedManifest::load(&args.manifest)?;
+    let (rectified, report) = sim_twin::real2sim::rectify(&loaded)?;
+    if !report.overlaps_after.is_empty() {
+        bail!("{}: overlaps remain after rectification: {:?}", args.manifest.display(), report.overlaps_after);
+    }
+    let dir = args.manifest.parent().unwrap_or(std::path::Path::new("."));
+    let spec = sim_twin::real2sim::to_scene(&rectified, dir);
+    let text = toml::to_string(&spec).context("encoding the scene")?;
+    std::fs::write(&args.out, &text).with_context(|| format!("writing {}", args.out.display()))?;
+    // Load it back the way `--scene` will: a scene we cannot load is not written silently.
+    let scene = sim_twin::Scene::load(&args.out.display().to_string())?;
+    emit(&serde_json::to_string(&serde_json::json!({
+        "scene": scene.spec.name, "objects": scene.spec.objects.len(), "out": args.out,
+        "overlaps_before": report.overlaps_before.len(), "overlaps_after": 0,
+    }))?);
+    Ok(true)
+}

@@ -1,0 +1,72 @@
+//! `embodirsi sim` and `embodirsi render`.
+
+use anyhow::{Context, Result, bail};
+
+use super::{check_seconds, emit};
+use crate::{RenderArgs, SimArgs};
+
+pub fn sim(args: &SimArgs) -> Result<bool> {
+    check_seconds("--seconds", args.seconds)?;
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    if !(1..=4096).contains(&args.image_size) {
+        bail!("--image-size: {} is invalid, expected 1..=4096 px", args.image_size);
+    }
+    let record = args
+        .record
+        .as_ref()
+        .map(|root| rsi::twin_run::RecordOptions { root: root.clone(), image_size: args.image_size });
+    let mcap = args.mcap.as_ref().map(|path| rsi::twin_run::McapOptions { path: path.clone() });
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone()).context("installing the signal handler")?;
+    }
+    let run = rsi::twin_run::SimRun {
+        arm,
+        seed: args.seed,
+        seconds: args.seconds,
+        motion: args.motion,
+        record: record.as_ref(),
+        mcap: mcap.as_ref(),
+    };
+    let r = rsi::twin_run::run(scene, &run, &stop)?;
+    emit(&format!(
+        "scene {} seed {}: {:.2} s simulated in {:.2} s wall, real-time factor {:.1}\n\
+         {} ticks at 500 Hz, {} limited, {} objects moved, state hash {:016x}",
+        r.scene,
+        r.seed,
+        r.sim_seconds,
+        r.wall_seconds,
+        r.real_time_factor,
+        r.ticks,
+        r.limited_ticks,
+        r.objects_moved,
+        r.state_hash
+    ));
+    emit(&serde_json::to_string(&r)?);
+    if r.interrupted {
+        eprintln!(
+            "interrupted after {:.2} s: logs finished cleanly, the unfinished episode not recorded",
+            r.sim_seconds
+        );
+    }
+    Ok(!r.interrupted)
+}
+
+pub fn render(args: &RenderArgs) -> Result<bool> {
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    let name = sim_twin::render::CameraName::from_name(&args.camera).context("--camera")?;
+    let twin = sim_twin::Twin::new(scene, sim_twin::Station::new(arm)?, args.seed)?;
+    let rig = sim_twin::render::Camera::default_rig(args.width, args.height);
+    let camera = rig.iter().find(|c| c.name == name).ok_or_else(|| anyhow::anyhow!("--camera: not in the rig"))?;
+    let renderer = sim_twin::render::Renderer::new(&twin);
+    let mut frame = sim_twin::render::Frame::new(args.width, args.height);
+    renderer.render(&twin, camera, &mut frame).context("--width / --height")?;
+    frame.write_png(&args.out)?;
+    emit(&serde_json::to_string(&serde_json::json!({
+        "scene": twin.scene().spec.name, "seed": args.seed, "camera": args.camera,
+        "width": args.width, "height": args.height, "out": args.out,
+    }))?);
+    Ok(true)
+}
