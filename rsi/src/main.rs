@@ -10,7 +10,7 @@ mod commands;
 /// EmbodiRSI: recursive self-improvement of manipulation policies in a simulation
 /// twin, and HIL collection and evaluation on a dual-arm ALOHA.
 #[derive(Parser, Debug)]
-#[command(name = "embodirsi", version, about, long_about = None)]
+#[command(name = "embodirsi", version)]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -15,6 +15,7 @@ pub fn emit(line: &str) {
     let _ = writeln!(out, "{line}");
 }
 
+/// Checks a `--seconds`-style duration: finite, in (0, 3600] s.
 pub fn check_seconds(flag: &str, seconds: f64) -> Result<()> {
     if !seconds.is_finite() || seconds <= 0.0 || seconds > 3600.0 {
         bail!("{flag}: {seconds} is invalid, expected a duration in (0, 3600] s");
