@@ -4,6 +4,7 @@
 pub mod info;
 pub mod merge;
 pub mod reader;
+mod stats;
 pub mod writer;
 
 pub use info::{Feature, Info};

@@ -22,6 +22,7 @@ use serde_json::json;
 
 use super::info::Info;
 use super::joint_names;
+use super::stats::Stat;
 use crate::episode::{EpisodeMeta, RecordedFrame, source_name};
 use crate::error::{RecordError, Result};
 
@@ -34,70 +35,6 @@ pub struct DatasetSpec {
     pub robot_type: String,
     /// Cameras: LeRobot name (`cam_high`), height and width in px.
     pub cameras: Vec<(String, usize, usize)>,
-}
-
-/// Per-dimension statistics of one feature over one episode.
-#[derive(Clone, Debug, PartialEq)]
-struct Stat {
-    min: Vec<f64>,
-    max: Vec<f64>,
-    sum: Vec<f64>,
-    sum_sq: Vec<f64>,
-    count: u64,
-}
-
-impl Stat {
-    fn new(dim: usize) -> Stat {
-        Stat {
-            min: vec![f64::INFINITY; dim],
-            max: vec![f64::NEG_INFINITY; dim],
-            sum: vec![0.0; dim],
-            sum_sq: vec![0.0; dim],
-            count: 0,
-        }
-    }
-
-    fn add(&mut self, v: &[f64]) {
-        for (k, x) in v.iter().enumerate() {
-            self.min[k] = self.min[k].min(*x);
-            self.max[k] = self.max[k].max(*x);
-            self.sum[k] += x;
-            self.sum_sq[k] += x * x;
-        }
-        self.count += 1;
-    }
-
-    fn merge(&mut self, o: &Stat) {
-        for k in 0..self.min.len() {
-            self.min[k] = self.min[k].min(o.min[k]);
-            self.max[k] = self.max[k].max(o.max[k]);
-            self.sum[k] += o.sum[k];
-            self.sum_sq[k] += o.sum_sq[k];
-        }
-        self.count += o.count;
-    }
-
-    fn mean(&self) -> Vec<f64> {
-        self.sum.iter().map(|s| s / self.count.max(1) as f64).collect()
-    }
-
-    fn std(&self) -> Vec<f64> {
-        let n = self.count.max(1) as f64;
-        self.sum.iter().zip(&self.sum_sq).map(|(s, q)| (q / n - (s / n) * (s / n)).max(0.0).sqrt()).collect()
-    }
-
-    /// LeRobot's layout: images as `[channels, 1, 1]`, other features flat.
-    fn to_json(&self, image: bool) -> serde_json::Value {
-        let shape =
-            |v: Vec<f64>| if image { json!(v.iter().map(|x| json!([[x]])).collect::<Vec<_>>()) } else { json!(v) };
-        json!({
-            "min": shape(self.min.clone()),
-            "max": shape(self.max.clone()),
-            "mean": shape(self.mean()),
-            "std": shape(self.std()),
-            "count": [self.count],
-        })
-    }
 }
 
 /// One committed episode.
