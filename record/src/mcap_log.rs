@@ -58,6 +58,16 @@ fn stamp(ns: u64) -> serde_json::Value {
     json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
 }
 
+/// A new LZ4-chunked MCAP file at `path`.
+fn open_writer(path: &Path) -> Result<mcap::Writer<BufWriter<File>>> {
+    let file = File::create(path).map_err(|e| RecordError::io(path, e))?;
+    mcap::WriteOptions::new()
+        .profile("")
+        .compression(Some(mcap::Compression::Lz4))
+        .create(BufWriter::new(file))
+        .map_err(|e| RecordError::invalid(path, format!("MCAP: {e}")))
+}
+
 /// An open MCAP log.
 pub struct McapLog {
     path: PathBuf,
@@ -72,13 +82,8 @@ pub struct McapLog {
 impl McapLog {
     /// Creates the file and registers the fixed channels.
     pub fn create(path: &Path) -> Result<McapLog> {
-        let file = File::create(path).map_err(|e| RecordError::io(path, e))?;
         let err = |e: mcap::McapError| RecordError::invalid(path, format!("MCAP: {e}"));
-        let mut writer = mcap::WriteOptions::new()
-            .profile("")
-            .compression(Some(mcap::Compression::Lz4))
-            .create(BufWriter::new(file))
-            .map_err(err)?;
+        let mut writer = open_writer(path)?;
         let mut channels = BTreeMap::new();
         let none = BTreeMap::new();
         for (topic, schema, text) in [
@@ -206,13 +211,8 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
     let options = mcap::read::Options::IgnoreEndMagic | mcap::read::Options::ValidateChunkCrcs;
     let stream = mcap::MessageStream::new_with_options(&bytes, options)
         .map_err(|e| RecordError::invalid(input, format!("not an MCAP file: {e}")))?;
-    let file = File::create(output).map_err(|e| RecordError::io(output, e))?;
     let err = |e: mcap::McapError| RecordError::invalid(output, format!("MCAP: {e}"));
-    let mut writer = mcap::WriteOptions::new()
-        .profile("")
-        .compression(Some(mcap::Compression::Lz4))
-        .create(BufWriter::new(file))
-        .map_err(err)?;
+    let mut writer = open_writer(output)?;
     let mut messages = 0;
     let mut input_complete = true;
     for message in stream {

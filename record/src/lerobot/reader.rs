@@ -186,7 +186,6 @@ impl Dataset {
         let mut files: Vec<(u64, u64)> = self.episodes.iter().map(|e| (e.chunk, e.file)).collect();
         files.sort();
         files.dedup();
-        let mut seen_frames = 0u64;
         for (chunk, file) in files {
             let path = self.root.join(self.info.data_file(chunk, file));
             for batch in read_parquet(&path)? {
@@ -232,7 +231,6 @@ impl Dataset {
                     }
                     checked += 1;
                 }
-                seen_frames += batch.num_rows() as u64;
             }
         }
         let expected: u64 = self.episodes.iter().map(|e| e.length).sum();
@@ -242,7 +240,6 @@ impl Dataset {
                 format!("{checked} frames found for {expected} in meta/episodes"),
             ));
         }
-        let _ = seen_frames;
         Ok(checked)
     }
 }

@@ -94,6 +94,11 @@ fn parquet_bytes(batch: &RecordBatch, path: &Path) -> Result<Vec<u8>> {
     Ok(buf)
 }
 
+/// A variable-length list of `item` values, as pyarrow names it.
+fn list_of(item: DataType) -> DataType {
+    DataType::List(Arc::new(Field::new("item", item, true)))
+}
+
 fn vector_field(name: &str, dim: usize) -> Field {
     Field::new(
         name,
@@ -390,7 +395,7 @@ impl DatasetWriter {
             tasks.values().append_value(&r.task);
             tasks.append(true);
         }
-        fields.push(Field::new("tasks", DataType::List(Arc::new(Field::new("item", DataType::Utf8, true))), true));
+        fields.push(Field::new("tasks", list_of(DataType::Utf8), true));
         cols.push(Arc::new(tasks.finish()));
         for (name, f) in [
             ("length", &(|r: &EpisodeRecord| r.length as i64) as &dyn Fn(&EpisodeRecord) -> i64),
@@ -419,11 +424,7 @@ impl DatasetWriter {
                     }
                     b.append(true);
                 }
-                fields.push(Field::new(
-                    format!("stats/{name}/{part}"),
-                    DataType::List(Arc::new(Field::new("item", DataType::Float64, true))),
-                    true,
-                ));
+                fields.push(Field::new(format!("stats/{name}/{part}"), list_of(DataType::Float64), true));
                 cols.push(Arc::new(b.finish()));
             }
             let mut b = ListBuilder::new(Int64Builder::new());
@@ -431,11 +432,7 @@ impl DatasetWriter {
                 b.values().append_value(r.stats[name].count as i64);
                 b.append(true);
             }
-            fields.push(Field::new(
-                format!("stats/{name}/count"),
-                DataType::List(Arc::new(Field::new("item", DataType::Int64, true))),
-                true,
-            ));
+            fields.push(Field::new(format!("stats/{name}/count"), list_of(DataType::Int64), true));
             cols.push(Arc::new(b.finish()));
         }
         for name in ["meta/episodes/chunk_index", "meta/episodes/file_index"] {
