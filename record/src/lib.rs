@@ -1,8 +1,10 @@
-//! Recording for EmbodiRSI: the episode model ([`episode`]) and LeRobot v3.0 datasets
-//! ([`lerobot`]: a crash-safe writer, a reader for ours and LeRobot's own, validation).
+//! Recording for EmbodiRSI: the episode model ([`episode`]), LeRobot v3.0 datasets
+//! ([`lerobot`]: a crash-safe streaming writer with PNG encoding on worker threads and
+//! commits on their own thread, a reader for ours and LeRobot's own, validation, merge)
+//! and MCAP logs with Foxglove schemas ([`mcap_log`]).
 //!
 //! Recorders run outside the real-time path; they are fed from the control loop's
-//! bounded queues. MCAP logs are still to come.
+//! bounded queues.
 #![warn(missing_docs)]
 
 pub mod episode;

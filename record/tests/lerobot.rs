@@ -186,12 +186,75 @@ fn a_full_disk_is_a_clear_error_and_loses_no_completed_episode() {
     w.write_episode(&meta("Place the soda bottle on the shelf.", "b"), &frames(15, 1.0)).unwrap();
     // The next data file's temporary lands on /dev/full: every write fails with ENOSPC,
     // as on a full disk.
-    std::os::unix::fs::symlink("/dev/full", root.join("data/chunk-000/file-002.tmp")).unwrap();
+    std::os::unix::fs::symlink("/dev/full", root.join("data/chunk-000/file-002.parquet.tmp")).unwrap();
     let err =
         w.write_episode(&meta("Place the soda bottle on the shelf.", "c"), &frames(5, 2.0)).unwrap_err().to_string();
-    assert!(err.contains("file-002.tmp") && err.contains("No space left on device"), "{err}");
+    assert!(err.contains("file-002.parquet.tmp") && err.contains("No space left on device"), "{err}");
     assert_eq!(w.episodes(), 2);
     let ds = Dataset::open(&root).unwrap();
     assert_eq!(ds.info.total_episodes, 2);
     assert_eq!(ds.validate().unwrap(), 35);
+}
+
+#[test]
+fn a_streamed_episode_is_written_in_row_groups_and_an_abandoned_one_leaves_nothing() {
+    let root = tmp("stream");
+    let mut w = DatasetWriter::create(&root, spec()).unwrap();
+    let long = frames(130, 0.0);
+    let mut ep = w.begin_episode("Put the pencil case in the metal box.").unwrap();
+    for f in &long {
+        ep.push(f.clone()).unwrap();
+    }
+    assert_eq!(ep.frames(), 130);
+    assert_eq!(ep.finish(&meta("Put the pencil case in the metal box.", "long")).unwrap(), 0);
+    // The commit happens on the commit thread; flush waits for it.
+    w.flush().unwrap();
+    assert_eq!(w.episodes(), 1);
+    let data = root.join("data/chunk-000/file-000.parquet");
+    let reader = parquet::file::reader::SerializedFileReader::new(std::fs::File::open(&data).unwrap()).unwrap();
+    use parquet::file::reader::FileReader;
+    // 130 frames at 50 per row group.
+    let groups: Vec<i64> = reader.metadata().row_groups().iter().map(|g| g.num_rows()).collect();
+    assert_eq!(groups, vec![50, 50, 30]);
+
+    // An abandoned episode of a new task: not visible, no temporary file, task forgotten,
+    // and the next episode is unaffected by its images still in the encoders.
+    let mut ep = w.begin_episode("Throw the snack bag away.").unwrap();
+    for f in frames(60, 3.0) {
+        ep.push(f).unwrap();
+    }
+    drop(ep);
+    assert!(!root.join("data/chunk-000/file-001.parquet.tmp").exists());
+    w.write_episode(&meta("Place the soda bottle on the shelf.", "next"), &frames(15, 1.0)).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    assert_eq!(ds.validate().unwrap(), 145);
+    assert_eq!(ds.info.total_tasks, 2);
+    assert_eq!(ds.read_episode(0).unwrap(), long);
+    assert_eq!(ds.read_episode(1).unwrap(), frames(15, 1.0));
+    // Mismatched task at finish is refused and leaves the dataset as it was.
+    let mut ep = w.begin_episode("a").unwrap();
+    ep.push(frames(1, 0.0).remove(0)).unwrap();
+    assert!(ep.finish(&meta("b", "x")).unwrap_err().to_string().contains("began as task"));
+    assert_eq!(Dataset::open(&root).unwrap().info.total_episodes, 2);
+}
+
+#[test]
+fn a_failed_commit_is_reported_and_refuses_later_episodes_without_touching_earlier_ones() {
+    let root = tmp("commit-fails");
+    let mut w = DatasetWriter::create(&root, spec()).unwrap();
+    w.write_episode(&meta("Put the pencil case in the metal box.", "a"), &frames(20, 0.0)).unwrap();
+    // The commit thread's next info.json lands on /dev/full.
+    std::os::unix::fs::symlink("/dev/full", root.join("meta/info.tmp")).unwrap();
+    let err = w.write_episode(&meta("x", "b"), &frames(5, 1.0)).unwrap_err().to_string();
+    assert!(err.contains("episode 1 was not committed") && err.contains("No space left on device"), "{err}");
+    std::fs::remove_file(root.join("meta/info.tmp")).unwrap();
+    // Later episodes would carry skipped indices: refused, with the first error.
+    let mut ep = w.begin_episode("x").unwrap();
+    ep.push(frames(1, 0.0).remove(0)).unwrap();
+    let later = ep.finish(&meta("x", "c")).unwrap_err().to_string();
+    assert!(later.contains("later episodes are refused"), "{later}");
+    let ds = Dataset::open(&root).unwrap();
+    assert_eq!((ds.info.total_episodes, ds.validate().unwrap()), (1, 20));
+    assert!(!root.join("data/chunk-000/file-001.parquet.tmp").exists());
+    assert!(!root.join("data/chunk-000/file-001.parquet").exists());
 }

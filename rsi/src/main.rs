@@ -75,6 +75,9 @@ pub enum Bench {
     Sim(BenchSimArgs),
     /// Frames per second of the three cameras at 224x224 on one core.
     Render(BenchRenderArgs),
+    /// The LeRobot dataset writer fed at 50 Hz x 3 cameras at 480x640 by a synthetic
+    /// source: dropped frames, writer CPU share, MB written and MB/s.
+    Record(BenchRecordArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -232,6 +235,31 @@ pub struct BenchSimArgs {
 }
 
 #[derive(clap::Args, Debug)]
+pub struct BenchRecordArgs {
+    /// Seconds of recording.
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f64,
+    /// Frames per second.
+    #[arg(long, default_value_t = 50)]
+    fps: u32,
+    /// Image height, px.
+    #[arg(long, default_value_t = 480)]
+    height: usize,
+    /// Image width, px.
+    #[arg(long, default_value_t = 640)]
+    width: usize,
+    /// Seconds per episode; each is committed when it ends.
+    #[arg(long, default_value_t = 20.0)]
+    episode_seconds: f64,
+    /// Keep the dataset in this directory (default: a temporary directory, removed afterwards).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Exit with status 1 when a target (0 dropped frames, writer < 25 % of a core) is missed.
+    #[arg(long)]
+    check: bool,
+}
+
+#[derive(clap::Args, Debug)]
 pub struct LoopArgs {
     /// Control rate in Hz (overrides the config file's rate_hz).
     #[arg(long)]
@@ -276,6 +304,7 @@ fn main() -> ExitCode {
         Command::Real2sim { which: Real2Sim::Rectify(args) } => commands::real2sim::real2sim_rectify(args),
         Command::Real2sim { which: Real2Sim::Scene(args) } => commands::real2sim::real2sim_scene(args),
         Command::Bench { which: Bench::Render(args) } => commands::bench::bench_render(args),
+        Command::Bench { which: Bench::Record(args) } => commands::bench::bench_record(args),
         Command::Kin { which: Kin::Fk(args) } => commands::kin::kin_fk(args),
     };
     match result {

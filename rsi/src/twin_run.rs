@@ -124,7 +124,9 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
     let mut limited = 0;
     let mut next_chunk_step = 0;
     // Recording runs between ticks: in lockstep the simulation waits for it.
-    let mut recorder = match record {
+    let task =
+        twin.scene().spec.tasks.first().map_or_else(|| twin.scene().spec.title.clone(), |t| t.instruction.clone());
+    let mut writer = match record {
         Some(opts) => {
             let cams = Camera::default_rig(opts.image_size, opts.image_size);
             let spec = DatasetSpec {
@@ -132,9 +134,13 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
                 robot_type: "aloha".into(),
                 cameras: cams.iter().map(|c| (c.name.as_str().to_string(), c.height, c.width)).collect(),
             };
-            let writer = DatasetWriter::create(&opts.root, spec)?;
-            Some((writer, Renderer::new(&twin), cams, Vec::new()))
+            Some((DatasetWriter::create(&opts.root, spec)?, Renderer::new(&twin), cams))
         }
+        None => None,
+    };
+    // Frames stream to disk as they are rendered; the episode commits only when complete.
+    let mut recorder = match writer.as_mut() {
+        Some((w, renderer, cams)) => Some((w.begin_episode(&task)?, renderer, cams)),
         None => None,
     };
     let ticks_per_frame = (20_000_000 / period).max(1);
@@ -160,10 +166,10 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
         if record.flags.contains(control::TickFlags::LIMITED) {
             limited += 1;
         }
-        if let Some((_, renderer, cams, frames)) = recorder.as_mut()
+        if let Some((episode, renderer, cams)) = recorder.as_mut()
             && k % ticks_per_frame == 0
         {
-            frames.push(recorded_frame(&twin, renderer, cams, &record)?);
+            episode.push(recorded_frame(&twin, renderer, cams.as_slice(), &record)?)?;
         }
         // The loop's queues feed the log, as a recorder thread would on the robot.
         while let Some(r) = client.records.dequeue() {
@@ -209,9 +215,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
     let sim_seconds = ran as f64 * period as f64 * 1e-9;
     let mut frames_recorded = 0;
     // An interrupted episode is not written: the dataset keeps only complete episodes.
-    if let Some((mut writer, _, _, frames)) = recorder.filter(|_| !interrupted) {
-        let task =
-            twin.scene().spec.tasks.first().map_or_else(|| twin.scene().spec.title.clone(), |t| t.instruction.clone());
+    if let Some((episode, _, _)) = recorder.filter(|_| !interrupted) {
         let meta = EpisodeMeta {
             task,
             scene: twin.scene().spec.name.clone(),
@@ -222,8 +226,11 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
             success: None,
             episode_id: format!("{}-{seed}-{:016x}", twin.scene().spec.name, twin.state_hash()),
         };
-        frames_recorded = frames.len();
-        writer.write_episode(&meta, &frames)?;
+        frames_recorded = episode.frames();
+        episode.finish(&meta)?;
+    }
+    if let Some((w, _, _)) = writer.as_ref() {
+        w.flush()?;
     }
     if let Some((l, _, _)) = log {
         l.finish()?;

@@ -1,12 +1,17 @@
 //! LeRobot v3.0 datasets: `meta/info.json`, `meta/stats.json`, `meta/tasks.parquet`,
 //! `meta/episodes/chunk-*/file-*.parquet`, `data/chunk-*/file-*.parquet`.
 
+mod committer;
+mod encoder;
+pub mod episode_writer;
 pub mod info;
 pub mod merge;
+mod meta_files;
 pub mod reader;
 mod stats;
 pub mod writer;
 
+pub use episode_writer::EpisodeWriter;
 pub use info::{Feature, Info};
 pub use merge::{MergeFilter, MergeReport, merge};
 pub use reader::{Dataset, EpisodeRow};

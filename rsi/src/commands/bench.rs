@@ -1,4 +1,4 @@
-//! `embodirsi bench loop|sim|render`.
+//! `embodirsi bench loop|sim|render|record`.
 
 use std::path::PathBuf;
 
@@ -8,7 +8,7 @@ use control::rt_setup::RtConfig;
 use rsi::bench::control_loop::{self, LoopBenchOptions};
 
 use super::{check_seconds, emit};
-use crate::{BenchRenderArgs, BenchSimArgs, LoopArgs};
+use crate::{BenchRecordArgs, BenchRenderArgs, BenchSimArgs, LoopArgs};
 
 pub fn load_config(path: Option<&PathBuf>) -> Result<LoopConfig> {
     let Some(path) = path else {
@@ -67,4 +67,40 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<bool> {
     emit(rsi::bench::render::table(&r).trim_end());
     emit(&serde_json::to_string(&r)?);
     Ok(true)
+}
+
+pub fn bench_record(args: &BenchRecordArgs) -> Result<bool> {
+    check_seconds("--seconds", args.seconds)?;
+    check_seconds("--episode-seconds", args.episode_seconds)?;
+    if args.fps == 0 || args.fps > 1000 {
+        bail!("--fps: {} is invalid, expected 1..=1000", args.fps);
+    }
+    if args.height == 0 || args.width == 0 || args.height > 4096 || args.width > 4096 {
+        bail!("--height and --width must be within 1..=4096 px");
+    }
+    let (out, temporary) = match &args.out {
+        Some(dir) => (dir.clone(), false),
+        None => (std::env::temp_dir().join(format!("embodirsi-bench-record-{}", std::process::id())), true),
+    };
+    let options = rsi::bench::record::RecordBenchOptions {
+        seconds: args.seconds,
+        fps: args.fps,
+        height: args.height,
+        width: args.width,
+        episode_seconds: args.episode_seconds,
+        out: out.clone(),
+    };
+    eprintln!("recording {:.1} s of synthetic frames into {} ...", args.seconds, out.display());
+    let report = rsi::bench::record::run(&options);
+    if temporary {
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    let report = report?;
+    emit(rsi::bench::record::table(&report).trim_end());
+    emit(&serde_json::to_string(&report)?);
+    let met = report.frames_dropped == 0 && report.writer_cpu_share < 0.25;
+    if !met && args.check {
+        eprintln!("error: benchmark targets missed (see the table)");
+    }
+    Ok(met || !args.check)
 }

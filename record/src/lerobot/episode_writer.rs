@@ -1,0 +1,320 @@
+//! Streaming one episode into its data file: frames are checked and queued as they
+//! come, camera images are PNG-encoded on the writer's worker threads, and every
+//! [`ROW_GROUP_FRAMES`] frames become one parquet row group on disk, so memory stays
+//! bounded however long the episode runs.
+//!
+//! The data file is written under a temporary name; [`EpisodeWriter::finish`] syncs,
+//! renames it into place and commits the metadata. Dropping an unfinished episode
+//! removes its temporary file: the dataset never shows it.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::fs::File;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use arrow_array::StructArray;
+use arrow_array::builder::{BinaryBuilder, StringBuilder};
+use arrow_array::{ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch, StringArray};
+use arrow_schema::{DataType, Field};
+use parquet::arrow::ArrowWriter;
+
+use super::encoder::ImageTag;
+use super::stats::Stat;
+use super::writer::{CHUNKS_SIZE, DatasetWriter, EpisodeRecord, VECTOR_FEATURES, data_properties, image_fields};
+use crate::episode::{EpisodeMeta, RecordedFrame, source_name};
+use crate::error::{RecordError, Result};
+
+/// Frames per parquet row group (1 s at 50 Hz).
+pub const ROW_GROUP_FRAMES: usize = 50;
+/// Frames whose images may be in flight on the encoders before `push` waits for them.
+const MAX_PENDING_FRAMES: usize = 2 * ROW_GROUP_FRAMES;
+
+/// One frame waiting for its images.
+struct Pending {
+    frame: RecordedFrame,
+    png: Vec<Option<Vec<u8>>>,
+    missing: usize,
+}
+
+/// An episode being written. See the module docs.
+pub struct EpisodeWriter<'a> {
+    dataset: &'a mut DatasetWriter,
+    task: String,
+    task_index: usize,
+    index: u64,
+    from: u64,
+    generation: u64,
+    tmp: PathBuf,
+    path: PathBuf,
+    parquet: Option<ArrowWriter<File>>,
+    pending: VecDeque<Pending>,
+    /// Episode frame index of `pending[0]`.
+    first_pending: usize,
+    pushed: usize,
+    stats: BTreeMap<String, Stat>,
+}
+
+/// Reads one 14-vector feature of a frame.
+type VectorOf = dyn Fn(&RecordedFrame) -> [f32; 14];
+
+fn vector(values: Vec<f32>) -> ArrayRef {
+    Arc::new(FixedSizeListArray::new(
+        Arc::new(Field::new("element", DataType::Float32, true)),
+        14,
+        Arc::new(Float32Array::from(values)),
+        None,
+    ))
+}
+
+/// Starts the kernel writing the file's dirty pages back without waiting for it, so that
+/// the `fsync` that commits the episode has little left to do and does not stall the
+/// writer for seconds at the end of a long episode (RocksDB's `bytes_per_sync` idea).
+fn start_writeback(file: &File) {
+    use std::os::fd::AsRawFd;
+    // SAFETY: a plain syscall on an open descriptor; failure only loses the hint.
+    unsafe {
+        libc::sync_file_range(file.as_raw_fd(), 0, 0, libc::SYNC_FILE_RANGE_WRITE);
+    }
+}
+
+impl<'a> EpisodeWriter<'a> {
+    pub(crate) fn begin(dataset: &'a mut DatasetWriter, task: &str) -> Result<EpisodeWriter<'a>> {
+        let (index, from) = dataset.next_episode();
+        let path = dataset.root.join(dataset.info.data_file(index / CHUNKS_SIZE, index % CHUNKS_SIZE));
+        let tmp = path.with_extension("parquet.tmp");
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| RecordError::io(dir, e))?;
+        }
+        let file = File::create(&tmp).map_err(|e| RecordError::io(&tmp, e))?;
+        let parquet = ArrowWriter::try_new(file, dataset.schema.clone(), Some(data_properties(&dataset.spec)))
+            .map_err(|e| RecordError::invalid(&tmp, format!("parquet: {e}")))?;
+        dataset.generation += 1;
+        let generation = dataset.generation;
+        let task_index = dataset.task_index(task);
+        Ok(EpisodeWriter {
+            dataset,
+            task: task.to_string(),
+            task_index,
+            index,
+            from,
+            generation,
+            tmp,
+            path,
+            parquet: Some(parquet),
+            pending: VecDeque::new(),
+            first_pending: 0,
+            pushed: 0,
+            stats: BTreeMap::new(),
+        })
+    }
+
+    /// Frames pushed so far.
+    pub fn frames(&self) -> usize {
+        self.pushed
+    }
+
+    fn check(&self, f: &RecordedFrame) -> Result<()> {
+        let i = self.pushed;
+        let all = f.state.iter().chain(&f.velocity).chain(&f.effort).chain(&f.action);
+        if all.into_iter().any(|v| !v.is_finite()) {
+            return Err(RecordError::BadEpisode(format!("frame {i}: a joint value is not finite")));
+        }
+        let cameras = &self.dataset.spec.cameras;
+        if f.images.len() != cameras.len() {
+            return Err(RecordError::BadEpisode(format!(
+                "frame {i}: {} images for {} cameras",
+                f.images.len(),
+                cameras.len()
+            )));
+        }
+        for (img, (cam, h, w)) in f.images.iter().zip(cameras) {
+            if img.width != *w || img.height != *h || img.rgb.len() != 3 * w * h {
+                return Err(RecordError::BadEpisode(format!(
+                    "frame {i}: {cam} is {}x{}, the dataset's is {w}x{h}",
+                    img.width, img.height
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Adds the next frame. Its images go to the encoders; a full row group goes to
+    /// disk. Waits only when [`MAX_PENDING_FRAMES`] frames still wait for images.
+    pub fn push(&mut self, mut frame: RecordedFrame) -> Result<()> {
+        self.check(&frame)?;
+        let getters: [(&str, [f32; 14]); 4] = [
+            (VECTOR_FEATURES[0], frame.state),
+            (VECTOR_FEATURES[1], frame.action),
+            (VECTOR_FEATURES[2], frame.velocity),
+            (VECTOR_FEATURES[3], frame.effort),
+        ];
+        for (name, v) in getters {
+            self.stats.entry(name.to_string()).or_insert_with(|| Stat::new(14)).add(&v.map(|x| x as f64));
+        }
+        let images = std::mem::take(&mut frame.images);
+        let missing = images.len();
+        for (camera, image) in images.into_iter().enumerate() {
+            self.dataset.encoder.submit(ImageTag { generation: self.generation, frame: self.pushed, camera }, image);
+        }
+        self.pending.push_back(Pending { frame, png: vec![None; missing], missing });
+        self.pushed += 1;
+        self.collect(false)?;
+        while self.pending.len() > MAX_PENDING_FRAMES {
+            self.collect(true)?;
+        }
+        Ok(())
+    }
+
+    /// Files finished images into their frames; writes every complete row group.
+    fn collect(&mut self, wait: bool) -> Result<()> {
+        let mut blocking = wait;
+        loop {
+            let done = if blocking {
+                blocking = false;
+                let next = self.dataset.encoder.recv();
+                if next.is_none() {
+                    return Err(RecordError::BadEpisode("the image encoder threads have stopped".into()));
+                }
+                next
+            } else {
+                self.dataset.encoder.try_recv()
+            };
+            let Some(done) = done else { break };
+            if done.tag.generation != self.generation {
+                continue; // an abandoned episode's image
+            }
+            let png = done.png.map_err(|e| RecordError::BadEpisode(format!("frame {}: {e}", done.tag.frame)))?;
+            let cam = &self.dataset.spec.cameras[done.tag.camera].0;
+            self.stats.entry(format!("observation.images.{cam}")).or_insert_with(|| Stat::new(3)).merge(&done.stat);
+            let p = &mut self.pending[done.tag.frame - self.first_pending];
+            p.png[done.tag.camera] = Some(png);
+            p.missing -= 1;
+        }
+        while self.complete_front() >= ROW_GROUP_FRAMES {
+            self.write_rows(ROW_GROUP_FRAMES)?;
+        }
+        Ok(())
+    }
+
+    fn complete_front(&self) -> usize {
+        self.pending.iter().take_while(|p| p.missing == 0).count()
+    }
+
+    /// Writes the first `n` pending frames (all complete) as one row group.
+    fn write_rows(&mut self, n: usize) -> Result<()> {
+        let rows: Vec<Pending> = self.pending.drain(..n).collect();
+        let first = self.first_pending;
+        self.first_pending += n;
+        let fps = self.dataset.spec.fps as f64;
+        let mut columns: Vec<ArrayRef> = Vec::new();
+        let vectors: [&VectorOf; 4] = [&|f| f.state, &|f| f.action, &|f| f.velocity, &|f| f.effort];
+        for get in vectors {
+            columns.push(vector(rows.iter().flat_map(|p| get(&p.frame)).collect()));
+        }
+        for c in 0..self.dataset.spec.cameras.len() {
+            let (mut bytes, mut paths) = (BinaryBuilder::new(), StringBuilder::new());
+            for (k, p) in rows.iter().enumerate() {
+                bytes.append_value(p.png[c].as_deref().unwrap_or_default());
+                paths.append_value(format!("frame-{:06}.png", first + k));
+            }
+            columns.push(Arc::new(StructArray::new(
+                image_fields(),
+                vec![Arc::new(bytes.finish()) as ArrayRef, Arc::new(paths.finish())],
+                None,
+            )));
+        }
+        let frames = first..first + n;
+        // Timestamps are exactly frame_index / fps (as float32, as LeRobot stores them).
+        columns.push(Arc::new(Float32Array::from(frames.clone().map(|i| (i as f64 / fps) as f32).collect::<Vec<_>>())));
+        let global = self.from as i64 + first as i64;
+        for values in [
+            frames.clone().map(|i| i as i64).collect::<Vec<_>>(),
+            vec![self.index as i64; n],
+            (global..global + n as i64).collect(),
+            vec![self.task_index as i64; n],
+        ] {
+            columns.push(Arc::new(Int64Array::from(values)));
+        }
+        columns.push(Arc::new(BooleanArray::from(rows.iter().map(|p| p.frame.intervention).collect::<Vec<_>>())));
+        columns.push(Arc::new(StringArray::from(rows.iter().map(|p| source_name(p.frame.source)).collect::<Vec<_>>())));
+        let batch = RecordBatch::try_new(self.dataset.schema.clone(), columns)
+            .map_err(|e| RecordError::invalid(&self.tmp, e.to_string()))?;
+        let parquet = self.parquet.as_mut().ok_or_else(|| RecordError::BadEpisode("episode already closed".into()))?;
+        let io = |e: parquet::errors::ParquetError| match e {
+            parquet::errors::ParquetError::External(inner) => {
+                RecordError::io(&self.tmp, std::io::Error::other(inner.to_string()))
+            }
+            other => RecordError::invalid(&self.tmp, format!("parquet: {other}")),
+        };
+        parquet.write(&batch).map_err(io)?;
+        parquet.flush().map_err(io)?;
+        start_writeback(parquet.inner());
+        Ok(())
+    }
+
+    /// Waits for the remaining images, completes the data file and hands the episode to
+    /// the commit thread, which syncs it, renames it into place and commits it while the
+    /// caller records the next one ([`DatasetWriter::flush`] waits for that). `meta.task`
+    /// must be the task the episode began with. Returns its episode index. On error
+    /// nothing of the episode is visible.
+    pub fn finish(mut self, meta: &EpisodeMeta) -> Result<u64> {
+        if self.pushed == 0 {
+            return Err(RecordError::BadEpisode("no frames".into()));
+        }
+        if meta.task != self.task {
+            return Err(RecordError::BadEpisode(format!(
+                "episode began as task {:?} and ends as {:?}",
+                self.task, meta.task
+            )));
+        }
+        while self.complete_front() < self.pending.len() {
+            self.collect(true)?;
+        }
+        while !self.pending.is_empty() {
+            self.write_rows(self.pending.len().min(ROW_GROUP_FRAMES))?;
+        }
+        let parquet = self.parquet.take().ok_or_else(|| RecordError::BadEpisode("episode already closed".into()))?;
+        let file = parquet.into_inner().map_err(|e| RecordError::invalid(&self.tmp, format!("parquet: {e}")))?;
+        let n = self.pushed as u64;
+        let mut stats = std::mem::take(&mut self.stats);
+        let fps = self.dataset.spec.fps as f64;
+        let (index, from, task_index) = (self.index, self.from, self.task_index);
+        let columns: [(&str, &dyn Fn(u64) -> f64); 5] = [
+            ("timestamp", &|i| (i as f64 / fps) as f32 as f64),
+            ("frame_index", &|i| i as f64),
+            ("episode_index", &|_| index as f64),
+            ("index", &|i| (from + i) as f64),
+            ("task_index", &|_| task_index as f64),
+        ];
+        for (name, value) in columns {
+            let mut s = Stat::new(1);
+            (0..n).for_each(|i| s.add(&[value(i)]));
+            stats.insert(name.to_string(), s);
+        }
+        let record = EpisodeRecord {
+            index,
+            task: self.task.clone(),
+            length: n,
+            from,
+            chunk: index / CHUNKS_SIZE,
+            file: index % CHUNKS_SIZE,
+            stats,
+            meta: meta.clone(),
+        };
+        let (tmp, path) = (self.tmp.clone(), self.path.clone());
+        let index = self.dataset.hand_over(tmp, path, file, record)?;
+        self.task_index = usize::MAX; // handed over: Drop leaves the tmp file and tasks alone
+        Ok(index)
+    }
+}
+
+impl Drop for EpisodeWriter<'_> {
+    fn drop(&mut self) {
+        // Unfinished (or failed while finishing): the temporary file must not linger.
+        if self.task_index != usize::MAX {
+            self.parquet = None;
+            let _ = std::fs::remove_file(&self.tmp);
+            self.dataset.forget_task(self.task_index);
+        }
+    }
+}
