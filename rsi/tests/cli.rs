@@ -278,3 +278,37 @@ fn kill_9_during_logging_leaves_an_mcap_that_recover_salvages() {
     let py = std::process::Command::new("python3").args(["-c", check]).arg(&saved).output().unwrap();
     assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
 }
+
+#[test]
+fn kill_9_while_recording_episodes_leaves_every_committed_one_loadable() {
+    let dir = std::env::temp_dir().join(format!("embodirsi-kill9-record-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut child = embodirsi()
+        .args(["bench", "record", "--seconds", "600", "--episode-seconds", "0.5", "--height", "48", "--width", "64"])
+        .arg("--out")
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait for a few commits, then kill in the middle of the next episode.
+    let info = dir.join("meta/info.json");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while std::time::Instant::now() < deadline {
+        let text = std::fs::read_to_string(&info).unwrap_or_default();
+        if serde_json::from_str::<serde_json::Value>(&text).is_ok_and(|v| v["total_episodes"].as_u64() >= Some(3)) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(230));
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let out = embodirsi().args(["dataset", "validate"]).arg(&dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json = last_json(&embodirsi().args(["dataset", "info"]).arg(&dir).output().unwrap());
+    let episodes = json["episodes"].as_u64().unwrap();
+    assert!(episodes >= 3, "{json}");
+    // Each committed episode has its 25 frames; the one cut short is not visible.
+    assert_eq!(json["frames"].as_u64(), Some(25 * episodes), "{json}");
+}
