@@ -47,6 +47,8 @@ pub struct Twin {
     targets: JointVector,
     enabled: bool,
     reset: ResetSample,
+    /// Targets in force at each physics step, while logging (see [`Twin::log_commands`]).
+    command_log: Option<Vec<JointVector>>,
 }
 
 /// Errors of the twin as a robot.
@@ -94,6 +96,7 @@ impl Twin {
             pending_ns: 0,
             enabled: true,
             reset,
+            command_log: None,
         };
         twin.settle();
         Ok(twin)
@@ -188,8 +191,23 @@ impl Twin {
                 );
             }
         }
+        if let Some(log) = &mut self.command_log {
+            log.push(self.targets);
+        }
         self.workspace.step(&mut self.state);
         self.time_ns += self.dt_ns;
+    }
+
+    /// Starts logging the joint targets in force at every physics step, so that an
+    /// episode driven here can be replayed through another path (the CAN emulator) step
+    /// for step. Not for the real-time loop: the log grows by one vector per step.
+    pub fn log_commands(&mut self) {
+        self.command_log = Some(Vec::new());
+    }
+
+    /// The targets logged since [`Twin::log_commands`] (logging stops).
+    pub fn take_command_log(&mut self) -> Vec<JointVector> {
+        self.command_log.take().unwrap_or_default()
     }
 
     /// World pose of object `index` (its frame at the bottom-face centre). Training tools only.

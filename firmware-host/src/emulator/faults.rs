@@ -1,0 +1,181 @@
+//! Fault injection: what can go wrong on a real station, scheduled in the emulator's
+//! config or sent at run time as one-line commands (`bus_off left`, `drop 0.05`).
+
+use serde::{Deserialize, Serialize};
+
+/// Which arm (and bus) a fault hits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Side {
+    /// The left arm, its bus.
+    Left,
+    /// The right arm, its bus.
+    Right,
+}
+
+impl Side {
+    /// 0 for left, 1 for right.
+    pub fn index(self) -> usize {
+        match self {
+            Side::Left => 0,
+            Side::Right => 1,
+        }
+    }
+}
+
+/// One fault.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Fault {
+    /// The bus goes off for `off_ms` (the host gets a bus-off error frame; nothing flows).
+    BusOff {
+        /// Arm.
+        arm: Side,
+        /// How long, ms.
+        #[serde(default = "default_bus_off_ms")]
+        off_ms: f64,
+    },
+    /// The host's controller goes error-passive (until `recover`).
+    ErrorPassive {
+        /// Arm.
+        arm: Side,
+    },
+    /// The arm's quick stop engages (until the host sends a resume, 0x150 = 2).
+    Estop {
+        /// Arm.
+        arm: Side,
+    },
+    /// The arm reports a collision (until a resume).
+    Collision {
+        /// Arm.
+        arm: Side,
+    },
+    /// A motor driver reports status bits (e.g. 0x04 over-current, 0x02 over-temperature).
+    MotorError {
+        /// Arm.
+        arm: Side,
+        /// Motor 1..=6.
+        motor: u8,
+        /// Status bits of the low-speed feedback.
+        bits: u8,
+    },
+    /// A motor stops answering: its frames cease, the arm reports a communication error.
+    SilentMotor {
+        /// Arm.
+        arm: Side,
+        /// Motor 1..=6.
+        motor: u8,
+    },
+    /// The whole arm stops sending.
+    SilentArm {
+        /// Arm.
+        arm: Side,
+    },
+    /// Each feedback frame is lost with this probability (both buses).
+    Drop {
+        /// Probability 0..=1.
+        probability: f64,
+    },
+    /// Feedback frames arrive this late (both buses).
+    Delay {
+        /// Delay, ms.
+        ms: f64,
+    },
+    /// Random frames (unknown IDs, truncated known frames, bad MIT CRCs) at this rate.
+    Garbage {
+        /// Frames per second per bus.
+        per_s: f64,
+    },
+    /// Clears injected bus, motor and silence faults on an arm (not e-stop or collision:
+    /// those need the host's resume).
+    Recover {
+        /// Arm.
+        arm: Side,
+    },
+}
+
+fn default_bus_off_ms() -> f64 {
+    200.0
+}
+
+/// A fault at a time of the emulator's clock.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduledFault {
+    /// When, s after the emulator started.
+    pub at_s: f64,
+    /// What.
+    #[serde(flatten)]
+    pub fault: Fault,
+}
+
+fn side(word: Option<&str>) -> Result<Side, String> {
+    match word {
+        Some("left") => Ok(Side::Left),
+        Some("right") => Ok(Side::Right),
+        Some(w) => Err(format!("{w:?} is not an arm (left or right)")),
+        None => Err("missing the arm (left or right)".into()),
+    }
+}
+
+fn number<T: std::str::FromStr>(word: Option<&str>, what: &str) -> Result<T, String> {
+    let w = word.ok_or_else(|| format!("missing {what}"))?;
+    let w = w.trim();
+    if let Some(hex) = w.strip_prefix("0x") {
+        // Only integer fields are written in hex.
+        return u64::from_str_radix(hex, 16)
+            .ok()
+            .and_then(|v| v.to_string().parse().ok())
+            .ok_or_else(|| format!("{w:?} is not a valid {what}"));
+    }
+    w.parse().map_err(|_| format!("{w:?} is not a valid {what}"))
+}
+
+fn motor(word: Option<&str>) -> Result<u8, String> {
+    let m: u8 = number(word, "motor number")?;
+    if !(1..=6).contains(&m) {
+        return Err(format!("motor {m} is not 1..=6"));
+    }
+    Ok(m)
+}
+
+/// Parses a run-time command: `bus_off left [ms]`, `error_passive right`, `estop left`,
+/// `collision left`, `motor_error left 3 0x04`, `silent_motor left 3`, `silent_arm right`,
+/// `drop 0.05`, `delay 30`, `garbage 100`, `recover left`.
+pub fn parse_command(line: &str) -> Result<Fault, String> {
+    let mut w = line.split_whitespace();
+    let kind = w.next().ok_or("empty command")?;
+    let fault = match kind {
+        "bus_off" => {
+            let arm = side(w.next())?;
+            let off_ms = match w.next() {
+                Some(ms) => number(Some(ms), "duration in ms")?,
+                None => default_bus_off_ms(),
+            };
+            Fault::BusOff { arm, off_ms }
+        }
+        "error_passive" => Fault::ErrorPassive { arm: side(w.next())? },
+        "estop" => Fault::Estop { arm: side(w.next())? },
+        "collision" => Fault::Collision { arm: side(w.next())? },
+        "motor_error" => {
+            Fault::MotorError { arm: side(w.next())?, motor: motor(w.next())?, bits: number(w.next(), "status bits")? }
+        }
+        "silent_motor" => Fault::SilentMotor { arm: side(w.next())?, motor: motor(w.next())? },
+        "silent_arm" => Fault::SilentArm { arm: side(w.next())? },
+        "drop" => {
+            let probability: f64 = number(w.next(), "probability")?;
+            if !(0.0..=1.0).contains(&probability) {
+                return Err(format!("probability {probability} is not within 0..=1"));
+            }
+            Fault::Drop { probability }
+        }
+        "delay" => Fault::Delay { ms: number(w.next(), "delay in ms")? },
+        "garbage" => Fault::Garbage { per_s: number(w.next(), "frames per second")? },
+        "recover" => Fault::Recover { arm: side(w.next())? },
+        other => return Err(format!("unknown fault {other:?}")),
+    };
+    if let Some(extra) = w.next() {
+        return Err(format!("unexpected {extra:?} after the command"));
+    }
+    Ok(fault)
+}

@@ -1,0 +1,20 @@
+//! The robot process of a dual-arm Piper ALOHA station.
+//!
+//! - [`protocol`]: every Piper protocol-v2 CAN frame the driver and the emulator use,
+//!   encoded and decoded with exact units; malformed frames are errors, never panics.
+//! - [`can`]: the bus seam ([`can::CanBus`]), with the Linux `socketcan` backend for the
+//!   robot, an emulated bus over Unix datagram sockets for tests and emulation, and
+//!   candump log replay.
+//! - [`driver`]: the arm driver implementing [`control::Robot`] over two buses.
+//! - [`emulator`]: both arms emulated frame for frame, moving like the twin, with fault
+//!   injection.
+//! - [`session`]: the loop driving the station from a waypoint script, with its report.
+//! - [`config`]: the TOML files of `firmware-host run` and `firmware-host emulate`.
+#![warn(missing_docs)]
+
+pub mod can;
+pub mod config;
+pub mod driver;
+pub mod emulator;
+pub mod protocol;
+pub mod session;

@@ -1,0 +1,193 @@
+//! A control session on the station: the loop, paced, driving a [`Robot`] from a
+//! waypoint script, with the events and figures a technician reads afterwards.
+//!
+//! The policy bridge (its own issue) is not here yet; until it is, `firmware-host run`
+//! moves the arms along waypoints from its config, fed to the loop as 50 Hz action
+//! chunks exactly as a policy's chunks would be.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use control::{
+    ActionChunk, ClientPorts, ControlInput, ControlLoop, Event, FaultSet, JointVector, Pacer, Robot, Source, StopCause,
+    TickRecord,
+};
+use serde::{Deserialize, Serialize};
+
+/// One waypoint: where the 14 joints should be at a time.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Waypoint {
+    /// Time after the start, s.
+    pub at_s: f64,
+    /// Joint positions (rad; grippers 0 = closed .. 1 = open), ALOHA order.
+    pub position: [f64; 14],
+}
+
+/// Waypoints reached with smoothstep blends; the start is wherever the arms are.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WaypointScript {
+    /// In time order.
+    pub waypoints: Vec<Waypoint>,
+}
+
+impl WaypointScript {
+    /// Checks times are finite, non-negative and increasing, positions finite.
+    pub fn validate(&self) -> Result<(), String> {
+        let mut last = 0.0;
+        for (i, w) in self.waypoints.iter().enumerate() {
+            if !w.at_s.is_finite() || w.at_s < last || (i > 0 && w.at_s == last) {
+                return Err(format!("motion.waypoints[{i}].at_s = {}: times must increase from 0", w.at_s));
+            }
+            if w.position.iter().any(|x| !x.is_finite()) {
+                return Err(format!("motion.waypoints[{i}].position holds a non-finite value"));
+            }
+            last = w.at_s;
+        }
+        Ok(())
+    }
+
+    /// The target at `t_s` from `start` (held after the last waypoint).
+    pub fn target_at(&self, t_s: f64, start: &JointVector) -> JointVector {
+        let (mut from, mut t0) = (*start, 0.0);
+        for w in &self.waypoints {
+            let to = JointVector(w.position);
+            if t_s < w.at_s {
+                let a = ((t_s - t0) / (w.at_s - t0)).clamp(0.0, 1.0);
+                return from.lerp(&to, a * a * (3.0 - 2.0 * a));
+            }
+            (from, t0) = (to, w.at_s);
+        }
+        from
+    }
+
+    /// A 50-step chunk (policy steps of `step_s`) starting at `start_step`.
+    pub fn chunk(&self, start_step: u64, step_s: f64, start: &JointVector) -> ActionChunk {
+        let targets: [JointVector; 50] =
+            std::array::from_fn(|i| self.target_at((start_step + i as u64) as f64 * step_s, start));
+        ActionChunk::from_slice(start_step, &targets).unwrap_or_else(|_| unreachable!("50 targets fit a chunk"))
+    }
+
+    /// The last waypoint's position.
+    pub fn goal(&self) -> Option<JointVector> {
+        self.waypoints.last().map(|w| JointVector(w.position))
+    }
+}
+
+/// What a session did.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SessionReport {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Loop time covered, s.
+    pub seconds: f64,
+    /// Largest joint error to the last waypoint at the end, rad (gripper: opening).
+    pub final_error: f64,
+    /// Final measured joint positions.
+    pub final_position: Vec<f64>,
+    /// Faults the robot reported (union).
+    pub faults_seen: String,
+    /// Faults as bits.
+    pub fault_bits: u32,
+    /// Tick of the first fault event, if any.
+    pub first_fault_tick: Option<u64>,
+    /// Source at the end.
+    pub final_source: String,
+    /// Why the loop stopped, if it did.
+    pub stop_cause: Option<String>,
+    /// Ticks the limiter changed the command.
+    pub limited_ticks: u64,
+    /// Largest change of a commanded joint between two ticks, rad.
+    pub max_command_step: f64,
+    /// Ticks that started late (wall clock).
+    pub late_ticks: u64,
+    /// Every event, as JSON lines.
+    pub events: Vec<String>,
+}
+
+/// Where a session runs.
+pub struct SessionParts<'a, 'q, R, P> {
+    /// The loop.
+    pub cl: &'a mut ControlLoop<'q>,
+    /// Its client ports.
+    pub client: &'a mut ClientPorts<'q>,
+    /// The robot.
+    pub robot: &'a mut R,
+    /// The pacer.
+    pub pacer: &'a mut P,
+}
+
+/// Runs the loop for `ticks` (or until `stop`), feeding `script` from `start` as
+/// policy chunks every 0.5 s. `each` sees every tick (recording, checks).
+pub fn run<R: Robot, P: Pacer>(
+    parts: SessionParts<'_, '_, R, P>,
+    script: &WaypointScript,
+    start: JointVector,
+    ticks: u64,
+    stop: &AtomicBool,
+    mut each: impl FnMut(&TickRecord, &mut R),
+) -> SessionReport {
+    let SessionParts { cl, client, robot, pacer } = parts;
+    let mut report = SessionReport::default();
+    let step_s = cl.settings().chunk_step_ns as f64 * 1e-9;
+    if !script.waypoints.is_empty() {
+        let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    }
+    let mut next_chunk_step = 0;
+    let mut faults = FaultSet::NONE;
+    let mut previous: Option<JointVector> = None;
+    for _ in 0..ticks {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let t = pacer.wait_next();
+        if t.skipped > 0 {
+            report.late_ticks += 1;
+        }
+        let r = cl.tick(robot, &t);
+        if !script.waypoints.is_empty() && r.source == Source::Policy {
+            let step = r.policy_step;
+            if step >= next_chunk_step {
+                let _ = client.policy_chunks.enqueue(script.chunk(step, step_s, &start));
+                next_chunk_step = step + 25;
+            }
+        }
+        report.ticks += 1;
+        if r.flags.contains(control::TickFlags::LIMITED) {
+            report.limited_ticks += 1;
+        }
+        if let Some(p) = previous {
+            report.max_command_step = report.max_command_step.max(p.max_abs_diff(&r.command.position));
+        }
+        previous = Some(r.command.position);
+        while client.records.dequeue().is_some() {}
+        while let Some(e) = client.events.dequeue() {
+            if let Event::Fault { faults: f, .. } = e.event {
+                faults = faults.union(f);
+                report.first_fault_tick.get_or_insert(e.tick);
+            }
+            if let Event::SourceChanged { stop_cause: Some(c), .. } = e.event {
+                report.stop_cause = Some(stop_cause_name(c).into());
+            }
+            report.events.push(serde_json::to_string(&e).unwrap_or_default());
+        }
+        each(&r, robot);
+        report.final_position = r.state.position.0.to_vec();
+        report.seconds = r.time_ns as f64 * 1e-9;
+        report.final_source = format!("{:?}", r.source).to_lowercase();
+        if let Some(goal) = script.goal() {
+            report.final_error = goal.max_abs_diff(&r.state.position);
+        }
+    }
+    report.faults_seen = faults.to_string();
+    report.fault_bits = faults.0;
+    report
+}
+
+fn stop_cause_name(c: StopCause) -> &'static str {
+    match c {
+        StopCause::EStop => "estop",
+        StopCause::Fault => "fault",
+        _ => "other",
+    }
+}
