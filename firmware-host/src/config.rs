@@ -1,1 +1,311 @@
-//! Config
+//! The TOML files of `firmware-host run` and `firmware-host emulate`. Unknown keys are
+//! errors that name the key; every default is written here.
+//!
+//! ```toml
+//! # run.toml
+//! [bus]
+//! transport = "socketcan"      # socketcan (the robot) | emulated (the emulator)
+//! left = "can0"
+//! right = "can1"
+//! emulated_dir = "/tmp/embodirsi-can"
+//! [driver]                     # firmware_host::driver::DriverConfig
+//! command_mode = "joint_position"
+//! [loop]                       # control::LoopConfig: rate, watchdog, gates, limits
+//! rate_hz = 500.0
+//! [rt]                         # real-time setup of the loop thread
+//! lock_memory = true
+//! fifo_priority = 80
+//! [run]
+//! seconds = 10.0               # 0: until SIGINT / SIGTERM
+//! startup_timeout_s = 3.0
+//! report = "run-report.json"
+//! [recording]
+//! mcap = "run.mcap"
+//! [motion]                     # until the policy bridge lands: waypoints as policy chunks
+//! waypoints = [{ at_s = 2.0, position = [0.0, 1.0, -1.0, 0.0, 0.3, 0.0, 1.0, 0.0, 1.0, -1.0, 0.0, 0.3, 0.0, 1.0] }]
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use control::LoopConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::driver::DriverConfig;
+use crate::emulator::EmulatorSettings;
+use crate::session::WaypointScript;
+
+/// Which CAN backend.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Transport {
+    /// Linux SocketCAN interfaces.
+    #[default]
+    Socketcan,
+    /// The emulated bus (Unix datagram sockets in `emulated_dir`).
+    Emulated,
+}
+
+/// The two buses.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BusConfig {
+    /// Backend.
+    pub transport: Transport,
+    /// Interface of the left arm.
+    pub left: String,
+    /// Interface of the right arm.
+    pub right: String,
+    /// Directory of the emulated bus's sockets.
+    pub emulated_dir: PathBuf,
+}
+
+impl Default for BusConfig {
+    fn default() -> Self {
+        BusConfig {
+            transport: Transport::Socketcan,
+            left: "can0".into(),
+            right: "can1".into(),
+            emulated_dir: PathBuf::from("/tmp/embodirsi-can"),
+        }
+    }
+}
+
+/// Real-time setup of the loop thread.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtSection {
+    /// mlockall.
+    pub lock_memory: bool,
+    /// SCHED_FIFO priority 1..=99.
+    pub fifo_priority: Option<i32>,
+    /// CPU to pin the loop thread to.
+    pub cpu: Option<usize>,
+    /// Busy-wait before each deadline, us.
+    pub spin_us: f64,
+}
+
+impl Default for RtSection {
+    fn default() -> Self {
+        RtSection { lock_memory: false, fifo_priority: None, cpu: None, spin_us: 300.0 }
+    }
+}
+
+/// How long and what to write.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Seconds to run; 0 runs until SIGINT / SIGTERM.
+    pub seconds: f64,
+    /// Startup (feedback and enable confirmed) must finish within this, s.
+    pub startup_timeout_s: f64,
+    /// Write the session report (JSON) here.
+    pub report: Option<PathBuf>,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        RunSection { seconds: 0.0, startup_timeout_s: 3.0, report: None }
+    }
+}
+
+/// Recording.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordingSection {
+    /// MCAP log of tick records and events (Foxglove schemas).
+    pub mcap: Option<PathBuf>,
+}
+
+/// `firmware-host run --config F`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Buses.
+    pub bus: BusConfig,
+    /// Driver.
+    pub driver: DriverConfig,
+    /// Control loop.
+    #[serde(rename = "loop")]
+    pub control: LoopConfig,
+    /// Real-time setup.
+    pub rt: RtSection,
+    /// Duration, report.
+    pub run: RunSection,
+    /// Recording.
+    pub recording: RecordingSection,
+    /// Motion source.
+    pub motion: WaypointScript,
+}
+
+/// The emulated station.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TwinSection {
+    /// Scene: s1, s2, s3 or a scene TOML file.
+    pub scene: String,
+    /// Reset seed.
+    pub seed: u64,
+    /// Arm model (piper; vx300s for the original ALOHA's geometry).
+    pub arm: String,
+}
+
+impl Default for TwinSection {
+    fn default() -> Self {
+        TwinSection { scene: "s1".into(), seed: 0, arm: "piper".into() }
+    }
+}
+
+/// How long the emulator runs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EmulateRunSection {
+    /// Seconds; 0 runs until SIGINT / SIGTERM.
+    pub seconds: f64,
+    /// Read run-time fault commands from `<emulated_dir>/emulator.ctl`.
+    pub control_socket: bool,
+}
+
+impl Default for EmulateRunSection {
+    fn default() -> Self {
+        EmulateRunSection { seconds: 0.0, control_socket: true }
+    }
+}
+
+/// `firmware-host emulate --config F`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EmulateConfig {
+    /// Buses (`transport` must be `emulated`).
+    pub bus: BusConfig,
+    /// The twin behind the arms.
+    pub twin: TwinSection,
+    /// Rates and faults.
+    pub emulator: EmulatorSettings,
+    /// Duration.
+    pub run: EmulateRunSection,
+}
+
+/// A config file that could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// Unreadable.
+    #[error("{path}: {cause}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        cause: std::io::Error,
+    },
+    /// Not valid TOML for this file, or a value out of range.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong (names the key).
+        message: String,
+    },
+}
+
+fn load<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io { path: path.into(), cause })?;
+    toml::from_str(&text).map_err(|e| ConfigError::Invalid { path: path.into(), message: e.to_string() })
+}
+
+impl RunConfig {
+    /// Reads and checks a run config.
+    pub fn load(path: &Path) -> Result<RunConfig, ConfigError> {
+        let c: RunConfig = load(path)?;
+        let invalid = |message: String| ConfigError::Invalid { path: path.into(), message };
+        c.control.validate().map_err(|e| invalid(format!("[loop]: {e}")))?;
+        c.motion.validate().map_err(invalid)?;
+        if !c.run.seconds.is_finite() || c.run.seconds < 0.0 {
+            return Err(invalid(format!("run.seconds = {}: expected 0 (until SIGINT) or a duration", c.run.seconds)));
+        }
+        if !(c.run.startup_timeout_s > 0.0 && c.run.startup_timeout_s <= 60.0) {
+            return Err(invalid(format!("run.startup_timeout_s = {}: expected (0, 60] s", c.run.startup_timeout_s)));
+        }
+        if c.driver.speed_percent > 100 {
+            return Err(invalid(format!("driver.speed_percent = {}: expected 0..=100", c.driver.speed_percent)));
+        }
+        let stroke_ok = c.driver.gripper_stroke_mm.is_finite() && c.driver.gripper_stroke_mm > 0.0;
+        if !stroke_ok || !(0.0..=5.0).contains(&c.driver.gripper_effort_nm) {
+            return Err(invalid("driver.gripper_stroke_mm must be > 0 and gripper_effort_nm within 0..=5".into()));
+        }
+        if c.bus.left == c.bus.right {
+            return Err(invalid(format!(
+                "bus.left and bus.right are both {:?}: each arm needs its own bus",
+                c.bus.left
+            )));
+        }
+        if let Some(p) = c.rt.fifo_priority
+            && !(1..=99).contains(&p)
+        {
+            return Err(invalid(format!("rt.fifo_priority = {p}: expected 1..=99")));
+        }
+        Ok(c)
+    }
+}
+
+impl EmulateConfig {
+    /// Reads and checks an emulator config.
+    pub fn load(path: &Path) -> Result<EmulateConfig, ConfigError> {
+        let c: EmulateConfig = load(path)?;
+        let invalid = |message: String| ConfigError::Invalid { path: path.into(), message };
+        if c.bus.left == c.bus.right {
+            return Err(invalid(format!("bus.left and bus.right are both {:?}", c.bus.left)));
+        }
+        if !(c.emulator.feedback_hz > 0.0 && c.emulator.feedback_hz <= 1000.0) {
+            return Err(invalid(format!("emulator.feedback_hz = {}: expected (0, 1000]", c.emulator.feedback_hz)));
+        }
+        if !(c.emulator.status_hz > 0.0 && c.emulator.status_hz <= 1000.0) {
+            return Err(invalid(format!("emulator.status_hz = {}: expected (0, 1000]", c.emulator.status_hz)));
+        }
+        if !c.run.seconds.is_finite() || c.run.seconds < 0.0 {
+            return Err(invalid(format!("run.seconds = {}: expected 0 or a duration", c.run.seconds)));
+        }
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_documented_run_config_loads_and_defaults_fill_the_rest() {
+        let doc = include_str!("config.rs");
+        let toml_text: String = doc
+            .lines()
+            .skip_while(|l| !l.starts_with("//! # run.toml"))
+            .take_while(|l| !l.starts_with("//! ```"))
+            .map(|l| l.trim_start_matches("//!").trim_start())
+            .collect::<Vec<_>>()
+            .join("\n");
+        let path = std::env::temp_dir().join(format!("fh-config-doc-{}.toml", std::process::id()));
+        std::fs::write(&path, toml_text).unwrap();
+        let c = RunConfig::load(&path).unwrap();
+        assert_eq!(c.bus.transport, Transport::Socketcan);
+        assert_eq!(c.rt.fifo_priority, Some(80));
+        assert_eq!(c.motion.waypoints.len(), 1);
+        assert_eq!(c.driver.stale_after_ns, DriverConfig::default().stale_after_ns);
+    }
+
+    #[test]
+    fn bad_values_name_their_key() {
+        let path = std::env::temp_dir().join(format!("fh-config-bad-{}.toml", std::process::id()));
+        for (text, key) in [
+            ("[bus]\nleft = \"can0\"\nright = \"can0\"\n", "bus.left and bus.right"),
+            ("[rt]\nfifo_priority = 120\n", "rt.fifo_priority"),
+            ("[run]\nseconds = -1\n", "run.seconds"),
+            (
+                "[motion]\nwaypoints = [{ at_s = 2.0, position = [0,0,0,0,0,0,0,0,0,0,0,0,0,0] }, { at_s = 1.0, position = [0,0,0,0,0,0,0,0,0,0,0,0,0,0] }]\n",
+                "motion.waypoints[1]",
+            ),
+            ("[loop]\nrate_hz = 0\n", "rate_hz"),
+        ] {
+            std::fs::write(&path, text).unwrap();
+            let e = RunConfig::load(&path).unwrap_err().to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
+    }
+}

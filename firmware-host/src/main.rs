@@ -1,1 +1,105 @@
-fn main() {}
+//! `firmware-host`: the robot process of a dual-arm Piper ALOHA station.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+
+mod bench;
+mod commands;
+
+/// The robot process of a dual-arm Piper ALOHA station: the control loop over two CAN
+/// buses, and the motor emulator that stands in for the arms.
+#[derive(Parser, Debug)]
+#[command(name = "firmware-host", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run the control loop against the arms (SocketCAN, or the emulated bus): startup
+    /// checks, real-time setup, the loop, recording. Prints the session report as JSON.
+    Run {
+        /// Run config (TOML; see the `config` module docs for every key).
+        #[arg(long)]
+        config: PathBuf,
+    },
+    /// Emulate both arms on the emulated bus, moving like the twin, with the faults of
+    /// the config (and run-time fault commands on `<emulated_dir>/emulator.ctl`).
+    Emulate {
+        /// Emulator config (TOML).
+        #[arg(long)]
+        config: PathBuf,
+    },
+    /// Send one run-time fault command to a running emulator (e.g. `bus_off left 200`,
+    /// `estop right`, `drop 0.05`, `recover left`).
+    Inject {
+        /// The emulated bus directory of the emulator.
+        #[arg(long, default_value = "/tmp/embodirsi-can")]
+        dir: PathBuf,
+        /// The command words.
+        #[arg(required = true, num_args = 1..)]
+        command: Vec<String>,
+    },
+    /// Benchmarks of the CAN path: command-to-feedback latency over the emulated bus and
+    /// the loop rates both arms sustain, against the 1 Mbit/s bus budget.
+    Bench(BenchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct BenchArgs {
+    /// Round trips for the latency figure.
+    #[arg(long, default_value_t = 5000)]
+    round_trips: usize,
+    /// Seconds per loop rate.
+    #[arg(long, default_value_t = 3.0)]
+    seconds: f64,
+    /// Loop rates to try, Hz.
+    #[arg(long, value_delimiter = ',', default_value = "250,500,1000,1500,2000")]
+    rates: Vec<f64>,
+}
+
+fn stop_flag() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone()).context("installing the signal handler")?;
+    }
+    Ok(stop)
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Run { config } => commands::run(config),
+        Command::Emulate { config } => commands::emulate(config),
+        Command::Inject { dir, command } => commands::inject(dir, &command.join(" ")),
+        Command::Bench(args) => {
+            if !(args.seconds > 0.0 && args.seconds <= 600.0) || args.round_trips == 0 {
+                Err(anyhow::anyhow!("--seconds must be in (0, 600] and --round-trips > 0"))
+            } else if args.rates.iter().any(|r| !(*r >= 10.0 && *r <= 10_000.0)) {
+                Err(anyhow::anyhow!("--rates must be within 10..=10000 Hz"))
+            } else {
+                bench::run(args.round_trips, args.seconds, &args.rates)
+            }
+        }
+    };
+    match result {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Prints one line to stdout; a closed pipe ends output quietly.
+fn emit(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stdout().lock(), "{line}");
+}

@@ -191,3 +191,102 @@ fn stop_cause_name(c: StopCause) -> &'static str {
         _ => "other",
     }
 }
+
+/// Runs the loop on this thread (call it after the real-time setup) and everything
+/// else on a second one: feeding `script` as chunks, draining records and events,
+/// `record` (MCAP). They share only the loop's bounded queues. `after_tick` runs on
+/// the loop thread after every tick (the driver's event hand-off); it must not block.
+#[allow(clippy::too_many_arguments)]
+pub fn run_threaded<R: Robot, P: Pacer>(
+    parts: SessionParts<'_, '_, R, P>,
+    script: &WaypointScript,
+    start: JointVector,
+    ticks: Option<u64>,
+    stop: &AtomicBool,
+    mut after_tick: impl FnMut(&mut R),
+    mut record: impl FnMut(Option<&TickRecord>, Option<&control::TimedEvent>) + Send,
+) -> SessionReport {
+    let SessionParts { cl, client, robot, pacer } = parts;
+    let step_s = cl.settings().chunk_step_ns as f64 * 1e-9;
+    let period = cl.settings().period_ns;
+    let loop_done = AtomicBool::new(false);
+    let mut late_ticks = 0;
+    let mut ran = 0;
+    if !script.waypoints.is_empty() {
+        let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    }
+    let mut report = std::thread::scope(|s| {
+        let loop_done = &loop_done;
+        let worker = s.spawn(move || {
+            let mut report = SessionReport::default();
+            let (mut next_chunk_step, mut faults, mut previous) = (0, FaultSet::NONE, None::<JointVector>);
+            let mut idle = false;
+            loop {
+                let finished = loop_done.load(Ordering::Acquire);
+                let mut any = false;
+                while let Some(r) = client.records.dequeue() {
+                    any = true;
+                    if !script.waypoints.is_empty()
+                        && r.source == Source::Policy
+                        && r.policy_step + 5 >= next_chunk_step
+                    {
+                        let from = r.policy_step + 1;
+                        let _ = client.policy_chunks.enqueue(script.chunk(from, step_s, &start));
+                        next_chunk_step = from + 25;
+                    }
+                    if r.flags.contains(control::TickFlags::LIMITED) {
+                        report.limited_ticks += 1;
+                    }
+                    if let Some(p) = previous {
+                        report.max_command_step = report.max_command_step.max(p.max_abs_diff(&r.command.position));
+                    }
+                    previous = Some(r.command.position);
+                    report.ticks = r.tick + 1;
+                    report.final_position = r.state.position.0.to_vec();
+                    report.seconds = (r.tick + 1) as f64 * period as f64 * 1e-9;
+                    report.final_source = format!("{:?}", r.source).to_lowercase();
+                    if let Some(goal) = script.goal() {
+                        report.final_error = goal.max_abs_diff(&r.state.position);
+                    }
+                    record(Some(&r), None);
+                }
+                while let Some(e) = client.events.dequeue() {
+                    any = true;
+                    if let Event::Fault { faults: f, .. } = e.event {
+                        faults = faults.union(f);
+                        report.first_fault_tick.get_or_insert(e.tick);
+                    }
+                    if let Event::SourceChanged { stop_cause: Some(c), .. } = e.event {
+                        report.stop_cause = Some(stop_cause_name(c).into());
+                    }
+                    report.events.push(serde_json::to_string(&e).unwrap_or_default());
+                    record(None, Some(&e));
+                }
+                if finished && !any {
+                    // One more pass after the loop ended drains what it left.
+                    if idle {
+                        break;
+                    }
+                    idle = true;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            report.faults_seen = faults.to_string();
+            report.fault_bits = faults.0;
+            report
+        });
+        while !stop.load(Ordering::Relaxed) && ticks.is_none_or(|n| ran < n) {
+            let t = pacer.wait_next();
+            if t.skipped > 0 {
+                late_ticks += 1;
+            }
+            cl.tick(robot, &t);
+            after_tick(robot);
+            ran += 1;
+        }
+        loop_done.store(true, Ordering::Release);
+        worker.join().unwrap_or_default()
+    });
+    report.late_ticks = late_ticks;
+    report
+}

@@ -98,9 +98,9 @@ fn default_bus_off_ms() -> f64 {
     200.0
 }
 
-/// A fault at a time of the emulator's clock.
+/// A fault at a time of the emulator's clock. (Unknown keys are refused by [`Fault`]:
+/// serde cannot deny them on a struct with a flattened field.)
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ScheduledFault {
     /// When, s after the emulator started.
     pub at_s: f64,
@@ -178,4 +178,41 @@ pub fn parse_command(line: &str) -> Result<Fault, String> {
         return Err(format!("unexpected {extra:?} after the command"));
     }
     Ok(fault)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_time_commands_parse_and_bad_ones_say_why() {
+        assert_eq!(parse_command("bus_off left"), Ok(Fault::BusOff { arm: Side::Left, off_ms: 200.0 }));
+        assert_eq!(parse_command("bus_off right 50"), Ok(Fault::BusOff { arm: Side::Right, off_ms: 50.0 }));
+        assert_eq!(
+            parse_command("motor_error left 3 0x04"),
+            Ok(Fault::MotorError { arm: Side::Left, motor: 3, bits: 4 })
+        );
+        assert_eq!(parse_command("drop 0.05"), Ok(Fault::Drop { probability: 0.05 }));
+        assert!(parse_command("drop 2").unwrap_err().contains("0..=1"));
+        assert!(parse_command("estop middle").unwrap_err().contains("not an arm"));
+        assert!(parse_command("silent_motor left 9").unwrap_err().contains("1..=6"));
+        assert!(parse_command("explode").unwrap_err().contains("unknown fault"));
+        assert!(parse_command("estop left now").unwrap_err().contains("unexpected"));
+    }
+
+    #[test]
+    fn scheduled_faults_read_from_toml_and_refuse_unknown_keys() {
+        #[derive(serde::Deserialize)]
+        struct F {
+            faults: Vec<ScheduledFault>,
+        }
+        let ok: F =
+            toml::from_str("faults = [{ at_s = 1.5, kind = \"silent_motor\", arm = \"right\", motor = 4 }]").unwrap();
+        assert_eq!(
+            ok.faults[0],
+            ScheduledFault { at_s: 1.5, fault: Fault::SilentMotor { arm: Side::Right, motor: 4 } }
+        );
+        let bad = toml::from_str::<F>("faults = [{ at_s = 1.0, kind = \"estop\", arm = \"left\", oops = 1 }]");
+        assert!(bad.err().unwrap().to_string().contains("oops"));
+    }
 }

@@ -1,0 +1,139 @@
+//! `firmware-host run | emulate | inject`.
+
+use std::path::Path;
+use std::sync::atomic::Ordering;
+
+use anyhow::{Context, Result, anyhow};
+use control::rt_setup::{self, RtConfig};
+use control::{ControlLoop, LoopChannels, Robot, WallClockPacer};
+use firmware_host::can::CanBus;
+use firmware_host::can::emulated::{EmulatedBus, Side as BusSide};
+use firmware_host::can::socketcan_bus::SocketCanBus;
+use firmware_host::config::{EmulateConfig, RunConfig, Transport};
+use firmware_host::driver::{DriverClock, PiperStation};
+use firmware_host::emulator::Emulator;
+use firmware_host::session::{self, SessionParts};
+
+use crate::{emit, stop_flag};
+
+fn open_socketcan(name: &str) -> Result<SocketCanBus> {
+    SocketCanBus::open(name).map_err(|e| {
+        anyhow!(
+            "{e}; is the CAN adapter plugged in and the interface up? (`ip link show {name}`; bring it up with \
+             `sudo ip link set {name} up type can bitrate 1000000 restart-ms 100`)"
+        )
+    })
+}
+
+/// `firmware-host run --config F`.
+pub fn run(path: &Path) -> Result<bool> {
+    let config = RunConfig::load(path)?;
+    match config.bus.transport {
+        Transport::Socketcan => {
+            let (l, r) = (open_socketcan(&config.bus.left)?, open_socketcan(&config.bus.right)?);
+            run_on(PiperStation::new(l, r, config.driver.clone(), DriverClock::Monotonic), &config)
+        }
+        Transport::Emulated => {
+            let dir = &config.bus.emulated_dir;
+            let l = EmulatedBus::open(dir, &config.bus.left, BusSide::Host)?;
+            let r = EmulatedBus::open(dir, &config.bus.right, BusSide::Host)?;
+            run_on(PiperStation::new(l, r, config.driver.clone(), DriverClock::Monotonic), &config)
+        }
+    }
+}
+
+fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result<bool> {
+    let stop = stop_flag()?;
+    let settings = config.control.validate().context("[loop]")?;
+    eprintln!("starting the arms on {} and {} ...", config.bus.left, config.bus.right);
+    station.startup((config.run.startup_timeout_s * 1e9) as u64)?;
+    let initial = station.read_state().map_err(|e| anyhow!("{e}"))?;
+    let rt = rt_setup::apply(&RtConfig {
+        lock_memory: config.rt.lock_memory,
+        fifo_priority: config.rt.fifo_priority,
+        cpu: config.rt.cpu,
+    });
+    eprintln!("real-time setup: {rt}");
+    let mut log = match &config.recording.mcap {
+        Some(p) => Some(record::mcap_log::McapLog::create(p).with_context(|| format!("recording to {}", p.display()))?),
+        None => None,
+    };
+    let mut channels = Box::new(LoopChannels::new());
+    let (ports, mut client) = channels.split();
+    let mut cl = ControlLoop::new(settings.clone(), ports, &initial);
+    let mut pacer = WallClockPacer::new(settings.period_ns, (config.rt.spin_us * 1e3) as u64);
+    let ticks = (config.run.seconds > 0.0).then(|| (config.run.seconds * 1e9 / settings.period_ns as f64) as u64);
+    let mut driver_events = Vec::new();
+    let mut log_error = None;
+    let report = session::run_threaded(
+        SessionParts { cl: &mut cl, client: &mut client, robot: &mut station, pacer: &mut pacer },
+        &config.motion,
+        initial.position,
+        ticks,
+        &stop,
+        |_| {},
+        |tick, event| {
+            let Some(l) = log.as_mut() else { return };
+            let r = match (tick, event) {
+                (Some(t), _) => l.log_tick(t),
+                (_, Some(e)) => l.log_event(e),
+                _ => Ok(()),
+            };
+            if let Err(e) = r {
+                log_error.get_or_insert(e.to_string());
+            }
+        },
+    );
+    station.drain_events(|e| driver_events.push(serde_json::to_value(e).unwrap_or_default()));
+    let counters = station.counters();
+    let _ = station.disable();
+    if let Some(l) = log {
+        l.finish().context("finishing the MCAP log")?;
+    }
+    let interrupted = stop.load(Ordering::Relaxed);
+    let out = serde_json::json!({
+        "session": report,
+        "bus_counters": {"left": counters[0], "right": counters[1]},
+        "driver_events": driver_events,
+        "interrupted": interrupted,
+        "recording_error": log_error,
+    });
+    if let Some(p) = &config.run.report {
+        std::fs::write(p, serde_json::to_string_pretty(&out)?).with_context(|| format!("writing {}", p.display()))?;
+    }
+    emit(&serde_json::to_string(&out)?);
+    Ok(true)
+}
+
+/// `firmware-host emulate --config F`.
+pub fn emulate(path: &Path) -> Result<bool> {
+    let config = EmulateConfig::load(path)?;
+    if config.bus.transport != Transport::Emulated {
+        return Err(anyhow!("{}: bus.transport must be \"emulated\" for the emulator", path.display()));
+    }
+    let scene = sim_twin::Scene::load(&config.twin.scene).context("twin.scene")?;
+    let arm = sim_twin::ArmKind::from_name(&config.twin.arm).context("twin.arm")?;
+    let twin = sim_twin::Twin::new(scene, sim_twin::Station::new(arm)?, config.twin.seed)?;
+    let names = [config.bus.left.as_str(), config.bus.right.as_str()];
+    let mut emulator =
+        Emulator::new(twin, &config.bus.emulated_dir, names, config.emulator.clone(), config.run.control_socket)?;
+    let stop = stop_flag()?;
+    eprintln!("emulating both arms on {} and {} in {}", names[0], names[1], config.bus.emulated_dir.display());
+    let seconds = (config.run.seconds > 0.0).then_some(config.run.seconds);
+    let late = emulator.run_realtime(&stop, seconds);
+    let out =
+        serde_json::json!({"stats": emulator.stats(), "late_steps": late, "time_s": emulator.time_ns() as f64 * 1e-9});
+    emit(&serde_json::to_string(&out)?);
+    Ok(true)
+}
+
+/// `firmware-host inject --dir D words...`.
+pub fn inject(dir: &Path, command: &str) -> Result<bool> {
+    firmware_host::emulator::faults::parse_command(command).map_err(|e| anyhow!("{command:?}: {e}"))?;
+    let socket = std::os::unix::net::UnixDatagram::unbound()?;
+    let path = dir.join("emulator.ctl");
+    socket
+        .send_to(command.as_bytes(), &path)
+        .with_context(|| format!("no emulator listens on {} (is `firmware-host emulate` running?)", path.display()))?;
+    Ok(true)
+}

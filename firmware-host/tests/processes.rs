@@ -1,0 +1,154 @@
+//! `firmware-host run` and `firmware-host emulate` as separate processes, talking Piper
+//! frames over the emulated bus: scripted motion, a run-time fault, startup checks.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fh-proc-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn emulator(d: &Path) -> Child {
+    let cfg = d.join("emulate.toml");
+    std::fs::write(
+        &cfg,
+        format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[twin]\nscene = \"s1\"\n", d.join("bus")),
+    )
+    .unwrap();
+    let child =
+        bin().args(["emulate", "--config"]).arg(&cfg).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    // The emulator binds its sockets at start.
+    for _ in 0..200 {
+        if d.join("bus/can1.dev").exists() && d.join("bus/emulator.ctl").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child
+}
+
+fn goal() -> Vec<f64> {
+    let home = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap().home;
+    let mut g = home.0.to_vec();
+    for base in [0, 7] {
+        g[base] += 0.3;
+        g[base + 1] += 0.2;
+        g[base + 4] -= 0.3;
+        g[base + 6] = 0.4;
+    }
+    g
+}
+
+fn run_config(d: &Path, seconds: f64) -> PathBuf {
+    let cfg = d.join("run.toml");
+    let g = goal();
+    std::fs::write(
+        &cfg,
+        format!(
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[run]\nseconds = {seconds}\nreport = {:?}\n\
+             [recording]\nmcap = {:?}\n[motion]\nwaypoints = [{{ at_s = 1.2, position = {g:?} }}, {{ at_s = 2.0, position = {g:?} }}]\n",
+            d.join("bus"),
+            d.join("report.json"),
+            d.join("run.mcap"),
+        ),
+    )
+    .unwrap();
+    cfg
+}
+
+fn last_json(out: &std::process::Output) -> serde_json::Value {
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.lines().last().unwrap_or("{}"))
+        .unwrap_or_else(|e| panic!("{e}: {text} / {}", String::from_utf8_lossy(&out.stderr)))
+}
+
+fn stop(mut child: Child) -> serde_json::Value {
+    let pid = child.id().to_string();
+    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    let _ = child.wait();
+    let out = child.wait_with_output().unwrap();
+    last_json(&out)
+}
+
+#[test]
+fn a_scripted_motion_through_can_frames_between_two_processes_reaches_its_goal() {
+    let d = dir("motion");
+    let emu = emulator(&d);
+    let out = bin().args(["run", "--config"]).arg(run_config(&d, 3.0)).output().unwrap();
+    let stats = stop(emu);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r = last_json(&out);
+    let s = &r["session"];
+    assert_eq!(s["faults_seen"], "none", "{r}");
+    let error = s["final_error"].as_f64().unwrap();
+    assert!(error < 0.02, "final joint error {error} rad: {r}");
+    assert_eq!(r["bus_counters"]["left"]["malformed"], 0);
+    assert!(r["bus_counters"]["right"]["rx_frames"].as_u64().unwrap() > 5000, "{r}");
+    // The emulator received the commands: 4 frames per tick per arm.
+    assert!(stats["stats"]["feedback_sent"][0].as_u64().unwrap() > 5000, "{stats}");
+    // The session was recorded.
+    assert!(std::fs::metadata(d.join("run.mcap")).unwrap().len() > 10_000);
+    assert!(d.join("report.json").exists());
+}
+
+#[test]
+fn an_estop_injected_at_run_time_stops_the_arms_and_stays_reported() {
+    let d = dir("inject");
+    let emu = emulator(&d);
+    let run = bin()
+        .args(["run", "--config"])
+        .arg(run_config(&d, 3.0))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let inj = bin().args(["inject", "--dir"]).arg(d.join("bus")).args(["estop", "left"]).output().unwrap();
+    assert!(inj.status.success(), "{}", String::from_utf8_lossy(&inj.stderr));
+    let out = run.wait_with_output().unwrap();
+    let _ = stop(emu);
+    let r = last_json(&out);
+    assert!(r["session"]["faults_seen"].as_str().unwrap().contains("arm_estop"), "{r}");
+    assert_eq!(r["session"]["final_source"], "stopped");
+    assert_eq!(r["session"]["stop_cause"], "fault");
+}
+
+#[test]
+fn startup_checks_say_what_is_wrong() {
+    // No emulator: the arms do not answer.
+    let d = dir("startup");
+    let cfg = run_config(&d, 1.0);
+    let text = std::fs::read_to_string(&cfg).unwrap().replace("[run]\n", "[run]\nstartup_timeout_s = 0.3\n");
+    std::fs::write(&cfg, text).unwrap();
+    let out = bin().args(["run", "--config"]).arg(&cfg).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("left arm on can0 sends no feedback"), "{err}");
+
+    // A CAN interface that does not exist.
+    let cfg = d.join("socketcan.toml");
+    std::fs::write(&cfg, "[bus]\ntransport = \"socketcan\"\nleft = \"can97\"\nright = \"can98\"\n").unwrap();
+    let out = bin().args(["run", "--config"]).arg(&cfg).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("CAN interface can97") && err.contains("ip link"), "{err}");
+
+    // Inconsistent limits and unknown keys name the key.
+    let cfg = d.join("limits.toml");
+    std::fs::write(&cfg, "[loop.limits.left.elbow]\nmin = 1.0\nmax = -1.0\nvelocity = 1.0\nacceleration = 1.0\n")
+        .unwrap();
+    let out = bin().args(["run", "--config"]).arg(&cfg).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("limits.left.elbow"), "{err}");
+    let cfg = d.join("typo.toml");
+    std::fs::write(&cfg, "[driver]\nstale_after = 5\n").unwrap();
+    let out = bin().args(["run", "--config"]).arg(&cfg).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("stale_after"), "{err}");
+}
