@@ -10,7 +10,7 @@ use firmware_host::can::CanBus;
 use firmware_host::can::emulated::{EmulatedBus, Side as BusSide};
 use firmware_host::can::socketcan_bus::SocketCanBus;
 use firmware_host::config::{EmulateConfig, RunConfig, Transport};
-use firmware_host::driver::{DriverClock, PiperStation};
+use firmware_host::driver::{DriverClock, DriverEvent, PiperStation};
 use firmware_host::emulator::Emulator;
 use firmware_host::session::{self, SessionParts};
 
@@ -65,14 +65,32 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
     let ticks = (config.run.seconds > 0.0).then(|| (config.run.seconds * 1e9 / settings.period_ns as f64) as u64);
     let mut driver_events = Vec::new();
     let mut log_error = None;
+    // Driver events (bus health, reopens) leave the loop thread through a bounded queue.
+    let mut events_queue = heapless::spsc::Queue::<DriverEvent, 64>::new();
+    let (mut events_in, mut events_out) = events_queue.split();
     let report = session::run_threaded(
         SessionParts { cl: &mut cl, client: &mut client, robot: &mut station, pacer: &mut pacer },
         &config.motion,
         initial.position,
         ticks,
         &stop,
-        |_| {},
+        |station| {
+            station.drain_events(|e| {
+                let _ = events_in.enqueue(e);
+            });
+        },
         |tick, event| {
+            while let Some(e) = events_out.dequeue() {
+                let text = serde_json::to_string(&e).unwrap_or_default();
+                eprintln!("driver: {text}");
+                if let Some(l) = log.as_mut() {
+                    let now = tick.map_or(0, |t| t.time_ns);
+                    if let Err(err) = l.log_message(now, 3, "driver", &text, 0) {
+                        log_error.get_or_insert(err.to_string());
+                    }
+                }
+                driver_events.push(serde_json::to_value(e).unwrap_or_default());
+            }
             let Some(l) = log.as_mut() else { return };
             let r = match (tick, event) {
                 (Some(t), _) => l.log_tick(t),
@@ -84,6 +102,9 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
             }
         },
     );
+    while let Some(e) = events_out.dequeue() {
+        driver_events.push(serde_json::to_value(e).unwrap_or_default());
+    }
     station.drain_events(|e| driver_events.push(serde_json::to_value(e).unwrap_or_default()));
     let counters = station.counters();
     let _ = station.disable();

@@ -110,13 +110,28 @@ fn an_estop_injected_at_run_time_stops_the_arms_and_stays_reported() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
-    let inj = bin().args(["inject", "--dir"]).arg(d.join("bus")).args(["estop", "left"]).output().unwrap();
-    assert!(inj.status.success(), "{}", String::from_utf8_lossy(&inj.stderr));
+    std::thread::sleep(Duration::from_millis(1000));
+    let inject = |words: &[&str]| {
+        let out = bin().args(["inject", "--dir"]).arg(d.join("bus")).args(words).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    };
+    inject(&["bus_off", "right", "100"]);
+    std::thread::sleep(Duration::from_millis(500));
+    inject(&["estop", "left"]);
     let out = run.wait_with_output().unwrap();
     let _ = stop(emu);
     let r = last_json(&out);
-    assert!(r["session"]["faults_seen"].as_str().unwrap().contains("arm_estop"), "{r}");
+    let faults = r["session"]["faults_seen"].as_str().unwrap();
+    assert!(faults.contains("arm_estop") && faults.contains("communication"), "{r}");
+    // The bus-off was logged with its reason, and the bus reopened.
+    let events = r["driver_events"].as_array().unwrap();
+    assert!(
+        events.iter().any(|e| e["event"] == "bus_reopened" && e["arm"] == "right" && e["reason"] == "bus-off"),
+        "{r}"
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("driver: {\"event\":\"bus_reopened\""));
+    let bad = bin().args(["inject", "--dir"]).arg(d.join("bus")).args(["explode"]).output().unwrap();
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("unknown fault"));
     assert_eq!(r["session"]["final_source"], "stopped");
     assert_eq!(r["session"]["stop_cause"], "fault");
 }

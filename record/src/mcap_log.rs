@@ -143,8 +143,14 @@ impl McapLog {
             _ => 2,
         };
         let message = serde_json::to_string(&e.event).unwrap_or_default();
-        let v = json!({"timestamp": stamp(e.time_ns), "level": level, "message": message, "name": "control_loop", "file": "", "line": e.tick});
-        self.write(topics::EVENTS, e.time_ns, &v)
+        self.log_message(e.time_ns, level, "control_loop", &message, e.tick)
+    }
+
+    /// Logs a foxglove.Log message from `name` (level: 2 info, 3 warning, 4 error; `line`
+    /// carries the tick where one applies).
+    pub fn log_message(&mut self, time_ns: u64, level: u8, name: &str, message: &str, line: u64) -> Result<()> {
+        let v = json!({"timestamp": stamp(time_ns), "level": level, "message": message, "name": name, "file": "", "line": line});
+        self.write(topics::EVENTS, time_ns, &v)
     }
 
     /// Logs object poses (world frame: position m, quaternion xyzw) as frame transforms.
