@@ -18,6 +18,7 @@ fn spec() -> DatasetSpec {
         fps: 50,
         robot_type: "aloha".into(),
         cameras: vec![("cam_high".into(), 6, 8), ("cam_left_wrist".into(), 6, 8), ("cam_right_wrist".into(), 6, 8)],
+        video: false,
     }
 }
 

@@ -212,6 +212,10 @@ pub struct SimArgs {
     /// Side of the recorded camera images, px.
     #[arg(long, default_value_t = 224)]
     image_size: usize,
+    /// With --record: store the cameras as MP4 video (AV1 through ffmpeg, as LeRobot
+    /// does) instead of PNG images in the parquet files.
+    #[arg(long, requires = "record")]
+    video: bool,
     /// Also log the run to this MCAP file for Foxglove (joint states, events, object
     /// poses, cam_high at 10 Hz).
     #[arg(long)]
@@ -254,6 +258,9 @@ pub struct BenchRecordArgs {
     /// Keep the dataset in this directory (default: a temporary directory, removed afterwards).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Record MP4 video through ffmpeg instead of PNG images.
+    #[arg(long)]
+    video: bool,
     /// Exit with status 1 when a target (0 dropped frames, writer < 25 % of a core) is missed.
     #[arg(long)]
     check: bool,

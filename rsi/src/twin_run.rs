@@ -30,6 +30,8 @@ pub struct RecordOptions {
     pub root: std::path::PathBuf,
     /// Camera image side, px (square images).
     pub image_size: usize,
+    /// MP4 video (needs ffmpeg) instead of PNG images.
+    pub video: bool,
 }
 
 /// Also log the run to an MCAP file (Foxglove): joint states every tick, events, object
@@ -133,6 +135,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
                 fps: 50,
                 robot_type: "aloha".into(),
                 cameras: cams.iter().map(|c| (c.name.as_str().to_string(), c.height, c.width)).collect(),
+                video: opts.video,
             };
             Some((DatasetWriter::create(&opts.root, spec)?, Renderer::new(&twin), cams))
         }

@@ -28,6 +28,8 @@ pub(crate) struct CommitJob {
     pub record: EpisodeRecord,
     /// The task table as of this episode.
     pub tasks: Vec<String>,
+    /// Finished videos of this episode (temporary, final path), renamed before the data file.
+    pub videos: Vec<(PathBuf, PathBuf)>,
 }
 
 #[derive(Default)]
@@ -47,16 +49,22 @@ struct State {
     root: PathBuf,
     info: Info,
     episodes: Vec<EpisodeRecord>,
+    video_keys: Vec<String>,
 }
 
 impl State {
     fn commit(&mut self, job: CommitJob) -> Result<()> {
+        for (tmp, path) in &job.videos {
+            let f = File::open(tmp).map_err(|e| RecordError::io(tmp, e))?;
+            f.sync_all().map_err(|e| RecordError::io(tmp, e))?;
+            std::fs::rename(tmp, path).map_err(|e| RecordError::io(path, e))?;
+        }
         job.file.sync_all().map_err(|e| RecordError::io(&job.tmp, e))?;
         drop(job.file);
         std::fs::rename(&job.tmp, &job.path).map_err(|e| RecordError::io(&job.path, e))?;
         self.episodes.push(job.record);
         let written = (|| {
-            write_episodes_file(&self.root, &self.episodes)?;
+            write_episodes_file(&self.root, &self.episodes, &self.video_keys, self.info.fps)?;
             write_tasks_file(&self.root, &job.tasks)?;
             write_stats_file(&self.root, &self.episodes)?;
             let mut info = self.info.clone();
@@ -83,11 +91,11 @@ impl State {
 
 impl Committer {
     /// Starts the thread for the dataset at `root`, whose `info.json` says `info`.
-    pub fn start(root: PathBuf, info: Info) -> std::io::Result<Committer> {
+    pub fn start(root: PathBuf, info: Info, video_keys: Vec<String>) -> std::io::Result<Committer> {
         let (jobs, rx) = crossbeam_channel::unbounded::<CommitJob>();
         let progress = Arc::new((Mutex::new(Progress::default()), Condvar::new()));
         let shared = progress.clone();
-        let mut state = State { root, info, episodes: Vec::new() };
+        let mut state = State { root, info, episodes: Vec::new(), video_keys };
         let thread = std::thread::Builder::new().name("dataset-commit".into()).spawn(move || {
             for job in rx {
                 let refused = shared.0.lock().map(|p| p.failure.is_some()).unwrap_or(true);
@@ -96,9 +104,14 @@ impl Committer {
                     Ok(())
                 } else {
                     let tmp = job.tmp.clone();
+                    let videos = job.videos.clone();
                     let index = job.record.index;
                     state.commit(job).map_err(|e| {
                         let _ = std::fs::remove_file(&tmp);
+                        for (t, p) in &videos {
+                            let _ = std::fs::remove_file(t);
+                            let _ = std::fs::remove_file(p);
+                        }
                         format!("episode {index} was not committed: {e}")
                     })
                 };
@@ -125,6 +138,7 @@ impl Committer {
     pub fn submit(&self, job: CommitJob) -> Result<()> {
         if let Some(e) = self.failure() {
             let _ = std::fs::remove_file(&job.tmp);
+            job.videos.iter().for_each(|(t, _)| drop(std::fs::remove_file(t)));
             return Err(e);
         }
         match &self.jobs {

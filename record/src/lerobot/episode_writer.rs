@@ -18,8 +18,9 @@ use arrow_array::{ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int6
 use arrow_schema::{DataType, Field};
 use parquet::arrow::ArrowWriter;
 
-use super::encoder::ImageTag;
+use super::encoder::{ImageTag, image_stat};
 use super::stats::Stat;
+use super::video::VideoWriter;
 use super::writer::{CHUNKS_SIZE, DatasetWriter, EpisodeRecord, VECTOR_FEATURES, data_properties, image_fields};
 use crate::episode::{EpisodeMeta, RecordedFrame, source_name};
 use crate::error::{RecordError, Result};
@@ -52,6 +53,8 @@ pub struct EpisodeWriter<'a> {
     first_pending: usize,
     pushed: usize,
     stats: BTreeMap<String, Stat>,
+    /// One ffmpeg per camera in video datasets (empty otherwise).
+    videos: Vec<VideoWriter>,
 }
 
 /// Reads one 14-vector feature of a frame.
@@ -88,6 +91,14 @@ impl<'a> EpisodeWriter<'a> {
         let file = File::create(&tmp).map_err(|e| RecordError::io(&tmp, e))?;
         let parquet = ArrowWriter::try_new(file, dataset.schema.clone(), Some(data_properties(&dataset.spec)))
             .map_err(|e| RecordError::invalid(&tmp, format!("parquet: {e}")))?;
+        let mut videos = Vec::new();
+        if let Some(encoder) = dataset.video_encoder {
+            for (cam, h, w) in &dataset.spec.cameras {
+                let key = format!("observation.images.{cam}");
+                let rel = dataset.info.video_file(&key, index / CHUNKS_SIZE, index % CHUNKS_SIZE).unwrap_or_default();
+                videos.push(VideoWriter::start(&dataset.root.join(rel), *w, *h, dataset.spec.fps, encoder)?);
+            }
+        }
         dataset.generation += 1;
         let generation = dataset.generation;
         let task_index = dataset.task_index(task);
@@ -105,6 +116,7 @@ impl<'a> EpisodeWriter<'a> {
             first_pending: 0,
             pushed: 0,
             stats: BTreeMap::new(),
+            videos,
         })
     }
 
@@ -152,6 +164,23 @@ impl<'a> EpisodeWriter<'a> {
             self.stats.entry(name.to_string()).or_insert_with(|| Stat::new(14)).add(&v.map(|x| x as f64));
         }
         let images = std::mem::take(&mut frame.images);
+        if !self.videos.is_empty() {
+            // Video: ffmpeg encodes in its own process; statistics are cheap (thinned grid).
+            for (c, image) in images.iter().enumerate() {
+                let cam = &self.dataset.spec.cameras[c].0;
+                self.stats
+                    .entry(format!("observation.images.{cam}"))
+                    .or_insert_with(|| Stat::new(3))
+                    .merge(&image_stat(image));
+                self.videos[c].push(&image.rgb)?;
+            }
+            self.pending.push_back(Pending { frame, png: Vec::new(), missing: 0 });
+            self.pushed += 1;
+            while self.complete_front() >= ROW_GROUP_FRAMES {
+                self.write_rows(ROW_GROUP_FRAMES)?;
+            }
+            return Ok(());
+        }
         let missing = images.len();
         for (camera, image) in images.into_iter().enumerate() {
             self.dataset.encoder.submit(ImageTag { generation: self.generation, frame: self.pushed, camera }, image);
@@ -211,7 +240,8 @@ impl<'a> EpisodeWriter<'a> {
         for get in vectors {
             columns.push(vector(rows.iter().flat_map(|p| get(&p.frame)).collect()));
         }
-        for c in 0..self.dataset.spec.cameras.len() {
+        let image_columns = if self.videos.is_empty() { self.dataset.spec.cameras.len() } else { 0 };
+        for c in 0..image_columns {
             let (mut bytes, mut paths) = (BinaryBuilder::new(), StringBuilder::new());
             for (k, p) in rows.iter().enumerate() {
                 bytes.append_value(p.png[c].as_deref().unwrap_or_default());
@@ -301,8 +331,13 @@ impl<'a> EpisodeWriter<'a> {
             stats,
             meta: meta.clone(),
         };
+        let mut videos = Vec::with_capacity(self.videos.len());
+        for v in &mut self.videos {
+            v.finish()?;
+            videos.push((v.tmp.clone(), v.path.clone()));
+        }
         let (tmp, path) = (self.tmp.clone(), self.path.clone());
-        let index = self.dataset.hand_over(tmp, path, file, record)?;
+        let index = self.dataset.hand_over(tmp, path, file, record, videos)?;
         self.task_index = usize::MAX; // handed over: Drop leaves the tmp file and tasks alone
         Ok(index)
     }

@@ -52,6 +52,16 @@ impl Info {
         self.features.get(name).and_then(|v| serde_json::from_value(v.clone()).ok())
     }
 
+    /// Video file of camera feature `key` (`observation.images.cam_high`) at a chunk and
+    /// file index, when the dataset has videos.
+    pub fn video_file(&self, key: &str, chunk: u64, file: u64) -> Option<String> {
+        self.video_path.as_ref().map(|p| {
+            p.replace("{video_key}", key)
+                .replace("{chunk_index:03d}", &format!("{chunk:03}"))
+                .replace("{file_index:03d}", &format!("{file:03}"))
+        })
+    }
+
     /// Data file of an episode's chunk and file index.
     pub fn data_file(&self, chunk: u64, file: u64) -> String {
         self.data_path

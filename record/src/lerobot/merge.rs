@@ -44,6 +44,8 @@ pub fn merge(inputs: &[PathBuf], out: &Path, filter: &MergeFilter) -> Result<Mer
         fps: first.info.fps,
         robot_type: first.info.robot_type.clone().unwrap_or_else(|| "aloha".into()),
         cameras: first.cameras(),
+        // Merged datasets keep the first input's storage, where ffmpeg allows it.
+        video: first.has_video() && super::video::available_encoder().is_some(),
     };
     for d in &datasets[1..] {
         if d.info.fps != spec.fps || d.cameras() != spec.cameras {

@@ -14,7 +14,7 @@ use super::stats::Stat;
 use super::writer::{EpisodeRecord, list_of, parquet_bytes, write_atomic};
 use crate::error::{RecordError, Result};
 
-pub(crate) fn write_episodes_file(root: &Path, e: &[EpisodeRecord]) -> Result<()> {
+pub(crate) fn write_episodes_file(root: &Path, e: &[EpisodeRecord], video_keys: &[String], fps: u32) -> Result<()> {
     let path = root.join("meta/episodes/chunk-000/file-000.parquet");
     let i64s = |f: &dyn Fn(&EpisodeRecord) -> i64| -> ArrayRef {
         Arc::new(Int64Array::from(e.iter().map(f).collect::<Vec<_>>()))
@@ -65,6 +65,22 @@ pub(crate) fn write_episodes_file(root: &Path, e: &[EpisodeRecord]) -> Result<()
         }
         fields.push(Field::new(format!("stats/{name}/count"), list_of(DataType::Int64), true));
         cols.push(Arc::new(b.finish()));
+    }
+    // Each episode's videos are their own files, as its data is.
+    for key in video_keys {
+        for (part, f) in [
+            ("chunk_index", &(|r: &EpisodeRecord| r.chunk as i64) as &dyn Fn(&EpisodeRecord) -> i64),
+            ("file_index", &|r: &EpisodeRecord| r.file as i64),
+        ] {
+            fields.push(Field::new(format!("videos/{key}/{part}"), DataType::Int64, true));
+            cols.push(i64s(f));
+        }
+        fields.push(Field::new(format!("videos/{key}/from_timestamp"), DataType::Float64, true));
+        cols.push(Arc::new(arrow_array::Float64Array::from(vec![0.0; e.len()])));
+        fields.push(Field::new(format!("videos/{key}/to_timestamp"), DataType::Float64, true));
+        cols.push(Arc::new(arrow_array::Float64Array::from(
+            e.iter().map(|r| r.length as f64 / fps as f64).collect::<Vec<_>>(),
+        )));
     }
     for name in ["meta/episodes/chunk_index", "meta/episodes/file_index"] {
         fields.push(Field::new(name, DataType::Int64, true));

@@ -9,6 +9,7 @@ pub mod merge;
 mod meta_files;
 pub mod reader;
 mod stats;
+pub mod video;
 pub mod writer;
 
 pub use episode_writer::EpisodeWriter;

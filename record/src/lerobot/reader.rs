@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use arrow_array::cast::AsArray;
-use arrow_array::types::{Float32Type, Int64Type};
+use arrow_array::types::{Float32Type, Float64Type, Int64Type};
 use arrow_array::{Array, RecordBatch};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
@@ -50,7 +50,27 @@ pub struct EpisodeRow {
     /// Our per-episode columns, where the dataset has them (LeRobot's own do not: then the
     /// identity is the dataset folder and index, the source `demo`, the rest empty).
     pub meta: EpisodeMeta,
+    /// Where each video camera's frames of this episode are (video datasets only).
+    pub videos: Vec<VideoSpan>,
 }
+
+/// An episode's span of one camera's video file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VideoSpan {
+    /// Feature key (`observation.images.cam_high`).
+    pub key: String,
+    /// Video chunk index.
+    pub chunk: u64,
+    /// Video file index.
+    pub file: u64,
+    /// First frame's time in the file, s.
+    pub from_s: f64,
+    /// End of the episode in the file, s.
+    pub to_s: f64,
+}
+
+/// One video key's columns of an episodes batch: key, chunk, file, from, to.
+type VideoColumns = (String, Vec<i64>, Vec<i64>, Vec<f64>, Vec<f64>);
 
 /// An opened dataset.
 #[derive(Clone, Debug)]
@@ -128,6 +148,27 @@ impl Dataset {
                     let rounds = i64_column(&batch, "round", &path).ok();
                     let seeds = i64_column(&batch, "seed", &path).ok();
                     let success = batch.column_by_name("success").and_then(|c| c.as_boolean_opt().cloned());
+                    let f64s = |name: &str| {
+                        batch
+                            .column_by_name(name)
+                            .and_then(|c| c.as_primitive_opt::<Float64Type>().map(|a| a.values().to_vec()))
+                    };
+                    let mut spans: Vec<VideoColumns> = Vec::new();
+                    for (key, f) in &info.features {
+                        if f.get("dtype").and_then(|d| d.as_str()) != Some("video") {
+                            continue;
+                        }
+                        let col = |p: &str| format!("videos/{key}/{p}");
+                        let chunk = i64_column(&batch, &col("chunk_index"), &path)?;
+                        let file = i64_column(&batch, &col("file_index"), &path)?;
+                        let from = f64s(&col("from_timestamp")).ok_or_else(|| {
+                            RecordError::invalid(&path, format!("no float64 column `{}`", col("from_timestamp")))
+                        })?;
+                        let to = f64s(&col("to_timestamp")).ok_or_else(|| {
+                            RecordError::invalid(&path, format!("no float64 column `{}`", col("to_timestamp")))
+                        })?;
+                        spans.push((key.clone(), chunk, file, from, to));
+                    }
                     for r in 0..batch.num_rows() {
                         let t = tasks.value(r);
                         let names: Vec<String> = match t.as_string_opt::<i32>() {
@@ -160,6 +201,16 @@ impl Dataset {
                             file: file[r] as u64,
                             from: from[r] as u64,
                             to: to[r] as u64,
+                            videos: spans
+                                .iter()
+                                .map(|(key, c, f, a, b)| VideoSpan {
+                                    key: key.clone(),
+                                    chunk: c[r] as u64,
+                                    file: f[r] as u64,
+                                    from_s: a[r],
+                                    to_s: b[r],
+                                })
+                                .collect(),
                         });
                     }
                 }
@@ -233,6 +284,32 @@ impl Dataset {
                 }
             }
         }
+        // Videos hold every episode's frames.
+        let mut counted: std::collections::BTreeMap<String, u64> = std::collections::BTreeMap::new();
+        for e in &self.episodes {
+            for span in &e.videos {
+                let rel = self.info.video_file(&span.key, span.chunk, span.file).unwrap_or_default();
+                let path = self.root.join(&rel);
+                if !path.exists() {
+                    return Err(RecordError::invalid(&path, format!("episode {}: video file missing", e.index)));
+                }
+                let frames = match counted.get(&rel) {
+                    Some(n) => *n,
+                    None => {
+                        let n = super::video::frame_count(&path)?;
+                        counted.insert(rel.clone(), n);
+                        n
+                    }
+                };
+                let needed = (span.to_s * fps).round() as u64;
+                if frames < needed {
+                    return Err(RecordError::invalid(
+                        &path,
+                        format!("{frames} frames, episode {} needs {needed} (truncated video?)", e.index),
+                    ));
+                }
+            }
+        }
         let expected: u64 = self.episodes.iter().map(|e| e.length).sum();
         if checked != expected {
             return Err(RecordError::invalid(
@@ -253,9 +330,38 @@ impl Dataset {
             .filter_map(|k| {
                 let f = self.info.feature(k)?;
                 let cam = k.strip_prefix("observation.images.")?;
-                (f.dtype == "image" && f.shape.len() == 3).then(|| (cam.to_string(), f.shape[0], f.shape[1]))
+                let camera = (f.dtype == "image" || f.dtype == "video") && f.shape.len() == 3;
+                camera.then(|| (cam.to_string(), f.shape[0], f.shape[1]))
             })
             .collect()
+    }
+
+    /// True when the cameras are stored as MP4 video.
+    pub fn has_video(&self) -> bool {
+        self.info.features.values().any(|f| f.get("dtype").and_then(|d| d.as_str()) == Some("video"))
+    }
+
+    /// The decoded frames of episode `e`'s camera `cam` from its video (the episode's span).
+    fn video_frames(&self, e: &EpisodeRow, cam: &str, h: usize, w: usize) -> Result<Vec<Vec<u8>>> {
+        let key = format!("observation.images.{cam}");
+        let span = e.videos.iter().find(|v| v.key == key).ok_or_else(|| {
+            RecordError::invalid(
+                self.root.join("meta/episodes"),
+                format!("episode {}: no video span for {key}", e.index),
+            )
+        })?;
+        let rel = self.info.video_file(&key, span.chunk, span.file).unwrap_or_default();
+        let path = self.root.join(rel);
+        let all = super::video::decode(&path, w, h)?;
+        let first = (span.from_s * self.info.fps as f64).round() as usize;
+        let n = e.length as usize;
+        if all.len() < first + n {
+            return Err(RecordError::invalid(
+                &path,
+                format!("{} frames, episode {} needs {}..{}", all.len(), e.index, first, first + n),
+            ));
+        }
+        Ok(all[first..first + n].to_vec())
     }
 
     /// All frames of committed episode `index`, images decoded to RGB. Columns LeRobot's
@@ -266,6 +372,13 @@ impl Dataset {
         })?;
         let path = self.root.join(self.info.data_file(e.chunk, e.file));
         let cameras = self.cameras();
+        let video = self.has_video();
+        let mut decoded: Vec<Vec<Vec<u8>>> = Vec::new();
+        if video {
+            for (cam, h, w) in &cameras {
+                decoded.push(self.video_frames(e, cam, *h, *w)?);
+            }
+        }
         let mut frames = Vec::with_capacity(e.length as usize);
         for batch in read_parquet(&path)? {
             let ep = i64_column(&batch, "episode_index", &path)?;
@@ -285,7 +398,7 @@ impl Dataset {
             let intervention = batch.column_by_name("intervention").and_then(|c| c.as_boolean_opt().cloned());
             let sources = string_column(&batch, "control_source");
             let mut images = Vec::new();
-            for (cam, _, _) in &cameras {
+            for (cam, _, _) in cameras.iter().filter(|_| !video) {
                 let col = batch
                     .column_by_name(&format!("observation.images.{cam}"))
                     .ok_or_else(|| RecordError::invalid(&path, format!("no column for camera {cam}")))?;
@@ -309,9 +422,13 @@ impl Dataset {
                 if ep[r] as u64 != index {
                     continue;
                 }
-                let mut imgs = Vec::with_capacity(images.len());
+                let mut imgs = Vec::with_capacity(cameras.len());
                 for b in &images {
                     imgs.push(decode_png(b.value(r), &path)?);
+                }
+                for (c, (_, h, w)) in cameras.iter().enumerate().filter(|_| video) {
+                    let k = frames.len();
+                    imgs.push(CameraImage { width: *w, height: *h, rgb: std::mem::take(&mut decoded[c][k]) });
                 }
                 let source = match sources.as_ref().map(|s| s[r].as_str()) {
                     Some("hold") => control::Source::Hold,

@@ -35,6 +35,9 @@ pub struct DatasetSpec {
     pub robot_type: String,
     /// Cameras: LeRobot name (`cam_high`), height and width in px.
     pub cameras: Vec<(String, usize, usize)>,
+    /// Store camera streams as MP4 video (`dtype: video`, needs ffmpeg) instead of PNG
+    /// images in the parquet files (`dtype: image`).
+    pub video: bool,
 }
 
 /// One committed episode.
@@ -67,6 +70,8 @@ pub struct DatasetWriter {
     pub(crate) encoder: EncoderPool,
     /// Counts begun episodes, so that images of an abandoned one are told apart.
     pub(crate) generation: u64,
+    /// ffmpeg encoder of video datasets.
+    pub(crate) video_encoder: Option<&'static str>,
 }
 
 /// Per-frame scalar columns and their dtypes: LeRobot's, then ours.
@@ -83,6 +88,7 @@ const SCALAR_FEATURES: [(&str, &str); 7] = [
 pub(crate) const VECTOR_FEATURES: [&str; 4] =
     ["observation.state", "action", "observation.velocity", "observation.effort"];
 pub(crate) const CHUNKS_SIZE: u64 = 1000;
+const VIDEO_PATH: &str = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4";
 
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension("tmp");
@@ -107,7 +113,7 @@ pub(crate) fn parquet_bytes(batch: &RecordBatch, path: &Path) -> Result<Vec<u8>>
 /// min/max statistics.
 pub(crate) fn data_properties(spec: &DatasetSpec) -> WriterProperties {
     let mut b = WriterProperties::builder().set_compression(Compression::SNAPPY);
-    for (cam, _, _) in &spec.cameras {
+    for (cam, _, _) in spec.cameras.iter().filter(|_| !spec.video) {
         let col = parquet::schema::types::ColumnPath::new(vec![format!("observation.images.{cam}"), "bytes".into()]);
         b = b
             .set_column_compression(col.clone(), Compression::UNCOMPRESSED)
@@ -150,15 +156,36 @@ impl DatasetWriter {
         for dir in ["meta/episodes/chunk-000", "data/chunk-000"] {
             std::fs::create_dir_all(root.join(dir)).map_err(|e| RecordError::io(root.join(dir), e))?;
         }
+        let video = match spec.video {
+            false => None,
+            true => {
+                if spec.cameras.iter().any(|(_, h, w)| h % 2 != 0 || w % 2 != 0) {
+                    return Err(RecordError::BadEpisode("video needs even image sizes (yuv420p)".into()));
+                }
+                let w = spec.cameras.iter().map(|c| c.2).min().unwrap_or(64);
+                let h = spec.cameras.iter().map(|c| c.1).min().unwrap_or(64);
+                Some(super::video::encoder_for(w, h).ok_or_else(|| {
+                    RecordError::BadEpisode(
+                        "video datasets need ffmpeg with libsvtav1 or libx264 on the PATH (or record images instead)"
+                            .into(),
+                    )
+                })?)
+            }
+        };
         let mut features = serde_json::Map::new();
         for name in VECTOR_FEATURES {
             features.insert(name.into(), json!({"dtype": "float32", "shape": [14], "names": joint_names()}));
         }
         for (cam, h, w) in &spec.cameras {
-            features.insert(
-                format!("observation.images.{cam}"),
-                json!({"dtype": "image", "shape": [h, w, 3], "names": ["height", "width", "channels"]}),
-            );
+            let feature = match video {
+                None => json!({"dtype": "image", "shape": [h, w, 3], "names": ["height", "width", "channels"]}),
+                Some((_, codec)) => json!({
+                    "dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"],
+                    "info": {"video.height": h, "video.width": w, "video.codec": codec, "video.pix_fmt": "yuv420p",
+                             "video.is_depth_map": false, "video.fps": spec.fps, "video.channels": 3, "has_audio": false}
+                }),
+            };
+            features.insert(format!("observation.images.{cam}"), feature);
         }
         for (name, dtype) in SCALAR_FEATURES {
             features.insert(name.into(), json!({"dtype": dtype, "shape": [1], "names": null}));
@@ -175,14 +202,19 @@ impl DatasetWriter {
             fps: spec.fps,
             splits: BTreeMap::from([("train".to_string(), "0:0".to_string())]),
             data_path: "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet".into(),
-            video_path: None,
+            video_path: video.map(|_| VIDEO_PATH.to_string()),
             features,
         };
         let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
         let encoder =
             EncoderPool::new(threads, 4 * threads.max(spec.cameras.len())).map_err(|e| RecordError::io(root, e))?;
         let schema = Arc::new(data_schema(&spec));
-        let committer = Committer::start(root.into(), info.clone()).map_err(|e| RecordError::io(root, e))?;
+        let video_keys: Vec<String> = match video {
+            Some(_) => spec.cameras.iter().map(|(c, _, _)| format!("observation.images.{c}")).collect(),
+            None => Vec::new(),
+        };
+        let committer =
+            Committer::start(root.into(), info.clone(), video_keys).map_err(|e| RecordError::io(root, e))?;
         let w = DatasetWriter {
             root: root.into(),
             spec,
@@ -194,6 +226,7 @@ impl DatasetWriter {
             schema,
             encoder,
             generation: 0,
+            video_encoder: video.map(|(encoder, _)| encoder),
         };
         w.write_info()?;
         Ok(w)
@@ -250,11 +283,12 @@ impl DatasetWriter {
         path: PathBuf,
         file: std::fs::File,
         record: EpisodeRecord,
+        videos: Vec<(PathBuf, PathBuf)>,
     ) -> Result<u64> {
         let index = record.index;
         let task_index = self.tasks.iter().position(|t| *t == record.task);
         let next = (index + 1, record.from + record.length);
-        self.committer.submit(CommitJob { tmp, path, file, record, tasks: self.tasks.clone() })?;
+        self.committer.submit(CommitJob { tmp, path, file, record, tasks: self.tasks.clone(), videos })?;
         if let Some(t) = task_index {
             self.task_uses[t] += 1;
         }
@@ -287,7 +321,7 @@ impl DatasetWriter {
 /// The data files' Arrow schema, with the `huggingface` features metadata `datasets` reads.
 fn data_schema(spec: &DatasetSpec) -> Schema {
     let mut fields: Vec<Field> = VECTOR_FEATURES.iter().map(|name| vector_field(name, 14)).collect();
-    for (cam, _, _) in &spec.cameras {
+    for (cam, _, _) in spec.cameras.iter().filter(|_| !spec.video) {
         fields.push(Field::new(format!("observation.images.{cam}"), image_type(), true));
     }
     fields.push(Field::new("timestamp", DataType::Float32, true));

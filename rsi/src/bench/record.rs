@@ -36,6 +36,8 @@ pub struct RecordBenchOptions {
     pub episode_seconds: f64,
     /// Dataset directory (created; must not hold a dataset).
     pub out: PathBuf,
+    /// MP4 video through ffmpeg instead of PNG images.
+    pub video: bool,
 }
 
 /// Figures of one run.
@@ -128,12 +130,13 @@ fn dir_bytes(dir: &Path) -> u64 {
 
 /// Runs the benchmark; the dataset stays at `options.out`.
 pub fn run(options: &RecordBenchOptions) -> Result<RecordBenchReport> {
-    let RecordBenchOptions { seconds, fps, height, width, episode_seconds, ref out } = *options;
+    let RecordBenchOptions { seconds, fps, height, width, episode_seconds, ref out, .. } = *options;
     const CAMERAS: [&str; 3] = ["cam_high", "cam_left_wrist", "cam_right_wrist"];
     let spec = DatasetSpec {
         fps,
         robot_type: "aloha".into(),
         cameras: CAMERAS.iter().map(|c| (c.to_string(), height, width)).collect(),
+        video: options.video,
     };
     let mut writer = DatasetWriter::create(out, spec).with_context(|| format!("creating {}", out.display()))?;
     let encoder_threads = writer.encoder_threads();

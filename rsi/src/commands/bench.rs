@@ -89,6 +89,7 @@ pub fn bench_record(args: &BenchRecordArgs) -> Result<bool> {
         width: args.width,
         episode_seconds: args.episode_seconds,
         out: out.clone(),
+        video: args.video,
     };
     eprintln!("recording {:.1} s of synthetic frames into {} ...", args.seconds, out.display());
     let report = rsi::bench::record::run(&options);

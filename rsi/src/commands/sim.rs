@@ -12,10 +12,11 @@ pub fn sim(args: &SimArgs) -> Result<bool> {
     if !(1..=4096).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 1..=4096 px", args.image_size);
     }
-    let record = args
-        .record
-        .as_ref()
-        .map(|root| rsi::twin_run::RecordOptions { root: root.clone(), image_size: args.image_size });
+    let record = args.record.as_ref().map(|root| rsi::twin_run::RecordOptions {
+        root: root.clone(),
+        image_size: args.image_size,
+        video: args.video,
+    });
     let mcap = args.mcap.as_ref().map(|path| rsi::twin_run::McapOptions { path: path.clone() });
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
