@@ -1,5 +1,7 @@
 //! The episode model: what every recorder stores, per frame (50 Hz) and per episode.
 
+use std::collections::BTreeMap;
+
 use control::{DOF, Source};
 use serde::{Deserialize, Serialize};
 
@@ -85,6 +87,40 @@ pub struct EpisodeMeta {
     pub success: Option<bool>,
     /// Stable identity across datasets (for accumulation: each episode counted once).
     pub episode_id: String,
+    /// The reset draw: per reset group, the sampled offset (x m, y m, yaw rad).
+    #[serde(default)]
+    pub reset: BTreeMap<String, [f64; 3]>,
+    /// Gate, recovery and outcome events, in time order (written as JSON per episode).
+    #[serde(default)]
+    pub events: Vec<EpisodeEvent>,
+}
+
+/// What happened during an episode that the paper counts separately: recovery requests,
+/// executed corrections, final outcomes, and gate verdicts with their reasons.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeEvent {
+    /// Time from the episode start, s.
+    pub time_s: f64,
+    /// What kind.
+    pub kind: EpisodeEventKind,
+    /// Why, in words (the gate's or monitor's reason).
+    pub reason: String,
+}
+
+/// Kinds of [`EpisodeEvent`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeEventKind {
+    /// The monitor asked for a recovery (accepted or not: see `reason`).
+    RecoveryRequest,
+    /// A correction was executed.
+    Correction,
+    /// A gate decided (continue / recover / complete) with its reason.
+    Gate,
+    /// The operator took over or handed back.
+    Takeover,
+    /// The episode's final outcome.
+    Outcome,
 }
 
 /// Name of a control source as written per frame (`control_source`).
@@ -95,5 +131,36 @@ pub fn source_name(source: Source) -> &'static str {
         Source::Recovery => "recovery",
         Source::Operator => "operator",
         Source::Stopped => "stopped",
+    }
+}
+
+impl EpisodeEvent {
+    /// The episode event a loop event amounts to, if any: gate verdicts (recovery
+    /// requests among them), corrections starting and ending, operator takeovers and
+    /// hand-backs, and completion. `start_ns` is the episode's start on the loop clock.
+    pub fn from_loop(e: &control::TimedEvent, start_ns: u64) -> Option<EpisodeEvent> {
+        use control::{DecisionKind, Event};
+        let time_s = e.time_ns.saturating_sub(start_ns) as f64 * 1e-9;
+        let (kind, reason) = match e.event {
+            Event::Gate { decision, verdict } => {
+                let kind = match decision.kind {
+                    DecisionKind::Recover => EpisodeEventKind::RecoveryRequest,
+                    _ => EpisodeEventKind::Gate,
+                };
+                let verdict = serde_json::to_string(&verdict).unwrap_or_default();
+                (kind, format!("{:?} at confidence {:.2}: {verdict}", decision.kind, decision.confidence))
+            }
+            Event::SourceChanged { from, to, .. } if to == Source::Recovery || from == Source::Recovery => {
+                let what = if to == Source::Recovery { "correction started" } else { "correction ended" };
+                (EpisodeEventKind::Correction, format!("{what} ({} -> {})", source_name(from), source_name(to)))
+            }
+            Event::SourceChanged { from, to, .. } if to == Source::Operator || from == Source::Operator => {
+                let what = if to == Source::Operator { "operator took over" } else { "operator handed back" };
+                (EpisodeEventKind::Takeover, format!("{what} ({} -> {})", source_name(from), source_name(to)))
+            }
+            Event::EpisodeComplete => (EpisodeEventKind::Outcome, "completion accepted".to_string()),
+            _ => return None,
+        };
+        Some(EpisodeEvent { time_s, kind, reason })
     }
 }

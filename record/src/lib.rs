@@ -12,5 +12,5 @@ pub mod error;
 pub mod lerobot;
 pub mod mcap_log;
 
-pub use episode::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
+pub use episode::{CameraImage, DataSource, EpisodeEvent, EpisodeEventKind, EpisodeMeta, RecordedFrame};
 pub use error::{RecordError, Result};

@@ -55,6 +55,8 @@ fn meta(task: &str, id: &str) -> EpisodeMeta {
         data_source: DataSource::Demo,
         success: Some(true),
         episode_id: id.into(),
+        reset: Default::default(),
+        events: Vec::new(),
     }
 }
 
@@ -258,4 +260,29 @@ fn a_failed_commit_is_reported_and_refuses_later_episodes_without_touching_earli
     assert_eq!((ds.info.total_episodes, ds.validate().unwrap()), (1, 20));
     assert!(!root.join("data/chunk-000/file-001.parquet.tmp").exists());
     assert!(!root.join("data/chunk-000/file-001.parquet").exists());
+}
+
+#[test]
+fn reset_parameters_and_episode_events_are_kept_per_episode() {
+    use record::{EpisodeEvent, EpisodeEventKind};
+    let root = tmp("events");
+    let mut w = DatasetWriter::create(&root, spec()).unwrap();
+    let mut m = meta("Put the pencil case in the metal box.", "ev");
+    m.reset.insert("pencil_case".into(), [0.02, -0.01, 0.3]);
+    m.events = vec![
+        EpisodeEvent { time_s: 1.2, kind: EpisodeEventKind::RecoveryRequest, reason: "missed grasp".into() },
+        EpisodeEvent { time_s: 1.3, kind: EpisodeEventKind::Correction, reason: "correction started".into() },
+        EpisodeEvent { time_s: 4.0, kind: EpisodeEventKind::Outcome, reason: "success".into() },
+    ];
+    w.write_episode(&m, &frames(10, 0.0)).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    assert_eq!(ds.episodes[0].meta, m);
+    // As plain JSON columns for other tools.
+    let check = "import sys, json, pyarrow.parquet as pq\nt = pq.read_table(sys.argv[1]).to_pydict()\nassert json.loads(t['events'][0])[0]['kind'] == 'recovery_request'\nassert json.loads(t['reset'][0])['pencil_case'][2] == 0.3\n";
+    let out = std::process::Command::new("python3")
+        .args(["-c", check])
+        .arg(root.join("meta/episodes/chunk-000/file-000.parquet"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }

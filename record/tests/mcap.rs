@@ -43,6 +43,8 @@ fn the_official_reader_reads_our_log() {
         data_source: DataSource::RolloutWithCorrection,
         success: Some(false),
         episode_id: "x".into(),
+        reset: Default::default(),
+        events: Vec::new(),
     };
     log.log_episode(20_000_000, &meta).unwrap();
     let (messages, dropped) = log.finish().unwrap();

@@ -60,6 +60,8 @@ fn meta(id: &str) -> EpisodeMeta {
         data_source: DataSource::Demo,
         success: Some(true),
         episode_id: id.into(),
+        reset: Default::default(),
+        events: Vec::new(),
     }
 }
 

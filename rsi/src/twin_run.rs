@@ -153,6 +153,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
     };
     let t0 = Instant::now();
     let mut ran = 0;
+    let mut episode_events = Vec::new();
     for k in 0..ticks {
         // SIGINT / SIGTERM: stop between ticks, finish the log cleanly.
         if stop.load(std::sync::atomic::Ordering::Relaxed) {
@@ -184,6 +185,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
             if let Some((l, _, _)) = log.as_mut() {
                 l.log_event(&e)?;
             }
+            episode_events.extend(record::EpisodeEvent::from_loop(&e, 0));
         }
         if let Some((l, renderer, cam)) = log.as_mut() {
             if k % ticks_per_frame == 0 {
@@ -228,6 +230,8 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
             data_source: DataSource::Rollout,
             success: None,
             episode_id: format!("{}-{seed}-{:016x}", twin.scene().spec.name, twin.state_hash()),
+            reset: twin.reset_sample().groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect(),
+            events: episode_events,
         };
         frames_recorded = episode.frames();
         episode.finish(&meta)?;

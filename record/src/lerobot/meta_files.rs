@@ -99,6 +99,8 @@ pub(crate) fn write_episodes_file(root: &Path, e: &[EpisodeRecord], video_keys: 
             &(|r: &EpisodeRecord| r.meta.data_source.as_str().to_string()) as &dyn Fn(&EpisodeRecord) -> String,
         ),
         ("config_id", &|r: &EpisodeRecord| r.meta.config_id.clone()),
+        ("reset", &|r: &EpisodeRecord| serde_json::to_string(&r.meta.reset).unwrap_or_default()),
+        ("events", &|r: &EpisodeRecord| serde_json::to_string(&r.meta.events).unwrap_or_default()),
         ("scene", &|r: &EpisodeRecord| r.meta.scene.clone()),
         ("episode_id", &|r: &EpisodeRecord| r.meta.episode_id.clone()),
     ] {

@@ -145,6 +145,8 @@ impl Dataset {
                     let sources = string_column(&batch, "data_source");
                     let configs = string_column(&batch, "config_id");
                     let scenes = string_column(&batch, "scene");
+                    let resets = string_column(&batch, "reset");
+                    let event_lists = string_column(&batch, "events");
                     let rounds = i64_column(&batch, "round", &path).ok();
                     let seeds = i64_column(&batch, "seed", &path).ok();
                     let success = batch.column_by_name("success").and_then(|c| c.as_boolean_opt().cloned());
@@ -191,6 +193,11 @@ impl Dataset {
                                 .as_ref()
                                 .map(|v| v[r].clone())
                                 .unwrap_or_else(|| format!("{}#{}", root.display(), idx[r])),
+                            reset: resets.as_ref().and_then(|v| serde_json::from_str(&v[r]).ok()).unwrap_or_default(),
+                            events: event_lists
+                                .as_ref()
+                                .and_then(|v| serde_json::from_str(&v[r]).ok())
+                                .unwrap_or_default(),
                         };
                         episodes.push(EpisodeRow {
                             meta,

@@ -199,6 +199,8 @@ pub fn run(options: &RecordBenchOptions) -> Result<RecordBenchReport> {
                     data_source: DataSource::Hil,
                     success: None,
                     episode_id: format!("bench-{episodes}"),
+                    reset: Default::default(),
+                    events: Vec::new(),
                 };
                 ep.finish(&meta)?;
                 episodes += 1;
