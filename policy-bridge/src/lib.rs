@@ -1,0 +1,16 @@
+//! The one way observations leave the control process and action chunks come back.
+//!
+//! - [`protocol`]: observations (14-d state, three camera images, instruction,
+//!   advantage condition, ids, time) and action replies (H x 14 from a start step).
+//! - [`openpi`]: the openpi websocket protocol, client (drive a pi0 / pi0.5 served by
+//!   openpi) and server (serve our policies to `openpi_client`), over msgpack-numpy
+//!   ([`msgpack_numpy`]).
+#![warn(missing_docs)]
+
+pub mod error;
+pub mod msgpack_numpy;
+pub mod openpi;
+pub mod protocol;
+
+pub use error::BridgeError;
+pub use protocol::{ActionReply, EchoPolicy, Image, Observation, PROTOCOL_VERSION, Policy};

@@ -1,0 +1,370 @@
+//! The openpi policy protocol (Physical-Intelligence/openpi `serve_policy.py`,
+//! `openpi_client.WebsocketClientPolicy`): websocket, binary msgpack frames with
+//! msgpack-numpy arrays, no compression. On connect the server sends its metadata; each
+//! request is the ALOHA layout `{"state": (14,), "images": {cam: uint8 CHW 3xSxS},
+//! "prompt": str}` and each reply `{"actions": (H, 14), "policy_timing": {"infer_ms"},
+//! "server_timing": {...}}`. A server error arrives as a text frame with the traceback,
+//! then the socket closes.
+//!
+//! [`OpenpiClient`] lets the loop drive a pi0 / pi0.5 served by openpi unchanged;
+//! [`OpenpiServer`] serves our own policies so that `openpi_client` talks to them.
+
+use std::net::{TcpListener, TcpStream, ToSocketAddrs};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use rmpv::Value;
+use tungstenite::handshake::server::{ErrorResponse, Request, Response};
+use tungstenite::{Message, WebSocket};
+
+use crate::error::BridgeError;
+use crate::msgpack_numpy::{NdArray, get, pack, unpack};
+use crate::protocol::{ActionReply, Image, Observation, Policy, resize_with_pad};
+
+/// Metadata key with our protocol version (openpi servers do not send it; that is fine).
+pub const VERSION_KEY: &str = "embodirsi_protocol";
+
+fn str_value(s: &str) -> Value {
+    Value::String(s.into())
+}
+
+/// The request openpi's ALOHA policies expect; images resized with padding to `size`.
+pub fn request_value(obs: &Observation, size: usize) -> Value {
+    let images = obs
+        .images
+        .iter()
+        .map(|(name, img)| {
+            let img = resize_with_pad(img, size);
+            // HWC -> CHW.
+            let mut chw = vec![0u8; 3 * size * size];
+            for (p, px) in img.rgb.chunks_exact(3).enumerate() {
+                for c in 0..3 {
+                    chw[c * size * size + p] = px[c];
+                }
+            }
+            (str_value(name), NdArray::u8(vec![3, size, size], chw).to_value())
+        })
+        .collect();
+    let mut m = vec![
+        (str_value("state"), NdArray::f32(vec![14], &obs.state).to_value()),
+        (str_value("images"), Value::Map(images)),
+        (str_value("prompt"), str_value(&obs.prompt)),
+    ];
+    if let Some(a) = obs.advantage {
+        m.push((str_value("advantage"), Value::Boolean(a)));
+    }
+    Value::Map(m)
+}
+
+/// Reads a request (ours or any openpi ALOHA client's): images CHW or HWC uint8.
+pub fn parse_request(v: &Value) -> Result<Observation, BridgeError> {
+    let bad = |m: String| BridgeError::Malformed(m);
+    let state = NdArray::from_value(get(v, "state").ok_or_else(|| bad("request has no `state`".into()))?)?.to_f32()?;
+    if state.len() != 14 {
+        return Err(bad(format!("state has {} values, expected 14", state.len())));
+    }
+    let mut images = Vec::new();
+    if let Some(Value::Map(entries)) = get(v, "images") {
+        for (k, img) in entries {
+            let name = match k {
+                Value::String(s) => s.as_str().unwrap_or_default().to_string(),
+                Value::Binary(b) => String::from_utf8_lossy(b).into_owned(),
+                _ => return Err(bad("image names must be strings".into())),
+            };
+            let a = NdArray::from_value(img)?;
+            if a.dtype != "|u1" || a.shape.len() != 3 {
+                return Err(bad(format!("image {name}: {} {:?}, expected uint8 CHW or HWC", a.dtype, a.shape)));
+            }
+            let image = match (a.shape[0], a.shape[2]) {
+                (3, _) => {
+                    let (h, w) = (a.shape[1], a.shape[2]);
+                    let mut rgb = vec![0u8; 3 * h * w];
+                    for p in 0..h * w {
+                        for c in 0..3 {
+                            rgb[3 * p + c] = a.data[c * h * w + p];
+                        }
+                    }
+                    Image { height: h, width: w, rgb }
+                }
+                (_, 3) => Image { height: a.shape[0], width: a.shape[1], rgb: a.data },
+                _ => return Err(bad(format!("image {name}: shape {:?} has no 3-channel axis", a.shape))),
+            };
+            images.push((name, image));
+        }
+    }
+    let prompt = match get(v, "prompt") {
+        Some(Value::String(s)) => s.as_str().unwrap_or_default().to_string(),
+        None | Some(Value::Nil) => String::new(),
+        Some(_) => return Err(bad("prompt is not a string".into())),
+    };
+    let mut s = [0f32; 14];
+    s.copy_from_slice(&state);
+    Ok(Observation {
+        state: s,
+        images,
+        prompt,
+        advantage: get(v, "advantage").and_then(Value::as_bool),
+        episode: get(v, "episode").and_then(Value::as_u64).unwrap_or(0),
+        step: get(v, "step").and_then(Value::as_u64).unwrap_or(0),
+        timestamp_ns: get(v, "timestamp_ns").and_then(Value::as_u64).unwrap_or(0),
+    })
+}
+
+/// The reply openpi servers send.
+pub fn reply_value(actions: &[[f32; 14]], infer_ms: f64, server_ms: f64) -> Value {
+    let flat: Vec<f32> = actions.iter().flatten().copied().collect();
+    Value::Map(vec![
+        (str_value("actions"), NdArray::f32(vec![actions.len(), 14], &flat).to_value()),
+        (str_value("policy_timing"), Value::Map(vec![(str_value("infer_ms"), Value::F64(infer_ms))])),
+        (str_value("server_timing"), Value::Map(vec![(str_value("infer_ms"), Value::F64(server_ms))])),
+    ])
+}
+
+/// Reads a reply whose chunk starts at `start_step`.
+pub fn parse_reply(v: &Value, start_step: u64) -> Result<ActionReply, BridgeError> {
+    let a = NdArray::from_value(get(v, "actions").ok_or_else(|| BridgeError::BadReply("no `actions`".into()))?)?;
+    if a.shape.len() != 2 || a.shape[1] != 14 {
+        return Err(BridgeError::BadReply(format!("actions of shape {:?}, expected (H, 14)", a.shape)));
+    }
+    let flat = a.to_f32()?;
+    let actions = flat.chunks_exact(14).map(|c| std::array::from_fn(|j| c[j])).collect();
+    let ms = |outer: &str| get(v, outer).and_then(|t| get(t, "infer_ms")).and_then(Value::as_f64);
+    let reply = ActionReply {
+        start_step,
+        actions,
+        infer_ms: ms("policy_timing").unwrap_or(0.0),
+        server_ms: ms("server_timing"),
+    };
+    reply.validate()?;
+    Ok(reply)
+}
+
+/// msgpack value to JSON (binary as a byte list; non-string keys stringified).
+pub fn to_json(v: &Value) -> serde_json::Value {
+    use serde_json::Value as J;
+    match v {
+        Value::Nil => J::Null,
+        Value::Boolean(b) => J::Bool(*b),
+        Value::Integer(i) => i.as_i64().map(J::from).or_else(|| i.as_u64().map(J::from)).unwrap_or(J::Null),
+        Value::F32(f) => J::from(*f as f64),
+        Value::F64(f) => J::from(*f),
+        Value::String(s) => J::String(s.as_str().unwrap_or_default().into()),
+        Value::Binary(b) => J::Array(b.iter().map(|x| J::from(*x)).collect()),
+        Value::Array(a) => J::Array(a.iter().map(to_json).collect()),
+        Value::Map(m) => J::Object(
+            m.iter()
+                .map(|(k, v)| {
+                    let key = match k {
+                        Value::String(s) => s.as_str().unwrap_or_default().to_string(),
+                        Value::Binary(b) => String::from_utf8_lossy(b).into_owned(),
+                        other => other.to_string(),
+                    };
+                    (key, to_json(v))
+                })
+                .collect(),
+        ),
+        Value::Ext(_, _) => J::Null,
+    }
+}
+
+/// JSON to a msgpack value.
+pub fn from_json(j: &serde_json::Value) -> Value {
+    use serde_json::Value as J;
+    match j {
+        J::Null => Value::Nil,
+        J::Bool(b) => Value::Boolean(*b),
+        J::Number(n) => n
+            .as_i64()
+            .map(Value::from)
+            .or_else(|| n.as_u64().map(Value::from))
+            .unwrap_or(Value::F64(n.as_f64().unwrap_or(0.0))),
+        J::String(s) => str_value(s),
+        J::Array(a) => Value::Array(a.iter().map(from_json).collect()),
+        J::Object(m) => Value::Map(m.iter().map(|(k, v)| (str_value(k), from_json(v))).collect()),
+    }
+}
+
+/// A connection to an openpi policy server.
+pub struct OpenpiClient {
+    ws: WebSocket<TcpStream>,
+    metadata: serde_json::Value,
+    /// Image side sent to the server, px (openpi: 224).
+    pub image_size: usize,
+}
+
+impl OpenpiClient {
+    /// Connects to `url` (`ws://host:port`), with `Authorization: Api-Key <key>` when
+    /// given, and reads the server's metadata. `timeout` bounds connecting and each reply.
+    pub fn connect(url: &str, api_key: Option<&str>, timeout: Duration) -> Result<OpenpiClient, BridgeError> {
+        let context = format!("connecting to {url}");
+        let rest = url.strip_prefix("ws://").ok_or_else(|| BridgeError::transport(&context, "only ws:// URLs"))?;
+        let hostport = rest.split('/').next().unwrap_or(rest);
+        let addr = hostport
+            .to_socket_addrs()
+            .map_err(|e| BridgeError::transport(&context, e))?
+            .next()
+            .ok_or_else(|| BridgeError::transport(&context, "no address"))?;
+        let stream = TcpStream::connect_timeout(&addr, timeout).map_err(|e| BridgeError::transport(&context, e))?;
+        stream.set_nodelay(true).map_err(|e| BridgeError::transport(&context, e))?;
+        stream.set_read_timeout(Some(timeout)).map_err(|e| BridgeError::transport(&context, e))?;
+        let mut request = tungstenite::client::IntoClientRequest::into_client_request(url)
+            .map_err(|e| BridgeError::transport(&context, e))?;
+        if let Some(key) = api_key {
+            let value = format!("Api-Key {key}").parse().map_err(|e| BridgeError::transport(&context, e))?;
+            request.headers_mut().insert("Authorization", value);
+        }
+        let (mut ws, _) =
+            tungstenite::client::client(request, stream).map_err(|e| BridgeError::transport(&context, e))?;
+        let metadata = match ws.read().map_err(|e| BridgeError::transport("reading the server metadata", e))? {
+            Message::Binary(b) => to_json(&unpack(&b)?),
+            Message::Text(t) => return Err(BridgeError::Server(t.to_string())),
+            other => return Err(BridgeError::Malformed(format!("metadata frame of kind {other:?}"))),
+        };
+        if let Some(theirs) = metadata.get(VERSION_KEY).and_then(|v| v.as_u64())
+            && theirs != crate::PROTOCOL_VERSION as u64
+        {
+            return Err(BridgeError::Version { ours: crate::PROTOCOL_VERSION, theirs: theirs as u32 });
+        }
+        Ok(OpenpiClient { ws, metadata, image_size: 224 })
+    }
+
+    /// The server's metadata.
+    pub fn metadata(&self) -> &serde_json::Value {
+        &self.metadata
+    }
+
+    /// One inference: the chunk starts at `obs.step`.
+    pub fn infer(&mut self, obs: &Observation) -> Result<ActionReply, BridgeError> {
+        let bytes = pack(&request_value(obs, self.image_size));
+        self.ws
+            .send(Message::Binary(bytes.into()))
+            .map_err(|e| BridgeError::transport("sending the observation", e))?;
+        loop {
+            match self.ws.read() {
+                Ok(Message::Binary(b)) => return parse_reply(&unpack(&b)?, obs.step),
+                Ok(Message::Text(t)) => return Err(BridgeError::Server(t.to_string())),
+                Ok(Message::Close(_)) => return Err(BridgeError::Closed),
+                Ok(_) => continue, // ping / pong
+                Err(tungstenite::Error::ConnectionClosed | tungstenite::Error::AlreadyClosed) => {
+                    return Err(BridgeError::Closed);
+                }
+                Err(e) => return Err(BridgeError::transport("reading the reply", e)),
+            }
+        }
+    }
+}
+
+/// Serves a policy over the openpi protocol.
+pub struct OpenpiServer {
+    listener: TcpListener,
+    api_key: Option<String>,
+}
+
+impl OpenpiServer {
+    /// Binds `addr` (use `127.0.0.1:8000`; binding other interfaces exposes the policy).
+    pub fn bind(addr: &str, api_key: Option<String>) -> Result<OpenpiServer, BridgeError> {
+        let listener = TcpListener::bind(addr).map_err(|e| BridgeError::transport(format!("binding {addr}"), e))?;
+        listener.set_nonblocking(true).map_err(|e| BridgeError::transport("listener", e))?;
+        Ok(OpenpiServer { listener, api_key })
+    }
+
+    /// The bound address.
+    pub fn local_addr(&self) -> std::net::SocketAddr {
+        self.listener.local_addr().unwrap_or_else(|_| ([127, 0, 0, 1], 0).into())
+    }
+
+    /// Serves connections (one thread each, the policy shared) until `stop` is set.
+    pub fn serve(self, policy: Arc<Mutex<dyn Policy>>, stop: Arc<AtomicBool>) {
+        let mut workers = Vec::new();
+        while !stop.load(Ordering::Relaxed) {
+            match self.listener.accept() {
+                Ok((stream, _)) => {
+                    let (policy, stop, key) = (policy.clone(), stop.clone(), self.api_key.clone());
+                    workers.push(std::thread::spawn(move || {
+                        let _ = serve_connection(stream, policy, &stop, key.as_deref());
+                    }));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(Duration::from_millis(5)),
+                Err(_) => std::thread::sleep(Duration::from_millis(5)),
+            }
+        }
+        for w in workers {
+            let _ = w.join();
+        }
+    }
+}
+
+fn serve_connection(
+    stream: TcpStream,
+    policy: Arc<Mutex<dyn Policy>>,
+    stop: &AtomicBool,
+    api_key: Option<&str>,
+) -> Result<(), BridgeError> {
+    stream.set_nonblocking(false).map_err(|e| BridgeError::transport("connection", e))?;
+    stream.set_nodelay(true).map_err(|e| BridgeError::transport("connection", e))?;
+    let check = |req: &Request, resp: Response| -> Result<Response, ErrorResponse> {
+        let Some(key) = api_key else { return Ok(resp) };
+        let given = req.headers().get("Authorization").and_then(|v| v.to_str().ok());
+        if given == Some(format!("Api-Key {key}").as_str()) {
+            Ok(resp)
+        } else {
+            let mut e = ErrorResponse::new(Some("missing or wrong API key".into()));
+            *e.status_mut() = tungstenite::http::StatusCode::UNAUTHORIZED;
+            Err(e)
+        }
+    };
+    let mut ws = tungstenite::accept_hdr(stream, check).map_err(|e| BridgeError::transport("handshake", e))?;
+    let meta = {
+        let p = policy.lock().map_err(|_| BridgeError::Closed)?;
+        let mut m = p.metadata();
+        if let Some(o) = m.as_object_mut() {
+            o.insert(VERSION_KEY.into(), crate::PROTOCOL_VERSION.into());
+        }
+        m
+    };
+    ws.send(Message::Binary(pack(&from_json(&meta)).into())).map_err(|e| BridgeError::transport("metadata", e))?;
+    // Reads time out so that `stop` is noticed.
+    let _ = ws.get_ref().set_read_timeout(Some(Duration::from_millis(200)));
+    while !stop.load(Ordering::Relaxed) {
+        let msg = match ws.read() {
+            Ok(m) => m,
+            Err(tungstenite::Error::Io(e))
+                if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) =>
+            {
+                continue;
+            }
+            Err(_) => return Ok(()),
+        };
+        let bytes = match msg {
+            Message::Binary(b) => b,
+            Message::Close(_) => return Ok(()),
+            Message::Text(_) => {
+                let _ = ws.send(Message::Text("expected a binary msgpack frame".into()));
+                let _ = ws.close(None);
+                return Ok(());
+            }
+            _ => continue,
+        };
+        let t0 = Instant::now();
+        let outcome = unpack(&bytes).and_then(|v| parse_request(&v)).and_then(|obs| {
+            let t = Instant::now();
+            let mut p = policy.lock().map_err(|_| BridgeError::Closed)?;
+            let actions = p.infer(&obs).map_err(BridgeError::Server)?;
+            Ok((actions, t.elapsed().as_secs_f64() * 1e3))
+        });
+        match outcome {
+            Ok((actions, infer_ms)) => {
+                let reply = reply_value(&actions, infer_ms, t0.elapsed().as_secs_f64() * 1e3);
+                ws.send(Message::Binary(pack(&reply).into())).map_err(|e| BridgeError::transport("reply", e))?;
+            }
+            Err(e) => {
+                // As openpi does: the error as a text frame, then close.
+                let _ = ws.send(Message::Text(e.to_string().into()));
+                let _ = ws.close(None);
+                return Ok(());
+            }
+        }
+    }
+    Ok(())
+}
