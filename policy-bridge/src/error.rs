@@ -34,7 +34,8 @@ pub enum BridgeError {
 }
 
 impl BridgeError {
-    pub(crate) fn transport(context: impl Into<String>, cause: impl std::fmt::Display) -> Self {
+    /// A transport error: what we were doing, and why it failed.
+    pub fn transport(context: impl Into<String>, cause: impl std::fmt::Display) -> Self {
         BridgeError::Transport { context: context.into(), cause: cause.to_string() }
     }
 }

@@ -2,6 +2,7 @@
 //!
 //! - [`protocol`]: observations (14-d state, three camera images, instruction,
 //!   advantage condition, ids, time) and action replies (H x 14 from a start step).
+//! - [`shm`]: the default transport, iceoryx2 request-response in shared memory.
 //! - [`openpi`]: the openpi websocket protocol, client (drive a pi0 / pi0.5 served by
 //!   openpi) and server (serve our policies to `openpi_client`), over msgpack-numpy
 //!   ([`msgpack_numpy`]).
@@ -11,6 +12,7 @@ pub mod error;
 pub mod msgpack_numpy;
 pub mod openpi;
 pub mod protocol;
+pub mod shm;
 
 pub use error::BridgeError;
-pub use protocol::{ActionReply, EchoPolicy, Image, Observation, PROTOCOL_VERSION, Policy};
+pub use protocol::{ActionReply, EchoPolicy, Image, ImageView, Observation, ObservationView, PROTOCOL_VERSION, Policy};

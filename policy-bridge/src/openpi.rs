@@ -350,7 +350,7 @@ fn serve_connection(
         let outcome = unpack(&bytes).and_then(|v| parse_request(&v)).and_then(|obs| {
             let t = Instant::now();
             let mut p = policy.lock().map_err(|_| BridgeError::Closed)?;
-            let actions = p.infer(&obs).map_err(BridgeError::Server)?;
+            let actions = p.infer(&obs.view()).map_err(BridgeError::Server)?;
             Ok((actions, t.elapsed().as_secs_f64() * 1e3))
         });
         match outcome {

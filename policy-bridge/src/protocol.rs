@@ -41,6 +41,75 @@ pub struct Observation {
     pub timestamp_ns: u64,
 }
 
+/// An image borrowed from where it lies (shared memory, a decoded frame).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImageView<'a> {
+    /// Height, px.
+    pub height: usize,
+    /// Width, px.
+    pub width: usize,
+    /// `height * width * 3` bytes, HWC.
+    pub rgb: &'a [u8],
+}
+
+/// An observation whose images are borrowed: what a policy sees. Over shared memory
+/// the images are read in place, never copied on the policy's side.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ObservationView<'a> {
+    /// Joint positions, ALOHA order.
+    pub state: [f32; DOF],
+    /// Camera images by name.
+    pub images: Vec<(&'a str, ImageView<'a>)>,
+    /// Language instruction.
+    pub prompt: &'a str,
+    /// Advantage condition.
+    pub advantage: Option<bool>,
+    /// Episode id.
+    pub episode: u64,
+    /// Policy step of the observation.
+    pub step: u64,
+    /// Loop time, ns.
+    pub timestamp_ns: u64,
+}
+
+impl Observation {
+    /// The observation as a policy sees it.
+    pub fn view(&self) -> ObservationView<'_> {
+        ObservationView {
+            state: self.state,
+            images: self
+                .images
+                .iter()
+                .map(|(n, i)| (n.as_str(), ImageView { height: i.height, width: i.width, rgb: &i.rgb }))
+                .collect(),
+            prompt: &self.prompt,
+            advantage: self.advantage,
+            episode: self.episode,
+            step: self.step,
+            timestamp_ns: self.timestamp_ns,
+        }
+    }
+}
+
+impl ObservationView<'_> {
+    /// An owned copy.
+    pub fn to_owned(&self) -> Observation {
+        Observation {
+            state: self.state,
+            images: self
+                .images
+                .iter()
+                .map(|(n, i)| (n.to_string(), Image { height: i.height, width: i.width, rgb: i.rgb.to_vec() }))
+                .collect(),
+            prompt: self.prompt.to_string(),
+            advantage: self.advantage,
+            episode: self.episode,
+            step: self.step,
+            timestamp_ns: self.timestamp_ns,
+        }
+    }
+}
+
 /// A policy's answer: `actions[k]` is the target for policy step `start_step + k`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ActionReply {
@@ -88,7 +157,7 @@ pub trait Policy: Send {
     }
 
     /// One inference. An `Err` reaches the client as a server error.
-    fn infer(&mut self, obs: &Observation) -> Result<Vec<[f32; DOF]>, String>;
+    fn infer(&mut self, obs: &ObservationView<'_>) -> Result<Vec<[f32; DOF]>, String>;
 }
 
 /// Returns the observed state `horizon` times: the bridge's echo policy for tests and
@@ -100,7 +169,7 @@ pub struct EchoPolicy {
 }
 
 impl Policy for EchoPolicy {
-    fn infer(&mut self, obs: &Observation) -> Result<Vec<[f32; DOF]>, String> {
+    fn infer(&mut self, obs: &ObservationView<'_>) -> Result<Vec<[f32; DOF]>, String> {
         Ok(vec![obs.state; self.horizon])
     }
 }

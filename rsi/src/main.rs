@@ -78,6 +78,16 @@ pub enum Bench {
     /// The LeRobot dataset writer fed at 50 Hz x 3 cameras at 480x640 by a synthetic
     /// source: dropped frames, writer CPU share, MB written and MB/s.
     Record(BenchRecordArgs),
+    /// Round trip of an observation (3 cameras) to a 50 x 14 chunk with the echo policy,
+    /// over iceoryx2 shared memory and the openpi websocket protocol in the same run.
+    Bridge(BenchBridgeArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BenchBridgeArgs {
+    /// Round trips per transport and image size.
+    #[arg(long, default_value_t = 2000)]
+    round_trips: usize,
 }
 
 #[derive(Subcommand, Debug)]
@@ -312,6 +322,7 @@ fn main() -> ExitCode {
         Command::Real2sim { which: Real2Sim::Scene(args) } => commands::real2sim::real2sim_scene(args),
         Command::Bench { which: Bench::Render(args) } => commands::bench::bench_render(args),
         Command::Bench { which: Bench::Record(args) } => commands::bench::bench_record(args),
+        Command::Bench { which: Bench::Bridge(args) } => commands::bench::bench_bridge(args),
         Command::Kin { which: Kin::Fk(args) } => commands::kin::kin_fk(args),
     };
     match result {

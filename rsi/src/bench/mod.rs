@@ -1,5 +1,6 @@
 //! Benchmarks behind `embodirsi bench ...`: each prints a table and, last on stdout, one JSON line.
 
+pub mod bridge;
 pub mod control_loop;
 pub mod record;
 pub mod render;

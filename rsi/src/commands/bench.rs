@@ -1,4 +1,4 @@
-//! `embodirsi bench loop|sim|render|record`.
+//! `embodirsi bench loop|sim|render|record|bridge`.
 
 use std::path::PathBuf;
 
@@ -8,7 +8,7 @@ use control::rt_setup::RtConfig;
 use rsi::bench::control_loop::{self, LoopBenchOptions};
 
 use super::{check_seconds, emit};
-use crate::{BenchRecordArgs, BenchRenderArgs, BenchSimArgs, LoopArgs};
+use crate::{BenchBridgeArgs, BenchRecordArgs, BenchRenderArgs, BenchSimArgs, LoopArgs};
 
 pub fn load_config(path: Option<&PathBuf>) -> Result<LoopConfig> {
     let Some(path) = path else {
@@ -104,4 +104,15 @@ pub fn bench_record(args: &BenchRecordArgs) -> Result<bool> {
         eprintln!("error: benchmark targets missed (see the table)");
     }
     Ok(met || !args.check)
+}
+
+pub fn bench_bridge(args: &BenchBridgeArgs) -> Result<bool> {
+    if args.round_trips < 10 {
+        bail!("--round-trips must be >= 10");
+    }
+    eprintln!("timing {} round trips per transport and image size ...", args.round_trips);
+    let r = rsi::bench::bridge::run(args.round_trips)?;
+    emit(rsi::bench::bridge::table(&r).trim_end());
+    emit(&serde_json::to_string(&r)?);
+    Ok(true)
 }

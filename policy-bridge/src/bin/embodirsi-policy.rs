@@ -1,0 +1,87 @@
+//! `embodirsi-policy`: a policy process serving the echo policy (the observed state as
+//! every action) over shared memory or the openpi websocket protocol: the far end of the
+//! bridge for tests and benchmarks.
+
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+use clap::Parser;
+use policy_bridge::openpi::OpenpiServer;
+use policy_bridge::protocol::ObservationView;
+use policy_bridge::shm::ShmServer;
+use policy_bridge::{EchoPolicy, Policy};
+
+/// Serve the echo policy (for tests and benchmarks of the bridge).
+#[derive(Parser, Debug)]
+#[command(name = "embodirsi-policy", version, about)]
+struct Args {
+    /// Serve over shared memory under this policy name.
+    #[arg(long, conflicts_with = "ws")]
+    shm: Option<String>,
+    /// Serve the openpi websocket protocol on this address (e.g. 127.0.0.1:8000).
+    #[arg(long)]
+    ws: Option<String>,
+    /// Actions per chunk.
+    #[arg(long, default_value_t = 50)]
+    horizon: usize,
+    /// Require `Authorization: Api-Key <KEY>` (websocket).
+    #[arg(long)]
+    api_key: Option<String>,
+    /// Die abruptly (abort) when this request arrives: a policy process that crashes.
+    #[arg(long)]
+    die_at: Option<u64>,
+    /// Stop answering (hang) from this request on.
+    #[arg(long)]
+    hang_at: Option<u64>,
+}
+
+struct Faulty {
+    inner: EchoPolicy,
+    count: u64,
+    die_at: Option<u64>,
+    hang_at: Option<u64>,
+}
+
+impl Policy for Faulty {
+    fn infer(&mut self, obs: &ObservationView<'_>) -> Result<Vec<[f32; 14]>, String> {
+        self.count += 1;
+        if self.die_at == Some(self.count) {
+            std::process::abort();
+        }
+        if self.hang_at.is_some_and(|h| self.count >= h) {
+            loop {
+                std::thread::sleep(std::time::Duration::from_secs(1));
+            }
+        }
+        self.inner.infer(obs)
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    let args = Args::parse();
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(signal, stop.clone());
+    }
+    let mut policy =
+        Faulty { inner: EchoPolicy { horizon: args.horizon }, count: 0, die_at: args.die_at, hang_at: args.hang_at };
+    let result = match (&args.shm, &args.ws) {
+        (Some(name), _) => ShmServer::create(name).and_then(|mut s| {
+            println!("serving {name} over shared memory");
+            s.serve(&mut policy, &stop)
+        }),
+        (None, Some(addr)) => OpenpiServer::bind(addr, args.api_key.clone()).map(|s| {
+            println!("serving ws://{}", s.local_addr());
+            let shared: Arc<Mutex<dyn Policy>> = Arc::new(Mutex::new(policy));
+            s.serve(shared, stop);
+        }),
+        (None, None) => Err(policy_bridge::BridgeError::transport("arguments", "give --shm NAME or --ws ADDR")),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
