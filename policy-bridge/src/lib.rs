@@ -2,6 +2,8 @@
 //!
 //! - [`protocol`]: observations (14-d state, three camera images, instruction,
 //!   advantage condition, ids, time) and action replies (H x 14 from a start step).
+//! - [`runner`]: asking for chunks early enough, on a worker thread; `shm:NAME` /
+//!   `ws://HOST:PORT` policy specs.
 //! - [`shm`]: the default transport, iceoryx2 request-response in shared memory.
 //! - [`openpi`]: the openpi websocket protocol, client (drive a pi0 / pi0.5 served by
 //!   openpi) and server (serve our policies to `openpi_client`), over msgpack-numpy
@@ -12,6 +14,7 @@ pub mod error;
 pub mod msgpack_numpy;
 pub mod openpi;
 pub mod protocol;
+pub mod runner;
 pub mod shm;
 
 pub use error::BridgeError;

@@ -29,7 +29,8 @@ const REQUEST_HEADER: usize = 92;
 const REPLY_HEADER: usize = 32;
 const MAX_PROMPT: usize = 1024;
 
-type Service = ipc::Service;
+// The thread-safe flavour: the loop side moves its client onto a worker thread.
+type Service = ipc_threadsafe::Service;
 
 fn service_name(name: &str) -> Result<ServiceName, BridgeError> {
     format!("embodirsi/policy/{name}")

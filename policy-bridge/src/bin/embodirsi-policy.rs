@@ -24,6 +24,13 @@ struct Args {
     /// Actions per chunk.
     #[arg(long, default_value_t = 50)]
     horizon: usize,
+    /// What to answer: `echo` (the observed state every step) or `sway` (a smooth motion
+    /// of both arms around a pose, a function of the policy step).
+    #[arg(long, default_value = "echo")]
+    policy: String,
+    /// Answer actions with NaN from this request on (a broken policy).
+    #[arg(long)]
+    nan_at: Option<u64>,
     /// Require `Authorization: Api-Key <KEY>` (websocket).
     #[arg(long)]
     api_key: Option<String>,
@@ -37,9 +44,30 @@ struct Args {
 
 struct Faulty {
     inner: EchoPolicy,
+    sway: bool,
     count: u64,
     die_at: Option<u64>,
     hang_at: Option<u64>,
+    nan_at: Option<u64>,
+}
+
+/// Both arms swaying around a reachable Piper pose, grippers opening and closing.
+fn sway(step: u64, horizon: usize) -> Vec<[f32; 14]> {
+    (0..horizon as u64)
+        .map(|k| {
+            let t = (step + k) as f32 * 0.02;
+            let s = (std::f32::consts::TAU * 0.4 * t).sin();
+            let mut a = [0f32; 14];
+            for base in [0, 7] {
+                a[base] = 0.25 * s;
+                a[base + 1] = 0.6 + 0.25 * s;
+                a[base + 2] = -0.6 - 0.2 * s;
+                a[base + 4] = 0.3 * s;
+                a[base + 6] = 0.5 + 0.4 * s;
+            }
+            a
+        })
+        .collect()
 }
 
 impl Policy for Faulty {
@@ -53,7 +81,10 @@ impl Policy for Faulty {
                 std::thread::sleep(std::time::Duration::from_secs(1));
             }
         }
-        self.inner.infer(obs)
+        if self.nan_at.is_some_and(|n| self.count >= n) {
+            return Ok(vec![[f32::NAN; 14]; self.inner.horizon]);
+        }
+        if self.sway { Ok(sway(obs.step, self.inner.horizon)) } else { self.inner.infer(obs) }
     }
 }
 
@@ -63,8 +94,18 @@ fn main() -> std::process::ExitCode {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(signal, stop.clone());
     }
-    let mut policy =
-        Faulty { inner: EchoPolicy { horizon: args.horizon }, count: 0, die_at: args.die_at, hang_at: args.hang_at };
+    if args.policy != "echo" && args.policy != "sway" {
+        eprintln!("error: --policy must be echo or sway");
+        return std::process::ExitCode::FAILURE;
+    }
+    let mut policy = Faulty {
+        inner: EchoPolicy { horizon: args.horizon },
+        sway: args.policy == "sway",
+        count: 0,
+        die_at: args.die_at,
+        hang_at: args.hang_at,
+        nan_at: args.nan_at,
+    };
     let result = match (&args.shm, &args.ws) {
         (Some(name), _) => ShmServer::create(name).and_then(|mut s| {
             println!("serving {name} over shared memory");
