@@ -355,7 +355,7 @@ impl ShmClient {
 pub struct ShmServer {
     _node: Node<Service>,
     server: RrServer,
-    /// Requests served.
+    /// Inference requests served (hellos not counted).
     pub served: u64,
 }
 
@@ -396,6 +396,7 @@ impl ShmServer {
             let bytes = match read_request_view(req.payload()) {
                 Ok((1, _)) => reply_bytes(0, 0, &[], 0.0, ""),
                 Ok((_, obs)) => {
+                    self.served += 1;
                     let t = Instant::now();
                     match policy.infer(&obs) {
                         Ok(actions) => reply_bytes(0, obs.step, &actions, t.elapsed().as_secs_f64() * 1e3, ""),
@@ -413,7 +414,6 @@ impl ShmServer {
             // SAFETY: every byte of the reply was written just above.
             let resp = unsafe { resp.assume_init() };
             resp.send().map_err(|e| BridgeError::transport("sending the reply", format!("{e:?}")))?;
-            self.served += 1;
         }
         Ok(())
     }

@@ -213,6 +213,11 @@ pub struct SimArgs {
     /// Arm model: piper or vx300s.
     #[arg(long, default_value = "piper")]
     arm: String,
+    /// An out-of-process policy drives the arms instead of --motion: `shm:NAME` (shared
+    /// memory; e.g. `embodirsi-policy --shm NAME`) or `ws://HOST:PORT` (an openpi policy
+    /// server). The simulation waits for each chunk, so runs stay deterministic.
+    #[arg(long)]
+    policy: Option<String>,
     /// What the arms do: hold the home pose, or sway under a scripted chunk policy.
     #[arg(long, value_enum, default_value = "sway")]
     motion: rsi::twin_run::Motion,

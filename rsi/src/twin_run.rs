@@ -57,6 +57,10 @@ pub struct SimRun<'a> {
     pub record: Option<&'a RecordOptions>,
     /// Log to MCAP.
     pub mcap: Option<&'a McapOptions>,
+    /// An out-of-process policy (`shm:NAME` or `ws://HOST:PORT`) instead of `motion`.
+    /// The simulation waits for each chunk (lockstep): the run is deterministic whatever
+    /// the policy's latency.
+    pub policy: Option<&'a str>,
 }
 
 /// Result of a run.
@@ -101,7 +105,7 @@ fn sway_chunk(home: &JointVector, start_step: u64) -> ActionChunk {
 
 /// Runs the loop (500 Hz, lockstep) against the twin for `seconds` of simulated time.
 pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicBool) -> Result<SimRunReport> {
-    let SimRun { arm, seed, seconds, motion, record, mcap } = *options;
+    let SimRun { arm, seed, seconds, motion, record, mcap, policy } = *options;
     let name = scene.spec.name.clone();
     let mut twin = Twin::new(scene, Station::new(arm)?, seed)?;
     let start_poses: Vec<_> = (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect();
@@ -114,7 +118,16 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
     let mut cl = ControlLoop::new(settings, ports, &initial);
     let mut pacer = LockstepPacer::new(period);
     let home = twin.station().home;
-    if motion == Motion::Sway {
+    let mut measured = initial.position;
+    let mut external = match policy {
+        Some(spec) => Some(
+            policy_bridge::runner::connect(spec, None, std::time::Duration::from_secs(10))
+                .with_context(|| format!("--policy {spec}"))?,
+        ),
+        None => None,
+    };
+    let observer = (Renderer::new(&twin), Camera::default_rig(224, 224));
+    if motion == Motion::Sway || external.is_some() {
         let _ = client.inputs.enqueue(ControlInput::StartPolicy);
     }
     let ticks = (seconds * 1e9 / period as f64).ceil() as u64;
@@ -162,11 +175,21 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
         ran += 1;
         let start = pacer.wait_next();
         let step = start.start_ns / 20_000_000;
-        if motion == Motion::Sway && step >= next_chunk_step {
+        if let Some(transport) = external.as_mut() {
+            // Lockstep: the simulation waits for the policy. A new chunk every 25 steps
+            // (half a chunk), as openpi's ALOHA runtime re-plans.
+            if step >= next_chunk_step {
+                let obs = observation(&twin, &observer, &measured, &task, step, start.start_ns)?;
+                let reply = transport.infer(&obs).with_context(|| format!("the policy at step {step}"))?;
+                let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
+                next_chunk_step = step + 25;
+            }
+        } else if motion == Motion::Sway && step >= next_chunk_step {
             let _ = client.policy_chunks.enqueue(sway_chunk(&home, step));
             next_chunk_step = step + 25;
         }
         let record = cl.tick(&mut twin, &start);
+        measured = record.state.position;
         if record.flags.contains(control::TickFlags::LIMITED) {
             limited += 1;
         }
@@ -266,6 +289,35 @@ fn png_bytes(frame: &Frame) -> Result<Vec<u8>> {
     w.write_image_data(&frame.rgb)?;
     drop(w);
     Ok(out)
+}
+
+/// What the policy sees: joint state and the three cameras (never object poses).
+fn observation(
+    twin: &Twin,
+    (renderer, cams): &(Renderer, [Camera; 3]),
+    state: &control::JointVector,
+    task: &str,
+    step: u64,
+    now_ns: u64,
+) -> Result<policy_bridge::Observation> {
+    let mut images = Vec::with_capacity(cams.len());
+    for c in cams {
+        let mut frame = Frame::new(c.width, c.height);
+        renderer.render(twin, c, &mut frame)?;
+        images.push((
+            c.name.as_str().to_string(),
+            policy_bridge::Image { height: frame.height, width: frame.width, rgb: frame.rgb },
+        ));
+    }
+    Ok(policy_bridge::Observation {
+        state: state.0.map(|x| x as f32),
+        images,
+        prompt: task.to_string(),
+        advantage: None,
+        episode: 0,
+        step,
+        timestamp_ns: now_ns,
+    })
 }
 
 fn recorded_frame(twin: &Twin, renderer: &Renderer, cams: &[Camera], r: &control::TickRecord) -> Result<RecordedFrame> {

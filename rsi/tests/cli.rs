@@ -312,3 +312,54 @@ fn kill_9_while_recording_episodes_leaves_every_committed_one_loadable() {
     // Each committed episode has its 25 frames; the one cut short is not visible.
     assert_eq!(json["frames"].as_u64(), Some(25 * episodes), "{json}");
 }
+
+/// A policy moving both arms (a function of the policy step), served over shared memory
+/// from a thread of this test process.
+struct Sway;
+
+impl policy_bridge::Policy for Sway {
+    fn infer(&mut self, obs: &policy_bridge::ObservationView<'_>) -> Result<Vec<[f32; 14]>, String> {
+        if obs.images.len() != 3 || obs.images.iter().any(|(_, i)| i.height != 224 || i.rgb.iter().all(|p| *p == 0)) {
+            return Err("expected three rendered 224x224 cameras".into());
+        }
+        Ok((0..50)
+            .map(|k| {
+                let s = ((obs.step + k) as f32 * 0.02 * 2.5).sin();
+                let mut a = [0f32; 14];
+                for base in [0, 7] {
+                    a[base + 1] = 0.5 + 0.3 * s;
+                    a[base + 2] = -0.5 - 0.3 * s;
+                    a[base + 6] = 0.5 + 0.4 * s;
+                }
+                a
+            })
+            .collect())
+    }
+}
+
+#[test]
+fn sim_with_an_out_of_process_policy_is_deterministic_in_lockstep() {
+    let name = format!("cli-sim-{}", std::process::id());
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let server = {
+        let (name, stop) = (name.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut s = policy_bridge::shm::ShmServer::create(&name).unwrap();
+            s.serve(&mut Sway, &stop).unwrap();
+            s.served
+        })
+    };
+    let spec = format!("shm:{name}");
+    let run = || {
+        last_json(&embodirsi().args(["sim", "--scene", "s1", "--seconds", "2", "--policy", &spec]).output().unwrap())
+    };
+    let (a, b) = (run(), run());
+    let hold =
+        last_json(&embodirsi().args(["sim", "--scene", "s1", "--seconds", "2", "--motion", "hold"]).output().unwrap());
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let served = server.join().unwrap();
+    assert_eq!(a["state_hash"], b["state_hash"], "same seed, same policy: bit-identical");
+    assert_ne!(a["state_hash"], hold["state_hash"], "the policy moved the arms");
+    // 2 s at a chunk per 25 steps: 4 chunks per run.
+    assert_eq!(served, 8);
+}

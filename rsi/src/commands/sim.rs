@@ -29,6 +29,7 @@ pub fn sim(args: &SimArgs) -> Result<bool> {
         motion: args.motion,
         record: record.as_ref(),
         mcap: mcap.as_ref(),
+        policy: args.policy.as_deref(),
     };
     let r = rsi::twin_run::run(scene, &run, &stop)?;
     emit(&format!(
