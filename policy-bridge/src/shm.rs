@@ -381,8 +381,17 @@ impl ShmServer {
     /// 20-500 ms, and a sleeping server adds a timer wake-up to the round trip), then
     /// polls every 50 us.
     pub fn serve(&mut self, policy: &mut dyn Policy, stop: &AtomicBool) -> Result<(), BridgeError> {
+        self.serve_while(policy, || !stop.load(Ordering::Relaxed))
+    }
+
+    /// As [`Self::serve`], asking `keep_going` between requests (and every 50 us idle).
+    pub fn serve_while(
+        &mut self,
+        policy: &mut dyn Policy,
+        mut keep_going: impl FnMut() -> bool,
+    ) -> Result<(), BridgeError> {
         let mut last = Instant::now();
-        while !stop.load(Ordering::Relaxed) {
+        while keep_going() {
             let req = self.server.receive().map_err(|e| BridgeError::transport("receiving", format!("{e:?}")))?;
             let Some(req) = req else {
                 if last.elapsed() > Duration::from_millis(20) {
