@@ -68,9 +68,23 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
     // Driver events (bus health, reopens) leave the loop thread through a bounded queue.
     let mut events_queue = heapless::spsc::Queue::<DriverEvent, 64>::new();
     let (mut events_in, mut events_out) = events_queue.split();
+    let policy = match &config.policy.spec {
+        Some(spec) => {
+            let timeout = std::time::Duration::from_secs_f64(config.policy.timeout_s);
+            eprintln!("connecting to the policy {spec} ...");
+            let transport = policy_bridge::runner::connect(spec, config.policy.api_key.as_deref(), timeout)
+                .with_context(|| format!("[policy] spec = {spec:?}"))?;
+            let mut requester =
+                policy_bridge::runner::ChunkRequester::start(transport, settings.chunk_step_ns as f64 * 1e-9);
+            requester.margin_steps = config.policy.replan_steps;
+            Some(session::PolicySource { requester, prompt: config.policy.prompt.clone() })
+        }
+        None => None,
+    };
     let report = session::run_threaded(
         SessionParts { cl: &mut cl, client: &mut client, robot: &mut station, pacer: &mut pacer },
         &config.motion,
+        policy,
         initial.position,
         ticks,
         &stop,

@@ -21,7 +21,9 @@
 //! report = "run-report.json"
 //! [recording]
 //! mcap = "run.mcap"
-//! [motion]                     # until the policy bridge lands: waypoints as policy chunks
+//! [policy]                     # an out-of-process policy: shm:NAME or ws://HOST:PORT
+//! # spec = "shm:my-policy"
+//! [motion]                     # without a policy: waypoints as policy chunks
 //! waypoints = [{ at_s = 2.0, position = [0.0, 1.0, -1.0, 0.0, 0.3, 0.0, 1.0, 0.0, 1.0, -1.0, 0.0, 0.3, 0.0, 1.0] }]
 //! ```
 
@@ -116,6 +118,30 @@ pub struct RecordingSection {
     pub mcap: Option<PathBuf>,
 }
 
+/// The out-of-process policy.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicySection {
+    /// `shm:NAME` (shared memory) or `ws://HOST:PORT` (an openpi policy server); unset:
+    /// the arms follow `[motion]` waypoints.
+    pub spec: Option<String>,
+    /// `Authorization: Api-Key` for openpi servers.
+    pub api_key: Option<String>,
+    /// Longest wait to connect and for one reply, s.
+    pub timeout_s: f64,
+    /// Ask for the next chunk this many policy steps before the current one runs out,
+    /// beyond the measured round trip (25 re-plans every half chunk of 50).
+    pub replan_steps: u64,
+    /// Instruction sent with each observation.
+    pub prompt: String,
+}
+
+impl Default for PolicySection {
+    fn default() -> Self {
+        PolicySection { spec: None, api_key: None, timeout_s: 5.0, replan_steps: 25, prompt: String::new() }
+    }
+}
+
 /// `firmware-host run --config F`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -133,8 +159,10 @@ pub struct RunConfig {
     pub run: RunSection,
     /// Recording.
     pub recording: RecordingSection,
-    /// Motion source.
+    /// Motion source without a policy.
     pub motion: WaypointScript,
+    /// The policy.
+    pub policy: PolicySection,
 }
 
 /// The emulated station.

@@ -1,9 +1,9 @@
 //! A control session on the station: the loop, paced, driving a [`Robot`] from a
 //! waypoint script, with the events and figures a technician reads afterwards.
 //!
-//! The policy bridge (its own issue) is not here yet; until it is, `firmware-host run`
-//! moves the arms along waypoints from its config, fed to the loop as 50 Hz action
-//! chunks exactly as a policy's chunks would be.
+//! Chunks come from an out-of-process policy through the bridge ([`PolicySource`]:
+//! requested early enough on a worker thread), or, without one, from waypoints in the
+//! config, fed to the loop as 50 Hz action chunks exactly as a policy's would be.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -103,6 +103,36 @@ pub struct SessionReport {
     pub late_ticks: u64,
     /// Every event, as JSON lines.
     pub events: Vec<String>,
+    /// The out-of-process policy's counters, when one drove the arms.
+    pub policy: Option<policy_bridge::runner::RequesterStats>,
+}
+
+/// An out-of-process policy as the chunk source: observations (joint state; this
+/// process has no cameras yet, so no images) go out when the requester wants one.
+pub struct PolicySource {
+    /// Requests chunks on its own thread.
+    pub requester: policy_bridge::runner::ChunkRequester,
+    /// The instruction sent with each observation.
+    pub prompt: String,
+}
+
+impl PolicySource {
+    fn feed(&mut self, r: &TickRecord, client: &mut ClientPorts<'_>) {
+        if r.source == Source::Policy && self.requester.wants_observation(r.policy_step) {
+            self.requester.send(policy_bridge::Observation {
+                state: r.state.position.0.map(|x| x as f32),
+                images: Vec::new(),
+                prompt: self.prompt.clone(),
+                advantage: None,
+                episode: 0,
+                step: r.policy_step,
+                timestamp_ns: r.time_ns,
+            });
+        }
+        if let Some(Ok(chunk)) = self.requester.poll(r.policy_step) {
+            let _ = client.policy_chunks.enqueue(chunk);
+        }
+    }
 }
 
 /// Where a session runs.
@@ -188,7 +218,7 @@ fn stop_cause_name(c: StopCause) -> &'static str {
     match c {
         StopCause::EStop => "estop",
         StopCause::Fault => "fault",
-        _ => "other",
+        StopCause::Watchdog => "watchdog",
     }
 }
 
@@ -200,6 +230,7 @@ fn stop_cause_name(c: StopCause) -> &'static str {
 pub fn run_threaded<R: Robot, P: Pacer>(
     parts: SessionParts<'_, '_, R, P>,
     script: &WaypointScript,
+    mut policy: Option<PolicySource>,
     start: JointVector,
     ticks: Option<u64>,
     stop: &AtomicBool,
@@ -212,7 +243,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
     let loop_done = AtomicBool::new(false);
     let mut late_ticks = 0;
     let mut ran = 0;
-    if !script.waypoints.is_empty() {
+    if !script.waypoints.is_empty() || policy.is_some() {
         let _ = client.inputs.enqueue(ControlInput::StartPolicy);
     }
     let mut report = std::thread::scope(|s| {
@@ -226,7 +257,9 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                 let mut any = false;
                 while let Some(r) = client.records.dequeue() {
                     any = true;
-                    if !script.waypoints.is_empty()
+                    if let Some(p) = policy.as_mut() {
+                        p.feed(&r, client);
+                    } else if !script.waypoints.is_empty()
                         && r.source == Source::Policy
                         && r.policy_step + 5 >= next_chunk_step
                     {
@@ -273,6 +306,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
             }
             report.faults_seen = faults.to_string();
             report.fault_bits = faults.0;
+            report.policy = policy.map(|p| p.requester.stats().clone());
             report
         });
         while !stop.load(Ordering::Relaxed) && ticks.is_none_or(|n| ran < n) {

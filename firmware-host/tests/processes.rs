@@ -167,3 +167,59 @@ fn startup_checks_say_what_is_wrong() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("stale_after"), "{err}");
 }
+
+/// A policy holding both arms at a pose near home, a function of nothing but time.
+struct Pose(Vec<f64>);
+
+impl policy_bridge::Policy for Pose {
+    fn infer(&mut self, obs: &policy_bridge::ObservationView<'_>) -> Result<Vec<[f32; 14]>, String> {
+        let _ = obs.step;
+        Ok(vec![std::array::from_fn(|j| self.0[j] as f32); 50])
+    }
+}
+
+#[test]
+fn run_drives_the_arms_from_an_out_of_process_policy_and_holds_then_stops_when_it_dies() {
+    let d = dir("policy");
+    let emu = emulator(&d);
+    let name = format!("fh-run-{}", std::process::id());
+    let stop_policy = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let server = {
+        let (name, stop) = (name.clone(), stop_policy.clone());
+        std::thread::spawn(move || {
+            let mut s = policy_bridge::shm::ShmServer::create(&name).unwrap();
+            s.serve(&mut Pose(goal()), &stop).unwrap();
+            s.served
+        })
+    };
+    let cfg = d.join("run-policy.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[run]\nseconds = 4.0\n\
+             [policy]\nspec = \"shm:{name}\"\nprompt = \"hold the pose\"\n",
+            d.join("bus")
+        ),
+    )
+    .unwrap();
+    let run = bin().args(["run", "--config"]).arg(&cfg).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    // The policy goes away after 2 s: the last chunk runs out, the watchdog holds, then stops.
+    std::thread::sleep(Duration::from_millis(2000));
+    stop_policy.store(true, std::sync::atomic::Ordering::Relaxed);
+    let served = server.join().unwrap();
+    let out = run.wait_with_output().unwrap();
+    let _ = stop(emu);
+    let r = last_json(&out);
+    let s = &r["session"];
+    assert!(served >= 2, "served {served}");
+    assert_eq!(s["faults_seen"], "none", "{r}");
+    assert!(s["policy"]["chunks"].as_u64().unwrap() >= 2, "{r}");
+    // The arms reached the policy's pose before it went away.
+    let fin: Vec<f64> = s["final_position"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let err = (0..14).filter(|j| j % 7 != 6).map(|j| (fin[j] - goal()[j]).abs()).fold(0.0, f64::max);
+    assert!(err < 0.02, "joint error {err} to the policy's pose");
+    assert_eq!(s["final_source"], "stopped", "{r}");
+    assert_eq!(s["stop_cause"], "watchdog", "{r}");
+    let events = s["events"].as_array().unwrap();
+    assert!(events.iter().any(|e| e.as_str().unwrap().contains("watchdog_hold")), "{r}");
+}

@@ -176,3 +176,20 @@ proptest::proptest! {
         }
     }
 }
+
+#[test]
+fn a_rust_policy_process_serves_the_openpi_protocol() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_embodirsi-policy"))
+        .args(["--ws", "127.0.0.1:0", "--horizon", "30"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let url = line.trim().strip_prefix("serving ").unwrap().to_string();
+    let result = OpenpiClient::connect(&url, None, Duration::from_secs(5)).and_then(|mut c| c.infer(&obs(4)));
+    let _ = child.kill();
+    let _ = child.wait();
+    let r = result.unwrap();
+    assert_eq!((r.start_step, r.actions.len()), (4, 30));
+}
