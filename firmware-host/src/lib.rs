@@ -9,6 +9,7 @@
 //! - [`emulator`]: both arms emulated frame for frame, moving like the twin, with fault
 //!   injection.
 //! - [`session`]: the loop driving the station from a waypoint script, with its report.
+//! - [`lcm`]: LCM message types wire-compatible with lcm-gen.
 //! - [`config`]: the TOML files of `firmware-host run` and `firmware-host emulate`.
 #![warn(missing_docs)]
 
@@ -16,5 +17,6 @@ pub mod can;
 pub mod config;
 pub mod driver;
 pub mod emulator;
+pub mod lcm;
 pub mod protocol;
 pub mod session;

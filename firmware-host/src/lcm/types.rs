@@ -1,0 +1,348 @@
+//! LCM message types wire-compatible with `lcm-gen` (the `.lcm` files are in
+//! `firmware-host/lcm/`): big-endian fields after an 8-byte fingerprint computed from
+//! the member names, types and dimensions exactly as lcm-gen computes it.
+
+/// An LCM primitive type.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Primitive {
+    /// `int8_t`
+    Int8,
+    /// `int32_t`
+    Int32,
+    /// `int64_t`
+    Int64,
+    /// `double`
+    Double,
+    /// `boolean`
+    Boolean,
+    /// `string`
+    String,
+}
+
+impl Primitive {
+    fn name(self) -> &'static str {
+        match self {
+            Primitive::Int8 => "int8_t",
+            Primitive::Int32 => "int32_t",
+            Primitive::Int64 => "int64_t",
+            Primitive::Double => "double",
+            Primitive::Boolean => "boolean",
+            Primitive::String => "string",
+        }
+    }
+}
+
+/// One member of a struct: name, type, fixed dimensions (empty for a scalar).
+#[derive(Clone, Copy, Debug)]
+pub struct Member {
+    /// Member name.
+    pub name: &'static str,
+    /// Its primitive type.
+    pub ty: Primitive,
+    /// Constant dimensions (`double position[14]` -> `&["14"]`).
+    pub dims: &'static [&'static str],
+}
+
+fn hash_update(v: i64, c: i64) -> i64 {
+    // lcm-gen: v = ((v << 8) ^ (v >> 55)) + c, on a signed 64-bit value.
+    (v.wrapping_shl(8) ^ (v >> 55)).wrapping_add(c)
+}
+
+fn hash_string(mut v: i64, s: &str) -> i64 {
+    v = hash_update(v, s.len() as i64);
+    for b in s.bytes() {
+        v = hash_update(v, b as i8 as i64);
+    }
+    v
+}
+
+/// The fingerprint lcm-gen writes for a struct of primitive members: the base hash over
+/// members, rotated left by one bit.
+pub fn fingerprint(members: &[Member]) -> u64 {
+    let mut v: i64 = 0x1234_5678;
+    for m in members {
+        v = hash_string(v, m.name);
+        v = hash_string(v, m.ty.name());
+        v = hash_update(v, m.dims.len() as i64);
+        for d in m.dims {
+            v = hash_update(v, 0); // LCM_CONST
+            v = hash_string(v, d);
+        }
+    }
+    let h = v as u64;
+    h.rotate_left(1)
+}
+
+/// Reads big-endian fields, never past the end.
+pub struct Decoder<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+/// A message that is not what its type says.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum LcmError {
+    /// Too short.
+    #[error("LCM message ends at byte {0}")]
+    Short(usize),
+    /// Another type's fingerprint.
+    #[error("LCM fingerprint {got:#018x}, expected {expected:#018x} (another type or version)")]
+    Fingerprint {
+        /// Received.
+        got: u64,
+        /// Expected.
+        expected: u64,
+    },
+    /// A string that is not valid.
+    #[error("LCM string: {0}")]
+    BadString(String),
+}
+
+impl<'a> Decoder<'a> {
+    /// A decoder over `b` that checks the fingerprint first.
+    pub fn new(b: &'a [u8], expected: u64) -> Result<Decoder<'a>, LcmError> {
+        let mut d = Decoder { b, at: 0 };
+        let got = d.i64()? as u64;
+        if got != expected {
+            return Err(LcmError::Fingerprint { got, expected });
+        }
+        Ok(d)
+    }
+
+    fn take(&mut self, n: usize) -> Result<&'a [u8], LcmError> {
+        let end = self.at.checked_add(n).filter(|e| *e <= self.b.len()).ok_or(LcmError::Short(self.b.len()))?;
+        let s = &self.b[self.at..end];
+        self.at = end;
+        Ok(s)
+    }
+
+    /// `int8_t`.
+    pub fn i8(&mut self) -> Result<i8, LcmError> {
+        Ok(self.take(1)?[0] as i8)
+    }
+
+    /// `int32_t`.
+    pub fn i32(&mut self) -> Result<i32, LcmError> {
+        Ok(i32::from_be_bytes(self.take(4)?.try_into().unwrap_or_default()))
+    }
+
+    /// `int64_t`.
+    pub fn i64(&mut self) -> Result<i64, LcmError> {
+        Ok(i64::from_be_bytes(self.take(8)?.try_into().unwrap_or_default()))
+    }
+
+    /// `double`.
+    pub fn f64(&mut self) -> Result<f64, LcmError> {
+        Ok(f64::from_be_bytes(self.take(8)?.try_into().unwrap_or_default()))
+    }
+
+    /// `boolean`.
+    pub fn bool(&mut self) -> Result<bool, LcmError> {
+        Ok(self.take(1)?[0] != 0)
+    }
+
+    /// `string` (length including the NUL, bytes, NUL).
+    pub fn string(&mut self) -> Result<String, LcmError> {
+        let n = self.i32()?;
+        if n < 1 {
+            return Err(LcmError::BadString(format!("length {n}")));
+        }
+        let s = self.take(n as usize)?;
+        let (text, nul) = s.split_at(s.len() - 1);
+        if nul != [0] {
+            return Err(LcmError::BadString("not NUL-terminated".into()));
+        }
+        String::from_utf8(text.to_vec()).map_err(|_| LcmError::BadString("not UTF-8".into()))
+    }
+
+    /// `double x[N]`.
+    pub fn f64s<const N: usize>(&mut self) -> Result<[f64; N], LcmError> {
+        let mut out = [0.0; N];
+        for x in &mut out {
+            *x = self.f64()?;
+        }
+        Ok(out)
+    }
+}
+
+/// Writes big-endian fields after the fingerprint.
+pub struct Encoder(pub Vec<u8>);
+
+impl Encoder {
+    /// Starts a message with `fingerprint`.
+    pub fn new(fingerprint: u64, capacity: usize) -> Encoder {
+        let mut v = Vec::with_capacity(capacity + 8);
+        v.extend_from_slice(&fingerprint.to_be_bytes());
+        Encoder(v)
+    }
+
+    /// `int8_t`.
+    pub fn i8(&mut self, x: i8) {
+        self.0.push(x as u8);
+    }
+
+    /// `int32_t`.
+    pub fn i32(&mut self, x: i32) {
+        self.0.extend_from_slice(&x.to_be_bytes());
+    }
+
+    /// `int64_t`.
+    pub fn i64(&mut self, x: i64) {
+        self.0.extend_from_slice(&x.to_be_bytes());
+    }
+
+    /// `double`, and fixed arrays of them.
+    pub fn f64s(&mut self, xs: &[f64]) {
+        for x in xs {
+            self.0.extend_from_slice(&x.to_be_bytes());
+        }
+    }
+
+    /// `boolean`.
+    pub fn bool(&mut self, x: bool) {
+        self.0.push(x as u8);
+    }
+
+    /// `string`.
+    pub fn string(&mut self, s: &str) {
+        self.i32(s.len() as i32 + 1);
+        self.0.extend_from_slice(s.as_bytes());
+        self.0.push(0);
+    }
+}
+
+const J14: &[&str] = &["14"];
+
+/// `embodirsi.robot_state_t`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotStateMsg {
+    /// Loop time, us.
+    pub utime: i64,
+    /// Control tick.
+    pub tick: i64,
+    /// Joint positions.
+    pub position: [f64; 14],
+    /// Joint velocities.
+    pub velocity: [f64; 14],
+    /// Joint efforts.
+    pub effort: [f64; 14],
+    /// The command sent.
+    pub command: [f64; 14],
+    /// Active source (0 hold, 1 policy, 2 recovery, 3 operator, 4 stopped).
+    pub source: i8,
+    /// Fault bits.
+    pub faults: i32,
+    /// The operator commands.
+    pub intervention: bool,
+}
+
+impl RobotStateMsg {
+    /// Members as in `robot_state_t.lcm`.
+    pub const MEMBERS: &'static [Member] = &[
+        Member { name: "utime", ty: Primitive::Int64, dims: &[] },
+        Member { name: "tick", ty: Primitive::Int64, dims: &[] },
+        Member { name: "position", ty: Primitive::Double, dims: J14 },
+        Member { name: "velocity", ty: Primitive::Double, dims: J14 },
+        Member { name: "effort", ty: Primitive::Double, dims: J14 },
+        Member { name: "command", ty: Primitive::Double, dims: J14 },
+        Member { name: "source", ty: Primitive::Int8, dims: &[] },
+        Member { name: "faults", ty: Primitive::Int32, dims: &[] },
+        Member { name: "intervention", ty: Primitive::Boolean, dims: &[] },
+    ];
+
+    /// Encoded bytes.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut e = Encoder::new(fingerprint(Self::MEMBERS), 16 + 4 * 14 * 8 + 6);
+        e.i64(self.utime);
+        e.i64(self.tick);
+        for a in [&self.position, &self.velocity, &self.effort, &self.command] {
+            e.f64s(a);
+        }
+        e.i8(self.source);
+        e.i32(self.faults);
+        e.bool(self.intervention);
+        e.0
+    }
+
+    /// Decodes; the fingerprint must match.
+    pub fn decode(b: &[u8]) -> Result<RobotStateMsg, LcmError> {
+        let mut d = Decoder::new(b, fingerprint(Self::MEMBERS))?;
+        Ok(RobotStateMsg {
+            utime: d.i64()?,
+            tick: d.i64()?,
+            position: d.f64s()?,
+            velocity: d.f64s()?,
+            effort: d.f64s()?,
+            command: d.f64s()?,
+            source: d.i8()?,
+            faults: d.i32()?,
+            intervention: d.bool()?,
+        })
+    }
+}
+
+/// `embodirsi.joint_command_t`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct JointCommandMsg {
+    /// Sender's time, us.
+    pub utime: i64,
+    /// Targets.
+    pub position: [f64; 14],
+}
+
+impl JointCommandMsg {
+    /// Members as in `joint_command_t.lcm`.
+    pub const MEMBERS: &'static [Member] = &[
+        Member { name: "utime", ty: Primitive::Int64, dims: &[] },
+        Member { name: "position", ty: Primitive::Double, dims: J14 },
+    ];
+
+    /// Encoded bytes.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut e = Encoder::new(fingerprint(Self::MEMBERS), 8 + 14 * 8);
+        e.i64(self.utime);
+        e.f64s(&self.position);
+        e.0
+    }
+
+    /// Decodes; the fingerprint must match.
+    pub fn decode(b: &[u8]) -> Result<JointCommandMsg, LcmError> {
+        let mut d = Decoder::new(b, fingerprint(Self::MEMBERS))?;
+        Ok(JointCommandMsg { utime: d.i64()?, position: d.f64s()? })
+    }
+}
+
+/// `embodirsi.operator_event_t`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OperatorEventMsg {
+    /// Time, us.
+    pub utime: i64,
+    /// 0 takeover, 1 release, 2 success, 3 failure, 4 re-record, 5 e-stop.
+    pub kind: i8,
+    /// Free text.
+    pub detail: String,
+}
+
+impl OperatorEventMsg {
+    /// Members as in `operator_event_t.lcm`.
+    pub const MEMBERS: &'static [Member] = &[
+        Member { name: "utime", ty: Primitive::Int64, dims: &[] },
+        Member { name: "kind", ty: Primitive::Int8, dims: &[] },
+        Member { name: "detail", ty: Primitive::String, dims: &[] },
+    ];
+
+    /// Encoded bytes.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut e = Encoder::new(fingerprint(Self::MEMBERS), 16 + self.detail.len());
+        e.i64(self.utime);
+        e.i8(self.kind);
+        e.string(&self.detail);
+        e.0
+    }
+
+    /// Decodes; the fingerprint must match.
+    pub fn decode(b: &[u8]) -> Result<OperatorEventMsg, LcmError> {
+        let mut d = Decoder::new(b, fingerprint(Self::MEMBERS))?;
+        Ok(OperatorEventMsg { utime: d.i64()?, kind: d.i8()?, detail: d.string()? })
+    }
+}

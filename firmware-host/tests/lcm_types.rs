@@ -1,0 +1,84 @@
+//! Our LCM types are what lcm-gen makes of `firmware-host/lcm/*.lcm`: the official
+//! Python classes decode our bytes and we decode theirs (lcm from PyPI, which ships
+//! lcm-gen, in its own virtual environment).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use firmware_host::lcm::types::{JointCommandMsg, LcmError, OperatorEventMsg, RobotStateMsg};
+
+fn lcm_venv() -> PathBuf {
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/py-lcm");
+    let python = venv.join("bin/python");
+    let lock = venv.with_extension("lock");
+    loop {
+        if python.exists()
+            && Command::new(&python)
+                .args(["-c", "import lcm"])
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        {
+            return venv;
+        }
+        if std::fs::create_dir(&lock).is_ok() {
+            let ok = Command::new("python3").arg("-m").arg("venv").arg(&venv).status().is_ok_and(|s| s.success())
+                && Command::new(venv.join("bin/pip"))
+                    .args(["install", "--quiet", "--disable-pip-version-check", "lcm"])
+                    .status()
+                    .is_ok_and(|s| s.success());
+            let _ = std::fs::remove_dir(&lock);
+            assert!(ok, "could not install lcm into {}", venv.display());
+        } else {
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+}
+
+#[test]
+fn lcm_gen_classes_decode_our_messages_and_we_decode_theirs() {
+    let venv = lcm_venv();
+    let dir = std::env::temp_dir().join(format!("fh-lcm-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let types: Vec<PathBuf> = ["robot_state_t", "joint_command_t", "operator_event_t"]
+        .iter()
+        .map(|t| Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("lcm/{t}.lcm")))
+        .collect();
+    let gen_out = dir.join("gen");
+    let status =
+        Command::new(venv.join("bin/lcm-gen")).arg("-p").arg("--ppath").arg(&gen_out).args(&types).status().unwrap();
+    assert!(status.success(), "lcm-gen failed");
+
+    let mut position = [0.0; 14];
+    position[13] = 0.25;
+    let mut command = [0.0; 14];
+    command[0] = -1.5;
+    let state = RobotStateMsg {
+        utime: 1_234_567,
+        tick: 42,
+        position,
+        velocity: [0.5; 14],
+        effort: [-0.1; 14],
+        command,
+        source: 3,
+        faults: 5,
+        intervention: true,
+    };
+    std::fs::write(dir.join("robot_state.bin"), state.encode()).unwrap();
+    let event = OperatorEventMsg { utime: 7, kind: 0, detail: "pedal down".into() };
+    std::fs::write(dir.join("operator_event.bin"), event.encode()).unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/lcm_check.py");
+    let out = Command::new(venv.join("bin/python")).arg(script).arg(&gen_out).arg(&dir).output().unwrap();
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let theirs = std::fs::read(dir.join("joint_command_from_python.bin")).unwrap();
+    let c = JointCommandMsg::decode(&theirs).unwrap();
+    assert_eq!(c.utime, 99);
+    assert!((c.position[13] - 1.3).abs() < 1e-12);
+    // Our own round trips, and a message of another type is refused by its fingerprint.
+    assert_eq!(RobotStateMsg::decode(&state.encode()).unwrap(), state);
+    assert_eq!(OperatorEventMsg::decode(&event.encode()).unwrap(), event);
+    assert!(matches!(RobotStateMsg::decode(&theirs), Err(LcmError::Fingerprint { .. })));
+    assert!(matches!(RobotStateMsg::decode(&state.encode()[..40]), Err(LcmError::Short(_))));
+}
