@@ -3,38 +3,12 @@
 //! lcm-gen, in its own virtual environment).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::process::Command;
 
 use firmware_host::lcm::types::{JointCommandMsg, LcmError, OperatorEventMsg, RobotStateMsg};
 
-fn lcm_venv() -> PathBuf {
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/py-lcm");
-    let python = venv.join("bin/python");
-    let lock = venv.with_extension("lock");
-    loop {
-        if python.exists()
-            && Command::new(&python)
-                .args(["-c", "import lcm"])
-                .stderr(Stdio::null())
-                .status()
-                .is_ok_and(|s| s.success())
-        {
-            return venv;
-        }
-        if std::fs::create_dir(&lock).is_ok() {
-            let ok = Command::new("python3").arg("-m").arg("venv").arg(&venv).status().is_ok_and(|s| s.success())
-                && Command::new(venv.join("bin/pip"))
-                    .args(["install", "--quiet", "--disable-pip-version-check", "lcm"])
-                    .status()
-                    .is_ok_and(|s| s.success());
-            let _ = std::fs::remove_dir(&lock);
-            assert!(ok, "could not install lcm into {}", venv.display());
-        } else {
-            std::thread::sleep(Duration::from_millis(500));
-        }
-    }
-}
+mod common;
+use common::lcm_venv;
 
 #[test]
 fn lcm_gen_classes_decode_our_messages_and_we_decode_theirs() {

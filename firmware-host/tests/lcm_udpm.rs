@@ -1,0 +1,100 @@
+//! Our LCM UDP multicast transport against the official LCM library (python, from PyPI):
+//! short and fragmented messages both ways. Runs inside a network namespace the test
+//! creates (`unshare -n`, multicast routed on its loopback), never on a real network.
+
+use std::io::BufRead;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use firmware_host::lcm::types::{JointCommandMsg, RobotStateMsg};
+use firmware_host::lcm::udpm::{DEFAULT_URL, LcmPublisher, LcmSubscriber, UdpmUrl};
+
+mod common;
+
+const TEST: &str = "our_udp_multicast_transport_talks_to_official_lcm";
+
+#[test]
+fn our_udp_multicast_transport_talks_to_official_lcm() {
+    let venv = common::lcm_venv();
+    if std::env::var("FH_LCM_NETNS").is_err() {
+        let exe = std::env::current_exe().unwrap();
+        let script = format!(
+            "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo && \
+             exec {} --exact {TEST} --nocapture --test-threads 1",
+            exe.display()
+        );
+        let out = Command::new("unshare").args(["-n", "sh", "-c", &script]).env("FH_LCM_NETNS", "1").output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success(), "inside the network namespace (needs root or user namespaces):\n{text}");
+        assert!(text.contains("1 passed"), "{text}");
+        return;
+    }
+    // Inside the namespace.
+    let gen_out = std::env::temp_dir().join(format!("fh-lcm-udpm-{}", std::process::id()));
+    let lcm_files: Vec<_> = ["robot_state_t", "joint_command_t"]
+        .iter()
+        .map(|t| Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("lcm/{t}.lcm")))
+        .collect();
+    assert!(
+        Command::new(venv.join("bin/lcm-gen"))
+            .arg("-p")
+            .arg("--ppath")
+            .arg(&gen_out)
+            .args(&lcm_files)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let url = UdpmUrl::parse(DEFAULT_URL).unwrap();
+    let mut sub = LcmSubscriber::new(&url).unwrap();
+    let mut peer = Command::new(venv.join("bin/python"))
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/lcm_udpm_peer.py"))
+        .arg(&gen_out)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(peer.stdout.take().unwrap()).lines();
+    assert_eq!(lines.next().unwrap().unwrap(), "ready");
+    let mut publisher = LcmPublisher::new(&url).unwrap();
+    let state = RobotStateMsg {
+        utime: 1,
+        tick: 7,
+        position: [0.1; 14],
+        velocity: [0.0; 14],
+        effort: [0.0; 14],
+        command: [0.1; 14],
+        source: 1,
+        faults: 0,
+        intervention: false,
+    };
+    publisher.publish("EMBODIRSI_STATE", &state.encode()).unwrap();
+    let big: Vec<u8> = (0..200_000u32).map(|i| (i % 251) as u8).collect();
+    publisher.publish("BIG", &big).unwrap(); // 4 fragments
+    let mut received = std::collections::HashMap::new();
+    while received.len() < 2 {
+        match sub.recv(Duration::from_secs(10)).unwrap() {
+            Some((ch, data)) if ch == "EMBODIRSI_COMMAND" || ch == "BIG_BACK" => {
+                received.insert(ch, data);
+            }
+            Some(_) => {} // our own messages, looped back
+            None => panic!("nothing from the official LCM peer"),
+        }
+    }
+    assert_eq!(lines.next().unwrap().unwrap(), "ok");
+    let _ = peer.wait();
+    let c = JointCommandMsg::decode(&received["EMBODIRSI_COMMAND"]).unwrap();
+    assert_eq!((c.utime, c.position[13]), (5, 0.5));
+    let back = &received["BIG_BACK"];
+    assert!(back.len() == 150_000 && back.iter().enumerate().all(|(i, b)| *b == (i % 13) as u8));
+    assert_eq!(sub.malformed, 0);
+}
+
+#[test]
+fn lcm_urls_parse_and_bad_ones_say_why() {
+    let u = UdpmUrl::parse("udpm://239.255.76.67:7667?ttl=1").unwrap();
+    assert_eq!((u.port, u.ttl), (7667, 1));
+    assert!(UdpmUrl::parse("udpm://10.0.0.1:7667").unwrap_err().contains("not a multicast"));
+    assert!(UdpmUrl::parse("tcpq://x").unwrap_err().contains("udpm"));
+    assert!(UdpmUrl::parse("udpm://239.255.76.67:7667?bogus=1").unwrap_err().contains("unknown option"));
+}
