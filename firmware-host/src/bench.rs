@@ -131,6 +131,7 @@ fn rate_row(rate_hz: f64, seconds: f64) -> Result<RateRow> {
                 SessionParts { cl: &mut cl, client: &mut client, robot: &mut station, pacer: &mut pacer },
                 &WaypointScript::default(),
                 None,
+                None,
                 initial.position,
                 Some(ticks),
                 &AtomicBool::new(false),

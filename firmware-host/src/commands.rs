@@ -81,10 +81,15 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         }
         None => None,
     };
+    let lcm = match config.lcm.enabled {
+        true => Some(firmware_host::lcm::station::LcmStation::start(&config.lcm).map_err(|e| anyhow!("[lcm]: {e}"))?),
+        false => None,
+    };
     let report = session::run_threaded(
         SessionParts { cl: &mut cl, client: &mut client, robot: &mut station, pacer: &mut pacer },
         &config.motion,
         policy,
+        lcm,
         initial.position,
         ticks,
         &stop,

@@ -23,6 +23,9 @@
 //! mcap = "run.mcap"
 //! [policy]                     # an out-of-process policy: shm:NAME or ws://HOST:PORT
 //! # spec = "shm:my-policy"
+//! [lcm]                        # state out (robot_state_t), operator commands and events in
+//! enabled = false
+//! url = "udpm://239.255.76.67:7667?ttl=0"
 //! [motion]                     # without a policy: waypoints as policy chunks
 //! waypoints = [{ at_s = 2.0, position = [0.0, 1.0, -1.0, 0.0, 0.3, 0.0, 1.0, 0.0, 1.0, -1.0, 0.0, 0.3, 0.0, 1.0] }]
 //! ```
@@ -163,6 +166,8 @@ pub struct RunConfig {
     pub motion: WaypointScript,
     /// The policy.
     pub policy: PolicySection,
+    /// LCM: state out, operator commands and events in.
+    pub lcm: crate::lcm::station::LcmConfig,
 }
 
 /// The emulated station.

@@ -105,6 +105,12 @@ pub struct SessionReport {
     pub events: Vec<String>,
     /// The out-of-process policy's counters, when one drove the arms.
     pub policy: Option<policy_bridge::runner::RequesterStats>,
+    /// State messages published on LCM.
+    pub lcm_published: Option<u64>,
+    /// Ticks the operator commanded (`intervention`).
+    pub intervention_ticks: u64,
+    /// Episode marks the operator sent (success / failure / re-record).
+    pub operator_marks: Vec<String>,
 }
 
 /// An out-of-process policy as the chunk source: observations (joint state; this
@@ -231,6 +237,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
     parts: SessionParts<'_, '_, R, P>,
     script: &WaypointScript,
     mut policy: Option<PolicySource>,
+    mut lcm: Option<crate::lcm::station::LcmStation>,
     start: JointVector,
     ticks: Option<u64>,
     stop: &AtomicBool,
@@ -252,11 +259,52 @@ pub fn run_threaded<R: Robot, P: Pacer>(
             let mut report = SessionReport::default();
             let (mut next_chunk_step, mut faults, mut previous) = (0, FaultSet::NONE, None::<JointVector>);
             let mut idle = false;
+            let mut last_ns = 0;
             loop {
                 let finished = loop_done.load(Ordering::Acquire);
                 let mut any = false;
+                if let Some(l) = lcm.as_mut() {
+                    while let Ok(m) = l.inputs.try_recv() {
+                        use crate::lcm::station::OperatorMsg;
+                        match m {
+                            OperatorMsg::Target(position) => {
+                                let _ = client.operator.enqueue(control::OperatorTarget { time_ns: last_ns, position });
+                            }
+                            OperatorMsg::Event(kind, detail) => {
+                                let input = match kind {
+                                    0 => Some(ControlInput::OperatorTakeover),
+                                    1 => Some(ControlInput::OperatorRelease),
+                                    5 => Some(ControlInput::EStop),
+                                    _ => None,
+                                };
+                                match input {
+                                    Some(i) => {
+                                        let _ = client.inputs.enqueue(i);
+                                    }
+                                    None => report.operator_marks.push(
+                                        match kind {
+                                            2 => format!("success {detail}"),
+                                            3 => format!("failure {detail}"),
+                                            4 => format!("re-record {detail}"),
+                                            k => format!("unknown event {k} {detail}"),
+                                        }
+                                        .trim()
+                                        .to_string(),
+                                    ),
+                                }
+                            }
+                        }
+                    }
+                }
                 while let Some(r) = client.records.dequeue() {
                     any = true;
+                    last_ns = r.time_ns;
+                    if let Some(l) = lcm.as_mut() {
+                        l.on_tick(&r);
+                    }
+                    if r.flags.contains(control::TickFlags::INTERVENTION) {
+                        report.intervention_ticks += 1;
+                    }
                     if let Some(p) = policy.as_mut() {
                         p.feed(&r, client);
                     } else if !script.waypoints.is_empty()
@@ -307,6 +355,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
             report.faults_seen = faults.to_string();
             report.fault_bits = faults.0;
             report.policy = policy.map(|p| p.requester.stats().clone());
+            report.lcm_published = lcm.map(|l| l.published);
             report
         });
         while !stop.load(Ordering::Relaxed) && ticks.is_none_or(|n| ran < n) {

@@ -1,7 +1,9 @@
-//! LCM: message types wire-compatible with `lcm-gen` ([`types`]) and the UDP multicast
-//! transport ([`udpm`]). Publishing the robot from `firmware-host run` and the HIL
-//! operator takeover come with the issue "firmware-host: LCM interface and real-time HIL
-//! operator takeover".
+//! LCM: message types wire-compatible with `lcm-gen` ([`types`], `.lcm` files in
+//! `firmware-host/lcm/`), the UDP multicast transport ([`udpm`]), and the station on
+//! LCM ([`station`]: state out, operator joint commands and takeover / release / e-stop /
+//! episode-mark events in), which `firmware-host run` starts with `[lcm] enabled = true`.
+//! Leader arms on CAN are not read yet.
 
+pub mod station;
 pub mod types;
 pub mod udpm;

@@ -1,0 +1,109 @@
+//! HIL takeover over LCM, end to end: `firmware-host run` (HIL collection mode) against
+//! the emulator, an operator speaking the official LCM library watches the state, takes
+//! over, commands a pose, hands back and marks the episode. Inside a network namespace
+//! the test creates (multicast on its loopback).
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+mod common;
+
+const TEST: &str = "an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back";
+
+#[test]
+fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
+    let venv = common::lcm_venv();
+    if std::env::var("FH_LCM_NETNS").is_err() {
+        let exe = std::env::current_exe().unwrap();
+        let script = format!(
+            "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo && \
+             exec {} --exact {TEST} --nocapture --test-threads 1",
+            exe.display()
+        );
+        let out = Command::new("unshare").args(["-n", "sh", "-c", &script]).env("FH_LCM_NETNS", "1").output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success() && text.contains("1 passed"), "inside the network namespace:\n{text}");
+        return;
+    }
+    let bin = env!("CARGO_BIN_EXE_firmware-host");
+    let d = std::env::temp_dir().join(format!("fh-hil-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let bus = d.join("bus");
+    std::fs::write(d.join("emulate.toml"), format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n"))
+        .unwrap();
+    let mut emu = Command::new(bin)
+        .args(["emulate", "--config"])
+        .arg(d.join("emulate.toml"))
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    for _ in 0..200 {
+        if bus.join("can1.dev").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::fs::write(
+        d.join("run.toml"),
+        format!(
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[loop]\nmode = \"hil_collection\"\n\
+             [run]\nseconds = 4.0\n[lcm]\nenabled = true\n"
+        ),
+    )
+    .unwrap();
+    let run = Command::new(bin)
+        .args(["run", "--config"])
+        .arg(d.join("run.toml"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The operator: lcm-gen's classes over the official library.
+    let gen_out = d.join("gen");
+    let files: Vec<_> = ["robot_state_t", "joint_command_t", "operator_event_t"]
+        .iter()
+        .map(|t| Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("lcm/{t}.lcm")))
+        .collect();
+    assert!(
+        Command::new(venv.join("bin/lcm-gen"))
+            .arg("-p")
+            .arg("--ppath")
+            .arg(&gen_out)
+            .args(&files)
+            .status()
+            .unwrap()
+            .success()
+    );
+    std::thread::sleep(Duration::from_millis(800)); // the run's startup
+    let operator = Command::new(venv.join("bin/python"))
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/lcm_operator.py"))
+        .arg(&gen_out)
+        .output()
+        .unwrap();
+    let out = run.wait_with_output().unwrap();
+    let _ = emu.kill();
+    let _ = emu.wait();
+    assert!(operator.status.success(), "{}", String::from_utf8_lossy(&operator.stderr));
+    let seen: serde_json::Value = serde_json::from_slice(&operator.stdout).unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    let r: serde_json::Value = serde_json::from_str(text.lines().last().unwrap_or("{}"))
+        .unwrap_or_else(|e| panic!("{e}: {text}{}", String::from_utf8_lossy(&out.stderr)));
+    let s = &r["session"];
+    // The operator saw the robot on LCM, with the takeover in it.
+    assert!(seen["states"].as_u64().unwrap() > 150, "{seen}");
+    assert!(seen["intervention"].as_u64().unwrap() > 50 && seen["operator_source"].as_u64().unwrap() > 50, "{seen}");
+    // The run followed the operator: frames with intervention, the arms at the pose.
+    assert_eq!(s["faults_seen"], "none", "{r}");
+    assert!(s["intervention_ticks"].as_u64().unwrap() > 400, "{r}");
+    let events = s["events"].as_array().unwrap().iter().map(|e| e.as_str().unwrap().to_string()).collect::<Vec<_>>();
+    assert!(events.iter().any(|e| e.contains("\"to\":\"operator\"")), "{events:?}");
+    assert!(events.iter().any(|e| e.contains("\"from\":\"operator\"")), "{events:?}");
+    let fin: Vec<f64> = s["final_position"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let target = [0.2, 0.4, -0.4, 0.0, 0.2, 0.0];
+    let err = (0..6).map(|j| (fin[j] - target[j]).abs().max((fin[7 + j] - target[j]).abs())).fold(0.0, f64::max);
+    assert!(err < 0.02, "joint error {err} to the operator's pose: {fin:?}");
+    assert_eq!(s["operator_marks"], serde_json::json!(["success grasp fixed"]), "{r}");
+    assert!(s["lcm_published"].as_u64().unwrap() > 300, "{r}");
+}
