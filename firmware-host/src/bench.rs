@@ -132,6 +132,7 @@ fn rate_row(rate_hz: f64, seconds: f64) -> Result<RateRow> {
                 &WaypointScript::default(),
                 None,
                 None,
+                None,
                 initial.position,
                 Some(ticks),
                 &AtomicBool::new(false),

@@ -85,11 +85,19 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         true => Some(firmware_host::lcm::station::LcmStation::start(&config.lcm).map_err(|e| anyhow!("[lcm]: {e}"))?),
         false => None,
     };
+    let recorder = match &config.recording.dataset {
+        Some(dir) => Some(
+            firmware_host::hil_recording::HilRecorder::create(dir, &config.recording.task)
+                .with_context(|| format!("[recording] dataset = {}", dir.display()))?,
+        ),
+        None => None,
+    };
     let report = session::run_threaded(
         SessionParts { cl: &mut cl, client: &mut client, robot: &mut station, pacer: &mut pacer },
         &config.motion,
         policy,
         lcm,
+        recorder,
         initial.position,
         ticks,
         &stop,

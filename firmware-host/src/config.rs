@@ -21,6 +21,8 @@
 //! report = "run-report.json"
 //! [recording]
 //! mcap = "run.mcap"
+//! # dataset = "hil-dataset"  # LeRobot v3.0, episodes ended by the operator's marks
+//! # task = "Put the pencil case in the metal box."
 //! [policy]                     # an out-of-process policy: shm:NAME or ws://HOST:PORT
 //! # spec = "shm:my-policy"
 //! [lcm]                        # state out (robot_state_t), operator commands and events in
@@ -119,6 +121,10 @@ impl Default for RunSection {
 pub struct RecordingSection {
     /// MCAP log of tick records and events (Foxglove schemas).
     pub mcap: Option<PathBuf>,
+    /// LeRobot dataset (new folder) of the HIL episodes, ended by the operator's marks.
+    pub dataset: Option<PathBuf>,
+    /// The instruction of the recorded episodes.
+    pub task: String,
 }
 
 /// The out-of-process policy.

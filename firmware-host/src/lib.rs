@@ -8,6 +8,7 @@
 //! - [`driver`]: the arm driver implementing [`control::Robot`] over two buses.
 //! - [`emulator`]: both arms emulated frame for frame, moving like the twin, with fault
 //!   injection.
+//! - [`hil_recording`]: HIL episodes (policy and operator segments, marks) as LeRobot datasets.
 //! - [`session`]: the loop driving the station from a waypoint script, with its report.
 //! - [`lcm`]: LCM message types wire-compatible with lcm-gen.
 //! - [`config`]: the TOML files of `firmware-host run` and `firmware-host emulate`.
@@ -17,6 +18,7 @@ pub mod can;
 pub mod config;
 pub mod driver;
 pub mod emulator;
+pub mod hil_recording;
 pub mod lcm;
 pub mod protocol;
 pub mod session;

@@ -111,6 +111,12 @@ pub struct SessionReport {
     pub intervention_ticks: u64,
     /// Episode marks the operator sent (success / failure / re-record).
     pub operator_marks: Vec<String>,
+    /// HIL episodes committed to the dataset.
+    pub episodes_recorded: Option<u64>,
+    /// Episodes the operator dropped (re-record).
+    pub episodes_dropped: u64,
+    /// Why recording stopped, if it did.
+    pub recording_error: Option<String>,
 }
 
 /// An out-of-process policy as the chunk source: observations (joint state; this
@@ -238,6 +244,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
     script: &WaypointScript,
     mut policy: Option<PolicySource>,
     mut lcm: Option<crate::lcm::station::LcmStation>,
+    mut recorder: Option<crate::hil_recording::HilRecorder>,
     start: JointVector,
     ticks: Option<u64>,
     stop: &AtomicBool,
@@ -281,16 +288,24 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                                     Some(i) => {
                                         let _ = client.inputs.enqueue(i);
                                     }
-                                    None => report.operator_marks.push(
-                                        match kind {
+                                    None => {
+                                        let mark = match kind {
                                             2 => format!("success {detail}"),
                                             3 => format!("failure {detail}"),
                                             4 => format!("re-record {detail}"),
                                             k => format!("unknown event {k} {detail}"),
+                                        };
+                                        let mark = mark.trim().to_string();
+                                        if let Some(rec) = recorder.as_mut() {
+                                            match kind {
+                                                2 => rec.end_episode(Some(Some(true)), &mark),
+                                                3 => rec.end_episode(Some(Some(false)), &mark),
+                                                4 => rec.end_episode(None, &mark),
+                                                _ => {}
+                                            }
                                         }
-                                        .trim()
-                                        .to_string(),
-                                    ),
+                                        report.operator_marks.push(mark);
+                                    }
                                 }
                             }
                         }
@@ -301,6 +316,9 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                     last_ns = r.time_ns;
                     if let Some(l) = lcm.as_mut() {
                         l.on_tick(&r);
+                    }
+                    if let Some(rec) = recorder.as_mut() {
+                        rec.on_tick(&r);
                     }
                     if r.flags.contains(control::TickFlags::INTERVENTION) {
                         report.intervention_ticks += 1;
@@ -333,6 +351,9 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                 }
                 while let Some(e) = client.events.dequeue() {
                     any = true;
+                    if let Some(rec) = recorder.as_mut() {
+                        rec.on_event(&e);
+                    }
                     if let Event::Fault { faults: f, .. } = e.event {
                         faults = faults.union(f);
                         report.first_fault_tick.get_or_insert(e.tick);
@@ -356,6 +377,12 @@ pub fn run_threaded<R: Robot, P: Pacer>(
             report.fault_bits = faults.0;
             report.policy = policy.map(|p| p.requester.stats().clone());
             report.lcm_published = lcm.map(|l| l.published);
+            if let Some(mut rec) = recorder {
+                rec.end_episode(Some(None), "end of the run");
+                report.episodes_recorded = Some(rec.committed);
+                report.episodes_dropped = rec.dropped;
+                report.recording_error = rec.error;
+            }
             report
         });
         while !stop.load(Ordering::Relaxed) && ticks.is_none_or(|n| ran < n) {

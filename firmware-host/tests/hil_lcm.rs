@@ -49,7 +49,8 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
         d.join("run.toml"),
         format!(
             "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[loop]\nmode = \"hil_collection\"\n\
-             [run]\nseconds = 4.0\n[lcm]\nenabled = true\n"
+             [run]\nseconds = 4.0\n[lcm]\nenabled = true\n[recording]\ndataset = {:?}\ntask = \"Hand the pen over.\"\n",
+            d.join("dataset")
         ),
     )
     .unwrap();
@@ -106,4 +107,18 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
     assert!(err < 0.02, "joint error {err} to the operator's pose: {fin:?}");
     assert_eq!(s["operator_marks"], serde_json::json!(["success grasp fixed"]), "{r}");
     assert!(s["lcm_published"].as_u64().unwrap() > 300, "{r}");
+    // The HIL dataset: the episode the operator marked a success, with its policy and
+    // operator segments, then the rest of the run, unjudged.
+    assert_eq!(s["episodes_recorded"], 2, "{r}");
+    let ds = record::lerobot::Dataset::open(&d.join("dataset")).unwrap();
+    ds.validate().unwrap();
+    let (first, second) = (&ds.episodes[0], &ds.episodes[1]);
+    assert_eq!((first.meta.success, second.meta.success), (Some(true), None));
+    assert_eq!(first.meta.data_source, record::DataSource::Hil);
+    assert_eq!(first.meta.task, "Hand the pen over.");
+    assert!(first.meta.events.iter().any(|e| e.kind == record::EpisodeEventKind::Takeover), "{:?}", first.meta.events);
+    let frames = ds.read_episode(0).unwrap();
+    let operator = frames.iter().filter(|f| f.intervention && f.source == control::Source::Operator).count();
+    let other = frames.iter().filter(|f| !f.intervention).count();
+    assert!(operator > 50 && other > 20, "{operator} operator frames, {other} others");
 }

@@ -1,0 +1,117 @@
+//! HIL episodes as LeRobot datasets: `firmware-host run` records every tick at 50 Hz
+//! (joint state, the action sent, the active source, `intervention` while the operator
+//! commands), so an episode keeps both the policy's and the operator's segments.
+//! The operator's marks end episodes as LeRobot's HIL flow does: success or failure
+//! commits the episode with that outcome, re-record drops it; whatever is left at the
+//! end of the run is committed unjudged. Off the real-time thread.
+//!
+//! The robot process has no cameras yet, so these datasets carry no images.
+
+use std::path::Path;
+
+use control::{TickFlags, TickRecord, TimedEvent};
+use record::lerobot::{DatasetSpec, DatasetWriter};
+use record::{DataSource, EpisodeEvent, EpisodeMeta, RecordedFrame};
+
+/// Records the session's episodes.
+pub struct HilRecorder {
+    writer: DatasetWriter,
+    task: String,
+    frames: Vec<RecordedFrame>,
+    events: Vec<EpisodeEvent>,
+    started_ns: Option<u64>,
+    next_ns: u64,
+    /// Episodes committed.
+    pub committed: u64,
+    /// Episodes the operator dropped (re-record).
+    pub dropped: u64,
+    /// The first error, if writing failed (recording then stops; nothing recorded is lost).
+    pub error: Option<String>,
+    session: String,
+}
+
+impl HilRecorder {
+    /// A new dataset at `root` for episodes of `task`.
+    pub fn create(root: &Path, task: &str) -> Result<HilRecorder, record::RecordError> {
+        let spec = DatasetSpec { fps: 50, robot_type: "aloha".into(), cameras: Vec::new(), video: false };
+        let session = format!(
+            "hil-{}",
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
+        );
+        Ok(HilRecorder {
+            writer: DatasetWriter::create(root, spec)?,
+            task: task.to_string(),
+            frames: Vec::new(),
+            events: Vec::new(),
+            started_ns: None,
+            next_ns: 0,
+            committed: 0,
+            dropped: 0,
+            error: None,
+            session,
+        })
+    }
+
+    /// Takes a frame every 20 ms of loop time.
+    pub fn on_tick(&mut self, r: &TickRecord) {
+        if r.time_ns < self.next_ns || self.error.is_some() {
+            return;
+        }
+        self.next_ns = r.time_ns + 20_000_000;
+        self.started_ns.get_or_insert(r.time_ns);
+        let f32s = |v: &control::JointVector| v.0.map(|x| x as f32);
+        self.frames.push(RecordedFrame {
+            state: f32s(&r.state.position),
+            velocity: f32s(&r.state.velocity),
+            effort: f32s(&r.state.effort),
+            action: f32s(&r.command.position),
+            source: r.source,
+            intervention: r.flags.contains(TickFlags::INTERVENTION),
+            recovery: r.flags.contains(TickFlags::RECOVERY),
+            limited: r.flags.contains(TickFlags::LIMITED),
+            images: Vec::new(),
+        });
+    }
+
+    /// Keeps the loop events an episode records (takeovers, gates, outcome).
+    pub fn on_event(&mut self, e: &TimedEvent) {
+        if let Some(ev) = EpisodeEvent::from_loop(e, self.started_ns.unwrap_or(e.time_ns)) {
+            self.events.push(ev);
+        }
+    }
+
+    /// Ends the current episode: `Some(outcome)` commits it, `None` drops it (re-record).
+    pub fn end_episode(&mut self, outcome: Option<Option<bool>>, why: &str) {
+        let frames = std::mem::take(&mut self.frames);
+        let mut events = std::mem::take(&mut self.events);
+        let start = self.started_ns.take();
+        let Some(success) = outcome else {
+            self.dropped += 1;
+            return;
+        };
+        if frames.is_empty() || self.error.is_some() {
+            return;
+        }
+        events.push(EpisodeEvent {
+            time_s: frames.len() as f64 * 0.02,
+            kind: record::EpisodeEventKind::Outcome,
+            reason: why.to_string(),
+        });
+        let meta = EpisodeMeta {
+            task: self.task.clone(),
+            scene: "robot".into(),
+            config_id: String::new(),
+            seed: 0,
+            round: 0,
+            data_source: DataSource::Hil,
+            success,
+            episode_id: format!("{}-{}-{}", self.session, self.committed, start.unwrap_or(0)),
+            reset: Default::default(),
+            events,
+        };
+        match self.writer.write_episode(&meta, &frames) {
+            Ok(_) => self.committed += 1,
+            Err(e) => self.error = Some(e.to_string()),
+        }
+    }
+}
