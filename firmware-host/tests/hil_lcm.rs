@@ -117,7 +117,18 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
     assert_eq!(first.meta.data_source, record::DataSource::Hil);
     assert_eq!(first.meta.task, "Hand the pen over.");
     assert!(first.meta.events.iter().any(|e| e.kind == record::EpisodeEventKind::Takeover), "{:?}", first.meta.events);
+    // No command stepped faster than its joint's velocity limit, through takeover and release.
+    let limits = control::LoopConfig::default().validate().unwrap().limits;
+    let slowest = (0..14).map(|j| limits.joint(j).velocity).fold(f64::INFINITY, f64::min);
+    let fastest = (0..14).map(|j| limits.joint(j).velocity).fold(0.0, f64::max);
+    let step = s["max_command_step"].as_f64().unwrap();
+    assert!(
+        step <= fastest * 0.002 + 1e-9,
+        "a command stepped {step} rad in one 2 ms tick (limits {slowest}..{fastest} rad/s)"
+    );
     let frames = ds.read_episode(0).unwrap();
+    // The dataset marks exactly the takeover frames.
+    assert!(frames.iter().all(|f| f.intervention == (f.source == control::Source::Operator)));
     let operator = frames.iter().filter(|f| f.intervention && f.source == control::Source::Operator).count();
     let other = frames.iter().filter(|f| !f.intervention).count();
     assert!(operator > 50 && other > 20, "{operator} operator frames, {other} others");

@@ -98,3 +98,21 @@ fn lcm_urls_parse_and_bad_ones_say_why() {
     assert!(UdpmUrl::parse("tcpq://x").unwrap_err().contains("udpm"));
     assert!(UdpmUrl::parse("udpm://239.255.76.67:7667?bogus=1").unwrap_err().contains("unknown option"));
 }
+
+proptest::proptest! {
+    #[test]
+    fn fuzzed_datagrams_and_messages_never_panic(
+        head in proptest::prop_oneof![proptest::prelude::Just(0x4c43_3032u32), proptest::prelude::Just(0x4c43_3033u32), proptest::prelude::any::<u32>()],
+        body in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..200),
+    ) {
+        let mut sub = firmware_host::lcm::udpm::Reassembler::default();
+        let mut d = head.to_be_bytes().to_vec();
+        d.extend_from_slice(&body);
+        let from = "127.0.0.1:1".parse().unwrap();
+        let _ = sub.feed(&d, from);
+        let _ = sub.feed(&body, from);
+        let _ = RobotStateMsg::decode(&d);
+        let _ = JointCommandMsg::decode(&body);
+        let _ = firmware_host::lcm::types::OperatorEventMsg::decode(&d);
+    }
+}

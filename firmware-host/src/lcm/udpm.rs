@@ -121,10 +121,18 @@ struct Partial {
     started: Instant,
 }
 
+/// Reassembles LCM datagrams into messages (no socket: the subscriber feeds it).
+#[derive(Default)]
+pub struct Reassembler {
+    partial: HashMap<(SocketAddr, u32), Partial>,
+    /// Datagrams that were not LCM messages.
+    pub malformed: u64,
+}
+
 /// Receives LCM messages (every channel; filter by name).
 pub struct LcmSubscriber {
     socket: UdpSocket,
-    partial: HashMap<(SocketAddr, u32), Partial>,
+    reassembler: Reassembler,
     /// Datagrams that were not LCM messages.
     pub malformed: u64,
 }
@@ -143,7 +151,7 @@ impl LcmSubscriber {
         s.bind(&SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, url.port).into())?;
         s.join_multicast_v4(&url.group, &Ipv4Addr::UNSPECIFIED)?;
         s.set_recv_buffer_size(2 << 20)?;
-        Ok(LcmSubscriber { socket: s.into(), partial: HashMap::new(), malformed: 0 })
+        Ok(LcmSubscriber { socket: s.into(), reassembler: Reassembler::default(), malformed: 0 })
     }
 
     /// The next complete message (channel, payload), waiting up to `timeout`.
@@ -161,13 +169,19 @@ impl LcmSubscriber {
                 Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut) => return Ok(None),
                 Err(e) => return Err(e),
             };
-            if let Some(m) = self.take(&buf[..n], from) {
+            let m = self.reassembler.feed(&buf[..n], from);
+            self.malformed = self.reassembler.malformed;
+            if let Some(m) = m {
                 return Ok(Some(m));
             }
         }
     }
+}
 
-    fn take(&mut self, d: &[u8], from: SocketAddr) -> Option<(String, Vec<u8>)> {
+impl Reassembler {
+    /// Files one datagram from `from`; returns a message when one is complete. Malformed
+    /// datagrams are counted in `malformed` and dropped.
+    pub fn feed(&mut self, d: &[u8], from: SocketAddr) -> Option<(String, Vec<u8>)> {
         if d.len() < 8 {
             self.malformed += 1;
             return None;
