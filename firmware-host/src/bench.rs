@@ -133,6 +133,7 @@ fn rate_row(rate_hz: f64, seconds: f64) -> Result<RateRow> {
                 None,
                 None,
                 None,
+                None,
                 initial.position,
                 Some(ticks),
                 &AtomicBool::new(false),

@@ -68,6 +68,12 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
     // Driver events (bus health, reopens) leave the loop thread through a bounded queue.
     let mut events_queue = heapless::spsc::Queue::<DriverEvent, 64>::new();
     let (mut events_in, mut events_out) = events_queue.split();
+    // Leader poses, likewise, when leader arms share the buses.
+    let mut leader_queue = heapless::spsc::Queue::<control::JointVector, 8>::new();
+    let (mut leader_in, leader_out) = leader_queue.split();
+    let leader =
+        config.operator.leader_arms.then(|| session::LeaderFeed::new(leader_out, config.operator.leader_takeover_rad));
+    let follow_leaders = config.operator.leader_arms;
     let policy = match &config.policy.spec {
         Some(spec) => {
             let timeout = std::time::Duration::from_secs_f64(config.policy.timeout_s);
@@ -98,6 +104,7 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         policy,
         lcm,
         recorder,
+        leader,
         initial.position,
         ticks,
         &stop,
@@ -105,6 +112,9 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
             station.drain_events(|e| {
                 let _ = events_in.enqueue(e);
             });
+            if follow_leaders && let Some(pose) = station.leader_target(50_000_000) {
+                let _ = leader_in.enqueue(pose);
+            }
         },
         |tick, event| {
             while let Some(e) = events_out.dequeue() {

@@ -151,6 +151,17 @@ impl Default for PolicySection {
     }
 }
 
+/// Operator input from leader arms.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OperatorSection {
+    /// Leader arms (teaching mode) share the followers' buses and are followed during takeover.
+    pub leader_arms: bool,
+    /// Take over when a leader joint moves this far from its resting pose, rad (0: only
+    /// on an operator event).
+    pub leader_takeover_rad: f64,
+}
+
 /// `firmware-host run --config F`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -174,6 +185,8 @@ pub struct RunConfig {
     pub policy: PolicySection,
     /// LCM: state out, operator commands and events in.
     pub lcm: crate::lcm::station::LcmConfig,
+    /// Leader arms.
+    pub operator: OperatorSection,
 }
 
 /// The emulated station.

@@ -119,6 +119,42 @@ pub struct SessionReport {
     pub recording_error: Option<String>,
 }
 
+/// Leader arms read off the followers' buses (by the loop thread, handed over through a
+/// bounded queue): their pose drives the arms while the operator has taken over, and
+/// moving a leader more than `takeover_rad` from where it rested takes over.
+pub struct LeaderFeed<'q> {
+    /// Leader poses from the loop thread.
+    pub poses: heapless::spsc::Consumer<'q, JointVector>,
+    /// Takeover when a leader joint moves this far from its resting pose, rad (0: off).
+    pub takeover_rad: f64,
+    latest: Option<JointVector>,
+    rest: Option<JointVector>,
+}
+
+impl<'q> LeaderFeed<'q> {
+    /// A feed from `poses`.
+    pub fn new(poses: heapless::spsc::Consumer<'q, JointVector>, takeover_rad: f64) -> LeaderFeed<'q> {
+        LeaderFeed { poses, takeover_rad, latest: None, rest: None }
+    }
+
+    fn on_tick(&mut self, r: &TickRecord, client: &mut ClientPorts<'_>) {
+        while let Some(p) = self.poses.dequeue() {
+            self.latest = Some(p);
+        }
+        let Some(pose) = self.latest else { return };
+        if r.source == Source::Operator {
+            let _ = client.operator.enqueue(control::OperatorTarget { time_ns: r.time_ns, position: pose });
+            self.rest = None;
+            return;
+        }
+        let rest = *self.rest.get_or_insert(pose);
+        let moved = (0..14).filter(|j| j % 7 != 6).map(|j| (pose[j] - rest[j]).abs()).fold(0.0, f64::max);
+        if self.takeover_rad > 0.0 && moved > self.takeover_rad {
+            let _ = client.inputs.enqueue(ControlInput::OperatorTakeover);
+        }
+    }
+}
+
 /// An out-of-process policy as the chunk source: observations (joint state; this
 /// process has no cameras yet, so no images) go out when the requester wants one.
 pub struct PolicySource {
@@ -245,6 +281,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
     mut policy: Option<PolicySource>,
     mut lcm: Option<crate::lcm::station::LcmStation>,
     mut recorder: Option<crate::hil_recording::HilRecorder>,
+    mut leader: Option<LeaderFeed<'_>>,
     start: JointVector,
     ticks: Option<u64>,
     stop: &AtomicBool,
@@ -314,6 +351,9 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                 while let Some(r) = client.records.dequeue() {
                     any = true;
                     last_ns = r.time_ns;
+                    if let Some(l) = leader.as_mut() {
+                        l.on_tick(&r, client);
+                    }
                     if let Some(l) = lcm.as_mut() {
                         l.on_tick(&r);
                     }

@@ -223,3 +223,51 @@ fn run_drives_the_arms_from_an_out_of_process_policy_and_holds_then_stops_when_i
     let events = s["events"].as_array().unwrap();
     assert!(events.iter().any(|e| e.as_str().unwrap().contains("watchdog_hold")), "{r}");
 }
+
+#[test]
+fn leader_arms_on_the_buses_take_over_by_moving_and_the_followers_follow() {
+    let d = dir("leader");
+    let bus = d.join("bus");
+    let target = "[0.3, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3]";
+    let rest = "[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]";
+    let cfg = d.join("emulate.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[emulator]\nleaders = [\n\
+             {{ at_s = 1.5, arm = \"left\", position = {rest} }}, {{ at_s = 2.5, arm = \"left\", position = {target} }},\n\
+             {{ at_s = 1.5, arm = \"right\", position = {rest} }}, {{ at_s = 2.5, arm = \"right\", position = {target} }},\n]\n"
+        ),
+    )
+    .unwrap();
+    let emu =
+        bin().args(["emulate", "--config"]).arg(&cfg).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    for _ in 0..200 {
+        if bus.join("can1.dev").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let run_cfg = d.join("run.toml");
+    std::fs::write(
+        &run_cfg,
+        format!(
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[loop]\nmode = \"hil_collection\"\n\
+             [run]\nseconds = 4.0\n[operator]\nleader_arms = true\nleader_takeover_rad = 0.05\n"
+        ),
+    )
+    .unwrap();
+    let out = bin().args(["run", "--config"]).arg(&run_cfg).output().unwrap();
+    let _ = stop(emu);
+    let r = last_json(&out);
+    let s = &r["session"];
+    assert_eq!(s["faults_seen"], "none", "{r}");
+    let events: Vec<String> = s["events"].as_array().unwrap().iter().map(|e| e.as_str().unwrap().into()).collect();
+    assert!(events.iter().any(|e| e.contains("\"to\":\"operator\"")), "moving a leader took over: {events:?}");
+    assert!(s["intervention_ticks"].as_u64().unwrap() > 300, "{r}");
+    let fin: Vec<f64> = s["final_position"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let want = [0.3, 0.5, -0.5, 0.0, 0.2, 0.0];
+    let err = (0..6).map(|j| (fin[j] - want[j]).abs().max((fin[7 + j] - want[j]).abs())).fold(0.0, f64::max);
+    assert!(err < 0.02, "the followers are {err} rad from the leaders");
+    assert!((fin[6] - 0.3).abs() < 0.05 && (fin[13] - 0.3).abs() < 0.05, "grippers follow: {fin:?}");
+}

@@ -39,6 +39,13 @@ pub struct ArmFeedback {
     pub err_code: u16,
     /// Receive time of the arm status frame (0x2A1).
     pub status_at: u64,
+    /// A leader arm on this bus (teaching mode): its joint targets J1..J6, rad, as it
+    /// sends them for the follower (0x155..0x157), and its gripper opening (0x159), mm.
+    pub leader_joints: [f64; 6],
+    /// Leader gripper stroke, mm.
+    pub leader_gripper_mm: f64,
+    /// Receive time of each leader joint pair frame.
+    pub leader_at: [u64; 3],
 }
 
 impl ArmFeedback {
@@ -72,6 +79,15 @@ impl ArmFeedback {
                 self.gripper_status = status;
                 self.gripper_at = now_ns;
             }
+            // Control frames on our bus come from a leader arm (SocketCAN does not hand
+            // a socket its own frames back).
+            Message::JointTarget { pair, mdeg } if pair < 3 => {
+                let p = pair as usize;
+                self.leader_joints[2 * p] = mdeg_to_rad(mdeg[0]);
+                self.leader_joints[2 * p + 1] = mdeg_to_rad(mdeg[1]);
+                self.leader_at[p] = now_ns;
+            }
+            Message::GripperTarget { stroke_um, .. } => self.leader_gripper_mm = stroke_um as f64 * 1e-3,
             Message::ArmStatus { ctrl_mode, arm_status, err_code, .. } => {
                 self.ctrl_mode = ctrl_mode;
                 self.arm_status = arm_status;
@@ -85,6 +101,13 @@ impl ArmFeedback {
     /// Joint efforts from motor currents, N*m.
     pub fn efforts(&self) -> [f64; 6] {
         std::array::from_fn(|k| self.currents[k] * TORQUE_CONSTANT_NM_PER_A[k])
+    }
+
+    /// The leader's pose (J1..J6 rad, gripper mm) when all its frames are newer than
+    /// `now_ns - max_age_ns`.
+    pub fn leader(&self, now_ns: u64, max_age_ns: u64) -> Option<([f64; 6], f64)> {
+        let fresh = self.leader_at.iter().all(|t| *t != 0 && now_ns.saturating_sub(*t) <= max_age_ns);
+        fresh.then_some((self.leader_joints, self.leader_gripper_mm))
     }
 
     /// True once every joint pair has been heard from.

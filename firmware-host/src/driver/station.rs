@@ -130,6 +130,20 @@ impl<B: CanBus> PiperStation<B> {
         std::mem::take(&mut self.events_dropped)
     }
 
+    /// The leader arms' pose as one 14-d target (grippers normalized), when both leaders
+    /// were heard from within `max_age_ns`: what the follower follows during takeover.
+    pub fn leader_target(&self, max_age_ns: u64) -> Option<control::JointVector> {
+        let now = self.now_ns();
+        let mut v = control::JointVector::ZERO;
+        for a in &self.arms {
+            let (q, g) = a.feedback.leader(now, max_age_ns)?;
+            let o = a.arm.offset();
+            v.0[o..o + 6].copy_from_slice(&q);
+            v.0[o + ARM_DOF - 1] = (g / self.cfg.gripper_stroke_mm).clamp(0.0, 1.0);
+        }
+        Some(v)
+    }
+
     /// Clears latched e-stops and collisions after a person checked the arms; false when
     /// an arm still reports one (then nothing is cleared on that arm).
     pub fn acknowledge(&mut self) -> bool {

@@ -46,6 +46,23 @@ pub struct EmulatorSettings {
     pub fault_seed: u64,
     /// Faults at scheduled times.
     pub faults: Vec<ScheduledFault>,
+    /// Leader arms on the followers' buses (as on a Cobot Magic station): their poses
+    /// over time; each sends its joint and gripper control frames at `leader_hz`.
+    pub leaders: Vec<LeaderWaypoint>,
+    /// Control-frame rate of the leader arms, Hz.
+    pub leader_hz: f64,
+}
+
+/// Where a leader arm is at a time (smoothstep between waypoints; held after the last).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeaderWaypoint {
+    /// Emulator time, s.
+    pub at_s: f64,
+    /// Which arm's leader.
+    pub arm: Side,
+    /// J1..J6 rad, then the gripper opening 0..1.
+    pub position: [f64; 7],
 }
 
 impl Default for EmulatorSettings {
@@ -56,6 +73,8 @@ impl Default for EmulatorSettings {
             gripper_stroke_mm: 70.0,
             fault_seed: 0,
             faults: Vec::new(),
+            leaders: Vec::new(),
+            leader_hz: 200.0,
         }
     }
 }
@@ -79,6 +98,18 @@ pub struct EmulatorStats {
     pub faults_applied: u64,
     /// Run-time fault commands that did not parse.
     pub bad_commands: u64,
+}
+
+/// The control frames a leader arm in teaching mode sends for its follower.
+fn leader_frames(q: &[f64; 7], stroke_mm: f64) -> [CanFrame; 4] {
+    use crate::protocol::Message;
+    use crate::protocol::units::{mm_to_um, rad_to_mdeg};
+    let pair = |p: usize| {
+        Message::JointTarget { pair: p as u8, mdeg: [rad_to_mdeg(q[2 * p]), rad_to_mdeg(q[2 * p + 1])] }.encode()
+    };
+    let gripper =
+        Message::GripperTarget { stroke_um: mm_to_um(q[6] * stroke_mm), effort_mnm: 1000, control: 0x01, set_zero: 0 };
+    [pair(0), pair(1), pair(2), gripper.encode()]
 }
 
 /// splitmix64: small, seeded, deterministic.
@@ -120,6 +151,7 @@ pub struct Emulator {
     next_fault: usize,
     control: Option<UnixDatagram>,
     stats: EmulatorStats,
+    next_leader_ns: u64,
 }
 
 impl Emulator {
@@ -172,6 +204,7 @@ impl Emulator {
             next_fault: 0,
             control,
             stats: EmulatorStats::default(),
+            next_leader_ns: 0,
         })
     }
 
@@ -374,6 +407,16 @@ impl Emulator {
             }
         }
         self.flush_delayed();
+        if !self.settings.leaders.is_empty() && self.time_ns >= self.next_leader_ns {
+            self.next_leader_ns += (1e9 / self.settings.leader_hz.max(1.0)) as u64;
+            for side in [Side::Left, Side::Right] {
+                if let Some(q) = self.leader_pose(side) {
+                    for f in leader_frames(&q, self.settings.gripper_stroke_mm) {
+                        self.transmit(side.index(), &f);
+                    }
+                }
+            }
+        }
         if self.garbage_per_s > 0.0 {
             self.garbage_due += self.garbage_per_s * self.step_ns as f64 * 1e-9;
             while self.garbage_due >= 1.0 {
@@ -400,6 +443,24 @@ impl Emulator {
             self.delayed.pop_front();
             self.transmit(i, &frame);
         }
+    }
+
+    fn leader_pose(&self, side: Side) -> Option<[f64; 7]> {
+        let t = self.time_ns as f64 * 1e-9;
+        let mut points = self.settings.leaders.iter().filter(|w| w.arm == side);
+        let mut prev = points.next()?;
+        if t <= prev.at_s {
+            return Some(prev.position);
+        }
+        for w in points {
+            if t < w.at_s {
+                let a = ((t - prev.at_s) / (w.at_s - prev.at_s)).clamp(0.0, 1.0);
+                let s = a * a * (3.0 - 2.0 * a);
+                return Some(std::array::from_fn(|j| prev.position[j] + s * (w.position[j] - prev.position[j])));
+            }
+            prev = w;
+        }
+        Some(prev.position)
     }
 
     /// Steps in real time (absolute deadlines, one step per 2 ms) until `stop` is set or
