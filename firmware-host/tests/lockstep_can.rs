@@ -111,6 +111,7 @@ fn every_harmful_fault_stops_the_arms_with_its_typed_fault() {
         ("bus-off", Fault::BusOff { arm: Side::Left, off_ms: 200.0 }, FaultSet::COMMUNICATION),
         ("error-passive", Fault::ErrorPassive { arm: Side::Right }, FaultSet::COMMUNICATION),
         ("long-delay", Fault::Delay { ms: 60.0 }, FaultSet::COMMUNICATION),
+        ("drive-off", Fault::DriveOff { arm: Side::Left, motor: 6 }, FaultSet::NOT_ENABLED),
     ];
     for (name, fault, expected) in cases {
         let mut rig = rig(name, with_fault(fault));
@@ -164,4 +165,23 @@ fn a_missing_arm_is_a_startup_error_a_technician_understands() {
     assert!(e.contains("right arm on can1 sends no feedback") && e.contains("ip link show can1"), "{e}");
     assert_eq!(rig.station.arm(control::Arm::Right).feedback().joints_at, [0; 3]);
     let _ = Source::Stopped;
+}
+
+#[test]
+fn bus_off_again_and_again_is_reopened_three_times_then_the_bus_is_lost() {
+    let faults = [0.5, 0.8, 1.1, 1.4]
+        .iter()
+        .map(|t| ScheduledFault { at_s: *t, fault: Fault::BusOff { arm: Side::Right, off_ms: 50.0 } })
+        .collect();
+    let mut rig = rig("bus-lost", EmulatorSettings { faults, ..EmulatorSettings::default() });
+    let r = run(&mut rig, 2.0);
+    assert!(FaultSet(r.fault_bits).contains(FaultSet::COMMUNICATION));
+    let mut events = Vec::new();
+    rig.station.drain_events(|e| events.push(e));
+    let reopened = events.iter().filter(|e| matches!(e, DriverEvent::BusReopened { .. })).count();
+    assert_eq!(reopened, 3, "{events:?}");
+    assert!(events.iter().any(|e| matches!(e, DriverEvent::BusLost { reopens: 3, .. })), "{events:?}");
+    assert_eq!(rig.station.counters()[1].reopens, 3);
+    // A lost bus stays a communication fault.
+    assert!(rig.station.faults().contains(FaultSet::COMMUNICATION));
 }

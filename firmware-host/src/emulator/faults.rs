@@ -66,6 +66,13 @@ pub enum Fault {
         /// Motor 1..=6.
         motor: u8,
     },
+    /// A motor's drive powers down (it reports itself disabled and stops following).
+    DriveOff {
+        /// Arm.
+        arm: Side,
+        /// Motor 1..=6.
+        motor: u8,
+    },
     /// The whole arm stops sending.
     SilentArm {
         /// Arm.
@@ -140,7 +147,7 @@ fn motor(word: Option<&str>) -> Result<u8, String> {
 }
 
 /// Parses a run-time command: `bus_off left [ms]`, `error_passive right`, `estop left`,
-/// `collision left`, `motor_error left 3 0x04`, `silent_motor left 3`, `silent_arm right`,
+/// `collision left`, `motor_error left 3 0x04`, `silent_motor left 3`, `drive_off left 2`, `silent_arm right`,
 /// `drop 0.05`, `delay 30`, `garbage 100`, `recover left`.
 pub fn parse_command(line: &str) -> Result<Fault, String> {
     let mut w = line.split_whitespace();
@@ -162,6 +169,7 @@ pub fn parse_command(line: &str) -> Result<Fault, String> {
         }
         "silent_motor" => Fault::SilentMotor { arm: side(w.next())?, motor: motor(w.next())? },
         "silent_arm" => Fault::SilentArm { arm: side(w.next())? },
+        "drive_off" => Fault::DriveOff { arm: side(w.next())?, motor: motor(w.next())? },
         "drop" => {
             let probability: f64 = number(w.next(), "probability")?;
             if !(0.0..=1.0).contains(&probability) {

@@ -257,6 +257,9 @@ impl Emulator {
             }
             Fault::SilentMotor { arm, motor } => self.arms[arm.index()].silent_motors |= 1 << (motor.clamp(1, 6) - 1),
             Fault::SilentArm { arm } => self.arms[arm.index()].silent = true,
+            Fault::DriveOff { arm, motor } => {
+                self.arms[arm.index()].motors_enabled[(motor.clamp(1, 6) - 1) as usize] = false
+            }
             Fault::Drop { probability } => self.drop_probability = probability.clamp(0.0, 1.0),
             Fault::Delay { ms } => self.delay_ns = (ms.max(0.0) * 1e6) as u64,
             Fault::Garbage { per_s } => self.garbage_per_s = per_s.max(0.0),
