@@ -1,0 +1,157 @@
+//! The collision world: the table and the objects where the twin has them, and each
+//! arm's link shapes (exactly the twin's colliders, in their link frames) placed by
+//! forward kinematics at a configuration to test.
+
+use control::Arm;
+use nalgebra::Isometry3;
+use rapier3d::geometry::SharedShape;
+use rapier3d::math::Pose;
+use rapier3d::parry::query;
+use sim_twin::Twin;
+use sim_twin::physics::convert::{to_isometry, to_pose};
+
+/// A shape fixed in the world.
+#[derive(Clone)]
+pub struct Obstacle {
+    /// `table` or the object's name.
+    pub name: String,
+    /// World pose.
+    pub pose: Pose,
+    /// Shape.
+    pub shape: SharedShape,
+}
+
+#[derive(Clone)]
+struct LinkShape {
+    /// Index into the forward-kinematics links (0 = base).
+    link: usize,
+    /// Pose in the link frame.
+    local: Pose,
+    shape: SharedShape,
+}
+
+/// See the module docs.
+#[derive(Clone)]
+pub struct CollisionWorld {
+    obstacles: Vec<Obstacle>,
+    arms: [Vec<LinkShape>; 2],
+    model: sim_twin::model::ArmModel,
+    mounts: [Isometry3<f64>; 2],
+}
+
+fn arm_index(arm: Arm) -> usize {
+    match arm {
+        Arm::Left => 0,
+        Arm::Right => 1,
+    }
+}
+
+impl CollisionWorld {
+    /// The world of `twin` as it is now (objects at their current poses).
+    pub fn from_twin(twin: &Twin) -> CollisionWorld {
+        let p = twin.physics();
+        let mut obstacles = Vec::new();
+        let mut add = |name: &str, body: rapier3d::dynamics::RigidBodyHandle| {
+            for h in p.bodies[body].colliders() {
+                let c = &p.colliders[*h];
+                obstacles.push(Obstacle { name: name.into(), pose: *c.position(), shape: c.shared_shape().clone() });
+            }
+        };
+        add("table", twin.table_body());
+        for (i, o) in twin.scene().spec.objects.iter().enumerate() {
+            add(&o.name, twin.object_body(i));
+        }
+        let arms = Arm::BOTH.map(|arm| {
+            let bodies = twin.arm_bodies(arm);
+            std::iter::once(bodies.base)
+                .chain(bodies.links.iter().copied())
+                .enumerate()
+                .flat_map(|(link, body)| {
+                    p.bodies[body].colliders().iter().map(move |h| {
+                        let c = &p.colliders[*h];
+                        LinkShape {
+                            link,
+                            local: c.position_wrt_parent().copied().unwrap_or(Pose::IDENTITY),
+                            shape: c.shared_shape().clone(),
+                        }
+                    })
+                })
+                .collect::<Vec<_>>()
+        });
+        let station = twin.station();
+        CollisionWorld {
+            obstacles,
+            arms,
+            model: station.model.clone(),
+            mounts: [*station.mount(Arm::Left), *station.mount(Arm::Right)],
+        }
+    }
+
+    /// The obstacles.
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
+    }
+
+    /// World poses of `arm`'s link shapes at joint angles `q` (rad) and gripper `opening`.
+    fn placed(&self, arm: Arm, q: &[f64; 6], opening: f64) -> Vec<(Pose, &SharedShape)> {
+        let i = arm_index(arm);
+        let fk = self.model.forward_kinematics(q, opening);
+        self.arms[i]
+            .iter()
+            .filter_map(|s| {
+                let link = fk.links.get(s.link)?;
+                Some((to_pose(&(self.mounts[i] * link)) * s.local, &s.shape))
+            })
+            .collect()
+    }
+
+    /// Smallest distance, m, between `arm` at (`q`, `opening`) and every obstacle whose
+    /// name is not in `ignore` (an object being grasped, say); 0 when touching or
+    /// penetrating. The base is left out (it stands on the table).
+    pub fn clearance(&self, arm: Arm, q: &[f64; 6], opening: f64, ignore: &[&str]) -> f64 {
+        let mut best = f64::INFINITY;
+        let links = self.placed(arm, q, opening);
+        let base_shapes = self.arms[arm_index(arm)].iter().filter(|s| s.link == 0).count();
+        for (pose, shape) in links.iter().skip(base_shapes) {
+            for o in self.obstacles.iter().filter(|o| !ignore.contains(&o.name.as_str())) {
+                if let Ok(d) = query::distance(pose, shape.as_ref(), &o.pose, o.shape.as_ref()) {
+                    best = best.min(d.distance as f64);
+                }
+            }
+        }
+        best.max(0.0)
+    }
+
+    /// Smallest clearance along the straight joint-space segment `from` -> `to`, checked
+    /// every `max_step` rad of the largest joint change (endpoints included).
+    pub fn segment_clearance(
+        &self,
+        arm: Arm,
+        from: &[f64; 6],
+        to: &[f64; 6],
+        opening: f64,
+        ignore: &[&str],
+        max_step: f64,
+    ) -> f64 {
+        let span = from.iter().zip(to).map(|(a, b)| (b - a).abs()).fold(0.0, f64::max);
+        let n = ((span / max_step.max(1e-4)).ceil() as usize).max(1);
+        (0..=n)
+            .map(|k| {
+                let s = k as f64 / n as f64;
+                let q = std::array::from_fn(|j| from[j] + s * (to[j] - from[j]));
+                self.clearance(arm, &q, opening, ignore)
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// World poses of `arm`'s links at `q` (base first), as the twin would place them.
+    pub fn link_poses(&self, arm: Arm, q: &[f64; 6], opening: f64) -> Vec<Isometry3<f64>> {
+        let i = arm_index(arm);
+        self.model.forward_kinematics(q, opening).links.iter().map(|l| self.mounts[i] * l).collect()
+    }
+}
+
+/// Pose conversion for callers that hold nalgebra poses.
+pub fn isometry(p: &Pose) -> Isometry3<f64> {
+    to_isometry(p)
+}

@@ -1,0 +1,12 @@
+//! Motion for EmbodiRSI (paper sec. 3.2, appendix B.2): the trajectory agent's tools.
+//!
+//! - [`collision`]: a collision world built from the twin's scene and the robot's own
+//!   collision geometry, posed at any joint configuration by the arm model's forward
+//!   kinematics: clearance of a configuration and of a joint-space segment.
+//!
+//! Kinematics (FK, multi-seed damped-least-squares IK within the joint limits) lives
+//! beside the arm models in `sim_twin::model`. Task compilation, grasp candidates,
+//! object routes, sequential planning and validated demonstrations are still to come.
+#![warn(missing_docs)]
+
+pub mod collision;
