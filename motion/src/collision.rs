@@ -87,6 +87,11 @@ impl CollisionWorld {
         }
     }
 
+    /// Joint limits (lower, upper) of the arm model, rad.
+    pub fn joint_ranges(&self) -> [(f64, f64); 6] {
+        self.model.joint_ranges()
+    }
+
     /// The obstacles.
     pub fn obstacles(&self) -> &[Obstacle] {
         &self.obstacles

@@ -4,9 +4,14 @@
 //!   collision geometry, posed at any joint configuration by the arm model's forward
 //!   kinematics: clearance of a configuration and of a joint-space segment.
 //!
+//! - [`planner`]: RRT-Connect in joint space, shortcut smoothing, time parameterization
+//!   within the joint velocity and acceleration limits.
+//!
 //! Kinematics (FK, multi-seed damped-least-squares IK within the joint limits) lives
 //! beside the arm models in `sim_twin::model`. Task compilation, grasp candidates,
-//! object routes, sequential planning and validated demonstrations are still to come.
+//! object routes, whole-program sequential planning and validated demonstrations are
+//! still to come.
 #![warn(missing_docs)]
 
 pub mod collision;
+pub mod planner;
