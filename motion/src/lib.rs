@@ -4,6 +4,7 @@
 //!   collision geometry, posed at any joint configuration by the arm model's forward
 //!   kinematics: clearance of a configuration and of a joint-space segment.
 //!
+//! - [`kinematics`]: the arm models' FK and IK with planning tolerances (1e-7 m) and seeds.
 //! - [`planner`]: RRT-Connect in joint space, shortcut smoothing, time parameterization
 //!   within the joint velocity and acceleration limits.
 //!
@@ -14,4 +15,5 @@
 #![warn(missing_docs)]
 
 pub mod collision;
+pub mod kinematics;
 pub mod planner;
