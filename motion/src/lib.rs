@@ -8,8 +8,10 @@
 //! - [`planner`]: RRT-Connect in joint space, shortcut smoothing, time parameterization
 //!   within the joint velocity and acceleration limits.
 //!
+//! - [`tasks`]: task compilation: the ordered subtasks, resolved, each with its arm.
+//!
 //! Kinematics (FK, multi-seed damped-least-squares IK within the joint limits) lives
-//! beside the arm models in `sim_twin::model`. Task compilation, grasp candidates,
+//! beside the arm models in `sim_twin::model`. Grasp candidates,
 //! object routes, whole-program sequential planning and validated demonstrations are
 //! still to come.
 #![warn(missing_docs)]
@@ -17,3 +19,4 @@
 pub mod collision;
 pub mod kinematics;
 pub mod planner;
+pub mod tasks;
