@@ -21,7 +21,7 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
              exec {} --exact {TEST} --nocapture --test-threads 1",
             exe.display()
         );
-        let out = Command::new("unshare").args(["-n", "sh", "-c", &script]).env("FH_LCM_NETNS", "1").output().unwrap();
+        let out = Command::new("unshare").args(["-rn", "sh", "-c", &script]).env("FH_LCM_NETNS", "1").output().unwrap();
         let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
         assert!(out.status.success() && text.contains("1 passed"), "inside the network namespace:\n{text}");
         return;

@@ -1,6 +1,6 @@
 //! Our LCM UDP multicast transport against the official LCM library (python, from PyPI):
 //! short and fragmented messages both ways. Runs inside a network namespace the test
-//! creates (`unshare -n`, multicast routed on its loopback), never on a real network.
+//! creates (`unshare -rn`: a user and network namespace, so no root is needed where user namespaces are enabled; multicast routed on its loopback), never on a real network.
 
 use std::io::BufRead;
 use std::path::Path;
@@ -24,7 +24,7 @@ fn our_udp_multicast_transport_talks_to_official_lcm() {
              exec {} --exact {TEST} --nocapture --test-threads 1",
             exe.display()
         );
-        let out = Command::new("unshare").args(["-n", "sh", "-c", &script]).env("FH_LCM_NETNS", "1").output().unwrap();
+        let out = Command::new("unshare").args(["-rn", "sh", "-c", &script]).env("FH_LCM_NETNS", "1").output().unwrap();
         let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
         assert!(out.status.success(), "inside the network namespace (needs root or user namespaces):\n{text}");
         assert!(text.contains("1 passed"), "{text}");
