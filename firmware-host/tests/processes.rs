@@ -5,6 +5,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
+/// The tests here run real-time processes (the loop, the emulator): one scenario at a
+/// time, so that on a small CI machine they do not starve each other into stale feedback.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_firmware-host"))
 }
@@ -80,6 +87,7 @@ fn stop(mut child: Child) -> serde_json::Value {
 
 #[test]
 fn a_scripted_motion_through_can_frames_between_two_processes_reaches_its_goal() {
+    let _serial = serial();
     let d = dir("motion");
     let emu = emulator(&d);
     let out = bin().args(["run", "--config"]).arg(run_config(&d, 3.0)).output().unwrap();
@@ -101,6 +109,7 @@ fn a_scripted_motion_through_can_frames_between_two_processes_reaches_its_goal()
 
 #[test]
 fn an_estop_injected_at_run_time_stops_the_arms_and_stays_reported() {
+    let _serial = serial();
     let d = dir("inject");
     let emu = emulator(&d);
     let run = bin()
@@ -138,6 +147,7 @@ fn an_estop_injected_at_run_time_stops_the_arms_and_stays_reported() {
 
 #[test]
 fn startup_checks_say_what_is_wrong() {
+    let _serial = serial();
     // No emulator: the arms do not answer.
     let d = dir("startup");
     let cfg = run_config(&d, 1.0);
@@ -180,6 +190,7 @@ impl policy_bridge::Policy for Pose {
 
 #[test]
 fn run_drives_the_arms_from_an_out_of_process_policy_and_holds_then_stops_when_it_dies() {
+    let _serial = serial();
     let d = dir("policy");
     let emu = emulator(&d);
     let name = format!("fh-run-{}", std::process::id());
@@ -226,6 +237,7 @@ fn run_drives_the_arms_from_an_out_of_process_policy_and_holds_then_stops_when_i
 
 #[test]
 fn leader_arms_on_the_buses_take_over_by_moving_and_the_followers_follow() {
+    let _serial = serial();
     let d = dir("leader");
     let bus = d.join("bus");
     let target = "[0.3, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3]";
