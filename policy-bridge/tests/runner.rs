@@ -13,6 +13,12 @@ use control::{
 use policy_bridge::runner::{ChunkRequester, connect};
 use policy_bridge::{Image, Observation};
 
+/// One wall-clock loop at a time (a small CI machine runs the tests of a file in parallel).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 struct Outcome {
     events: Vec<TimedEvent>,
     commands: Vec<(u64, JointVector)>,
@@ -107,6 +113,7 @@ fn check_limits(commands: &[(u64, JointVector)]) {
 
 #[test]
 fn chunks_from_a_policy_process_are_stitched_within_the_limits_and_its_death_holds_then_stops() {
+    let _serial = serial();
     let name = format!("runner-{}", std::process::id());
     let mut child = Command::new(env!("CARGO_BIN_EXE_embodirsi-policy"))
         .args(["--shm", &name, "--policy", "sway"])
@@ -137,6 +144,7 @@ fn chunks_from_a_policy_process_are_stitched_within_the_limits_and_its_death_hol
 
 #[test]
 fn nan_actions_are_refused_and_the_watchdog_takes_over() {
+    let _serial = serial();
     let name = format!("runner-nan-{}", std::process::id());
     let mut child = Command::new(env!("CARGO_BIN_EXE_embodirsi-policy"))
         .args(["--shm", &name, "--policy", "sway", "--nan-at", "3"])
