@@ -14,16 +14,7 @@ const TEST: &str = "an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back
 #[test]
 fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
     let venv = common::lcm_venv();
-    if std::env::var("FH_LCM_NETNS").is_err() {
-        let exe = std::env::current_exe().unwrap();
-        let script = format!(
-            "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo && \
-             exec {} --exact {TEST} --nocapture --test-threads 1",
-            exe.display()
-        );
-        let out = Command::new("unshare").args(["-rn", "sh", "-c", &script]).env("FH_LCM_NETNS", "1").output().unwrap();
-        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-        assert!(out.status.success() && text.contains("1 passed"), "inside the network namespace:\n{text}");
+    if !common::inside_netns(TEST) {
         return;
     }
     let bin = env!("CARGO_BIN_EXE_firmware-host");

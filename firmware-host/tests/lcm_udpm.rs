@@ -17,17 +17,7 @@ const TEST: &str = "our_udp_multicast_transport_talks_to_official_lcm";
 #[test]
 fn our_udp_multicast_transport_talks_to_official_lcm() {
     let venv = common::lcm_venv();
-    if std::env::var("FH_LCM_NETNS").is_err() {
-        let exe = std::env::current_exe().unwrap();
-        let script = format!(
-            "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo && \
-             exec {} --exact {TEST} --nocapture --test-threads 1",
-            exe.display()
-        );
-        let out = Command::new("unshare").args(["-rn", "sh", "-c", &script]).env("FH_LCM_NETNS", "1").output().unwrap();
-        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-        assert!(out.status.success(), "inside the network namespace (needs root or user namespaces):\n{text}");
-        assert!(text.contains("1 passed"), "{text}");
+    if !common::inside_netns(TEST) {
         return;
     }
     // Inside the namespace.
