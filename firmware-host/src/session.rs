@@ -195,6 +195,61 @@ pub struct SessionParts<'a, 'q, R, P> {
     pub pacer: &'a mut P,
 }
 
+/// What both session runners learn from the loop's records and events.
+#[derive(Default)]
+struct Tally {
+    previous: Option<JointVector>,
+    /// Every fault the robot reported.
+    seen: FaultSet,
+    /// The faults of the latest fault event (what the robot reports now, while the
+    /// records carry the fault flag).
+    current: FaultSet,
+}
+
+impl Tally {
+    fn record(&mut self, report: &mut SessionReport, r: &TickRecord, period_ns: u64, goal: Option<JointVector>) {
+        if r.flags.contains(control::TickFlags::LIMITED) {
+            report.limited_ticks += 1;
+        }
+        if r.flags.contains(control::TickFlags::INTERVENTION) {
+            report.intervention_ticks += 1;
+        }
+        if let Some(p) = self.previous {
+            report.max_command_step = report.max_command_step.max(p.max_abs_diff(&r.command.position));
+        }
+        self.previous = Some(r.command.position);
+        report.ticks = r.tick + 1;
+        report.seconds = (r.tick + 1) as f64 * period_ns as f64 * 1e-9;
+        report.final_position = r.state.position.0.to_vec();
+        report.final_source = format!("{:?}", r.source).to_lowercase();
+        if let Some(goal) = goal {
+            report.final_error = goal.max_abs_diff(&r.state.position);
+        }
+    }
+
+    fn event(&mut self, report: &mut SessionReport, e: &control::TimedEvent) {
+        if let Event::Fault { faults: f, .. } = e.event {
+            self.seen = self.seen.union(f);
+            self.current = f;
+            report.first_fault_tick.get_or_insert(e.tick);
+        }
+        if let Event::SourceChanged { stop_cause: Some(c), .. } = e.event {
+            report.stop_cause = Some(stop_cause_name(c).into());
+        }
+        report.events.push(serde_json::to_string(e).unwrap_or_default());
+    }
+
+    /// Fault bits to publish with record `r`.
+    fn faults_now(&self, r: &TickRecord) -> FaultSet {
+        if r.flags.contains(control::TickFlags::FAULT) { self.current } else { FaultSet::NONE }
+    }
+
+    fn finish(&self, report: &mut SessionReport) {
+        report.faults_seen = self.seen.to_string();
+        report.fault_bits = self.seen.0;
+    }
+}
+
 /// Runs the loop for `ticks` (or until `stop`), feeding `script` from `start` as
 /// policy chunks every 0.5 s. `each` sees every tick (recording, checks).
 pub fn run<R: Robot, P: Pacer>(
@@ -211,9 +266,9 @@ pub fn run<R: Robot, P: Pacer>(
     if !script.waypoints.is_empty() {
         let _ = client.inputs.enqueue(ControlInput::StartPolicy);
     }
+    let period = cl.settings().period_ns;
     let mut next_chunk_step = 0;
-    let mut faults = FaultSet::NONE;
-    let mut previous: Option<JointVector> = None;
+    let mut tally = Tally::default();
     for _ in 0..ticks {
         if stop.load(Ordering::Relaxed) {
             break;
@@ -230,35 +285,14 @@ pub fn run<R: Robot, P: Pacer>(
                 next_chunk_step = step + 25;
             }
         }
-        report.ticks += 1;
-        if r.flags.contains(control::TickFlags::LIMITED) {
-            report.limited_ticks += 1;
-        }
-        if let Some(p) = previous {
-            report.max_command_step = report.max_command_step.max(p.max_abs_diff(&r.command.position));
-        }
-        previous = Some(r.command.position);
+        tally.record(&mut report, &r, period, script.goal());
         while client.records.dequeue().is_some() {}
         while let Some(e) = client.events.dequeue() {
-            if let Event::Fault { faults: f, .. } = e.event {
-                faults = faults.union(f);
-                report.first_fault_tick.get_or_insert(e.tick);
-            }
-            if let Event::SourceChanged { stop_cause: Some(c), .. } = e.event {
-                report.stop_cause = Some(stop_cause_name(c).into());
-            }
-            report.events.push(serde_json::to_string(&e).unwrap_or_default());
+            tally.event(&mut report, &e);
         }
         each(&r, robot);
-        report.final_position = r.state.position.0.to_vec();
-        report.seconds = r.time_ns as f64 * 1e-9;
-        report.final_source = format!("{:?}", r.source).to_lowercase();
-        if let Some(goal) = script.goal() {
-            report.final_error = goal.max_abs_diff(&r.state.position);
-        }
     }
-    report.faults_seen = faults.to_string();
-    report.fault_bits = faults.0;
+    tally.finish(&mut report);
     report
 }
 
@@ -301,7 +335,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
         let loop_done = &loop_done;
         let worker = s.spawn(move || {
             let mut report = SessionReport::default();
-            let (mut next_chunk_step, mut faults, mut previous) = (0, FaultSet::NONE, None::<JointVector>);
+            let (mut next_chunk_step, mut tally) = (0, Tally::default());
             let mut idle = false;
             let mut last_ns = 0;
             loop {
@@ -355,13 +389,10 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                         l.on_tick(&r, client);
                     }
                     if let Some(l) = lcm.as_mut() {
-                        l.on_tick(&r);
+                        l.on_tick(&r, tally.faults_now(&r));
                     }
                     if let Some(rec) = recorder.as_mut() {
                         rec.on_tick(&r);
-                    }
-                    if r.flags.contains(control::TickFlags::INTERVENTION) {
-                        report.intervention_ticks += 1;
                     }
                     if let Some(p) = policy.as_mut() {
                         p.feed(&r, client);
@@ -373,20 +404,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                         let _ = client.policy_chunks.enqueue(script.chunk(from, step_s, &start));
                         next_chunk_step = from + 25;
                     }
-                    if r.flags.contains(control::TickFlags::LIMITED) {
-                        report.limited_ticks += 1;
-                    }
-                    if let Some(p) = previous {
-                        report.max_command_step = report.max_command_step.max(p.max_abs_diff(&r.command.position));
-                    }
-                    previous = Some(r.command.position);
-                    report.ticks = r.tick + 1;
-                    report.final_position = r.state.position.0.to_vec();
-                    report.seconds = (r.tick + 1) as f64 * period as f64 * 1e-9;
-                    report.final_source = format!("{:?}", r.source).to_lowercase();
-                    if let Some(goal) = script.goal() {
-                        report.final_error = goal.max_abs_diff(&r.state.position);
-                    }
+                    tally.record(&mut report, &r, period, script.goal());
                     record(Some(&r), None);
                 }
                 while let Some(e) = client.events.dequeue() {
@@ -394,14 +412,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                     if let Some(rec) = recorder.as_mut() {
                         rec.on_event(&e);
                     }
-                    if let Event::Fault { faults: f, .. } = e.event {
-                        faults = faults.union(f);
-                        report.first_fault_tick.get_or_insert(e.tick);
-                    }
-                    if let Event::SourceChanged { stop_cause: Some(c), .. } = e.event {
-                        report.stop_cause = Some(stop_cause_name(c).into());
-                    }
-                    report.events.push(serde_json::to_string(&e).unwrap_or_default());
+                    tally.event(&mut report, &e);
                     record(None, Some(&e));
                 }
                 if finished && !any {
@@ -413,8 +424,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                 }
                 std::thread::sleep(std::time::Duration::from_millis(1));
             }
-            report.faults_seen = faults.to_string();
-            report.fault_bits = faults.0;
+            tally.finish(&mut report);
             report.policy = policy.map(|p| p.requester.stats().clone());
             report.lcm_published = lcm.map(|l| l.published);
             if let Some(mut rec) = recorder {

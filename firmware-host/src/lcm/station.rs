@@ -124,8 +124,9 @@ impl LcmStation {
         })
     }
 
-    /// Publishes the state of `r` when the next state message is due.
-    pub fn on_tick(&mut self, r: &TickRecord) {
+    /// Publishes the state of `r`, with the robot's current `faults`, when the next state
+    /// message is due.
+    pub fn on_tick(&mut self, r: &TickRecord, faults: control::FaultSet) {
         if r.time_ns < self.next_ns {
             return;
         }
@@ -138,7 +139,7 @@ impl LcmStation {
             effort: r.state.effort.0,
             command: r.command.position.0,
             source: source_code(r.source),
-            faults: 0,
+            faults: faults.0 as i32,
             intervention: r.flags.contains(control::TickFlags::INTERVENTION),
         };
         if self.publisher.publish(&self.channel, &m.encode()).is_ok() {

@@ -133,6 +133,8 @@ pub struct Reassembler {
 pub struct LcmSubscriber {
     socket: UdpSocket,
     reassembler: Reassembler,
+    /// One datagram's room, allocated once.
+    buf: Vec<u8>,
     /// Datagrams that were not LCM messages.
     pub malformed: u64,
 }
@@ -151,25 +153,24 @@ impl LcmSubscriber {
         s.bind(&SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, url.port).into())?;
         s.join_multicast_v4(&url.group, &Ipv4Addr::UNSPECIFIED)?;
         s.set_recv_buffer_size(2 << 20)?;
-        Ok(LcmSubscriber { socket: s.into(), reassembler: Reassembler::default(), malformed: 0 })
+        Ok(LcmSubscriber { socket: s.into(), reassembler: Reassembler::default(), buf: vec![0; 65_536], malformed: 0 })
     }
 
     /// The next complete message (channel, payload), waiting up to `timeout`.
     pub fn recv(&mut self, timeout: Duration) -> io::Result<Option<(String, Vec<u8>)>> {
         let deadline = Instant::now() + timeout;
-        let mut buf = vec![0u8; 65_536];
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 return Ok(None);
             }
             self.socket.set_read_timeout(Some(left))?;
-            let (n, from) = match self.socket.recv_from(&mut buf) {
+            let (n, from) = match self.socket.recv_from(&mut self.buf) {
                 Ok(r) => r,
                 Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut) => return Ok(None),
                 Err(e) => return Err(e),
             };
-            let m = self.reassembler.feed(&buf[..n], from);
+            let m = self.reassembler.feed(&self.buf[..n], from);
             self.malformed = self.reassembler.malformed;
             if let Some(m) = m {
                 return Ok(Some(m));
