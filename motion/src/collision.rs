@@ -92,6 +92,17 @@ impl CollisionWorld {
         self.model.joint_ranges()
     }
 
+    /// This world with object `name` moved from pose `from` to pose `to` (world; after
+    /// a placement, for the motions that follow it).
+    pub fn with_moved(&self, name: &str, from: &Isometry3<f64>, to: &Isometry3<f64>) -> CollisionWorld {
+        let mut out = self.clone();
+        let delta = to_pose(&(to * from.inverse()));
+        for o in out.obstacles.iter_mut().filter(|o| o.name == name) {
+            o.pose = delta * o.pose;
+        }
+        out
+    }
+
     /// The obstacles.
     pub fn obstacles(&self) -> &[Obstacle] {
         &self.obstacles

@@ -39,3 +39,25 @@ pub fn solve(model: &ArmModel, target: &Isometry3<f64>, near: &[f64; 6]) -> Opti
         model.inverse_kinematics(target, &[coarse.q], &precise())
     })
 }
+
+/// Execution-grade settings: 0.5 mm and 5 mrad, what the servo tracking resolves.
+pub fn quick() -> IkOptions {
+    IkOptions { position_tolerance: 5e-4, rotation_tolerance: 5e-3, max_iterations: 150, ..IkOptions::default() }
+}
+
+/// Joint angles near `near` putting the tool at `target` (arm base frame) to
+/// [`quick`] tolerances: `near` first, then the first 23 spread seeds. For screening
+/// many candidates, where most of the time goes into the ones that fail.
+pub fn solve_quick(model: &ArmModel, target: &Isometry3<f64>, near: &[f64; 6]) -> Option<[f64; 6]> {
+    let seeds = seeds(model, near);
+    model.inverse_kinematics(target, &seeds[..24], &quick()).map(|s| s.q)
+}
+
+/// Joint angles continuing from `from` (one seed, no branch change): for dense paths,
+/// where each pose is a small step from the last. `None` when the solution would jump
+/// more than `max_jump` rad in some joint (a branch flip, not a continuous path).
+pub fn solve_continuing(model: &ArmModel, target: &Isometry3<f64>, from: &[f64; 6], max_jump: f64) -> Option<[f64; 6]> {
+    let options = IkOptions { max_iterations: 100, ..quick() };
+    let s = model.inverse_kinematics(target, std::slice::from_ref(from), &options)?;
+    s.q.iter().zip(from).all(|(a, b)| (a - b).abs() <= max_jump).then_some(s.q)
+}

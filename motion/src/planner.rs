@@ -261,3 +261,54 @@ pub fn time_parameterize(path: &[Q], velocity: &[f64; 6], acceleration: &[f64; 6
     }
     out
 }
+
+/// Samples of a dense path (small steps, as a densified route gives) timed as one
+/// motion: a single trapezoid in arc length (the largest joint change, rad) whose rate
+/// and acceleration no joint exceeds, without stopping at the intermediate points.
+/// Returns configurations every `dt_s`, the last one `path`'s end.
+pub fn time_parameterize_path(path: &[Q], velocity: f64, acceleration: f64, dt_s: f64) -> Vec<Q> {
+    let Some(first) = path.first() else { return Vec::new() };
+    let mut arc = vec![0.0];
+    for w in path.windows(2) {
+        let last = arc[arc.len() - 1];
+        arc.push(last + span(&w[0], &w[1]));
+    }
+    let total = arc[arc.len() - 1];
+    if total < 1e-12 {
+        return vec![*first];
+    }
+    let ta = velocity / acceleration;
+    let (ta, tc, peak) = if acceleration * ta * ta >= total {
+        let ta = (total / acceleration).sqrt();
+        (ta, 0.0, acceleration * ta)
+    } else {
+        (ta, (total - acceleration * ta * ta) / velocity, velocity)
+    };
+    let duration = 2.0 * ta + tc;
+    let s_at = |t: f64| {
+        if t < ta {
+            0.5 * acceleration * t * t
+        } else if t < ta + tc {
+            0.5 * acceleration * ta * ta + peak * (t - ta)
+        } else {
+            let r = (duration - t).max(0.0);
+            total - 0.5 * acceleration * r * r
+        }
+    };
+    let n = (duration / dt_s).ceil().max(1.0) as usize;
+    let mut out = Vec::with_capacity(n + 1);
+    let mut seg = 0;
+    for k in 0..=n {
+        let s = s_at((k as f64 * dt_s).min(duration)).clamp(0.0, total);
+        while seg + 2 < arc.len() && arc[seg + 1] < s {
+            seg += 1;
+        }
+        let (a, b) = (arc[seg], arc[seg + 1]);
+        let u = if b - a > 1e-12 { ((s - a) / (b - a)).clamp(0.0, 1.0) } else { 1.0 };
+        out.push(std::array::from_fn(|j| path[seg][j] + u * (path[seg + 1][j] - path[seg][j])));
+    }
+    if let (Some(last), Some(end)) = (out.last_mut(), path.last()) {
+        *last = *end;
+    }
+    out
+}

@@ -6,4 +6,5 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod collect;
 pub mod twin_run;

@@ -81,6 +81,9 @@ pub enum Bench {
     /// Round trip of an observation (3 cameras) to a 50 x 14 chunk with the echo policy,
     /// over iceoryx2 shared memory and the openpi websocket protocol in the same run.
     Bridge(BenchBridgeArgs),
+    /// Expert demonstrations without rendering: per subtask attempts, accepted,
+    /// acceptance rate, rejections per validator, accepted demos per core-minute.
+    Collect(BenchCollectArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -254,6 +257,32 @@ pub struct BenchSimArgs {
 }
 
 #[derive(clap::Args, Debug)]
+pub struct BenchCollectArgs {
+    /// Scene: s1 (office), s2 (kitchen), s3 (household) or a scene TOML file.
+    #[arg(long, default_value = "s1")]
+    scene: String,
+    /// Only this subtask (e.g. S1-2); all of the scene's otherwise.
+    #[arg(long)]
+    task: Option<String>,
+    /// Attempts per subtask, each with its own reset in the scene's base ranges.
+    #[arg(long, default_value_t = 20)]
+    attempts: usize,
+    /// Collection seed (attempt seeds derive from it, the task and the attempt number).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    arm: String,
+    /// Exit with status 1 when a target (>= 90 % acceptance per subtask, >= 60 demos per
+    /// core-minute) is missed.
+    #[arg(long)]
+    check: bool,
+}
+
+#[derive(clap::Args, Debug)]
 pub struct BenchRecordArgs {
     /// Seconds of recording.
     #[arg(long, default_value_t = 60.0)]
@@ -328,6 +357,7 @@ fn main() -> ExitCode {
         Command::Bench { which: Bench::Render(args) } => commands::bench::bench_render(args),
         Command::Bench { which: Bench::Record(args) } => commands::bench::bench_record(args),
         Command::Bench { which: Bench::Bridge(args) } => commands::bench::bench_bridge(args),
+        Command::Bench { which: Bench::Collect(args) } => commands::bench::bench_collect(args),
         Command::Kin { which: Kin::Fk(args) } => commands::kin::kin_fk(args),
     };
     match result {

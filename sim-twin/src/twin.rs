@@ -146,6 +146,34 @@ impl Twin {
         self.pending_ns = 0;
     }
 
+    /// The joint state a read would return now (positions, velocities, efforts), without
+    /// the `&mut` of [`Robot::read_state`]: for planners and checks between ticks.
+    pub fn measured_state(&self) -> RobotState {
+        let mut s = RobotState { time_ns: self.time_ns, ..RobotState::default() };
+        let g = &self.station.gains;
+        for arm in Arm::BOTH {
+            let r = self.arms[arm_index(arm)].read(&self.state, &self.station.model);
+            let o = arm.offset();
+            for k in 0..6 {
+                s.position[o + k] = r.q[k];
+                s.velocity[o + k] = r.dq[k];
+                // The PD motor's torque: what a current sensor on the drive would report.
+                let tau = g.joint_kp as f64 * (self.targets[o + k] - r.q[k]) - g.joint_kd as f64 * r.dq[k];
+                s.effort[o + k] = tau.clamp(-(g.joint_max_torque as f64), g.joint_max_torque as f64);
+            }
+            let finger = &self.station.model.fingers[0];
+            let gi = o + control::joint::GRIPPER_IN_ARM;
+            s.position[gi] = finger.opening(r.fingers[0]);
+            s.velocity[gi] = r.finger_velocities[0] / (finger.open - finger.closed);
+            let target = finger.coordinate(self.targets[gi]);
+            let force = g.finger_kp as f64 * (target - r.fingers[0]) - g.finger_kd as f64 * r.finger_velocities[0];
+            // Squeeze force (N) of the finger motor; positive when closing on something.
+            s.effort[gi] = -(force * (finger.open - finger.closed).signum())
+                .clamp(-(g.finger_max_force as f64), g.finger_max_force as f64);
+        }
+        s
+    }
+
     /// The scene.
     pub fn scene(&self) -> &Scene {
         &self.scene
@@ -374,29 +402,7 @@ impl Robot for Twin {
     type Error = TwinRobotError;
 
     fn read_state(&mut self) -> std::result::Result<RobotState, Self::Error> {
-        let mut s = RobotState { time_ns: self.time_ns, ..RobotState::default() };
-        let g = &self.station.gains;
-        for arm in Arm::BOTH {
-            let r = self.arms[arm_index(arm)].read(&self.state, &self.station.model);
-            let o = arm.offset();
-            for k in 0..6 {
-                s.position[o + k] = r.q[k];
-                s.velocity[o + k] = r.dq[k];
-                // The PD motor's torque: what a current sensor on the drive would report.
-                let tau = g.joint_kp as f64 * (self.targets[o + k] - r.q[k]) - g.joint_kd as f64 * r.dq[k];
-                s.effort[o + k] = tau.clamp(-(g.joint_max_torque as f64), g.joint_max_torque as f64);
-            }
-            let finger = &self.station.model.fingers[0];
-            let gi = o + control::joint::GRIPPER_IN_ARM;
-            s.position[gi] = finger.opening(r.fingers[0]);
-            s.velocity[gi] = r.finger_velocities[0] / (finger.open - finger.closed);
-            let target = finger.coordinate(self.targets[gi]);
-            let force = g.finger_kp as f64 * (target - r.fingers[0]) - g.finger_kd as f64 * r.finger_velocities[0];
-            // Squeeze force (N) of the finger motor; positive when closing on something.
-            s.effort[gi] = -(force * (finger.open - finger.closed).signum())
-                .clamp(-(g.finger_max_force as f64), g.finger_max_force as f64);
-        }
-        Ok(s)
+        Ok(self.measured_state())
     }
 
     fn write_command(&mut self, command: &JointCommand) -> std::result::Result<(), Self::Error> {

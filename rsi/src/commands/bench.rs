@@ -8,7 +8,7 @@ use control::rt_setup::RtConfig;
 use rsi::bench::control_loop::{self, LoopBenchOptions};
 
 use super::{check_seconds, emit};
-use crate::{BenchBridgeArgs, BenchRecordArgs, BenchRenderArgs, BenchSimArgs, LoopArgs};
+use crate::{BenchBridgeArgs, BenchCollectArgs, BenchRecordArgs, BenchRenderArgs, BenchSimArgs, LoopArgs};
 
 pub fn load_config(path: Option<&PathBuf>) -> Result<LoopConfig> {
     let Some(path) = path else {
@@ -115,4 +115,30 @@ pub fn bench_bridge(args: &BenchBridgeArgs) -> Result<bool> {
     emit(rsi::bench::bridge::table(&r).trim_end());
     emit(&serde_json::to_string(&r)?);
     Ok(true)
+}
+
+pub fn threads(requested: Option<usize>) -> Result<usize> {
+    match requested {
+        Some(0) => bail!("--threads: 0 is invalid, expected at least 1"),
+        Some(n) => Ok(n),
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
+    }
+}
+
+pub fn bench_collect(args: &BenchCollectArgs) -> Result<bool> {
+    if args.attempts == 0 {
+        bail!("--attempts: 0 is invalid, expected at least 1");
+    }
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    let threads = threads(args.threads)?;
+    eprintln!("generating {} attempts per subtask on {threads} threads ...", args.attempts);
+    let r = rsi::bench::collect::run(scene, arm, args.seed, args.attempts, args.task.as_deref(), threads)?;
+    emit(rsi::bench::collect::table(&r).trim_end());
+    emit(&serde_json::to_string(&r)?);
+    let met = r.min_acceptance >= 0.9 && r.demos_per_core_minute >= 60.0;
+    if !met && args.check {
+        eprintln!("error: benchmark targets missed (see the table)");
+    }
+    Ok(met || !args.check)
 }

@@ -1,0 +1,284 @@
+//! Validated expert demonstrations (paper sec. 3.2): per subtask a stored program made
+//! once on the nominal scene; per attempt a reset, the program re-grounded and planned
+//! sequentially from the measured joint state, the three planning validators, one
+//! repair (a fresh program on the measured scene) if one says no, and execution in the
+//! twin. Kept only if all four validators of eq. accept pass.
+//!
+//! An attempt depends only on its scene, task, seed and reset ranges, so attempts run
+//! in any order on any number of threads with the same results, and an accepted one
+//! can be replayed bit for bit (with a recorder watching) from its timed program.
+
+use std::collections::BTreeMap;
+
+use control::{JointLimits, LoopSettings};
+use sim_twin::model::ArmModel;
+use sim_twin::reset_sampler::{ResetRange, ResetSample};
+use sim_twin::{Scene, Station, Twin};
+
+use crate::collision::CollisionWorld;
+use crate::execute::{self, ExecError, ExecReport, TickObserver};
+use crate::program::{self, Program, ProgramError};
+use crate::sequencer::{Sequencer, TimedProgram};
+use crate::tasks::{self, CompiledTask};
+use crate::validate::{self, GeometricReviewer, Rejection, RouteReview, RouteReviewer, Validator};
+
+/// Fresh programs (grasps) a repair tries.
+pub const REPAIR_PROGRAMS: usize = 4;
+
+/// Why a generator could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The twin could not be built.
+    #[error("the twin: {0}")]
+    Twin(#[from] sim_twin::TwinError),
+    /// A task could not be compiled.
+    #[error(transparent)]
+    Compile(#[from] tasks::CompileError),
+    /// No such task in the scene.
+    #[error("no task {0:?} in the scene (tasks: {1})")]
+    UnknownTask(String, String),
+}
+
+/// One attempt's result.
+#[derive(Clone, Debug)]
+pub struct Attempt {
+    /// Task id.
+    pub task: String,
+    /// Seed of the reset (and of the planner).
+    pub seed: u64,
+    /// The reset draw.
+    pub reset: ResetSample,
+    /// True when the stored program failed a planning validator and a fresh one was made.
+    pub repaired: bool,
+    /// What the stored program's validation said when it was repaired or rejected.
+    pub stored_rejection: Option<Rejection>,
+    /// The timed program that ran (or was rejected).
+    pub program: Option<TimedProgram>,
+    /// `Ok` with the execution report when accepted; the rejection otherwise.
+    pub outcome: Result<ExecReport, Rejection>,
+    /// Planning time, s (CPU of this attempt's thread).
+    pub planning_s: f64,
+    /// Execution time, s.
+    pub execution_s: f64,
+}
+
+impl Attempt {
+    /// True when kept.
+    pub fn accepted(&self) -> bool {
+        self.outcome.is_ok()
+    }
+}
+
+/// Generates demonstrations of a scene's subtasks.
+pub struct DemoGenerator {
+    scene: Scene,
+    station: Station,
+    settings: LoopSettings,
+    model: ArmModel,
+    tasks: Vec<CompiledTask>,
+    programs: Vec<Result<Program, ProgramError>>,
+    reviewer: Box<dyn RouteReviewer>,
+}
+
+/// Reset ranges that pin every group of `scene` at its nominal pose.
+pub fn nominal_ranges(scene: &Scene) -> BTreeMap<String, ResetRange> {
+    scene
+        .spec
+        .reset_groups
+        .iter()
+        .map(|g| (g.name.clone(), ResetRange { x: [0.0, 0.0], y: [0.0, 0.0], yaw: [0.0, 0.0] }))
+        .collect()
+}
+
+impl DemoGenerator {
+    /// Compiles the scene's tasks and makes each one's program on the nominal scene.
+    /// A task without a program still has attempts (each makes a fresh one).
+    pub fn new(scene: Scene, station: Station, settings: LoopSettings) -> Result<DemoGenerator, DemoError> {
+        let nominal = Twin::with_ranges(scene.clone(), station.clone(), 0, &nominal_ranges(&scene))?;
+        let model = program::planning_model(&station.model, &settings.limits);
+        let world = CollisionWorld::from_twin(&nominal);
+        let mut tasks = tasks::compile(&nominal)?;
+        // The arm that reaches above both ends may still miss the place pose: then the
+        // other arm does the task if it can.
+        let programs = tasks
+            .iter_mut()
+            .map(|t| {
+                program::make_program(&nominal, &model, &world, t).or_else(|first| {
+                    let mut other = t.clone();
+                    other.arm = if t.arm == control::Arm::Left { control::Arm::Right } else { control::Arm::Left };
+                    match program::make_program(&nominal, &model, &world, &other) {
+                        Ok(p) => {
+                            *t = other;
+                            Ok(p)
+                        }
+                        Err(_) => Err(first),
+                    }
+                })
+            })
+            .collect();
+        Ok(DemoGenerator {
+            scene,
+            station,
+            settings,
+            model,
+            tasks,
+            programs,
+            reviewer: Box::new(GeometricReviewer::default()),
+        })
+    }
+
+    /// Uses another route reviewer (`V_view`).
+    pub fn with_reviewer(mut self, reviewer: Box<dyn RouteReviewer>) -> Self {
+        self.reviewer = reviewer;
+        self
+    }
+
+    /// The compiled tasks.
+    pub fn tasks(&self) -> &[CompiledTask] {
+        &self.tasks
+    }
+
+    /// The stored program of task `index`, or why there is none.
+    pub fn program(&self, index: usize) -> &Result<Program, ProgramError> {
+        &self.programs[index]
+    }
+
+    /// The index of task `id`.
+    pub fn task_index(&self, id: &str) -> Result<usize, DemoError> {
+        self.tasks.iter().position(|t| t.id.eq_ignore_ascii_case(id)).ok_or_else(|| {
+            DemoError::UnknownTask(id.into(), self.tasks.iter().map(|t| t.id.as_str()).collect::<Vec<_>>().join(", "))
+        })
+    }
+
+    /// The loop settings executions use.
+    pub fn settings(&self) -> &LoopSettings {
+        &self.settings
+    }
+
+    /// A fresh twin reset with `seed` inside `ranges` (the scene's where not given).
+    pub fn twin(&self, seed: u64, ranges: &BTreeMap<String, ResetRange>) -> Result<Twin, sim_twin::TwinError> {
+        Twin::with_ranges(self.scene.clone(), self.station.clone(), seed, ranges)
+    }
+
+    /// Plans and checks `program` on `twin` as it is: sequencing, `V_mesh`, `V_view`, `V_motion`.
+    fn plan_checked(&self, twin: &Twin, program: &Program, seed: u64) -> Result<TimedProgram, Rejection> {
+        let world = CollisionWorld::from_twin(twin);
+        let arm = program.arm;
+        let q_now = Station::arm_joints(&twin.measured_state().position, arm);
+        let sequencer = Sequencer {
+            model: &self.model,
+            world: &world,
+            mount: *twin.station().mount(arm),
+            home: twin.station().home,
+            seed,
+        };
+        let timed = sequencer
+            .sequence(twin, program, &q_now)
+            .map_err(|e| Rejection::new(Validator::Planning, e.to_string()))?;
+        let task = &program.task;
+        validate::swept_object(twin, &world, &timed, task.source, task.target)?;
+        let poses = validate::carried_poses(twin, &timed);
+        let review = RouteReview { poses: &poses, start: twin.object_pose(task.source), place: timed.place_pose };
+        self.reviewer.review(&review).map_err(|why| Rejection::new(Validator::View, why))?;
+        let limits: &JointLimits = &self.settings.limits;
+        validate::motion(&world, &timed, limits, &twin.scene().spec.objects[task.source].name)?;
+        Ok(timed)
+    }
+
+    /// One attempt at task `index` with reset `seed` inside `ranges`.
+    pub fn attempt(
+        &self,
+        index: usize,
+        seed: u64,
+        ranges: &BTreeMap<String, ResetRange>,
+    ) -> Result<Attempt, DemoError> {
+        let task = &self.tasks[index];
+        let mut twin = self.twin(seed, ranges)?;
+        let reset = twin.reset_sample().clone();
+        let t0 = std::time::Instant::now();
+        let mut repaired = false;
+        let nominal = self.programs[index].as_ref().map_err(|e| Rejection::new(Validator::Planning, e.to_string()));
+        let mut planned = nominal.and_then(|p| self.plan_checked(&twin, p, seed));
+        let stored_rejection = planned.as_ref().err().cloned();
+        if planned.is_err() {
+            // Repair: fresh programs (other grasps) on the measured scene, revalidated;
+            // the first that passes wins, else the stored program's rejection stands.
+            let world = CollisionWorld::from_twin(&twin);
+            if let Ok(fresh) = program::make_programs(&twin, &self.model, &world, task, REPAIR_PROGRAMS)
+                && let Some(timed) = fresh.iter().find_map(|p| self.plan_checked(&twin, p, seed).ok())
+            {
+                planned = Ok(timed);
+                repaired = true;
+            }
+        }
+        let planning_s = t0.elapsed().as_secs_f64();
+        let t1 = std::time::Instant::now();
+        let (program, outcome) = match planned {
+            Err(rejection) => (None, Err(rejection)),
+            Ok(timed) => {
+                let outcome = self.run(&mut twin, index, &timed, &mut ());
+                (Some(timed), outcome)
+            }
+        };
+        Ok(Attempt {
+            task: task.id.clone(),
+            seed,
+            reset,
+            repaired,
+            stored_rejection,
+            program,
+            outcome,
+            planning_s,
+            execution_s: t1.elapsed().as_secs_f64(),
+        })
+    }
+
+    fn run(
+        &self,
+        twin: &mut Twin,
+        index: usize,
+        timed: &TimedProgram,
+        observer: &mut dyn TickObserver,
+    ) -> Result<ExecReport, Rejection> {
+        let task = &self.tasks[index];
+        let spec = self
+            .scene
+            .spec
+            .tasks
+            .iter()
+            .find(|t| t.id == task.id)
+            .cloned()
+            .unwrap_or_else(|| unreachable!("compiled from the scene"));
+        match execute::execute(twin, &self.settings, timed, &spec, task.source, observer) {
+            Ok(r) => Ok(r),
+            Err(ExecError::Rejected(r)) => Err(r),
+            Err(e) => Err(Rejection::new(Validator::Exec, e.to_string())),
+        }
+    }
+
+    /// Replays an accepted attempt bit for bit with `observer` watching every tick.
+    pub fn replay(
+        &self,
+        attempt: &Attempt,
+        ranges: &BTreeMap<String, ResetRange>,
+        observer: &mut dyn TickObserver,
+    ) -> Result<(Twin, Result<ExecReport, ExecError>), DemoError> {
+        let index = self.task_index(&attempt.task)?;
+        let mut twin = self.twin(attempt.seed, ranges)?;
+        let Some(timed) = attempt.program.as_ref() else {
+            let r = Rejection::new(Validator::Planning, "the attempt has no program to replay");
+            return Ok((twin, Err(ExecError::Rejected(r))));
+        };
+        let task = &self.tasks[index];
+        let spec = self
+            .scene
+            .spec
+            .tasks
+            .iter()
+            .find(|t| t.id == task.id)
+            .cloned()
+            .unwrap_or_else(|| unreachable!("compiled from the scene"));
+        let result = execute::execute(&mut twin, &self.settings, timed, &spec, task.source, observer);
+        Ok((twin, result))
+    }
+}

@@ -1,0 +1,177 @@
+//! `V_exec` of eq. accept: a timed program executed in the twin through the real
+//! control loop in lockstep (500 Hz ticks, the program's 50 Hz targets sent as 50-step
+//! action chunks re-planned every 25 steps, as a policy would send them), with the
+//! execution-time checks of the paper: the object-gripper relation after the grasp,
+//! the transport at designated waypoints (mid-transport and pre-place), and the settled
+//! object against the re-grounded place pose and the task's success predicate.
+//!
+//! Demonstrations drive the loop's policy port (the expert plays the policy's part);
+//! the episode's data source says it is a demonstration.
+
+use control::{
+    ActionChunk, ControlInput, ControlLoop, LockstepPacer, LoopChannels, LoopSettings, MAX_CHUNK_LEN, Pacer, Robot,
+    TickRecord,
+};
+use nalgebra::Isometry3;
+use sim_twin::Twin;
+use sim_twin::scene::{Relation, TaskSpec};
+use sim_twin::success::{self, SuccessReport};
+
+use crate::sequencer::{RATE_HZ, Segment, TimedProgram};
+use crate::validate::{Rejection, Validator};
+
+/// Largest drift of the object in the hand from the planned grasp after the lift, m
+/// (a bottle held at mid height pivots a few cm between the pads as it comes off the
+/// table; a missed or slipping grasp leaves it on the table, far more).
+pub const MAX_GRASP_DRIFT_M: f64 = 0.04;
+/// Largest drift at the transport checkpoints, m: a long object turned upright pivots
+/// a little between the pads; more than this is a slip on its way out of the hand.
+pub const MAX_TRANSPORT_DRIFT_M: f64 = 0.05;
+/// Largest distance of the settled object from the re-grounded place pose (plan view), m.
+pub const MAX_PLACE_ERROR_M: f64 = 0.05;
+
+/// What an execution did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExecReport {
+    /// Control ticks run.
+    pub ticks: u64,
+    /// Ticks on which the limiter changed the command.
+    pub limited_ticks: u64,
+    /// The success predicate at the end.
+    pub success: SuccessReport,
+    /// The loop's events (source changes, rejections), in order.
+    pub events: Vec<control::TimedEvent>,
+}
+
+/// Something watching every tick (a recorder): the twin after the tick, its record, and
+/// the 50 Hz step it belongs to.
+pub trait TickObserver {
+    /// Called after every tick; an error stops the execution.
+    fn observe(&mut self, twin: &Twin, record: &TickRecord, step: usize) -> Result<(), ObserverError>;
+}
+
+/// An observer's error (the recorder's I/O errors).
+pub type ObserverError = Box<dyn std::error::Error + Send + Sync>;
+
+impl TickObserver for () {
+    fn observe(&mut self, _: &Twin, _: &TickRecord, _: usize) -> Result<(), ObserverError> {
+        Ok(())
+    }
+}
+
+/// Why an execution stopped early for reasons other than a validator.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecError {
+    /// An execution-time check failed.
+    #[error(transparent)]
+    Rejected(#[from] Rejection),
+    /// The observer failed (the recorder could not write).
+    #[error("recording: {0}")]
+    Observer(ObserverError),
+    /// The twin refused the loop (a bug, not the demonstration's fault).
+    #[error("the twin: {0}")]
+    Twin(String),
+}
+
+fn in_hand_drift(twin: &Twin, program: &TimedProgram, source: usize) -> f64 {
+    let q = sim_twin::Station::arm_joints(&twin.measured_state().position, program.arm);
+    let tool: Isometry3<f64> = twin.station().mount(program.arm) * twin.station().model.forward_kinematics(&q, 0.0).tcp;
+    let planned = tool * program.tcp_in_object.inverse();
+    (twin.object_pose(source).translation.vector - planned.translation.vector).norm()
+}
+
+/// Runs `program` for `task` (source object `source`) on `twin` from its current state.
+/// Every tick goes to `observer`. Execution checks reject with [`Validator::Exec`].
+pub fn execute(
+    twin: &mut Twin,
+    settings: &LoopSettings,
+    program: &TimedProgram,
+    task: &TaskSpec,
+    source: usize,
+    observer: &mut dyn TickObserver,
+) -> Result<ExecReport, ExecError> {
+    let period = settings.period_ns;
+    let ticks_per_step = ((1e9 / RATE_HZ) as u64 / period).max(1);
+    let mut channels = Box::new(LoopChannels::new());
+    let (ports, mut client) = channels.split();
+    twin.enable().map_err(|e| ExecError::Twin(e.to_string()))?;
+    let initial = twin.read_state().map_err(|e| ExecError::Twin(e.to_string()))?;
+    let mut cl = ControlLoop::new(settings.clone(), ports, &initial);
+    let mut pacer = LockstepPacer::new(period);
+    let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    let start_z = twin.object_pose(source).translation.z;
+    let n = program.steps.len();
+    let end_of = |s: Segment| program.segment(s).map(|p| p.steps.1);
+    let lifted_at = end_of(Segment::Lift);
+    let transport = program.segment(Segment::Transport).map(|p| ((p.steps.0 + p.steps.1) / 2, p.steps.1));
+    let mut events = Vec::new();
+    let mut limited = 0;
+    let mut ticks = 0;
+    for step in 0..n {
+        if step % 25 == 0 {
+            let last = program.steps[n - 1];
+            let targets: [control::JointVector; MAX_CHUNK_LEN] =
+                std::array::from_fn(|i| program.steps.get(step + i).copied().unwrap_or(last));
+            let chunk = ActionChunk { start_step: step as u64, len: MAX_CHUNK_LEN as u16, targets };
+            let _ = client.policy_chunks.enqueue(chunk);
+        }
+        for _ in 0..ticks_per_step {
+            let start = pacer.wait_next();
+            let record = cl.tick(twin, &start);
+            ticks += 1;
+            if record.flags.contains(control::TickFlags::LIMITED) {
+                limited += 1;
+            }
+            while client.records.dequeue().is_some() {}
+            while let Some(e) = client.events.dequeue() {
+                events.push(e);
+            }
+            observer.observe(twin, &record, step).map_err(ExecError::Observer)?;
+        }
+        if Some(step) == lifted_at {
+            let rise = twin.object_pose(source).translation.z - start_z;
+            if rise < 0.5 * crate::routes::LIFT_M || !twin.fingers_touch(program.arm, source) {
+                return Err(Rejection::new(
+                    Validator::Exec,
+                    format!("grasp: the object rose {rise:.3} m with the lift"),
+                )
+                .into());
+            }
+            let drift = in_hand_drift(twin, program, source);
+            if drift > MAX_GRASP_DRIFT_M {
+                return Err(Rejection::new(
+                    Validator::Exec,
+                    format!("grasp: the object sits {drift:.3} m off the planned grasp"),
+                )
+                .into());
+            }
+        }
+        if let Some((mid, end)) = transport
+            && (step == mid || step == end)
+        {
+            let drift = in_hand_drift(twin, program, source);
+            if drift > MAX_TRANSPORT_DRIFT_M || !twin.fingers_touch(program.arm, source) {
+                let at = if step == mid { "mid-transport" } else { "pre-place" };
+                return Err(Rejection::new(
+                    Validator::Exec,
+                    format!("transport: at {at} the object is {drift:.3} m off the grasp"),
+                )
+                .into());
+            }
+        }
+    }
+    let report = success::check(twin, task);
+    if !report.success {
+        return Err(Rejection::new(Validator::Exec, format!("settled: {}", report.reason)).into());
+    }
+    let settled = twin.object_pose(source).translation.vector;
+    let want = program.place_pose.translation.vector;
+    let off = (settled.xy() - want.xy()).norm();
+    // Upright inserts tip over inside the container; their place error is not planar.
+    if task.relation == Relation::OnTopOf && off > MAX_PLACE_ERROR_M {
+        return Err(
+            Rejection::new(Validator::Exec, format!("settled {off:.3} m from the re-grounded place pose")).into()
+        );
+    }
+    Ok(ExecReport { ticks, limited_ticks: limited, success: report, events })
+}

@@ -1,0 +1,341 @@
+//! Grasp candidates (the CPU stand-in for GraspGen): per object shape, top-down, side
+//! and rim grasps in the object's frame, each tilted through a fixed set of approach
+//! angles, screened for quality (the jaws span the part, the pads clear the table),
+//! endpoint reachability (IK at pre-grasp, grasp and lift) and collision clearance.
+//!
+//! A candidate is a tool pose relative to the object (`tcp_in_object`), so it follows
+//! the object wherever a reset or a slip puts it (eq. recovery_grasp transports it).
+
+use control::Arm;
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
+use sim_twin::Twin;
+use sim_twin::model::ArmModel;
+use sim_twin::scene::{Axis, ShapeSpec};
+
+use crate::collision::CollisionWorld;
+use crate::kinematics;
+
+/// Widest part the open jaws span, m (Piper: two 38 mm strokes, less 2 mm a side).
+pub const MAX_SPAN_M: f64 = 0.072;
+/// Height of the finger pads' lower edge below the tool point, m.
+pub const PAD_DEPTH_M: f64 = 0.025;
+/// How far the pre-grasp backs off along the approach, m.
+pub const PRE_GRASP_BACKOFF_M: f64 = 0.10;
+/// Straight lift after closing, m.
+pub const LIFT_M: f64 = 0.14;
+
+/// Which way the fingers come at the part.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GraspKind {
+    /// From above, the jaws across the part's narrow side.
+    TopDown,
+    /// From the side (tall parts), the jaws across it horizontally.
+    Side,
+    /// Pinching the wall of a container that is too wide to span.
+    Rim,
+}
+
+/// One grasp of one object.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GraspCandidate {
+    /// The kind.
+    pub kind: GraspKind,
+    /// Tool pose in the object's frame (origin at the bottom-face centre): tool z is the
+    /// approach direction, tool x the finger travel.
+    pub tcp_in_object: Isometry3<f64>,
+    /// Width the jaws close on, m.
+    pub span: f64,
+    /// Score in (0, 1]: higher is better (straighter approach, more centred).
+    pub quality: f64,
+}
+
+impl GraspCandidate {
+    /// The tool pose in the world for the object at `object_pose` (eq. recovery_grasp:
+    /// the nominal grasp carried to where the object is now).
+    pub fn tcp(&self, object_pose: &Isometry3<f64>) -> Isometry3<f64> {
+        object_pose * self.tcp_in_object
+    }
+
+    /// The pre-grasp: the grasp backed off along its approach by `backoff` m.
+    pub fn pre_grasp(&self, object_pose: &Isometry3<f64>, backoff: f64) -> Isometry3<f64> {
+        let at = self.tcp(object_pose);
+        let approach = at.rotation * Vector3::z();
+        Isometry3::from_parts(Translation3::from(at.translation.vector - approach * backoff), at.rotation)
+    }
+}
+
+/// A tool orientation approaching along world -z with the fingers along horizontal
+/// `travel`, tilted by `tilt` rad about the travel (towards a side approach), then by
+/// `cross` rad about the horizontal axis across it.
+pub fn approach_rotation(travel: &Vector3<f64>, tilt: f64, cross: f64) -> UnitQuaternion<f64> {
+    let x = Vector3::new(travel.x, travel.y, 0.0).normalize();
+    let z = UnitQuaternion::from_axis_angle(&Unit::new_normalize(x), tilt) * Vector3::new(0.0, 0.0, -1.0);
+    let y = z.cross(&x);
+    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z])));
+    UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(-x.y, x.x, 0.0)), cross) * r
+}
+
+/// Tilts about the finger travel, rad, straightest first.
+pub const TILTS: [f64; 13] = [0.0, 0.25, -0.25, 0.5, -0.5, 0.75, -0.75, 1.0, -1.0, 1.25, -1.25, 1.5, -1.5];
+/// Tilts across it, rad.
+pub const CROSS_TILTS: [f64; 5] = [0.0, 0.3, -0.3, 0.6, -0.6];
+
+/// A grasp point and finger travel in the object frame, before tilting.
+struct Base {
+    kind: GraspKind,
+    point: Vector3<f64>,
+    travel: Vector3<f64>,
+    span: f64,
+    centred: f64,
+}
+
+/// The untilted grasps of a shape, best first.
+fn bases(shape: &ShapeSpec) -> Vec<Base> {
+    let h = shape.height();
+    let half = shape.footprint_half();
+    // The tool point high enough that the pads clear the table, inside the part.
+    let grip_z = |h: f64| {
+        if h > 0.14 {
+            0.6 * h
+        } else if h > 0.06 {
+            h - 0.03
+        } else {
+            (h / 2.0).max(PAD_DEPTH_M + 0.002)
+        }
+    };
+    let along = |k: usize| if k == 0 { Vector3::x() } else { Vector3::y() };
+    let mut out = Vec::new();
+    match *shape {
+        ShapeSpec::Cup { radius, wall, height } if 2.0 * radius > MAX_SPAN_M => {
+            // Too wide to span: pinch the rim (cups) at eight places around it.
+            for k in 0..8 {
+                let a = k as f64 * std::f64::consts::FRAC_PI_4;
+                let radial = Vector3::new(a.cos(), a.sin(), 0.0);
+                out.push(Base {
+                    kind: GraspKind::Rim,
+                    point: radial * (radius - wall / 2.0) + Vector3::z() * (height - 0.012),
+                    travel: radial,
+                    span: wall.max(0.004),
+                    centred: 1.0 - 0.02 * k as f64,
+                });
+            }
+        }
+        ShapeSpec::Tray { size, wall } => {
+            // Pinch the middle of each wall, the long walls first.
+            for (k, (axis, sign)) in [(1, 1.0), (1, -1.0), (0, 1.0), (0, -1.0)].into_iter().enumerate() {
+                let normal = along(axis) * sign;
+                out.push(Base {
+                    kind: GraspKind::Rim,
+                    point: normal * (size[axis] / 2.0 - wall / 2.0) + Vector3::z() * (size[2] - 0.012),
+                    travel: normal,
+                    span: wall,
+                    centred: 1.0 - 0.05 * k as f64,
+                });
+            }
+        }
+        _ => {
+            let round = shape.round_footprint();
+            // Tall parts, and upright round ones taller than wide (bottles), are held
+            // from the side at mid height; the rest from above.
+            let side = h > 0.14 || (round && h > 3.0 * half[0]);
+            let z = if side && h <= 0.14 { 0.5 * h } else { grip_z(h) };
+            let kind = if side { GraspKind::Side } else { GraspKind::TopDown };
+            // Jaws across the narrow side first; across the long side if it fits.
+            let narrow = if half[0] <= half[1] { 0 } else { 1 };
+            for (rank, axis) in [narrow, 1 - narrow].into_iter().enumerate() {
+                let span = 2.0 * half[axis];
+                if span > MAX_SPAN_M || (round && rank == 1) {
+                    continue;
+                }
+                // Along an elongated part: the centre, then a little to either side.
+                let long = 1 - axis;
+                let slide = if half[long] > 0.04 { vec![0.0, 0.02, -0.02] } else { vec![0.0] };
+                for (i, s) in slide.into_iter().enumerate() {
+                    out.push(Base {
+                        kind,
+                        point: Vector3::z() * z + along(long) * s,
+                        travel: along(axis),
+                        span,
+                        centred: 1.0 - 0.1 * rank as f64 - 0.05 * i as f64,
+                    });
+                }
+            }
+            if let ShapeSpec::Capsule { axis: Axis::Z, .. } | ShapeSpec::Cylinder { .. } = shape {
+                // Upright and round: any finger direction; four more.
+                for k in 1..4 {
+                    let a = k as f64 * std::f64::consts::FRAC_PI_4;
+                    out.push(Base {
+                        kind,
+                        point: Vector3::z() * z,
+                        travel: Vector3::new(a.cos(), a.sin(), 0.0),
+                        span: 2.0 * half[0],
+                        centred: 0.95,
+                    });
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Every candidate of object `shape` at `object_pose`: each base grasp in both finger
+/// directions, through the tilts, best first. Not yet screened for reach or clearance.
+pub fn candidates(shape: &ShapeSpec, object_pose: &Isometry3<f64>) -> Vec<GraspCandidate> {
+    let mut out = Vec::new();
+    for base in bases(shape) {
+        for flip in [1.0, -1.0] {
+            let world_travel = object_pose.rotation * (base.travel * flip);
+            let world_point = object_pose * Point3::from(base.point);
+            for cross in CROSS_TILTS {
+                for tilt in TILTS {
+                    let tilt = if base.kind == GraspKind::Side { tilt.signum() * (1.5 - tilt.abs()) } else { tilt };
+                    let world = Isometry3::from_parts(
+                        Translation3::from(world_point.coords),
+                        approach_rotation(&world_travel, tilt, cross),
+                    );
+                    // Straight approaches score best; a flipped wrist a little less.
+                    let straight = if base.kind == GraspKind::Side { 1.5 - tilt.abs() } else { tilt.abs() };
+                    let quality =
+                        base.centred * (1.0 - 0.25 * straight - 0.3 * cross.abs()) * (1.0 - 0.01 * (1.0 - flip));
+                    out.push(GraspCandidate {
+                        kind: base.kind,
+                        tcp_in_object: object_pose.inverse() * world,
+                        span: base.span,
+                        quality: quality.max(1e-3),
+                    });
+                }
+            }
+        }
+    }
+    out.sort_by(|a, b| b.quality.total_cmp(&a.quality));
+    out
+}
+
+/// A candidate that passed screening, with its solved joint configurations.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScreenedGrasp {
+    /// The grasp.
+    pub grasp: GraspCandidate,
+    /// Joint angles at the pre-grasp, grasp and lift poses, rad.
+    pub q: [[f64; 6]; 3],
+}
+
+/// Why a candidate was screened out (counted per reason for reports).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScreenReason {
+    /// The pads would go below the table.
+    PadsBelowTable,
+    /// No IK solution at the pre-grasp, grasp or lift pose.
+    Unreachable,
+    /// The arm collides at the pre-grasp, grasp or lift pose.
+    Collides,
+}
+
+/// Screens candidates of object `index` for `arm` in order and returns the first
+/// `want` that pass, each with its IK solutions from `near` (rad) on `model` (the
+/// planning model: the loop's joint limits).
+pub fn screen(
+    twin: &Twin,
+    model: &ArmModel,
+    world: &CollisionWorld,
+    arm: Arm,
+    index: usize,
+    near: &[f64; 6],
+    want: usize,
+) -> (Vec<ScreenedGrasp>, Vec<ScreenReason>) {
+    let spec = &twin.scene().spec.objects[index];
+    let pose = twin.object_pose(index);
+    let station = twin.station();
+    let to_base = station.mount(arm).inverse();
+    let mut passed = Vec::new();
+    let mut rejected = Vec::new();
+    for grasp in candidates(&spec.shape, &pose) {
+        if passed.len() >= want {
+            break;
+        }
+        let at = grasp.tcp(&pose);
+        let pad_low = at.translation.vector.z - PAD_DEPTH_M * (at.rotation * Vector3::z()).dot(&-Vector3::z()).max(0.0);
+        if pad_low < 0.0 {
+            rejected.push(ScreenReason::PadsBelowTable);
+            continue;
+        }
+        let lift =
+            Isometry3::from_parts(Translation3::from(at.translation.vector + Vector3::z() * LIFT_M), at.rotation);
+        let poses = [grasp.pre_grasp(&pose, PRE_GRASP_BACKOFF_M), at, lift];
+        let mut q = [[0.0; 6]; 3];
+        let mut from = *near;
+        let mut reached = true;
+        for (k, p) in poses.iter().enumerate() {
+            match kinematics::solve_quick(model, &(to_base * p), &from) {
+                Some(s) => {
+                    q[k] = s;
+                    from = s;
+                }
+                None => {
+                    reached = false;
+                    break;
+                }
+            }
+        }
+        if !reached {
+            rejected.push(ScreenReason::Unreachable);
+            continue;
+        }
+        // The object itself may touch the open fingers at the grasp.
+        let own = [spec.name.as_str()];
+        let free = world.clearance(arm, &q[0], 1.0, &[]) > 0.003
+            && world.clearance(arm, &q[1], 1.0, &own) > 0.0
+            && world.clearance(arm, &q[2], 0.0, &own) > 0.0;
+        if !free {
+            rejected.push(ScreenReason::Collides);
+            continue;
+        }
+        passed.push(ScreenedGrasp { grasp, q });
+    }
+    (passed, rejected)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_lying_marker_is_grasped_across_its_axis_from_above_first() {
+        let shape = ShapeSpec::Capsule { radius: 0.009, length: 0.13, axis: Axis::X };
+        let c = candidates(&shape, &Isometry3::identity());
+        let best = &c[0];
+        assert_eq!(best.kind, GraspKind::TopDown);
+        let travel = best.tcp_in_object.rotation * Vector3::x();
+        assert!(travel.y.abs() > 0.999, "fingers across the axis: {travel:?}");
+        let approach = best.tcp_in_object.rotation * Vector3::z();
+        assert!((approach + Vector3::z()).norm() < 1e-9, "straight down: {approach:?}");
+        assert!((best.span - 0.018).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_wide_cup_is_pinched_at_its_rim_and_a_too_wide_box_has_no_grasp_across_its_long_side() {
+        let cup = ShapeSpec::Cup { radius: 0.08, height: 0.06, wall: 0.004 };
+        assert!(candidates(&cup, &Isometry3::identity()).iter().all(|g| g.kind == GraspKind::Rim));
+        let slab = ShapeSpec::Box { size: [0.05, 0.2, 0.03] };
+        for g in candidates(&slab, &Isometry3::identity()) {
+            assert!(g.span <= MAX_SPAN_M, "{g:?}");
+        }
+    }
+
+    #[test]
+    fn a_candidate_follows_its_object() {
+        let shape = ShapeSpec::Box { size: [0.05, 0.1, 0.04] };
+        let here = Isometry3::translation(0.3, 0.1, 0.0);
+        let g = &candidates(&shape, &here)[0];
+        let moved =
+            Isometry3::from_parts(Translation3::new(0.35, 0.0, 0.0), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.7));
+        let a = g.tcp(&here);
+        let b = g.tcp(&moved);
+        let rel_a = here.inverse() * a;
+        let rel_b = moved.inverse() * b;
+        assert!((rel_a.translation.vector - rel_b.translation.vector).norm() < 1e-12);
+        assert!(rel_a.rotation.angle_to(&rel_b.rotation) < 1e-12);
+    }
+}

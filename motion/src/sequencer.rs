@@ -1,0 +1,393 @@
+//! Sequential planning (appendix eq. si-eq:sequential_planning) of a re-grounded
+//! program: each transition is planned from the terminal joint state of the one before,
+//! starting at the measured joint state, and the whole is timed at the policy rate
+//! (50 Hz) within the joint velocity and acceleration limits.
+//!
+//! Straight tool motions (approach, lift, carry along the object route, descend,
+//! retract) are solved pose by pose along the densified route, each from the previous
+//! solution; transit motions (to the pre-grasp, back home) are planned by RRT-Connect.
+//! If the carried route has no continuous IK solution the transport falls back to a
+//! joint-space plan; the carried object's swept check (`validate`) then judges it.
+//! Grasp and place get tight planar fallbacks (a few mm) so that the task relation
+//! holds; transit waypoints a broader search (seeds over the joint ranges, 2 cm).
+
+use control::{Arm, JointVector};
+use nalgebra::{Isometry3, Translation3, Vector3};
+use sim_twin::Twin;
+use sim_twin::model::ArmModel;
+
+use crate::collision::CollisionWorld;
+use crate::kinematics;
+use crate::planner::{self, PlannerOptions};
+use crate::program::{Anchor, Program, Role};
+use crate::routes;
+
+/// Policy (and recording) rate of the timed program, Hz.
+pub const RATE_HZ: f64 = 50.0;
+/// Joint rate (largest joint, rad/s) and acceleration (rad/s^2) of transit motions.
+pub const TRANSIT: (f64, f64) = (1.2, 3.0);
+/// Of straight tool motions near the objects.
+pub const CAREFUL: (f64, f64) = (0.6, 2.0);
+/// Of carrying the object.
+pub const CARRY: (f64, f64) = (0.9, 2.0);
+
+/// Fractions of a straight approach or lift tried when the whole one has no continuous
+/// joint path (route contraction, paper appendix B.2).
+pub const CONTRACTIONS: [f64; 3] = [1.0, 0.6, 0.35];
+
+/// One planned motion.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Segment {
+    /// Home (or wherever the arm is) to the pre-grasp.
+    ToPreGrasp,
+    /// Pre-grasp to grasp, straight.
+    Approach,
+    /// The gripper closes.
+    Close,
+    /// Straight up.
+    Lift,
+    /// Along the object route to the pre-place.
+    Transport,
+    /// Straight down to the place pose.
+    Descend,
+    /// The gripper opens.
+    Release,
+    /// Straight up from the release.
+    Retract,
+    /// Back to the home pose.
+    Home,
+    /// Holding still while the object settles.
+    Settle,
+}
+
+/// A planned segment: the joint path of the moving arm (rad) and what it carries.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannedSegment {
+    /// Which.
+    pub segment: Segment,
+    /// Joint configurations along it (dense for straight motions, RRT nodes for transit).
+    pub path: Vec<[f64; 6]>,
+    /// Gripper opening during it (0 closed .. 1 open).
+    pub opening: f64,
+    /// True while the object is in the hand.
+    pub carrying: bool,
+    /// True when the transport fell back to a joint-space plan.
+    pub joint_space: bool,
+    /// First and last step of the segment in `TimedProgram::steps`.
+    pub steps: (usize, usize),
+}
+
+/// The program timed at [`RATE_HZ`]: the 14-joint targets a policy would send.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TimedProgram {
+    /// The moving arm.
+    pub arm: Arm,
+    /// Targets at 50 Hz (ALOHA order; the other arm holds its pose).
+    pub steps: Vec<JointVector>,
+    /// The segments, in order.
+    pub segments: Vec<PlannedSegment>,
+    /// The tool-to-object transform while carrying (grasp, object frame).
+    pub tcp_in_object: Isometry3<f64>,
+    /// Where the object should come to rest (world, re-grounded to the target).
+    pub place_pose: Isometry3<f64>,
+}
+
+impl TimedProgram {
+    /// The segment of a kind.
+    pub fn segment(&self, which: Segment) -> Option<&PlannedSegment> {
+        self.segments.iter().find(|s| s.segment == which)
+    }
+
+    /// Duration, s.
+    pub fn duration_s(&self) -> f64 {
+        self.steps.len() as f64 / RATE_HZ
+    }
+}
+
+/// Why a re-grounded program could not be planned (the sequential-motion validator).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SequenceError {
+    /// A waypoint has no IK solution, even with its fallbacks.
+    #[error("the {0:?} waypoint is unreachable after re-grounding")]
+    Unreachable(Role),
+    /// A straight tool motion has no continuous joint path.
+    #[error("no straight joint path for {0:?}")]
+    NotStraight(Segment),
+    /// The planner found no collision-free transit.
+    #[error("{0:?}: {1}")]
+    Transit(Segment, planner::PlanError),
+}
+
+/// Tight planar fallbacks (grasp, place: 3 and 6 mm) or broader ones (transit: 1, 2 cm).
+fn fallbacks(pose: &Isometry3<f64>, broad: bool) -> Vec<Isometry3<f64>> {
+    let steps: &[f64] = if broad { &[0.01, 0.02] } else { &[0.003, 0.006] };
+    let mut out = vec![*pose];
+    for s in steps {
+        for (dx, dy) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+            let t = pose.translation.vector + Vector3::new(dx * s, dy * s, 0.0);
+            out.push(Isometry3::from_parts(Translation3::from(t), pose.rotation));
+        }
+    }
+    out
+}
+
+/// A segment before timing: which, joint path, gripper opening, carrying, joint-space.
+type Draft = (Segment, Vec<[f64; 6]>, f64, bool, bool);
+
+/// What sequencing needs of the world.
+pub struct Sequencer<'a> {
+    /// Planning model (loop joint limits).
+    pub model: &'a ArmModel,
+    /// The collision world of the scene as measured now.
+    pub world: &'a CollisionWorld,
+    /// Base pose of the moving arm (world).
+    pub mount: Isometry3<f64>,
+    /// The 14-joint pose the program starts from and returns to.
+    pub home: JointVector,
+    /// Planner seed (per episode).
+    pub seed: u64,
+}
+
+impl Sequencer<'_> {
+    fn solve(&self, pose: &Isometry3<f64>, near: &[f64; 6], role: Role) -> Result<[f64; 6], SequenceError> {
+        let broad = matches!(role, Role::PreGrasp | Role::Bypass | Role::Retract);
+        let to_base = self.mount.inverse();
+        fallbacks(pose, broad)
+            .iter()
+            .find_map(|p| kinematics::solve_quick(self.model, &(to_base * p), near))
+            .ok_or(SequenceError::Unreachable(role))
+    }
+
+    /// Joint path along tool poses, each solved from the last (`None` on a branch jump).
+    fn straight(&self, poses: &[Isometry3<f64>], from: &[f64; 6]) -> Option<Vec<[f64; 6]>> {
+        let to_base = self.mount.inverse();
+        let mut q = *from;
+        let mut out = vec![q];
+        for p in poses.iter().skip(1) {
+            q = kinematics::solve_continuing(self.model, &(to_base * p), &q, 0.3)?;
+            out.push(q);
+        }
+        Some(out)
+    }
+
+    fn transit(
+        &self,
+        arm: Arm,
+        from: &[f64; 6],
+        to: &[f64; 6],
+        which: Segment,
+        opening: f64,
+        ignore: &[&str],
+    ) -> Result<Vec<[f64; 6]>, SequenceError> {
+        self.transit_in(self.world, arm, from, to, which, opening, ignore)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn transit_in(
+        &self,
+        world: &CollisionWorld,
+        arm: Arm,
+        from: &[f64; 6],
+        to: &[f64; 6],
+        which: Segment,
+        opening: f64,
+        ignore: &[&str],
+    ) -> Result<Vec<[f64; 6]>, SequenceError> {
+        let options = PlannerOptions {
+            seed: self.seed ^ (which as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+            opening,
+            ignore: ignore.iter().map(|s| s.to_string()).collect(),
+            ..PlannerOptions::default()
+        };
+        planner::plan(world, arm, from, to, &options).map_err(|e| SequenceError::Transit(which, e))
+    }
+
+    /// Plans `program` re-grounded to the objects' poses in `twin`, from the arm's
+    /// measured joints `q_now` (rad).
+    pub fn sequence(&self, twin: &Twin, program: &Program, q_now: &[f64; 6]) -> Result<TimedProgram, SequenceError> {
+        let arm = program.arm;
+        let source_now = twin.object_pose(program.task.source);
+        let target_now = twin.object_pose(program.task.target);
+        let source_name = twin.scene().spec.objects[program.task.source].name.clone();
+        let tool = |role: Role| {
+            program
+                .waypoint(role)
+                .map(|w| w.reground(if w.anchor == Anchor::Source { &source_now } else { &target_now }))
+        };
+        let need = |role: Role| tool(role).ok_or(SequenceError::Unreachable(role));
+        let home_q: [f64; 6] = sim_twin::Station::arm_joints(&self.home, arm);
+        let mut segments = Vec::new();
+        let own = [source_name.as_str()];
+
+        // Pick side, anchored at the source.
+        let grasp = need(Role::Grasp)?;
+        // Route contraction: when the straight approach has no continuous joint path, a
+        // shorter one (the pre-grasp moved towards the grasp) may.
+        let stored_pre = need(Role::PreGrasp)?;
+        let (q_pre, down) = CONTRACTIONS
+            .iter()
+            .find_map(|f| {
+                let pre = grasp.lerp_slerp(&stored_pre, *f);
+                let q_pre = self.solve(&pre, q_now, Role::PreGrasp).ok()?;
+                Some((q_pre, self.straight(&routes::densify_segment(&pre, &grasp), &q_pre)?))
+            })
+            .ok_or(SequenceError::NotStraight(Segment::Approach))?;
+        let q_grasp = *down.last().unwrap_or(&q_pre);
+        segments.push((
+            Segment::ToPreGrasp,
+            self.transit(arm, q_now, &q_pre, Segment::ToPreGrasp, 1.0, &[])?,
+            1.0,
+            false,
+            false,
+        ));
+        segments.push((Segment::Approach, down, 1.0, false, false));
+        segments.push((Segment::Close, vec![q_grasp], 0.0, true, false));
+
+        // The object route, from the grasp (the object where it is now) to the place
+        // (re-grounded to the target): lift, bypass, pre-place, place.
+        let object_at = |tcp: &Isometry3<f64>| tcp * program.grasp.tcp_in_object.inverse();
+        let mut keys = vec![(Role::Grasp, object_at(&grasp))];
+        for role in [Role::Lift, Role::Bypass, Role::PrePlace, Role::Place] {
+            if let Some(t) = tool(role) {
+                keys.push((role, object_at(&t)));
+            }
+        }
+        let dense = |keys: &[(Role, Isometry3<f64>)], a: usize, b: usize| -> Vec<Isometry3<f64>> {
+            let mut out = vec![keys[a].1];
+            for w in keys[a..=b].windows(2) {
+                out.extend(routes::densify_segment(&w[0].1, &w[1].1).into_iter().skip(1));
+            }
+            routes::project_grasp(&out, &program.grasp.tcp_in_object)
+        };
+        let index = |role: Role| keys.iter().position(|(r, _)| *r == role).ok_or(SequenceError::Unreachable(role));
+        let (i_lift, i_pre, i_place) = (index(Role::Lift)?, index(Role::PrePlace)?, index(Role::Place)?);
+        // Contraction of the lift likewise: a lower lift pose, the transport from there.
+        let stored_lift = keys[i_lift].1;
+        let (lift_pose, up) = CONTRACTIONS
+            .iter()
+            .find_map(|f| {
+                let lift = keys[0].1.lerp_slerp(&stored_lift, *f);
+                let tools =
+                    routes::project_grasp(&routes::densify_segment(&keys[0].1, &lift), &program.grasp.tcp_in_object);
+                Some((lift, self.straight(&tools, &q_grasp)?))
+            })
+            .ok_or(SequenceError::NotStraight(Segment::Lift))?;
+        keys[i_lift].1 = lift_pose;
+        let q_lift = *up.last().unwrap_or(&q_grasp);
+        segments.push((Segment::Lift, up, 0.0, true, false));
+        let (carry, joint_space) = match self.straight(&dense(&keys, i_lift, i_pre), &q_lift) {
+            Some(path) => (path, false),
+            None => {
+                let q_pre_place = self.solve(&need(Role::PrePlace)?, &q_lift, Role::PrePlace)?;
+                (self.transit(arm, &q_lift, &q_pre_place, Segment::Transport, 0.0, &own)?, true)
+            }
+        };
+        let q_pre_place = *carry.last().unwrap_or(&q_lift);
+        segments.push((Segment::Transport, carry, 0.0, true, joint_space));
+        let place_path = self.straight(&dense(&keys, i_pre, i_place), &q_pre_place);
+        let place_path = match place_path {
+            Some(p) => p,
+            None => {
+                // Tight planar fallback for the place: the descent from a shifted pre-place.
+                let place = need(Role::Place)?;
+                let q_place = self.solve(&place, &q_pre_place, Role::Place)?;
+                self.straight(&[need(Role::PrePlace)?, place], &q_place)
+                    .filter(|p| p.len() == 2)
+                    .map(|_| vec![q_pre_place, q_place])
+                    .ok_or(SequenceError::NotStraight(Segment::Descend))?
+            }
+        };
+        let q_place = *place_path.last().unwrap_or(&q_pre_place);
+        segments.push((Segment::Descend, place_path, 0.0, true, false));
+        segments.push((Segment::Release, vec![q_place], 1.0, false, false));
+        let place_tcp = need(Role::Place)?;
+        let retract = need(Role::Retract)?;
+        // Straight up if the arm can; else any free way to the retract pose.
+        let (back, joint_space) = match self.straight(&routes::densify_segment(&place_tcp, &retract), &q_place) {
+            Some(path) => (path, false),
+            None => {
+                let q_up = self.solve(&retract, &q_place, Role::Retract)?;
+                (self.transit(arm, &q_place, &q_up, Segment::Retract, 1.0, &own)?, true)
+            }
+        };
+        let q_retract = *back.last().unwrap_or(&q_place);
+        segments.push((Segment::Retract, back, 1.0, false, joint_space));
+        // Home through the scene with the object where it was put.
+        let placed = self.world.with_moved(&source_name, &source_now, &object_at(&place_tcp));
+        segments.push((
+            Segment::Home,
+            self.transit_in(&placed, arm, &q_retract, &home_q, Segment::Home, 1.0, &[])?,
+            1.0,
+            false,
+            false,
+        ));
+        segments.push((Segment::Settle, vec![home_q], 1.0, false, false));
+
+        let place_pose = object_at(&place_tcp);
+        Ok(self.time(arm, segments, program.grasp.tcp_in_object, place_pose))
+    }
+
+    /// Samples every segment at 50 Hz into 14-joint targets.
+    fn time(
+        &self,
+        arm: Arm,
+        segments: Vec<Draft>,
+        tcp_in_object: Isometry3<f64>,
+        place_pose: Isometry3<f64>,
+    ) -> TimedProgram {
+        let dt = 1.0 / RATE_HZ;
+        let o = arm.offset();
+        let mut steps: Vec<JointVector> = Vec::new();
+        let mut opening = 1.0;
+        let mut planned = Vec::new();
+        for (segment, path, open, carrying, joint_space) in segments {
+            let first = steps.len();
+            let put = |steps: &mut Vec<JointVector>, q: &[f64; 6], g: f64| {
+                let mut v = self.home;
+                v.0[o..o + 6].copy_from_slice(q);
+                v[o + 6] = g;
+                steps.push(v);
+            };
+            match segment {
+                Segment::Close | Segment::Release => {
+                    // Ramp the gripper within its rate limit, then hold for the contact to settle.
+                    let q = path[0];
+                    let (ramp, hold) = if segment == Segment::Close { (30, 15) } else { (30, 10) };
+                    for k in 1..=ramp {
+                        put(&mut steps, &q, opening + (open - opening) * k as f64 / ramp as f64);
+                    }
+                    for _ in 0..hold {
+                        put(&mut steps, &q, open);
+                    }
+                }
+                Segment::Settle => {
+                    for _ in 0..50 {
+                        put(&mut steps, &path[0], open);
+                    }
+                }
+                Segment::ToPreGrasp | Segment::Home => {
+                    let timed = planner::time_parameterize(&path, &[TRANSIT.0; 6], &[TRANSIT.1; 6], dt);
+                    for (_, q) in timed.iter().skip(1) {
+                        put(&mut steps, q, open);
+                    }
+                }
+                _ => {
+                    let (v, a) = if carrying && segment == Segment::Transport { CARRY } else { CAREFUL };
+                    let timed = if joint_space {
+                        planner::time_parameterize(&path, &[v; 6], &[a; 6], dt).into_iter().map(|(_, q)| q).collect()
+                    } else {
+                        planner::time_parameterize_path(&path, v, a, dt)
+                    };
+                    for q in timed.iter().skip(1) {
+                        put(&mut steps, q, open);
+                    }
+                }
+            }
+            opening = open;
+            let last = steps.len().saturating_sub(1).max(first);
+            planned.push(PlannedSegment { segment, path, opening: open, carrying, joint_space, steps: (first, last) });
+        }
+        TimedProgram { arm, steps, segments: planned, tcp_in_object, place_pose }
+    }
+}

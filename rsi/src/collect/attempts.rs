@@ -1,0 +1,149 @@
+//! Running demonstration attempts in parallel with results that do not depend on the
+//! thread count: every attempt's seed comes from (collection seed, task, attempt
+//! number), attempts are handed out in order, and results are put back in order.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use anyhow::Result;
+use motion::demo::{Attempt, DemoGenerator};
+use serde::Serialize;
+use sim_twin::reset_sampler::ResetRange;
+
+/// The seed of attempt `k` of task `task` in a collection seeded `seed` (SplitMix64 of
+/// the three, so neighbouring attempts get unrelated resets).
+pub fn attempt_seed(seed: u64, task: &str, k: u64) -> u64 {
+    let mut h = seed ^ 0x9e37_79b9_7f4a_7c15;
+    for b in task.bytes() {
+        h = h.rotate_left(5) ^ u64::from(b);
+        h = h.wrapping_mul(0x100_0000_01b3);
+    }
+    let mut z = h.wrapping_add(k.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// CPU time of the calling thread, s.
+pub fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid out-pointer; CLOCK_THREAD_CPUTIME_ID is always available on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+/// One attempt and the CPU it took.
+pub struct Timed {
+    /// The attempt.
+    pub attempt: Attempt,
+    /// Its attempt number within the task.
+    pub number: u64,
+    /// Thread CPU seconds.
+    pub cpu_s: f64,
+}
+
+/// Runs attempts `numbers` of task `index` on `threads` threads; results in the order of
+/// `numbers`. `progress` is called once per finished attempt.
+pub fn run(
+    generator: &DemoGenerator,
+    index: usize,
+    seed: u64,
+    numbers: &[u64],
+    ranges: &BTreeMap<String, ResetRange>,
+    threads: usize,
+    progress: &(dyn Fn(&Attempt) + Sync),
+) -> Result<Vec<Timed>> {
+    let task = generator.tasks()[index].id.clone();
+    let next = AtomicUsize::new(0);
+    let mut slots: Vec<Option<Result<Timed>>> = (0..numbers.len()).map(|_| None).collect();
+    let results = std::sync::Mutex::new(Vec::new());
+    std::thread::scope(|s| {
+        for _ in 0..threads.max(1).min(numbers.len().max(1)) {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&number) = numbers.get(i) else { break };
+                    let t0 = thread_cpu_s();
+                    let r = generator
+                        .attempt(index, attempt_seed(seed, &task, number), ranges)
+                        .map_err(anyhow::Error::from)
+                        .map(|attempt| Timed { attempt, number, cpu_s: thread_cpu_s() - t0 });
+                    if let Ok(t) = &r {
+                        progress(&t.attempt);
+                    }
+                    results.lock().unwrap_or_else(|e| e.into_inner()).push((i, r));
+                }
+            });
+        }
+    });
+    for (i, r) in results.into_inner().unwrap_or_else(|e| e.into_inner()) {
+        slots[i] = Some(r);
+    }
+    slots.into_iter().map(|s| s.unwrap_or_else(|| Err(anyhow::anyhow!("an attempt thread died")))).collect()
+}
+
+/// One line of the attempt log (`attempts.jsonl` beside the dataset).
+#[derive(Clone, Debug, Serialize)]
+pub struct AttemptLog {
+    /// Task id.
+    pub task: String,
+    /// Attempt number within the task.
+    pub attempt: u64,
+    /// Configuration id: scene, task and reset seed.
+    pub config_id: String,
+    /// Reset seed.
+    pub seed: u64,
+    /// The reset draw per group: dx, dy (m), dyaw (rad).
+    pub reset: BTreeMap<String, [f64; 3]>,
+    /// Kept?
+    pub accepted: bool,
+    /// The validator that rejected it (`planning`, `mesh`, `view`, `motion`, `exec`).
+    pub rejected_by: Option<String>,
+    /// What it saw.
+    pub detail: Option<String>,
+    /// True when the stored program was repaired for this reset.
+    pub repaired: bool,
+    /// Episode index in the dataset, when recorded.
+    pub episode_index: Option<usize>,
+    /// Thread CPU seconds.
+    pub cpu_s: f64,
+}
+
+impl AttemptLog {
+    /// The log line of an attempt.
+    pub fn of(scene: &str, t: &Timed) -> AttemptLog {
+        let a = &t.attempt;
+        AttemptLog {
+            task: a.task.clone(),
+            attempt: t.number,
+            config_id: config_id(scene, &a.task, a.seed),
+            seed: a.seed,
+            reset: a.reset.groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect(),
+            accepted: a.accepted(),
+            rejected_by: a.outcome.as_ref().err().map(|r| r.validator.as_str().to_string()),
+            detail: a.outcome.as_ref().err().map(|r| r.detail.clone()),
+            repaired: a.repaired,
+            episode_index: None,
+            cpu_s: t.cpu_s,
+        }
+    }
+}
+
+/// `s1_office/S1-2/1234abcd`.
+pub fn config_id(scene: &str, task: &str, seed: u64) -> String {
+    format!("{scene}/{task}/{seed:016x}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn attempt_seeds_differ_per_task_and_attempt_and_repeat() {
+        let a = attempt_seed(7, "S1-1", 0);
+        assert_eq!(a, attempt_seed(7, "S1-1", 0));
+        assert_ne!(a, attempt_seed(7, "S1-1", 1));
+        assert_ne!(a, attempt_seed(7, "S1-2", 0));
+        assert_ne!(a, attempt_seed(8, "S1-1", 0));
+    }
+}
