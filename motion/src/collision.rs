@@ -6,6 +6,7 @@ use control::Arm;
 use nalgebra::Isometry3;
 use rapier3d::geometry::SharedShape;
 use rapier3d::math::Pose;
+use rapier3d::parry::bounding_volume::BoundingVolume;
 use rapier3d::parry::query;
 use sim_twin::Twin;
 use sim_twin::physics::convert::{to_isometry, to_pose};
@@ -34,6 +35,8 @@ struct LinkShape {
 #[derive(Clone)]
 pub struct CollisionWorld {
     obstacles: Vec<Obstacle>,
+    /// World bounding boxes of the obstacles (same order).
+    obstacle_aabbs: Vec<rapier3d::parry::bounding_volume::Aabb>,
     arms: [Vec<LinkShape>; 2],
     model: sim_twin::model::ArmModel,
     mounts: [Isometry3<f64>; 2],
@@ -79,8 +82,10 @@ impl CollisionWorld {
                 .collect::<Vec<_>>()
         });
         let station = twin.station();
+        let obstacle_aabbs = obstacles.iter().map(|o| o.shape.compute_aabb(&o.pose)).collect();
         CollisionWorld {
             obstacles,
+            obstacle_aabbs,
             arms,
             model: station.model.clone(),
             mounts: [*station.mount(Arm::Left), *station.mount(Arm::Right)],
@@ -97,8 +102,9 @@ impl CollisionWorld {
     pub fn with_moved(&self, name: &str, from: &Isometry3<f64>, to: &Isometry3<f64>) -> CollisionWorld {
         let mut out = self.clone();
         let delta = to_pose(&(to * from.inverse()));
-        for o in out.obstacles.iter_mut().filter(|o| o.name == name) {
+        for (o, aabb) in out.obstacles.iter_mut().zip(out.obstacle_aabbs.iter_mut()).filter(|(o, _)| o.name == name) {
             o.pose = delta * o.pose;
+            *aabb = o.shape.compute_aabb(&o.pose);
         }
         out
     }
@@ -136,6 +142,51 @@ impl CollisionWorld {
             }
         }
         best.max(0.0)
+    }
+
+    /// True when `arm` at (`q`, `opening`) keeps more than `margin` m from every obstacle
+    /// not in `ignore` (base left out). The same verdict as `clearance(..) > margin`,
+    /// faster: pairs whose bounding boxes are farther apart than the margin are skipped.
+    pub fn is_free(&self, arm: Arm, q: &[f64; 6], opening: f64, ignore: &[&str], margin: f64) -> bool {
+        let links = self.placed(arm, q, opening);
+        let base_shapes = self.arms[arm_index(arm)].iter().filter(|s| s.link == 0).count();
+        let m = margin as f32;
+        for (pose, shape) in links.iter().skip(base_shapes) {
+            let link_box = shape.compute_aabb(pose).loosened(m);
+            for (o, obstacle_box) in self.obstacles.iter().zip(&self.obstacle_aabbs) {
+                if ignore.contains(&o.name.as_str()) || !link_box.intersects(obstacle_box) {
+                    continue;
+                }
+                match query::distance(pose, shape.as_ref(), &o.pose, o.shape.as_ref()) {
+                    Ok(d) if d.distance > m => {}
+                    _ => return false,
+                }
+            }
+        }
+        true
+    }
+
+    /// True when the straight joint-space segment `from` -> `to` is free by
+    /// [`CollisionWorld::is_free`], checked every `max_step` rad of the largest joint
+    /// change (endpoints included).
+    #[allow(clippy::too_many_arguments)]
+    pub fn segment_free(
+        &self,
+        arm: Arm,
+        from: &[f64; 6],
+        to: &[f64; 6],
+        opening: f64,
+        ignore: &[&str],
+        margin: f64,
+        max_step: f64,
+    ) -> bool {
+        let span = from.iter().zip(to).map(|(a, b)| (b - a).abs()).fold(0.0, f64::max);
+        let n = ((span / max_step.max(1e-4)).ceil() as usize).max(1);
+        (0..=n).all(|k| {
+            let s = k as f64 / n as f64;
+            let q = std::array::from_fn(|j| from[j] + s * (to[j] - from[j]));
+            self.is_free(arm, &q, opening, ignore, margin)
+        })
     }
 
     /// Smallest clearance along the straight joint-space segment `from` -> `to`, checked

@@ -94,15 +94,37 @@ impl DemoGenerator {
     /// Compiles the scene's tasks and makes each one's program on the nominal scene.
     /// A task without a program still has attempts (each makes a fresh one).
     pub fn new(scene: Scene, station: Station, settings: LoopSettings) -> Result<DemoGenerator, DemoError> {
+        Self::for_task(scene, station, settings, None)
+    }
+
+    /// As [`DemoGenerator::new`], making the stored program of task `only` alone (the
+    /// others then have none, and their attempts fail planning): quicker to set up.
+    pub fn for_task(
+        scene: Scene,
+        station: Station,
+        settings: LoopSettings,
+        only: Option<&str>,
+    ) -> Result<DemoGenerator, DemoError> {
         let nominal = Twin::with_ranges(scene.clone(), station.clone(), 0, &nominal_ranges(&scene))?;
         let model = program::planning_model(&station.model, &settings.limits);
         let world = CollisionWorld::from_twin(&nominal);
         let mut tasks = tasks::compile(&nominal)?;
         // The arm that reaches above both ends may still miss the place pose: then the
         // other arm does the task if it can.
+        if let Some(id) = only
+            && !tasks.iter().any(|t| t.id.eq_ignore_ascii_case(id))
+        {
+            return Err(DemoError::UnknownTask(
+                id.into(),
+                tasks.iter().map(|t| t.id.as_str()).collect::<Vec<_>>().join(", "),
+            ));
+        }
         let programs = tasks
             .iter_mut()
             .map(|t| {
+                if only.is_some_and(|id| !t.id.eq_ignore_ascii_case(id)) {
+                    return Err(ProgramError::NotMade(t.id.clone()));
+                }
                 program::make_program(&nominal, &model, &world, t).or_else(|first| {
                     let mut other = t.clone();
                     other.arm = if t.arm == control::Arm::Left { control::Arm::Right } else { control::Arm::Left };

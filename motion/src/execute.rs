@@ -30,6 +30,9 @@ pub const MAX_TRANSPORT_DRIFT_M: f64 = 0.05;
 /// Largest distance of the settled object from the re-grounded place pose (plan view), m.
 pub const MAX_PLACE_ERROR_M: f64 = 0.05;
 
+/// Extra 50 Hz steps of holding still, at most, for the object to come to rest (2 s).
+pub const SETTLE_EXTRA_STEPS: usize = 100;
+
 /// What an execution did.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ExecReport {
@@ -158,6 +161,31 @@ pub fn execute(
                 )
                 .into());
             }
+        }
+    }
+    // Let the object come to rest (it may rock after the release) before judging:
+    // hold the last target up to SETTLE_EXTRA_STEPS more steps.
+    let rest = twin.scene().spec.success.rest_speed;
+    let last = program.steps[n - 1];
+    for extra in 0..SETTLE_EXTRA_STEPS {
+        if twin.object_velocity(source).norm() <= rest {
+            break;
+        }
+        let step = n + extra;
+        if extra % 25 == 0 {
+            let chunk =
+                ActionChunk { start_step: step as u64, len: MAX_CHUNK_LEN as u16, targets: [last; MAX_CHUNK_LEN] };
+            let _ = client.policy_chunks.enqueue(chunk);
+        }
+        for _ in 0..ticks_per_step {
+            let start = pacer.wait_next();
+            let record = cl.tick(twin, &start);
+            ticks += 1;
+            while client.records.dequeue().is_some() {}
+            while let Some(e) = client.events.dequeue() {
+                events.push(e);
+            }
+            observer.observe(twin, &record, step).map_err(ExecError::Observer)?;
         }
     }
     let report = success::check(twin, task);

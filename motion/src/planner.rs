@@ -85,8 +85,13 @@ impl Problem<'_> {
     }
 
     fn edge_free(&self, a: &Q, b: &Q) -> bool {
-        self.world.segment_clearance(self.arm, a, b, self.options.opening, &self.ignore(), self.options.check_step)
-            > self.options.margin
+        let o = self.options;
+        self.world.segment_free(self.arm, a, b, o.opening, &self.ignore(), o.margin, o.check_step)
+    }
+
+    fn free(&self, q: &Q) -> bool {
+        q.iter().zip(&self.ranges).all(|(v, (lo, hi))| v >= lo && v <= hi)
+            && self.world.is_free(self.arm, q, self.options.opening, &self.ignore(), self.options.margin)
     }
 
     fn steer(&self, from: &Q, to: &Q) -> Q {
@@ -160,7 +165,7 @@ pub fn plan(
         // Extend tree a towards the sample.
         let near = trees[a].nearest(&sample);
         let new = p.steer(&trees[a].nodes[near], &sample);
-        if p.clearance(&new) <= options.margin || !p.edge_free(&trees[a].nodes[near], &new) {
+        if !p.free(&new) || !p.edge_free(&trees[a].nodes[near], &new) {
             continue;
         }
         trees[a].nodes.push(new);
@@ -171,7 +176,7 @@ pub fn plan(
         loop {
             let from = trees[b].nodes[at];
             let next = p.steer(&from, &new);
-            if p.clearance(&next) <= options.margin || !p.edge_free(&from, &next) {
+            if !p.free(&next) || !p.edge_free(&from, &next) {
                 break;
             }
             trees[b].nodes.push(next);

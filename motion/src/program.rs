@@ -111,6 +111,9 @@ pub enum ProgramError {
         /// Counts per screening reason.
         reasons: String,
     },
+    /// The generator was set up for another task only.
+    #[error("{0}: no program was made for it (the generator was set up for another task)")]
+    NotMade(String),
     /// No screened grasp had a reachable place (after the bounded adjustments).
     #[error("{task}: no grasp reaches a place pose (tried {grasps} grasps x {adjustments} adjustments)")]
     NoPlace {

@@ -276,6 +276,16 @@ impl Sequencer<'_> {
         keys[i_lift].1 = lift_pose;
         let q_lift = *up.last().unwrap_or(&q_grasp);
         segments.push((Segment::Lift, up, 0.0, true, false));
+        // A lower pre-place when the carry to the stored one has no straight path.
+        let stored_pre_place = keys[i_pre].1;
+        let place_object = keys[i_place].1;
+        if let Some(f) = CONTRACTIONS.iter().find(|f| {
+            let mut k = keys.clone();
+            k[i_pre].1 = place_object.lerp_slerp(&stored_pre_place, **f);
+            self.straight(&dense(&k, i_lift, i_pre), &q_lift).is_some()
+        }) {
+            keys[i_pre].1 = place_object.lerp_slerp(&stored_pre_place, *f);
+        }
         let (carry, joint_space) = match self.straight(&dense(&keys, i_lift, i_pre), &q_lift) {
             Some(path) => (path, false),
             None => {
@@ -302,12 +312,16 @@ impl Sequencer<'_> {
         segments.push((Segment::Descend, place_path, 0.0, true, false));
         segments.push((Segment::Release, vec![q_place], 1.0, false, false));
         let place_tcp = need(Role::Place)?;
-        let retract = need(Role::Retract)?;
-        // Straight up if the arm can; else any free way to the retract pose.
-        let (back, joint_space) = match self.straight(&routes::densify_segment(&place_tcp, &retract), &q_place) {
+        let stored_retract = need(Role::Retract)?;
+        // Straight up if the arm can (contracted if need be); else any free way there.
+        let straight_up = CONTRACTIONS.iter().find_map(|f| {
+            let up = place_tcp.lerp_slerp(&stored_retract, *f);
+            self.straight(&routes::densify_segment(&place_tcp, &up), &q_place)
+        });
+        let (back, joint_space) = match straight_up {
             Some(path) => (path, false),
             None => {
-                let q_up = self.solve(&retract, &q_place, Role::Retract)?;
+                let q_up = self.solve(&stored_retract, &q_place, Role::Retract)?;
                 (self.transit(arm, &q_place, &q_up, Segment::Retract, 1.0, &own)?, true)
             }
         };

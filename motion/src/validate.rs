@@ -272,8 +272,7 @@ pub fn motion(
             let qa = std::array::from_fn(|j| a[o + j]);
             let qb = std::array::from_fn(|j| b[o + j]);
             let opening = a[o + 6].min(b[o + 6]);
-            let c = world.segment_clearance(program.arm, &qa, &qb, opening, ignore, 0.02);
-            if c <= margin {
+            if !world.segment_free(program.arm, &qa, &qb, opening, ignore, margin, 0.02) {
                 return Err(Rejection::new(
                     Validator::Motion,
                     format!("the arm touches the scene during {:?} (step {k})", s.segment),

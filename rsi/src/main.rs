@@ -21,6 +21,10 @@ pub enum Command {
     /// Runs the control loop against the simulation twin in lockstep and prints the
     /// real-time factor (table, then one JSON line).
     Sim(SimArgs),
+    /// Generates validated expert demonstrations in the twin (50 Hz, through the control
+    /// loop) and writes the accepted ones as a LeRobot v3.0 dataset, with every attempt
+    /// logged to attempts.jsonl.
+    Collect(CollectArgs),
     /// Renders one camera of a freshly reset scene to a PNG.
     Render(RenderArgs),
     /// LeRobot v3.0 dataset tools.
@@ -257,6 +261,41 @@ pub struct BenchSimArgs {
 }
 
 #[derive(clap::Args, Debug)]
+pub struct CollectArgs {
+    /// Scene: s1 (office), s2 (kitchen), s3 (household) or a scene TOML file.
+    #[arg(long, default_value = "s1")]
+    scene: String,
+    /// Only this subtask (e.g. S1-2); every subtask of the scene otherwise.
+    #[arg(long)]
+    task: Option<String>,
+    /// Accepted demonstrations per subtask.
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Collection seed: attempt k of task T gets its reset seed from (seed, T, k).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// New dataset folder (must not hold a dataset yet).
+    #[arg(long)]
+    out: PathBuf,
+    /// Attempts allowed per subtask, as a multiple of --episodes.
+    #[arg(long, default_value_t = 3)]
+    attempt_factor: usize,
+    /// Worker threads for generating and validating (default: all cores). The dataset
+    /// does not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Side of the recorded camera images, px.
+    #[arg(long, default_value_t = 224)]
+    image_size: usize,
+    /// Store the cameras as MP4 video (AV1 through ffmpeg) instead of PNG images.
+    #[arg(long)]
+    video: bool,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    arm: String,
+}
+
+#[derive(clap::Args, Debug)]
 pub struct BenchCollectArgs {
     /// Scene: s1 (office), s2 (kitchen), s3 (household) or a scene TOML file.
     #[arg(long, default_value = "s1")]
@@ -350,6 +389,7 @@ fn main() -> ExitCode {
         Command::Bench { which: Bench::Loop(args) } => commands::bench::bench_loop(args),
         Command::Bench { which: Bench::Sim(args) } => commands::bench::bench_sim(args),
         Command::Sim(args) => commands::sim::sim(args),
+        Command::Collect(args) => commands::collect::collect(args),
         Command::Render(args) => commands::sim::render(args),
         Command::Dataset { which } => commands::dataset::dataset(which),
         Command::Real2sim { which: Real2Sim::Rectify(args) } => commands::real2sim::real2sim_rectify(args),

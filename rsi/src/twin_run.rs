@@ -320,7 +320,13 @@ fn observation(
     })
 }
 
-fn recorded_frame(twin: &Twin, renderer: &Renderer, cams: &[Camera], r: &control::TickRecord) -> Result<RecordedFrame> {
+/// One dataset frame: the tick's state and command, and the cameras rendered now.
+pub fn recorded_frame(
+    twin: &Twin,
+    renderer: &Renderer,
+    cams: &[Camera],
+    r: &control::TickRecord,
+) -> Result<RecordedFrame> {
     let to32 = |v: &control::JointVector| v.0.map(|x| x as f32);
     let mut images = Vec::with_capacity(cams.len());
     for c in cams {

@@ -35,6 +35,10 @@ pub struct TaskFigures {
     pub demos_per_core_minute: f64,
     /// Mean simulated demonstration length, s.
     pub mean_demo_s: f64,
+    /// Mean wall time per attempt in planning and validation (repairs included), s.
+    pub mean_planning_s: f64,
+    /// Mean wall time per attempt in execution, s.
+    pub mean_execution_s: f64,
 }
 
 /// The whole report.
@@ -110,6 +114,8 @@ pub fn run(
             cpu_s,
             demos_per_core_minute: accepted.len() as f64 / (cpu_s / 60.0).max(1e-9),
             mean_demo_s: demo_s / accepted.len().max(1) as f64,
+            mean_planning_s: results.iter().map(|t| t.attempt.planning_s).sum::<f64>() / results.len().max(1) as f64,
+            mean_execution_s: results.iter().map(|t| t.attempt.execution_s).sum::<f64>() / results.len().max(1) as f64,
         });
     }
     bar.finish_and_clear();
@@ -130,13 +136,13 @@ pub fn table(r: &CollectBenchReport) -> String {
     let mut out =
         format!("demonstrations of {} (no rendering), {} threads, {:.0} s wall\n\n", r.scene, r.threads, r.wall_s);
     out += &format!(
-        "{:<8}{:>9}{:>10}{:>8}{:>10}{:>12}{:>9}  {}\n",
-        "task", "attempts", "accepted", "rate", "repaired", "demos/cpu-m", "demo s", "rejections"
+        "{:<8}{:>9}{:>10}{:>8}{:>10}{:>12}{:>9}{:>8}{:>8}  {}\n",
+        "task", "attempts", "accepted", "rate", "repaired", "demos/cpu-m", "demo s", "plan s", "exec s", "rejections"
     );
     for t in &r.tasks {
         let rej = t.rejected_by.iter().map(|(k, n)| format!("{k} {n}")).collect::<Vec<_>>().join(", ");
         out += &format!(
-            "{:<8}{:>9}{:>10}{:>7.0}%{:>10}{:>12.1}{:>9.1}  {}\n",
+            "{:<8}{:>9}{:>10}{:>7.0}%{:>10}{:>12.1}{:>9.1}{:>8.2}{:>8.2}  {}\n",
             t.task,
             t.attempts,
             t.accepted,
@@ -144,6 +150,8 @@ pub fn table(r: &CollectBenchReport) -> String {
             t.repaired,
             t.demos_per_core_minute,
             t.mean_demo_s,
+            t.mean_planning_s,
+            t.mean_execution_s,
             if rej.is_empty() { "-".to_string() } else { rej }
         );
         for (reason, n) in &t.top_reasons {

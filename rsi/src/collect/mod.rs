@@ -3,3 +3,4 @@
 //! ones replayed through the recorder into a LeRobot dataset.
 
 pub mod attempts;
+pub mod run;

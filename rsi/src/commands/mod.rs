@@ -1,6 +1,7 @@
 //! The implementation of each `embodirsi` command; `main.rs` holds the argument definitions.
 
 pub mod bench;
+pub mod collect;
 pub mod dataset;
 pub mod kin;
 pub mod real2sim;

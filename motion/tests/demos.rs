@@ -1,0 +1,90 @@
+//! Demonstrations: the stored program re-grounds to a moved object exactly, a carried
+//! object that would sweep through another object is rejected by the swept check, the
+//! timed program keeps the limits and clears the scene (checked densely, not by the
+//! planner), and an accepted attempt is reproducible and solves its subtask in the twin.
+
+use std::collections::BTreeMap;
+
+use motion::collision::CollisionWorld;
+use motion::demo::DemoGenerator;
+use motion::program::Role;
+use motion::sequencer::Segment;
+use motion::validate::{self, Validator};
+use nalgebra::{Isometry3, Translation3, Vector3};
+use sim_twin::{ArmKind, Scene, Station};
+
+fn generator(scene: &str, task: &str) -> DemoGenerator {
+    let settings = control::LoopConfig::default().validate().unwrap();
+    DemoGenerator::for_task(Scene::load(scene).unwrap(), Station::new(ArmKind::Piper).unwrap(), settings, Some(task))
+        .unwrap()
+}
+
+#[test]
+fn the_stored_program_follows_a_reset_object_exactly() {
+    let g = generator("s1", "S1-4");
+    let index = g.task_index("S1-4").unwrap();
+    let program = g.program(index).as_ref().unwrap();
+    let task = &g.tasks()[index];
+    // A reset moves and turns the mouse; the grasp waypoint moves with it.
+    let twin = g.twin(3, &BTreeMap::new()).unwrap();
+    let now = twin.object_pose(task.source);
+    let grasp = program.waypoint(Role::Grasp).unwrap();
+    assert!((now.translation.vector - grasp.anchor_pose.translation.vector).norm() > 1e-3, "the reset moved the mouse");
+    let regrounded = grasp.reground(&now);
+    let before = grasp.anchor_pose.inverse() * grasp.tcp;
+    let after = now.inverse() * regrounded;
+    assert!((before.translation.vector - after.translation.vector).norm() < 1e-12);
+    assert!(before.rotation.angle_to(&after.rotation) < 1e-12);
+    // Place-side waypoints follow the target instead.
+    let place = program.waypoint(Role::Place).unwrap();
+    let target_now = twin.object_pose(task.target);
+    let rel_before = place.anchor_pose.inverse() * place.tcp;
+    let rel_after = target_now.inverse() * place.reground(&target_now);
+    assert!((rel_before.translation.vector - rel_after.translation.vector).norm() < 1e-12);
+}
+
+#[test]
+fn an_accepted_demonstration_is_reproducible_clear_and_solves_its_subtask() {
+    let g = generator("s1", "S1-4");
+    let index = g.task_index("S1-4").unwrap();
+    let a = g.attempt(index, 5, &BTreeMap::new()).unwrap();
+    let report = a.outcome.as_ref().unwrap_or_else(|r| panic!("rejected: {r}"));
+    assert!(report.success.success);
+    let program = a.program.as_ref().unwrap();
+    // Independently of the planner: every 50 Hz step within the limits, the arm clear of
+    // the scene between steps (the carried mouse excepted).
+    let twin = g.twin(5, &BTreeMap::new()).unwrap();
+    let world = CollisionWorld::from_twin(&twin);
+    validate::motion(&world, program, &g.settings().limits, "mouse").unwrap();
+    // The second run of the same attempt is the same, bit for bit.
+    let b = g.attempt(index, 5, &BTreeMap::new()).unwrap();
+    assert_eq!(a.program, b.program);
+    let (twin_a, ra) = g.replay(&a, &BTreeMap::new(), &mut ()).unwrap();
+    let (twin_b, rb) = g.replay(&b, &BTreeMap::new(), &mut ()).unwrap();
+    assert!(ra.is_ok() && rb.is_ok());
+    assert_eq!(twin_a.state_hash(), twin_b.state_hash());
+}
+
+#[test]
+fn a_carried_object_that_would_sweep_through_another_is_rejected() {
+    let g = generator("s1", "S1-4");
+    let index = g.task_index("S1-4").unwrap();
+    let task = g.tasks()[index].clone();
+    let a = g.attempt(index, 5, &BTreeMap::new()).unwrap();
+    let program = a.program.as_ref().unwrap();
+    let twin = g.twin(5, &BTreeMap::new()).unwrap();
+    let world = CollisionWorld::from_twin(&twin);
+    // As planned, the mouse's swept shape is clear.
+    validate::swept_object(&twin, &world, program, task.source, task.target).unwrap();
+    // Stand the basket where the mouse passes mid-transport: now it would sweep through it.
+    let carried = validate::carried_poses(&twin, program);
+    let mid = carried.iter().filter(|(s, _)| *s == Segment::Transport).nth(10).map(|(_, p)| *p).unwrap();
+    let basket = twin.scene().object_index("basket").unwrap();
+    let from = twin.object_pose(basket);
+    let to =
+        Isometry3::from_parts(Translation3::from(mid.translation.vector - Vector3::new(0.0, 0.0, 0.02)), from.rotation);
+    let blocked = world.with_moved("basket", &from, &to);
+    let rejection = validate::swept_object(&twin, &blocked, program, task.source, task.target).unwrap_err();
+    assert_eq!(rejection.validator, Validator::Mesh);
+    assert!(rejection.detail.contains("basket"), "{}", rejection.detail);
+}

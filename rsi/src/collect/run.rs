@@ -1,0 +1,230 @@
+//! `embodirsi collect`: validated expert demonstrations into a LeRobot v3.0 dataset.
+//!
+//! Per subtask, attempts run in parallel in batches (attempt numbers in order) until the
+//! wanted number is accepted or the attempt budget is spent; the accepted ones, in
+//! attempt order, are then replayed bit for bit with the three cameras rendered at
+//! 50 Hz and written through the recorder. The result does not depend on the number of
+//! threads. Every attempt is logged to `attempts.jsonl` beside the dataset.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use motion::demo::DemoGenerator;
+use motion::execute::{ObserverError, TickObserver};
+use record::lerobot::{DatasetSpec, DatasetWriter, EpisodeWriter};
+use record::{DataSource, EpisodeEvent, EpisodeMeta};
+use serde::Serialize;
+use sim_twin::render::{Camera, Renderer};
+use sim_twin::reset_sampler::ResetRange;
+use sim_twin::{ArmKind, Scene, Station, Twin};
+
+use super::attempts::{self, AttemptLog};
+
+/// What to collect.
+#[derive(Clone, Debug)]
+pub struct CollectOptions {
+    /// Dataset folder (must not hold a dataset yet).
+    pub out: PathBuf,
+    /// Arm model.
+    pub arm: ArmKind,
+    /// Only this subtask; all of the scene's otherwise.
+    pub task: Option<String>,
+    /// Accepted demonstrations wanted per subtask.
+    pub episodes: usize,
+    /// Collection seed.
+    pub seed: u64,
+    /// Attempts allowed per subtask, as a multiple of `episodes`.
+    pub attempt_factor: usize,
+    /// Worker threads.
+    pub threads: usize,
+    /// Camera image side, px.
+    pub image_size: usize,
+    /// MP4 video instead of PNG images.
+    pub video: bool,
+    /// Restricted reset ranges (the adaptive collector's); the scene's elsewhere.
+    pub ranges: BTreeMap<String, ResetRange>,
+    /// Collection round written to each episode.
+    pub round: u32,
+}
+
+/// Per-subtask result.
+#[derive(Clone, Debug, Serialize)]
+pub struct CollectedTask {
+    /// Task id.
+    pub task: String,
+    /// Attempts made.
+    pub attempts: usize,
+    /// Demonstrations written.
+    pub accepted: usize,
+    /// Rejections per validator.
+    pub rejected_by: BTreeMap<String, usize>,
+}
+
+/// What `collect` did.
+#[derive(Clone, Debug, Serialize)]
+pub struct CollectReport {
+    /// Scene id.
+    pub scene: String,
+    /// Dataset folder.
+    pub out: PathBuf,
+    /// Per subtask.
+    pub tasks: Vec<CollectedTask>,
+    /// Episodes in the dataset.
+    pub episodes: u64,
+    /// Frames written.
+    pub frames: usize,
+    /// Wall seconds.
+    pub wall_s: f64,
+}
+
+/// Records every 50 Hz step's first tick as a dataset frame.
+struct Recorder<'w, 'd> {
+    episode: Option<EpisodeWriter<'d>>,
+    renderer: &'w Renderer,
+    cameras: &'w [Camera],
+    last_step: Option<usize>,
+    events: Vec<EpisodeEvent>,
+}
+
+impl TickObserver for Recorder<'_, '_> {
+    fn observe(&mut self, twin: &Twin, record: &control::TickRecord, step: usize) -> Result<(), ObserverError> {
+        if self.last_step == Some(step) {
+            return Ok(());
+        }
+        self.last_step = Some(step);
+        let frame = crate::twin_run::recorded_frame(twin, self.renderer, self.cameras, record)?;
+        if let Some(e) = self.episode.as_mut() {
+            e.push(frame)?;
+        }
+        Ok(())
+    }
+}
+
+/// Runs the collection (see the module docs).
+pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic::AtomicBool) -> Result<CollectReport> {
+    let t0 = std::time::Instant::now();
+    if options.episodes == 0 {
+        bail!("--episodes: 0 is invalid, expected at least 1");
+    }
+    let name = scene.spec.name.clone();
+    let settings = control::LoopConfig::default().validate().context("loop configuration")?;
+    let generator = DemoGenerator::for_task(scene, Station::new(options.arm)?, settings, options.task.as_deref())?;
+    let indices: Vec<usize> = match &options.task {
+        Some(id) => vec![generator.task_index(id)?],
+        None => (0..generator.tasks().len()).collect(),
+    };
+    let cameras = Camera::default_rig(options.image_size, options.image_size);
+    let spec = DatasetSpec {
+        fps: 50,
+        robot_type: "aloha".into(),
+        cameras: cameras.iter().map(|c| (c.name.as_str().to_string(), c.height, c.width)).collect(),
+        video: options.video,
+    };
+    let mut writer = DatasetWriter::create(&options.out, spec)?;
+    let mut log = AttemptFile::create(&options.out.join("attempts.jsonl"))?;
+    let probe = generator.twin(0, &options.ranges)?;
+    let renderer = Renderer::new(&probe);
+    drop(probe);
+    let total = (indices.len() * options.episodes) as u64;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} demonstrations {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut tasks = Vec::new();
+    let mut frames = 0;
+    for index in indices {
+        let task = generator.tasks()[index].clone();
+        let instruction = task.instruction.clone();
+        let budget = options.episodes * options.attempt_factor.max(1);
+        let mut accepted = 0;
+        let mut made = 0;
+        let mut rejected_by = BTreeMap::new();
+        while accepted < options.episodes && made < budget {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                bail!("interrupted: {} episodes are committed in {}", writer.episodes(), options.out.display());
+            }
+            bar.set_message(format!("{} (attempt {made})", task.id));
+            // A batch as large as the work still wanted, at least one per thread.
+            let size = (options.episodes - accepted).max(options.threads).min(budget - made);
+            let numbers: Vec<u64> = (made as u64..(made + size) as u64).collect();
+            let batch =
+                attempts::run(&generator, index, options.seed, &numbers, &options.ranges, options.threads, &|_| {})?;
+            for t in batch {
+                made += 1;
+                let mut line = AttemptLog::of(&name, &t);
+                if accepted < options.episodes && t.attempt.accepted() {
+                    let mut recorder = Recorder {
+                        episode: Some(writer.begin_episode(&instruction)?),
+                        renderer: &renderer,
+                        cameras: &cameras,
+                        last_step: None,
+                        events: Vec::new(),
+                    };
+                    let (twin, result) = generator.replay(&t.attempt, &options.ranges, &mut recorder)?;
+                    let report = result.with_context(|| {
+                        format!("{} attempt {}: the replay diverged from the validated run", task.id, t.number)
+                    })?;
+                    recorder.events.extend(report.events.iter().filter_map(|e| EpisodeEvent::from_loop(e, 0)));
+                    let episode = recorder.episode.take().context("the episode writer went missing")?;
+                    frames += episode.frames();
+                    let meta = EpisodeMeta {
+                        task: instruction.clone(),
+                        scene: name.clone(),
+                        config_id: line.config_id.clone(),
+                        seed: t.attempt.seed,
+                        round: options.round,
+                        data_source: DataSource::Demo,
+                        success: Some(true),
+                        episode_id: format!("{}-{:016x}", line.config_id, twin.state_hash()),
+                        reset: line.reset.clone(),
+                        events: recorder.events,
+                    };
+                    let index = episode.finish(&meta)?;
+                    line.episode_index = Some(index as usize);
+                    accepted += 1;
+                    bar.inc(1);
+                } else if let Err(r) = &t.attempt.outcome {
+                    *rejected_by.entry(r.validator.as_str().to_string()).or_insert(0) += 1;
+                }
+                log.write(&line)?;
+                if accepted >= options.episodes {
+                    break;
+                }
+            }
+        }
+        if accepted < options.episodes {
+            tracing::warn!("{}: {accepted} of {} demonstrations after {made} attempts", task.id, options.episodes);
+        }
+        tasks.push(CollectedTask { task: task.id.clone(), attempts: made, accepted, rejected_by });
+    }
+    bar.finish_and_clear();
+    writer.flush()?;
+    Ok(CollectReport {
+        scene: name,
+        out: options.out.clone(),
+        tasks,
+        episodes: writer.episodes(),
+        frames,
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// `attempts.jsonl`, one line per attempt, flushed as it goes (a crash keeps the log).
+struct AttemptFile(std::io::BufWriter<std::fs::File>);
+
+impl AttemptFile {
+    fn create(path: &Path) -> Result<AttemptFile> {
+        let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        Ok(AttemptFile(std::io::BufWriter::new(f)))
+    }
+
+    fn write(&mut self, line: &AttemptLog) -> Result<()> {
+        serde_json::to_writer(&mut self.0, line)?;
+        self.0.write_all(b"\n")?;
+        self.0.flush()?;
+        Ok(())
+    }
+}

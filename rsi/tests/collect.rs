@@ -1,0 +1,66 @@
+//! `embodirsi collect`: validated demonstrations land in a valid LeRobot dataset with
+//! every attempt logged, and the result does not depend on the number of threads.
+
+use std::process::Command;
+
+fn embodirsi() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_embodirsi"))
+}
+
+fn collect(out: &std::path::Path, threads: usize) -> std::process::Output {
+    embodirsi()
+        .args(["collect", "--scene", "s1", "--task", "S1-4", "--episodes", "2", "--seed", "3", "--image-size", "32"])
+        .args(["--threads", &threads.to_string(), "--out"])
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn collected_demonstrations_form_a_valid_dataset_and_do_not_depend_on_the_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let (one, two) = (dir.path().join("one"), dir.path().join("two"));
+    let a = collect(&one, 1);
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    let b = collect(&two, 2);
+    assert!(b.status.success(), "{}", String::from_utf8_lossy(&b.stderr));
+    let v = embodirsi().args(["dataset", "validate"]).arg(&one).output().unwrap();
+    assert!(v.status.success(), "{}{}", String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
+    // Same attempts, same verdicts, same episodes (ids carry the final state hash).
+    let log = |p: &std::path::Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(p.join("attempts.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+                v.as_object_mut().unwrap().remove("cpu_s");
+                v
+            })
+            .collect()
+    };
+    let (la, lb) = (log(&one), log(&two));
+    assert_eq!(la, lb);
+    assert!(la.iter().filter(|l| l["accepted"] == true).count() == 2, "{la:?}");
+    for line in &la {
+        assert!(line["config_id"].as_str().unwrap().starts_with("s1_office/S1-4/"));
+        assert!(line["reset"]["mouse"].is_array());
+        if line["accepted"] == false {
+            assert!(line["rejected_by"].is_string(), "a rejection names its validator: {line}");
+        }
+    }
+    let episodes = |p: &std::path::Path| std::fs::read(p.join("meta/episodes/chunk-000/file-000.parquet")).unwrap();
+    assert_eq!(episodes(&one), episodes(&two));
+}
+
+#[test]
+fn an_unknown_task_is_named_with_the_scenes_tasks() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = embodirsi()
+        .args(["collect", "--scene", "s1", "--task", "S9-9", "--episodes", "1", "--out"])
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("S9-9") && err.contains("S1-1"), "{err}");
+}
