@@ -130,10 +130,7 @@ fn rate_row(rate_hz: f64, seconds: f64) -> Result<RateRow> {
             let r = session::run_threaded(
                 SessionParts { cl: &mut cl, client: &mut client, robot: &mut station, pacer: &mut pacer },
                 &WaypointScript::default(),
-                None,
-                None,
-                None,
-                None,
+                session::Peripherals::default(),
                 initial.position,
                 Some(ticks),
                 &AtomicBool::new(false),

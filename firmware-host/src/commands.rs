@@ -9,9 +9,10 @@ use control::{ControlLoop, LoopChannels, Robot, WallClockPacer};
 use firmware_host::can::CanBus;
 use firmware_host::can::emulated::{EmulatedBus, Side as BusSide};
 use firmware_host::can::socketcan_bus::SocketCanBus;
-use firmware_host::config::{EmulateConfig, RunConfig, Transport};
+use firmware_host::config::{EmulateConfig, Handover, RunConfig, Transport};
 use firmware_host::driver::{DriverClock, DriverEvent, PiperStation};
 use firmware_host::emulator::Emulator;
+use firmware_host::operator::EvaluationLog;
 use firmware_host::session::{self, SessionParts};
 
 use crate::{emit, stop_flag};
@@ -71,8 +72,13 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
     // Leader poses, likewise, when leader arms share the buses.
     let mut leader_queue = heapless::spsc::Queue::<control::JointVector, 8>::new();
     let (mut leader_in, leader_out) = leader_queue.split();
-    let leader =
+    let mut leader =
         config.operator.leader_arms.then(|| session::LeaderFeed::new(leader_out, config.operator.leader_takeover_rad));
+    if let Some(l) = leader.as_mut()
+        && config.operator.handover == Handover::WaitForAlignment
+    {
+        l.align_rad = Some(config.operator.align_rad);
+    }
     let follow_leaders = config.operator.leader_arms;
     let policy = match &config.policy.spec {
         Some(spec) => {
@@ -91,20 +97,37 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         true => Some(firmware_host::lcm::station::LcmStation::start(&config.lcm).map_err(|e| anyhow!("[lcm]: {e}"))?),
         false => None,
     };
+    let evaluating = settings.mode == control::RunMode::Evaluation;
     let recorder = match &config.recording.dataset {
         Some(dir) => Some(
             firmware_host::hil_recording::HilRecorder::create(dir, &config.recording.task)
-                .with_context(|| format!("[recording] dataset = {}", dir.display()))?,
+                .with_context(|| format!("[recording] dataset = {}", dir.display()))?
+                .with_source(if evaluating { record::DataSource::Evaluation } else { record::DataSource::Hil }),
         ),
         None => None,
     };
+    let evaluation = evaluating.then(|| {
+        let task = if config.evaluation.task.is_empty() { &config.recording.task } else { &config.evaluation.task };
+        let policy = config.policy.spec.as_deref().unwrap_or("waypoints");
+        EvaluationLog::new(&config.evaluation.scene, task, policy)
+    });
+    // Keys (or a foot pedal) on stdin; the terminal is restored when the guard drops.
+    let (keyboard, _terminal) = match config.operator.keyboard {
+        true => {
+            eprintln!("{}", config.operator.keys.help());
+            let (rx, guard) = firmware_host::operator::spawn_keyboard(config.operator.keys.clone());
+            (Some(rx), Some(guard))
+        }
+        false => (None, None),
+    };
+    if evaluating {
+        eprintln!("evaluation run: takeover and recovery are off; mark each trial success or failure, then next");
+    }
+    let peripherals = session::Peripherals { policy, lcm, recorder, leader, keyboard, evaluation };
     let report = session::run_threaded(
         SessionParts { cl: &mut cl, client: &mut client, robot: &mut station, pacer: &mut pacer },
         &config.motion,
-        policy,
-        lcm,
-        recorder,
-        leader,
+        peripherals,
         initial.position,
         ticks,
         &stop,
@@ -149,6 +172,7 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         l.finish().context("finishing the MCAP log")?;
     }
     let interrupted = stop.load(Ordering::Relaxed);
+    let report_evaluation = report.evaluation.clone();
     let out = serde_json::json!({
         "session": report,
         "bus_counters": {"left": counters[0], "right": counters[1]},
@@ -156,6 +180,11 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         "interrupted": interrupted,
         "recording_error": log_error,
     });
+    if let (Some(path), Some(eval)) = (&config.evaluation.report, &report_evaluation) {
+        std::fs::write(path, serde_json::to_string_pretty(eval)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("{}", record::evaluation::table(eval).trim_end());
+    }
     if let Some(p) = &config.run.report {
         std::fs::write(p, serde_json::to_string_pretty(&out)?).with_context(|| format!("writing {}", p.display()))?;
     }

@@ -28,6 +28,13 @@
 //! [lcm]                        # state out (robot_state_t), operator commands and events in
 //! enabled = false
 //! url = "udpm://239.255.76.67:7667?ttl=0"
+//! [operator]
+//! # leader_arms = true         # teaching-mode leaders on the followers' buses
+//! # leader_takeover_rad = 0.2  # moving a leader this far takes over
+//! handover = "ramp"            # ramp | wait_for_alignment (then align_rad = 0.1)
+//! keyboard = false             # keys (or a foot pedal's key) on stdin: t r space s f x n e
+//! [evaluation]                 # with [loop] mode = "evaluation": trials scored by marks
+//! # report = "eval.json"
 //! [motion]                     # without a policy: waypoints as policy chunks
 //! waypoints = [{ at_s = 2.0, position = [0.0, 1.0, -1.0, 0.0, 0.3, 0.0, 1.0, 0.0, 1.0, -1.0, 0.0, 0.3, 0.0, 1.0] }]
 //! ```
@@ -151,8 +158,21 @@ impl Default for PolicySection {
     }
 }
 
-/// Operator input from leader arms.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+/// What the follower does when the operator takes over with the leader far from it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Handover {
+    /// Take over at once: the loop blends from the follower's pose to the leader's over
+    /// the handover blend and the limiter keeps every joint within its rate limits.
+    #[default]
+    Ramp,
+    /// Take over only once the operator has brought every leader joint within
+    /// `align_rad` of the follower (the follower holds the policy's control till then).
+    WaitForAlignment,
+}
+
+/// Operator input: leader arms, keyboard / foot pedal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OperatorSection {
     /// Leader arms (teaching mode) share the followers' buses and are followed during takeover.
@@ -160,6 +180,46 @@ pub struct OperatorSection {
     /// Take over when a leader joint moves this far from its resting pose, rad (0: only
     /// on an operator event).
     pub leader_takeover_rad: f64,
+    /// Ramp to a far leader, or wait until the operator aligns it.
+    pub handover: Handover,
+    /// Alignment for `handover = "wait_for_alignment"`: largest leader-follower joint
+    /// difference, rad.
+    pub align_rad: f64,
+    /// Read operator keys (a keyboard, or a USB foot pedal that sends a key) on standard input.
+    pub keyboard: bool,
+    /// Which key does what.
+    pub keys: crate::operator::KeyMap,
+}
+
+impl Default for OperatorSection {
+    fn default() -> Self {
+        OperatorSection {
+            leader_arms: false,
+            leader_takeover_rad: 0.0,
+            handover: Handover::Ramp,
+            align_rad: 0.1,
+            keyboard: false,
+            keys: crate::operator::KeyMap::default(),
+        }
+    }
+}
+
+/// An evaluation run (`[loop] mode = "evaluation"`): where its report goes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvaluationSection {
+    /// The evaluation report (JSON, the format of `embodirsi eval`).
+    pub report: Option<PathBuf>,
+    /// Scene name in the report.
+    pub scene: String,
+    /// Task id in the report (e.g. `S1-2`; the recording task text when empty).
+    pub task: String,
+}
+
+impl Default for EvaluationSection {
+    fn default() -> Self {
+        EvaluationSection { report: None, scene: "robot".into(), task: String::new() }
+    }
 }
 
 /// `firmware-host run --config F`.
@@ -185,8 +245,10 @@ pub struct RunConfig {
     pub policy: PolicySection,
     /// LCM: state out, operator commands and events in.
     pub lcm: crate::lcm::station::LcmConfig,
-    /// Leader arms.
+    /// Operator input.
     pub operator: OperatorSection,
+    /// Evaluation runs.
+    pub evaluation: EvaluationSection,
 }
 
 /// The emulated station.
@@ -282,6 +344,13 @@ impl RunConfig {
         let stroke_ok = c.driver.gripper_stroke_mm.is_finite() && c.driver.gripper_stroke_mm > 0.0;
         if !stroke_ok || !(0.0..=5.0).contains(&c.driver.gripper_effort_nm) {
             return Err(invalid("driver.gripper_stroke_mm must be > 0 and gripper_effort_nm within 0..=5".into()));
+        }
+        c.operator.keys.validate().map_err(invalid)?;
+        if !(c.operator.align_rad.is_finite() && c.operator.align_rad > 0.0 && c.operator.align_rad <= 1.0) {
+            return Err(invalid(format!("operator.align_rad = {}: expected (0, 1] rad", c.operator.align_rad)));
+        }
+        if c.operator.handover == Handover::WaitForAlignment && !c.operator.leader_arms {
+            return Err(invalid("operator.handover = \"wait_for_alignment\" needs operator.leader_arms = true".into()));
         }
         if c.bus.left == c.bus.right {
             return Err(invalid(format!(

@@ -28,6 +28,7 @@ pub struct HilRecorder {
     /// The first error, if writing failed (recording then stops; nothing recorded is lost).
     pub error: Option<String>,
     session: String,
+    source: DataSource,
 }
 
 impl HilRecorder {
@@ -49,7 +50,14 @@ impl HilRecorder {
             dropped: 0,
             error: None,
             session,
+            source: DataSource::Hil,
         })
+    }
+
+    /// Episodes marked as another data source (evaluation runs record `evaluation`).
+    pub fn with_source(mut self, source: DataSource) -> HilRecorder {
+        self.source = source;
+        self
     }
 
     /// Takes a frame every 20 ms of loop time.
@@ -80,6 +88,14 @@ impl HilRecorder {
         }
     }
 
+    /// Forgets the frames since the last episode ended without counting a drop (the
+    /// operator resetting the scene between evaluation trials).
+    pub fn discard(&mut self) {
+        self.frames.clear();
+        self.events.clear();
+        self.started_ns = None;
+    }
+
     /// Ends the current episode: `Some(outcome)` commits it, `None` drops it (re-record).
     pub fn end_episode(&mut self, outcome: Option<Option<bool>>, why: &str) {
         let frames = std::mem::take(&mut self.frames);
@@ -103,7 +119,7 @@ impl HilRecorder {
             config_id: String::new(),
             seed: 0,
             round: 0,
-            data_source: DataSource::Hil,
+            data_source: self.source,
             success,
             episode_id: format!("{}-{}-{}", self.session, self.committed, start.unwrap_or(0)),
             reset: Default::default(),

@@ -9,6 +9,7 @@
 //! - [`emulator`]: both arms emulated frame for frame, moving like the twin, with fault
 //!   injection.
 //! - [`hil_recording`]: HIL episodes (policy and operator segments, marks) as LeRobot datasets.
+//! - [`operator`]: keyboard and foot-pedal input, and the trials of an evaluation run.
 //! - [`session`]: the loop driving the station from a waypoint script, with its report.
 //! - [`lcm`]: LCM message types wire-compatible with lcm-gen.
 //! - [`config`]: the TOML files of `firmware-host run` and `firmware-host emulate`.
@@ -20,5 +21,6 @@ pub mod driver;
 pub mod emulator;
 pub mod hil_recording;
 pub mod lcm;
+pub mod operator;
 pub mod protocol;
 pub mod session;

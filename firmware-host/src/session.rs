@@ -7,6 +7,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use crate::operator::{EpisodeMark, EvaluationLog, OperatorCommand};
 use control::{
     ActionChunk, ClientPorts, ControlInput, ControlLoop, Event, FaultSet, JointVector, Pacer, Robot, Source, StopCause,
     TickRecord,
@@ -117,24 +118,41 @@ pub struct SessionReport {
     pub episodes_dropped: u64,
     /// Why recording stopped, if it did.
     pub recording_error: Option<String>,
+    /// The evaluation report, in an evaluation run.
+    pub evaluation: Option<record::evaluation::EvaluationReport>,
 }
 
 /// Leader arms read off the followers' buses (by the loop thread, handed over through a
 /// bounded queue): their pose drives the arms while the operator has taken over, and
-/// moving a leader more than `takeover_rad` from where it rested takes over.
+/// moving a leader more than `takeover_rad` from where it rested takes over. With
+/// `align_rad` set (`handover = "wait_for_alignment"`), a takeover waits until every
+/// leader joint is within that of the follower's.
 pub struct LeaderFeed<'q> {
     /// Leader poses from the loop thread.
     pub poses: heapless::spsc::Consumer<'q, JointVector>,
     /// Takeover when a leader joint moves this far from its resting pose, rad (0: off).
     pub takeover_rad: f64,
+    /// Wait for alignment within this, rad (`None`: ramp at once).
+    pub align_rad: Option<f64>,
     latest: Option<JointVector>,
     rest: Option<JointVector>,
+    pending: bool,
+    announced: bool,
 }
 
 impl<'q> LeaderFeed<'q> {
     /// A feed from `poses`.
     pub fn new(poses: heapless::spsc::Consumer<'q, JointVector>, takeover_rad: f64) -> LeaderFeed<'q> {
-        LeaderFeed { poses, takeover_rad, latest: None, rest: None }
+        LeaderFeed { poses, takeover_rad, align_rad: None, latest: None, rest: None, pending: false, announced: false }
+    }
+
+    /// Asks for a takeover: at once, or once aligned.
+    fn request_takeover(&mut self, client: &mut ClientPorts<'_>) {
+        if self.align_rad.is_some() {
+            self.pending = true;
+        } else {
+            let _ = client.inputs.enqueue(ControlInput::OperatorTakeover);
+        }
     }
 
     fn on_tick(&mut self, r: &TickRecord, client: &mut ClientPorts<'_>) {
@@ -145,12 +163,120 @@ impl<'q> LeaderFeed<'q> {
         if r.source == Source::Operator {
             let _ = client.operator.enqueue(control::OperatorTarget { time_ns: r.time_ns, position: pose });
             self.rest = None;
+            self.pending = false;
+            return;
+        }
+        let arm_joints = || (0..14).filter(|j| j % 7 != 6);
+        if self.pending
+            && let Some(align) = self.align_rad
+        {
+            let apart = arm_joints().map(|j| (pose[j] - r.state.position[j]).abs()).fold(0.0, f64::max);
+            if apart <= align {
+                let _ = client.inputs.enqueue(ControlInput::OperatorTakeover);
+                self.pending = false;
+                self.announced = false;
+            } else if !self.announced {
+                eprintln!(
+                    "takeover: waiting for the leader arms to come within {align} rad of the followers ({apart:.2} rad apart)"
+                );
+                self.announced = true;
+            }
             return;
         }
         let rest = *self.rest.get_or_insert(pose);
-        let moved = (0..14).filter(|j| j % 7 != 6).map(|j| (pose[j] - rest[j]).abs()).fold(0.0, f64::max);
+        let moved = arm_joints().map(|j| (pose[j] - rest[j]).abs()).fold(0.0, f64::max);
         if self.takeover_rad > 0.0 && moved > self.takeover_rad {
-            let _ = client.inputs.enqueue(ControlInput::OperatorTakeover);
+            self.request_takeover(client);
+        }
+    }
+}
+
+/// What besides the loop a session runs, all on its worker thread.
+#[derive(Default)]
+pub struct Peripherals<'q> {
+    /// An out-of-process policy.
+    pub policy: Option<PolicySource>,
+    /// LCM: state out, operator commands and events in.
+    pub lcm: Option<crate::lcm::station::LcmStation>,
+    /// HIL (or evaluation) episodes into a dataset.
+    pub recorder: Option<crate::hil_recording::HilRecorder>,
+    /// Leader arms.
+    pub leader: Option<LeaderFeed<'q>>,
+    /// Keyboard / foot-pedal commands.
+    pub keyboard: Option<std::sync::mpsc::Receiver<OperatorCommand>>,
+    /// An evaluation run's trials.
+    pub evaluation: Option<EvaluationLog>,
+}
+
+/// Applies one operator command (from LCM or the keyboard) on the worker thread.
+fn apply_command(
+    command: OperatorCommand,
+    (now_ns, source): (u64, Source),
+    client: &mut ClientPorts<'_>,
+    p: &mut Peripherals<'_>,
+    report: &mut SessionReport,
+) {
+    let operator_has_it = source == Source::Operator || p.leader.as_ref().is_some_and(|l| l.pending);
+    let command = match command {
+        OperatorCommand::Toggle if operator_has_it => OperatorCommand::Release,
+        OperatorCommand::Toggle => OperatorCommand::Takeover,
+        c => c,
+    };
+    match command {
+        OperatorCommand::Takeover => match p.leader.as_mut() {
+            Some(l) if p.evaluation.is_none() => l.request_takeover(client),
+            // In evaluation the loop refuses it (and says so in its events).
+            _ => {
+                let _ = client.inputs.enqueue(ControlInput::OperatorTakeover);
+            }
+        },
+        OperatorCommand::Release => {
+            if let Some(l) = p.leader.as_mut() {
+                l.pending = false;
+            }
+            let _ = client.inputs.enqueue(ControlInput::OperatorRelease);
+        }
+        OperatorCommand::EStop => {
+            let _ = client.inputs.enqueue(ControlInput::EStop);
+        }
+        OperatorCommand::Next => {
+            if let Some(e) = p.evaluation.as_mut() {
+                if !e.start(now_ns) {
+                    report.operator_marks.push("next: a trial is already running".into());
+                    return;
+                }
+                // What was recorded while the operator reset the scene is no trial.
+                if let Some(rec) = p.recorder.as_mut() {
+                    rec.discard();
+                }
+            }
+            let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+            report.operator_marks.push("next".into());
+        }
+        OperatorCommand::Toggle => unreachable!("resolved above"),
+        OperatorCommand::Mark(mark, detail) => {
+            let name = match mark {
+                EpisodeMark::Success => "success",
+                EpisodeMark::Failure => "failure",
+                EpisodeMark::ReRecord => "re-record",
+            };
+            let text = format!("{name} {detail}").trim().to_string();
+            if let Some(rec) = p.recorder.as_mut() {
+                match mark {
+                    EpisodeMark::Success => rec.end_episode(Some(Some(true)), &text),
+                    EpisodeMark::Failure => rec.end_episode(Some(Some(false)), &text),
+                    EpisodeMark::ReRecord => rec.end_episode(None, &text),
+                }
+            }
+            if let Some(e) = p.evaluation.as_mut() {
+                if !e.mark(mark, &detail, now_ns) {
+                    report.operator_marks.push(format!("{text}: no trial is running (send next first)"));
+                    return;
+                }
+                // The trial is over: hold until the operator has reset the scene.
+                let _ = client.inputs.enqueue(ControlInput::EndEpisode);
+            }
+            report.operator_marks.push(text);
         }
     }
 }
@@ -312,10 +438,7 @@ fn stop_cause_name(c: StopCause) -> &'static str {
 pub fn run_threaded<R: Robot, P: Pacer>(
     parts: SessionParts<'_, '_, R, P>,
     script: &WaypointScript,
-    mut policy: Option<PolicySource>,
-    mut lcm: Option<crate::lcm::station::LcmStation>,
-    mut recorder: Option<crate::hil_recording::HilRecorder>,
-    mut leader: Option<LeaderFeed<'_>>,
+    mut peripherals: Peripherals<'_>,
     start: JointVector,
     ticks: Option<u64>,
     stop: &AtomicBool,
@@ -328,7 +451,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
     let loop_done = AtomicBool::new(false);
     let mut late_ticks = 0;
     let mut ran = 0;
-    if !script.waypoints.is_empty() || policy.is_some() {
+    if !script.waypoints.is_empty() || peripherals.policy.is_some() {
         let _ = client.inputs.enqueue(ControlInput::StartPolicy);
     }
     let mut report = std::thread::scope(|s| {
@@ -337,65 +460,49 @@ pub fn run_threaded<R: Robot, P: Pacer>(
             let mut report = SessionReport::default();
             let (mut next_chunk_step, mut tally) = (0, Tally::default());
             let mut idle = false;
-            let mut last_ns = 0;
+            // The latest tick's time and source: where operator commands apply.
+            let mut last = (0u64, Source::Hold);
             loop {
                 let finished = loop_done.load(Ordering::Acquire);
                 let mut any = false;
-                if let Some(l) = lcm.as_mut() {
+                let p = &mut peripherals;
+                let mut commands = Vec::new();
+                if let Some(l) = p.lcm.as_mut() {
                     while let Ok(m) = l.inputs.try_recv() {
                         use crate::lcm::station::OperatorMsg;
                         match m {
                             OperatorMsg::Target(position) => {
-                                let _ = client.operator.enqueue(control::OperatorTarget { time_ns: last_ns, position });
+                                let _ = client.operator.enqueue(control::OperatorTarget { time_ns: last.0, position });
                             }
-                            OperatorMsg::Event(kind, detail) => {
-                                let input = match kind {
-                                    0 => Some(ControlInput::OperatorTakeover),
-                                    1 => Some(ControlInput::OperatorRelease),
-                                    5 => Some(ControlInput::EStop),
-                                    _ => None,
-                                };
-                                match input {
-                                    Some(i) => {
-                                        let _ = client.inputs.enqueue(i);
-                                    }
-                                    None => {
-                                        let mark = match kind {
-                                            2 => format!("success {detail}"),
-                                            3 => format!("failure {detail}"),
-                                            4 => format!("re-record {detail}"),
-                                            k => format!("unknown event {k} {detail}"),
-                                        };
-                                        let mark = mark.trim().to_string();
-                                        if let Some(rec) = recorder.as_mut() {
-                                            match kind {
-                                                2 => rec.end_episode(Some(Some(true)), &mark),
-                                                3 => rec.end_episode(Some(Some(false)), &mark),
-                                                4 => rec.end_episode(None, &mark),
-                                                _ => {}
-                                            }
-                                        }
-                                        report.operator_marks.push(mark);
-                                    }
+                            OperatorMsg::Event(kind, detail) => match OperatorCommand::from_lcm(kind, &detail) {
+                                Some(c) => commands.push(c),
+                                None => {
+                                    report.operator_marks.push(format!("unknown event {kind} {detail}").trim().into())
                                 }
-                            }
+                            },
                         }
                     }
                 }
+                if let Some(k) = p.keyboard.as_ref() {
+                    commands.extend(k.try_iter());
+                }
+                for c in commands {
+                    apply_command(c, last, client, p, &mut report);
+                }
                 while let Some(r) = client.records.dequeue() {
                     any = true;
-                    last_ns = r.time_ns;
-                    if let Some(l) = leader.as_mut() {
+                    last = (r.time_ns, r.source);
+                    if let Some(l) = p.leader.as_mut() {
                         l.on_tick(&r, client);
                     }
-                    if let Some(l) = lcm.as_mut() {
+                    if let Some(l) = p.lcm.as_mut() {
                         l.on_tick(&r, tally.faults_now(&r));
                     }
-                    if let Some(rec) = recorder.as_mut() {
+                    if let Some(rec) = p.recorder.as_mut() {
                         rec.on_tick(&r);
                     }
-                    if let Some(p) = policy.as_mut() {
-                        p.feed(&r, client);
+                    if let Some(policy) = p.policy.as_mut() {
+                        policy.feed(&r, client);
                     } else if !script.waypoints.is_empty()
                         && r.source == Source::Policy
                         && r.policy_step + 5 >= next_chunk_step
@@ -409,7 +516,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                 }
                 while let Some(e) = client.events.dequeue() {
                     any = true;
-                    if let Some(rec) = recorder.as_mut() {
+                    if let Some(rec) = p.recorder.as_mut() {
                         rec.on_event(&e);
                     }
                     tally.event(&mut report, &e);
@@ -425,10 +532,17 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                 std::thread::sleep(std::time::Duration::from_millis(1));
             }
             tally.finish(&mut report);
+            let Peripherals { policy, lcm, recorder, evaluation, .. } = peripherals;
+            let evaluation_running = evaluation.as_ref().is_some_and(|e| e.running());
             report.policy = policy.map(|p| p.requester.stats().clone());
             report.lcm_published = lcm.map(|l| l.published);
+            report.evaluation = evaluation.map(|e| e.report());
             if let Some(mut rec) = recorder {
-                rec.end_episode(Some(None), "end of the run");
+                match report.evaluation.as_ref().map(|_| evaluation_running) {
+                    // Between evaluation trials: nothing to keep.
+                    Some(false) => rec.discard(),
+                    _ => rec.end_episode(Some(None), "end of the run"),
+                }
                 report.episodes_recorded = Some(rec.committed);
                 report.episodes_dropped = rec.dropped;
                 report.recording_error = rec.error;

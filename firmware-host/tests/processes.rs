@@ -283,3 +283,134 @@ fn leader_arms_on_the_buses_take_over_by_moving_and_the_followers_follow() {
     assert!(err < 0.02, "the followers are {err} rad from the leaders");
     assert!((fin[6] - 0.3).abs() < 0.05 && (fin[13] - 0.3).abs() < 0.05, "grippers follow: {fin:?}");
 }
+
+/// The emulator with scripted leader arms on both buses.
+fn emulator_with_leaders(d: &Path, leaders: &str) -> Child {
+    let bus = d.join("bus");
+    let cfg = d.join("emulate.toml");
+    std::fs::write(
+        &cfg,
+        format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[emulator]\nleaders = [\n{leaders}]\n"),
+    )
+    .unwrap();
+    let emu =
+        bin().args(["emulate", "--config"]).arg(&cfg).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    for _ in 0..200 {
+        if bus.join("can1.dev").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    emu
+}
+
+fn takeover_time_s(session: &serde_json::Value) -> Option<f64> {
+    session["events"].as_array()?.iter().find_map(|e| {
+        let e: serde_json::Value = serde_json::from_str(e.as_str()?).ok()?;
+        // Loop time from the tick number (500 Hz); event times are CLOCK_MONOTONIC.
+        (e["event"]["source_changed"]["to"] == "operator").then(|| e["tick"].as_f64().unwrap_or(0.0) * 0.002)
+    })
+}
+
+#[test]
+fn with_wait_for_alignment_a_far_leader_takes_over_only_once_brought_to_the_follower() {
+    let _serial = serial();
+    let d = dir("align");
+    // The leaders rest far from the followers (which hold their home, all zeros); moving
+    // them on (1.5 -> 2.0 s) asks for a takeover; they come to the followers' pose at
+    // 3.0 -> 3.5 s.
+    let (far, farther, near) = (
+        "[0.6, 0.8, -0.8, 0.0, 0.4, 0.0, 1.0]",
+        "[0.7, 0.9, -0.8, 0.0, 0.4, 0.0, 1.0]",
+        "[0.03, 0.02, -0.02, 0.0, 0.0, 0.0, 1.0]",
+    );
+    let mut leaders = String::new();
+    for arm in ["left", "right"] {
+        for (t, p) in [(0.1, far), (1.5, far), (2.0, farther), (3.0, farther), (3.5, near)] {
+            leaders += &format!("{{ at_s = {t}, arm = \"{arm}\", position = {p} }},\n");
+        }
+    }
+    let emu = emulator_with_leaders(&d, &leaders);
+    let run_cfg = d.join("run.toml");
+    std::fs::write(
+        &run_cfg,
+        format!(
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[loop]\nmode = \"hil_collection\"\n\
+             [run]\nseconds = 5.0\n[operator]\nleader_arms = true\nleader_takeover_rad = 0.05\n\
+             handover = \"wait_for_alignment\"\nalign_rad = 0.1\n",
+            d.join("bus")
+        ),
+    )
+    .unwrap();
+    let out = bin().args(["run", "--config"]).arg(&run_cfg).output().unwrap();
+    let _ = stop(emu);
+    let r = last_json(&out);
+    let s = &r["session"];
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("waiting for the leader arms"), "{stderr} {r}");
+    let at = takeover_time_s(s).unwrap_or_else(|| panic!("no takeover: {r}"));
+    // Leader motion starts at 1.5 s of emulator time (the loop starts a little later):
+    // ramp mode would take over around then; here only after the leaders came back.
+    assert!(at > 2.6, "took over at {at:.2} s, before the leaders were aligned");
+    assert!(s["max_command_step"].as_f64().unwrap() < 0.02, "an aligned takeover does not jump: {r}");
+}
+
+#[test]
+fn an_evaluation_run_scores_trials_from_the_keys_and_refuses_takeover() {
+    let _serial = serial();
+    let d = dir("eval");
+    let emu = emulator(&d);
+    let g = goal();
+    let run_cfg = d.join("run.toml");
+    let report = d.join("eval.json");
+    std::fs::write(
+        &run_cfg,
+        format!(
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[loop]\nmode = \"evaluation\"\n[run]\nseconds = 4.0\n\
+             [operator]\nkeyboard = true\n[evaluation]\nreport = {report:?}\ntask = \"S1-4\"\n\
+             [recording]\ntask = \"Place the mouse on the mouse pad.\"\ndataset = {:?}\n\
+             [motion]\nwaypoints = [{{ at_s = 1.0, position = {g:?} }}]\n",
+            d.join("bus"),
+            d.join("eval-dataset"),
+        ),
+    )
+    .unwrap();
+    let mut child = bin()
+        .args(["run", "--config"])
+        .arg(&run_cfg)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut keys = child.stdin.take().unwrap();
+    use std::io::Write;
+    // Trial 0 succeeds; a takeover is refused; trial 1 starts and fails.
+    for (wait_ms, key) in [(1500, "s"), (200, "t"), (300, "n"), (800, "f")] {
+        std::thread::sleep(Duration::from_millis(wait_ms));
+        keys.write_all(key.as_bytes()).unwrap();
+        keys.flush().unwrap();
+    }
+    let out = child.wait_with_output().unwrap();
+    let _ = stop(emu);
+    let r = last_json(&out);
+    let s = &r["session"];
+    assert_eq!(s["intervention_ticks"], 0, "no takeover in evaluation: {r}");
+    assert!(
+        s["events"].as_array().unwrap().iter().any(|e| e.as_str().unwrap().contains("not_permitted_in_mode")),
+        "{r}"
+    );
+    let e = &s["evaluation"];
+    assert_eq!(e["tasks"][0]["trials"], 2, "{e}");
+    assert_eq!(e["tasks"][0]["successes"], 1, "{e}");
+    assert_eq!(e["tasks"][0]["task"], "S1-4");
+    let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(written, *e);
+    assert_eq!(written["scene_balanced_percent"], 50.0);
+    // The trials are recorded as evaluation episodes with their outcomes.
+    let ds = record::lerobot::Dataset::open(&d.join("eval-dataset")).unwrap();
+    ds.validate().unwrap();
+    let outcomes: Vec<_> = ds.episodes.iter().map(|e| e.meta.success).collect();
+    assert_eq!(outcomes, vec![Some(true), Some(false)]);
+    assert!(ds.episodes.iter().all(|e| e.meta.data_source == record::DataSource::Evaluation));
+}

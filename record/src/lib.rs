@@ -9,6 +9,7 @@
 
 pub mod episode;
 pub mod error;
+pub mod evaluation;
 pub mod lerobot;
 pub mod mcap_log;
 

@@ -1,0 +1,224 @@
+//! The evaluation report (paper appendix si-sec:evaluation and si-sec:statistics), one
+//! format for the twin (`embodirsi eval`) and the robot (`firmware-host run` in
+//! evaluation mode): every trial, then per task the success rate
+//! `r = 100 N_succ / N_test` with its 95 % Wilson interval (eq. si-eq:wilson,
+//! z = 1.959964), per scene the mean over its tasks and their sample SD, and the
+//! scene-balanced mean over scenes (without an overall SD, as the paper keeps it).
+//! Figures keep full precision; [`round_half_up`] to one decimal is for display only.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+/// z_{.975} of the paper.
+pub const Z_975: f64 = 1.959964;
+
+/// One evaluation trial.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Trial {
+    /// Scene id (`s1_office`).
+    pub scene: String,
+    /// Task id (`S1-2`) or, on the robot, the task text.
+    pub task: String,
+    /// Trial number within the task, from 0.
+    pub trial: u32,
+    /// Scored against the task definition.
+    pub success: bool,
+    /// Trial length, s.
+    pub duration_s: f64,
+    /// Reset seed (simulation) or `None` (robot).
+    pub seed: Option<u64>,
+    /// Why (the success predicate's reason, or the operator's note).
+    pub note: String,
+}
+
+/// Per task.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TaskResult {
+    /// Scene id.
+    pub scene: String,
+    /// Task id.
+    pub task: String,
+    /// Trials.
+    pub trials: u32,
+    /// Successes.
+    pub successes: u32,
+    /// 100 N_succ / N_test.
+    pub success_percent: f64,
+    /// 95 % Wilson interval, percent.
+    pub wilson95_percent: [f64; 2],
+}
+
+/// Per scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneResult {
+    /// Scene id.
+    pub scene: String,
+    /// Tasks evaluated.
+    pub tasks: u32,
+    /// Mean of the task rates, percent.
+    pub mean_percent: f64,
+    /// Sample SD of the task rates, percentage points (`None` with one task).
+    pub sd_percent: Option<f64>,
+}
+
+/// The whole report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvaluationReport {
+    /// What was evaluated (a checkpoint, a policy spec).
+    pub policy: String,
+    /// `sim` or `robot`.
+    pub setting: String,
+    /// Every trial.
+    pub trials: Vec<Trial>,
+    /// Per task, in first-seen order.
+    pub tasks: Vec<TaskResult>,
+    /// Per scene.
+    pub scenes: Vec<SceneResult>,
+    /// Mean of the scene means, percent.
+    pub scene_balanced_percent: f64,
+}
+
+/// The 95 % Wilson interval of `successes` in `n` trials, as fractions (eq. si-eq:wilson).
+pub fn wilson(successes: u32, n: u32) -> [f64; 2] {
+    if n == 0 {
+        return [0.0, 1.0];
+    }
+    let (n, p, z) = (n as f64, successes as f64 / n as f64, Z_975);
+    let centre = p + z * z / (2.0 * n);
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt();
+    let d = 1.0 + z * z / n;
+    [((centre - half) / d).max(0.0), ((centre + half) / d).min(1.0)]
+}
+
+/// Round half up to `decimals` (83.05 -> 83.1), for displayed figures. Binary floating
+/// point holds 83.05 as 83.04999..., so the value is first rounded to 9 decimals.
+pub fn round_half_up(x: f64, decimals: i32) -> f64 {
+    let f = 10f64.powi(decimals);
+    let clean = (x * 1e9).round() / 1e9;
+    (clean * f + 0.5).floor() / f
+}
+
+/// Summarizes `trials` (see the module docs).
+pub fn summarize(policy: &str, setting: &str, trials: Vec<Trial>) -> EvaluationReport {
+    let mut order: Vec<(String, String)> = Vec::new();
+    let mut counts: BTreeMap<(String, String), (u32, u32)> = BTreeMap::new();
+    for t in &trials {
+        let key = (t.scene.clone(), t.task.clone());
+        if !counts.contains_key(&key) {
+            order.push(key.clone());
+        }
+        let c = counts.entry(key).or_insert((0, 0));
+        c.0 += 1;
+        c.1 += u32::from(t.success);
+    }
+    let tasks: Vec<TaskResult> = order
+        .iter()
+        .map(|key| {
+            let (n, s) = counts[key];
+            let w = wilson(s, n);
+            TaskResult {
+                scene: key.0.clone(),
+                task: key.1.clone(),
+                trials: n,
+                successes: s,
+                success_percent: 100.0 * s as f64 / n as f64,
+                wilson95_percent: [100.0 * w[0], 100.0 * w[1]],
+            }
+        })
+        .collect();
+    let mut scene_order: Vec<String> = Vec::new();
+    for t in &tasks {
+        if !scene_order.contains(&t.scene) {
+            scene_order.push(t.scene.clone());
+        }
+    }
+    let scenes: Vec<SceneResult> = scene_order
+        .iter()
+        .map(|scene| {
+            let rates: Vec<f64> = tasks.iter().filter(|t| &t.scene == scene).map(|t| t.success_percent).collect();
+            let m = rates.len() as f64;
+            let mean = rates.iter().sum::<f64>() / m;
+            let sd =
+                (rates.len() > 1).then(|| (rates.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (m - 1.0)).sqrt());
+            SceneResult { scene: scene.clone(), tasks: rates.len() as u32, mean_percent: mean, sd_percent: sd }
+        })
+        .collect();
+    let scene_balanced_percent =
+        if scenes.is_empty() { 0.0 } else { scenes.iter().map(|s| s.mean_percent).sum::<f64>() / scenes.len() as f64 };
+    EvaluationReport { policy: policy.into(), setting: setting.into(), trials, tasks, scenes, scene_balanced_percent }
+}
+
+/// The report as a table, percentages rounded half up to one decimal.
+pub fn table(r: &EvaluationReport) -> String {
+    let mut out = format!("evaluation of {} ({}), {} trials\n", r.policy, r.setting, r.trials.len());
+    out += &format!("{:<12}{:<10}{:>8}{:>10}{:>20}\n", "scene", "task", "trials", "success", "Wilson 95 %");
+    for t in &r.tasks {
+        out += &format!(
+            "{:<12}{:<10}{:>8}{:>9.1}%{:>11.1} - {:.1}%\n",
+            t.scene,
+            t.task,
+            t.trials,
+            round_half_up(t.success_percent, 1),
+            round_half_up(t.wilson95_percent[0], 1),
+            round_half_up(t.wilson95_percent[1], 1)
+        );
+    }
+    for s in &r.scenes {
+        let sd = s.sd_percent.map_or("-".to_string(), |v| format!("{:.1}", round_half_up(v, 1)));
+        out +=
+            &format!("{:<12}mean {:.1}% (SD {sd}) over {} tasks\n", s.scene, round_half_up(s.mean_percent, 1), s.tasks);
+    }
+    out += &format!("scene-balanced mean {:.1}%\n", round_half_up(r.scene_balanced_percent, 1));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trial(scene: &str, task: &str, success: bool) -> Trial {
+        Trial {
+            scene: scene.into(),
+            task: task.into(),
+            trial: 0,
+            success,
+            duration_s: 1.0,
+            seed: None,
+            note: String::new(),
+        }
+    }
+
+    #[test]
+    fn wilson_matches_the_papers_formula_at_n_10() {
+        // 8 of 10: p = 0.8; by hand: (0.8 + 0.19208)/1.38415 -+ 1.959964 sqrt(0.016 + 0.0096040)/1.38415.
+        let [lo, hi] = wilson(8, 10);
+        assert!((lo - 0.4901625).abs() < 1e-6, "{lo}");
+        assert!((hi - 0.9433178).abs() < 1e-6, "{hi}");
+        assert_eq!(wilson(0, 10)[0], 0.0);
+        assert!((wilson(10, 10)[1] - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rounding_is_half_up_at_one_decimal() {
+        assert_eq!(round_half_up(83.05, 1), 83.1);
+        assert_eq!(round_half_up(83.04, 1), 83.0);
+        assert_eq!(round_half_up(50.45, 1), 50.5);
+    }
+
+    #[test]
+    fn the_scene_balanced_mean_weights_scenes_equally() {
+        // S1: two tasks at 100 % and 50 %; S2: one task at 0 %. Scene means 75 and 0.
+        let mut t =
+            vec![trial("s1", "a", true), trial("s1", "a", true), trial("s1", "b", true), trial("s1", "b", false)];
+        t.extend([trial("s2", "c", false), trial("s2", "c", false)]);
+        let r = summarize("ckpt", "sim", t);
+        assert_eq!(r.tasks.len(), 3);
+        assert_eq!(r.scenes[0].mean_percent, 75.0);
+        // Sample SD of (100, 50): 35.355...
+        assert!((r.scenes[0].sd_percent.unwrap() - 35.355339).abs() < 1e-5);
+        assert_eq!(r.scenes[1].sd_percent, None);
+        assert_eq!(r.scene_balanced_percent, 37.5);
+        assert!(table(&r).contains("scene-balanced mean 37.5%"));
+    }
+}
