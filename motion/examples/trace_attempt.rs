@@ -45,7 +45,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let scene = Scene::load(args.get(1).map_or("s1", |s| s.as_str()))?;
     let task = args.get(2).cloned().unwrap_or_else(|| "S1-1".into());
-    let seed: u64 = args.get(3).map_or(Ok(0), |s| s.parse())?;
+    // A seed, or `kN` for attempt N of a collection seeded 0 (as `bench collect` runs them).
+    let seed: u64 = match args.get(3) {
+        Some(a) if a.starts_with('k') => motion::demo::attempt_seed(0, &task, a[1..].parse()?),
+        Some(a) => a.parse()?,
+        None => 0,
+    };
     let settings = control::LoopConfig::default().validate()?;
     let generator = DemoGenerator::new(scene, Station::new(ArmKind::Piper)?, settings)?;
     let index = generator.task_index(&task)?;
@@ -73,6 +78,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ok.iter().map(|g| g.grasp.quality).collect::<Vec<_>>(),
             &rejected[..rejected.len().min(30)]
         );
+        match motion::program::make_programs(&twin, &model, &world, &t, 8) {
+            Ok(v) => println!("fresh programs on this reset: {}", v.len()),
+            Err(e) => println!("fresh programs on this reset: none ({e})"),
+        }
     }
     let attempt = generator.attempt(index, seed, &BTreeMap::new())?;
     println!(

@@ -7,4 +7,5 @@
 
 pub mod bench;
 pub mod collect;
+pub mod learner;
 pub mod twin_run;
