@@ -101,3 +101,27 @@ fn a_disabled_twin_refuses_commands() {
     t.enable().unwrap();
     assert!(t.write_command(&JointCommand::position(t.station().home)).is_ok());
 }
+
+#[test]
+fn pens_and_markers_left_alone_stay_where_they_are() {
+    // This reset once set the black pen rolling by itself (the exact capsule is in
+    // neutral balance): 6 cm in 3 s. Every lying capsule of S1 and S2 must stay put.
+    for (scene, seed) in [("s1", 10_866_293_598_263_969_160u64), ("s1", 3), ("s2", 7)] {
+        let mut t = twin(scene, seed);
+        let capsules: Vec<usize> = (0..t.scene().spec.objects.len())
+            .filter(|i| matches!(t.scene().spec.objects[*i].shape, sim_twin::scene::ShapeSpec::Capsule { .. }))
+            .collect();
+        let before: Vec<_> = capsules.iter().map(|i| t.object_pose(*i)).collect();
+        let home = t.station().home;
+        for _ in 0..1500 {
+            t.write_command(&JointCommand::position(home)).unwrap();
+            t.step();
+        }
+        for (i, b) in capsules.iter().zip(&before) {
+            let moved = (t.object_pose(*i).translation.vector - b.translation.vector).norm();
+            let turned = t.object_pose(*i).rotation.angle_to(&b.rotation);
+            let name = &t.scene().spec.objects[*i].name;
+            assert!(moved < 0.002 && turned < 0.02, "{scene} seed {seed}: the {name} moved {moved:.4} m, turned {turned:.3} rad");
+        }
+    }
+}

@@ -44,9 +44,7 @@ fn shape_for(part: &Part) -> (Pose, SharedShape) {
         Part::Sphere { center, radius } => {
             (Pose::from_translation(to_vector(&center)), SharedShape::ball(radius as f32))
         }
-        Part::Capsule { a, b, radius } => {
-            (Pose::IDENTITY, SharedShape::capsule(to_vector(&a), to_vector(&b), radius as f32))
-        }
+        Part::Capsule { a, b, radius } => (Pose::IDENTITY, faceted_capsule(&a, &b, radius)),
         Part::Mesh { ref data } => {
             let vertices: Vec<Vector> =
                 data.vertices.iter().map(|v| Vector::new(v[0] as f32, v[1] as f32, v[2] as f32)).collect();
@@ -78,6 +76,44 @@ fn prism(radius: f64, half_height: f64) -> SharedShape {
         Some(s) => s,
         // A regular prism always has a hull; keep the exact cylinder as the fallback.
         None => SharedShape::cylinder(half_height as f32, radius as f32),
+    }
+}
+
+/// Sides of the faceted capsule (pens, markers, vegetables).
+const CAPSULE_SIDES: usize = 24;
+
+/// A capsule from `a` to `b` as a convex hull with a 24-sided cross-section and faceted
+/// caps. The exact capsule is in neutral balance on the table: the contact solver's
+/// drift sets it rolling by itself within a second or two and the roll grows (a pen
+/// left alone travelled 6 cm in 3 s). The flats hold it still, as a real pen's do;
+/// 8 sides held it too, but markers and pens then sat differently between the pads and
+/// two subtasks' demonstrations all failed (`embodirsi bench collect`); 24 keep the
+/// round shape's grasps.
+fn faceted_capsule(a: &nalgebra::Vector3<f64>, b: &nalgebra::Vector3<f64>, radius: f64) -> SharedShape {
+    let axis = (b - a).try_normalize(1e-12).unwrap_or_else(nalgebra::Vector3::x);
+    // Two unit vectors across the axis.
+    let helper = if axis.z.abs() < 0.9 { nalgebra::Vector3::z() } else { nalgebra::Vector3::x() };
+    let u = axis.cross(&helper).normalize();
+    let v = axis.cross(&u);
+    let mut points = Vec::new();
+    let ring = |centre: nalgebra::Vector3<f64>, r: f64, points: &mut Vec<Vector>| {
+        for k in 0..CAPSULE_SIDES {
+            // Offset by half a side: a flat, not an edge, faces down along u.
+            let t = (k as f64 + 0.5) * std::f64::consts::TAU / CAPSULE_SIDES as f64;
+            let p = centre + (u * t.cos() + v * t.sin()) * r;
+            points.push(Vector::new(p.x as f32, p.y as f32, p.z as f32));
+        }
+    };
+    let cap = std::f64::consts::FRAC_PI_4;
+    for (end, out) in [(a, -axis), (b, axis)] {
+        ring(*end, radius, &mut points);
+        ring(end + out * (radius * cap.sin()), radius * cap.cos(), &mut points);
+        let tip = end + out * radius;
+        points.push(Vector::new(tip.x as f32, tip.y as f32, tip.z as f32));
+    }
+    match SharedShape::convex_hull(&points) {
+        Some(s) => s,
+        None => SharedShape::capsule(to_vector(a), to_vector(b), radius as f32),
     }
 }
 
