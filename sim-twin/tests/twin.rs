@@ -121,7 +121,10 @@ fn pens_and_markers_left_alone_stay_where_they_are() {
             let moved = (t.object_pose(*i).translation.vector - b.translation.vector).norm();
             let turned = t.object_pose(*i).rotation.angle_to(&b.rotation);
             let name = &t.scene().spec.objects[*i].name;
-            assert!(moved < 0.002 && turned < 0.02, "{scene} seed {seed}: the {name} moved {moved:.4} m, turned {turned:.3} rad");
+            assert!(
+                moved < 0.002 && turned < 0.02,
+                "{scene} seed {seed}: the {name} moved {moved:.4} m, turned {turned:.3} rad"
+            );
         }
     }
 }
