@@ -148,9 +148,10 @@ fn bases(shape: &ShapeSpec) -> Vec<Base> {
                 if span > MAX_SPAN_M || (round && rank == 1) {
                     continue;
                 }
-                // Along an elongated part: the centre, then a little to either side.
+                // Along a long part (half length over 6 cm): the centre, then 2 cm to either
+                // side. A shorter one (a 9 cm chili) held 2 cm off centre pivots out of the pads.
                 let long = 1 - axis;
-                let slide = if half[long] > 0.04 { vec![0.0, 0.02, -0.02] } else { vec![0.0] };
+                let slide = if half[long] > 0.06 { vec![0.0, 0.02, -0.02] } else { vec![0.0] };
                 for (i, s) in slide.into_iter().enumerate() {
                     out.push(Base {
                         kind,
