@@ -1,8 +1,8 @@
 //! The planning-time validators of eq. accept (`V_mesh`, `V_view`, `V_motion`; the
 //! fourth, `V_exec`, runs the program in the twin: [`crate::execute`]).
 //!
-//! - [`swept_object`] (`V_mesh`): the carried object's full collision shape at every
-//!   50 Hz step of the carrying segments, against the table and every other object,
+//! - [`swept_object`] (`V_mesh`): the carried object's full collision shape swept
+//!   (shape cast) along every 50 Hz step of the carrying segments, against the table and every other object,
 //!   with narrow exemptions: what the object rests on while it lifts off (first 3 cm),
 //!   neighbours it stands against (within 2 mm) during the straight lift, and the
 //!   target while it descends onto or into it.
@@ -16,7 +16,7 @@ use control::{Arm, JointLimits};
 use nalgebra::{Isometry3, Vector3};
 use rapier3d::geometry::SharedShape;
 use rapier3d::math::Pose;
-use rapier3d::parry::query;
+use rapier3d::parry::query::{self, ShapeCastOptions};
 use sim_twin::Twin;
 use sim_twin::physics::convert::to_pose;
 
@@ -116,50 +116,60 @@ pub fn swept_object(
     let target_name = names[target].name.as_str();
     // What the object rests on or stands against at the start: exempt while it lifts
     // off (first 3 cm) and, for neighbours within 2 mm, for the whole straight lift.
-    let near_at_start = |o: &crate::collision::Obstacle, within: f64| {
+    let near_at_start = |o: &crate::collision::Obstacle| {
         parts.iter().any(|(rel, shape)| {
             let at = to_pose(&object_pose) * *rel;
-            query::distance(&at, shape.as_ref(), &o.pose, o.shape.as_ref()).is_ok_and(|d| (d.distance as f64) < within)
+            query::distance(&at, shape.as_ref(), &o.pose, o.shape.as_ref()).is_ok_and(|d| (d.distance as f64) < 0.002)
         })
     };
-    let supports: Vec<&str> = world
+    let near: Vec<&str> = world
         .obstacles()
         .iter()
-        .filter(|o| o.name != source_name && near_at_start(o, 0.002))
-        .map(|o| o.name.as_str())
-        .collect();
-    let neighbours: Vec<&str> = world
-        .obstacles()
-        .iter()
-        .filter(|o| o.name != source_name && o.name != "table" && near_at_start(o, 0.002))
+        .filter(|o| o.name != source_name && near_at_start(o))
         .map(|o| o.name.as_str())
         .collect();
     let start_z = object_pose.translation.z;
-    for (segment, pose) in carried_poses(twin, program) {
-        let lifting_off = segment == Segment::Lift && pose.translation.z - start_z < 0.03;
+    let poses = carried_poses(twin, program);
+    // Each step's motion is swept (a shape cast along its translation), so a fast
+    // carry cannot step through a thin wall between two samples.
+    for (k, (segment, pose)) in poses.iter().enumerate() {
+        let next = poses.get(k + 1).filter(|(s, _)| s == segment).map_or(*pose, |(_, p)| *p);
+        let motion = next.translation.vector - pose.translation.vector;
+        let velocity = rapier3d::math::Vector::new(motion.x as f32, motion.y as f32, motion.z as f32);
+        let lifting_off = *segment == Segment::Lift && pose.translation.z - start_z < 0.03;
         for o in world.obstacles() {
             let name = o.name.as_str();
-            if name == source_name
-                || (lifting_off && supports.contains(&name))
-                || (segment == Segment::Lift && neighbours.contains(&name))
-                || (segment == Segment::Descend && name == target_name)
-            {
+            let exempt = name == source_name
+                || (near.contains(&name) && (lifting_off || (*segment == Segment::Lift && name != "table")))
+                || (*segment == Segment::Descend && name == target_name);
+            if exempt {
                 continue;
             }
-            for (rel, shape) in &parts {
-                let at = to_pose(&pose) * *rel;
-                if let Ok(d) = query::distance(&at, shape.as_ref(), &o.pose, o.shape.as_ref())
-                    && (d.distance as f64) < HIT_M
-                {
-                    let t = pose.translation.vector;
-                    return Err(Rejection::new(
-                        Validator::Mesh,
-                        format!(
-                            "the carried {source_name} hits the {name} during {segment:?} at ({:.3}, {:.3}, {:.3})",
-                            t.x, t.y, t.z
-                        ),
-                    ));
+            let hit = parts.iter().any(|(rel, shape)| {
+                let at = to_pose(pose) * *rel;
+                let options = ShapeCastOptions {
+                    max_time_of_impact: 1.0,
+                    target_distance: HIT_M as f32,
+                    stop_at_penetration: true,
+                    compute_impact_geometry_on_penetration: false,
+                };
+                let zero = rapier3d::math::Vector::ZERO;
+                match query::cast_shapes(&at, velocity, shape.as_ref(), &o.pose, zero, o.shape.as_ref(), options) {
+                    Ok(cast) => cast.is_some(),
+                    // No cast for this pair of shapes: the distance at the step.
+                    Err(_) => query::distance(&at, shape.as_ref(), &o.pose, o.shape.as_ref())
+                        .is_ok_and(|d| (d.distance as f64) < HIT_M),
                 }
+            });
+            if hit {
+                let t = pose.translation.vector;
+                return Err(Rejection::new(
+                    Validator::Mesh,
+                    format!(
+                        "the carried {source_name} hits the {name} during {segment:?} at ({:.3}, {:.3}, {:.3})",
+                        t.x, t.y, t.z
+                    ),
+                ));
             }
         }
     }
