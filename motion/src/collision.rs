@@ -180,13 +180,7 @@ impl CollisionWorld {
         margin: f64,
         max_step: f64,
     ) -> bool {
-        let span = from.iter().zip(to).map(|(a, b)| (b - a).abs()).fold(0.0, f64::max);
-        let n = ((span / max_step.max(1e-4)).ceil() as usize).max(1);
-        (0..=n).all(|k| {
-            let s = k as f64 / n as f64;
-            let q = std::array::from_fn(|j| from[j] + s * (to[j] - from[j]));
-            self.is_free(arm, &q, opening, ignore, margin)
-        })
+        segment_samples(from, to, max_step).all(|q| self.is_free(arm, &q, opening, ignore, margin))
     }
 
     /// Smallest clearance along the straight joint-space segment `from` -> `to`, checked
@@ -200,14 +194,8 @@ impl CollisionWorld {
         ignore: &[&str],
         max_step: f64,
     ) -> f64 {
-        let span = from.iter().zip(to).map(|(a, b)| (b - a).abs()).fold(0.0, f64::max);
-        let n = ((span / max_step.max(1e-4)).ceil() as usize).max(1);
-        (0..=n)
-            .map(|k| {
-                let s = k as f64 / n as f64;
-                let q = std::array::from_fn(|j| from[j] + s * (to[j] - from[j]));
-                self.clearance(arm, &q, opening, ignore)
-            })
+        segment_samples(from, to, max_step)
+            .map(|q| self.clearance(arm, &q, opening, ignore))
             .fold(f64::INFINITY, f64::min)
     }
 
@@ -216,6 +204,18 @@ impl CollisionWorld {
         let i = arm_index(arm);
         self.model.forward_kinematics(q, opening).links.iter().map(|l| self.mounts[i] * l).collect()
     }
+}
+
+/// Configurations along the joint-space line `from` -> `to`, both ends included, at
+/// most `max_step` rad apart in any joint.
+fn segment_samples(from: &[f64; 6], to: &[f64; 6], max_step: f64) -> impl Iterator<Item = [f64; 6]> {
+    let (from, to) = (*from, *to);
+    let span = from.iter().zip(&to).map(|(a, b)| (b - a).abs()).fold(0.0, f64::max);
+    let n = ((span / max_step.max(1e-4)).ceil() as usize).max(1);
+    (0..=n).map(move |k| {
+        let s = k as f64 / n as f64;
+        std::array::from_fn(|j| from[j] + s * (to[j] - from[j]))
+    })
 }
 
 /// Pose conversion for callers that hold nalgebra poses.

@@ -276,20 +276,19 @@ impl DemoGenerator {
         timed: &TimedProgram,
         observer: &mut dyn TickObserver,
     ) -> Result<ExecReport, Rejection> {
-        let task = &self.tasks[index];
-        let spec = self
-            .scene
-            .spec
-            .tasks
-            .iter()
-            .find(|t| t.id == task.id)
-            .cloned()
-            .unwrap_or_else(|| unreachable!("compiled from the scene"));
-        match execute::execute(twin, &self.settings, timed, &spec, task.source, observer) {
+        let (spec, source) = self.task_spec(index);
+        match execute::execute(twin, &self.settings, timed, spec, source, observer) {
             Ok(r) => Ok(r),
             Err(ExecError::Rejected(r)) => Err(r),
             Err(e) => Err(Rejection::new(Validator::Exec, e.to_string())),
         }
+    }
+
+    /// The scene's definition of task `index` and its source object.
+    fn task_spec(&self, index: usize) -> (&sim_twin::scene::TaskSpec, usize) {
+        let task = &self.tasks[index];
+        // Compiled from these tasks, so it is there; by index, as `compile` keeps the order.
+        (&self.scene.spec.tasks[index], task.source)
     }
 
     /// Replays an accepted attempt bit for bit with `observer` watching every tick.
@@ -305,16 +304,8 @@ impl DemoGenerator {
             let r = Rejection::new(Validator::Planning, "the attempt has no program to replay");
             return Ok((twin, Err(ExecError::Rejected(r))));
         };
-        let task = &self.tasks[index];
-        let spec = self
-            .scene
-            .spec
-            .tasks
-            .iter()
-            .find(|t| t.id == task.id)
-            .cloned()
-            .unwrap_or_else(|| unreachable!("compiled from the scene"));
-        let result = execute::execute(&mut twin, &self.settings, timed, &spec, task.source, observer);
+        let (spec, source) = self.task_spec(index);
+        let result = execute::execute(&mut twin, &self.settings, timed, spec, source, observer);
         Ok((twin, result))
     }
 }

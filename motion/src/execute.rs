@@ -104,19 +104,24 @@ pub fn execute(
     let _ = client.inputs.enqueue(ControlInput::StartPolicy);
     let start_z = twin.object_pose(source).translation.z;
     let n = program.steps.len();
+    let Some(&last) = program.steps.last() else { return Err(ExecError::Twin("an empty program".into())) };
     let end_of = |s: Segment| program.segment(s).map(|p| p.steps.1);
     let lifted_at = end_of(Segment::Lift);
     let transport = program.segment(Segment::Transport).map(|p| ((p.steps.0 + p.steps.1) / 2, p.steps.1));
     let mut events = Vec::new();
     let mut limited = 0;
     let mut ticks = 0;
-    for step in 0..n {
+    // One 50 Hz step: a new chunk every 25 steps (past the end, holding the last
+    // target), then the step's ticks, each drained and shown to the observer.
+    let mut run_step = |twin: &mut Twin, step: usize, observer: &mut dyn TickObserver| -> Result<(), ExecError> {
         if step % 25 == 0 {
-            let last = program.steps[n - 1];
             let targets: [control::JointVector; MAX_CHUNK_LEN] =
                 std::array::from_fn(|i| program.steps.get(step + i).copied().unwrap_or(last));
-            let chunk = ActionChunk { start_step: step as u64, len: MAX_CHUNK_LEN as u16, targets };
-            let _ = client.policy_chunks.enqueue(chunk);
+            let _ = client.policy_chunks.enqueue(ActionChunk {
+                start_step: step as u64,
+                len: MAX_CHUNK_LEN as u16,
+                targets,
+            });
         }
         for _ in 0..ticks_per_step {
             let start = pacer.wait_next();
@@ -131,6 +136,10 @@ pub fn execute(
             }
             observer.observe(twin, &record, step).map_err(ExecError::Observer)?;
         }
+        Ok(())
+    };
+    for step in 0..n {
+        run_step(twin, step, observer)?;
         if Some(step) == lifted_at {
             let rise = twin.object_pose(source).translation.z - start_z;
             if rise < 0.5 * crate::routes::LIFT_M || !twin.fingers_touch(program.arm, source) {
@@ -166,27 +175,11 @@ pub fn execute(
     // Let the object come to rest (it may rock after the release) before judging:
     // hold the last target up to SETTLE_EXTRA_STEPS more steps.
     let rest = twin.scene().spec.success.rest_speed;
-    let last = program.steps[n - 1];
     for extra in 0..SETTLE_EXTRA_STEPS {
         if twin.object_velocity(source).norm() <= rest {
             break;
         }
-        let step = n + extra;
-        if extra % 25 == 0 {
-            let chunk =
-                ActionChunk { start_step: step as u64, len: MAX_CHUNK_LEN as u16, targets: [last; MAX_CHUNK_LEN] };
-            let _ = client.policy_chunks.enqueue(chunk);
-        }
-        for _ in 0..ticks_per_step {
-            let start = pacer.wait_next();
-            let record = cl.tick(twin, &start);
-            ticks += 1;
-            while client.records.dequeue().is_some() {}
-            while let Some(e) = client.events.dequeue() {
-                events.push(e);
-            }
-            observer.observe(twin, &record, step).map_err(ExecError::Observer)?;
-        }
+        run_step(twin, n + extra, observer)?;
     }
     let report = success::check(twin, task);
     if !report.success {

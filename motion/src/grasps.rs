@@ -234,6 +234,17 @@ pub enum ScreenReason {
     Collides,
 }
 
+impl ScreenReason {
+    /// Name in reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ScreenReason::PadsBelowTable => "pads_below_table",
+            ScreenReason::Unreachable => "unreachable",
+            ScreenReason::Collides => "collides",
+        }
+    }
+}
+
 /// Screens candidates of object `index` for `arm` in order and returns the first
 /// `want` that pass, each with its IK solutions from `near` (rad) on `model` (the
 /// planning model: the loop's joint limits).

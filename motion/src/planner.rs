@@ -214,6 +214,43 @@ fn shortcut(p: &Problem<'_>, mut path: Vec<Q>, rng: &mut ChaCha8Rng) -> Vec<Q> {
     path
 }
 
+/// A rest-to-rest trapezoidal (or, when too short to reach `velocity`, triangular)
+/// profile over `length`: accelerate, cruise, decelerate.
+struct Trapezoid {
+    length: f64,
+    acceleration: f64,
+    peak: f64,
+    ramp: f64,
+    cruise: f64,
+    duration: f64,
+}
+
+impl Trapezoid {
+    fn new(length: f64, velocity: f64, acceleration: f64) -> Trapezoid {
+        let ramp = velocity / acceleration;
+        let (ramp, cruise, peak) = if acceleration * ramp * ramp >= length {
+            let ramp = (length / acceleration).sqrt();
+            (ramp, 0.0, acceleration * ramp)
+        } else {
+            (ramp, (length - acceleration * ramp * ramp) / velocity, velocity)
+        };
+        Trapezoid { length, acceleration, peak, ramp, cruise, duration: 2.0 * ramp + cruise }
+    }
+
+    /// Distance covered at time `t`.
+    fn at(&self, t: f64) -> f64 {
+        let (a, ramp) = (self.acceleration, self.ramp);
+        if t < ramp {
+            0.5 * a * t * t
+        } else if t < ramp + self.cruise {
+            0.5 * a * ramp * ramp + self.peak * (t - ramp)
+        } else {
+            let r = (self.duration - t).max(0.0);
+            self.length - 0.5 * a * r * r
+        }
+    }
+}
+
 /// Samples of a path timed within per-joint velocity and acceleration limits: each
 /// segment is a synchronized trapezoid (all joints start and stop together), at rest at
 /// every waypoint. Returns (time s, configuration) every `dt_s`.
@@ -238,24 +275,9 @@ pub fn time_parameterize(path: &[Q], velocity: &[f64; 6], acceleration: &[f64; 6
         if !vmax.is_finite() {
             continue;
         }
-        let ta = vmax / amax;
-        let (ta, tc, peak) = if vmax * ta >= 1.0 {
-            let ta = (1.0 / amax).sqrt(); // triangular
-            (ta, 0.0, amax * ta)
-        } else {
-            (ta, 1.0 / vmax - ta, vmax)
-        };
-        let total = 2.0 * ta + tc;
-        let s_at = |t: f64| {
-            if t < ta {
-                0.5 * amax * t * t
-            } else if t < ta + tc {
-                0.5 * amax * ta * ta + peak * (t - ta)
-            } else {
-                let r = (total - t).max(0.0);
-                1.0 - 0.5 * amax * r * r
-            }
-        };
+        let profile = Trapezoid::new(1.0, vmax, amax);
+        let total = profile.duration;
+        let s_at = |t: f64| profile.at(t);
         let n = (total / dt_s).ceil() as usize;
         for k in 1..=n {
             let t = (k as f64 * dt_s).min(total);
@@ -282,24 +304,9 @@ pub fn time_parameterize_path(path: &[Q], velocity: f64, acceleration: f64, dt_s
     if total < 1e-12 {
         return vec![*first];
     }
-    let ta = velocity / acceleration;
-    let (ta, tc, peak) = if acceleration * ta * ta >= total {
-        let ta = (total / acceleration).sqrt();
-        (ta, 0.0, acceleration * ta)
-    } else {
-        (ta, (total - acceleration * ta * ta) / velocity, velocity)
-    };
-    let duration = 2.0 * ta + tc;
-    let s_at = |t: f64| {
-        if t < ta {
-            0.5 * acceleration * t * t
-        } else if t < ta + tc {
-            0.5 * acceleration * ta * ta + peak * (t - ta)
-        } else {
-            let r = (duration - t).max(0.0);
-            total - 0.5 * acceleration * r * r
-        }
-    };
+    let profile = Trapezoid::new(total, velocity, acceleration);
+    let duration = profile.duration;
+    let s_at = |t: f64| profile.at(t);
     let n = (duration / dt_s).ceil().max(1.0) as usize;
     let mut out = Vec::with_capacity(n + 1);
     let mut seg = 0;

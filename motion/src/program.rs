@@ -310,16 +310,7 @@ fn count(reasons: &[ScreenReason]) -> String {
             None => counts.push((*r, 1)),
         }
     }
-    counts
-        .iter()
-        .map(|(r, n)| {
-            format!(
-                "{} x{n}",
-                serde_json::to_value(r).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default()
-            )
-        })
-        .collect::<Vec<_>>()
-        .join(", ")
+    counts.iter().map(|(r, n)| format!("{} x{n}", r.as_str())).collect::<Vec<_>>().join(", ")
 }
 
 #[cfg(test)]

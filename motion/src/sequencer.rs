@@ -171,20 +171,8 @@ impl Sequencer<'_> {
         Some(out)
     }
 
-    fn transit(
-        &self,
-        arm: Arm,
-        from: &[f64; 6],
-        to: &[f64; 6],
-        which: Segment,
-        opening: f64,
-        ignore: &[&str],
-    ) -> Result<Vec<[f64; 6]>, SequenceError> {
-        self.transit_in(self.world, arm, from, to, which, opening, ignore)
-    }
-
     #[allow(clippy::too_many_arguments)]
-    fn transit_in(
+    fn transit(
         &self,
         world: &CollisionWorld,
         arm: Arm,
@@ -236,7 +224,7 @@ impl Sequencer<'_> {
         let q_grasp = *down.last().unwrap_or(&q_pre);
         segments.push((
             Segment::ToPreGrasp,
-            self.transit(arm, q_now, &q_pre, Segment::ToPreGrasp, 1.0, &[])?,
+            self.transit(self.world, arm, q_now, &q_pre, Segment::ToPreGrasp, 1.0, &[])?,
             1.0,
             false,
             false,
@@ -290,7 +278,7 @@ impl Sequencer<'_> {
             Some(path) => (path, false),
             None => {
                 let q_pre_place = self.solve(&need(Role::PrePlace)?, &q_lift, Role::PrePlace)?;
-                (self.transit(arm, &q_lift, &q_pre_place, Segment::Transport, 0.0, &own)?, true)
+                (self.transit(self.world, arm, &q_lift, &q_pre_place, Segment::Transport, 0.0, &own)?, true)
             }
         };
         let q_pre_place = *carry.last().unwrap_or(&q_lift);
@@ -322,7 +310,7 @@ impl Sequencer<'_> {
             Some(path) => (path, false),
             None => {
                 let q_up = self.solve(&stored_retract, &q_place, Role::Retract)?;
-                (self.transit(arm, &q_place, &q_up, Segment::Retract, 1.0, &own)?, true)
+                (self.transit(self.world, arm, &q_place, &q_up, Segment::Retract, 1.0, &own)?, true)
             }
         };
         let q_retract = *back.last().unwrap_or(&q_place);
@@ -331,7 +319,7 @@ impl Sequencer<'_> {
         let placed = self.world.with_moved(&source_name, &source_now, &object_at(&place_tcp));
         segments.push((
             Segment::Home,
-            self.transit_in(&placed, arm, &q_retract, &home_q, Segment::Home, 1.0, &[])?,
+            self.transit(&placed, arm, &q_retract, &home_q, Segment::Home, 1.0, &[])?,
             1.0,
             false,
             false,

@@ -85,7 +85,6 @@ struct Recorder<'w, 'd> {
     renderer: &'w Renderer,
     cameras: &'w [Camera],
     last_step: Option<usize>,
-    events: Vec<EpisodeEvent>,
 }
 
 impl TickObserver for Recorder<'_, '_> {
@@ -161,13 +160,11 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
                         renderer: &renderer,
                         cameras: &cameras,
                         last_step: None,
-                        events: Vec::new(),
                     };
                     let (twin, result) = generator.replay(&t.attempt, &options.ranges, &mut recorder)?;
                     let report = result.with_context(|| {
                         format!("{} attempt {}: the replay diverged from the validated run", task.id, t.number)
                     })?;
-                    recorder.events.extend(report.events.iter().filter_map(|e| EpisodeEvent::from_loop(e, 0)));
                     let episode = recorder.episode.take().context("the episode writer went missing")?;
                     frames += episode.frames();
                     let meta = EpisodeMeta {
@@ -180,7 +177,7 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
                         success: Some(true),
                         episode_id: format!("{}-{:016x}", line.config_id, twin.state_hash()),
                         reset: line.reset.clone(),
-                        events: recorder.events,
+                        events: report.events.iter().filter_map(|e| EpisodeEvent::from_loop(e, 0)).collect(),
                     };
                     let index = episode.finish(&meta)?;
                     line.episode_index = Some(index as usize);
