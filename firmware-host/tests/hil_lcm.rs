@@ -54,20 +54,7 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
         .unwrap();
     // The operator: lcm-gen's classes over the official library.
     let gen_out = d.join("gen");
-    let files: Vec<_> = ["robot_state_t", "joint_command_t", "operator_event_t"]
-        .iter()
-        .map(|t| Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("lcm/{t}.lcm")))
-        .collect();
-    assert!(
-        Command::new(venv.join("bin/lcm-gen"))
-            .arg("-p")
-            .arg("--ppath")
-            .arg(&gen_out)
-            .args(&files)
-            .status()
-            .unwrap()
-            .success()
-    );
+    common::lcm_gen(&venv, &["robot_state_t", "joint_command_t", "operator_event_t"], &gen_out);
     std::thread::sleep(Duration::from_millis(800)); // the run's startup
     let operator = Command::new(venv.join("bin/python"))
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/lcm_operator.py"))

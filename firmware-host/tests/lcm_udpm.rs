@@ -22,20 +22,7 @@ fn our_udp_multicast_transport_talks_to_official_lcm() {
     }
     // Inside the namespace.
     let gen_out = std::env::temp_dir().join(format!("fh-lcm-udpm-{}", std::process::id()));
-    let lcm_files: Vec<_> = ["robot_state_t", "joint_command_t"]
-        .iter()
-        .map(|t| Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("lcm/{t}.lcm")))
-        .collect();
-    assert!(
-        Command::new(venv.join("bin/lcm-gen"))
-            .arg("-p")
-            .arg("--ppath")
-            .arg(&gen_out)
-            .args(&lcm_files)
-            .status()
-            .unwrap()
-            .success()
-    );
+    common::lcm_gen(&venv, &["robot_state_t", "joint_command_t"], &gen_out);
     let url = UdpmUrl::parse(DEFAULT_URL).unwrap();
     let mut sub = LcmSubscriber::new(&url).unwrap();
     let mut peer = Command::new(venv.join("bin/python"))

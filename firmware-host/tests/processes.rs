@@ -23,16 +23,14 @@ fn dir(name: &str) -> PathBuf {
     d
 }
 
-fn emulator(d: &Path) -> Child {
+/// `firmware-host emulate` on the bus in `d`, with `extra` config sections; returns
+/// once it has bound its sockets.
+fn emulate_with(d: &Path, extra: &str) -> Child {
     let cfg = d.join("emulate.toml");
-    std::fs::write(
-        &cfg,
-        format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[twin]\nscene = \"s1\"\n", d.join("bus")),
-    )
-    .unwrap();
+    std::fs::write(&cfg, format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n{extra}", d.join("bus")))
+        .unwrap();
     let child =
         bin().args(["emulate", "--config"]).arg(&cfg).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-    // The emulator binds its sockets at start.
     for _ in 0..200 {
         if d.join("bus/can1.dev").exists() && d.join("bus/emulator.ctl").exists() {
             break;
@@ -40,6 +38,10 @@ fn emulator(d: &Path) -> Child {
         std::thread::sleep(Duration::from_millis(20));
     }
     child
+}
+
+fn emulator(d: &Path) -> Child {
+    emulate_with(d, "[twin]\nscene = \"s1\"\n")
 }
 
 fn goal() -> Vec<f64> {
@@ -242,24 +244,11 @@ fn leader_arms_on_the_buses_take_over_by_moving_and_the_followers_follow() {
     let bus = d.join("bus");
     let target = "[0.3, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3]";
     let rest = "[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]";
-    let cfg = d.join("emulate.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[emulator]\nleaders = [\n\
-             {{ at_s = 1.5, arm = \"left\", position = {rest} }}, {{ at_s = 2.5, arm = \"left\", position = {target} }},\n\
-             {{ at_s = 1.5, arm = \"right\", position = {rest} }}, {{ at_s = 2.5, arm = \"right\", position = {target} }},\n]\n"
-        ),
-    )
-    .unwrap();
-    let emu =
-        bin().args(["emulate", "--config"]).arg(&cfg).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-    for _ in 0..200 {
-        if bus.join("can1.dev").exists() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let leaders = format!(
+        "{{ at_s = 1.5, arm = \"left\", position = {rest} }}, {{ at_s = 2.5, arm = \"left\", position = {target} }},\n\
+         {{ at_s = 1.5, arm = \"right\", position = {rest} }}, {{ at_s = 2.5, arm = \"right\", position = {target} }},\n"
+    );
+    let emu = emulator_with_leaders(&d, &leaders);
     let run_cfg = d.join("run.toml");
     std::fs::write(
         &run_cfg,
@@ -286,22 +275,7 @@ fn leader_arms_on_the_buses_take_over_by_moving_and_the_followers_follow() {
 
 /// The emulator with scripted leader arms on both buses.
 fn emulator_with_leaders(d: &Path, leaders: &str) -> Child {
-    let bus = d.join("bus");
-    let cfg = d.join("emulate.toml");
-    std::fs::write(
-        &cfg,
-        format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[emulator]\nleaders = [\n{leaders}]\n"),
-    )
-    .unwrap();
-    let emu =
-        bin().args(["emulate", "--config"]).arg(&cfg).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-    for _ in 0..200 {
-        if bus.join("can1.dev").exists() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    emu
+    emulate_with(d, &format!("[emulator]\nleaders = [\n{leaders}]\n"))
 }
 
 fn takeover_time_s(session: &serde_json::Value) -> Option<f64> {

@@ -144,12 +144,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
     let mut writer = match record {
         Some(opts) => {
             let cams = Camera::default_rig(opts.image_size, opts.image_size);
-            let spec = DatasetSpec {
-                fps: 50,
-                robot_type: "aloha".into(),
-                cameras: cams.iter().map(|c| (c.name.as_str().to_string(), c.height, c.width)).collect(),
-                video: opts.video,
-            };
+            let spec = dataset_spec(&cams, opts.video);
             Some((DatasetWriter::create(&opts.root, spec)?, Renderer::new(&twin), cams))
         }
         None => None,
@@ -318,6 +313,16 @@ fn observation(
         step,
         timestamp_ns: now_ns,
     })
+}
+
+/// The dataset of twin episodes: 50 Hz, ALOHA, the twin's cameras (PNG, or MP4 video).
+pub fn dataset_spec(cameras: &[Camera], video: bool) -> DatasetSpec {
+    DatasetSpec {
+        fps: 50,
+        robot_type: "aloha".into(),
+        cameras: cameras.iter().map(|c| (c.name.as_str().to_string(), c.height, c.width)).collect(),
+        video,
+    }
 }
 
 /// One dataset frame: the tick's state and command, and the cameras rendered now.

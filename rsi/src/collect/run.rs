@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use motion::demo::DemoGenerator;
 use motion::execute::{ObserverError, TickObserver};
-use record::lerobot::{DatasetSpec, DatasetWriter, EpisodeWriter};
+use record::lerobot::{DatasetWriter, EpisodeWriter};
 use record::{DataSource, EpisodeEvent, EpisodeMeta};
 use serde::Serialize;
 use sim_twin::render::{Camera, Renderer};
@@ -115,13 +115,7 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
         None => (0..generator.tasks().len()).collect(),
     };
     let cameras = Camera::default_rig(options.image_size, options.image_size);
-    let spec = DatasetSpec {
-        fps: 50,
-        robot_type: "aloha".into(),
-        cameras: cameras.iter().map(|c| (c.name.as_str().to_string(), c.height, c.width)).collect(),
-        video: options.video,
-    };
-    let mut writer = DatasetWriter::create(&options.out, spec)?;
+    let mut writer = DatasetWriter::create(&options.out, crate::twin_run::dataset_spec(&cameras, options.video))?;
     let mut log = AttemptFile::create(&options.out.join("attempts.jsonl"))?;
     let probe = generator.twin(0, &options.ranges)?;
     let renderer = Renderer::new(&probe);
