@@ -25,6 +25,13 @@ pub enum Command {
     /// loop) and writes the accepted ones as a LeRobot v3.0 dataset, with every attempt
     /// logged to attempts.jsonl.
     Collect(CollectArgs),
+    /// Trains the built-in policy (keypoint CNN + action-chunk head, CPU) on LeRobot
+    /// datasets; writes a checkpoint folder after every epoch (safetensors weights,
+    /// policy.json, loss.png) and resumes where it stopped.
+    Train(TrainArgs),
+    /// Serves a built-in policy checkpoint through the policy bridge (shared memory or
+    /// the openpi websocket protocol) until SIGINT / SIGTERM.
+    ServePolicy(ServePolicyArgs),
     /// Renders one camera of a freshly reset scene to a PNG.
     Render(RenderArgs),
     /// LeRobot v3.0 dataset tools.
@@ -379,6 +386,75 @@ pub struct LoopArgs {
     check: bool,
 }
 
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// LeRobot v3.0 dataset to train on (repeat for several: rounds accumulate).
+    #[arg(long = "dataset", required = true)]
+    datasets: Vec<PathBuf>,
+    /// Checkpoint folder to write (must not hold one unless --resume).
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the checkpoint in --out where it stopped (same datasets).
+    #[arg(long)]
+    resume: bool,
+    /// Start from this checkpoint's weights, vocabulary and normalisation (the previous
+    /// round's, as the paper's rounds do); the optimizer starts fresh.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Epochs in all (a resumed run trains the missing ones).
+    #[arg(long, default_value_t = 20)]
+    epochs: u32,
+    /// Samples per Adam update.
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// Seed of the initialisation and the shuffles.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Side of the square network input, px (camera images are box-filtered to it).
+    #[arg(long, default_value_t = 48)]
+    image_size: usize,
+    /// Cameras stacked into the input, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "cam_high")]
+    cameras: Vec<String>,
+    /// Keypoints (feature maps of the spatial soft-argmax).
+    #[arg(long, default_value_t = 32)]
+    keypoints: usize,
+    /// Width of the MLP head.
+    #[arg(long, default_value_t = 256)]
+    hidden: usize,
+    /// Action steps per predicted chunk (50 Hz).
+    #[arg(long, default_value_t = 50)]
+    horizon: usize,
+    /// Take a training sample every this many frames.
+    #[arg(long, default_value_t = 4)]
+    stride: usize,
+    /// Threads reading the datasets (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ServePolicyArgs {
+    /// Checkpoint folder written by `embodirsi train`.
+    #[arg(long)]
+    ckpt: PathBuf,
+    /// `ipc` (iceoryx2 shared memory, the loop's default) or `websocket` (openpi).
+    #[arg(long, default_value = "ipc")]
+    transport: String,
+    /// Shared-memory service name (ipc): the loop connects with `--policy shm:NAME`.
+    #[arg(long, default_value = "embodirsi")]
+    name: String,
+    /// Address to listen on (websocket): clients connect to `ws://ADDR`.
+    #[arg(long, default_value = "127.0.0.1:8000")]
+    addr: String,
+    /// Require `Authorization: Api-Key <KEY>` (websocket).
+    #[arg(long)]
+    api_key: Option<String>,
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -391,6 +467,8 @@ fn main() -> ExitCode {
         Command::Sim(args) => commands::sim::sim(args),
         Command::Collect(args) => commands::collect::collect(args),
         Command::Render(args) => commands::sim::render(args),
+        Command::Train(args) => commands::learn::train(args),
+        Command::ServePolicy(args) => commands::learn::serve_policy(args),
         Command::Dataset { which } => commands::dataset::dataset(which),
         Command::Real2sim { which: Real2Sim::Rectify(args) } => commands::real2sim::real2sim_rectify(args),
         Command::Real2sim { which: Real2Sim::Scene(args) } => commands::real2sim::real2sim_scene(args),

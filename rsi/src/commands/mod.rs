@@ -4,6 +4,7 @@ pub mod bench;
 pub mod collect;
 pub mod dataset;
 pub mod kin;
+pub mod learn;
 pub mod real2sim;
 pub mod sim;
 

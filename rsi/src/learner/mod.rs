@@ -1,5 +1,23 @@
-//! The learner (issue "Learning"): so far the advantage annotation of eq. td_advantage,
-//! which any value model feeds. The built-in policy, the value model and training are
-//! still to come.
+//! The learner (issue "Learning"): the built-in CPU policy (a keypoint CNN with an
+//! action-chunk head, in candle), its training and checkpoints, and the advantage
+//! annotation of eq. td_advantage. The value model is still to come.
 
 pub mod advantage;
+pub mod checkpoint;
+pub mod model;
+pub mod network;
+pub mod optim;
+pub mod plot;
+pub mod samples;
+pub mod train;
+
+/// A progress bar for long learner work (hidden when stderr is not a terminal).
+pub(crate) fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{prefix} {bar:40} {pos}/{len} {msg} [{elapsed_precise}, eta {eta}]")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(what.to_string());
+    bar
+}

@@ -1,0 +1,180 @@
+//! Checkpoints of the built-in policy: a folder with `model.safetensors` (weights),
+//! `optimizer.safetensors` (Adam moments, for resuming), `policy.json` (the network's
+//! shape, cameras, instruction vocabulary, normalisation and training history) and
+//! `loss.png`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+use super::network::NetShape;
+
+/// `policy.json`'s `format`.
+pub const FORMAT: &str = "embodirsi-builtin-policy";
+/// `policy.json`'s `version`.
+pub const VERSION: u32 = 1;
+/// Joint-state and action dimension of the robot (ALOHA: 2 x (6 joints + gripper)).
+pub const ROBOT_DOF: usize = control::DOF;
+
+/// Per-dimension mean and standard deviation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Normalizer {
+    /// Mean per dimension.
+    pub mean: Vec<f32>,
+    /// Standard deviation per dimension (floored, never 0).
+    pub std: Vec<f32>,
+}
+
+impl Normalizer {
+    /// Mean and SD of `values` taken `dim` at a time; SDs floored at `floor`.
+    pub fn fit(values: &[f32], dim: usize, floor: f32) -> Normalizer {
+        let n = (values.len() / dim).max(1) as f64;
+        let mut mean = vec![0f64; dim];
+        let mut sq = vec![0f64; dim];
+        for row in values.chunks_exact(dim) {
+            for (d, v) in row.iter().enumerate() {
+                mean[d] += f64::from(*v);
+                sq[d] += f64::from(*v) * f64::from(*v);
+            }
+        }
+        let mean: Vec<f64> = mean.iter().map(|m| m / n).collect();
+        let std = sq.iter().zip(&mean).map(|(s, m)| ((s / n - m * m).max(0.0).sqrt() as f32).max(floor)).collect();
+        Normalizer { mean: mean.iter().map(|m| *m as f32).collect(), std }
+    }
+
+    /// `(v - mean) / std` for dimension `d`.
+    pub fn apply(&self, d: usize, v: f32) -> f32 {
+        (v - self.mean[d]) / self.std[d]
+    }
+
+    /// `v * std + mean` for dimension `d`.
+    pub fn invert(&self, d: usize, v: f32) -> f32 {
+        v * self.std[d] + self.mean[d]
+    }
+}
+
+/// One epoch of the training history.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpochRecord {
+    /// Epoch number, from 1.
+    pub epoch: u32,
+    /// Mean training loss (L1 on normalized actions).
+    pub loss: f64,
+    /// Wall seconds the epoch took.
+    pub seconds: f64,
+    /// Samples it saw.
+    pub samples: usize,
+}
+
+/// Everything about a checkpoint but its tensors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Always [`VERSION`].
+    pub version: u32,
+    /// Network sizes.
+    pub shape: NetShape,
+    /// Cameras stacked into the input, in order.
+    pub cameras: Vec<String>,
+    /// Instruction vocabulary: the task one-hot's order.
+    pub tasks: Vec<String>,
+    /// Policy rate, Hz (the chunk's step).
+    pub fps: u32,
+    /// Joint-state normalisation.
+    pub state_norm: Normalizer,
+    /// Action normalisation.
+    pub action_norm: Normalizer,
+    /// Seed of the initialisation and the shuffles.
+    pub seed: u64,
+    /// Learning rate.
+    pub lr: f64,
+    /// Batch size.
+    pub batch: usize,
+    /// A sample every `stride` frames.
+    pub stride: usize,
+    /// Datasets trained on, in order (rounds append).
+    pub datasets: Vec<String>,
+    /// The checkpoint this one started from (`--init`), if any.
+    pub init: Option<String>,
+    /// Training history of this checkpoint (not of its `init`).
+    pub history: Vec<EpochRecord>,
+}
+
+impl PolicyConfig {
+    /// Checks format, version and that the checkpoint drives this robot.
+    pub fn check(&self, at: &Path) -> Result<()> {
+        if self.format != FORMAT {
+            bail!("{}: format {:?} is not {FORMAT:?}", at.display(), self.format);
+        }
+        if self.version != VERSION {
+            bail!("{}: version {} (this build reads {VERSION})", at.display(), self.version);
+        }
+        if self.shape.action_dim != ROBOT_DOF {
+            bail!(
+                "{}: the checkpoint's action dimension is {}, this robot has {ROBOT_DOF} (two arms x 6 joints + gripper)",
+                at.display(),
+                self.shape.action_dim
+            );
+        }
+        let dims = [self.state_norm.mean.len(), self.state_norm.std.len(), self.action_norm.mean.len()];
+        if dims.iter().any(|d| *d != ROBOT_DOF) || self.action_norm.std.len() != ROBOT_DOF {
+            bail!("{}: normalisation vectors must have {ROBOT_DOF} entries", at.display());
+        }
+        if self.shape.tasks != self.tasks.len() || self.shape.cameras != self.cameras.len() {
+            bail!("{}: shape disagrees with its task or camera list", at.display());
+        }
+        if self.shape.horizon == 0 || self.shape.image_size < 8 {
+            bail!("{}: horizon must be > 0 and images at least 8 px", at.display());
+        }
+        Ok(())
+    }
+}
+
+/// Files of a checkpoint folder.
+#[derive(Clone, Debug)]
+pub struct CheckpointPaths {
+    /// The folder.
+    pub dir: PathBuf,
+}
+
+impl CheckpointPaths {
+    /// `DIR/policy.json`.
+    pub fn config(&self) -> PathBuf {
+        self.dir.join("policy.json")
+    }
+    /// `DIR/model.safetensors`.
+    pub fn model(&self) -> PathBuf {
+        self.dir.join("model.safetensors")
+    }
+    /// `DIR/optimizer.safetensors`.
+    pub fn optimizer(&self) -> PathBuf {
+        self.dir.join("optimizer.safetensors")
+    }
+    /// `DIR/loss.png`.
+    pub fn loss_plot(&self) -> PathBuf {
+        self.dir.join("loss.png")
+    }
+
+    /// Reads and checks `policy.json`.
+    pub fn read_config(&self) -> Result<PolicyConfig> {
+        let path = self.config();
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("{} is not a checkpoint (no readable policy.json)", self.dir.display()))?;
+        let config: PolicyConfig =
+            serde_json::from_str(&text).with_context(|| format!("{}: not a policy.json", path.display()))?;
+        config.check(&path)?;
+        Ok(config)
+    }
+
+    /// Writes `policy.json` atomically (a crash leaves the previous one).
+    pub fn write_config(&self, config: &PolicyConfig) -> Result<()> {
+        let tmp = self.dir.join("policy.json.tmp");
+        std::fs::write(&tmp, serde_json::to_string_pretty(config)?).with_context(|| format!("{}", tmp.display()))?;
+        std::fs::rename(&tmp, self.config()).with_context(|| format!("{}", self.config().display()))
+    }
+}

@@ -1,0 +1,222 @@
+//! The built-in policy as a whole: its network, variables and configuration; the input
+//! encoding shared by training and inference; and the [`BuiltinPolicy`] that the
+//! policy process serves through the bridge.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use policy_bridge::protocol::ObservationView;
+
+use super::checkpoint::{CheckpointPaths, PolicyConfig, ROBOT_DOF};
+use super::network::PolicyNet;
+use super::optim::seeded_init;
+use super::samples::downsample_chw;
+
+/// Pixel normalisation: `(x / 255 - 0.5) / 0.25`.
+fn pixel(v: u8) -> f32 {
+    (f32::from(v) / 255.0 - 0.5) * 4.0
+}
+
+/// Seconds of episode time per unit of the time input.
+const TIME_SCALE_S: f32 = 10.0;
+
+/// A policy network with its variables and configuration.
+pub struct Model {
+    /// Configuration (shape, vocabulary, normalisation, history).
+    pub config: PolicyConfig,
+    /// The variables (weights and biases).
+    pub vars: VarMap,
+    /// The network.
+    pub net: PolicyNet,
+    device: Device,
+}
+
+/// One sample's inputs before batching.
+pub struct SampleInput<'a> {
+    /// Images, u8 CHW, cameras stacked.
+    pub images: &'a [u8],
+    /// Joint state, ALOHA order.
+    pub state: &'a [f32],
+    /// Task index in the vocabulary.
+    pub task: usize,
+    /// Advantage condition.
+    pub advantage: bool,
+    /// Seconds since the episode started.
+    pub time_s: f32,
+}
+
+impl Model {
+    /// A freshly initialised model (seeded).
+    pub fn new(config: PolicyConfig) -> Result<Model> {
+        let device = Device::Cpu;
+        let vars = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
+        let net = PolicyNet::new(vb, &config.shape, &device)?;
+        seeded_init(&vars, config.seed, &device)?;
+        Ok(Model { config, vars, net, device })
+    }
+
+    /// Loads a checkpoint folder: `policy.json` checked (format, robot dimension), then
+    /// the weights, which must match its shape.
+    pub fn load(dir: &Path) -> Result<Model> {
+        let paths = CheckpointPaths { dir: dir.to_path_buf() };
+        let config = paths.read_config()?;
+        let mut model = Model::new(config)?;
+        model
+            .vars
+            .load(paths.model())
+            .with_context(|| format!("{}: weights do not match policy.json", paths.model().display()))?;
+        Ok(model)
+    }
+
+    /// Loads only the weights of `dir` into this model (a fine-tune's start); the shapes
+    /// must agree.
+    pub fn load_weights(&mut self, dir: &Path) -> Result<()> {
+        let paths = CheckpointPaths { dir: dir.to_path_buf() };
+        let theirs = paths.read_config()?;
+        if theirs.shape != self.config.shape || theirs.cameras != self.config.cameras {
+            bail!(
+                "{}: its network ({:?}, cameras {:?}) differs from the one asked for ({:?}, cameras {:?})",
+                dir.display(),
+                theirs.shape,
+                theirs.cameras,
+                self.config.shape,
+                self.config.cameras
+            );
+        }
+        self.vars.load(paths.model()).with_context(|| format!("{}", paths.model().display()))?;
+        Ok(())
+    }
+
+    /// The device tensors live on (the CPU).
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Batches inputs: images [B, C, S, S] and the low-dimensional vector [B, low_dim].
+    pub fn encode(&self, inputs: &[SampleInput<'_>]) -> Result<(Tensor, Tensor)> {
+        let shape = &self.config.shape;
+        let image_len = 3 * shape.cameras * shape.image_size * shape.image_size;
+        let mut pixels = Vec::with_capacity(inputs.len() * image_len);
+        let mut low = Vec::with_capacity(inputs.len() * shape.low_dim());
+        for input in inputs {
+            if input.images.len() != image_len || input.state.len() != ROBOT_DOF || input.task >= shape.tasks {
+                bail!(
+                    "a sample does not fit the network: {} image bytes (want {image_len}), state dimension {} \
+                     (want {ROBOT_DOF}), task {} of {}",
+                    input.images.len(),
+                    input.state.len(),
+                    input.task,
+                    shape.tasks
+                );
+            }
+            pixels.extend(input.images.iter().map(|v| pixel(*v)));
+            low.extend(input.state.iter().enumerate().map(|(d, v)| self.config.state_norm.apply(d, *v)));
+            low.extend((0..shape.tasks).map(|t| if t == input.task { 1.0 } else { 0.0 }));
+            low.push(if input.advantage { 1.0 } else { -1.0 });
+            low.push(input.time_s / TIME_SCALE_S);
+        }
+        let b = inputs.len();
+        let s = shape.image_size;
+        Ok((
+            Tensor::from_vec(pixels, (b, 3 * shape.cameras, s, s), &self.device)?,
+            Tensor::from_vec(low, (b, shape.low_dim()), &self.device)?,
+        ))
+    }
+
+    /// Action chunks for `inputs`, denormalized: one `horizon x 14` chunk each.
+    pub fn predict(&self, inputs: &[SampleInput<'_>]) -> Result<Vec<Vec<[f32; ROBOT_DOF]>>> {
+        let (images, low) = self.encode(inputs)?;
+        let out = self.net.forward(&images, &low)?.to_vec2::<f32>()?;
+        let norm = &self.config.action_norm;
+        Ok(out
+            .iter()
+            .map(|row| {
+                row.chunks_exact(ROBOT_DOF)
+                    .map(|a| std::array::from_fn(|d| norm.invert(d, a[d])))
+                    .collect()
+            })
+            .collect())
+    }
+
+    /// Index of `prompt` in the vocabulary (exact, then ignoring case and outer spaces).
+    pub fn task_index(&self, prompt: &str) -> Option<usize> {
+        let tasks = &self.config.tasks;
+        tasks
+            .iter()
+            .position(|t| t == prompt)
+            .or_else(|| tasks.iter().position(|t| t.trim().eq_ignore_ascii_case(prompt.trim())))
+    }
+}
+
+/// The built-in policy behind the bridge: observations in, 50 x 14 chunks out, run
+/// with the positive advantage condition unless the observation asks otherwise.
+pub struct BuiltinPolicy {
+    model: Model,
+    scratch: Vec<u8>,
+}
+
+impl BuiltinPolicy {
+    /// Loads the checkpoint at `dir` (errors name the file and what is wrong, e.g. an
+    /// action dimension other than 14).
+    pub fn load(dir: &Path) -> Result<BuiltinPolicy> {
+        Ok(BuiltinPolicy::new(Model::load(dir)?))
+    }
+
+    /// Serves an already loaded model.
+    pub fn new(model: Model) -> BuiltinPolicy {
+        BuiltinPolicy { model, scratch: Vec::new() }
+    }
+
+    /// The model served.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// One chunk for `obs`.
+    pub fn chunk(&mut self, obs: &ObservationView<'_>) -> Result<Vec<[f32; ROBOT_DOF]>> {
+        let config = &self.model.config;
+        let Some(task) = self.model.task_index(obs.prompt) else {
+            bail!("instruction {:?} is not one this checkpoint was trained on: {:?}", obs.prompt, config.tasks);
+        };
+        let s = config.shape.image_size;
+        self.scratch.resize(3 * config.cameras.len() * s * s, 0);
+        for (k, name) in config.cameras.iter().enumerate() {
+            let Some((_, img)) = obs.images.iter().find(|(n, _)| n == name) else {
+                bail!("the observation has no image `{name}` (the checkpoint uses {:?})", config.cameras);
+            };
+            if img.rgb.len() != img.height * img.width * 3 || img.height == 0 || img.width == 0 {
+                bail!("image `{name}` is {}x{} with {} bytes", img.width, img.height, img.rgb.len());
+            }
+            downsample_chw(img.rgb, img.height, img.width, s, &mut self.scratch[k * 3 * s * s..(k + 1) * 3 * s * s]);
+        }
+        let input = SampleInput {
+            images: &self.scratch,
+            state: &obs.state,
+            task,
+            advantage: obs.advantage.unwrap_or(true),
+            time_s: obs.step as f32 / config.fps as f32,
+        };
+        let mut chunks = self.model.predict(std::slice::from_ref(&input))?;
+        chunks.pop().ok_or_else(|| anyhow::anyhow!("the network returned no chunk"))
+    }
+}
+
+impl policy_bridge::Policy for BuiltinPolicy {
+    fn metadata(&self) -> serde_json::Value {
+        let c = &self.model.config;
+        serde_json::json!({
+            "policy": "embodirsi-builtin",
+            "action_dim": c.shape.action_dim,
+            "action_horizon": c.shape.horizon,
+            "cameras": c.cameras,
+            "tasks": c.tasks,
+        })
+    }
+
+    fn infer(&mut self, obs: &ObservationView<'_>) -> std::result::Result<Vec<[f32; ROBOT_DOF]>, String> {
+        self.chunk(obs).map_err(|e| format!("{e:#}"))
+    }
+}

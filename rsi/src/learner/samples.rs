@@ -1,0 +1,212 @@
+//! Training samples from a LeRobot dataset: at every `stride`-th frame of every
+//! successful episode, the camera images (box-filtered to `image_size`), the joint
+//! state, the time since the episode started, the task and the advantage label, with
+//! the next `horizon` actions as the target (the last action repeated past the end:
+//! the robot holds where the demonstration stopped).
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use record::lerobot::Dataset;
+
+/// How samples are cut from episodes.
+#[derive(Clone, Debug)]
+pub struct SampleOptions {
+    /// Side of the square images, px.
+    pub image_size: usize,
+    /// Cameras, stacked along the channels in this order.
+    pub cameras: Vec<String>,
+    /// Action steps per target chunk.
+    pub horizon: usize,
+    /// A sample every `stride` frames.
+    pub stride: usize,
+    /// Worker threads for decoding.
+    pub threads: usize,
+}
+
+/// Samples in flat arrays (one allocation per field, not one per sample).
+#[derive(Clone, Debug, Default)]
+pub struct Samples {
+    /// Bytes per sample: `3 * cameras * size * size`, CHW.
+    pub image_len: usize,
+    /// Images, u8 CHW per sample.
+    pub images: Vec<u8>,
+    /// Joint states, 14 per sample (rad; grippers 0..1).
+    pub states: Vec<f32>,
+    /// Seconds since the episode started.
+    pub times: Vec<f32>,
+    /// Index into [`Samples::tasks`].
+    pub task: Vec<u16>,
+    /// Advantage label z (demonstrations and unlabelled data: positive).
+    pub advantage: Vec<bool>,
+    /// Target chunks, `horizon * 14` per sample.
+    pub actions: Vec<f32>,
+    /// Instructions, index = task id.
+    pub tasks: Vec<String>,
+    /// Episodes the samples come from.
+    pub episodes: usize,
+    /// Frames those episodes hold.
+    pub frames: usize,
+}
+
+impl Samples {
+    /// Samples held.
+    pub fn len(&self) -> usize {
+        self.task.len()
+    }
+
+    /// True when there are none.
+    pub fn is_empty(&self) -> bool {
+        self.task.is_empty()
+    }
+
+    /// Appends `other`'s samples (same image size and tasks).
+    pub fn append(&mut self, other: Samples) {
+        self.image_len = self.image_len.max(other.image_len);
+        self.images.extend(other.images);
+        self.states.extend(other.states);
+        self.times.extend(other.times);
+        self.task.extend(other.task);
+        self.advantage.extend(other.advantage);
+        self.actions.extend(other.actions);
+        self.episodes += other.episodes;
+        self.frames += other.frames;
+    }
+}
+
+/// Box-filters an RGB image (HWC) to `size` x `size` and writes it CHW into `out`.
+pub fn downsample_chw(rgb: &[u8], height: usize, width: usize, size: usize, out: &mut [u8]) {
+    for oy in 0..size {
+        let (y0, y1) = (oy * height / size, ((oy + 1) * height / size).max(oy * height / size + 1));
+        for ox in 0..size {
+            let (x0, x1) = (ox * width / size, ((ox + 1) * width / size).max(ox * width / size + 1));
+            let mut sum = [0u32; 3];
+            for y in y0..y1.min(height) {
+                for x in x0..x1.min(width) {
+                    let p = (y * width + x) * 3;
+                    for c in 0..3 {
+                        sum[c] += u32::from(rgb[p + c]);
+                    }
+                }
+            }
+            let n = ((y1.min(height) - y0) * (x1.min(width) - x0)).max(1) as u32;
+            for c in 0..3 {
+                out[c * size * size + oy * size + ox] = ((sum[c] + n / 2) / n) as u8;
+            }
+        }
+    }
+}
+
+/// Reads every successful episode of `root` into samples. `tasks`: the instruction
+/// vocabulary to keep (a fine-tuned checkpoint's); `None` takes the dataset's, sorted.
+/// An episode whose task is not in a given vocabulary is an error.
+pub fn load(root: &Path, options: &SampleOptions, tasks: Option<&[String]>) -> Result<Samples> {
+    let dataset = Dataset::open(root).with_context(|| format!("dataset {}", root.display()))?;
+    let cameras = dataset.cameras();
+    let mut camera_index = Vec::new();
+    for want in &options.cameras {
+        let Some(i) = cameras.iter().position(|(c, _, _)| c == want) else {
+            bail!(
+                "dataset {} has no camera `{want}` (it has: {})",
+                root.display(),
+                cameras.iter().map(|c| c.0.as_str()).collect::<Vec<_>>().join(", ")
+            );
+        };
+        camera_index.push(i);
+    }
+    let episodes: Vec<_> = dataset.episodes.iter().filter(|e| e.meta.success != Some(false)).collect();
+    if episodes.is_empty() {
+        bail!("dataset {} has no successful episode to train on", root.display());
+    }
+    let vocabulary: Vec<String> = match tasks {
+        Some(t) => t.to_vec(),
+        None => {
+            let mut t: Vec<String> = episodes.iter().flat_map(|e| e.tasks.clone()).collect();
+            t.sort();
+            t.dedup();
+            t
+        }
+    };
+    let bar = crate::learner::progress(episodes.len() as u64, "reading episodes");
+    let threads = options.threads.max(1).min(episodes.len());
+    let per = episodes.len().div_ceil(threads);
+    let parts: Vec<Result<Samples>> = std::thread::scope(|s| {
+        let handles: Vec<_> = episodes
+            .chunks(per)
+            .map(|chunk| {
+                let (dataset, vocabulary, camera_index, bar) = (&dataset, &vocabulary, &camera_index, &bar);
+                s.spawn(move || {
+                    let mut out = Samples::default();
+                    for e in chunk {
+                        let task = e.tasks.first().cloned().unwrap_or_default();
+                        let Some(t) = vocabulary.iter().position(|v| *v == task) else {
+                            bail!("episode {} has task {task:?}, which the checkpoint was not trained on", e.index);
+                        };
+                        let frames = dataset.read_episode(e.index)?;
+                        out.append(episode_samples(&frames, camera_index, t as u16, options)?);
+                        bar.inc(1);
+                    }
+                    Ok(out)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a reader thread panicked")))).collect()
+    });
+    bar.finish_and_clear();
+    let mut all = Samples { tasks: vocabulary, ..Samples::default() };
+    for part in parts {
+        all.append(part?);
+    }
+    Ok(all)
+}
+
+fn episode_samples(
+    frames: &[record::RecordedFrame],
+    camera_index: &[usize],
+    task: u16,
+    options: &SampleOptions,
+) -> Result<Samples> {
+    let s = options.image_size;
+    let image_len = 3 * camera_index.len() * s * s;
+    let mut out = Samples { image_len, episodes: 1, frames: frames.len(), ..Samples::default() };
+    for t in (0..frames.len()).step_by(options.stride.max(1)) {
+        let f = &frames[t];
+        let start = out.images.len();
+        out.images.resize(start + image_len, 0);
+        for (k, &ci) in camera_index.iter().enumerate() {
+            let Some(img) = f.images.get(ci) else { bail!("frame {t} has no image for camera {ci}") };
+            let dst = &mut out.images[start + k * 3 * s * s..start + (k + 1) * 3 * s * s];
+            downsample_chw(&img.rgb, img.height, img.width, s, dst);
+        }
+        out.states.extend_from_slice(&f.state);
+        out.times.push(t as f32 / 50.0);
+        out.task.push(task);
+        out.advantage.push(true);
+        for k in 0..options.horizon {
+            out.actions.extend_from_slice(&frames[(t + k).min(frames.len() - 1)].action);
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn downsampling_averages_blocks_into_channel_planes() {
+        // 4x4 image: left half red 200, right half blue 100 -> 2x2.
+        let mut rgb = vec![0u8; 4 * 4 * 3];
+        for y in 0..4 {
+            for x in 0..4 {
+                let p = (y * 4 + x) * 3;
+                if x < 2 { rgb[p] = 200 } else { rgb[p + 2] = 100 }
+            }
+        }
+        let mut out = vec![0u8; 12];
+        downsample_chw(&rgb, 4, 4, 2, &mut out);
+        assert_eq!(&out[0..4], &[200, 0, 200, 0]);
+        assert_eq!(&out[4..8], &[0, 0, 0, 0]);
+        assert_eq!(&out[8..12], &[0, 100, 0, 100]);
+    }
+}

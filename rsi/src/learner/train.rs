@@ -1,0 +1,264 @@
+//! `embodirsi train`: behaviour cloning of action chunks (L1 on normalized joint
+//! targets, as ACT), seeded, checkpointed after every epoch, resumable, and able to
+//! start from a previous round's checkpoint as the paper's rounds do.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use candle_core::Tensor;
+use serde::Serialize;
+
+use super::checkpoint::{CheckpointPaths, EpochRecord, FORMAT, Normalizer, PolicyConfig, ROBOT_DOF, VERSION};
+use super::model::{Model, SampleInput};
+use super::network::NetShape;
+use super::optim::{Adam, SplitMix};
+use super::samples::{self, SampleOptions, Samples};
+
+/// What to train.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Datasets (LeRobot v3.0), read in order and trained on together.
+    pub datasets: Vec<PathBuf>,
+    /// Checkpoint folder to write.
+    pub out: PathBuf,
+    /// Start from this checkpoint's weights (the previous round's).
+    pub init: Option<PathBuf>,
+    /// Continue the checkpoint in `out` where it stopped.
+    pub resume: bool,
+    /// Epochs in all (a resumed run trains the ones missing).
+    pub epochs: u32,
+    /// Samples per update.
+    pub batch: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Seed of the initialisation and the shuffles.
+    pub seed: u64,
+    /// Network and input sizes (tasks are the datasets' or `init`'s).
+    pub image_size: usize,
+    /// Cameras stacked into the input.
+    pub cameras: Vec<String>,
+    /// Keypoints of the spatial soft-argmax.
+    pub keypoints: usize,
+    /// Width of the MLP head.
+    pub hidden: usize,
+    /// Action steps per chunk.
+    pub horizon: usize,
+    /// A sample every `stride` frames.
+    pub stride: usize,
+    /// Threads for reading datasets.
+    pub threads: usize,
+}
+
+/// What a run did.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainReport {
+    /// Checkpoint folder.
+    pub checkpoint: String,
+    /// Samples trained on.
+    pub samples: usize,
+    /// Episodes they come from.
+    pub episodes: usize,
+    /// Tasks of the vocabulary.
+    pub tasks: usize,
+    /// Epochs in the checkpoint now.
+    pub epochs: u32,
+    /// Epochs this run trained.
+    pub trained_epochs: u32,
+    /// Loss of the first and of the last epoch.
+    pub first_loss: Option<f64>,
+    /// Loss of the last epoch.
+    pub last_loss: Option<f64>,
+    /// Mean wall seconds per epoch this run.
+    pub seconds_per_epoch: f64,
+    /// Seconds reading the datasets.
+    pub read_seconds: f64,
+}
+
+fn read_all(options: &TrainOptions, vocabulary: Option<&[String]>) -> Result<Samples> {
+    let sample_options = SampleOptions {
+        image_size: options.image_size,
+        cameras: options.cameras.clone(),
+        horizon: options.horizon,
+        stride: options.stride,
+        threads: options.threads,
+    };
+    if options.datasets.is_empty() {
+        bail!("give at least one --dataset");
+    }
+    // One vocabulary across datasets: the union, sorted, unless a checkpoint fixes it.
+    let vocabulary: Vec<String> = match vocabulary {
+        Some(v) => v.to_vec(),
+        None => {
+            let mut all = Vec::new();
+            for d in &options.datasets {
+                let ds = record::lerobot::Dataset::open(d).with_context(|| format!("dataset {}", d.display()))?;
+                all.extend(ds.episodes.iter().filter(|e| e.meta.success != Some(false)).flat_map(|e| e.tasks.clone()));
+            }
+            all.sort();
+            all.dedup();
+            all
+        }
+    };
+    let mut all = Samples { tasks: vocabulary.clone(), ..Samples::default() };
+    for d in &options.datasets {
+        all.append(samples::load(d, &sample_options, Some(&vocabulary))?);
+    }
+    Ok(all)
+}
+
+fn save(model: &Model, adam: &Adam, paths: &CheckpointPaths) -> Result<()> {
+    // Tensors first under temporary names, then renamed, then policy.json last: a
+    // crash mid-save leaves the previous epoch's checkpoint whole.
+    let (model_tmp, adam_tmp) = (paths.dir.join("model.safetensors.tmp"), paths.dir.join("optimizer.safetensors.tmp"));
+    model.vars.save(&model_tmp).with_context(|| format!("{}", model_tmp.display()))?;
+    adam.save(&adam_tmp).with_context(|| format!("{}", adam_tmp.display()))?;
+    std::fs::rename(&model_tmp, paths.model())?;
+    std::fs::rename(&adam_tmp, paths.optimizer())?;
+    paths.write_config(&model.config)
+}
+
+/// Trains (or resumes) and writes the checkpoint after every epoch.
+pub fn train(options: &TrainOptions) -> Result<TrainReport> {
+    let paths = CheckpointPaths { dir: options.out.clone() };
+    let t_read = Instant::now();
+    let exists = paths.config().exists();
+    if exists && !options.resume {
+        bail!("{} already holds a checkpoint: pass --resume to continue it, or another --out", paths.dir.display());
+    }
+    let (mut model, mut adam, data) = if exists {
+        let model = Model::load(&paths.dir)?;
+        let wanted: Vec<String> = options.datasets.iter().map(|d| d.display().to_string()).collect();
+        if model.config.datasets != wanted {
+            bail!(
+                "{} was trained on {:?}, not {:?}: resume with the same datasets",
+                paths.dir.display(),
+                model.config.datasets,
+                wanted
+            );
+        }
+        let mut adam = Adam::new(&model.vars, model.config.lr)?;
+        adam.load(&paths.optimizer()).with_context(|| format!("{}", paths.optimizer().display()))?;
+        let opts = TrainOptions {
+            image_size: model.config.shape.image_size,
+            cameras: model.config.cameras.clone(),
+            horizon: model.config.shape.horizon,
+            stride: model.config.stride,
+            ..options.clone()
+        };
+        let data = read_all(&opts, Some(&model.config.tasks))?;
+        (model, adam, data)
+    } else {
+        let init = match &options.init {
+            Some(dir) => Some(CheckpointPaths { dir: dir.clone() }.read_config()?),
+            None => None,
+        };
+        let data = read_all(options, init.as_ref().map(|c| c.tasks.as_slice()))?;
+        if data.is_empty() {
+            bail!("the datasets hold no frame to train on");
+        }
+        let shape = NetShape {
+            image_size: options.image_size,
+            cameras: options.cameras.len(),
+            keypoints: options.keypoints,
+            tasks: data.tasks.len(),
+            action_dim: ROBOT_DOF,
+            horizon: options.horizon,
+            hidden: options.hidden,
+        };
+        // A fine-tune keeps its start's normalisation: the weights were fitted to it.
+        let (state_norm, action_norm) = match &init {
+            Some(c) => (c.state_norm.clone(), c.action_norm.clone()),
+            None => (Normalizer::fit(&data.states, ROBOT_DOF, 1e-2), Normalizer::fit(&data.actions, ROBOT_DOF, 1e-2)),
+        };
+        let config = PolicyConfig {
+            format: FORMAT.into(),
+            version: VERSION,
+            shape,
+            cameras: options.cameras.clone(),
+            tasks: data.tasks.clone(),
+            fps: 50,
+            state_norm,
+            action_norm,
+            seed: options.seed,
+            lr: options.lr,
+            batch: options.batch,
+            stride: options.stride,
+            datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),
+            init: options.init.as_ref().map(|d| d.display().to_string()),
+            history: Vec::new(),
+        };
+        config.check(&paths.config())?;
+        let mut model = Model::new(config)?;
+        if let Some(dir) = &options.init {
+            model.load_weights(dir)?;
+        }
+        std::fs::create_dir_all(&paths.dir).with_context(|| format!("{}", paths.dir.display()))?;
+        let adam = Adam::new(&model.vars, options.lr)?;
+        (model, adam, data)
+    };
+    let read_seconds = t_read.elapsed().as_secs_f64();
+    let done = model.config.history.len() as u32;
+    let mut trained = 0;
+    let t_train = Instant::now();
+    for epoch in done + 1..=options.epochs {
+        let record = run_epoch(&model, &mut adam, &data, epoch)?;
+        tracing::info!(epoch, loss = record.loss, seconds = record.seconds, "epoch");
+        model.config.history.push(record);
+        save(&model, &adam, &paths)?;
+        super::plot::loss_curve(&model.config.history, &paths.loss_plot())?;
+        trained += 1;
+    }
+    let history = &model.config.history;
+    Ok(TrainReport {
+        checkpoint: paths.dir.display().to_string(),
+        samples: data.len(),
+        episodes: data.episodes,
+        tasks: data.tasks.len(),
+        epochs: history.len() as u32,
+        trained_epochs: trained,
+        first_loss: history.first().map(|r| r.loss),
+        last_loss: history.last().map(|r| r.loss),
+        seconds_per_epoch: if trained > 0 { t_train.elapsed().as_secs_f64() / f64::from(trained) } else { 0.0 },
+        read_seconds,
+    })
+}
+
+/// One pass over the samples in a seeded order; returns its mean loss.
+fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32) -> Result<EpochRecord> {
+    let t0 = Instant::now();
+    let config = &model.config;
+    let mut order: Vec<usize> = (0..data.len()).collect();
+    SplitMix(config.seed ^ u64::from(epoch).wrapping_mul(0xA24B_AED4_963E_E407)).shuffle(&mut order);
+    let chunk_len = config.shape.out_dim();
+    let bar = super::progress(data.len() as u64, &format!("epoch {epoch}"));
+    let (mut sum, mut batches) = (0.0, 0usize);
+    for batch in order.chunks(config.batch.max(1)) {
+        let inputs: Vec<SampleInput<'_>> = batch
+            .iter()
+            .map(|&i| SampleInput {
+                images: &data.images[i * data.image_len..(i + 1) * data.image_len],
+                state: &data.states[i * ROBOT_DOF..(i + 1) * ROBOT_DOF],
+                task: usize::from(data.task[i]),
+                advantage: data.advantage[i],
+                time_s: data.times[i],
+            })
+            .collect();
+        let (images, low) = model.encode(&inputs)?;
+        let mut target = Vec::with_capacity(batch.len() * chunk_len);
+        for &i in batch {
+            let chunk = &data.actions[i * chunk_len..(i + 1) * chunk_len];
+            target.extend(chunk.iter().enumerate().map(|(k, v)| config.action_norm.apply(k % ROBOT_DOF, *v)));
+        }
+        let target = Tensor::from_vec(target, (batch.len(), chunk_len), model.device())?;
+        let loss = (model.net.forward(&images, &low)? - target)?.abs()?.mean_all()?;
+        sum += f64::from(loss.to_scalar::<f32>()?);
+        batches += 1;
+        adam.backward_step(&loss)?;
+        bar.inc(batch.len() as u64);
+        bar.set_message(format!("loss {:.4}", sum / batches as f64));
+    }
+    bar.finish_and_clear();
+    Ok(EpochRecord { epoch, loss: sum / batches.max(1) as f64, seconds: t0.elapsed().as_secs_f64(), samples: data.len() })
+}
+

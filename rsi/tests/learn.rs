@@ -1,0 +1,183 @@
+//! The built-in policy: training on a tiny dataset lowers the loss, checkpoints round
+//! trip (and resume exactly), a checkpoint for another action dimension is refused with
+//! a clear error, and the policy serves through the bridge.
+
+use std::path::{Path, PathBuf};
+
+use control::Source;
+use policy_bridge::protocol::{ImageView, ObservationView};
+use record::lerobot::{DatasetSpec, DatasetWriter};
+use record::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
+use rsi::learner::model::{BuiltinPolicy, Model};
+use rsi::learner::train::{TrainOptions, train};
+
+const TASKS: [&str; 2] = ["Put the pencil case in the metal box.", "Place the soda bottle on the shelf."];
+const SIDE: usize = 16;
+
+/// An image with a bright square whose place depends on the task and the time.
+fn image(task: usize, i: usize) -> CameraImage {
+    let mut rgb = vec![30u8; SIDE * SIDE * 3];
+    let (cx, cy) = (3 + (i / 8 + 5 * task) % 10, 4 + task * 6);
+    for y in cy..cy + 3 {
+        for x in cx..cx + 3 {
+            let p = (y * SIDE + x) * 3;
+            rgb[p..p + 3].copy_from_slice(&[220, 200 - 150 * task as u8, 40]);
+        }
+    }
+    CameraImage { width: SIDE, height: SIDE, rgb }
+}
+
+/// Two tasks whose actions differ in sign and shape: something to learn.
+fn episode(task: usize, n: usize) -> Vec<RecordedFrame> {
+    (0..n)
+        .map(|i| {
+            let t = i as f32 / n as f32;
+            let sign = if task == 0 { 1.0 } else { -1.0 };
+            let state: [f32; 14] = std::array::from_fn(|j| sign * 0.4 * (t * 3.0 + j as f32 * 0.3).sin());
+            let action: [f32; 14] = std::array::from_fn(|j| sign * 0.4 * ((t + 0.02) * 3.0 + j as f32 * 0.3).sin());
+            RecordedFrame {
+                state,
+                velocity: [0.0; 14],
+                effort: [0.0; 14],
+                action,
+                source: Source::Policy,
+                intervention: false,
+                recovery: false,
+                limited: false,
+                images: vec![image(task, i); 3],
+            }
+        })
+        .collect()
+}
+
+fn tiny_dataset(root: &Path) {
+    let spec = DatasetSpec {
+        fps: 50,
+        robot_type: "aloha".into(),
+        cameras: ["cam_high", "cam_left_wrist", "cam_right_wrist"].iter().map(|c| (c.to_string(), SIDE, SIDE)).collect(),
+        video: false,
+    };
+    let mut w = DatasetWriter::create(root, spec).unwrap();
+    for (k, task) in TASKS.iter().enumerate() {
+        let meta = EpisodeMeta {
+            task: task.to_string(),
+            scene: "s3_household".into(),
+            config_id: "seed-0".into(),
+            seed: k as u64,
+            round: 0,
+            data_source: DataSource::Demo,
+            success: Some(true),
+            episode_id: format!("tiny-{k}"),
+            reset: Default::default(),
+            events: Vec::new(),
+        };
+        w.write_episode(&meta, &episode(k, 80)).unwrap();
+    }
+    w.flush().unwrap();
+}
+
+fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
+    TrainOptions {
+        datasets: vec![data.to_path_buf()],
+        out,
+        init: None,
+        resume: false,
+        epochs,
+        batch: 16,
+        lr: 2e-3,
+        seed: 7,
+        image_size: 8,
+        cameras: vec!["cam_high".into()],
+        keypoints: 8,
+        hidden: 64,
+        horizon: 10,
+        stride: 2,
+        threads: 1,
+    }
+}
+
+fn observation<'a>(img: &'a CameraImage, state: [f32; 14], prompt: &'a str) -> ObservationView<'a> {
+    ObservationView {
+        state,
+        images: vec![("cam_high", ImageView { height: img.height, width: img.width, rgb: &img.rgb })],
+        prompt,
+        advantage: None,
+        episode: 0,
+        step: 10,
+        timestamp_ns: 0,
+    }
+}
+
+#[test]
+fn training_lowers_the_loss_and_checkpoints_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let report = train(&options(&data, dir.path().join("ckpt"), 15)).unwrap();
+    assert_eq!((report.samples, report.tasks, report.epochs), (80, 2, 15));
+    let (first, last) = (report.first_loss.unwrap(), report.last_loss.unwrap());
+    assert!(last < 0.5 * first, "loss {first} -> {last}");
+    for f in ["model.safetensors", "optimizer.safetensors", "policy.json", "loss.png"] {
+        assert!(dir.path().join("ckpt").join(f).is_file(), "{f}");
+    }
+    // Two loads give the same chunk; it has the horizon and the trained task's sign.
+    let img = image(0, 10);
+    let mut a = BuiltinPolicy::load(&dir.path().join("ckpt")).unwrap();
+    let mut b = BuiltinPolicy::load(&dir.path().join("ckpt")).unwrap();
+    let state = episode(0, 80)[10].state;
+    let ca = a.chunk(&observation(&img, state, TASKS[0])).unwrap();
+    assert_eq!(ca, b.chunk(&observation(&img, state, TASKS[0])).unwrap());
+    assert_eq!(ca.len(), 10);
+    let want = episode(0, 80)[10].action;
+    let err: f32 = ca[0].iter().zip(want).map(|(p, w)| (p - w).abs()).sum::<f32>() / 14.0;
+    assert!(err < 0.1, "first action off by {err} rad on average");
+    // An instruction it never saw is an error, not a guess.
+    let e = a.chunk(&observation(&img, state, "Juggle.")).unwrap_err();
+    assert!(format!("{e:#}").contains("not one this checkpoint was trained on"), "{e:#}");
+}
+
+#[test]
+fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    train(&options(&data, dir.path().join("straight"), 4)).unwrap();
+    train(&options(&data, dir.path().join("split"), 2)).unwrap();
+    // Without --resume an existing checkpoint is never overwritten.
+    let e = train(&options(&data, dir.path().join("split"), 4)).unwrap_err();
+    assert!(format!("{e:#}").contains("--resume"), "{e:#}");
+    let resumed = train(&TrainOptions { resume: true, ..options(&data, dir.path().join("split"), 4) }).unwrap();
+    assert_eq!((resumed.epochs, resumed.trained_epochs), (4, 2));
+    let straight = Model::load(&dir.path().join("straight")).unwrap();
+    let split = Model::load(&dir.path().join("split")).unwrap();
+    let losses = |m: &Model| m.config.history.iter().map(|r| r.loss).collect::<Vec<_>>();
+    assert_eq!(losses(&straight), losses(&split));
+    let weights = |m: &Model| {
+        let mut v: Vec<(String, Vec<f32>)> = rsi::learner::optim::sorted_vars(&m.vars)
+            .into_iter()
+            .map(|(k, var)| (k, var.flatten_all().unwrap().to_vec1::<f32>().unwrap()))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    };
+    assert_eq!(weights(&straight), weights(&split));
+}
+
+#[test]
+fn a_checkpoint_for_another_action_dimension_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("ckpt");
+    train(&options(&data, ckpt.clone(), 1)).unwrap();
+    let path = ckpt.join("policy.json");
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    json["shape"]["action_dim"] = 7.into();
+    std::fs::write(&path, json.to_string()).unwrap();
+    let e = BuiltinPolicy::load(&ckpt).err().expect("a 7-dimensional checkpoint must be refused");
+    let msg = format!("{e:#}");
+    assert!(msg.contains("action dimension is 7") && msg.contains("14"), "{msg}");
+    // Not a checkpoint at all: named as such.
+    let e = BuiltinPolicy::load(dir.path()).err().unwrap();
+    assert!(format!("{e:#}").contains("is not a checkpoint"), "{e:#}");
+}
