@@ -7,5 +7,6 @@
 
 pub mod bench;
 pub mod collect;
+pub mod eval;
 pub mod learner;
 pub mod twin_run;

@@ -32,6 +32,10 @@ pub enum Command {
     /// Serves a built-in policy checkpoint through the policy bridge (shared memory or
     /// the openpi websocket protocol) until SIGINT / SIGTERM.
     ServePolicy(ServePolicyArgs),
+    /// Autonomous evaluation in the twin: the policy alone (no recovery, no operator),
+    /// evaluation resets from their own seed stream, N episodes per subtask; writes
+    /// report.json and report.md (per-task success, Wilson 95 %, scene mean and SD).
+    Eval(EvalArgs),
     /// Renders one camera of a freshly reset scene to a PNG.
     Render(RenderArgs),
     /// LeRobot v3.0 dataset tools.
@@ -95,6 +99,40 @@ pub enum Bench {
     /// Expert demonstrations without rendering: per subtask attempts, accepted,
     /// acceptance rate, rejections per validator, accepted demos per core-minute.
     Collect(BenchCollectArgs),
+    /// The built-in policy per data budget: collects demonstrations, trains a checkpoint
+    /// per budget (each from the previous one), evaluates each autonomously; prints
+    /// training minutes per epoch and success per subtask. Stages are reused on rerun.
+    Learn(BenchLearnArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BenchLearnArgs {
+    /// Scene: s1, s2, s3 or a scene TOML file.
+    #[arg(long, default_value = "s3")]
+    scene: String,
+    /// Demonstrations per subtask of each checkpoint, ascending, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "50,200")]
+    budgets: Vec<usize>,
+    /// Evaluation episodes per subtask.
+    #[arg(long, default_value_t = 20)]
+    eval_episodes: u32,
+    /// Folder for the demonstrations, checkpoints and reports (reused on rerun).
+    #[arg(long, default_value = "target/bench-learn")]
+    out: PathBuf,
+    /// Camera image side of collection and evaluation, px.
+    #[arg(long, default_value_t = 96)]
+    collect_image_size: usize,
+    /// Evaluation episode limit, simulated s.
+    #[arg(long, default_value_t = 20.0)]
+    max_seconds: f64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    arm: String,
+    #[command(flatten)]
+    training: TrainingFlags,
 }
 
 #[derive(clap::Args, Debug)]
@@ -401,6 +439,19 @@ pub struct TrainArgs {
     /// round's, as the paper's rounds do); the optimizer starts fresh.
     #[arg(long)]
     init: Option<PathBuf>,
+    #[command(flatten)]
+    training: TrainingFlags,
+    /// Threads reading the datasets (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Train on only the first this many successful episodes of each task (a budget).
+    #[arg(long)]
+    per_task: Option<usize>,
+}
+
+/// How the built-in policy trains (shared by `train` and `bench learn`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrainingFlags {
     /// Epochs in all (a resumed run trains the missing ones).
     #[arg(long, default_value_t = 20)]
     epochs: u32,
@@ -431,9 +482,44 @@ pub struct TrainArgs {
     /// Take a training sample every this many frames.
     #[arg(long, default_value_t = 4)]
     stride: usize,
-    /// Threads reading the datasets (default: all cores).
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// Scene id (s1, s2, s3) or a scene TOML file.
+    #[arg(long)]
+    scene: String,
+    /// The policy: a built-in checkpoint folder, `ws://HOST:PORT` (an openpi policy
+    /// server, e.g. a pi0.5 one) or `shm:NAME` (a shared-memory policy service).
+    #[arg(long)]
+    policy: String,
+    /// Subtasks to evaluate, comma separated (default: all of the scene's).
+    #[arg(long, value_delimiter = ',')]
+    task: Vec<String>,
+    /// Episodes per subtask.
+    #[arg(long, default_value_t = 50)]
+    episodes: u32,
+    /// Seed of the evaluation resets (their stream never meets collection's).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Folder for report.json and report.md.
+    #[arg(long)]
+    out: PathBuf,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    arm: String,
+    /// Give up on an episode after this many simulated seconds.
+    #[arg(long, default_value_t = 20.0)]
+    max_seconds: f64,
+    /// Camera image side, px.
+    #[arg(long, default_value_t = 224)]
+    image_size: usize,
+    /// Parallel episodes (built-in checkpoints; a remote policy is asked one at a time).
     #[arg(long)]
     threads: Option<usize>,
+    /// API key for an openpi server (`Authorization: Api-Key`).
+    #[arg(long)]
+    api_key: Option<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -468,6 +554,7 @@ fn main() -> ExitCode {
         Command::Collect(args) => commands::collect::collect(args),
         Command::Render(args) => commands::sim::render(args),
         Command::Train(args) => commands::learn::train(args),
+        Command::Eval(args) => commands::eval::eval(args),
         Command::ServePolicy(args) => commands::learn::serve_policy(args),
         Command::Dataset { which } => commands::dataset::dataset(which),
         Command::Real2sim { which: Real2Sim::Rectify(args) } => commands::real2sim::real2sim_rectify(args),
@@ -476,6 +563,7 @@ fn main() -> ExitCode {
         Command::Bench { which: Bench::Record(args) } => commands::bench::bench_record(args),
         Command::Bench { which: Bench::Bridge(args) } => commands::bench::bench_bridge(args),
         Command::Bench { which: Bench::Collect(args) } => commands::bench::bench_collect(args),
+        Command::Bench { which: Bench::Learn(args) } => commands::learn::bench_learn(args),
         Command::Kin { which: Kin::Fk(args) } => commands::kin::kin_fk(args),
     };
     match result {

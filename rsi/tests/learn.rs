@@ -93,6 +93,7 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         horizon: 10,
         stride: 2,
         threads: 1,
+        per_task: None,
     }
 }
 
@@ -180,4 +181,42 @@ fn a_checkpoint_for_another_action_dimension_is_refused() {
     // Not a checkpoint at all: named as such.
     let e = BuiltinPolicy::load(dir.path()).err().unwrap();
     assert!(format!("{e:#}").contains("is not a checkpoint"), "{e:#}");
+}
+
+/// `embodirsi serve-policy` answers over the openpi websocket protocol, and `embodirsi
+/// eval` drives the twin with it (and with the checkpoint loaded in process) and
+/// writes the report.
+#[test]
+fn the_checkpoint_serves_and_evaluates_in_the_twin() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("ckpt");
+    train(&options(&data, ckpt.clone(), 1)).unwrap();
+    let exe = env!("CARGO_BIN_EXE_embodirsi");
+    let mut server = std::process::Command::new(exe)
+        .args(["serve-policy", "--transport", "websocket", "--addr", "127.0.0.1:0", "--ckpt"])
+        .arg(&ckpt)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(server.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let url = line.split_whitespace().find(|w| w.starts_with("ws://")).expect(&line).to_string();
+    for (policy, out) in [(url.as_str(), "eval-ws"), (ckpt.to_str().unwrap(), "eval-local")] {
+        let status = std::process::Command::new(exe)
+            .args(["eval", "--scene", "s3", "--task", "S3-2", "--episodes", "1", "--max-seconds", "1"])
+            .args(["--image-size", "32", "--policy", policy, "--out"])
+            .arg(dir.path().join(out))
+            .status()
+            .unwrap();
+        assert!(status.success(), "eval with {policy}");
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join(out).join("report.json")).unwrap()).unwrap();
+        assert_eq!(report["trials"].as_array().unwrap().len(), 1);
+        assert_eq!(report["tasks"][0]["task"], "S3-2");
+    }
+    let _ = server.kill();
+    let _ = server.wait();
 }

@@ -3,6 +3,7 @@
 pub mod bridge;
 pub mod collect;
 pub mod control_loop;
+pub mod learn;
 pub mod record;
 pub mod render;
 pub mod sim;

@@ -77,7 +77,8 @@ pub struct RecordBenchReport {
     pub wall_s: f64,
 }
 
-fn cpu_seconds(who: libc::c_int) -> f64 {
+/// CPU seconds of `who` (`RUSAGE_SELF`: the process, `RUSAGE_THREAD`: this thread).
+pub(crate) fn cpu_seconds(who: libc::c_int) -> f64 {
     // SAFETY: getrusage only writes the struct it is given.
     let mut u: libc::rusage = unsafe { std::mem::zeroed() };
     if unsafe { libc::getrusage(who, &mut u) } != 0 {

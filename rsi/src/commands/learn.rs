@@ -9,9 +9,11 @@ use rsi::learner::model::BuiltinPolicy;
 use rsi::learner::train::{TrainOptions, train as run_training};
 
 use super::emit;
-use crate::{ServePolicyArgs, TrainArgs};
+use crate::{BenchLearnArgs, ServePolicyArgs, TrainArgs, TrainingFlags};
 
-pub fn train(args: &TrainArgs) -> Result<bool> {
+/// Checks the training flags and fills the options they set (datasets, out, init and
+/// resume are the caller's).
+fn training_options(args: &TrainingFlags, threads: usize) -> Result<TrainOptions> {
     if args.epochs == 0 || args.batch == 0 || args.horizon == 0 || args.stride == 0 {
         bail!("--epochs, --batch, --horizon and --stride must be at least 1");
     }
@@ -24,11 +26,11 @@ pub fn train(args: &TrainArgs) -> Result<bool> {
     if args.cameras.is_empty() || args.keypoints == 0 || args.hidden == 0 {
         bail!("--cameras, --keypoints and --hidden must not be empty or zero");
     }
-    let options = TrainOptions {
-        datasets: args.datasets.clone(),
-        out: args.out.clone(),
-        init: args.init.clone(),
-        resume: args.resume,
+    Ok(TrainOptions {
+        datasets: Vec::new(),
+        out: Default::default(),
+        init: None,
+        resume: false,
         epochs: args.epochs,
         batch: args.batch,
         lr: args.lr,
@@ -39,7 +41,19 @@ pub fn train(args: &TrainArgs) -> Result<bool> {
         hidden: args.hidden,
         horizon: args.horizon,
         stride: args.stride,
-        threads: super::bench::threads(args.threads)?,
+        threads,
+        per_task: None,
+    })
+}
+
+pub fn train(args: &TrainArgs) -> Result<bool> {
+    let options = TrainOptions {
+        datasets: args.datasets.clone(),
+        out: args.out.clone(),
+        init: args.init.clone(),
+        resume: args.resume,
+        per_task: args.per_task,
+        ..training_options(&args.training, super::bench::threads(args.threads)?)?
     };
     let r = run_training(&options)?;
     emit(&format!(
@@ -80,5 +94,55 @@ pub fn serve_policy(args: &ServePolicyArgs) -> Result<bool> {
         }
         other => bail!("--transport: {other:?} is invalid, expected ipc or websocket"),
     }
+    Ok(true)
+}
+
+pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    super::check_seconds("--max-seconds", args.max_seconds)?;
+    if args.budgets.is_empty() || args.budgets.contains(&0) || args.eval_episodes == 0 {
+        bail!("--budgets must be positive counts and --eval-episodes at least 1");
+    }
+    if !(16..=1024).contains(&args.collect_image_size) {
+        bail!("--collect-image-size: {} is invalid, expected 16..=1024 px", args.collect_image_size);
+    }
+    let threads = super::bench::threads(args.threads)?;
+    let bench = rsi::bench::learn::LearnBench {
+        out: args.out.clone(),
+        arm,
+        budgets: args.budgets.clone(),
+        eval_episodes: args.eval_episodes,
+        seed: args.training.seed,
+        threads,
+        image_size: args.collect_image_size,
+        train: training_options(&args.training, threads)?,
+        max_seconds: args.max_seconds,
+    };
+    let r = rsi::bench::learn::run(&scene, &bench)?;
+    let tasks: Vec<String> =
+        r.budgets.first().map(|b| b.success_percent.iter().map(|t| t.0.clone()).collect()).unwrap_or_default();
+    let mut table = format!("built-in policy on {} ({} evaluation episodes per subtask)\n", r.scene, args.eval_episodes);
+    table += &format!("{:>8}{:>9}{:>7}{:>10}{:>9}", "demos", "samples", "epochs", "min/epoch", "CPU-min");
+    for t in &tasks {
+        table += &format!("{t:>8}");
+    }
+    table += &format!("{:>14}\n", "mean +- SD");
+    for b in &r.budgets {
+        table += &format!(
+            "{:>8}{:>9}{:>7}{:>10.2}{:>9.1}",
+            b.demos_per_task, b.samples, b.epochs, b.minutes_per_epoch, b.train_cpu_minutes
+        );
+        for (_, p) in &b.success_percent {
+            table += &format!("{:>7.1}%", record::evaluation::round_half_up(*p, 1));
+        }
+        table += &format!(
+            "{:>8.1} +- {:.1}\n",
+            record::evaluation::round_half_up(b.scene_mean_percent, 1),
+            b.scene_sd_percent.map_or(0.0, |s| record::evaluation::round_half_up(s, 1))
+        );
+    }
+    emit(table.trim_end());
+    emit(&serde_json::to_string(&r)?);
     Ok(true)
 }

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod collect;
 pub mod dataset;
+pub mod eval;
 pub mod kin;
 pub mod learn;
 pub mod real2sim;

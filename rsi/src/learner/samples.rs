@@ -22,6 +22,8 @@ pub struct SampleOptions {
     pub stride: usize,
     /// Worker threads for decoding.
     pub threads: usize,
+    /// Keep only the first this many successful episodes of each task (a budget).
+    pub per_task: Option<usize>,
 }
 
 /// Samples in flat arrays (one allocation per field, not one per sample).
@@ -114,7 +116,17 @@ pub fn load(root: &Path, options: &SampleOptions, tasks: Option<&[String]>) -> R
         };
         camera_index.push(i);
     }
-    let episodes: Vec<_> = dataset.episodes.iter().filter(|e| e.meta.success != Some(false)).collect();
+    let mut kept: std::collections::BTreeMap<String, usize> = Default::default();
+    let episodes: Vec<_> = dataset
+        .episodes
+        .iter()
+        .filter(|e| e.meta.success != Some(false))
+        .filter(|e| {
+            let n = kept.entry(e.tasks.first().cloned().unwrap_or_default()).or_default();
+            *n += 1;
+            options.per_task.is_none_or(|cap| *n <= cap)
+        })
+        .collect();
     if episodes.is_empty() {
         bail!("dataset {} has no successful episode to train on", root.display());
     }

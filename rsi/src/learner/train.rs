@@ -48,6 +48,8 @@ pub struct TrainOptions {
     pub stride: usize,
     /// Threads for reading datasets.
     pub threads: usize,
+    /// Train on only the first this many successful episodes of each task per dataset.
+    pub per_task: Option<usize>,
 }
 
 /// What a run did.
@@ -82,6 +84,7 @@ fn read_all(options: &TrainOptions, vocabulary: Option<&[String]>) -> Result<Sam
         horizon: options.horizon,
         stride: options.stride,
         threads: options.threads,
+        per_task: options.per_task,
     };
     if options.datasets.is_empty() {
         bail!("give at least one --dataset");

@@ -1,0 +1,155 @@
+//! `embodirsi bench learn`: does the built-in policy learn from our demonstrations,
+//! and does more data help? Collects the largest budget of validated demonstrations per
+//! subtask once, trains a checkpoint per budget (each larger budget starting from the
+//! previous checkpoint, as the paper's rounds do) and evaluates each with the
+//! autonomous protocol. Every stage is kept on disk and reused by a rerun.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+use sim_twin::{ArmKind, Scene, Station};
+
+use crate::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
+use crate::eval::{EvalOptions, evaluate};
+use crate::learner::checkpoint::CheckpointPaths;
+use crate::learner::model::BuiltinPolicy;
+use crate::learner::train::{TrainOptions, train};
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct LearnBench {
+    /// Output folder (demos/, ckpt-B/, eval-B/).
+    pub out: PathBuf,
+    /// Arm model.
+    pub arm: ArmKind,
+    /// Demonstrations per subtask of each checkpoint, ascending (paper: 50, 200).
+    pub budgets: Vec<usize>,
+    /// Evaluation episodes per subtask.
+    pub eval_episodes: u32,
+    /// Collection and evaluation seed.
+    pub seed: u64,
+    /// Worker threads.
+    pub threads: usize,
+    /// Camera image side of the collected dataset and of evaluation, px.
+    pub image_size: usize,
+    /// Training settings (datasets, out, init, per_task are set per budget).
+    pub train: TrainOptions,
+    /// Evaluation episode limit, s.
+    pub max_seconds: f64,
+}
+
+/// Figures of one budget.
+#[derive(Clone, Debug, Serialize)]
+pub struct BudgetFigures {
+    /// Demonstrations per subtask.
+    pub demos_per_task: usize,
+    /// Training samples.
+    pub samples: usize,
+    /// Epochs.
+    pub epochs: u32,
+    /// Wall minutes per epoch.
+    pub minutes_per_epoch: f64,
+    /// Process CPU minutes of this checkpoint's training (not of its start).
+    pub train_cpu_minutes: f64,
+    /// Last epoch's loss.
+    pub final_loss: Option<f64>,
+    /// Success per subtask, %.
+    pub success_percent: Vec<(String, f64)>,
+    /// Scene mean over subtasks, %.
+    pub scene_mean_percent: f64,
+    /// Sample SD over subtasks, %.
+    pub scene_sd_percent: Option<f64>,
+}
+
+/// The whole benchmark.
+#[derive(Clone, Debug, Serialize)]
+pub struct LearnReport {
+    /// Scene.
+    pub scene: String,
+    /// Wall seconds collecting (0 when reused).
+    pub collect_s: f64,
+    /// Per budget.
+    pub budgets: Vec<BudgetFigures>,
+}
+
+/// Runs the benchmark.
+pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
+    let Some(&largest) = bench.budgets.iter().max() else { bail!("give at least one budget") };
+    let demos = bench.out.join("demos");
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let t0 = std::time::Instant::now();
+    let have = record::lerobot::Dataset::open(&demos).ok().map(|d| d.episodes.len());
+    let wanted = largest * scene.spec.tasks.len();
+    let collect_s = if have.is_some_and(|n| n >= wanted) {
+        0.0
+    } else {
+        if demos.exists() {
+            std::fs::remove_dir_all(&demos).with_context(|| format!("{} (an unfinished collection)", demos.display()))?;
+        }
+        let options = crate::collect::run::CollectOptions {
+            out: demos.clone(),
+            arm: bench.arm,
+            task: None,
+            episodes: largest,
+            seed: bench.seed,
+            attempt_factor: 3,
+            threads: bench.threads,
+            image_size: bench.image_size,
+            video: false,
+            ranges: Default::default(),
+            round: 0,
+        };
+        crate::collect::run::collect(scene.clone(), &options, &stop)?;
+        t0.elapsed().as_secs_f64()
+    };
+    let station = Station::new(bench.arm)?;
+    let mut budgets: Vec<usize> = bench.budgets.clone();
+    budgets.sort_unstable();
+    budgets.dedup();
+    let mut previous: Option<PathBuf> = None;
+    let mut figures = Vec::new();
+    for b in budgets {
+        let ckpt = bench.out.join(format!("ckpt-{b}"));
+        let resume = CheckpointPaths { dir: ckpt.clone() }.config().exists();
+        let cpu0 = super::record::cpu_seconds(libc::RUSAGE_SELF);
+        let options = TrainOptions {
+            datasets: vec![demos.clone()],
+            out: ckpt.clone(),
+            init: if resume { None } else { previous.clone() },
+            resume,
+            per_task: Some(b),
+            ..bench.train.clone()
+        };
+        let trained = train(&options)?;
+        let cpu_minutes = (super::record::cpu_seconds(libc::RUSAGE_SELF) - cpu0) / 60.0;
+        let eval_dir = bench.out.join(format!("eval-{b}"));
+        let rollout = RolloutOptions { max_seconds: bench.max_seconds, image_size: bench.image_size, ..Default::default() };
+        let eval = EvalOptions {
+            tasks: Vec::new(),
+            episodes: bench.eval_episodes,
+            seed: bench.seed,
+            threads: bench.threads,
+            rollout,
+        };
+        let dir = ckpt.clone();
+        let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&dir)?))) };
+        let report = evaluate(scene, &station, &ckpt.display().to_string(), &eval, &make, &|_| {})?;
+        std::fs::create_dir_all(&eval_dir)?;
+        std::fs::write(eval_dir.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+        let scene_result = report.scenes.first();
+        figures.push(BudgetFigures {
+            demos_per_task: b,
+            samples: trained.samples,
+            epochs: trained.epochs,
+            minutes_per_epoch: trained.seconds_per_epoch / 60.0,
+            train_cpu_minutes: cpu_minutes,
+            final_loss: trained.last_loss,
+            success_percent: report.tasks.iter().map(|t| (t.task.clone(), t.success_percent)).collect(),
+            scene_mean_percent: scene_result.map_or(0.0, |s| s.mean_percent),
+            scene_sd_percent: scene_result.and_then(|s| s.sd_percent),
+        });
+        previous = Some(ckpt);
+    }
+    Ok(LearnReport { scene: scene.spec.name.clone(), collect_s, budgets: figures })
+}

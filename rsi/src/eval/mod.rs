@@ -1,0 +1,102 @@
+//! Autonomous evaluation (issue "RSI loop", item 7): the policy alone, recovery and
+//! operator takeover disabled by the loop's `Evaluation` mode, from evaluation resets
+//! drawn from their own seed stream (never the collection's), N episodes per subtask,
+//! reported with the paper's statistics (`record::evaluation`).
+
+pub mod rollout;
+
+use anyhow::{Result, bail};
+use record::evaluation::{EvaluationReport, Trial, summarize};
+use sim_twin::{Scene, Station};
+
+use rollout::{ChunkSource, RolloutOptions, rollout};
+
+/// Salt of the evaluation seed stream: collection draws `attempt_seed(seed, task, k)`,
+/// evaluation `attempt_seed(seed ^ EVAL_SALT, task, k)`, so the two never share resets
+/// for the same `--seed` (a collision of two 64-bit hashes aside).
+pub const EVAL_SALT: u64 = 0x45_56_41_4c_u64 << 32;
+
+/// The reset seed of evaluation episode `k` of `task`.
+pub fn eval_seed(seed: u64, task: &str, k: u64) -> u64 {
+    motion::demo::attempt_seed(seed ^ EVAL_SALT, task, k)
+}
+
+/// What to evaluate.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// Subtask ids (empty: all of the scene's).
+    pub tasks: Vec<String>,
+    /// Episodes per subtask.
+    pub episodes: u32,
+    /// Seed of the evaluation resets.
+    pub seed: u64,
+    /// Worker threads, each with its own policy.
+    pub threads: usize,
+    /// How each episode runs.
+    pub rollout: RolloutOptions,
+}
+
+/// Runs the evaluation; `make_policy` gives each worker its policy (a loaded built-in
+/// checkpoint, or a connection to a policy process). `on_trial` sees each trial as it
+/// ends (progress bars).
+pub fn evaluate(
+    scene: &Scene,
+    station: &Station,
+    policy_name: &str,
+    options: &EvalOptions,
+    make_policy: &(dyn Fn() -> Result<Box<dyn ChunkSource>> + Sync),
+    on_trial: &(dyn Fn(&Trial) + Sync),
+) -> Result<EvaluationReport> {
+    let tasks: Vec<_> = if options.tasks.is_empty() {
+        scene.spec.tasks.clone()
+    } else {
+        let mut picked = Vec::new();
+        for id in &options.tasks {
+            let Some(t) = scene.spec.tasks.iter().find(|t| t.id.eq_ignore_ascii_case(id)) else {
+                let ids: Vec<_> = scene.spec.tasks.iter().map(|t| t.id.as_str()).collect();
+                bail!("scene {} has no task {id} (it has {})", scene.spec.name, ids.join(", "));
+            };
+            picked.push(t.clone());
+        }
+        picked
+    };
+    let jobs: Vec<(usize, u32)> = (0..tasks.len()).flat_map(|t| (0..options.episodes).map(move |k| (t, k))).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<Result<Vec<(usize, Trial)>>> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..options.threads.max(1).min(jobs.len().max(1)))
+            .map(|_| {
+                s.spawn(|| -> Result<Vec<(usize, Trial)>> {
+                    let mut policy = make_policy()?;
+                    let mut done = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(&(t, k)) = jobs.get(i) else { break };
+                        let task = &tasks[t];
+                        let seed = eval_seed(options.seed, &task.id, u64::from(k));
+                        let out = rollout(scene, station, task, seed, policy.as_mut(), &options.rollout)?;
+                        let trial = Trial {
+                            scene: scene.spec.name.clone(),
+                            task: task.id.clone(),
+                            trial: k,
+                            success: out.success,
+                            duration_s: out.seconds,
+                            seed: Some(seed),
+                            note: out.reason,
+                        };
+                        on_trial(&trial);
+                        done.push((i, trial));
+                    }
+                    Ok(done)
+                })
+            })
+            .collect();
+        workers.into_iter().map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("an evaluation worker panicked")))).collect()
+    });
+    let mut trials = Vec::with_capacity(jobs.len());
+    for r in results {
+        trials.extend(r?);
+    }
+    // Job order, whatever thread ran what: the report is thread-count independent.
+    trials.sort_by_key(|(i, _)| *i);
+    Ok(summarize(policy_name, "autonomous (policy only)", trials.into_iter().map(|(_, t)| t).collect()))
+}

@@ -1,0 +1,157 @@
+//! One autonomous episode: the policy alone drives the twin through the control loop
+//! in lockstep (`RunMode::Evaluation`: no recovery, no operator), re-planning every 25
+//! policy steps from the three cameras and the joint state, until the task's success
+//! predicate holds or the time runs out.
+
+use anyhow::{Context, Result};
+use control::{ControlInput, ControlLoop, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot, RunMode};
+use policy_bridge::protocol::{ActionReply, Observation};
+use policy_bridge::runner::PolicyTransport;
+use sim_twin::render::{Camera, Frame, Renderer};
+use sim_twin::scene::TaskSpec;
+use sim_twin::{Scene, Station, Twin};
+
+/// Anything that answers an observation with an action chunk: an in-process policy or
+/// a policy process across the bridge.
+pub trait ChunkSource {
+    /// The chunk for `obs`, starting at `obs.step`.
+    fn chunk(&mut self, obs: &Observation) -> Result<ActionReply>;
+}
+
+/// A policy in this process (e.g. the built-in one).
+pub struct InProcess<P: policy_bridge::Policy>(pub P);
+
+impl<P: policy_bridge::Policy> ChunkSource for InProcess<P> {
+    fn chunk(&mut self, obs: &Observation) -> Result<ActionReply> {
+        let t0 = std::time::Instant::now();
+        let actions = self.0.infer(&obs.view()).map_err(|e| anyhow::anyhow!("the policy: {e}"))?;
+        Ok(ActionReply { start_step: obs.step, actions, infer_ms: t0.elapsed().as_secs_f64() * 1e3, server_ms: None })
+    }
+}
+
+impl ChunkSource for Box<dyn PolicyTransport> {
+    fn chunk(&mut self, obs: &Observation) -> Result<ActionReply> {
+        Ok(self.infer(obs)?)
+    }
+}
+
+/// How an episode runs.
+#[derive(Clone, Debug)]
+pub struct RolloutOptions {
+    /// Give up after this much simulated time, s.
+    pub max_seconds: f64,
+    /// Camera image side, px.
+    pub image_size: usize,
+    /// Policy steps between requests (openpi's ALOHA runtime: 25 of a 50-step chunk).
+    pub replan_steps: u64,
+}
+
+impl Default for RolloutOptions {
+    fn default() -> Self {
+        RolloutOptions { max_seconds: 20.0, image_size: 224, replan_steps: 25 }
+    }
+}
+
+/// What an episode came to.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RolloutOutcome {
+    /// The success predicate held (object at rest in its goal relation).
+    pub success: bool,
+    /// Simulated seconds until success or the time limit.
+    pub seconds: f64,
+    /// The predicate's last reason (empty on success).
+    pub reason: String,
+    /// Policy requests made.
+    pub requests: u64,
+    /// Recovery or operator commands seen (always 0: evaluation mode forbids them).
+    pub interventions: u64,
+}
+
+/// Runs `task` from the reset drawn with `seed`, the policy alone.
+pub fn rollout(
+    scene: &Scene,
+    station: &Station,
+    task: &TaskSpec,
+    seed: u64,
+    policy: &mut dyn ChunkSource,
+    options: &RolloutOptions,
+) -> Result<RolloutOutcome> {
+    let mut twin = Twin::with_ranges(scene.clone(), station.clone(), seed, &Default::default())?;
+    let config = LoopConfig { mode: RunMode::Evaluation, ..LoopConfig::default() };
+    let settings = config.validate().context("loop configuration")?;
+    let period = settings.period_ns;
+    let ticks_per_step = (20_000_000 / period).max(1);
+    let mut channels = Box::new(LoopChannels::new());
+    let (ports, mut client) = channels.split();
+    twin.enable().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let initial = twin.read_state().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut cl = ControlLoop::new(settings, ports, &initial);
+    let mut pacer = LockstepPacer::new(period);
+    let renderer = Renderer::new(&twin);
+    let cams = Camera::default_rig(options.image_size, options.image_size);
+    let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    let steps = (options.max_seconds * 50.0).ceil() as u64;
+    let mut measured = initial.position;
+    let (mut requests, mut interventions) = (0, 0);
+    let mut last = sim_twin::success::check(&twin, task);
+    for step in 0..steps {
+        if step % options.replan_steps.max(1) == 0 {
+            let obs = observe(&twin, &renderer, &cams, &measured, &task.instruction, step)?;
+            let reply = policy.chunk(&obs).with_context(|| format!("policy request at step {step}"))?;
+            let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
+            requests += 1;
+        }
+        for _ in 0..ticks_per_step {
+            let start = pacer.wait_next();
+            let record = cl.tick(&mut twin, &start);
+            measured = record.state.position;
+            if matches!(record.source, control::Source::Recovery | control::Source::Operator) {
+                interventions += 1;
+            }
+        }
+        while client.records.dequeue().is_some() {}
+        while client.events.dequeue().is_some() {}
+        // The predicate needs the object at rest: checking at 5 Hz is enough.
+        if step % 10 == 9 {
+            last = sim_twin::success::check(&twin, task);
+            if last.success {
+                return Ok(RolloutOutcome {
+                    success: true,
+                    seconds: (step + 1) as f64 / 50.0,
+                    reason: String::new(),
+                    requests,
+                    interventions,
+                });
+            }
+        }
+    }
+    Ok(RolloutOutcome { success: false, seconds: options.max_seconds, reason: last.reason, requests, interventions })
+}
+
+fn observe(
+    twin: &Twin,
+    renderer: &Renderer,
+    cams: &[Camera],
+    state: &control::JointVector,
+    prompt: &str,
+    step: u64,
+) -> Result<Observation> {
+    let mut images = Vec::with_capacity(cams.len());
+    for c in cams {
+        let mut frame = Frame::new(c.width, c.height);
+        renderer.render(twin, c, &mut frame)?;
+        images.push((
+            c.name.as_str().to_string(),
+            policy_bridge::Image { height: frame.height, width: frame.width, rgb: frame.rgb },
+        ));
+    }
+    Ok(Observation {
+        state: state.0.map(|x| x as f32),
+        images,
+        prompt: prompt.to_string(),
+        advantage: Some(true),
+        episode: 0,
+        step,
+        timestamp_ns: step * 20_000_000,
+    })
+}
