@@ -4,7 +4,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
-use rsi::eval::{EvalOptions, evaluate};
+use rsi::eval::{EvalOptions, MakePolicy, evaluate};
 use rsi::learner::model::BuiltinPolicy;
 
 use super::{check_seconds, emit};
@@ -14,7 +14,7 @@ use crate::EvalArgs;
 pub fn policy_factory(
     spec: &str,
     api_key: Option<String>,
-) -> Result<(Box<dyn Fn() -> Result<Box<dyn ChunkSource>> + Sync>, bool)> {
+) -> Result<(Box<MakePolicy>, bool)> {
     if spec.starts_with("ws://") || spec.starts_with("shm:") {
         let spec = spec.to_string();
         let f = move || -> Result<Box<dyn ChunkSource>> {

@@ -17,8 +17,8 @@ fn training_options(args: &TrainingFlags, threads: usize) -> Result<TrainOptions
     if args.epochs == 0 || args.batch == 0 || args.horizon == 0 || args.stride == 0 {
         bail!("--epochs, --batch, --horizon and --stride must be at least 1");
     }
-    if !(8..=256).contains(&args.image_size) {
-        bail!("--image-size: {} is invalid, expected 8..=256 px", args.image_size);
+    if !(8..=256).contains(&args.image_size) || args.image_size % rsi::learner::network::PATCH != 0 {
+        bail!("--image-size: {} is invalid, expected a multiple of 4 in 8..=256 px", args.image_size);
     }
     if !(args.lr.is_finite() && args.lr > 0.0) {
         bail!("--lr: {} is invalid, expected a positive learning rate", args.lr);

@@ -21,6 +21,9 @@ pub fn eval_seed(seed: u64, task: &str, k: u64) -> u64 {
     motion::demo::attempt_seed(seed ^ EVAL_SALT, task, k)
 }
 
+/// Makes one worker's policy: loads a checkpoint, or connects to a policy process.
+pub type MakePolicy = dyn Fn() -> Result<Box<dyn ChunkSource>> + Sync;
+
 /// What to evaluate.
 #[derive(Clone, Debug)]
 pub struct EvalOptions {
@@ -44,7 +47,7 @@ pub fn evaluate(
     station: &Station,
     policy_name: &str,
     options: &EvalOptions,
-    make_policy: &(dyn Fn() -> Result<Box<dyn ChunkSource>> + Sync),
+    make_policy: &MakePolicy,
     on_trial: &(dyn Fn(&Trial) + Sync),
 ) -> Result<EvaluationReport> {
     let tasks: Vec<_> = if options.tasks.is_empty() {

@@ -128,8 +128,9 @@ impl PolicyConfig {
         if self.shape.tasks != self.tasks.len() || self.shape.cameras != self.cameras.len() {
             bail!("{}: shape disagrees with its task or camera list", at.display());
         }
-        if self.shape.horizon == 0 || self.shape.image_size < 8 {
-            bail!("{}: horizon must be > 0 and images at least 8 px", at.display());
+        let patch = super::network::PATCH;
+        if self.shape.horizon == 0 || self.shape.image_size < 2 * patch || self.shape.image_size % patch != 0 {
+            bail!("{}: horizon must be > 0 and the image side a multiple of {patch} px, at least {}", at.display(), 2 * patch);
         }
         Ok(())
     }

@@ -10,7 +10,7 @@ use candle_nn::{VarBuilder, VarMap};
 use policy_bridge::protocol::ObservationView;
 
 use super::checkpoint::{CheckpointPaths, PolicyConfig, ROBOT_DOF};
-use super::network::PolicyNet;
+use super::network::{PolicyNet, unfold, unfolded_len};
 use super::optim::seeded_init;
 use super::samples::downsample_chw;
 
@@ -95,11 +95,14 @@ impl Model {
         &self.device
     }
 
-    /// Batches inputs: images [B, C, S, S] and the low-dimensional vector [B, low_dim].
+    /// Batches inputs: the unfolded images [B * cells, unfolded_len] and the
+    /// low-dimensional vector [B, low_dim].
     pub fn encode(&self, inputs: &[SampleInput<'_>]) -> Result<(Tensor, Tensor)> {
         let shape = &self.config.shape;
         let image_len = 3 * shape.cameras * shape.image_size * shape.image_size;
-        let mut pixels = Vec::with_capacity(inputs.len() * image_len);
+        let row = unfolded_len(shape.cameras);
+        let mut unfolded = Vec::with_capacity(inputs.len() * self.net.cells() * row);
+        let mut pixels = Vec::with_capacity(image_len);
         let mut low = Vec::with_capacity(inputs.len() * shape.low_dim());
         for input in inputs {
             if input.images.len() != image_len || input.state.len() != ROBOT_DOF || input.task >= shape.tasks {
@@ -112,16 +115,17 @@ impl Model {
                     shape.tasks
                 );
             }
+            pixels.clear();
             pixels.extend(input.images.iter().map(|v| pixel(*v)));
+            unfold(&pixels, 3 * shape.cameras, shape.image_size, &mut unfolded);
             low.extend(input.state.iter().enumerate().map(|(d, v)| self.config.state_norm.apply(d, *v)));
             low.extend((0..shape.tasks).map(|t| if t == input.task { 1.0 } else { 0.0 }));
             low.push(if input.advantage { 1.0 } else { -1.0 });
             low.push(input.time_s / TIME_SCALE_S);
         }
         let b = inputs.len();
-        let s = shape.image_size;
         Ok((
-            Tensor::from_vec(pixels, (b, 3 * shape.cameras, s, s), &self.device)?,
+            Tensor::from_vec(unfolded, (b * self.net.cells(), row), &self.device)?,
             Tensor::from_vec(low, (b, shape.low_dim()), &self.device)?,
         ))
     }

@@ -5,8 +5,8 @@
 //! safetensors checkpoints (the format LeRobot and openpi use). burn would work as well
 //! but builds several times longer for what this network needs.
 //!
-//! Perception is learned: a three-layer CNN over the camera images (stacked along the
-//! channels, 48 x 48 px by default) ends in a spatial soft-argmax, one expected image
+//! Perception is learned: a small convolutional encoder over the camera images
+//! (stacked along the channels, 48 x 48 px by default) ends in a spatial soft-argmax, one expected image
 //! position per feature map (the keypoints of Levine et al. 2016), so that the policy
 //! head sees where things are rather than what colour they are. Nothing else reaches
 //! it but what a real robot has: the 14 joint positions, the instruction (as one of the
@@ -15,7 +15,7 @@
 //! (`horizon` x 14 normalized joint targets, ALOHA / ACT style).
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, Linear, VarBuilder, conv2d, linear};
+use candle_nn::{Linear, VarBuilder, linear};
 use serde::{Deserialize, Serialize};
 
 /// Sizes of the network (stored in the checkpoint's `policy.json`).
@@ -50,33 +50,71 @@ impl NetShape {
     }
 }
 
-/// Keypoint CNN + MLP head.
+/// Stride of the encoder's cells, px: one keypoint-map cell per 4 x 4 px.
+pub const PATCH: usize = 4;
+/// Side of each cell's receptive window, px (centred on the cell, zero padded).
+pub const WINDOW: usize = 8;
+/// Channels of the encoder's feature maps.
+const WIDTH: usize = 64;
+
+/// Keypoint encoder + MLP head.
+///
+/// The encoder is a convolutional network whose first layer is an 8 x 8, stride 4
+/// convolution, given as its unfolded input (one row of [`WINDOW`]^2 pixels per
+/// cell, made while batching: [`unfold`]) so that the network is matrix products
+/// only, followed by two 1 x 1 convolutions to the keypoint maps. candle's CPU
+/// `conv2d`, `cat` and `narrow` backward passes run 5-8x slower than these products.
 pub struct PolicyNet {
-    conv: [Conv2d; 3],
+    layers: [Linear; 3],
     head: [Linear; 3],
-    /// Image x and y of every cell of the last feature map, in [-1, 1], shape [1, 1, h*w].
+    side: usize,
+    /// Image x and y of every cell of the keypoint maps, in [-1, 1], shape [1, 1, h*w].
     grid: (Tensor, Tensor),
 }
 
-fn conv_out(size: usize, kernel: usize, stride: usize, padding: usize) -> usize {
-    (size + 2 * padding - kernel) / stride + 1
+/// Values per cell of the unfolded input: `3 * cameras * WINDOW^2`.
+pub fn unfolded_len(cameras: usize) -> usize {
+    3 * cameras * WINDOW * WINDOW
+}
+
+/// Unfolds one CHW image (`channels` planes of `size` x `size`, already normalized)
+/// into `(size / PATCH)^2` rows of `channels * WINDOW^2` values, zero outside the image.
+pub fn unfold(chw: &[f32], channels: usize, size: usize, out: &mut Vec<f32>) {
+    let g = size / PATCH;
+    let pad = (WINDOW - PATCH) / 2;
+    for gy in 0..g {
+        for gx in 0..g {
+            for c in 0..channels {
+                let plane = &chw[c * size * size..(c + 1) * size * size];
+                for wy in 0..WINDOW {
+                    let y = (gy * PATCH + wy) as isize - pad as isize;
+                    for wx in 0..WINDOW {
+                        let x = (gx * PATCH + wx) as isize - pad as isize;
+                        let inside = y >= 0 && x >= 0 && (y as usize) < size && (x as usize) < size;
+                        out.push(if inside { plane[y as usize * size + x as usize] } else { 0.0 });
+                    }
+                }
+            }
+        }
+    }
 }
 
 impl PolicyNet {
-    /// Builds the network's variables under `vb` (names `conv1..3`, `fc1`, `fc2`, `out`).
+    /// Builds the network's variables under `vb` (`enc1..3`, `fc1`, `fc2`, `out`). The
+    /// image side must be a multiple of [`PATCH`].
     pub fn new(vb: VarBuilder<'_>, shape: &NetShape, device: &Device) -> Result<PolicyNet> {
-        let s2 = |padding| Conv2dConfig { stride: 2, padding, ..Default::default() };
-        let s1 = Conv2dConfig { stride: 1, padding: 1, ..Default::default() };
-        let conv = [
-            conv2d(3 * shape.cameras, 32, 5, s2(2), vb.pp("conv1"))?,
-            conv2d(32, 32, 3, s2(1), vb.pp("conv2"))?,
-            conv2d(32, shape.keypoints, 3, s1, vb.pp("conv3"))?,
-        ];
-        let side = conv_out(conv_out(shape.image_size, 5, 2, 2), 3, 2, 1);
+        if shape.image_size % PATCH != 0 || shape.image_size < 2 * PATCH {
+            return Err(candle_core::Error::Msg(format!(
+                "image size {} px must be a multiple of {PATCH} and at least {}",
+                shape.image_size,
+                2 * PATCH
+            )));
+        }
+        let side = shape.image_size / PATCH;
         let cells: Vec<(f32, f32)> = (0..side * side)
             .map(|i| {
                 let (row, col) = (i / side, i % side);
-                let at = |k: usize| if side > 1 { 2.0 * k as f32 / (side - 1) as f32 - 1.0 } else { 0.0 };
+                let at = |k: usize| 2.0 * k as f32 / (side - 1) as f32 - 1.0;
                 (at(col), at(row))
             })
             .collect();
@@ -86,25 +124,46 @@ impl PolicyNet {
             Tensor::from_vec(xs, (1, 1, side * side), device)?,
             Tensor::from_vec(ys, (1, 1, side * side), device)?,
         );
-        let head = [
-            linear(2 * shape.keypoints + shape.low_dim(), shape.hidden, vb.pp("fc1"))?,
-            linear(shape.hidden, shape.hidden, vb.pp("fc2"))?,
-            linear(shape.hidden, shape.out_dim(), vb.pp("out"))?,
-        ];
-        Ok(PolicyNet { conv, head, grid })
+        Ok(PolicyNet {
+            layers: [
+                linear(unfolded_len(shape.cameras), WIDTH, vb.pp("enc1"))?,
+                linear(WIDTH, WIDTH, vb.pp("enc2"))?,
+                linear(WIDTH, shape.keypoints, vb.pp("enc3"))?,
+            ],
+            head: [
+                linear(2 * shape.keypoints + shape.low_dim(), shape.hidden, vb.pp("fc1"))?,
+                linear(shape.hidden, shape.hidden, vb.pp("fc2"))?,
+                linear(shape.hidden, shape.out_dim(), vb.pp("out"))?,
+            ],
+            side,
+            grid,
+        })
     }
 
-    /// `images`: [B, 3 * cameras, S, S], normalized; `low`: [B, low_dim]. Returns the
-    /// normalized action chunk, [B, horizon * action_dim].
-    pub fn forward(&self, images: &Tensor, low: &Tensor) -> Result<Tensor> {
-        let x = self.conv[0].forward(images)?.relu()?;
-        let x = self.conv[1].forward(&x)?.relu()?;
-        let x = self.conv[2].forward(&x)?;
-        let (b, k, h, w) = x.dims4()?;
-        let p = candle_nn::ops::softmax(&x.reshape((b, k, h * w))?, D::Minus1)?;
+    /// Cells per image (`(S / PATCH)^2`).
+    pub fn cells(&self) -> usize {
+        self.side * self.side
+    }
+
+    /// Keypoints of `b` images given unfolded ([B * cells, unfolded_len]): [B, 2K],
+    /// x then y in [-1, 1].
+    pub fn keypoints(&self, unfolded: &Tensor, b: usize) -> Result<Tensor> {
+        let h = self.layers[0].forward(unfolded)?.relu()?;
+        let h = self.layers[1].forward(&h)?.relu()?;
+        let maps = self.layers[2].forward(&h)?; // [B*cells, K]
+        let k = maps.dim(1)?;
+        let maps = maps.reshape((b, self.cells(), k))?.transpose(1, 2)?.contiguous()?; // [B, K, cells]
+        let p = candle_nn::ops::softmax(&maps, D::Minus1)?;
         let ex = p.broadcast_mul(&self.grid.0)?.sum(D::Minus1)?;
         let ey = p.broadcast_mul(&self.grid.1)?.sum(D::Minus1)?;
-        let z = Tensor::cat(&[&ex, &ey, &low.to_dtype(DType::F32)?], 1)?;
+        Tensor::cat(&[&ex, &ey], 1)
+    }
+
+    /// `unfolded`: [B * cells, unfolded_len] (see [`unfold`]); `low`: [B, low_dim].
+    /// Returns the normalized action chunk, [B, horizon * action_dim].
+    pub fn forward(&self, unfolded: &Tensor, low: &Tensor) -> Result<Tensor> {
+        let b = low.dim(0)?;
+        let z = Tensor::cat(&[&self.keypoints(unfolded, b)?, &low.to_dtype(DType::F32)?], 1)?;
         let z = self.head[0].forward(&z)?.relu()?;
         let z = self.head[1].forward(&z)?.relu()?;
         self.head[2].forward(&z)
