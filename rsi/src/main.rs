@@ -447,6 +447,14 @@ pub struct TrainArgs {
     /// Train on only the first this many successful episodes of each task (a budget).
     #[arg(long)]
     per_task: Option<usize>,
+    /// Train the task-conditioned value model V(o, l) instead of the policy: on every
+    /// episode, failed ones too, to RECAP's target (negative steps to success over
+    /// --value-horizon, clamped at -1; -1 throughout a failure).
+    #[arg(long)]
+    value: bool,
+    /// Steps to success that map to value -1 (value model).
+    #[arg(long, default_value_t = 1000)]
+    value_horizon: usize,
 }
 
 /// How the built-in policy trains (shared by `train` and `bench learn`).

@@ -8,7 +8,8 @@ use control::Source;
 use policy_bridge::protocol::{ImageView, ObservationView};
 use record::lerobot::{DatasetSpec, DatasetWriter};
 use record::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
-use rsi::learner::model::{BuiltinPolicy, Model};
+use rsi::learner::checkpoint::ModelKind;
+use rsi::learner::model::{BuiltinPolicy, Model, SampleInput};
 use rsi::learner::train::{TrainOptions, train};
 
 const TASKS: [&str; 2] = ["Put the pencil case in the metal box.", "Place the soda bottle on the shelf."];
@@ -54,7 +55,10 @@ fn tiny_dataset(root: &Path) {
     let spec = DatasetSpec {
         fps: 50,
         robot_type: "aloha".into(),
-        cameras: ["cam_high", "cam_left_wrist", "cam_right_wrist"].iter().map(|c| (c.to_string(), SIDE, SIDE)).collect(),
+        cameras: ["cam_high", "cam_left_wrist", "cam_right_wrist"]
+            .iter()
+            .map(|c| (c.to_string(), SIDE, SIDE))
+            .collect(),
         video: false,
     };
     let mut w = DatasetWriter::create(root, spec).unwrap();
@@ -94,6 +98,8 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         stride: 2,
         threads: 1,
         per_task: None,
+        kind: ModelKind::Policy,
+        value_horizon: 0,
     }
 }
 
@@ -219,4 +225,44 @@ fn the_checkpoint_serves_and_evaluates_in_the_twin() {
     }
     let _ = server.kill();
     let _ = server.wait();
+}
+
+/// The value model learns RECAP's progress target: on the training episodes its values
+/// rise towards the end (eq. td_advantage then reads progress from them), and it is
+/// refused where a policy is wanted.
+#[test]
+fn the_value_model_learns_progress() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("value");
+    let opts =
+        TrainOptions { kind: ModelKind::Value, value_horizon: 80, stride: 1, ..options(&data, ckpt.clone(), 40) };
+    let report = train(&opts).unwrap();
+    assert!(report.last_loss.unwrap() < 0.5 * report.first_loss.unwrap(), "{report:?}");
+    let model = Model::load(&ckpt).unwrap();
+    let frames = episode(0, 80);
+    let images: Vec<Vec<u8>> = (0..80)
+        .map(|i| {
+            let img = image(0, i);
+            let mut chw = vec![0u8; 3 * 8 * 8];
+            rsi::learner::samples::downsample_chw(&img.rgb, SIDE, SIDE, 8, &mut chw);
+            chw
+        })
+        .collect();
+    let task = model.task_index(TASKS[0]).unwrap();
+    let inputs: Vec<SampleInput<'_>> = (0..80)
+        .map(|t| SampleInput {
+            images: &images[t],
+            state: &frames[t].state,
+            task,
+            advantage: true,
+            time_s: t as f32 / 50.0,
+        })
+        .collect();
+    let v = model.values(&inputs).unwrap();
+    let (early, late) = (v[..20].iter().sum::<f32>() / 20.0, v[60..].iter().sum::<f32>() / 20.0);
+    assert!(late > early + 0.3, "values should rise towards success: early {early}, late {late}");
+    let e = BuiltinPolicy::load(&ckpt).err().unwrap();
+    assert!(format!("{e:#}").contains("value model, not a policy"), "{e:#}");
 }

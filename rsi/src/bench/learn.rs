@@ -85,7 +85,8 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         0.0
     } else {
         if demos.exists() {
-            std::fs::remove_dir_all(&demos).with_context(|| format!("{} (an unfinished collection)", demos.display()))?;
+            std::fs::remove_dir_all(&demos)
+                .with_context(|| format!("{} (an unfinished collection)", demos.display()))?;
         }
         let options = crate::collect::run::CollectOptions {
             out: demos.clone(),
@@ -124,7 +125,8 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         let trained = train(&options)?;
         let cpu_minutes = (super::record::cpu_seconds(libc::RUSAGE_SELF) - cpu0) / 60.0;
         let eval_dir = bench.out.join(format!("eval-{b}"));
-        let rollout = RolloutOptions { max_seconds: bench.max_seconds, image_size: bench.image_size, ..Default::default() };
+        let rollout =
+            RolloutOptions { max_seconds: bench.max_seconds, image_size: bench.image_size, ..Default::default() };
         let eval = EvalOptions {
             tasks: Vec::new(),
             episodes: bench.eval_episodes,

@@ -43,6 +43,8 @@ fn training_options(args: &TrainingFlags, threads: usize) -> Result<TrainOptions
         stride: args.stride,
         threads,
         per_task: None,
+        kind: rsi::learner::checkpoint::ModelKind::Policy,
+        value_horizon: 0,
     })
 }
 
@@ -53,6 +55,12 @@ pub fn train(args: &TrainArgs) -> Result<bool> {
         init: args.init.clone(),
         resume: args.resume,
         per_task: args.per_task,
+        kind: if args.value {
+            rsi::learner::checkpoint::ModelKind::Value
+        } else {
+            rsi::learner::checkpoint::ModelKind::Policy
+        },
+        value_horizon: args.value_horizon,
         ..training_options(&args.training, super::bench::threads(args.threads)?)?
     };
     let r = run_training(&options)?;
@@ -87,7 +95,8 @@ pub fn serve_policy(args: &ServePolicyArgs) -> Result<bool> {
             server.serve(&mut policy, &stop)?;
         }
         "websocket" => {
-            let server = policy_bridge::openpi::OpenpiServer::bind(&args.addr, args.api_key.clone()).context("--addr")?;
+            let server =
+                policy_bridge::openpi::OpenpiServer::bind(&args.addr, args.api_key.clone()).context("--addr")?;
             emit(&format!("serving {} on ws://{} (tasks: {tasks})", args.ckpt.display(), server.local_addr()));
             let shared: Arc<Mutex<dyn Policy>> = Arc::new(Mutex::new(policy));
             server.serve(shared, stop);
@@ -122,7 +131,8 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
     let r = rsi::bench::learn::run(&scene, &bench)?;
     let tasks: Vec<String> =
         r.budgets.first().map(|b| b.success_percent.iter().map(|t| t.0.clone()).collect()).unwrap_or_default();
-    let mut table = format!("built-in policy on {} ({} evaluation episodes per subtask)\n", r.scene, args.eval_episodes);
+    let mut table =
+        format!("built-in policy on {} ({} evaluation episodes per subtask)\n", r.scene, args.eval_episodes);
     table += &format!("{:>8}{:>9}{:>7}{:>10}{:>9}", "demos", "samples", "epochs", "min/epoch", "CPU-min");
     for t in &tasks {
         table += &format!("{t:>8}");

@@ -93,7 +93,10 @@ pub fn evaluate(
                 })
             })
             .collect();
-        workers.into_iter().map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("an evaluation worker panicked")))).collect()
+        workers
+            .into_iter()
+            .map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("an evaluation worker panicked"))))
+            .collect()
     });
     let mut trials = Vec::with_capacity(jobs.len());
     for r in results {

@@ -17,6 +17,18 @@ pub const VERSION: u32 = 1;
 /// Joint-state and action dimension of the robot (ALOHA: 2 x (6 joints + gripper)).
 pub const ROBOT_DOF: usize = control::DOF;
 
+/// What a checkpoint predicts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    /// Action chunks (the built-in policy).
+    #[default]
+    Policy,
+    /// The task-conditioned value V(o, l) of eq. td_advantage: normalized negative steps
+    /// to success, in [-1, 0] (RECAP's target).
+    Value,
+}
+
 /// Per-dimension mean and standard deviation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -77,6 +89,12 @@ pub struct PolicyConfig {
     pub format: String,
     /// Always [`VERSION`].
     pub version: u32,
+    /// Policy or value model.
+    #[serde(default)]
+    pub kind: ModelKind,
+    /// Value models: steps to success that map to -1 (targets are clamped there).
+    #[serde(default)]
+    pub value_horizon: usize,
     /// Network sizes.
     pub shape: NetShape,
     /// Cameras stacked into the input, in order.
@@ -121,6 +139,17 @@ impl PolicyConfig {
                 self.shape.action_dim
             );
         }
+        if self.shape.value_head != (self.kind == ModelKind::Value) {
+            bail!(
+                "{}: a {:?} checkpoint must {}have a value head",
+                at.display(),
+                self.kind,
+                if self.shape.value_head { "not " } else { "" }
+            );
+        }
+        if self.kind == ModelKind::Value && self.value_horizon == 0 {
+            bail!("{}: a value model needs value_horizon > 0", at.display());
+        }
         let dims = [self.state_norm.mean.len(), self.state_norm.std.len(), self.action_norm.mean.len()];
         if dims.iter().any(|d| *d != ROBOT_DOF) || self.action_norm.std.len() != ROBOT_DOF {
             bail!("{}: normalisation vectors must have {ROBOT_DOF} entries", at.display());
@@ -130,7 +159,11 @@ impl PolicyConfig {
         }
         let patch = super::network::PATCH;
         if self.shape.horizon == 0 || self.shape.image_size < 2 * patch || self.shape.image_size % patch != 0 {
-            bail!("{}: horizon must be > 0 and the image side a multiple of {patch} px, at least {}", at.display(), 2 * patch);
+            bail!(
+                "{}: horizon must be > 0 and the image side a multiple of {patch} px, at least {}",
+                at.display(),
+                2 * patch
+            );
         }
         Ok(())
     }

@@ -9,7 +9,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use policy_bridge::protocol::ObservationView;
 
-use super::checkpoint::{CheckpointPaths, PolicyConfig, ROBOT_DOF};
+use super::checkpoint::{CheckpointPaths, ModelKind, PolicyConfig, ROBOT_DOF};
 use super::network::{PolicyNet, unfold, unfolded_len};
 use super::optim::seeded_init;
 use super::samples::downsample_chw;
@@ -132,17 +132,25 @@ impl Model {
 
     /// Action chunks for `inputs`, denormalized: one `horizon x 14` chunk each.
     pub fn predict(&self, inputs: &[SampleInput<'_>]) -> Result<Vec<Vec<[f32; ROBOT_DOF]>>> {
+        if self.config.kind != ModelKind::Policy {
+            bail!("this checkpoint is a value model, not a policy");
+        }
         let (images, low) = self.encode(inputs)?;
         let out = self.net.forward(&images, &low)?.to_vec2::<f32>()?;
         let norm = &self.config.action_norm;
         Ok(out
             .iter()
-            .map(|row| {
-                row.chunks_exact(ROBOT_DOF)
-                    .map(|a| std::array::from_fn(|d| norm.invert(d, a[d])))
-                    .collect()
-            })
+            .map(|row| row.chunks_exact(ROBOT_DOF).map(|a| std::array::from_fn(|d| norm.invert(d, a[d]))).collect())
             .collect())
+    }
+
+    /// V(o, l) for `inputs` (value models only), in [-1, 0] by training.
+    pub fn values(&self, inputs: &[SampleInput<'_>]) -> Result<Vec<f32>> {
+        if self.config.kind != ModelKind::Value {
+            bail!("this checkpoint is a policy, not a value model");
+        }
+        let (images, low) = self.encode(inputs)?;
+        Ok(self.net.forward(&images, &low)?.flatten_all()?.to_vec1::<f32>()?)
     }
 
     /// Index of `prompt` in the vocabulary (exact, then ignoring case and outer spaces).
@@ -166,7 +174,11 @@ impl BuiltinPolicy {
     /// Loads the checkpoint at `dir` (errors name the file and what is wrong, e.g. an
     /// action dimension other than 14).
     pub fn load(dir: &Path) -> Result<BuiltinPolicy> {
-        Ok(BuiltinPolicy::new(Model::load(dir)?))
+        let model = Model::load(dir)?;
+        if model.config.kind != ModelKind::Policy {
+            bail!("{} is a value model, not a policy", dir.display());
+        }
+        Ok(BuiltinPolicy::new(model))
     }
 
     /// Serves an already loaded model.

@@ -36,6 +36,9 @@ pub struct NetShape {
     pub horizon: usize,
     /// Width of the MLP head.
     pub hidden: usize,
+    /// One output (a value model) instead of an action chunk.
+    #[serde(default)]
+    pub value_head: bool,
 }
 
 impl NetShape {
@@ -44,9 +47,9 @@ impl NetShape {
         self.action_dim + self.tasks + 2
     }
 
-    /// Outputs per sample: `horizon * action_dim`.
+    /// Outputs per sample: `horizon * action_dim`, or 1 for a value model.
     pub fn out_dim(&self) -> usize {
-        self.horizon * self.action_dim
+        if self.value_head { 1 } else { self.horizon * self.action_dim }
     }
 }
 
@@ -120,10 +123,8 @@ impl PolicyNet {
             .collect();
         let xs: Vec<f32> = cells.iter().map(|c| c.0).collect();
         let ys: Vec<f32> = cells.iter().map(|c| c.1).collect();
-        let grid = (
-            Tensor::from_vec(xs, (1, 1, side * side), device)?,
-            Tensor::from_vec(ys, (1, 1, side * side), device)?,
-        );
+        let grid =
+            (Tensor::from_vec(xs, (1, 1, side * side), device)?, Tensor::from_vec(ys, (1, 1, side * side), device)?);
         Ok(PolicyNet {
             layers: [
                 linear(unfolded_len(shape.cameras), WIDTH, vb.pp("enc1"))?,

@@ -121,8 +121,7 @@ impl Adam {
     pub fn load(&mut self, path: &Path) -> Result<()> {
         let saved = candle_core::safetensors::load(path, &Device::Cpu)?;
         for (i, (name, var)) in self.vars.iter().enumerate() {
-            for (key, slot) in [(format!("m.{name}"), &mut self.first[i]), (format!("v.{name}"), &mut self.second[i])]
-            {
+            for (key, slot) in [(format!("m.{name}"), &mut self.first[i]), (format!("v.{name}"), &mut self.second[i])] {
                 let t = saved.get(&key).ok_or_else(|| candle_core::Error::Msg(format!("no `{key}`")))?;
                 if t.dims() != var.dims() {
                     return Err(candle_core::Error::Msg(format!("`{key}` has shape {:?}", t.dims())));

@@ -24,6 +24,10 @@ pub struct SampleOptions {
     pub threads: usize,
     /// Keep only the first this many successful episodes of each task (a budget).
     pub per_task: Option<usize>,
+    /// Keep failed episodes too (value models learn from them; policies never do).
+    pub include_failures: bool,
+    /// Steps to success that map to value -1 (value targets, RECAP).
+    pub value_horizon: usize,
 }
 
 /// Samples in flat arrays (one allocation per field, not one per sample).
@@ -43,6 +47,9 @@ pub struct Samples {
     pub advantage: Vec<bool>,
     /// Target chunks, `horizon * 14` per sample.
     pub actions: Vec<f32>,
+    /// Value targets: -(steps to the episode's successful end) / value_horizon, clamped
+    /// at -1; -1 throughout a failed episode.
+    pub values: Vec<f32>,
     /// Instructions, index = task id.
     pub tasks: Vec<String>,
     /// Episodes the samples come from.
@@ -71,6 +78,7 @@ impl Samples {
         self.task.extend(other.task);
         self.advantage.extend(other.advantage);
         self.actions.extend(other.actions);
+        self.values.extend(other.values);
         self.episodes += other.episodes;
         self.frames += other.frames;
     }
@@ -120,7 +128,7 @@ pub fn load(root: &Path, options: &SampleOptions, tasks: Option<&[String]>) -> R
     let episodes: Vec<_> = dataset
         .episodes
         .iter()
-        .filter(|e| e.meta.success != Some(false))
+        .filter(|e| options.include_failures || e.meta.success != Some(false))
         .filter(|e| {
             let n = kept.entry(e.tasks.first().cloned().unwrap_or_default()).or_default();
             *n += 1;
@@ -155,14 +163,18 @@ pub fn load(root: &Path, options: &SampleOptions, tasks: Option<&[String]>) -> R
                             bail!("episode {} has task {task:?}, which the checkpoint was not trained on", e.index);
                         };
                         let frames = dataset.read_episode(e.index)?;
-                        out.append(episode_samples(&frames, camera_index, t as u16, options)?);
+                        let success = e.meta.success != Some(false);
+                        out.append(episode_samples(&frames, camera_index, t as u16, success, options)?);
                         bar.inc(1);
                     }
                     Ok(out)
                 })
             })
             .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a reader thread panicked")))).collect()
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a reader thread panicked"))))
+            .collect()
     });
     bar.finish_and_clear();
     let mut all = Samples { tasks: vocabulary, ..Samples::default() };
@@ -176,8 +188,10 @@ fn episode_samples(
     frames: &[record::RecordedFrame],
     camera_index: &[usize],
     task: u16,
+    success: bool,
     options: &SampleOptions,
 ) -> Result<Samples> {
+    let values = super::advantage::value_targets(frames.len(), success, options.value_horizon);
     let s = options.image_size;
     let image_len = 3 * camera_index.len() * s * s;
     let mut out = Samples { image_len, episodes: 1, frames: frames.len(), ..Samples::default() };
@@ -193,7 +207,9 @@ fn episode_samples(
         out.states.extend_from_slice(&f.state);
         out.times.push(t as f32 / 50.0);
         out.task.push(task);
+        // Until datasets carry an `advantage` column every sample is a positive one.
         out.advantage.push(true);
+        out.values.push(values[t] as f32);
         for k in 0..options.horizon {
             out.actions.extend_from_slice(&frames[(t + k).min(frames.len() - 1)].action);
         }

@@ -9,7 +9,9 @@ use anyhow::{Context, Result, bail};
 use candle_core::Tensor;
 use serde::Serialize;
 
-use super::checkpoint::{CheckpointPaths, EpochRecord, FORMAT, Normalizer, PolicyConfig, ROBOT_DOF, VERSION};
+use super::checkpoint::{
+    CheckpointPaths, EpochRecord, FORMAT, ModelKind, Normalizer, PolicyConfig, ROBOT_DOF, VERSION,
+};
 use super::model::{Model, SampleInput};
 use super::network::NetShape;
 use super::optim::{Adam, SplitMix};
@@ -50,6 +52,10 @@ pub struct TrainOptions {
     pub threads: usize,
     /// Train on only the first this many successful episodes of each task per dataset.
     pub per_task: Option<usize>,
+    /// A policy (action chunks from successful episodes) or a value model (all episodes).
+    pub kind: ModelKind,
+    /// Value models: steps to success that map to value -1.
+    pub value_horizon: usize,
 }
 
 /// What a run did.
@@ -85,6 +91,8 @@ fn read_all(options: &TrainOptions, vocabulary: Option<&[String]>) -> Result<Sam
         stride: options.stride,
         threads: options.threads,
         per_task: options.per_task,
+        include_failures: options.kind == ModelKind::Value,
+        value_horizon: options.value_horizon.max(1),
     };
     if options.datasets.is_empty() {
         bail!("give at least one --dataset");
@@ -96,7 +104,10 @@ fn read_all(options: &TrainOptions, vocabulary: Option<&[String]>) -> Result<Sam
             let mut all = Vec::new();
             for d in &options.datasets {
                 let ds = record::lerobot::Dataset::open(d).with_context(|| format!("dataset {}", d.display()))?;
-                all.extend(ds.episodes.iter().filter(|e| e.meta.success != Some(false)).flat_map(|e| e.tasks.clone()));
+                let keep = |e: &&record::lerobot::reader::EpisodeRow| {
+                    options.kind == ModelKind::Value || e.meta.success != Some(false)
+                };
+                all.extend(ds.episodes.iter().filter(keep).flat_map(|e| e.tasks.clone()));
             }
             all.sort();
             all.dedup();
@@ -147,6 +158,8 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             cameras: model.config.cameras.clone(),
             horizon: model.config.shape.horizon,
             stride: model.config.stride,
+            kind: model.config.kind,
+            value_horizon: model.config.value_horizon,
             ..options.clone()
         };
         let data = read_all(&opts, Some(&model.config.tasks))?;
@@ -168,6 +181,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             action_dim: ROBOT_DOF,
             horizon: options.horizon,
             hidden: options.hidden,
+            value_head: options.kind == ModelKind::Value,
         };
         // A fine-tune keeps its start's normalisation: the weights were fitted to it.
         let (state_norm, action_norm) = match &init {
@@ -177,6 +191,8 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
         let config = PolicyConfig {
             format: FORMAT.into(),
             version: VERSION,
+            kind: options.kind,
+            value_horizon: if options.kind == ModelKind::Value { options.value_horizon.max(1) } else { 0 },
             shape,
             cameras: options.cameras.clone(),
             tasks: data.tasks.clone(),
@@ -250,6 +266,10 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32) -> Resu
         let (images, low) = model.encode(&inputs)?;
         let mut target = Vec::with_capacity(batch.len() * chunk_len);
         for &i in batch {
+            if config.kind == ModelKind::Value {
+                target.push(data.values[i]);
+                continue;
+            }
             let chunk = &data.actions[i * chunk_len..(i + 1) * chunk_len];
             target.extend(chunk.iter().enumerate().map(|(k, v)| config.action_norm.apply(k % ROBOT_DOF, *v)));
         }
@@ -262,6 +282,10 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32) -> Resu
         bar.set_message(format!("loss {:.4}", sum / batches as f64));
     }
     bar.finish_and_clear();
-    Ok(EpochRecord { epoch, loss: sum / batches.max(1) as f64, seconds: t0.elapsed().as_secs_f64(), samples: data.len() })
+    Ok(EpochRecord {
+        epoch,
+        loss: sum / batches.max(1) as f64,
+        seconds: t0.elapsed().as_secs_f64(),
+        samples: data.len(),
+    })
 }
-
