@@ -34,7 +34,8 @@ pub struct HilRecorder {
 impl HilRecorder {
     /// A new dataset at `root` for episodes of `task`.
     pub fn create(root: &Path, task: &str) -> Result<HilRecorder, record::RecordError> {
-        let spec = DatasetSpec { fps: 50, robot_type: "aloha".into(), cameras: Vec::new(), video: false };
+        let spec =
+            DatasetSpec { fps: 50, robot_type: "aloha".into(), cameras: Vec::new(), video: false, advantage: false };
         let session = format!(
             "hil-{}",
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
@@ -77,6 +78,7 @@ impl HilRecorder {
             intervention: r.flags.contains(TickFlags::INTERVENTION),
             recovery: r.flags.contains(TickFlags::RECOVERY),
             limited: r.flags.contains(TickFlags::LIMITED),
+            advantage: None,
             images: Vec::new(),
         });
     }

@@ -64,6 +64,9 @@ pub struct RecordedFrame {
     pub recovery: bool,
     /// The limiter changed the command.
     pub limited: bool,
+    /// The advantage label z_t of eq. td_advantage, in datasets annotated with one (the
+    /// `advantage` column); `None` elsewhere.
+    pub advantage: Option<bool>,
     /// Camera images in the dataset's camera order (may be empty when it has none).
     pub images: Vec<CameraImage>,
 }

@@ -19,6 +19,7 @@ fn spec() -> DatasetSpec {
         robot_type: "aloha".into(),
         cameras: vec![("cam_high".into(), 6, 8), ("cam_left_wrist".into(), 6, 8), ("cam_right_wrist".into(), 6, 8)],
         video: false,
+        advantage: false,
     }
 }
 
@@ -39,6 +40,7 @@ fn frames(n: usize, seed: f32) -> Vec<RecordedFrame> {
                 intervention: i > n / 2,
                 recovery: false,
                 limited: false,
+                advantage: None,
                 images: vec![image.clone(), image.clone(), image],
             }
         })

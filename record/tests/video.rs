@@ -21,6 +21,7 @@ fn spec() -> DatasetSpec {
         robot_type: "aloha".into(),
         cameras: cams.iter().map(|c| (c.to_string(), 48, 64)).collect(),
         video: true,
+        advantage: false,
     }
 }
 
@@ -44,6 +45,7 @@ fn frames(n: usize, seed: usize) -> Vec<RecordedFrame> {
                 intervention: false,
                 recovery: false,
                 limited: false,
+                advantage: None,
                 images: vec![image.clone(), image.clone(), image],
             }
         })

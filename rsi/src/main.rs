@@ -29,6 +29,9 @@ pub enum Command {
     /// datasets; writes a checkpoint folder after every epoch (safetensors weights,
     /// policy.json, loss.png) and resumes where it stopped.
     Train(TrainArgs),
+    /// Advantage labels (eq. td_advantage) from a value model, written into a copy of
+    /// the dataset as its `advantage` column; the policy then trains conditioned on them.
+    Annotate(AnnotateArgs),
     /// Serves a built-in policy checkpoint through the policy bridge (shared memory or
     /// the openpi websocket protocol) until SIGINT / SIGTERM.
     ServePolicy(ServePolicyArgs),
@@ -493,6 +496,28 @@ pub struct TrainingFlags {
 }
 
 #[derive(clap::Args, Debug)]
+pub struct AnnotateArgs {
+    /// Dataset to label (left unchanged).
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Value checkpoint (`embodirsi train --value`).
+    #[arg(long)]
+    value: PathBuf,
+    /// The annotated copy to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Look-ahead n of eq. td_advantage, steps (paper: 50).
+    #[arg(long, default_value_t = 50)]
+    lookahead: usize,
+    /// delta per task as this quantile of the task's advantages (0.7: top 30 % positive).
+    #[arg(long, default_value_t = 0.7, conflicts_with = "delta")]
+    quantile: f64,
+    /// A fixed delta for every task instead of a quantile.
+    #[arg(long)]
+    delta: Option<f64>,
+}
+
+#[derive(clap::Args, Debug)]
 pub struct EvalArgs {
     /// Scene id (s1, s2, s3) or a scene TOML file.
     #[arg(long)]
@@ -562,6 +587,7 @@ fn main() -> ExitCode {
         Command::Collect(args) => commands::collect::collect(args),
         Command::Render(args) => commands::sim::render(args),
         Command::Train(args) => commands::learn::train(args),
+        Command::Annotate(args) => commands::learn::annotate(args),
         Command::Eval(args) => commands::eval::eval(args),
         Command::ServePolicy(args) => commands::learn::serve_policy(args),
         Command::Dataset { which } => commands::dataset::dataset(which),

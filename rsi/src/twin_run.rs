@@ -322,6 +322,7 @@ pub fn dataset_spec(cameras: &[Camera], video: bool) -> DatasetSpec {
         robot_type: "aloha".into(),
         cameras: cameras.iter().map(|c| (c.name.as_str().to_string(), c.height, c.width)).collect(),
         video,
+        advantage: false,
     }
 }
 
@@ -348,6 +349,7 @@ pub fn recorded_frame(
         intervention: r.flags.contains(control::TickFlags::INTERVENTION),
         recovery: r.flags.contains(control::TickFlags::RECOVERY),
         limited: r.flags.contains(control::TickFlags::LIMITED),
+        advantage: None,
         images,
     })
 }

@@ -45,6 +45,7 @@ fn episode(task: usize, n: usize) -> Vec<RecordedFrame> {
                 intervention: false,
                 recovery: false,
                 limited: false,
+                advantage: None,
                 images: vec![image(task, i); 3],
             }
         })
@@ -60,6 +61,7 @@ fn tiny_dataset(root: &Path) {
             .map(|c| (c.to_string(), SIDE, SIDE))
             .collect(),
         video: false,
+        advantage: false,
     };
     let mut w = DatasetWriter::create(root, spec).unwrap();
     for (k, task) in TASKS.iter().enumerate() {
@@ -265,4 +267,75 @@ fn the_value_model_learns_progress() {
     assert!(late > early + 0.3, "values should rise towards success: early {early}, late {late}");
     let e = BuiltinPolicy::load(&ckpt).err().unwrap();
     assert!(format!("{e:#}").contains("value model, not a policy"), "{e:#}");
+}
+
+/// `annotate` writes eq. td_advantage's labels into a copy of the dataset (the source
+/// untouched), thresholded per task at the asked quantile, and training reads them.
+#[test]
+fn annotation_writes_the_labels_the_value_model_implies() {
+    use rsi::learner::advantage::{Threshold, labels, td_advantages};
+    use rsi::learner::annotate::{AnnotateOptions, annotate};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let value = dir.path().join("value");
+    let opts =
+        TrainOptions { kind: ModelKind::Value, value_horizon: 80, stride: 1, ..options(&data, value.clone(), 10) };
+    train(&opts).unwrap();
+    let out = dir.path().join("annotated");
+    let threshold = Threshold::Quantile(0.5);
+    let report = annotate(&AnnotateOptions {
+        dataset: data.clone(),
+        value: value.clone(),
+        out: out.clone(),
+        lookahead: 10,
+        threshold,
+    })
+    .unwrap();
+    assert_eq!(report.episodes, 2);
+    let ds = record::lerobot::Dataset::open(&out).unwrap();
+    assert!(ds.info.feature("advantage").is_some());
+    assert!(record::lerobot::Dataset::open(&data).unwrap().info.feature("advantage").is_none());
+    // Recompute episode 0's labels by hand from the value model.
+    let model = Model::load(&value).unwrap();
+    let frames = ds.read_episode(0).unwrap();
+    let task = model.task_index(&ds.episodes[0].tasks[0]).unwrap();
+    let chws: Vec<Vec<u8>> = frames
+        .iter()
+        .map(|f| {
+            let mut chw = vec![0u8; 3 * 8 * 8];
+            rsi::learner::samples::downsample_chw(&f.images[0].rgb, SIDE, SIDE, 8, &mut chw);
+            chw
+        })
+        .collect();
+    let inputs: Vec<SampleInput<'_>> = frames
+        .iter()
+        .enumerate()
+        .map(|(t, f)| SampleInput { images: &chws[t], state: &f.state, task, advantage: true, time_s: t as f32 / 50.0 })
+        .collect();
+    let v: Vec<f64> = model.values(&inputs).unwrap().into_iter().map(f64::from).collect();
+    let a = td_advantages(&v, 10, None);
+    let entry = report.tasks.iter().find(|t| t.task == ds.episodes[0].tasks[0]).unwrap();
+    let want = labels(&a, entry.delta);
+    let got: Vec<bool> = frames.iter().map(|f| f.advantage.unwrap()).collect();
+    assert_eq!(got, want);
+    // One episode per task: the median splits it in half.
+    assert!((entry.positive_fraction - 0.5).abs() < 0.05, "{entry:?}");
+    // The policy trains on the labels.
+    let loaded = rsi::learner::samples::load(
+        &out,
+        &rsi::learner::samples::SampleOptions {
+            image_size: 8,
+            cameras: vec!["cam_high".into()],
+            horizon: 10,
+            stride: 1,
+            threads: 1,
+            per_task: None,
+            include_failures: false,
+            value_horizon: 80,
+        },
+        None,
+    )
+    .unwrap();
+    assert!(loaded.advantage.iter().any(|z| *z) && loaded.advantage.iter().any(|z| !*z));
 }

@@ -267,6 +267,10 @@ impl<'a> EpisodeWriter<'a> {
         }
         columns.push(Arc::new(BooleanArray::from(rows.iter().map(|p| p.frame.intervention).collect::<Vec<_>>())));
         columns.push(Arc::new(StringArray::from(rows.iter().map(|p| source_name(p.frame.source)).collect::<Vec<_>>())));
+        if self.dataset.spec.advantage {
+            let labels: Vec<bool> = rows.iter().map(|p| p.frame.advantage.unwrap_or(false)).collect();
+            columns.push(Arc::new(BooleanArray::from(labels)));
+        }
         let batch = RecordBatch::try_new(self.dataset.schema.clone(), columns)
             .map_err(|e| RecordError::invalid(&self.tmp, e.to_string()))?;
         let parquet = self.parquet.as_mut().ok_or_else(|| RecordError::BadEpisode("episode already closed".into()))?;

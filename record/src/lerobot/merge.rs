@@ -46,6 +46,8 @@ pub fn merge(inputs: &[PathBuf], out: &Path, filter: &MergeFilter) -> Result<Mer
         cameras: first.cameras(),
         // Merged datasets keep the first input's storage, where ffmpeg allows it.
         video: first.has_video() && super::video::available_encoder().is_some(),
+        // Labels survive a merge only where every input has them.
+        advantage: datasets.iter().all(|d| d.info.feature(super::writer::ADVANTAGE).is_some()),
     };
     for d in &datasets[1..] {
         if d.info.fps != spec.fps || d.cameras() != spec.cameras {

@@ -403,6 +403,7 @@ impl Dataset {
             let (state, action) = (vec14("observation.state")?, vec14("action")?);
             let (velocity, effort) = (vec14("observation.velocity")?, vec14("observation.effort")?);
             let intervention = batch.column_by_name("intervention").and_then(|c| c.as_boolean_opt().cloned());
+            let advantage = batch.column_by_name("advantage").and_then(|c| c.as_boolean_opt().cloned());
             let sources = string_column(&batch, "control_source");
             let mut images = Vec::new();
             for (cam, _, _) in cameras.iter().filter(|_| !video) {
@@ -453,6 +454,7 @@ impl Dataset {
                     intervention: intervention.as_ref().is_some_and(|b| b.value(r)),
                     recovery: source == control::Source::Recovery,
                     limited: false,
+                    advantage: advantage.as_ref().map(|b| b.value(r)),
                     images: imgs,
                 });
             }

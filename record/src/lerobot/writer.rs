@@ -38,6 +38,9 @@ pub struct DatasetSpec {
     /// Store camera streams as MP4 video (`dtype: video`, needs ffmpeg) instead of PNG
     /// images in the parquet files (`dtype: image`).
     pub video: bool,
+    /// Carry the per-frame `advantage` label column (bool; frames without a label
+    /// write false).
+    pub advantage: bool,
 }
 
 /// One committed episode.
@@ -84,6 +87,9 @@ const SCALAR_FEATURES: [(&str, &str); 7] = [
     ("intervention", "bool"),
     ("control_source", "string"),
 ];
+
+/// The advantage-label column of annotated datasets.
+pub const ADVANTAGE: &str = "advantage";
 
 pub(crate) const VECTOR_FEATURES: [&str; 4] =
     ["observation.state", "action", "observation.velocity", "observation.effort"];
@@ -189,6 +195,9 @@ impl DatasetWriter {
         }
         for (name, dtype) in SCALAR_FEATURES {
             features.insert(name.into(), json!({"dtype": dtype, "shape": [1], "names": null}));
+        }
+        if spec.advantage {
+            features.insert(ADVANTAGE.into(), json!({"dtype": "bool", "shape": [1], "names": null}));
         }
         let info = Info {
             codebase_version: "v3.0".into(),
@@ -330,6 +339,9 @@ fn data_schema(spec: &DatasetSpec) -> Schema {
     }
     fields.push(Field::new("intervention", DataType::Boolean, true));
     fields.push(Field::new("control_source", DataType::Utf8, true));
+    if spec.advantage {
+        fields.push(Field::new(ADVANTAGE, DataType::Boolean, true));
+    }
     Schema::new(fields)
         .with_metadata(std::collections::HashMap::from([("huggingface".to_string(), hf_features(spec).to_string())]))
 }
@@ -347,6 +359,9 @@ fn hf_features(spec: &DatasetSpec) -> serde_json::Value {
     }
     for (name, dtype) in SCALAR_FEATURES {
         f.insert(name.into(), json!({"dtype": dtype, "_type": "Value"}));
+    }
+    if spec.advantage {
+        f.insert(ADVANTAGE.into(), json!({"dtype": "bool", "_type": "Value"}));
     }
     json!({"info": {"features": f}})
 }

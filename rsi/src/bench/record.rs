@@ -138,6 +138,7 @@ pub fn run(options: &RecordBenchOptions) -> Result<RecordBenchReport> {
         robot_type: "aloha".into(),
         cameras: CAMERAS.iter().map(|c| (c.to_string(), height, width)).collect(),
         video: options.video,
+        advantage: false,
     };
     let mut writer = DatasetWriter::create(out, spec).with_context(|| format!("creating {}", out.display()))?;
     let encoder_threads = writer.encoder_threads();
@@ -174,6 +175,7 @@ pub fn run(options: &RecordBenchOptions) -> Result<RecordBenchReport> {
                     intervention: false,
                     recovery: false,
                     limited: false,
+                    advantage: None,
                     images: bank[k as usize % bank.len()].clone(),
                 };
                 if tx.try_send(frame).is_err() {

@@ -9,7 +9,7 @@ use rsi::learner::model::BuiltinPolicy;
 use rsi::learner::train::{TrainOptions, train as run_training};
 
 use super::emit;
-use crate::{BenchLearnArgs, ServePolicyArgs, TrainArgs, TrainingFlags};
+use crate::{AnnotateArgs, BenchLearnArgs, ServePolicyArgs, TrainArgs, TrainingFlags};
 
 /// Checks the training flags and fills the options they set (datasets, out, init and
 /// resume are the caller's).
@@ -76,6 +76,34 @@ pub fn train(args: &TrainArgs) -> Result<bool> {
         r.last_loss.map_or("-".into(), |l| format!("{l:.4}")),
         r.checkpoint
     ));
+    emit(&serde_json::to_string(&r)?);
+    Ok(true)
+}
+
+pub fn annotate(args: &AnnotateArgs) -> Result<bool> {
+    use rsi::learner::advantage::Threshold;
+    if args.lookahead == 0 {
+        bail!("--lookahead: 0 is invalid, expected at least 1 step");
+    }
+    let threshold = match args.delta {
+        Some(d) if d.is_finite() => Threshold::Value(d),
+        Some(d) => bail!("--delta: {d} is not a number"),
+        None if (0.0..=1.0).contains(&args.quantile) => Threshold::Quantile(args.quantile),
+        None => bail!("--quantile: {} is invalid, expected 0..=1", args.quantile),
+    };
+    let r = rsi::learner::annotate::annotate(&rsi::learner::annotate::AnnotateOptions {
+        dataset: args.dataset.clone(),
+        value: args.value.clone(),
+        out: args.out.clone(),
+        lookahead: args.lookahead,
+        threshold,
+    })?;
+    let mut table = format!("{} episodes labelled into {}\n", r.episodes, r.out);
+    table += &format!("{:<48}{:>8}{:>10}{:>10}\n", "task", "frames", "delta", "positive");
+    for t in &r.tasks {
+        table += &format!("{:<48}{:>8}{:>10.4}{:>9.1}%\n", t.task, t.frames, t.delta, 100.0 * t.positive_fraction);
+    }
+    emit(table.trim_end());
     emit(&serde_json::to_string(&r)?);
     Ok(true)
 }

@@ -1,8 +1,9 @@
 //! The learner (issue "Learning"): the built-in CPU policy (a keypoint CNN with an
 //! action-chunk head, in candle), its training and checkpoints, and the advantage
-//! annotation of eq. td_advantage. The value model is still to come.
+//! annotation of eq. td_advantage from the task-conditioned value model (`annotate`).
 
 pub mod advantage;
+pub mod annotate;
 pub mod checkpoint;
 pub mod model;
 pub mod network;

@@ -207,8 +207,8 @@ fn episode_samples(
         out.states.extend_from_slice(&f.state);
         out.times.push(t as f32 / 50.0);
         out.task.push(task);
-        // Until datasets carry an `advantage` column every sample is a positive one.
-        out.advantage.push(true);
+        // Unlabelled data (demonstrations before any annotation) counts as positive.
+        out.advantage.push(f.advantage.unwrap_or(true));
         out.values.push(values[t] as f32);
         for k in 0..options.horizon {
             out.actions.extend_from_slice(&frames[(t + k).min(frames.len() - 1)].action);

@@ -1,0 +1,161 @@
+//! `embodirsi annotate`: advantage labels from a value model (eq. td_advantage),
+//! written into a copy of the dataset as its `advantage` column.
+//!
+//! For every frame t of every episode, V(o_t, l) comes from the value checkpoint;
+//! A_t = R_t + V(o_{t+n}, l) - V(o_t, l) with R = 0 and n = 50 by default (clamped at
+//! the episode's end); per task, delta is a quantile of that task's advantages (or a
+//! fixed value) and z_t = 1[A_t > delta]. The source dataset is never modified.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use record::lerobot::{Dataset, DatasetSpec, DatasetWriter};
+use serde::Serialize;
+
+use super::advantage::{Threshold, labels, td_advantages, thresholds};
+use super::checkpoint::ModelKind;
+use super::model::{Model, SampleInput};
+use super::samples::downsample_chw;
+
+/// What to annotate.
+#[derive(Clone, Debug)]
+pub struct AnnotateOptions {
+    /// Source dataset.
+    pub dataset: PathBuf,
+    /// Value checkpoint (`embodirsi train --value`).
+    pub value: PathBuf,
+    /// Annotated copy to write (must not exist).
+    pub out: PathBuf,
+    /// Lookahead n, steps.
+    pub lookahead: usize,
+    /// delta per task.
+    pub threshold: Threshold,
+}
+
+/// Per-task outcome.
+#[derive(Clone, Debug, Serialize)]
+pub struct TaskLabels {
+    /// Instruction.
+    pub task: String,
+    /// Frames labelled.
+    pub frames: usize,
+    /// delta used.
+    pub delta: f64,
+    /// Share of frames with z = 1.
+    pub positive_fraction: f64,
+}
+
+/// What an annotation run did.
+#[derive(Clone, Debug, Serialize)]
+pub struct AnnotateReport {
+    /// Annotated dataset.
+    pub out: String,
+    /// Episodes written.
+    pub episodes: usize,
+    /// Per task.
+    pub tasks: Vec<TaskLabels>,
+}
+
+/// Values of every frame of one episode.
+fn episode_values(model: &Model, frames: &[record::RecordedFrame], cameras: &[usize], task: usize) -> Result<Vec<f64>> {
+    let s = model.config.shape.image_size;
+    let per = 3 * s * s;
+    let mut images = vec![0u8; frames.len() * per * cameras.len()];
+    for (t, f) in frames.iter().enumerate() {
+        for (k, &ci) in cameras.iter().enumerate() {
+            let Some(img) = f.images.get(ci) else { bail!("frame {t} lacks camera {ci}") };
+            let at = (t * cameras.len() + k) * per;
+            downsample_chw(&img.rgb, img.height, img.width, s, &mut images[at..at + per]);
+        }
+    }
+    let len = per * cameras.len();
+    let mut values = Vec::with_capacity(frames.len());
+    for start in (0..frames.len()).step_by(256) {
+        let inputs: Vec<SampleInput<'_>> = (start..(start + 256).min(frames.len()))
+            .map(|t| SampleInput {
+                images: &images[t * len..(t + 1) * len],
+                state: &frames[t].state,
+                task,
+                advantage: true,
+                time_s: t as f32 / model.config.fps as f32,
+            })
+            .collect();
+        values.extend(model.values(&inputs)?.into_iter().map(f64::from));
+    }
+    Ok(values)
+}
+
+/// Annotates a copy of the dataset.
+pub fn annotate(options: &AnnotateOptions) -> Result<AnnotateReport> {
+    let model = Model::load(&options.value).with_context(|| format!("--value {}", options.value.display()))?;
+    if model.config.kind != ModelKind::Value {
+        bail!("--value {}: a policy checkpoint, not a value model (train one with --value)", options.value.display());
+    }
+    let ds = Dataset::open(&options.dataset).with_context(|| format!("--dataset {}", options.dataset.display()))?;
+    let cams = ds.cameras();
+    let mut camera_index = Vec::new();
+    for want in &model.config.cameras {
+        let Some(i) = cams.iter().position(|(c, _, _)| c == want) else {
+            bail!("--dataset {} has no camera `{want}`, which the value model reads", options.dataset.display());
+        };
+        camera_index.push(i);
+    }
+    // Pass 1: advantages of every episode, pooled per task for the thresholds.
+    let bar = super::progress(ds.episodes.len() as u64, "values");
+    let mut advantages: Vec<Vec<f64>> = Vec::with_capacity(ds.episodes.len());
+    let mut by_task: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for e in &ds.episodes {
+        let task = e.tasks.first().cloned().unwrap_or_default();
+        let Some(t) = model.task_index(&task) else {
+            bail!("episode {} has task {task:?}, which the value model was not trained on", e.index);
+        };
+        let frames = ds.read_episode(e.index)?;
+        let a = td_advantages(&episode_values(&model, &frames, &camera_index, t)?, options.lookahead, None);
+        by_task.entry(task).or_default().extend(&a);
+        advantages.push(a);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let deltas = thresholds(&by_task, options.threshold).map_err(|e| anyhow::anyhow!("threshold: {e}"))?;
+    // Pass 2: the same frames with their labels, into a new dataset.
+    let spec = DatasetSpec {
+        fps: ds.info.fps,
+        robot_type: ds.info.robot_type.clone().unwrap_or_else(|| "aloha".into()),
+        cameras: cams.clone(),
+        video: ds.has_video() && record::lerobot::video::available_encoder().is_some(),
+        advantage: true,
+    };
+    let mut writer =
+        DatasetWriter::create(&options.out, spec).with_context(|| format!("--out {}", options.out.display()))?;
+    let bar = super::progress(ds.episodes.len() as u64, "writing");
+    let mut positives: BTreeMap<String, (usize, usize)> = BTreeMap::new();
+    for (e, a) in ds.episodes.iter().zip(&advantages) {
+        let task = e.tasks.first().cloned().unwrap_or_default();
+        let z = labels(a, deltas[&task]);
+        let mut frames = ds.read_episode(e.index)?;
+        for (f, label) in frames.iter_mut().zip(&z) {
+            f.advantage = Some(*label);
+        }
+        let counts = positives.entry(task).or_default();
+        counts.0 += z.len();
+        counts.1 += z.iter().filter(|v| **v).count();
+        writer.write_episode(&e.meta, &frames)?;
+        bar.inc(1);
+    }
+    writer.flush()?;
+    bar.finish_and_clear();
+    Ok(AnnotateReport {
+        out: options.out.display().to_string(),
+        episodes: ds.episodes.len(),
+        tasks: positives
+            .into_iter()
+            .map(|(task, (n, p))| TaskLabels {
+                delta: deltas[&task],
+                frames: n,
+                positive_fraction: p as f64 / n.max(1) as f64,
+                task,
+            })
+            .collect(),
+    })
+}
