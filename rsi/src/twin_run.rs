@@ -174,7 +174,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
             // Lockstep: the simulation waits for the policy. A new chunk every 25 steps
             // (half a chunk), as openpi's ALOHA runtime re-plans.
             if step >= next_chunk_step {
-                let obs = observation(&twin, &observer, &measured, &task, step, start.start_ns)?;
+                let obs = observation(&twin, &observer.0, &observer.1, &measured, &task, step, start.start_ns)?;
                 let reply = transport.infer(&obs).with_context(|| format!("the policy at step {step}"))?;
                 let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
                 next_chunk_step = step + 25;
@@ -286,10 +286,11 @@ fn png_bytes(frame: &Frame) -> Result<Vec<u8>> {
     Ok(out)
 }
 
-/// What the policy sees: joint state and the three cameras (never object poses).
-fn observation(
+/// What the policy sees: joint state and the cameras (never object poses).
+pub(crate) fn observation(
     twin: &Twin,
-    (renderer, cams): &(Renderer, [Camera; 3]),
+    renderer: &Renderer,
+    cams: &[Camera],
     state: &control::JointVector,
     task: &str,
     step: u64,

@@ -229,6 +229,24 @@ fn the_checkpoint_serves_and_evaluates_in_the_twin() {
     let _ = server.wait();
 }
 
+/// V(o_t, l) of every frame (cam_high, at the 8 px the test models use).
+fn values_of(model: &Model, frames: &[RecordedFrame], task: usize) -> Vec<f32> {
+    let chws: Vec<Vec<u8>> = frames
+        .iter()
+        .map(|f| {
+            let mut chw = vec![0u8; 3 * 8 * 8];
+            rsi::learner::samples::downsample_chw(&f.images[0].rgb, SIDE, SIDE, 8, &mut chw);
+            chw
+        })
+        .collect();
+    let inputs: Vec<SampleInput<'_>> = frames
+        .iter()
+        .enumerate()
+        .map(|(t, f)| SampleInput { images: &chws[t], state: &f.state, task, advantage: true, time_s: t as f32 / 50.0 })
+        .collect();
+    model.values(&inputs).unwrap()
+}
+
 /// The value model learns RECAP's progress target: on the training episodes its values
 /// rise towards the end (eq. td_advantage then reads progress from them), and it is
 /// refused where a policy is wanted.
@@ -243,26 +261,7 @@ fn the_value_model_learns_progress() {
     let report = train(&opts).unwrap();
     assert!(report.last_loss.unwrap() < 0.5 * report.first_loss.unwrap(), "{report:?}");
     let model = Model::load(&ckpt).unwrap();
-    let frames = episode(0, 80);
-    let images: Vec<Vec<u8>> = (0..80)
-        .map(|i| {
-            let img = image(0, i);
-            let mut chw = vec![0u8; 3 * 8 * 8];
-            rsi::learner::samples::downsample_chw(&img.rgb, SIDE, SIDE, 8, &mut chw);
-            chw
-        })
-        .collect();
-    let task = model.task_index(TASKS[0]).unwrap();
-    let inputs: Vec<SampleInput<'_>> = (0..80)
-        .map(|t| SampleInput {
-            images: &images[t],
-            state: &frames[t].state,
-            task,
-            advantage: true,
-            time_s: t as f32 / 50.0,
-        })
-        .collect();
-    let v = model.values(&inputs).unwrap();
+    let v = values_of(&model, &episode(0, 80), model.task_index(TASKS[0]).unwrap());
     let (early, late) = (v[..20].iter().sum::<f32>() / 20.0, v[60..].iter().sum::<f32>() / 20.0);
     assert!(late > early + 0.3, "values should rise towards success: early {early}, late {late}");
     let e = BuiltinPolicy::load(&ckpt).err().unwrap();
@@ -300,20 +299,7 @@ fn annotation_writes_the_labels_the_value_model_implies() {
     let model = Model::load(&value).unwrap();
     let frames = ds.read_episode(0).unwrap();
     let task = model.task_index(&ds.episodes[0].tasks[0]).unwrap();
-    let chws: Vec<Vec<u8>> = frames
-        .iter()
-        .map(|f| {
-            let mut chw = vec![0u8; 3 * 8 * 8];
-            rsi::learner::samples::downsample_chw(&f.images[0].rgb, SIDE, SIDE, 8, &mut chw);
-            chw
-        })
-        .collect();
-    let inputs: Vec<SampleInput<'_>> = frames
-        .iter()
-        .enumerate()
-        .map(|(t, f)| SampleInput { images: &chws[t], state: &f.state, task, advantage: true, time_s: t as f32 / 50.0 })
-        .collect();
-    let v: Vec<f64> = model.values(&inputs).unwrap().into_iter().map(f64::from).collect();
+    let v: Vec<f64> = values_of(&model, &frames, task).into_iter().map(f64::from).collect();
     let a = td_advantages(&v, 10, None);
     let entry = report.tasks.iter().find(|t| t.task == ds.episodes[0].tasks[0]).unwrap();
     let want = labels(&a, entry.delta);
@@ -338,4 +324,38 @@ fn annotation_writes_the_labels_the_value_model_implies() {
     )
     .unwrap();
     assert!(loaded.advantage.iter().any(|z| *z) && loaded.advantage.iter().any(|z| !*z));
+}
+
+/// Evaluation is deterministic and thread-count independent: the same seed gives the
+/// same trials (resets, outcomes, times) on one worker or two, and its resets are not
+/// the collection's.
+#[test]
+fn evaluation_trials_do_not_depend_on_the_worker_count() {
+    use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
+    use rsi::eval::{EvalOptions, eval_seed, evaluate};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("ckpt");
+    train(&options(&data, ckpt.clone(), 1)).unwrap();
+    let scene = sim_twin::Scene::load("s3").unwrap();
+    let station = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap();
+    let make = || -> anyhow::Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&ckpt)?))) };
+    let run = |threads| {
+        let options = EvalOptions {
+            tasks: vec!["S3-2".into()],
+            episodes: 3,
+            seed: 5,
+            threads,
+            rollout: RolloutOptions { max_seconds: 0.6, image_size: 32, ..Default::default() },
+        };
+        evaluate(&scene, &station, "tiny", &options, &make, &|_| {}).unwrap()
+    };
+    let (one, two) = (run(1), run(2));
+    assert_eq!(one.trials, two.trials);
+    assert_eq!(one.trials.len(), 3);
+    for (k, t) in one.trials.iter().enumerate() {
+        assert_eq!(t.seed, Some(eval_seed(5, "S3-2", k as u64)));
+        assert_ne!(t.seed, Some(motion::demo::attempt_seed(5, "S3-2", k as u64)));
+    }
 }

@@ -34,6 +34,9 @@ const MAX_PENDING_FRAMES: usize = 2 * ROW_GROUP_FRAMES;
 struct Pending {
     frame: RecordedFrame,
     png: Vec<Option<Vec<u8>>>,
+    /// Each camera's image statistics, merged in frame order when the row is written:
+    /// the encoder threads finish in any order, and float sums depend on the order.
+    stats: Vec<Option<Stat>>,
     missing: usize,
 }
 
@@ -174,7 +177,7 @@ impl<'a> EpisodeWriter<'a> {
                     .merge(&image_stat(image));
                 self.videos[c].push(&image.rgb)?;
             }
-            self.pending.push_back(Pending { frame, png: Vec::new(), missing: 0 });
+            self.pending.push_back(Pending { frame, png: Vec::new(), stats: Vec::new(), missing: 0 });
             self.pushed += 1;
             while self.complete_front() >= ROW_GROUP_FRAMES {
                 self.write_rows(ROW_GROUP_FRAMES)?;
@@ -185,7 +188,7 @@ impl<'a> EpisodeWriter<'a> {
         for (camera, image) in images.into_iter().enumerate() {
             self.dataset.encoder.submit(ImageTag { generation: self.generation, frame: self.pushed, camera }, image);
         }
-        self.pending.push_back(Pending { frame, png: vec![None; missing], missing });
+        self.pending.push_back(Pending { frame, png: vec![None; missing], stats: vec![None; missing], missing });
         self.pushed += 1;
         self.collect(false)?;
         while self.pending.len() > MAX_PENDING_FRAMES {
@@ -213,10 +216,9 @@ impl<'a> EpisodeWriter<'a> {
                 continue; // an abandoned episode's image
             }
             let png = done.png.map_err(|e| RecordError::BadEpisode(format!("frame {}: {e}", done.tag.frame)))?;
-            let cam = &self.dataset.spec.cameras[done.tag.camera].0;
-            self.stats.entry(format!("observation.images.{cam}")).or_insert_with(|| Stat::new(3)).merge(&done.stat);
             let p = &mut self.pending[done.tag.frame - self.first_pending];
             p.png[done.tag.camera] = Some(png);
+            p.stats[done.tag.camera] = Some(done.stat);
             p.missing -= 1;
         }
         while self.complete_front() >= ROW_GROUP_FRAMES {
@@ -232,6 +234,14 @@ impl<'a> EpisodeWriter<'a> {
     /// Writes the first `n` pending frames (all complete) as one row group.
     fn write_rows(&mut self, n: usize) -> Result<()> {
         let rows: Vec<Pending> = self.pending.drain(..n).collect();
+        for p in &rows {
+            for (c, stat) in p.stats.iter().enumerate() {
+                if let Some(stat) = stat {
+                    let cam = &self.dataset.spec.cameras[c].0;
+                    self.stats.entry(format!("observation.images.{cam}")).or_insert_with(|| Stat::new(3)).merge(stat);
+                }
+            }
+        }
         let first = self.first_pending;
         self.first_pending += n;
         let fps = self.dataset.spec.fps as f64;

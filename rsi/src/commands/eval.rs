@@ -11,7 +11,7 @@ use super::{check_seconds, emit};
 use crate::EvalArgs;
 
 /// A policy spec as `--policy` takes it: a checkpoint folder, `ws://...` or `shm:...`.
-pub fn policy_factory(spec: &str, api_key: Option<String>) -> Result<(Box<MakePolicy>, bool)> {
+pub fn policy_factory(spec: &str, api_key: Option<String>) -> Result<(Box<MakePolicy<'static>>, bool)> {
     if spec.starts_with("ws://") || spec.starts_with("shm:") {
         let spec = spec.to_string();
         let f = move || -> Result<Box<dyn ChunkSource>> {

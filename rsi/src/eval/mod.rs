@@ -22,7 +22,7 @@ pub fn eval_seed(seed: u64, task: &str, k: u64) -> u64 {
 }
 
 /// Makes one worker's policy: loads a checkpoint, or connects to a policy process.
-pub type MakePolicy = dyn Fn() -> Result<Box<dyn ChunkSource>> + Sync;
+pub type MakePolicy<'a> = dyn Fn() -> Result<Box<dyn ChunkSource>> + Sync + 'a;
 
 /// What to evaluate.
 #[derive(Clone, Debug)]
@@ -47,7 +47,7 @@ pub fn evaluate(
     station: &Station,
     policy_name: &str,
     options: &EvalOptions,
-    make_policy: &MakePolicy,
+    make_policy: &MakePolicy<'_>,
     on_trial: &(dyn Fn(&Trial) + Sync),
 ) -> Result<EvaluationReport> {
     let tasks: Vec<_> = if options.tasks.is_empty() {

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use control::{ControlInput, ControlLoop, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot, RunMode};
 use policy_bridge::protocol::{ActionReply, Observation};
 use policy_bridge::runner::PolicyTransport;
-use sim_twin::render::{Camera, Frame, Renderer};
+use sim_twin::render::{Camera, Renderer};
 use sim_twin::scene::TaskSpec;
 use sim_twin::{Scene, Station, Twin};
 
@@ -96,7 +96,17 @@ pub fn rollout(
     let mut last = sim_twin::success::check(&twin, task);
     for step in 0..steps {
         if step % options.replan_steps.max(1) == 0 {
-            let obs = observe(&twin, &renderer, &cams, &measured, &task.instruction, step)?;
+            let mut obs = crate::twin_run::observation(
+                &twin,
+                &renderer,
+                &cams,
+                &measured,
+                &task.instruction,
+                step,
+                step * 20_000_000,
+            )?;
+            // The positive advantage condition at test time (paper sec. 3.3).
+            obs.advantage = Some(true);
             let reply = policy.chunk(&obs).with_context(|| format!("policy request at step {step}"))?;
             let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
             requests += 1;
@@ -126,32 +136,4 @@ pub fn rollout(
         }
     }
     Ok(RolloutOutcome { success: false, seconds: options.max_seconds, reason: last.reason, requests, interventions })
-}
-
-fn observe(
-    twin: &Twin,
-    renderer: &Renderer,
-    cams: &[Camera],
-    state: &control::JointVector,
-    prompt: &str,
-    step: u64,
-) -> Result<Observation> {
-    let mut images = Vec::with_capacity(cams.len());
-    for c in cams {
-        let mut frame = Frame::new(c.width, c.height);
-        renderer.render(twin, c, &mut frame)?;
-        images.push((
-            c.name.as_str().to_string(),
-            policy_bridge::Image { height: frame.height, width: frame.width, rgb: frame.rgb },
-        ));
-    }
-    Ok(Observation {
-        state: state.0.map(|x| x as f32),
-        images,
-        prompt: prompt.to_string(),
-        advantage: Some(true),
-        episode: 0,
-        step,
-        timestamp_ns: step * 20_000_000,
-    })
 }
