@@ -152,10 +152,10 @@ pub fn summarize(policy: &str, setting: &str, trials: Vec<Trial>) -> EvaluationR
 /// The report as a table, percentages rounded half up to one decimal.
 pub fn table(r: &EvaluationReport) -> String {
     let mut out = format!("evaluation of {} ({}), {} trials\n", r.policy, r.setting, r.trials.len());
-    out += &format!("{:<12}{:<10}{:>8}{:>10}{:>20}\n", "scene", "task", "trials", "success", "Wilson 95 %");
+    out += &format!("{:<14}{:<10}{:>8}{:>10}{:>20}\n", "scene", "task", "trials", "success", "Wilson 95 %");
     for t in &r.tasks {
         out += &format!(
-            "{:<12}{:<10}{:>8}{:>9.1}%{:>11.1} - {:.1}%\n",
+            "{:<14}{:<10}{:>8}{:>9.1}%{:>11.1} - {:.1}%\n",
             t.scene,
             t.task,
             t.trials,
@@ -167,7 +167,7 @@ pub fn table(r: &EvaluationReport) -> String {
     for s in &r.scenes {
         let sd = s.sd_percent.map_or("-".to_string(), |v| format!("{:.1}", round_half_up(v, 1)));
         out +=
-            &format!("{:<12}mean {:.1}% (SD {sd}) over {} tasks\n", s.scene, round_half_up(s.mean_percent, 1), s.tasks);
+            &format!("{:<14}mean {:.1}% (SD {sd}) over {} tasks\n", s.scene, round_half_up(s.mean_percent, 1), s.tasks);
     }
     out += &format!("scene-balanced mean {:.1}%\n", round_half_up(r.scene_balanced_percent, 1));
     out

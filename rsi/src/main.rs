@@ -478,8 +478,9 @@ pub struct TrainingFlags {
     /// Side of the square network input, px (camera images are box-filtered to it).
     #[arg(long, default_value_t = 48)]
     image_size: usize,
-    /// Cameras stacked into the input, comma separated.
-    #[arg(long, value_delimiter = ',', default_value = "cam_high")]
+    /// Cameras stacked into the input, comma separated (the wrist cameras matter: on S3
+    /// with 50 demos per subtask, 7.5 % success from cam_high alone, 28.8 % with all three).
+    #[arg(long, value_delimiter = ',', default_value = "cam_high,cam_left_wrist,cam_right_wrist")]
     cameras: Vec<String>,
     /// Keypoints (feature maps of the spatial soft-argmax).
     #[arg(long, default_value_t = 32)]
