@@ -17,6 +17,13 @@ fn training_options(args: &TrainingFlags, threads: usize) -> Result<TrainOptions
     if args.epochs == 0 || args.batch == 0 || args.horizon == 0 || args.stride == 0 {
         bail!("--epochs, --batch, --horizon and --stride must be at least 1");
     }
+    if args.horizon > control::MAX_CHUNK_LEN {
+        bail!(
+            "--horizon: {} steps is more than the control loop executes per chunk ({})",
+            args.horizon,
+            control::MAX_CHUNK_LEN
+        );
+    }
     if !(8..=256).contains(&args.image_size) || args.image_size % rsi::learner::network::PATCH != 0 {
         bail!("--image-size: {} is invalid, expected a multiple of 4 in 8..=256 px", args.image_size);
     }

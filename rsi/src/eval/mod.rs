@@ -77,6 +77,14 @@ pub fn evaluate(
                         let task = &tasks[t];
                         let seed = eval_seed(options.seed, &task.id, u64::from(k));
                         let out = rollout(scene, station, task, seed, policy.as_mut(), &options.rollout)?;
+                        // A result that is not the policy's alone must never be reported.
+                        if out.interventions > 0 {
+                            bail!(
+                                "{} episode {k}: {} ticks ran under recovery or the operator in an evaluation",
+                                task.id,
+                                out.interventions
+                            );
+                        }
                         let trial = Trial {
                             scene: scene.spec.name.clone(),
                             task: task.id.clone(),

@@ -63,7 +63,8 @@ pub struct RolloutOutcome {
     pub reason: String,
     /// Policy requests made.
     pub requests: u64,
-    /// Recovery or operator commands seen (always 0: evaluation mode forbids them).
+    /// Ticks commanded by recovery or the operator (evaluation mode forbids both;
+    /// `evaluate` refuses a trial where this is not 0).
     pub interventions: u64,
 }
 
