@@ -77,6 +77,13 @@ pub struct EvaluationReport {
     pub scenes: Vec<SceneResult>,
     /// Mean of the scene means, percent.
     pub scene_balanced_percent: f64,
+    /// Successes over every trial (pooled counts weight tasks by their trials, unlike
+    /// the scene-balanced mean).
+    #[serde(default)]
+    pub pooled_successes: u32,
+    /// Trials in all.
+    #[serde(default)]
+    pub pooled_trials: u32,
 }
 
 /// The 95 % Wilson interval of `successes` in `n` trials, as fractions (eq. si-eq:wilson).
@@ -97,6 +104,34 @@ pub fn round_half_up(x: f64, decimals: i32) -> f64 {
     let f = 10f64.powi(decimals);
     let clean = (x * 1e9).round() / 1e9;
     (clean * f + 0.5).floor() / f
+}
+
+/// Mean and sample SD (n - 1 in the denominator) of task success rates, percent; the
+/// SD is `None` for fewer than two rates. The scene summary of appendix si-sec:statistics.
+pub fn mean_sd(rates: &[f64]) -> (f64, Option<f64>) {
+    if rates.is_empty() {
+        return (0.0, None);
+    }
+    let m = rates.len() as f64;
+    let mean = rates.iter().sum::<f64>() / m;
+    let sd = (rates.len() > 1).then(|| (rates.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (m - 1.0)).sqrt());
+    (mean, sd)
+}
+
+/// The scene-balanced mean: every scene weighs the same, whatever its number of tasks.
+pub fn scene_balanced(scene_means: &[f64]) -> f64 {
+    if scene_means.is_empty() { 0.0 } else { scene_means.iter().sum::<f64>() / scene_means.len() as f64 }
+}
+
+/// Per-task differences `d_j = a_j - b_j` (adaptive - static), then their mean and
+/// sample SD in percentage points; `None` when the two lists do not pair up.
+pub fn paired_differences(a: &[f64], b: &[f64]) -> Option<(Vec<f64>, f64, Option<f64>)> {
+    if a.len() != b.len() || a.is_empty() {
+        return None;
+    }
+    let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
+    let (mean, sd) = mean_sd(&d);
+    Some((d, mean, sd))
 }
 
 /// Summarizes `trials` (see the module docs).
@@ -137,16 +172,23 @@ pub fn summarize(policy: &str, setting: &str, trials: Vec<Trial>) -> EvaluationR
         .iter()
         .map(|scene| {
             let rates: Vec<f64> = tasks.iter().filter(|t| &t.scene == scene).map(|t| t.success_percent).collect();
-            let m = rates.len() as f64;
-            let mean = rates.iter().sum::<f64>() / m;
-            let sd =
-                (rates.len() > 1).then(|| (rates.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (m - 1.0)).sqrt());
+            let (mean, sd) = mean_sd(&rates);
             SceneResult { scene: scene.clone(), tasks: rates.len() as u32, mean_percent: mean, sd_percent: sd }
         })
         .collect();
-    let scene_balanced_percent =
-        if scenes.is_empty() { 0.0 } else { scenes.iter().map(|s| s.mean_percent).sum::<f64>() / scenes.len() as f64 };
-    EvaluationReport { policy: policy.into(), setting: setting.into(), trials, tasks, scenes, scene_balanced_percent }
+    let scene_balanced_percent = scene_balanced(&scenes.iter().map(|s| s.mean_percent).collect::<Vec<_>>());
+    let pooled_successes = tasks.iter().map(|t| t.successes).sum();
+    let pooled_trials = tasks.iter().map(|t| t.trials).sum();
+    EvaluationReport {
+        policy: policy.into(),
+        setting: setting.into(),
+        trials,
+        tasks,
+        scenes,
+        scene_balanced_percent,
+        pooled_successes,
+        pooled_trials,
+    }
 }
 
 /// The report as a table, percentages rounded half up to one decimal.
@@ -169,7 +211,12 @@ pub fn table(r: &EvaluationReport) -> String {
         out +=
             &format!("{:<14}mean {:.1}% (SD {sd}) over {} tasks\n", s.scene, round_half_up(s.mean_percent, 1), s.tasks);
     }
-    out += &format!("scene-balanced mean {:.1}%\n", round_half_up(r.scene_balanced_percent, 1));
+    out += &format!(
+        "scene-balanced mean {:.1}%; pooled {}/{}\n",
+        round_half_up(r.scene_balanced_percent, 1),
+        r.pooled_successes,
+        r.pooled_trials
+    );
     out
 }
 
