@@ -1,12 +1,17 @@
 //! The EmbodiRSI learning loop and the `embodirsi` command line.
 //!
-//! This crate grows issue by issue (collection, monitor, recovery, attribution,
-//! datasets, training, evaluation). Today it runs the control loop against the twin
-//! (`twin_run`) and holds the benchmarks.
+//! Where each part of the loop lives: validated demonstrations (`collect`), the rollout
+//! monitor (`monitor`), Collaborative Error Correction (`recovery`), failure attribution,
+//! the grid and the collection distribution (`attribution`), the built-in learner, value
+//! model and advantage labels (`learner`), autonomous evaluation (`eval`), the rounds
+//! that tie them together (`rounds`) and their reports (`report`); `twin_run` runs the
+//! control loop against the twin, `bench` holds the benchmarks.
 #![warn(missing_docs)]
 
+pub mod attribution;
 pub mod bench;
 pub mod collect;
 pub mod eval;
 pub mod learner;
+pub mod monitor;
 pub mod twin_run;
