@@ -221,6 +221,31 @@ impl DemoGenerator {
         Ok(timed)
     }
 
+    /// Collaborative Error Correction's planning (paper sec. 3.3.2) on `twin` paused where
+    /// a policy left it: the stored program re-grounded to the objects' current poses
+    /// (eq. recovery_grasp: every grasp waypoint follows `T_o^cur (T_o^0)^-1`) and
+    /// sequenced from the current joint state, then fresh grasp candidates in their
+    /// deterministic screening order; the first that passes the planning, mesh, view and
+    /// motion validators wins. The twin is borrowed immutably: probing never advances the
+    /// simulation. Returns the plan and how many candidates were probed.
+    pub fn plan_correction(&self, twin: &Twin, index: usize, seed: u64) -> Result<(TimedProgram, usize), Rejection> {
+        let task = &self.tasks[index];
+        let mut probed = 1;
+        let stored = self.programs[index].as_ref().map_err(|e| Rejection::new(Validator::Planning, e.to_string()));
+        let first = stored.and_then(|p| self.plan_checked(twin, p, seed));
+        let Err(rejection) = first else { return first.map(|t| (t, probed)) };
+        let world = CollisionWorld::from_twin(twin);
+        if let Ok(fresh) = program::make_programs(twin, &self.model, &world, task, REPAIR_PROGRAMS) {
+            for p in &fresh {
+                probed += 1;
+                if let Ok(timed) = self.plan_checked(twin, p, seed) {
+                    return Ok((timed, probed));
+                }
+            }
+        }
+        Err(rejection)
+    }
+
     /// One attempt at task `index` with reset `seed` inside `ranges`.
     pub fn attempt(
         &self,

@@ -14,4 +14,6 @@ pub mod collect;
 pub mod eval;
 pub mod learner;
 pub mod monitor;
+pub mod monitored;
+pub mod recovery;
 pub mod twin_run;

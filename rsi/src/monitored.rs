@@ -1,0 +1,267 @@
+//! One monitored training rollout (paper sec. 3.3.1-3.3.2): the current policy drives
+//! the twin through the control loop in lockstep; the [`monitor`](crate::monitor) looks
+//! at 5 Hz and proposes continue / recover / complete to the loop's gates; an accepted
+//! recovery pauses the simulation for [`recovery`](crate::recovery) planning, runs the
+//! correction on the recovery port and hands back to the policy, whose observations are
+//! refreshed at once. Recovery requests, executed corrections and the final outcome are
+//! separate events. Every 50 Hz step can be recorded; the caller keeps the episode only
+//! if it succeeded (corrected ones included) and feeds the record to attribution.
+
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result};
+use control::{
+    ControlInput, ControlLoop, Event, GateVerdict, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot, RunMode,
+    Source,
+};
+use motion::demo::DemoGenerator;
+use record::lerobot::EpisodeWriter;
+use record::{DataSource, EpisodeEvent, EpisodeEventKind};
+use sim_twin::render::{Camera, Renderer};
+
+use crate::attribution::RolloutRecord;
+use crate::eval::rollout::{ChunkSource, RolloutOptions};
+use crate::monitor::judge::ExternalJudge;
+use crate::monitor::{Failure, MonitorSettings, ProgrammaticMonitor, Watched};
+use crate::recovery::{ActiveCorrection, CorrectionMode};
+
+/// How a monitored rollout runs.
+#[derive(Clone, Debug)]
+pub struct MonitoredOptions {
+    /// Time limit, policy image size, re-planning interval.
+    pub rollout: RolloutOptions,
+    /// The programmatic checks.
+    pub monitor: MonitorSettings,
+    /// What a correction provides.
+    pub correction: CorrectionMode,
+    /// The loop's run mode: `SimCollection` lets the gates accept recoveries;
+    /// `Evaluation` forbids them (the monitor still proposes, the gates refuse).
+    pub mode: RunMode,
+}
+
+impl Default for MonitoredOptions {
+    fn default() -> Self {
+        MonitoredOptions {
+            rollout: RolloutOptions::default(),
+            monitor: MonitorSettings::default(),
+            correction: CorrectionMode::default(),
+            mode: RunMode::SimCollection,
+        }
+    }
+}
+
+/// Where the episode's frames go.
+pub struct EpisodeSink<'a, 'd> {
+    /// The open episode.
+    pub writer: &'a mut EpisodeWriter<'d>,
+    /// Renders the recorded cameras.
+    pub renderer: &'a Renderer,
+    /// The recorded cameras.
+    pub cameras: &'a [Camera],
+}
+
+/// What a monitored rollout came to.
+#[derive(Clone, Debug)]
+pub struct MonitoredEpisode {
+    /// The stored record (without attribution: that comes after the round).
+    pub record: RolloutRecord,
+    /// Requests, corrections, gate verdicts and the outcome, in time order.
+    pub events: Vec<EpisodeEvent>,
+    /// `rollout`, or `rollout_with_correction` once a correction ran.
+    pub data_source: DataSource,
+    /// Ticks commanded by the recovery port.
+    pub recovery_ticks: u64,
+}
+
+/// Runs rollout `number` of task `index` from the p_0 reset drawn with `seed`.
+#[allow(clippy::too_many_arguments)] // each is one independent input of the episode
+pub fn run_monitored(
+    generator: &DemoGenerator,
+    index: usize,
+    seed: u64,
+    number: u64,
+    policy: &mut dyn ChunkSource,
+    options: &MonitoredOptions,
+    mut sink: Option<EpisodeSink<'_, '_>>,
+    mut judge: Option<&mut ExternalJudge>,
+) -> Result<MonitoredEpisode> {
+    let compiled = generator.tasks()[index].clone();
+    let mut twin = generator.twin(seed, &BTreeMap::new())?;
+    let task = twin
+        .scene()
+        .spec
+        .tasks
+        .iter()
+        .find(|t| t.id == compiled.id)
+        .cloned()
+        .context("the compiled task is not in the scene")?;
+    let groups = |object: usize| {
+        let name = &twin.scene().spec.objects[object].name;
+        twin.scene().spec.reset_groups.iter().find(|g| g.members.contains(name)).map(|g| g.name.clone())
+    };
+    let (source_group, target_group) = (groups(compiled.source), groups(compiled.target));
+    let reset = twin.reset_sample().groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect();
+    let watched = Watched::new(&twin, &task, &compiled);
+    let mut monitor = ProgrammaticMonitor::new(options.monitor.clone());
+    let config = LoopConfig { mode: options.mode, ..LoopConfig::default() };
+    let settings = config.validate().context("loop configuration")?;
+    let period = settings.period_ns;
+    let ticks_per_step = (20_000_000 / period).max(1);
+    let mut channels = Box::new(LoopChannels::new());
+    let (ports, mut client) = channels.split();
+    twin.enable().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let initial = twin.read_state().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let start_ns = twin.time_ns();
+    let mut cl = ControlLoop::new(settings, ports, &initial);
+    let mut pacer = LockstepPacer::new(period);
+    let renderer = Renderer::new(&twin);
+    let cams = Camera::default_rig(options.rollout.image_size, options.rollout.image_size);
+    let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    let steps = (options.rollout.max_seconds * 50.0).ceil() as u64;
+    let (mut measured, mut command) = (initial.position, initial.position);
+    let mut events = Vec::new();
+    let mut next_request = 0u64;
+    // The correction and its step, counted from the accepted gate.
+    let mut correction: Option<(ActiveCorrection, usize)> = None;
+    let (mut requested, mut executed, mut recovery_ticks) = (0u32, 0u32, 0u64);
+    let mut last_failure: Option<Failure> = None;
+    let mut ever_held = false;
+    let mut completed_by_gate = false;
+    let mut episode_ticks = 0u64;
+    let push = |events: &mut Vec<EpisodeEvent>, kind, reason: String, tick: u64| {
+        events.push(EpisodeEvent { time_s: tick as f64 * period as f64 * 1e-9, kind, reason });
+    };
+    'episode: for step in 0..steps {
+        // A running correction advances one step; when it ends, control goes back to
+        // the policy, whose observation is refreshed in this same step.
+        if let Some((c, r)) = correction.as_mut() {
+            *r += 1;
+            if c.finished(*r) {
+                let _ = client.inputs.enqueue(ControlInput::RecoveryDone);
+                correction = None;
+                monitor.restart_clocks();
+                next_request = step;
+            } else if let Some(chunk) = c.chunk_at(*r) {
+                let _ = client.recovery_chunks.enqueue(chunk);
+            }
+        }
+        if correction.is_none() && step >= next_request {
+            let mut obs = crate::twin_run::observation(
+                &twin,
+                &renderer,
+                &cams,
+                &measured,
+                &task.instruction,
+                step,
+                step * 20_000_000,
+            )?;
+            obs.advantage = Some(true);
+            let reply = policy.chunk(&obs).with_context(|| format!("policy request at step {step}"))?;
+            let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
+            next_request = step + options.rollout.replan_steps.max(1);
+        }
+        // The monitor looks at 5 Hz, from the state at the start of the step.
+        if step % 10 == 0 && step > 0 {
+            let snap = watched.snapshot(&twin, &command, step as f64 / 50.0);
+            let mut d = monitor.observe(snap, twin.time_ns());
+            if let Some(j) = judge.as_deref_mut() {
+                let request = serde_json::json!({
+                    "kind": "decide", "task": task.id, "instruction": task.instruction,
+                    "time_s": step as f64 / 50.0, "programmatic": d,
+                });
+                d = j.decide(&request, &d)?;
+            }
+            ever_held |= d.ever_held;
+            if d.failure.is_some() {
+                last_failure = d.failure;
+            }
+            if d.decision.kind != control::DecisionKind::Continue {
+                let _ = client.decisions.enqueue(d.decision);
+                // The loop logs the request and its verdict; this is the monitor's why.
+                push(&mut events, EpisodeEventKind::Gate, format!("monitor: {}", d.reason), episode_ticks);
+            }
+        }
+        for t in 0..ticks_per_step {
+            let start = pacer.wait_next();
+            let record = cl.tick(&mut twin, &start);
+            episode_ticks += 1;
+            measured = record.state.position;
+            command = record.command.position;
+            if record.source == Source::Recovery {
+                recovery_ticks += 1;
+            }
+            if t == 0
+                && let Some(s) = sink.as_mut()
+            {
+                let frame = crate::twin_run::recorded_frame(&twin, s.renderer, s.cameras, &record)?;
+                s.writer.push(frame)?;
+            }
+            while client.records.dequeue().is_some() {}
+            while let Some(e) = client.events.dequeue() {
+                if let Some(ev) = EpisodeEvent::from_loop(&e, start_ns) {
+                    events.push(ev);
+                }
+                match e.event {
+                    Event::Gate { verdict: GateVerdict::RecoverAccepted, .. } => {
+                        // The simulation pauses here: planning only reads the twin.
+                        match generator.plan_correction(&twin, index, seed ^ number) {
+                            Ok((program, probed)) => {
+                                let c = ActiveCorrection::new(&program, options.correction, probed);
+                                if let Some(chunk) = c.chunk_at(0) {
+                                    let _ = client.recovery_chunks.enqueue(chunk);
+                                }
+                                let why = format!(
+                                    "correction planned ({} steps, {probed} candidate(s) probed, {:?})",
+                                    c.len(),
+                                    options.correction
+                                );
+                                push(&mut events, EpisodeEventKind::Correction, why, episode_ticks - 1);
+                                executed += 1;
+                                requested += 1;
+                                correction = Some((c, 0));
+                            }
+                            Err(rejection) => {
+                                requested += 1;
+                                let _ = client.inputs.enqueue(ControlInput::RecoveryFailed);
+                                let why = format!("no correction could be planned: {rejection}");
+                                push(&mut events, EpisodeEventKind::RecoveryRequest, why, episode_ticks - 1);
+                            }
+                        }
+                    }
+                    Event::EpisodeComplete => completed_by_gate = true,
+                    _ => {}
+                }
+            }
+            if completed_by_gate {
+                break 'episode;
+            }
+        }
+    }
+    let final_check = sim_twin::success::check(&twin, &task);
+    let success = final_check.success;
+    let outcome = if success { "success".to_string() } else { format!("failure: {}", final_check.reason) };
+    push(&mut events, EpisodeEventKind::Outcome, outcome, episode_ticks);
+    let data_source = if executed > 0 { DataSource::RolloutWithCorrection } else { DataSource::Rollout };
+    Ok(MonitoredEpisode {
+        record: RolloutRecord {
+            task: compiled.id.clone(),
+            number,
+            seed,
+            reset,
+            source_group,
+            target_group,
+            completed: true,
+            success,
+            recoveries_requested: requested,
+            corrections_executed: executed,
+            failure: if success { None } else { last_failure },
+            ever_held,
+            seconds: episode_ticks as f64 * period as f64 * 1e-9,
+            episode_index: None,
+            attribution: None,
+        },
+        events,
+        data_source,
+        recovery_ticks,
+    })
+}

@@ -1,0 +1,77 @@
+//! Collaborative Error Correction in a monitored rollout: a policy that never moves
+//! fails the task alone; under the monitor the stall is diagnosed, the gate accepts a
+//! recovery, the correction is planned from where the arm is, with the object displaced
+//! by its reset from where the stored program was made, and the task completes. In the
+//! evaluation mode the same proposals are refused by the gates and nothing but the
+//! policy ever commands the robot.
+
+use anyhow::Result;
+use control::{GateReason, GateVerdict, RunMode};
+use motion::demo::DemoGenerator;
+use policy_bridge::protocol::{ActionReply, Observation};
+use record::{DataSource, EpisodeEventKind};
+use rsi::eval::rollout::{ChunkSource, RolloutOptions, rollout};
+use rsi::monitored::{MonitoredOptions, run_monitored};
+
+/// Holds the joints where they are: the worst policy there is.
+struct Still;
+
+impl ChunkSource for Still {
+    fn chunk(&mut self, obs: &Observation) -> Result<ActionReply> {
+        let hold: Vec<[f32; 14]> = vec![obs.state; 50];
+        Ok(ActionReply { start_step: obs.step, actions: hold, infer_ms: 0.0, server_ms: None })
+    }
+}
+
+fn generator() -> DemoGenerator {
+    let scene = sim_twin::Scene::load("s1").unwrap();
+    let settings = control::LoopConfig::default().validate().unwrap();
+    DemoGenerator::for_task(scene, sim_twin::Station::new(Default::default()).unwrap(), settings, Some("S1-4")).unwrap()
+}
+
+fn options(mode: RunMode) -> MonitoredOptions {
+    MonitoredOptions { rollout: RolloutOptions { image_size: 32, ..Default::default() }, mode, ..Default::default() }
+}
+
+#[test]
+fn a_correction_completes_a_task_the_policy_alone_fails() {
+    let g = generator();
+    let index = g.task_index("S1-4").unwrap();
+    let seed = motion::demo::attempt_seed(11, "S1-4", 0);
+    let scene = sim_twin::Scene::load("s1").unwrap();
+    let task = scene.spec.tasks.iter().find(|t| t.id == "S1-4").unwrap().clone();
+    let station = sim_twin::Station::new(Default::default()).unwrap();
+    let alone = rollout(&scene, &station, &task, seed, &mut Still, &RolloutOptions { image_size: 32, ..Default::default() })
+        .unwrap();
+    assert!(!alone.success, "the still policy cannot succeed alone");
+    let twin = g.twin(seed, &Default::default()).unwrap();
+    let moved = twin.reset_sample().groups.values().any(|o| o.dx.abs() + o.dy.abs() > 1e-3);
+    assert!(moved, "the reset displaces the objects from the stored program's scene");
+
+    let ep = run_monitored(&g, index, seed, 0, &mut Still, &options(RunMode::SimCollection), None, None).unwrap();
+    assert!(ep.record.success, "{:#?}", ep.events);
+    assert_eq!(ep.data_source, DataSource::RolloutWithCorrection);
+    assert!(ep.record.corrections_executed >= 1 && ep.record.recoveries_requested >= 1);
+    assert!(ep.recovery_ticks > 0);
+    // Request, execution and outcome are separate events, in that order.
+    let first = |k: EpisodeEventKind| ep.events.iter().position(|e| e.kind == k).unwrap();
+    let (request, correction, outcome) =
+        (first(EpisodeEventKind::RecoveryRequest), first(EpisodeEventKind::Correction), first(EpisodeEventKind::Outcome));
+    assert!(request < correction && correction < outcome, "{:#?}", ep.events);
+    assert!(ep.events[request].reason.contains("recover_accepted"), "{:?}", ep.events[request]);
+}
+
+#[test]
+fn in_evaluation_mode_the_gates_refuse_every_recovery() {
+    let g = generator();
+    let index = g.task_index("S1-4").unwrap();
+    let seed = motion::demo::attempt_seed(11, "S1-4", 0);
+    let ep = run_monitored(&g, index, seed, 0, &mut Still, &options(RunMode::Evaluation), None, None).unwrap();
+    assert!(!ep.record.success);
+    assert_eq!((ep.record.corrections_executed, ep.record.recoveries_requested, ep.recovery_ticks), (0, 0, 0));
+    assert_eq!(ep.data_source, DataSource::Rollout);
+    let refused = serde_json::to_string(&GateVerdict::Rejected(GateReason::NotPermittedInMode)).unwrap();
+    let requests: Vec<_> = ep.events.iter().filter(|e| e.kind == EpisodeEventKind::RecoveryRequest).collect();
+    assert!(!requests.is_empty(), "the monitor did propose recoveries");
+    assert!(requests.iter().all(|e| e.reason.contains(&refused)), "{requests:#?}");
+}
