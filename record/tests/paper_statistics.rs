@@ -48,8 +48,7 @@ fn simulation_scene_means_sds_and_the_scene_balanced_mean() {
 }
 
 /// R2+10 of si-tab:real_tasks, successes out of ten per task.
-const R2_PLUS_10: [(&str, &[u32]); 3] =
-    [("s1", &[10, 7, 9, 9, 7, 7]), ("s2", &[10, 7, 8, 9]), ("s3", &[8, 9, 9, 7])];
+const R2_PLUS_10: [(&str, &[u32]); 3] = [("s1", &[10, 7, 9, 9, 7, 7]), ("s2", &[10, 7, 8, 9]), ("s3", &[8, 9, 9, 7])];
 
 fn trials(counts: &[(&str, &[u32])]) -> Vec<Trial> {
     let mut out = Vec::new();

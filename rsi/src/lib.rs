@@ -16,4 +16,6 @@ pub mod learner;
 pub mod monitor;
 pub mod monitored;
 pub mod recovery;
+pub mod report;
+pub mod rounds;
 pub mod twin_run;

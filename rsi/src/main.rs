@@ -39,6 +39,13 @@ pub enum Command {
     /// evaluation resets from their own seed stream, N episodes per subtask; writes
     /// report.json and report.md (per-task success, Wilson 95 %, scene mean and SD).
     Eval(EvalArgs),
+    /// The RSI loop: R0 demonstrations, then per round monitored rollouts with
+    /// Collaborative Error Correction, failure attribution and the grid, new
+    /// demonstrations under the adapted distribution, advantage labels, training from the
+    /// previous checkpoint and autonomous evaluation; `--static` runs the baseline.
+    /// Resumable: a rerun skips every stage whose manifest is valid. Writes
+    /// report.md, report.json and report.png.
+    Rsi(RsiArgs),
     /// Renders one camera of a freshly reset scene to a PNG.
     Render(RenderArgs),
     /// LeRobot v3.0 dataset tools.
@@ -106,6 +113,102 @@ pub enum Bench {
     /// per budget (each from the previous one), evaluates each autonomously; prints
     /// training minutes per epoch and success per subtask. Stages are reused on rerun.
     Learn(BenchLearnArgs),
+    /// R0 -> R2 adaptive and static at matched budgets on each scene; prints the
+    /// task-level table per round and the paper's static-versus-adaptive comparison.
+    Rsi(BenchRsiArgs),
+}
+
+/// The RSI loop's settings (shared by `rsi` and `bench rsi`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct RsiFlags {
+    /// Divide the paper's schedule (R0 50, R1 +100 new +50 rollouts, R2 +100 +100 per
+    /// subtask) by this (1: the paper's budgets).
+    #[arg(long, default_value_t = 10)]
+    budget_divisor: usize,
+    /// Monitored rollouts per subtask and round, as a multiple of the retained quota.
+    #[arg(long, default_value_t = 2)]
+    rollout_factor: usize,
+    /// Mixture weight alpha of the collection distribution (eq. collection_distribution).
+    #[arg(long, default_value_t = 0.5)]
+    alpha: f64,
+    /// Grid cells per axis (eq. grid_attribution).
+    #[arg(long, default_value_t = 3)]
+    grid_cells: usize,
+    /// Least completed episodes in a cell for it to be selected.
+    #[arg(long, default_value_t = 3)]
+    grid_min_observations: u32,
+    /// Least attributed failures in a cell for it to be selected.
+    #[arg(long, default_value_t = 2)]
+    grid_min_failures: u32,
+    /// Least attribution confidence that counts as a failure of a subject.
+    #[arg(long, default_value_t = 0.6)]
+    grid_min_confidence: f32,
+    /// What a correction provides: continue (the remaining program) or entry-to-grasp.
+    #[arg(long, value_enum, default_value_t = rsi::recovery::CorrectionMode::Continue)]
+    correction: rsi::recovery::CorrectionMode,
+    /// A VLM judge process for failure attribution (JSON lines on stdin/stdout, see
+    /// rsi::monitor::judge); the programmatic attributor otherwise.
+    #[arg(long)]
+    judge: Option<String>,
+    /// Evaluation episodes per subtask and round.
+    #[arg(long, default_value_t = 10)]
+    eval_episodes: u32,
+    /// Episode limit of rollouts and evaluation, simulated s.
+    #[arg(long, default_value_t = 20.0)]
+    max_seconds: f64,
+    /// Camera image side of recorded datasets, px.
+    #[arg(long, default_value_t = 96)]
+    collect_image_size: usize,
+    /// Camera image side the policy sees in rollouts and evaluation, px.
+    #[arg(long, default_value_t = 96)]
+    policy_image_size: usize,
+    /// Value-model epochs per round (0: no advantage labels, every frame positive).
+    #[arg(long, default_value_t = 3)]
+    value_epochs: u32,
+    /// Advantage threshold delta per task as this quantile of its advantages.
+    #[arg(long, default_value_t = 0.3)]
+    advantage_quantile: f64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    arm: String,
+    #[command(flatten)]
+    training: TrainingFlags,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct RsiArgs {
+    /// Scene: s1, s2, s3 or a scene TOML file.
+    #[arg(long, default_value = "s3")]
+    scene: String,
+    /// Rounds after R0.
+    #[arg(long, default_value_t = 2)]
+    rounds: usize,
+    /// The static baseline: matched budgets of new p_0 demonstrations only.
+    #[arg(long)]
+    r#static: bool,
+    /// Output folder (r0/ shared, adaptive/ or static/, reports).
+    #[arg(long, default_value = "target/rsi")]
+    out: PathBuf,
+    #[command(flatten)]
+    flags: RsiFlags,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BenchRsiArgs {
+    /// Scenes, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "s1,s3")]
+    scenes: Vec<String>,
+    /// Rounds after R0.
+    #[arg(long, default_value_t = 2)]
+    rounds: usize,
+    /// Output folder (one sub-folder per scene; reused on rerun).
+    #[arg(long, default_value = "target/bench-rsi")]
+    out: PathBuf,
+    #[command(flatten)]
+    flags: RsiFlags,
 }
 
 #[derive(clap::Args, Debug)]
@@ -590,6 +693,8 @@ fn main() -> ExitCode {
         Command::Train(args) => commands::learn::train(args),
         Command::Annotate(args) => commands::learn::annotate(args),
         Command::Eval(args) => commands::eval::eval(args),
+        Command::Rsi(args) => commands::rsi::rsi(args),
+        Command::Bench { which: Bench::Rsi(args) } => commands::rsi::bench_rsi(args),
         Command::ServePolicy(args) => commands::learn::serve_policy(args),
         Command::Dataset { which } => commands::dataset::dataset(which),
         Command::Real2sim { which: Real2Sim::Rectify(args) } => commands::real2sim::real2sim_rectify(args),

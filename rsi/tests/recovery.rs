@@ -41,8 +41,9 @@ fn a_correction_completes_a_task_the_policy_alone_fails() {
     let scene = sim_twin::Scene::load("s1").unwrap();
     let task = scene.spec.tasks.iter().find(|t| t.id == "S1-4").unwrap().clone();
     let station = sim_twin::Station::new(Default::default()).unwrap();
-    let alone = rollout(&scene, &station, &task, seed, &mut Still, &RolloutOptions { image_size: 32, ..Default::default() })
-        .unwrap();
+    let alone =
+        rollout(&scene, &station, &task, seed, &mut Still, &RolloutOptions { image_size: 32, ..Default::default() })
+            .unwrap();
     assert!(!alone.success, "the still policy cannot succeed alone");
     let twin = g.twin(seed, &Default::default()).unwrap();
     let moved = twin.reset_sample().groups.values().any(|o| o.dx.abs() + o.dy.abs() > 1e-3);
@@ -55,8 +56,11 @@ fn a_correction_completes_a_task_the_policy_alone_fails() {
     assert!(ep.recovery_ticks > 0);
     // Request, execution and outcome are separate events, in that order.
     let first = |k: EpisodeEventKind| ep.events.iter().position(|e| e.kind == k).unwrap();
-    let (request, correction, outcome) =
-        (first(EpisodeEventKind::RecoveryRequest), first(EpisodeEventKind::Correction), first(EpisodeEventKind::Outcome));
+    let (request, correction, outcome) = (
+        first(EpisodeEventKind::RecoveryRequest),
+        first(EpisodeEventKind::Correction),
+        first(EpisodeEventKind::Outcome),
+    );
     assert!(request < correction && correction < outcome, "{:#?}", ep.events);
     assert!(ep.events[request].reason.contains("recover_accepted"), "{:?}", ep.events[request]);
 }

@@ -86,7 +86,8 @@ pub fn run(
     for index in indices {
         let id = generator.tasks()[index].id.clone();
         bar.set_message(id.clone());
-        let results = attempts::run(&generator, index, seed, &numbers, &BTreeMap::new(), threads, &|_| bar.inc(1))?;
+        let p0 = |_: u64| BTreeMap::new();
+        let results = attempts::run(&generator, index, seed, &numbers, &p0, threads, &|_| bar.inc(1))?;
         let accepted: Vec<_> = results.iter().filter(|t| t.attempt.accepted()).collect();
         let mut rejected_by = BTreeMap::new();
         let mut details: BTreeMap<String, usize> = BTreeMap::new();

@@ -98,7 +98,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             threads: bench.threads,
             image_size: bench.image_size,
             video: false,
-            ranges: Default::default(),
+            distribution: Default::default(),
             round: 0,
         };
         crate::collect::run::collect(scene.clone(), &options, &stop)?;

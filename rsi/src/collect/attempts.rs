@@ -30,14 +30,19 @@ pub struct Timed {
     pub cpu_s: f64,
 }
 
-/// Runs attempts `numbers` of task `index` on `threads` threads; results in the order of
-/// `numbers`. `progress` is called once per finished attempt.
+/// The reset ranges of one attempt number (the collection distribution's draw).
+pub type RangesFor<'a> = dyn Fn(u64) -> BTreeMap<String, ResetRange> + Sync + 'a;
+
+/// Runs attempts `numbers` of task `index` on `threads` threads, attempt `k` inside
+/// `ranges(k)`; results in the order of `numbers`. `progress` is called once per
+/// finished attempt.
+#[allow(clippy::too_many_arguments)] // each is one independent input of the batch
 pub fn run(
     generator: &DemoGenerator,
     index: usize,
     seed: u64,
     numbers: &[u64],
-    ranges: &BTreeMap<String, ResetRange>,
+    ranges: &RangesFor<'_>,
     threads: usize,
     progress: &(dyn Fn(&Attempt) + Sync),
 ) -> Result<Vec<Timed>> {
@@ -53,7 +58,7 @@ pub fn run(
                     let Some(&number) = numbers.get(i) else { break };
                     let t0 = thread_cpu_s();
                     let r = generator
-                        .attempt(index, attempt_seed(seed, &task, number), ranges)
+                        .attempt(index, attempt_seed(seed, &task, number), &ranges(number))
                         .map_err(anyhow::Error::from)
                         .map(|attempt| Timed { attempt, number, cpu_s: thread_cpu_s() - t0 });
                     if let Ok(t) = &r {
@@ -95,6 +100,8 @@ pub struct AttemptLog {
     pub episode_index: Option<usize>,
     /// Thread CPU seconds.
     pub cpu_s: f64,
+    /// The hard region of the collection distribution it was drawn from (`None`: p_0).
+    pub hard_region: Option<usize>,
 }
 
 impl AttemptLog {
@@ -113,6 +120,7 @@ impl AttemptLog {
             repaired: a.repaired,
             episode_index: None,
             cpu_s: t.cpu_s,
+            hard_region: None,
         }
     }
 }

@@ -17,10 +17,10 @@ use record::lerobot::{DatasetWriter, EpisodeWriter};
 use record::{DataSource, EpisodeEvent, EpisodeMeta};
 use serde::Serialize;
 use sim_twin::render::{Camera, Renderer};
-use sim_twin::reset_sampler::ResetRange;
 use sim_twin::{ArmKind, Scene, Station, Twin};
 
 use super::attempts::{self, AttemptLog};
+use crate::attribution::distribution::CollectionDistribution;
 
 /// What to collect.
 #[derive(Clone, Debug)]
@@ -43,8 +43,8 @@ pub struct CollectOptions {
     pub image_size: usize,
     /// MP4 video instead of PNG images.
     pub video: bool,
-    /// Restricted reset ranges (the adaptive collector's); the scene's elsewhere.
-    pub ranges: BTreeMap<String, ResetRange>,
+    /// The collection distribution (eq. collection_distribution; `p_0` by default).
+    pub distribution: CollectionDistribution,
     /// Collection round written to each episode.
     pub round: u32,
 }
@@ -117,7 +117,7 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
     let cameras = Camera::default_rig(options.image_size, options.image_size);
     let mut writer = DatasetWriter::create(&options.out, crate::twin_run::dataset_spec(&cameras, options.video))?;
     let mut log = AttemptFile::create(&options.out.join("attempts.jsonl"))?;
-    let probe = generator.twin(0, &options.ranges)?;
+    let probe = generator.twin(0, &BTreeMap::new())?;
     let renderer = Renderer::new(&probe);
     drop(probe);
     let total = (indices.len() * options.episodes) as u64;
@@ -143,11 +143,12 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
             // A batch as large as the work still wanted, at least one per thread.
             let size = (options.episodes - accepted).max(options.threads).min(budget - made);
             let numbers: Vec<u64> = (made as u64..(made + size) as u64).collect();
-            let batch =
-                attempts::run(&generator, index, options.seed, &numbers, &options.ranges, options.threads, &|_| {})?;
+            let ranges = |k: u64| options.distribution.ranges_for(options.seed, &task.id, k).0;
+            let batch = attempts::run(&generator, index, options.seed, &numbers, &ranges, options.threads, &|_| {})?;
             for t in batch {
                 made += 1;
                 let mut line = AttemptLog::of(&name, &t);
+                line.hard_region = options.distribution.ranges_for(options.seed, &task.id, t.number).1;
                 if accepted < options.episodes && t.attempt.accepted() {
                     let mut recorder = Recorder {
                         episode: Some(writer.begin_episode(&instruction)?),
@@ -155,7 +156,7 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
                         cameras: &cameras,
                         last_step: None,
                     };
-                    let (twin, result) = generator.replay(&t.attempt, &options.ranges, &mut recorder)?;
+                    let (twin, result) = generator.replay(&t.attempt, &ranges(t.number), &mut recorder)?;
                     let report = result.with_context(|| {
                         format!("{} attempt {}: the replay diverged from the validated run", task.id, t.number)
                     })?;

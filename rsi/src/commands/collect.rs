@@ -29,7 +29,7 @@ pub fn collect(args: &CollectArgs) -> Result<bool> {
         threads,
         image_size: args.image_size,
         video: args.video,
-        ranges: Default::default(),
+        distribution: Default::default(),
         round: 0,
     };
     let r = rsi::collect::run::collect(scene, &options, &stop)?;

@@ -13,7 +13,7 @@ use crate::{AnnotateArgs, BenchLearnArgs, ServePolicyArgs, TrainArgs, TrainingFl
 
 /// Checks the training flags and fills the options they set (datasets, out, init and
 /// resume are the caller's).
-fn training_options(args: &TrainingFlags, threads: usize) -> Result<TrainOptions> {
+pub(crate) fn training_options(args: &TrainingFlags, threads: usize) -> Result<TrainOptions> {
     if args.epochs == 0 || args.batch == 0 || args.horizon == 0 || args.stride == 0 {
         bail!("--epochs, --batch, --horizon and --stride must be at least 1");
     }

@@ -7,6 +7,7 @@ pub mod eval;
 pub mod kin;
 pub mod learn;
 pub mod real2sim;
+pub mod rsi;
 pub mod sim;
 
 use anyhow::{Result, bail};

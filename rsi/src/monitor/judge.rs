@@ -76,9 +76,10 @@ impl ExternalJudge {
     fn ask<T: for<'de> Deserialize<'de>>(&mut self, request: &serde_json::Value) -> Result<T> {
         let mut line = serde_json::to_string(request)?;
         line.push('\n');
-        self.stdin.write_all(line.as_bytes()).and_then(|_| self.stdin.flush()).with_context(|| {
-            format!("writing to the judge `{}` (did it exit?)", self.command)
-        })?;
+        self.stdin
+            .write_all(line.as_bytes())
+            .and_then(|_| self.stdin.flush())
+            .with_context(|| format!("writing to the judge `{}` (did it exit?)", self.command))?;
         let mut reply = String::new();
         let n = self.stdout.read_line(&mut reply).with_context(|| format!("reading the judge `{}`", self.command))?;
         if n == 0 {

@@ -154,8 +154,11 @@ pub struct MonitorSettings {
     pub window_s: f64,
     /// No progress for this long is a stall, s.
     pub stall_s: f64,
-    /// Largest command change that still counts as no progress, rad.
+    /// Largest command change that counts as standing still, rad (for the reason text).
     pub stall_command_rad: f64,
+    /// Least approach of the hand to the object within the stall time that counts as
+    /// progress, m.
+    pub progress_m: f64,
     /// Largest object motion that still counts as no progress, m.
     pub stall_object_m: f64,
     /// A gripper closed (opening below this) near the object...
@@ -178,6 +181,7 @@ impl Default for MonitorSettings {
             window_s: 6.0,
             stall_s: 4.0,
             stall_command_rad: 0.02,
+            progress_m: 0.02,
             stall_object_m: 0.005,
             closed_opening: 0.3,
             near_m: 0.08,
@@ -275,7 +279,13 @@ impl ProgrammaticMonitor {
         if was_held && self.ever_lifted {
             // It was in the hand in this window and is not now.
             return if s.opening < c.closed_opening {
-                decide(DecisionKind::Recover, 0.9, Some(Failure::Slip), "the object left the closed gripper".into(), false)
+                decide(
+                    DecisionKind::Recover,
+                    0.9,
+                    Some(Failure::Slip),
+                    "the object left the closed gripper".into(),
+                    false,
+                )
             } else if at_rest {
                 let reason = format!("released off target: {}", s.reason);
                 decide(DecisionKind::Recover, 0.8, Some(Failure::ReleaseOffTarget), reason, false)
@@ -301,16 +311,22 @@ impl ProgrammaticMonitor {
         if let Some(first) = self.window.front()
             && s.time_s - first.time_s >= c.stall_s - 1e-9
         {
-            let span = self.window.iter().filter(|w| w.time_s >= s.time_s - c.stall_s - 1e-9);
-            let (mut moved, mut object) = (0.0f64, 0.0f64);
-            for w in span {
-                for j in 0..w.command.0.len() {
-                    moved = moved.max((w.command.0[j] - s.command.0[j]).abs());
-                }
-                object = object.max(dist(&w.source, &s.source));
-            }
-            if moved < c.stall_command_rad && object < c.stall_object_m {
-                let reason = format!("no progress for {:.1} s", c.stall_s);
+            // Progress is task progress, not motion: the hand getting closer to the
+            // object, or the object moving. A policy that wanders stalls as surely as
+            // one that stands still.
+            let span: Vec<&Snapshot> = self.window.iter().filter(|w| w.time_s >= s.time_s - c.stall_s - 1e-9).collect();
+            let reach = |w: &Snapshot| dist(&w.tcp, &w.source);
+            let before = span.first().map_or(f64::INFINITY, |w| reach(w));
+            let closest = span.iter().map(|w| reach(w)).fold(f64::INFINITY, f64::min);
+            let object = span.iter().map(|w| dist(&w.source, &s.source)).fold(0.0, f64::max);
+            let moved = span
+                .iter()
+                .flat_map(|w| w.command.0.iter().zip(&s.command.0).map(|(a, b)| (a - b).abs()))
+                .fold(0.0, f64::max);
+            if before - closest < c.progress_m && object < c.stall_object_m {
+                let how =
+                    if moved < c.stall_command_rad { "the arms stand still" } else { "the hand does not get closer" };
+                let reason = format!("no progress for {:.1} s ({how})", c.stall_s);
                 return decide(DecisionKind::Recover, 0.7, Some(Failure::Stall), reason, false);
             }
         }
@@ -351,12 +367,20 @@ mod tests {
         }
         let d = run(&mut m, snap(4.0));
         assert_eq!((d.decision.kind, d.failure), (DecisionKind::Recover, Some(Failure::Stall)));
-        // Moving commands are progress.
+        // Wandering is no progress; approaching the object is.
         let mut m = ProgrammaticMonitor::new(MonitorSettings::default());
+        let mut wandering = None;
         for k in 0..=30 {
             let mut s = snap(k as f64 * 0.2);
             s.command.0[0] = 0.01 * k as f64;
-            assert_eq!(run(&mut m, s).failure, None);
+            wandering = wandering.or(run(&mut m, s).failure.map(|_| k));
+        }
+        assert_eq!(wandering, Some(20));
+        let mut m = ProgrammaticMonitor::new(MonitorSettings::default());
+        for k in 0..=30 {
+            let mut s = snap(k as f64 * 0.2);
+            s.tcp = [0.3, 0.0, 0.3 - 0.008 * k as f64];
+            assert_eq!(run(&mut m, s).failure, None, "at {k}");
         }
     }
 

@@ -1,0 +1,147 @@
+//! `embodirsi rsi` and `embodirsi bench rsi`.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use rsi::attribution::grid::GridSettings;
+use rsi::eval::rollout::RolloutOptions;
+use rsi::learner::advantage::Threshold;
+use rsi::monitored::MonitoredOptions;
+use rsi::rounds::{Collection, RsiOptions, RsiReport, scaled_schedule};
+
+use super::emit;
+use crate::{BenchRsiArgs, RsiArgs, RsiFlags};
+
+fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) -> Result<RsiOptions> {
+    super::check_seconds("--max-seconds", flags.max_seconds)?;
+    if flags.budget_divisor == 0 || flags.eval_episodes == 0 || flags.rollout_factor == 0 {
+        bail!("--budget-divisor, --eval-episodes and --rollout-factor must be at least 1");
+    }
+    if !(0.0..=1.0).contains(&flags.alpha) || !(0.0..1.0).contains(&flags.advantage_quantile) {
+        bail!("--alpha must lie in [0, 1] and --advantage-quantile in [0, 1)");
+    }
+    if rounds > 2 {
+        bail!("--rounds: {rounds} is invalid, the schedule has R0, R1 and R2 (at most 2 rounds after R0)");
+    }
+    for (flag, px) in
+        [("--collect-image-size", flags.collect_image_size), ("--policy-image-size", flags.policy_image_size)]
+    {
+        if !(16..=1024).contains(&px) {
+            bail!("{flag}: {px} is invalid, expected 16..=1024 px");
+        }
+    }
+    let threads = super::bench::threads(flags.threads)?;
+    Ok(RsiOptions {
+        out: out.to_path_buf(),
+        arm: sim_twin::ArmKind::from_name(&flags.arm).context("--arm")?,
+        rounds,
+        collection,
+        schedule: scaled_schedule(flags.budget_divisor),
+        seed: flags.training.seed,
+        threads,
+        image_size: flags.collect_image_size,
+        rollout_factor: flags.rollout_factor,
+        alpha: flags.alpha,
+        grid: GridSettings {
+            cells: flags.grid_cells.max(1),
+            min_observations: flags.grid_min_observations,
+            min_failures: flags.grid_min_failures,
+            min_confidence: flags.grid_min_confidence,
+            ..GridSettings::default()
+        },
+        monitored: MonitoredOptions {
+            rollout: RolloutOptions {
+                max_seconds: flags.max_seconds,
+                image_size: flags.policy_image_size,
+                ..Default::default()
+            },
+            correction: flags.correction,
+            ..Default::default()
+        },
+        judge: flags.judge.clone(),
+        eval_episodes: flags.eval_episodes,
+        max_seconds: flags.max_seconds,
+        train: super::learn::training_options(&flags.training, threads)?,
+        value_epochs: flags.value_epochs,
+        threshold: Threshold::Quantile(flags.advantage_quantile),
+    })
+}
+
+fn spinner() -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new_spinner();
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+    );
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    bar
+}
+
+fn run_one(scene: &sim_twin::Scene, o: &RsiOptions) -> Result<RsiReport> {
+    let bar = spinner();
+    let label = format!("{} {:?}", scene.spec.name, o.collection);
+    bar.set_message(format!("{label}: starting"));
+    let progress = |stage: &str, reused: bool| {
+        let what = if reused { "reused" } else { "done" };
+        bar.suspend(|| eprintln!("{label}: {stage} {what}"));
+    };
+    let r = rsi::rounds::run(scene, o, &progress);
+    bar.finish_and_clear();
+    r
+}
+
+fn write_reports(out: &Path, reports: &[RsiReport], pairs: &[(RsiReport, RsiReport)]) -> Result<String> {
+    let mut md = format!(
+        "# RSI in the twin\n\n## Task-level autonomous success (%) per round\n\n{}",
+        rsi::report::rounds_table(reports)
+    );
+    if !pairs.is_empty() {
+        md +=
+            &format!("\n## Static versus adaptive at matched budgets (%)\n\n{}", rsi::report::comparison_table(pairs));
+    }
+    std::fs::create_dir_all(out)?;
+    std::fs::write(out.join("report.md"), &md)?;
+    let json = serde_json::json!({
+        "reports": reports,
+        "comparisons": rsi::report::comparisons(pairs),
+    });
+    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&json)?)?;
+    rsi::report::plot(reports, &out.join("report.png"))?;
+    Ok(md)
+}
+
+pub fn rsi(args: &RsiArgs) -> Result<bool> {
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let collection = if args.r#static { Collection::Static } else { Collection::Adaptive };
+    let o = options(&args.flags, &args.out, args.rounds, collection)?;
+    let report = run_one(&scene, &o)?;
+    let md =
+        write_reports(&args.out.join(format!("{collection:?}").to_lowercase()), std::slice::from_ref(&report), &[])?;
+    emit(&md);
+    emit(&format!("reports: {}", args.out.join(format!("{collection:?}").to_lowercase()).display()));
+    Ok(true)
+}
+
+pub fn bench_rsi(args: &BenchRsiArgs) -> Result<bool> {
+    let t0 = std::time::Instant::now();
+    let mut adaptive = Vec::new();
+    let mut pairs = Vec::new();
+    for name in &args.scenes {
+        let scene = sim_twin::Scene::load(name).with_context(|| format!("--scenes {name}"))?;
+        let dir = args.out.join(&scene.spec.name);
+        let a = run_one(&scene, &options(&args.flags, &dir, args.rounds, Collection::Adaptive)?)?;
+        let s = run_one(&scene, &options(&args.flags, &dir, args.rounds, Collection::Static)?)?;
+        adaptive.push(a.clone());
+        pairs.push((s, a));
+    }
+    let md = write_reports(&args.out, &adaptive, &pairs)?;
+    emit(&md);
+    emit(&format!(
+        "budgets: the paper's divided by {} per subtask; {} evaluation episodes per subtask; {:.1} min wall; reports in {}",
+        args.flags.budget_divisor,
+        args.flags.eval_episodes,
+        t0.elapsed().as_secs_f64() / 60.0,
+        args.out.display()
+    ));
+    Ok(true)
+}

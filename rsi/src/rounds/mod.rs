@@ -1,0 +1,333 @@
+//! The RSI loop (paper Algorithm alg:evolution, sec. 3.3): round after round, roll the
+//! current policy out under the monitor with Collaborative Error Correction, attribute
+//! the final failures and find the weak cells, collect new validated demonstrations
+//! under `p_{k+1}`, accumulate (eq. data_update: `D_{k+1} = D_k + D_k^roll + D_k^new`,
+//! each episode once, only successful episodes train), annotate advantages with a value
+//! model, train from the previous checkpoint, and evaluate policy-only on resets the
+//! collection never uses. The static baseline (`--static`) starts from the same R0 and
+//! spends matched cumulative budgets on new `p_0` demonstrations only.
+//!
+//! Layout under `--out`: `r0/` (shared), then `adaptive/rK/` or `static/rK/`, each stage
+//! a folder with its manifest ([`stage`]); `report.{md,json,png}` at the top.
+
+pub mod rollouts;
+pub mod stage;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use motion::demo::DemoGenerator;
+use record::evaluation::EvaluationReport;
+use serde::{Deserialize, Serialize};
+use sim_twin::{ArmKind, Scene, Station};
+
+use crate::attribution::distribution::CollectionDistribution;
+use crate::attribution::grid::{GridSettings, SubjectGrid, grids};
+use crate::collect::run::{CollectOptions, collect};
+use crate::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
+use crate::eval::{EvalOptions, evaluate};
+use crate::learner::advantage::Threshold;
+use crate::learner::annotate::{AnnotateOptions, annotate};
+use crate::learner::checkpoint::ModelKind;
+use crate::learner::model::BuiltinPolicy;
+use crate::learner::train::{TrainOptions, train};
+use crate::monitored::MonitoredOptions;
+use stage::{digest, stage};
+
+/// The additions of one round, per subtask (table si-tab:data_schedule).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Quota {
+    /// Newly generated validated demonstrations (`D_k^new`; R0's initial ones).
+    pub new_demos: usize,
+    /// Retained rollout-derived episodes (`D_k^roll`).
+    pub retained: usize,
+}
+
+/// The paper's schedule: R0 50 + 0, R1 100 + 50, R2 100 + 100 (cumulative 50 / 200 / 400).
+pub const PAPER_SCHEDULE: [Quota; 3] = [
+    Quota { new_demos: 50, retained: 0 },
+    Quota { new_demos: 100, retained: 50 },
+    Quota { new_demos: 100, retained: 100 },
+];
+
+/// The paper's schedule divided by `divisor` (at least one of each).
+pub fn scaled_schedule(divisor: usize) -> Vec<Quota> {
+    PAPER_SCHEDULE
+        .iter()
+        .map(|q| Quota {
+            new_demos: q.new_demos.div_ceil(divisor.max(1)).max(1),
+            retained: if q.retained == 0 { 0 } else { q.retained.div_ceil(divisor.max(1)).max(1) },
+        })
+        .collect()
+}
+
+/// Which arm of the comparison.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Collection {
+    /// Rollouts, corrections and the adapted distribution.
+    Adaptive,
+    /// New `p_0` demonstrations only, matched cumulative budgets.
+    Static,
+}
+
+/// Everything the loop needs.
+#[derive(Clone, Debug)]
+pub struct RsiOptions {
+    /// Output folder.
+    pub out: PathBuf,
+    /// Arm model.
+    pub arm: ArmKind,
+    /// Rounds after R0.
+    pub rounds: usize,
+    /// Adaptive or static.
+    pub collection: Collection,
+    /// Per-round additions, R0 first (at least `rounds + 1` entries).
+    pub schedule: Vec<Quota>,
+    /// Master seed (collection, rollouts, training; evaluation uses its own stream).
+    pub seed: u64,
+    /// Worker threads.
+    pub threads: usize,
+    /// Recorded camera side, px.
+    pub image_size: usize,
+    /// Monitored rollouts per subtask and round, as a multiple of the retained quota.
+    pub rollout_factor: usize,
+    /// Mixture weight alpha of eq. collection_distribution.
+    pub alpha: f64,
+    /// Grid thresholds.
+    pub grid: GridSettings,
+    /// Monitored rollouts.
+    pub monitored: MonitoredOptions,
+    /// A judge process (VLM) for attribution; programmatic if none.
+    pub judge: Option<String>,
+    /// Evaluation episodes per subtask.
+    pub eval_episodes: u32,
+    /// Evaluation (and rollout) episode limit, s.
+    pub max_seconds: f64,
+    /// Policy training settings (datasets, out and init are set per round).
+    pub train: TrainOptions,
+    /// Value-model epochs (0: no advantage annotation, every frame positive).
+    pub value_epochs: u32,
+    /// Advantage threshold per task.
+    pub threshold: Threshold,
+}
+
+/// One round's figures.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RoundResult {
+    /// 0 for R0.
+    pub round: usize,
+    /// Adaptive or static (R0 is shared).
+    pub collection: Collection,
+    /// Cumulative training episodes per subtask (the budget).
+    pub cumulative_per_task: usize,
+    /// Datasets trained on.
+    pub datasets: Vec<PathBuf>,
+    /// The checkpoint.
+    pub checkpoint: PathBuf,
+    /// Autonomous evaluation.
+    pub evaluation: EvaluationReport,
+    /// Rollouts of this round (adaptive R1+), per subtask.
+    pub rollouts: Vec<rollouts::RolloutTask>,
+    /// Cells selected for `p_{k+1}` (adaptive R1+).
+    pub selected_cells: usize,
+}
+
+/// Everything the loop did.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RsiReport {
+    /// Scene id.
+    pub scene: String,
+    /// Per round, R0 first.
+    pub rounds: Vec<RoundResult>,
+}
+
+fn relative(p: &Path) -> String {
+    p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// Runs the loop with `progress(stage, reused)` told of each stage.
+pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -> Result<RsiReport> {
+    if options.schedule.len() < options.rounds + 1 {
+        bail!("the schedule has {} rounds, {} asked for", options.schedule.len(), options.rounds + 1);
+    }
+    let station = Station::new(options.arm)?;
+    let settings = control::LoopConfig::default().validate().context("loop configuration")?;
+    let generator = DemoGenerator::for_task(scene.clone(), station.clone(), settings, None)?;
+    let arm_dir = options.out.join(match options.collection {
+        Collection::Adaptive => "adaptive",
+        Collection::Static => "static",
+    });
+    let mut datasets: Vec<PathBuf> = Vec::new();
+    let mut previous: Option<(PathBuf, String)> = None;
+    let mut distribution = CollectionDistribution::base();
+    let mut results = Vec::new();
+    let mut cumulative = 0;
+    let base_key = serde_json::json!({
+        "scene": scene.spec.name, "arm": format!("{:?}", options.arm), "seed": options.seed,
+        "image_size": options.image_size,
+    });
+    for k in 0..=options.rounds {
+        let quota = options.schedule[k];
+        let dir = if k == 0 { options.out.join("r0") } else { arm_dir.join(format!("r{k}")) };
+        let upstream = previous.as_ref().map_or_else(|| digest(&base_key), |(_, d)| d.clone());
+        let mut rollout_tasks = Vec::new();
+        let mut selected = 0;
+        let mut new_demos = quota.new_demos;
+        if k > 0 && options.collection == Collection::Adaptive {
+            let (ckpt, _) = previous.as_ref().context("no checkpoint before a rollout round")?;
+            let plan = rollouts::RolloutPlan {
+                per_task: quota.retained * options.rollout_factor.max(1),
+                retain: quota.retained,
+                seed: options.seed ^ ((k as u64) << 32),
+                round: k as u32,
+                image_size: options.image_size,
+                monitored: MonitoredOptions {
+                    rollout: RolloutOptions { max_seconds: options.max_seconds, ..options.monitored.rollout.clone() },
+                    ..options.monitored.clone()
+                },
+                judge: options.judge.clone(),
+            };
+            let key = serde_json::json!({"stage": "rollouts", "up": upstream, "per_task": plan.per_task,
+                "retain": plan.retain, "correction": format!("{:?}", plan.monitored.correction),
+                "monitor": plan.monitored.monitor, "judge": plan.judge, "max_seconds": options.max_seconds});
+            let sdir = dir.join("rollouts");
+            let (summary, reused) = stage(&sdir, &key, |d| rollouts::run(&generator, ckpt, d, &plan, &|| {}))?;
+            progress(&format!("R{k} monitored rollouts"), reused);
+            let records = rollouts::records(&sdir)?;
+            let full = scene
+                .spec
+                .reset_groups
+                .iter()
+                .map(|g| (g.name.clone(), sim_twin::reset_sampler::ResetRange { x: g.x, y: g.y, yaw: g.yaw }))
+                .collect();
+            let g: Vec<SubjectGrid> = grids(&records, &full, &options.grid);
+            selected = g.iter().map(|g| g.selected().count()).sum();
+            std::fs::write(sdir.join("grid.json"), serde_json::to_string_pretty(&g)?)?;
+            distribution = CollectionDistribution::from_grids(&g, options.alpha);
+            std::fs::write(sdir.join("distribution.json"), serde_json::to_string_pretty(&distribution)?)?;
+            if summary.tasks.iter().any(|t| t.retained > 0) {
+                datasets.push(summary.dataset.clone());
+            }
+            // A shortfall of retained rollouts is not made up: the budget is what was kept.
+            rollout_tasks = summary.tasks;
+        } else if k > 0 {
+            // The static baseline: the same cumulative budget, all new p_0 demonstrations.
+            new_demos = quota.new_demos + quota.retained;
+            distribution = CollectionDistribution::base();
+        }
+        // New validated demonstrations under p_{k+1} (p_0 for R0 and the static arm).
+        let demos_key = serde_json::json!({"stage": "demos", "up": upstream, "n": new_demos,
+            "distribution": distribution, "collection": (k > 0).then_some(options.collection)});
+        let demos_dir = dir.join("demos");
+        let static_arm = k > 0 && options.collection == Collection::Static;
+        let demo_seed = options.seed ^ ((k as u64) << 40) ^ (u64::from(static_arm) << 48);
+        let (_, reused) = stage(&demos_dir, &demos_key, |d| {
+            let c = CollectOptions {
+                out: d.join("data"),
+                arm: options.arm,
+                task: None,
+                episodes: new_demos,
+                seed: demo_seed,
+                attempt_factor: 3,
+                threads: options.threads,
+                image_size: options.image_size,
+                video: false,
+                distribution: distribution.clone(),
+                round: k as u32,
+            };
+            let stop = std::sync::atomic::AtomicBool::new(false);
+            let r = collect(scene.clone(), &c, &stop)?;
+            Ok(r.tasks.iter().map(|t| (t.task.clone(), t.accepted)).collect::<Vec<_>>())
+        })?;
+        progress(&format!("R{k} demonstrations"), reused);
+        datasets.push(demos_dir.join("data"));
+        cumulative += quota.new_demos + quota.retained;
+        // Advantage labels from a value model on the accumulated data, then the policy.
+        let mut train_on = datasets.clone();
+        let mut up = digest(&serde_json::json!([upstream, demos_key, datasets]));
+        if options.value_epochs > 0 {
+            let vkey = serde_json::json!({"stage": "value", "up": up, "epochs": options.value_epochs,
+                "threshold": format!("{:?}", options.threshold)});
+            let vdir = dir.join("value");
+            let (annotated, reused) = stage(&vdir, &vkey, |d| {
+                let ckpt = d.join("ckpt");
+                let value = TrainOptions {
+                    datasets: datasets.clone(),
+                    out: ckpt.clone(),
+                    init: None,
+                    resume: false,
+                    epochs: options.value_epochs,
+                    kind: ModelKind::Value,
+                    ..options.train.clone()
+                };
+                train(&value)?;
+                let mut out = Vec::new();
+                for (i, ds) in datasets.iter().enumerate() {
+                    let target = d.join(format!("annotated-{i}-{}", relative(ds.parent().unwrap_or(ds))));
+                    annotate(&AnnotateOptions {
+                        dataset: ds.clone(),
+                        value: ckpt.clone(),
+                        out: target.clone(),
+                        lookahead: 50,
+                        threshold: options.threshold,
+                    })?;
+                    out.push(target);
+                }
+                Ok(out)
+            })?;
+            progress(&format!("R{k} value model and advantage labels"), reused);
+            train_on = annotated;
+            up = digest(&vkey);
+        }
+        let pkey = serde_json::json!({"stage": "policy", "up": up, "epochs": options.train.epochs,
+            "lr": options.train.lr, "batch": options.train.batch, "cameras": options.train.cameras,
+            "image": options.train.image_size});
+        let pdir = dir.join("policy");
+        let init = previous.as_ref().map(|(p, _)| p.clone());
+        let (_, reused) = stage(&pdir, &pkey, |d| {
+            let t = TrainOptions {
+                datasets: train_on.clone(),
+                out: d.join("ckpt"),
+                init: init.clone(),
+                resume: false,
+                kind: ModelKind::Policy,
+                seed: options.train.seed ^ k as u64,
+                ..options.train.clone()
+            };
+            let r = train(&t)?;
+            Ok(r.last_loss)
+        })?;
+        progress(&format!("R{k} policy"), reused);
+        let ckpt = pdir.join("ckpt");
+        let ekey = serde_json::json!({"stage": "eval", "up": digest(&pkey), "episodes": options.eval_episodes,
+            "max_seconds": options.max_seconds});
+        let (evaluation, reused) = stage(&dir.join("eval"), &ekey, |d| {
+            let eval = EvalOptions {
+                tasks: Vec::new(),
+                episodes: options.eval_episodes,
+                seed: options.seed,
+                threads: options.threads,
+                rollout: RolloutOptions { max_seconds: options.max_seconds, ..options.monitored.rollout.clone() },
+            };
+            let c = ckpt.clone();
+            let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&c)?))) };
+            let r = evaluate(scene, &station, &format!("R{k}"), &eval, &make, &|_| {})?;
+            std::fs::write(d.join("report.md"), format!("```\n{}```\n", record::evaluation::table(&r)))?;
+            Ok(r)
+        })?;
+        progress(&format!("R{k} evaluation"), reused);
+        results.push(RoundResult {
+            round: k,
+            collection: if k == 0 { Collection::Adaptive } else { options.collection },
+            cumulative_per_task: cumulative,
+            datasets: train_on,
+            checkpoint: ckpt.clone(),
+            evaluation,
+            rollouts: rollout_tasks,
+            selected_cells: selected,
+        });
+        previous = Some((ckpt, digest(&ekey)));
+    }
+    Ok(RsiReport { scene: scene.spec.name.clone(), rounds: results })
+}

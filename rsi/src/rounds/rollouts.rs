@@ -1,0 +1,156 @@
+//! A round's monitored rollouts (`D_k^roll` and the attribution records): the current
+//! checkpoint runs every subtask from p_0 resets under the monitor with Collaborative
+//! Error Correction; the successful episodes (corrected ones included) are kept in the
+//! stage's dataset up to the round's quota, every episode's record, its final failure
+//! attributed, goes to `rollouts.jsonl`.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use motion::demo::DemoGenerator;
+use record::EpisodeMeta;
+use record::lerobot::DatasetWriter;
+use serde::{Deserialize, Serialize};
+use sim_twin::render::{Camera, Renderer};
+
+use crate::attribution::{self, Attribution, RolloutRecord};
+use crate::eval::rollout::InProcess;
+use crate::learner::model::BuiltinPolicy;
+use crate::monitor::judge::ExternalJudge;
+use crate::monitored::{EpisodeSink, MonitoredOptions, run_monitored};
+
+/// Salt of the rollout reset seeds (disjoint from collection and evaluation).
+pub const ROLLOUT_SALT: u64 = 0x524f_4c4c << 24;
+
+/// What the stage runs.
+#[derive(Clone, Debug)]
+pub struct RolloutPlan {
+    /// Monitored rollouts per subtask.
+    pub per_task: usize,
+    /// Successful episodes kept per subtask, at most.
+    pub retain: usize,
+    /// Seed of the resets.
+    pub seed: u64,
+    /// Round number written to the episodes.
+    pub round: u32,
+    /// Recorded camera side, px.
+    pub image_size: usize,
+    /// How each rollout runs.
+    pub monitored: MonitoredOptions,
+    /// A judge process for attribution (programmatic if none).
+    pub judge: Option<String>,
+}
+
+/// Per subtask.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RolloutTask {
+    /// Task id.
+    pub task: String,
+    /// Rollouts run.
+    pub rollouts: usize,
+    /// Final successes.
+    pub successes: usize,
+    /// Successes after at least one executed correction.
+    pub corrected_successes: usize,
+    /// Episodes kept in the dataset.
+    pub retained: usize,
+}
+
+/// What the stage did.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RolloutSummary {
+    /// The dataset of retained episodes.
+    pub dataset: PathBuf,
+    /// Per subtask.
+    pub tasks: Vec<RolloutTask>,
+}
+
+/// Runs the stage into `dir` (`data/`, `rollouts.jsonl`).
+pub fn run(
+    generator: &DemoGenerator,
+    checkpoint: &Path,
+    dir: &Path,
+    plan: &RolloutPlan,
+    progress: &dyn Fn(),
+) -> Result<RolloutSummary> {
+    let scene = generator.twin(0, &Default::default())?.scene().clone();
+    let cameras = Camera::default_rig(plan.image_size, plan.image_size);
+    let data = dir.join("data");
+    let mut writer = DatasetWriter::create(&data, crate::twin_run::dataset_spec(&cameras, false))?;
+    let renderer = Renderer::new(&generator.twin(0, &Default::default())?);
+    let mut policy = InProcess(BuiltinPolicy::load(checkpoint).with_context(|| format!("{}", checkpoint.display()))?);
+    let mut judge = plan.judge.as_deref().map(ExternalJudge::spawn).transpose()?;
+    let path = dir.join("rollouts.jsonl");
+    let mut log = std::io::BufWriter::new(std::fs::File::create(&path).with_context(|| format!("{}", path.display()))?);
+    let mut tasks = Vec::new();
+    for (index, task) in generator.tasks().iter().enumerate() {
+        let mut t =
+            RolloutTask { task: task.id.clone(), rollouts: 0, successes: 0, corrected_successes: 0, retained: 0 };
+        for j in 0..plan.per_task as u64 {
+            let seed = motion::demo::attempt_seed(plan.seed ^ ROLLOUT_SALT, &task.id, j);
+            let mut episode = writer.begin_episode(&task.instruction)?;
+            let sink = EpisodeSink { writer: &mut episode, renderer: &renderer, cameras: &cameras };
+            let mut ep = run_monitored(generator, index, seed, j, &mut policy, &plan.monitored, Some(sink), None)?;
+            t.rollouts += 1;
+            if ep.record.success {
+                t.successes += 1;
+                t.corrected_successes += usize::from(ep.record.corrections_executed > 0);
+            }
+            if ep.record.success && t.retained < plan.retain {
+                let config_id = crate::collect::attempts::config_id(&scene.spec.name, &task.id, seed);
+                let meta = EpisodeMeta {
+                    task: task.instruction.clone(),
+                    scene: scene.spec.name.clone(),
+                    episode_id: format!("{config_id}-rollout-r{}", plan.round),
+                    config_id,
+                    seed,
+                    round: plan.round,
+                    data_source: ep.data_source,
+                    success: Some(true),
+                    reset: ep.record.reset.clone(),
+                    events: ep.events.clone(),
+                };
+                ep.record.episode_index = Some(episode.finish(&meta)?);
+                t.retained += 1;
+            } else {
+                // Failed rollouts feed attribution only; the episode is abandoned.
+                drop(episode);
+            }
+            ep.record.attribution = match judge.as_mut() {
+                Some(j) if ep.record.final_failure() => {
+                    let request = serde_json::json!({
+                        "kind": "attribute", "task": task.id, "instruction": task.instruction,
+                        "record": ep.record, "events": ep.events,
+                    });
+                    let a = j.attribute(&request)?;
+                    Some(Attribution {
+                        subject: a.subject,
+                        confidence: a.confidence,
+                        by: "judge".into(),
+                        reason: a.reason,
+                    })
+                }
+                _ => attribution::attribute(&ep.record),
+            };
+            serde_json::to_writer(&mut log, &ep.record)?;
+            log.write_all(b"\n")?;
+            log.flush()?;
+            progress();
+        }
+        tasks.push(t);
+    }
+    writer.flush()?;
+    Ok(RolloutSummary { dataset: data, tasks })
+}
+
+/// Reads a stage's records back.
+pub fn records(dir: &Path) -> Result<Vec<RolloutRecord>> {
+    let path = dir.join("rollouts.jsonl");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("{}", path.display()))?;
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .enumerate()
+        .map(|(i, l)| serde_json::from_str(l).with_context(|| format!("{} line {}", path.display(), i + 1)))
+        .collect()
+}
