@@ -566,9 +566,10 @@ pub struct TrainArgs {
 /// How the built-in policy trains (shared by `train` and `bench learn`).
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainingFlags {
-    /// Epochs in all (a resumed run trains the missing ones).
-    #[arg(long, default_value_t = 20)]
-    epochs: u32,
+    /// Epochs in all (a resumed run trains the missing ones); default 20, and for `rsi`
+    /// and `bench rsi` 6 per round (each round starts from the previous checkpoint).
+    #[arg(long)]
+    epochs: Option<u32>,
     /// Samples per Adam update.
     #[arg(long, default_value_t = 64)]
     batch: usize,

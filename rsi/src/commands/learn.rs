@@ -13,8 +13,10 @@ use crate::{AnnotateArgs, BenchLearnArgs, ServePolicyArgs, TrainArgs, TrainingFl
 
 /// Checks the training flags and fills the options they set (datasets, out, init and
 /// resume are the caller's).
-pub(crate) fn training_options(args: &TrainingFlags, threads: usize) -> Result<TrainOptions> {
-    if args.epochs == 0 || args.batch == 0 || args.horizon == 0 || args.stride == 0 {
+/// The flags as options; `default_epochs` where `--epochs` is not given.
+pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epochs: u32) -> Result<TrainOptions> {
+    let epochs = args.epochs.unwrap_or(default_epochs);
+    if epochs == 0 || args.batch == 0 || args.horizon == 0 || args.stride == 0 {
         bail!("--epochs, --batch, --horizon and --stride must be at least 1");
     }
     if args.horizon > control::MAX_CHUNK_LEN {
@@ -38,7 +40,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize) -> Result<T
         out: Default::default(),
         init: None,
         resume: false,
-        epochs: args.epochs,
+        epochs,
         batch: args.batch,
         lr: args.lr,
         seed: args.seed,
@@ -68,7 +70,7 @@ pub fn train(args: &TrainArgs) -> Result<bool> {
             rsi::learner::checkpoint::ModelKind::Policy
         },
         value_horizon: args.value_horizon,
-        ..training_options(&args.training, super::bench::threads(args.threads)?)?
+        ..training_options(&args.training, super::bench::threads(args.threads)?, 20)?
     };
     let r = run_training(&options)?;
     emit(&format!(
@@ -160,7 +162,7 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         seed: args.training.seed,
         threads,
         image_size: args.collect_image_size,
-        train: training_options(&args.training, threads)?,
+        train: training_options(&args.training, threads, 20)?,
         max_seconds: args.max_seconds,
     };
     let r = rsi::bench::learn::run(&scene, &bench)?;

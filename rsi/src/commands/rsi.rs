@@ -61,7 +61,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         judge: flags.judge.clone(),
         eval_episodes: flags.eval_episodes,
         max_seconds: flags.max_seconds,
-        train: super::learn::training_options(&flags.training, threads)?,
+        train: super::learn::training_options(&flags.training, threads, 6)?,
         value_epochs: flags.value_epochs,
         threshold: Threshold::Quantile(flags.advantage_quantile),
     })

@@ -285,7 +285,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             "image": options.train.image_size});
         let pdir = dir.join("policy");
         let init = previous.as_ref().map(|(p, _)| p.clone());
-        let (_, reused) = stage(&pdir, &pkey, |d| {
+        let ((_, weights), reused) = stage(&pdir, &pkey, |d| {
             let t = TrainOptions {
                 datasets: train_on.clone(),
                 out: d.join("ckpt"),
@@ -296,11 +296,13 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 ..options.train.clone()
             };
             let r = train(&t)?;
-            Ok(r.last_loss)
+            let weights = stage::file_digest(&d.join("ckpt").join("model.safetensors"))?;
+            Ok((r.last_loss, weights))
         })?;
         progress(&format!("R{k} policy"), reused);
         let ckpt = pdir.join("ckpt");
-        let ekey = serde_json::json!({"stage": "eval", "up": digest(&pkey), "episodes": options.eval_episodes,
+        // Keyed on the weights: a retrained but identical checkpoint keeps its evaluation.
+        let ekey = serde_json::json!({"stage": "eval", "weights": weights, "episodes": options.eval_episodes,
             "max_seconds": options.max_seconds});
         let (evaluation, reused) = stage(&dir.join("eval"), &ekey, |d| {
             let eval = EvalOptions {

@@ -23,6 +23,18 @@ pub fn digest(value: &serde_json::Value) -> String {
     format!("{h:016x}")
 }
 
+/// A stable digest of a file's bytes (a checkpoint's weights), so that a stage keyed on
+/// it is redone exactly when the file changed.
+pub fn file_digest(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    Ok(format!("{h:016x}"))
+}
+
 /// Runs `body` in `dir` unless a valid manifest with `key` is there; returns the result
 /// and whether it was reused.
 pub fn stage<T: Serialize + DeserializeOwned>(

@@ -1,0 +1,103 @@
+//! `embodirsi rsi` end to end at a tiny budget: every stage runs and writes its
+//! manifest, the reports are written, every final failure is attributed, a rerun reuses
+//! every valid stage, and a stage made invalid is redone with everything after it.
+
+use std::path::Path;
+use std::process::Command;
+
+fn rsi(out: &Path, extra: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_embodirsi"))
+        .args(["rsi", "--scene", "s3", "--rounds", "1", "--budget-divisor", "100", "--eval-episodes", "1"])
+        .args(["--epochs", "1", "--value-epochs", "1", "--max-seconds", "6", "--collect-image-size", "32"])
+        .args(["--policy-image-size", "32", "--image-size", "16", "--threads", "2", "--out"])
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rsi");
+    let first = rsi(&out, &[]);
+    assert!(first.status.success(), "{}", stderr(&first));
+    let stdout = String::from_utf8_lossy(&first.stdout);
+    assert!(stdout.contains("| Task | R0 (1) | R1 (3) |"), "{stdout}");
+    assert!(stdout.contains("Scene-balanced mean"), "{stdout}");
+    for f in ["report.md", "report.json", "report.png"] {
+        assert!(out.join("adaptive").join(f).exists(), "{f}");
+    }
+    for stage in ["r0/demos", "r0/value", "r0/policy", "r0/eval"] {
+        assert!(out.join(stage).join("manifest.json").exists(), "{stage}");
+    }
+    for stage in ["rollouts", "demos", "value", "policy", "eval"] {
+        assert!(out.join("adaptive/r1").join(stage).join("manifest.json").exists(), "{stage}");
+    }
+    let rollouts = out.join("adaptive/r1/rollouts");
+    let records: Vec<serde_json::Value> = std::fs::read_to_string(rollouts.join("rollouts.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // Two rollouts per retained episode, one retained per subtask, four subtasks.
+    assert_eq!(records.len(), 8);
+    for r in &records {
+        let failed = r["completed"] == true && r["success"] == false;
+        assert_eq!(failed, !r["attribution"].is_null(), "{r}");
+    }
+    assert!(rollouts.join("grid.json").exists() && rollouts.join("distribution.json").exists());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("adaptive/report.json")).unwrap()).unwrap();
+    let rounds = report["reports"][0]["rounds"].as_array().unwrap();
+    assert_eq!(rounds.len(), 2);
+    assert_eq!(rounds[1]["evaluation"]["tasks"].as_array().unwrap().len(), 4);
+    for r in rounds {
+        assert_eq!(r["evaluation"]["setting"], "autonomous (policy only)");
+    }
+
+    // Everything valid: all reused.
+    let again = rsi(&out, &[]);
+    assert!(again.status.success(), "{}", stderr(&again));
+    let e = stderr(&again);
+    assert!(!e.contains(" done"), "{e}");
+    assert_eq!(e.matches(" reused").count(), 9, "{e}");
+
+    // The R1 policy made invalid: it is redone, nothing before it; training is
+    // deterministic, so the weights come out bit-identical and the evaluation, keyed on
+    // them, stays valid.
+    let weights = std::fs::read(out.join("adaptive/r1/policy/ckpt/model.safetensors")).unwrap();
+    std::fs::remove_file(out.join("adaptive/r1/policy/manifest.json")).unwrap();
+    let third = rsi(&out, &[]);
+    assert!(third.status.success(), "{}", stderr(&third));
+    let e = stderr(&third);
+    assert!(e.contains("R1 policy done") && e.contains("R1 evaluation reused"), "{e}");
+    assert!(e.contains("R1 demonstrations reused") && e.contains("R1 monitored rollouts reused"), "{e}");
+    assert!(std::fs::read(out.join("adaptive/r1/policy/ckpt/model.safetensors")).unwrap() == weights);
+    // The evaluation made invalid is redone alone.
+    std::fs::write(out.join("adaptive/r1/eval/manifest.json"), "{").unwrap();
+    let e = stderr(&rsi(&out, &[]));
+    assert!(e.contains("R1 policy reused") && e.contains("R1 evaluation done"), "{e}");
+
+    // A changed setting of an early stage redoes it and what follows.
+    let fourth = rsi(&out, &["--alpha", "0.9"]);
+    assert!(fourth.status.success(), "{}", stderr(&fourth));
+    let e = stderr(&fourth);
+    assert!(e.contains("R1 monitored rollouts reused") && e.contains("R1 demonstrations done"), "{e}");
+}
+
+#[test]
+fn bad_settings_are_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = rsi(&dir.path().join("x"), &["--alpha", "1.5"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--alpha"), "{}", stderr(&o));
+    let o = rsi(&dir.path().join("y"), &["--rounds", "3"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--rounds"), "{}", stderr(&o));
+    assert!(!dir.path().join("x").exists() && !dir.path().join("y").exists());
+}
