@@ -37,6 +37,8 @@ pub struct MonitoredOptions {
     /// The loop's run mode: `SimCollection` lets the gates accept recoveries;
     /// `Evaluation` forbids them (the monitor still proposes, the gates refuse).
     pub mode: RunMode,
+    /// Keep what a bit-identical replay needs ([`Replay`]).
+    pub keep_replay: bool,
 }
 
 impl Default for MonitoredOptions {
@@ -46,6 +48,7 @@ impl Default for MonitoredOptions {
             monitor: MonitorSettings::default(),
             correction: CorrectionMode::default(),
             mode: RunMode::SimCollection,
+            keep_replay: false,
         }
     }
 }
@@ -60,6 +63,52 @@ pub struct EpisodeSink<'a, 'd> {
     pub cameras: &'a [Camera],
 }
 
+/// Enough to replay an episode bit for bit without the policy, the monitor or the
+/// planner: the joint targets in force at every physics step, and the loop's record of
+/// the first tick of every 50 Hz step (what a dataset frame stores besides the images).
+#[derive(Clone, Debug)]
+pub struct Replay {
+    /// Targets per physics step (the twin's command log).
+    pub commands: Vec<control::JointVector>,
+    /// One tick record per 50 Hz step.
+    pub records: Vec<control::TickRecord>,
+    /// Ticks per 50 Hz step.
+    pub ticks_per_step: usize,
+    /// The twin's state hash at the end.
+    pub final_hash: u64,
+}
+
+/// Replays `replay` on `twin` (freshly reset with the episode's seed), calling `frame`
+/// after the first tick of every 50 Hz step with that step's record, as the rollout's
+/// recorder saw them. Checks on the way that every step starts from the joint state the
+/// rollout recorded (a record holds the state read at the start of its tick) and that
+/// the end state is the rollout's; errors at the first difference.
+pub fn replay(
+    twin: &mut sim_twin::Twin,
+    replay: &Replay,
+    period_ns: u64,
+    frame: &mut dyn FnMut(&sim_twin::Twin, &control::TickRecord) -> Result<()>,
+) -> Result<()> {
+    twin.enable().map_err(|e| anyhow::anyhow!("{e}"))?;
+    for (i, target) in replay.commands.iter().enumerate() {
+        let record = (i % replay.ticks_per_step == 0).then(|| replay.records.get(i / replay.ticks_per_step)).flatten();
+        if let Some(r) = record
+            && twin.measured_state().position != r.state.position
+        {
+            anyhow::bail!("the replay diverged from the rollout at step {}", i / replay.ticks_per_step);
+        }
+        twin.write_command(&control::JointCommand::position(*target)).map_err(|e| anyhow::anyhow!("{e}"))?;
+        twin.advance_time(period_ns);
+        if let Some(r) = record {
+            frame(twin, r)?;
+        }
+    }
+    if twin.state_hash() != replay.final_hash {
+        anyhow::bail!("the replay diverged from the rollout (end state {:016x})", twin.state_hash());
+    }
+    Ok(())
+}
+
 /// What a monitored rollout came to.
 #[derive(Clone, Debug)]
 pub struct MonitoredEpisode {
@@ -71,6 +120,8 @@ pub struct MonitoredEpisode {
     pub data_source: DataSource,
     /// Ticks commanded by the recovery port.
     pub recovery_ticks: u64,
+    /// What a replay needs (with [`MonitoredOptions::keep_replay`]).
+    pub replay: Option<Replay>,
 }
 
 /// Runs rollout `number` of task `index` from the p_0 reset drawn with `seed`.
@@ -102,6 +153,10 @@ pub fn run_monitored(
     let (source_group, target_group) = (groups(compiled.source), groups(compiled.target));
     let reset = twin.reset_sample().groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect();
     let watched = Watched::new(&twin, &task, &compiled);
+    if options.keep_replay {
+        twin.log_commands();
+    }
+    let mut step_records = Vec::new();
     let mut monitor = ProgrammaticMonitor::new(options.monitor.clone());
     let config = LoopConfig { mode: options.mode, ..LoopConfig::default() };
     let settings = config.validate().context("loop configuration")?;
@@ -190,6 +245,9 @@ pub fn run_monitored(
             if record.source == Source::Recovery {
                 recovery_ticks += 1;
             }
+            if t == 0 && options.keep_replay {
+                step_records.push(record);
+            }
             if t == 0
                 && let Some(s) = sink.as_mut()
             {
@@ -237,6 +295,17 @@ pub fn run_monitored(
             }
         }
     }
+    let replay = options.keep_replay.then(|| Replay {
+        commands: twin.take_command_log(),
+        records: step_records,
+        ticks_per_step: ticks_per_step as usize,
+        final_hash: twin.state_hash(),
+    });
+    if let Some(r) = &replay
+        && r.commands.len() as u64 != episode_ticks
+    {
+        anyhow::bail!("{} physics steps for {episode_ticks} ticks: the replay needs one per tick", r.commands.len());
+    }
     let final_check = sim_twin::success::check(&twin, &task);
     let success = final_check.success;
     let outcome = if success { "success".to_string() } else { format!("failure: {}", final_check.reason) };
@@ -263,5 +332,6 @@ pub fn run_monitored(
         events,
         data_source,
         recovery_ticks,
+        replay,
     })
 }

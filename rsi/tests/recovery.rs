@@ -49,7 +49,8 @@ fn a_correction_completes_a_task_the_policy_alone_fails() {
     let moved = twin.reset_sample().groups.values().any(|o| o.dx.abs() + o.dy.abs() > 1e-3);
     assert!(moved, "the reset displaces the objects from the stored program's scene");
 
-    let ep = run_monitored(&g, index, seed, 0, &mut Still, &options(RunMode::SimCollection), None, None).unwrap();
+    let collect = MonitoredOptions { keep_replay: true, ..options(RunMode::SimCollection) };
+    let ep = run_monitored(&g, index, seed, 0, &mut Still, &collect, None, None).unwrap();
     assert!(ep.record.success, "{:#?}", ep.events);
     assert_eq!(ep.data_source, DataSource::RolloutWithCorrection);
     assert!(ep.record.corrections_executed >= 1 && ep.record.recoveries_requested >= 1);
@@ -63,6 +64,24 @@ fn a_correction_completes_a_task_the_policy_alone_fails() {
     );
     assert!(request < correction && correction < outcome, "{:#?}", ep.events);
     assert!(ep.events[request].reason.contains("recover_accepted"), "{:?}", ep.events[request]);
+
+    // The episode replays bit for bit from its command log (this is how retained
+    // rollouts are rendered): every step starts from the recorded joint state and the
+    // end state is the rollout's, or the replay is an error.
+    let replay = ep.replay.as_ref().unwrap();
+    let mut twin = g.twin(seed, &Default::default()).unwrap();
+    let mut frames = 0;
+    rsi::monitored::replay(&mut twin, replay, 2_000_000, &mut |_, _| {
+        frames += 1;
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(frames, replay.records.len());
+    // A tampered log is caught.
+    let mut bad = replay.clone();
+    bad.commands[100].0[0] += 0.1;
+    let mut twin = g.twin(seed, &Default::default()).unwrap();
+    assert!(rsi::monitored::replay(&mut twin, &bad, 2_000_000, &mut |_, _| Ok(())).is_err());
 }
 
 #[test]

@@ -192,7 +192,8 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 "retain": plan.retain, "correction": format!("{:?}", plan.monitored.correction),
                 "monitor": plan.monitored.monitor, "judge": plan.judge, "max_seconds": options.max_seconds});
             let sdir = dir.join("rollouts");
-            let (summary, reused) = stage(&sdir, &key, |d| rollouts::run(&generator, ckpt, d, &plan, &|| {}))?;
+            let (summary, reused) =
+                stage(&sdir, &key, |d| rollouts::run(&generator, ckpt, d, &plan, options.threads, &|| {}))?;
             progress(&format!("R{k} monitored rollouts"), reused);
             let records = rollouts::records(&sdir)?;
             let full = scene

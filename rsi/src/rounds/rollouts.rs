@@ -6,6 +6,7 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result};
 use motion::demo::DemoGenerator;
@@ -18,7 +19,7 @@ use crate::attribution::{self, Attribution, RolloutRecord};
 use crate::eval::rollout::InProcess;
 use crate::learner::model::BuiltinPolicy;
 use crate::monitor::judge::ExternalJudge;
-use crate::monitored::{EpisodeSink, MonitoredOptions, run_monitored};
+use crate::monitored::{MonitoredEpisode, MonitoredOptions, run_monitored};
 
 /// Salt of the rollout reset seeds (disjoint from collection and evaluation).
 pub const ROLLOUT_SALT: u64 = 0x524f_4c4c << 24;
@@ -66,45 +67,94 @@ pub struct RolloutSummary {
     pub tasks: Vec<RolloutTask>,
 }
 
-/// Runs the stage into `dir` (`data/`, `rollouts.jsonl`).
+/// Runs the stage into `dir` (`data/`, `rollouts.jsonl`). Per subtask the rollouts run
+/// on `threads` workers (each with its own copy of the policy) without rendering; the
+/// successful ones, in rollout order up to the quota, are then replayed bit for bit
+/// with the cameras rendered and written, so the dataset does not depend on the
+/// number of threads and failed rollouts cost no rendering.
 pub fn run(
     generator: &DemoGenerator,
     checkpoint: &Path,
     dir: &Path,
     plan: &RolloutPlan,
-    progress: &dyn Fn(),
+    threads: usize,
+    progress: &(dyn Fn() + Sync),
 ) -> Result<RolloutSummary> {
-    let scene = generator.twin(0, &Default::default())?.scene().clone();
+    let probe = generator.twin(0, &Default::default())?;
+    let scene = probe.scene().clone();
     let cameras = Camera::default_rig(plan.image_size, plan.image_size);
     let data = dir.join("data");
     let mut writer = DatasetWriter::create(&data, crate::twin_run::dataset_spec(&cameras, false))?;
-    let renderer = Renderer::new(&generator.twin(0, &Default::default())?);
-    let mut policy = InProcess(BuiltinPolicy::load(checkpoint).with_context(|| format!("{}", checkpoint.display()))?);
+    let renderer = Renderer::new(&probe);
+    drop(probe);
+    BuiltinPolicy::load(checkpoint).with_context(|| format!("{}", checkpoint.display()))?;
     let mut judge = plan.judge.as_deref().map(ExternalJudge::spawn).transpose()?;
+    let monitored = MonitoredOptions { keep_replay: true, ..plan.monitored.clone() };
+    let period = control::LoopConfig::default().validate().context("loop configuration")?.period_ns;
     let path = dir.join("rollouts.jsonl");
     let mut log = std::io::BufWriter::new(std::fs::File::create(&path).with_context(|| format!("{}", path.display()))?);
     let mut tasks = Vec::new();
     for (index, task) in generator.tasks().iter().enumerate() {
+        let seed_of = |j: u64| motion::demo::attempt_seed(plan.seed ^ ROLLOUT_SALT, &task.id, j);
+        let next = AtomicUsize::new(0);
+        let results: Vec<Result<Vec<(usize, MonitoredEpisode)>>> = std::thread::scope(|s| {
+            let workers: Vec<_> = (0..threads.max(1).min(plan.per_task.max(1)))
+                .map(|_| {
+                    s.spawn(|| -> Result<Vec<(usize, MonitoredEpisode)>> {
+                        let mut policy = InProcess(BuiltinPolicy::load(checkpoint)?);
+                        let mut done = Vec::new();
+                        loop {
+                            let j = next.fetch_add(1, Ordering::Relaxed);
+                            if j >= plan.per_task {
+                                break;
+                            }
+                            let seed = seed_of(j as u64);
+                            let mut ep =
+                                run_monitored(generator, index, seed, j as u64, &mut policy, &monitored, None, None)?;
+                            if !ep.record.success {
+                                ep.replay = None; // failures feed attribution only
+                            }
+                            progress();
+                            done.push((j, ep));
+                        }
+                        Ok(done)
+                    })
+                })
+                .collect();
+            workers
+                .into_iter()
+                .map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a rollout worker panicked"))))
+                .collect()
+        });
+        let mut episodes = Vec::with_capacity(plan.per_task);
+        for r in results {
+            episodes.extend(r?);
+        }
+        episodes.sort_by_key(|(j, _)| *j);
         let mut t =
             RolloutTask { task: task.id.clone(), rollouts: 0, successes: 0, corrected_successes: 0, retained: 0 };
-        for j in 0..plan.per_task as u64 {
-            let seed = motion::demo::attempt_seed(plan.seed ^ ROLLOUT_SALT, &task.id, j);
-            let mut episode = writer.begin_episode(&task.instruction)?;
-            let sink = EpisodeSink { writer: &mut episode, renderer: &renderer, cameras: &cameras };
-            let mut ep = run_monitored(generator, index, seed, j, &mut policy, &plan.monitored, Some(sink), None)?;
+        for (_, mut ep) in episodes {
             t.rollouts += 1;
             if ep.record.success {
                 t.successes += 1;
                 t.corrected_successes += usize::from(ep.record.corrections_executed > 0);
             }
-            if ep.record.success && t.retained < plan.retain {
-                let config_id = crate::collect::attempts::config_id(&scene.spec.name, &task.id, seed);
+            if let Some(replay) = ep.replay.take().filter(|_| t.retained < plan.retain) {
+                let mut twin = generator.twin(ep.record.seed, &Default::default())?;
+                let mut episode = writer.begin_episode(&task.instruction)?;
+                let mut frame = |twin: &sim_twin::Twin, r: &control::TickRecord| -> Result<()> {
+                    episode.push(crate::twin_run::recorded_frame(twin, &renderer, &cameras, r)?)?;
+                    Ok(())
+                };
+                crate::monitored::replay(&mut twin, &replay, period, &mut frame)
+                    .with_context(|| format!("{} rollout {}", task.id, ep.record.number))?;
+                let config_id = crate::collect::attempts::config_id(&scene.spec.name, &task.id, ep.record.seed);
                 let meta = EpisodeMeta {
                     task: task.instruction.clone(),
                     scene: scene.spec.name.clone(),
                     episode_id: format!("{config_id}-rollout-r{}", plan.round),
                     config_id,
-                    seed,
+                    seed: ep.record.seed,
                     round: plan.round,
                     data_source: ep.data_source,
                     success: Some(true),
@@ -113,9 +163,6 @@ pub fn run(
                 };
                 ep.record.episode_index = Some(episode.finish(&meta)?);
                 t.retained += 1;
-            } else {
-                // Failed rollouts feed attribution only; the episode is abandoned.
-                drop(episode);
             }
             ep.record.attribution = match judge.as_mut() {
                 Some(j) if ep.record.final_failure() => {
@@ -136,7 +183,6 @@ pub fn run(
             serde_json::to_writer(&mut log, &ep.record)?;
             log.write_all(b"\n")?;
             log.flush()?;
-            progress();
         }
         tasks.push(t);
     }
