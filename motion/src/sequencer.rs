@@ -59,6 +59,10 @@ pub enum Segment {
     Home,
     /// Holding still while the object settles.
     Settle,
+    /// Straight up, gripper open, out of the contact a policy left the arm in (a
+    /// correction's first motion; never in a demonstration, which starts free). Last in
+    /// the list so the other segments keep their planner seeds.
+    Retreat,
 }
 
 /// A planned segment: the joint path of the moving arm (rad) and what it carries.
@@ -191,10 +195,46 @@ impl Sequencer<'_> {
         planner::plan(world, arm, from, to, &options).map_err(|e| SequenceError::Transit(which, e))
     }
 
+    /// Highest the tool rises to get out of contact, m.
+    pub const RETREAT_MAX_M: f64 = 0.15;
+
+    /// Where the arm starts from: `q_now` when it is free; else a straight rise of the tool
+    /// in 1 cm steps, gripper open, until the arm clears the scene by the planner's
+    /// margin (up to [`Self::RETREAT_MAX_M`]).
+    fn retreat(&self, arm: Arm, q_now: &[f64; 6]) -> Result<Option<Vec<[f64; 6]>>, SequenceError> {
+        let margin = PlannerOptions::default().margin;
+        if self.world.clearance(arm, q_now, 1.0, &[]) > margin {
+            return Ok(None);
+        }
+        let start = self.model.forward_kinematics(q_now, 1.0).tcp;
+        let mut path = vec![*q_now];
+        let mut q = *q_now;
+        for cm in 1..=(Self::RETREAT_MAX_M * 100.0).round() as usize {
+            let mut up = start;
+            // Straight up in the world: the mount's z is the world's (arms stand upright).
+            let world_up = self.mount.rotation.inverse() * Vector3::z();
+            up.translation.vector += world_up * (cm as f64 * 0.01);
+            q = kinematics::solve_continuing(self.model, &up, &q, 0.3)
+                .ok_or(SequenceError::NotStraight(Segment::Retreat))?;
+            path.push(q);
+            if self.world.clearance(arm, &q, 1.0, &[]) > 2.0 * margin {
+                return Ok(Some(path));
+            }
+        }
+        Err(SequenceError::NotStraight(Segment::Retreat))
+    }
+
     /// Plans `program` re-grounded to the objects' poses in `twin`, from the arm's
-    /// measured joints `q_now` (rad).
+    /// measured joints `q_now` (rad); when the arm starts in contact (a correction from
+    /// where a policy left it), first straight up out of it.
     pub fn sequence(&self, twin: &Twin, program: &Program, q_now: &[f64; 6]) -> Result<TimedProgram, SequenceError> {
         let arm = program.arm;
+        let mut segments = Vec::new();
+        let retreat = self.retreat(arm, q_now)?;
+        let q_now = &retreat.as_ref().and_then(|p| p.last().copied()).unwrap_or(*q_now);
+        if let Some(path) = retreat {
+            segments.push((Segment::Retreat, path, 1.0, false, false));
+        }
         let source_now = twin.object_pose(program.task.source);
         let target_now = twin.object_pose(program.task.target);
         let source_name = twin.scene().spec.objects[program.task.source].name.clone();
@@ -205,7 +245,6 @@ impl Sequencer<'_> {
         };
         let need = |role: Role| tool(role).ok_or(SequenceError::Unreachable(role));
         let home_q: [f64; 6] = sim_twin::Station::arm_joints(&self.home, arm);
-        let mut segments = Vec::new();
         let own = [source_name.as_str()];
 
         // Pick side, anchored at the source.

@@ -275,6 +275,10 @@ pub fn motion(
         }
     }
     for s in &program.segments {
+        if s.segment == Segment::Retreat {
+            // It starts in the contact it leads out of; the rise is checked as it is planned.
+            continue;
+        }
         let ignore: &[&str] = if s.segment == Segment::ToPreGrasp { &[] } else { &[source_name] };
         let margin = if s.segment == Segment::ToPreGrasp { 0.002 } else { 0.0 };
         for k in s.steps.0.max(1)..=s.steps.1 {
