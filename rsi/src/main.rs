@@ -125,6 +125,10 @@ pub struct RsiFlags {
     /// subtask) by this (1: the paper's budgets).
     #[arg(long, default_value_t = 10)]
     budget_divisor: usize,
+    /// An explicit schedule instead: per round NEW+RETAINED per subtask, R0 first, comma
+    /// separated (the paper's: 50+0,100+50,100+100). Overrides --budget-divisor.
+    #[arg(long)]
+    schedule: Option<String>,
     /// Monitored rollouts per subtask and round, as a multiple of the retained quota.
     #[arg(long, default_value_t = 2)]
     rollout_factor: usize,

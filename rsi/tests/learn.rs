@@ -305,6 +305,14 @@ fn annotation_writes_the_labels_the_value_model_implies() {
     let want = labels(&a, entry.delta);
     let got: Vec<bool> = frames.iter().map(|f| f.advantage.unwrap()).collect();
     assert_eq!(got, want);
+    // The copy is the source plus the column: it validates, and every frame (images
+    // included) is the source's.
+    ds.validate().unwrap();
+    let source = record::lerobot::Dataset::open(&data).unwrap().read_episode(0).unwrap();
+    assert_eq!(source.len(), frames.len());
+    for (a, b) in source.iter().zip(&frames) {
+        assert_eq!((&a.images, a.state, a.action), (&b.images, b.state, b.action));
+    }
     // One episode per task: the median splits it in half.
     assert!((entry.positive_fraction - 0.5).abs() < 0.05, "{entry:?}");
     // The policy trains on the labels.

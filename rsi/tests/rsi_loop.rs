@@ -99,5 +99,8 @@ fn bad_settings_are_refused_before_any_work() {
     let o = rsi(&dir.path().join("y"), &["--rounds", "3"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--rounds"), "{}", stderr(&o));
-    assert!(!dir.path().join("x").exists() && !dir.path().join("y").exists());
+    let o = rsi(&dir.path().join("z"), &["--schedule", "5+1,10+5"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("R0 is demonstrations only"), "{}", stderr(&o));
+    assert!(!dir.path().join("x").exists() && !dir.path().join("y").exists() && !dir.path().join("z").exists());
 }

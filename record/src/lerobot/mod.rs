@@ -5,6 +5,7 @@ mod committer;
 mod encoder;
 pub mod episode_writer;
 pub mod info;
+pub mod label;
 pub mod merge;
 mod meta_files;
 pub mod reader;

@@ -7,7 +7,7 @@ use rsi::attribution::grid::GridSettings;
 use rsi::eval::rollout::RolloutOptions;
 use rsi::learner::advantage::Threshold;
 use rsi::monitored::MonitoredOptions;
-use rsi::rounds::{Collection, RsiOptions, RsiReport, scaled_schedule};
+use rsi::rounds::{Collection, Quota, RsiOptions, RsiReport, scaled_schedule};
 
 use super::emit;
 use crate::{BenchRsiArgs, RsiArgs, RsiFlags};
@@ -20,8 +20,12 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
     if !(0.0..=1.0).contains(&flags.alpha) || !(0.0..1.0).contains(&flags.advantage_quantile) {
         bail!("--alpha must lie in [0, 1] and --advantage-quantile in [0, 1)");
     }
-    if rounds > 2 {
-        bail!("--rounds: {rounds} is invalid, the schedule has R0, R1 and R2 (at most 2 rounds after R0)");
+    let rounds_in_schedule = flags.schedule.as_deref().map_or(Ok(3), |s| parse_schedule(s).map(|v| v.len()))?;
+    if rounds + 1 > rounds_in_schedule {
+        bail!(
+            "--rounds: {rounds} is invalid, the schedule has {rounds_in_schedule} rounds (R0 and {} more)",
+            rounds_in_schedule - 1
+        );
     }
     for (flag, px) in
         [("--collect-image-size", flags.collect_image_size), ("--policy-image-size", flags.policy_image_size)]
@@ -36,7 +40,10 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         arm: sim_twin::ArmKind::from_name(&flags.arm).context("--arm")?,
         rounds,
         collection,
-        schedule: scaled_schedule(flags.budget_divisor),
+        schedule: match &flags.schedule {
+            Some(text) => parse_schedule(text)?,
+            None => scaled_schedule(flags.budget_divisor),
+        },
         seed: flags.training.seed,
         threads,
         image_size: flags.collect_image_size,
@@ -65,6 +72,25 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         value_epochs: flags.value_epochs,
         threshold: Threshold::Quantile(flags.advantage_quantile),
     })
+}
+
+/// `50+0,100+50,100+100` as quotas.
+fn parse_schedule(text: &str) -> Result<Vec<Quota>> {
+    let mut out = Vec::new();
+    for (k, part) in text.split(',').enumerate() {
+        let bad = || anyhow::anyhow!("--schedule: {part:?} (round {k}) is not NEW+RETAINED, e.g. 100+50");
+        let (a, b) = part.trim().split_once('+').ok_or_else(bad)?;
+        let q =
+            Quota { new_demos: a.trim().parse().map_err(|_| bad())?, retained: b.trim().parse().map_err(|_| bad())? };
+        if q.new_demos == 0 && q.retained == 0 {
+            bail!("--schedule: round {k} adds nothing");
+        }
+        if k == 0 && (q.retained != 0 || q.new_demos == 0) {
+            bail!("--schedule: R0 is demonstrations only (NEW+0 with NEW > 0)");
+        }
+        out.push(q);
+    }
+    Ok(out)
 }
 
 fn spinner() -> indicatif::ProgressBar {

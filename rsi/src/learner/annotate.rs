@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use record::lerobot::{Dataset, DatasetSpec, DatasetWriter};
+use record::lerobot::Dataset;
 use serde::Serialize;
 
 use super::advantage::{Threshold, labels, td_advantages, thresholds};
@@ -118,33 +118,20 @@ pub fn annotate(options: &AnnotateOptions) -> Result<AnnotateReport> {
     }
     bar.finish_and_clear();
     let deltas = thresholds(&by_task, options.threshold).map_err(|e| anyhow::anyhow!("threshold: {e}"))?;
-    // Pass 2: the same frames with their labels, into a new dataset.
-    let spec = DatasetSpec {
-        fps: ds.info.fps,
-        robot_type: ds.info.robot_type.clone().unwrap_or_else(|| "aloha".into()),
-        cameras: cams.clone(),
-        video: ds.has_video() && record::lerobot::video::available_encoder().is_some(),
-        advantage: true,
-    };
-    let mut writer =
-        DatasetWriter::create(&options.out, spec).with_context(|| format!("--out {}", options.out.display()))?;
-    let bar = super::progress(ds.episodes.len() as u64, "writing");
+    // Pass 2: the labels into a copy of the dataset, at the file level (no image is
+    // decoded or encoded again).
     let mut positives: BTreeMap<String, (usize, usize)> = BTreeMap::new();
+    let mut all = Vec::with_capacity(ds.episodes.len());
     for (e, a) in ds.episodes.iter().zip(&advantages) {
         let task = e.tasks.first().cloned().unwrap_or_default();
         let z = labels(a, deltas[&task]);
-        let mut frames = ds.read_episode(e.index)?;
-        for (f, label) in frames.iter_mut().zip(&z) {
-            f.advantage = Some(*label);
-        }
         let counts = positives.entry(task).or_default();
         counts.0 += z.len();
         counts.1 += z.iter().filter(|v| **v).count();
-        writer.write_episode(&e.meta, &frames)?;
-        bar.inc(1);
+        all.push(z);
     }
-    writer.flush()?;
-    bar.finish_and_clear();
+    record::lerobot::label::copy_with_advantage(&ds, &all, &options.out)
+        .with_context(|| format!("--out {}", options.out.display()))?;
     Ok(AnnotateReport {
         out: options.out.display().to_string(),
         episodes: ds.episodes.len(),
