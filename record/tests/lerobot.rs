@@ -225,8 +225,13 @@ fn a_streamed_episode_is_written_in_row_groups_and_an_abandoned_one_leaves_nothi
     // An abandoned episode of a new task: not visible, no temporary file, task forgotten,
     // and the next episode is unaffected by its images still in the encoders.
     let mut ep = w.begin_episode("Throw the snack bag away.").unwrap();
-    for f in frames(60, 3.0) {
-        ep.push(f).unwrap();
+    for (i, f) in frames(60, 3.0).into_iter().enumerate() {
+        // Per-frame tasks it added are forgotten with it too.
+        match i % 3 {
+            0 => ep.push(f).unwrap(),
+            1 => ep.push_with_task(f, "Throw the snack bag away. Advantage: positive").unwrap(),
+            _ => ep.push_with_task(f, "Throw the snack bag away. Advantage: negative").unwrap(),
+        }
     }
     drop(ep);
     assert!(!root.join("data/chunk-000/file-001.parquet.tmp").exists());

@@ -275,6 +275,30 @@ pub enum DatasetCmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Exports datasets for training a VLA with openpi or LeRobot: LeRobot v3.0, images
+    /// resized with padding to 224 px, each frame's advantage label appended to its
+    /// instruction as text (" Advantage: positive" / " Advantage: negative"), each
+    /// episode once.
+    Export {
+        /// Source dataset (repeat for several: a round's demonstrations and rollouts).
+        #[arg(long = "dataset", required = true)]
+        datasets: Vec<PathBuf>,
+        /// New dataset to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Side of the square output images, px (openpi's ALOHA policies take 224).
+        #[arg(long, default_value_t = 224)]
+        image_size: usize,
+        /// MP4 video (AV1, as LeRobot stores it; needs ffmpeg) instead of PNG images.
+        #[arg(long)]
+        video: bool,
+        /// Keep the plain instructions (the advantage stays only as its column).
+        #[arg(long)]
+        no_text_condition: bool,
+        /// Only episodes marked successful.
+        #[arg(long)]
+        successful_only: bool,
+    },
     /// Merges datasets into a new one, each episode counted once (by its episode id), with
     /// optional filters, as rounds accumulate (paper eq. data_update).
     Merge {

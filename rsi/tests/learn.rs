@@ -367,3 +367,65 @@ fn evaluation_trials_do_not_depend_on_the_worker_count() {
         assert_ne!(t.seed, Some(motion::demo::attempt_seed(5, "S3-2", k as u64)));
     }
 }
+
+/// `embodirsi dataset export`: the labels travel as text in each frame's task (the task
+/// changes within an episode where the label does), images come out 224 x 224, the
+/// advantage column stays, the result validates and pyarrow reads the same tasks; an
+/// input given twice is written once.
+#[test]
+fn the_export_for_openpi_conditions_each_frame_instruction_on_its_label() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ds = record::lerobot::Dataset::open(&data).unwrap();
+    // Hand-chosen labels: the first half of every episode negative, the rest positive.
+    let labels: Vec<Vec<bool>> =
+        ds.episodes.iter().map(|e| (0..e.length).map(|i| i >= e.length / 2).collect()).collect();
+    let labelled = dir.path().join("labelled");
+    record::lerobot::label::copy_with_advantage(&ds, &labels, &labelled).unwrap();
+    let out = dir.path().join("export");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_embodirsi"))
+        .args(["dataset", "export", "--dataset"])
+        .arg(&labelled)
+        .arg("--dataset")
+        .arg(&labelled)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ex = record::lerobot::Dataset::open(&out).unwrap();
+    ex.validate().unwrap();
+    assert_eq!(ex.episodes.len(), ds.episodes.len(), "the second copy of each episode is skipped");
+    assert!(ex.info.feature("advantage").is_some());
+    assert!(ex.cameras().iter().all(|(_, h, w)| (*h, *w) == (224, 224)));
+    for (e, want) in ex.episodes.iter().zip(&labels) {
+        let tasks = ex.frame_tasks(e.index).unwrap();
+        let instruction = &ds.episodes[e.index as usize].meta.task;
+        let expected: Vec<String> = want
+            .iter()
+            .map(|z| format!("{instruction} Advantage: {}", if *z { "positive" } else { "negative" }))
+            .collect();
+        assert_eq!(tasks, expected);
+        assert_eq!(e.tasks.len(), 2, "the episode lists both of its frames' tasks: {:?}", e.tasks);
+        let frames = ex.read_episode(e.index).unwrap();
+        assert_eq!(frames.iter().map(|f| f.advantage.unwrap()).collect::<Vec<_>>(), *want);
+        assert_eq!((frames[0].images[0].width, frames[0].images[0].height), (224, 224));
+    }
+    assert_eq!(ex.task_table().unwrap().len(), 4);
+    // An independent reader sees the same per-frame tasks.
+    let script = r#"
+import sys, pyarrow.parquet as pq
+root = sys.argv[1]
+tasks = pq.read_table(f"{root}/meta/tasks.parquet").to_pandas()
+by_index = {int(i): t for t, i in zip(tasks.index, tasks["task_index"])}
+data = pq.read_table(f"{root}/data/chunk-000/file-000.parquet").to_pydict()
+print(by_index[data["task_index"][0]])
+print(by_index[data["task_index"][-1]])
+"#;
+    let py = std::process::Command::new("python3").arg("-c").arg(script).arg(&out).output().unwrap();
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let text = String::from_utf8_lossy(&py.stdout);
+    let lines: Vec<&str> = text.lines().collect();
+    assert!(lines[0].ends_with("Advantage: negative") && lines[1].ends_with("Advantage: positive"), "{text}");
+}

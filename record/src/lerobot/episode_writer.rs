@@ -38,6 +38,8 @@ struct Pending {
     /// the encoder threads finish in any order, and float sums depend on the order.
     stats: Vec<Option<Stat>>,
     missing: usize,
+    /// The frame's task (the episode's, or its own instruction).
+    task_index: usize,
 }
 
 /// An episode being written. See the module docs.
@@ -45,6 +47,10 @@ pub struct EpisodeWriter<'a> {
     dataset: &'a mut DatasetWriter,
     task: String,
     task_index: usize,
+    /// Tasks its frames added to the table beyond the episode's (forgotten if abandoned).
+    extra_tasks: Vec<(String, usize)>,
+    /// Statistics of the frames' task indices.
+    task_stat: Stat,
     index: u64,
     from: u64,
     generation: u64,
@@ -109,6 +115,8 @@ impl<'a> EpisodeWriter<'a> {
             dataset,
             task: task.to_string(),
             task_index,
+            extra_tasks: Vec::new(),
+            task_stat: Stat::new(1),
             index,
             from,
             generation,
@@ -155,8 +163,29 @@ impl<'a> EpisodeWriter<'a> {
 
     /// Adds the next frame. Its images go to the encoders; a full row group goes to
     /// disk. Waits only when [`MAX_PENDING_FRAMES`] frames still wait for images.
-    pub fn push(&mut self, mut frame: RecordedFrame) -> Result<()> {
+    pub fn push(&mut self, frame: RecordedFrame) -> Result<()> {
+        let t = self.task_index;
+        self.push_frame(frame, t)
+    }
+
+    /// Adds the next frame with its own task (a per-frame instruction, such as an
+    /// advantage-conditioned one); the episode lists every task its frames carry.
+    pub fn push_with_task(&mut self, frame: RecordedFrame, task: &str) -> Result<()> {
+        let t = if task == self.task {
+            self.task_index
+        } else if let Some((_, t)) = self.extra_tasks.iter().find(|(name, _)| name == task) {
+            *t
+        } else {
+            let t = self.dataset.task_index(task);
+            self.extra_tasks.push((task.to_string(), t));
+            t
+        };
+        self.push_frame(frame, t)
+    }
+
+    fn push_frame(&mut self, mut frame: RecordedFrame, task_index: usize) -> Result<()> {
         self.check(&frame)?;
+        self.task_stat.add(&[task_index as f64]);
         let getters: [(&str, [f32; 14]); 4] = [
             (VECTOR_FEATURES[0], frame.state),
             (VECTOR_FEATURES[1], frame.action),
@@ -177,7 +206,7 @@ impl<'a> EpisodeWriter<'a> {
                     .merge(&image_stat(image));
                 self.videos[c].push(&image.rgb)?;
             }
-            self.pending.push_back(Pending { frame, png: Vec::new(), stats: Vec::new(), missing: 0 });
+            self.pending.push_back(Pending { frame, png: Vec::new(), stats: Vec::new(), missing: 0, task_index });
             self.pushed += 1;
             while self.complete_front() >= ROW_GROUP_FRAMES {
                 self.write_rows(ROW_GROUP_FRAMES)?;
@@ -188,7 +217,13 @@ impl<'a> EpisodeWriter<'a> {
         for (camera, image) in images.into_iter().enumerate() {
             self.dataset.encoder.submit(ImageTag { generation: self.generation, frame: self.pushed, camera }, image);
         }
-        self.pending.push_back(Pending { frame, png: vec![None; missing], stats: vec![None; missing], missing });
+        self.pending.push_back(Pending {
+            frame,
+            png: vec![None; missing],
+            stats: vec![None; missing],
+            missing,
+            task_index,
+        });
         self.pushed += 1;
         self.collect(false)?;
         while self.pending.len() > MAX_PENDING_FRAMES {
@@ -271,7 +306,7 @@ impl<'a> EpisodeWriter<'a> {
             frames.clone().map(|i| i as i64).collect::<Vec<_>>(),
             vec![self.index as i64; n],
             (global..global + n as i64).collect(),
-            vec![self.task_index as i64; n],
+            rows.iter().map(|p| p.task_index as i64).collect(),
         ] {
             columns.push(Arc::new(Int64Array::from(values)));
         }
@@ -322,22 +357,23 @@ impl<'a> EpisodeWriter<'a> {
         let n = self.pushed as u64;
         let mut stats = std::mem::take(&mut self.stats);
         let fps = self.dataset.spec.fps as f64;
-        let (index, from, task_index) = (self.index, self.from, self.task_index);
-        let columns: [(&str, &dyn Fn(u64) -> f64); 5] = [
+        let (index, from) = (self.index, self.from);
+        let columns: [(&str, &dyn Fn(u64) -> f64); 4] = [
             ("timestamp", &|i| (i as f64 / fps) as f32 as f64),
             ("frame_index", &|i| i as f64),
             ("episode_index", &|_| index as f64),
             ("index", &|i| (from + i) as f64),
-            ("task_index", &|_| task_index as f64),
         ];
         for (name, value) in columns {
             let mut s = Stat::new(1);
             (0..n).for_each(|i| s.add(&[value(i)]));
             stats.insert(name.to_string(), s);
         }
+        stats.insert("task_index".to_string(), std::mem::replace(&mut self.task_stat, Stat::new(1)));
         let record = EpisodeRecord {
             index,
             task: self.task.clone(),
+            extra_tasks: self.extra_tasks.iter().map(|(t, _)| t.clone()).collect(),
             length: n,
             from,
             chunk: index / CHUNKS_SIZE,
@@ -363,6 +399,10 @@ impl Drop for EpisodeWriter<'_> {
         if self.task_index != usize::MAX {
             self.parquet = None;
             let _ = std::fs::remove_file(&self.tmp);
+            // Newest first: the table is a stack of the tasks this episode added.
+            for (_, t) in self.extra_tasks.iter().rev() {
+                self.dataset.forget_task(*t);
+            }
             self.dataset.forget_task(self.task_index);
         }
     }

@@ -24,6 +24,9 @@ pub(crate) fn write_episodes_file(root: &Path, e: &[EpisodeRecord], video_keys: 
     let mut tasks = ListBuilder::new(StringBuilder::new());
     for r in e {
         tasks.values().append_value(&r.task);
+        for extra in &r.extra_tasks {
+            tasks.values().append_value(extra);
+        }
         tasks.append(true);
     }
     fields.push(Field::new("tasks", list_of(DataType::Utf8), true));

@@ -371,6 +371,55 @@ impl Dataset {
         Ok(all[first..first + n].to_vec())
     }
 
+    /// `meta/tasks.parquet`: the task strings by task index.
+    pub fn task_table(&self) -> Result<Vec<String>> {
+        let path = self.root.join("meta/tasks.parquet");
+        let mut table: Vec<(i64, String)> = Vec::new();
+        for batch in read_parquet(&path)? {
+            let index = i64_column(&batch, "task_index", &path)?;
+            let names = batch
+                .columns()
+                .iter()
+                .zip(batch.schema().fields())
+                .find(|(_, f)| f.name() != "task_index")
+                .map(|(c, _)| c.clone())
+                .ok_or_else(|| RecordError::invalid(&path, "no task column"))?;
+            let strings: Vec<String> = if let Some(a) = names.as_string_opt::<i64>() {
+                a.iter().map(|s| s.unwrap_or_default().to_string()).collect()
+            } else if let Some(a) = names.as_string_opt::<i32>() {
+                a.iter().map(|s| s.unwrap_or_default().to_string()).collect()
+            } else {
+                return Err(RecordError::invalid(&path, "the task column is not text"));
+            };
+            table.extend(index.iter().copied().zip(strings));
+        }
+        table.sort_by_key(|(i, _)| *i);
+        Ok(table.into_iter().map(|(_, t)| t).collect())
+    }
+
+    /// The task of every frame of episode `index` (its `task_index` column through the
+    /// task table), in frame order.
+    pub fn frame_tasks(&self, index: u64) -> Result<Vec<String>> {
+        let e = self.episodes.iter().find(|e| e.index == index).ok_or_else(|| {
+            RecordError::invalid(self.root.join("meta/episodes"), format!("no committed episode {index}"))
+        })?;
+        let table = self.task_table()?;
+        let path = self.root.join(self.info.data_file(e.chunk, e.file));
+        let mut out = Vec::with_capacity(e.length as usize);
+        for batch in read_parquet(&path)? {
+            let (ep, task) = (i64_column(&batch, "episode_index", &path)?, i64_column(&batch, "task_index", &path)?);
+            for (e_i, t) in ep.iter().zip(task.iter()) {
+                if *e_i as u64 == index {
+                    let name = table.get(*t as usize).ok_or_else(|| {
+                        RecordError::invalid(&path, format!("task_index {t} is not in meta/tasks.parquet"))
+                    })?;
+                    out.push(name.clone());
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// All frames of committed episode `index`, images decoded to RGB. Columns LeRobot's
     /// datasets lack (velocity, intervention, control_source) read as zeros / false / policy.
     pub fn read_episode(&self, index: u64) -> Result<Vec<RecordedFrame>> {

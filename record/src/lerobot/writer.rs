@@ -48,6 +48,8 @@ pub struct DatasetSpec {
 pub(crate) struct EpisodeRecord {
     pub index: u64,
     pub task: String,
+    /// Further tasks its frames carry (per-frame instructions), in first-use order.
+    pub extra_tasks: Vec<String>,
     pub length: u64,
     pub from: u64,
     pub chunk: u64,
@@ -295,10 +297,13 @@ impl DatasetWriter {
         videos: Vec<(PathBuf, PathBuf)>,
     ) -> Result<u64> {
         let index = record.index;
-        let task_index = self.tasks.iter().position(|t| *t == record.task);
+        let used: Vec<usize> = std::iter::once(&record.task)
+            .chain(&record.extra_tasks)
+            .filter_map(|task| self.tasks.iter().position(|t| t == task))
+            .collect();
         let next = (index + 1, record.from + record.length);
         self.committer.submit(CommitJob { tmp, path, file, record, tasks: self.tasks.clone(), videos })?;
-        if let Some(t) = task_index {
+        for t in used {
             self.task_uses[t] += 1;
         }
         self.next = next;

@@ -7,6 +7,29 @@ use crate::DatasetCmd;
 
 pub fn dataset(which: &DatasetCmd) -> Result<bool> {
     match which {
+        DatasetCmd::Export { datasets, out, image_size, video, no_text_condition, successful_only } => {
+            let report = rsi::learner::export::export(&rsi::learner::export::ExportOptions {
+                datasets: datasets.clone(),
+                out: out.clone(),
+                image_size: *image_size,
+                video: *video,
+                text_condition: !no_text_condition,
+                successful_only: *successful_only,
+            })?;
+            emit(&format!(
+                "{} episodes, {} frames into {} ({} positive, {} negative, {} unlabelled frames; {} duplicates, {} unsuccessful skipped)",
+                report.episodes,
+                report.frames,
+                report.out,
+                report.positive_frames,
+                report.negative_frames,
+                report.unlabelled_frames,
+                report.duplicates,
+                report.unsuccessful
+            ));
+            emit(&serde_json::to_string(&report)?);
+            Ok(true)
+        }
         DatasetCmd::Info { root } => {
             let ds = record::lerobot::Dataset::open(root)?;
             let tasks: std::collections::BTreeSet<&String> = ds.episodes.iter().flat_map(|e| &e.tasks).collect();

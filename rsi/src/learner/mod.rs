@@ -5,6 +5,7 @@
 pub mod advantage;
 pub mod annotate;
 pub mod checkpoint;
+pub mod export;
 pub mod model;
 pub mod network;
 pub mod optim;
