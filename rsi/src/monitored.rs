@@ -180,6 +180,7 @@ pub fn run_monitored(
     let mut correction: Option<(ActiveCorrection, usize)> = None;
     let (mut requested, mut executed, mut recovery_ticks) = (0u32, 0u32, 0u64);
     let mut last_failure: Option<Failure> = None;
+    let mut correction_failures = Vec::new();
     let mut ever_held = false;
     let mut completed_by_gate = false;
     let mut episode_ticks = 0u64;
@@ -282,6 +283,7 @@ pub fn run_monitored(
                                 requested += 1;
                                 let _ = client.inputs.enqueue(ControlInput::RecoveryFailed);
                                 let why = format!("no correction could be planned: {rejection}");
+                                correction_failures.push(rejection.to_string());
                                 push(&mut events, EpisodeEventKind::RecoveryRequest, why, episode_ticks - 1);
                             }
                         }
@@ -323,6 +325,7 @@ pub fn run_monitored(
             success,
             recoveries_requested: requested,
             corrections_executed: executed,
+            correction_failures,
             failure: if success { None } else { last_failure },
             ever_held,
             seconds: episode_ticks as f64 * period as f64 * 1e-9,

@@ -65,6 +65,9 @@ pub struct RolloutRecord {
     pub recoveries_requested: u32,
     /// Corrections actually executed.
     pub corrections_executed: u32,
+    /// Why accepted recoveries could not be planned, in order.
+    #[serde(default)]
+    pub correction_failures: Vec<String>,
     /// The monitor's last failure diagnosis.
     pub failure: Option<Failure>,
     /// The source was held at some point.
@@ -121,6 +124,7 @@ mod tests {
             success,
             recoveries_requested: 0,
             corrections_executed: 0,
+            correction_failures: Vec::new(),
             failure,
             ever_held: false,
             seconds: 1.0,

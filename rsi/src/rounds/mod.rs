@@ -154,6 +154,11 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
     let station = Station::new(options.arm)?;
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
     let generator = DemoGenerator::for_task(scene.clone(), station.clone(), settings, None)?;
+    // Keys name datasets by path: one spelling of the folder (`target/rsi`,
+    // `./target/rsi`, a symlink) keeps them valid.
+    std::fs::create_dir_all(&options.out).with_context(|| format!("--out {}", options.out.display()))?;
+    let out = std::fs::canonicalize(&options.out).with_context(|| format!("--out {}", options.out.display()))?;
+    let options = &RsiOptions { out, ..options.clone() };
     let arm_dir = options.out.join(match options.collection {
         Collection::Adaptive => "adaptive",
         Collection::Static => "static",
