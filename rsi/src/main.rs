@@ -686,6 +686,11 @@ pub struct EvalArgs {
     /// API key for an openpi server (`Authorization: Api-Key`).
     #[arg(long)]
     api_key: Option<String>,
+    /// Append " Advantage: positive" to the prompt, for a VLA trained on `dataset export`'s
+    /// text-conditioned instructions (our own policies read the advantage flag that every
+    /// observation carries; a stock openpi server sees only the prompt).
+    #[arg(long)]
+    advantage_text: bool,
 }
 
 #[derive(clap::Args, Debug)]

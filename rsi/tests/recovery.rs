@@ -98,3 +98,32 @@ fn in_evaluation_mode_the_gates_refuse_every_recovery() {
     assert!(!requests.is_empty(), "the monitor did propose recoveries");
     assert!(requests.iter().all(|e| e.reason.contains(&refused)), "{requests:#?}");
 }
+
+/// Remembers the prompts it is sent.
+struct Prompts(Vec<(String, Option<bool>)>);
+
+impl ChunkSource for Prompts {
+    fn chunk(&mut self, obs: &Observation) -> Result<ActionReply> {
+        self.0.push((obs.prompt.clone(), obs.advantage));
+        Still.chunk(obs)
+    }
+}
+
+#[test]
+fn evaluation_asks_for_the_positive_condition_and_can_say_it_in_the_prompt() {
+    let scene = sim_twin::Scene::load("s1").unwrap();
+    let task = scene.spec.tasks.iter().find(|t| t.id == "S1-4").unwrap().clone();
+    let station = sim_twin::Station::new(Default::default()).unwrap();
+    for text in [false, true] {
+        let mut p = Prompts(Vec::new());
+        let o = RolloutOptions { image_size: 16, max_seconds: 1.0, advantage_text: text, ..Default::default() };
+        rollout(&scene, &station, &task, 3, &mut p, &o).unwrap();
+        assert_eq!(p.0.len(), 2);
+        for (prompt, z) in &p.0 {
+            assert_eq!(*z, Some(true));
+            let want =
+                if text { format!("{} Advantage: positive", task.instruction) } else { task.instruction.clone() };
+            assert_eq!(*prompt, want);
+        }
+    }
+}

@@ -45,7 +45,12 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
         episodes: args.episodes,
         seed: args.seed,
         threads,
-        rollout: RolloutOptions { max_seconds: args.max_seconds, image_size: args.image_size, ..Default::default() },
+        rollout: RolloutOptions {
+            max_seconds: args.max_seconds,
+            image_size: args.image_size,
+            advantage_text: args.advantage_text,
+            ..Default::default()
+        },
     };
     let n_tasks = if args.task.is_empty() { scene.spec.tasks.len() } else { args.task.len() };
     let bar = indicatif::ProgressBar::new((n_tasks as u32 * args.episodes) as u64);

@@ -44,11 +44,14 @@ pub struct RolloutOptions {
     pub image_size: usize,
     /// Policy steps between requests (openpi's ALOHA runtime: 25 of a 50-step chunk).
     pub replan_steps: u64,
+    /// Also put the positive condition into the prompt as text (" Advantage: positive"),
+    /// for a VLA trained on `embodirsi dataset export`'s text-conditioned instructions.
+    pub advantage_text: bool,
 }
 
 impl Default for RolloutOptions {
     fn default() -> Self {
-        RolloutOptions { max_seconds: 20.0, image_size: 224, replan_steps: 25 }
+        RolloutOptions { max_seconds: 20.0, image_size: 224, replan_steps: 25, advantage_text: false }
     }
 }
 
@@ -108,6 +111,9 @@ pub fn rollout(
             )?;
             // The positive advantage condition at test time (paper sec. 3.3).
             obs.advantage = Some(true);
+            if options.advantage_text {
+                obs.prompt = crate::learner::export::conditioned(&obs.prompt, Some(true));
+            }
             let reply = policy.chunk(&obs).with_context(|| format!("policy request at step {step}"))?;
             let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
             requests += 1;
