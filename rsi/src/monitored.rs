@@ -202,17 +202,16 @@ pub fn run_monitored(
             }
         }
         if correction.is_none() && step >= next_request {
-            let mut obs = crate::twin_run::observation(
+            let reply = crate::eval::rollout::ask(
+                policy,
                 &twin,
                 &renderer,
                 &cams,
                 &measured,
                 &task.instruction,
                 step,
-                step * 20_000_000,
+                &options.rollout,
             )?;
-            obs.advantage = Some(true);
-            let reply = policy.chunk(&obs).with_context(|| format!("policy request at step {step}"))?;
             let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
             next_request = step + options.rollout.replan_steps.max(1);
         }

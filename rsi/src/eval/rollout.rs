@@ -71,6 +71,28 @@ pub struct RolloutOutcome {
     pub interventions: u64,
 }
 
+/// One policy request at 50 Hz step `step`: the cameras rendered now, the measured
+/// joints, the instruction, and the positive advantage condition of test time (paper
+/// sec. 3.3; also in the prompt with [`RolloutOptions::advantage_text`]).
+#[allow(clippy::too_many_arguments)] // the observation's parts, each from elsewhere
+pub(crate) fn ask(
+    policy: &mut dyn ChunkSource,
+    twin: &Twin,
+    renderer: &Renderer,
+    cams: &[Camera],
+    measured: &control::JointVector,
+    instruction: &str,
+    step: u64,
+    options: &RolloutOptions,
+) -> Result<ActionReply> {
+    let mut obs = crate::twin_run::observation(twin, renderer, cams, measured, instruction, step, step * 20_000_000)?;
+    obs.advantage = Some(true);
+    if options.advantage_text {
+        obs.prompt = crate::learner::export::conditioned(&obs.prompt, Some(true));
+    }
+    policy.chunk(&obs).with_context(|| format!("policy request at step {step}"))
+}
+
 /// Runs `task` from the reset drawn with `seed`, the policy alone.
 pub fn rollout(
     scene: &Scene,
@@ -100,21 +122,7 @@ pub fn rollout(
     let mut last = sim_twin::success::check(&twin, task);
     for step in 0..steps {
         if step % options.replan_steps.max(1) == 0 {
-            let mut obs = crate::twin_run::observation(
-                &twin,
-                &renderer,
-                &cams,
-                &measured,
-                &task.instruction,
-                step,
-                step * 20_000_000,
-            )?;
-            // The positive advantage condition at test time (paper sec. 3.3).
-            obs.advantage = Some(true);
-            if options.advantage_text {
-                obs.prompt = crate::learner::export::conditioned(&obs.prompt, Some(true));
-            }
-            let reply = policy.chunk(&obs).with_context(|| format!("policy request at step {step}"))?;
+            let reply = ask(policy, &twin, &renderer, &cams, &measured, &task.instruction, step, options)?;
             let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
             requests += 1;
         }
