@@ -142,6 +142,15 @@ pub struct RsiReport {
     pub rounds: Vec<RoundResult>,
 }
 
+/// Every training setting that changes a checkpoint (for stage keys).
+fn net_key(t: &TrainOptions) -> serde_json::Value {
+    serde_json::json!({
+        "lr": t.lr, "batch": t.batch, "seed": t.seed, "image": t.image_size, "cameras": t.cameras,
+        "keypoints": t.keypoints, "hidden": t.hidden, "horizon": t.horizon, "stride": t.stride,
+        "value_horizon": t.value_horizon, "per_task": t.per_task,
+    })
+}
+
 fn relative(p: &Path) -> String {
     p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())
 }
@@ -195,7 +204,8 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             };
             let key = serde_json::json!({"stage": "rollouts", "up": upstream, "per_task": plan.per_task,
                 "retain": plan.retain, "correction": format!("{:?}", plan.monitored.correction),
-                "monitor": plan.monitored.monitor, "judge": plan.judge, "max_seconds": options.max_seconds});
+                "monitor": plan.monitored.monitor, "judge": plan.judge, "max_seconds": options.max_seconds,
+                "policy_image": plan.monitored.rollout.image_size});
             let sdir = dir.join("rollouts");
             let (summary, reused) =
                 stage(&sdir, &key, |d| rollouts::run(&generator, ckpt, d, &plan, options.threads, &|| {}))?;
@@ -254,7 +264,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
         let mut up = digest(&serde_json::json!([upstream, demos_key, datasets]));
         if options.value_epochs > 0 {
             let vkey = serde_json::json!({"stage": "value", "up": up, "epochs": options.value_epochs,
-                "threshold": format!("{:?}", options.threshold)});
+                "threshold": format!("{:?}", options.threshold), "net": net_key(&options.train)});
             let vdir = dir.join("value");
             let (annotated, reused) = stage(&vdir, &vkey, |d| {
                 let ckpt = d.join("ckpt");
@@ -287,8 +297,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             up = digest(&vkey);
         }
         let pkey = serde_json::json!({"stage": "policy", "up": up, "epochs": options.train.epochs,
-            "lr": options.train.lr, "batch": options.train.batch, "cameras": options.train.cameras,
-            "image": options.train.image_size});
+            "net": net_key(&options.train)});
         let pdir = dir.join("policy");
         let init = previous.as_ref().map(|(p, _)| p.clone());
         let ((_, weights), reused) = stage(&pdir, &pkey, |d| {
@@ -309,7 +318,8 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
         let ckpt = pdir.join("ckpt");
         // Keyed on the weights: a retrained but identical checkpoint keeps its evaluation.
         let ekey = serde_json::json!({"stage": "eval", "weights": weights, "episodes": options.eval_episodes,
-            "max_seconds": options.max_seconds});
+            "max_seconds": options.max_seconds, "policy_image": options.monitored.rollout.image_size,
+            "advantage_text": options.monitored.rollout.advantage_text});
         let (evaluation, reused) = stage(&dir.join("eval"), &ekey, |d| {
             let eval = EvalOptions {
                 tasks: Vec::new(),
