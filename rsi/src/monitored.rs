@@ -4,8 +4,10 @@
 //! recovery pauses the simulation for [`recovery`](crate::recovery) planning, runs the
 //! correction on the recovery port and hands back to the policy, whose observations are
 //! refreshed at once. Recovery requests, executed corrections and the final outcome are
-//! separate events. Every 50 Hz step can be recorded; the caller keeps the episode only
-//! if it succeeded (corrected ones included) and feeds the record to attribution.
+//! separate events. Nothing is rendered during the rollout: with `keep_replay` the
+//! episode can be replayed bit for bit ([`replay`]) and rendered into a dataset, which
+//! the caller does only for the successes it keeps (corrected ones included); every
+//! record goes to attribution.
 
 use std::collections::BTreeMap;
 
@@ -15,7 +17,6 @@ use control::{
     Source,
 };
 use motion::demo::DemoGenerator;
-use record::lerobot::EpisodeWriter;
 use record::{DataSource, EpisodeEvent, EpisodeEventKind};
 use sim_twin::render::{Camera, Renderer};
 
@@ -51,16 +52,6 @@ impl Default for MonitoredOptions {
             keep_replay: false,
         }
     }
-}
-
-/// Where the episode's frames go.
-pub struct EpisodeSink<'a, 'd> {
-    /// The open episode.
-    pub writer: &'a mut EpisodeWriter<'d>,
-    /// Renders the recorded cameras.
-    pub renderer: &'a Renderer,
-    /// The recorded cameras.
-    pub cameras: &'a [Camera],
 }
 
 /// Enough to replay an episode bit for bit without the policy, the monitor or the
@@ -133,7 +124,6 @@ pub fn run_monitored(
     number: u64,
     policy: &mut dyn ChunkSource,
     options: &MonitoredOptions,
-    mut sink: Option<EpisodeSink<'_, '_>>,
     mut judge: Option<&mut ExternalJudge>,
 ) -> Result<MonitoredEpisode> {
     let compiled = generator.tasks()[index].clone();
@@ -247,12 +237,6 @@ pub fn run_monitored(
             }
             if t == 0 && options.keep_replay {
                 step_records.push(record);
-            }
-            if t == 0
-                && let Some(s) = sink.as_mut()
-            {
-                let frame = crate::twin_run::recorded_frame(&twin, s.renderer, s.cameras, &record)?;
-                s.writer.push(frame)?;
             }
             while client.records.dequeue().is_some() {}
             while let Some(e) = client.events.dequeue() {

@@ -50,7 +50,7 @@ fn a_correction_completes_a_task_the_policy_alone_fails() {
     assert!(moved, "the reset displaces the objects from the stored program's scene");
 
     let collect = MonitoredOptions { keep_replay: true, ..options(RunMode::SimCollection) };
-    let ep = run_monitored(&g, index, seed, 0, &mut Still, &collect, None, None).unwrap();
+    let ep = run_monitored(&g, index, seed, 0, &mut Still, &collect, None).unwrap();
     assert!(ep.record.success, "{:#?}", ep.events);
     assert_eq!(ep.data_source, DataSource::RolloutWithCorrection);
     assert!(ep.record.corrections_executed >= 1 && ep.record.recoveries_requested >= 1);
@@ -89,7 +89,7 @@ fn in_evaluation_mode_the_gates_refuse_every_recovery() {
     let g = generator();
     let index = g.task_index("S1-4").unwrap();
     let seed = motion::demo::attempt_seed(11, "S1-4", 0);
-    let ep = run_monitored(&g, index, seed, 0, &mut Still, &options(RunMode::Evaluation), None, None).unwrap();
+    let ep = run_monitored(&g, index, seed, 0, &mut Still, &options(RunMode::Evaluation), None).unwrap();
     assert!(!ep.record.success);
     assert_eq!((ep.record.corrections_executed, ep.record.recoveries_requested, ep.recovery_ticks), (0, 0, 0));
     assert_eq!(ep.data_source, DataSource::Rollout);

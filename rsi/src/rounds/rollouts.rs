@@ -110,7 +110,7 @@ pub fn run(
                             }
                             let seed = seed_of(j as u64);
                             let mut ep =
-                                run_monitored(generator, index, seed, j as u64, &mut policy, &monitored, None, None)?;
+                                run_monitored(generator, index, seed, j as u64, &mut policy, &monitored, None)?;
                             if !ep.record.success {
                                 ep.replay = None; // failures feed attribution only
                             }
