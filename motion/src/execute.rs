@@ -142,12 +142,15 @@ pub fn execute(
         run_step(twin, step, observer)?;
         if Some(step) == lifted_at {
             let rise = twin.object_pose(source).translation.z - start_z;
-            if rise < 0.5 * crate::routes::LIFT_M || !twin.fingers_touch(program.arm, source) {
-                return Err(Rejection::new(
-                    Validator::Exec,
-                    format!("grasp: the object rose {rise:.3} m with the lift"),
-                )
-                .into());
+            let wanted = 0.5 * crate::routes::LIFT_M;
+            let touching = twin.fingers_touch(program.arm, source);
+            if rise < wanted || !touching {
+                let why = if touching {
+                    format!("grasp: the object rose {rise:.3} m with the lift (at least {wanted:.3} m wanted)")
+                } else {
+                    format!("grasp: the object rose {rise:.3} m with the lift and the fingers no longer touch it")
+                };
+                return Err(Rejection::new(Validator::Exec, why).into());
             }
             let drift = in_hand_drift(twin, program, source);
             if drift > MAX_GRASP_DRIFT_M {
