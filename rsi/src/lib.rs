@@ -15,6 +15,7 @@ pub mod eval;
 pub mod learner;
 pub mod monitor;
 pub mod monitored;
+pub mod parallel;
 pub mod recovery;
 pub mod report;
 pub mod rounds;

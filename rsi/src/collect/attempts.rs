@@ -3,7 +3,6 @@
 //! number), attempts are handed out in order, and results are put back in order.
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Result;
 use motion::demo::{Attempt, DemoGenerator};
@@ -47,32 +46,27 @@ pub fn run(
     progress: &(dyn Fn(&Attempt) + Sync),
 ) -> Result<Vec<Timed>> {
     let task = generator.tasks()[index].id.clone();
-    let next = AtomicUsize::new(0);
-    let mut slots: Vec<Option<Result<Timed>>> = (0..numbers.len()).map(|_| None).collect();
-    let results = std::sync::Mutex::new(Vec::new());
-    std::thread::scope(|s| {
-        for _ in 0..threads.max(1).min(numbers.len().max(1)) {
-            s.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&number) = numbers.get(i) else { break };
-                    let t0 = thread_cpu_s();
-                    let r = generator
-                        .attempt(index, attempt_seed(seed, &task, number), &ranges(number))
-                        .map_err(anyhow::Error::from)
-                        .map(|attempt| Timed { attempt, number, cpu_s: thread_cpu_s() - t0 });
-                    if let Ok(t) = &r {
-                        progress(&t.attempt);
-                    }
-                    results.lock().unwrap_or_else(|e| e.into_inner()).push((i, r));
-                }
-            });
-        }
-    });
-    for (i, r) in results.into_inner().unwrap_or_else(|e| e.into_inner()) {
-        slots[i] = Some(r);
-    }
-    slots.into_iter().map(|s| s.unwrap_or_else(|| Err(anyhow::anyhow!("an attempt thread died")))).collect()
+    // An attempt's own error is its result; the batch goes on.
+    crate::parallel::map_in_order(
+        numbers.len(),
+        threads,
+        "attempt",
+        || Ok(()),
+        |_, i| {
+            let number = numbers[i];
+            let t0 = thread_cpu_s();
+            let r = generator
+                .attempt(index, attempt_seed(seed, &task, number), &ranges(number))
+                .map_err(anyhow::Error::from)
+                .map(|attempt| Timed { attempt, number, cpu_s: thread_cpu_s() - t0 });
+            if let Ok(t) = &r {
+                progress(&t.attempt);
+            }
+            Ok(r)
+        },
+    )?
+    .into_iter()
+    .collect()
 }
 
 /// One line of the attempt log (`attempts.jsonl` beside the dataset).

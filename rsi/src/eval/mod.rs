@@ -64,53 +64,31 @@ pub fn evaluate(
         picked
     };
     let jobs: Vec<(usize, u32)> = (0..tasks.len()).flat_map(|t| (0..options.episodes).map(move |k| (t, k))).collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<Result<Vec<(usize, Trial)>>> = std::thread::scope(|s| {
-        let workers: Vec<_> = (0..options.threads.max(1).min(jobs.len().max(1)))
-            .map(|_| {
-                s.spawn(|| -> Result<Vec<(usize, Trial)>> {
-                    let mut policy = make_policy()?;
-                    let mut done = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(&(t, k)) = jobs.get(i) else { break };
-                        let task = &tasks[t];
-                        let seed = eval_seed(options.seed, &task.id, u64::from(k));
-                        let out = rollout(scene, station, task, seed, policy.as_mut(), &options.rollout)?;
-                        // A result that is not the policy's alone must never be reported.
-                        if out.interventions > 0 {
-                            bail!(
-                                "{} episode {k}: {} ticks ran under recovery or the operator in an evaluation",
-                                task.id,
-                                out.interventions
-                            );
-                        }
-                        let trial = Trial {
-                            scene: scene.spec.name.clone(),
-                            task: task.id.clone(),
-                            trial: k,
-                            success: out.success,
-                            duration_s: out.seconds,
-                            seed: Some(seed),
-                            note: out.reason,
-                        };
-                        on_trial(&trial);
-                        done.push((i, trial));
-                    }
-                    Ok(done)
-                })
-            })
-            .collect();
-        workers
-            .into_iter()
-            .map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("an evaluation worker panicked"))))
-            .collect()
-    });
-    let mut trials = Vec::with_capacity(jobs.len());
-    for r in results {
-        trials.extend(r?);
-    }
+    let trials = crate::parallel::map_in_order(jobs.len(), options.threads, "evaluation", make_policy, |policy, i| {
+        let (t, k) = jobs[i];
+        let task = &tasks[t];
+        let seed = eval_seed(options.seed, &task.id, u64::from(k));
+        let out = rollout(scene, station, task, seed, policy.as_mut(), &options.rollout)?;
+        // A result that is not the policy's alone must never be reported.
+        if out.interventions > 0 {
+            bail!(
+                "{} episode {k}: {} ticks ran under recovery or the operator in an evaluation",
+                task.id,
+                out.interventions
+            );
+        }
+        let trial = Trial {
+            scene: scene.spec.name.clone(),
+            task: task.id.clone(),
+            trial: k,
+            success: out.success,
+            duration_s: out.seconds,
+            seed: Some(seed),
+            note: out.reason,
+        };
+        on_trial(&trial);
+        Ok(trial)
+    })?;
     // Job order, whatever thread ran what: the report is thread-count independent.
-    trials.sort_by_key(|(i, _)| *i);
-    Ok(summarize(policy_name, "autonomous (policy only)", trials.into_iter().map(|(_, t)| t).collect()))
+    Ok(summarize(policy_name, "autonomous (policy only)", trials))
 }

@@ -6,7 +6,6 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result};
 use motion::demo::DemoGenerator;
@@ -19,7 +18,7 @@ use crate::attribution::{self, Attribution, RolloutRecord};
 use crate::eval::rollout::InProcess;
 use crate::learner::model::BuiltinPolicy;
 use crate::monitor::judge::ExternalJudge;
-use crate::monitored::{MonitoredEpisode, MonitoredOptions, run_monitored};
+use crate::monitored::{MonitoredOptions, run_monitored};
 
 /// Salt of the rollout reset seeds (disjoint from collection and evaluation).
 pub const ROLLOUT_SALT: u64 = 0x524f_4c4c << 24;
@@ -96,44 +95,23 @@ pub fn run(
     let mut tasks = Vec::new();
     for (index, task) in generator.tasks().iter().enumerate() {
         let seed_of = |j: u64| motion::demo::attempt_seed(plan.seed ^ ROLLOUT_SALT, &task.id, j);
-        let next = AtomicUsize::new(0);
-        let results: Vec<Result<Vec<(usize, MonitoredEpisode)>>> = std::thread::scope(|s| {
-            let workers: Vec<_> = (0..threads.max(1).min(plan.per_task.max(1)))
-                .map(|_| {
-                    s.spawn(|| -> Result<Vec<(usize, MonitoredEpisode)>> {
-                        let mut policy = InProcess(BuiltinPolicy::load(checkpoint)?);
-                        let mut done = Vec::new();
-                        loop {
-                            let j = next.fetch_add(1, Ordering::Relaxed);
-                            if j >= plan.per_task {
-                                break;
-                            }
-                            let seed = seed_of(j as u64);
-                            let mut ep =
-                                run_monitored(generator, index, seed, j as u64, &mut policy, &monitored, None)?;
-                            if !ep.record.success {
-                                ep.replay = None; // failures feed attribution only
-                            }
-                            progress();
-                            done.push((j, ep));
-                        }
-                        Ok(done)
-                    })
-                })
-                .collect();
-            workers
-                .into_iter()
-                .map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a rollout worker panicked"))))
-                .collect()
-        });
-        let mut episodes = Vec::with_capacity(plan.per_task);
-        for r in results {
-            episodes.extend(r?);
-        }
-        episodes.sort_by_key(|(j, _)| *j);
+        let episodes = crate::parallel::map_in_order(
+            plan.per_task,
+            threads,
+            "rollout",
+            || Ok(InProcess(BuiltinPolicy::load(checkpoint)?)),
+            |policy, j| {
+                let mut ep = run_monitored(generator, index, seed_of(j as u64), j as u64, policy, &monitored, None)?;
+                if !ep.record.success {
+                    ep.replay = None; // failures feed attribution only
+                }
+                progress();
+                Ok(ep)
+            },
+        )?;
         let mut t =
             RolloutTask { task: task.id.clone(), rollouts: 0, successes: 0, corrected_successes: 0, retained: 0 };
-        for (_, mut ep) in episodes {
+        for mut ep in episodes {
             t.rollouts += 1;
             if ep.record.success {
                 t.successes += 1;
