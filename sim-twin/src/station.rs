@@ -24,14 +24,15 @@ pub struct Station {
     pub drive: ArmDrive,
     /// Response of the servo drive.
     pub servo: ServoResponse,
-    /// Velocity iterations of the rapier solver per step. 4 (default) holds light objects
-    /// (a 5 g wrapper) firmly between the fingers; 2 runs ~25-40 % faster, and light or long
-    /// objects then slip in the grasp more often (one of the 14 scripted subtasks fails).
+    /// Velocity iterations (substeps) of the rapier solver per step. 3 (default) holds light
+    /// objects (a 5 g wrapper) between the fingers and all 14 scripted subtasks pass; 4 costs
+    /// ~14 % more per step and changes none of them; 2 runs ~15 % faster, and light or long
+    /// objects then slip in the grasp (the wrapper of S3-4 drops in transport).
     pub solver_iterations: usize,
 }
 
 /// Solver iterations of [`Station::new`].
-pub const DEFAULT_SOLVER_ITERATIONS: usize = 4;
+pub const DEFAULT_SOLVER_ITERATIONS: usize = 3;
 
 /// Lateral offset of each arm base from the centre line, m.
 pub const ARM_SPACING_Y: f64 = 0.3;

@@ -9,6 +9,7 @@ use rapier3d::prelude::*;
 use crate::error::Result;
 use crate::physics::arm::{ArmBodies, ArmDrive, build_arm};
 use crate::physics::convert::{from_vector, to_isometry};
+use crate::physics::hull::BoxedHull;
 use crate::physics::objects::{build_object, build_table};
 use crate::physics::{PhysicsState, Workspace, groups};
 use crate::reset_sampler::{ResetRange, ResetSample, sample};
@@ -217,6 +218,7 @@ impl Twin {
                     &self.station.servo,
                     PHYSICS_DT_S,
                 );
+                self.arms[i].gate_finger_stops(&mut self.state, &self.station.model, PHYSICS_DT_S);
             }
         }
         if let Some(log) = &mut self.command_log {
@@ -254,7 +256,12 @@ impl Twin {
         let mut lo = Vector3::repeat(f64::INFINITY);
         let mut hi = Vector3::repeat(f64::NEG_INFINITY);
         for c in body.colliders() {
-            let aabb = self.state.colliders[*c].compute_aabb();
+            let collider = &self.state.colliders[*c];
+            // The exact box of a boxed hull, not the looser one the broad phase uses.
+            let aabb = match collider.shape().as_shape::<BoxedHull>() {
+                Some(boxed) => boxed.hull().aabb(collider.position()),
+                None => collider.compute_aabb(),
+            };
             lo = lo.inf(&from_vector(aabb.mins));
             hi = hi.sup(&from_vector(aabb.maxs));
         }

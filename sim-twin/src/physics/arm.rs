@@ -7,6 +7,11 @@ use super::PhysicsState;
 use super::convert::{from_vector, to_isometry, to_pose, to_vector, x_onto};
 use crate::model::{ArmModel, Primitive};
 
+/// Distance from a finger travel stop (m) within which the stop is always solved; see
+/// [`ArmBodies::gate_finger_stops`]. Under its force limit a finger gains at most ~1 mm of
+/// travel in one 2 ms step.
+pub const FINGER_STOP_MARGIN_M: f64 = 0.002;
+
 /// How the six arm joints move.
 ///
 /// `Servo` (default) treats them as stiff position servos: each joint follows a
@@ -205,7 +210,10 @@ pub fn build_arm(
             builder
                 .pose(to_pose(&(mount * fk.links[i])))
                 .additional_mass_properties(mass_properties(link_model))
-                .can_sleep(false),
+                .can_sleep(false)
+                // A finger's rotation is locked to the hand by its joint: gyroscopic terms
+                // change nothing there and cost a share of every substep.
+                .gyroscopic_forces_enabled(!finger),
         );
         // Finger pads grip by friction: give them a high coefficient.
         add_link_colliders(state, link_model, body, groups, if finger { 1.5 } else { 0.6 });
@@ -329,6 +337,34 @@ impl ArmBodies {
         }
     }
 
+    /// Before each step of the servo drive: each finger's travel stops are solved only while
+    /// the finger is within reach of one (within [`FINGER_STOP_MARGIN_M`] plus twice its
+    /// travel in `dt` s at its present speed), as rapier does for contacts with its
+    /// prediction distance. A stop out of reach cannot act within the step, and its
+    /// constraint rows cost ~4 % of a step (rapier rebuilds every joint row each substep).
+    /// Holding an object, the fingers sit between the stops; fully open or closed, on them.
+    pub fn gate_finger_stops(&self, state: &mut PhysicsState, model: &ArmModel, dt: f64) {
+        let ArmJoints::Servo { fingers: handles, .. } = &self.joints else { return };
+        let reading = self.read(state, model);
+        for (k, (finger, handle)) in model.fingers.iter().zip(handles).enumerate() {
+            let (lo, hi) = (finger.closed.min(finger.open), finger.closed.max(finger.open));
+            let (c, v) = (reading.fingers[k], reading.finger_velocities[k]);
+            let reach = FINGER_STOP_MARGIN_M + 2.0 * v.abs() * dt;
+            let near = c - lo < reach || hi - c < reach;
+            let on =
+                state.impulse_joints.get(*handle).is_some_and(|j| j.data.limit_axes.contains(JointAxesMask::LIN_X));
+            if near != on
+                && let Some(j) = state.impulse_joints.get_mut(*handle, false)
+            {
+                if near {
+                    j.data.limit_axes.insert(JointAxesMask::LIN_X);
+                } else {
+                    j.data.limit_axes.remove(JointAxesMask::LIN_X);
+                }
+            }
+        }
+    }
+
     /// Motor targets: joint angles (rad) and finger coordinates (m). In the servo drive
     /// only the finger motors take them (the arm joints follow [`ArmBodies::servo_step`]).
     pub fn set_targets(&self, state: &mut PhysicsState, q: &[f64; 6], fingers: [f64; 2], gains: &MotorGains) {
@@ -393,5 +429,71 @@ impl ArmBodies {
             }
         }
         r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::physics::{Workspace, groups};
+    use crate::station::DEFAULT_SOLVER_ITERATIONS;
+
+    /// One Piper arm alone, servo drive, fingers at `fingers` (m).
+    fn one_arm(fingers: [f64; 2]) -> (PhysicsState, ArmModel, ArmBodies) {
+        let model = crate::ArmKind::Piper.load().unwrap();
+        let mut state = PhysicsState::new(0.002, DEFAULT_SOLVER_ITERATIONS);
+        let groups = InteractionGroups::new(groups::LEFT_ARM, Group::ALL, InteractionTestMode::And);
+        let q = [0.0, 1.0, -1.0, 0.0, 0.5, 0.0];
+        let arm = build_arm(
+            &mut state,
+            &model,
+            &Isometry3::identity(),
+            groups,
+            &q,
+            fingers,
+            &MotorGains::default(),
+            ArmDrive::Servo,
+        );
+        (state, model, arm)
+    }
+
+    fn stop_on(state: &PhysicsState, arm: &ArmBodies, k: usize) -> bool {
+        let ArmJoints::Servo { fingers, .. } = &arm.joints else { unreachable!("servo arm") };
+        state.impulse_joints.get(fingers[k]).is_some_and(|j| j.data.limit_axes.contains(JointAxesMask::LIN_X))
+    }
+
+    /// Runs `steps` steps with the finger motors aimed at `targets` (m), stops gated.
+    fn run(state: &mut PhysicsState, model: &ArmModel, arm: &ArmBodies, targets: [f64; 2], steps: usize) -> f64 {
+        let mut workspace = Workspace::default();
+        let mut worst_overshoot: f64 = 0.0;
+        for _ in 0..steps {
+            arm.set_targets(state, &[0.0; 6], targets, &MotorGains::default());
+            arm.gate_finger_stops(state, model, 0.002);
+            workspace.step(state);
+            let r = arm.read(state, model);
+            for (k, f) in model.fingers.iter().enumerate() {
+                let (lo, hi) = (f.closed.min(f.open), f.closed.max(f.open));
+                worst_overshoot = worst_overshoot.max(lo - r.fingers[k]).max(r.fingers[k] - hi);
+            }
+        }
+        worst_overshoot
+    }
+
+    #[test]
+    fn finger_stops_are_solved_near_them_and_hold_a_finger_driven_past_them() {
+        let model = crate::ArmKind::Piper.load().unwrap();
+        let mid = [0, 1].map(|k| model.fingers[k].coordinate(0.5));
+        let (mut state, model, arm) = one_arm(mid);
+        // Half open: both stops out of reach, not solved.
+        run(&mut state, &model, &arm, mid, 50);
+        assert!(!stop_on(&state, &arm, 0) && !stop_on(&state, &arm, 1));
+        // Driven 1 cm past the open stop at full force: the stop engages in time and holds.
+        let beyond = [0, 1].map(|k| {
+            let f = &model.fingers[k];
+            f.open + 0.01 * (f.open - f.closed).signum()
+        });
+        let overshoot = run(&mut state, &model, &arm, beyond, 500);
+        assert!(stop_on(&state, &arm, 0) && stop_on(&state, &arm, 1));
+        assert!(overshoot < 5e-4, "a finger passed its stop by {overshoot} m");
     }
 }

@@ -2,6 +2,7 @@
 
 pub mod arm;
 pub mod convert;
+pub mod hull;
 pub mod objects;
 
 use rapier3d::prelude::*;
@@ -59,6 +60,11 @@ impl PhysicsState {
             // and light objects squeezed between the fingers are not pressed out.
             contact_softness: SpringCoefficients { natural_frequency: 100.0, damping_ratio: 10.0 },
             static_contact_softness: SpringCoefficients { natural_frequency: 150.0, damping_ratio: 10.0 },
+            // No continuous collision detection: at a 2 ms step nothing in a table-top scene
+            // moves a body's thickness per step (a part dropped from 20 cm lands at 2 m/s, 4 mm
+            // per step, against a table and shelf boards of 1.5 cm and more), and rapier's
+            // automatic CCD pass costs ~4 % of every step checking for it.
+            max_ccd_substeps: 0,
             ..IntegrationParameters::default()
         };
         PhysicsState {

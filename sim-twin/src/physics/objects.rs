@@ -4,6 +4,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rapier3d::prelude::*;
 
 use super::convert::{to_pose, to_vector};
+use super::hull::BoxedHull;
 use super::{PhysicsState, groups};
 use crate::scene::shapes::Part;
 use crate::scene::{ObjectSpec, PoseSpec};
@@ -134,7 +135,8 @@ pub fn build_object(
     let mut parts: Vec<(Pose, SharedShape)> = spec.shape.parts().iter().map(shape_for).collect();
     let collider = if parts.len() == 1 {
         let (local, shape) = parts.remove(0);
-        ColliderBuilder::new(shape).position(local)
+        // A lone faceted capsule or prism: bounded by its cached box (see `hull`).
+        ColliderBuilder::new(BoxedHull::wrap(shape)).position(local)
     } else {
         ColliderBuilder::compound(parts)
     };
