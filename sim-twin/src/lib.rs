@@ -24,3 +24,10 @@ pub use model::{ArmKind, ArmModel};
 pub use scene::Scene;
 pub use station::Station;
 pub use twin::{Twin, TwinSnapshot};
+
+/// Revision of the twin's physics, bumped whenever a change to the simulation (solver
+/// settings, contact, joint or shape models) changes what an episode does with the same
+/// seed and commands. Results stored on disk and keyed on it (the RSI loop's stages) are
+/// redone when it changes, rather than mixed with episodes of another physics.
+/// 2: 3 substeps, no CCD pass, boxed faceted hulls, gated finger stops.
+pub const PHYSICS_REVISION: u32 = 2;

@@ -4,7 +4,7 @@
 //! previous checkpoint, as the paper's rounds do) and evaluates each with the
 //! autonomous protocol. Every stage is kept on disk and reused by a rerun.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
@@ -73,12 +73,39 @@ pub struct LearnReport {
     pub budgets: Vec<BudgetFigures>,
 }
 
+/// File in the output folder naming the twin's physics revision its contents were made with.
+const PHYSICS_FILE: &str = "physics_revision";
+
+/// Clears demonstrations, checkpoints and evaluations made with another physics revision
+/// (`sim_twin::PHYSICS_REVISION`), so a rerun after an upgrade does not mix them in.
+fn forget_other_physics(out: &Path) -> Result<()> {
+    let marker = out.join(PHYSICS_FILE);
+    let stored = std::fs::read_to_string(&marker).ok().and_then(|s| s.trim().parse::<u32>().ok());
+    if stored == Some(sim_twin::PHYSICS_REVISION) {
+        return Ok(());
+    }
+    if out.exists() {
+        for entry in std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))? {
+            let path = entry?.path();
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+            if path.is_dir() && (name == "demos" || name.starts_with("ckpt-") || name.starts_with("eval-")) {
+                std::fs::remove_dir_all(&path)
+                    .with_context(|| format!("{} (made with another physics revision)", path.display()))?;
+            }
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(&marker, sim_twin::PHYSICS_REVISION.to_string())
+        .with_context(|| format!("writing {}", marker.display()))
+}
+
 /// Runs the benchmark.
 pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
     let Some(&largest) = bench.budgets.iter().max() else { bail!("give at least one budget") };
     let demos = bench.out.join("demos");
     let stop = std::sync::atomic::AtomicBool::new(false);
     let t0 = std::time::Instant::now();
+    forget_other_physics(&bench.out)?;
     let have = record::lerobot::Dataset::open(&demos).ok().map(|d| d.episodes.len());
     let wanted = largest * scene.spec.tasks.len();
     let collect_s = if have.is_some_and(|n| n >= wanted) {
@@ -154,4 +181,27 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         previous = Some(ckpt);
     }
     Ok(LearnReport { scene: scene.spec.name.clone(), collect_s, budgets: figures })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn results_of_another_physics_revision_are_cleared_and_those_of_this_one_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path();
+        for d in ["demos", "ckpt-50", "eval-50", "notes"] {
+            std::fs::create_dir_all(out.join(d)).unwrap();
+        }
+        std::fs::write(out.join(PHYSICS_FILE), "1").unwrap();
+        forget_other_physics(out).unwrap();
+        for d in ["demos", "ckpt-50", "eval-50"] {
+            assert!(!out.join(d).exists(), "{d} was made with revision 1");
+        }
+        assert!(out.join("notes").exists(), "only our own stages are cleared");
+        std::fs::create_dir_all(out.join("demos")).unwrap();
+        forget_other_physics(out).unwrap();
+        assert!(out.join("demos").exists(), "made with this revision: kept");
+    }
 }

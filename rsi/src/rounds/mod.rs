@@ -179,7 +179,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
     let mut cumulative = 0;
     let base_key = serde_json::json!({
         "scene": scene.spec.name, "arm": format!("{:?}", options.arm), "seed": options.seed,
-        "image_size": options.image_size,
+        "image_size": options.image_size, "physics": sim_twin::PHYSICS_REVISION,
     });
     for k in 0..=options.rounds {
         let quota = options.schedule[k];
