@@ -149,6 +149,11 @@ impl FingerJoint {
         self.closed + (self.open - self.closed) * opening.clamp(0.0, 1.0)
     }
 
+    /// The finger's travel stops (lower, upper), m, whichever way it opens.
+    pub fn stops(&self) -> (f64, f64) {
+        (self.closed.min(self.open), self.closed.max(self.open))
+    }
+
     /// Normalized opening of a finger coordinate (m).
     pub fn opening(&self, coordinate: f64) -> f64 {
         ((coordinate - self.closed) / (self.open - self.closed)).clamp(0.0, 1.0)

@@ -169,7 +169,7 @@ fn mass_properties(link: &crate::model::LinkModel) -> MassProperties {
 
 fn finger_joint(finger: &crate::model::FingerJoint, target: f64, gains: &MotorGains) -> GenericJoint {
     let align = x_onto(&finger.axis);
-    let (lo, hi) = (finger.closed.min(finger.open), finger.closed.max(finger.open));
+    let (lo, hi) = finger.stops();
     GenericJointBuilder::new(JointAxesMask::LOCKED_PRISMATIC_AXES)
         .local_frame1(to_pose(&(finger.origin * align)))
         .local_frame2(to_pose(&Isometry3::from_parts(Default::default(), align)))
@@ -347,7 +347,7 @@ impl ArmBodies {
         let ArmJoints::Servo { fingers: handles, .. } = &self.joints else { return };
         let reading = self.read(state, model);
         for (k, (finger, handle)) in model.fingers.iter().zip(handles).enumerate() {
-            let (lo, hi) = (finger.closed.min(finger.open), finger.closed.max(finger.open));
+            let (lo, hi) = finger.stops();
             let (c, v) = (reading.fingers[k], reading.finger_velocities[k]);
             let reach = FINGER_STOP_MARGIN_M + 2.0 * v.abs() * dt;
             let near = c - lo < reach || hi - c < reach;
@@ -472,7 +472,7 @@ mod tests {
             workspace.step(state);
             let r = arm.read(state, model);
             for (k, f) in model.fingers.iter().enumerate() {
-                let (lo, hi) = (f.closed.min(f.open), f.closed.max(f.open));
+                let (lo, hi) = f.stops();
                 worst_overshoot = worst_overshoot.max(lo - r.fingers[k]).max(r.fingers[k] - hi);
             }
         }
