@@ -241,6 +241,10 @@ pub struct BenchLearnArgs {
     /// Arm model: piper or vx300s.
     #[arg(long, default_value = "piper")]
     arm: String,
+    /// Epochs of each budget after the first, fine-tuned from the previous budget's
+    /// checkpoint (`--epochs` is the first budget's, default 10).
+    #[arg(long, default_value_t = 4)]
+    finetune_epochs: u32,
     #[command(flatten)]
     training: TrainingFlags,
 }
@@ -569,6 +573,10 @@ pub struct TrainArgs {
     /// Continue the checkpoint in --out where it stopped (same datasets).
     #[arg(long)]
     resume: bool,
+    /// Train at most this many epochs now and stop; a later --resume continues the same
+    /// learning-rate schedule (time-boxed training on a laptop).
+    #[arg(long)]
+    stop_after: Option<u32>,
     /// Start from this checkpoint's weights, vocabulary and normalisation (the previous
     /// round's, as the paper's rounds do); the optimizer starts fresh.
     #[arg(long)]
@@ -594,7 +602,8 @@ pub struct TrainArgs {
 /// How the built-in policy trains (shared by `train` and `bench learn`).
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainingFlags {
-    /// Epochs in all (a resumed run trains the missing ones); default 20, and for `rsi`
+    /// Epochs in all (a resumed run trains the missing ones); default 20, for `bench
+    /// learn` 10 (its first budget's: 15 CPU-min at 50 demos per subtask), and for `rsi`
     /// and `bench rsi` 6 per round (each round starts from the previous checkpoint).
     #[arg(long)]
     epochs: Option<u32>,
@@ -626,6 +635,14 @@ pub struct TrainingFlags {
     /// Take a training sample every this many frames.
     #[arg(long, default_value_t = 4)]
     stride: usize,
+    /// Shift each training image by up to this many px per camera, edges replicated
+    /// (random-shift augmentation, as DrQ / robomimic; 0: none). Inference never shifts.
+    #[arg(long, default_value_t = 3)]
+    shift_px: usize,
+    /// Learning-rate schedule over the epochs: `cosine` (down to 5 % of --lr at the last
+    /// update) or `constant`.
+    #[arg(long, default_value = "cosine", value_parser = ["cosine", "constant"])]
+    lr_schedule: String,
 }
 
 #[derive(clap::Args, Debug)]

@@ -89,6 +89,7 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         init: None,
         resume: false,
         epochs,
+        stop_after: None,
         batch: 16,
         lr: 2e-3,
         seed: 7,
@@ -98,6 +99,8 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         hidden: 64,
         horizon: 10,
         stride: 2,
+        shift_px: 1,
+        lr_schedule: rsi::learner::augment::LrSchedule::Cosine,
         threads: 1,
         per_task: None,
         kind: ModelKind::Policy,
@@ -151,7 +154,8 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     let data = dir.path().join("data");
     tiny_dataset(&data);
     train(&options(&data, dir.path().join("straight"), 4)).unwrap();
-    train(&options(&data, dir.path().join("split"), 2)).unwrap();
+    // Interrupted after 2 of 4 planned epochs: the learning-rate schedule is the plan's.
+    train(&TrainOptions { stop_after: Some(2), ..options(&data, dir.path().join("split"), 4) }).unwrap();
     // Without --resume an existing checkpoint is never overwritten.
     let e = train(&options(&data, dir.path().join("split"), 4)).unwrap_err();
     assert!(format!("{e:#}").contains("--resume"), "{e:#}");

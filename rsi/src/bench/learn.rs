@@ -33,8 +33,13 @@ pub struct LearnBench {
     pub threads: usize,
     /// Camera image side of the collected dataset and of evaluation, px.
     pub image_size: usize,
-    /// Training settings (datasets, out, init, per_task are set per budget).
+    /// Training settings (datasets, out, init, per_task are set per budget); its
+    /// `epochs` are the first budget's.
     pub train: TrainOptions,
+    /// Epochs of each later budget, fine-tuned from the previous budget's checkpoint
+    /// (its samples are several times as many: this keeps a checkpoint's training
+    /// within the 30 CPU-minutes).
+    pub finetune_epochs: u32,
     /// Evaluation episode limit, s.
     pub max_seconds: f64,
 }
@@ -147,6 +152,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             init: if resume { None } else { previous.clone() },
             resume,
             per_task: Some(b),
+            epochs: if figures.is_empty() { bench.train.epochs } else { bench.finetune_epochs },
             ..bench.train.clone()
         };
         let trained = train(&options)?;

@@ -35,12 +35,25 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
     if args.cameras.is_empty() || args.keypoints == 0 || args.hidden == 0 {
         bail!("--cameras, --keypoints and --hidden must not be empty or zero");
     }
+    if args.shift_px >= args.image_size / 2 {
+        bail!(
+            "--shift-px: {} px is invalid, expected less than half the image ({} px)",
+            args.shift_px,
+            args.image_size
+        );
+    }
+    let lr_schedule = match args.lr_schedule.as_str() {
+        "cosine" => rsi::learner::augment::LrSchedule::Cosine,
+        "constant" => rsi::learner::augment::LrSchedule::Constant,
+        other => bail!("--lr-schedule: {other:?} is invalid, expected cosine or constant"),
+    };
     Ok(TrainOptions {
         datasets: Vec::new(),
         out: Default::default(),
         init: None,
         resume: false,
         epochs,
+        stop_after: None,
         batch: args.batch,
         lr: args.lr,
         seed: args.seed,
@@ -50,6 +63,8 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         hidden: args.hidden,
         horizon: args.horizon,
         stride: args.stride,
+        shift_px: args.shift_px,
+        lr_schedule,
         threads,
         per_task: None,
         kind: rsi::learner::checkpoint::ModelKind::Policy,
@@ -58,11 +73,15 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
 }
 
 pub fn train(args: &TrainArgs) -> Result<bool> {
+    if args.stop_after == Some(0) {
+        bail!("--stop-after: 0 epochs is invalid, expected at least 1");
+    }
     let options = TrainOptions {
         datasets: args.datasets.clone(),
         out: args.out.clone(),
         init: args.init.clone(),
         resume: args.resume,
+        stop_after: args.stop_after,
         per_task: args.per_task,
         kind: if args.value {
             rsi::learner::checkpoint::ModelKind::Value
@@ -162,7 +181,8 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         seed: args.training.seed,
         threads,
         image_size: args.collect_image_size,
-        train: training_options(&args.training, threads, 20)?,
+        train: training_options(&args.training, threads, 10)?,
+        finetune_epochs: args.finetune_epochs.max(1),
         max_seconds: args.max_seconds,
     };
     let r = rsi::bench::learn::run(&scene, &bench)?;

@@ -107,9 +107,12 @@ fn run_one(scene: &sim_twin::Scene, o: &RsiOptions) -> Result<RsiReport> {
     let bar = spinner();
     let label = format!("{} {:?}", scene.spec.name, o.collection);
     bar.set_message(format!("{label}: starting"));
+    // Each stage's wall time, so a user sees where a run's minutes go.
+    let last = std::cell::Cell::new(std::time::Instant::now());
     let progress = |stage: &str, reused: bool| {
         let what = if reused { "reused" } else { "done" };
-        bar.suspend(|| eprintln!("{label}: {stage} {what}"));
+        let minutes = last.replace(std::time::Instant::now()).elapsed().as_secs_f64() / 60.0;
+        bar.suspend(|| eprintln!("{label}: {stage} {what} ({minutes:.1} min)"));
     };
     let r = rsi::rounds::run(scene, o, &progress);
     bar.finish_and_clear();

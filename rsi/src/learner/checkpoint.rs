@@ -115,6 +115,17 @@ pub struct PolicyConfig {
     pub batch: usize,
     /// A sample every `stride` frames.
     pub stride: usize,
+    /// Training images are shifted by up to this many px per camera (0: none; older
+    /// checkpoints trained without).
+    #[serde(default)]
+    pub shift_px: usize,
+    /// Learning-rate schedule over the checkpoint's epochs.
+    #[serde(default)]
+    pub lr_schedule: super::augment::LrSchedule,
+    /// Epochs the schedule spans (the `--epochs` the checkpoint began with, or a larger
+    /// one a resume asked for).
+    #[serde(default)]
+    pub planned_epochs: u32,
     /// Datasets trained on, in order (rounds append).
     pub datasets: Vec<String>,
     /// The checkpoint this one started from (`--init`), if any.

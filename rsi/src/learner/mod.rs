@@ -1,9 +1,11 @@
 //! The learner (issue "Learning"): the built-in CPU policy (a keypoint CNN with an
-//! action-chunk head, in candle), its training and checkpoints, and the advantage
+//! action-chunk head, in candle), its training (random-shift augmentation and a cosine
+//! learning-rate schedule: `augment`) and checkpoints, and the advantage
 //! annotation of eq. td_advantage from the task-conditioned value model (`annotate`).
 
 pub mod advantage;
 pub mod annotate;
+pub mod augment;
 pub mod checkpoint;
 pub mod export;
 pub mod model;

@@ -9,6 +9,7 @@ use anyhow::{Context, Result, bail};
 use candle_core::Tensor;
 use serde::Serialize;
 
+use super::augment::{LrSchedule, sample_shifts, shift_cameras};
 use super::checkpoint::{
     CheckpointPaths, EpochRecord, FORMAT, ModelKind, Normalizer, PolicyConfig, ROBOT_DOF, VERSION,
 };
@@ -30,6 +31,9 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Epochs in all (a resumed run trains the ones missing).
     pub epochs: u32,
+    /// Train at most this many epochs in this run and stop (a later `resume` continues
+    /// the same learning-rate schedule, bit for bit).
+    pub stop_after: Option<u32>,
     /// Samples per update.
     pub batch: usize,
     /// Adam learning rate.
@@ -48,6 +52,10 @@ pub struct TrainOptions {
     pub horizon: usize,
     /// A sample every `stride` frames.
     pub stride: usize,
+    /// Random shift of training images, px per camera (0: none).
+    pub shift_px: usize,
+    /// Learning-rate schedule over the epochs.
+    pub lr_schedule: LrSchedule,
     /// Threads for reading datasets.
     pub threads: usize,
     /// Train on only the first this many successful episodes of each task per dataset.
@@ -203,6 +211,9 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             lr: options.lr,
             batch: options.batch,
             stride: options.stride,
+            shift_px: options.shift_px,
+            lr_schedule: options.lr_schedule,
+            planned_epochs: options.epochs,
             datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),
             init: options.init.as_ref().map(|d| d.display().to_string()),
             history: Vec::new(),
@@ -220,8 +231,13 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
     let done = model.config.history.len() as u32;
     let mut trained = 0;
     let t_train = Instant::now();
-    for epoch in done + 1..=options.epochs {
-        let record = run_epoch(&model, &mut adam, &data, epoch)?;
+    // The schedule spans the epochs planned when the checkpoint began; a resume asking
+    // for more stretches the rest of it (epochs already trained keep their rates).
+    model.config.planned_epochs = model.config.planned_epochs.max(options.epochs);
+    let planned = model.config.planned_epochs;
+    let last = options.stop_after.map_or(options.epochs, |n| options.epochs.min(done + n));
+    for epoch in done + 1..=last {
+        let record = run_epoch(&model, &mut adam, &data, epoch, planned)?;
         tracing::info!(epoch, loss = record.loss, seconds = record.seconds, "epoch");
         model.config.history.push(record);
         save(&model, &adam, &paths)?;
@@ -243,20 +259,40 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
     })
 }
 
-/// One pass over the samples in a seeded order; returns its mean loss.
-fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32) -> Result<EpochRecord> {
+/// One pass over the samples in a seeded order (images shifted and the rate scheduled
+/// as the checkpoint says); returns its mean loss. `epochs`: the run's total, for the
+/// schedule.
+fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs: u32) -> Result<EpochRecord> {
     let t0 = Instant::now();
     let config = &model.config;
     let mut order: Vec<usize> = (0..data.len()).collect();
     SplitMix(config.seed ^ u64::from(epoch).wrapping_mul(0xA24B_AED4_963E_E407)).shuffle(&mut order);
     let chunk_len = config.shape.out_dim();
+    let cameras = config.shape.cameras;
+    let size = config.shape.image_size;
+    let batch_size = config.batch.max(1);
+    let per_epoch = data.len().div_ceil(batch_size);
+    let updates = (per_epoch * epochs.max(1) as usize).max(2);
     let bar = super::progress(data.len() as u64, &format!("epoch {epoch}"));
     let (mut sum, mut batches) = (0.0, 0usize);
-    for batch in order.chunks(config.batch.max(1)) {
+    let mut shifted = vec![0u8; batch_size * data.image_len];
+    for (b, batch) in order.chunks(batch_size).enumerate() {
+        let update = (epoch.max(1) as usize - 1) * per_epoch + b;
+        adam.lr = config.lr_schedule.rate(config.lr, update as f64 / (updates - 1) as f64);
+        for (slot, &i) in batch.iter().enumerate() {
+            let src = &data.images[i * data.image_len..(i + 1) * data.image_len];
+            let dst = &mut shifted[slot * data.image_len..(slot + 1) * data.image_len];
+            if config.shift_px == 0 {
+                dst.copy_from_slice(src);
+            } else {
+                shift_cameras(src, size, &sample_shifts(config.seed, epoch, i, cameras, config.shift_px), dst);
+            }
+        }
         let inputs: Vec<SampleInput<'_>> = batch
             .iter()
-            .map(|&i| SampleInput {
-                images: &data.images[i * data.image_len..(i + 1) * data.image_len],
+            .enumerate()
+            .map(|(slot, &i)| SampleInput {
+                images: &shifted[slot * data.image_len..(slot + 1) * data.image_len],
                 state: &data.states[i * ROBOT_DOF..(i + 1) * ROBOT_DOF],
                 task: usize::from(data.task[i]),
                 advantage: data.advantage[i],

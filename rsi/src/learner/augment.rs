@@ -1,0 +1,133 @@
+//! Training-time image augmentation and the learning-rate schedule.
+//!
+//! Random shifts (DrQ, Kostrikov et al. 2020; robomimic's crop): each camera image of a
+//! training sample is translated by a few pixels, edges replicated, with a shift drawn
+//! per (seed, epoch, sample, camera), so an epoch's augmentation does not depend on the
+//! batch it falls in or on the thread count. With 50 demonstrations per subtask the
+//! policy otherwise fits the exact pixels of the few reset configurations it saw.
+//! Inference never shifts.
+
+use std::f64::consts::PI;
+
+use serde::{Deserialize, Serialize};
+
+use super::optim::SplitMix;
+
+/// Translates every camera of one CHW sample (`cameras` x 3 planes of `size` x `size`)
+/// by its own `(dx, dy)` px, replicating edge pixels: `out(x, y) = in(x + dx, y + dy)`,
+/// clamped to the image.
+pub fn shift_cameras(src: &[u8], size: usize, shifts: &[(i32, i32)], out: &mut [u8]) {
+    let plane = size * size;
+    let last = size as i32 - 1;
+    for (k, &(dx, dy)) in shifts.iter().enumerate() {
+        for c in 0..3 {
+            let base = (k * 3 + c) * plane;
+            for y in 0..size {
+                let sy = (y as i32 + dy).clamp(0, last) as usize;
+                for x in 0..size {
+                    let sx = (x as i32 + dx).clamp(0, last) as usize;
+                    out[base + y * size + x] = src[base + sy * size + sx];
+                }
+            }
+        }
+    }
+}
+
+/// The shifts of sample `index` in `epoch`: uniform integers in `-max_px..=max_px`,
+/// one pair per camera.
+pub fn sample_shifts(seed: u64, epoch: u32, index: usize, cameras: usize, max_px: usize) -> Vec<(i32, i32)> {
+    let mut rng = SplitMix(
+        seed ^ u64::from(epoch).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (index as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
+    );
+    let span = 2 * max_px as u64 + 1;
+    let mut draw = || (rng.next_u64() % span) as i32 - max_px as i32;
+    (0..cameras).map(|_| (draw(), draw())).collect()
+}
+
+/// How the learning rate moves over a checkpoint's epochs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// The configured rate throughout (checkpoints written before the schedule existed).
+    #[default]
+    Constant,
+    /// Half a cosine from the configured rate down to [`COSINE_FLOOR`] of it at the last
+    /// update of the last epoch (per update, so every batch sees its own rate).
+    Cosine,
+}
+
+/// The cosine schedule's final fraction of the base rate.
+pub const COSINE_FLOOR: f64 = 0.05;
+
+impl LrSchedule {
+    /// The rate at `progress` in [0, 1] of the run (0: first update, 1: last).
+    pub fn rate(self, base: f64, progress: f64) -> f64 {
+        match self {
+            LrSchedule::Constant => base,
+            LrSchedule::Cosine => {
+                let p = progress.clamp(0.0, 1.0);
+                base * (COSINE_FLOOR + (1.0 - COSINE_FLOOR) * 0.5 * (1.0 + (PI * p).cos()))
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_shift_moves_content_and_replicates_the_edge() {
+        // One camera, 4 x 4, value = 10 * y + x in every channel.
+        let size = 4;
+        let src: Vec<u8> = (0..3).flat_map(|_| (0..16).map(|i| (10 * (i / 4) + i % 4) as u8)).collect();
+        let mut out = vec![0; src.len()];
+        shift_cameras(&src, size, &[(1, -2)], &mut out);
+        for c in 0..3 {
+            let p = &out[c * 16..(c + 1) * 16];
+            // out(x, y) = in(min(x + 1, 3), max(y - 2, 0)).
+            assert_eq!(p[0], 1); // (0, 0) <- (1, 0)
+            assert_eq!(p[3], 3); // (3, 0) <- (3, 0), replicated edge
+            assert_eq!(p[3 * 4], 10 + 1); // (0, 3) <- (1, 1)
+            assert_eq!(p[3 * 4 + 3], 10 + 3);
+        }
+        let mut same = vec![0; src.len()];
+        shift_cameras(&src, size, &[(0, 0)], &mut same);
+        assert_eq!(same, src);
+    }
+
+    #[test]
+    fn each_camera_gets_its_own_shift() {
+        let size = 2;
+        let src: Vec<u8> = (0..2 * 3 * 4).map(|i| i as u8).collect();
+        let mut out = vec![0; src.len()];
+        shift_cameras(&src, size, &[(0, 0), (1, 0)], &mut out);
+        assert_eq!(&out[..12], &src[..12]);
+        // Second camera, first plane [12 13; 14 15] -> [13 13; 15 15].
+        assert_eq!(&out[12..16], &[13, 13, 15, 15]);
+    }
+
+    #[test]
+    fn shifts_are_seeded_bounded_and_vary() {
+        let a = sample_shifts(3, 1, 17, 3, 3);
+        assert_eq!(a, sample_shifts(3, 1, 17, 3, 3));
+        assert_ne!(a, sample_shifts(3, 2, 17, 3, 3));
+        let all: Vec<(i32, i32)> = (0..500).flat_map(|i| sample_shifts(3, 1, i, 3, 3)).collect();
+        assert!(all.iter().all(|&(x, y)| x.abs() <= 3 && y.abs() <= 3));
+        for v in -3..=3 {
+            assert!(all.iter().any(|&(x, _)| x == v), "shift {v} never drawn");
+        }
+        assert!(sample_shifts(3, 1, 17, 2, 0).iter().all(|&s| s == (0, 0)));
+    }
+
+    #[test]
+    fn the_cosine_schedule_runs_from_the_base_rate_to_its_floor() {
+        let s = LrSchedule::Cosine;
+        assert!((s.rate(1e-3, 0.0) - 1e-3).abs() < 1e-12);
+        assert!((s.rate(1e-3, 1.0) - COSINE_FLOOR * 1e-3).abs() < 1e-12);
+        assert!((s.rate(1e-3, 0.5) - 1e-3 * (COSINE_FLOOR + (1.0 - COSINE_FLOOR) / 2.0)).abs() < 1e-12);
+        assert!(s.rate(1e-3, 0.3) > s.rate(1e-3, 0.6));
+        assert_eq!(LrSchedule::Constant.rate(1e-3, 0.9), 1e-3);
+    }
+}
