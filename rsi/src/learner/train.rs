@@ -260,8 +260,8 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
 }
 
 /// One pass over the samples in a seeded order (images shifted and the rate scheduled
-/// as the checkpoint says); returns its mean loss. `epochs`: the run's total, for the
-/// schedule.
+/// as the checkpoint says); returns its mean loss. `epochs`: how many epochs the
+/// learning-rate schedule spans.
 fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs: u32) -> Result<EpochRecord> {
     let t0 = Instant::now();
     let config = &model.config;
