@@ -641,8 +641,8 @@ pub struct TrainingFlags {
     shift_px: usize,
     /// Learning-rate schedule over the epochs: `cosine` (down to 5 % of --lr at the last
     /// update) or `constant`.
-    #[arg(long, default_value = "cosine", value_parser = ["cosine", "constant"])]
-    lr_schedule: String,
+    #[arg(long, value_enum, default_value_t = rsi::learner::augment::LrSchedule::Cosine)]
+    lr_schedule: rsi::learner::augment::LrSchedule,
 }
 
 #[derive(clap::Args, Debug)]

@@ -42,11 +42,6 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
             args.image_size
         );
     }
-    let lr_schedule = match args.lr_schedule.as_str() {
-        "cosine" => rsi::learner::augment::LrSchedule::Cosine,
-        "constant" => rsi::learner::augment::LrSchedule::Constant,
-        other => bail!("--lr-schedule: {other:?} is invalid, expected cosine or constant"),
-    };
     Ok(TrainOptions {
         datasets: Vec::new(),
         out: Default::default(),
@@ -64,7 +59,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         horizon: args.horizon,
         stride: args.stride,
         shift_px: args.shift_px,
-        lr_schedule,
+        lr_schedule: args.lr_schedule,
         threads,
         per_task: None,
         kind: rsi::learner::checkpoint::ModelKind::Policy,
@@ -166,8 +161,8 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
     let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
     super::check_seconds("--max-seconds", args.max_seconds)?;
-    if args.budgets.is_empty() || args.budgets.contains(&0) || args.eval_episodes == 0 {
-        bail!("--budgets must be positive counts and --eval-episodes at least 1");
+    if args.budgets.is_empty() || args.budgets.contains(&0) || args.eval_episodes == 0 || args.finetune_epochs == 0 {
+        bail!("--budgets must be positive counts and --eval-episodes and --finetune-epochs at least 1");
     }
     if !(16..=1024).contains(&args.collect_image_size) {
         bail!("--collect-image-size: {} is invalid, expected 16..=1024 px", args.collect_image_size);
@@ -182,7 +177,7 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         threads,
         image_size: args.collect_image_size,
         train: training_options(&args.training, threads, 10)?,
-        finetune_epochs: args.finetune_epochs.max(1),
+        finetune_epochs: args.finetune_epochs,
         max_seconds: args.max_seconds,
     };
     let r = rsi::bench::learn::run(&scene, &bench)?;

@@ -46,13 +46,13 @@ pub fn sample_shifts(seed: u64, epoch: u32, index: usize, cameras: usize, max_px
 }
 
 /// How the learning rate moves over a checkpoint's epochs.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum LrSchedule {
     /// The configured rate throughout (checkpoints written before the schedule existed).
     #[default]
     Constant,
-    /// Half a cosine from the configured rate down to [`COSINE_FLOOR`] of it at the last
+    /// Half a cosine from the configured rate down to 5 % of it (`COSINE_FLOOR`) at the last
     /// update of the last epoch (per update, so every batch sees its own rate).
     Cosine,
 }
