@@ -22,6 +22,9 @@ pub struct SuccessReport {
     pub source_speed: f64,
 }
 
+/// An object whose top is this far below the table top (z = 0), m, has left the table.
+const FELL_OFF_DEPTH: f64 = 0.02;
+
 /// Evaluates `task` on the twin's current state.
 pub fn check(twin: &Twin, task: &TaskSpec) -> SuccessReport {
     let scene = twin.scene();
@@ -37,6 +40,10 @@ pub fn check(twin: &Twin, task: &TaskSpec) -> SuccessReport {
     let local = target_pose.inverse_transform_point(&center.into());
     let p = [local.x, local.y, local.z];
     let speed = twin.object_velocity(si).norm();
+    // Wholly below the table top: knocked or dropped off it (and falling, unless caught).
+    if hi.z < -FELL_OFF_DEPTH {
+        return fail(task, &format!("the {} fell off the table", task.source), p, speed);
+    }
     if speed > tol.rest_speed {
         return fail(task, &format!("the {} is still moving ({speed:.3} m/s)", task.source), p, speed);
     }

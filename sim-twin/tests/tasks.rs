@@ -54,3 +54,19 @@ fn a_wrong_placement_does_not_fire_the_predicate_and_the_released_object_falls()
     assert!(twin.object_touches_table(marker), "the marker fell to the table");
     assert!(twin.object_pose(marker).translation.vector.z < 0.02);
 }
+
+#[test]
+fn an_object_off_the_table_is_reported_as_fallen_not_as_moving() {
+    let mut scene = Scene::load("s1").unwrap();
+    let task = scene.task("S1-4").unwrap().clone();
+    // The mouse starts 20 cm beyond the table's side edge (y = 0.6 m).
+    let mouse = scene.object_index(&task.source).unwrap();
+    scene.spec.objects[mouse].pose.xyz[1] = 0.8;
+    let mut twin = Twin::new(scene, Station::new(ArmKind::Piper).unwrap(), 11).unwrap();
+    for _ in 0..250 {
+        twin.step();
+    }
+    let report = success::check(&twin, &task);
+    assert!(!report.success);
+    assert_eq!(report.reason, "the mouse fell off the table", "{report:?}");
+}
