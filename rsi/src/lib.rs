@@ -5,12 +5,14 @@
 //! the grid and the collection distribution (`attribution`), the built-in learner, value
 //! model and advantage labels (`learner`), autonomous evaluation (`eval`), the rounds
 //! that tie them together (`rounds`) and their reports (`report`); `twin_run` runs the
-//! control loop against the twin, `bench` holds the benchmarks.
+//! control loop against the twin, `bench` holds the benchmarks, `cpu_time` their CPU
+//! clock.
 #![warn(missing_docs)]
 
 pub mod attribution;
 pub mod bench;
 pub mod collect;
+pub mod cpu_time;
 pub mod eval;
 pub mod learner;
 pub mod monitor;

@@ -166,9 +166,22 @@ pub struct RsiFlags {
     /// Camera image side the policy sees in rollouts and evaluation, px.
     #[arg(long, default_value_t = 96)]
     policy_image_size: usize,
-    /// Value-model epochs per round (0: no advantage labels, every frame positive).
+    /// Policy steps (50 Hz) executed from each chunk before the next request, at most the
+    /// chunk's length (default: the whole chunk; openpi's ALOHA runtime replans every 25
+    /// of 50).
+    #[arg(long)]
+    replan_steps: Option<u64>,
+    /// Policy epochs of each round after R0, which starts from the previous round's
+    /// checkpoint (R0 trains --epochs from scratch).
+    #[arg(long, default_value_t = 4)]
+    finetune_epochs: u32,
+    /// Value-model epochs of R0 (0: no advantage labels, every frame positive).
     #[arg(long, default_value_t = 3)]
     value_epochs: u32,
+    /// Value-model epochs of each round after R0, which starts from the previous round's
+    /// value model.
+    #[arg(long, default_value_t = 2)]
+    value_finetune_epochs: u32,
     /// Advantage threshold delta per task as this quantile of its advantages.
     #[arg(long, default_value_t = 0.3)]
     advantage_quantile: f64,
@@ -223,8 +236,8 @@ pub struct BenchLearnArgs {
     /// Demonstrations per subtask of each checkpoint, ascending, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "50,200")]
     budgets: Vec<usize>,
-    /// Evaluation episodes per subtask.
-    #[arg(long, default_value_t = 20)]
+    /// Evaluation episodes per subtask (the paper's N).
+    #[arg(long, default_value_t = 50)]
     eval_episodes: u32,
     /// Folder for the demonstrations, checkpoints and reports (reused on rerun).
     #[arg(long, default_value = "target/bench-learn")]
@@ -235,6 +248,11 @@ pub struct BenchLearnArgs {
     /// Evaluation episode limit, simulated s.
     #[arg(long, default_value_t = 20.0)]
     max_seconds: f64,
+    /// Policy steps (50 Hz) executed from each chunk before the next request, at most the
+    /// chunk's length (default: the whole chunk; openpi's ALOHA runtime replans every 25
+    /// of 50).
+    #[arg(long)]
+    replan_steps: Option<u64>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -604,7 +622,7 @@ pub struct TrainArgs {
 pub struct TrainingFlags {
     /// Epochs in all (a resumed run trains the missing ones); default 20, for `bench
     /// learn` 10 (its first budget's: 15 CPU-min at 50 demos per subtask), and for `rsi`
-    /// and `bench rsi` 6 per round (each round starts from the previous checkpoint).
+    /// and `bench rsi` 6 for R0 (later rounds: --finetune-epochs).
     #[arg(long)]
     epochs: Option<u32>,
     /// Samples per Adam update.
@@ -697,6 +715,11 @@ pub struct EvalArgs {
     /// Camera image side, px.
     #[arg(long, default_value_t = 224)]
     image_size: usize,
+    /// Policy steps (50 Hz) executed from each chunk before the next request, at most the
+    /// chunk's length (default: the whole chunk; openpi's ALOHA runtime replans every 25
+    /// of 50).
+    #[arg(long)]
+    replan_steps: Option<u64>,
     /// Parallel episodes (built-in checkpoints; a remote policy is asked one at a time).
     #[arg(long)]
     threads: Option<usize>,

@@ -203,7 +203,7 @@ pub fn run_monitored(
                 &options.rollout,
             )?;
             let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
-            next_request = step + options.rollout.replan_steps.max(1);
+            next_request = step + options.rollout.steps_to_execute(reply.actions.len());
         }
         // The monitor looks at 5 Hz, from the state at the start of the step.
         if step % 10 == 0 && step > 0 {

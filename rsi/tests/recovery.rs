@@ -118,12 +118,39 @@ fn evaluation_asks_for_the_positive_condition_and_can_say_it_in_the_prompt() {
         let mut p = Prompts(Vec::new());
         let o = RolloutOptions { image_size: 16, max_seconds: 1.0, advantage_text: text, ..Default::default() };
         rollout(&scene, &station, &task, 3, &mut p, &o).unwrap();
-        assert_eq!(p.0.len(), 2);
+        // 50 steps, one whole 50-step chunk.
+        assert_eq!(p.0.len(), 1);
         for (prompt, z) in &p.0 {
             assert_eq!(*z, Some(true));
             let want =
                 if text { format!("{} Advantage: positive", task.instruction) } else { task.instruction.clone() };
             assert_eq!(*prompt, want);
         }
+    }
+}
+
+/// Holds the joints with chunks of a given length and counts its requests.
+struct Short(usize, u64);
+
+impl ChunkSource for Short {
+    fn chunk(&mut self, obs: &Observation) -> Result<ActionReply> {
+        self.1 += 1;
+        Ok(ActionReply { start_step: obs.step, actions: vec![obs.state; self.0], infer_ms: 0.0, server_ms: None })
+    }
+}
+
+#[test]
+fn a_rollout_asks_again_when_its_chunk_is_spent_or_after_replan_steps() {
+    let scene = sim_twin::Scene::load("s1").unwrap();
+    let task = scene.spec.tasks.iter().find(|t| t.id == "S1-4").unwrap().clone();
+    let station = sim_twin::Station::new(Default::default()).unwrap();
+    // 2 s = 100 policy steps.
+    for (len, replan, want) in
+        [(50, None, 2), (10, None, 10), (50, Some(25), 4), (10, Some(25), 10), (50, Some(1), 100)]
+    {
+        let mut p = Short(len, 0);
+        let o = RolloutOptions { image_size: 16, max_seconds: 2.0, replan_steps: replan, ..Default::default() };
+        let outcome = rollout(&scene, &station, &task, 3, &mut p, &o).unwrap();
+        assert_eq!((p.1, outcome.requests), (want, want), "chunk {len}, replan {replan:?}");
     }
 }

@@ -42,6 +42,8 @@ pub struct LearnBench {
     pub finetune_epochs: u32,
     /// Evaluation episode limit, s.
     pub max_seconds: f64,
+    /// Steps executed of each chunk before the next request (`None`: the whole chunk).
+    pub replan_steps: Option<u64>,
 }
 
 /// Figures of one budget.
@@ -55,8 +57,9 @@ pub struct BudgetFigures {
     pub epochs: u32,
     /// Wall minutes per epoch.
     pub minutes_per_epoch: f64,
-    /// Process CPU minutes of this checkpoint's training (not of its start).
-    pub train_cpu_minutes: f64,
+    /// Process CPU minutes of this checkpoint's epochs (not of its start, nor of reading
+    /// the dataset), from its history; `None` for checkpoints older than that record.
+    pub train_cpu_minutes: Option<f64>,
     /// Last epoch's loss.
     pub final_loss: Option<f64>,
     /// Success per subtask, %.
@@ -145,7 +148,6 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
     for b in budgets {
         let ckpt = bench.out.join(format!("ckpt-{b}"));
         let resume = CheckpointPaths { dir: ckpt.clone() }.config().exists();
-        let cpu0 = super::record::cpu_seconds(libc::RUSAGE_SELF);
         let options = TrainOptions {
             datasets: vec![demos.clone()],
             out: ckpt.clone(),
@@ -156,10 +158,18 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             ..bench.train.clone()
         };
         let trained = train(&options)?;
-        let cpu_minutes = (super::record::cpu_seconds(libc::RUSAGE_SELF) - cpu0) / 60.0;
+        // From the checkpoint's own history, so a reused checkpoint reports what its
+        // training took, not this run's reading of it.
+        let history = CheckpointPaths { dir: ckpt.clone() }.read_config()?.history;
+        let minutes_per_epoch = history.iter().map(|e| e.seconds).sum::<f64>() / 60.0 / history.len().max(1) as f64;
+        let cpu_minutes: Option<f64> = history.iter().map(|e| e.cpu_seconds).sum::<Option<f64>>().map(|s| s / 60.0);
         let eval_dir = bench.out.join(format!("eval-{b}"));
-        let rollout =
-            RolloutOptions { max_seconds: bench.max_seconds, image_size: bench.image_size, ..Default::default() };
+        let rollout = RolloutOptions {
+            max_seconds: bench.max_seconds,
+            image_size: bench.image_size,
+            replan_steps: bench.replan_steps,
+            ..Default::default()
+        };
         let eval = EvalOptions {
             tasks: Vec::new(),
             episodes: bench.eval_episodes,
@@ -177,7 +187,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             demos_per_task: b,
             samples: trained.samples,
             epochs: trained.epochs,
-            minutes_per_epoch: trained.seconds_per_epoch / 60.0,
+            minutes_per_epoch,
             train_cpu_minutes: cpu_minutes,
             final_loss: trained.last_loss,
             success_percent: report.tasks.iter().map(|t| (t.task.clone(), t.success_percent)).collect(),

@@ -11,6 +11,7 @@
 //! coloured objects and +-1 LSB of sensor noise on every pixel, so PNG cannot shrink
 //! them to nothing.
 
+use crate::cpu_time::cpu_seconds;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -75,17 +76,6 @@ pub struct RecordBenchReport {
     pub mb_per_s: f64,
     /// Wall time from the first frame to the last commit, s.
     pub wall_s: f64,
-}
-
-/// CPU seconds of `who` (`RUSAGE_SELF`: the process, `RUSAGE_THREAD`: this thread).
-pub(crate) fn cpu_seconds(who: libc::c_int) -> f64 {
-    // SAFETY: getrusage only writes the struct it is given.
-    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    if unsafe { libc::getrusage(who, &mut u) } != 0 {
-        return f64::NAN;
-    }
-    let t = |v: libc::timeval| v.tv_sec as f64 + v.tv_usec as f64 * 1e-6;
-    t(u.ru_utime) + t(u.ru_stime)
 }
 
 /// A camera-like image: frame `k` of camera `cam`.

@@ -35,6 +35,9 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     if args.episodes == 0 {
         bail!("--episodes: 0 is invalid, expected at least 1");
     }
+    if args.replan_steps == Some(0) {
+        bail!("--replan-steps: 0 is invalid, expected at least 1 (omit it to execute whole chunks)");
+    }
     if !(16..=1024).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
@@ -49,7 +52,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
             max_seconds: args.max_seconds,
             image_size: args.image_size,
             advantage_text: args.advantage_text,
-            ..Default::default()
+            replan_steps: args.replan_steps,
         },
     };
     let n_tasks = if args.task.is_empty() { scene.spec.tasks.len() } else { args.task.len() };

@@ -164,6 +164,9 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
     if args.budgets.is_empty() || args.budgets.contains(&0) || args.eval_episodes == 0 || args.finetune_epochs == 0 {
         bail!("--budgets must be positive counts and --eval-episodes and --finetune-epochs at least 1");
     }
+    if args.replan_steps == Some(0) {
+        bail!("--replan-steps: 0 is invalid, expected at least 1 (omit it to execute whole chunks)");
+    }
     if !(16..=1024).contains(&args.collect_image_size) {
         bail!("--collect-image-size: {} is invalid, expected 16..=1024 px", args.collect_image_size);
     }
@@ -179,6 +182,7 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         train: training_options(&args.training, threads, 10)?,
         finetune_epochs: args.finetune_epochs,
         max_seconds: args.max_seconds,
+        replan_steps: args.replan_steps,
     };
     let r = rsi::bench::learn::run(&scene, &bench)?;
     let tasks: Vec<String> =
@@ -192,8 +196,12 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
     table += &format!("{:>14}\n", "mean +- SD");
     for b in &r.budgets {
         table += &format!(
-            "{:>8}{:>9}{:>7}{:>10.2}{:>9.1}",
-            b.demos_per_task, b.samples, b.epochs, b.minutes_per_epoch, b.train_cpu_minutes
+            "{:>8}{:>9}{:>7}{:>10.2}{:>9}",
+            b.demos_per_task,
+            b.samples,
+            b.epochs,
+            b.minutes_per_epoch,
+            b.train_cpu_minutes.map_or_else(|| "-".into(), |m| format!("{m:.1}"))
         );
         for (_, p) in &b.success_percent {
             table += &format!("{:>7.1}%", record::evaluation::round_half_up(*p, 1));

@@ -14,8 +14,15 @@ use crate::{BenchRsiArgs, RsiArgs, RsiFlags};
 
 fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) -> Result<RsiOptions> {
     super::check_seconds("--max-seconds", flags.max_seconds)?;
-    if flags.budget_divisor == 0 || flags.eval_episodes == 0 || flags.rollout_factor == 0 {
-        bail!("--budget-divisor, --eval-episodes and --rollout-factor must be at least 1");
+    if flags.budget_divisor == 0
+        || flags.eval_episodes == 0
+        || flags.rollout_factor == 0
+        || flags.finetune_epochs == 0
+        || flags.value_finetune_epochs == 0
+    {
+        bail!(
+            "--budget-divisor, --eval-episodes, --rollout-factor, --finetune-epochs and --value-finetune-epochs must be at least 1"
+        );
     }
     if !(0.0..=1.0).contains(&flags.alpha) || !(0.0..1.0).contains(&flags.advantage_quantile) {
         bail!("--alpha must lie in [0, 1] and --advantage-quantile in [0, 1)");
@@ -33,6 +40,9 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         if !(16..=1024).contains(&px) {
             bail!("{flag}: {px} is invalid, expected 16..=1024 px");
         }
+    }
+    if flags.replan_steps == Some(0) {
+        bail!("--replan-steps: 0 is invalid, expected at least 1 (omit it to execute whole chunks)");
     }
     let threads = super::bench::threads(flags.threads)?;
     Ok(RsiOptions {
@@ -60,6 +70,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
             rollout: RolloutOptions {
                 max_seconds: flags.max_seconds,
                 image_size: flags.policy_image_size,
+                replan_steps: flags.replan_steps,
                 ..Default::default()
             },
             correction: flags.correction,
@@ -69,7 +80,9 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         eval_episodes: flags.eval_episodes,
         max_seconds: flags.max_seconds,
         train: super::learn::training_options(&flags.training, threads, 6)?,
+        finetune_epochs: flags.finetune_epochs,
         value_epochs: flags.value_epochs,
+        value_finetune_epochs: flags.value_finetune_epochs,
         threshold: Threshold::Quantile(flags.advantage_quantile),
     })
 }

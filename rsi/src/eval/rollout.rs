@@ -42,16 +42,30 @@ pub struct RolloutOptions {
     pub max_seconds: f64,
     /// Camera image side, px.
     pub image_size: usize,
-    /// Policy steps between requests (openpi's ALOHA runtime: 25 of a 50-step chunk).
-    pub replan_steps: u64,
+    /// Policy steps executed from each chunk before the next request; `None`: the whole
+    /// chunk the reply holds. Executing whole chunks is the default because it is what
+    /// the built-in policy does best (S3, 50 demos per subtask, 50 episodes per subtask:
+    /// 20.5 % replanning every 25 steps, 41.5 % every 50), its demonstrations being
+    /// multimodal planner paths that a closer re-query switches between; openpi's ALOHA
+    /// runtime replans every 25 steps of a 50-step chunk.
+    pub replan_steps: Option<u64>,
     /// Also put the positive condition into the prompt as text (" Advantage: positive"),
     /// for a VLA trained on `embodirsi dataset export`'s text-conditioned instructions.
     pub advantage_text: bool,
 }
 
+impl RolloutOptions {
+    /// Steps to execute of a chunk of `len` steps before asking again (at least 1, at
+    /// most `len`).
+    pub fn steps_to_execute(&self, len: usize) -> u64 {
+        let len = len.max(1) as u64;
+        self.replan_steps.unwrap_or(len).clamp(1, len)
+    }
+}
+
 impl Default for RolloutOptions {
     fn default() -> Self {
-        RolloutOptions { max_seconds: 20.0, image_size: 224, replan_steps: 25, advantage_text: false }
+        RolloutOptions { max_seconds: 20.0, image_size: 224, replan_steps: None, advantage_text: false }
     }
 }
 
@@ -120,10 +134,12 @@ pub fn rollout(
     let mut measured = initial.position;
     let (mut requests, mut interventions) = (0, 0);
     let mut last = sim_twin::success::check(&twin, task);
+    let mut next_request = 0;
     for step in 0..steps {
-        if step % options.replan_steps.max(1) == 0 {
+        if step >= next_request {
             let reply = ask(policy, &twin, &renderer, &cams, &measured, &task.instruction, step, options)?;
             let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
+            next_request = step + options.steps_to_execute(reply.actions.len());
             requests += 1;
         }
         for _ in 0..ticks_per_step {
@@ -151,4 +167,19 @@ pub fn rollout(
         }
     }
     Ok(RolloutOutcome { success: false, seconds: options.max_seconds, reason: last.reason, requests, interventions })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_chunk_is_executed_whole_unless_replan_steps_says_less() {
+        let whole = RolloutOptions::default();
+        assert_eq!((whole.steps_to_execute(50), whole.steps_to_execute(10)), (50, 10));
+        let half = RolloutOptions { replan_steps: Some(25), ..Default::default() };
+        assert_eq!((half.steps_to_execute(50), half.steps_to_execute(10)), (25, 10));
+        let zero = RolloutOptions { replan_steps: Some(0), ..Default::default() };
+        assert_eq!((zero.steps_to_execute(50), zero.steps_to_execute(0)), (1, 1));
+    }
 }

@@ -79,6 +79,10 @@ pub struct EpochRecord {
     pub seconds: f64,
     /// Samples it saw.
     pub samples: usize,
+    /// CPU seconds of the process during the epoch, all threads (absent in older
+    /// checkpoints).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu_seconds: Option<f64>,
 }
 
 /// Everything about a checkpoint but its tensors.

@@ -3,7 +3,8 @@
 //! the final failures and find the weak cells, collect new validated demonstrations
 //! under `p_{k+1}`, accumulate (eq. data_update: `D_{k+1} = D_k + D_k^roll + D_k^new`,
 //! each episode once, only successful episodes train), annotate advantages with a value
-//! model, train from the previous checkpoint, and evaluate policy-only on resets the
+//! model, train from the previous checkpoint (policy and value model both continue from
+//! the previous round's, for fewer epochs than R0's), and evaluate policy-only on resets the
 //! collection never uses. The static baseline (`--static`) starts from the same R0 and
 //! spends matched cumulative budgets on new `p_0` demonstrations only.
 //!
@@ -106,8 +107,14 @@ pub struct RsiOptions {
     pub max_seconds: f64,
     /// Policy training settings (datasets, out and init are set per round).
     pub train: TrainOptions,
-    /// Value-model epochs (0: no advantage annotation, every frame positive).
+    /// Policy epochs of the rounds after R0, each starting from the previous round's
+    /// checkpoint (R0 trains `train.epochs` from scratch).
+    pub finetune_epochs: u32,
+    /// Value-model epochs of R0 (0: no advantage annotation, every frame positive).
     pub value_epochs: u32,
+    /// Value-model epochs of the rounds after R0, each starting from the previous round's
+    /// value model.
+    pub value_finetune_epochs: u32,
     /// Advantage threshold per task.
     pub threshold: Threshold,
 }
@@ -174,6 +181,8 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
     });
     let mut datasets: Vec<PathBuf> = Vec::new();
     let mut previous: Option<(PathBuf, String)> = None;
+    // The previous round's value model and its weights' digest.
+    let mut previous_value: Option<(PathBuf, String)> = None;
     let mut distribution = CollectionDistribution::base();
     let mut results = Vec::new();
     let mut cumulative = 0;
@@ -205,7 +214,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             let key = serde_json::json!({"stage": "rollouts", "up": upstream, "per_task": plan.per_task,
                 "retain": plan.retain, "correction": format!("{:?}", plan.monitored.correction),
                 "monitor": plan.monitored.monitor, "judge": plan.judge, "max_seconds": options.max_seconds,
-                "policy_image": plan.monitored.rollout.image_size});
+                "policy_image": plan.monitored.rollout.image_size, "replan": plan.monitored.rollout.replan_steps});
             let sdir = dir.join("rollouts");
             let (summary, reused) =
                 stage(&sdir, &key, |d| rollouts::run(&generator, ckpt, d, &plan, options.threads, &|| {}))?;
@@ -263,7 +272,10 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
         let mut train_on = datasets.clone();
         let mut up = digest(&serde_json::json!([upstream, demos_key, datasets]));
         if options.value_epochs > 0 {
-            let vkey = serde_json::json!({"stage": "value", "up": up, "epochs": options.value_epochs,
+            let value_epochs = if k == 0 { options.value_epochs } else { options.value_finetune_epochs.max(1) };
+            let value_init = previous_value.as_ref().map(|(p, _)| p.clone());
+            let vkey = serde_json::json!({"stage": "value", "up": up, "epochs": value_epochs,
+                "init": previous_value.as_ref().map(|(_, w)| w.clone()),
                 "threshold": format!("{:?}", options.threshold), "net": net_key(&options.train)});
             let vdir = dir.join("value");
             let (annotated, reused) = stage(&vdir, &vkey, |d| {
@@ -271,9 +283,9 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 let value = TrainOptions {
                     datasets: datasets.clone(),
                     out: ckpt.clone(),
-                    init: None,
+                    init: value_init.clone(),
                     resume: false,
-                    epochs: options.value_epochs,
+                    epochs: value_epochs,
                     kind: ModelKind::Value,
                     ..options.train.clone()
                 };
@@ -293,10 +305,13 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 Ok(out)
             })?;
             progress(&format!("R{k} value model and advantage labels"), reused);
+            let value_ckpt = vdir.join("ckpt");
+            previous_value = Some((value_ckpt.clone(), stage::file_digest(&value_ckpt.join("model.safetensors"))?));
             train_on = annotated;
             up = digest(&vkey);
         }
-        let pkey = serde_json::json!({"stage": "policy", "up": up, "epochs": options.train.epochs,
+        let policy_epochs = if k == 0 { options.train.epochs } else { options.finetune_epochs.max(1) };
+        let pkey = serde_json::json!({"stage": "policy", "up": up, "epochs": policy_epochs,
             "net": net_key(&options.train)});
         let pdir = dir.join("policy");
         let init = previous.as_ref().map(|(p, _)| p.clone());
@@ -307,6 +322,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 init: init.clone(),
                 resume: false,
                 kind: ModelKind::Policy,
+                epochs: policy_epochs,
                 seed: options.train.seed ^ k as u64,
                 ..options.train.clone()
             };
@@ -319,7 +335,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
         // Keyed on the weights: a retrained but identical checkpoint keeps its evaluation.
         let ekey = serde_json::json!({"stage": "eval", "weights": weights, "episodes": options.eval_episodes,
             "max_seconds": options.max_seconds, "policy_image": options.monitored.rollout.image_size,
-            "advantage_text": options.monitored.rollout.advantage_text});
+            "replan": options.monitored.rollout.replan_steps, "advantage_text": options.monitored.rollout.advantage_text});
         let (evaluation, reused) = stage(&dir.join("eval"), &ekey, |d| {
             let eval = EvalOptions {
                 tasks: Vec::new(),
