@@ -185,6 +185,10 @@ pub struct RsiFlags {
     /// Advantage threshold delta per task as this quantile of its advantages.
     #[arg(long, default_value_t = 0.3)]
     advantage_quantile: f64,
+    /// Label with the value model alone; by default a correction's frames are positive and
+    /// the policy's frames right before a correction negative (RECAP's rule).
+    #[arg(long)]
+    value_labels_only: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -683,6 +687,10 @@ pub struct AnnotateArgs {
     /// A fixed delta for every task instead of a quantile.
     #[arg(long)]
     delta: Option<f64>,
+    /// Label with the value model alone; by default a correction's or an operator's frames
+    /// are positive and the policy's frames right before them negative (RECAP's rule).
+    #[arg(long)]
+    value_labels_only: bool,
 }
 
 #[derive(clap::Args, Debug)]

@@ -293,6 +293,7 @@ fn annotation_writes_the_labels_the_value_model_implies() {
         out: out.clone(),
         lookahead: 10,
         threshold,
+        interventions: true,
     })
     .unwrap();
     assert_eq!(report.episodes, 2);

@@ -51,6 +51,28 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
         assert_eq!(failed, !r["attribution"].is_null(), "{r}");
     }
     assert!(rollouts.join("grid.json").exists() && rollouts.join("distribution.json").exists());
+    // Corrected successes are retained, and their labels follow the interventions: the
+    // correction's frames positive, the policy's frame just before it negative.
+    let corrected = records.iter().filter(|r| r["success"] == true && r["corrections_executed"] != 0).count();
+    let labelled = out.join("adaptive/r1/value/annotated-1-rollouts");
+    assert_eq!(labelled.exists(), corrected > 0, "{corrected} corrected successes");
+    if corrected > 0 {
+        let ds = record::lerobot::Dataset::open(&labelled).unwrap();
+        let mut handovers = 0;
+        for e in &ds.episodes {
+            let frames = ds.read_episode(e.index).unwrap();
+            for (t, f) in frames.iter().enumerate() {
+                if f.source == control::Source::Recovery {
+                    assert_eq!(f.advantage, Some(true), "episode {} frame {t}", e.index);
+                    if t > 0 && frames[t - 1].source == control::Source::Policy {
+                        assert_eq!(frames[t - 1].advantage, Some(false), "episode {} frame {}", e.index, t - 1);
+                        handovers += 1;
+                    }
+                }
+            }
+        }
+        assert!(handovers > 0, "no policy-to-correction handover in {}", labelled.display());
+    }
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("adaptive/report.json")).unwrap()).unwrap();
     let rounds = report["reports"][0]["rounds"].as_array().unwrap();

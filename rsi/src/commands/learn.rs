@@ -120,6 +120,7 @@ pub fn annotate(args: &AnnotateArgs) -> Result<bool> {
         out: args.out.clone(),
         lookahead: args.lookahead,
         threshold,
+        interventions: !args.value_labels_only,
     })?;
     let mut table = format!("{} episodes labelled into {}\n", r.episodes, r.out);
     table += &format!("{:<48}{:>8}{:>10}{:>10}\n", "task", "frames", "delta", "positive");

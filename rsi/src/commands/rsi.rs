@@ -84,6 +84,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         value_epochs: flags.value_epochs,
         value_finetune_epochs: flags.value_finetune_epochs,
         threshold: Threshold::Quantile(flags.advantage_quantile),
+        intervention_labels: !flags.value_labels_only,
     })
 }
 

@@ -91,9 +91,52 @@ pub fn value_targets(len: usize, success: bool, horizon: usize) -> Vec<f64> {
     (0..len).map(|t| if success { (-((len - 1 - t) as f64) / h).max(-1.0) } else { -1.0 }).collect()
 }
 
+/// Intervention-aware labels (RECAP's rule for corrected episodes): a frame that a
+/// correction or an operator commanded is positive, and the policy's own frames right
+/// before an intervention took over (back to the episode's start or the previous
+/// hand-back) are negative: the monitor or the operator judged that stretch failing,
+/// which a value model trained on little data does not see. Every other frame keeps its
+/// `z`. `sources[t]` is who commanded frame `t`.
+pub fn mark_interventions(z: &mut [bool], sources: &[control::Source]) {
+    use control::Source;
+    let intervening = |s: Source| matches!(s, Source::Recovery | Source::Operator);
+    let mut autonomous_from = 0;
+    for t in 0..z.len().min(sources.len()) {
+        match sources[t] {
+            s if intervening(s) => {
+                if t > 0 && !intervening(sources[t - 1]) {
+                    for zi in &mut z[autonomous_from..t] {
+                        *zi = false;
+                    }
+                }
+                z[t] = true;
+                autonomous_from = t + 1;
+            }
+            Source::Policy => {}
+            // Holds and stops are not the policy's choices: they end its stretch.
+            _ => autonomous_from = t + 1,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn corrections_are_positive_and_the_policy_stretch_before_them_negative() {
+        use control::Source::{Hold, Policy as P, Recovery as R};
+        let sources = [Hold, P, P, P, R, R, P, P, R, P, P];
+        let mut z = vec![true, true, false, true, false, true, true, false, false, true, false];
+        mark_interventions(&mut z, &sources);
+        // The hold keeps its label; P before each R is negative; R positive; the last
+        // policy stretch (no intervention after it) keeps its labels.
+        assert_eq!(z, vec![true, false, false, false, true, true, false, false, true, true, false]);
+        // No intervention: nothing changes.
+        let mut z2 = vec![true, false, true];
+        mark_interventions(&mut z2, &[P, P, P]);
+        assert_eq!(z2, vec![true, false, true]);
+    }
 
     #[test]
     fn advantages_match_a_hand_computed_example() {

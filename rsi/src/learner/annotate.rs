@@ -4,7 +4,9 @@
 //! For every frame t of every episode, V(o_t, l) comes from the value checkpoint;
 //! A_t = R_t + V(o_{t+n}, l) - V(o_t, l) with R = 0 and n = 50 by default (clamped at
 //! the episode's end); per task, delta is a quantile of that task's advantages (or a
-//! fixed value) and z_t = 1[A_t > delta]. The source dataset is never modified.
+//! fixed value) and z_t = 1[A_t > delta]; then, in corrected or taken-over episodes,
+//! the intervention's frames are positive and the policy's stretch right before it
+//! negative (`mark_interventions`). The source dataset is never modified.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -13,7 +15,7 @@ use anyhow::{Context, Result, bail};
 use record::lerobot::Dataset;
 use serde::Serialize;
 
-use super::advantage::{Threshold, labels, td_advantages, thresholds};
+use super::advantage::{Threshold, labels, mark_interventions, td_advantages, thresholds};
 use super::checkpoint::ModelKind;
 use super::model::{Model, SampleInput};
 use super::samples::downsample_chw;
@@ -31,6 +33,9 @@ pub struct AnnotateOptions {
     pub lookahead: usize,
     /// delta per task.
     pub threshold: Threshold,
+    /// Corrections and operator takeovers positive, the policy's frames right before
+    /// them negative ([`mark_interventions`]); `false`: the value model's labels alone.
+    pub interventions: bool,
 }
 
 /// Per-task outcome.
@@ -104,6 +109,7 @@ pub fn annotate(options: &AnnotateOptions) -> Result<AnnotateReport> {
     // Pass 1: advantages of every episode, pooled per task for the thresholds.
     let bar = super::progress(ds.episodes.len() as u64, "values");
     let mut advantages: Vec<Vec<f64>> = Vec::with_capacity(ds.episodes.len());
+    let mut sources: Vec<Vec<control::Source>> = Vec::with_capacity(ds.episodes.len());
     let mut by_task: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for e in &ds.episodes {
         let task = e.tasks.first().cloned().unwrap_or_default();
@@ -114,6 +120,7 @@ pub fn annotate(options: &AnnotateOptions) -> Result<AnnotateReport> {
         let a = td_advantages(&episode_values(&model, &frames, &camera_index, t)?, options.lookahead, None);
         by_task.entry(task).or_default().extend(&a);
         advantages.push(a);
+        sources.push(frames.iter().map(|f| f.source).collect());
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -122,9 +129,12 @@ pub fn annotate(options: &AnnotateOptions) -> Result<AnnotateReport> {
     // decoded or encoded again).
     let mut positives: BTreeMap<String, (usize, usize)> = BTreeMap::new();
     let mut all = Vec::with_capacity(ds.episodes.len());
-    for (e, a) in ds.episodes.iter().zip(&advantages) {
+    for ((e, a), src) in ds.episodes.iter().zip(&advantages).zip(&sources) {
         let task = e.tasks.first().cloned().unwrap_or_default();
-        let z = labels(a, deltas[&task]);
+        let mut z = labels(a, deltas[&task]);
+        if options.interventions {
+            mark_interventions(&mut z, src);
+        }
         let counts = positives.entry(task).or_default();
         counts.0 += z.len();
         counts.1 += z.iter().filter(|v| **v).count();

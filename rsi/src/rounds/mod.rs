@@ -117,6 +117,9 @@ pub struct RsiOptions {
     pub value_finetune_epochs: u32,
     /// Advantage threshold per task.
     pub threshold: Threshold,
+    /// Corrections positive and the policy's frames right before them negative
+    /// (`learner::advantage::mark_interventions`), on top of the value model's labels.
+    pub intervention_labels: bool,
 }
 
 /// One round's figures.
@@ -276,7 +279,8 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             let value_init = previous_value.as_ref().map(|(p, _)| p.clone());
             let vkey = serde_json::json!({"stage": "value", "up": up, "epochs": value_epochs,
                 "init": previous_value.as_ref().map(|(_, w)| w.clone()),
-                "threshold": format!("{:?}", options.threshold), "net": net_key(&options.train)});
+                "threshold": format!("{:?}", options.threshold), "interventions": options.intervention_labels,
+                "net": net_key(&options.train)});
             let vdir = dir.join("value");
             let (annotated, reused) = stage(&vdir, &vkey, |d| {
                 let ckpt = d.join("ckpt");
@@ -299,6 +303,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                         out: target.clone(),
                         lookahead: 50,
                         threshold: options.threshold,
+                        interventions: options.intervention_labels,
                     })?;
                     out.push(target);
                 }
