@@ -169,7 +169,7 @@ pub struct RsiFlags {
     /// Policy steps (50 Hz) executed from each chunk before the next request, at most the
     /// chunk's length (default: the whole chunk; openpi's ALOHA runtime replans every 25
     /// of 50).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     replan_steps: Option<u64>,
     /// Policy epochs of each round after R0, which starts from the previous round's
     /// checkpoint (R0 trains --epochs from scratch).
@@ -255,7 +255,7 @@ pub struct BenchLearnArgs {
     /// Policy steps (50 Hz) executed from each chunk before the next request, at most the
     /// chunk's length (default: the whole chunk; openpi's ALOHA runtime replans every 25
     /// of 50).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     replan_steps: Option<u64>,
     /// Worker threads (default: all cores).
     #[arg(long)]
@@ -726,7 +726,7 @@ pub struct EvalArgs {
     /// Policy steps (50 Hz) executed from each chunk before the next request, at most the
     /// chunk's length (default: the whole chunk; openpi's ALOHA runtime replans every 25
     /// of 50).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     replan_steps: Option<u64>,
     /// Parallel episodes (built-in checkpoints; a remote policy is asked one at a time).
     #[arg(long)]

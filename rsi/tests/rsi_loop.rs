@@ -124,5 +124,10 @@ fn bad_settings_are_refused_before_any_work() {
     let o = rsi(&dir.path().join("z"), &["--schedule", "5+1,10+5"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("R0 is demonstrations only"), "{}", stderr(&o));
-    assert!(!dir.path().join("x").exists() && !dir.path().join("y").exists() && !dir.path().join("z").exists());
+    let o = rsi(&dir.path().join("w"), &["--replan-steps", "0"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--replan-steps"), "{}", stderr(&o));
+    for d in ["x", "y", "z", "w"] {
+        assert!(!dir.path().join(d).exists(), "{d}");
+    }
 }

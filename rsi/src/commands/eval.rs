@@ -35,9 +35,6 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     if args.episodes == 0 {
         bail!("--episodes: 0 is invalid, expected at least 1");
     }
-    if args.replan_steps == Some(0) {
-        bail!("--replan-steps: 0 is invalid, expected at least 1 (omit it to execute whole chunks)");
-    }
     if !(16..=1024).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }

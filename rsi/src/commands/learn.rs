@@ -165,9 +165,6 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
     if args.budgets.is_empty() || args.budgets.contains(&0) || args.eval_episodes == 0 || args.finetune_epochs == 0 {
         bail!("--budgets must be positive counts and --eval-episodes and --finetune-epochs at least 1");
     }
-    if args.replan_steps == Some(0) {
-        bail!("--replan-steps: 0 is invalid, expected at least 1 (omit it to execute whole chunks)");
-    }
     if !(16..=1024).contains(&args.collect_image_size) {
         bail!("--collect-image-size: {} is invalid, expected 16..=1024 px", args.collect_image_size);
     }

@@ -41,9 +41,6 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
             bail!("{flag}: {px} is invalid, expected 16..=1024 px");
         }
     }
-    if flags.replan_steps == Some(0) {
-        bail!("--replan-steps: 0 is invalid, expected at least 1 (omit it to execute whole chunks)");
-    }
     let threads = super::bench::threads(flags.threads)?;
     Ok(RsiOptions {
         out: out.to_path_buf(),
