@@ -661,6 +661,11 @@ pub struct TrainingFlags {
     /// (random-shift augmentation, as DrQ / robomimic; 0: none). Inference never shifts.
     #[arg(long, default_value_t = 3)]
     shift_px: usize,
+    /// Give the policy the time since the episode started as an input, as checkpoints
+    /// before this flag had (value models always have it). Off by default: on S3 at 50
+    /// demonstrations per subtask, 41.5 % success with it, 45.0 % without.
+    #[arg(long)]
+    time_input: bool,
     /// Learning-rate schedule over the epochs: `cosine` (down to 5 % of --lr at the last
     /// update) or `constant`.
     #[arg(long, value_enum, default_value_t = rsi::learner::augment::LrSchedule::Cosine)]

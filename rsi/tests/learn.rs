@@ -100,6 +100,7 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         horizon: 10,
         stride: 2,
         shift_px: 1,
+        time_input: false,
         lr_schedule: rsi::learner::augment::LrSchedule::Cosine,
         threads: 1,
         per_task: None,
@@ -174,6 +175,38 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
         v
     };
     assert_eq!(weights(&straight), weights(&split));
+}
+
+#[test]
+fn a_policy_reads_the_clock_only_when_asked_and_old_checkpoints_keep_theirs() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let img = image(0, 10);
+    let state = episode(0, 80)[10].state;
+    let at_step = |policy: &mut BuiltinPolicy, step: u64| {
+        policy.chunk(&ObservationView { step, ..observation(&img, state, TASKS[0]) }).unwrap()
+    };
+    for time_input in [false, true] {
+        let ckpt = dir.path().join(format!("time-{time_input}"));
+        train(&TrainOptions { time_input, ..options(&data, ckpt.clone(), 2) }).unwrap();
+        let mut policy = BuiltinPolicy::load(&ckpt).unwrap();
+        let (early, late) = (at_step(&mut policy, 10), at_step(&mut policy, 70));
+        assert_eq!(early == late, !time_input, "time input {time_input}: the chunk at 0.2 s and at 1.4 s");
+        if time_input {
+            // Written before the field existed: no `time_input`, and the time was an input.
+            let path = ckpt.join("policy.json");
+            let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+            json["shape"].as_object_mut().unwrap().remove("time_input");
+            std::fs::write(&path, json.to_string()).unwrap();
+            let mut old = BuiltinPolicy::load(&ckpt).unwrap();
+            assert_eq!(at_step(&mut old, 70), late);
+        }
+    }
+    // A value model always sees the time: progress is a function of it.
+    let value = dir.path().join("value");
+    train(&TrainOptions { kind: ModelKind::Value, value_horizon: 80, ..options(&data, value.clone(), 1) }).unwrap();
+    assert!(Model::load(&value).unwrap().config.shape.time_input);
 }
 
 #[test]

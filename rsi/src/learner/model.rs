@@ -121,7 +121,9 @@ impl Model {
             low.extend(input.state.iter().enumerate().map(|(d, v)| self.config.state_norm.apply(d, *v)));
             low.extend((0..shape.tasks).map(|t| if t == input.task { 1.0 } else { 0.0 }));
             low.push(if input.advantage { 1.0 } else { -1.0 });
-            low.push(input.time_s / TIME_SCALE_S);
+            if shape.time_input {
+                low.push(input.time_s / TIME_SCALE_S);
+            }
         }
         let b = inputs.len();
         Ok((

@@ -10,9 +10,15 @@
 //! position per feature map (the keypoints of Levine et al. 2016), so that the policy
 //! head sees where things are rather than what colour they are. Nothing else reaches
 //! it but what a real robot has: the 14 joint positions, the instruction (as one of the
-//! tasks the checkpoint was trained on), the advantage condition and the time since the
-//! episode started. The head, a two-layer MLP, predicts a whole action chunk
-//! (`horizon` x 14 normalized joint targets, ALOHA / ACT style).
+//! tasks the checkpoint was trained on) and the advantage condition. Value models also
+//! see the time since the episode started (progress is a function of it); policies do
+//! not by default: a policy told the time can follow its demonstrations' timetable, and
+//! one that runs late (a slower grasp, a re-grasp) then acts for a later phase than it is
+//! in (our reading of the figures, not measured apart). Measured on S3 (50
+//! demonstrations per subtask, 10 epochs, evaluation seeds 0 / 1 with 50 episodes per
+//! subtask): 41.5 / 44.0 % with the time, 45.0 / 45.0 % without (50.0 / 51.5 % from
+//! another initialisation). The head, a two-layer MLP, predicts a whole action chunk (`horizon` x 14
+//! normalized joint targets, ALOHA / ACT style).
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
@@ -39,12 +45,21 @@ pub struct NetShape {
     /// One output (a value model) instead of an action chunk.
     #[serde(default)]
     pub value_head: bool,
+    /// The time since the episode started is an input (value models; policies only if
+    /// asked, and every checkpoint written before this field).
+    #[serde(default = "yes")]
+    pub time_input: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl NetShape {
-    /// Width of the low-dimensional input: state, task one-hot, advantage, time.
+    /// Width of the low-dimensional input: state, task one-hot, advantage and, if
+    /// [`NetShape::time_input`], time.
     pub fn low_dim(&self) -> usize {
-        self.action_dim + self.tasks + 2
+        self.action_dim + self.tasks + 1 + usize::from(self.time_input)
     }
 
     /// Outputs per sample: `horizon * action_dim`, or 1 for a value model.

@@ -52,6 +52,9 @@ pub struct TrainOptions {
     pub horizon: usize,
     /// A sample every `stride` frames.
     pub stride: usize,
+    /// Give a policy the time since the episode started as an input (value models
+    /// always have it).
+    pub time_input: bool,
     /// Random shift of training images, px per camera (0: none).
     pub shift_px: usize,
     /// Learning-rate schedule over the epochs.
@@ -190,6 +193,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             horizon: options.horizon,
             hidden: options.hidden,
             value_head: options.kind == ModelKind::Value,
+            time_input: options.time_input || options.kind == ModelKind::Value,
         };
         // A fine-tune keeps its start's normalisation: the weights were fitted to it.
         let (state_norm, action_norm) = match &init {

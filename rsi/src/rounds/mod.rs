@@ -157,7 +157,7 @@ fn net_key(t: &TrainOptions) -> serde_json::Value {
     serde_json::json!({
         "lr": t.lr, "batch": t.batch, "seed": t.seed, "image": t.image_size, "cameras": t.cameras,
         "keypoints": t.keypoints, "hidden": t.hidden, "horizon": t.horizon, "stride": t.stride,
-        "shift_px": t.shift_px, "lr_schedule": t.lr_schedule, "value_horizon": t.value_horizon, "per_task": t.per_task,
+        "shift_px": t.shift_px, "time_input": t.time_input, "lr_schedule": t.lr_schedule, "value_horizon": t.value_horizon, "per_task": t.per_task,
     })
 }
 
