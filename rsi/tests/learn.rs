@@ -201,6 +201,10 @@ fn a_policy_reads_the_clock_only_when_asked_and_old_checkpoints_keep_theirs() {
             std::fs::write(&path, json.to_string()).unwrap();
             let mut old = BuiltinPolicy::load(&ckpt).unwrap();
             assert_eq!(at_step(&mut old, 70), late);
+            // Fine-tuning it without the time input is refused with the flag to pass.
+            let fine = TrainOptions { init: Some(ckpt.clone()), ..options(&data, dir.path().join("fine"), 1) };
+            let e = train(&fine).unwrap_err();
+            assert!(format!("{e:#}").contains("pass --time-input"), "{e:#}");
         }
     }
     // A value model always sees the time: progress is a function of it.

@@ -180,6 +180,17 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             Some(dir) => Some(CheckpointPaths { dir: dir.clone() }.read_config()?),
             None => None,
         };
+        if let (Some(c), Some(dir)) = (&init, &options.init)
+            && options.kind == ModelKind::Policy
+            && c.shape.time_input != options.time_input
+        {
+            let fix = if c.shape.time_input {
+                "reads the time as an input: pass --time-input to fine-tune it"
+            } else {
+                "does not read the time: fine-tune it without --time-input"
+            };
+            bail!("{} {fix}", dir.display());
+        }
         let data = read_all(options, init.as_ref().map(|c| c.tasks.as_slice()))?;
         if data.is_empty() {
             bail!("the datasets hold no frame to train on");
