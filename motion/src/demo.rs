@@ -139,17 +139,25 @@ impl DemoGenerator {
                 if only.is_some_and(|id| !t.id.eq_ignore_ascii_case(id)) {
                     return Err(ProgramError::NotMade(t.id.clone()));
                 }
-                program::make_program(&nominal, &model, &world, t).or_else(|first| {
-                    let mut other = t.clone();
-                    other.arm = if t.arm == control::Arm::Left { control::Arm::Right } else { control::Arm::Left };
-                    match program::make_program(&nominal, &model, &world, &other) {
-                        Ok(p) => {
-                            *t = other;
-                            Ok(p)
+                // The other arm at the nominal approach heights goes before this arm at
+                // lowered ones; the error said is this arm's with every approach.
+                let mut other = t.clone();
+                other.arm = if t.arm == control::Arm::Left { control::Arm::Right } else { control::Arm::Left };
+                let own = t.clone();
+                let mut own_error = None;
+                for approach in program::Approach::ALL {
+                    for (k, candidate) in [&own, &other].into_iter().enumerate() {
+                        match program::make_program(&nominal, &model, &world, candidate, &[approach]) {
+                            Ok(p) => {
+                                *t = candidate.clone();
+                                return Ok(p);
+                            }
+                            Err(e) if k == 0 => own_error = Some(e),
+                            Err(_) => {}
                         }
-                        Err(_) => Err(first),
                     }
-                })
+                }
+                Err(own_error.unwrap_or_else(|| ProgramError::NotMade(t.id.clone())))
             })
             .collect();
         Ok(DemoGenerator {

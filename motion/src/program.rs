@@ -18,7 +18,8 @@ use crate::routes::{self, ObjectRoute};
 use crate::sequencer::Sequencer;
 use crate::tasks::CompiledTask;
 
-/// Height of the retract above the release pose, m.
+/// Height of the retract above the release pose, m (with a lowered pre-place, the
+/// retract rises as far as the pre-place: the same reach limit applies to both).
 pub const RETRACT_M: f64 = 0.10;
 
 /// The object a waypoint moves with.
@@ -146,6 +147,7 @@ pub fn planning_model(model: &ArmModel, limits: &control::JointLimits) -> ArmMod
 fn waypoints(
     grasp: &GraspCandidate,
     route: &ObjectRoute,
+    retract_m: f64,
     source_pose: &Isometry3<f64>,
     target_pose: &Isometry3<f64>,
 ) -> Vec<Waypoint> {
@@ -166,7 +168,7 @@ fn waypoints(
             routes::RoutePoint::Place => {
                 push(Role::Place, Anchor::Target, tcp);
                 let up = Isometry3::from_parts(
-                    Translation3::from(tcp.translation.vector + Vector3::z() * RETRACT_M),
+                    Translation3::from(tcp.translation.vector + Vector3::z() * retract_m),
                     tcp.rotation,
                 );
                 push(Role::Retract, Anchor::Target, up);
@@ -204,28 +206,67 @@ pub fn bypass_height(twin: &Twin, task: &CompiledTask, lift_z: f64) -> Option<f6
     (need > lift_z).then_some(need)
 }
 
-/// Makes the program of `task` on `twin` as it is (the nominal scene): the first of
-/// [`make_programs`].
+/// The heights a program comes down to its place from and leaves it by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Approach {
+    /// Pre-place [`routes::PRE_PLACE_M`] and retract [`RETRACT_M`] above the place.
+    Nominal,
+    /// Pre-place and retract [`routes::LOWER_PRE_PLACES_M`] above it, highest first: for
+    /// a place near the edge of the arm's workspace (a tool that reaches the place cannot
+    /// always rise 8 cm more with the same orientation).
+    Lowered,
+}
+
+impl Approach {
+    /// Both, the nominal first.
+    pub const ALL: [Approach; 2] = [Approach::Nominal, Approach::Lowered];
+
+    /// (pre-place, retract) heights above the place pose, m, in the order tried.
+    fn heights(self) -> Vec<(f64, f64)> {
+        match self {
+            Approach::Nominal => vec![(routes::PRE_PLACE_M, RETRACT_M)],
+            Approach::Lowered => routes::LOWER_PRE_PLACES_M.iter().map(|h| (*h, *h)).collect(),
+        }
+    }
+}
+
+/// Makes the program of `task` on `twin` as it is (the nominal scene) with one of
+/// `approaches`: the first of [`make_programs_with`].
 pub fn make_program(
     twin: &Twin,
     model: &ArmModel,
     world: &CollisionWorld,
     task: &CompiledTask,
+    approaches: &[Approach],
 ) -> Result<Program, ProgramError> {
-    make_programs(twin, model, world, task, 1).map(|mut v| v.remove(0))
+    make_programs_with(twin, model, world, task, 1, approaches).map(|mut v| v.remove(0))
 }
 
-/// Up to `max` programs of `task` on `twin` as it is, each with another grasp: screens
-/// grasps for the task's arm, finds the place poses, and keeps each grasp for which
-/// every key waypoint is reachable with a place pose or one of its bounded adjustments
-/// (pick and place checked jointly: the object-relative grasp is the same at both) and
-/// the whole program sequences from the arm's current joints.
+/// [`make_programs_with`] with every approach.
 pub fn make_programs(
     twin: &Twin,
     model: &ArmModel,
     world: &CollisionWorld,
     task: &CompiledTask,
     max: usize,
+) -> Result<Vec<Program>, ProgramError> {
+    make_programs_with(twin, model, world, task, max, &Approach::ALL)
+}
+
+/// Up to `max` programs of `task` on `twin` as it is, each with another grasp: screens
+/// grasps for the task's arm, finds the place poses, and keeps each grasp for which
+/// every key waypoint is reachable with a place pose or one of its bounded adjustments
+/// (pick and place checked jointly: the object-relative grasp is the same at both) and
+/// the whole program sequences from the arm's current joints. Every grasp is tried at
+/// one approach height before any at the next: a grasp that fits the nominal approach
+/// beats a better-scored one that needs a lowered one.
+pub fn make_programs_with(
+    twin: &Twin,
+    model: &ArmModel,
+    world: &CollisionWorld,
+    task: &CompiledTask,
+    max: usize,
+    approaches: &[Approach],
 ) -> Result<Vec<Program>, ProgramError> {
     let arm = task.arm;
     let near = [0.0, 1.5, -1.5, 0.0, 0.8, 0.0];
@@ -243,36 +284,44 @@ pub fn make_programs(
     let to_base = twin.station().mount(arm).inverse();
     let lift_z = source_pose.translation.z + routes::LIFT_M;
     let bypass = bypass_height(twin, task, lift_z);
+    let heights: Vec<(f64, f64)> = approaches.iter().flat_map(|a| a.heights()).collect();
+    let sequencer = Sequencer { model, world, mount: *twin.station().mount(arm), home: twin.station().home, seed: 0 };
+    let q_now = sim_twin::Station::arm_joints(&twin.measured_state().position, arm);
     let mut out = Vec::new();
-    for s in &screened {
-        if out.len() >= max {
-            break;
-        }
-        for adjusted in &adjustments {
-            // The place pose decides most candidates: solve it first, from the lift.
-            let place_tcp = adjusted * s.grasp.tcp_in_object;
-            let Some(q_place) = kinematics::solve_quick(model, &(to_base * place_tcp), &s.q[2]) else { continue };
-            let route = ObjectRoute::new(source_pose, *adjusted, bypass);
-            let wps = waypoints(&s.grasp, &route, &source_pose, &target_pose);
-            let mut q = q_place;
-            let reachable = wps.iter().skip(3).all(|w| match kinematics::solve_quick(model, &(to_base * w.tcp), &q) {
-                Some(next) => {
-                    q = next;
-                    true
-                }
-                None => false,
-            });
-            if !reachable {
+    let mut used = vec![false; screened.len()];
+    for (pre_place, retract) in &heights {
+        for (s, used) in screened.iter().zip(used.iter_mut()) {
+            if out.len() >= max {
+                return Ok(out);
+            }
+            if *used {
                 continue;
             }
-            // The whole program must sequence (straight approach, lift, carry, descent).
-            let program = Program { task: task.clone(), arm, grasp: s.grasp.clone(), upright, waypoints: wps };
-            let sequencer =
-                Sequencer { model, world, mount: *twin.station().mount(arm), home: twin.station().home, seed: 0 };
-            let q_now = sim_twin::Station::arm_joints(&twin.measured_state().position, arm);
-            if sequencer.sequence(twin, &program, &q_now).is_ok() {
-                out.push(program);
-                break;
+            for adjusted in &adjustments {
+                // The place pose decides most candidates: solve it first, from the lift.
+                let place_tcp = adjusted * s.grasp.tcp_in_object;
+                let Some(q_place) = kinematics::solve_quick(model, &(to_base * place_tcp), &s.q[2]) else { continue };
+                let route = ObjectRoute::new(source_pose, *adjusted, *pre_place, bypass);
+                let wps = waypoints(&s.grasp, &route, *retract, &source_pose, &target_pose);
+                let mut q = q_place;
+                let reachable =
+                    wps.iter().skip(3).all(|w| match kinematics::solve_quick(model, &(to_base * w.tcp), &q) {
+                        Some(next) => {
+                            q = next;
+                            true
+                        }
+                        None => false,
+                    });
+                if !reachable {
+                    continue;
+                }
+                // The whole program must sequence (straight approach, lift, carry, descent).
+                let program = Program { task: task.clone(), arm, grasp: s.grasp.clone(), upright, waypoints: wps };
+                if sequencer.sequence(twin, &program, &q_now).is_ok() {
+                    out.push(program);
+                    *used = true;
+                    break;
+                }
             }
         }
     }

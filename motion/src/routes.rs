@@ -22,6 +22,11 @@ pub const MAX_TURN_RAD: f64 = 0.05;
 pub const LIFT_M: f64 = 0.14;
 /// Height of the pre-place pose above the place pose, m.
 pub const PRE_PLACE_M: f64 = 0.08;
+/// Lower pre-places, m, tried in order when the arm cannot reach [`PRE_PLACE_M`] above a
+/// place pose: near the edge of its workspace (the Piper over S3's can, 44 cm out) a tool
+/// that reaches the place cannot rise 8 cm more with the same orientation. 3 cm still
+/// brings the object straight down over the opening.
+pub const LOWER_PRE_PLACES_M: [f64; 2] = [0.05, 0.03];
 /// Clearance the bypass keeps above the highest obstacle, m.
 pub const BYPASS_CLEARANCE_M: f64 = 0.04;
 
@@ -49,14 +54,15 @@ pub struct ObjectRoute {
 }
 
 impl ObjectRoute {
-    /// The route from `start` to `place` through lift and pre-place, and through a bypass
-    /// at `bypass_z` (m, the object frame's height) when given.
-    pub fn new(start: Isometry3<f64>, place: Isometry3<f64>, bypass_z: Option<f64>) -> ObjectRoute {
+    /// The route from `start` to `place` through lift and a pre-place `pre_place_m` (m)
+    /// straight above the place, and through a bypass at `bypass_z` (m, the object
+    /// frame's height) when given.
+    pub fn new(start: Isometry3<f64>, place: Isometry3<f64>, pre_place_m: f64, bypass_z: Option<f64>) -> ObjectRoute {
         let up = |p: &Isometry3<f64>, dz: f64| {
             Isometry3::from_parts(Translation3::from(p.translation.vector + Vector3::z() * dz), p.rotation)
         };
         let lift = up(&start, LIFT_M);
-        let pre = up(&place, PRE_PLACE_M);
+        let pre = up(&place, pre_place_m);
         let mut keys = vec![(RoutePoint::Start, start), (RoutePoint::Lift, lift)];
         if let Some(z) = bypass_z.filter(|z| *z > lift.translation.z.max(pre.translation.z)) {
             // Rise over the lift, cross at height, come down over the pre-place.
@@ -217,7 +223,7 @@ mod tests {
             Translation3::new(0.45, -0.1, 0.05),
             UnitQuaternion::from_euler_angles(1.2, 0.0, 0.4),
         );
-        let route = ObjectRoute::new(a, b, Some(0.3));
+        let route = ObjectRoute::new(a, b, PRE_PLACE_M, Some(0.3));
         let dense = route.densify(0, route.keys.len() - 1);
         assert_eq!(dense.first(), Some(&a));
         assert_eq!(dense.last(), Some(&b));
@@ -232,8 +238,12 @@ mod tests {
     fn the_projected_grasp_keeps_its_object_relative_pose() {
         let grasp =
             Isometry3::from_parts(Translation3::new(0.0, 0.01, 0.03), UnitQuaternion::from_euler_angles(3.1, 0.2, 0.0));
-        let route =
-            ObjectRoute::new(Isometry3::translation(0.3, 0.2, 0.0), Isometry3::translation(0.4, 0.0, 0.06), None);
+        let route = ObjectRoute::new(
+            Isometry3::translation(0.3, 0.2, 0.0),
+            Isometry3::translation(0.4, 0.0, 0.06),
+            PRE_PLACE_M,
+            None,
+        );
         let objects = route.densify(0, route.keys.len() - 1);
         for (o, g) in objects.iter().zip(project_grasp(&objects, &grasp)) {
             let rel = o.inverse() * g;

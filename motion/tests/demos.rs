@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 
 use motion::collision::CollisionWorld;
 use motion::demo::DemoGenerator;
-use motion::program::Role;
+use motion::program::{Approach, Role};
 use motion::sequencer::Segment;
 use motion::validate::{self, Validator};
 use nalgebra::{Isometry3, Translation3, Vector3};
@@ -87,4 +87,38 @@ fn a_carried_object_that_would_sweep_through_another_is_rejected() {
     let rejection = validate::swept_object(&twin, &blocked, program, task.source, task.target).unwrap_err();
     assert_eq!(rejection.validator, Validator::Mesh);
     assert!(rejection.detail.contains("basket"), "{}", rejection.detail);
+}
+
+#[test]
+fn a_place_at_the_edge_of_reach_comes_down_from_a_lowered_pre_place() {
+    // S3-4: the candy wrapper into the can, 44 cm in front of the right arm. No grasp of
+    // the wrapper reaches both the place over the can and 8 cm above it with either arm;
+    // the stored program comes down from a lower pre-place, straight over the opening.
+    let g = generator("s3", "S3-4");
+    let index = g.task_index("S3-4").unwrap();
+    let program = g.program(index).as_ref().unwrap_or_else(|e| panic!("no stored program: {e}"));
+    let scene = Scene::load("s3").unwrap();
+    let station = Station::new(ArmKind::Piper).unwrap();
+    let nominal =
+        sim_twin::Twin::with_ranges(scene.clone(), station.clone(), 0, &motion::demo::nominal_ranges(&scene)).unwrap();
+    let model = motion::program::planning_model(&station.model, &g.settings().limits);
+    let world = CollisionWorld::from_twin(&nominal);
+    for arm in [control::Arm::Left, control::Arm::Right] {
+        let task = motion::tasks::CompiledTask { arm, ..g.tasks()[index].clone() };
+        let nominal_only = motion::program::make_program(&nominal, &model, &world, &task, &[Approach::Nominal]);
+        assert!(nominal_only.is_err(), "{arm:?} reaches the nominal pre-place");
+    }
+    let place = program.waypoint(Role::Place).unwrap().tcp;
+    let pre = program.waypoint(Role::PrePlace).unwrap().tcp;
+    let rise = pre.translation.vector - place.translation.vector;
+    assert!(rise.xy().norm() < 1e-9, "straight above: {rise:?}");
+    assert!(
+        motion::routes::LOWER_PRE_PLACES_M.iter().any(|h| (rise.z - h).abs() < 1e-9),
+        "a lowered pre-place: {} m",
+        rise.z
+    );
+    // And it is a demonstration: the attempt passes every validator and solves the task.
+    let a = g.attempt(index, 3, &BTreeMap::new()).unwrap();
+    let report = a.outcome.as_ref().unwrap_or_else(|r| panic!("rejected: {r}"));
+    assert!(report.success.success);
 }
