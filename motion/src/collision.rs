@@ -42,6 +42,9 @@ pub struct CollisionWorld {
     mounts: [Isometry3<f64>; 2],
 }
 
+/// Index of the first finger among an arm's links (base 0, joints 1..=6, fingers 7 and 8).
+const FIRST_FINGER_LINK: usize = 7;
+
 fn arm_index(arm: Arm) -> usize {
     match arm {
         Arm::Left => 0,
@@ -137,6 +140,26 @@ impl CollisionWorld {
         for (pose, shape) in links.iter().skip(base_shapes) {
             for o in self.obstacles.iter().filter(|o| !ignore.contains(&o.name.as_str())) {
                 if let Ok(d) = query::distance(pose, shape.as_ref(), &o.pose, o.shape.as_ref()) {
+                    best = best.min(d.distance as f64);
+                }
+            }
+        }
+        best.max(0.0)
+    }
+
+    /// Smallest distance, m, between `arm`'s links short of its fingers (wrist and palm,
+    /// the base left out) at (`q`, `opening`) and obstacle `name`; infinite when there is
+    /// no such obstacle. At a grasp the part may touch the pads, never the palm: a palm
+    /// that meets it on the way in tips it over before the fingers close.
+    pub fn palm_clearance(&self, arm: Arm, q: &[f64; 6], opening: f64, name: &str) -> f64 {
+        let i = arm_index(arm);
+        let fk = self.model.forward_kinematics(q, opening);
+        let mut best = f64::INFINITY;
+        for s in self.arms[i].iter().filter(|s| s.link > 0 && s.link < FIRST_FINGER_LINK) {
+            let Some(link) = fk.links.get(s.link) else { continue };
+            let pose = to_pose(&(self.mounts[i] * link)) * s.local;
+            for o in self.obstacles.iter().filter(|o| o.name == name) {
+                if let Ok(d) = query::distance(&pose, s.shape.as_ref(), &o.pose, o.shape.as_ref()) {
                     best = best.min(d.distance as f64);
                 }
             }

@@ -19,6 +19,8 @@ use crate::kinematics;
 pub const MAX_SPAN_M: f64 = 0.072;
 /// Height of the finger pads' lower edge below the tool point, m.
 pub const PAD_DEPTH_M: f64 = 0.025;
+/// How far the palm's face sits behind the tool point along the approach, m.
+pub const PALM_BEHIND_TCP_M: f64 = 0.03;
 /// How far the pre-grasp backs off along the approach, m.
 pub const PRE_GRASP_BACKOFF_M: f64 = 0.10;
 /// Straight lift after closing, m.
@@ -174,6 +176,21 @@ fn bases(shape: &ShapeSpec) -> Vec<Base> {
                         centred: 0.95,
                     });
                 }
+                if side && h <= 0.14 && 2.0 * half[0] <= MAX_SPAN_M {
+                    // A bottle the arm can only reach from the side at a steep downward
+                    // tilt meets the palm before the pads: then from above, the pads on
+                    // its upper part and the palm just clear of its top.
+                    for k in 0..4 {
+                        let a = k as f64 * std::f64::consts::FRAC_PI_4;
+                        out.push(Base {
+                            kind: GraspKind::TopDown,
+                            point: Vector3::z() * (h - PALM_BEHIND_TCP_M - 0.005).max(PAD_DEPTH_M + 0.002),
+                            travel: Vector3::new(a.cos(), a.sin(), 0.0),
+                            span: 2.0 * half[0],
+                            centred: 0.9 - 0.01 * k as f64,
+                        });
+                    }
+                }
             }
         }
     }
@@ -295,10 +312,11 @@ pub fn screen(
             rejected.push(ScreenReason::Unreachable);
             continue;
         }
-        // The object itself may touch the open fingers at the grasp.
+        // The object itself may touch the open fingers at the grasp, not the palm.
         let own = [spec.name.as_str()];
         let free = world.clearance(arm, &q[0], 1.0, &[]) > 0.003
             && world.clearance(arm, &q[1], 1.0, &own) > 0.0
+            && world.palm_clearance(arm, &q[1], 1.0, &spec.name) > 0.0
             && world.clearance(arm, &q[2], 0.0, &own) > 0.0;
         if !free {
             rejected.push(ScreenReason::Collides);

@@ -122,3 +122,43 @@ fn a_place_at_the_edge_of_reach_comes_down_from_a_lowered_pre_place() {
     let report = a.outcome.as_ref().unwrap_or_else(|r| panic!("rejected: {r}"));
     assert!(report.success.success);
 }
+
+/// The largest tilt (rad from the world vertical) object `source` reaches in a run.
+struct Tilt {
+    source: usize,
+    max: f64,
+}
+
+impl motion::execute::TickObserver for Tilt {
+    fn observe(
+        &mut self,
+        twin: &sim_twin::Twin,
+        _: &control::TickRecord,
+        _: usize,
+    ) -> Result<(), motion::execute::ObserverError> {
+        let up = twin.object_pose(self.source).rotation * Vector3::z();
+        self.max = self.max.max(up.angle(&Vector3::z()));
+        Ok(())
+    }
+}
+
+#[test]
+fn a_bottle_is_carried_and_set_down_upright() {
+    // S3-1: the soda bottle (13 cm tall) onto the shelf. The left arm reaches its middle
+    // only from the side at a steep downward tilt, where the palm meets the bottle's upper
+    // edge before the pads close and tips it; carried tilted, it fell over on the shelf.
+    // Screening keeps the palm clear of the part, so the bottle is held near its top.
+    let g = generator("s3", "S3-1");
+    let index = g.task_index("S3-1").unwrap();
+    let source = g.tasks()[index].source;
+    for seed in [12, 13] {
+        let a = g.attempt(index, seed, &BTreeMap::new()).unwrap();
+        assert!(a.accepted(), "seed {seed}: {:?}", a.outcome.as_ref().err());
+        let mut tilt = Tilt { source, max: 0.0 };
+        let (twin, outcome) = g.replay(&a, &BTreeMap::new(), &mut tilt).unwrap();
+        assert!(outcome.is_ok());
+        assert!(tilt.max < 0.3, "seed {seed}: the bottle tilted {:.2} rad on the way", tilt.max);
+        let up = twin.object_pose(source).rotation * Vector3::z();
+        assert!(up.angle(&Vector3::z()) < 0.15, "seed {seed}: it ends {:.2} rad from upright", up.angle(&Vector3::z()));
+    }
+}
