@@ -1,7 +1,8 @@
 //! Grasp candidates (the CPU stand-in for GraspGen): per object shape, top-down, side
 //! and rim grasps in the object's frame, each tilted through a fixed set of approach
 //! angles, screened for quality (the jaws span the part, the pads clear the table),
-//! endpoint reachability (IK at pre-grasp, grasp and lift) and collision clearance.
+//! endpoint reachability (IK at pre-grasp, grasp and lift) and collision clearance (the
+//! part may touch the open pads at the grasp, never the palm).
 //!
 //! A candidate is a tool pose relative to the object (`tcp_in_object`), so it follows
 //! the object wherever a reset or a slip puts it (eq. recovery_grasp transports it).
