@@ -67,7 +67,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
             rollout: RolloutOptions {
                 max_seconds: flags.max_seconds,
                 image_size: flags.policy_image_size,
-                replan_steps: flags.replan_steps,
+                replan_steps: Some(flags.replan_steps),
                 ..Default::default()
             },
             correction: flags.correction,

@@ -1,7 +1,8 @@
 //! One autonomous episode: the policy alone drives the twin through the control loop
-//! in lockstep (`RunMode::Evaluation`: no recovery, no operator), re-planning every 25
-//! policy steps from the three cameras and the joint state, until the task's success
-//! predicate holds or the time runs out.
+//! in lockstep (`RunMode::Evaluation`: no recovery, no operator), asking again from the
+//! three cameras and the joint state when a chunk is spent (or after
+//! [`RolloutOptions::replan_steps`]), until the task's success predicate holds or the time
+//! runs out.
 
 use anyhow::{Context, Result};
 use control::{ControlInput, ControlLoop, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot, RunMode};
@@ -47,7 +48,8 @@ pub struct RolloutOptions {
     /// the built-in policy does best (S3, 50 demos per subtask, 50 episodes per subtask:
     /// 20.5 % replanning every 25 steps, 41.5 % every 50), its demonstrations being
     /// multimodal planner paths that a closer re-query switches between; openpi's ALOHA
-    /// runtime replans every 25 steps of a 50-step chunk.
+    /// runtime replans every 25 steps of a 50-step chunk. The RSI loop (`embodirsi rsi`)
+    /// passes 25: its policies, trained on 5-40 demonstrations per subtask, do better so.
     pub replan_steps: Option<u64>,
     /// Also put the positive condition into the prompt as text (" Advantage: positive"),
     /// for a VLA trained on `embodirsi dataset export`'s text-conditioned instructions.
