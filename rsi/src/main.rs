@@ -168,11 +168,10 @@ pub struct RsiFlags {
     policy_image_size: usize,
     /// Policy steps (50 Hz) executed from each chunk before the next request, in rollouts
     /// and evaluations, at most the chunk's length (50: whole chunks). 25, as openpi's
-    /// ALOHA runtime, because the loop's policies train on 5-40 demonstrations per subtask
-    /// and predict the second half of a chunk poorly: its R2 checkpoints score 19-23 %
-    /// re-asked every 25 steps against 0-6 % on whole chunks (S3, 25 episodes per subtask,
-    /// two evaluation seeds). `eval` and `bench learn`, whose 50-demonstration policies do
-    /// better on whole chunks, keep those by default.
+    /// ALOHA runtime: three of the four R2 checkpoints of this loop measured (S3, 5-40
+    /// demonstrations per subtask) score higher so (19-23 % against 0-6 %), the fourth
+    /// lower (8 against 21 %); the README gives the figures. `eval` and `bench learn`,
+    /// whose 50-demonstration policies do better on whole chunks, keep those by default.
     #[arg(long, default_value_t = 25, value_parser = clap::value_parser!(u64).range(1..))]
     replan_steps: u64,
     /// Policy epochs of each round after R0, which starts from the previous round's

@@ -49,7 +49,8 @@ pub struct RolloutOptions {
     /// 20.5 % replanning every 25 steps, 41.5 % every 50), its demonstrations being
     /// multimodal planner paths that a closer re-query switches between; openpi's ALOHA
     /// runtime replans every 25 steps of a 50-step chunk. The RSI loop (`embodirsi rsi`)
-    /// passes 25: its policies, trained on 5-40 demonstrations per subtask, do better so.
+    /// passes 25: most of its policies, trained on 5-40 demonstrations per subtask, do
+    /// better so (README, "How it acts").
     pub replan_steps: Option<u64>,
     /// Also put the positive condition into the prompt as text (" Advantage: positive"),
     /// for a VLA trained on `embodirsi dataset export`'s text-conditioned instructions.
