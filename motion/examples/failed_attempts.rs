@@ -7,9 +7,10 @@ use sim_twin::{ArmKind, Scene, Station};
 use std::collections::BTreeMap;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let scene = Scene::load(&args[1])?;
-    let task = args[2].clone();
-    let n: u64 = args[3].parse()?;
+    let [_, scene, task, n] = args.as_slice() else {
+        return Err("usage: failed_attempts SCENE TASK ATTEMPTS (e.g. s3 S3-1 100)".into());
+    };
+    let (scene, task, n) = (Scene::load(scene)?, task.clone(), n.parse::<u64>()?);
     let settings = control::LoopConfig::default().validate()?;
     let generator = DemoGenerator::new(scene, Station::new(ArmKind::Piper)?, settings)?;
     let index = generator.task_index(&task)?;
