@@ -806,3 +806,23 @@ fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rsi_flags(args: &[&str]) -> RsiFlags {
+        let cli = Cli::try_parse_from([&["embodirsi", "rsi"], args].concat()).expect("parses");
+        match cli.command {
+            Command::Rsi(a) => a.flags,
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn the_loop_re_asks_every_25_steps_unless_told_otherwise() {
+        assert_eq!(rsi_flags(&[]).replan_steps, 25);
+        assert_eq!(rsi_flags(&["--replan-steps", "50"]).replan_steps, 50);
+        assert!(Cli::try_parse_from(["embodirsi", "rsi", "--replan-steps", "0"]).is_err());
+    }
+}
