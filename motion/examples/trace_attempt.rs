@@ -70,17 +70,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let twin = generator.twin(seed, &BTreeMap::new())?;
         let world = motion::collision::CollisionWorld::from_twin(&twin);
         let model = motion::program::planning_model(&twin.station().model, &generator.settings().limits);
+        // Screening starts from the pose `make_programs` uses.
+        let near = [0.0, 1.5, -1.5, 0.0, 0.8, 0.0];
         // The other arm's screen too: a task's arm is the one whose program was stored.
         let other = if t.arm == control::Arm::Left { control::Arm::Right } else { control::Arm::Left };
-        let (passed, rejected) =
-            motion::grasps::screen(&twin, &model, &world, other, t.source, &[0.0, 1.5, -1.5, 0.0, 0.8, 0.0], 3);
+        let (passed, rejected) = motion::grasps::screen(&twin, &model, &world, other, t.source, &near, 3);
         let mut reasons = BTreeMap::new();
         for r in &rejected {
             *reasons.entry(r.as_str()).or_insert(0) += 1;
         }
         println!("task arm {:?}; other arm {other:?}: {} passed, rejected {reasons:?}", t.arm, passed.len());
-        let (ok, rejected) =
-            motion::grasps::screen(&twin, &model, &world, t.arm, t.source, &[0.0, 1.5, -1.5, 0.0, 0.8, 0.0], 3);
+        let (ok, rejected) = motion::grasps::screen(&twin, &model, &world, t.arm, t.source, &near, 3);
         println!(
             "screen: {} passed (qualities {:?}); rejected in order: {:?}",
             ok.len(),
