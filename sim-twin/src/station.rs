@@ -29,7 +29,18 @@ pub struct Station {
     /// ~14 % more per step and changes none of them; 2 runs ~15 % faster, and light or long
     /// objects then slip in the grasp (the wrapper of S3-4 drops in transport).
     pub solver_iterations: usize,
+    /// Stabilization passes of the rapier solver per step (they take the position
+    /// correction's velocity back out of the bodies). 0 (default): a standing 13 cm bottle
+    /// never comes to rest (it rocks at 2-5 cm/s, and set down on the shelf rocks until it
+    /// falls over, 3-5 % of S3-1's demonstrations rejected so); 1 (rapier's default, ~8 %
+    /// of a step) brings it to rest and S3-1 to 91 % over 100 attempts (from 89 %), but the
+    /// 5 g wrapper of S3-4 then drops or misses the can in 32 of 100 (68 %, from 100 %).
+    /// `embodirsi bench collect --stabilization-iterations N` measures either.
+    pub stabilization_iterations: usize,
 }
+
+/// Stabilization passes of [`Station::new`].
+pub const DEFAULT_STABILIZATION_ITERATIONS: usize = 0;
 
 /// Solver iterations of [`Station::new`].
 pub const DEFAULT_SOLVER_ITERATIONS: usize = 3;
@@ -59,6 +70,7 @@ impl Station {
             drive: ArmDrive::default(),
             servo: ServoResponse::default(),
             solver_iterations: DEFAULT_SOLVER_ITERATIONS,
+            stabilization_iterations: DEFAULT_STABILIZATION_ITERATIONS,
         })
     }
 

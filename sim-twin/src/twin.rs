@@ -108,7 +108,8 @@ impl Twin {
         station: &Station,
         reset: &ResetSample,
     ) -> (PhysicsState, [ArmBodies; 2], Vec<RigidBodyHandle>, RigidBodyHandle) {
-        let mut state = PhysicsState::new(PHYSICS_DT_S as f32, station.solver_iterations);
+        let mut state =
+            PhysicsState::new(PHYSICS_DT_S as f32, station.solver_iterations, station.stabilization_iterations);
         let table = build_table(&mut state);
         let poses = reset.object_poses(scene);
         let objects = scene

@@ -70,3 +70,40 @@ fn an_object_off_the_table_is_reported_as_fallen_not_as_moving() {
     assert!(!report.success);
     assert_eq!(report.reason, "the mouse fell off the table", "{report:?}");
 }
+
+/// The station with one stabilization pass per physics step.
+fn settling_station() -> Station {
+    let mut station = Station::new(ArmKind::Piper).unwrap();
+    station.stabilization_iterations = 1;
+    station
+}
+
+#[test]
+fn with_a_stabilization_pass_a_standing_bottle_comes_to_rest_on_the_table() {
+    // Without one it rocks at 2-5 cm/s for ever (`Station::stabilization_iterations`).
+    for seed in 0..6 {
+        let mut twin = Twin::new(Scene::load("s3").unwrap(), settling_station(), seed).unwrap();
+        let bottle = twin.scene().object_index("soda_bottle").unwrap();
+        for _ in 0..500 {
+            twin.step();
+        }
+        let v = twin.object_velocity(bottle).norm();
+        assert!(v < 1e-3, "seed {seed}: the bottle moves at {v:.4} m/s after 1 s");
+    }
+}
+
+#[test]
+fn with_a_stabilization_pass_a_bottle_on_the_shelf_stands_still_and_counts() {
+    let mut scene = Scene::load("s3").unwrap();
+    let task = scene.task("S3-1").unwrap().clone();
+    let bottle = scene.object_index(&task.source).unwrap();
+    // On the shelf's top (0.1 m), 1.5 cm inside its front edge.
+    scene.spec.objects[bottle].pose.xyz = [0.425, 0.2, 0.1];
+    let mut twin = Twin::new(scene, settling_station(), 11).unwrap();
+    for _ in 0..1000 {
+        twin.step();
+    }
+    let report = success::check(&twin, &task);
+    assert!(report.success, "{} ({:?})", report.reason, report.source_in_target);
+    assert!(twin.object_velocity(bottle).norm() < 1e-3, "still moving at {:?}", twin.object_velocity(bottle));
+}

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use anyhow::{Context, Result};
 use motion::demo::DemoGenerator;
 use serde::Serialize;
-use sim_twin::{ArmKind, Scene, Station};
+use sim_twin::{Scene, Station};
 
 use crate::collect::attempts;
 
@@ -58,10 +58,10 @@ pub struct CollectBenchReport {
     pub wall_s: f64,
 }
 
-/// Runs `attempts` attempts of every subtask (or of `only`) of `scene`.
+/// Runs `attempts` attempts of every subtask (or of `only`) of `scene` on `station`.
 pub fn run(
     scene: Scene,
-    arm: ArmKind,
+    station: Station,
     seed: u64,
     attempts_per_task: usize,
     only: Option<&str>,
@@ -70,8 +70,7 @@ pub fn run(
     let t0 = std::time::Instant::now();
     let name = scene.spec.name.clone();
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
-    let generator =
-        DemoGenerator::new(scene, Station::new(arm)?, settings).context("setting up the demonstration generator")?;
+    let generator = DemoGenerator::new(scene, station, settings).context("setting up the demonstration generator")?;
     let indices: Vec<usize> = match only {
         Some(id) => vec![generator.task_index(id)?],
         None => (0..generator.tasks().len()).collect(),

@@ -133,7 +133,9 @@ pub fn bench_collect(args: &BenchCollectArgs) -> Result<bool> {
     let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
     let threads = threads(args.threads)?;
     eprintln!("generating {} attempts per subtask on {threads} threads ...", args.attempts);
-    let r = rsi::bench::collect::run(scene, arm, args.seed, args.attempts, args.task.as_deref(), threads)?;
+    let mut station = sim_twin::Station::new(arm)?;
+    station.stabilization_iterations = args.stabilization_iterations;
+    let r = rsi::bench::collect::run(scene, station, args.seed, args.attempts, args.task.as_deref(), threads)?;
     emit(rsi::bench::collect::table(&r).trim_end());
     emit(&serde_json::to_string(&r)?);
     let met = r.min_acceptance >= 0.9 && r.demos_per_core_minute >= 60.0;

@@ -441,7 +441,7 @@ mod tests {
     /// One Piper arm alone, servo drive, fingers at `fingers` (m).
     fn one_arm(fingers: [f64; 2]) -> (PhysicsState, ArmModel, ArmBodies) {
         let model = crate::ArmKind::Piper.load().unwrap();
-        let mut state = PhysicsState::new(0.002, DEFAULT_SOLVER_ITERATIONS);
+        let mut state = PhysicsState::new(0.002, DEFAULT_SOLVER_ITERATIONS, 0);
         let groups = InteractionGroups::new(groups::LEFT_ARM, Group::ALL, InteractionTestMode::And);
         let q = [0.0, 1.0, -1.0, 0.0, 0.5, 0.0];
         let arm = build_arm(

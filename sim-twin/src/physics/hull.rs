@@ -8,12 +8,24 @@
 //! a box at most sqrt(3) times wider that costs eight corners. Wrapping the hull in a
 //! one-part compound would give the same AABB but sends its contacts through parry's
 //! composite path, which props markers on cup rims (3 of the 14 scripted subtasks failed).
+//!
+//! It can also hand parry its own support faces ([`BoxedHull::wrap_spreading`]). parry
+//! describes a face to the contact clipper by at most four vertices, and for a face with
+//! more it takes the first four in order (a TODO in `ConvexPolyhedron::local_support_feature`):
+//! a 16-sided prism standing on its cap then rests on a sliver of 3/16 of its rim, off to
+//! one side. A spreading hull picks four vertices spread evenly around such a face instead
+//! (the largest quadrilateral of a regular polygon), always the same four: turned towards
+//! the contact each step, as parry does for its exact cylinder, they kept a rocking bottle
+//! rocking. It brings a tilted bottle to rest only together with the solver's
+//! stabilization pass (`Station::stabilization_iterations`); without that pass it made
+//! S3-1 worse, so the twin spreads only when the pass is on.
 
 use rapier3d::parry::bounding_volume::{Aabb, BoundingSphere};
 use rapier3d::parry::mass_properties::MassProperties;
 use rapier3d::parry::query::{PointProjection, PointQuery, Ray, RayCast, RayIntersection};
 use rapier3d::parry::shape::{
-    ConvexPolyhedron, FeatureId, PolygonalFeatureMap, Shape, ShapeType, SubShapeId, SupportMap, TypedShape,
+    ConvexPolyhedron, FeatureId, PackedFeatureId, PolygonalFeature, PolygonalFeatureMap, Shape, ShapeType, SubShapeId,
+    SupportMap, TypedShape,
 };
 use rapier3d::prelude::{Pose, Real, SharedShape, Vector};
 
@@ -22,19 +34,32 @@ use rapier3d::prelude::{Pose, Real, SharedShape, Vector};
 pub struct BoxedHull {
     hull: ConvexPolyhedron,
     local_aabb: Aabb,
+    /// Faces of more than four vertices described by four spread around them (else
+    /// parry's first four).
+    spreading: bool,
 }
 
 impl BoxedHull {
     /// Wraps `hull`.
     pub fn new(hull: ConvexPolyhedron) -> Self {
         let local_aabb = hull.local_aabb();
-        BoxedHull { hull, local_aabb }
+        BoxedHull { hull, local_aabb, spreading: false }
     }
 
     /// The hull of `shape` wrapped, or `shape` itself when it is not a convex polyhedron.
+    /// Its contacts are parry's own.
     pub fn wrap(shape: SharedShape) -> SharedShape {
         match shape.as_convex_polyhedron() {
             Some(hull) => SharedShape::new(BoxedHull::new(hull.clone())),
+            None => shape,
+        }
+    }
+
+    /// As [`BoxedHull::wrap`], describing a face of more than four vertices by four spread
+    /// evenly around it (see the module docs): for a part standing on such a face.
+    pub fn wrap_spreading(shape: SharedShape) -> SharedShape {
+        match shape.as_convex_polyhedron() {
+            Some(hull) => SharedShape::new(BoxedHull { spreading: true, ..BoxedHull::new(hull.clone()) }),
             None => shape,
         }
     }
@@ -79,7 +104,7 @@ impl Shape for BoxedHull {
     }
 
     fn scale_dyn(&self, scale: Vector, _num_subdivisions: u32) -> Option<Box<dyn Shape>> {
-        Some(Box::new(BoxedHull::new(self.hull.clone().scaled(scale)?)))
+        Some(Box::new(BoxedHull { spreading: self.spreading, ..BoxedHull::new(self.hull.clone().scaled(scale)?) }))
     }
 
     fn mass_properties(&self, density: Real) -> MassProperties {
@@ -111,11 +136,74 @@ impl Shape for BoxedHull {
     }
 
     fn as_polygonal_feature_map(&self) -> Option<(&dyn PolygonalFeatureMap, Real)> {
-        Some((&self.hull as &dyn PolygonalFeatureMap, 0.0))
+        Some((self as &dyn PolygonalFeatureMap, 0.0))
     }
 
     fn feature_normal_at_point(&self, subshape: SubShapeId, feature: FeatureId, point: Vector) -> Option<Vector> {
         self.hull.feature_normal_at_point(subshape, feature, point)
+    }
+}
+
+impl SupportMap for BoxedHull {
+    fn local_support_point(&self, dir: Vector) -> Vector {
+        self.hull.local_support_point(dir)
+    }
+}
+
+impl BoxedHull {
+    /// The face whose normal is closest to `dir` (local frame), as parry picks it.
+    fn support_face(&self, dir: Vector) -> usize {
+        let faces = self.hull.faces();
+        let mut best = 0;
+        for (i, f) in faces.iter().enumerate().skip(1) {
+            if f.normal.dot(dir) > faces[best].normal.dot(dir) {
+                best = i;
+            }
+        }
+        best
+    }
+
+    /// Face `fid` as a feature of at most four vertices: all of them when it has four or
+    /// fewer, else four spread evenly around it, the first at its `first`-th vertex.
+    fn face_feature(&self, fid: usize, first: usize, out: &mut PolygonalFeature) {
+        let face = &self.hull.faces()[fid];
+        let (start, n) = (face.first_vertex_or_edge as usize, face.num_vertices_or_edges as usize);
+        let vertices = &self.hull.vertices_adj_to_face()[start..start + n];
+        let edges = &self.hull.edges_adj_to_face()[start..start + n];
+        let count = n.min(4);
+        for i in 0..count {
+            // Evenly spread when there are more than four; in order otherwise.
+            let k = if n > 4 { (first + i * n / 4) % n } else { i };
+            out.vertices[i] = self.hull.points()[vertices[k] as usize];
+            out.vids[i] = PackedFeatureId::vertex(vertices[k]);
+            // The chord to the next chosen vertex is no edge of the hull: it is named after
+            // the real edge leaving this vertex, which keeps contact ids stable.
+            out.eids[i] = PackedFeatureId::edge(edges[k]);
+        }
+        out.fid = PackedFeatureId::face(fid as u32);
+        out.num_vertices = count;
+    }
+}
+
+impl PolygonalFeatureMap for BoxedHull {
+    fn local_support_feature(&self, dir: Vector, out: &mut PolygonalFeature) {
+        if !self.spreading {
+            return self.hull.local_support_feature(dir, out);
+        }
+        self.face_feature(self.support_face(dir), 0, out);
+    }
+
+    fn local_support_feature_toward(&self, dir: Vector, hint: Vector, out: &mut PolygonalFeature) {
+        if !self.spreading {
+            return self.hull.local_support_feature_toward(dir, hint, out);
+        }
+        // Always the same four: turning them towards the contact each step (as parry does
+        // for its exact cylinder) kept a rocking bottle rocking.
+        self.local_support_feature(dir, out);
+    }
+
+    fn is_convex_polyhedron(&self) -> bool {
+        true
     }
 }
 
@@ -173,5 +261,32 @@ mod tests {
             assert!(!points(&a).is_empty(), "the pad touches the pen at step {k}");
             assert_eq!(points(&a), points(&b));
         }
+    }
+
+    #[test]
+    fn a_spreading_prism_stands_on_its_whole_cap() {
+        // A 16-sided prism (a bottle, 2.8 cm radius) standing 0.2 mm deep in a table.
+        let mut points = Vec::new();
+        for k in 0..16 {
+            let a = k as Real * std::f32::consts::TAU / 16.0;
+            for z in [-0.065, 0.065] {
+                points.push(Vector::new(0.028 * a.cos(), 0.028 * a.sin(), z));
+            }
+        }
+        let hull = SharedShape::convex_hull(&points).expect("a prism has a hull");
+        let table = SharedShape::cuboid(0.45, 0.6, 0.02);
+        let pos12 = Pose::from_translation(Vector::new(0.01, 0.02, 0.02 + 0.065 - 0.0002));
+        let contact_points = |shape: &SharedShape| -> Vec<Vector> {
+            let mut m: Vec<ContactManifold<(), ()>> = Vec::new();
+            DefaultQueryDispatcher.contact_manifolds(&pos12, &*table, &**shape, 0.01, &mut m, &mut None).unwrap();
+            m.iter().flat_map(|m| m.points.iter().map(|p| p.local_p2)).collect()
+        };
+        // Around the axis in every direction: the support spans the cap.
+        let spans = |p: &[Vector]| {
+            [Vector::X, Vector::Y, -Vector::X, -Vector::Y].iter().all(|d| p.iter().any(|q| q.dot(*d) > 0.015))
+        };
+        assert!(spans(&contact_points(&BoxedHull::wrap_spreading(hull.clone()))));
+        // parry's own face, four consecutive vertices of sixteen, is a sliver of the rim.
+        assert!(!spans(&contact_points(&BoxedHull::wrap(hull))));
     }
 }

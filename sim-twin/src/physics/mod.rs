@@ -47,15 +47,16 @@ pub struct PhysicsState {
 
 impl PhysicsState {
     /// An empty world stepping `dt_s` seconds with `solver_iterations` velocity iterations
-    /// (see [`crate::station::Station::solver_iterations`]), z up, sized for table-top objects.
-    pub fn new(dt_s: f32, solver_iterations: usize) -> Self {
+    /// and `stabilization_iterations` stabilization passes (see
+    /// [`crate::station::Station::solver_iterations`] and
+    /// [`crate::station::Station::stabilization_iterations`]), z up, sized for table-top objects.
+    pub fn new(dt_s: f32, solver_iterations: usize, stabilization_iterations: usize) -> Self {
         let params = IntegrationParameters {
             dt: dt_s,
             // Objects are centimetres to decimetres: tolerances scale with this.
             length_unit: 0.1,
             num_solver_iterations: solver_iterations.max(1),
-            // No extra stabilization pass: ~8 % faster, grasps and stacks hold without it.
-            num_internal_stabilization_iterations: 0,
+            num_internal_stabilization_iterations: stabilization_iterations,
             // Stiffer contacts than rapier's 60 Hz-step defaults: at a 2 ms step they hold,
             // and light objects squeezed between the fingers are not pressed out.
             contact_softness: SpringCoefficients { natural_frequency: 100.0, damping_ratio: 10.0 },

@@ -58,6 +58,14 @@ fn shape_for(part: &Part) -> (Pose, SharedShape) {
 /// Angular damping of scene objects, 1/s (a proxy for rolling resistance).
 pub const OBJECT_ANGULAR_DAMPING: f32 = 1.0;
 
+/// True for a part standing taller than twice its narrowest base width (a bottle),
+/// which tips over at a small tilt: with a stabilization pass it stands on its whole base
+/// (see `hull`).
+pub fn tips_easily(spec: &ObjectSpec) -> bool {
+    let half = spec.shape.footprint_half();
+    spec.shape.height() > 4.0 * half[0].min(half[1])
+}
+
 /// Sides of the prism that stands in for a cylinder.
 const CYLINDER_SIDES: usize = 16;
 
@@ -135,8 +143,13 @@ pub fn build_object(
     let mut parts: Vec<(Pose, SharedShape)> = spec.shape.parts().iter().map(shape_for).collect();
     let collider = if parts.len() == 1 {
         let (local, shape) = parts.remove(0);
-        // A lone faceted capsule or prism: bounded by its cached box (see `hull`).
-        ColliderBuilder::new(BoxedHull::wrap(shape)).position(local)
+        // A lone faceted capsule or prism: bounded by its cached box (see `hull`). With a
+        // stabilization pass, a part that tips easily stands on its whole base (without
+        // one, that base made S3-1 worse: 80 against 89 % over 100 attempts).
+        let settling = state.params.num_internal_stabilization_iterations > 0;
+        let shape =
+            if settling && tips_easily(spec) { BoxedHull::wrap_spreading(shape) } else { BoxedHull::wrap(shape) };
+        ColliderBuilder::new(shape).position(local)
     } else {
         ColliderBuilder::compound(parts)
     };
