@@ -164,8 +164,8 @@ impl BoxedHull {
     }
 
     /// Face `fid` as a feature of at most four vertices: all of them when it has four or
-    /// fewer, else four spread evenly around it, the first at its `first`-th vertex.
-    fn face_feature(&self, fid: usize, first: usize, out: &mut PolygonalFeature) {
+    /// fewer, else four spread evenly around it from its first.
+    fn face_feature(&self, fid: usize, out: &mut PolygonalFeature) {
         let face = &self.hull.faces()[fid];
         let (start, n) = (face.first_vertex_or_edge as usize, face.num_vertices_or_edges as usize);
         let vertices = &self.hull.vertices_adj_to_face()[start..start + n];
@@ -173,7 +173,7 @@ impl BoxedHull {
         let count = n.min(4);
         for i in 0..count {
             // Evenly spread when there are more than four; in order otherwise.
-            let k = if n > 4 { (first + i * n / 4) % n } else { i };
+            let k = if n > 4 { i * n / 4 } else { i };
             out.vertices[i] = self.hull.points()[vertices[k] as usize];
             out.vids[i] = PackedFeatureId::vertex(vertices[k]);
             // The chord to the next chosen vertex is no edge of the hull: it is named after
@@ -190,7 +190,7 @@ impl PolygonalFeatureMap for BoxedHull {
         if !self.spreading {
             return self.hull.local_support_feature(dir, out);
         }
-        self.face_feature(self.support_face(dir), 0, out);
+        self.face_feature(self.support_face(dir), out);
     }
 
     fn local_support_feature_toward(&self, dir: Vector, hint: Vector, out: &mut PolygonalFeature) {
