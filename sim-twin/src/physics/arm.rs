@@ -436,12 +436,12 @@ impl ArmBodies {
 mod tests {
     use super::*;
     use crate::physics::{Workspace, groups};
-    use crate::station::DEFAULT_SOLVER_ITERATIONS;
+    use crate::station::{DEFAULT_SOLVER_ITERATIONS, DEFAULT_STABILIZATION_ITERATIONS};
 
     /// One Piper arm alone, servo drive, fingers at `fingers` (m).
     fn one_arm(fingers: [f64; 2]) -> (PhysicsState, ArmModel, ArmBodies) {
         let model = crate::ArmKind::Piper.load().unwrap();
-        let mut state = PhysicsState::new(0.002, DEFAULT_SOLVER_ITERATIONS, 0);
+        let mut state = PhysicsState::new(0.002, DEFAULT_SOLVER_ITERATIONS, DEFAULT_STABILIZATION_ITERATIONS);
         let groups = InteractionGroups::new(groups::LEFT_ARM, Group::ALL, InteractionTestMode::And);
         let q = [0.0, 1.0, -1.0, 0.0, 0.5, 0.0];
         let arm = build_arm(
