@@ -70,13 +70,17 @@ impl ArmModel {
     }
 
     /// Joint angles putting the tool point at `target` (base frame), tried from each
-    /// seed in order; the first converged solution, else `None`.
+    /// seed in order; the first converged solution, else `None`. A pose beyond the
+    /// wrist's reach ([`ArmModel::certainly_out_of_reach`]) is `None` without iterating.
     pub fn inverse_kinematics(
         &self,
         target: &Isometry3<f64>,
         seeds: &[[f64; 6]],
         options: &IkOptions,
     ) -> Option<IkSolution> {
+        if self.certainly_out_of_reach(target, options.position_tolerance, options.rotation_tolerance) {
+            return None;
+        }
         let mut best: Option<IkSolution> = None;
         for seed in seeds {
             let mut q = *seed;

@@ -2,6 +2,7 @@
 
 mod fk;
 mod ik;
+mod reach;
 mod urdf;
 
 use std::path::Path;
@@ -12,6 +13,7 @@ use crate::error::{Result, TwinError};
 
 pub use fk::ArmPose;
 pub use ik::{IkOptions, IkSolution};
+pub use reach::WristReach;
 
 /// The arm models shipped with the twin.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, Default)]
