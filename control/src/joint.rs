@@ -56,6 +56,14 @@ impl Arm {
             Arm::Right => ARM_DOF,
         }
     }
+
+    /// The other arm.
+    pub const fn other(self) -> Arm {
+        match self {
+            Arm::Left => Arm::Right,
+            Arm::Right => Arm::Left,
+        }
+    }
 }
 
 /// A value per joint of the dual-arm station, in ALOHA order: left

@@ -73,7 +73,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // Screening starts from the pose `make_programs` uses.
         let near = [0.0, 1.5, -1.5, 0.0, 0.8, 0.0];
         // The other arm's screen too: a task's arm is the one whose program was stored.
-        let other = if t.arm == control::Arm::Left { control::Arm::Right } else { control::Arm::Left };
+        let other = t.arm.other();
         let (passed, rejected) = motion::grasps::screen(&twin, &model, &world, other, t.source, &near, 3);
         let mut reasons = BTreeMap::new();
         for r in &rejected {

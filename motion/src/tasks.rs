@@ -99,7 +99,7 @@ pub fn compile(twin: &Twin) -> Result<Vec<CompiledTask>, CompileError> {
             let y = twin.object_pose(source).translation.vector.y;
             // Mounts are at y = +-0.3: the left arm on +y.
             let first = if y >= 0.0 { Arm::Left } else { Arm::Right };
-            let other = if first == Arm::Left { Arm::Right } else { Arm::Left };
+            let other = first.other();
             let arm = [first, other]
                 .into_iter()
                 .find(|a| reaches_above(twin, *a, source, 0.08) && reaches_above(twin, *a, target, 0.10))

@@ -254,7 +254,7 @@ pub fn pick_and_place(twin: &mut Twin, task: &TaskSpec, place_offset: [f64; 2]) 
 
     // The arm on the object's side first, the other if it cannot do every waypoint.
     let first = arm_for(grasp.y);
-    let other = if first == Arm::Left { Arm::Right } else { Arm::Left };
+    let other = first.other();
     let plan = [first, other].into_iter().find_map(|arm| {
         let pick = solve_chain(twin, arm, &TILTS, &approach_chain(grasp, 0.1, 0.14), &near)?;
         let place_poses = |tilt: (f64, f64)| {
