@@ -84,6 +84,14 @@ pub const TILTS: [f64; 13] = [0.0, 0.25, -0.25, 0.5, -0.5, 0.75, -0.75, 1.0, -1.
 /// Tilts across it, rad.
 pub const CROSS_TILTS: [f64; 5] = [0.0, 0.3, -0.3, 0.6, -0.6];
 
+/// Half the horizontal gap, m, between the open jaws' pads of a grasp from above tilted
+/// `cross` rad across the finger travel: the tilt lowers one jaw's tip towards the part
+/// (each pad's inner face sits at the full stroke, `MAX_SPAN_M / 2 + 2 mm`, and reaches
+/// [`PAD_DEPTH_M`] past the tool point).
+pub fn open_half_gap(cross: f64) -> f64 {
+    (MAX_SPAN_M / 2.0 + 0.002) * cross.cos() - PAD_DEPTH_M * cross.abs().sin()
+}
+
 /// A grasp point and finger travel in the object frame, before tilting.
 struct Base {
     kind: GraspKind,
@@ -180,16 +188,22 @@ fn bases(shape: &ShapeSpec) -> Vec<Base> {
                 if side && h <= 0.14 && 2.0 * half[0] <= MAX_SPAN_M {
                     // A bottle the arm can only reach from the side at a steep downward
                     // tilt meets the palm before the pads: then from above, the pads on
-                    // its upper part and the palm just clear of its top.
-                    for k in 0..4 {
-                        let a = k as f64 * std::f64::consts::FRAC_PI_4;
-                        out.push(Base {
-                            kind: GraspKind::TopDown,
-                            point: Vector3::z() * (h - PALM_BEHIND_TCP_M - 0.005).max(PAD_DEPTH_M + 0.002),
-                            travel: Vector3::new(a.cos(), a.sin(), 0.0),
-                            span: 2.0 * half[0],
-                            centred: 0.9 - 0.01 * k as f64,
-                        });
+                    // its upper part. First with the palm's face 5 mm below its top (held
+                    // low, for approaches tilted well towards the side, where the palm
+                    // passes beside it); then clear of it, by 5 mm (straight down) and
+                    // 15 mm (the palm's corners dip as the approach tilts). Screening keeps
+                    // the palm out of the part.
+                    for (i, clear) in [-0.005, 0.005, 0.015].into_iter().enumerate() {
+                        for k in 0..4 {
+                            let a = k as f64 * std::f64::consts::FRAC_PI_4;
+                            out.push(Base {
+                                kind: GraspKind::TopDown,
+                                point: Vector3::z() * (h - PALM_BEHIND_TCP_M + clear).max(PAD_DEPTH_M + 0.002),
+                                travel: Vector3::new(a.cos(), a.sin(), 0.0),
+                                span: 2.0 * half[0],
+                                centred: 0.9 - 0.01 * k as f64 - 0.05 * i as f64,
+                            });
+                        }
                     }
                 }
             }
@@ -207,6 +221,10 @@ pub fn candidates(shape: &ShapeSpec, object_pose: &Isometry3<f64>) -> Vec<GraspC
             let world_travel = object_pose.rotation * (base.travel * flip);
             let world_point = object_pose * Point3::from(base.point);
             for cross in CROSS_TILTS {
+                if base.kind == GraspKind::TopDown && open_half_gap(cross) < base.span / 2.0 + 0.001 {
+                    // The lower jaw's tip would come down on the part, not beside it.
+                    continue;
+                }
                 for tilt in TILTS {
                     let tilt = if base.kind == GraspKind::Side { tilt.signum() * (1.5 - tilt.abs()) } else { tilt };
                     let world = Isometry3::from_parts(
@@ -352,6 +370,26 @@ mod tests {
         let slab = ShapeSpec::Box { size: [0.05, 0.2, 0.03] };
         for g in candidates(&slab, &Isometry3::identity()) {
             assert!(g.span <= MAX_SPAN_M, "{g:?}");
+        }
+    }
+
+    #[test]
+    fn a_bottle_is_grasped_from_above_with_the_palm_clear_of_its_top_and_the_jaws_beside_it() {
+        let bottle = ShapeSpec::Cylinder { radius: 0.028, height: 0.13 };
+        let from_above: Vec<_> =
+            candidates(&bottle, &Isometry3::identity()).into_iter().filter(|g| g.kind == GraspKind::TopDown).collect();
+        // Straight down with the palm's face 5 mm above the top.
+        assert!(from_above.iter().any(|g| {
+            let approach = g.tcp_in_object.rotation * Vector3::z();
+            let palm_z = g.tcp_in_object.translation.z + PALM_BEHIND_TCP_M;
+            (approach + Vector3::z()).norm() < 1e-9 && (palm_z - 0.135).abs() < 1e-9
+        }));
+        // Tilted across the travel, the lower jaw's tip comes down on a part this wide
+        // (56 mm in a 76 mm jaw) from 0.3 rad on: no such candidate.
+        assert!(open_half_gap(0.0) > 0.028 + 0.001 && open_half_gap(0.3) < 0.028 + 0.001);
+        for g in &from_above {
+            let cross = (g.tcp_in_object.rotation * Vector3::x()).z.abs().asin();
+            assert!(cross < 0.25, "tilted {cross:.2} rad across the travel: {g:?}");
         }
     }
 
