@@ -1,8 +1,8 @@
 //! Validated expert demonstrations (paper sec. 3.2): per subtask a stored program made
 //! once on the nominal scene; per attempt a reset, the program re-grounded and planned
 //! sequentially from the measured joint state, the three planning validators, one
-//! repair (a fresh program on the measured scene) if one says no, and execution in the
-//! twin. Kept only if all four validators of eq. accept pass.
+//! repair (a fresh program on the measured scene, with the task's arm or else the
+//! other) if one says no, and execution in the twin. Kept only if all four validators of eq. accept pass.
 //!
 //! An attempt depends only on its scene, task, seed and reset ranges, so attempts run
 //! in any order on any number of threads with the same results, and an accepted one
@@ -121,10 +121,7 @@ impl DemoGenerator {
     ) -> Result<DemoGenerator, DemoError> {
         let nominal = Twin::with_ranges(scene.clone(), station.clone(), 0, &nominal_ranges(&scene))?;
         let model = program::planning_model(&station.model, &settings.limits);
-        let world = CollisionWorld::from_twin(&nominal);
-        let mut tasks = tasks::compile(&nominal)?;
-        // The arm that reaches above both ends may still miss the place pose: then the
-        // other arm does the task if it can.
+        let tasks = tasks::compile(&nominal)?;
         if let Some(id) = only
             && !tasks.iter().any(|t| t.id.eq_ignore_ascii_case(id))
         {
@@ -133,34 +130,8 @@ impl DemoGenerator {
                 tasks.iter().map(|t| t.id.as_str()).collect::<Vec<_>>().join(", "),
             ));
         }
-        let programs = tasks
-            .iter_mut()
-            .map(|t| {
-                if only.is_some_and(|id| !t.id.eq_ignore_ascii_case(id)) {
-                    return Err(ProgramError::NotMade(t.id.clone()));
-                }
-                // The other arm at the nominal approach heights goes before this arm at
-                // lowered ones; the error said is this arm's with every approach.
-                let mut other = t.clone();
-                other.arm = if t.arm == control::Arm::Left { control::Arm::Right } else { control::Arm::Left };
-                let own = t.clone();
-                let mut own_error = None;
-                for approach in program::Approach::ALL {
-                    for (k, candidate) in [&own, &other].into_iter().enumerate() {
-                        match program::make_program(&nominal, &model, &world, candidate, &[approach]) {
-                            Ok(p) => {
-                                *t = candidate.clone();
-                                return Ok(p);
-                            }
-                            Err(e) if k == 0 => own_error = Some(e),
-                            Err(_) => {}
-                        }
-                    }
-                }
-                Err(own_error.unwrap_or_else(|| ProgramError::NotMade(t.id.clone())))
-            })
-            .collect();
-        Ok(DemoGenerator {
+        let programs = tasks.iter().map(|t| Err(ProgramError::NotMade(t.id.clone()))).collect();
+        let mut generator = DemoGenerator {
             scene,
             station,
             settings,
@@ -168,7 +139,63 @@ impl DemoGenerator {
             tasks,
             programs,
             reviewer: Box::new(GeometricReviewer::default()),
+        };
+        let world = CollisionWorld::from_twin(&nominal);
+        for index in 0..generator.tasks.len() {
+            if only.is_some_and(|id| !generator.tasks[index].id.eq_ignore_ascii_case(id)) {
+                continue;
+            }
+            let (task, made) = generator.nominal_program(&nominal, &world, index)?;
+            generator.tasks[index] = task;
+            generator.programs[index] = made;
+        }
+        Ok(generator)
+    }
+
+    /// The stored program of task `index` and the task with the arm that does it. The
+    /// arm that reaches above both ends may still miss the place pose: then the other
+    /// arm does the task if it can; the other arm at the nominal approach heights goes
+    /// before this arm at lowered ones. A program is stored only if it also passes
+    /// execution on the nominal scene (the fourth validator: a grasp that plans but
+    /// does not hold is no program to re-ground); when none does, the first that
+    /// planned is kept (attempts then validate it on their resets, and repair). The
+    /// error said is this arm's with every approach.
+    fn nominal_program(
+        &self,
+        nominal: &Twin,
+        world: &CollisionWorld,
+        index: usize,
+    ) -> Result<(CompiledTask, Result<Program, ProgramError>), DemoError> {
+        let own = self.tasks[index].clone();
+        let mut other = own.clone();
+        other.arm = own.arm.other();
+        let mut own_error = None;
+        let mut first_planned = None;
+        for approach in program::Approach::ALL {
+            for (k, candidate) in [&own, &other].into_iter().enumerate() {
+                match program::make_program(nominal, &self.model, world, candidate, &[approach]) {
+                    Ok(p) => {
+                        if self.executes_on_nominal(index, &p)? {
+                            return Ok((candidate.clone(), Ok(p)));
+                        }
+                        first_planned.get_or_insert((candidate.clone(), p));
+                    }
+                    Err(e) if k == 0 => own_error = Some(e),
+                    Err(_) => {}
+                }
+            }
+        }
+        Ok(match first_planned {
+            Some((task, p)) => (task, Ok(p)),
+            None => (own, Err(own_error.unwrap_or_else(|| ProgramError::NotMade(self.tasks[index].id.clone())))),
         })
+    }
+
+    /// True when `program` of task `index` passes every validator, execution included,
+    /// on the nominal scene.
+    fn executes_on_nominal(&self, index: usize, program: &Program) -> Result<bool, DemoError> {
+        let mut twin = self.twin(0, &nominal_ranges(&self.scene))?;
+        Ok(self.plan_checked(&twin, program, 0).is_ok_and(|timed| self.run(&mut twin, index, &timed, &mut ()).is_ok()))
     }
 
     /// Uses another route reviewer (`V_view`).
@@ -238,20 +265,34 @@ impl DemoGenerator {
     /// simulation. Returns the plan and how many candidates were probed.
     pub fn plan_correction(&self, twin: &Twin, index: usize, seed: u64) -> Result<(TimedProgram, usize), Rejection> {
         let task = &self.tasks[index];
-        let mut probed = 1;
+        let probed = 1;
         let stored = self.programs[index].as_ref().map_err(|e| Rejection::new(Validator::Planning, e.to_string()));
         let first = stored.and_then(|p| self.plan_checked(twin, p, seed));
         let Err(rejection) = first else { return first.map(|t| (t, probed)) };
+        match self.repair(twin, task, seed) {
+            (Some(timed), tried) => Ok((timed, probed + tried)),
+            (None, _) => Err(rejection),
+        }
+    }
+
+    /// Fresh programs (other grasps) of `task` on `twin` as it is, revalidated: up to
+    /// [`REPAIR_PROGRAMS`] with the task's arm, then as many with the other arm (a reset
+    /// can put the source beyond the task arm's reach, not the other's). The first that
+    /// passes the planning validators, and how many were probed.
+    fn repair(&self, twin: &Twin, task: &CompiledTask, seed: u64) -> (Option<TimedProgram>, usize) {
         let world = CollisionWorld::from_twin(twin);
-        if let Ok(fresh) = program::make_programs(twin, &self.model, &world, task, REPAIR_PROGRAMS) {
+        let mut probed = 0;
+        for arm in [task.arm, task.arm.other()] {
+            let task = CompiledTask { arm, ..task.clone() };
+            let Ok(fresh) = program::make_programs(twin, &self.model, &world, &task, REPAIR_PROGRAMS) else { continue };
             for p in &fresh {
                 probed += 1;
                 if let Ok(timed) = self.plan_checked(twin, p, seed) {
-                    return Ok((timed, probed));
+                    return (Some(timed), probed);
                 }
             }
         }
-        Err(rejection)
+        (None, probed)
     }
 
     /// One attempt at task `index` with reset `seed` inside `ranges`.
@@ -270,12 +311,9 @@ impl DemoGenerator {
         let mut planned = nominal.and_then(|p| self.plan_checked(&twin, p, seed));
         let stored_rejection = planned.as_ref().err().cloned();
         if planned.is_err() {
-            // Repair: fresh programs (other grasps) on the measured scene, revalidated;
-            // the first that passes wins, else the stored program's rejection stands.
-            let world = CollisionWorld::from_twin(&twin);
-            if let Ok(fresh) = program::make_programs(&twin, &self.model, &world, task, REPAIR_PROGRAMS)
-                && let Some(timed) = fresh.iter().find_map(|p| self.plan_checked(&twin, p, seed).ok())
-            {
+            // Repair: fresh programs on the measured scene, revalidated; the first that
+            // passes wins, else the stored program's rejection stands.
+            if let (Some(timed), _) = self.repair(&twin, task, seed) {
                 planned = Ok(timed);
                 repaired = true;
             }

@@ -11,6 +11,7 @@ use motion::program::{Approach, Role};
 use motion::sequencer::Segment;
 use motion::validate::{self, Validator};
 use nalgebra::{Isometry3, Translation3, Vector3};
+use sim_twin::reset_sampler::ResetRange;
 use sim_twin::{ArmKind, Scene, Station};
 
 fn generator(scene: &str, task: &str) -> DemoGenerator {
@@ -161,4 +162,27 @@ fn a_bottle_is_carried_and_set_down_upright() {
         let up = twin.object_pose(source).rotation * Vector3::z();
         assert!(up.angle(&Vector3::z()) < 0.15, "seed {seed}: it ends {:.2} rad from upright", up.angle(&Vector3::z()));
     }
+}
+
+#[test]
+fn a_bottle_beyond_the_task_arms_reach_is_repaired_with_the_other_arm() {
+    // S3-1's stored program is the right arm's: the left arm, nearer, reaches the bottle
+    // only from above, and that program plans on the nominal scene but tips the bottle
+    // over on the shelf, so it is not the one stored (a stored program must execute).
+    let g = generator("s3", "S3-1");
+    let index = g.task_index("S3-1").unwrap();
+    assert_eq!(g.tasks()[index].arm, control::Arm::Right);
+    let scene = Scene::load("s3").unwrap();
+    let nominal = g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap();
+    assert!(nominal.accepted() && !nominal.repaired, "{:?}", nominal.outcome.err());
+    // At the far corner of the bottle's reset range the right arm no longer reaches it:
+    // the repair plans it with the left arm, and that demonstration is accepted.
+    let corner = ResetRange { x: [0.03, 0.03], y: [0.02, 0.02], yaw: [0.0, 0.0] };
+    let ranges = BTreeMap::from([("bottle".to_string(), corner)]);
+    let a = g.attempt(index, 0, &ranges).unwrap();
+    let stored = a.stored_rejection.as_ref().expect("the stored program fails at the corner");
+    assert_eq!(stored.validator, Validator::Planning, "{stored}");
+    assert!(a.repaired);
+    assert_eq!(a.program.as_ref().unwrap().arm, control::Arm::Left);
+    assert!(a.accepted(), "{:?}", a.outcome.err());
 }
