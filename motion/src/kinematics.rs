@@ -9,7 +9,14 @@ use sim_twin::model::{ArmModel, IkOptions, IkSolution};
 /// Tight solver settings (planning needs poses that FK reproduces to a micrometre): a
 /// nearly undamped Gauss-Newton polish from a solution the damped solver found.
 pub fn precise() -> IkOptions {
-    IkOptions { max_iterations: 100, position_tolerance: 1e-7, rotation_tolerance: 1e-6, damping: 1e-6, max_step: 0.05 }
+    IkOptions {
+        max_iterations: 100,
+        position_tolerance: 1e-7,
+        rotation_tolerance: 1e-6,
+        damping: 1e-6,
+        max_step: 0.05,
+        ..IkOptions::default()
+    }
 }
 
 /// Seeds: `near` first, then 47 points of a fixed low-discrepancy spread over the joint

@@ -18,6 +18,10 @@ pub struct IkOptions {
     pub damping: f64,
     /// Largest joint change per iteration, rad.
     pub max_step: f64,
+    /// A seed is given up when its error (m + rad) has not fallen by 1 % over this many
+    /// iterations (stuck at a joint limit or a local minimum: a pose out of reach spent
+    /// every iteration of every seed); 0 never gives up early.
+    pub stall_iterations: usize,
 }
 
 impl Default for IkOptions {
@@ -28,6 +32,7 @@ impl Default for IkOptions {
             rotation_tolerance: 1e-3,
             damping: 0.02,
             max_step: 0.2,
+            stall_iterations: 10,
         }
     }
 }
@@ -42,6 +47,9 @@ pub struct IkSolution {
     /// Remaining orientation error, rad.
     pub rotation_error: f64,
 }
+
+/// Longest stall window [`IkOptions::stall_iterations`] takes (longer ones are cut to it).
+pub const MAX_STALL_ITERATIONS: usize = 64;
 
 impl ArmModel {
     /// Geometric Jacobian of the tool point at `q`: rows linear (m/rad) then angular (rad/rad), base frame.
@@ -85,10 +93,21 @@ impl ArmModel {
         for seed in seeds {
             let mut q = *seed;
             self.clamp(&mut q);
-            for _ in 0..options.max_iterations {
+            // The error of the last `stall_iterations` iterations, a ring.
+            let mut recent = [f64::INFINITY; MAX_STALL_ITERATIONS];
+            let window = options.stall_iterations.min(MAX_STALL_ITERATIONS);
+            for iteration in 0..options.max_iterations {
                 let (e, ep, er) = self.pose_error(&q, target);
                 if ep <= options.position_tolerance && er <= options.rotation_tolerance {
                     return Some(IkSolution { q, position_error: ep, rotation_error: er });
+                }
+                if window > 0 {
+                    let slot = &mut recent[iteration % window];
+                    let stalled = iteration >= window && ep + er > 0.99 * *slot;
+                    *slot = ep + er;
+                    if stalled {
+                        break;
+                    }
                 }
                 let j = self.tool_jacobian(&q);
                 let jjt = j * j.transpose() + Matrix6::identity() * options.damping * options.damping;
@@ -134,6 +153,37 @@ mod tests {
             let reached = m.forward_kinematics(&sol.q, 0.0).tcp;
             assert!((reached.translation.vector - target.translation.vector).norm() < 1e-4, "{kind:?}");
         }
+    }
+
+    #[test]
+    fn giving_up_stalled_seeds_finds_the_same_poses() {
+        // Tool poses over the Piper's joint ranges, half of them turned 0.6 rad off what
+        // the joints gave (many of those out of reach within the wrist's limits), solved
+        // from the spread seeds motion uses, with and without the stall rule.
+        let m = ArmKind::Piper.load().unwrap();
+        let ranges = m.joint_ranges();
+        let spread = |k: usize, alpha: [f64; 6]| -> [f64; 6] {
+            std::array::from_fn(|j| ranges[j].0 + (0.5 + alpha[j] * k as f64).fract() * (ranges[j].1 - ranges[j].0))
+        };
+        let seeds: Vec<[f64; 6]> =
+            (1..=24).map(|k| spread(k, [0.618_034, 0.754_878, 0.569_840, 0.682_328, 0.724_492, 0.535_687])).collect();
+        let quick =
+            IkOptions { position_tolerance: 5e-4, rotation_tolerance: 5e-3, max_iterations: 150, ..Default::default() };
+        let never = IkOptions { stall_iterations: 0, ..quick };
+        let (mut solved, mut differ) = (0, 0);
+        for k in 0..200 {
+            let q = spread(k + 100, [0.414_214, 0.732_051, 0.236_068, 0.645_751, 0.316_625, 0.872_983]);
+            let mut target = m.forward_kinematics(&q, 0.0).tcp;
+            if k % 2 == 1 {
+                target.rotation *= nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::y_axis(), 0.6);
+            }
+            let a = m.inverse_kinematics(&target, &seeds, &quick);
+            let b = m.inverse_kinematics(&target, &seeds, &never);
+            solved += usize::from(b.is_some());
+            differ += usize::from(a.is_some() != b.is_some());
+        }
+        assert!(solved > 100 && solved < 200, "a mix of reachable and unreachable poses: {solved}");
+        assert!(differ <= 2, "{differ} of 200 poses solved by one and not the other");
     }
 
     #[test]
