@@ -267,9 +267,16 @@ pub struct BenchLearnArgs {
     #[arg(long, default_value = "piper")]
     arm: String,
     /// Epochs of each budget after the first, fine-tuned from the previous budget's
-    /// checkpoint (`--epochs` is the first budget's, default 10).
+    /// checkpoint, or from scratch with --later-from-scratch (`--epochs` is the first
+    /// budget's, default 10).
     #[arg(long, default_value_t = 4)]
     finetune_epochs: u32,
+    /// Train each budget after the first from a fresh initialisation (for
+    /// --finetune-epochs epochs) instead of from the previous budget's checkpoint. On S3
+    /// at 200 demos per subtask, 4 epochs from scratch scored 54.5 % (re-asked every 25
+    /// steps) against 41.0 % fine-tuned from the 50 checkpoint.
+    #[arg(long)]
+    later_from_scratch: bool,
     #[command(flatten)]
     training: TrainingFlags,
 }

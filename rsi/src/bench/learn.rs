@@ -1,7 +1,7 @@
 //! `embodirsi bench learn`: does the built-in policy learn from our demonstrations,
 //! and does more data help? Collects the largest budget of validated demonstrations per
 //! subtask once, trains a checkpoint per budget (each larger budget starting from the
-//! previous checkpoint, as the paper's rounds do) and evaluates each with the
+//! previous checkpoint, as the paper's rounds do, or from scratch) and evaluates each with the
 //! autonomous protocol. Every stage is kept on disk and reused by a rerun.
 
 use std::path::{Path, PathBuf};
@@ -40,6 +40,9 @@ pub struct LearnBench {
     /// (its samples are several times as many: this keeps a checkpoint's training
     /// within the 30 CPU-minutes).
     pub finetune_epochs: u32,
+    /// Later budgets start from a fresh initialisation (still `finetune_epochs` epochs),
+    /// not from the previous budget's checkpoint.
+    pub later_from_scratch: bool,
     /// Evaluation episode limit, s.
     pub max_seconds: f64,
     /// Steps executed of each chunk before the next request (`None`: the whole chunk).
@@ -151,7 +154,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         let options = TrainOptions {
             datasets: vec![demos.clone()],
             out: ckpt.clone(),
-            init: if resume { None } else { previous.clone() },
+            init: if resume || bench.later_from_scratch { None } else { previous.clone() },
             resume,
             per_task: Some(b),
             epochs: if figures.is_empty() { bench.train.epochs } else { bench.finetune_epochs },

@@ -180,6 +180,7 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         image_size: args.collect_image_size,
         train: training_options(&args.training, threads, 10)?,
         finetune_epochs: args.finetune_epochs,
+        later_from_scratch: args.later_from_scratch,
         max_seconds: args.max_seconds,
         replan_steps: args.replan_steps,
     };
