@@ -274,7 +274,7 @@ pub struct BenchLearnArgs {
     /// Train each budget after the first from a fresh initialisation (for
     /// --finetune-epochs epochs) instead of from the previous budget's checkpoint. On S3
     /// at 200 demos per subtask, 4 epochs from scratch scored 54.5 % (re-asked every 25
-    /// steps) against 41.0 % fine-tuned from the 50 checkpoint.
+    /// steps) against 41.0 % fine-tuned from the 50 checkpoint; another training seed 40.0 %.
     #[arg(long)]
     later_from_scratch: bool,
     #[command(flatten)]
