@@ -174,6 +174,12 @@ pub struct RsiFlags {
     /// whose 50-demonstration policies do better on whole chunks, keep those by default.
     #[arg(long, default_value_t = 25, value_parser = clap::value_parser!(u64).range(1..))]
     replan_steps: u64,
+    /// Temporal ensembling (ACT) of the policy's replies in rollouts and evaluations, or
+    /// `off`: each step's target is the mean of every reply's prediction for it, the
+    /// older weighted exp(-M) per step more than the newer (ACT: 0.01); cleared after a
+    /// correction. Meant with a short --replan-steps (`bench learn` uses 10 and 0.01).
+    #[arg(long, value_name = "M|off", default_value = "off", value_parser = parse_ensemble)]
+    temporal_ensemble: EnsembleFlag,
     /// Policy epochs of each round after R0, which starts from the previous round's
     /// checkpoint (R0 trains --epochs from scratch).
     #[arg(long, default_value_t = 4)]
@@ -256,10 +262,15 @@ pub struct BenchLearnArgs {
     #[arg(long, default_value_t = 20.0)]
     max_seconds: f64,
     /// Policy steps (50 Hz) executed from each chunk before the next request, at most the
-    /// chunk's length (default: the whole chunk; openpi's ALOHA runtime replans every 25
-    /// of 50).
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
-    replan_steps: Option<u64>,
+    /// chunk's length (50: whole chunks; openpi's ALOHA runtime replans every 25 of 50).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    replan_steps: u64,
+    /// Temporal ensembling (ACT) of the replies, or `off`: each step's target is the mean
+    /// of every reply's prediction for it, the older weighted exp(-M) per step more than
+    /// the newer (ACT: 0.01). With --replan-steps 10 it lifted both budgets' checkpoints
+    /// of the README's figures (S3: 39.0 -> 59.5 % at 50 demos per subtask).
+    #[arg(long, value_name = "M|off", default_value = "0.01", value_parser = parse_ensemble)]
+    temporal_ensemble: EnsembleFlag,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -636,6 +647,29 @@ pub struct TrainArgs {
     value_horizon: usize,
 }
 
+/// `--temporal-ensemble`: the weight decay per 50 Hz step, or `off` (`None`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EnsembleFlag(pub Option<f64>);
+
+fn parse_ensemble(s: &str) -> Result<EnsembleFlag, String> {
+    if s.eq_ignore_ascii_case("off") {
+        return Ok(EnsembleFlag(None));
+    }
+    match s.parse::<f64>() {
+        Ok(m) if m.is_finite() && m >= 0.0 => Ok(EnsembleFlag(Some(m))),
+        _ => Err(format!("{s:?} is invalid, expected `off` or a decay per step >= 0 (ACT: 0.01)")),
+    }
+}
+
+/// Image encoders of the built-in policy (`--encoder`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CameraEncoder {
+    /// One encoder over all cameras stacked along the channels.
+    Stacked,
+    /// One encoder per camera, keypoints in its own image.
+    PerCamera,
+}
+
 /// How the built-in policy trains (shared by `train` and `bench learn`).
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainingFlags {
@@ -660,9 +694,14 @@ pub struct TrainingFlags {
     /// with 50 demos per subtask, 7.5 % success from cam_high alone, 28.8 % with all three).
     #[arg(long, value_delimiter = ',', default_value = "cam_high,cam_left_wrist,cam_right_wrist")]
     cameras: Vec<String>,
-    /// Keypoints (feature maps of the spatial soft-argmax).
+    /// Keypoints (feature maps of the spatial soft-argmax), per encoder.
     #[arg(long, default_value_t = 32)]
     keypoints: usize,
+    /// How the cameras reach the keypoints: `stacked` (one encoder over the cameras
+    /// stacked along the channels, whose keypoints mix the views) or `per-camera` (an
+    /// encoder and --keypoints keypoints in each camera's own image, as robomimic).
+    #[arg(long, value_enum, default_value_t = CameraEncoder::Stacked)]
+    encoder: CameraEncoder,
     /// Width of the MLP head.
     #[arg(long, default_value_t = 256)]
     hidden: usize,
@@ -744,10 +783,17 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 224)]
     image_size: usize,
     /// Policy steps (50 Hz) executed from each chunk before the next request, at most the
-    /// chunk's length (default: the whole chunk; openpi's ALOHA runtime replans every 25
-    /// of 50).
+    /// chunk's length (default: 10 for a built-in checkpoint, with --temporal-ensemble;
+    /// the whole chunk for a remote policy; openpi's ALOHA runtime replans every 25 of 50).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     replan_steps: Option<u64>,
+    /// Temporal ensembling (ACT) of the replies, or `off`: each step's target is the mean
+    /// of every reply's prediction for it, the older weighted exp(-M) per step more than
+    /// the newer (ACT: 0.01). Default: 0.01 for a built-in checkpoint (on S3 it lifts
+    /// the README's 50-demonstration checkpoint from 39.0 % on whole chunks to 59.5 %
+    /// asked every 10 steps), off for a remote policy (it is not openpi's runtime).
+    #[arg(long, value_name = "M|off", value_parser = parse_ensemble)]
+    temporal_ensemble: Option<EnsembleFlag>,
     /// Parallel episodes (built-in checkpoints; a remote policy is asked one at a time).
     #[arg(long)]
     threads: Option<usize>,
@@ -836,5 +882,20 @@ mod tests {
         assert_eq!(rsi_flags(&[]).replan_steps, 25);
         assert_eq!(rsi_flags(&["--replan-steps", "50"]).replan_steps, 50);
         assert!(Cli::try_parse_from(["embodirsi", "rsi", "--replan-steps", "0"]).is_err());
+    }
+
+    #[test]
+    fn temporal_ensembling_is_a_decay_or_off() {
+        assert_eq!(rsi_flags(&[]).temporal_ensemble, EnsembleFlag(None));
+        assert_eq!(rsi_flags(&["--temporal-ensemble", "0.02"]).temporal_ensemble, EnsembleFlag(Some(0.02)));
+        for bad in ["-0.1", "nan", "soon"] {
+            let e = Cli::try_parse_from(["embodirsi", "rsi", &format!("--temporal-ensemble={bad}")]).unwrap_err();
+            assert!(e.to_string().contains("expected `off` or a decay"), "{bad}: {e}");
+        }
+        let cli = Cli::try_parse_from(["embodirsi", "bench", "learn"]).expect("parses");
+        let text = format!("{:?}", cli.command);
+        assert!(text.contains("replan_steps: 10") && text.contains("EnsembleFlag(Some(0.01))"), "{text}");
+        let cli = Cli::try_parse_from(["embodirsi", "bench", "learn", "--temporal-ensemble", "off"]).expect("parses");
+        assert!(format!("{:?}", cli.command).contains("EnsembleFlag(None)"));
     }
 }

@@ -174,6 +174,8 @@ pub fn run_monitored(
     let mut ever_held = false;
     let mut completed_by_gate = false;
     let mut episode_ticks = 0u64;
+    let mut ensemble =
+        options.rollout.temporal_ensemble.map(crate::eval::ensemble::TemporalEnsemble::new).transpose()?;
     let push = |events: &mut Vec<EpisodeEvent>, kind, reason: String, tick: u64| {
         events.push(EpisodeEvent { time_s: tick as f64 * period as f64 * 1e-9, kind, reason });
     };
@@ -187,6 +189,9 @@ pub fn run_monitored(
                 correction = None;
                 monitor.restart_clocks();
                 next_request = step;
+                if let Some(e) = ensemble.as_mut() {
+                    e.clear();
+                }
             } else if let Some(chunk) = c.chunk_at(*r) {
                 let _ = client.recovery_chunks.enqueue(chunk);
             }
@@ -202,6 +207,10 @@ pub fn run_monitored(
                 step,
                 &options.rollout,
             )?;
+            let reply = match ensemble.as_mut() {
+                Some(e) => e.combine(reply),
+                None => reply,
+            };
             let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
             next_request = step + options.rollout.steps_to_execute(reply.actions.len());
         }

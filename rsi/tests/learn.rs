@@ -96,6 +96,7 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         image_size: 8,
         cameras: vec!["cam_high".into()],
         keypoints: 8,
+        per_camera: false,
         hidden: 64,
         horizon: 10,
         stride: 2,
@@ -147,6 +148,34 @@ fn training_lowers_the_loss_and_checkpoints_round_trip() {
     // An instruction it never saw is an error, not a guess.
     let e = a.chunk(&observation(&img, state, "Juggle.")).unwrap_err();
     assert!(format!("{e:#}").contains("not one this checkpoint was trained on"), "{e:#}");
+}
+
+#[test]
+fn per_camera_encoders_learn_and_each_sees_only_its_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("per-camera");
+    let cameras = vec!["cam_high".to_string(), "cam_left_wrist".to_string()];
+    let report = train(&TrainOptions { per_camera: true, cameras, ..options(&data, ckpt.clone(), 15) }).unwrap();
+    let (first, last) = (report.first_loss.unwrap(), report.last_loss.unwrap());
+    assert!(last < 0.5 * first, "loss {first} -> {last}");
+    let model = Model::load(&ckpt).unwrap();
+    assert!(model.config.shape.per_camera);
+    assert_eq!(model.config.shape.total_keypoints(), 16);
+    // Two samples alike but for the second camera's image: the first camera's keypoints
+    // are the same, the second's are not.
+    let plane = 3 * 8 * 8;
+    let a: Vec<u8> = (0..2 * plane).map(|i| (i * 7 % 251) as u8).collect();
+    let mut b = a.clone();
+    b[plane..].iter_mut().for_each(|v| *v = 255 - *v);
+    let state = [0.1f32; 14];
+    let input = |images| SampleInput { images, state: &state, task: 0, advantage: true, time_s: 0.0 };
+    let (unfolded, low) = model.encode(&[input(a.as_slice()), input(b.as_slice())]).unwrap();
+    let k = model.net.keypoints(&unfolded, 2).unwrap().to_vec2::<f32>().unwrap();
+    assert_eq!(low.dims(), &[2, model.config.shape.low_dim()]);
+    assert_eq!(k[0][..16], k[1][..16], "camera 0's keypoints moved with camera 1's image");
+    assert_ne!(k[0][16..], k[1][16..], "camera 1's keypoints ignore its image");
 }
 
 #[test]

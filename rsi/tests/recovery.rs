@@ -153,4 +153,17 @@ fn a_rollout_asks_again_when_its_chunk_is_spent_or_after_replan_steps() {
         let outcome = rollout(&scene, &station, &task, 3, &mut p, &o).unwrap();
         assert_eq!((p.1, outcome.requests), (want, want), "chunk {len}, replan {replan:?}");
     }
+    // Temporal ensembling changes what is executed, not when the policy is asked; an
+    // invalid decay is refused before the episode runs.
+    let mut p = Short(50, 0);
+    let o = RolloutOptions {
+        image_size: 16,
+        max_seconds: 2.0,
+        replan_steps: Some(10),
+        temporal_ensemble: Some(0.01),
+        ..Default::default()
+    };
+    assert_eq!(rollout(&scene, &station, &task, 3, &mut p, &o).unwrap().requests, 10);
+    let bad = RolloutOptions { temporal_ensemble: Some(-1.0), ..o };
+    assert!(rollout(&scene, &station, &task, 3, &mut p, &bad).is_err());
 }

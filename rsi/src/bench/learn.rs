@@ -47,6 +47,8 @@ pub struct LearnBench {
     pub max_seconds: f64,
     /// Steps executed of each chunk before the next request (`None`: the whole chunk).
     pub replan_steps: Option<u64>,
+    /// Temporal ensembling of the replies (decay per step), see [`RolloutOptions`].
+    pub temporal_ensemble: Option<f64>,
 }
 
 /// Figures of one budget.
@@ -171,6 +173,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             max_seconds: bench.max_seconds,
             image_size: bench.image_size,
             replan_steps: bench.replan_steps,
+            temporal_ensemble: bench.temporal_ensemble,
             ..Default::default()
         };
         let eval = EvalOptions {

@@ -10,6 +10,10 @@ use rsi::learner::model::BuiltinPolicy;
 use super::{check_seconds, emit};
 use crate::EvalArgs;
 
+/// Steps a built-in checkpoint executes per request unless `--replan-steps` says
+/// otherwise (with temporal ensembling; `bench learn` asks as often).
+const BUILTIN_REPLAN_STEPS: u64 = 10;
+
 /// A policy spec as `--policy` takes it: a checkpoint folder, `ws://...` or `shm:...`.
 pub fn policy_factory(spec: &str, api_key: Option<String>) -> Result<(Box<MakePolicy<'static>>, bool)> {
     if spec.starts_with("ws://") || spec.starts_with("shm:") {
@@ -40,6 +44,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     }
     let (factory, parallel) = policy_factory(&args.policy, args.api_key.clone())?;
     let threads = if parallel { super::bench::threads(args.threads)? } else { 1 };
+    let builtin = parallel;
     let options = EvalOptions {
         tasks: args.task.clone(),
         episodes: args.episodes,
@@ -49,7 +54,13 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
             max_seconds: args.max_seconds,
             image_size: args.image_size,
             advantage_text: args.advantage_text,
-            replan_steps: args.replan_steps,
+            // A built-in checkpoint does best asked every 10 steps and ensembled (README,
+            // "How it acts"); a remote policy gets its chunks as they come.
+            replan_steps: args.replan_steps.or(builtin.then_some(BUILTIN_REPLAN_STEPS)),
+            temporal_ensemble: match args.temporal_ensemble {
+                Some(flag) => flag.0,
+                None => builtin.then_some(rsi::eval::ensemble::ACT_DECAY_PER_STEP),
+            },
         },
     };
     let n_tasks = if args.task.is_empty() { scene.spec.tasks.len() } else { args.task.len() };

@@ -55,6 +55,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         image_size: args.image_size,
         cameras: args.cameras.clone(),
         keypoints: args.keypoints,
+        per_camera: args.encoder == crate::CameraEncoder::PerCamera,
         hidden: args.hidden,
         horizon: args.horizon,
         stride: args.stride,
@@ -182,7 +183,8 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         finetune_epochs: args.finetune_epochs,
         later_from_scratch: args.later_from_scratch,
         max_seconds: args.max_seconds,
-        replan_steps: args.replan_steps,
+        replan_steps: Some(args.replan_steps),
+        temporal_ensemble: args.temporal_ensemble.0,
     };
     let r = rsi::bench::learn::run(&scene, &bench)?;
     let tasks: Vec<String> =

@@ -68,6 +68,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
                 max_seconds: flags.max_seconds,
                 image_size: flags.policy_image_size,
                 replan_steps: Some(flags.replan_steps),
+                temporal_ensemble: flags.temporal_ensemble.0,
                 ..Default::default()
             },
             correction: flags.correction,

@@ -3,6 +3,7 @@
 //! drawn from their own seed stream (never the collection's), N episodes per subtask,
 //! reported with the paper's statistics (`record::evaluation`).
 
+pub mod ensemble;
 pub mod rollout;
 
 use anyhow::{Result, bail};

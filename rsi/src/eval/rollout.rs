@@ -44,17 +44,18 @@ pub struct RolloutOptions {
     /// Camera image side, px.
     pub image_size: usize,
     /// Policy steps executed from each chunk before the next request; `None`: the whole
-    /// chunk the reply holds. Executing whole chunks is the default because it is what
-    /// the built-in policy does best (S3, 50 demos per subtask, 50 episodes per subtask:
-    /// 20.5 % replanning every 25 steps, 41.5 % every 50), its demonstrations being
-    /// multimodal planner paths that a closer re-query switches between; openpi's ALOHA
-    /// runtime replans every 25 steps of a 50-step chunk. The RSI loop (`embodirsi rsi`)
-    /// passes 25: most of its policies, trained on 5-40 demonstrations per subtask, do
-    /// better so (README, "How it acts").
+    /// chunk the reply holds. Without [`RolloutOptions::temporal_ensemble`] a closer
+    /// re-query switches between the multimodal planner paths of the built-in policy's
+    /// demonstrations (S3, 50 demos per subtask: 20.5 % every 25 steps, 41.5 % every
+    /// 50); with it, every 10 steps does best (59.5 %; README, "How it acts"). openpi's
+    /// ALOHA runtime replans every 25 steps of a 50-step chunk.
     pub replan_steps: Option<u64>,
     /// Also put the positive condition into the prompt as text (" Advantage: positive"),
     /// for a VLA trained on `embodirsi dataset export`'s text-conditioned instructions.
     pub advantage_text: bool,
+    /// Temporal ensembling of the replies (ACT), with this weight decay per 50 Hz step
+    /// ([`super::ensemble`]); `None`: each reply is executed as it came.
+    pub temporal_ensemble: Option<f64>,
 }
 
 impl RolloutOptions {
@@ -68,7 +69,13 @@ impl RolloutOptions {
 
 impl Default for RolloutOptions {
     fn default() -> Self {
-        RolloutOptions { max_seconds: 20.0, image_size: 224, replan_steps: None, advantage_text: false }
+        RolloutOptions {
+            max_seconds: 20.0,
+            image_size: 224,
+            replan_steps: None,
+            advantage_text: false,
+            temporal_ensemble: None,
+        }
     }
 }
 
@@ -120,6 +127,7 @@ pub fn rollout(
     options: &RolloutOptions,
 ) -> Result<RolloutOutcome> {
     let mut twin = Twin::with_ranges(scene.clone(), station.clone(), seed, &Default::default())?;
+    let mut ensemble = options.temporal_ensemble.map(super::ensemble::TemporalEnsemble::new).transpose()?;
     let config = LoopConfig { mode: RunMode::Evaluation, ..LoopConfig::default() };
     let settings = config.validate().context("loop configuration")?;
     let period = settings.period_ns;
@@ -140,7 +148,10 @@ pub fn rollout(
     let mut next_request = 0;
     for step in 0..steps {
         if step >= next_request {
-            let reply = ask(policy, &twin, &renderer, &cams, &measured, &task.instruction, step, options)?;
+            let mut reply = ask(policy, &twin, &renderer, &cams, &measured, &task.instruction, step, options)?;
+            if let Some(e) = ensemble.as_mut() {
+                reply = e.combine(reply);
+            }
             let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
             next_request = step + options.steps_to_execute(reply.actions.len());
             requests += 1;

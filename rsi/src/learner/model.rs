@@ -95,13 +95,16 @@ impl Model {
         &self.device
     }
 
-    /// Batches inputs: the unfolded images [B * cells, unfolded_len] and the
-    /// low-dimensional vector [B, low_dim].
+    /// Batches inputs: the unfolded images [E * B * cells, unfolded_len] (E the
+    /// network's encoders, camera-major) and the low-dimensional vector [B, low_dim].
     pub fn encode(&self, inputs: &[SampleInput<'_>]) -> Result<(Tensor, Tensor)> {
         let shape = &self.config.shape;
-        let image_len = 3 * shape.cameras * shape.image_size * shape.image_size;
-        let row = unfolded_len(shape.cameras);
-        let mut unfolded = Vec::with_capacity(inputs.len() * self.net.cells() * row);
+        let plane = shape.image_size * shape.image_size;
+        let image_len = 3 * shape.cameras * plane;
+        let (encoders, per_encoder) = (shape.encoders(), shape.cameras_per_encoder());
+        let row = unfolded_len(per_encoder);
+        let mut unfolded: Vec<Vec<f32>> =
+            (0..encoders).map(|_| Vec::with_capacity(inputs.len() * self.net.cells() * row)).collect();
         let mut pixels = Vec::with_capacity(image_len);
         let mut low = Vec::with_capacity(inputs.len() * shape.low_dim());
         for input in inputs {
@@ -117,7 +120,10 @@ impl Model {
             }
             pixels.clear();
             pixels.extend(input.images.iter().map(|v| pixel(*v)));
-            unfold(&pixels, 3 * shape.cameras, shape.image_size, &mut unfolded);
+            for (e, out) in unfolded.iter_mut().enumerate() {
+                let span = 3 * per_encoder * plane;
+                unfold(&pixels[e * span..(e + 1) * span], 3 * per_encoder, shape.image_size, out);
+            }
             low.extend(input.state.iter().enumerate().map(|(d, v)| self.config.state_norm.apply(d, *v)));
             low.extend((0..shape.tasks).map(|t| if t == input.task { 1.0 } else { 0.0 }));
             low.push(if input.advantage { 1.0 } else { -1.0 });
@@ -126,8 +132,9 @@ impl Model {
             }
         }
         let b = inputs.len();
+        let unfolded: Vec<f32> = unfolded.concat();
         Ok((
-            Tensor::from_vec(unfolded, (b * self.net.cells(), row), &self.device)?,
+            Tensor::from_vec(unfolded, (encoders * b * self.net.cells(), row), &self.device)?,
             Tensor::from_vec(low, (b, shape.low_dim()), &self.device)?,
         ))
     }

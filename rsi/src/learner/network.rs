@@ -49,6 +49,12 @@ pub struct NetShape {
     /// asked, and every checkpoint written before this field).
     #[serde(default = "yes")]
     pub time_input: bool,
+    /// Each camera has its own encoder and [`NetShape::keypoints`] keypoints in its own
+    /// image (robomimic's layout); otherwise the cameras are stacked along the channels
+    /// into one encoder whose keypoints mix the views (every checkpoint written before
+    /// this field).
+    #[serde(default)]
+    pub per_camera: bool,
 }
 
 fn yes() -> bool {
@@ -60,6 +66,21 @@ impl NetShape {
     /// [`NetShape::time_input`], time.
     pub fn low_dim(&self) -> usize {
         self.action_dim + self.tasks + 1 + usize::from(self.time_input)
+    }
+
+    /// Keypoints in all: [`NetShape::keypoints`] per encoder.
+    pub fn total_keypoints(&self) -> usize {
+        self.keypoints * self.encoders()
+    }
+
+    /// Image encoders: one per camera, or one over the stacked cameras.
+    pub fn encoders(&self) -> usize {
+        if self.per_camera { self.cameras } else { 1 }
+    }
+
+    /// Cameras each encoder sees.
+    pub fn cameras_per_encoder(&self) -> usize {
+        if self.per_camera { 1 } else { self.cameras }
     }
 
     /// Outputs per sample: `horizon * action_dim`, or 1 for a value model.
@@ -75,15 +96,17 @@ pub const WINDOW: usize = 8;
 /// Channels of the encoder's feature maps.
 const WIDTH: usize = 64;
 
-/// Keypoint encoder + MLP head.
+/// Keypoint encoder(s) + MLP head.
 ///
-/// The encoder is a convolutional network whose first layer is an 8 x 8, stride 4
+/// Each encoder is a convolutional network whose first layer is an 8 x 8, stride 4
 /// convolution, given as its unfolded input (one row of [`WINDOW`]^2 pixels per
 /// cell, made while batching: [`unfold`]) so that the network is matrix products
 /// only, followed by two 1 x 1 convolutions to the keypoint maps. candle's CPU
 /// `conv2d`, `cat` and `narrow` backward passes run 5-8x slower than these products.
+/// With [`NetShape::per_camera`] there is one encoder per camera, and the unfolded
+/// input holds every camera's rows in turn (camera-major).
 pub struct PolicyNet {
-    layers: [Linear; 3],
+    encoders: Vec<[Linear; 3]>,
     head: [Linear; 3],
     side: usize,
     /// Image x and y of every cell of the keypoint maps, in [-1, 1], shape [1, 1, h*w].
@@ -140,14 +163,23 @@ impl PolicyNet {
         let ys: Vec<f32> = cells.iter().map(|c| c.1).collect();
         let grid =
             (Tensor::from_vec(xs, (1, 1, side * side), device)?, Tensor::from_vec(ys, (1, 1, side * side), device)?);
-        Ok(PolicyNet {
-            layers: [
-                linear(unfolded_len(shape.cameras), WIDTH, vb.pp("enc1"))?,
+        let encoder = |vb: VarBuilder<'_>| -> Result<[Linear; 3]> {
+            Ok([
+                linear(unfolded_len(shape.cameras_per_encoder()), WIDTH, vb.pp("enc1"))?,
                 linear(WIDTH, WIDTH, vb.pp("enc2"))?,
                 linear(WIDTH, shape.keypoints, vb.pp("enc3"))?,
-            ],
+            ])
+        };
+        // The stacked encoder keeps its names (`enc1..3`) so older checkpoints load.
+        let encoders = if shape.per_camera {
+            (0..shape.cameras).map(|c| encoder(vb.pp(format!("cam{c}")))).collect::<Result<Vec<_>>>()?
+        } else {
+            vec![encoder(vb.clone())?]
+        };
+        Ok(PolicyNet {
+            encoders,
             head: [
-                linear(2 * shape.keypoints + shape.low_dim(), shape.hidden, vb.pp("fc1"))?,
+                linear(2 * shape.total_keypoints() + shape.low_dim(), shape.hidden, vb.pp("fc1"))?,
                 linear(shape.hidden, shape.hidden, vb.pp("fc2"))?,
                 linear(shape.hidden, shape.out_dim(), vb.pp("out"))?,
             ],
@@ -161,22 +193,28 @@ impl PolicyNet {
         self.side * self.side
     }
 
-    /// Keypoints of `b` images given unfolded ([B * cells, unfolded_len]): [B, 2K],
-    /// x then y in [-1, 1].
+    /// Keypoints of `b` samples given their unfolded images ([E * B * cells, row], E
+    /// the encoders, see [`unfold`]): [B, 2 E K], for each encoder x then y in [-1, 1].
     pub fn keypoints(&self, unfolded: &Tensor, b: usize) -> Result<Tensor> {
-        let h = self.layers[0].forward(unfolded)?.relu()?;
-        let h = self.layers[1].forward(&h)?.relu()?;
-        let maps = self.layers[2].forward(&h)?; // [B*cells, K]
-        let k = maps.dim(1)?;
-        let maps = maps.reshape((b, self.cells(), k))?.transpose(1, 2)?.contiguous()?; // [B, K, cells]
-        let p = candle_nn::ops::softmax(&maps, D::Minus1)?;
-        let ex = p.broadcast_mul(&self.grid.0)?.sum(D::Minus1)?;
-        let ey = p.broadcast_mul(&self.grid.1)?.sum(D::Minus1)?;
-        Tensor::cat(&[&ex, &ey], 1)
+        let rows = b * self.cells();
+        let mut parts = Vec::with_capacity(2 * self.encoders.len());
+        for (e, layers) in self.encoders.iter().enumerate() {
+            // A narrow along rows of the input (not a variable) is a contiguous view.
+            let input = if self.encoders.len() == 1 { unfolded.clone() } else { unfolded.narrow(0, e * rows, rows)? };
+            let h = layers[0].forward(&input)?.relu()?;
+            let h = layers[1].forward(&h)?.relu()?;
+            let maps = layers[2].forward(&h)?; // [B*cells, K]
+            let k = maps.dim(1)?;
+            let maps = maps.reshape((b, self.cells(), k))?.transpose(1, 2)?.contiguous()?; // [B, K, cells]
+            let p = candle_nn::ops::softmax(&maps, D::Minus1)?;
+            parts.push(p.broadcast_mul(&self.grid.0)?.sum(D::Minus1)?);
+            parts.push(p.broadcast_mul(&self.grid.1)?.sum(D::Minus1)?);
+        }
+        Tensor::cat(&parts, 1)
     }
 
-    /// `unfolded`: [B * cells, unfolded_len] (see [`unfold`]); `low`: [B, low_dim].
-    /// Returns the normalized action chunk, [B, horizon * action_dim].
+    /// `unfolded`: [E * B * cells, row] (see [`PolicyNet::keypoints`]); `low`: [B,
+    /// low_dim]. Returns the normalized action chunk, [B, horizon * action_dim].
     pub fn forward(&self, unfolded: &Tensor, low: &Tensor) -> Result<Tensor> {
         let b = low.dim(0)?;
         let z = Tensor::cat(&[&self.keypoints(unfolded, b)?, &low.to_dtype(DType::F32)?], 1)?;

@@ -44,8 +44,10 @@ pub struct TrainOptions {
     pub image_size: usize,
     /// Cameras stacked into the input.
     pub cameras: Vec<String>,
-    /// Keypoints of the spatial soft-argmax.
+    /// Keypoints of the spatial soft-argmax (per camera with `per_camera`).
     pub keypoints: usize,
+    /// One encoder per camera instead of one over the stacked cameras.
+    pub per_camera: bool,
     /// Width of the MLP head.
     pub hidden: usize,
     /// Action steps per chunk.
@@ -205,6 +207,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             hidden: options.hidden,
             value_head: options.kind == ModelKind::Value,
             time_input: options.time_input || options.kind == ModelKind::Value,
+            per_camera: options.per_camera,
         };
         // A fine-tune keeps its start's normalisation: the weights were fitted to it.
         let (state_norm, action_norm) = match &init {

@@ -154,11 +154,25 @@ pub struct RsiReport {
 
 /// Every training setting that changes a checkpoint (for stage keys).
 fn net_key(t: &TrainOptions) -> serde_json::Value {
-    serde_json::json!({
+    let mut key = serde_json::json!({
         "lr": t.lr, "batch": t.batch, "seed": t.seed, "image": t.image_size, "cameras": t.cameras,
         "keypoints": t.keypoints, "hidden": t.hidden, "horizon": t.horizon, "stride": t.stride,
         "shift_px": t.shift_px, "time_input": t.time_input, "lr_schedule": t.lr_schedule, "value_horizon": t.value_horizon, "per_task": t.per_task,
-    })
+    });
+    // Only when set: the stacked network is the one earlier keys describe.
+    if t.per_camera {
+        key["per_camera"] = true.into();
+    }
+    key
+}
+
+/// `key` with the rollouts' temporal ensembling added where there is one (keys written
+/// before it existed stay valid without).
+fn with_ensemble(mut key: serde_json::Value, rollout: &RolloutOptions) -> serde_json::Value {
+    if let Some(m) = rollout.temporal_ensemble {
+        key["temporal_ensemble"] = m.into();
+    }
+    key
 }
 
 fn relative(p: &Path) -> String {
@@ -218,6 +232,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 "retain": plan.retain, "correction": format!("{:?}", plan.monitored.correction),
                 "monitor": plan.monitored.monitor, "judge": plan.judge, "max_seconds": options.max_seconds,
                 "policy_image": plan.monitored.rollout.image_size, "replan": plan.monitored.rollout.replan_steps});
+            let key = with_ensemble(key, &plan.monitored.rollout);
             let sdir = dir.join("rollouts");
             let (summary, reused) =
                 stage(&sdir, &key, |d| rollouts::run(&generator, ckpt, d, &plan, options.threads, &|| {}))?;
@@ -341,6 +356,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
         let ekey = serde_json::json!({"stage": "eval", "weights": weights, "episodes": options.eval_episodes,
             "max_seconds": options.max_seconds, "policy_image": options.monitored.rollout.image_size,
             "replan": options.monitored.rollout.replan_steps, "advantage_text": options.monitored.rollout.advantage_text});
+        let ekey = with_ensemble(ekey, &options.monitored.rollout);
         let (evaluation, reused) = stage(&dir.join("eval"), &ekey, |d| {
             let eval = EvalOptions {
                 tasks: Vec::new(),
