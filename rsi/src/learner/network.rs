@@ -19,6 +19,14 @@
 //! subtask): 41.5 / 44.0 % with the time, 45.0 / 45.0 % without (50.0 / 51.5 % from
 //! another initialisation). The head, a two-layer MLP, predicts a whole action chunk (`horizon` x 14
 //! normalized joint targets, ALOHA / ACT style).
+//!
+//! [`NetShape::per_camera`] gives each camera its own encoder and keypoints in its own
+//! image (robomimic's layout) instead of the stacked cameras' one encoder, whose
+//! keypoints each mix the three views. At the same CPU cost (16 keypoints per camera) it
+//! scored 33.0 % against the stacked network's 44.5 % on S3 (50 demonstrations per
+//! subtask, 10 epochs, one training seed), so the stacked one stays the default. A
+//! first layer of 4 x 4 patches (no overlap) instead of the 8 x 8 windows cost 0.8x
+//! the CPU time and scored 23.0 % against 59.5 % (asked every 10 steps, ensembled).
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
