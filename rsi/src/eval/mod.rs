@@ -91,5 +91,30 @@ pub fn evaluate(
         Ok(trial)
     })?;
     // Job order, whatever thread ran what: the report is thread-count independent.
-    Ok(summarize(policy_name, "autonomous (policy only)", trials))
+    Ok(summarize(policy_name, &setting(&options.rollout), trials))
+}
+
+/// The report's `setting`: the protocol, and how the policy was asked where that is not
+/// whole chunks as they came (a figure depends on it).
+pub fn setting(rollout: &RolloutOptions) -> String {
+    let mut s = String::from("autonomous (policy only)");
+    if let Some(n) = rollout.replan_steps {
+        s.push_str(&format!(", asked every {n} steps"));
+    }
+    if let Some(m) = rollout.temporal_ensemble {
+        s.push_str(&format!(", temporal ensemble m = {m}"));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_setting_says_how_the_policy_was_asked() {
+        assert_eq!(setting(&RolloutOptions::default()), "autonomous (policy only)");
+        let asked = RolloutOptions { replan_steps: Some(10), temporal_ensemble: Some(0.01), ..Default::default() };
+        assert_eq!(setting(&asked), "autonomous (policy only), asked every 10 steps, temporal ensemble m = 0.01");
+    }
 }
