@@ -325,6 +325,8 @@ impl EvaluationLog {
             duration_s: now_ns.saturating_sub(since) as f64 * 1e-9,
             seed: None,
             note: note.into(),
+            source_in_target_m: None,
+            reset: Default::default(),
         });
         true
     }

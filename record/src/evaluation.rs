@@ -30,6 +30,15 @@ pub struct Trial {
     pub seed: Option<u64>,
     /// Why (the success predicate's reason, or the operator's note).
     pub note: String,
+    /// Where the task's source object ended, its centre in the target's frame, m
+    /// (simulation; `None` on the robot): how far a miss missed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_in_target_m: Option<[f64; 3]>,
+    /// The reset drawn for the trial (simulation; empty on the robot): per reset group,
+    /// its offset from the nominal pose `[dx m, dy m, dyaw rad]` in the world frame, so
+    /// that failures can be read against where the objects were.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub reset: BTreeMap<String, [f64; 3]>,
 }
 
 /// Per task.
@@ -220,6 +229,48 @@ pub fn table(r: &EvaluationReport) -> String {
     out
 }
 
+/// How the failures ended, per task: each distinct note (a figure in parentheses, like
+/// a speed, left out so that the same way of failing counts once) with its count, most
+/// frequent first, as `task, count, note` rows. Trials without a note count as
+/// "no reason given".
+pub fn failure_reasons(r: &EvaluationReport) -> Vec<(String, u32, String)> {
+    let mut counts: BTreeMap<(String, String), u32> = BTreeMap::new();
+    for t in r.trials.iter().filter(|t| !t.success) {
+        let note = t.note.split(" (").next().unwrap_or_default().trim();
+        let note = if note.is_empty() { "no reason given" } else { note };
+        *counts.entry((t.task.clone(), note.to_string())).or_default() += 1;
+    }
+    let mut rows: Vec<_> = counts.into_iter().map(|((task, note), n)| (task, n, note)).collect();
+    // Task order as in the report, then the most frequent first.
+    let rank = |task: &str| r.tasks.iter().position(|t| t.task == task).unwrap_or(usize::MAX);
+    rows.sort_by(|a, b| rank(&a.0).cmp(&rank(&b.0)).then(b.1.cmp(&a.1)).then(a.2.cmp(&b.2)));
+    rows
+}
+
+/// The report as Markdown: [`table`], then [`failure_table`] where something failed,
+/// each in a code block (what `report.md` holds).
+pub fn markdown(r: &EvaluationReport) -> String {
+    let mut md = format!("```\n{}```\n", table(r));
+    let failures = failure_table(r);
+    if !failures.is_empty() {
+        md += &format!("\n```\n{failures}```\n");
+    }
+    md
+}
+
+/// [`failure_reasons`] as a table (empty when every trial succeeded).
+pub fn failure_table(r: &EvaluationReport) -> String {
+    let rows = failure_reasons(r);
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut out = format!("{:<10}{:>6}  how the failures ended\n", "task", "count");
+    for (task, n, note) in rows {
+        out += &format!("{task:<10}{n:>6}  {note}\n");
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -233,7 +284,40 @@ mod tests {
             duration_s: 1.0,
             seed: None,
             note: String::new(),
+            source_in_target_m: None,
+            reset: BTreeMap::new(),
         }
+    }
+
+    #[test]
+    fn failures_are_counted_by_how_they_ended() {
+        let failed = |task: &str, note: &str| Trial { note: note.into(), ..trial("s3", task, false) };
+        let trials = vec![
+            failed("S3-2", "the case is still moving (0.211 m/s)"),
+            failed("S3-1", "the bottle is beyond the shelf's footprint"),
+            failed("S3-2", "the case is still moving (0.115 m/s)"),
+            failed("S3-2", "the case fell off the table"),
+            trial("s3", "S3-1", true),
+            failed("S3-1", ""),
+        ];
+        let r = summarize("p", "autonomous", trials);
+        let rows = failure_reasons(&r);
+        let row = |task: &str, n: u32, note: &str| (task.to_string(), n, note.to_string());
+        assert_eq!(
+            rows,
+            // The report's task order (as the trials came), the most frequent first.
+            vec![
+                row("S3-2", 2, "the case is still moving"),
+                row("S3-2", 1, "the case fell off the table"),
+                row("S3-1", 1, "no reason given"),
+                row("S3-1", 1, "the bottle is beyond the shelf's footprint"),
+            ]
+        );
+        assert!(failure_table(&r).contains("S3-2           2  the case is still moving\n"), "{}", failure_table(&r));
+        assert!(markdown(&r).ends_with("the bottle is beyond the shelf's footprint\n```\n"), "{}", markdown(&r));
+        let all_good = summarize("p", "autonomous", vec![trial("s3", "S3-1", true)]);
+        assert_eq!(failure_table(&all_good), "");
+        assert_eq!(markdown(&all_good), format!("```\n{}```\n", table(&all_good)));
     }
 
     #[test]

@@ -63,6 +63,8 @@ fn trials(counts: &[(&str, &[u32])]) -> Vec<Trial> {
                     duration_s: 1.0,
                     seed: None,
                     note: String::new(),
+                    source_in_target_m: None,
+                    reset: Default::default(),
                 });
             }
         }

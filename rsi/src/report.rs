@@ -233,6 +233,8 @@ mod tests {
                             duration_s: 1.0,
                             seed: None,
                             note: String::new(),
+                            source_in_target_m: None,
+                            reset: Default::default(),
                         })
                     })
                     .collect();

@@ -407,7 +407,7 @@ fn annotation_writes_the_labels_the_value_model_implies() {
 
 /// Evaluation is deterministic and thread-count independent: the same seed gives the
 /// same trials (resets, outcomes, times) on one worker or two, and its resets are not
-/// the collection's.
+/// the collection's; each trial says where the source object ended and what reset it drew.
 #[test]
 fn evaluation_trials_do_not_depend_on_the_worker_count() {
     use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
@@ -436,6 +436,17 @@ fn evaluation_trials_do_not_depend_on_the_worker_count() {
     for (k, t) in one.trials.iter().enumerate() {
         assert_eq!(t.seed, Some(eval_seed(5, "S3-2", k as u64)));
         assert_ne!(t.seed, Some(motion::demo::attempt_seed(5, "S3-2", k as u64)));
+        // 0.6 s in, the pencil case still lies where it was reset: about 0.21 m short of
+        // the metal box's centre along the box's x (scene file: x 0.25 against 0.46, resets
+        // a few cm), on the table.
+        let [x, y, z] = t.source_in_target_m.expect("a twin trial says where the source ended");
+        assert!((x + 0.21).abs() < 0.07 && y.abs() < 0.07 && z.abs() < 0.05, "{x} {y} {z}");
+        // And the reset it was drawn, the same the twin draws for that seed.
+        let twin = sim_twin::Twin::new(scene.clone(), station.clone(), t.seed.unwrap()).unwrap();
+        let drawn: std::collections::BTreeMap<_, _> =
+            twin.reset_sample().groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect();
+        assert_eq!(t.reset, drawn);
+        assert!(t.reset.contains_key("pencil_case"));
     }
 }
 

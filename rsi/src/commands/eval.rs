@@ -80,8 +80,12 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     let table = record::evaluation::table(&report);
     std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
-    std::fs::write(args.out.join("report.md"), format!("```\n{table}```\n"))?;
+    let failures = record::evaluation::failure_table(&report);
+    std::fs::write(args.out.join("report.md"), record::evaluation::markdown(&report))?;
     emit(&table);
+    if !failures.is_empty() {
+        emit(failures.trim_end());
+    }
     emit(&serde_json::to_string(&serde_json::json!({
         "scene": scene.spec.name,
         "policy": args.policy,

@@ -86,6 +86,8 @@ pub fn evaluate(
             duration_s: out.seconds,
             seed: Some(seed),
             note: out.reason,
+            source_in_target_m: Some(out.source_in_target),
+            reset: out.reset,
         };
         on_trial(&trial);
         Ok(trial)

@@ -88,6 +88,10 @@ pub struct RolloutOutcome {
     pub seconds: f64,
     /// The predicate's last reason (empty on success).
     pub reason: String,
+    /// The source object's centre in the target's frame at the last check, m.
+    pub source_in_target: [f64; 3],
+    /// The reset drawn: per group `[dx m, dy m, dyaw rad]` from the nominal pose.
+    pub reset: std::collections::BTreeMap<String, [f64; 3]>,
     /// Policy requests made.
     pub requests: u64,
     /// Ticks commanded by recovery or the operator (evaluation mode forbids both;
@@ -127,6 +131,7 @@ pub fn rollout(
     options: &RolloutOptions,
 ) -> Result<RolloutOutcome> {
     let mut twin = Twin::with_ranges(scene.clone(), station.clone(), seed, &Default::default())?;
+    let reset = twin.reset_sample().groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect();
     let mut ensemble = options.temporal_ensemble.map(super::ensemble::TemporalEnsemble::new).transpose()?;
     let config = LoopConfig { mode: RunMode::Evaluation, ..LoopConfig::default() };
     let settings = config.validate().context("loop configuration")?;
@@ -174,13 +179,23 @@ pub fn rollout(
                     success: true,
                     seconds: (step + 1) as f64 / 50.0,
                     reason: String::new(),
+                    source_in_target: last.source_in_target,
+                    reset,
                     requests,
                     interventions,
                 });
             }
         }
     }
-    Ok(RolloutOutcome { success: false, seconds: options.max_seconds, reason: last.reason, requests, interventions })
+    Ok(RolloutOutcome {
+        success: false,
+        seconds: options.max_seconds,
+        reason: last.reason,
+        source_in_target: last.source_in_target,
+        reset,
+        requests,
+        interventions,
+    })
 }
 
 #[cfg(test)]
