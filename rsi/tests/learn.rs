@@ -294,6 +294,10 @@ fn the_checkpoint_serves_and_evaluates_in_the_twin() {
             serde_json::from_str(&std::fs::read_to_string(dir.path().join(out).join("report.json")).unwrap()).unwrap();
         assert_eq!(report["trials"].as_array().unwrap().len(), 1);
         assert_eq!(report["tasks"][0]["task"], "S3-2");
+        let png = png::Decoder::new(std::io::BufReader::new(
+            std::fs::File::open(dir.path().join(out).join("resets.png")).unwrap(),
+        ));
+        assert_eq!(png.read_info().unwrap().info().width, 300, "one subtask, one panel");
     }
     let _ = server.kill();
     let _ = server.wait();

@@ -35,6 +35,10 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
     for stage in ["r0/demos", "r0/value", "r0/policy", "r0/eval"] {
         assert!(out.join(stage).join("manifest.json").exists(), "{stage}");
     }
+    // Each evaluation says how its failures ended and maps them over the resets.
+    for f in ["report.md", "resets.png"] {
+        assert!(out.join("r0/eval").join(f).exists(), "r0/eval/{f}");
+    }
     for stage in ["rollouts", "demos", "value", "policy", "eval"] {
         assert!(out.join("adaptive/r1").join(stage).join("manifest.json").exists(), "{stage}");
     }

@@ -4,6 +4,7 @@
 //! reported with the paper's statistics (`record::evaluation`).
 
 pub mod ensemble;
+pub mod plot;
 pub mod rollout;
 
 use anyhow::{Result, bail};
