@@ -27,6 +27,9 @@
 //! subtask, 10 epochs, one training seed), so the stacked one stays the default. A
 //! first layer of 4 x 4 patches (no overlap) instead of the 8 x 8 windows cost 0.8x
 //! the CPU time and scored 23.0 % against 59.5 % (asked every 10 steps, ensembled).
+//! The head is cheap beside the encoder: 1024 wide instead of 256 trained 200
+//! demonstrations per subtask for 4 epochs in 29.0 against 27.7 CPU-min, to a lower loss
+//! (0.020 against 0.032), and scored 56.5 against 57.0 %, so 256 stays the default.
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
