@@ -141,7 +141,7 @@ pub fn run_monitored(
         twin.scene().spec.reset_groups.iter().find(|g| g.members.contains(name)).map(|g| g.name.clone())
     };
     let (source_group, target_group) = (groups(compiled.source), groups(compiled.target));
-    let reset = twin.reset_sample().groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect();
+    let reset = twin.reset_sample().offsets();
     let watched = Watched::new(&twin, &task, &compiled);
     if options.keep_replay {
         twin.log_commands();

@@ -248,7 +248,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &std::sync::atomic::AtomicB
             data_source: DataSource::Rollout,
             success: None,
             episode_id: format!("{}-{seed}-{:016x}", twin.scene().spec.name, twin.state_hash()),
-            reset: twin.reset_sample().groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect(),
+            reset: twin.reset_sample().offsets(),
             events: episode_events,
         };
         frames_recorded = episode.frames();

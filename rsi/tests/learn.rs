@@ -447,10 +447,10 @@ fn evaluation_trials_do_not_depend_on_the_worker_count() {
         assert!((x + 0.21).abs() < 0.07 && y.abs() < 0.07 && z.abs() < 0.05, "{x} {y} {z}");
         // And the reset it was drawn, the same the twin draws for that seed.
         let twin = sim_twin::Twin::new(scene.clone(), station.clone(), t.seed.unwrap()).unwrap();
-        let drawn: std::collections::BTreeMap<_, _> =
-            twin.reset_sample().groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect();
-        assert_eq!(t.reset, drawn);
-        assert!(t.reset.contains_key("pencil_case"));
+        assert_eq!(t.reset, twin.reset_sample().offsets());
+        // Within the scene file's pencil-case range: x +-3 cm, y +-2 cm, yaw +-0.15 rad.
+        let [dx, dy, dyaw] = t.reset["pencil_case"];
+        assert!(dx.abs() <= 0.03 && dy.abs() <= 0.02 && dyaw.abs() <= 0.15 && dx != 0.0, "{dx} {dy} {dyaw}");
     }
 }
 

@@ -43,6 +43,13 @@ pub struct ResetSample {
     pub groups: BTreeMap<String, GroupOffset>,
 }
 
+impl ResetSample {
+    /// The offsets as `[dx m, dy m, dyaw rad]` per group name (how records store them).
+    pub fn offsets(&self) -> BTreeMap<String, [f64; 3]> {
+        self.groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect()
+    }
+}
+
 fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
     // 53 random bits to [0, 1): the same numbers on every platform.
     let u = (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64);

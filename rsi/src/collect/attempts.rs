@@ -107,7 +107,7 @@ impl AttemptLog {
             attempt: t.number,
             config_id: config_id(scene, &a.task, a.seed),
             seed: a.seed,
-            reset: a.reset.groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect(),
+            reset: a.reset.offsets(),
             accepted: a.accepted(),
             rejected_by: a.outcome.as_ref().err().map(|r| r.validator.as_str().to_string()),
             detail: a.outcome.as_ref().err().map(|r| r.detail.clone()),

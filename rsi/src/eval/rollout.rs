@@ -131,7 +131,7 @@ pub fn rollout(
     options: &RolloutOptions,
 ) -> Result<RolloutOutcome> {
     let mut twin = Twin::with_ranges(scene.clone(), station.clone(), seed, &Default::default())?;
-    let reset = twin.reset_sample().groups.iter().map(|(g, o)| (g.clone(), [o.dx, o.dy, o.dyaw])).collect();
+    let reset = twin.reset_sample().offsets();
     let mut ensemble = options.temporal_ensemble.map(super::ensemble::TemporalEnsemble::new).transpose()?;
     let config = LoopConfig { mode: RunMode::Evaluation, ..LoopConfig::default() };
     let settings = config.validate().context("loop configuration")?;
