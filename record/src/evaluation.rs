@@ -229,16 +229,19 @@ pub fn table(r: &EvaluationReport) -> String {
     out
 }
 
-/// How the failures ended, per task: each distinct note (a figure in parentheses, like
-/// a speed, left out so that the same way of failing counts once) with its count, most
-/// frequent first, as `task, count, note` rows. Trials without a note count as
-/// "no reason given".
+/// How the failures ended, per task: each distinct note with its count, most frequent
+/// first, as `task, count, note` rows. Figures are left out so that one way of failing
+/// counts once: a parenthesised tail (a speed) is dropped and any other number reads
+/// `…` ("the bag is … m from the shelf's top"). Trials without a note count as "no
+/// reason given".
 pub fn failure_reasons(r: &EvaluationReport) -> Vec<(String, u32, String)> {
     let mut counts: BTreeMap<(String, String), u32> = BTreeMap::new();
     for t in r.trials.iter().filter(|t| !t.success) {
-        let note = t.note.split(" (").next().unwrap_or_default().trim();
-        let note = if note.is_empty() { "no reason given" } else { note };
-        *counts.entry((t.task.clone(), note.to_string())).or_default() += 1;
+        let head = t.note.split(" (").next().unwrap_or_default();
+        let words: Vec<&str> =
+            head.split_whitespace().map(|w| if w.parse::<f64>().is_ok() { "…" } else { w }).collect();
+        let note = if words.is_empty() { "no reason given".to_string() } else { words.join(" ") };
+        *counts.entry((t.task.clone(), note)).or_default() += 1;
     }
     let mut rows: Vec<_> = counts.into_iter().map(|((task, note), n)| (task, n, note)).collect();
     // Task order as in the report, then the most frequent first.
@@ -297,6 +300,8 @@ mod tests {
             failed("S3-1", "the bottle is beyond the shelf's footprint"),
             failed("S3-2", "the case is still moving (0.115 m/s)"),
             failed("S3-2", "the case fell off the table"),
+            failed("S3-3", "the bag is 0.031 m from the shelf's top"),
+            failed("S3-3", "the bag is -0.012 m from the shelf's top"),
             trial("s3", "S3-1", true),
             failed("S3-1", ""),
         ];
@@ -311,10 +316,11 @@ mod tests {
                 row("S3-2", 1, "the case fell off the table"),
                 row("S3-1", 1, "no reason given"),
                 row("S3-1", 1, "the bottle is beyond the shelf's footprint"),
+                row("S3-3", 2, "the bag is … m from the shelf's top"),
             ]
         );
         assert!(failure_table(&r).contains("S3-2           2  the case is still moving\n"), "{}", failure_table(&r));
-        assert!(markdown(&r).ends_with("the bottle is beyond the shelf's footprint\n```\n"), "{}", markdown(&r));
+        assert!(markdown(&r).ends_with("the bag is … m from the shelf's top\n```\n"), "{}", markdown(&r));
         let all_good = summarize("p", "autonomous", vec![trial("s3", "S3-1", true)]);
         assert_eq!(failure_table(&all_good), "");
         assert_eq!(markdown(&all_good), format!("```\n{}```\n", table(&all_good)));
