@@ -92,6 +92,8 @@ pub struct DemoGenerator {
     tasks: Vec<CompiledTask>,
     programs: Vec<Result<Program, ProgramError>>,
     reviewer: Box<dyn RouteReviewer>,
+    /// Whether an attempt whose stored program fails on its reset is repaired.
+    repair: bool,
 }
 
 /// Reset ranges that pin every group of `scene` at its nominal pose.
@@ -139,6 +141,7 @@ impl DemoGenerator {
             tasks,
             programs,
             reviewer: Box::new(GeometricReviewer::default()),
+            repair: true,
         };
         let world = CollisionWorld::from_twin(&nominal);
         for index in 0..generator.tasks.len() {
@@ -196,6 +199,16 @@ impl DemoGenerator {
     fn executes_on_nominal(&self, index: usize, program: &Program) -> Result<bool, DemoError> {
         let mut twin = self.twin(0, &nominal_ranges(&self.scene))?;
         Ok(self.plan_checked(&twin, program, 0).is_ok_and(|timed| self.run(&mut twin, index, &timed, &mut ()).is_ok()))
+    }
+
+    /// Rejects an attempt whose stored program fails on its reset instead of repairing
+    /// it, so that every demonstration keeps the stored program's arm and grasp (one mode
+    /// for a regressor to learn; on S3-1 the repairs beyond +1 cm of the bottle's reset
+    /// take another grasp or the left arm). Corrections ([`Self::plan_correction`])
+    /// still repair.
+    pub fn without_repair(mut self) -> Self {
+        self.repair = false;
+        self
     }
 
     /// Uses another route reviewer (`V_view`).
@@ -310,7 +323,7 @@ impl DemoGenerator {
         let nominal = self.programs[index].as_ref().map_err(|e| Rejection::new(Validator::Planning, e.to_string()));
         let mut planned = nominal.and_then(|p| self.plan_checked(&twin, p, seed));
         let stored_rejection = planned.as_ref().err().cloned();
-        if planned.is_err() {
+        if planned.is_err() && self.repair {
             // Repair: fresh programs on the measured scene, revalidated; the first that
             // passes wins, else the stored program's rejection stands.
             if let (Some(timed), _) = self.repair(&twin, task, seed) {

@@ -185,4 +185,10 @@ fn a_bottle_beyond_the_task_arms_reach_is_repaired_with_the_other_arm() {
     assert!(a.repaired);
     assert_eq!(a.program.as_ref().unwrap().arm, control::Arm::Left);
     assert!(a.accepted(), "{:?}", a.outcome.err());
+    // Without repair the same attempt is rejected by the planning validator, unrepaired.
+    let g = g.without_repair();
+    let b = g.attempt(index, 0, &ranges).unwrap();
+    assert!(!b.repaired && !b.accepted() && b.program.is_none());
+    assert_eq!(b.outcome.as_ref().unwrap_err().validator, Validator::Planning);
+    assert!(g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap().accepted());
 }

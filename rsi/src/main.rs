@@ -519,6 +519,12 @@ pub struct CollectArgs {
     /// Arm model: piper or vx300s.
     #[arg(long, default_value = "piper")]
     arm: String,
+    /// Reject an attempt whose stored program fails on its reset instead of repairing it
+    /// (a fresh grasp, or the other arm), so that every demonstration keeps one arm and
+    /// grasp per subtask (on S3-1, 28 of 54 demonstrations beyond +1 cm of the bottle's
+    /// reset are repaired, and the built-in policy fails there; README)
+    #[arg(long)]
+    no_repair: bool,
 }
 
 #[derive(clap::Args, Debug)]

@@ -140,6 +140,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             video: false,
             distribution: Default::default(),
             round: 0,
+            repair: true,
         };
         crate::collect::run::collect(scene.clone(), &options, &stop)?;
         t0.elapsed().as_secs_f64()

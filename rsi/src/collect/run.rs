@@ -47,6 +47,10 @@ pub struct CollectOptions {
     pub distribution: CollectionDistribution,
     /// Collection round written to each episode.
     pub round: u32,
+    /// Repair an attempt whose stored program fails on its reset (a fresh grasp, or the
+    /// other arm); `false` rejects it, keeping every demonstration in the stored mode
+    /// ([`DemoGenerator::without_repair`]).
+    pub repair: bool,
 }
 
 /// Per-subtask result.
@@ -110,6 +114,7 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
     let name = scene.spec.name.clone();
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
     let generator = DemoGenerator::for_task(scene, Station::new(options.arm)?, settings, options.task.as_deref())?;
+    let generator = if options.repair { generator } else { generator.without_repair() };
     let indices: Vec<usize> = match &options.task {
         Some(id) => vec![generator.task_index(id)?],
         None => (0..generator.tasks().len()).collect(),

@@ -31,6 +31,7 @@ pub fn collect(args: &CollectArgs) -> Result<bool> {
         video: args.video,
         distribution: Default::default(),
         round: 0,
+        repair: !args.no_repair,
     };
     let r = rsi::collect::run::collect(scene, &options, &stop)?;
     let mut table =

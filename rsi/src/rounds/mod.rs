@@ -278,6 +278,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 video: false,
                 distribution: distribution.clone(),
                 round: k as u32,
+                repair: true,
             };
             let stop = std::sync::atomic::AtomicBool::new(false);
             let r = collect(scene.clone(), &c, &stop)?;
