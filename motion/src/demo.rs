@@ -204,8 +204,8 @@ impl DemoGenerator {
     /// Rejects an attempt whose stored program fails on its reset instead of repairing
     /// it, so that every demonstration keeps the stored program's arm and grasp (one mode
     /// for a regressor to learn; on S3-1 the repairs beyond +1 cm of the bottle's reset
-    /// take another grasp or the left arm). Corrections ([`Self::plan_correction`])
-    /// still repair.
+    /// take another grasp or the left arm), at the price of the resets only a repair
+    /// covers. Corrections ([`Self::plan_correction`]) still repair.
     pub fn without_repair(mut self) -> Self {
         self.repair = false;
         self

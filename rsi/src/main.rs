@@ -521,8 +521,9 @@ pub struct CollectArgs {
     arm: String,
     /// Reject an attempt whose stored program fails on its reset instead of repairing it
     /// (a fresh grasp, or the other arm), so that every demonstration keeps one arm and
-    /// grasp per subtask (on S3-1, 28 of 54 demonstrations beyond +1 cm of the bottle's
-    /// reset are repaired, and the built-in policy fails there; README)
+    /// grasp per subtask. Fewer resets are then covered (on S3-1, the far end of the
+    /// bottle's range); trained alone on 200 such S3-1 demonstrations the built-in policy
+    /// scored 54.0 %, on 200 with their repairs 72.0 % (README)
     #[arg(long)]
     no_repair: bool,
 }

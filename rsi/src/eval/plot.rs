@@ -1,8 +1,8 @@
 //! Where the evaluation failed (`resets.png`): per subtask, each trial's reset offset of
 //! its source object's group (dx, dy from the nominal pose, world frame, cm) over the
 //! scene's admissible range, a success green and a failure red. A boundary in the reset
-//! space shows at a glance (on S3-1 the demonstrations switch arms beyond dx = +1 cm,
-//! and the built-in policy fails there; README, "Figures so far").
+//! space shows at a glance (on S3-1 the built-in policy fails nearly every reset that
+//! puts the bottle beyond its nominal x; README, "Figures so far").
 
 use std::path::Path;
 
