@@ -93,7 +93,7 @@ pub struct DemoGenerator {
     programs: Vec<Result<Program, ProgramError>>,
     reviewer: Box<dyn RouteReviewer>,
     /// Whether an attempt whose stored program fails on its reset is repaired.
-    repair: bool,
+    repair_attempts: bool,
 }
 
 /// Reset ranges that pin every group of `scene` at its nominal pose.
@@ -141,7 +141,7 @@ impl DemoGenerator {
             tasks,
             programs,
             reviewer: Box::new(GeometricReviewer::default()),
-            repair: true,
+            repair_attempts: true,
         };
         let world = CollisionWorld::from_twin(&nominal);
         for index in 0..generator.tasks.len() {
@@ -207,7 +207,7 @@ impl DemoGenerator {
     /// take another grasp or the left arm), at the price of the resets only a repair
     /// covers. Corrections ([`Self::plan_correction`]) still repair.
     pub fn without_repair(mut self) -> Self {
-        self.repair = false;
+        self.repair_attempts = false;
         self
     }
 
@@ -323,7 +323,7 @@ impl DemoGenerator {
         let nominal = self.programs[index].as_ref().map_err(|e| Rejection::new(Validator::Planning, e.to_string()));
         let mut planned = nominal.and_then(|p| self.plan_checked(&twin, p, seed));
         let stored_rejection = planned.as_ref().err().cloned();
-        if planned.is_err() && self.repair {
+        if planned.is_err() && self.repair_attempts {
             // Repair: fresh programs on the measured scene, revalidated; the first that
             // passes wins, else the stored program's rejection stands.
             if let (Some(timed), _) = self.repair(&twin, task, seed) {
