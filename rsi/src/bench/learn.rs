@@ -189,8 +189,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         let report = evaluate(scene, &station, &ckpt.display().to_string(), &eval, &make, &|_| {})?;
         std::fs::create_dir_all(&eval_dir)?;
         std::fs::write(eval_dir.join("report.json"), serde_json::to_string_pretty(&report)?)?;
-        std::fs::write(eval_dir.join("report.md"), record::evaluation::markdown(&report))?;
-        crate::eval::plot::reset_map(&report, scene, &eval_dir.join("resets.png"))?;
+        crate::eval::write_views(&report, scene, &eval_dir)?;
         let scene_result = report.scenes.first();
         figures.push(BudgetFigures {
             demos_per_task: b,

@@ -81,8 +81,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     let table = record::evaluation::table(&report);
     std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
     let failures = record::evaluation::failure_table(&report);
-    std::fs::write(args.out.join("report.md"), record::evaluation::markdown(&report))?;
-    rsi::eval::plot::reset_map(&report, &scene, &args.out.join("resets.png"))?;
+    rsi::eval::write_views(&report, &scene, &args.out)?;
     emit(&table);
     if !failures.is_empty() {
         emit(failures.trim_end());

@@ -97,6 +97,15 @@ pub fn evaluate(
     Ok(summarize(policy_name, &setting(&options.rollout), trials))
 }
 
+/// Writes the report's human views into `dir`: `report.md` (the table and how the
+/// failures ended) and `resets.png` (every trial over its source's reset range), as
+/// `eval`, `bench learn` and the RSI loop's evaluations leave them.
+pub fn write_views(report: &EvaluationReport, scene: &Scene, dir: &std::path::Path) -> Result<()> {
+    std::fs::write(dir.join("report.md"), record::evaluation::markdown(report))?;
+    plot::reset_map(report, scene, &dir.join("resets.png"))?;
+    Ok(())
+}
+
 /// The report's `setting`: the protocol, and how the policy was asked where that is not
 /// whole chunks as they came (a figure depends on it).
 pub fn setting(rollout: &RolloutOptions) -> String {

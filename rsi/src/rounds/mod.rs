@@ -369,8 +369,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             let c = ckpt.clone();
             let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&c)?))) };
             let r = evaluate(scene, &station, &format!("R{k}"), &eval, &make, &|_| {})?;
-            std::fs::write(d.join("report.md"), record::evaluation::markdown(&r))?;
-            crate::eval::plot::reset_map(&r, scene, &d.join("resets.png"))?;
+            crate::eval::write_views(&r, scene, d)?;
             Ok(r)
         })?;
         progress(&format!("R{k} evaluation"), reused);
