@@ -1,17 +1,21 @@
 //! Traces autonomous evaluation episodes of a built-in checkpoint: at every policy
 //! request, each arm's measured gripper and how far its joints travel over the chunk
-//! it gets, then the outcome. Shows which arm a policy moves and whether it closes a
-//! gripper, for diagnosing a subtask it fails. Uses the evaluation's own reset seeds.
+//! it gets, and, every half second, where the source object is (its tilt from upright)
+//! and where each gripper's finger midpoint is relative to it; then the outcome. Shows
+//! which arm a policy moves, whether it closes a gripper and when and how it knocks the
+//! object, for diagnosing a subtask it fails. Uses the evaluation's own reset seeds.
 //!
-//! `cargo run --release -p rsi --example trace_rollout -- CKPT s3 S3-1 [episodes] [eval seed]`
+//! `cargo run --release -p rsi --example trace_rollout -- CKPT s3 S3-1 [episodes] [eval seed] [first episode]`
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
+use control::Arm;
+use nalgebra::Vector3;
 use policy_bridge::protocol::{ActionReply, Observation};
-use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions, rollout};
+use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions, rollout_observed};
 use rsi::learner::model::BuiltinPolicy;
-use sim_twin::{ArmKind, Scene, Station};
+use sim_twin::{ArmKind, Scene, Station, Twin};
 
 /// Prints each request's state and the chunk's joint travel per arm.
 struct Traced(InProcess<BuiltinPolicy>);
@@ -46,20 +50,50 @@ impl ChunkSource for Traced {
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let [ckpt, scene, task, rest @ ..] = args.as_slice() else {
-        bail!("usage: trace_rollout CKPT SCENE TASK [episodes] [eval seed]");
+        bail!("usage: trace_rollout CKPT SCENE TASK [episodes] [eval seed] [first episode]");
     };
     let episodes: u64 = rest.first().map_or(Ok(3), |s| s.parse()).context("episodes")?;
     let seed: u64 = rest.get(1).map_or(Ok(0), |s| s.parse()).context("eval seed")?;
+    let first: u64 = rest.get(2).map_or(Ok(0), |s| s.parse()).context("first episode")?;
     let scene = Scene::load(scene)?;
     let station = Station::new(ArmKind::Piper)?;
     let Some(spec) = scene.spec.tasks.iter().find(|t| &t.id == task) else { bail!("no task {task} in the scene") };
     let mut policy = Traced(InProcess(BuiltinPolicy::load(&PathBuf::from(ckpt))?));
     let options = RolloutOptions { image_size: 96, ..Default::default() };
-    for k in 0..episodes {
+    let source = scene.object_index(&spec.source).context("the task's source object")?;
+    for k in first..first + episodes {
         let reset = rsi::eval::eval_seed(seed, task, k);
         println!("episode {k} (reset seed {reset})");
-        let out = rollout(&scene, &station, spec, reset, &mut policy, &options)?;
+        let mut tipped = false;
+        let mut watch = |step: u64, twin: &Twin| {
+            let pose = twin.object_pose(source);
+            let tilt = (pose.rotation * Vector3::z()).z.clamp(-1.0, 1.0).acos().to_degrees();
+            let just_tipped = tilt > 10.0 && !tipped;
+            tipped |= tilt > 10.0;
+            if step % 25 == 0 || just_tipped {
+                println!("    t {:5.2} s  {}", step as f64 / 50.0, where_things_are(twin, source, tilt));
+            }
+        };
+        let out = rollout_observed(&scene, &station, spec, reset, &mut policy, &options, &mut watch)?;
         println!("  -> success {} after {:.1} s: {}", out.success, out.seconds, out.reason);
     }
     Ok(())
+}
+
+/// The source's centre, tilt and which fingers touch it, and each gripper's finger
+/// midpoint relative to the source's bottom-face centre (world axes, cm).
+fn where_things_are(twin: &Twin, source: usize, tilt: f64) -> String {
+    let pose = twin.object_pose(source);
+    let at = pose.translation.vector;
+    let mut line =
+        format!("source at ({:5.1}, {:5.1}, {:4.1}) cm tilt {:5.1} deg", at.x * 1e2, at.y * 1e2, at.z * 1e2, tilt);
+    for (name, arm) in [("left", Arm::Left), ("right", Arm::Right)] {
+        let links = twin.link_poses(arm);
+        let mid = (links[7].translation.vector + links[8].translation.vector) / 2.0;
+        let d = (mid - at) * 1e2;
+        let gap = (links[7].translation.vector - links[8].translation.vector).norm() * 1e2;
+        let touch = if twin.fingers_touch(arm, source) { " GRASP" } else { "" };
+        line += &format!("  {name} fingers at ({:5.1}, {:5.1}, {:5.1}) gap {:4.1}{touch}", d.x, d.y, d.z, gap);
+    }
+    line
 }

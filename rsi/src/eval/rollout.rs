@@ -130,6 +130,21 @@ pub fn rollout(
     policy: &mut dyn ChunkSource,
     options: &RolloutOptions,
 ) -> Result<RolloutOutcome> {
+    rollout_observed(scene, station, task, seed, policy, options, &mut |_, _| {})
+}
+
+/// [`rollout`], with `observe(step, twin)` called after every 50 Hz step: for tools that
+/// watch what the policy does to the scene (object poses, link poses), e.g.
+/// `rsi/examples/trace_rollout.rs`. The observer only reads the twin.
+pub fn rollout_observed(
+    scene: &Scene,
+    station: &Station,
+    task: &TaskSpec,
+    seed: u64,
+    policy: &mut dyn ChunkSource,
+    options: &RolloutOptions,
+    observe: &mut dyn FnMut(u64, &Twin),
+) -> Result<RolloutOutcome> {
     let mut twin = Twin::with_ranges(scene.clone(), station.clone(), seed, &Default::default())?;
     let reset = twin.reset_sample().offsets();
     let mut ensemble = options.temporal_ensemble.map(super::ensemble::TemporalEnsemble::new).transpose()?;
@@ -171,6 +186,7 @@ pub fn rollout(
         }
         while client.records.dequeue().is_some() {}
         while client.events.dequeue().is_some() {}
+        observe(step, &twin);
         // The predicate needs the object at rest: checking at 5 Hz is enough.
         if step % 10 == 9 {
             last = sim_twin::success::check(&twin, task);
