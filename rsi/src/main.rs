@@ -722,6 +722,11 @@ pub struct TrainingFlags {
     /// (random-shift augmentation, as DrQ / robomimic; 0: none). Inference never shifts.
     #[arg(long, default_value_t = 3)]
     shift_px: usize,
+    /// Which cameras --shift-px moves: `all`, or `wrist` (only the cameras on a hand; a
+    /// fixed camera's absolute pixels say where objects are, but on S3 it scored 53.0
+    /// against 59.5 % at 50 demonstrations per subtask).
+    #[arg(long, value_enum, default_value_t = rsi::learner::augment::ShiftCameras::All)]
+    shift_cameras: rsi::learner::augment::ShiftCameras,
     /// Give the policy the time since the episode started as an input, as checkpoints
     /// before this flag had (value models always have it). Off by default: on S3 at 50
     /// demonstrations per subtask, 41.5 % success with it, 45.0 % without.

@@ -101,6 +101,7 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         horizon: 10,
         stride: 2,
         shift_px: 1,
+        shift_cameras: rsi::learner::augment::ShiftCameras::All,
         time_input: false,
         lr_schedule: rsi::learner::augment::LrSchedule::Cosine,
         threads: 1,

@@ -60,6 +60,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         horizon: args.horizon,
         stride: args.stride,
         shift_px: args.shift_px,
+        shift_cameras: args.shift_cameras,
         time_input: args.time_input,
         lr_schedule: args.lr_schedule,
         threads,

@@ -45,6 +45,52 @@ pub fn sample_shifts(seed: u64, epoch: u32, index: usize, cameras: usize, max_px
     (0..cameras).map(|_| (draw(), draw())).collect()
 }
 
+/// Which cameras the random shift moves.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ShiftCameras {
+    /// Every camera (DrQ / robomimic; checkpoints written before the choice).
+    #[default]
+    All,
+    /// Only the cameras that move with a hand (named `*wrist*`). A fixed camera's
+    /// absolute pixel position is where an object is: on S3 the bottle's whole +-3 cm
+    /// reset in x spans about 3 px of `cam_high` at 48 px, less than a +-3 px shift.
+    /// Measured, it does not help: on S3, 53.0 % against 59.5 % with every camera shifted
+    /// (43.0 % with none) at 50 demonstrations per subtask, 10 epochs; 50.0 against 57.0 %
+    /// (49.5 %) at 200, 4 epochs from scratch.
+    Wrist,
+}
+
+impl ShiftCameras {
+    /// Whether the camera named `name` is shifted.
+    pub fn shifts(self, name: &str) -> bool {
+        match self {
+            ShiftCameras::All => true,
+            ShiftCameras::Wrist => name.contains("wrist"),
+        }
+    }
+}
+
+/// The shifts of sample `index` in `epoch` for the named cameras ([`sample_shifts`]'s
+/// draws, so a camera that is shifted gets the same shift whichever others are), with
+/// `(0, 0)` for each camera `which` leaves alone.
+pub fn camera_shifts(
+    seed: u64,
+    epoch: u32,
+    index: usize,
+    cameras: &[String],
+    max_px: usize,
+    which: ShiftCameras,
+) -> Vec<(i32, i32)> {
+    let mut shifts = sample_shifts(seed, epoch, index, cameras.len(), max_px);
+    for (shift, name) in shifts.iter_mut().zip(cameras) {
+        if !which.shifts(name) {
+            *shift = (0, 0);
+        }
+    }
+    shifts
+}
+
 /// How the learning rate moves over a checkpoint's epochs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -129,5 +175,17 @@ mod tests {
         assert!((s.rate(1e-3, 0.5) - 1e-3 * (COSINE_FLOOR + (1.0 - COSINE_FLOOR) / 2.0)).abs() < 1e-12);
         assert!(s.rate(1e-3, 0.3) > s.rate(1e-3, 0.6));
         assert_eq!(LrSchedule::Constant.rate(1e-3, 0.9), 1e-3);
+    }
+
+    #[test]
+    fn wrist_only_shifts_leave_the_fixed_camera_alone() {
+        let names: Vec<String> = ["cam_high", "cam_left_wrist", "cam_right_wrist"].map(String::from).to_vec();
+        let all = camera_shifts(5, 2, 9, &names, 3, ShiftCameras::All);
+        assert_eq!(all, sample_shifts(5, 2, 9, 3, 3));
+        let wrist = camera_shifts(5, 2, 9, &names, 3, ShiftCameras::Wrist);
+        assert_eq!(wrist[0], (0, 0));
+        assert_eq!(&wrist[1..], &all[1..]);
+        let moved = (0..200).any(|i| camera_shifts(5, 2, i, &names, 3, ShiftCameras::Wrist)[2] != (0, 0));
+        assert!(moved, "the wrist cameras are never shifted");
     }
 }

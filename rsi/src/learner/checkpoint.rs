@@ -123,6 +123,9 @@ pub struct PolicyConfig {
     /// checkpoints trained without).
     #[serde(default)]
     pub shift_px: usize,
+    /// Which cameras the shift moved (all of them in older checkpoints).
+    #[serde(default)]
+    pub shift_cameras: super::augment::ShiftCameras,
     /// Learning-rate schedule over the checkpoint's epochs.
     #[serde(default)]
     pub lr_schedule: super::augment::LrSchedule,

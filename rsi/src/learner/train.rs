@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use candle_core::Tensor;
 use serde::Serialize;
 
-use super::augment::{LrSchedule, sample_shifts, shift_cameras};
+use super::augment::{LrSchedule, ShiftCameras, camera_shifts, shift_cameras};
 use super::checkpoint::{
     CheckpointPaths, EpochRecord, FORMAT, ModelKind, Normalizer, PolicyConfig, ROBOT_DOF, VERSION,
 };
@@ -59,6 +59,8 @@ pub struct TrainOptions {
     pub time_input: bool,
     /// Random shift of training images, px per camera (0: none).
     pub shift_px: usize,
+    /// Which cameras the shift moves.
+    pub shift_cameras: ShiftCameras,
     /// Learning-rate schedule over the epochs.
     pub lr_schedule: LrSchedule,
     /// Threads for reading datasets.
@@ -230,6 +232,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             batch: options.batch,
             stride: options.stride,
             shift_px: options.shift_px,
+            shift_cameras: options.shift_cameras,
             lr_schedule: options.lr_schedule,
             planned_epochs: options.epochs,
             datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),
@@ -286,7 +289,6 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
     let mut order: Vec<usize> = (0..data.len()).collect();
     SplitMix(config.seed ^ u64::from(epoch).wrapping_mul(0xA24B_AED4_963E_E407)).shuffle(&mut order);
     let chunk_len = config.shape.out_dim();
-    let cameras = config.shape.cameras;
     let size = config.shape.image_size;
     let batch_size = config.batch.max(1);
     let per_epoch = data.len().div_ceil(batch_size);
@@ -303,7 +305,9 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
             if config.shift_px == 0 {
                 dst.copy_from_slice(src);
             } else {
-                shift_cameras(src, size, &sample_shifts(config.seed, epoch, i, cameras, config.shift_px), dst);
+                let shifts =
+                    camera_shifts(config.seed, epoch, i, &config.cameras, config.shift_px, config.shift_cameras);
+                shift_cameras(src, size, &shifts, dst);
             }
         }
         let inputs: Vec<SampleInput<'_>> = batch

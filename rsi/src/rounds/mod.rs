@@ -159,9 +159,13 @@ fn net_key(t: &TrainOptions) -> serde_json::Value {
         "keypoints": t.keypoints, "hidden": t.hidden, "horizon": t.horizon, "stride": t.stride,
         "shift_px": t.shift_px, "time_input": t.time_input, "lr_schedule": t.lr_schedule, "value_horizon": t.value_horizon, "per_task": t.per_task,
     });
-    // Only when set: the stacked network is the one earlier keys describe.
+    // Only when set: the stacked network and shifts of every camera are what earlier keys
+    // describe.
     if t.per_camera {
         key["per_camera"] = true.into();
+    }
+    if t.shift_cameras != crate::learner::augment::ShiftCameras::All {
+        key["shift_cameras"] = serde_json::json!(t.shift_cameras);
     }
     key
 }
