@@ -3,7 +3,11 @@
 //! it gets, and, every half second, where the source object is (its tilt from upright)
 //! and where each gripper's finger midpoint is relative to it; then the outcome. Shows
 //! which arm a policy moves, whether it closes a gripper and when and how it knocks the
-//! object, for diagnosing a subtask it fails. Uses the evaluation's own reset seeds.
+//! object, for diagnosing a subtask it fails. Each episode's *nearest approach* is where a
+//! finger midpoint comes horizontally nearest to where the source was put, before a
+//! gripper first closes; the last line fits its x and y against the source's (slope 1: the
+//! hand goes where the object was put, 0: to the same place whatever the reset). Asks and ensembles as `eval` does for
+//! a built-in checkpoint, and uses the evaluation's own reset seeds.
 //!
 //! `cargo run --release -p rsi --example trace_rollout -- CKPT s3 S3-1 [episodes] [eval seed] [first episode]`
 
@@ -59,13 +63,37 @@ fn main() -> Result<()> {
     let station = Station::new(ArmKind::Piper)?;
     let Some(spec) = scene.spec.tasks.iter().find(|t| &t.id == task) else { bail!("no task {task} in the scene") };
     let mut policy = Traced(InProcess(BuiltinPolicy::load(&PathBuf::from(ckpt))?));
-    let options = RolloutOptions { image_size: 96, ..Default::default() };
+    let options =
+        RolloutOptions { image_size: 96, replan_steps: Some(10), temporal_ensemble: Some(0.01), ..Default::default() };
+    // (source's reset x, y; hand x, y) at each episode's nearest approach, m.
+    let mut approaches: Vec<[f64; 4]> = Vec::new();
     let source = scene.object_index(&spec.source).context("the task's source object")?;
     for k in first..first + episodes {
         let reset = rsi::eval::eval_seed(seed, task, k);
         println!("episode {k} (reset seed {reset})");
         let mut tipped = false;
+        let mut start: Option<Vector3<f64>> = None;
+        // The hand's nearest horizontal approach to the source's reset position before a
+        // gripper first closes: (source x, y; hand x, y), m.
+        let mut nearest: Option<[f64; 4]> = None;
+        let mut nearest_m = f64::INFINITY;
+        let mut closed = false;
         let mut watch = |step: u64, twin: &Twin| {
+            let at = *start.get_or_insert(twin.object_pose(source).translation.vector);
+            let q = twin.measured_state().position;
+            if !closed && (q[6] < 0.5 || q[13] < 0.5) {
+                closed = true;
+                println!("    t {:5.2} s  a gripper closes", step as f64 / 50.0);
+            }
+            for arm in [Arm::Left, Arm::Right] {
+                let links = twin.link_poses(arm);
+                let mid = (links[7].translation.vector + links[8].translation.vector) / 2.0;
+                let d = (mid - at).xy().norm();
+                if !closed && d < nearest_m {
+                    nearest_m = d;
+                    nearest = Some([at.x, at.y, mid.x, mid.y]);
+                }
+            }
             let pose = twin.object_pose(source);
             let tilt = (pose.rotation * Vector3::z()).z.clamp(-1.0, 1.0).acos().to_degrees();
             let just_tipped = tilt > 10.0 && !tipped;
@@ -76,6 +104,29 @@ fn main() -> Result<()> {
         };
         let out = rollout_observed(&scene, &station, spec, reset, &mut policy, &options, &mut watch)?;
         println!("  -> success {} after {:.1} s: {}", out.success, out.seconds, out.reason);
+        match nearest {
+            Some(a) => {
+                println!(
+                    "  nearest approach: source was at ({:.1}, {:.1}) cm, hand off by ({:+.1}, {:+.1}) cm",
+                    a[0] * 1e2,
+                    a[1] * 1e2,
+                    (a[2] - a[0]) * 1e2,
+                    (a[3] - a[1]) * 1e2
+                );
+                approaches.push(a);
+            }
+            None => println!("  nearest approach: none"),
+        }
+    }
+    if approaches.len() >= 3 {
+        let (sx, sy): (Vec<f64>, Vec<f64>) = approaches.iter().map(|a| (a[0], a[1])).unzip();
+        let (hx, hy): (Vec<f64>, Vec<f64>) = approaches.iter().map(|a| (a[2], a[3])).unzip();
+        println!(
+            "hand's nearest approach on the source's reset over {} episodes: x slope {:.2}, y slope {:.2}",
+            approaches.len(),
+            slope(&sx, &hx),
+            slope(&sy, &hy)
+        );
     }
     Ok(())
 }
@@ -96,4 +147,13 @@ fn where_things_are(twin: &Twin, source: usize, tilt: f64) -> String {
         line += &format!("  {name} fingers at ({:5.1}, {:5.1}, {:5.1}) gap {:4.1}{touch}", d.x, d.y, d.z, gap);
     }
     line
+}
+
+/// Least-squares slope of `y` on `x`.
+fn slope(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let sxx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
+    sxy / sxx
 }

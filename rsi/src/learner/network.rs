@@ -30,6 +30,12 @@
 //! The head is cheap beside the encoder: 1024 wide instead of 256 trained 200
 //! demonstrations per subtask for 4 epochs in 29.0 against 27.7 CPU-min, to a lower loss
 //! (0.020 against 0.032), and scored 56.5 against 57.0 %, so 256 stays the default.
+//!
+//! What limits it is how finely the keypoints place an object: one keypoint-map cell
+//! is 4 px, and S3's bottle moves about 3 px of `cam_high` over its whole reset in x.
+//! The hand's x at the bottle follows the bottle's with a slope of 0.2-0.5
+//! (`rsi/examples/trace_rollout.rs`; 1 would be exact), and S3-1 fails wherever that
+//! leaves the hand 1.5 cm or more off (README, "Figures so far").
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
