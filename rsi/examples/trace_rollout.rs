@@ -5,9 +5,10 @@
 //! which arm a policy moves, whether it closes a gripper and when and how it knocks the
 //! object, for diagnosing a subtask it fails. Each episode's *nearest approach* is where a
 //! finger midpoint comes horizontally nearest to where the source was put, before a
-//! gripper first closes; the last line fits its x and y against the source's (slope 1: the
-//! hand goes where the object was put, 0: to the same place whatever the reset). Asks and ensembles as `eval` does for
-//! a built-in checkpoint, and uses the evaluation's own reset seeds.
+//! gripper first closes; the last line fits its x and y against the source's (slope 1:
+//! the hand goes where the object was put, 0: to the same place whatever the reset).
+//! Asks and ensembles as `eval` does for a built-in checkpoint, and uses the
+//! evaluation's own reset seeds.
 //!
 //! `cargo run --release -p rsi --example trace_rollout -- CKPT s3 S3-1 [episodes] [eval seed] [first episode]`
 
@@ -86,8 +87,7 @@ fn main() -> Result<()> {
                 println!("    t {:5.2} s  a gripper closes", step as f64 / 50.0);
             }
             for arm in [Arm::Left, Arm::Right] {
-                let links = twin.link_poses(arm);
-                let mid = (links[7].translation.vector + links[8].translation.vector) / 2.0;
+                let (mid, _) = fingers(twin, arm);
                 let d = (mid - at).xy().norm();
                 if !closed && d < nearest_m {
                     nearest_m = d;
@@ -139,14 +139,20 @@ fn where_things_are(twin: &Twin, source: usize, tilt: f64) -> String {
     let mut line =
         format!("source at ({:5.1}, {:5.1}, {:4.1}) cm tilt {:5.1} deg", at.x * 1e2, at.y * 1e2, at.z * 1e2, tilt);
     for (name, arm) in [("left", Arm::Left), ("right", Arm::Right)] {
-        let links = twin.link_poses(arm);
-        let mid = (links[7].translation.vector + links[8].translation.vector) / 2.0;
-        let d = (mid - at) * 1e2;
-        let gap = (links[7].translation.vector - links[8].translation.vector).norm() * 1e2;
+        let (mid, gap) = fingers(twin, arm);
+        let (d, gap) = ((mid - at) * 1e2, gap * 1e2);
         let touch = if twin.fingers_touch(arm, source) { " GRASP" } else { "" };
         line += &format!("  {name} fingers at ({:5.1}, {:5.1}, {:5.1}) gap {:4.1}{touch}", d.x, d.y, d.z, gap);
     }
     line
+}
+
+/// The midpoint of `arm`'s two finger links (world frame, m) and the distance between
+/// them, m.
+fn fingers(twin: &Twin, arm: Arm) -> (Vector3<f64>, f64) {
+    let links = twin.link_poses(arm);
+    let (a, b) = (links[7].translation.vector, links[8].translation.vector);
+    ((a + b) / 2.0, (a - b).norm())
 }
 
 /// Least-squares slope of `y` on `x`.
