@@ -286,8 +286,10 @@ fn png_bytes(frame: &Frame) -> Result<Vec<u8>> {
     Ok(out)
 }
 
-/// What the policy sees: joint state and the cameras (never object poses).
-pub(crate) fn observation(
+/// What the policy sees at 50 Hz step `step` (`now_ns` its stamp): the joint state
+/// `state` and the cameras `cams` rendered now, with the instruction `task` (never object
+/// poses).
+pub fn observation(
     twin: &Twin,
     renderer: &Renderer,
     cams: &[Camera],

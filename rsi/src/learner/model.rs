@@ -202,31 +202,47 @@ impl BuiltinPolicy {
 
     /// One chunk for `obs`.
     pub fn chunk(&mut self, obs: &ObservationView<'_>) -> Result<Vec<[f32; ROBOT_DOF]>> {
-        let config = &self.model.config;
-        let Some(task) = self.model.task_index(obs.prompt) else {
-            bail!("instruction {:?} is not one this checkpoint was trained on: {:?}", obs.prompt, config.tasks);
-        };
-        let s = config.shape.image_size;
-        self.scratch.resize(3 * config.cameras.len() * s * s, 0);
-        for (k, name) in config.cameras.iter().enumerate() {
-            let Some((_, img)) = obs.images.iter().find(|(n, _)| n == name) else {
-                bail!("the observation has no image `{name}` (the checkpoint uses {:?})", config.cameras);
-            };
-            if img.rgb.len() != img.height * img.width * 3 || img.height == 0 || img.width == 0 {
-                bail!("image `{name}` is {}x{} with {} bytes", img.width, img.height, img.rgb.len());
-            }
-            downsample_chw(img.rgb, img.height, img.width, s, &mut self.scratch[k * 3 * s * s..(k + 1) * 3 * s * s]);
-        }
-        let input = SampleInput {
-            images: &self.scratch,
-            state: &obs.state,
-            task,
-            advantage: obs.advantage.unwrap_or(true),
-            time_s: obs.step as f32 / config.fps as f32,
-        };
+        let input = network_input(&self.model, &mut self.scratch, obs)?;
         let mut chunks = self.model.predict(std::slice::from_ref(&input))?;
         chunks.pop().ok_or_else(|| anyhow::anyhow!("the network returned no chunk"))
     }
+
+    /// The spatial soft-argmax keypoints the network computes for `obs`: for each
+    /// encoder, K image x then K image y, in [-1, 1] of the keypoint maps (x right, y
+    /// down). For tools that ask what the perception resolves (e.g.
+    /// `rsi/examples/probe_keypoints.rs`).
+    pub fn keypoints(&mut self, obs: &ObservationView<'_>) -> Result<Vec<f32>> {
+        let input = network_input(&self.model, &mut self.scratch, obs)?;
+        let (images, _) = self.model.encode(std::slice::from_ref(&input))?;
+        Ok(self.model.net.keypoints(&images, 1)?.flatten_all()?.to_vec1::<f32>()?)
+    }
+}
+
+/// `obs` as the network's input: the checkpoint's cameras box-filtered to its image
+/// size into `scratch`, the state, the task and the advantage condition.
+fn network_input<'a>(model: &Model, scratch: &'a mut Vec<u8>, obs: &'a ObservationView<'_>) -> Result<SampleInput<'a>> {
+    let config = &model.config;
+    let Some(task) = model.task_index(obs.prompt) else {
+        bail!("instruction {:?} is not one this checkpoint was trained on: {:?}", obs.prompt, config.tasks);
+    };
+    let s = config.shape.image_size;
+    scratch.resize(3 * config.cameras.len() * s * s, 0);
+    for (k, name) in config.cameras.iter().enumerate() {
+        let Some((_, img)) = obs.images.iter().find(|(n, _)| n == name) else {
+            bail!("the observation has no image `{name}` (the checkpoint uses {:?})", config.cameras);
+        };
+        if img.rgb.len() != img.height * img.width * 3 || img.height == 0 || img.width == 0 {
+            bail!("image `{name}` is {}x{} with {} bytes", img.width, img.height, img.rgb.len());
+        }
+        downsample_chw(img.rgb, img.height, img.width, s, &mut scratch[k * 3 * s * s..(k + 1) * 3 * s * s]);
+    }
+    Ok(SampleInput {
+        images: scratch,
+        state: &obs.state,
+        task,
+        advantage: obs.advantage.unwrap_or(true),
+        time_s: obs.step as f32 / config.fps as f32,
+    })
 }
 
 impl policy_bridge::Policy for BuiltinPolicy {
