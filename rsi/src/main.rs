@@ -709,6 +709,10 @@ pub struct TrainingFlags {
     /// encoder and --keypoints keypoints in each camera's own image, as robomimic).
     #[arg(long, value_enum, default_value_t = CameraEncoder::Stacked)]
     encoder: CameraEncoder,
+    /// Factor on the keypoint coordinates before the head (an object's keypoint moves
+    /// about 0.02 of the image's [-1, 1] per cm at 48 px; the joint state is standardised).
+    #[arg(long, default_value_t = 1.0)]
+    keypoint_gain: f32,
     /// Width of the MLP head.
     #[arg(long, default_value_t = 256)]
     hidden: usize,

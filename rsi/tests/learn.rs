@@ -97,6 +97,7 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         cameras: vec!["cam_high".into()],
         keypoints: 8,
         per_camera: false,
+        keypoint_gain: 1.0,
         hidden: 64,
         horizon: 10,
         stride: 2,
@@ -241,6 +242,37 @@ fn a_policy_reads_the_clock_only_when_asked_and_old_checkpoints_keep_theirs() {
     let value = dir.path().join("value");
     train(&TrainOptions { kind: ModelKind::Value, value_horizon: 80, ..options(&data, value.clone(), 1) }).unwrap();
     assert!(Model::load(&value).unwrap().config.shape.time_input);
+}
+
+#[test]
+fn the_keypoint_gain_scales_the_head_input_and_old_checkpoints_read_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("gain");
+    train(&TrainOptions { keypoint_gain: 4.0, ..options(&data, ckpt.clone(), 2) }).unwrap();
+    let img = image(0, 10);
+    let state = episode(0, 80)[10].state;
+    let chunk = |dir: &Path| BuiltinPolicy::load(dir).unwrap().chunk(&observation(&img, state, TASKS[0])).unwrap();
+    let trained = chunk(&ckpt);
+    let path = ckpt.join("policy.json");
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(json["shape"]["keypoint_gain"], 4.0);
+    // The same weights read with the factor 1 give another chunk: the factor is applied.
+    json["shape"]["keypoint_gain"] = 1.0.into();
+    std::fs::write(&path, json.to_string()).unwrap();
+    let unit = chunk(&ckpt);
+    assert_ne!(unit, trained);
+    // Written before the field existed: the factor was 1.
+    json["shape"].as_object_mut().unwrap().remove("keypoint_gain");
+    std::fs::write(&path, json.to_string()).unwrap();
+    assert_eq!(chunk(&ckpt), unit);
+    // Fine-tuning with another factor is refused with the one to pass.
+    json["shape"]["keypoint_gain"] = 4.0.into();
+    std::fs::write(&path, json.to_string()).unwrap();
+    let fine = TrainOptions { init: Some(ckpt.clone()), ..options(&data, dir.path().join("fine"), 1) };
+    let e = train(&fine).unwrap_err();
+    assert!(format!("{e:#}").contains("--keypoint-gain 4"), "{e:#}");
 }
 
 #[test]

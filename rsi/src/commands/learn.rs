@@ -35,6 +35,9 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
     if args.cameras.is_empty() || args.keypoints == 0 || args.hidden == 0 {
         bail!("--cameras, --keypoints and --hidden must not be empty or zero");
     }
+    if !(args.keypoint_gain.is_finite() && args.keypoint_gain > 0.0) {
+        bail!("--keypoint-gain: {} is invalid, expected a positive factor", args.keypoint_gain);
+    }
     if args.shift_px >= args.image_size / 2 {
         bail!(
             "--shift-px: {} px is invalid, expected less than half the image ({} px)",
@@ -56,6 +59,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         cameras: args.cameras.clone(),
         keypoints: args.keypoints,
         per_camera: args.encoder == crate::CameraEncoder::PerCamera,
+        keypoint_gain: args.keypoint_gain,
         hidden: args.hidden,
         horizon: args.horizon,
         stride: args.stride,

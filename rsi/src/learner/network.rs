@@ -72,10 +72,20 @@ pub struct NetShape {
     /// this field).
     #[serde(default)]
     pub per_camera: bool,
+    /// Factor on the keypoint coordinates before the head (1: as they are, every
+    /// checkpoint written before this field). An object's keypoint moves about 0.02 of
+    /// the [-1, 1] image range per cm at 48 px while the state inputs are standardised,
+    /// so the head's Adam updates barely reach the object's position without it.
+    #[serde(default = "one")]
+    pub keypoint_gain: f32,
 }
 
 fn yes() -> bool {
     true
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 impl NetShape {
@@ -125,6 +135,7 @@ const WIDTH: usize = 64;
 pub struct PolicyNet {
     encoders: Vec<[Linear; 3]>,
     head: [Linear; 3],
+    keypoint_gain: f32,
     side: usize,
     /// Image x and y of every cell of the keypoint maps, in [-1, 1], shape [1, 1, h*w].
     grid: (Tensor, Tensor),
@@ -200,6 +211,7 @@ impl PolicyNet {
                 linear(shape.hidden, shape.hidden, vb.pp("fc2"))?,
                 linear(shape.hidden, shape.out_dim(), vb.pp("out"))?,
             ],
+            keypoint_gain: shape.keypoint_gain,
             side,
             grid,
         })
@@ -234,7 +246,8 @@ impl PolicyNet {
     /// low_dim]. Returns the normalized action chunk, [B, horizon * action_dim].
     pub fn forward(&self, unfolded: &Tensor, low: &Tensor) -> Result<Tensor> {
         let b = low.dim(0)?;
-        let z = Tensor::cat(&[&self.keypoints(unfolded, b)?, &low.to_dtype(DType::F32)?], 1)?;
+        let keypoints = (self.keypoints(unfolded, b)? * f64::from(self.keypoint_gain))?;
+        let z = Tensor::cat(&[&keypoints, &low.to_dtype(DType::F32)?], 1)?;
         let z = self.head[0].forward(&z)?.relu()?;
         let z = self.head[1].forward(&z)?.relu()?;
         self.head[2].forward(&z)

@@ -48,6 +48,8 @@ pub struct TrainOptions {
     pub keypoints: usize,
     /// One encoder per camera instead of one over the stacked cameras.
     pub per_camera: bool,
+    /// Factor on the keypoint coordinates before the head ([`NetShape::keypoint_gain`]).
+    pub keypoint_gain: f32,
     /// Width of the MLP head.
     pub hidden: usize,
     /// Action steps per chunk.
@@ -195,6 +197,15 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             };
             bail!("{} {fix}", dir.display());
         }
+        if let (Some(c), Some(dir)) = (&init, &options.init)
+            && c.shape.keypoint_gain != options.keypoint_gain
+        {
+            bail!(
+                "{} was trained with --keypoint-gain {}: pass it to fine-tune it (its head is fitted to that scale)",
+                dir.display(),
+                c.shape.keypoint_gain
+            );
+        }
         let data = read_all(options, init.as_ref().map(|c| c.tasks.as_slice()))?;
         if data.is_empty() {
             bail!("the datasets hold no frame to train on");
@@ -210,6 +221,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             value_head: options.kind == ModelKind::Value,
             time_input: options.time_input || options.kind == ModelKind::Value,
             per_camera: options.per_camera,
+            keypoint_gain: options.keypoint_gain,
         };
         // A fine-tune keeps its start's normalisation: the weights were fitted to it.
         let (state_norm, action_norm) = match &init {

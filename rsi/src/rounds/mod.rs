@@ -164,6 +164,9 @@ fn net_key(t: &TrainOptions) -> serde_json::Value {
     if t.per_camera {
         key["per_camera"] = true.into();
     }
+    if t.keypoint_gain != 1.0 {
+        key["keypoint_gain"] = t.keypoint_gain.into();
+    }
     if t.shift_cameras != crate::learner::augment::ShiftCameras::All {
         key["shift_cameras"] = serde_json::json!(t.shift_cameras);
     }
