@@ -711,6 +711,8 @@ pub struct TrainingFlags {
     encoder: CameraEncoder,
     /// Factor on the keypoint coordinates before the head (an object's keypoint moves
     /// about 0.02 of the image's [-1, 1] per cm at 48 px; the joint state is standardised).
+    /// Measured on S3 (50 demonstrations per subtask, 10 epochs): 44.0 % at 10, 42.0 % at
+    /// 5, 59.5 % at 1, though S3-1 trained alone on 50 rose from 42 to 68 % at 10.
     #[arg(long, default_value_t = 1.0)]
     keypoint_gain: f32,
     /// Width of the MLP head.
@@ -731,6 +733,13 @@ pub struct TrainingFlags {
     /// against 59.5 % at 50 demonstrations per subtask).
     #[arg(long, value_enum, default_value_t = rsi::learner::augment::ShiftCameras::All)]
     shift_cameras: rsi::learner::augment::ShiftCameras,
+    /// Gaussian noise on the arm joints of every training state, in standard deviations of
+    /// each joint over the data (0: none; grippers never; inference never adds it). Against
+    /// copying the demonstrations' paths from the state, but measured on S3 (50
+    /// demonstrations per subtask, 10 epochs) it scores lower: 51.0 % at 0.1, 49.5 % at 0.3,
+    /// 59.5 % without.
+    #[arg(long, default_value_t = 0.0)]
+    state_noise: f32,
     /// Give the policy the time since the episode started as an input, as checkpoints
     /// before this flag had (value models always have it). Off by default: on S3 at 50
     /// demonstrations per subtask, 41.5 % success with it, 45.0 % without.

@@ -98,6 +98,7 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         keypoints: 8,
         per_camera: false,
         keypoint_gain: 1.0,
+        state_noise: 0.0,
         hidden: 64,
         horizon: 10,
         stride: 2,
@@ -273,6 +274,22 @@ fn the_keypoint_gain_scales_the_head_input_and_old_checkpoints_read_one() {
     let fine = TrainOptions { init: Some(ckpt.clone()), ..options(&data, dir.path().join("fine"), 1) };
     let e = train(&fine).unwrap_err();
     assert!(format!("{e:#}").contains("--keypoint-gain 4"), "{e:#}");
+}
+
+#[test]
+fn state_noise_changes_the_training_and_is_stored() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let (clean, noisy) = (dir.path().join("clean"), dir.path().join("noisy"));
+    train(&options(&data, clean.clone(), 1)).unwrap();
+    train(&TrainOptions { state_noise: 0.5, ..options(&data, noisy.clone(), 1) }).unwrap();
+    let (clean, noisy) = (Model::load(&clean).unwrap(), Model::load(&noisy).unwrap());
+    assert_eq!((clean.config.state_noise, noisy.config.state_noise), (0.0, 0.5));
+    let weights = |m: &Model| {
+        m.vars.data().lock().unwrap()["fc1.weight"].as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    };
+    assert_ne!(weights(&clean), weights(&noisy), "the noise did not reach the training");
 }
 
 #[test]

@@ -38,6 +38,9 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
     if !(args.keypoint_gain.is_finite() && args.keypoint_gain > 0.0) {
         bail!("--keypoint-gain: {} is invalid, expected a positive factor", args.keypoint_gain);
     }
+    if !(args.state_noise.is_finite() && args.state_noise >= 0.0) {
+        bail!("--state-noise: {} is invalid, expected 0 or more standard deviations", args.state_noise);
+    }
     if args.shift_px >= args.image_size / 2 {
         bail!(
             "--shift-px: {} px is invalid, expected less than half the image ({} px)",
@@ -60,6 +63,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         keypoints: args.keypoints,
         per_camera: args.encoder == crate::CameraEncoder::PerCamera,
         keypoint_gain: args.keypoint_gain,
+        state_noise: args.state_noise,
         hidden: args.hidden,
         horizon: args.horizon,
         stride: args.stride,

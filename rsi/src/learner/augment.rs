@@ -45,6 +45,32 @@ pub fn sample_shifts(seed: u64, epoch: u32, index: usize, cameras: usize, max_px
     (0..cameras).map(|_| (draw(), draw())).collect()
 }
 
+/// Gaussian noise for the arm joints of sample `index`'s state in `epoch`, in units of
+/// each joint's standard deviation (`sigma` of them): 14 values, 0 at the grippers
+/// (indices 6 and 13, which say the phase of the task). Drawn per (seed, epoch, sample)
+/// like the shifts. Training only: a policy that can read where its demonstrations'
+/// arms went copies their path instead of looking at the object (the copycat problem of
+/// behaviour cloning with proprioception, Wen et al. 2020); with the targets absolute,
+/// noisy states teach it to steer back to the demonstrated path.
+pub fn state_noise(seed: u64, epoch: u32, index: usize, sigma: f32) -> [f32; 14] {
+    let mut rng = SplitMix(
+        seed ^ 0x05EE_D0F5_7A7E
+            ^ u64::from(epoch).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+            ^ (index as u64).wrapping_mul(0x1656_67B1_9E37_79F9),
+    );
+    let mut out = [0.0; 14];
+    for (j, v) in out.iter_mut().enumerate() {
+        // Box-Muller, one normal per pair of draws (the second is not kept: simpler, and
+        // the cost is nothing beside the network).
+        let (u1, u2) = (rng.unit().max(f64::MIN_POSITIVE), rng.unit());
+        let normal = (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos();
+        if j != 6 && j != 13 {
+            *v = sigma * normal as f32;
+        }
+    }
+    out
+}
+
 /// Which cameras the random shift moves.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -187,5 +213,24 @@ mod tests {
         assert_eq!(&wrist[1..], &all[1..]);
         let moved = (0..200).any(|i| camera_shifts(5, 2, i, &names, 3, ShiftCameras::Wrist)[2] != (0, 0));
         assert!(moved, "the wrist cameras are never shifted");
+    }
+
+    #[test]
+    fn state_noise_is_seeded_spares_the_grippers_and_has_the_asked_spread() {
+        let a = state_noise(4, 2, 11, 0.3);
+        assert_eq!(a, state_noise(4, 2, 11, 0.3));
+        assert_ne!(a, state_noise(4, 3, 11, 0.3));
+        assert_ne!(a, state_noise(4, 2, 12, 0.3));
+        let draws: Vec<[f32; 14]> = (0..4000).map(|i| state_noise(4, 1, i, 0.3)).collect();
+        for j in 0..14 {
+            let col: Vec<f64> = draws.iter().map(|d| f64::from(d[j])).collect();
+            let mean = col.iter().sum::<f64>() / col.len() as f64;
+            let sd = (col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / col.len() as f64).sqrt();
+            if j == 6 || j == 13 {
+                assert_eq!(sd, 0.0, "gripper {j} was noised");
+            } else {
+                assert!(mean.abs() < 0.03 && (sd - 0.3).abs() < 0.02, "joint {j}: mean {mean}, sd {sd}");
+            }
+        }
     }
 }

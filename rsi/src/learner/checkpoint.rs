@@ -126,6 +126,10 @@ pub struct PolicyConfig {
     /// Which cameras the shift moved (all of them in older checkpoints).
     #[serde(default)]
     pub shift_cameras: super::augment::ShiftCameras,
+    /// Training states had Gaussian noise of this many standard deviations on every arm
+    /// joint ([`super::augment::state_noise`]; 0: none, older checkpoints).
+    #[serde(default)]
+    pub state_noise: f32,
     /// Learning-rate schedule over the checkpoint's epochs.
     #[serde(default)]
     pub lr_schedule: super::augment::LrSchedule,

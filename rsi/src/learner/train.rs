@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use candle_core::Tensor;
 use serde::Serialize;
 
-use super::augment::{LrSchedule, ShiftCameras, camera_shifts, shift_cameras};
+use super::augment::{LrSchedule, ShiftCameras, camera_shifts, shift_cameras, state_noise};
 use super::checkpoint::{
     CheckpointPaths, EpochRecord, FORMAT, ModelKind, Normalizer, PolicyConfig, ROBOT_DOF, VERSION,
 };
@@ -63,6 +63,9 @@ pub struct TrainOptions {
     pub shift_px: usize,
     /// Which cameras the shift moves.
     pub shift_cameras: ShiftCameras,
+    /// Gaussian noise on the arm joints of training states, in standard deviations (0:
+    /// none).
+    pub state_noise: f32,
     /// Learning-rate schedule over the epochs.
     pub lr_schedule: LrSchedule,
     /// Threads for reading datasets.
@@ -245,6 +248,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             stride: options.stride,
             shift_px: options.shift_px,
             shift_cameras: options.shift_cameras,
+            state_noise: options.state_noise,
             lr_schedule: options.lr_schedule,
             planned_epochs: options.epochs,
             datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),
@@ -308,6 +312,7 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
     let bar = super::progress(data.len() as u64, &format!("epoch {epoch}"));
     let (mut sum, mut batches) = (0.0, 0usize);
     let mut shifted = vec![0u8; batch_size * data.image_len];
+    let mut noisy = vec![0f32; batch_size * ROBOT_DOF];
     for (b, batch) in order.chunks(batch_size).enumerate() {
         let update = (epoch.max(1) as usize - 1) * per_epoch + b;
         adam.lr = config.lr_schedule.rate(config.lr, update as f64 / (updates - 1) as f64);
@@ -321,13 +326,22 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
                     camera_shifts(config.seed, epoch, i, &config.cameras, config.shift_px, config.shift_cameras);
                 shift_cameras(src, size, &shifts, dst);
             }
+            let state = &data.states[i * ROBOT_DOF..(i + 1) * ROBOT_DOF];
+            let noise = if config.state_noise > 0.0 {
+                state_noise(config.seed, epoch, i, config.state_noise)
+            } else {
+                [0.0; ROBOT_DOF]
+            };
+            for (d, out) in noisy[slot * ROBOT_DOF..(slot + 1) * ROBOT_DOF].iter_mut().enumerate() {
+                *out = state[d] + noise[d] * config.state_norm.std[d];
+            }
         }
         let inputs: Vec<SampleInput<'_>> = batch
             .iter()
             .enumerate()
             .map(|(slot, &i)| SampleInput {
                 images: &shifted[slot * data.image_len..(slot + 1) * data.image_len],
-                state: &data.states[i * ROBOT_DOF..(i + 1) * ROBOT_DOF],
+                state: &noisy[slot * ROBOT_DOF..(slot + 1) * ROBOT_DOF],
                 task: usize::from(data.task[i]),
                 advantage: data.advantage[i],
                 time_s: data.times[i],

@@ -164,6 +164,9 @@ fn net_key(t: &TrainOptions) -> serde_json::Value {
     if t.per_camera {
         key["per_camera"] = true.into();
     }
+    if t.state_noise != 0.0 {
+        key["state_noise"] = t.state_noise.into();
+    }
     if t.keypoint_gain != 1.0 {
         key["keypoint_gain"] = t.keypoint_gain.into();
     }
