@@ -10,7 +10,10 @@
 //! Asks and ensembles as `eval` does for a built-in checkpoint, and uses the
 //! evaluation's own reset seeds.
 //!
-//! `cargo run --release -p rsi --example trace_rollout -- CKPT s3 S3-1 [episodes] [eval seed] [first episode]`
+//! `cargo run --release -p rsi --example trace_rollout -- CKPT s3 S3-1 [episodes] [eval seed | DATASET/attempts.jsonl] [first episode]`
+//!
+//! Given a collection's `attempts.jsonl` instead of an evaluation seed, it traces the
+//! resets of the task's accepted attempts (the ones a checkpoint trained on).
 
 use std::path::PathBuf;
 
@@ -55,10 +58,15 @@ impl ChunkSource for Traced {
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let [ckpt, scene, task, rest @ ..] = args.as_slice() else {
-        bail!("usage: trace_rollout CKPT SCENE TASK [episodes] [eval seed] [first episode]");
+        bail!("usage: trace_rollout CKPT SCENE TASK [episodes] [eval seed | DATASET/attempts.jsonl] [first episode]");
     };
     let episodes: u64 = rest.first().map_or(Ok(3), |s| s.parse()).context("episodes")?;
-    let seed: u64 = rest.get(1).map_or(Ok(0), |s| s.parse()).context("eval seed")?;
+    // An evaluation seed, or a dataset's `attempts.jsonl`: then its accepted attempts of
+    // the task give the resets, so a checkpoint can be traced on resets it trained on.
+    let resets = match rest.get(1) {
+        Some(arg) if arg.parse::<u64>().is_err() => Resets::Trained(accepted_seeds(arg, task)?),
+        arg => Resets::Eval(arg.map_or(Ok(0), |s| s.parse()).context("eval seed")?),
+    };
     let first: u64 = rest.get(2).map_or(Ok(0), |s| s.parse()).context("first episode")?;
     let scene = Scene::load(scene)?;
     let station = Station::new(ArmKind::Piper)?;
@@ -70,7 +78,10 @@ fn main() -> Result<()> {
     let mut approaches: Vec<[f64; 4]> = Vec::new();
     let source = scene.object_index(&spec.source).context("the task's source object")?;
     for k in first..first + episodes {
-        let reset = rsi::eval::eval_seed(seed, task, k);
+        let reset = match &resets {
+            Resets::Eval(seed) => rsi::eval::eval_seed(*seed, task, k),
+            Resets::Trained(seeds) => *seeds.get(k as usize).context("fewer accepted attempts than episodes")?,
+        };
         println!("episode {k} (reset seed {reset})");
         let mut tipped = false;
         let mut start: Option<Vector3<f64>> = None;
@@ -153,6 +164,28 @@ fn fingers(twin: &Twin, arm: Arm) -> (Vector3<f64>, f64) {
     let links = twin.link_poses(arm);
     let (a, b) = (links[7].translation.vector, links[8].translation.vector);
     ((a + b) / 2.0, (a - b).norm())
+}
+
+/// Where the traced episodes are reset.
+enum Resets {
+    /// The evaluation's own resets under this evaluation seed.
+    Eval(u64),
+    /// These twin seeds (a dataset's accepted attempts).
+    Trained(Vec<u64>),
+}
+
+/// The twin seeds of `task`'s accepted attempts in a collection's `attempts.jsonl`, in
+/// the order collected (a `--per-task N` training takes the first N).
+fn accepted_seeds(path: &str, task: &str) -> Result<Vec<u64>> {
+    let text = std::fs::read_to_string(path).with_context(|| path.to_string())?;
+    let mut seeds = Vec::new();
+    for line in text.lines() {
+        let a: serde_json::Value = serde_json::from_str(line).with_context(|| path.to_string())?;
+        if a["task"] == task && a["accepted"] == true {
+            seeds.push(a["seed"].as_u64().context("an attempt without a seed")?);
+        }
+    }
+    Ok(seeds)
 }
 
 /// Least-squares slope of `y` on `x`.
