@@ -31,20 +31,21 @@
 //! demonstrations per subtask for 4 epochs in 29.0 against 27.7 CPU-min, to a lower loss
 //! (0.020 against 0.032), and scored 56.5 against 57.0 %, so 256 stays the default.
 //!
-//! What limits S3-1 is not what the keypoints hold. A ridge probe from them to where the
-//! bottle was put (`rsi/examples/probe_keypoints.rs`, 5-fold cross-validated over 100-200
-//! evaluation resets) places it within 0.3-0.4 cm (r^2 0.94-0.97) in the first frame and
-//! within 0.5 cm up to 4 s in, finer than a keypoint cell (4 px, about 8 cm of the table;
-//! the soft-argmax interpolates). S3-4's candy wrapper is the exception: 1.0-1.3 cm (r^2
-//! 0.3-0.5) at 50 demonstrations per subtask. The demonstrations close the tool on the
-//! bottle exactly (slope 1.00 on its reset, `rsi/examples/demo_approach.rs`), and asked
-//! teacher-forced, on the demonstrations' own observations, the 200 checkpoint's chunks put
-//! the tool there too (slope 0.85-1.1, 0.4-0.7 cm rms, 0.2-1 s before the close; the 50
-//! checkpoint less closely: 0.66-0.90, 0.8-1.4 cm). In
-//! closed loop its hand follows the bottle with slope 0.49, and 0.56 even on resets it
-//! trained on (`rsi/examples/trace_rollout.rs`): the head fits the demonstrations, but its
-//! own small errors take the arm off their paths, and from there it follows the arm
-//! rather than the bottle (compounding error, which data from the policy's own states
+//! What limits S3-1 is not what the keypoints hold. A ridge probe from them to where
+//! the bottle was put (`rsi/examples/probe_keypoints.rs`, 5-fold cross-validated over
+//! 100-200 evaluation resets) places it within 0.3-0.4 cm (r^2 0.94-0.97) in the first
+//! frame, and in x within 0.5 cm up to 4 s in (y 1.0 cm by then, the arm in the way),
+//! finer than a keypoint cell (4 px, about 8 cm of the table; the soft-argmax
+//! interpolates). S3-4's candy wrapper is the exception: 1.0-1.3 cm (r^2 0.3-0.5) at 50
+//! demonstrations per subtask. The demonstrations close the tool on the bottle exactly
+//! (slope 1.00 on its reset, `rsi/examples/demo_approach.rs`), and asked
+//! teacher-forced, on the demonstrations' own observations, the 200 checkpoint's chunks put the
+//! tool there too (slope 0.85-1.1, 0.4-0.7 cm rms, 0.2-1 s before the close; the 50
+//! checkpoint less closely: 0.66-0.90, 0.8-1.4 cm). In closed loop its hand follows the
+//! bottle with slope 0.49, and 0.56 even on resets it trained on
+//! (`rsi/examples/trace_rollout.rs`): the head fits the demonstrations, but its own
+//! small errors take the arm off their paths, and from there it follows the arm rather
+//! than the bottle (compounding error, which data from the policy's own states
 //! corrects: DAgger, DART, the RSI loop's corrections). S3-1 fails wherever that leaves
 //! the hand 1.5 cm or more off. Two input changes aimed at it both score lower on S3 at
 //! 50 demonstrations per subtask: [`NetShape::keypoint_gain`] and training-state noise
