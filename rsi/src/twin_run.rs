@@ -289,7 +289,7 @@ fn png_bytes(frame: &Frame) -> Result<Vec<u8>> {
 /// What the policy sees at 50 Hz step `step` (`now_ns` its stamp): the joint state
 /// `state` and the cameras `cams` rendered now, with the instruction `task` (never object
 /// poses).
-pub fn observation(
+pub(crate) fn observation(
     twin: &Twin,
     renderer: &Renderer,
     cams: &[Camera],
