@@ -711,8 +711,9 @@ pub struct TrainingFlags {
     encoder: CameraEncoder,
     /// Factor on the keypoint coordinates before the head (an object's keypoint moves
     /// about 0.02 of the image's [-1, 1] per cm at 48 px; the joint state is standardised).
-    /// Measured on S3 (50 demonstrations per subtask, 10 epochs): 44.0 % at 10, 42.0 % at
-    /// 5, 59.5 % at 1, though S3-1 trained alone on 50 rose from 42 to 68 % at 10.
+    /// Measured on S3 (50 demonstrations per subtask, 10 epochs, training seeds 0 / 1):
+    /// 44.0 / 39.0 % at 10, 59.5 / 39.5 % at 1, though S3-1 trained alone on 50 rose from
+    /// 42 to 68 % at 10.
     #[arg(long, default_value_t = 1.0)]
     keypoint_gain: f32,
     /// Width of the MLP head.
@@ -735,9 +736,9 @@ pub struct TrainingFlags {
     shift_cameras: rsi::learner::augment::ShiftCameras,
     /// Gaussian noise on the arm joints of every training state, in standard deviations of
     /// each joint over the data (0: none; grippers never; inference never adds it). Against
-    /// copying the demonstrations' paths from the state, but measured on S3 (50
-    /// demonstrations per subtask, 10 epochs) it scores lower: 51.0 % at 0.1, 49.5 % at 0.3,
-    /// 59.5 % without.
+    /// copying the demonstrations' paths from the state. Measured on S3 (50 demonstrations
+    /// per subtask, 10 epochs, training seeds 0 / 1): 51.0 / 43.0 % at 0.1 against 59.5 /
+    /// 39.5 % without, 49.5 % at 0.3 (seed 0); it shifts where S3-1 fails, not how often.
     #[arg(long, default_value_t = 0.0)]
     state_noise: f32,
     /// Give the policy the time since the episode started as an input, as checkpoints

@@ -47,9 +47,9 @@
 //! small errors take the arm off their paths, and from there it follows the arm rather
 //! than the bottle (compounding error, which data from the policy's own states
 //! corrects: DAgger, DART, the RSI loop's corrections). S3-1 fails wherever that leaves
-//! the hand 1.5 cm or more off. Two input changes aimed at it both score lower on S3 at
-//! 50 demonstrations per subtask: [`NetShape::keypoint_gain`] and training-state noise
-//! (README, "Figures so far").
+//! the hand 1.5 cm or more off. Neither input change aimed at it helps on S3 at 50
+//! demonstrations per subtask: [`NetShape::keypoint_gain`] scores lower, training-state
+//! noise within the training seeds' spread (README, "Figures so far").
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
@@ -90,8 +90,8 @@ pub struct NetShape {
     /// checkpoint written before this field). An object's keypoint moves about 0.02 of
     /// the [-1, 1] image range per cm at 48 px while the state inputs are standardised;
     /// a larger factor lets the head's updates reach the object's position sooner. On S3
-    /// (50 demonstrations per subtask, 10 epochs) 10 scored 44.0 % and 5 42.0 % against
-    /// 59.5 % at 1, so 1 stays the default.
+    /// (50 demonstrations per subtask, 10 epochs) 10 scored 44.0 / 39.0 % (training seeds
+    /// 0 / 1) against 59.5 / 39.5 % at 1, so 1 stays the default.
     #[serde(default = "one")]
     pub keypoint_gain: f32,
 }
