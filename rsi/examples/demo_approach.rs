@@ -24,6 +24,10 @@ use record::lerobot::Dataset;
 use rsi::learner::model::BuiltinPolicy;
 use sim_twin::{ArmKind, Station};
 
+#[path = "common/fit.rs"]
+mod fit;
+use fit::slope;
+
 /// Steps before the close at which the policy is asked (50 Hz).
 const LEADS: [usize; 3] = [50, 25, 10];
 
@@ -129,11 +133,4 @@ fn main() -> Result<()> {
         }
     }
     Ok(())
-}
-
-fn slope(x: &[f64], y: &[f64]) -> f64 {
-    let n = x.len() as f64;
-    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
-    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
-    sxy / x.iter().map(|a| (a - mx).powi(2)).sum::<f64>()
 }

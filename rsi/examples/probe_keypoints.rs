@@ -19,6 +19,10 @@ use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions, rollout_observe
 use rsi::learner::model::BuiltinPolicy;
 use sim_twin::{ArmKind, Scene, Station};
 
+#[path = "common/fit.rs"]
+mod fit;
+use fit::slope;
+
 /// The policy, keeping the keypoints of its request at step `at`.
 struct Probed {
     policy: InProcess<BuiltinPolicy>,
@@ -143,14 +147,6 @@ fn rmse(a: &[f64], b: &[f64]) -> f64 {
 fn sd(x: &[f64]) -> f64 {
     let m = x.iter().sum::<f64>() / x.len() as f64;
     (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (x.len() - 1) as f64).sqrt()
-}
-
-/// Least-squares slope of `y` on `x`.
-fn slope(x: &[f64], y: &[f64]) -> f64 {
-    let n = x.len() as f64;
-    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
-    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
-    sxy / x.iter().map(|a| (a - mx).powi(2)).sum::<f64>()
 }
 
 fn correlation(x: &[f64], y: &[f64]) -> f64 {

@@ -25,6 +25,10 @@ use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions, rollout_observe
 use rsi::learner::model::BuiltinPolicy;
 use sim_twin::{ArmKind, Scene, Station, Twin};
 
+#[path = "common/fit.rs"]
+mod fit;
+use fit::slope;
+
 /// Prints each request's state and the chunk's joint travel per arm.
 struct Traced(InProcess<BuiltinPolicy>);
 
@@ -186,13 +190,4 @@ fn accepted_seeds(path: &str, task: &str) -> Result<Vec<u64>> {
         }
     }
     Ok(seeds)
-}
-
-/// Least-squares slope of `y` on `x`.
-fn slope(x: &[f64], y: &[f64]) -> f64 {
-    let n = x.len() as f64;
-    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
-    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
-    let sxx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
-    sxy / sxx
 }
