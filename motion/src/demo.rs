@@ -2,7 +2,9 @@
 //! once on the nominal scene; per attempt a reset, the program re-grounded and planned
 //! sequentially from the measured joint state, the three planning validators, one
 //! repair (a fresh program on the measured scene, with the task's arm or else the
-//! other) if one says no, and execution in the twin. Kept only if all four validators of eq. accept pass.
+//! other) if one says no, and execution in the twin (optionally with the reach
+//! perturbed, [`DemoGenerator::with_perturbation`]). Kept only if all four validators of
+//! eq. accept pass.
 //!
 //! An attempt depends only on its scene, task, seed and reset ranges, so attempts run
 //! in any order on any number of threads with the same results, and an accepted one
@@ -17,6 +19,7 @@ use sim_twin::{Scene, Station, Twin};
 
 use crate::collision::CollisionWorld;
 use crate::execute::{self, ExecError, ExecReport, TickObserver};
+use crate::perturb::ReachPerturbation;
 use crate::program::{self, Program, ProgramError};
 use crate::sequencer::{Sequencer, TimedProgram};
 use crate::tasks::{self, CompiledTask};
@@ -94,6 +97,8 @@ pub struct DemoGenerator {
     reviewer: Box<dyn RouteReviewer>,
     /// Whether an attempt whose stored program fails on its reset is repaired.
     repair_attempts: bool,
+    /// The detour an attempt's reach executes with, if any (labels stay clean).
+    perturbation: Option<ReachPerturbation>,
 }
 
 /// Reset ranges that pin every group of `scene` at its nominal pose.
@@ -142,6 +147,7 @@ impl DemoGenerator {
             programs,
             reviewer: Box::new(GeometricReviewer::default()),
             repair_attempts: true,
+            perturbation: None,
         };
         let world = CollisionWorld::from_twin(&nominal);
         for index in 0..generator.tasks.len() {
@@ -208,6 +214,15 @@ impl DemoGenerator {
     /// covers. Corrections ([`Self::plan_correction`]) still repair.
     pub fn without_repair(mut self) -> Self {
         self.repair_attempts = false;
+        self
+    }
+
+    /// Executes every attempt's reach with a DART-style detour drawn from its seed
+    /// ([`crate::perturb`]): the program's targets stay the labels, the arm runs off
+    /// them and back, and the attempt is validated as it ran. Stored programs and
+    /// corrections are never perturbed.
+    pub fn with_perturbation(mut self, perturbation: ReachPerturbation) -> Self {
+        self.perturbation = (perturbation.sigma_rad > 0.0).then_some(perturbation);
         self
     }
 
@@ -335,7 +350,10 @@ impl DemoGenerator {
         let t1 = std::time::Instant::now();
         let (program, outcome) = match planned {
             Err(rejection) => (None, Err(rejection)),
-            Ok(timed) => {
+            Ok(mut timed) => {
+                if let Some(p) = &self.perturbation {
+                    timed.perturbation = p.offsets(&timed, seed);
+                }
                 let outcome = self.run(&mut twin, index, &timed, &mut ());
                 (Some(timed), outcome)
             }

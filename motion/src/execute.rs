@@ -5,12 +5,15 @@
 //! the transport at designated waypoints (mid-transport and pre-place), and the settled
 //! object against the re-grounded place pose and the task's success predicate.
 //!
+//! A program with a perturbation ([`crate::perturb`]) sends its targets plus the
+//! offsets; observers that record labels subtract [`TimedProgram::offset_at`].
+//!
 //! Demonstrations drive the loop's policy port (the expert plays the policy's part);
 //! the episode's data source says it is a demonstration.
 
 use control::{
-    ActionChunk, ControlInput, ControlLoop, LockstepPacer, LoopChannels, LoopSettings, MAX_CHUNK_LEN, Pacer, Robot,
-    TickRecord,
+    ActionChunk, ControlInput, ControlLoop, JointVector, LockstepPacer, LoopChannels, LoopSettings, MAX_CHUNK_LEN,
+    Pacer, Robot, TickRecord,
 };
 use nalgebra::Isometry3;
 use sim_twin::Twin;
@@ -29,6 +32,12 @@ pub const MAX_GRASP_DRIFT_M: f64 = 0.04;
 pub const MAX_TRANSPORT_DRIFT_M: f64 = 0.05;
 /// Largest distance of the settled object from the re-grounded place pose (plan view), m.
 pub const MAX_PLACE_ERROR_M: f64 = 0.05;
+
+/// Farthest any object may have moved by the end of a perturbed transit (at the
+/// pre-grasp), m: a detour ([`crate::perturb`]) that brushes an object makes a
+/// demonstration whose clean labels no longer match the scene its cameras saw. Above
+/// the few mm a reset object settles by.
+pub const MAX_DETOUR_DISTURBANCE_M: f64 = 0.008;
 
 /// Extra 50 Hz steps of holding still, at most, for the object to come to rest (2 s).
 pub const SETTLE_EXTRA_STEPS: usize = 100;
@@ -107,6 +116,8 @@ pub fn execute(
     let Some(&last) = program.steps.last() else { return Err(ExecError::Twin("an empty program".into())) };
     let end_of = |s: Segment| program.segment(s).map(|p| p.steps.1);
     let lifted_at = end_of(Segment::Lift);
+    let reach_end = if program.perturbation.is_empty() { None } else { end_of(Segment::ToPreGrasp) };
+    let poses_at_start: Vec<_> = (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect();
     let transport = program.segment(Segment::Transport).map(|p| ((p.steps.0 + p.steps.1) / 2, p.steps.1));
     let mut events = Vec::new();
     let mut limited = 0;
@@ -115,8 +126,11 @@ pub fn execute(
     // target), then the step's ticks, each drained and shown to the observer.
     let mut run_step = |twin: &mut Twin, step: usize, observer: &mut dyn TickObserver| -> Result<(), ExecError> {
         if step % 25 == 0 {
-            let targets: [control::JointVector; MAX_CHUNK_LEN] =
-                std::array::from_fn(|i| program.steps.get(step + i).copied().unwrap_or(last));
+            let targets: [control::JointVector; MAX_CHUNK_LEN] = std::array::from_fn(|i| {
+                let clean = program.steps.get(step + i).copied().unwrap_or(last);
+                let offset = program.offset_at(step + i);
+                JointVector(std::array::from_fn(|j| clean[j] + offset[j]))
+            });
             let _ = client.policy_chunks.enqueue(ActionChunk {
                 start_step: step as u64,
                 len: MAX_CHUNK_LEN as u16,
@@ -140,6 +154,19 @@ pub fn execute(
     };
     for step in 0..n {
         run_step(twin, step, observer)?;
+        if Some(step) == reach_end {
+            for (i, start) in poses_at_start.iter().enumerate() {
+                let moved = (twin.object_pose(i).translation.vector - start.translation.vector).norm();
+                if moved > MAX_DETOUR_DISTURBANCE_M {
+                    let name = &twin.scene().spec.objects[i].name;
+                    return Err(Rejection::new(
+                        Validator::Exec,
+                        format!("detour: the perturbed transit moved the {name} {moved:.3} m before the pre-grasp"),
+                    )
+                    .into());
+                }
+            }
+        }
         if Some(step) == lifted_at {
             let rise = twin.object_pose(source).translation.z - start_z;
             let wanted = 0.5 * crate::routes::LIFT_M;

@@ -15,6 +15,7 @@
 //! - [`validate`]: the planning validators of eq. accept (swept mesh, route review,
 //!   sequential motion); [`execute`] the fourth (execution in the twin through the
 //!   control loop).
+//! - [`perturb`]: DART-style detours of a demonstration's reach (clean labels).
 //! - [`demo`]: attempts: reset, re-ground, plan, validate, repair, execute; replay.
 //!
 //! Frames: world (z up, table top at z = 0) unless a name says otherwise; object frames
@@ -31,6 +32,7 @@ pub mod demo;
 pub mod execute;
 pub mod grasps;
 pub mod kinematics;
+pub mod perturb;
 pub mod planner;
 pub mod program;
 pub mod routes;

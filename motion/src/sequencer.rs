@@ -95,12 +95,21 @@ pub struct TimedProgram {
     pub tcp_in_object: Isometry3<f64>,
     /// Where the object should come to rest (world, re-grounded to the target).
     pub place_pose: Isometry3<f64>,
+    /// Offsets added to `steps` when executed, one per step, or empty for none (a
+    /// DART-perturbed demonstration, [`crate::perturb`]: the arm runs `steps + offset`,
+    /// the recorded action is `steps`).
+    pub perturbation: Vec<JointVector>,
 }
 
 impl TimedProgram {
     /// The segment of a kind.
     pub fn segment(&self, which: Segment) -> Option<&PlannedSegment> {
         self.segments.iter().find(|s| s.segment == which)
+    }
+
+    /// The perturbation's offset at `step` (zero where there is none).
+    pub fn offset_at(&self, step: usize) -> JointVector {
+        self.perturbation.get(step).copied().unwrap_or(JointVector::ZERO)
     }
 
     /// Duration, s.
@@ -429,6 +438,6 @@ impl Sequencer<'_> {
             let last = steps.len().saturating_sub(1).max(first);
             planned.push(PlannedSegment { segment, path, opening: open, carrying, joint_space, steps: (first, last) });
         }
-        TimedProgram { arm, steps, segments: planned, tcp_in_object, place_pose }
+        TimedProgram { arm, steps, segments: planned, tcp_in_object, place_pose, perturbation: Vec::new() }
     }
 }

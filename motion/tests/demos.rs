@@ -192,3 +192,80 @@ fn a_bottle_beyond_the_task_arms_reach_is_repaired_with_the_other_arm() {
     assert_eq!(b.outcome.as_ref().unwrap_err().validator, Validator::Planning);
     assert!(g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap().accepted());
 }
+
+/// The moving arm's measured joints at every step's first tick.
+struct Joints(Vec<control::JointVector>);
+
+impl motion::execute::TickObserver for Joints {
+    fn observe(
+        &mut self,
+        _: &sim_twin::Twin,
+        record: &control::TickRecord,
+        step: usize,
+    ) -> Result<(), motion::execute::ObserverError> {
+        if self.0.len() == step {
+            self.0.push(record.state.position);
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn a_perturbed_demonstration_detours_its_reach_only_and_keeps_the_clean_targets() {
+    let clean = generator("s1", "S1-4");
+    let index = clean.task_index("S1-4").unwrap();
+    let sigma = 0.03;
+    let perturbed = generator("s1", "S1-4").with_perturbation(motion::perturb::ReachPerturbation { sigma_rad: sigma });
+    let seed = 6;
+    let a = clean.attempt(index, seed, &BTreeMap::new()).unwrap();
+    let b = perturbed.attempt(index, seed, &BTreeMap::new()).unwrap();
+    assert!(a.accepted() && b.accepted(), "{:?} {:?}", a.outcome.err(), b.outcome.as_ref().err());
+    let (pa, pb) = (a.program.as_ref().unwrap(), b.program.as_ref().unwrap());
+    // The labels are the same program; only the executed offsets differ.
+    assert_eq!(pa.steps, pb.steps);
+    assert!(pa.perturbation.is_empty());
+    assert_eq!(pb.perturbation.len(), pb.steps.len());
+    let reach = pb.segment(Segment::ToPreGrasp).unwrap().steps;
+    let o = pb.arm.offset();
+    let mut peak: f64 = 0.0;
+    for (s, v) in pb.perturbation.iter().enumerate() {
+        for j in 0..control::DOF {
+            let moving_joint = (o..o + 6).contains(&j);
+            if !moving_joint || s <= reach.0 || s >= reach.1 {
+                assert!(v[j].abs() < 1e-9, "step {s} joint {j}: {} outside the reach's arm joints", v[j]);
+            }
+            peak = peak.max(v[j].abs());
+        }
+    }
+    assert!(peak > 0.2 * sigma && peak < 5.0 * sigma, "peak offset {peak} rad for sigma {sigma}");
+    // The arm ran off the clean path mid-reach and is back by the grasp (the approach
+    // and everything after run as planned).
+    let (mut ja, mut jb) = (Joints(Vec::new()), Joints(Vec::new()));
+    let (_, ra) = clean.replay(&a, &BTreeMap::new(), &mut ja).unwrap();
+    let (twin_b, rb) = perturbed.replay(&b, &BTreeMap::new(), &mut jb).unwrap();
+    assert!(ra.is_ok() && rb.is_ok());
+    let mid = (reach.0 + reach.1) / 2;
+    assert!(ja.0[mid].max_abs_diff(&jb.0[mid]) > 0.1 * peak, "the detour did not move the arm");
+    let after_close = pb.segment(Segment::Close).unwrap().steps.1;
+    let arm_off = (o..o + 6).map(|j| (ja.0[after_close][j] - jb.0[after_close][j]).abs()).fold(0.0, f64::max);
+    assert!(arm_off < 0.005, "the arm is {arm_off} rad off the clean run after the close");
+    // And it replays bit for bit, like any attempt.
+    let (twin_c, _) = perturbed.replay(&b, &BTreeMap::new(), &mut ()).unwrap();
+    assert_eq!(twin_b.state_hash(), twin_c.state_hash());
+}
+
+#[test]
+fn a_detour_that_moves_an_object_before_the_grasp_is_rejected() {
+    // S3-3's snack bag lies beside the soda bottle; this attempt's wide detour (0.1 rad
+    // per joint) knocks the bottle 4 cm aside on its way to the pre-grasp. Its clean
+    // labels would no longer match the scene the cameras saw, so execution rejects it.
+    let perturbed = generator("s3", "S3-3").with_perturbation(motion::perturb::ReachPerturbation { sigma_rad: 0.1 });
+    let index = perturbed.task_index("S3-3").unwrap();
+    let a = perturbed.attempt(index, 7_936_369_698_846_276_615, &BTreeMap::new()).unwrap();
+    let why = a.outcome.as_ref().expect_err("a detour that moved the bottle was accepted");
+    assert!(why.validator == Validator::Exec && why.detail.starts_with("detour:"), "{why}");
+    assert!(why.detail.contains("soda_bottle"), "{why}");
+    // Without the detour the same reset is a demonstration.
+    let clean = generator("s3", "S3-3");
+    assert!(clean.attempt(index, 7_936_369_698_846_276_615, &BTreeMap::new()).unwrap().accepted());
+}

@@ -526,6 +526,14 @@ pub struct CollectArgs {
     /// scored 54.0 %, on 200 with their repairs 72.0 % (README)
     #[arg(long)]
     no_repair: bool,
+    /// DART-style perturbed demonstrations: each attempt's transit from home to the
+    /// pre-grasp runs with a smooth detour of this standard deviation on each of the
+    /// moving arm's six joints, rad, rising from nothing and fading to nothing at the
+    /// pre-grasp; the recorded actions stay the program's clean targets, so the policy
+    /// sees states off the demonstrated path labelled with the way back. An attempt whose
+    /// detour moves an object is rejected. 0: none
+    #[arg(long, default_value_t = 0.0)]
+    perturb_rad: f64,
 }
 
 #[derive(clap::Args, Debug)]

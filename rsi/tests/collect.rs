@@ -64,3 +64,61 @@ fn an_unknown_task_is_named_with_the_scenes_tasks() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("S9-9") && err.contains("S1-1"), "{err}");
 }
+
+#[test]
+fn a_perturbed_collection_records_the_clean_targets_as_actions_and_the_detoured_states() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, perturb: &str| {
+        let out = dir.path().join(name);
+        let o = embodirsi()
+            .args([
+                "collect",
+                "--scene",
+                "s1",
+                "--task",
+                "S1-4",
+                "--episodes",
+                "2",
+                "--seed",
+                "3",
+                "--image-size",
+                "16",
+            ])
+            .args(["--perturb-rad", perturb, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        out
+    };
+    let (clean, perturbed) = (run("clean", "0"), run("perturbed", "0.03"));
+    let log = std::fs::read_to_string(perturbed.join("attempts.jsonl")).unwrap();
+    let peaks: Vec<f64> = log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["detour_peak_rad"].as_f64().unwrap())
+        .collect();
+    assert!(peaks.iter().all(|&p| p > 0.0), "every perturbed attempt logs its detour: {peaks:?}");
+    let (a, b) = (record::lerobot::Dataset::open(&clean).unwrap(), record::lerobot::Dataset::open(&perturbed).unwrap());
+    for episode in 0..2 {
+        let (fa, fb) = (a.read_episode(episode).unwrap(), b.read_episode(episode).unwrap());
+        assert_eq!(fa.len(), fb.len(), "the same program, the same length");
+        let (mut action_gap, mut state_gap): (f32, f32) = (0.0, 0.0);
+        for (x, y) in fa.iter().zip(&fb) {
+            for j in 0..14 {
+                action_gap = action_gap.max((x.action[j] - y.action[j]).abs());
+                state_gap = state_gap.max((x.state[j] - y.state[j]).abs());
+            }
+        }
+        // Labels: the program's targets, whatever the arm did (float rounding aside).
+        assert!(action_gap < 1e-5, "episode {episode}: actions differ by {action_gap} rad");
+        assert!(state_gap > 0.01, "episode {episode}: the detour left the states {state_gap} rad from the clean run");
+    }
+    // Bad input is refused with the flag's name.
+    let o = embodirsi()
+        .args(["collect", "--scene", "s1", "--task", "S1-4", "--episodes", "1", "--perturb-rad=-1", "--out"])
+        .arg(dir.path().join("bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--perturb-rad"), "{}", String::from_utf8_lossy(&o.stderr));
+}

@@ -141,6 +141,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             distribution: Default::default(),
             round: 0,
             repair: true,
+            perturb_rad: 0.0,
         };
         crate::collect::run::collect(scene.clone(), &options, &stop)?;
         t0.elapsed().as_secs_f64()

@@ -96,6 +96,10 @@ pub struct AttemptLog {
     pub cpu_s: f64,
     /// The hard region of the collection distribution it was drawn from (`None`: p_0).
     pub hard_region: Option<usize>,
+    /// The largest joint offset of its reach's DART detour, rad (absent when the
+    /// collection was not perturbed; `collect --perturb-rad`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detour_peak_rad: Option<f64>,
 }
 
 impl AttemptLog {
@@ -115,6 +119,11 @@ impl AttemptLog {
             episode_index: None,
             cpu_s: t.cpu_s,
             hard_region: None,
+            detour_peak_rad: a
+                .program
+                .as_ref()
+                .filter(|p| !p.perturbation.is_empty())
+                .map(|p| p.perturbation.iter().flat_map(|v| v.0).fold(0.0, |m: f64, x| m.max(x.abs()))),
         }
     }
 }

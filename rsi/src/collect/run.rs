@@ -51,6 +51,9 @@ pub struct CollectOptions {
     /// other arm); `false` rejects it, keeping every demonstration in the stored mode
     /// ([`DemoGenerator::without_repair`]).
     pub repair: bool,
+    /// Spread of the DART detour on each arm joint during the reach, rad (0: none;
+    /// [`motion::perturb`]). The recorded actions stay the program's clean targets.
+    pub perturb_rad: f64,
 }
 
 /// Per-subtask result.
@@ -83,12 +86,14 @@ pub struct CollectReport {
     pub wall_s: f64,
 }
 
-/// Records every 50 Hz step's first tick as a dataset frame.
+/// Records every 50 Hz step's first tick as a dataset frame, labelled with the
+/// program's clean target (the command less the program's perturbation, if any).
 struct Recorder<'w, 'd> {
     episode: Option<EpisodeWriter<'d>>,
     renderer: &'w Renderer,
     cameras: &'w [Camera],
     last_step: Option<usize>,
+    program: Option<&'w motion::sequencer::TimedProgram>,
 }
 
 impl TickObserver for Recorder<'_, '_> {
@@ -97,7 +102,14 @@ impl TickObserver for Recorder<'_, '_> {
             return Ok(());
         }
         self.last_step = Some(step);
-        let frame = crate::twin_run::recorded_frame(twin, self.renderer, self.cameras, record)?;
+        let mut labelled = *record;
+        if let Some(p) = self.program {
+            let offset = p.offset_at(step);
+            for j in 0..control::DOF {
+                labelled.command.position[j] -= offset[j];
+            }
+        }
+        let frame = crate::twin_run::recorded_frame(twin, self.renderer, self.cameras, &labelled)?;
         if let Some(e) = self.episode.as_mut() {
             e.push(frame)?;
         }
@@ -111,10 +123,14 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
     if options.episodes == 0 {
         bail!("--episodes: 0 is invalid, expected at least 1");
     }
+    if !(options.perturb_rad.is_finite() && options.perturb_rad >= 0.0) {
+        bail!("--perturb-rad: {} is invalid, expected a spread of 0 rad or more", options.perturb_rad);
+    }
     let name = scene.spec.name.clone();
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
     let generator = DemoGenerator::for_task(scene, Station::new(options.arm)?, settings, options.task.as_deref())?;
     let generator = if options.repair { generator } else { generator.without_repair() };
+    let generator = generator.with_perturbation(motion::perturb::ReachPerturbation { sigma_rad: options.perturb_rad });
     let indices: Vec<usize> = match &options.task {
         Some(id) => vec![generator.task_index(id)?],
         None => (0..generator.tasks().len()).collect(),
@@ -160,6 +176,7 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
                         renderer: &renderer,
                         cameras: &cameras,
                         last_step: None,
+                        program: t.attempt.program.as_ref(),
                     };
                     let (twin, result) = generator.replay(&t.attempt, &ranges(t.number), &mut recorder)?;
                     let report = result.with_context(|| {

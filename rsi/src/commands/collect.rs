@@ -32,6 +32,7 @@ pub fn collect(args: &CollectArgs) -> Result<bool> {
         distribution: Default::default(),
         round: 0,
         repair: !args.no_repair,
+        perturb_rad: args.perturb_rad,
     };
     let r = rsi::collect::run::collect(scene, &options, &stop)?;
     let mut table =

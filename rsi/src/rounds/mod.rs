@@ -289,6 +289,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 distribution: distribution.clone(),
                 round: k as u32,
                 repair: true,
+                perturb_rad: 0.0,
             };
             let stop = std::sync::atomic::AtomicBool::new(false);
             let r = collect(scene.clone(), &c, &stop)?;
