@@ -33,10 +33,10 @@ pub const MAX_TRANSPORT_DRIFT_M: f64 = 0.05;
 /// Largest distance of the settled object from the re-grounded place pose (plan view), m.
 pub const MAX_PLACE_ERROR_M: f64 = 0.05;
 
-/// Farthest any object may have moved by the end of a perturbed transit (at the
-/// pre-grasp), m: a detour ([`crate::perturb`]) that brushes an object makes a
-/// demonstration whose clean labels no longer match the scene its cameras saw. Above
-/// the few mm a reset object settles by.
+/// Farthest any object may have moved by the end of a detour (at the grasp), m: a
+/// detour ([`crate::perturb`]) that pushes an object makes a demonstration whose clean
+/// labels no longer match the scene its cameras saw. Above the 4-6 mm a clean approach
+/// nudges S3-1's bottle by.
 pub const MAX_DETOUR_DISTURBANCE_M: f64 = 0.008;
 
 /// Extra 50 Hz steps of holding still, at most, for the object to come to rest (2 s).
@@ -116,7 +116,8 @@ pub fn execute(
     let Some(&last) = program.steps.last() else { return Err(ExecError::Twin("an empty program".into())) };
     let end_of = |s: Segment| program.segment(s).map(|p| p.steps.1);
     let lifted_at = end_of(Segment::Lift);
-    let reach_end = if program.perturbation.is_empty() { None } else { end_of(Segment::ToPreGrasp) };
+    // A detour is checked where it has faded out (the grasp).
+    let detour_end = program.perturbation.iter().rposition(|v| v.0.iter().any(|x| *x != 0.0)).map(|s| s + 1);
     let poses_at_start: Vec<_> = (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect();
     let transport = program.segment(Segment::Transport).map(|p| ((p.steps.0 + p.steps.1) / 2, p.steps.1));
     let mut events = Vec::new();
@@ -154,14 +155,14 @@ pub fn execute(
     };
     for step in 0..n {
         run_step(twin, step, observer)?;
-        if Some(step) == reach_end {
+        if Some(step) == detour_end {
             for (i, start) in poses_at_start.iter().enumerate() {
                 let moved = (twin.object_pose(i).translation.vector - start.translation.vector).norm();
                 if moved > MAX_DETOUR_DISTURBANCE_M {
                     let name = &twin.scene().spec.objects[i].name;
                     return Err(Rejection::new(
                         Validator::Exec,
-                        format!("detour: the perturbed transit moved the {name} {moved:.3} m before the pre-grasp"),
+                        format!("detour: the perturbed reach moved the {name} {moved:.3} m before the grasp"),
                     )
                     .into());
                 }

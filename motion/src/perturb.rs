@@ -10,15 +10,15 @@
 //! off the path with labels that lead back to it, and the way back depends on where the
 //! object is, which only the cameras tell.
 //!
-//! The detour covers the transit from home to the pre-grasp (10 cm back from the grasp
-//! along the approach) and fades to nothing there, so the approach, the contact and
-//! everything after run as planned and the demonstration is validated by the same
-//! execution checks as any other. Carried into the approach as well, it brushed S3-1's
-//! bottle or S3-3's snack bag in 65 and 52 of 120 attempts at 0.03 rad, and a clean
-//! approach already nudges the bottle by 4-6 mm. A detour that moves any object more
-//! than [`crate::execute::MAX_DETOUR_DISTURBANCE_M`] before the pre-grasp is rejected.
-//! The
-//! other arm and both grippers are never perturbed.
+//! The detour covers the reach: the transit from home to the pre-grasp and the straight
+//! approach to the grasp, and it fades to nothing at the grasp, so the contact, the lift
+//! and everything after run as planned and the demonstration is validated by the same
+//! execution checks as any other. An attempt whose detour moved any object more than
+//! [`crate::execute::MAX_DETOUR_DISTURBANCE_M`] by the grasp is rejected (a clean
+//! approach already nudges S3-1's bottle by 4-6 mm; at 0.03 rad, 3 of 35 S3-1 attempts
+//! and 28 of 78 S3-3 ones were rejected so). Measured on S3 (50 per subtask, README):
+//! the detour through the approach lifts S3-1; one that ends at the pre-grasp does not.
+//! The other arm and both grippers are never perturbed.
 
 use control::JointVector;
 use rand_chacha::ChaCha8Rng;
@@ -26,18 +26,17 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 
 use crate::sequencer::{Segment, TimedProgram};
 
-/// Fraction of the transit before the detour starts: the arm first accelerates from rest
+/// Fraction of the reach before the detour starts: the arm first accelerates from rest
 /// on the clean targets (where the loop's limiter clips a detour, the command less the
 /// offset is no longer the clean label).
 const DELAY: f64 = 0.2;
-/// Fraction of the transit over which the detour then rises (raised cosine).
+/// Fraction of the reach over which the detour then rises (raised cosine).
 const RISE: f64 = 0.25;
-/// Fraction of the transit, at its end, over which it falls back to nothing at the
-/// pre-grasp.
+/// Fraction of the reach, at its end, over which it falls back to nothing at the grasp.
 const FALL: f64 = 0.35;
 
 /// A reach perturbation: per attempt, one Gaussian offset per arm joint, scaled by a
-/// smooth envelope over the transit to the pre-grasp.
+/// smooth envelope over the reach (home to pre-grasp to grasp).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ReachPerturbation {
     /// Standard deviation of each of the moving arm's six joint offsets at the
@@ -47,11 +46,14 @@ pub struct ReachPerturbation {
 
 impl ReachPerturbation {
     /// Offsets to add to `program`'s sent targets, one per step (zero outside the
-    /// transit to the pre-grasp), drawn from `seed`. Empty when the program has no such
-    /// transit or the spread is zero.
+    /// reach), drawn from `seed`. Empty when the program has no reach (a correction's
+    /// program, say) or the spread is zero.
     pub fn offsets(&self, program: &TimedProgram, seed: u64) -> Vec<JointVector> {
-        let Some(to_pre) = program.segment(Segment::ToPreGrasp) else { return Vec::new() };
-        let (start, end) = to_pre.steps;
+        let (Some(to_pre), Some(approach)) = (program.segment(Segment::ToPreGrasp), program.segment(Segment::Approach))
+        else {
+            return Vec::new();
+        };
+        let (start, end) = (to_pre.steps.0, approach.steps.1);
         if self.sigma_rad <= 0.0 || end <= start {
             return Vec::new();
         }
@@ -73,7 +75,7 @@ impl ReachPerturbation {
     }
 }
 
-/// 0 at the transit's start and end, 1 in between, raised-cosine ramps (`u` in [0, 1]).
+/// 0 at the reach's start (until [`DELAY`]) and end, 1 in between, raised-cosine ramps (`u` in [0, 1]).
 fn envelope(u: f64) -> f64 {
     let ramp = |x: f64| 0.5 - 0.5 * (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos();
     ramp((u - DELAY) / RISE) * ramp((1.0 - u) / FALL)

@@ -225,7 +225,7 @@ fn a_perturbed_demonstration_detours_its_reach_only_and_keeps_the_clean_targets(
     assert_eq!(pa.steps, pb.steps);
     assert!(pa.perturbation.is_empty());
     assert_eq!(pb.perturbation.len(), pb.steps.len());
-    let reach = pb.segment(Segment::ToPreGrasp).unwrap().steps;
+    let reach = (pb.segment(Segment::ToPreGrasp).unwrap().steps.0, pb.segment(Segment::Approach).unwrap().steps.1);
     let o = pb.arm.offset();
     let mut peak: f64 = 0.0;
     for (s, v) in pb.perturbation.iter().enumerate() {
@@ -238,8 +238,7 @@ fn a_perturbed_demonstration_detours_its_reach_only_and_keeps_the_clean_targets(
         }
     }
     assert!(peak > 0.2 * sigma && peak < 5.0 * sigma, "peak offset {peak} rad for sigma {sigma}");
-    // The arm ran off the clean path mid-reach and is back by the grasp (the approach
-    // and everything after run as planned).
+    // The arm ran off the clean path mid-reach and is back by the grasp.
     let (mut ja, mut jb) = (Joints(Vec::new()), Joints(Vec::new()));
     let (_, ra) = clean.replay(&a, &BTreeMap::new(), &mut ja).unwrap();
     let (twin_b, rb) = perturbed.replay(&b, &BTreeMap::new(), &mut jb).unwrap();
@@ -257,7 +256,7 @@ fn a_perturbed_demonstration_detours_its_reach_only_and_keeps_the_clean_targets(
 #[test]
 fn a_detour_that_moves_an_object_before_the_grasp_is_rejected() {
     // S3-3's snack bag lies beside the soda bottle; this attempt's wide detour (0.1 rad
-    // per joint) knocks the bottle 4 cm aside on its way to the pre-grasp. Its clean
+    // per joint) knocks the bottle aside on its way to the grasp. Its clean
     // labels would no longer match the scene the cameras saw, so execution rejects it.
     let perturbed = generator("s3", "S3-3").with_perturbation(motion::perturb::ReachPerturbation { sigma_rad: 0.1 });
     let index = perturbed.task_index("S3-3").unwrap();

@@ -526,12 +526,13 @@ pub struct CollectArgs {
     /// scored 54.0 %, on 200 with their repairs 72.0 % (README)
     #[arg(long)]
     no_repair: bool,
-    /// DART-style perturbed demonstrations: each attempt's transit from home to the
-    /// pre-grasp runs with a smooth detour of this standard deviation on each of the
-    /// moving arm's six joints, rad, rising from nothing and fading to nothing at the
-    /// pre-grasp; the recorded actions stay the program's clean targets, so the policy
+    /// DART-style perturbed demonstrations: each attempt's reach (home to pre-grasp to
+    /// grasp) runs with a smooth detour of this standard deviation on each of the moving
+    /// arm's six joints, rad, rising once the arm is under way and fading to nothing at
+    /// the grasp; the recorded actions stay the program's clean targets, so the policy
     /// sees states off the demonstrated path labelled with the way back. An attempt whose
-    /// detour moves an object is rejected. 0: none
+    /// detour moves an object more than 8 mm is rejected. 0: none (README: 0.03 lifted
+    /// S3-1 at 50 per subtask)
     #[arg(long, default_value_t = 0.0)]
     perturb_rad: f64,
 }
