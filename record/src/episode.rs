@@ -54,7 +54,9 @@ pub struct RecordedFrame {
     pub velocity: [f32; DOF],
     /// Joint efforts (N*m).
     pub effort: [f32; DOF],
-    /// The action actually sent (after the limiter).
+    /// The action actually sent (after the limiter). In a DART-perturbed demonstration
+    /// (`embodirsi collect --perturb-rad`) it is the sent action less the detour, so the
+    /// program's clean target: the label, while `state` shows the detoured arm.
     pub action: [f32; DOF],
     /// Active command source.
     pub source: Source,
