@@ -127,7 +127,7 @@ pub fn execute(
     // target), then the step's ticks, each drained and shown to the observer.
     let mut run_step = |twin: &mut Twin, step: usize, observer: &mut dyn TickObserver| -> Result<(), ExecError> {
         if step % 25 == 0 {
-            let targets: [control::JointVector; MAX_CHUNK_LEN] = std::array::from_fn(|i| {
+            let targets: [JointVector; MAX_CHUNK_LEN] = std::array::from_fn(|i| {
                 let clean = program.steps.get(step + i).copied().unwrap_or(last);
                 let offset = program.offset_at(step + i);
                 JointVector(std::array::from_fn(|j| clean[j] + offset[j]))
