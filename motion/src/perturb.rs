@@ -17,7 +17,8 @@
 //! [`crate::execute::MAX_DETOUR_DISTURBANCE_M`] by the grasp is rejected (a clean
 //! approach already nudges S3-1's bottle by 4-6 mm; at 0.03 rad, 3 of 35 S3-1 attempts
 //! and 28 of 78 S3-3 ones were rejected so). Measured on S3 (50 per subtask, README):
-//! the detour through the approach lifts S3-1; one that ends at the pre-grasp does not.
+//! through the approach at 0.03 rad, 61.5 / 57.0 % for two training seeds against
+//! 59.5 / 39.5 % unperturbed; ended at the pre-grasp, no better than unperturbed.
 //! The other arm and both grippers are never perturbed.
 
 use control::JointVector;
@@ -46,8 +47,8 @@ pub struct ReachPerturbation {
 
 impl ReachPerturbation {
     /// Offsets to add to `program`'s sent targets, one per step (zero outside the
-    /// reach), drawn from `seed`. Empty when the program has no reach (a correction's
-    /// program, say) or the spread is zero.
+    /// reach), drawn from `seed`. Empty when the program has no transit and approach
+    /// or the spread is zero.
     pub fn offsets(&self, program: &TimedProgram, seed: u64) -> Vec<JointVector> {
         let (Some(to_pre), Some(approach)) = (program.segment(Segment::ToPreGrasp), program.segment(Segment::Approach))
         else {
