@@ -118,7 +118,10 @@ pub fn execute(
     let lifted_at = end_of(Segment::Lift);
     // A detour is checked where it has faded out (the grasp).
     let detour_end = program.perturbation.iter().rposition(|v| v.0.iter().any(|x| *x != 0.0)).map(|s| s + 1);
-    let poses_at_start: Vec<_> = (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect();
+    let poses_at_start: Vec<_> = match detour_end {
+        Some(_) => (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect(),
+        None => Vec::new(),
+    };
     let transport = program.segment(Segment::Transport).map(|p| ((p.steps.0 + p.steps.1) / 2, p.steps.1));
     let mut events = Vec::new();
     let mut limited = 0;
