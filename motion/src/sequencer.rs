@@ -260,15 +260,23 @@ impl Sequencer<'_> {
         let grasp = need(Role::Grasp)?;
         // Route contraction: when the straight approach has no continuous joint path, a
         // shorter one (the pre-grasp moved towards the grasp) may.
+        // Said as unreachable when no contraction's pre-grasp has an IK solution (a grasp
+        // re-grounded to a toppled object), not as a crooked approach.
         let stored_pre = need(Role::PreGrasp)?;
+        let mut reached = false;
         let (q_pre, down) = CONTRACTIONS
             .iter()
             .find_map(|f| {
                 let pre = grasp.lerp_slerp(&stored_pre, *f);
                 let q_pre = self.solve(&pre, q_now, Role::PreGrasp).ok()?;
+                reached = true;
                 Some((q_pre, self.straight(&routes::densify_segment(&pre, &grasp), &q_pre)?))
             })
-            .ok_or(SequenceError::NotStraight(Segment::Approach))?;
+            .ok_or(if reached {
+                SequenceError::NotStraight(Segment::Approach)
+            } else {
+                SequenceError::Unreachable(Role::PreGrasp)
+            })?;
         let q_grasp = *down.last().unwrap_or(&q_pre);
         segments.push((
             Segment::ToPreGrasp,

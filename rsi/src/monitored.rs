@@ -115,6 +115,19 @@ pub struct MonitoredEpisode {
     pub replay: Option<Replay>,
 }
 
+/// Tilt of the source from how it stood at the start beyond which a failed correction's
+/// record says it toppled, deg. The stored grasps, re-grounded to a toppled object (eq.
+/// recovery_grasp), turn with it and mostly leave the arm's reach.
+pub const TOPPLED_DEG: f64 = 45.0;
+
+/// "the NAME has toppled: N deg from how it stood" when the object's axis `up` (world)
+/// has turned more than [`TOPPLED_DEG`] from `up_at_start`.
+pub fn toppled(name: &str, up_at_start: &nalgebra::Vector3<f64>, up: &nalgebra::Vector3<f64>) -> Option<String> {
+    let cos = up.dot(up_at_start) / (up.norm() * up_at_start.norm()).max(f64::MIN_POSITIVE);
+    let tilt = cos.clamp(-1.0, 1.0).acos().to_degrees();
+    (tilt > TOPPLED_DEG).then(|| format!("the {name} has toppled: {tilt:.0} deg from how it stood"))
+}
+
 /// Runs rollout `number` of task `index` from the p_0 reset drawn with `seed`.
 #[allow(clippy::too_many_arguments)] // each is one independent input of the episode
 pub fn run_monitored(
@@ -142,6 +155,8 @@ pub fn run_monitored(
     };
     let (source_group, target_group) = (groups(compiled.source), groups(compiled.target));
     let reset = twin.reset_sample().offsets();
+    // How the source stood at the start, to say when a failed correction faced it toppled.
+    let source_up_at_start = twin.object_pose(compiled.source).rotation * nalgebra::Vector3::z();
     let watched = Watched::new(&twin, &task, &compiled);
     if options.keep_replay {
         twin.log_commands();
@@ -274,8 +289,14 @@ pub fn run_monitored(
                             Err(rejection) => {
                                 requested += 1;
                                 let _ = client.inputs.enqueue(ControlInput::RecoveryFailed);
-                                let why = format!("no correction could be planned: {rejection}");
-                                correction_failures.push(rejection.to_string());
+                                let mut failure = rejection.to_string();
+                                let up = twin.object_pose(compiled.source).rotation * nalgebra::Vector3::z();
+                                let name = &twin.scene().spec.objects[compiled.source].name;
+                                if let Some(note) = toppled(name, &source_up_at_start, &up) {
+                                    failure += &format!(" ({note})");
+                                }
+                                let why = format!("no correction could be planned: {failure}");
+                                correction_failures.push(failure);
                                 push(&mut events, EpisodeEventKind::RecoveryRequest, why, episode_ticks - 1);
                             }
                         }
@@ -329,4 +350,25 @@ pub fn run_monitored(
         recovery_ticks,
         replay,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    use super::toppled;
+
+    #[test]
+    fn a_failed_correction_says_when_the_object_toppled() {
+        let up = Vector3::z();
+        let tilted = |deg: f64| UnitQuaternion::from_euler_angles(deg.to_radians(), 0.0, 0.0) * up;
+        assert_eq!(toppled("soda_bottle", &up, &tilted(30.0)), None);
+        assert_eq!(
+            toppled("soda_bottle", &up, &tilted(90.0)).as_deref(),
+            Some("the soda_bottle has toppled: 90 deg from how it stood")
+        );
+        // Spinning about its own axis is not toppling.
+        let spun = UnitQuaternion::from_euler_angles(0.0, 0.0, 2.0) * up;
+        assert_eq!(toppled("soda_bottle", &up, &spun), None);
+    }
 }

@@ -30,6 +30,12 @@
 //! The head is cheap beside the encoder: 1024 wide instead of 256 trained 200
 //! demonstrations per subtask for 4 epochs in 29.0 against 27.7 CPU-min, to a lower loss
 //! (0.020 against 0.032), and scored 56.5 against 57.0 %, so 256 stays the default.
+//! Tried and not kept: FiLM of the head's two hidden layers by the task (a gain and an
+//! offset per task and unit, zero at the start, as RT-1 conditions on language), against
+//! S3-3 failing outright on some initialisations (the hand closes about 12 cm above the
+//! snack bag, 1.6-2.1 s in, while a ridge probe places the bag from the keypoints to
+//! 0.25-0.6 cm, as on a seed that succeeds): on S3 at 50 demonstrations per subtask,
+//! training seed 1 scored 38.5 % (S3-3 2 %) against 39.5 % (0 %) without.
 //!
 //! What limits S3-1 is not what the keypoints hold. A ridge probe from them to where
 //! the bottle was put (`rsi/examples/probe_keypoints.rs`, 5-fold cross-validated over
