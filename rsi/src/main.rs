@@ -167,18 +167,17 @@ pub struct RsiFlags {
     #[arg(long, default_value_t = 96)]
     policy_image_size: usize,
     /// Policy steps (50 Hz) executed from each chunk before the next request, in rollouts
-    /// and evaluations, at most the chunk's length (50: whole chunks). 25, as openpi's
-    /// ALOHA runtime: three of the four R2 checkpoints of this loop measured (S3, 5-40
-    /// demonstrations per subtask) score higher so (19-23 % against 0-6 %), the fourth
-    /// lower (8 against 21 %); the README gives the figures. `eval` and `bench learn`,
-    /// whose 50-demonstration policies do better on whole chunks, keep those by default.
-    #[arg(long, default_value_t = 25, value_parser = clap::value_parser!(u64).range(1..))]
+    /// and evaluations, at most the chunk's length (50: whole chunks; openpi's ALOHA
+    /// runtime: 25). 10 with --temporal-ensemble 0.01, as `eval` and `bench learn`: on S3,
+    /// R0 at the paper's 50 demonstrations per subtask scored 54.0 % so against 37.0 %
+    /// every 25 steps without ensembling, the main job's R2 checkpoint 16.0 against 8.0 %.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     replan_steps: u64,
     /// Temporal ensembling (ACT) of the policy's replies in rollouts and evaluations, or
     /// `off`: each step's target is the mean of every reply's prediction for it, the
     /// older weighted exp(-M) per step more than the newer (ACT: 0.01); cleared after a
-    /// correction. Meant with a short --replan-steps (`bench learn` uses 10 and 0.01).
-    #[arg(long, value_name = "M|off", default_value = "off", value_parser = parse_ensemble)]
+    /// correction. Meant with a short --replan-steps.
+    #[arg(long, value_name = "M|off", default_value = "0.01", value_parser = parse_ensemble)]
     temporal_ensemble: EnsembleFlag,
     /// Policy epochs of each round after R0, which starts from the previous round's
     /// checkpoint (R0 trains --epochs from scratch).
@@ -913,15 +912,16 @@ mod tests {
     }
 
     #[test]
-    fn the_loop_re_asks_every_25_steps_unless_told_otherwise() {
-        assert_eq!(rsi_flags(&[]).replan_steps, 25);
+    fn the_loop_re_asks_every_10_steps_unless_told_otherwise() {
+        assert_eq!(rsi_flags(&[]).replan_steps, 10);
         assert_eq!(rsi_flags(&["--replan-steps", "50"]).replan_steps, 50);
         assert!(Cli::try_parse_from(["embodirsi", "rsi", "--replan-steps", "0"]).is_err());
     }
 
     #[test]
     fn temporal_ensembling_is_a_decay_or_off() {
-        assert_eq!(rsi_flags(&[]).temporal_ensemble, EnsembleFlag(None));
+        assert_eq!(rsi_flags(&[]).temporal_ensemble, EnsembleFlag(Some(0.01)));
+        assert_eq!(rsi_flags(&["--temporal-ensemble", "off"]).temporal_ensemble, EnsembleFlag(None));
         assert_eq!(rsi_flags(&["--temporal-ensemble", "0.02"]).temporal_ensemble, EnsembleFlag(Some(0.02)));
         for bad in ["-0.1", "nan", "soon"] {
             let e = Cli::try_parse_from(["embodirsi", "rsi", &format!("--temporal-ensemble={bad}")]).unwrap_err();
