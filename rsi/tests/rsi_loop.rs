@@ -83,7 +83,10 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
     assert_eq!(rounds.len(), 2);
     assert_eq!(rounds[1]["evaluation"]["tasks"].as_array().unwrap().len(), 4);
     for r in rounds {
-        assert_eq!(r["evaluation"]["setting"], "autonomous (policy only), asked every 10 steps, temporal ensemble m = 0.01");
+        assert_eq!(
+            r["evaluation"]["setting"],
+            "autonomous (policy only), asked every 10 steps, temporal ensemble m = 0.01"
+        );
     }
 
     // Everything valid: all reused.
