@@ -530,8 +530,9 @@ pub struct CollectArgs {
     /// arm's six joints, rad, rising once the arm is under way and fading to nothing at
     /// the grasp; the recorded actions stay the program's clean targets, so the policy
     /// sees states off the demonstrated path labelled with the way back. An attempt whose
-    /// detour moves an object more than 8 mm is rejected. 0: none (README: 0.03 lifted
-    /// S3-1 at 50 per subtask)
+    /// detour moves an object more than 8 mm is rejected. 0: none (README: at 0.03 and 50
+    /// per subtask on S3, 61.5 / 57.0 % for two training seeds against 59.5 / 39.5 %
+    /// unperturbed, mostly from S3-3 on the second seed)
     #[arg(long, default_value_t = 0.0)]
     perturb_rad: f64,
 }
