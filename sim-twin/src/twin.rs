@@ -8,7 +8,7 @@ use rapier3d::prelude::*;
 
 use crate::error::Result;
 use crate::physics::arm::{ArmBodies, ArmDrive, build_arm};
-use crate::physics::convert::{from_vector, to_isometry};
+use crate::physics::convert::{from_vector, to_isometry, to_pose};
 use crate::physics::hull::BoxedHull;
 use crate::physics::objects::{build_object, build_table};
 use crate::physics::{PhysicsState, Workspace, groups};
@@ -244,6 +244,17 @@ impl Twin {
     /// World pose of object `index` (its frame at the bottom-face centre). Training tools only.
     pub fn object_pose(&self, index: usize) -> Isometry3<f64> {
         to_isometry(self.state.bodies[self.objects[index]].position())
+    }
+
+    /// Puts object `index` at `pose` (world frame, its bottom-face centre), at rest:
+    /// for what-if probes of the planners and for tests that need an object where no
+    /// reset puts it (lying on its side, say). Training tools only; a real scene is never
+    /// rearranged this way.
+    pub fn place_object(&mut self, index: usize, pose: &Isometry3<f64>) {
+        let body = &mut self.state.bodies[self.objects[index]];
+        body.set_position(to_pose(pose), true);
+        body.set_linvel(Vector::ZERO, true);
+        body.set_angvel(Vector::ZERO, true);
     }
 
     /// Linear velocity of object `index`, m/s.
