@@ -298,29 +298,44 @@ impl DemoGenerator {
         let first = stored.and_then(|p| self.plan_checked(twin, p, seed));
         let Err(rejection) = first else { return first.map(|t| (t, probed)) };
         match self.repair(twin, task, seed) {
-            (Some(timed), tried) => Ok((timed, probed + tried)),
-            (None, _) => Err(rejection),
+            (Some(timed), tried, _) => Ok((timed, probed + tried)),
+            // Say how the fresh grasps failed too: for an object the policy knocked over
+            // the stored grasp cannot be the whole story.
+            (None, _, Some(fresh)) => Err(Rejection::new(
+                rejection.validator,
+                format!("{}; fresh grasps failed too, the last: {fresh}", rejection.detail),
+            )),
+            (None, _, None) => Err(rejection),
         }
     }
 
     /// Fresh programs (other grasps) of `task` on `twin` as it is, revalidated: up to
     /// [`REPAIR_PROGRAMS`] with the task's arm, then as many with the other arm (a reset
     /// can put the source beyond the task arm's reach, not the other's). The first that
-    /// passes the planning validators, and how many were probed.
-    fn repair(&self, twin: &Twin, task: &CompiledTask, seed: u64) -> (Option<TimedProgram>, usize) {
+    /// passes the planning validators, how many were probed, and the last failure (the
+    /// other arm's, when neither made a program: "no grasp passed screening (...)").
+    fn repair(&self, twin: &Twin, task: &CompiledTask, seed: u64) -> (Option<TimedProgram>, usize, Option<Rejection>) {
         let world = CollisionWorld::from_twin(twin);
         let mut probed = 0;
+        let mut last = None;
         for arm in [task.arm, task.arm.other()] {
             let task = CompiledTask { arm, ..task.clone() };
-            let Ok(fresh) = program::make_programs(twin, &self.model, &world, &task, REPAIR_PROGRAMS) else { continue };
+            let fresh = match program::make_programs(twin, &self.model, &world, &task, REPAIR_PROGRAMS) {
+                Ok(fresh) => fresh,
+                Err(e) => {
+                    last = Some(Rejection::new(Validator::Planning, format!("{arm:?} arm: {e}")));
+                    continue;
+                }
+            };
             for p in &fresh {
                 probed += 1;
-                if let Ok(timed) = self.plan_checked(twin, p, seed) {
-                    return (Some(timed), probed);
+                match self.plan_checked(twin, p, seed) {
+                    Ok(timed) => return (Some(timed), probed, None),
+                    Err(e) => last = Some(Rejection::new(e.validator, format!("{arm:?} arm: {}", e.detail))),
                 }
             }
         }
-        (None, probed)
+        (None, probed, last)
     }
 
     /// One attempt at task `index` with reset `seed` inside `ranges`.
@@ -341,7 +356,7 @@ impl DemoGenerator {
         if planned.is_err() && self.repair_attempts {
             // Repair: fresh programs on the measured scene, revalidated; the first that
             // passes wins, else the stored program's rejection stands.
-            if let (Some(timed), _) = self.repair(&twin, task, seed) {
+            if let (Some(timed), ..) = self.repair(&twin, task, seed) {
                 planned = Ok(timed);
                 repaired = true;
             }

@@ -173,7 +173,7 @@ pub fn execute(
         }
         if Some(step) == lifted_at {
             let rise = twin.object_pose(source).translation.z - start_z;
-            let wanted = 0.5 * crate::routes::LIFT_M;
+            let wanted = 0.5 * program.lift_m;
             let touching = twin.fingers_touch(program.arm, source);
             if rise < wanted || !touching {
                 let why = if touching {

@@ -26,6 +26,11 @@ pub const PALM_BEHIND_TCP_M: f64 = 0.03;
 pub const PRE_GRASP_BACKOFF_M: f64 = 0.10;
 /// Straight lift after closing, m.
 pub const LIFT_M: f64 = 0.14;
+/// The lower lift a part lying on its side is also tried with, after [`LIFT_M`], m: it
+/// lies 3-4 cm high, and the arm nearest it (S3's left arm, 30 cm behind a knocked-over
+/// bottle) reaches no straight-down tool pose more than 12-16 cm above the table there;
+/// the route then rises on its way to the place.
+pub const LYING_LIFT_M: f64 = 0.08;
 
 /// Which way the fingers come at the part.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
@@ -51,6 +56,9 @@ pub struct GraspCandidate {
     pub span: f64,
     /// Score in (0, 1]: higher is better (straighter approach, more centred).
     pub quality: f64,
+    /// How far the object is lifted straight up after the close, m: [`LIFT_M`], or for a
+    /// part lying on its side also [`LYING_LIFT_M`].
+    pub lift: f64,
 }
 
 impl GraspCandidate {
@@ -212,11 +220,75 @@ fn bases(shape: &ShapeSpec) -> Vec<Base> {
     out
 }
 
+/// Tilt from upright beyond which a round part counts as lying on its side, rad.
+pub const LYING_TILT_RAD: f64 = std::f64::consts::FRAC_PI_4;
+/// Height of the tool point above a lying round part's axis, m: the pads, reaching
+/// [`PAD_DEPTH_M`] below it, close on the widest section, 1.1 cm clear of the table
+/// for a 28 mm radius, with the palm 1 cm over the part's top.
+pub const LYING_GRIP_ABOVE_AXIS_M: f64 = 0.008;
+
+/// Radius and length (m) of a round part that stands on its end: a cylinder or an
+/// upright capsule.
+pub fn round_part(shape: &ShapeSpec) -> Option<(f64, f64)> {
+    match *shape {
+        ShapeSpec::Cylinder { radius, height } => Some((radius, height)),
+        ShapeSpec::Capsule { radius, length, axis: Axis::Z } => Some((radius, length)),
+        _ => None,
+    }
+}
+
+/// True when `shape` at `pose` is a round part lying on its side (its axis more than
+/// [`LYING_TILT_RAD`] from vertical): a bottle the policy knocked over.
+pub fn lies_on_side(shape: &ShapeSpec, pose: &Isometry3<f64>) -> bool {
+    round_part(shape).is_some() && (pose.rotation * Vector3::z()).z < LYING_TILT_RAD.cos()
+}
+
+/// The untilted grasps of a round part lying on its side at `pose`, best first: from
+/// above, the jaws across its axis, at its middle and then 2 cm to either side along a
+/// long part (the stored grasps of the upright part, carried to it by eq.
+/// recovery_grasp, come at it from below or along its axis). Measured on S3's soda
+/// bottle laid at 11 poses where policies leave it, arms at home: 3 corrections plan and
+/// put it on the shelf; the rest fail on reach (the left arm's, near its base), on the
+/// shelf beside the bottle (the open jaws), or slip in the pads. Slides of 4 cm and a
+/// 6 cm pre-grasp backoff let more plan but fewer hold (2 of 11).
+fn lying_bases(shape: &ShapeSpec, pose: &Isometry3<f64>) -> Vec<Base> {
+    let Some((radius, length)) = round_part(shape) else { return Vec::new() };
+    if 2.0 * radius > MAX_SPAN_M {
+        return Vec::new();
+    }
+    // World up in the object frame, and its part across the axis (the object's z).
+    let up = pose.rotation.inverse() * Vector3::z();
+    let Some(up_across) = Vector3::new(up.x, up.y, 0.0).try_normalize(1e-9) else { return Vec::new() };
+    let travel = Vector3::z().cross(&up_across);
+    let slide = if length / 2.0 > 0.06 { vec![0.0, 0.02, -0.02] } else { vec![0.0] };
+    slide
+        .into_iter()
+        .enumerate()
+        .map(|(i, s)| Base {
+            kind: GraspKind::TopDown,
+            point: Vector3::z() * (length / 2.0 + s) + up_across * LYING_GRIP_ABOVE_AXIS_M,
+            travel,
+            span: 2.0 * radius,
+            centred: 1.0 - 0.05 * i as f64,
+        })
+        .collect()
+}
+
 /// Every candidate of object `shape` at `object_pose`: each base grasp in both finger
 /// directions, through the tilts, best first. Not yet screened for reach or clearance.
+/// A round part lying on its side has grasps of its own ([`lies_on_side`]).
 pub fn candidates(shape: &ShapeSpec, object_pose: &Isometry3<f64>) -> Vec<GraspCandidate> {
     let mut out = Vec::new();
-    for base in bases(shape) {
+    let mut all = Vec::new();
+    if lies_on_side(shape, object_pose) {
+        // Its own grasps first; the upright part's, carried to it, after them.
+        // Each with the full lift, then with the lower one.
+        for lift in [LIFT_M, LYING_LIFT_M] {
+            all.extend(lying_bases(shape, object_pose).into_iter().map(|b| (b, lift)));
+        }
+    }
+    all.extend(bases(shape).into_iter().map(|b| (b, LIFT_M)));
+    for (base, lift) in all {
         for flip in [1.0, -1.0] {
             let world_travel = object_pose.rotation * (base.travel * flip);
             let world_point = object_pose * Point3::from(base.point);
@@ -231,15 +303,18 @@ pub fn candidates(shape: &ShapeSpec, object_pose: &Isometry3<f64>) -> Vec<GraspC
                         Translation3::from(world_point.coords),
                         approach_rotation(&world_travel, tilt, cross),
                     );
-                    // Straight approaches score best; a flipped wrist a little less.
+                    // Straight approaches score best; a flipped wrist a little less; a lower
+                    // lift after every full one.
                     let straight = if base.kind == GraspKind::Side { 1.5 - tilt.abs() } else { tilt.abs() };
+                    let low = if lift < LIFT_M { 0.4 } else { 1.0 };
                     let quality =
-                        base.centred * (1.0 - 0.25 * straight - 0.3 * cross.abs()) * (1.0 - 0.01 * (1.0 - flip));
+                        low * base.centred * (1.0 - 0.25 * straight - 0.3 * cross.abs()) * (1.0 - 0.01 * (1.0 - flip));
                     out.push(GraspCandidate {
                         kind: base.kind,
                         tcp_in_object: object_pose.inverse() * world,
                         span: base.span,
                         quality: quality.max(1e-3),
+                        lift,
                     });
                 }
             }
@@ -310,7 +385,7 @@ pub fn screen(
             continue;
         }
         let lift =
-            Isometry3::from_parts(Translation3::from(at.translation.vector + Vector3::z() * LIFT_M), at.rotation);
+            Isometry3::from_parts(Translation3::from(at.translation.vector + Vector3::z() * grasp.lift), at.rotation);
         let poses = [grasp.pre_grasp(&pose, PRE_GRASP_BACKOFF_M), at, lift];
         let mut q = [[0.0; 6]; 3];
         let mut from = *near;
@@ -391,6 +466,41 @@ mod tests {
             let cross = (g.tcp_in_object.rotation * Vector3::x()).z.abs().asin();
             assert!(cross < 0.25, "tilted {cross:.2} rad across the travel: {g:?}");
         }
+    }
+
+    #[test]
+    fn a_bottle_lying_on_its_side_is_grasped_from_above_across_its_middle_first() {
+        let bottle = ShapeSpec::Cylinder { radius: 0.028, height: 0.13 };
+        // Knocked over towards +x and rolled a little about its axis: its bottom face's
+        // centre at the radius above the table, its axis along world +x.
+        let lying = Isometry3::from_parts(
+            Translation3::new(0.3, 0.28, 0.028),
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2)
+                * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.4),
+        );
+        assert!(lies_on_side(&bottle, &lying) && !lies_on_side(&bottle, &Isometry3::translation(0.3, 0.28, 0.0)));
+        let c = candidates(&bottle, &lying);
+        let best = c[0].tcp(&lying);
+        assert_eq!(c[0].kind, GraspKind::TopDown);
+        let approach = best.rotation * Vector3::z();
+        assert!((approach + Vector3::z()).norm() < 1e-9, "straight down: {approach:?}");
+        let travel = best.rotation * Vector3::x();
+        assert!(travel.x.abs() < 1e-9 && travel.z.abs() < 1e-9, "across the axis, level: {travel:?}");
+        // Over the middle of the axis, 8 mm above it: the pads close on the widest section.
+        let at = best.translation.vector;
+        assert!((at - Vector3::new(0.3 + 0.065, 0.28, 0.028 + LYING_GRIP_ABOVE_AXIS_M)).norm() < 1e-9, "{at:?}");
+        assert!((c[0].span - 0.056).abs() < 1e-12);
+        // The full lift first; each also with the lower lift, after every full one.
+        assert_eq!(c[0].lift, LIFT_M);
+        let first_low = c.iter().position(|g| g.lift == LYING_LIFT_M).unwrap();
+        let n_lying = lying_bases(&bottle, &lying).len() * 2 * TILTS.len();
+        assert!(c[..first_low].iter().filter(|g| g.lift == LIFT_M).count() >= n_lying, "{first_low}");
+        // The upright bottle's own grasps are still there, after these.
+        let upright = candidates(&bottle, &Isometry3::identity());
+        assert!(upright.iter().all(|g| g.lift == LIFT_M));
+        assert_eq!(c.len(), upright.len() + n_lying * 2);
+        // And an upright bottle's candidates are what they were: the side grasp first.
+        assert_eq!(upright[0].kind, GraspKind::Side);
     }
 
     #[test]

@@ -282,8 +282,6 @@ pub fn make_programs_with(
     let shift = place_slack(&source.shape, &target.shape, task.relation, upright);
     let adjustments: Vec<Isometry3<f64>> = places.iter().flat_map(|p| routes::place_adjustments(p, shift)).collect();
     let to_base = twin.station().mount(arm).inverse();
-    let lift_z = source_pose.translation.z + routes::LIFT_M;
-    let bypass = bypass_height(twin, task, lift_z);
     let heights: Vec<(f64, f64)> = approaches.iter().flat_map(|a| a.heights()).collect();
     let sequencer = Sequencer { model, world, mount: *twin.station().mount(arm), home: twin.station().home, seed: 0 };
     let q_now = sim_twin::Station::arm_joints(&twin.measured_state().position, arm);
@@ -301,7 +299,8 @@ pub fn make_programs_with(
                 // The place pose decides most candidates: solve it first, from the lift.
                 let place_tcp = adjusted * s.grasp.tcp_in_object;
                 let Some(q_place) = kinematics::solve_quick(model, &(to_base * place_tcp), &s.q[2]) else { continue };
-                let route = ObjectRoute::new(source_pose, *adjusted, *pre_place, bypass);
+                let bypass = bypass_height(twin, task, source_pose.translation.z + s.grasp.lift);
+                let route = ObjectRoute::new(source_pose, *adjusted, s.grasp.lift, *pre_place, bypass);
                 let wps = waypoints(&s.grasp, &route, *retract, &source_pose, &target_pose);
                 let mut q = q_place;
                 let reachable =

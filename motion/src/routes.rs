@@ -14,6 +14,8 @@ use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use sim_twin::scene::shapes::Interior;
 use sim_twin::scene::{Relation, ShapeSpec};
 
+use crate::grasps;
+
 /// Largest translation between consecutive route poses, m.
 pub const MAX_STEP_M: f64 = 0.01;
 /// Largest rotation between consecutive route poses, rad.
@@ -54,14 +56,20 @@ pub struct ObjectRoute {
 }
 
 impl ObjectRoute {
-    /// The route from `start` to `place` through lift and a pre-place `pre_place_m` (m)
-    /// straight above the place, and through a bypass at `bypass_z` (m, the object
-    /// frame's height) when given.
-    pub fn new(start: Isometry3<f64>, place: Isometry3<f64>, pre_place_m: f64, bypass_z: Option<f64>) -> ObjectRoute {
+    /// The route from `start` to `place` through a lift `lift_m` (m, [`LIFT_M`] unless
+    /// the grasp says otherwise) and a pre-place `pre_place_m` (m) straight above the
+    /// place, and through a bypass at `bypass_z` (m, the object frame's height) when given.
+    pub fn new(
+        start: Isometry3<f64>,
+        place: Isometry3<f64>,
+        lift_m: f64,
+        pre_place_m: f64,
+        bypass_z: Option<f64>,
+    ) -> ObjectRoute {
         let up = |p: &Isometry3<f64>, dz: f64| {
             Isometry3::from_parts(Translation3::from(p.translation.vector + Vector3::z() * dz), p.rotation)
         };
-        let lift = up(&start, LIFT_M);
+        let lift = up(&start, lift_m);
         let pre = up(&place, pre_place_m);
         let mut keys = vec![(RoutePoint::Start, start), (RoutePoint::Lift, lift)];
         if let Some(z) = bypass_z.filter(|z| *z > lift.translation.z.max(pre.translation.z)) {
@@ -187,9 +195,34 @@ pub fn place_poses(
     };
     let poses = rotations
         .into_iter()
-        .map(|r| Isometry3::from_parts(Translation3::new(centre.x, centre.y, top + gap), r))
+        .map(|r| match lying_middle(source, &r) {
+            // A bottle lying on its side: its middle over the centre, its lowest side
+            // `gap` above the support (its frame is at one end, not underneath).
+            Some((middle, below)) => {
+                let want = Vector3::new(centre.x, centre.y, top + gap + below);
+                Isometry3::from_parts(Translation3::from(want - r * middle), r)
+            }
+            None => Isometry3::from_parts(Translation3::new(centre.x, centre.y, top + gap), r),
+        })
         .collect();
     (poses, false)
+}
+
+/// For a round part lying on its side at `rotation` ([`grasps::lies_on_side`]): the
+/// middle of its axis in its own frame, and how far its lowest point is below that
+/// middle, m. `None` for anything else (its frame is then at the bottom of its footprint).
+fn lying_middle(shape: &ShapeSpec, rotation: &UnitQuaternion<f64>) -> Option<(Vector3<f64>, f64)> {
+    if !grasps::lies_on_side(shape, &Isometry3::from_parts(Translation3::identity(), *rotation)) {
+        return None;
+    }
+    let (radius, length) = grasps::round_part(shape)?;
+    let up = (rotation * Vector3::z()).z.abs();
+    // The end circles' lowest points; a capsule's caps are spheres about their centres.
+    let below = match shape {
+        ShapeSpec::Capsule { .. } => (length / 2.0 - radius) * up + radius,
+        _ => length / 2.0 * up + radius * (1.0 - up * up).sqrt(),
+    };
+    Some((Vector3::z() * (length / 2.0), below))
 }
 
 /// Bounded SE(3) adjustments of a place pose, smallest first: planar shifts of up to
@@ -223,7 +256,7 @@ mod tests {
             Translation3::new(0.45, -0.1, 0.05),
             UnitQuaternion::from_euler_angles(1.2, 0.0, 0.4),
         );
-        let route = ObjectRoute::new(a, b, PRE_PLACE_M, Some(0.3));
+        let route = ObjectRoute::new(a, b, LIFT_M, PRE_PLACE_M, Some(0.3));
         let dense = route.densify(0, route.keys.len() - 1);
         assert_eq!(dense.first(), Some(&a));
         assert_eq!(dense.last(), Some(&b));
@@ -241,6 +274,7 @@ mod tests {
         let route = ObjectRoute::new(
             Isometry3::translation(0.3, 0.2, 0.0),
             Isometry3::translation(0.4, 0.0, 0.06),
+            LIFT_M,
             PRE_PLACE_M,
             None,
         );
@@ -277,5 +311,29 @@ mod tests {
             place_poses(&pen, &Isometry3::identity(), Relation::Inside, &tray, &Isometry3::translation(0.4, 0.0, 0.0));
         assert!(!upright);
         assert!(((flat[0].rotation * Vector3::x()).y.abs() - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_bottle_lying_on_its_side_is_put_on_a_shelf_lying_with_its_middle_over_the_centre() {
+        let bottle = ShapeSpec::Cylinder { radius: 0.028, height: 0.13 };
+        let shelf = ShapeSpec::Box { size: [0.16, 0.32, 0.1] };
+        let lying = Isometry3::from_parts(
+            Translation3::new(0.3, 0.28, 0.028),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.5)
+                * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), FRAC_PI_2),
+        );
+        let shelf_at = Isometry3::translation(0.46, 0.2, 0.0);
+        let (places, upright) = place_poses(&bottle, &lying, Relation::OnTopOf, &shelf, &shelf_at);
+        assert!(!upright);
+        let place = places[0];
+        assert!(place.rotation.angle_to(&lying.rotation) < 1e-12, "it keeps lying as it was");
+        // The axis' middle over the shelf's centre, the bottle's lowest side 6 mm above its top.
+        let middle = place * Point3::new(0.0, 0.0, 0.065);
+        assert!((middle.x - 0.46).abs() < 1e-9 && (middle.y - 0.2).abs() < 1e-9, "{middle:?}");
+        assert!((middle.z - 0.028 - 0.106).abs() < 1e-9, "{middle:?}");
+        // Standing, it is placed by its bottom face as before.
+        let (standing, _) =
+            place_poses(&bottle, &Isometry3::translation(0.3, 0.28, 0.0), Relation::OnTopOf, &shelf, &shelf_at);
+        assert!((standing[0].translation.vector - Vector3::new(0.46, 0.2, 0.106)).norm() < 1e-9);
     }
 }

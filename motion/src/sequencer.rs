@@ -95,6 +95,8 @@ pub struct TimedProgram {
     pub tcp_in_object: Isometry3<f64>,
     /// Where the object should come to rest (world, re-grounded to the target).
     pub place_pose: Isometry3<f64>,
+    /// How far the lift raises the object, m (the grasp's [`crate::grasps::GraspCandidate::lift`]).
+    pub lift_m: f64,
     /// Offsets added to `steps` when executed, one per step, or empty for none (a
     /// DART-perturbed demonstration, [`crate::perturb`]: the arm runs `steps + offset`,
     /// the recorded action is `steps`).
@@ -383,7 +385,9 @@ impl Sequencer<'_> {
         segments.push((Segment::Settle, vec![home_q], 1.0, false, false));
 
         let place_pose = object_at(&place_tcp);
-        Ok(self.time(arm, segments, program.grasp.tcp_in_object, place_pose))
+        let mut timed = self.time(arm, segments, program.grasp.tcp_in_object, place_pose);
+        timed.lift_m = program.grasp.lift;
+        Ok(timed)
     }
 
     /// Samples every segment at 50 Hz into 14-joint targets.
@@ -446,6 +450,14 @@ impl Sequencer<'_> {
             let last = steps.len().saturating_sub(1).max(first);
             planned.push(PlannedSegment { segment, path, opening: open, carrying, joint_space, steps: (first, last) });
         }
-        TimedProgram { arm, steps, segments: planned, tcp_in_object, place_pose, perturbation: Vec::new() }
+        TimedProgram {
+            arm,
+            steps,
+            segments: planned,
+            tcp_in_object,
+            place_pose,
+            lift_m: crate::routes::LIFT_M,
+            perturbation: Vec::new(),
+        }
     }
 }

@@ -193,6 +193,43 @@ fn a_bottle_beyond_the_task_arms_reach_is_repaired_with_the_other_arm() {
     assert!(g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap().accepted());
 }
 
+#[test]
+fn a_correction_picks_a_knocked_over_bottle_up_from_above_and_sets_it_on_the_shelf() {
+    // A policy that knocks the soda bottle over leaves it lying beside the left arm. The
+    // stored grasp, from above near its top, carried to the lying bottle (eq.
+    // recovery_grasp), would come at it from below the table; the correction instead grasps it across its middle from above with the
+    // nearer arm and puts it on the shelf lying down, which the predicate accepts.
+    let g = generator("s3", "S3-1");
+    let index = g.task_index("S3-1").unwrap();
+    let task = g.tasks()[index].clone();
+    let mut twin = g.twin(1, &BTreeMap::new()).unwrap();
+    let lying = Isometry3::from_parts(
+        Translation3::new(0.3, 0.276, 0.028),
+        nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -std::f64::consts::FRAC_PI_4)
+            * nalgebra::UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2),
+    );
+    twin.place_object(task.source, &lying);
+    for _ in 0..100 {
+        twin.step();
+    }
+    let pose = twin.object_pose(task.source);
+    assert!((pose.rotation * Vector3::z()).z.abs() < 0.05, "it lies on its side: {pose:?}");
+    let stored = g.program(index).as_ref().unwrap();
+    let carried = (pose * stored.grasp.tcp_in_object).rotation * Vector3::z();
+    assert!(carried.z > 0.0, "the stored grasp, carried along, approaches upwards: {carried:?}");
+    let (plan, probed) = g.plan_correction(&twin, index, 1).unwrap();
+    assert!(probed > 1, "the stored grasp, re-grounded, does not plan");
+    assert_eq!(plan.arm, control::Arm::Left);
+    let approach = (pose * plan.tcp_in_object).rotation * Vector3::z();
+    assert!(approach.z < -0.8, "from above: {approach:?}");
+    let spec = twin.scene().spec.tasks[index].clone();
+    let settings = control::LoopConfig::default().validate().unwrap();
+    let report = motion::execute::execute(&mut twin, &settings, &plan, &spec, task.source, &mut ()).unwrap();
+    assert!(report.success.success, "{}", report.success.reason);
+    let up = twin.object_pose(task.source).rotation * Vector3::z();
+    assert!(up.z.abs() < 0.3, "it lies on the shelf: {up:?}");
+}
+
 /// The moving arm's measured joints at every step's first tick.
 struct Joints(Vec<control::JointVector>);
 
