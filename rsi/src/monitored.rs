@@ -117,7 +117,9 @@ pub struct MonitoredEpisode {
 
 /// Tilt of the source from how it stood at the start beyond which a failed correction's
 /// record says it toppled, deg. The stored grasps, re-grounded to a toppled object (eq.
-/// recovery_grasp), turn with it and mostly leave the arm's reach.
+/// recovery_grasp), turn with it and mostly leave the arm's reach; a round part lying on
+/// its side has grasps of its own ([`motion::grasps::lies_on_side`]), and the note says
+/// what the failure faced when those fail too.
 pub const TOPPLED_DEG: f64 = 45.0;
 
 /// "the NAME has toppled: N deg from how it stood" when the object's axis `up` (world)

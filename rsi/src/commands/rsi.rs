@@ -177,9 +177,12 @@ pub fn bench_rsi(args: &BenchRsiArgs) -> Result<bool> {
     }
     let md = write_reports(&args.out, &adaptive, &pairs)?;
     emit(&md);
+    let budgets = match &args.flags.schedule {
+        Some(text) => format!("the schedule {text} (new+retained per subtask and round)"),
+        None => format!("the paper's divided by {} per subtask", args.flags.budget_divisor),
+    };
     emit(&format!(
-        "budgets: the paper's divided by {} per subtask; {} evaluation episodes per subtask; {:.1} min wall; reports in {}",
-        args.flags.budget_divisor,
+        "budgets: {budgets}; {} evaluation episodes per subtask; {:.1} min wall; reports in {}",
         args.flags.eval_episodes,
         t0.elapsed().as_secs_f64() / 60.0,
         args.out.display()
