@@ -1,12 +1,14 @@
 //! The collision world: the table and the objects where the twin has them, and each
 //! arm's link shapes (exactly the twin's colliders, in their link frames) placed by
-//! forward kinematics at a configuration to test.
+//! forward kinematics at a configuration to test. Each arm is also an obstacle to the
+//! other, where the twin has it now: a program moves one arm while the other holds its
+//! pose ([`crate::sequencer::Sequencer::start_pose`]), and the twin's arms collide.
 
 use control::Arm;
 use nalgebra::Isometry3;
 use rapier3d::geometry::SharedShape;
 use rapier3d::math::Pose;
-use rapier3d::parry::bounding_volume::BoundingVolume;
+use rapier3d::parry::bounding_volume::{Aabb, BoundingVolume};
 use rapier3d::parry::query;
 use sim_twin::Twin;
 use sim_twin::physics::convert::{to_isometry, to_pose};
@@ -14,7 +16,7 @@ use sim_twin::physics::convert::{to_isometry, to_pose};
 /// A shape fixed in the world.
 #[derive(Clone)]
 pub struct Obstacle {
-    /// `table` or the object's name.
+    /// `table`, the object's name, or `left_arm` / `right_arm` (an arm's links).
     pub name: String,
     /// World pose.
     pub pose: Pose,
@@ -36,7 +38,10 @@ struct LinkShape {
 pub struct CollisionWorld {
     obstacles: Vec<Obstacle>,
     /// World bounding boxes of the obstacles (same order).
-    obstacle_aabbs: Vec<rapier3d::parry::bounding_volume::Aabb>,
+    obstacle_aabbs: Vec<Aabb>,
+    /// Each arm's links (base included) where the twin has them, as obstacles to the
+    /// other arm, with their bounding boxes.
+    arm_obstacles: [(Vec<Obstacle>, Vec<Aabb>); 2],
     arms: [Vec<LinkShape>; 2],
     model: sim_twin::model::ArmModel,
     mounts: [Isometry3<f64>; 2],
@@ -84,11 +89,29 @@ impl CollisionWorld {
                 })
                 .collect::<Vec<_>>()
         });
+        let arm_obstacles = Arm::BOTH.map(|arm| {
+            let bodies = twin.arm_bodies(arm);
+            let name = match arm {
+                Arm::Left => "left_arm",
+                Arm::Right => "right_arm",
+            };
+            let links: Vec<Obstacle> = std::iter::once(bodies.base)
+                .chain(bodies.links.iter().copied())
+                .flat_map(|body| p.bodies[body].colliders().iter())
+                .map(|h| {
+                    let c = &p.colliders[*h];
+                    Obstacle { name: name.into(), pose: *c.position(), shape: c.shared_shape().clone() }
+                })
+                .collect();
+            let boxes = links.iter().map(|o| o.shape.compute_aabb(&o.pose)).collect();
+            (links, boxes)
+        });
         let station = twin.station();
         let obstacle_aabbs = obstacles.iter().map(|o| o.shape.compute_aabb(&o.pose)).collect();
         CollisionWorld {
             obstacles,
             obstacle_aabbs,
+            arm_obstacles,
             arms,
             model: station.model.clone(),
             mounts: [*station.mount(Arm::Left), *station.mount(Arm::Right)],
@@ -112,9 +135,16 @@ impl CollisionWorld {
         out
     }
 
-    /// The obstacles.
+    /// The scene's obstacles: the table and the objects.
     pub fn obstacles(&self) -> &[Obstacle] {
         &self.obstacles
+    }
+
+    /// What `arm` can hit: the scene's obstacles and the other arm's links, each with
+    /// its world bounding box.
+    pub fn obstacles_against(&self, arm: Arm) -> impl Iterator<Item = (&Obstacle, &Aabb)> {
+        let (links, boxes) = &self.arm_obstacles[arm_index(arm.other())];
+        self.obstacles.iter().zip(&self.obstacle_aabbs).chain(links.iter().zip(boxes))
     }
 
     /// World poses of `arm`'s link shapes at joint angles `q` (rad) and gripper `opening`.
@@ -130,15 +160,16 @@ impl CollisionWorld {
             .collect()
     }
 
-    /// Smallest distance, m, between `arm` at (`q`, `opening`) and every obstacle whose
-    /// name is not in `ignore` (an object being grasped, say); 0 when touching or
-    /// penetrating. The base is left out (it stands on the table).
+    /// Smallest distance, m, between `arm` at (`q`, `opening`) and every obstacle it can
+    /// hit ([`Self::obstacles_against`]) whose name is not in `ignore` (an object being
+    /// grasped, say); 0 when touching or penetrating. The base is left out (it stands on
+    /// the table).
     pub fn clearance(&self, arm: Arm, q: &[f64; 6], opening: f64, ignore: &[&str]) -> f64 {
         let mut best = f64::INFINITY;
         let links = self.placed(arm, q, opening);
         let base_shapes = self.arms[arm_index(arm)].iter().filter(|s| s.link == 0).count();
         for (pose, shape) in links.iter().skip(base_shapes) {
-            for o in self.obstacles.iter().filter(|o| !ignore.contains(&o.name.as_str())) {
+            for (o, _) in self.obstacles_against(arm).filter(|(o, _)| !ignore.contains(&o.name.as_str())) {
                 if let Ok(d) = query::distance(pose, shape.as_ref(), &o.pose, o.shape.as_ref()) {
                     best = best.min(d.distance as f64);
                 }
@@ -168,7 +199,7 @@ impl CollisionWorld {
     }
 
     /// True when `arm` at (`q`, `opening`) keeps more than `margin` m from every obstacle
-    /// not in `ignore` (base left out). The same verdict as `clearance(..) > margin`,
+    /// it can hit that is not in `ignore` (base left out). The same verdict as `clearance(..) > margin`,
     /// faster: pairs whose bounding boxes are farther apart than the margin are skipped.
     pub fn is_free(&self, arm: Arm, q: &[f64; 6], opening: f64, ignore: &[&str], margin: f64) -> bool {
         let links = self.placed(arm, q, opening);
@@ -176,7 +207,7 @@ impl CollisionWorld {
         let m = margin as f32;
         for (pose, shape) in links.iter().skip(base_shapes) {
             let link_box = shape.compute_aabb(pose).loosened(m);
-            for (o, obstacle_box) in self.obstacles.iter().zip(&self.obstacle_aabbs) {
+            for (o, obstacle_box) in self.obstacles_against(arm) {
                 if ignore.contains(&o.name.as_str()) || !link_box.intersects(obstacle_box) {
                     continue;
                 }

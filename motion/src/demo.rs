@@ -268,7 +268,7 @@ impl DemoGenerator {
             model: &self.model,
             world: &world,
             mount: *twin.station().mount(arm),
-            home: twin.station().home,
+            home: Sequencer::start_pose(twin, arm),
             seed,
         };
         let timed = sequencer

@@ -283,7 +283,8 @@ pub fn make_programs_with(
     let adjustments: Vec<Isometry3<f64>> = places.iter().flat_map(|p| routes::place_adjustments(p, shift)).collect();
     let to_base = twin.station().mount(arm).inverse();
     let heights: Vec<(f64, f64)> = approaches.iter().flat_map(|a| a.heights()).collect();
-    let sequencer = Sequencer { model, world, mount: *twin.station().mount(arm), home: twin.station().home, seed: 0 };
+    let sequencer =
+        Sequencer { model, world, mount: *twin.station().mount(arm), home: Sequencer::start_pose(twin, arm), seed: 0 };
     let q_now = sim_twin::Station::arm_joints(&twin.measured_state().position, arm);
     let mut out = Vec::new();
     let mut used = vec![false; screened.len()];

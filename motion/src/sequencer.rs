@@ -158,13 +158,27 @@ pub struct Sequencer<'a> {
     pub world: &'a CollisionWorld,
     /// Base pose of the moving arm (world).
     pub mount: Isometry3<f64>,
-    /// The 14-joint pose the program starts from and returns to.
+    /// The 14 joints the program is timed against: the moving arm's entries are the home
+    /// it returns to, the other arm's where that arm holds throughout
+    /// ([`Sequencer::start_pose`]).
     pub home: JointVector,
     /// Planner seed (per episode).
     pub seed: u64,
 }
 
 impl Sequencer<'_> {
+    /// [`Sequencer::home`] for a program of `arm` on `twin`: the station's home for `arm`,
+    /// the targets in force for the other arm, which holds where it was told to be (after
+    /// a reset that is its home; in a correction, where the policy left it). Never a
+    /// jump home that no planner checked.
+    pub fn start_pose(twin: &Twin, arm: Arm) -> JointVector {
+        let mut out = twin.targets();
+        let o = arm.offset();
+        let n = control::joint::ARM_DOF;
+        out.0[o..o + n].copy_from_slice(&twin.station().home.0[o..o + n]);
+        out
+    }
+
     fn solve(&self, pose: &Isometry3<f64>, near: &[f64; 6], role: Role) -> Result<[f64; 6], SequenceError> {
         let broad = matches!(role, Role::PreGrasp | Role::Bypass | Role::Retract);
         let to_base = self.mount.inverse();

@@ -123,8 +123,8 @@ pub fn swept_object(
         })
     };
     let near: Vec<&str> = world
-        .obstacles()
-        .iter()
+        .obstacles_against(program.arm)
+        .map(|(o, _)| o)
         .filter(|o| o.name != source_name && near_at_start(o))
         .map(|o| o.name.as_str())
         .collect();
@@ -137,7 +137,7 @@ pub fn swept_object(
         let motion = next.translation.vector - pose.translation.vector;
         let velocity = rapier3d::math::Vector::new(motion.x as f32, motion.y as f32, motion.z as f32);
         let lifting_off = *segment == Segment::Lift && pose.translation.z - start_z < 0.03;
-        for o in world.obstacles() {
+        for (o, _) in world.obstacles_against(program.arm) {
             let name = o.name.as_str();
             let exempt = name == source_name
                 || (near.contains(&name) && (lifting_off || (*segment == Segment::Lift && name != "table")))

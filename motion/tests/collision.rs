@@ -56,3 +56,51 @@ fn the_table_is_contact_and_the_air_is_clearance() {
     assert_eq!(w.segment_clearance(Arm::Left, &above, &inside, 1.0, &[], 0.02), 0.0);
     assert!(w.segment_clearance(Arm::Left, &above, &above, 1.0, &[], 0.02) > 0.02);
 }
+
+/// Drives `arm` in the twin from its home to `q` (rad) over 1.5 s and holds it 0.5 s.
+fn drive(t: &mut Twin, arm: Arm, q: &[f64; 6]) {
+    let home = t.station().home;
+    let mut to = home;
+    to.0[arm.offset()..arm.offset() + 6].copy_from_slice(q);
+    let steps = 1000;
+    for k in 1..=steps {
+        t.write_command(&control::JointCommand::position(home.lerp(&to, k as f64 / steps as f64))).unwrap();
+        t.step();
+    }
+}
+
+#[test]
+fn the_other_arm_is_an_obstacle_where_the_twin_has_it() {
+    let mut t = twin();
+    let at_home = CollisionWorld::from_twin(&t);
+    // The left arm reaches out over the table; the right arm's tool is put where the left
+    // arm's wrist now is.
+    drive(&mut t, Arm::Left, &[0.0, 1.4, -1.1, 0.0, 0.4, 0.0]);
+    let reached = CollisionWorld::from_twin(&t);
+    let wrist = t.link_poses(Arm::Left)[5].translation.vector;
+    assert!(wrist.z > 0.08, "the left wrist is up over the table: {wrist:?}");
+    let model = &t.station().model;
+    let mount = t.station().mount(Arm::Right);
+    let mut best: Option<([f64; 6], f64)> = None;
+    for a in -20..=20 {
+        for b in 0..=30 {
+            for c in 0..=30 {
+                let q = [a as f64 * 0.08, b as f64 * 0.1, -(c as f64) * 0.1, 0.0, 0.0, 0.0];
+                let d = ((mount * model.forward_kinematics(&q, 1.0).tcp).translation.vector - wrist).norm();
+                if best.is_none_or(|(_, e)| d < e) {
+                    best = Some((q, d));
+                }
+            }
+        }
+    }
+    let (q, d) = best.unwrap();
+    assert!(d < 0.03, "the right tool comes within {d} m of the left wrist");
+    let scene: Vec<&str> = t.scene().spec.objects.iter().map(|o| o.name.as_str()).chain(["table"]).collect();
+    assert_eq!(reached.clearance(Arm::Right, &q, 1.0, &scene), 0.0, "the right arm meets the left");
+    assert!(!reached.is_free(Arm::Right, &q, 1.0, &scene, 0.0));
+    let apart = at_home.clearance(Arm::Right, &q, 1.0, &scene);
+    assert!(apart > 0.02, "with the left arm home the same pose clears it by {apart} m");
+    // An arm is never its own obstacle.
+    let left_q: [f64; 6] = [0.0, 1.4, -1.1, 0.0, 0.4, 0.0];
+    assert!(reached.clearance(Arm::Left, &left_q, 1.0, &scene) > 0.0);
+}

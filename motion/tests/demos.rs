@@ -230,6 +230,49 @@ fn a_correction_picks_a_knocked_over_bottle_up_from_above_and_sets_it_on_the_she
     assert!(up.z.abs() < 0.3, "it lies on the shelf: {up:?}");
 }
 
+#[test]
+fn a_correction_holds_the_other_arm_where_the_policy_left_it_and_plans_around_it() {
+    // The policy left the left arm raised over the table; S3-1's correction is the right
+    // arm's. The left arm holds the pose it was told (no unplanned jump home), the right
+    // arm's motion keeps clear of it, and the task completes.
+    use control::Robot;
+    let g = generator("s3", "S3-1");
+    let index = g.task_index("S3-1").unwrap();
+    let task = g.tasks()[index].clone();
+    assert_eq!(task.arm, control::Arm::Right);
+    let mut twin = g.twin(1, &BTreeMap::new()).unwrap();
+    // The same reset left alone for as long: the objects settle a little either way.
+    let mut alone = g.twin(1, &BTreeMap::new()).unwrap();
+    let home = twin.station().home;
+    let mut raised = home;
+    raised.0[..6].copy_from_slice(&[0.4, 0.8, -0.6, 0.0, 0.3, 0.0]);
+    for k in 1..=1000 {
+        twin.write_command(&control::JointCommand::position(home.lerp(&raised, k as f64 / 1000.0))).unwrap();
+        twin.step();
+        alone.step();
+    }
+    for i in 0..twin.scene().spec.objects.len() {
+        let moved = (twin.object_pose(i).translation.vector - alone.object_pose(i).translation.vector).norm();
+        assert!(moved < 1e-4, "object {i} moved {moved} m as the left arm rose");
+    }
+    let (plan, _) = g.plan_correction(&twin, index, 1).unwrap();
+    assert_eq!(plan.arm, control::Arm::Right);
+    assert!(plan.steps.iter().all(|v| v.0[..7] == raised.0[..7]), "the left arm holds where it was told");
+    let world = CollisionWorld::from_twin(&twin);
+    let scene: Vec<&str> = twin.scene().spec.objects.iter().map(|o| o.name.as_str()).chain(["table"]).collect();
+    let o = control::Arm::Right.offset();
+    let nearest = plan
+        .steps
+        .iter()
+        .map(|v| world.clearance(control::Arm::Right, &v.0[o..o + 6].try_into().unwrap(), v[o + 6], &scene))
+        .fold(f64::INFINITY, f64::min);
+    assert!(nearest > 0.01, "the right arm passes {nearest} m from the left");
+    let spec = twin.scene().spec.tasks[index].clone();
+    let settings = control::LoopConfig::default().validate().unwrap();
+    let report = motion::execute::execute(&mut twin, &settings, &plan, &spec, task.source, &mut ()).unwrap();
+    assert!(report.success.success, "{}", report.success.reason);
+}
+
 /// The moving arm's measured joints at every step's first tick.
 struct Joints(Vec<control::JointVector>);
 

@@ -176,6 +176,12 @@ impl Twin {
         s
     }
 
+    /// The joint targets in force (ALOHA order, rad and gripper 0..1): the last command,
+    /// or the station's home after a reset. Where each arm holds when nothing else is sent.
+    pub fn targets(&self) -> JointVector {
+        self.targets
+    }
+
     /// The scene.
     pub fn scene(&self) -> &Scene {
         &self.scene
