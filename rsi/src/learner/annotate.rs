@@ -110,46 +110,26 @@ pub fn annotate(options: &AnnotateOptions) -> Result<AnnotateReport> {
     // are read and valued on every core (decoding and unfolding the images, not the
     // network, take most of the time); the results keep the dataset's order.
     let bar = super::progress(ds.episodes.len() as u64, "values");
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(ds.episodes.len()).max(1);
-    let per = ds.episodes.len().div_ceil(threads).max(1);
-    type Valued = (Vec<f64>, Vec<control::Source>);
-    let parts: Vec<Result<Vec<Valued>>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = ds
-            .episodes
-            .chunks(per)
-            .map(|chunk| {
-                let (ds, model, camera_index, bar) = (&ds, &model, &camera_index, &bar);
-                scope.spawn(move || {
-                    let mut out = Vec::with_capacity(chunk.len());
-                    for e in chunk {
-                        let task = e.tasks.first().cloned().unwrap_or_default();
-                        let Some(t) = model.task_index(&task) else {
-                            bail!("episode {} has task {task:?}, which the value model was not trained on", e.index);
-                        };
-                        let frames = ds.read_episode(e.index)?;
-                        let values = episode_values(model, &frames, camera_index, t)?;
-                        let a = td_advantages(&values, options.lookahead, None);
-                        out.push((a, frames.iter().map(|f| f.source).collect()));
-                        bar.inc(1);
-                    }
-                    Ok(out)
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a value thread panicked"))))
-            .collect()
-    });
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let valued = crate::parallel::map_in_order(
+        ds.episodes.len(),
+        threads,
+        "value",
+        || Ok(()),
+        |_, i| {
+            let e = &ds.episodes[i];
+            let task = e.tasks.first().cloned().unwrap_or_default();
+            let Some(t) = model.task_index(&task) else {
+                bail!("episode {} has task {task:?}, which the value model was not trained on", e.index);
+            };
+            let frames = ds.read_episode(e.index)?;
+            let a = td_advantages(&episode_values(&model, &frames, &camera_index, t)?, options.lookahead, None);
+            bar.inc(1);
+            Ok((a, frames.iter().map(|f| f.source).collect::<Vec<control::Source>>()))
+        },
+    )?;
     bar.finish_and_clear();
-    let mut advantages: Vec<Vec<f64>> = Vec::with_capacity(ds.episodes.len());
-    let mut sources: Vec<Vec<control::Source>> = Vec::with_capacity(ds.episodes.len());
-    for part in parts {
-        for (a, src) in part? {
-            advantages.push(a);
-            sources.push(src);
-        }
-    }
+    let (advantages, sources): (Vec<Vec<f64>>, Vec<Vec<control::Source>>) = valued.into_iter().unzip();
     let mut by_task: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for (e, a) in ds.episodes.iter().zip(&advantages) {
         by_task.entry(e.tasks.first().cloned().unwrap_or_default()).or_default().extend(a);
