@@ -57,7 +57,7 @@ fn the_table_is_contact_and_the_air_is_clearance() {
     assert!(w.segment_clearance(Arm::Left, &above, &above, 1.0, &[], 0.02) > 0.02);
 }
 
-/// Drives `arm` in the twin from its home to `q` (rad) over 1.5 s and holds it 0.5 s.
+/// Drives `arm` in the twin from its home to `q` (rad), linearly over 2 s (1000 physics steps).
 fn drive(t: &mut Twin, arm: Arm, q: &[f64; 6]) {
     let home = t.station().home;
     let mut to = home;
@@ -69,13 +69,16 @@ fn drive(t: &mut Twin, arm: Arm, q: &[f64; 6]) {
     }
 }
 
+/// The left arm reaching out over the table, rad.
+const LEFT_REACHING: [f64; 6] = [0.0, 1.4, -1.1, 0.0, 0.4, 0.0];
+
 #[test]
 fn the_other_arm_is_an_obstacle_where_the_twin_has_it() {
     let mut t = twin();
     let at_home = CollisionWorld::from_twin(&t);
     // The left arm reaches out over the table; the right arm's tool is put where the left
     // arm's wrist now is.
-    drive(&mut t, Arm::Left, &[0.0, 1.4, -1.1, 0.0, 0.4, 0.0]);
+    drive(&mut t, Arm::Left, &LEFT_REACHING);
     let reached = CollisionWorld::from_twin(&t);
     let wrist = t.link_poses(Arm::Left)[5].translation.vector;
     assert!(wrist.z > 0.08, "the left wrist is up over the table: {wrist:?}");
@@ -101,6 +104,5 @@ fn the_other_arm_is_an_obstacle_where_the_twin_has_it() {
     let apart = at_home.clearance(Arm::Right, &q, 1.0, &scene);
     assert!(apart > 0.02, "with the left arm home the same pose clears it by {apart} m");
     // An arm is never its own obstacle.
-    let left_q: [f64; 6] = [0.0, 1.4, -1.1, 0.0, 0.4, 0.0];
-    assert!(reached.clearance(Arm::Left, &left_q, 1.0, &scene) > 0.0);
+    assert!(reached.clearance(Arm::Left, &LEFT_REACHING, 1.0, &scene) > 0.0);
 }
