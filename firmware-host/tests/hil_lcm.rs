@@ -39,9 +39,10 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
     std::fs::write(
         d.join("run.toml"),
         format!(
-            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[loop]\nmode = \"hil_collection\"\n\
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n{driver}[loop]\nmode = \"hil_collection\"\n\
              [run]\nseconds = 4.0\n[lcm]\nenabled = true\n[recording]\ndataset = {:?}\ntask = \"Hand the pen over.\"\n",
-            d.join("dataset")
+            d.join("dataset"),
+            driver = common::SHARED_CPU_DRIVER,
         ),
     )
     .unwrap();

@@ -5,6 +5,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
+mod common;
+use common::SHARED_CPU_DRIVER;
+
 /// The tests here run real-time processes (the loop, the emulator): one scenario at a
 /// time, so that on a small CI machine they do not starve each other into stale feedback.
 fn serial() -> std::sync::MutexGuard<'static, ()> {
@@ -62,7 +65,7 @@ fn run_config(d: &Path, seconds: f64) -> PathBuf {
     std::fs::write(
         &cfg,
         format!(
-            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[run]\nseconds = {seconds}\nreport = {:?}\n\
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n{SHARED_CPU_DRIVER}[run]\nseconds = {seconds}\nreport = {:?}\n\
              [recording]\nmcap = {:?}\n[motion]\nwaypoints = [{{ at_s = 1.2, position = {g:?} }}, {{ at_s = 2.0, position = {g:?} }}]\n",
             d.join("bus"),
             d.join("report.json"),
@@ -209,7 +212,7 @@ fn run_drives_the_arms_from_an_out_of_process_policy_and_holds_then_stops_when_i
     std::fs::write(
         &cfg,
         format!(
-            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[run]\nseconds = 4.0\n\
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n{SHARED_CPU_DRIVER}[run]\nseconds = 4.0\n\
              [policy]\nspec = \"shm:{name}\"\nprompt = \"hold the pose\"\n",
             d.join("bus")
         ),
@@ -253,7 +256,7 @@ fn leader_arms_on_the_buses_take_over_by_moving_and_the_followers_follow() {
     std::fs::write(
         &run_cfg,
         format!(
-            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[loop]\nmode = \"hil_collection\"\n\
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n{SHARED_CPU_DRIVER}[loop]\nmode = \"hil_collection\"\n\
              [run]\nseconds = 4.0\n[operator]\nleader_arms = true\nleader_takeover_rad = 0.05\n"
         ),
     )
@@ -309,7 +312,7 @@ fn with_wait_for_alignment_a_far_leader_takes_over_only_once_brought_to_the_foll
     std::fs::write(
         &run_cfg,
         format!(
-            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[loop]\nmode = \"hil_collection\"\n\
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n{SHARED_CPU_DRIVER}[loop]\nmode = \"hil_collection\"\n\
              [run]\nseconds = 5.0\n[operator]\nleader_arms = true\nleader_takeover_rad = 0.05\n\
              handover = \"wait_for_alignment\"\nalign_rad = 0.1\n",
             d.join("bus")
@@ -340,7 +343,7 @@ fn an_evaluation_run_scores_trials_from_the_keys_and_refuses_takeover() {
     std::fs::write(
         &run_cfg,
         format!(
-            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[loop]\nmode = \"evaluation\"\n[run]\nseconds = 4.0\n\
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n{SHARED_CPU_DRIVER}[loop]\nmode = \"evaluation\"\n[run]\nseconds = 4.0\n\
              [operator]\nkeyboard = true\n[evaluation]\nreport = {report:?}\ntask = \"S1-4\"\n\
              [recording]\ntask = \"Place the mouse on the mouse pad.\"\ndataset = {:?}\n\
              [motion]\nwaypoints = [{{ at_s = 1.0, position = {g:?} }}]\n",

@@ -5,6 +5,14 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+
+/// A `[driver]` section for the `run` configs of tests against `firmware-host emulate`:
+/// feedback counts as stale after 200 ms instead of the hardware's 25 ms. In CI the
+/// emulator, the loop, a policy server and the test harness share 2 cores, and a 25 ms
+/// gap in the emulator's frames there is the machine, not the driver (one such gap
+/// failed a policy run with a communication fault). The deadline itself is tested in
+/// `lockstep_can.rs`, where the bus runs in lock step with the loop.
+pub const SHARED_CPU_DRIVER: &str = "[driver]\nstale_after_ns = 200000000\n";
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
