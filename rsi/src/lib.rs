@@ -6,7 +6,7 @@
 //! model and advantage labels (`learner`), autonomous evaluation (`eval`), the rounds
 //! that tie them together (`rounds`) and their reports (`report`); `twin_run` runs the
 //! control loop against the twin, `bench` holds the benchmarks, `cpu_time` their CPU
-//! clock.
+//! clock, `malloc_tuning` the allocator settings the batch jobs run with.
 #![warn(missing_docs)]
 
 pub mod attribution;
@@ -15,6 +15,7 @@ pub mod collect;
 pub mod cpu_time;
 pub mod eval;
 pub mod learner;
+pub mod malloc_tuning;
 pub mod monitor;
 pub mod monitored;
 pub mod parallel;

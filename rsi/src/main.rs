@@ -862,10 +862,13 @@ pub struct ServePolicyArgs {
 }
 
 fn main() -> ExitCode {
+    // Before any thread starts, as glibc asks; see the module for the measured effect.
+    let malloc = rsi::malloc_tuning::keep_batch_buffers();
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .init();
+    tracing::debug!(?malloc, "malloc tuning");
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Bench { which: Bench::Loop(args) } => commands::bench::bench_loop(args),

@@ -2,7 +2,9 @@
 //! `manifest.json` with the stage's key (its settings and the manifests of what it was
 //! built from) and its result. A rerun skips a stage whose manifest is there with the
 //! same key and redoes the earliest one that is missing, unfinished or stale; since keys
-//! chain, everything after it is redone too.
+//! chain, everything after it is redone too. The manifest also records how long the
+//! stage took (`wall_s`, `cpu_s`: this process's CPU seconds, all threads), outside the
+//! key, so a finished job shows where its time went.
 
 use std::path::Path;
 
@@ -55,8 +57,14 @@ pub fn stage<T: Serialize + DeserializeOwned>(
         std::fs::remove_dir_all(dir).with_context(|| format!("clearing the stale stage {}", dir.display()))?;
     }
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let (wall_start, cpu_start) = (std::time::Instant::now(), crate::cpu_time::cpu_seconds(libc::RUSAGE_SELF));
     let result = body(dir)?;
-    let text = serde_json::to_string_pretty(&serde_json::json!({ "key": key, "result": result }))?;
+    let wall_s = wall_start.elapsed().as_secs_f64();
+    let cpu_s = crate::cpu_time::cpu_seconds(libc::RUSAGE_SELF) - cpu_start;
+    tracing::info!("{}: {wall_s:.1} s wall, {cpu_s:.1} CPU-s", dir.display());
+    let text = serde_json::to_string_pretty(
+        &serde_json::json!({ "key": key, "result": result, "wall_s": wall_s, "cpu_s": cpu_s }),
+    )?;
     let tmp = dir.join(".manifest.json.tmp");
     std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &manifest).with_context(|| format!("writing {}", manifest.display()))?;
@@ -79,6 +87,10 @@ mod tests {
         };
         let k1 = serde_json::json!({"n": 1});
         assert_eq!(stage(&d, &k1, body).unwrap(), (7, false));
+        let stored: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join(MANIFEST)).unwrap()).unwrap();
+        assert!(stored["wall_s"].as_f64().is_some_and(|s| s >= 0.0), "{stored}");
+        assert!(stored["cpu_s"].as_f64().is_some(), "{stored}");
         assert_eq!(stage(&d, &k1, body).unwrap(), (7, true));
         assert_eq!(runs.get(), 1);
         assert_eq!(stage(&d, &serde_json::json!({"n": 2}), body).unwrap(), (7, false));
