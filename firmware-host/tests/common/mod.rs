@@ -1,20 +1,22 @@
 //! Test support: the official LCM (python, from PyPI, which ships lcm-gen) in its own
-//! virtual environment, made on first use, and a network namespace to run LCM tests in.
+//! virtual environment, made on first use, a network namespace to run LCM tests in, and
+//! the driver settings of runs against the emulator on a shared CI machine.
 
 // Each test binary uses part of this.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 /// A `[driver]` section for the `run` configs of tests against `firmware-host emulate`:
 /// feedback counts as stale after 200 ms instead of the hardware's 25 ms. In CI the
 /// emulator, the loop, a policy server and the test harness share 2 cores, and a 25 ms
 /// gap in the emulator's frames there is the machine, not the driver (one such gap
 /// failed a policy run with a communication fault). The deadline itself is tested in
-/// `lockstep_can.rs`, where the bus runs in lock step with the loop.
+/// `lockstep_can.rs` (a 60 ms delay and silent motors are communication faults), where
+/// the bus runs in lock step with the loop.
 pub const SHARED_CPU_DRIVER: &str = "[driver]\nstale_after_ns = 200000000\n";
-use std::process::{Command, Stdio};
-use std::time::Duration;
 
 /// The virtual environment with `lcm` (`bin/python`, `bin/lcm-gen`).
 pub fn lcm_venv() -> PathBuf {
