@@ -1,5 +1,6 @@
 //! `embodirsi`: the EmbodiRSI command line.
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -866,6 +867,8 @@ fn main() -> ExitCode {
     let malloc = rsi::malloc_tuning::keep_batch_buffers();
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
+        // Colour codes only on a terminal, not in a log file or a pipe.
+        .with_ansi(std::io::stderr().is_terminal())
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .init();
     tracing::debug!(?malloc, "malloc tuning");

@@ -61,7 +61,6 @@ pub fn stage<T: Serialize + DeserializeOwned>(
     let result = body(dir)?;
     let wall_s = wall_start.elapsed().as_secs_f64();
     let cpu_s = crate::cpu_time::cpu_seconds(libc::RUSAGE_SELF) - cpu_start;
-    tracing::info!("{}: {wall_s:.1} s wall, {cpu_s:.1} CPU-s", dir.display());
     let text = serde_json::to_string_pretty(
         &serde_json::json!({ "key": key, "result": result, "wall_s": wall_s, "cpu_s": cpu_s }),
     )?;
