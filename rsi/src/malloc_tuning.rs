@@ -5,9 +5,10 @@
 //! `munmap` (or trims the heap top), so every step faults the same pages in again: in
 //! the main job 22 % of the CPU time was system time, 133 M minor page faults. Keeping
 //! those buffers in the heap (the largest mmap threshold glibc accepts, 32 MiB, and no
-//! trimming below 2 GiB of free heap top) took one R0 epoch from 15.7 to 12.4 s of wall
-//! time with bit-identical weights. The price is memory held after a peak; the job's
-//! peak RSS is about 1 GB.
+//! trimming below 2 GiB of free heap top) took one R0 epoch from 28.8-29.1 to 23.4 s of
+//! wall time (0.81x) and its minor faults from 1.3 M to 0.14 M, with bit-identical
+//! weights. The price is memory held after a peak: the main job's peak RSS rose from
+//! 0.93 to 1.24 GB.
 //!
 //! The process's own `GLIBC_TUNABLES` malloc settings win: when the user set any, this
 //! leaves malloc alone.
