@@ -65,7 +65,7 @@ fn run_config(d: &Path, seconds: f64) -> PathBuf {
     std::fs::write(
         &cfg,
         format!(
-            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n{SHARED_CPU_DRIVER}[run]\nseconds = {seconds}\nreport = {:?}\n\
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[run]\nseconds = {seconds}\nreport = {:?}\n\
              [recording]\nmcap = {:?}\n[motion]\nwaypoints = [{{ at_s = 1.2, position = {g:?} }}, {{ at_s = 2.0, position = {g:?} }}]\n",
             d.join("bus"),
             d.join("report.json"),

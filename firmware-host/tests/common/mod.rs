@@ -13,7 +13,8 @@ use std::time::Duration;
 /// feedback counts as stale after 200 ms instead of the hardware's 25 ms. In CI the
 /// emulator, the loop, a policy server and the test harness share 2 cores, and a 25 ms
 /// gap in the emulator's frames there is the machine, not the driver (one such gap
-/// failed a policy run with a communication fault). The deadline itself is tested in
+/// failed a policy run with a communication fault). Not for `run_config`: its e-stop test
+/// needs the 100 ms bus-off to age the feedback past the deadline. The deadline itself is tested in
 /// `lockstep_can.rs` (a 60 ms delay and silent motors are communication faults), where
 /// the bus runs in lock step with the loop.
 pub const SHARED_CPU_DRIVER: &str = "[driver]\nstale_after_ns = 200000000\n";
