@@ -44,8 +44,9 @@ pub fn keep_batch_buffers() -> MallocTuning {
 
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 fn apply() -> MallocTuning {
-    // SAFETY: mallopt only changes the allocator's parameters; it is called before any
-    // other thread exists, as glibc asks.
+    // SAFETY: mallopt only changes the allocator's parameters, under glibc's own lock
+    // (the unit test calls it beside other threads). `main` calls it first so that
+    // every allocation of the job sees the settings.
     let mmap = unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) };
     let trim = unsafe { libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) };
     if mmap == 1 && trim == 1 { MallocTuning::Applied } else { MallocTuning::Refused }
@@ -69,9 +70,11 @@ mod tests {
     #[test]
     fn after_tuning_an_8_mib_buffer_comes_from_the_heap_not_from_mmap() {
         assert_eq!(apply(), MallocTuning::Applied);
-        // glibc's default threshold is 128 KiB (dynamic up to 32 MiB after frees), so an
-        // 8 MiB buffer would be mapped on its own. Other tests' threads only map chunks of
-        // 32 MiB or more now, which would show as a rise of at least that much.
+        // glibc's default threshold is 128 KiB, so an 8 MiB buffer would be mapped on its
+        // own, unless an earlier free of a mapped chunk had already raised the dynamic
+        // threshold past it: the assertion above on mallopt's answer is the check that
+        // always bites. Other tests' threads only map chunks of 32 MiB or more now, which
+        // would show as a rise of at least that much.
         let before = mmapped_bytes();
         let buffer = std::hint::black_box(vec![1u8; 8 << 20]);
         let during = mmapped_bytes();
