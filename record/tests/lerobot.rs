@@ -241,6 +241,17 @@ fn a_streamed_episode_is_written_in_row_groups_and_an_abandoned_one_leaves_nothi
     assert_eq!(ds.info.total_tasks, 2);
     assert_eq!(ds.read_episode(0).unwrap(), long);
     assert_eq!(ds.read_episode(1).unwrap(), frames(15, 1.0));
+    // Images on every 4th frame only: those frames whole, the others every field but images.
+    let sparse = ds.read_episode_where(0, &|k| k % 4 == 0).unwrap();
+    assert_eq!(sparse.len(), long.len());
+    for (k, (got, full)) in sparse.iter().zip(&long).enumerate() {
+        if k % 4 == 0 {
+            assert_eq!(got, full, "frame {k}");
+        } else {
+            assert!(got.images.is_empty(), "frame {k} has images");
+            assert_eq!(RecordedFrame { images: full.images.clone(), ..got.clone() }, *full, "frame {k}");
+        }
+    }
     // Mismatched task at finish is refused and leaves the dataset as it was.
     let mut ep = w.begin_episode("a").unwrap();
     ep.push(frames(1, 0.0).remove(0)).unwrap();

@@ -423,6 +423,15 @@ impl Dataset {
     /// All frames of committed episode `index`, images decoded to RGB. Columns LeRobot's
     /// datasets lack (velocity, intervention, control_source) read as zeros / false / policy.
     pub fn read_episode(&self, index: u64) -> Result<Vec<RecordedFrame>> {
+        self.read_episode_where(index, &|_| true)
+    }
+
+    /// All frames of committed episode `index`, as [`Dataset::read_episode`], but with
+    /// images only on the frames (0-based within the episode) that `with_images` keeps;
+    /// the others carry none. Decoding PNG frames is most of a read, and a learner that
+    /// samples every 4th frame needs every frame's state and action but a quarter of
+    /// the images.
+    pub fn read_episode_where(&self, index: u64, with_images: &dyn Fn(usize) -> bool) -> Result<Vec<RecordedFrame>> {
         let e = self.episodes.iter().find(|e| e.index == index).ok_or_else(|| {
             RecordError::invalid(self.root.join("meta/episodes"), format!("no committed episode {index}"))
         })?;
@@ -479,12 +488,13 @@ impl Dataset {
                 if ep[r] as u64 != index {
                     continue;
                 }
-                let mut imgs = Vec::with_capacity(cameras.len());
-                for b in &images {
+                let k = frames.len();
+                let keep = with_images(k);
+                let mut imgs = Vec::with_capacity(if keep { cameras.len() } else { 0 });
+                for b in images.iter().filter(|_| keep) {
                     imgs.push(decode_png(b.value(r), &path)?);
                 }
-                for (c, (_, h, w)) in cameras.iter().enumerate().filter(|_| video) {
-                    let k = frames.len();
+                for (c, (_, h, w)) in cameras.iter().enumerate().filter(|_| video && keep) {
                     imgs.push(CameraImage { width: *w, height: *h, rgb: std::mem::take(&mut decoded[c][k]) });
                 }
                 let source = match sources.as_ref().map(|s| s[r].as_str()) {

@@ -8,6 +8,7 @@ use anyhow::{Context, Result, bail};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use policy_bridge::protocol::ObservationView;
+use rayon::prelude::*;
 
 use super::checkpoint::{CheckpointPaths, ModelKind, PolicyConfig, ROBOT_DOF};
 use super::network::{PolicyNet, unfold, unfolded_len};
@@ -102,10 +103,6 @@ impl Model {
         let plane = shape.image_size * shape.image_size;
         let image_len = 3 * shape.cameras * plane;
         let (encoders, per_encoder) = (shape.encoders(), shape.cameras_per_encoder());
-        let row = unfolded_len(per_encoder);
-        let mut unfolded: Vec<Vec<f32>> =
-            (0..encoders).map(|_| Vec::with_capacity(inputs.len() * self.net.cells() * row)).collect();
-        let mut pixels = Vec::with_capacity(image_len);
         let mut low = Vec::with_capacity(inputs.len() * shape.low_dim());
         for input in inputs {
             if input.images.len() != image_len || input.state.len() != ROBOT_DOF || input.task >= shape.tasks {
@@ -118,12 +115,6 @@ impl Model {
                     shape.tasks
                 );
             }
-            pixels.clear();
-            pixels.extend(input.images.iter().map(|v| pixel(*v)));
-            for (e, out) in unfolded.iter_mut().enumerate() {
-                let span = 3 * per_encoder * plane;
-                unfold(&pixels[e * span..(e + 1) * span], 3 * per_encoder, shape.image_size, out);
-            }
             low.extend(input.state.iter().enumerate().map(|(d, v)| self.config.state_norm.apply(d, *v)));
             low.extend((0..shape.tasks).map(|t| if t == input.task { 1.0 } else { 0.0 }));
             low.push(if input.advantage { 1.0 } else { -1.0 });
@@ -132,7 +123,16 @@ impl Model {
             }
         }
         let b = inputs.len();
-        let unfolded: Vec<f32> = unfolded.concat();
+        let row = unfolded_len(per_encoder);
+        let (span, per_sample) = (3 * per_encoder * plane, self.net.cells() * row);
+        let value: [f32; 256] = std::array::from_fn(|v| pixel(v as u8));
+        // Encoder after encoder (camera-major), sample after sample within each, unfolded
+        // on every core: serial, it was a tenth of a training step.
+        let mut unfolded = vec![0.0f32; encoders * b * per_sample];
+        unfolded.par_chunks_mut(per_sample).enumerate().for_each(|(j, out)| {
+            let (e, i) = (j / b, j % b);
+            unfold(&inputs[i].images[e * span..(e + 1) * span], 3 * per_encoder, shape.image_size, &value, out);
+        });
         Ok((
             Tensor::from_vec(unfolded, (encoders * b * self.net.cells(), row), &self.device)?,
             Tensor::from_vec(low, (b, shape.low_dim()), &self.device)?,

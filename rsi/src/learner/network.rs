@@ -57,9 +57,11 @@
 //! demonstrations per subtask: [`NetShape::keypoint_gain`] scores lower, training-state
 //! noise within the training seeds' spread (README, "Figures so far").
 
-use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_core::{D, DType, Device, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 use serde::{Deserialize, Serialize};
+
+use super::linear_ops::{add_bias, data_matmul_t};
 
 /// Sizes of the network (stored in the checkpoint's `policy.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -168,21 +170,38 @@ pub fn unfolded_len(cameras: usize) -> usize {
     3 * cameras * WINDOW * WINDOW
 }
 
-/// Unfolds one CHW image (`channels` planes of `size` x `size`, already normalized)
-/// into `(size / PATCH)^2` rows of `channels * WINDOW^2` values, zero outside the image.
-pub fn unfold(chw: &[f32], channels: usize, size: usize, out: &mut Vec<f32>) {
+/// Unfolds one CHW image (`channels` planes of `size` x `size` u8 pixels, each mapped
+/// through `value`, the input normalisation) into `(size / PATCH)^2` rows of
+/// `channels * WINDOW^2` values, zero outside the image. `out` holds exactly that.
+pub fn unfold(chw: &[u8], channels: usize, size: usize, value: &[f32; 256], out: &mut [f32]) {
     let g = size / PATCH;
     let pad = (WINDOW - PATCH) / 2;
+    let mut at = 0;
     for gy in 0..g {
         for gx in 0..g {
+            // The window's first column; a window inside the image copies whole runs.
+            let x0 = (gx * PATCH) as isize - pad as isize;
+            let inside_x = x0 >= 0 && x0 as usize + WINDOW <= size;
             for c in 0..channels {
                 let plane = &chw[c * size * size..(c + 1) * size * size];
                 for wy in 0..WINDOW {
+                    let run = &mut out[at..at + WINDOW];
+                    at += WINDOW;
                     let y = (gy * PATCH + wy) as isize - pad as isize;
-                    for wx in 0..WINDOW {
-                        let x = (gx * PATCH + wx) as isize - pad as isize;
-                        let inside = y >= 0 && x >= 0 && (y as usize) < size && (x as usize) < size;
-                        out.push(if inside { plane[y as usize * size + x as usize] } else { 0.0 });
+                    if y < 0 || y as usize >= size {
+                        run.fill(0.0);
+                        continue;
+                    }
+                    let row = &plane[y as usize * size..(y as usize + 1) * size];
+                    if inside_x {
+                        for (o, p) in run.iter_mut().zip(&row[x0 as usize..x0 as usize + WINDOW]) {
+                            *o = value[usize::from(*p)];
+                        }
+                    } else {
+                        for (wx, o) in run.iter_mut().enumerate() {
+                            let x = x0 + wx as isize;
+                            *o = if x >= 0 && (x as usize) < size { value[usize::from(row[x as usize])] } else { 0.0 };
+                        }
                     }
                 }
             }
@@ -252,9 +271,9 @@ impl PolicyNet {
         for (e, layers) in self.encoders.iter().enumerate() {
             // A narrow along rows of the input (not a variable) is a contiguous view.
             let input = if self.encoders.len() == 1 { unfolded.clone() } else { unfolded.narrow(0, e * rows, rows)? };
-            let h = layers[0].forward(&input)?.relu()?;
-            let h = layers[1].forward(&h)?.relu()?;
-            let maps = layers[2].forward(&h)?; // [B*cells, K]
+            let h = affine(&input, &layers[0], Input::Data)?.relu()?;
+            let h = affine(&h, &layers[1], Input::Computed)?.relu()?;
+            let maps = affine(&h, &layers[2], Input::Computed)?; // [B*cells, K]
             let k = maps.dim(1)?;
             let maps = maps.reshape((b, self.cells(), k))?.transpose(1, 2)?.contiguous()?; // [B, K, cells]
             let p = candle_nn::ops::softmax(&maps, D::Minus1)?;
@@ -270,8 +289,55 @@ impl PolicyNet {
         let b = low.dim(0)?;
         let keypoints = (self.keypoints(unfolded, b)? * f64::from(self.keypoint_gain))?;
         let z = Tensor::cat(&[&keypoints, &low.to_dtype(DType::F32)?], 1)?;
-        let z = self.head[0].forward(&z)?.relu()?;
-        let z = self.head[1].forward(&z)?.relu()?;
-        self.head[2].forward(&z)
+        let z = affine(&z, &self.head[0], Input::Computed)?.relu()?;
+        let z = affine(&z, &self.head[1], Input::Computed)?.relu()?;
+        affine(&z, &self.head[2], Input::Computed)
+    }
+}
+
+/// Where a layer's input comes from: data (no gradient wanted) or the network.
+#[derive(Clone, Copy, PartialEq)]
+enum Input {
+    Data,
+    Computed,
+}
+
+/// `x · wᵀ + b` of a linear layer, as `Linear::forward` computes it, through the ops of
+/// [`super::linear_ops`] that skip the gradients nothing reads.
+fn affine(x: &Tensor, layer: &Linear, input: Input) -> Result<Tensor> {
+    let bias = layer.bias().ok_or_else(|| candle_core::Error::Msg("a layer of the network has no bias".into()))?;
+    let product = match input {
+        Input::Data => data_matmul_t(x, layer.weight())?,
+        Input::Computed => x.matmul(&layer.weight().t()?)?,
+    };
+    add_bias(&product, bias)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unfolding_gives_each_cell_its_zero_padded_window() {
+        let (channels, size) = (3, 16);
+        let chw: Vec<u8> = (0..channels * size * size).map(|i| (i * 37 % 251) as u8).collect();
+        let value: [f32; 256] = std::array::from_fn(|v| v as f32 + 0.5);
+        let (g, pad) = (size / PATCH, (WINDOW - PATCH) / 2);
+        let mut out = vec![f32::NAN; g * g * unfolded_len(1)];
+        unfold(&chw, channels, size, &value, &mut out);
+        let mut zeros = 0;
+        for (i, got) in out.iter().enumerate() {
+            let (cell, rest) = (i / unfolded_len(1), i % unfolded_len(1));
+            let (c, wy, wx) = (rest / (WINDOW * WINDOW), rest / WINDOW % WINDOW, rest % WINDOW);
+            let y = (cell / g * PATCH + wy) as isize - pad as isize;
+            let x = (cell % g * PATCH + wx) as isize - pad as isize;
+            let inside = (0..size as isize).contains(&y) && (0..size as isize).contains(&x);
+            let want =
+                if inside { value[usize::from(chw[c * size * size + y as usize * size + x as usize])] } else { 0.0 };
+            zeros += usize::from(!inside);
+            assert_eq!(got.to_bits(), want.to_bits(), "cell {cell}, channel {c}, window ({wy}, {wx})");
+        }
+        // The border cells' windows reach outside on every side.
+        assert!(zeros > 0 && zeros < out.len() / 2);
     }
 }

@@ -162,7 +162,9 @@ pub fn load(root: &Path, options: &SampleOptions, tasks: Option<&[String]>) -> R
                         let Some(t) = vocabulary.iter().position(|v| *v == task) else {
                             bail!("episode {} has task {task:?}, which the checkpoint was not trained on", e.index);
                         };
-                        let frames = dataset.read_episode(e.index)?;
+                        // Images only where a sample is cut (the targets read every frame).
+                        let stride = options.stride.max(1);
+                        let frames = dataset.read_episode_where(e.index, &|t| t % stride == 0)?;
                         let success = e.meta.success != Some(false);
                         out.append(episode_samples(&frames, camera_index, t as u16, success, options)?);
                         bar.inc(1);
