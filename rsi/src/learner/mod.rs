@@ -8,7 +8,7 @@ pub mod annotate;
 pub mod augment;
 pub mod checkpoint;
 pub mod export;
-pub mod linear_ops;
+pub mod layer_ops;
 pub mod model;
 pub mod network;
 pub mod optim;

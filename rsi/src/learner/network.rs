@@ -61,7 +61,7 @@ use candle_core::{D, DType, Device, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 use serde::{Deserialize, Serialize};
 
-use super::linear_ops::{add_bias, data_matmul_t};
+use super::layer_ops::{add_bias, data_matmul_t, relu};
 
 /// Sizes of the network (stored in the checkpoint's `policy.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -154,6 +154,9 @@ const WIDTH: usize = 64;
 /// cell, made while batching: [`unfold`]) so that the network is matrix products
 /// only, followed by two 1 x 1 convolutions to the keypoint maps. candle's CPU
 /// `conv2d`, `cat` and `narrow` backward passes run 5-8x slower than these products.
+/// The layers go through [`super::layer_ops`], which skips the gradients candle's
+/// autodiff would compute for nothing (the images', among them) and keeps its values
+/// bit for bit.
 /// With [`NetShape::per_camera`] there is one encoder per camera, and the unfolded
 /// input holds every camera's rows in turn (camera-major).
 pub struct PolicyNet {
@@ -271,8 +274,8 @@ impl PolicyNet {
         for (e, layers) in self.encoders.iter().enumerate() {
             // A narrow along rows of the input (not a variable) is a contiguous view.
             let input = if self.encoders.len() == 1 { unfolded.clone() } else { unfolded.narrow(0, e * rows, rows)? };
-            let h = affine(&input, &layers[0], Input::Data)?.relu()?;
-            let h = affine(&h, &layers[1], Input::Computed)?.relu()?;
+            let h = relu(&affine(&input, &layers[0], Input::Data)?)?;
+            let h = relu(&affine(&h, &layers[1], Input::Computed)?)?;
             let maps = affine(&h, &layers[2], Input::Computed)?; // [B*cells, K]
             let k = maps.dim(1)?;
             let maps = maps.reshape((b, self.cells(), k))?.transpose(1, 2)?.contiguous()?; // [B, K, cells]
@@ -289,8 +292,8 @@ impl PolicyNet {
         let b = low.dim(0)?;
         let keypoints = (self.keypoints(unfolded, b)? * f64::from(self.keypoint_gain))?;
         let z = Tensor::cat(&[&keypoints, &low.to_dtype(DType::F32)?], 1)?;
-        let z = affine(&z, &self.head[0], Input::Computed)?.relu()?;
-        let z = affine(&z, &self.head[1], Input::Computed)?.relu()?;
+        let z = relu(&affine(&z, &self.head[0], Input::Computed)?)?;
+        let z = relu(&affine(&z, &self.head[1], Input::Computed)?)?;
         affine(&z, &self.head[2], Input::Computed)
     }
 }
@@ -303,7 +306,7 @@ enum Input {
 }
 
 /// `x · wᵀ + b` of a linear layer, as `Linear::forward` computes it, through the ops of
-/// [`super::linear_ops`] that skip the gradients nothing reads.
+/// [`super::layer_ops`] that skip the gradients nothing reads.
 fn affine(x: &Tensor, layer: &Linear, input: Input) -> Result<Tensor> {
     let bias = layer.bias().ok_or_else(|| candle_core::Error::Msg("a layer of the network has no bias".into()))?;
     let product = match input {

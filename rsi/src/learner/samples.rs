@@ -86,6 +86,9 @@ impl Samples {
 
 /// Box-filters an RGB image (HWC) to `size` x `size` and writes it CHW into `out`.
 pub fn downsample_chw(rgb: &[u8], height: usize, width: usize, size: usize, out: &mut [u8]) {
+    if size > 0 && height % size == 0 && width % size == 0 && rgb.len() >= height * width * 3 {
+        return downsample_by_whole_blocks(rgb, width, height / size, width / size, size, out);
+    }
     for oy in 0..size {
         let (y0, y1) = (oy * height / size, ((oy + 1) * height / size).max(oy * height / size + 1));
         for ox in 0..size {
@@ -102,6 +105,30 @@ pub fn downsample_chw(rgb: &[u8], height: usize, width: usize, size: usize, out:
             let n = ((y1.min(height) - y0) * (x1.min(width) - x0)).max(1) as u32;
             for c in 0..3 {
                 out[c * size * size + oy * size + ox] = ((sum[c] + n / 2) / n) as u8;
+            }
+        }
+    }
+}
+
+/// [`downsample_chw`] where every output pixel is a whole `fy` x `fx` block (96 px
+/// cameras to the network's 48, every frame a learner reads or a policy sees): the same
+/// sums and rounding, without the general case's per-pixel bounds.
+fn downsample_by_whole_blocks(rgb: &[u8], width: usize, fy: usize, fx: usize, size: usize, out: &mut [u8]) {
+    let n = (fy * fx) as u32;
+    let plane = size * size;
+    for oy in 0..size {
+        for ox in 0..size {
+            let mut sum = [0u32; 3];
+            for y in oy * fy..(oy + 1) * fy {
+                let start = (y * width + ox * fx) * 3;
+                for px in rgb[start..start + fx * 3].chunks_exact(3) {
+                    sum[0] += u32::from(px[0]);
+                    sum[1] += u32::from(px[1]);
+                    sum[2] += u32::from(px[2]);
+                }
+            }
+            for c in 0..3 {
+                out[c * plane + oy * size + ox] = ((sum[c] + n / 2) / n) as u8;
             }
         }
     }
@@ -222,6 +249,30 @@ fn episode_samples(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn whole_blocks_give_what_the_general_box_filter_gives() {
+        // 12 x 8 to 4 x 4 (blocks of 3 x 2), values that round both ways.
+        let (h, w) = (12, 8);
+        let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 97 % 256) as u8).collect();
+        let mut fast = vec![0u8; 3 * 16];
+        downsample_chw(&rgb, h, w, 4, &mut fast);
+        let mut general = vec![0u8; 3 * 16];
+        for oy in 0..4 {
+            for ox in 0..4 {
+                for c in 0..3 {
+                    let mut sum = 0u32;
+                    for y in oy * 3..oy * 3 + 3 {
+                        for x in ox * 2..ox * 2 + 2 {
+                            sum += u32::from(rgb[(y * w + x) * 3 + c]);
+                        }
+                    }
+                    general[c * 16 + oy * 4 + ox] = ((sum + 3) / 6) as u8;
+                }
+            }
+        }
+        assert_eq!(fast, general);
+    }
 
     #[test]
     fn downsampling_averages_blocks_into_channel_planes() {

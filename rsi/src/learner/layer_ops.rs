@@ -1,5 +1,5 @@
-//! The network's linear layers as two custom candle ops that skip work candle's
-//! autodiff does and nothing reads. Both give the values and gradients candle's own
+//! The network's layers as custom candle ops that skip work candle's autodiff does
+//! and nothing reads. Both give the values and gradients candle's own
 //! `Linear` gives, bit for bit (tested here, and the training weights were compared
 //! byte for byte against the previous build).
 //!
@@ -12,6 +12,9 @@
 //!   integer divisions per element (its general reduction), which for the encoder's
 //!   [B * cells, 64] biases cost a tenth of a training step; here it is a plain loop
 //!   that adds the rows in the same order.
+//!
+//! - [`relu`]: candle's relu backward makes a zero tensor, compares against it, converts
+//!   the mask to f32 and multiplies: four passes over [B * cells, 64] where one does.
 //!
 //! Together with unfolding on every core (`Model::encode`) they took a training epoch
 //! from 25.2 to 19.9 s on 2 cores (0.79x) before `add_bias`; see the README's figures.
@@ -26,6 +29,11 @@ pub fn data_matmul_t(x: &Tensor, w: &Tensor) -> Result<Tensor> {
 /// `x + b` for `x` [rows, n] and `b` [n], with both gradients.
 pub fn add_bias(x: &Tensor, b: &Tensor) -> Result<Tensor> {
     x.apply_op2(b, AddBias)
+}
+
+/// `max(x, 0)`, whose gradient passes where `x >= 0` (as candle's).
+pub fn relu(x: &Tensor) -> Result<Tensor> {
+    x.apply_op1(Relu)
 }
 
 /// A contiguous f32 slice of a CPU storage, or an error naming `what`.
@@ -67,6 +75,29 @@ impl CustomOp1 for DataMatmulT {
     fn bwd(&self, _w: &Tensor, _y: &Tensor, grad_y: &Tensor) -> Result<Option<Tensor>> {
         // What candle's matmul and transpose backward give `w` for `x.matmul(&w.t())`.
         Ok(Some(self.x.t()?.matmul(grad_y)?.t()?))
+    }
+}
+
+struct Relu;
+
+impl CustomOp1 for Relu {
+    fn name(&self) -> &'static str {
+        "relu"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(storage, layout, "relu's input")?;
+        Ok((CpuStorage::F32(x.iter().map(|v| v.max(0.0)).collect()), layout.shape().clone()))
+    }
+
+    fn bwd(&self, x: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        // candle's: grad * (x >= 0) as f32, so a negative gradient where x < 0 is -0.
+        let passed = with_values(x, |x| {
+            with_values(grad, |g| {
+                g.iter().zip(x).map(|(g, x)| g * if *x >= 0.0 { 1.0 } else { 0.0 }).collect::<Vec<f32>>()
+            })
+        })??;
+        Ok(Some(Tensor::from_vec(passed, x.shape(), &Device::Cpu)?))
     }
 }
 
@@ -133,7 +164,7 @@ mod tests {
         let w2 = Var::from_tensor(&filled(8, 24, 4)?)?;
         let b2 = Var::from_tensor(&filled(1, 8, 5)?.flatten_all()?)?;
         let ours = {
-            let h = add_bias(&data_matmul_t(&x, w1.as_tensor())?, b1.as_tensor())?.relu()?;
+            let h = relu(&add_bias(&data_matmul_t(&x, w1.as_tensor())?, b1.as_tensor())?)?;
             add_bias(&h.matmul(&w2.as_tensor().t()?)?, b2.as_tensor())?
         };
         let theirs = {
