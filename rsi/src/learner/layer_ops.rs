@@ -1,7 +1,7 @@
 //! The network's layers as custom candle ops that skip work candle's autodiff does
-//! and nothing reads. Both give the values and gradients candle's own
-//! `Linear` gives, bit for bit (tested here, and the training weights were compared
-//! byte for byte against the previous build).
+//! and nothing reads. Each gives the values and gradients candle's own `Linear` and
+//! relu give, bit for bit: it reuses candle's products and adds in candle's order
+//! (tested here; the main job's checkpoints also came out byte for byte the same).
 //!
 //! - [`data_matmul_t`]: `x · wᵀ` for a data matrix `x` (the encoder's first layer, whose
 //!   input is the batch's unfolded images). candle's matmul backward computes the
@@ -12,12 +12,12 @@
 //!   integer divisions per element (its general reduction), which for the encoder's
 //!   [B * cells, 64] biases cost a tenth of a training step; here it is a plain loop
 //!   that adds the rows in the same order.
-//!
 //! - [`relu`]: candle's relu backward makes a zero tensor, compares against it, converts
 //!   the mask to f32 and multiplies: four passes over [B * cells, 64] where one does.
 //!
-//! Together with unfolding on every core (`Model::encode`) they took a training epoch
-//! from 25.2 to 19.9 s on 2 cores (0.79x) before `add_bias`; see the README's figures.
+//! With the unfolding on every core (`Model::encode`), the first two took a training
+//! epoch on the main job's R1 data from 28.8 to 16.2 s on 2 cores, and the relu (with a
+//! faster downsampling) a further 0.88x (README, "The built-in policy").
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Device, Layout, Result, Shape, Storage, Tensor};
 
