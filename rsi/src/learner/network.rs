@@ -299,7 +299,7 @@ impl PolicyNet {
 }
 
 /// Where a layer's input comes from: data (no gradient wanted) or the network.
-#[derive(Clone, Copy, PartialEq)]
+#[derive(Clone, Copy)]
 enum Input {
     Data,
     Computed,
