@@ -49,6 +49,8 @@ pub struct LearnBench {
     pub replan_steps: Option<u64>,
     /// Temporal ensembling of the replies (decay per step), see [`RolloutOptions`].
     pub temporal_ensemble: Option<f64>,
+    /// DART reach perturbation of the collection, rad (`collect --perturb-rad`; 0: none).
+    pub perturb_rad: f64,
 }
 
 /// Figures of one budget.
@@ -80,21 +82,40 @@ pub struct BudgetFigures {
 pub struct LearnReport {
     /// Scene.
     pub scene: String,
+    /// What the demonstrations were collected with.
+    pub collection: CollectionKey,
     /// Wall seconds collecting (0 when reused).
     pub collect_s: f64,
     /// Per budget.
     pub budgets: Vec<BudgetFigures>,
 }
 
-/// File in the output folder naming the twin's physics revision its contents were made with.
-const PHYSICS_FILE: &str = "physics_revision";
+/// File in the output folder naming what its demonstrations were collected with.
+const COLLECTION_FILE: &str = "collection.json";
 
-/// Clears demonstrations, checkpoints and evaluations made with another physics revision
-/// (`sim_twin::PHYSICS_REVISION`), so a rerun after an upgrade does not mix them in.
-fn forget_other_physics(out: &Path) -> Result<()> {
-    let marker = out.join(PHYSICS_FILE);
-    let stored = std::fs::read_to_string(&marker).ok().and_then(|s| s.trim().parse::<u32>().ok());
-    if stored == Some(sim_twin::PHYSICS_REVISION) {
+/// What a collection depends on besides the budget: a folder made with any other key is
+/// cleared (demonstrations, checkpoints, evaluations), so a rerun never mixes them in.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct CollectionKey {
+    /// The twin's `sim_twin::PHYSICS_REVISION`.
+    pub physics_revision: u32,
+    /// Arm model.
+    pub arm: ArmKind,
+    /// Collection seed.
+    pub seed: u64,
+    /// Camera image side, px.
+    pub image_size: usize,
+    /// DART reach perturbation, rad (0: none).
+    pub perturb_rad: f64,
+}
+
+/// Clears demonstrations, checkpoints and evaluations made under another [`CollectionKey`]
+/// (another physics revision, arm, seed, image size or perturbation) and records `key`.
+fn forget_other_collection(out: &Path, key: &CollectionKey) -> Result<()> {
+    let marker = out.join(COLLECTION_FILE);
+    let stored: Option<CollectionKey> =
+        std::fs::read_to_string(&marker).ok().and_then(|s| serde_json::from_str(&s).ok());
+    if stored.as_ref() == Some(key) {
         return Ok(());
     }
     if out.exists() {
@@ -103,13 +124,12 @@ fn forget_other_physics(out: &Path) -> Result<()> {
             let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
             if path.is_dir() && (name == "demos" || name.starts_with("ckpt-") || name.starts_with("eval-")) {
                 std::fs::remove_dir_all(&path)
-                    .with_context(|| format!("{} (made with another physics revision)", path.display()))?;
+                    .with_context(|| format!("{} (made under another collection key)", path.display()))?;
             }
         }
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    std::fs::write(&marker, sim_twin::PHYSICS_REVISION.to_string())
-        .with_context(|| format!("writing {}", marker.display()))
+    std::fs::write(&marker, serde_json::to_string_pretty(key)?).with_context(|| format!("writing {}", marker.display()))
 }
 
 /// Runs the benchmark.
@@ -118,7 +138,14 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
     let demos = bench.out.join("demos");
     let stop = std::sync::atomic::AtomicBool::new(false);
     let t0 = std::time::Instant::now();
-    forget_other_physics(&bench.out)?;
+    let key = CollectionKey {
+        physics_revision: sim_twin::PHYSICS_REVISION,
+        arm: bench.arm,
+        seed: bench.seed,
+        image_size: bench.image_size,
+        perturb_rad: bench.perturb_rad,
+    };
+    forget_other_collection(&bench.out, &key)?;
     let have = record::lerobot::Dataset::open(&demos).ok().map(|d| d.episodes.len());
     let wanted = largest * scene.spec.tasks.len();
     let collect_s = if have.is_some_and(|n| n >= wanted) {
@@ -141,7 +168,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             distribution: Default::default(),
             round: 0,
             repair: true,
-            perturb_rad: 0.0,
+            perturb_rad: bench.perturb_rad,
         };
         crate::collect::run::collect(scene.clone(), &options, &stop)?;
         t0.elapsed().as_secs_f64()
@@ -205,28 +232,41 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         });
         previous = Some(ckpt);
     }
-    Ok(LearnReport { scene: scene.spec.name.clone(), collect_s, budgets: figures })
+    Ok(LearnReport { scene: scene.spec.name.clone(), collection: key, collect_s, budgets: figures })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    fn key(perturb_rad: f64) -> CollectionKey {
+        CollectionKey {
+            physics_revision: sim_twin::PHYSICS_REVISION,
+            arm: ArmKind::Piper,
+            seed: 0,
+            image_size: 96,
+            perturb_rad,
+        }
+    }
+
     #[test]
-    fn results_of_another_physics_revision_are_cleared_and_those_of_this_one_kept() {
+    fn results_of_another_collection_are_cleared_and_those_of_this_one_kept() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path();
         for d in ["demos", "ckpt-50", "eval-50", "notes"] {
             std::fs::create_dir_all(out.join(d)).unwrap();
         }
-        std::fs::write(out.join(PHYSICS_FILE), "1").unwrap();
-        forget_other_physics(out).unwrap();
+        let old_physics = CollectionKey { physics_revision: 1, ..key(0.0) };
+        std::fs::write(out.join(COLLECTION_FILE), serde_json::to_string(&old_physics).unwrap()).unwrap();
+        forget_other_collection(out, &key(0.0)).unwrap();
         for d in ["demos", "ckpt-50", "eval-50"] {
-            assert!(!out.join(d).exists(), "{d} was made with revision 1");
+            assert!(!out.join(d).exists(), "{d} was made with physics revision 1");
         }
         assert!(out.join("notes").exists(), "only our own stages are cleared");
         std::fs::create_dir_all(out.join("demos")).unwrap();
-        forget_other_physics(out).unwrap();
-        assert!(out.join("demos").exists(), "made with this revision: kept");
+        forget_other_collection(out, &key(0.0)).unwrap();
+        assert!(out.join("demos").exists(), "made under this key: kept");
+        forget_other_collection(out, &key(0.03)).unwrap();
+        assert!(!out.join("demos").exists(), "unperturbed demonstrations are not a perturbed collection");
     }
 }

@@ -41,6 +41,9 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
     if !(args.state_noise.is_finite() && args.state_noise >= 0.0) {
         bail!("--state-noise: {} is invalid, expected 0 or more standard deviations", args.state_noise);
     }
+    if !(args.gripper_weight.is_finite() && args.gripper_weight > 0.0) {
+        bail!("--gripper-weight: {} is invalid, expected a positive factor", args.gripper_weight);
+    }
     if args.shift_px >= args.image_size / 2 {
         bail!(
             "--shift-px: {} px is invalid, expected less than half the image ({} px)",
@@ -64,6 +67,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         per_camera: args.encoder == crate::CameraEncoder::PerCamera,
         keypoint_gain: args.keypoint_gain,
         state_noise: args.state_noise,
+        gripper_weight: args.gripper_weight,
         hidden: args.hidden,
         horizon: args.horizon,
         stride: args.stride,
@@ -179,6 +183,9 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
     if !(16..=1024).contains(&args.collect_image_size) {
         bail!("--collect-image-size: {} is invalid, expected 16..=1024 px", args.collect_image_size);
     }
+    if !(args.perturb_rad.is_finite() && args.perturb_rad >= 0.0) {
+        bail!("--perturb-rad: {} is invalid, expected a spread of 0 rad or more", args.perturb_rad);
+    }
     let threads = super::bench::threads(args.threads)?;
     let bench = rsi::bench::learn::LearnBench {
         out: args.out.clone(),
@@ -194,12 +201,20 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         max_seconds: args.max_seconds,
         replan_steps: Some(args.replan_steps),
         temporal_ensemble: args.temporal_ensemble.0,
+        perturb_rad: args.perturb_rad,
     };
     let r = rsi::bench::learn::run(&scene, &bench)?;
     let tasks: Vec<String> =
         r.budgets.first().map(|b| b.success_percent.iter().map(|t| t.0.clone()).collect()).unwrap_or_default();
-    let mut table =
-        format!("built-in policy on {} ({} evaluation episodes per subtask)\n", r.scene, args.eval_episodes);
+    let collection = if r.collection.perturb_rad > 0.0 {
+        format!("demonstrations perturbed by {} rad", r.collection.perturb_rad)
+    } else {
+        "unperturbed demonstrations".to_string()
+    };
+    let mut table = format!(
+        "built-in policy on {} ({collection}, {} evaluation episodes per subtask)\n",
+        r.scene, args.eval_episodes
+    );
     table += &format!("{:>8}{:>9}{:>7}{:>10}{:>9}", "demos", "samples", "epochs", "min/epoch", "CPU-min");
     for t in &tasks {
         table += &format!("{t:>8}");
