@@ -2,7 +2,7 @@
 //! of a subtask in a dataset collected by `embodirsi collect` (its `attempts.jsonl` gives
 //! each episode's reset), the tool point of the arm whose gripper is first commanded shut
 //! (world frame, from the recorded joint state), against the source's reset offset; the
-//! last line fits the tool point's x and y on the offset (slope 1: the demonstrations'
+//! last lines fit the tool point's x and y on the offset (slope 1: the demonstrations'
 //! grasps follow the object). The counterpart of `trace_rollout`'s nearest approach, for
 //! the data a policy learns from.
 //!
@@ -50,7 +50,7 @@ fn main() -> Result<()> {
     };
     let instruction = data.task_table()?;
     // Teacher-forced tool positions at the close, per lead.
-    let mut forced: Vec<Vec<[f64; 2]>> = vec![Vec::new(); LEADS.len()];
+    let mut forced: Vec<Vec<[f64; 3]>> = vec![Vec::new(); LEADS.len()];
     let attempts = std::fs::read_to_string(root.join("attempts.jsonl")).context("attempts.jsonl")?;
     let (mut offsets, mut tools) = (Vec::new(), Vec::new());
     for line in attempts.lines() {
@@ -97,18 +97,19 @@ fn main() -> Result<()> {
                 };
                 let chunk = policy.chunk(&obs)?;
                 let at = tool(&chunk[(*lead).min(chunk.len() - 1)], arm);
-                forced[l].push([at.x, at.y]);
+                forced[l].push([at.x, at.y, at.z]);
             }
         }
         println!(
-            "episode {index:4} {arm:?}: reset ({:+.1}, {:+.1}) cm, tool at ({:.1}, {:.1}) cm",
+            "episode {index:4} {arm:?}: reset ({:+.1}, {:+.1}) cm, tool at ({:.1}, {:.1}, {:.1}) cm",
             dx * 1e2,
             dy * 1e2,
             p.x * 1e2,
-            p.y * 1e2
+            p.y * 1e2,
+            p.z * 1e2
         );
         offsets.push([dx, dy]);
-        tools.push([p.x, p.y]);
+        tools.push([p.x, p.y, p.z]);
         if offsets.len() >= most {
             break;
         }
@@ -130,6 +131,20 @@ fn main() -> Result<()> {
                     off * 1e2
                 );
             }
+        }
+    }
+    // Height: not fitted on the reset (it does not move in z), but a policy that closes
+    // above the part shows here as a mean offset.
+    let mean_z = tools.iter().map(|t| t[2]).sum::<f64>() / tools.len().max(1) as f64;
+    println!("z: the demonstrations close with the tool at {:.1} cm on average", mean_z * 1e2);
+    for (lead, at) in LEADS.iter().zip(&forced) {
+        if at.len() == tools.len() && !at.is_empty() {
+            let signed = at.iter().zip(&tools).map(|(a, t)| a[2] - t[2]).sum::<f64>() / at.len() as f64;
+            println!(
+                "   asked {:.1} s before the close: the chunk's tool {:+.2} cm above the demonstration's on average",
+                *lead as f64 / 50.0,
+                signed * 1e2
+            );
         }
     }
     Ok(())
