@@ -288,6 +288,12 @@ pub struct BenchLearnArgs {
     /// steps) against 41.0 % fine-tuned from the 50 checkpoint; another training seed 40.0 %.
     #[arg(long)]
     later_from_scratch: bool,
+    /// Collect DART-style perturbed demonstrations (`collect --perturb-rad`: a smooth
+    /// detour of this standard deviation per joint on each reach, rad, the recorded
+    /// actions the program's clean targets). 0: none. A folder collected with another
+    /// value is cleared and collected again.
+    #[arg(long, default_value_t = 0.0)]
+    perturb_rad: f64,
     #[command(flatten)]
     training: TrainingFlags,
 }
@@ -751,6 +757,12 @@ pub struct TrainingFlags {
     /// 39.5 % without, 49.5 % at 0.3 (seed 0); it shifts where S3-1 fails, not how often.
     #[arg(long, default_value_t = 0.0)]
     state_noise: f32,
+    /// Factor on the two grippers' terms of the policy's L1 action loss (1: every joint
+    /// alike). A gripper shut half a second early costs the loss little and the episode
+    /// everything: on S3 some initialisations close above the snack bag (S3-3) before
+    /// the arm has come down.
+    #[arg(long, default_value_t = 1.0)]
+    gripper_weight: f32,
     /// Give the policy the time since the episode started as an input, as checkpoints
     /// before this flag had (value models always have it). Off by default: on S3 at 50
     /// demonstrations per subtask, 41.5 % success with it, 45.0 % without.

@@ -8,7 +8,7 @@ use control::Source;
 use policy_bridge::protocol::{ImageView, ObservationView};
 use record::lerobot::{DatasetSpec, DatasetWriter};
 use record::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
-use rsi::learner::checkpoint::ModelKind;
+use rsi::learner::checkpoint::{CheckpointPaths, ModelKind};
 use rsi::learner::model::{BuiltinPolicy, Model, SampleInput};
 use rsi::learner::train::{TrainOptions, train};
 
@@ -99,6 +99,7 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         per_camera: false,
         keypoint_gain: 1.0,
         state_noise: 0.0,
+        gripper_weight: 1.0,
         hidden: 64,
         horizon: 10,
         stride: 2,
@@ -290,6 +291,28 @@ fn state_noise_changes_the_training_and_is_stored() {
         m.vars.data().lock().unwrap()["fc1.weight"].as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap()
     };
     assert_ne!(weights(&clean), weights(&noisy), "the noise did not reach the training");
+}
+
+#[test]
+fn the_gripper_weight_changes_the_training_is_stored_and_old_checkpoints_read_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let (plain, heavy) = (dir.path().join("plain"), dir.path().join("heavy"));
+    train(&options(&data, plain.clone(), 1)).unwrap();
+    train(&TrainOptions { gripper_weight: 4.0, ..options(&data, heavy.clone(), 1) }).unwrap();
+    let weights = |m: &Model| {
+        m.vars.data().lock().unwrap()["fc1.weight"].as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    };
+    let (p, h) = (Model::load(&plain).unwrap(), Model::load(&heavy).unwrap());
+    assert_eq!((p.config.gripper_weight, h.config.gripper_weight), (1.0, 4.0));
+    assert_ne!(weights(&p), weights(&h), "the weight did not reach the loss");
+    // A checkpoint written before the weight existed trained every joint alike.
+    let path = CheckpointPaths { dir: plain.clone() }.config();
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    json.as_object_mut().unwrap().remove("gripper_weight");
+    std::fs::write(&path, json.to_string()).unwrap();
+    assert_eq!(Model::load(&plain).unwrap().config.gripper_weight, 1.0);
 }
 
 #[test]

@@ -130,6 +130,10 @@ pub struct PolicyConfig {
     /// joint ([`super::augment::state_noise`]; 0: none, older checkpoints).
     #[serde(default)]
     pub state_noise: f32,
+    /// Factor on the grippers' terms of the L1 action loss (1: every joint alike, as older
+    /// checkpoints trained; [`super::train::TrainOptions::gripper_weight`]).
+    #[serde(default = "unit_weight")]
+    pub gripper_weight: f32,
     /// Learning-rate schedule over the checkpoint's epochs.
     #[serde(default)]
     pub lr_schedule: super::augment::LrSchedule,
@@ -189,6 +193,11 @@ impl PolicyConfig {
         }
         Ok(())
     }
+}
+
+/// Serde default of [`PolicyConfig::gripper_weight`] for checkpoints written before it.
+fn unit_weight() -> f32 {
+    1.0
 }
 
 /// Files of a checkpoint folder.

@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use candle_core::Tensor;
+use control::joint::GRIPPERS;
 use serde::Serialize;
 
 use super::augment::{LrSchedule, ShiftCameras, camera_shifts, shift_cameras, state_noise};
@@ -66,6 +67,10 @@ pub struct TrainOptions {
     /// Gaussian noise on the arm joints of training states, in standard deviations (0:
     /// none).
     pub state_noise: f32,
+    /// Factor on the two grippers' terms of a policy's L1 loss (1: every joint alike).
+    /// A gripper that shuts half a second early costs the loss a few frames of one of 14
+    /// dimensions, but the episode: the arm then carries nothing.
+    pub gripper_weight: f32,
     /// Learning-rate schedule over the epochs.
     pub lr_schedule: LrSchedule,
     /// Threads for reading datasets.
@@ -249,6 +254,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             shift_px: options.shift_px,
             shift_cameras: options.shift_cameras,
             state_noise: options.state_noise,
+            gripper_weight: options.gripper_weight,
             lr_schedule: options.lr_schedule,
             planned_epochs: options.epochs,
             datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),
@@ -313,6 +319,16 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
     let (mut sum, mut batches) = (0.0, 0usize);
     let mut shifted = vec![0u8; batch_size * data.image_len];
     let mut noisy = vec![0f32; batch_size * ROBOT_DOF];
+    // Per output weights of the L1 loss, only when the grippers weigh differently (the
+    // unweighted loss stays the exact computation older checkpoints trained with).
+    let loss_weights = (config.kind == ModelKind::Policy && config.gripper_weight != 1.0)
+        .then(|| {
+            let w: Vec<f32> = (0..chunk_len)
+                .map(|k| if GRIPPERS.contains(&(k % ROBOT_DOF)) { config.gripper_weight } else { 1.0 })
+                .collect();
+            Tensor::from_vec(w, (1, chunk_len), model.device())
+        })
+        .transpose()?;
     for (b, batch) in order.chunks(batch_size).enumerate() {
         let update = (epoch.max(1) as usize - 1) * per_epoch + b;
         adam.lr = config.lr_schedule.rate(config.lr, update as f64 / (updates - 1) as f64);
@@ -358,7 +374,11 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
             target.extend(chunk.iter().enumerate().map(|(k, v)| config.action_norm.apply(k % ROBOT_DOF, *v)));
         }
         let target = Tensor::from_vec(target, (batch.len(), chunk_len), model.device())?;
-        let loss = (model.net.forward(&images, &low)? - target)?.abs()?.mean_all()?;
+        let error = (model.net.forward(&images, &low)? - target)?.abs()?;
+        let loss = match &loss_weights {
+            Some(w) => error.broadcast_mul(w)?.mean_all()?,
+            None => error.mean_all()?,
+        };
         sum += f64::from(loss.to_scalar::<f32>()?);
         batches += 1;
         adam.backward_step(&loss)?;
