@@ -529,7 +529,7 @@ pub struct CollectArgs {
     /// (a fresh grasp, or the other arm), so that every demonstration keeps one arm and
     /// grasp per subtask. Fewer resets are then covered (on S3-1, the far end of the
     /// bottle's range); trained alone on 200 such S3-1 demonstrations the built-in policy
-    /// scored 54.0 %, on 200 with their repairs 72.0 % (README)
+    /// scored 54.0 %, on 200 with their repairs 72.0 % (docs/learner.md)
     #[arg(long)]
     no_repair: bool,
     /// DART-style perturbed demonstrations: each attempt's reach (home to pre-grasp to

@@ -2,7 +2,7 @@
 //! its source object's group (dx, dy from the nominal pose, world frame, cm) over the
 //! scene's admissible range, a success green and a failure red. A boundary in the reset
 //! space shows at a glance (on S3-1 the built-in policy fails nearly every reset that
-//! puts the bottle beyond its nominal x; README, "Figures so far").
+//! puts the bottle beyond its nominal x; docs/learner.md).
 
 use std::path::Path;
 

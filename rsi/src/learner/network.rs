@@ -55,7 +55,7 @@
 //! corrects: DAgger, DART, the RSI loop's corrections). S3-1 fails wherever that leaves
 //! the hand 1.5 cm or more off. Neither input change aimed at it helps on S3 at 50
 //! demonstrations per subtask: [`NetShape::keypoint_gain`] scores lower, training-state
-//! noise within the training seeds' spread (README, "Figures so far").
+//! noise within the training seeds' spread (docs/learner.md).
 
 use candle_core::{D, DType, Device, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
