@@ -93,8 +93,8 @@ pub struct LearnReport {
 /// File in the output folder naming what its demonstrations were collected with.
 const COLLECTION_FILE: &str = "collection.json";
 
-/// What a collection depends on besides the budget: a folder made with any other key is
-/// cleared (demonstrations, checkpoints, evaluations), so a rerun never mixes them in.
+/// What a collection depends on besides the budget, so that a rerun never mixes in
+/// demonstrations made otherwise ([`check_collection`]).
 #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct CollectionKey {
     /// The twin's `sim_twin::PHYSICS_REVISION`.
@@ -109,27 +109,53 @@ pub struct CollectionKey {
     pub perturb_rad: f64,
 }
 
-/// Clears demonstrations, checkpoints and evaluations made under another [`CollectionKey`]
-/// (another physics revision, arm, seed, image size or perturbation) and records `key`.
-fn forget_other_collection(out: &Path, key: &CollectionKey) -> Result<()> {
+/// File of folders written before [`COLLECTION_FILE`]: the physics revision alone (their
+/// collections were never perturbed).
+const LEGACY_PHYSICS_FILE: &str = "physics_revision";
+
+/// Checks that the folder's demonstrations were collected as `key` asks and records `key`.
+/// Stages made with another physics revision are cleared (demonstrations, checkpoints,
+/// evaluations: they no longer describe this twin); a folder collected with other settings
+/// (arm, seed, image size, perturbation) is refused, never cleared, so no collection is
+/// lost to a mistyped flag.
+fn check_collection(out: &Path, key: &CollectionKey) -> Result<()> {
     let marker = out.join(COLLECTION_FILE);
-    let stored: Option<CollectionKey> =
-        std::fs::read_to_string(&marker).ok().and_then(|s| serde_json::from_str(&s).ok());
-    if stored.as_ref() == Some(key) {
-        return Ok(());
-    }
-    if out.exists() {
-        for entry in std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))? {
-            let path = entry?.path();
-            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
-            if path.is_dir() && (name == "demos" || name.starts_with("ckpt-") || name.starts_with("eval-")) {
-                std::fs::remove_dir_all(&path)
-                    .with_context(|| format!("{} (made under another collection key)", path.display()))?;
-            }
-        }
+    let stored: Option<CollectionKey> = match std::fs::read_to_string(&marker) {
+        Ok(text) => Some(serde_json::from_str(&text).with_context(|| format!("{} is not ours", marker.display()))?),
+        // Before the key, only the revision was recorded and nothing was perturbed.
+        Err(_) => std::fs::read_to_string(out.join(LEGACY_PHYSICS_FILE))
+            .ok()
+            .and_then(|s| s.trim().parse::<u32>().ok())
+            .map(|physics_revision| CollectionKey { physics_revision, perturb_rad: 0.0, ..key.clone() }),
+    };
+    match stored {
+        Some(stored) if stored == *key => {}
+        Some(stored) if stored.physics_revision == key.physics_revision => bail!(
+            "{} holds demonstrations collected with {} (this run asks for {}); give another --out or remove the folder",
+            out.display(),
+            serde_json::to_string(&stored)?,
+            serde_json::to_string(key)?
+        ),
+        _ => forget_stages(out)?,
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::write(&marker, serde_json::to_string_pretty(key)?).with_context(|| format!("writing {}", marker.display()))
+}
+
+/// Removes the folder's demonstrations, checkpoints and evaluations (nothing else).
+fn forget_stages(out: &Path) -> Result<()> {
+    if !out.exists() {
+        return Ok(());
+    }
+    for entry in std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))? {
+        let path = entry?.path();
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+        if path.is_dir() && (name == "demos" || name.starts_with("ckpt-") || name.starts_with("eval-")) {
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("{} (made with another physics revision)", path.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// Runs the benchmark.
@@ -145,7 +171,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         image_size: bench.image_size,
         perturb_rad: bench.perturb_rad,
     };
-    forget_other_collection(&bench.out, &key)?;
+    check_collection(&bench.out, &key)?;
     let have = record::lerobot::Dataset::open(&demos).ok().map(|d| d.episodes.len());
     let wanted = largest * scene.spec.tasks.len();
     let collect_s = if have.is_some_and(|n| n >= wanted) {
@@ -250,7 +276,7 @@ mod tests {
     }
 
     #[test]
-    fn results_of_another_collection_are_cleared_and_those_of_this_one_kept() {
+    fn stages_of_another_physics_revision_are_cleared_other_settings_refused_and_a_match_kept() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path();
         for d in ["demos", "ckpt-50", "eval-50", "notes"] {
@@ -258,15 +284,28 @@ mod tests {
         }
         let old_physics = CollectionKey { physics_revision: 1, ..key(0.0) };
         std::fs::write(out.join(COLLECTION_FILE), serde_json::to_string(&old_physics).unwrap()).unwrap();
-        forget_other_collection(out, &key(0.0)).unwrap();
+        check_collection(out, &key(0.0)).unwrap();
         for d in ["demos", "ckpt-50", "eval-50"] {
             assert!(!out.join(d).exists(), "{d} was made with physics revision 1");
         }
         assert!(out.join("notes").exists(), "only our own stages are cleared");
         std::fs::create_dir_all(out.join("demos")).unwrap();
-        forget_other_collection(out, &key(0.0)).unwrap();
+        check_collection(out, &key(0.0)).unwrap();
         assert!(out.join("demos").exists(), "made under this key: kept");
-        forget_other_collection(out, &key(0.03)).unwrap();
-        assert!(!out.join("demos").exists(), "unperturbed demonstrations are not a perturbed collection");
+        let e = check_collection(out, &key(0.03)).unwrap_err();
+        assert!(format!("{e:#}").contains("another --out"), "{e:#}");
+        assert!(out.join("demos").exists(), "a collection made otherwise is refused, not removed");
+    }
+
+    #[test]
+    fn a_folder_from_before_the_key_keeps_its_unperturbed_collection() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path();
+        std::fs::create_dir_all(out.join("demos")).unwrap();
+        std::fs::write(out.join(LEGACY_PHYSICS_FILE), sim_twin::PHYSICS_REVISION.to_string()).unwrap();
+        assert!(check_collection(out, &key(0.03)).is_err(), "it was never perturbed");
+        check_collection(out, &key(0.0)).unwrap();
+        assert!(out.join("demos").exists());
+        assert!(out.join(COLLECTION_FILE).exists(), "the key is recorded from now on");
     }
 }
