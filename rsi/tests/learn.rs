@@ -193,6 +193,13 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     // Without --resume an existing checkpoint is never overwritten.
     let e = train(&options(&data, dir.path().join("split"), 4)).unwrap_err();
     assert!(format!("{e:#}").contains("--resume"), "{e:#}");
+    // A resume continues the checkpoint's own training: asked with other settings it says
+    // which, instead of ignoring them.
+    let other =
+        TrainOptions { resume: true, gripper_weight: 5.0, lr: 1e-3, ..options(&data, dir.path().join("split"), 4) };
+    let e = format!("{:#}", train(&other).unwrap_err());
+    assert!(e.contains("--gripper-weight 1 (asked: 5)") && e.contains("--lr 0.002 (asked: 0.001)"), "{e}");
+    assert!(!e.contains("--seed"), "only what differs is named: {e}");
     let resumed = train(&TrainOptions { resume: true, ..options(&data, dir.path().join("split"), 4) }).unwrap();
     assert_eq!((resumed.epochs, resumed.trained_epochs), (4, 2));
     let straight = Model::load(&dir.path().join("straight")).unwrap();

@@ -2,7 +2,10 @@
 //! and does more data help? Collects the largest budget of validated demonstrations per
 //! subtask once, trains a checkpoint per budget (each larger budget starting from the
 //! previous checkpoint, as the paper's rounds do, or from scratch) and evaluates each with the
-//! autonomous protocol. Every stage is kept on disk and reused by a rerun.
+//! autonomous protocol. Every stage is kept on disk and reused by a rerun; a checkpoint
+//! there that was trained with other settings (another `--gripper-weight`, say) is refused
+//! with the settings named ([`crate::learner::train::differing_settings`]), never reported
+//! as this run's.
 
 use std::path::{Path, PathBuf};
 

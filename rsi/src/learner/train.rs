@@ -157,6 +157,50 @@ fn save(model: &Model, adam: &Adam, paths: &CheckpointPaths) -> Result<()> {
     paths.write_config(&model.config)
 }
 
+/// The training settings in which `options` asks for something other than what the
+/// checkpoint of `config` was trained with, one `--flag checkpoint's (asked: value)` entry
+/// each. A resume continues the checkpoint's own training, so any entry here would be
+/// silently ignored; the epochs, the datasets' readers and `--init` are not settings of
+/// that kind (a resume may ask for more epochs; the datasets are checked on their own).
+pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<String> {
+    fn name<T: Serialize>(v: &T) -> String {
+        serde_json::to_value(v).ok().and_then(|j| j.as_str().map(str::to_owned)).unwrap_or_default()
+    }
+    let encoder = |per_camera: bool| if per_camera { "per-camera" } else { "stacked" }.to_string();
+    let kind = |k: ModelKind| if k == ModelKind::Value { "a value model" } else { "a policy" }.to_string();
+    let value = options.kind == ModelKind::Value;
+    let shape = &config.shape;
+    let pairs: [(&str, String, String); 18] = [
+        ("--value:", kind(config.kind), kind(options.kind)),
+        ("--seed", config.seed.to_string(), options.seed.to_string()),
+        ("--lr", config.lr.to_string(), options.lr.to_string()),
+        ("--batch", config.batch.to_string(), options.batch.to_string()),
+        ("--stride", config.stride.to_string(), options.stride.to_string()),
+        ("--shift-px", config.shift_px.to_string(), options.shift_px.to_string()),
+        ("--shift-cameras", name(&config.shift_cameras), name(&options.shift_cameras)),
+        ("--state-noise", config.state_noise.to_string(), options.state_noise.to_string()),
+        ("--gripper-weight", config.gripper_weight.to_string(), options.gripper_weight.to_string()),
+        ("--lr-schedule", name(&config.lr_schedule), name(&options.lr_schedule)),
+        ("--image-size", shape.image_size.to_string(), options.image_size.to_string()),
+        ("--cameras", config.cameras.join(","), options.cameras.join(",")),
+        ("--keypoints", shape.keypoints.to_string(), options.keypoints.to_string()),
+        ("--encoder", encoder(shape.per_camera), encoder(options.per_camera)),
+        ("--keypoint-gain", shape.keypoint_gain.to_string(), options.keypoint_gain.to_string()),
+        ("--hidden", shape.hidden.to_string(), options.hidden.to_string()),
+        ("--horizon", shape.horizon.to_string(), options.horizon.to_string()),
+        ("--time-input", shape.time_input.to_string(), (options.time_input || value).to_string()),
+    ];
+    let mut out: Vec<String> = pairs
+        .into_iter()
+        .filter(|(_, had, asked)| had != asked)
+        .map(|(flag, had, asked)| format!("{flag} {had} (asked: {asked})"))
+        .collect();
+    if value && config.value_horizon != options.value_horizon.max(1) {
+        out.push(format!("--value-horizon {} (asked: {})", config.value_horizon, options.value_horizon.max(1)));
+    }
+    out
+}
+
 /// Trains (or resumes) and writes the checkpoint after every epoch.
 pub fn train(options: &TrainOptions) -> Result<TrainReport> {
     let paths = CheckpointPaths { dir: options.out.clone() };
@@ -174,6 +218,14 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
                 paths.dir.display(),
                 model.config.datasets,
                 wanted
+            );
+        }
+        let differing = differing_settings(&model.config, options);
+        if !differing.is_empty() {
+            bail!(
+                "{} was trained with other settings ({}): resume with the checkpoint's, or train into another --out",
+                paths.dir.display(),
+                differing.join("; ")
             );
         }
         let mut adam = Adam::new(&model.vars, model.config.lr)?;
