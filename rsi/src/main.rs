@@ -641,7 +641,8 @@ pub struct TrainArgs {
     /// Checkpoint folder to write (must not hold one unless --resume).
     #[arg(long)]
     out: PathBuf,
-    /// Continue the checkpoint in --out where it stopped (same datasets).
+    /// Continue the checkpoint in --out where it stopped, with its datasets and settings (a
+    /// flag asking for another setting is named and refused, not ignored).
     #[arg(long)]
     resume: bool,
     /// Train at most this many epochs now and stop; a later --resume continues the same
@@ -758,10 +759,12 @@ pub struct TrainingFlags {
     #[arg(long, default_value_t = 0.0)]
     state_noise: f32,
     /// Factor on the two grippers' terms of the policy's L1 action loss (1: every joint
-    /// alike). A gripper shut half a second early costs the loss little and the episode
-    /// everything: on S3 some initialisations close above the snack bag (S3-3) before
-    /// the arm has come down.
-    #[arg(long, default_value_t = 1.0)]
+    /// alike, checkpoints before 2026-12-21). A gripper shut half a second early costs the
+    /// loss little and the episode everything: on S3 some initialisations close above the
+    /// snack bag (S3-3) before the arm has come down. Measured on S3: at 50 demonstrations
+    /// per subtask 69.0 / 60.5 % (training seeds 0 / 1) against 44.0 / 38.0 % at 1; the
+    /// main job's R2 checkpoint 22.5 % against 11.0 % (50 episodes per subtask).
+    #[arg(long, default_value_t = 5.0)]
     gripper_weight: f32,
     /// Give the policy the time since the episode started as an input, as checkpoints
     /// before this flag had (value models always have it). Off by default: on S3 at 50
