@@ -62,6 +62,13 @@ pub struct AnnotateReport {
     pub tasks: Vec<TaskLabels>,
 }
 
+/// Frames valued per forward pass. The first layer's unfolded input is about 280 KB a
+/// frame (three cameras at 48 px); at 256 frames its 71 MB buffer was above the heap's
+/// mmap threshold (`crate::malloc_tuning`, 32 MiB), so every batch was mapped and its pages
+/// faulted in and cleared again, a fifth of annotate's time under `perf`. At 64 it stays in
+/// the heap.
+const VALUE_BATCH: usize = 64;
+
 /// Values of every frame of one episode.
 fn episode_values(model: &Model, frames: &[record::RecordedFrame], cameras: &[usize], task: usize) -> Result<Vec<f64>> {
     let s = model.config.shape.image_size;
@@ -76,8 +83,8 @@ fn episode_values(model: &Model, frames: &[record::RecordedFrame], cameras: &[us
     }
     let len = per * cameras.len();
     let mut values = Vec::with_capacity(frames.len());
-    for start in (0..frames.len()).step_by(256) {
-        let inputs: Vec<SampleInput<'_>> = (start..(start + 256).min(frames.len()))
+    for start in (0..frames.len()).step_by(VALUE_BATCH) {
+        let inputs: Vec<SampleInput<'_>> = (start..(start + VALUE_BATCH).min(frames.len()))
             .map(|t| SampleInput {
                 images: &images[t * len..(t + 1) * len],
                 state: &frames[t].state,
