@@ -291,9 +291,15 @@ pub struct BenchLearnArgs {
     /// Collect DART-style perturbed demonstrations (`collect --perturb-rad`: a smooth
     /// detour of this standard deviation per joint on each reach, rad, the recorded
     /// actions the program's clean targets). 0: none. A folder collected with another
-    /// value is cleared and collected again.
+    /// value is refused (give another --out); nothing in it is removed.
     #[arg(long, default_value_t = 0.0)]
     perturb_rad: f64,
+    /// Training seed (initialisation, shuffles, shifts), when it should differ from
+    /// --seed, which then seeds only the collection and the evaluation resets: a second
+    /// training seed on the same demonstrations trains into ckpt-B-train-seed-S/ (and
+    /// evaluates into eval-B-train-seed-S/) beside the first's.
+    #[arg(long)]
+    train_seed: Option<u64>,
     #[command(flatten)]
     training: TrainingFlags,
 }

@@ -22,7 +22,8 @@ use crate::learner::train::{TrainOptions, train};
 /// What to run.
 #[derive(Clone, Debug)]
 pub struct LearnBench {
-    /// Output folder (demos/, ckpt-B/, eval-B/).
+    /// Output folder (demos/, ckpt-B/, eval-B/; ckpt-B-train-seed-S/ and
+    /// eval-B-train-seed-S/ when the training seed is not the collection's).
     pub out: PathBuf,
     /// Arm model.
     pub arm: ArmKind,
@@ -37,7 +38,9 @@ pub struct LearnBench {
     /// Camera image side of the collected dataset and of evaluation, px.
     pub image_size: usize,
     /// Training settings (datasets, out, init, per_task are set per budget); its
-    /// `epochs` are the first budget's.
+    /// `epochs` are the first budget's, its `seed` the training seed (initialisation,
+    /// shuffles, shifts), which may differ from [`Self::seed`]: another training seed on
+    /// the same demonstrations gets its own checkpoint folders beside the others.
     pub train: TrainOptions,
     /// Epochs of each later budget, fine-tuned from the previous budget's checkpoint
     /// (its samples are several times as many: this keeps a checkpoint's training
@@ -161,6 +164,12 @@ fn forget_stages(out: &Path) -> Result<()> {
     Ok(())
 }
 
+/// What tells a budget's checkpoint and evaluation folders of another training seed
+/// from the collection seed's (empty for that one, so earlier folders keep their names).
+fn stage_suffix(collection_seed: u64, train_seed: u64) -> String {
+    if train_seed == collection_seed { String::new() } else { format!("-train-seed-{train_seed}") }
+}
+
 /// Runs the benchmark.
 pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
     let Some(&largest) = bench.budgets.iter().max() else { bail!("give at least one budget") };
@@ -209,7 +218,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
     let mut previous: Option<PathBuf> = None;
     let mut figures = Vec::new();
     for b in budgets {
-        let ckpt = bench.out.join(format!("ckpt-{b}"));
+        let ckpt = bench.out.join(format!("ckpt-{b}{}", stage_suffix(bench.seed, bench.train.seed)));
         let resume = CheckpointPaths { dir: ckpt.clone() }.config().exists();
         let options = TrainOptions {
             datasets: vec![demos.clone()],
@@ -226,7 +235,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         let history = CheckpointPaths { dir: ckpt.clone() }.read_config()?.history;
         let minutes_per_epoch = history.iter().map(|e| e.seconds).sum::<f64>() / 60.0 / history.len().max(1) as f64;
         let cpu_minutes: Option<f64> = history.iter().map(|e| e.cpu_seconds).sum::<Option<f64>>().map(|s| s / 60.0);
-        let eval_dir = bench.out.join(format!("eval-{b}"));
+        let eval_dir = bench.out.join(format!("eval-{b}{}", stage_suffix(bench.seed, bench.train.seed)));
         let rollout = RolloutOptions {
             max_seconds: bench.max_seconds,
             image_size: bench.image_size,
@@ -276,6 +285,12 @@ mod tests {
             image_size: 96,
             perturb_rad,
         }
+    }
+
+    #[test]
+    fn another_training_seed_gets_its_own_stage_folders_and_the_collection_seed_the_old_names() {
+        assert_eq!(stage_suffix(3, 3), "");
+        assert_eq!(stage_suffix(3, 1), "-train-seed-1");
     }
 
     #[test]

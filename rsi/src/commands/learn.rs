@@ -195,7 +195,10 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         seed: args.training.seed,
         threads,
         image_size: args.collect_image_size,
-        train: training_options(&args.training, threads, 10)?,
+        train: TrainOptions {
+            seed: args.train_seed.unwrap_or(args.training.seed),
+            ..training_options(&args.training, threads, 10)?
+        },
         finetune_epochs: args.finetune_epochs,
         later_from_scratch: args.later_from_scratch,
         max_seconds: args.max_seconds,
@@ -212,8 +215,8 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         "unperturbed demonstrations".to_string()
     };
     let mut table = format!(
-        "built-in policy on {} ({collection}, {} evaluation episodes per subtask)\n",
-        r.scene, args.eval_episodes
+        "built-in policy on {} ({collection}, collection and evaluation seed {}, training seed {}, {} evaluation episodes per subtask)\n",
+        r.scene, bench.seed, bench.train.seed, args.eval_episodes
     );
     table += &format!("{:>8}{:>9}{:>7}{:>10}{:>9}", "demos", "samples", "epochs", "min/epoch", "CPU-min");
     for t in &tasks {
