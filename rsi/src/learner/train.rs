@@ -179,7 +179,11 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
         ("--shift-px", config.shift_px.to_string(), options.shift_px.to_string()),
         ("--shift-cameras", name(&config.shift_cameras), name(&options.shift_cameras)),
         ("--state-noise", config.state_noise.to_string(), options.state_noise.to_string()),
-        ("--gripper-weight", config.gripper_weight.to_string(), options.gripper_weight.to_string()),
+        (
+            "--gripper-weight",
+            config.gripper_weight.to_string(),
+            if value { 1.0 } else { options.gripper_weight }.to_string(),
+        ),
         ("--lr-schedule", name(&config.lr_schedule), name(&options.lr_schedule)),
         ("--image-size", shape.image_size.to_string(), options.image_size.to_string()),
         ("--cameras", config.cameras.join(","), options.cameras.join(",")),
@@ -306,7 +310,8 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             shift_px: options.shift_px,
             shift_cameras: options.shift_cameras,
             state_noise: options.state_noise,
-            gripper_weight: options.gripper_weight,
+            // A value model has no gripper terms to weigh.
+            gripper_weight: if options.kind == ModelKind::Value { 1.0 } else { options.gripper_weight },
             lr_schedule: options.lr_schedule,
             planned_epochs: options.epochs,
             datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),

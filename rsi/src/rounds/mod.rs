@@ -307,10 +307,13 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
         if options.value_epochs > 0 {
             let value_epochs = if k == 0 { options.value_epochs } else { options.value_finetune_epochs.max(1) };
             let value_init = previous_value.as_ref().map(|(p, _)| p.clone());
+            // The grippers' loss weight is the policy's: the value model has no gripper
+            // terms, so it neither trains with it nor keys its stage on it.
+            let value_train = TrainOptions { gripper_weight: 1.0, ..options.train.clone() };
             let vkey = serde_json::json!({"stage": "value", "up": up, "epochs": value_epochs,
                 "init": previous_value.as_ref().map(|(_, w)| w.clone()),
                 "threshold": format!("{:?}", options.threshold), "interventions": options.intervention_labels,
-                "net": net_key(&options.train)});
+                "net": net_key(&value_train)});
             let vdir = dir.join("value");
             let (annotated, reused) = stage(&vdir, &vkey, |d| {
                 let ckpt = d.join("ckpt");
@@ -321,7 +324,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                     resume: false,
                     epochs: value_epochs,
                     kind: ModelKind::Value,
-                    ..options.train.clone()
+                    ..value_train.clone()
                 };
                 train(&value)?;
                 let mut out = Vec::new();
