@@ -170,7 +170,7 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
     let kind = |k: ModelKind| if k == ModelKind::Value { "a value model" } else { "a policy" }.to_string();
     let value = options.kind == ModelKind::Value;
     let shape = &config.shape;
-    let pairs: [(&str, String, String); 18] = [
+    let pairs = [
         ("--value:", kind(config.kind), kind(options.kind)),
         ("--seed", config.seed.to_string(), options.seed.to_string()),
         ("--lr", config.lr.to_string(), options.lr.to_string()),
@@ -234,16 +234,9 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
         }
         let mut adam = Adam::new(&model.vars, model.config.lr)?;
         adam.load(&paths.optimizer()).with_context(|| format!("{}", paths.optimizer().display()))?;
-        let opts = TrainOptions {
-            image_size: model.config.shape.image_size,
-            cameras: model.config.cameras.clone(),
-            horizon: model.config.shape.horizon,
-            stride: model.config.stride,
-            kind: model.config.kind,
-            value_horizon: model.config.value_horizon,
-            ..options.clone()
-        };
-        let data = read_all(&opts, Some(&model.config.tasks))?;
+        // Every setting that shapes the samples matched above, so `options` reads them as
+        // the checkpoint was trained.
+        let data = read_all(options, Some(&model.config.tasks))?;
         (model, adam, data)
     } else {
         let init = match &options.init {
