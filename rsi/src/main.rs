@@ -664,7 +664,8 @@ pub struct TrainArgs {
     /// Threads reading the datasets (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
-    /// Train on only the first this many successful episodes of each task (a budget).
+    /// Train on only the first this many successful episodes of each task (a budget over
+    /// every --dataset, taken in the order given: the earlier rounds fill it first).
     #[arg(long)]
     per_task: Option<usize>,
     /// Train the task-conditioned value model V(o, l) instead of the policy: on every

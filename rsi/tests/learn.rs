@@ -155,6 +155,25 @@ fn training_lowers_the_loss_and_checkpoints_round_trip() {
 }
 
 #[test]
+fn the_per_task_budget_counts_across_datasets_in_the_order_given() {
+    // Two datasets of one episode per task each: a budget of one per task takes the first
+    // dataset's and nothing of the second (rounds accumulate; the earliest fill it).
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    tiny_dataset(&a);
+    tiny_dataset(&b);
+    let both = |per_task, out: &str| {
+        let mut o = options(&a, dir.path().join(out), 1);
+        o.datasets.push(b.clone());
+        o.per_task = per_task;
+        train(&o).unwrap().samples
+    };
+    assert_eq!(both(None, "all"), 160);
+    assert_eq!(both(Some(1), "one"), 80);
+    assert_eq!(both(Some(2), "two"), 160);
+}
+
+#[test]
 fn per_camera_encoders_learn_and_each_sees_only_its_camera() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
@@ -484,6 +503,7 @@ fn annotation_writes_the_labels_the_value_model_implies() {
             value_horizon: 80,
         },
         None,
+        &mut Default::default(),
     )
     .unwrap();
     assert!(loaded.advantage.iter().any(|z| *z) && loaded.advantage.iter().any(|z| !*z));

@@ -22,7 +22,8 @@ pub struct SampleOptions {
     pub stride: usize,
     /// Worker threads for decoding.
     pub threads: usize,
-    /// Keep only the first this many successful episodes of each task (a budget).
+    /// Keep only the first this many successful episodes of each task (a budget),
+    /// counted across every dataset [`load`] is given the same [`PerTaskCount`] for.
     pub per_task: Option<usize>,
     /// Keep failed episodes too (value models learn from them; policies never do).
     pub include_failures: bool,
@@ -137,7 +138,19 @@ fn downsample_by_whole_blocks(rgb: &[u8], width: usize, fy: usize, fx: usize, si
 /// Reads every successful episode of `root` into samples. `tasks`: the instruction
 /// vocabulary to keep (a fine-tuned checkpoint's); `None` takes the dataset's, sorted.
 /// An episode whose task is not in a given vocabulary is an error.
-pub fn load(root: &Path, options: &SampleOptions, tasks: Option<&[String]>) -> Result<Samples> {
+/// Episodes kept so far per task, carried from one dataset to the next so that
+/// [`SampleOptions::per_task`] is a budget over all of a training run's datasets (rounds
+/// accumulate: the first datasets given are the first to fill it).
+pub type PerTaskCount = std::collections::BTreeMap<String, usize>;
+
+/// Reads the samples of one dataset; `kept` holds the episodes per task already taken
+/// from the datasets before it (start with an empty one) and is advanced.
+pub fn load(
+    root: &Path,
+    options: &SampleOptions,
+    tasks: Option<&[String]>,
+    kept: &mut PerTaskCount,
+) -> Result<Samples> {
     let dataset = Dataset::open(root).with_context(|| format!("dataset {}", root.display()))?;
     let cameras = dataset.cameras();
     let mut camera_index = Vec::new();
@@ -151,7 +164,6 @@ pub fn load(root: &Path, options: &SampleOptions, tasks: Option<&[String]>) -> R
         };
         camera_index.push(i);
     }
-    let mut kept: std::collections::BTreeMap<String, usize> = Default::default();
     let episodes: Vec<_> = dataset
         .episodes
         .iter()
@@ -163,6 +175,10 @@ pub fn load(root: &Path, options: &SampleOptions, tasks: Option<&[String]>) -> R
         })
         .collect();
     if episodes.is_empty() {
+        if options.per_task.is_some() && dataset.episodes.iter().any(|e| e.meta.success != Some(false)) {
+            tracing::warn!(dataset = %root.display(), "adds nothing: the datasets before it fill --per-task");
+            return Ok(Samples { tasks: tasks.map(<[String]>::to_vec).unwrap_or_default(), ..Samples::default() });
+        }
         bail!("dataset {} has no successful episode to train on", root.display());
     }
     let vocabulary: Vec<String> = match tasks {

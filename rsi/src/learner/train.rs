@@ -140,8 +140,9 @@ fn read_all(options: &TrainOptions, vocabulary: Option<&[String]>) -> Result<Sam
         }
     };
     let mut all = Samples { tasks: vocabulary.clone(), ..Samples::default() };
+    let mut kept = samples::PerTaskCount::new();
     for d in &options.datasets {
-        all.append(samples::load(d, &sample_options, Some(&vocabulary))?);
+        all.append(samples::load(d, &sample_options, Some(&vocabulary), &mut kept)?);
     }
     Ok(all)
 }
