@@ -12,6 +12,7 @@
 pub mod attribution;
 pub mod bench;
 pub mod collect;
+pub mod compute_threads;
 pub mod cpu_time;
 pub mod eval;
 pub mod learner;

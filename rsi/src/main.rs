@@ -13,6 +13,14 @@ mod commands;
 #[derive(Parser, Debug)]
 #[command(name = "embodirsi", version)]
 pub struct Cli {
+    /// Threads one network pass may use (candle's matrix products and the im2col
+    /// unfolding; every subcommand, and the processes it starts). Default 1, or
+    /// RAYON_NUM_THREADS when set: on a 2-core VM one thread trained an epoch in 0.9x the
+    /// wall time and 0.5x the CPU time of two (small batches split poorly), and
+    /// evaluation, annotation and collection already run their episodes on parallel
+    /// workers. The weights do not depend on it.
+    #[arg(long, global = true)]
+    compute_threads: Option<usize>,
     #[command(subcommand)]
     command: Command,
 }
@@ -887,14 +895,18 @@ pub struct ServePolicyArgs {
 fn main() -> ExitCode {
     // Before any thread starts, as glibc asks; see the module for the measured effect.
     let malloc = rsi::malloc_tuning::keep_batch_buffers();
+    // Parsing starts no thread either, and the thread count has to be in the
+    // environment before candle or rayon first read it.
+    let cli = Cli::parse();
+    // SAFETY: no thread has been started yet (tracing is not initialised either).
+    let compute_threads = unsafe { rsi::compute_threads::apply(cli.compute_threads) };
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         // Colour codes only on a terminal, not in a log file or a pipe.
         .with_ansi(std::io::stderr().is_terminal())
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .init();
-    tracing::debug!(?malloc, "malloc tuning");
-    let cli = Cli::parse();
+    tracing::debug!(?malloc, compute_threads, "malloc tuning and compute threads");
     let result = match &cli.command {
         Command::Bench { which: Bench::Loop(args) } => commands::bench::bench_loop(args),
         Command::Bench { which: Bench::Sim(args) } => commands::bench::bench_sim(args),
