@@ -790,6 +790,11 @@ pub struct TrainingFlags {
     /// update) or `constant`.
     #[arg(long, value_enum, default_value_t = rsi::learner::augment::LrSchedule::Cosine)]
     lr_schedule: rsi::learner::augment::LrSchedule,
+    /// Predict each arm joint's target relative to the joint state the policy is asked
+    /// in (openpi's delta actions for ALOHA; the grippers stay absolute) instead of the
+    /// absolute joint targets ACT predicts. A fine-tune keeps its start's choice.
+    #[arg(long)]
+    delta_actions: bool,
 }
 
 #[derive(clap::Args, Debug)]

@@ -107,6 +107,7 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         shift_cameras: rsi::learner::augment::ShiftCameras::All,
         time_input: false,
         lr_schedule: rsi::learner::augment::LrSchedule::Cosine,
+        delta_actions: false,
         threads: 1,
         per_task: None,
         kind: ModelKind::Policy,
@@ -339,6 +340,37 @@ fn the_gripper_weight_changes_the_training_is_stored_and_old_checkpoints_read_on
     json.as_object_mut().unwrap().remove("gripper_weight");
     std::fs::write(&path, json.to_string()).unwrap();
     assert_eq!(Model::load(&plain).unwrap().config.gripper_weight, 1.0);
+}
+
+#[test]
+fn a_delta_action_policy_acts_in_absolute_joint_targets_and_is_stored() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("delta");
+    let report = train(&TrainOptions { delta_actions: true, ..options(&data, ckpt.clone(), 15) }).unwrap();
+    assert!(report.last_loss.unwrap() < 0.5 * report.first_loss.unwrap(), "{report:?}");
+    let model = Model::load(&ckpt).unwrap();
+    assert!(model.config.delta_actions);
+    // Trained on targets relative to the state, it still answers absolute targets: the
+    // state goes back on (the relative ones are a few hundredths of a radian here).
+    let (img, frames) = (image(0, 10), episode(0, 80));
+    let mut policy = BuiltinPolicy::load(&ckpt).unwrap();
+    let chunk = policy.chunk(&observation(&img, frames[10].state, TASKS[0])).unwrap();
+    let err: f32 = chunk[0].iter().zip(frames[10].action).map(|(p, w)| (p - w).abs()).sum::<f32>() / 14.0;
+    assert!(err < 0.1, "first action off by {err} rad on average");
+    // A fine-tune keeps its start's choice, and says which.
+    let e = train(&TrainOptions { init: Some(ckpt.clone()), ..options(&data, dir.path().join("abs"), 1) }).unwrap_err();
+    assert!(format!("{e:#}").contains("delta actions"), "{e:#}");
+    // A resume too.
+    let e = train(&TrainOptions { resume: true, ..options(&data, ckpt.clone(), 16) }).unwrap_err();
+    assert!(format!("{e:#}").contains("--delta-actions true (asked: false)"), "{e:#}");
+    // Checkpoints from before the flag predicted absolute targets.
+    let path = CheckpointPaths { dir: ckpt.clone() }.config();
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    json.as_object_mut().unwrap().remove("delta_actions");
+    std::fs::write(&path, json.to_string()).unwrap();
+    assert!(!Model::load(&ckpt).unwrap().config.delta_actions);
 }
 
 #[test]

@@ -75,6 +75,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         shift_cameras: args.shift_cameras,
         time_input: args.time_input,
         lr_schedule: args.lr_schedule,
+        delta_actions: args.delta_actions,
         threads,
         per_task: None,
         kind: rsi::learner::checkpoint::ModelKind::Policy,

@@ -134,6 +134,11 @@ pub struct PolicyConfig {
     /// checkpoints trained; [`super::train::TrainOptions::gripper_weight`]).
     #[serde(default = "unit_weight")]
     pub gripper_weight: f32,
+    /// The policy predicts each arm joint's target relative to the joint state it was
+    /// asked in (rad; grippers stay absolute, 0..1), as openpi's delta actions for
+    /// ALOHA; its `action_norm` is of those differences. False in older checkpoints.
+    #[serde(default)]
+    pub delta_actions: bool,
     /// Learning-rate schedule over the checkpoint's epochs.
     #[serde(default)]
     pub lr_schedule: super::augment::LrSchedule,

@@ -7,6 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use control::joint::GRIPPERS;
 use policy_bridge::protocol::ObservationView;
 use rayon::prelude::*;
 
@@ -147,9 +148,24 @@ impl Model {
         let (images, low) = self.encode(inputs)?;
         let out = self.net.forward(&images, &low)?.to_vec2::<f32>()?;
         let norm = &self.config.action_norm;
+        let delta = self.config.delta_actions;
         Ok(out
             .iter()
-            .map(|row| row.chunks_exact(ROBOT_DOF).map(|a| std::array::from_fn(|d| norm.invert(d, a[d]))).collect())
+            .zip(inputs)
+            .map(|(row, input)| {
+                row.chunks_exact(ROBOT_DOF)
+                    .map(|a| {
+                        std::array::from_fn(|d| {
+                            let v = norm.invert(d, a[d]);
+                            if delta && !GRIPPERS.contains(&d) {
+                                v + input.state.get(d).copied().unwrap_or(0.0)
+                            } else {
+                                v
+                            }
+                        })
+                    })
+                    .collect()
+            })
             .collect())
     }
 

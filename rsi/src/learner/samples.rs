@@ -7,7 +7,10 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use control::joint::GRIPPERS;
 use record::lerobot::Dataset;
+
+use super::checkpoint::ROBOT_DOF;
 
 /// How samples are cut from episodes.
 #[derive(Clone, Debug)]
@@ -82,6 +85,25 @@ impl Samples {
         self.values.extend(other.values);
         self.episodes += other.episodes;
         self.frames += other.frames;
+    }
+}
+
+impl Samples {
+    /// Makes every arm joint of every target chunk relative to its sample's joint state
+    /// (rad), leaving the grippers absolute: the targets of a delta-action policy.
+    pub fn make_actions_relative(&mut self) {
+        let per_sample = self.actions.len().checked_div(self.states.len() / ROBOT_DOF).unwrap_or(0);
+        if per_sample == 0 {
+            return;
+        }
+        for (chunk, state) in self.actions.chunks_exact_mut(per_sample).zip(self.states.chunks_exact(ROBOT_DOF)) {
+            for (k, v) in chunk.iter_mut().enumerate() {
+                let d = k % ROBOT_DOF;
+                if !GRIPPERS.contains(&d) {
+                    *v -= state[d];
+                }
+            }
+        }
     }
 }
 
@@ -265,6 +287,24 @@ fn episode_samples(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn relative_actions_subtract_the_sample_state_from_the_arm_joints_only() {
+        let state: Vec<f32> = (0..ROBOT_DOF).map(|d| d as f32).collect();
+        // Two samples, chunks of two steps.
+        let mut s = Samples {
+            states: [state.clone(), state.iter().map(|v| v * 2.0).collect()].concat(),
+            actions: (0..2 * 2 * ROBOT_DOF).map(|i| 100.0 + i as f32).collect(),
+            ..Samples::default()
+        };
+        let before = s.actions.clone();
+        s.make_actions_relative();
+        for (i, (after, was)) in s.actions.iter().zip(&before).enumerate() {
+            let (sample, d) = (i / (2 * ROBOT_DOF), i % ROBOT_DOF);
+            let want = if GRIPPERS.contains(&d) { *was } else { was - s.states[sample * ROBOT_DOF + d] };
+            assert_eq!(*after, want, "value {i}");
+        }
+    }
 
     #[test]
     fn whole_blocks_give_what_the_general_box_filter_gives() {

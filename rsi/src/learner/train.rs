@@ -73,9 +73,13 @@ pub struct TrainOptions {
     pub gripper_weight: f32,
     /// Learning-rate schedule over the epochs.
     pub lr_schedule: LrSchedule,
+    /// A policy predicts arm-joint targets relative to the joint state it is asked in
+    /// ([`PolicyConfig::delta_actions`]).
+    pub delta_actions: bool,
     /// Threads for reading datasets.
     pub threads: usize,
-    /// Train on only the first this many successful episodes of each task per dataset.
+    /// Train on only the first this many successful episodes of each task, counted over
+    /// the datasets in order.
     pub per_task: Option<usize>,
     /// A policy (action chunks from successful episodes) or a value model (all episodes).
     pub kind: ModelKind,
@@ -144,6 +148,9 @@ fn read_all(options: &TrainOptions, vocabulary: Option<&[String]>) -> Result<Sam
     for d in &options.datasets {
         all.append(samples::load(d, &sample_options, Some(&vocabulary), &mut kept)?);
     }
+    if options.delta_actions && options.kind == ModelKind::Policy {
+        all.make_actions_relative();
+    }
     Ok(all)
 }
 
@@ -186,6 +193,7 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
             if value { 1.0 } else { options.gripper_weight }.to_string(),
         ),
         ("--lr-schedule", name(&config.lr_schedule), name(&options.lr_schedule)),
+        ("--delta-actions", config.delta_actions.to_string(), (options.delta_actions && !value).to_string()),
         ("--image-size", shape.image_size.to_string(), options.image_size.to_string()),
         ("--cameras", config.cameras.join(","), options.cameras.join(",")),
         ("--keypoints", shape.keypoints.to_string(), options.keypoints.to_string()),
@@ -264,6 +272,17 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
                 c.shape.keypoint_gain
             );
         }
+        if let (Some(c), Some(dir)) = (&init, &options.init)
+            && options.kind == ModelKind::Policy
+            && c.delta_actions != options.delta_actions
+        {
+            let fix = if c.delta_actions { "pass --delta-actions" } else { "leave out --delta-actions" };
+            bail!(
+                "{} predicts {} actions: {fix} to fine-tune it",
+                dir.display(),
+                if c.delta_actions { "delta" } else { "absolute" }
+            );
+        }
         let data = read_all(options, init.as_ref().map(|c| c.tasks.as_slice()))?;
         if data.is_empty() {
             bail!("the datasets hold no frame to train on");
@@ -307,6 +326,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
             // A value model has no gripper terms to weigh.
             gripper_weight: if options.kind == ModelKind::Value { 1.0 } else { options.gripper_weight },
             lr_schedule: options.lr_schedule,
+            delta_actions: options.delta_actions && options.kind == ModelKind::Policy,
             planned_epochs: options.epochs,
             datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),
             init: options.init.as_ref().map(|d| d.display().to_string()),

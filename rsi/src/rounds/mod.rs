@@ -167,6 +167,9 @@ fn net_key(t: &TrainOptions) -> serde_json::Value {
     if t.state_noise != 0.0 {
         key["state_noise"] = t.state_noise.into();
     }
+    if t.delta_actions {
+        key["delta_actions"] = true.into();
+    }
     if t.gripper_weight != 1.0 {
         key["gripper_weight"] = t.gripper_weight.into();
     }
