@@ -285,17 +285,14 @@ pub struct BenchLearnArgs {
     /// Arm model: piper or vx300s.
     #[arg(long, default_value = "piper")]
     arm: String,
-    /// Epochs of each budget after the first, fine-tuned from the previous budget's
-    /// checkpoint, or from scratch with --later-from-scratch (`--epochs` is the first
-    /// budget's, default 10).
-    #[arg(long, default_value_t = 4)]
-    finetune_epochs: u32,
-    /// Train each budget after the first from a fresh initialisation (for
-    /// --finetune-epochs epochs) instead of from the previous budget's checkpoint. On S3
-    /// at 200 demos per subtask, 4 epochs from scratch scored 54.5 % (re-asked every 25
-    /// steps) against 41.0 % fine-tuned from the 50 checkpoint; another training seed 40.0 %.
-    #[arg(long)]
-    later_from_scratch: bool,
+    /// Fine-tune each budget after the first from the previous budget's checkpoint for
+    /// this many epochs (into `ckpt-B-finetuned`) instead of training every budget from
+    /// scratch for --epochs (default 10), the default since 2026-12-21: with one compute
+    /// thread 10 epochs at 200 demonstrations per subtask take 15-16 CPU-min. On S3, 4
+    /// epochs fine-tuned from the 50 checkpoint scored 54.5 %, 10 from scratch 59.5 /
+    /// 63.0 % (training seeds 0 / 1; another collection).
+    #[arg(long, value_name = "EPOCHS")]
+    finetune_later: Option<u32>,
     /// Collect DART-style perturbed demonstrations (`collect --perturb-rad`: a smooth
     /// detour of this standard deviation per joint on each reach, rad, the recorded
     /// actions the program's clean targets). 0: none. A folder collected with another

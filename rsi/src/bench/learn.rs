@@ -42,13 +42,11 @@ pub struct LearnBench {
     /// shuffles, shifts), which may differ from [`Self::seed`]: another training seed on
     /// the same demonstrations gets its own checkpoint folders beside the others.
     pub train: TrainOptions,
-    /// Epochs of each later budget, fine-tuned from the previous budget's checkpoint
-    /// (its samples are several times as many: this keeps a checkpoint's training
-    /// within the 30 CPU-minutes).
-    pub finetune_epochs: u32,
-    /// Later budgets start from a fresh initialisation (still `finetune_epochs` epochs),
-    /// not from the previous budget's checkpoint.
-    pub later_from_scratch: bool,
+    /// Fine-tune each later budget from the previous budget's checkpoint for this many
+    /// epochs (folders `ckpt-B-finetuned`). `None`, the default: every budget trains
+    /// from scratch for `train.epochs`, the same recipe on more data (at 200
+    /// demonstrations per subtask 10 epochs take 15-16 CPU-min on one compute thread).
+    pub finetune_later: Option<u32>,
     /// Evaluation episode limit, s.
     pub max_seconds: f64,
     /// Steps executed of each chunk before the next request (`None`: the whole chunk).
@@ -170,6 +168,14 @@ fn stage_suffix(collection_seed: u64, train_seed: u64) -> String {
     if train_seed == collection_seed { String::new() } else { format!("-train-seed-{train_seed}") }
 }
 
+/// A budget's checkpoint and evaluation folders are `ckpt-NAME` and `eval-NAME`: the
+/// budget, whether it was fine-tuned from the previous budget's checkpoint, and the
+/// training seed where it is not the collection's.
+fn budget_name(budget: usize, finetuned: bool, collection_seed: u64, train_seed: u64) -> String {
+    let finetuned = if finetuned { "-finetuned" } else { "" };
+    format!("{budget}{finetuned}{}", stage_suffix(collection_seed, train_seed))
+}
+
 /// Runs the benchmark.
 pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
     let Some(&largest) = bench.budgets.iter().max() else { bail!("give at least one budget") };
@@ -218,15 +224,31 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
     let mut previous: Option<PathBuf> = None;
     let mut figures = Vec::new();
     for b in budgets {
-        let ckpt = bench.out.join(format!("ckpt-{b}{}", stage_suffix(bench.seed, bench.train.seed)));
-        let resume = CheckpointPaths { dir: ckpt.clone() }.config().exists();
+        let finetune = if figures.is_empty() { None } else { bench.finetune_later };
+        let name = budget_name(b, finetune.is_some(), bench.seed, bench.train.seed);
+        let ckpt = bench.out.join(format!("ckpt-{name}"));
+        let paths = CheckpointPaths { dir: ckpt.clone() };
+        let resume = paths.config().exists();
+        // Folders of earlier builds hold fine-tuned checkpoints under the plain name.
+        if resume && paths.read_config()?.init.is_some() != finetune.is_some() {
+            bail!(
+                "{} was {}: move it away, or run with{} --finetune-later",
+                ckpt.display(),
+                if finetune.is_some() {
+                    "trained from scratch"
+                } else {
+                    "fine-tuned from a smaller budget's checkpoint"
+                },
+                if finetune.is_some() { "out" } else { "" }
+            );
+        }
         let options = TrainOptions {
             datasets: vec![demos.clone()],
             out: ckpt.clone(),
-            init: if resume || bench.later_from_scratch { None } else { previous.clone() },
+            init: if resume || finetune.is_none() { None } else { previous.clone() },
             resume,
             per_task: Some(b),
-            epochs: if figures.is_empty() { bench.train.epochs } else { bench.finetune_epochs },
+            epochs: finetune.unwrap_or(bench.train.epochs),
             ..bench.train.clone()
         };
         let trained = train(&options)?;
@@ -235,7 +257,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         let history = CheckpointPaths { dir: ckpt.clone() }.read_config()?.history;
         let minutes_per_epoch = history.iter().map(|e| e.seconds).sum::<f64>() / 60.0 / history.len().max(1) as f64;
         let cpu_minutes: Option<f64> = history.iter().map(|e| e.cpu_seconds).sum::<Option<f64>>().map(|s| s / 60.0);
-        let eval_dir = bench.out.join(format!("eval-{b}{}", stage_suffix(bench.seed, bench.train.seed)));
+        let eval_dir = bench.out.join(format!("eval-{name}"));
         let rollout = RolloutOptions {
             max_seconds: bench.max_seconds,
             image_size: bench.image_size,
@@ -291,6 +313,8 @@ mod tests {
     fn another_training_seed_gets_its_own_stage_folders_and_the_collection_seed_the_old_names() {
         assert_eq!(stage_suffix(3, 3), "");
         assert_eq!(stage_suffix(3, 1), "-train-seed-1");
+        assert_eq!(budget_name(200, false, 3, 3), "200");
+        assert_eq!(budget_name(200, true, 3, 1), "200-finetuned-train-seed-1");
     }
 
     #[test]

@@ -178,8 +178,9 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
     let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
     super::check_seconds("--max-seconds", args.max_seconds)?;
-    if args.budgets.is_empty() || args.budgets.contains(&0) || args.eval_episodes == 0 || args.finetune_epochs == 0 {
-        bail!("--budgets must be positive counts and --eval-episodes and --finetune-epochs at least 1");
+    if args.budgets.is_empty() || args.budgets.contains(&0) || args.eval_episodes == 0 || args.finetune_later == Some(0)
+    {
+        bail!("--budgets must be positive counts, --eval-episodes and --finetune-later at least 1");
     }
     if !(16..=1024).contains(&args.collect_image_size) {
         bail!("--collect-image-size: {} is invalid, expected 16..=1024 px", args.collect_image_size);
@@ -200,8 +201,7 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
             seed: args.train_seed.unwrap_or(args.training.seed),
             ..training_options(&args.training, threads, 10)?
         },
-        finetune_epochs: args.finetune_epochs,
-        later_from_scratch: args.later_from_scratch,
+        finetune_later: args.finetune_later,
         max_seconds: args.max_seconds,
         replan_steps: Some(args.replan_steps),
         temporal_ensemble: args.temporal_ensemble.0,
