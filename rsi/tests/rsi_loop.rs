@@ -35,6 +35,20 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
     for stage in ["r0/demos", "r0/value", "r0/policy", "r0/eval"] {
         assert!(out.join(stage).join("manifest.json").exists(), "{stage}");
     }
+    // pi_0 trains on the demonstrations alone (Algorithm 1); labels start with R1, whose
+    // policy trains on the annotated copies.
+    let trained_on = |round: &str| -> Vec<String> {
+        let config = std::fs::read_to_string(out.join(round).join("policy/ckpt/policy.json")).unwrap();
+        let config: serde_json::Value = serde_json::from_str(&config).unwrap();
+        config["datasets"].as_array().unwrap().iter().map(|d| d.as_str().unwrap().to_owned()).collect()
+    };
+    assert_eq!(trained_on("r0"), [out.join("r0/demos/data").display().to_string()]);
+    assert!(out.join("r0/value/ckpt/model.safetensors").exists());
+    assert!(
+        trained_on("adaptive/r1").iter().all(|d| d.contains("/r1/value/annotated-")),
+        "{:?}",
+        trained_on("adaptive/r1")
+    );
     // Each evaluation says how its failures ended and maps them over the resets.
     for f in ["report.md", "resets.png"] {
         assert!(out.join("r0/eval").join(f).exists(), "r0/eval/{f}");

@@ -305,6 +305,11 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
         datasets.push(demos_dir.join("data"));
         cumulative += quota.new_demos + quota.retained;
         // Advantage labels from a value model on the accumulated data, then the policy.
+        // R0 trains its policy on the demonstrations alone, as Algorithm 1 trains pi_0
+        // before any round annotates: with no failure yet, the labels only split expert
+        // frames by the value model's noise. Its value model is still trained, since
+        // R1's starts from it.
+        let label = k > 0;
         let mut train_on = datasets.clone();
         let mut up = digest(&serde_json::json!([upstream, demos_key, datasets]));
         if options.value_epochs > 0 {
@@ -313,10 +318,13 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             // The grippers' loss weight is the policy's: the value model has no gripper
             // terms, so it neither trains with it nor keys its stage on it.
             let value_train = TrainOptions { gripper_weight: 1.0, ..options.train.clone() };
-            let vkey = serde_json::json!({"stage": "value", "up": up, "epochs": value_epochs,
+            let mut vkey = serde_json::json!({"stage": "value", "up": up, "epochs": value_epochs,
                 "init": previous_value.as_ref().map(|(_, w)| w.clone()),
                 "threshold": format!("{:?}", options.threshold), "interventions": options.intervention_labels,
                 "net": net_key(&value_train)});
+            if !label {
+                vkey["labels"] = false.into();
+            }
             let vdir = dir.join("value");
             let (annotated, reused) = stage(&vdir, &vkey, |d| {
                 let ckpt = d.join("ckpt");
@@ -331,7 +339,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 };
                 train(&value)?;
                 let mut out = Vec::new();
-                for (i, ds) in datasets.iter().enumerate() {
+                for (i, ds) in datasets.iter().enumerate().filter(|_| label) {
                     let target = d.join(format!("annotated-{i}-{}", relative(ds.parent().unwrap_or(ds))));
                     annotate(&AnnotateOptions {
                         dataset: ds.clone(),
@@ -345,10 +353,12 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 }
                 Ok(out)
             })?;
-            progress(&format!("R{k} value model and advantage labels"), reused);
+            progress(&format!("R{k} value model{}", if label { " and advantage labels" } else { "" }), reused);
             let value_ckpt = vdir.join("ckpt");
             previous_value = Some((value_ckpt.clone(), stage::file_digest(&value_ckpt.join("model.safetensors"))?));
-            train_on = annotated;
+            if label {
+                train_on = annotated;
+            }
             up = digest(&vkey);
         }
         let policy_epochs = if k == 0 { options.train.epochs } else { options.finetune_epochs.max(1) };
