@@ -115,6 +115,17 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
     }
 }
 
+/// Rewrites `ckpt`'s policy.json without the field at `path` (["shape", "time_input"]),
+/// as a checkpoint written before the field existed.
+fn written_before(ckpt: &Path, path: &[&str]) {
+    let file = CheckpointPaths { dir: ckpt.to_path_buf() }.config();
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    let (last, parents) = path.split_last().unwrap();
+    let parent = parents.iter().fold(&mut json, |j, k| &mut j[*k]);
+    parent.as_object_mut().unwrap().remove(*last).unwrap();
+    std::fs::write(&file, json.to_string()).unwrap();
+}
+
 fn observation<'a>(img: &'a CameraImage, state: [f32; 14], prompt: &'a str) -> ObservationView<'a> {
     ObservationView {
         state,
@@ -255,10 +266,7 @@ fn a_policy_reads_the_clock_only_when_asked_and_old_checkpoints_keep_theirs() {
         assert_eq!(early == late, !time_input, "time input {time_input}: the chunk at 0.2 s and at 1.4 s");
         if time_input {
             // Written before the field existed: no `time_input`, and the time was an input.
-            let path = ckpt.join("policy.json");
-            let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-            json["shape"].as_object_mut().unwrap().remove("time_input");
-            std::fs::write(&path, json.to_string()).unwrap();
+            written_before(&ckpt, &["shape", "time_input"]);
             let mut old = BuiltinPolicy::load(&ckpt).unwrap();
             assert_eq!(at_step(&mut old, 70), late);
             // Fine-tuning it without the time input is refused with the flag to pass.
@@ -335,10 +343,7 @@ fn the_gripper_weight_changes_the_training_is_stored_and_old_checkpoints_read_on
     assert_eq!((p.config.gripper_weight, h.config.gripper_weight), (1.0, 4.0));
     assert_ne!(weights(&p), weights(&h), "the weight did not reach the loss");
     // A checkpoint written before the weight existed trained every joint alike.
-    let path = CheckpointPaths { dir: plain.clone() }.config();
-    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    json.as_object_mut().unwrap().remove("gripper_weight");
-    std::fs::write(&path, json.to_string()).unwrap();
+    written_before(&plain, &["gripper_weight"]);
     assert_eq!(Model::load(&plain).unwrap().config.gripper_weight, 1.0);
 }
 
@@ -366,10 +371,7 @@ fn a_delta_action_policy_acts_in_absolute_joint_targets_and_is_stored() {
     let e = train(&TrainOptions { resume: true, ..options(&data, ckpt.clone(), 16) }).unwrap_err();
     assert!(format!("{e:#}").contains("--delta-actions true (asked: false)"), "{e:#}");
     // Checkpoints from before the flag predicted absolute targets.
-    let path = CheckpointPaths { dir: ckpt.clone() }.config();
-    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    json.as_object_mut().unwrap().remove("delta_actions");
-    std::fs::write(&path, json.to_string()).unwrap();
+    written_before(&ckpt, &["delta_actions"]);
     assert!(!Model::load(&ckpt).unwrap().config.delta_actions);
 }
 
