@@ -86,9 +86,7 @@ impl Samples {
         self.episodes += other.episodes;
         self.frames += other.frames;
     }
-}
 
-impl Samples {
     /// Makes every arm joint of every target chunk relative to its sample's joint state
     /// (rad), leaving the grippers absolute: the targets of a delta-action policy.
     pub fn make_actions_relative(&mut self) {
