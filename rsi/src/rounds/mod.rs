@@ -339,17 +339,20 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 };
                 train(&value)?;
                 let mut out = Vec::new();
-                for (i, ds) in datasets.iter().enumerate().filter(|_| label) {
-                    let target = d.join(format!("annotated-{i}-{}", relative(ds.parent().unwrap_or(ds))));
-                    annotate(&AnnotateOptions {
-                        dataset: ds.clone(),
-                        value: ckpt.clone(),
-                        out: target.clone(),
-                        lookahead: 50,
-                        threshold: options.threshold,
-                        interventions: options.intervention_labels,
-                    })?;
-                    out.push(target);
+                // R0 keeps its demonstrations as they are (see `label`).
+                if label {
+                    for (i, ds) in datasets.iter().enumerate() {
+                        let target = d.join(format!("annotated-{i}-{}", relative(ds.parent().unwrap_or(ds))));
+                        annotate(&AnnotateOptions {
+                            dataset: ds.clone(),
+                            value: ckpt.clone(),
+                            out: target.clone(),
+                            lookahead: 50,
+                            threshold: options.threshold,
+                            interventions: options.intervention_labels,
+                        })?;
+                        out.push(target);
+                    }
                 }
                 Ok(out)
             })?;
