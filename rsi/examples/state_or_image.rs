@@ -119,19 +119,14 @@ fn main() -> Result<()> {
         let at = tool(&chunk[lead.min(chunk.len() - 1)], image_of.arm);
         Ok([at.x, at.y, at.z])
     };
-    // Pair each demonstration with the one whose reset is farthest from its own in x, so
-    // the two regressors are as far from collinear as the data allow.
+    // Pair each demonstration with the one half the list away: resets are drawn
+    // independently, so the two regressors are nearly uncorrelated (pairing by the
+    // largest difference would make them collinear).
     let mut own = Vec::with_capacity(n);
     let mut swapped = Vec::with_capacity(n);
     let mut partner = Vec::with_capacity(n);
     for i in 0..n {
-        let j = (0..n)
-            .filter(|&j| j != i)
-            .max_by(|&a, &b| {
-                let d = |j: usize| (asked[j].offset[0] - asked[i].offset[0]).abs();
-                d(a).total_cmp(&d(b))
-            })
-            .unwrap_or(i);
+        let j = (i + n / 2) % n;
         own.push(ask(&asked[i], &asked[i])?);
         swapped.push(ask(&asked[i], &asked[j])?);
         partner.push(j);
