@@ -24,8 +24,11 @@ use record::lerobot::Dataset;
 use rsi::learner::model::BuiltinPolicy;
 use sim_twin::{ArmKind, Station};
 
+#[path = "common/demos.rs"]
+mod demos;
 #[path = "common/fit.rs"]
 mod fit;
+use demos::{Demonstration, for_each_demonstration};
 use fit::slope;
 
 /// Steps before the close at which the policy is asked (50 Hz).
@@ -51,25 +54,9 @@ fn main() -> Result<()> {
     let instruction = data.task_table()?;
     // Teacher-forced tool positions at the close, per lead.
     let mut forced: Vec<Vec<[f64; 3]>> = vec![Vec::new(); LEADS.len()];
-    let attempts = std::fs::read_to_string(root.join("attempts.jsonl")).context("attempts.jsonl")?;
     let (mut offsets, mut tools) = (Vec::new(), Vec::new());
-    for line in attempts.lines() {
-        let a: serde_json::Value = serde_json::from_str(line)?;
-        let (Some(index), true) = (a["episode_index"].as_u64(), a["task"] == task.as_str()) else { continue };
-        let offset = &a["reset"][group];
-        let (Some(dx), Some(dy)) = (offset[0].as_f64(), offset[1].as_f64()) else { bail!("no reset {group}") };
-        let frames = data.read_episode(index)?;
-        let Some((close, arm)) = frames.iter().enumerate().find_map(|(k, f)| {
-            if f.action[13] < 0.5 {
-                Some((k, Arm::Right))
-            } else if f.action[6] < 0.5 {
-                Some((k, Arm::Left))
-            } else {
-                None
-            }
-        }) else {
-            continue;
-        };
+    for_each_demonstration(&data, &root, task, group, |demo| {
+        let Demonstration { index, offset: [dx, dy], frames, close, arm } = demo;
         let p = tool(&frames[close].state, arm);
         if let Some(policy) = policy.as_mut() {
             let prompt = data
@@ -110,10 +97,8 @@ fn main() -> Result<()> {
         );
         offsets.push([dx, dy]);
         tools.push([p.x, p.y, p.z]);
-        if offsets.len() >= most {
-            break;
-        }
-    }
+        Ok(offsets.len() < most)
+    })?;
     for (axis, name) in ["x", "y"].iter().enumerate() {
         let x: Vec<f64> = offsets.iter().map(|o| o[axis]).collect();
         let y: Vec<f64> = tools.iter().map(|t| t[axis]).collect();

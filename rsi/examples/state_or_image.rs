@@ -20,8 +20,11 @@ use record::lerobot::Dataset;
 use rsi::learner::model::BuiltinPolicy;
 use sim_twin::{ArmKind, Station};
 
+#[path = "common/demos.rs"]
+mod demos;
 #[path = "common/fit.rs"]
 mod fit;
+use demos::for_each_demonstration;
 use fit::slope;
 
 /// One demonstration's frame a lead before its close.
@@ -64,38 +67,16 @@ fn main() -> Result<()> {
             .translation
             .vector
     };
-    let attempts = std::fs::read_to_string(root.join("attempts.jsonl")).context("attempts.jsonl")?;
     let mut asked = Vec::new();
-    for line in attempts.lines() {
-        let a: serde_json::Value = serde_json::from_str(line)?;
-        let (Some(index), true) = (a["episode_index"].as_u64(), a["task"] == task.as_str()) else { continue };
-        let offset = &a["reset"][group];
-        let (Some(dx), Some(dy)) = (offset[0].as_f64(), offset[1].as_f64()) else { bail!("no reset {group}") };
-        let frames = data.read_episode(index)?;
-        let Some((close, arm)) = frames.iter().enumerate().find_map(|(k, f)| {
-            if f.action[13] < 0.5 {
-                Some((k, Arm::Right))
-            } else if f.action[6] < 0.5 {
-                Some((k, Arm::Left))
-            } else {
-                None
-            }
-        }) else {
-            continue;
-        };
+    for_each_demonstration(&data, &root, task, group, |demo| {
         // Only the stored program's arm: a reach by the other arm is another path.
-        if arm != Arm::Right {
-            continue;
-        }
-        let Some(k) = close.checked_sub(lead) else { continue };
-        let f = &frames[k];
-        let prompt = data.frame_tasks(index)?.into_iter().next().unwrap_or_default();
+        let (true, Some(k)) = (demo.arm == Arm::Right, demo.close.checked_sub(lead)) else { return Ok(true) };
+        let f = &demo.frames[k];
+        let prompt = data.frame_tasks(demo.index)?.into_iter().next().unwrap_or_default();
         let images = f.images.iter().map(|i| (i.height, i.width, i.rgb.clone())).collect();
-        asked.push(Asked { offset: [dx, dy], arm, state: f.state, images, prompt, step: k as u64 });
-        if asked.len() >= most {
-            break;
-        }
-    }
+        asked.push(Asked { offset: demo.offset, arm: demo.arm, state: f.state, images, prompt, step: k as u64 });
+        Ok(asked.len() < most)
+    })?;
     let n = asked.len();
     if n < 4 {
         bail!("only {n} demonstrations of {task} by the right arm with {lead} steps before the close");
