@@ -18,7 +18,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use control::Arm;
-use nalgebra::Vector3;
 use policy_bridge::protocol::{ImageView, ObservationView};
 use record::lerobot::Dataset;
 use rsi::learner::model::BuiltinPolicy;
@@ -28,7 +27,7 @@ use sim_twin::{ArmKind, Station};
 mod demos;
 #[path = "common/fit.rs"]
 mod fit;
-use demos::{Demonstration, for_each_demonstration};
+use demos::{Demonstration, for_each_demonstration, tool_point};
 use fit::slope;
 
 /// Steps before the close at which the policy is asked (50 Hz).
@@ -45,12 +44,7 @@ fn main() -> Result<()> {
     let data = Dataset::open(&root)?;
     let mut policy = rest.get(1).map(|c| BuiltinPolicy::load(&PathBuf::from(c))).transpose()?;
     let cameras: Vec<String> = data.cameras().into_iter().map(|c| c.0).collect();
-    let tool = |q: &[f32; 14], arm: Arm| -> Vector3<f64> {
-        let q = control::JointVector(q.map(f64::from));
-        (station.mount(arm) * station.model.forward_kinematics(&Station::arm_joints(&q, arm), 0.0).tcp)
-            .translation
-            .vector
-    };
+    let tool = |q: &[f32; 14], arm: Arm| tool_point(&station, q, arm);
     let instruction = data.task_table()?;
     // Teacher-forced tool positions at the close, per lead.
     let mut forced: Vec<Vec<[f64; 3]>> = vec![Vec::new(); LEADS.len()];

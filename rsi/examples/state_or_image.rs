@@ -14,7 +14,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use control::Arm;
-use nalgebra::Vector3;
 use policy_bridge::protocol::{ImageView, ObservationView};
 use record::lerobot::Dataset;
 use rsi::learner::model::BuiltinPolicy;
@@ -24,7 +23,7 @@ use sim_twin::{ArmKind, Station};
 mod demos;
 #[path = "common/fit.rs"]
 mod fit;
-use demos::for_each_demonstration;
+use demos::{for_each_demonstration, tool_point};
 use fit::slope;
 
 /// One demonstration's frame a lead before its close.
@@ -61,12 +60,7 @@ fn main() -> Result<()> {
     let data = Dataset::open(&root)?;
     let mut policy = BuiltinPolicy::load(&PathBuf::from(ckpt))?;
     let cameras: Vec<String> = data.cameras().into_iter().map(|c| c.0).collect();
-    let tool = |q: &[f32; 14], arm: Arm| -> Vector3<f64> {
-        let q = control::JointVector(q.map(f64::from));
-        (station.mount(arm) * station.model.forward_kinematics(&Station::arm_joints(&q, arm), 0.0).tcp)
-            .translation
-            .vector
-    };
+    let tool = |q: &[f32; 14], arm: Arm| tool_point(&station, q, arm);
     let mut asked = Vec::new();
     for_each_demonstration(&data, &root, task, group, |demo| {
         // Only the stored program's arm: a reach by the other arm is another path.

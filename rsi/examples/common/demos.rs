@@ -5,8 +5,10 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use control::Arm;
+use nalgebra::Vector3;
 use record::RecordedFrame;
 use record::lerobot::Dataset;
+use sim_twin::Station;
 
 /// One accepted demonstration and where its reach ends.
 pub struct Demonstration {
@@ -56,4 +58,10 @@ pub fn for_each_demonstration(
         }
     }
     Ok(())
+}
+
+/// Where the tool point of `arm` is with the joint state `q` (rad), world frame, m.
+pub fn tool_point(station: &Station, q: &[f32; 14], arm: Arm) -> Vector3<f64> {
+    let q = control::JointVector(q.map(f64::from));
+    (station.mount(arm) * station.model.forward_kinematics(&Station::arm_joints(&q, arm), 0.0).tcp).translation.vector
 }
