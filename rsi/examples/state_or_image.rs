@@ -91,6 +91,12 @@ fn main() -> Result<()> {
             timestamp_ns: 0,
         };
         let chunk = policy.chunk(&obs)?;
+        // Step h of a chunk is the target h steps on; a lead of the whole chunk takes its
+        // last step, 20 ms short of the close (as `demo_approach` does). Past it, no step
+        // reaches the close.
+        if lead > chunk.len() {
+            bail!("a lead of {lead} steps is past the checkpoint's {}-step chunks", chunk.len());
+        }
         let at = tool(&chunk[lead.min(chunk.len() - 1)], image_of.arm);
         Ok([at.x, at.y, at.z])
     };
