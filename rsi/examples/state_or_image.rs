@@ -103,18 +103,16 @@ fn main() -> Result<()> {
     // Pair each demonstration with the one half the list away: resets are drawn
     // independently, so the two regressors are nearly uncorrelated (pairing by the
     // largest difference would make them collinear).
+    let partner = |i: usize| (i + n / 2) % n;
     let mut own = Vec::with_capacity(n);
     let mut swapped = Vec::with_capacity(n);
-    let mut partner = Vec::with_capacity(n);
     for i in 0..n {
-        let j = (i + n / 2) % n;
         own.push(ask(&asked[i], &asked[i])?);
-        swapped.push(ask(&asked[i], &asked[j])?);
-        partner.push(j);
+        swapped.push(ask(&asked[i], &asked[partner(i)])?);
     }
     for (axis, name) in ["x", "y"].iter().enumerate() {
         let image: Vec<f64> = asked.iter().map(|a| a.offset[axis]).collect();
-        let state: Vec<f64> = partner.iter().map(|&j| asked[j].offset[axis]).collect();
+        let state: Vec<f64> = (0..n).map(|i| asked[partner(i)].offset[axis]).collect();
         let y_own: Vec<f64> = own.iter().map(|t| t[axis]).collect();
         let y_swapped: Vec<f64> = swapped.iter().map(|t| t[axis]).collect();
         let ai = slope(&image, &y_own);

@@ -24,10 +24,9 @@ pub struct Demonstration {
     pub arm: Arm,
 }
 
-/// The demonstrations of `task` in `data` (opened from `root`), in the order of its
-/// `attempts.jsonl`, with the
-/// offset of reset group `group`; one that never closes a gripper is left out.
-/// `visit` returns false to stop.
+/// Visits the demonstrations of `task` in `data` (opened from `root`) in the order of
+/// its `attempts.jsonl`, each with the offset of reset group `group`; one that never
+/// closes a gripper is left out. `visit` returns false to stop.
 pub fn for_each_demonstration(
     data: &Dataset,
     root: &Path,
