@@ -167,3 +167,48 @@ fn a_rollout_asks_again_when_its_chunk_is_spent_or_after_replan_steps() {
     let bad = RolloutOptions { temporal_ensemble: Some(-1.0), ..o };
     assert!(rollout(&scene, &station, &task, 3, &mut p, &bad).is_err());
 }
+
+/// Plays a program planned on another reset of the scene: a policy whose reach was right
+/// for where the object was, not where it is.
+struct Stale(Vec<control::JointVector>);
+
+impl ChunkSource for Stale {
+    fn chunk(&mut self, obs: &Observation) -> Result<ActionReply> {
+        let at = |k: u64| self.0[(k as usize).min(self.0.len() - 1)];
+        let actions = (obs.step..obs.step + 50).map(|k| at(k).0.map(|v| v as f32)).collect();
+        Ok(ActionReply { start_step: obs.step, actions, infer_ms: 0.0, server_ms: None })
+    }
+}
+
+/// S3-1's policies fail this way: the open hand arrives beside the bottle and tips it
+/// over, and no correction can grasp a bottle lying on its side and stand it on the shelf.
+/// Here the reach is the one planned for the bottle 3 cm nearer the robot than this
+/// reset put it. The monitor proposes a recovery while the bottle is still standing
+/// (tilted past `knock_tilt_deg`), and the correction completes the task; without that
+/// check nothing is diagnosed before the time limit and the task fails.
+#[test]
+fn a_knocked_object_is_corrected_before_it_falls() {
+    let scene = sim_twin::Scene::load("s3").unwrap();
+    let settings = control::LoopConfig::default().validate().unwrap();
+    let station = sim_twin::Station::new(Default::default()).unwrap();
+    let g = DemoGenerator::for_task(scene, station, settings, Some("S3-1")).unwrap();
+    let index = g.task_index("S3-1").unwrap();
+    let nearer = sim_twin::reset_sampler::ResetRange { x: [-0.03, -0.03], y: [0.0, 0.0], yaw: [0.0, 0.0] };
+    let planned_on = g.twin(1, &[("bottle".to_string(), nearer)].into_iter().collect()).unwrap();
+    let (stale, _) = g.plan_correction(&planned_on, index, 1).unwrap();
+    let seed = motion::demo::attempt_seed(5, "S3-1", 7);
+    let bottle = g.twin(seed, &Default::default()).unwrap().reset_sample().groups["bottle"];
+    assert!(bottle.dx > -0.02, "the reset puts the bottle away from where the reach was planned: {bottle:?}");
+
+    let run = |knock_tilt_deg: f64| {
+        let mut o = options(RunMode::SimCollection);
+        o.monitor.knock_tilt_deg = knock_tilt_deg;
+        run_monitored(&g, index, seed, 0, &mut Stale(stale.steps.clone()), &o, None).unwrap()
+    };
+    let caught = run(rsi::monitor::MonitorSettings::default().knock_tilt_deg);
+    assert!(caught.record.success && caught.record.corrections_executed >= 1, "{:#?}", caught.events);
+    let gate = caught.events.iter().find(|e| e.kind == EpisodeEventKind::Gate).unwrap();
+    assert!(gate.reason.contains("tipped the object"), "{gate:?}");
+    let unchecked = run(f64::INFINITY);
+    assert!(!unchecked.record.success, "{:#?}", unchecked.events);
+}

@@ -142,6 +142,7 @@ mod tests {
             tcp: [0.0; 3],
             source: [1.0, 0.0, 0.0],
             source_speed: 0.0,
+            source_tilt_deg: 0.0,
             held: false,
             other_moved: (0.0, false),
             success: false,

@@ -18,7 +18,7 @@ use std::collections::VecDeque;
 
 use control::joint::GRIPPERS;
 use control::{Arm, DecisionKind, JointVector, MonitorDecision};
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 use sim_twin::Twin;
 use sim_twin::scene::TaskSpec;
@@ -69,6 +69,9 @@ pub struct Snapshot {
     pub source: [f64; 3],
     /// The source object's speed, m/s.
     pub source_speed: f64,
+    /// How far the source's up axis has turned from how it stood when the episode
+    /// began, deg.
+    pub source_tilt_deg: f64,
     /// Both fingers of the task arm touch the source and it is off the table.
     pub held: bool,
     /// Largest displacement of any object other than the source and the target from
@@ -93,6 +96,8 @@ pub struct Watched {
     pub arm: Arm,
     /// Every object's position when the episode began.
     pub start: Vec<[f64; 3]>,
+    /// The source's up axis (its body z) when the episode began, world frame.
+    pub source_up: Vector3<f64>,
 }
 
 fn xyz(p: &Isometry3<f64>) -> [f64; 3] {
@@ -108,7 +113,15 @@ impl Watched {
     /// now (the episode's start).
     pub fn new(twin: &Twin, task: &TaskSpec, compiled: &motion::tasks::CompiledTask) -> Watched {
         let start = (0..twin.scene().spec.objects.len()).map(|i| xyz(&twin.object_pose(i))).collect();
-        Watched { task: task.clone(), source: compiled.source, target: compiled.target, arm: compiled.arm, start }
+        let source_up = twin.object_pose(compiled.source).rotation * Vector3::z();
+        Watched {
+            task: task.clone(),
+            source: compiled.source,
+            target: compiled.target,
+            arm: compiled.arm,
+            start,
+            source_up,
+        }
     }
 
     /// A snapshot of `twin` now, with `command` the last commanded targets.
@@ -118,7 +131,10 @@ impl Watched {
         let opening = state.position.0[GRIPPERS[arm_index]];
         let q = sim_twin::Station::arm_joints(&state.position, self.arm);
         let tool = twin.station().mount(self.arm) * twin.station().model.forward_kinematics(&q, opening).tcp;
-        let source = xyz(&twin.object_pose(self.source));
+        let source_pose = twin.object_pose(self.source);
+        let source = xyz(&source_pose);
+        let up = source_pose.rotation * Vector3::z();
+        let source_tilt_deg = up.dot(&self.source_up).clamp(-1.0, 1.0).acos().to_degrees();
         let held = twin.fingers_touch(self.arm, self.source) && !twin.object_touches_table(self.source);
         let mut other_moved = (0.0, false);
         for (i, start) in self.start.iter().enumerate() {
@@ -139,6 +155,7 @@ impl Watched {
             tcp: xyz(&tool),
             source,
             source_speed: twin.object_velocity(self.source).norm(),
+            source_tilt_deg,
             held,
             other_moved,
             success: check.success,
@@ -173,6 +190,22 @@ pub struct MonitorSettings {
     pub rest_speed: f64,
     /// Displacement of another object that counts as a wrong-object error, m.
     pub other_moved_m: f64,
+    /// Tilt of the source, never yet lifted, under an open hand that counts as knocking
+    /// it: a missed grasp on its way, proposed while a correction can still grasp the
+    /// object where it stands, deg. Without this check S3-1's open fingers tip the
+    /// bottle over, the stall check fires seconds later, and no correction can grasp a
+    /// bottle lying on its side and stand it on the shelf. Measured on the half-budget
+    /// RSI run's R1 rollouts (S3, its R0 policy, 50 per subtask; docs/rsi-loop.md),
+    /// successes and corrected successes for S3-1 / S3-2 / S3-3: without the check
+    /// 33 (0) / 39 (3) / 32 (10); at 10 deg 34 (6) / 40 (3) / 34 (17); at 5 deg 36 (17)
+    /// / 40 (5) / 36 (20); at 3 deg 35 (28) / 40 (15) / 29 (16), where it also fires on
+    /// grasps that would have held.
+    #[serde(default = "knock_tilt_default")]
+    pub knock_tilt_deg: f64,
+}
+
+fn knock_tilt_default() -> f64 {
+    5.0
 }
 
 impl Default for MonitorSettings {
@@ -189,6 +222,7 @@ impl Default for MonitorSettings {
             lift_m: 0.02,
             rest_speed: 0.02,
             other_moved_m: 0.05,
+            knock_tilt_deg: knock_tilt_default(),
         }
     }
 }
@@ -297,6 +331,10 @@ impl ProgrammaticMonitor {
             let reason = format!("released off target: {}", s.reason);
             return decide(DecisionKind::Recover, 0.8, Some(Failure::ReleaseOffTarget), reason, false);
         }
+        if !self.ever_lifted && s.opening >= c.closed_opening && s.source_tilt_deg > c.knock_tilt_deg {
+            let reason = format!("the open hand tipped the object {:.0} deg before grasping it", s.source_tilt_deg);
+            return decide(DecisionKind::Recover, 0.8, Some(Failure::MissedGrasp), reason, false);
+        }
         if let Some(since) = self.closed_near_since
             && s.time_s - since >= c.grasp_wait_s
         {
@@ -347,6 +385,7 @@ mod tests {
             tcp: [0.0, 0.0, 0.3],
             source: [0.3, 0.0, 0.0],
             source_speed: 0.0,
+            source_tilt_deg: 0.0,
             held: false,
             other_moved: (0.0, false),
             success: false,
@@ -410,6 +449,28 @@ mod tests {
         // Opened and at rest away from the goal: a release off target.
         (dropped.time_s, dropped.opening) = (0.6, 1.0);
         assert_eq!(run(&mut m, dropped).failure, Some(Failure::ReleaseOffTarget));
+    }
+
+    #[test]
+    fn an_open_hand_tipping_the_source_is_a_missed_grasp_before_it_falls() {
+        let mut m = ProgrammaticMonitor::new(MonitorSettings::default());
+        let mut first = None;
+        for k in 0..10 {
+            let mut s = snap(k as f64 * 0.2);
+            s.tcp = [0.3, 0.02, 0.08];
+            s.source_tilt_deg = 3.0 * k as f64;
+            first = first.or(run(&mut m, s).failure.map(|f| (k, f)));
+        }
+        assert_eq!(first, Some((2, Failure::MissedGrasp)), "6 deg is past the 5 deg threshold");
+        // A closing hand tilts what it grasps, and a lifted object tilts in transport.
+        let mut m = ProgrammaticMonitor::new(MonitorSettings::default());
+        let mut s = snap(0.0);
+        (s.opening, s.source_tilt_deg) = (0.1, 20.0);
+        assert_eq!(run(&mut m, s.clone()).failure, None);
+        (s.time_s, s.held, s.source[2]) = (0.2, true, 0.1);
+        run(&mut m, s.clone());
+        (s.time_s, s.held, s.opening) = (0.4, false, 1.0);
+        assert_ne!(run(&mut m, s).failure, Some(Failure::MissedGrasp));
     }
 
     #[test]
