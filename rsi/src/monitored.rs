@@ -125,8 +125,7 @@ pub const TOPPLED_DEG: f64 = 45.0;
 /// "the NAME has toppled: N deg from how it stood" when the object's axis `up` (world)
 /// has turned more than [`TOPPLED_DEG`] from `up_at_start`.
 pub fn toppled(name: &str, up_at_start: &nalgebra::Vector3<f64>, up: &nalgebra::Vector3<f64>) -> Option<String> {
-    let cos = up.dot(up_at_start) / (up.norm() * up_at_start.norm()).max(f64::MIN_POSITIVE);
-    let tilt = cos.clamp(-1.0, 1.0).acos().to_degrees();
+    let tilt = crate::monitor::tilt_deg(up_at_start, up);
     (tilt > TOPPLED_DEG).then(|| format!("the {name} has toppled: {tilt:.0} deg from how it stood"))
 }
 
@@ -157,8 +156,6 @@ pub fn run_monitored(
     };
     let (source_group, target_group) = (groups(compiled.source), groups(compiled.target));
     let reset = twin.reset_sample().offsets();
-    // How the source stood at the start, to say when a failed correction faced it toppled.
-    let source_up_at_start = twin.object_pose(compiled.source).rotation * nalgebra::Vector3::z();
     let watched = Watched::new(&twin, &task, &compiled);
     if options.keep_replay {
         twin.log_commands();
@@ -294,7 +291,7 @@ pub fn run_monitored(
                                 let mut failure = rejection.to_string();
                                 let up = twin.object_pose(compiled.source).rotation * nalgebra::Vector3::z();
                                 let name = &twin.scene().spec.objects[compiled.source].name;
-                                if let Some(note) = toppled(name, &source_up_at_start, &up) {
+                                if let Some(note) = toppled(name, &watched.source_up, &up) {
                                     failure += &format!(" ({note})");
                                 }
                                 let why = format!("no correction could be planned: {failure}");

@@ -104,6 +104,12 @@ fn xyz(p: &Isometry3<f64>) -> [f64; 3] {
     [p.translation.x, p.translation.y, p.translation.z]
 }
 
+/// Angle between two directions, deg (how far `up` has turned from `up_at_start`).
+pub fn tilt_deg(up_at_start: &Vector3<f64>, up: &Vector3<f64>) -> f64 {
+    let cos = up.dot(up_at_start) / (up.norm() * up_at_start.norm()).max(f64::MIN_POSITIVE);
+    cos.clamp(-1.0, 1.0).acos().to_degrees()
+}
+
 fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
@@ -133,8 +139,7 @@ impl Watched {
         let tool = twin.station().mount(self.arm) * twin.station().model.forward_kinematics(&q, opening).tcp;
         let source_pose = twin.object_pose(self.source);
         let source = xyz(&source_pose);
-        let up = source_pose.rotation * Vector3::z();
-        let source_tilt_deg = up.dot(&self.source_up).clamp(-1.0, 1.0).acos().to_degrees();
+        let source_tilt_deg = tilt_deg(&self.source_up, &(source_pose.rotation * Vector3::z()));
         let held = twin.fingers_touch(self.arm, self.source) && !twin.object_touches_table(self.source);
         let mut other_moved = (0.0, false);
         for (i, start) in self.start.iter().enumerate() {
