@@ -203,8 +203,10 @@ pub struct MonitorSettings {
     /// RSI run's R1 rollouts (S3, its R0 policy, 50 per subtask; docs/rsi-loop.md),
     /// successes and corrected successes for S3-1 / S3-2 / S3-3: without the check
     /// 33 (0) / 39 (3) / 32 (10); at 10 deg 34 (6) / 40 (3) / 34 (17); at 5 deg 36 (17)
-    /// / 40 (5) / 36 (20); at 3 deg 35 (28) / 40 (15) / 29 (16), where it also fires on
-    /// grasps that would have held.
+    /// / 40 (5) / 36 (20); at 3 deg 35 (28) / 40 (15) / 29 (16). Even at 5 deg it fires on
+    /// grasps that would have held (15 of the 33 S3-1 successes without it; 3 then failed
+    /// in the correction), and in R2 such failed corrections drew the grid to where the
+    /// policy does well: a check that waits for the tilt to grow is the next thing to try.
     #[serde(default = "knock_tilt_default")]
     pub knock_tilt_deg: f64,
 }
