@@ -206,7 +206,9 @@ pub struct MonitorSettings {
     /// / 40 (5) / 36 (20); at 3 deg 35 (28) / 40 (15) / 29 (16). Even at 5 deg it fires on
     /// grasps that would have held (15 of the 33 S3-1 successes without it; 3 then failed
     /// in the correction), and in R2 such failed corrections drew the grid to where the
-    /// policy does well: a check that waits for the tilt to grow is the next thing to try.
+    /// policy does well. Waiting for a second snapshot over the threshold, or for the tilt
+    /// to grow, fired less on those but rescued fewer failures in proportion (S3-1: 3 and
+    /// 5 against 6), so the plain threshold stays.
     #[serde(default = "knock_tilt_default")]
     pub knock_tilt_deg: f64,
 }
