@@ -50,6 +50,14 @@ pub struct CollisionWorld {
 /// Index of the first finger among an arm's links (base 0, joints 1..=6, fingers 7 and 8).
 const FIRST_FINGER_LINK: usize = 7;
 
+/// The obstacle name of an arm's links.
+fn arm_obstacle_name(arm: Arm) -> &'static str {
+    match arm {
+        Arm::Left => "left_arm",
+        Arm::Right => "right_arm",
+    }
+}
+
 fn arm_index(arm: Arm) -> usize {
     match arm {
         Arm::Left => 0,
@@ -91,10 +99,7 @@ impl CollisionWorld {
         });
         let arm_obstacles = Arm::BOTH.map(|arm| {
             let bodies = twin.arm_bodies(arm);
-            let name = match arm {
-                Arm::Left => "left_arm",
-                Arm::Right => "right_arm",
-            };
+            let name = arm_obstacle_name(arm);
             let links: Vec<Obstacle> = std::iter::once(bodies.base)
                 .chain(bodies.links.iter().copied())
                 .flat_map(|body| p.bodies[body].colliders().iter())
@@ -135,6 +140,23 @@ impl CollisionWorld {
         out
     }
 
+    /// This world with `arm`'s links, as an obstacle to the other arm, placed at joints
+    /// `q` (rad) and gripper `opening` instead of where the twin has them: the world a
+    /// correction plans in once that arm has moved out of the way
+    /// (`motion::demo::DemoGenerator::plan_correction`).
+    pub fn with_arm_at(&self, arm: Arm, q: &[f64; 6], opening: f64) -> CollisionWorld {
+        let mut out = self.clone();
+        let name = arm_obstacle_name(arm);
+        let links: Vec<Obstacle> = self
+            .placed(arm, q, opening)
+            .into_iter()
+            .map(|(pose, shape)| Obstacle { name: name.into(), pose, shape: shape.clone() })
+            .collect();
+        let boxes = links.iter().map(|o| o.shape.compute_aabb(&o.pose)).collect();
+        out.arm_obstacles[arm_index(arm)] = (links, boxes);
+        out
+    }
+
     /// The scene's obstacles: the table and the objects.
     pub fn obstacles(&self) -> &[Obstacle] {
         &self.obstacles
@@ -170,6 +192,42 @@ impl CollisionWorld {
         let base_shapes = self.arms[arm_index(arm)].iter().filter(|s| s.link == 0).count();
         for (pose, shape) in links.iter().skip(base_shapes) {
             for (o, _) in self.obstacles_against(arm).filter(|(o, _)| !ignore.contains(&o.name.as_str())) {
+                if let Ok(d) = query::distance(pose, shape.as_ref(), &o.pose, o.shape.as_ref()) {
+                    best = best.min(d.distance as f64);
+                }
+            }
+        }
+        best.max(0.0)
+    }
+
+    /// The obstacle nearest to `arm` at (`q`, `opening`) among those it can hit and
+    /// `ignore` does not name (base left out), with its distance, m (0 when touching):
+    /// what a rejection names when a motion touches the scene.
+    pub fn nearest_obstacle(&self, arm: Arm, q: &[f64; 6], opening: f64, ignore: &[&str]) -> Option<(&str, f64)> {
+        let links = self.placed(arm, q, opening);
+        let base_shapes = self.arms[arm_index(arm)].iter().filter(|s| s.link == 0).count();
+        let mut best: Option<(&str, f64)> = None;
+        for (pose, shape) in links.iter().skip(base_shapes) {
+            for (o, _) in self.obstacles_against(arm).filter(|(o, _)| !ignore.contains(&o.name.as_str())) {
+                if let Ok(d) = query::distance(pose, shape.as_ref(), &o.pose, o.shape.as_ref()) {
+                    let d = (d.distance as f64).max(0.0);
+                    if best.is_none_or(|(_, b)| d < b) {
+                        best = Some((o.name.as_str(), d));
+                    }
+                }
+            }
+        }
+        best
+    }
+
+    /// Smallest distance, m, between `arm` at (`q`, `opening`), base left out, and
+    /// obstacle `name` (0 when touching; infinite when there is no such obstacle).
+    pub fn clearance_to(&self, arm: Arm, q: &[f64; 6], opening: f64, name: &str) -> f64 {
+        let links = self.placed(arm, q, opening);
+        let base_shapes = self.arms[arm_index(arm)].iter().filter(|s| s.link == 0).count();
+        let mut best = f64::INFINITY;
+        for (pose, shape) in links.iter().skip(base_shapes) {
+            for o in self.obstacles.iter().filter(|o| o.name == name) {
                 if let Ok(d) = query::distance(pose, shape.as_ref(), &o.pose, o.shape.as_ref()) {
                     best = best.min(d.distance as f64);
                 }

@@ -12,7 +12,7 @@
 
 use std::collections::BTreeMap;
 
-use control::{JointLimits, LoopSettings};
+use control::{Arm, JointLimits, LoopSettings};
 use sim_twin::model::ArmModel;
 use sim_twin::reset_sampler::{ResetRange, ResetSample};
 use sim_twin::{Scene, Station, Twin};
@@ -41,6 +41,10 @@ pub fn attempt_seed(seed: u64, task: &str, k: u64) -> u64 {
 
 /// Fresh programs (grasps) a repair tries.
 pub const REPAIR_PROGRAMS: usize = 4;
+
+/// How far, m, the arm that holds during a correction must be from the object: nearer,
+/// it stands aside first ([`DemoGenerator::plan_correction`]).
+pub const HOLD_CLEAR_M: f64 = 0.01;
 
 /// Why a generator could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -262,25 +266,32 @@ impl DemoGenerator {
     /// Plans and checks `program` on `twin` as it is: sequencing, `V_mesh`, `V_view`, `V_motion`.
     fn plan_checked(&self, twin: &Twin, program: &Program, seed: u64) -> Result<TimedProgram, Rejection> {
         let world = CollisionWorld::from_twin(twin);
+        self.plan_checked_in(twin, &world, Sequencer::start_pose(twin, program.arm), program, seed)
+    }
+
+    /// [`Self::plan_checked`] in `world`, the other arm holding `home`'s entries for it
+    /// (where `world` has it).
+    fn plan_checked_in(
+        &self,
+        twin: &Twin,
+        world: &CollisionWorld,
+        home: control::JointVector,
+        program: &Program,
+        seed: u64,
+    ) -> Result<TimedProgram, Rejection> {
         let arm = program.arm;
         let q_now = Station::arm_joints(&twin.measured_state().position, arm);
-        let sequencer = Sequencer {
-            model: &self.model,
-            world: &world,
-            mount: *twin.station().mount(arm),
-            home: Sequencer::start_pose(twin, arm),
-            seed,
-        };
+        let sequencer = Sequencer { model: &self.model, world, mount: *twin.station().mount(arm), home, seed };
         let timed = sequencer
             .sequence(twin, program, &q_now)
             .map_err(|e| Rejection::new(Validator::Planning, e.to_string()))?;
         let task = &program.task;
-        validate::swept_object(twin, &world, &timed, task.source, task.target)?;
+        validate::swept_object(twin, world, &timed, task.source, task.target)?;
         let poses = validate::carried_poses(twin, &timed);
         let review = RouteReview { poses: &poses, start: twin.object_pose(task.source), place: timed.place_pose };
         self.reviewer.review(&review).map_err(|why| Rejection::new(Validator::View, why))?;
         let limits: &JointLimits = &self.settings.limits;
-        validate::motion(&world, &timed, limits, &twin.scene().spec.objects[task.source].name)?;
+        validate::motion(world, &timed, limits, &twin.scene().spec.objects[task.source].name)?;
         Ok(timed)
     }
 
@@ -294,31 +305,126 @@ impl DemoGenerator {
     pub fn plan_correction(&self, twin: &Twin, index: usize, seed: u64) -> Result<(TimedProgram, usize), Rejection> {
         let task = &self.tasks[index];
         let probed = 1;
+        // An arm in touch with the object would hold it back while the other grasps it,
+        // which no validator models: that arm does not hold, it stands aside.
+        let world = CollisionWorld::from_twin(twin);
+        let measured = twin.measured_state().position;
+        let source_name = &twin.scene().spec.objects[task.source].name;
+        let may_hold = |arm: Arm| {
+            let q = Station::arm_joints(&measured, arm);
+            world.clearance_to(arm, &q, measured[arm.offset() + 6].clamp(0.0, 1.0), source_name) > HOLD_CLEAR_M
+        };
         let stored = self.programs[index].as_ref().map_err(|e| Rejection::new(Validator::Planning, e.to_string()));
-        let first = stored.and_then(|p| self.plan_checked(twin, p, seed));
+        let first = stored.and_then(|p| {
+            if may_hold(p.arm.other()) {
+                self.plan_checked(twin, p, seed)
+            } else {
+                Err(Rejection::new(
+                    Validator::Planning,
+                    format!("the {:?} arm touches the {source_name}", p.arm.other()),
+                ))
+            }
+        });
         let Err(rejection) = first else { return first.map(|t| (t, probed)) };
-        match self.repair(twin, task, seed) {
-            (Some(timed), tried, _) => Ok((timed, probed + tried)),
-            // Say how the fresh grasps failed too: for an object the policy knocked over
-            // the stored grasp cannot be the whole story.
-            (None, _, Some(fresh)) => Err(Rejection::new(
+        let arms: Vec<Arm> = [task.arm, task.arm.other()].into_iter().filter(|a| may_hold(a.other())).collect();
+        let (fresh, tried, fresh_rejection) = self.repair(twin, task, &arms, seed);
+        if let Some(timed) = fresh {
+            return Ok((timed, probed + tried));
+        }
+        // Say how the fresh grasps failed too: for an object the policy knocked over
+        // the stored grasp cannot be the whole story.
+        let mut detail = rejection.detail.clone();
+        if let Some(fresh) = fresh_rejection {
+            detail += &format!("; fresh grasps failed too, the last: {fresh}");
+        }
+        match self.plan_standing_aside(twin, index, seed) {
+            (Some(timed), aside_tried, _) => Ok((timed, probed + tried + aside_tried)),
+            (None, _, Some(aside)) => Err(Rejection::new(
                 rejection.validator,
-                format!("{}; fresh grasps failed too, the last: {fresh}", rejection.detail),
+                format!("{detail}; with the other arm moved home first: {aside}"),
             )),
-            (None, _, None) => Err(rejection),
+            (None, _, None) => Err(Rejection::new(rejection.validator, detail)),
         }
     }
 
-    /// Fresh programs (other grasps) of `task` on `twin` as it is, revalidated: up to
-    /// [`REPAIR_PROGRAMS`] with the task's arm, then as many with the other arm (a reset
-    /// can put the source beyond the task arm's reach, not the other's). The first that
-    /// passes the planning validators, how many were probed, and the last failure (the
-    /// other arm's, when neither made a program: "no grasp passed screening (...)").
-    fn repair(&self, twin: &Twin, task: &CompiledTask, seed: u64) -> (Option<TimedProgram>, usize, Option<Rejection>) {
-        let world = CollisionWorld::from_twin(twin);
+    /// A correction's last resort: the arm that would hold stands aside first. For each
+    /// arm that could do task `index` (the task's, then the other), when the other one
+    /// stands away from its home (a policy left it reaching), a planned motion takes that
+    /// one up out of contact and home ([`Sequencer::stand_aside`]); then the stored
+    /// program (the task's arm only) and fresh ones are planned in the world where it
+    /// stands at home, open. The first that passes, the motion aside prepended
+    /// ([`TimedProgram::after_standing_aside`]); how many were probed; the last failure.
+    fn plan_standing_aside(
+        &self,
+        twin: &Twin,
+        index: usize,
+        seed: u64,
+    ) -> (Option<TimedProgram>, usize, Option<Rejection>) {
+        let task = &self.tasks[index];
+        let world_now = CollisionWorld::from_twin(twin);
+        let station = twin.station();
+        let measured = twin.measured_state().position;
         let mut probed = 0;
         let mut last = None;
         for arm in [task.arm, task.arm.other()] {
+            let aside_arm = arm.other();
+            // The arm that will move holds still where it is while the other steps aside.
+            let mut hold = twin.targets();
+            let o = arm.offset();
+            hold.0[o..o + 6].copy_from_slice(&Station::arm_joints(&measured, arm));
+            let sequencer =
+                Sequencer { model: &self.model, world: &world_now, mount: *station.mount(aside_arm), home: hold, seed };
+            let q_home = Station::arm_joints(&station.home, aside_arm);
+            let q_aside = Station::arm_joints(&measured, aside_arm);
+            let aside = match sequencer.stand_aside(aside_arm, &q_aside, &q_home) {
+                Ok(Some(aside)) => aside,
+                Ok(None) => continue,
+                Err(e) => {
+                    last = Some(Rejection::new(Validator::Planning, format!("{aside_arm:?} arm aside: {e}")));
+                    continue;
+                }
+            };
+            let world = world_now.with_arm_at(aside_arm, &q_home, 1.0);
+            let mut home = station.home;
+            home[aside_arm.offset() + 6] = 1.0;
+            let moving = CompiledTask { arm, ..task.clone() };
+            let mut candidates: Vec<Program> = Vec::new();
+            if let Ok(stored) = &self.programs[index]
+                && stored.arm == arm
+            {
+                candidates.push(stored.clone());
+            }
+            match program::make_programs(twin, &self.model, &world, &moving, REPAIR_PROGRAMS) {
+                Ok(fresh) => candidates.extend(fresh),
+                Err(e) => last = Some(Rejection::new(Validator::Planning, format!("{arm:?} arm: {e}"))),
+            }
+            for p in &candidates {
+                probed += 1;
+                match self.plan_checked_in(twin, &world, home, p, seed) {
+                    Ok(timed) => return (Some(timed.after_standing_aside(aside)), probed, None),
+                    Err(e) => last = Some(Rejection::new(e.validator, format!("{arm:?} arm: {}", e.detail))),
+                }
+            }
+        }
+        (None, probed, last)
+    }
+
+    /// Fresh programs (other grasps) of `task` on `twin` as it is, revalidated: up to
+    /// [`REPAIR_PROGRAMS`] with each of `arms` in turn (the task's, then the other: a
+    /// reset can put the source beyond the task arm's reach, not the other's). The first that
+    /// passes the planning validators, how many were probed, and the last failure (the
+    /// other arm's, when neither made a program: "no grasp passed screening (...)").
+    fn repair(
+        &self,
+        twin: &Twin,
+        task: &CompiledTask,
+        arms: &[Arm],
+        seed: u64,
+    ) -> (Option<TimedProgram>, usize, Option<Rejection>) {
+        let world = CollisionWorld::from_twin(twin);
+        let mut probed = 0;
+        let mut last = None;
+        for &arm in arms {
             let task = CompiledTask { arm, ..task.clone() };
             let fresh = match program::make_programs(twin, &self.model, &world, &task, REPAIR_PROGRAMS) {
                 Ok(fresh) => fresh,
@@ -356,7 +462,7 @@ impl DemoGenerator {
         if planned.is_err() && self.repair_attempts {
             // Repair: fresh programs on the measured scene, revalidated; the first that
             // passes wins, else the stored program's rejection stands.
-            if let (Some(timed), ..) = self.repair(&twin, task, seed) {
+            if let (Some(timed), ..) = self.repair(&twin, task, &[task.arm, task.arm.other()], seed) {
                 planned = Ok(timed);
                 repaired = true;
             }

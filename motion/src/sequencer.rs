@@ -63,6 +63,11 @@ pub enum Segment {
     /// correction's first motion; never in a demonstration, which starts free). Last in
     /// the list so the other segments keep their planner seeds.
     Retreat,
+    /// The arm that does not do the task moves out of the way, up out of contact and
+    /// home, while the task's arm holds (a correction's, when a policy left that arm
+    /// touching the object or where the task's motion meets it). The one segment whose
+    /// path is the other arm's ([`TimedProgram::after_standing_aside`]).
+    StandAside,
 }
 
 /// A planned segment: the joint path of the moving arm (rad) and what it carries.
@@ -112,6 +117,35 @@ impl TimedProgram {
     /// The perturbation's offset at `step` (zero where there is none).
     pub fn offset_at(&self, step: usize) -> JointVector {
         self.perturbation.get(step).copied().unwrap_or(JointVector::ZERO)
+    }
+
+    /// `self` run after `aside` ([`Sequencer::stand_aside`], the other arm's motion out
+    /// of the way): `aside`'s steps first, as one [`Segment::StandAside`] whose path is
+    /// the other arm's, then this program's segments with their steps shifted.
+    pub fn after_standing_aside(mut self, aside: TimedProgram) -> TimedProgram {
+        let n = aside.steps.len();
+        let path: Vec<[f64; 6]> = aside.segments.iter().flat_map(|s| s.path.iter().copied()).collect();
+        for s in &mut self.segments {
+            s.steps = (s.steps.0 + n, s.steps.1 + n);
+        }
+        let first = PlannedSegment {
+            segment: Segment::StandAside,
+            path,
+            opening: 1.0,
+            carrying: false,
+            joint_space: true,
+            steps: (0, n.saturating_sub(1)),
+        };
+        self.segments.insert(0, first);
+        let mut steps = aside.steps;
+        steps.extend(self.steps);
+        self.steps = steps;
+        if !self.perturbation.is_empty() {
+            let mut offsets = vec![JointVector::ZERO; n];
+            offsets.extend(self.perturbation);
+            self.perturbation = offsets;
+        }
+        self
     }
 
     /// Duration, s.
@@ -247,6 +281,31 @@ impl Sequencer<'_> {
             }
         }
         Err(SequenceError::NotStraight(Segment::Retreat))
+    }
+
+    /// `arm` out of the other arm's way, from its measured joints `q_now` to `to` (rad,
+    /// its home): straight up out of any contact, gripper open, then a planned transit
+    /// through [`Self::world`] (the other arm an obstacle where it stands). The other
+    /// arm holds [`Self::home`]'s entries throughout. `None` when `arm` is within 0.05
+    /// rad of `to` in every joint already: there is nothing to stand aside from.
+    pub fn stand_aside(
+        &self,
+        arm: Arm,
+        q_now: &[f64; 6],
+        to: &[f64; 6],
+    ) -> Result<Option<TimedProgram>, SequenceError> {
+        if q_now.iter().zip(to).all(|(a, b)| (a - b).abs() < 0.05) {
+            return Ok(None);
+        }
+        let mut segments = Vec::new();
+        let retreat = self.retreat(arm, q_now)?;
+        let from = retreat.as_ref().and_then(|p| p.last().copied()).unwrap_or(*q_now);
+        if let Some(path) = retreat {
+            segments.push((Segment::Retreat, path, 1.0, false, false));
+        }
+        let path = self.transit(self.world, arm, &from, to, Segment::StandAside, 1.0, &[])?;
+        segments.push((Segment::Home, path, 1.0, false, false));
+        Ok(Some(self.time(arm, segments, Isometry3::identity(), Isometry3::identity())))
     }
 
     /// Plans `program` re-grounded to the objects' poses in `twin`, from the arm's

@@ -275,8 +275,9 @@ pub fn motion(
         }
     }
     for s in &program.segments {
-        if s.segment == Segment::Retreat {
-            // It starts in the contact it leads out of; the rise is checked as it is planned.
+        if matches!(s.segment, Segment::Retreat | Segment::StandAside) {
+            // The rise starts in the contact it leads out of, and standing aside moves
+            // the other arm; both are checked as they are planned.
             continue;
         }
         let ignore: &[&str] = if s.segment == Segment::ToPreGrasp { &[] } else { &[source_name] };
@@ -287,9 +288,15 @@ pub fn motion(
             let qb = std::array::from_fn(|j| b[o + j]);
             let opening = a[o + 6].min(b[o + 6]);
             if !world.segment_free(program.arm, &qa, &qb, opening, ignore, margin, 0.02) {
+                // Name what it meets: the nearer of the two ends' nearest obstacles.
+                let nearest = [qa, qb]
+                    .iter()
+                    .filter_map(|q| world.nearest_obstacle(program.arm, q, opening, ignore))
+                    .min_by(|a, b| a.1.total_cmp(&b.1));
+                let what = nearest.map_or("the scene".to_string(), |(name, _)| format!("the {name}"));
                 return Err(Rejection::new(
                     Validator::Motion,
-                    format!("the arm touches the scene during {:?} (step {k})", s.segment),
+                    format!("the arm touches {what} during {:?} (step {k})", s.segment),
                 ));
             }
         }

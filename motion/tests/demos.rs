@@ -348,3 +348,87 @@ fn a_detour_that_moves_an_object_before_the_grasp_is_rejected() {
     let clean = generator("s3", "S3-3");
     assert!(clean.attempt(index, 7_936_369_698_846_276_615, &BTreeMap::new()).unwrap().accepted());
 }
+
+#[test]
+fn a_correction_moves_the_arm_the_policy_left_in_the_way_home_first() {
+    // The bottle stands beyond the right arm's reach (x +3 cm); the policy's right hand
+    // came in on its nominal path, pushed the bottle along and stayed beside it. Neither
+    // arm's programs plan with the right arm held there, so the correction first takes
+    // the right arm up and home (a planned motion, the left arm still), then the left arm
+    // grasps the bottle and sets it on the shelf.
+    use control::Robot;
+    let g = generator("s3", "S3-1");
+    let index = g.task_index("S3-1").unwrap();
+    let task = g.tasks()[index].clone();
+    assert_eq!(task.arm, control::Arm::Right);
+    let scene = g.twin(0, &BTreeMap::new()).unwrap().scene().clone();
+    let nominal = g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap().program.unwrap();
+    let reach = nominal.steps[nominal.segment(Segment::Approach).unwrap().steps.1 + 40];
+    let far = ResetRange { x: [0.03, 0.03], y: [-0.01, -0.01], yaw: [0.0, 0.0] };
+    let mut twin = g.twin(0, &BTreeMap::from([("bottle".to_string(), far)])).unwrap();
+    let start = twin.object_pose(task.source);
+    let home = twin.station().home;
+    for k in 1..=600 {
+        twin.write_command(&control::JointCommand::position(home.lerp(&reach, (k as f64 / 500.0).min(1.0)))).unwrap();
+        twin.step();
+    }
+    let pushed = (twin.object_pose(task.source).translation.vector - start.translation.vector).norm();
+    assert!(pushed > 0.02, "the hand pushed the bottle {pushed} m");
+
+    let (plan, probed) = g.plan_correction(&twin, index, 1).unwrap();
+    assert_eq!(plan.arm, control::Arm::Left);
+    let aside = &plan.segments[0];
+    assert_eq!(aside.segment, Segment::StandAside, "only the last resort plans here");
+    assert!(probed > 1, "the stored program alone did not do");
+    let (l, r) = (control::Arm::Left.offset(), control::Arm::Right.offset());
+    let held = plan.steps[0];
+    for v in &plan.steps[..=aside.steps.1] {
+        assert_eq!(v.0[l..l + 6], held.0[l..l + 6], "the left arm holds while the right one moves");
+    }
+    let after = plan.steps[aside.steps.1];
+    for j in 0..6 {
+        assert!((after[r + j] - home[r + j]).abs() < 1e-9, "the right arm is home before the left arm moves");
+    }
+    assert!(plan.steps[aside.steps.1 + 1..].iter().all(|v| v.0[r..r + 6] == home.0[r..r + 6]));
+    let spec = twin.scene().spec.tasks[index].clone();
+    let settings = control::LoopConfig::default().validate().unwrap();
+    let report = motion::execute::execute(&mut twin, &settings, &plan, &spec, task.source, &mut ()).unwrap();
+    assert!(report.success.success, "{}", report.success.reason);
+}
+
+#[test]
+fn a_correction_moves_an_arm_touching_the_object_aside_before_the_other_grasps_it() {
+    // The right hand stopped short of the bottle beyond its reach, within a centimetre of
+    // it. Held there, it would hold the bottle back as the left arm lifts it, which no
+    // validator models; so it stands aside first, and the left arm completes the task.
+    use control::Robot;
+    let g = generator("s3", "S3-1");
+    let index = g.task_index("S3-1").unwrap();
+    let task = g.tasks()[index].clone();
+    let scene = g.twin(0, &BTreeMap::new()).unwrap().scene().clone();
+    let nominal = g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap().program.unwrap();
+    let (_, pre) = nominal.segment(Segment::ToPreGrasp).unwrap().steps;
+    let (_, grasp) = nominal.segment(Segment::Approach).unwrap().steps;
+    let short = nominal.steps[(pre + grasp) / 2];
+    let far = ResetRange { x: [0.03, 0.03], y: [0.02, 0.02], yaw: [0.0, 0.0] };
+    let mut twin = g.twin(0, &BTreeMap::from([("bottle".to_string(), far)])).unwrap();
+    let start = twin.object_pose(task.source);
+    let home = twin.station().home;
+    for k in 1..=600 {
+        twin.write_command(&control::JointCommand::position(home.lerp(&short, (k as f64 / 500.0).min(1.0)))).unwrap();
+        twin.step();
+    }
+    let moved = (twin.object_pose(task.source).translation.vector - start.translation.vector).norm();
+    assert!(moved < 0.002, "the bottle still stands where it was put ({moved} m)");
+    let m = twin.measured_state().position;
+    let right: [f64; 6] = std::array::from_fn(|j| m[control::Arm::Right.offset() + j]);
+    let gap = CollisionWorld::from_twin(&twin).clearance_to(control::Arm::Right, &right, m[13], "soda_bottle");
+    assert!(gap < motion::demo::HOLD_CLEAR_M, "the right hand is {gap} m from the bottle");
+
+    let (plan, _) = g.plan_correction(&twin, index, 1).unwrap();
+    assert_eq!((plan.arm, plan.segments[0].segment), (control::Arm::Left, Segment::StandAside));
+    let spec = twin.scene().spec.tasks[index].clone();
+    let settings = control::LoopConfig::default().validate().unwrap();
+    let report = motion::execute::execute(&mut twin, &settings, &plan, &spec, task.source, &mut ()).unwrap();
+    assert!(report.success.success, "{}", report.success.reason);
+}
