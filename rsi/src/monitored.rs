@@ -198,8 +198,29 @@ pub fn run_monitored(
         // the policy, whose observation is refreshed in this same step.
         if let Some((c, r)) = correction.as_mut() {
             *r += 1;
-            if c.finished(*r) {
-                let _ = client.inputs.enqueue(ControlInput::RecoveryDone);
+            let mut replan_failed = false;
+            if c.replan_due(*r) {
+                // The arm is out of the way and what it touched has settled: the rest is
+                // planned from the scene as it is now (the simulation pauses again).
+                match generator.plan_correction(&twin, index, seed ^ number) {
+                    Ok((program, probed)) => {
+                        c.continue_with(*r, &program, options.correction, probed);
+                        let why =
+                            format!("correction planned again once out of the way ({probed} candidate(s) probed)");
+                        push(&mut events, EpisodeEventKind::Correction, why, episode_ticks.saturating_sub(1));
+                    }
+                    Err(rejection) => {
+                        let failure = format!("once out of the way: {rejection}");
+                        let why = format!("no correction could be planned: {failure}");
+                        correction_failures.push(failure);
+                        push(&mut events, EpisodeEventKind::RecoveryRequest, why, episode_ticks.saturating_sub(1));
+                        replan_failed = true;
+                    }
+                }
+            }
+            if replan_failed || c.finished(*r) {
+                let input = if replan_failed { ControlInput::RecoveryFailed } else { ControlInput::RecoveryDone };
+                let _ = client.inputs.enqueue(input);
                 correction = None;
                 monitor.restart_clocks();
                 next_request = step;

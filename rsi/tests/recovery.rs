@@ -182,10 +182,12 @@ impl ChunkSource for Stale {
 
 /// S3-1's policies fail this way: the open hand arrives beside the bottle and tips it
 /// over, and no correction can grasp a bottle lying on its side and stand it on the shelf.
-/// Here the reach is the one planned for the bottle 3 cm nearer the robot than this
-/// reset put it. The monitor proposes a recovery while the bottle is still standing
-/// (tilted past `knock_tilt_deg`), and the correction completes the task; without that
-/// check nothing is diagnosed before the time limit and the task fails.
+/// Here the reach is the one planned for the bottle 3 cm nearer the robot than nominal;
+/// this reset put it 2.9 cm beyond nominal. The monitor proposes a recovery while the
+/// bottle is still standing (tilted past `knock_tilt_deg`); the right hand, left touching
+/// it, stands aside, and the correction completes the task. Without that check nothing is
+/// diagnosed before the time limit and the task fails. (Over the first 16 resets of this
+/// seed the stale reach succeeds in 7 with the check, in 3 without.)
 #[test]
 fn a_knocked_object_is_corrected_before_it_falls() {
     let scene = sim_twin::Scene::load("s3").unwrap();
@@ -196,9 +198,9 @@ fn a_knocked_object_is_corrected_before_it_falls() {
     let nearer = sim_twin::reset_sampler::ResetRange { x: [-0.03, -0.03], y: [0.0, 0.0], yaw: [0.0, 0.0] };
     let planned_on = g.twin(1, &[("bottle".to_string(), nearer)].into_iter().collect()).unwrap();
     let (stale, _) = g.plan_correction(&planned_on, index, 1).unwrap();
-    let seed = motion::demo::attempt_seed(5, "S3-1", 7);
+    let seed = motion::demo::attempt_seed(5, "S3-1", 4);
     let bottle = g.twin(seed, &Default::default()).unwrap().reset_sample().groups["bottle"];
-    assert!(bottle.dx > -0.02, "the reset puts the bottle away from where the reach was planned: {bottle:?}");
+    assert!(bottle.dx > 0.02, "the reset puts the bottle away from where the reach was planned: {bottle:?}");
 
     let run = |knock_tilt_deg: f64| {
         let mut o = options(RunMode::SimCollection);
@@ -209,6 +211,7 @@ fn a_knocked_object_is_corrected_before_it_falls() {
     assert!(caught.record.success && caught.record.corrections_executed >= 1, "{:#?}", caught.events);
     let gate = caught.events.iter().find(|e| e.kind == EpisodeEventKind::Gate).unwrap();
     assert!(gate.reason.contains("tipped the object"), "{gate:?}");
+    assert!(caught.events.iter().any(|e| e.reason.contains("once out of the way")), "{:#?}", caught.events);
     let unchecked = run(f64::INFINITY);
     assert!(!unchecked.record.success, "{:#?}", unchecked.events);
 }
