@@ -307,7 +307,17 @@ impl DemoGenerator {
     /// deterministic screening order; the first that passes the planning, mesh, view and
     /// motion validators wins. The twin is borrowed immutably: probing never advances the
     /// simulation. Returns the plan and how many candidates were probed.
-    pub fn plan_correction(&self, twin: &Twin, index: usize, seed: u64) -> Result<(TimedProgram, usize), Rejection> {
+    ///
+    /// With `stand_aside`, the arm that would hold stands aside first when it is within
+    /// [`HOLD_CLEAR_M`] of the source, and as the last resort when no plan passes with it
+    /// held ([`Self::plan_standing_aside`]).
+    pub fn plan_correction(
+        &self,
+        twin: &Twin,
+        index: usize,
+        seed: u64,
+        stand_aside: bool,
+    ) -> Result<(TimedProgram, usize), Rejection> {
         let task = &self.tasks[index];
         let probed = 1;
         // An arm in touch with the object would hold it back while the other grasps it,
@@ -316,6 +326,9 @@ impl DemoGenerator {
         let measured = twin.measured_state().position;
         let source_name = &twin.scene().spec.objects[task.source].name;
         let may_hold = |arm: Arm| {
+            if !stand_aside {
+                return true;
+            }
             let q = Station::arm_joints(&measured, arm);
             world.clearance_to(arm, &q, measured[arm.offset() + 6].clamp(0.0, 1.0), source_name) > HOLD_CLEAR_M
         };
@@ -358,6 +371,9 @@ impl DemoGenerator {
         let mut detail = rejection.detail.clone();
         if let Some(fresh) = fresh_rejection {
             detail += &format!("; fresh grasps failed too, the last: {fresh}");
+        }
+        if !stand_aside {
+            return Err(Rejection::new(rejection.validator, detail));
         }
         match self.plan_standing_aside(twin, index, seed) {
             (Some(timed), aside_tried, _) => Ok((timed, probed + tried + aside_tried)),

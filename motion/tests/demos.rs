@@ -217,7 +217,7 @@ fn a_correction_picks_a_knocked_over_bottle_up_from_above_and_sets_it_on_the_she
     let stored = g.program(index).as_ref().unwrap();
     let carried = (pose * stored.grasp.tcp_in_object).rotation * Vector3::z();
     assert!(carried.z > 0.0, "the stored grasp, carried along, approaches upwards: {carried:?}");
-    let (plan, probed) = g.plan_correction(&twin, index, 1).unwrap();
+    let (plan, probed) = g.plan_correction(&twin, index, 1, true).unwrap();
     assert!(probed > 1, "the stored grasp, re-grounded, does not plan");
     assert_eq!(plan.arm, control::Arm::Left);
     let approach = (pose * plan.tcp_in_object).rotation * Vector3::z();
@@ -255,7 +255,7 @@ fn a_correction_holds_the_other_arm_where_the_policy_left_it_and_plans_around_it
         let moved = (twin.object_pose(i).translation.vector - alone.object_pose(i).translation.vector).norm();
         assert!(moved < 1e-4, "object {i} moved {moved} m as the left arm rose");
     }
-    let (plan, _) = g.plan_correction(&twin, index, 1).unwrap();
+    let (plan, _) = g.plan_correction(&twin, index, 1, true).unwrap();
     assert_eq!(plan.arm, control::Arm::Right);
     assert!(plan.steps.iter().all(|v| v.0[..7] == raised.0[..7]), "the left arm holds where it was told");
     let world = CollisionWorld::from_twin(&twin);
@@ -375,7 +375,7 @@ fn a_correction_moves_the_arm_the_policy_left_in_the_way_home_first() {
     let pushed = (twin.object_pose(task.source).translation.vector - start.translation.vector).norm();
     assert!(pushed > 0.02, "the hand pushed the bottle {pushed} m");
 
-    let (plan, probed) = g.plan_correction(&twin, index, 1).unwrap();
+    let (plan, probed) = g.plan_correction(&twin, index, 1, true).unwrap();
     assert_eq!(plan.arm, control::Arm::Left);
     let aside = &plan.segments[0];
     assert_eq!(aside.segment, Segment::StandAside, "only the last resort plans here");
@@ -425,7 +425,7 @@ fn a_correction_moves_an_arm_touching_the_object_aside_before_the_other_grasps_i
     let gap = CollisionWorld::from_twin(&twin).clearance_to(control::Arm::Right, &right, m[13], "soda_bottle");
     assert!(gap < motion::demo::HOLD_CLEAR_M, "the right hand is {gap} m from the bottle");
 
-    let (plan, _) = g.plan_correction(&twin, index, 1).unwrap();
+    let (plan, _) = g.plan_correction(&twin, index, 1, true).unwrap();
     assert_eq!((plan.arm, plan.segments[0].segment), (control::Arm::Left, Segment::StandAside));
     let spec = twin.scene().spec.tasks[index].clone();
     let settings = control::LoopConfig::default().validate().unwrap();
@@ -463,6 +463,6 @@ fn a_correction_grasps_a_propped_up_bag_as_if_it_lay_flat() {
     // The turn about the vertical is read off the tilted pose, so within the tilt's share.
     assert!((moved - expect).norm() < 1e-3, "it follows the move and the turn: {moved:?} against {expect:?}");
     assert!(flat.rotation.angle_to(&(yaw * grasp.tcp.rotation)) < 0.01);
-    let (plan, probed) = g.plan_correction(&twin, index, 1).unwrap();
+    let (plan, probed) = g.plan_correction(&twin, index, 1, true).unwrap();
     assert_eq!((plan.arm, probed), (task.arm, 2), "the stored grasp in full fails, flat it plans");
 }

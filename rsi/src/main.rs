@@ -159,6 +159,12 @@ pub struct RsiFlags {
     /// What a correction provides: continue (the remaining program) or entry-to-grasp.
     #[arg(long, value_enum, default_value_t = rsi::recovery::CorrectionMode::Continue)]
     correction: rsi::recovery::CorrectionMode,
+    /// In a correction, the arm that would hold stands aside (up and home on a planned
+    /// path, then the rest is planned again) when it is within 1 cm of the object or
+    /// blocks every plan. Off by default: it corrects more S3-1 rollouts, but the one
+    /// half-budget run with it lost adaptive R2's S3-1 (see docs/rsi-loop.md).
+    #[arg(long)]
+    stand_aside: bool,
     /// A VLM judge process for failure attribution (JSON lines on stdin/stdout, see
     /// rsi::monitor::judge); the programmatic attributor otherwise.
     #[arg(long)]

@@ -35,6 +35,9 @@ pub struct MonitoredOptions {
     pub monitor: MonitorSettings,
     /// What a correction provides.
     pub correction: CorrectionMode,
+    /// Whether the arm that would hold during a correction stands aside first when it
+    /// touches the source or blocks every plan (`DemoGenerator::plan_correction`).
+    pub stand_aside: bool,
     /// The loop's run mode: `SimCollection` lets the gates accept recoveries;
     /// `Evaluation` forbids them (the monitor still proposes, the gates refuse).
     pub mode: RunMode,
@@ -48,6 +51,7 @@ impl Default for MonitoredOptions {
             rollout: RolloutOptions::default(),
             monitor: MonitorSettings::default(),
             correction: CorrectionMode::default(),
+            stand_aside: false,
             mode: RunMode::SimCollection,
             keep_replay: false,
         }
@@ -202,7 +206,7 @@ pub fn run_monitored(
             if c.replan_due(*r) {
                 // The arm is out of the way and what it touched has settled: the rest is
                 // planned from the scene as it is now (the simulation pauses again).
-                match generator.plan_correction(&twin, index, seed ^ number) {
+                match generator.plan_correction(&twin, index, seed ^ number, options.stand_aside) {
                     Ok((program, probed)) => {
                         c.continue_with(*r, &program, options.correction, probed);
                         let why =
@@ -290,7 +294,7 @@ pub fn run_monitored(
                 match e.event {
                     Event::Gate { verdict: GateVerdict::RecoverAccepted, .. } => {
                         // The simulation pauses here: planning only reads the twin.
-                        match generator.plan_correction(&twin, index, seed ^ number) {
+                        match generator.plan_correction(&twin, index, seed ^ number, options.stand_aside) {
                             Ok((program, probed)) => {
                                 let c = ActiveCorrection::new(&program, options.correction, probed);
                                 if let Some(chunk) = c.chunk_at(0) {

@@ -185,7 +185,7 @@ impl ChunkSource for Stale {
 /// Here the reach is the one planned for the bottle 3 cm nearer the robot than nominal;
 /// this reset put it 2.9 cm beyond nominal. The monitor proposes a recovery while the
 /// bottle is still standing (tilted past `knock_tilt_deg`); the right hand, left touching
-/// it, stands aside, and the correction completes the task. Without that check nothing is
+/// it, stands aside (`MonitoredOptions::stand_aside`), and the correction completes the task. Without that check nothing is
 /// diagnosed before the time limit and the task fails. (Over the first 16 resets of this
 /// seed the stale reach succeeds in 7 with the check, in 3 without.)
 #[test]
@@ -197,7 +197,7 @@ fn a_knocked_object_is_corrected_before_it_falls() {
     let index = g.task_index("S3-1").unwrap();
     let nearer = sim_twin::reset_sampler::ResetRange { x: [-0.03, -0.03], y: [0.0, 0.0], yaw: [0.0, 0.0] };
     let planned_on = g.twin(1, &[("bottle".to_string(), nearer)].into_iter().collect()).unwrap();
-    let (stale, _) = g.plan_correction(&planned_on, index, 1).unwrap();
+    let (stale, _) = g.plan_correction(&planned_on, index, 1, true).unwrap();
     let seed = motion::demo::attempt_seed(5, "S3-1", 4);
     let bottle = g.twin(seed, &Default::default()).unwrap().reset_sample().groups["bottle"];
     assert!(bottle.dx > 0.02, "the reset puts the bottle away from where the reach was planned: {bottle:?}");
@@ -205,6 +205,7 @@ fn a_knocked_object_is_corrected_before_it_falls() {
     let run = |knock_tilt_deg: f64| {
         let mut o = options(RunMode::SimCollection);
         o.monitor.knock_tilt_deg = knock_tilt_deg;
+        o.stand_aside = true;
         run_monitored(&g, index, seed, 0, &mut Stale(stale.steps.clone()), &o, None).unwrap()
     };
     let caught = run(rsi::monitor::MonitorSettings::default().knock_tilt_deg);

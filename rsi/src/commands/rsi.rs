@@ -72,6 +72,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
                 ..Default::default()
             },
             correction: flags.correction,
+            stand_aside: flags.stand_aside,
             ..Default::default()
         },
         judge: flags.judge.clone(),

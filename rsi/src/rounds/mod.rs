@@ -248,7 +248,11 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 "retain": plan.retain, "correction": format!("{:?}", plan.monitored.correction),
                 "monitor": plan.monitored.monitor, "judge": plan.judge, "max_seconds": options.max_seconds,
                 "policy_image": plan.monitored.rollout.image_size, "replan": plan.monitored.rollout.replan_steps});
-            let key = with_ensemble(key, &plan.monitored.rollout);
+            let mut key = with_ensemble(key, &plan.monitored.rollout);
+            if plan.monitored.stand_aside {
+                // Only when on, so that the stages of runs without it stay valid.
+                key["stand_aside"] = serde_json::json!(true);
+            }
             let sdir = dir.join("rollouts");
             let (summary, reused) =
                 stage(&sdir, &key, |d| rollouts::run(&generator, ckpt, d, &plan, options.threads, &|| {}))?;
