@@ -42,11 +42,6 @@ pub fn attempt_seed(seed: u64, task: &str, k: u64) -> u64 {
 /// Fresh programs (grasps) a repair tries.
 pub const REPAIR_PROGRAMS: usize = 4;
 
-/// Tilts of the source from how the stored program found it, deg, for which a correction
-/// also tries the stored grasp as if the source lay flat ([`Program::on_support`]):
-/// below, that is the stored grasp itself; above, the object is falling or fallen.
-pub const FLAT_TILT_DEG: (f64, f64) = (1.0, 20.0);
-
 /// How far, m, the arm that holds during a correction must be from the object: nearer,
 /// it stands aside first ([`DemoGenerator::plan_correction`]).
 pub const HOLD_CLEAR_M: f64 = 0.01;
@@ -344,23 +339,6 @@ impl DemoGenerator {
             }
         });
         let Err(rejection) = first else { return first.map(|t| (t, probed)) };
-        // A source a little tilted (propped on the policy's fingers, say) may drop flat
-        // once the hand lets go: the stored grasp as if it lay flat, before fresh ones.
-        let source_now = twin.object_pose(task.source);
-        let mut probed = probed;
-        if let Ok(stored) = &self.programs[index]
-            && let Some(grasp) = stored.waypoint(crate::program::Role::Grasp)
-            && may_hold(stored.arm.other())
-        {
-            let up = (source_now.rotation * nalgebra::Vector3::z())
-                .angle(&(grasp.anchor_pose.rotation * nalgebra::Vector3::z()));
-            if (FLAT_TILT_DEG.0..FLAT_TILT_DEG.1).contains(&up.to_degrees()) {
-                probed += 1;
-                if let Ok(timed) = self.plan_checked(twin, &stored.on_support(&source_now), seed) {
-                    return Ok((timed, probed));
-                }
-            }
-        }
         let arms: Vec<Arm> = [task.arm, task.arm.other()].into_iter().filter(|a| may_hold(a.other())).collect();
         let (fresh, tried, fresh_rejection) = self.repair(twin, task, &arms, seed);
         if let Some(timed) = fresh {

@@ -93,29 +93,6 @@ impl Program {
         self.waypoints.iter().find(|w| w.role == role)
     }
 
-    /// This program with its pick side re-grounded to `current` (the source's pose,
-    /// world) as if it lay flat on its support: only the source's move across the support
-    /// and its turn about the vertical are followed, not its height or tilt. For an
-    /// object a hand has left propped up a few degrees (a snack bag on a finger), which
-    /// drops flat once the hand lets go: eq. recovery_grasp followed in full would put the
-    /// fingertips into the table.
-    pub fn on_support(&self, current: &Isometry3<f64>) -> Program {
-        let mut out = self.clone();
-        for w in out.waypoints.iter_mut().filter(|w| w.anchor == Anchor::Source) {
-            let start = w.anchor_pose;
-            let turn = current.rotation * start.rotation.inverse();
-            let x = turn * nalgebra::Vector3::x();
-            let yaw = nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), x.y.atan2(x.x));
-            let flat = Isometry3::from_parts(
-                nalgebra::Translation3::new(current.translation.x, current.translation.y, start.translation.z),
-                yaw * start.rotation,
-            );
-            // `reground(current)` is then `flat * start^-1 * tcp`.
-            w.anchor_pose = (flat * start.inverse()).inverse() * current;
-        }
-        out
-    }
-
     /// The object's pose at release, relative to the target (from the place waypoint and
     /// the grasp), for comparing the settled pose with the reset-adjusted target.
     pub fn place_in_target(&self) -> Option<Isometry3<f64>> {

@@ -432,37 +432,3 @@ fn a_correction_moves_an_arm_touching_the_object_aside_before_the_other_grasps_i
     let report = motion::execute::execute(&mut twin, &settings, &plan, &spec, task.source, &mut ()).unwrap();
     assert!(report.success.success, "{}", report.success.reason);
 }
-
-#[test]
-fn a_correction_grasps_a_propped_up_bag_as_if_it_lay_flat() {
-    // The policy's fingers left S3-3's snack bag propped up 6 deg and 4 mm lower at its
-    // origin, moved and turned. The stored grasp carried along in full would put the
-    // fingertips into the table; as if the bag lay flat, it keeps the stored height and
-    // follows the move across the table and the turn about the vertical.
-    let g = generator("s3", "S3-3");
-    let index = g.task_index("S3-3").unwrap();
-    let task = g.tasks()[index].clone();
-    let stored = g.program(index).as_ref().unwrap().clone();
-    let grasp = stored.waypoint(Role::Grasp).unwrap().clone();
-    let mut twin = g.twin(1, &BTreeMap::new()).unwrap();
-    let start = grasp.anchor_pose;
-    let yaw = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.2);
-    let tilt = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 6f64.to_radians());
-    let propped = Isometry3::from_parts(
-        Translation3::from(start.translation.vector + Vector3::new(0.02, -0.01, -0.004)),
-        tilt * yaw * start.rotation,
-    );
-    twin.place_object(task.source, &propped);
-    let full = grasp.reground(&propped);
-    let flat = stored.on_support(&propped).waypoint(Role::Grasp).unwrap().reground(&propped);
-    assert!(full.translation.z < grasp.tcp.translation.z - 0.002, "in full it comes lower: {full:?}");
-    assert!((flat.translation.z - grasp.tcp.translation.z).abs() < 1e-9, "flat keeps the stored height");
-    let moved = flat.translation.vector - grasp.tcp.translation.vector;
-    let expect = yaw * (grasp.tcp.translation.vector - start.translation.vector) + Vector3::new(0.02, -0.01, 0.0)
-        - (grasp.tcp.translation.vector - start.translation.vector);
-    // The turn about the vertical is read off the tilted pose, so within the tilt's share.
-    assert!((moved - expect).norm() < 1e-3, "it follows the move and the turn: {moved:?} against {expect:?}");
-    assert!(flat.rotation.angle_to(&(yaw * grasp.tcp.rotation)) < 0.01);
-    let (plan, probed) = g.plan_correction(&twin, index, 1, true).unwrap();
-    assert_eq!((plan.arm, probed), (task.arm, 2), "the stored grasp in full fails, flat it plans");
-}
