@@ -349,6 +349,34 @@ fn a_detour_that_moves_an_object_before_the_grasp_is_rejected() {
     assert!(clean.attempt(index, 7_936_369_698_846_276_615, &BTreeMap::new()).unwrap().accepted());
 }
 
+/// S3-1 with the bottle reset to (`dx`, `dy`) from nominal and the right arm driven, as a
+/// policy might, from home to step `at` of the nominal program: the generator, the task's
+/// index, the twin there and how far, m, the bottle moved meanwhile.
+fn s3_1_right_hand_left_at(
+    dx: f64,
+    dy: f64,
+    at: impl Fn(&motion::sequencer::TimedProgram) -> usize,
+) -> (DemoGenerator, usize, sim_twin::Twin, f64) {
+    use control::Robot;
+    let g = generator("s3", "S3-1");
+    let index = g.task_index("S3-1").unwrap();
+    let source = g.tasks()[index].source;
+    assert_eq!(g.tasks()[index].arm, control::Arm::Right);
+    let scene = g.twin(0, &BTreeMap::new()).unwrap().scene().clone();
+    let nominal = g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap().program.unwrap();
+    let target = nominal.steps[at(&nominal)];
+    let far = ResetRange { x: [dx, dx], y: [dy, dy], yaw: [0.0, 0.0] };
+    let mut twin = g.twin(0, &BTreeMap::from([("bottle".to_string(), far)])).unwrap();
+    let start = twin.object_pose(source);
+    let home = twin.station().home;
+    for k in 1..=600 {
+        twin.write_command(&control::JointCommand::position(home.lerp(&target, (k as f64 / 500.0).min(1.0)))).unwrap();
+        twin.step();
+    }
+    let moved = (twin.object_pose(source).translation.vector - start.translation.vector).norm();
+    (g, index, twin, moved)
+}
+
 #[test]
 fn a_correction_moves_the_arm_the_policy_left_in_the_way_home_first() {
     // The bottle stands beyond the right arm's reach (x +3 cm); the policy's right hand
@@ -356,23 +384,10 @@ fn a_correction_moves_the_arm_the_policy_left_in_the_way_home_first() {
     // arm's programs plan with the right arm held there, so the correction first takes
     // the right arm up and home (a planned motion, the left arm still), then the left arm
     // grasps the bottle and sets it on the shelf.
-    use control::Robot;
-    let g = generator("s3", "S3-1");
-    let index = g.task_index("S3-1").unwrap();
+    let (g, index, mut twin, pushed) =
+        s3_1_right_hand_left_at(0.03, -0.01, |p| p.segment(Segment::Approach).unwrap().steps.1 + 40);
     let task = g.tasks()[index].clone();
-    assert_eq!(task.arm, control::Arm::Right);
-    let scene = g.twin(0, &BTreeMap::new()).unwrap().scene().clone();
-    let nominal = g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap().program.unwrap();
-    let reach = nominal.steps[nominal.segment(Segment::Approach).unwrap().steps.1 + 40];
-    let far = ResetRange { x: [0.03, 0.03], y: [-0.01, -0.01], yaw: [0.0, 0.0] };
-    let mut twin = g.twin(0, &BTreeMap::from([("bottle".to_string(), far)])).unwrap();
-    let start = twin.object_pose(task.source);
     let home = twin.station().home;
-    for k in 1..=600 {
-        twin.write_command(&control::JointCommand::position(home.lerp(&reach, (k as f64 / 500.0).min(1.0)))).unwrap();
-        twin.step();
-    }
-    let pushed = (twin.object_pose(task.source).translation.vector - start.translation.vector).norm();
     assert!(pushed > 0.02, "the hand pushed the bottle {pushed} m");
 
     let (plan, probed) = g.plan_correction(&twin, index, 1, true).unwrap();
@@ -401,24 +416,10 @@ fn a_correction_moves_an_arm_touching_the_object_aside_before_the_other_grasps_i
     // The right hand stopped short of the bottle beyond its reach, within a centimetre of
     // it. Held there, it would hold the bottle back as the left arm lifts it, which no
     // validator models; so it stands aside first, and the left arm completes the task.
-    use control::Robot;
-    let g = generator("s3", "S3-1");
-    let index = g.task_index("S3-1").unwrap();
+    let (g, index, mut twin, moved) = s3_1_right_hand_left_at(0.03, 0.02, |p| {
+        (p.segment(Segment::ToPreGrasp).unwrap().steps.1 + p.segment(Segment::Approach).unwrap().steps.1) / 2
+    });
     let task = g.tasks()[index].clone();
-    let scene = g.twin(0, &BTreeMap::new()).unwrap().scene().clone();
-    let nominal = g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap().program.unwrap();
-    let (_, pre) = nominal.segment(Segment::ToPreGrasp).unwrap().steps;
-    let (_, grasp) = nominal.segment(Segment::Approach).unwrap().steps;
-    let short = nominal.steps[(pre + grasp) / 2];
-    let far = ResetRange { x: [0.03, 0.03], y: [0.02, 0.02], yaw: [0.0, 0.0] };
-    let mut twin = g.twin(0, &BTreeMap::from([("bottle".to_string(), far)])).unwrap();
-    let start = twin.object_pose(task.source);
-    let home = twin.station().home;
-    for k in 1..=600 {
-        twin.write_command(&control::JointCommand::position(home.lerp(&short, (k as f64 / 500.0).min(1.0)))).unwrap();
-        twin.step();
-    }
-    let moved = (twin.object_pose(task.source).translation.vector - start.translation.vector).norm();
     assert!(moved < 0.002, "the bottle still stands where it was put ({moved} m)");
     let m = twin.measured_state().position;
     let right: [f64; 6] = std::array::from_fn(|j| m[control::Arm::Right.offset() + j]);
