@@ -317,15 +317,15 @@ impl DemoGenerator {
         let probed = 1;
         // An arm in touch with the object would hold it back while the other grasps it,
         // which no validator models: that arm does not hold, it stands aside.
-        let world = CollisionWorld::from_twin(twin);
+        // Built only when standing aside is on: off, every arm may hold.
+        let world = stand_aside.then(|| CollisionWorld::from_twin(twin));
         let measured = twin.measured_state().position;
         let source_name = &twin.scene().spec.objects[task.source].name;
         let may_hold = |arm: Arm| {
-            if !stand_aside {
-                return true;
-            }
-            let q = Station::arm_joints(&measured, arm);
-            world.clearance_to(arm, &q, measured[arm.offset() + 6].clamp(0.0, 1.0), source_name) > HOLD_CLEAR_M
+            world.as_ref().is_none_or(|world| {
+                let q = Station::arm_joints(&measured, arm);
+                world.clearance_to(arm, &q, measured[arm.offset() + 6].clamp(0.0, 1.0), source_name) > HOLD_CLEAR_M
+            })
         };
         let stored = self.programs[index].as_ref().map_err(|e| Rejection::new(Validator::Planning, e.to_string()));
         let first = stored.and_then(|p| {
