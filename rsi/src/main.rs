@@ -212,6 +212,12 @@ pub struct RsiFlags {
     /// the policy's frames right before a correction negative (RECAP's rule).
     #[arg(long)]
     value_labels_only: bool,
+    /// Keep the stages of --out that another build of embodirsi made. By default a rerun
+    /// redoes them (and what follows), since the code that made them may differ; with
+    /// this, for a change known to leave them as they are, they are kept and the report
+    /// names them under "Provenance".
+    #[arg(long)]
+    reuse_other_builds: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,

@@ -247,6 +247,7 @@ mod tests {
                     evaluation: summarize("p", "sim", trials),
                     rollouts: Vec::new(),
                     selected_cells: 0,
+                    from_other_builds: Vec::new(),
                 }
             })
             .collect();

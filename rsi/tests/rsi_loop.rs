@@ -131,6 +131,30 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
     assert!(fourth.status.success(), "{}", stderr(&fourth));
     let e = stderr(&fourth);
     assert!(e.contains("R1 monitored rollouts reused") && e.contains("R1 demonstrations done"), "{e}");
+
+    // A stage another build made is redone by default, and kept with --reuse-other-builds,
+    // which the report then says.
+    let as_if_another_build_made = |stage: &str| {
+        let path = out.join(stage).join("manifest.json");
+        let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        m["build"] = serde_json::json!({"version": "0.0.1", "executable": "00000000deadbeef"});
+        std::fs::write(&path, m.to_string()).unwrap();
+    };
+    as_if_another_build_made("adaptive/r1/eval");
+    let e = stderr(&rsi(&out, &["--alpha", "0.9"]));
+    assert!(e.contains("R1 policy reused") && e.contains("R1 evaluation done"), "{e}");
+    assert!(!std::fs::read_to_string(out.join("adaptive/report.md")).unwrap().contains("Provenance"));
+    as_if_another_build_made("adaptive/r1/eval");
+    let kept = rsi(&out, &["--alpha", "0.9", "--reuse-other-builds"]);
+    assert!(kept.status.success(), "{}", stderr(&kept));
+    let e = stderr(&kept);
+    assert!(
+        e.contains("R1 evaluation reused, made by another build (version 0.0.1, executable 00000000deadbeef)"),
+        "{e}"
+    );
+    assert!(!e.contains(" done"), "{e}");
+    let md = std::fs::read_to_string(out.join("adaptive/report.md")).unwrap();
+    assert!(md.contains("## Provenance") && md.contains("R1 evaluation (version 0.0.1"), "{md}");
 }
 
 #[test]

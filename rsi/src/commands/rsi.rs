@@ -7,6 +7,7 @@ use rsi::attribution::grid::GridSettings;
 use rsi::eval::rollout::RolloutOptions;
 use rsi::learner::advantage::Threshold;
 use rsi::monitored::MonitoredOptions;
+use rsi::rounds::stage::{OtherBuilds, Outcome};
 use rsi::rounds::{Collection, Quota, RsiOptions, RsiReport, scaled_schedule};
 
 use super::emit;
@@ -84,6 +85,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         value_finetune_epochs: flags.value_finetune_epochs,
         threshold: Threshold::Quantile(flags.advantage_quantile),
         intervention_labels: !flags.value_labels_only,
+        other_builds: if flags.reuse_other_builds { OtherBuilds::Reuse } else { OtherBuilds::Redo },
     })
 }
 
@@ -122,10 +124,9 @@ fn run_one(scene: &sim_twin::Scene, o: &RsiOptions) -> Result<RsiReport> {
     bar.set_message(format!("{label}: starting"));
     // Each stage's wall time, so a user sees where a run's minutes go.
     let last = std::cell::Cell::new(std::time::Instant::now());
-    let progress = |stage: &str, reused: bool| {
-        let what = if reused { "reused" } else { "done" };
+    let progress = |stage: &str, outcome: &Outcome| {
         let minutes = last.replace(std::time::Instant::now()).elapsed().as_secs_f64() / 60.0;
-        bar.suspend(|| eprintln!("{label}: {stage} {what} ({minutes:.1} min)"));
+        bar.suspend(|| eprintln!("{label}: {stage} {outcome} ({minutes:.1} min)"));
     };
     let r = rsi::rounds::run(scene, o, &progress);
     bar.finish_and_clear();
@@ -141,6 +142,7 @@ fn write_reports(out: &Path, reports: &[RsiReport], pairs: &[(RsiReport, RsiRepo
         md +=
             &format!("\n## Static versus adaptive at matched budgets (%)\n\n{}", rsi::report::comparison_table(pairs));
     }
+    md += &provenance(reports.iter().chain(pairs.iter().flat_map(|(s, a)| [s, a])));
     std::fs::create_dir_all(out)?;
     std::fs::write(out.join("report.md"), &md)?;
     let json = serde_json::json!({
@@ -150,6 +152,31 @@ fn write_reports(out: &Path, reports: &[RsiReport], pairs: &[(RsiReport, RsiRepo
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&json)?)?;
     rsi::report::plot(reports, &out.join("report.png"))?;
     Ok(md)
+}
+
+/// A note naming the stages that another build made and `--reuse-other-builds` kept
+/// (empty when one build made everything), so that a mixed report says so.
+fn provenance<'a>(reports: impl Iterator<Item = &'a RsiReport>) -> String {
+    let mut lines: Vec<String> = Vec::new();
+    for r in reports {
+        for round in &r.rounds {
+            for s in &round.from_other_builds {
+                let line = format!("- {} {:?}: {s}", r.scene, round.collection);
+                if !lines.contains(&line) {
+                    lines.push(line);
+                }
+            }
+        }
+    }
+    if lines.is_empty() {
+        return String::new();
+    }
+    format!(
+        "\n## Provenance\n\nNot one build's figures: these stages were made by another build of embodirsi and kept \
+         (`--reuse-other-builds`); this one is {}.\n\n{}\n",
+        rsi::rounds::stage::Build::current(),
+        lines.join("\n")
+    )
 }
 
 pub fn rsi(args: &RsiArgs) -> Result<bool> {

@@ -33,7 +33,7 @@ use crate::learner::checkpoint::ModelKind;
 use crate::learner::model::BuiltinPolicy;
 use crate::learner::train::{TrainOptions, train};
 use crate::monitored::MonitoredOptions;
-use stage::{digest, stage};
+use stage::{OtherBuilds, Outcome, digest, stage};
 
 /// The additions of one round, per subtask (table si-tab:data_schedule).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -120,6 +120,8 @@ pub struct RsiOptions {
     /// Corrections positive and the policy's frames right before them negative
     /// (`learner::advantage::mark_interventions`), on top of the value model's labels.
     pub intervention_labels: bool,
+    /// Stages another build of this program made: redone (the default) or kept.
+    pub other_builds: OtherBuilds,
 }
 
 /// One round's figures.
@@ -141,6 +143,10 @@ pub struct RoundResult {
     pub rollouts: Vec<rollouts::RolloutTask>,
     /// Cells selected for `p_{k+1}` (adaptive R1+).
     pub selected_cells: usize,
+    /// The round's stages that another build made and `--reuse-other-builds` kept, each
+    /// with that build: a report with any is not one build's.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub from_other_builds: Vec<String>,
 }
 
 /// Everything the loop did.
@@ -195,8 +201,8 @@ fn relative(p: &Path) -> String {
     p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())
 }
 
-/// Runs the loop with `progress(stage, reused)` told of each stage.
-pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -> Result<RsiReport> {
+/// Runs the loop with `progress(stage, outcome)` told of each stage.
+pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, &Outcome)) -> Result<RsiReport> {
     if options.schedule.len() < options.rounds + 1 {
         bail!("the schedule has {} rounds, {} asked for", options.schedule.len(), options.rounds + 1);
     }
@@ -229,6 +235,16 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
         let upstream = previous.as_ref().map_or_else(|| digest(&base_key), |(_, d)| d.clone());
         let mut rollout_tasks = Vec::new();
         let mut selected = 0;
+        let mut from_other_builds = Vec::new();
+        let mut told = |name: String, outcome: Outcome| {
+            progress(&name, &outcome);
+            if let Outcome::ReusedFromOtherBuild(b) = &outcome {
+                from_other_builds.push(match b {
+                    Some(b) => format!("{name} ({b})"),
+                    None => format!("{name} (a build that did not record itself)"),
+                });
+            }
+        };
         let mut new_demos = quota.new_demos;
         if k > 0 && options.collection == Collection::Adaptive {
             let (ckpt, _) = previous.as_ref().context("no checkpoint before a rollout round")?;
@@ -254,9 +270,10 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 key["stand_aside"] = serde_json::json!(true);
             }
             let sdir = dir.join("rollouts");
-            let (summary, reused) =
-                stage(&sdir, &key, |d| rollouts::run(&generator, ckpt, d, &plan, options.threads, &|| {}))?;
-            progress(&format!("R{k} monitored rollouts"), reused);
+            let (summary, outcome) = stage(&sdir, &key, options.other_builds, |d| {
+                rollouts::run(&generator, ckpt, d, &plan, options.threads, &|| {})
+            })?;
+            told(format!("R{k} monitored rollouts"), outcome);
             let records = rollouts::records(&sdir)?;
             let full = scene
                 .spec
@@ -285,7 +302,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
         let demos_dir = dir.join("demos");
         let static_arm = k > 0 && options.collection == Collection::Static;
         let demo_seed = options.seed ^ ((k as u64) << 40) ^ (u64::from(static_arm) << 48);
-        let (_, reused) = stage(&demos_dir, &demos_key, |d| {
+        let (_, outcome) = stage(&demos_dir, &demos_key, options.other_builds, |d| {
             let c = CollectOptions {
                 out: d.join("data"),
                 arm: options.arm,
@@ -305,7 +322,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             let r = collect(scene.clone(), &c, &stop)?;
             Ok(r.tasks.iter().map(|t| (t.task.clone(), t.accepted)).collect::<Vec<_>>())
         })?;
-        progress(&format!("R{k} demonstrations"), reused);
+        told(format!("R{k} demonstrations"), outcome);
         datasets.push(demos_dir.join("data"));
         cumulative += quota.new_demos + quota.retained;
         // Advantage labels from a value model on the accumulated data, then the policy.
@@ -330,7 +347,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 vkey["labels"] = false.into();
             }
             let vdir = dir.join("value");
-            let (annotated, reused) = stage(&vdir, &vkey, |d| {
+            let (annotated, outcome) = stage(&vdir, &vkey, options.other_builds, |d| {
                 let ckpt = d.join("ckpt");
                 let value = TrainOptions {
                     datasets: datasets.clone(),
@@ -360,7 +377,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
                 }
                 Ok(out)
             })?;
-            progress(&format!("R{k} value model{}", if label { " and advantage labels" } else { "" }), reused);
+            told(format!("R{k} value model{}", if label { " and advantage labels" } else { "" }), outcome);
             let value_ckpt = vdir.join("ckpt");
             previous_value = Some((value_ckpt.clone(), stage::file_digest(&value_ckpt.join("model.safetensors"))?));
             if label {
@@ -373,7 +390,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             "net": net_key(&options.train)});
         let pdir = dir.join("policy");
         let init = previous.as_ref().map(|(p, _)| p.clone());
-        let ((_, weights), reused) = stage(&pdir, &pkey, |d| {
+        let ((_, weights), outcome) = stage(&pdir, &pkey, options.other_builds, |d| {
             let t = TrainOptions {
                 datasets: train_on.clone(),
                 out: d.join("ckpt"),
@@ -388,14 +405,14 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             let weights = stage::file_digest(&d.join("ckpt").join("model.safetensors"))?;
             Ok((r.last_loss, weights))
         })?;
-        progress(&format!("R{k} policy"), reused);
+        told(format!("R{k} policy"), outcome);
         let ckpt = pdir.join("ckpt");
         // Keyed on the weights: a retrained but identical checkpoint keeps its evaluation.
         let ekey = serde_json::json!({"stage": "eval", "weights": weights, "episodes": options.eval_episodes,
             "max_seconds": options.max_seconds, "policy_image": options.monitored.rollout.image_size,
             "replan": options.monitored.rollout.replan_steps, "advantage_text": options.monitored.rollout.advantage_text});
         let ekey = with_ensemble(ekey, &options.monitored.rollout);
-        let (evaluation, reused) = stage(&dir.join("eval"), &ekey, |d| {
+        let (evaluation, outcome) = stage(&dir.join("eval"), &ekey, options.other_builds, |d| {
             let eval = EvalOptions {
                 tasks: Vec::new(),
                 episodes: options.eval_episodes,
@@ -409,7 +426,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             crate::eval::write_views(&r, scene, d)?;
             Ok(r)
         })?;
-        progress(&format!("R{k} evaluation"), reused);
+        told(format!("R{k} evaluation"), outcome);
         results.push(RoundResult {
             round: k,
             collection: if k == 0 { Collection::Adaptive } else { options.collection },
@@ -419,6 +436,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, bool)) -
             evaluation,
             rollouts: rollout_tasks,
             selected_cells: selected,
+            from_other_builds,
         });
         previous = Some((ckpt, digest(&ekey)));
     }
