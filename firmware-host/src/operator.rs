@@ -327,6 +327,7 @@ impl EvaluationLog {
             note: note.into(),
             source_in_target_m: None,
             reset: Default::default(),
+            reached: None,
         });
         true
     }

@@ -39,6 +39,42 @@ pub struct Trial {
     /// that failures can be read against where the objects were.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub reset: BTreeMap<String, [f64; 3]>,
+    /// How far the trial got toward its goal (simulation, where the source object can
+    /// be followed; `None` on the robot and in reports from before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reached: Option<Reached>,
+}
+
+/// How far a trial got toward its goal, each stage implying the ones before: what a
+/// failure table alone ("the wrapper is outside the can's walls") does not say, and what
+/// tells a missed grasp from a drop in transport from a release off target.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reached {
+    /// The source object never moved (less than 1 cm) and was never lifted.
+    Untouched,
+    /// It was moved on the table (pushed, knocked over) but never lifted.
+    Moved,
+    /// It was lifted (its lowest point 2 cm or more above where it lay) but never
+    /// carried over the target.
+    Lifted,
+    /// It was carried over the target (within its footprint or opening) while lifted.
+    OverTarget,
+}
+
+impl Reached {
+    /// Every stage, in order.
+    pub const ALL: [Reached; 4] = [Reached::Untouched, Reached::Moved, Reached::Lifted, Reached::OverTarget];
+
+    /// The column heading of [`reach_table`].
+    pub fn heading(self) -> &'static str {
+        match self {
+            Reached::Untouched => "untouched",
+            Reached::Moved => "moved",
+            Reached::Lifted => "lifted",
+            Reached::OverTarget => "over target",
+        }
+    }
 }
 
 /// Per task.
@@ -250,15 +286,52 @@ pub fn failure_reasons(r: &EvaluationReport) -> Vec<(String, u32, String)> {
     rows
 }
 
-/// The report as Markdown: [`table`], then [`failure_table`] where something failed,
-/// each in a code block (what `report.md` holds).
+/// The report as Markdown: [`table`], then [`failure_table`] and [`reach_table`] where
+/// something failed, each in a code block (what `report.md` holds).
 pub fn markdown(r: &EvaluationReport) -> String {
     let mut md = format!("```\n{}```\n", table(r));
-    let failures = failure_table(r);
-    if !failures.is_empty() {
-        md += &format!("\n```\n{failures}```\n");
+    for part in [failure_table(r), reach_table(r)] {
+        if !part.is_empty() {
+            md += &format!("\n```\n{part}```\n");
+        }
     }
     md
+}
+
+/// How far the failed trials got, per task: a count per [`Reached`] stage, in the
+/// report's task order (empty when no failed trial recorded it).
+pub fn reach_table(r: &EvaluationReport) -> String {
+    let mut rows: Vec<(String, [u32; 4], u32)> = Vec::new();
+    for t in r.trials.iter().filter(|t| !t.success) {
+        let Some(reached) = t.reached else { continue };
+        let i = match rows.iter().position(|row| row.0 == t.task) {
+            Some(i) => i,
+            None => {
+                rows.push((t.task.clone(), [0; 4], 0));
+                rows.len() - 1
+            }
+        };
+        rows[i].1[reached as usize] += 1;
+        rows[i].2 += 1;
+    }
+    if rows.is_empty() {
+        return String::new();
+    }
+    let rank = |task: &str| r.tasks.iter().position(|t| t.task == task).unwrap_or(usize::MAX);
+    rows.sort_by_key(|row| rank(&row.0));
+    let mut out = format!("{:<10}{:>9}", "task", "failures");
+    for stage in Reached::ALL {
+        out += &format!("{:>13}", stage.heading());
+    }
+    out += "   (how far the failed trials got)\n";
+    for (task, counts, n) in rows {
+        out += &format!("{task:<10}{n:>9}");
+        for c in counts {
+            out += &format!("{c:>13}");
+        }
+        out += "\n";
+    }
+    out
 }
 
 /// [`failure_reasons`] as a table (empty when every trial succeeded).
@@ -289,6 +362,7 @@ mod tests {
             note: String::new(),
             source_in_target_m: None,
             reset: BTreeMap::new(),
+            reached: None,
         }
     }
 
@@ -321,9 +395,41 @@ mod tests {
         );
         assert!(failure_table(&r).contains("S3-2           2  the case is still moving\n"), "{}", failure_table(&r));
         assert!(markdown(&r).ends_with("the bag is … m from the shelf's top\n```\n"), "{}", markdown(&r));
+        // No trial recorded how far it got: no reach table.
+        assert_eq!(reach_table(&r), "");
         let all_good = summarize("p", "autonomous", vec![trial("s3", "S3-1", true)]);
         assert_eq!(failure_table(&all_good), "");
         assert_eq!(markdown(&all_good), format!("```\n{}```\n", table(&all_good)));
+    }
+
+    #[test]
+    fn failed_trials_are_counted_by_how_far_they_got() {
+        let failed = |task: &str, reached: Reached| Trial { reached: Some(reached), ..trial("s3", task, false) };
+        let trials = vec![
+            failed("S3-4", Reached::OverTarget),
+            failed("S3-1", Reached::Moved),
+            failed("S3-4", Reached::Lifted),
+            failed("S3-4", Reached::OverTarget),
+            Trial { reached: Some(Reached::OverTarget), ..trial("s3", "S3-1", true) },
+            trial("s3", "S3-2", false),
+            failed("S3-1", Reached::Untouched),
+        ];
+        let r = summarize("p", "autonomous", trials);
+        let t = reach_table(&r);
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(lines.len(), 3, "{t}");
+        assert!(lines[0].starts_with("task       failures    untouched        moved       lifted  over target"), "{t}");
+        // The report's task order; successes and trials without a stage are left out.
+        assert_eq!(lines[1], "S3-4              3            0            0            1            2", "{t}");
+        assert_eq!(lines[2], "S3-1              2            1            1            0            0", "{t}");
+        assert!(markdown(&r).ends_with(&format!("\n```\n{t}```\n")), "{}", markdown(&r));
+        // The stage round-trips through the report's JSON; reports without it still read.
+        let json = serde_json::to_string(&r.trials[0]).unwrap();
+        assert!(json.contains(r#""reached":"over_target""#), "{json}");
+        assert_eq!(serde_json::from_str::<Trial>(&json).unwrap(), r.trials[0]);
+        let old = serde_json::to_string(&trial("s3", "S3-1", false)).unwrap();
+        assert!(!old.contains("reached"), "{old}");
+        assert_eq!(serde_json::from_str::<Trial>(&old).unwrap().reached, None);
     }
 
     #[test]

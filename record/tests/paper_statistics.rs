@@ -65,6 +65,7 @@ fn trials(counts: &[(&str, &[u32])]) -> Vec<Trial> {
                     note: String::new(),
                     source_in_target_m: None,
                     reset: Default::default(),
+                    reached: None,
                 });
             }
         }

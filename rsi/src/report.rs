@@ -235,6 +235,7 @@ mod tests {
                             note: String::new(),
                             source_in_target_m: None,
                             reset: Default::default(),
+                            reached: None,
                         })
                     })
                     .collect();

@@ -53,13 +53,9 @@ pub fn check(twin: &Twin, task: &TaskSpec) -> SuccessReport {
                 return fail(task, "the target is not a container", p, speed);
             };
             let m = tol.inside_margin;
-            let (inside_xy, bottom, top) = match interior {
-                Interior::Cylinder { radius, bottom, top } => {
-                    ((p[0] * p[0] + p[1] * p[1]).sqrt() <= radius + m, bottom, top)
-                }
-                Interior::Box { half_xy, bottom, top } => {
-                    (p[0].abs() <= half_xy[0] + m && p[1].abs() <= half_xy[1] + m, bottom, top)
-                }
+            let inside_xy = within_interior(&interior, p, m);
+            let (bottom, top) = match interior {
+                Interior::Cylinder { bottom, top, .. } | Interior::Box { bottom, top, .. } => (bottom, top),
             };
             // Long objects (a pen in a holder) may stick out: what counts is that the
             // centre is within the walls and the lowest point rests below the rim.
@@ -73,13 +69,7 @@ pub fn check(twin: &Twin, task: &TaskSpec) -> SuccessReport {
             }
         }
         Relation::OnTopOf => {
-            let half = target.shape.footprint_half();
-            let m = tol.footprint_margin;
-            let within = if target.shape.round_footprint() {
-                (p[0] * p[0] + p[1] * p[1]).sqrt() <= half[0] + m
-            } else {
-                p[0].abs() <= half[0] + m && p[1].abs() <= half[1] + m
-            };
+            let within = within_footprint(target, p, tol.footprint_margin);
             let top = target_pose.transform_point(&nalgebra::Point3::new(0.0, 0.0, target.shape.height())).z;
             let gap = lo.z - top;
             if !within {
@@ -93,6 +83,58 @@ pub fn check(twin: &Twin, task: &TaskSpec) -> SuccessReport {
             }
         }
     }
+}
+
+/// Whether `p` (target frame, m) lies horizontally within a container's interior, with
+/// margin `m`.
+fn within_interior(interior: &Interior, p: [f64; 3], m: f64) -> bool {
+    match *interior {
+        Interior::Cylinder { radius, .. } => (p[0] * p[0] + p[1] * p[1]).sqrt() <= radius + m,
+        Interior::Box { half_xy, .. } => p[0].abs() <= half_xy[0] + m && p[1].abs() <= half_xy[1] + m,
+    }
+}
+
+/// Whether `p` (target frame, m) lies horizontally within `target`'s footprint, with
+/// margin `m`.
+fn within_footprint(target: &crate::scene::spec::ObjectSpec, p: [f64; 3], m: f64) -> bool {
+    let half = target.shape.footprint_half();
+    if target.shape.round_footprint() {
+        (p[0] * p[0] + p[1] * p[1]).sqrt() <= half[0] + m
+    } else {
+        p[0].abs() <= half[0] + m && p[1].abs() <= half[1] + m
+    }
+}
+
+/// Where `task`'s source is now, for tools that follow an episode toward the goal
+/// (evaluation reports how far a failed one got).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SourcePlace {
+    /// The source's lowest point, world z, m (the table top is 0).
+    pub bottom_m: f64,
+    /// Its centre on the table, world x and y, m.
+    pub center_xy_m: [f64; 2],
+    /// Whether its centre lies horizontally over the target the predicate scores it on:
+    /// within a container's interior (`inside`) or the target's footprint (`on_top_of`),
+    /// with the scene's margins.
+    pub over_target: bool,
+}
+
+/// [`SourcePlace`] of `task` on the twin's current state (`None` for a task whose objects
+/// are not in the scene, which a validated scene never has).
+pub fn source_place(twin: &Twin, task: &TaskSpec) -> Option<SourcePlace> {
+    let scene = twin.scene();
+    let (si, ti) = (scene.object_index(&task.source)?, scene.object_index(&task.target)?);
+    let target = &scene.spec.objects[ti];
+    let (lo, hi) = twin.object_aabb(si);
+    let center = (lo + hi) / 2.0;
+    let local = twin.object_pose(ti).inverse_transform_point(&center.into());
+    let p = [local.x, local.y, local.z];
+    let tol = scene.spec.success;
+    let over_target = match task.relation {
+        Relation::Inside => target.shape.interior().is_some_and(|i| within_interior(&i, p, tol.inside_margin)),
+        Relation::OnTopOf => within_footprint(target, p, tol.footprint_margin),
+    };
+    Some(SourcePlace { bottom_m: lo.z, center_xy_m: [center.x, center.y], over_target })
 }
 
 fn pass(task: &TaskSpec, p: [f64; 3], speed: f64) -> SuccessReport {

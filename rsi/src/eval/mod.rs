@@ -5,6 +5,7 @@
 
 pub mod ensemble;
 pub mod plot;
+pub mod progress;
 pub mod rollout;
 
 use anyhow::{Result, bail};
@@ -89,6 +90,7 @@ pub fn evaluate(
             note: out.reason,
             source_in_target_m: Some(out.source_in_target),
             reset: out.reset,
+            reached: out.reached,
         };
         on_trial(&trial);
         Ok(trial)

@@ -129,6 +129,7 @@ mod tests {
             note: String::new(),
             source_in_target_m: None,
             reset: reset.iter().map(|(g, o)| (g.to_string(), *o)).collect(),
+            reached: None,
         }
     }
 

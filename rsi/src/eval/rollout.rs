@@ -97,6 +97,8 @@ pub struct RolloutOutcome {
     /// Ticks commanded by recovery or the operator (evaluation mode forbids both;
     /// `evaluate` refuses a trial where this is not 0).
     pub interventions: u64,
+    /// How far the episode got toward the goal ([`super::progress`]).
+    pub reached: Option<record::evaluation::Reached>,
 }
 
 /// One policy request at 50 Hz step `step`: the cameras rendered now, the measured
@@ -165,6 +167,7 @@ pub fn rollout_observed(
     let mut measured = initial.position;
     let (mut requests, mut interventions) = (0, 0);
     let mut last = sim_twin::success::check(&twin, task);
+    let mut reach = super::progress::ReachTracker::new(&twin, task);
     let mut next_request = 0;
     for step in 0..steps {
         if step >= next_request {
@@ -187,6 +190,9 @@ pub fn rollout_observed(
         while client.records.dequeue().is_some() {}
         while client.events.dequeue().is_some() {}
         observe(step, &twin);
+        if let Some(r) = reach.as_mut() {
+            r.observe(&twin, task);
+        }
         // The predicate needs the object at rest: checking at 5 Hz is enough.
         if step % 10 == 9 {
             last = sim_twin::success::check(&twin, task);
@@ -199,6 +205,7 @@ pub fn rollout_observed(
                     reset,
                     requests,
                     interventions,
+                    reached: reach.as_ref().map(|r| r.reached()),
                 });
             }
         }
@@ -211,6 +218,7 @@ pub fn rollout_observed(
         reset,
         requests,
         interventions,
+        reached: reach.as_ref().map(|r| r.reached()),
     })
 }
 
