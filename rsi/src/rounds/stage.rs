@@ -74,7 +74,7 @@ pub struct Build {
 }
 
 impl Build {
-    /// This process's build (the executable is read once, about 0.1 s for ours).
+    /// This process's build (the executable is read once: 0.45 s for our 237 MB release binary).
     pub fn current() -> &'static Build {
         static CURRENT: OnceLock<Build> = OnceLock::new();
         CURRENT.get_or_init(|| Build {
