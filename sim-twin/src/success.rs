@@ -6,6 +6,7 @@ use serde::Serialize;
 use crate::scene::shapes::Interior;
 use crate::scene::{Relation, TaskSpec};
 use crate::twin::Twin;
+use nalgebra::Vector3;
 
 /// The verdict of a success predicate, with the evidence.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -34,11 +35,8 @@ pub fn check(twin: &Twin, task: &TaskSpec) -> SuccessReport {
         return fail(task, "the task's objects are not in the scene", [0.0; 3], 0.0);
     };
     let target = &scene.spec.objects[ti];
-    let (lo, hi) = twin.object_aabb(si);
-    let center = (lo + hi) / 2.0;
     let target_pose = twin.object_pose(ti);
-    let local = target_pose.inverse_transform_point(&center.into());
-    let p = [local.x, local.y, local.z];
+    let (lo, hi, center, p) = source_in_target(twin, si, ti);
     let speed = twin.object_velocity(si).norm();
     // Wholly below the table top: knocked or dropped off it (and falling, unless caught).
     if hi.z < -FELL_OFF_DEPTH {
@@ -85,6 +83,15 @@ pub fn check(twin: &Twin, task: &TaskSpec) -> SuccessReport {
     }
 }
 
+/// The source's world bounding box (min, max), its centre, and that centre in the
+/// target's frame (m): the point both [`check`] and [`source_place`] score.
+fn source_in_target(twin: &Twin, si: usize, ti: usize) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>, [f64; 3]) {
+    let (lo, hi) = twin.object_aabb(si);
+    let center = (lo + hi) / 2.0;
+    let local = twin.object_pose(ti).inverse_transform_point(&center.into());
+    (lo, hi, center, [local.x, local.y, local.z])
+}
+
 /// Whether `p` (target frame, m) lies horizontally within a container's interior, with
 /// margin `m`.
 fn within_interior(interior: &Interior, p: [f64; 3], m: f64) -> bool {
@@ -125,10 +132,7 @@ pub fn source_place(twin: &Twin, task: &TaskSpec) -> Option<SourcePlace> {
     let scene = twin.scene();
     let (si, ti) = (scene.object_index(&task.source)?, scene.object_index(&task.target)?);
     let target = &scene.spec.objects[ti];
-    let (lo, hi) = twin.object_aabb(si);
-    let center = (lo + hi) / 2.0;
-    let local = twin.object_pose(ti).inverse_transform_point(&center.into());
-    let p = [local.x, local.y, local.z];
+    let (lo, _, center, p) = source_in_target(twin, si, ti);
     let tol = scene.spec.success;
     let over_target = match task.relation {
         Relation::Inside => target.shape.interior().is_some_and(|i| within_interior(&i, p, tol.inside_margin)),
