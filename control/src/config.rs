@@ -77,7 +77,7 @@ pub struct ChunkConfig {
 
 impl Default for ChunkConfig {
     fn default() -> Self {
-        ChunkConfig { rate_hz: 50.0, blend_s: 0.06 }
+        ChunkConfig { rate_hz: crate::lockstep::POLICY_RATE_HZ, blend_s: 0.06 }
     }
 }
 
@@ -279,7 +279,7 @@ mod tests {
     fn defaults_validate() {
         let s = LoopConfig::default().validate().unwrap();
         assert_eq!(s.period_ns, 2_000_000);
-        assert_eq!(s.chunk_step_ns, 20_000_000);
+        assert_eq!(s.chunk_step_ns, crate::POLICY_STEP_NS);
     }
 
     #[test]

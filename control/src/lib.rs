@@ -25,12 +25,15 @@ pub mod chunk_scheduler;
 pub mod command;
 pub mod config;
 pub mod control_loop;
+#[cfg(feature = "std")]
+pub mod cpu_time;
 pub mod events;
 pub mod gates;
 pub mod ideal_robot;
 pub mod joint;
 pub mod limiter;
 pub mod limits;
+pub mod lockstep;
 pub mod pacer;
 pub mod robot;
 #[cfg(feature = "std")]
@@ -51,6 +54,7 @@ pub use ideal_robot::IdealRobot;
 pub use joint::{ARM_DOF, Arm, DOF, JOINT_NAMES, JointMask, JointVector};
 pub use limiter::{Interventions, Limiter};
 pub use limits::{ArmLimits, JointLimit, JointLimits, StationLimits};
+pub use lockstep::{LockstepSession, POLICY_RATE_HZ, POLICY_STEP_NS};
 #[cfg(feature = "std")]
 pub use pacer::WallClockPacer;
 pub use pacer::{LockstepPacer, Pacer, TickStart};

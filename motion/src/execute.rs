@@ -11,16 +11,13 @@
 //! Demonstrations drive the loop's policy port (the expert plays the policy's part);
 //! the episode's data source says it is a demonstration.
 
-use control::{
-    ActionChunk, ControlInput, ControlLoop, JointVector, LockstepPacer, LoopChannels, LoopSettings, MAX_CHUNK_LEN,
-    Pacer, Robot, TickRecord,
-};
+use control::{ActionChunk, JointVector, LockstepSession, LoopChannels, LoopSettings, MAX_CHUNK_LEN, TickRecord};
 use nalgebra::Isometry3;
 use sim_twin::Twin;
 use sim_twin::scene::{Relation, TaskSpec};
 use sim_twin::success::{self, SuccessReport};
 
-use crate::sequencer::{RATE_HZ, Segment, TimedProgram};
+use crate::sequencer::{Segment, TimedProgram};
 use crate::validate::{Rejection, Validator};
 
 /// Largest drift of the object in the hand from the planned grasp after the lift, m
@@ -92,6 +89,121 @@ fn in_hand_drift(twin: &Twin, program: &TimedProgram, source: usize) -> f64 {
     (twin.object_pose(source).translation.vector - planned.translation.vector).norm()
 }
 
+/// The loop driving one program: its chunks go to the policy port (the expert plays
+/// the policy's part), every tick goes to the observer.
+struct Execution<'p, 'q> {
+    session: LockstepSession<'q>,
+    program: &'p TimedProgram,
+    /// The program's last target, held past its end.
+    last: JointVector,
+    events: Vec<control::TimedEvent>,
+    limited: u64,
+}
+
+impl Execution<'_, '_> {
+    /// One 50 Hz step: a new chunk every 25 steps (past the end, holding the last
+    /// target), then the step's ticks, each drained and shown to the observer.
+    fn run_step(&mut self, twin: &mut Twin, step: usize, observer: &mut dyn TickObserver) -> Result<(), ExecError> {
+        if step % 25 == 0 {
+            let (program, last) = (self.program, self.last);
+            let targets: [JointVector; MAX_CHUNK_LEN] = std::array::from_fn(|i| {
+                let clean = program.steps.get(step + i).copied().unwrap_or(last);
+                let offset = program.offset_at(step + i);
+                JointVector(std::array::from_fn(|j| clean[j] + offset[j]))
+            });
+            let chunk = ActionChunk { start_step: step as u64, len: MAX_CHUNK_LEN as u16, targets };
+            let _ = self.session.client.policy_chunks.enqueue(chunk);
+        }
+        let (events, limited) = (&mut self.events, &mut self.limited);
+        self.session.step(twin, |twin, record, client| {
+            if record.flags.contains(control::TickFlags::LIMITED) {
+                *limited += 1;
+            }
+            while client.records.dequeue().is_some() {}
+            while let Some(e) = client.events.dequeue() {
+                events.push(e);
+            }
+            observer.observe(twin, record, step).map_err(ExecError::Observer)?;
+            Ok::<_, ExecError>(true)
+        })?;
+        Ok(())
+    }
+}
+
+/// A detour is checked where it has faded out (the grasp): no object may have moved
+/// more than [`MAX_DETOUR_DISTURBANCE_M`] from `poses_at_start`.
+fn check_detour(twin: &Twin, poses_at_start: &[Isometry3<f64>]) -> Result<(), Rejection> {
+    for (i, start) in poses_at_start.iter().enumerate() {
+        let moved = (twin.object_pose(i).translation.vector - start.translation.vector).norm();
+        if moved > MAX_DETOUR_DISTURBANCE_M {
+            let name = &twin.scene().spec.objects[i].name;
+            return Err(Rejection::new(
+                Validator::Exec,
+                format!("detour: the perturbed reach moved the {name} {moved:.3} m before the grasp"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// After the lift: the object rose with the hand, the fingers still touch it, and it
+/// sits near the planned grasp.
+fn check_lift(twin: &Twin, program: &TimedProgram, source: usize, start_z: f64) -> Result<(), Rejection> {
+    let rise = twin.object_pose(source).translation.z - start_z;
+    let wanted = 0.5 * program.lift_m;
+    let touching = twin.fingers_touch(program.arm, source);
+    if rise < wanted || !touching {
+        let why = if touching {
+            format!("grasp: the object rose {rise:.3} m with the lift (at least {wanted:.3} m wanted)")
+        } else {
+            format!("grasp: the object rose {rise:.3} m with the lift and the fingers no longer touch it")
+        };
+        return Err(Rejection::new(Validator::Exec, why));
+    }
+    let drift = in_hand_drift(twin, program, source);
+    if drift > MAX_GRASP_DRIFT_M {
+        return Err(Rejection::new(
+            Validator::Exec,
+            format!("grasp: the object sits {drift:.3} m off the planned grasp"),
+        ));
+    }
+    Ok(())
+}
+
+/// At a transport checkpoint (`at`): still in the hand, near the grasp.
+fn check_transport(twin: &Twin, program: &TimedProgram, source: usize, at: &str) -> Result<(), Rejection> {
+    let drift = in_hand_drift(twin, program, source);
+    if drift > MAX_TRANSPORT_DRIFT_M || !twin.fingers_touch(program.arm, source) {
+        return Err(Rejection::new(
+            Validator::Exec,
+            format!("transport: at {at} the object is {drift:.3} m off the grasp"),
+        ));
+    }
+    Ok(())
+}
+
+/// The settled scene: the task's success predicate, and for a place on top the
+/// object near the re-grounded place pose.
+fn check_settled(
+    twin: &Twin,
+    program: &TimedProgram,
+    task: &TaskSpec,
+    source: usize,
+) -> Result<SuccessReport, Rejection> {
+    let report = success::check(twin, task);
+    if !report.success {
+        return Err(Rejection::new(Validator::Exec, format!("settled: {}", report.reason)));
+    }
+    let settled = twin.object_pose(source).translation.vector;
+    let want = program.place_pose.translation.vector;
+    let off = (settled.xy() - want.xy()).norm();
+    // Upright inserts tip over inside the container; their place error is not planar.
+    if task.relation == Relation::OnTopOf && off > MAX_PLACE_ERROR_M {
+        return Err(Rejection::new(Validator::Exec, format!("settled {off:.3} m from the re-grounded place pose")));
+    }
+    Ok(report)
+}
+
 /// Runs `program` for `task` (source object `source`) on `twin` from its current state.
 /// Every tick goes to `observer`. Execution checks reject with [`Validator::Exec`].
 pub fn execute(
@@ -102,108 +214,33 @@ pub fn execute(
     source: usize,
     observer: &mut dyn TickObserver,
 ) -> Result<ExecReport, ExecError> {
-    let period = settings.period_ns;
-    let ticks_per_step = ((1e9 / RATE_HZ) as u64 / period).max(1);
+    let Some(&last) = program.steps.last() else { return Err(ExecError::Twin("an empty program".into())) };
     let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    twin.enable().map_err(|e| ExecError::Twin(e.to_string()))?;
-    let initial = twin.read_state().map_err(|e| ExecError::Twin(e.to_string()))?;
-    let mut cl = ControlLoop::new(settings.clone(), ports, &initial);
-    let mut pacer = LockstepPacer::new(period);
-    let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    let (session, _) =
+        LockstepSession::start(twin, settings.clone(), &mut channels).map_err(|e| ExecError::Twin(e.to_string()))?;
+    let mut run = Execution { session, program, last, events: Vec::new(), limited: 0 };
+    run.session.start_policy();
     let start_z = twin.object_pose(source).translation.z;
     let n = program.steps.len();
-    let Some(&last) = program.steps.last() else { return Err(ExecError::Twin("an empty program".into())) };
-    let end_of = |s: Segment| program.segment(s).map(|p| p.steps.1);
-    let lifted_at = end_of(Segment::Lift);
-    // A detour is checked where it has faded out (the grasp).
+    let lifted_at = program.segment(Segment::Lift).map(|p| p.steps.1);
     let detour_end = program.perturbation.iter().rposition(|v| v.0.iter().any(|x| *x != 0.0)).map(|s| s + 1);
     let poses_at_start: Vec<_> = match detour_end {
         Some(_) => (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect(),
         None => Vec::new(),
     };
     let transport = program.segment(Segment::Transport).map(|p| ((p.steps.0 + p.steps.1) / 2, p.steps.1));
-    let mut events = Vec::new();
-    let mut limited = 0;
-    let mut ticks = 0;
-    // One 50 Hz step: a new chunk every 25 steps (past the end, holding the last
-    // target), then the step's ticks, each drained and shown to the observer.
-    let mut run_step = |twin: &mut Twin, step: usize, observer: &mut dyn TickObserver| -> Result<(), ExecError> {
-        if step % 25 == 0 {
-            let targets: [JointVector; MAX_CHUNK_LEN] = std::array::from_fn(|i| {
-                let clean = program.steps.get(step + i).copied().unwrap_or(last);
-                let offset = program.offset_at(step + i);
-                JointVector(std::array::from_fn(|j| clean[j] + offset[j]))
-            });
-            let _ = client.policy_chunks.enqueue(ActionChunk {
-                start_step: step as u64,
-                len: MAX_CHUNK_LEN as u16,
-                targets,
-            });
-        }
-        for _ in 0..ticks_per_step {
-            let start = pacer.wait_next();
-            let record = cl.tick(twin, &start);
-            ticks += 1;
-            if record.flags.contains(control::TickFlags::LIMITED) {
-                limited += 1;
-            }
-            while client.records.dequeue().is_some() {}
-            while let Some(e) = client.events.dequeue() {
-                events.push(e);
-            }
-            observer.observe(twin, &record, step).map_err(ExecError::Observer)?;
-        }
-        Ok(())
-    };
     for step in 0..n {
-        run_step(twin, step, observer)?;
+        run.run_step(twin, step, observer)?;
         if Some(step) == detour_end {
-            for (i, start) in poses_at_start.iter().enumerate() {
-                let moved = (twin.object_pose(i).translation.vector - start.translation.vector).norm();
-                if moved > MAX_DETOUR_DISTURBANCE_M {
-                    let name = &twin.scene().spec.objects[i].name;
-                    return Err(Rejection::new(
-                        Validator::Exec,
-                        format!("detour: the perturbed reach moved the {name} {moved:.3} m before the grasp"),
-                    )
-                    .into());
-                }
-            }
+            check_detour(twin, &poses_at_start)?;
         }
         if Some(step) == lifted_at {
-            let rise = twin.object_pose(source).translation.z - start_z;
-            let wanted = 0.5 * program.lift_m;
-            let touching = twin.fingers_touch(program.arm, source);
-            if rise < wanted || !touching {
-                let why = if touching {
-                    format!("grasp: the object rose {rise:.3} m with the lift (at least {wanted:.3} m wanted)")
-                } else {
-                    format!("grasp: the object rose {rise:.3} m with the lift and the fingers no longer touch it")
-                };
-                return Err(Rejection::new(Validator::Exec, why).into());
-            }
-            let drift = in_hand_drift(twin, program, source);
-            if drift > MAX_GRASP_DRIFT_M {
-                return Err(Rejection::new(
-                    Validator::Exec,
-                    format!("grasp: the object sits {drift:.3} m off the planned grasp"),
-                )
-                .into());
-            }
+            check_lift(twin, program, source, start_z)?;
         }
         if let Some((mid, end)) = transport
             && (step == mid || step == end)
         {
-            let drift = in_hand_drift(twin, program, source);
-            if drift > MAX_TRANSPORT_DRIFT_M || !twin.fingers_touch(program.arm, source) {
-                let at = if step == mid { "mid-transport" } else { "pre-place" };
-                return Err(Rejection::new(
-                    Validator::Exec,
-                    format!("transport: at {at} the object is {drift:.3} m off the grasp"),
-                )
-                .into());
-            }
+            check_transport(twin, program, source, if step == mid { "mid-transport" } else { "pre-place" })?;
         }
     }
     // Let the object come to rest (it may rock after the release) before judging:
@@ -213,20 +250,9 @@ pub fn execute(
         if twin.object_velocity(source).norm() <= rest {
             break;
         }
-        run_step(twin, n + extra, observer)?;
+        run.run_step(twin, n + extra, observer)?;
     }
-    let report = success::check(twin, task);
-    if !report.success {
-        return Err(Rejection::new(Validator::Exec, format!("settled: {}", report.reason)).into());
-    }
-    let settled = twin.object_pose(source).translation.vector;
-    let want = program.place_pose.translation.vector;
-    let off = (settled.xy() - want.xy()).norm();
-    // Upright inserts tip over inside the container; their place error is not planar.
-    if task.relation == Relation::OnTopOf && off > MAX_PLACE_ERROR_M {
-        return Err(
-            Rejection::new(Validator::Exec, format!("settled {off:.3} m from the re-grounded place pose")).into()
-        );
-    }
-    Ok(ExecReport { ticks, limited_ticks: limited, success: report, events })
+    let report = check_settled(twin, program, task, source)?;
+    let ticks = run.session.ticks();
+    Ok(ExecReport { ticks, limited_ticks: run.limited, success: report, events: run.events })
 }

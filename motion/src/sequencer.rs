@@ -23,7 +23,7 @@ use crate::program::{Anchor, Program, Role};
 use crate::routes;
 
 /// Policy (and recording) rate of the timed program, Hz.
-pub const RATE_HZ: f64 = 50.0;
+pub const RATE_HZ: f64 = control::POLICY_RATE_HZ;
 /// Joint rate (largest joint, rad/s) and acceleration (rad/s^2) of transit motions.
 pub const TRANSIT: (f64, f64) = (1.2, 3.0);
 /// Of straight tool motions near the objects.

@@ -4,16 +4,15 @@
 //! monitor (`monitor`), Collaborative Error Correction (`recovery`), failure attribution,
 //! the grid and the collection distribution (`attribution`), the built-in learner, value
 //! model and advantage labels (`learner`), autonomous evaluation (`eval`), the rounds
-//! that tie them together (`rounds`) and their reports (`report`); `twin_run` runs the
-//! control loop against the twin, `bench` holds the benchmarks, `cpu_time` their CPU
-//! clock, `malloc_tuning` the allocator settings the batch jobs run with.
+//! that tie them together (`rounds`) and their reports (`report`); `sim_run` runs the
+//! control loop against the twin, `bench` holds the benchmarks, `malloc_tuning` the allocator settings the batch jobs run with.
 #![warn(missing_docs)]
 
 pub mod attribution;
 pub mod bench;
+pub mod cameras;
 pub mod collect;
 pub mod compute_threads;
-pub mod cpu_time;
 pub mod eval;
 pub mod learner;
 pub mod malloc_tuning;
@@ -23,4 +22,4 @@ pub mod parallel;
 pub mod recovery;
 pub mod report;
 pub mod rounds;
-pub mod twin_run;
+pub mod sim_run;

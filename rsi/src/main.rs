@@ -482,7 +482,7 @@ pub struct SimArgs {
     policy: Option<String>,
     /// What the arms do: hold the home pose, or sway under a scripted chunk policy.
     #[arg(long, value_enum, default_value = "sway")]
-    motion: rsi::twin_run::Motion,
+    motion: rsi::sim_run::Motion,
     /// Record the run (50 Hz, three cameras) as a LeRobot v3.0 dataset in this new folder.
     #[arg(long)]
     record: Option<PathBuf>,

@@ -13,8 +13,8 @@ use std::collections::BTreeMap;
 
 use anyhow::{Context, Result};
 use control::{
-    ControlInput, ControlLoop, Event, GateVerdict, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot, RunMode,
-    Source,
+    ClientPorts, ControlInput, Event, GateVerdict, LockstepSession, LoopChannels, LoopConfig, POLICY_RATE_HZ, Robot,
+    RunMode, Source, TickRecord,
 };
 use motion::demo::DemoGenerator;
 use record::{DataSource, EpisodeEvent, EpisodeEventKind};
@@ -133,6 +133,222 @@ pub fn toppled(name: &str, up_at_start: &nalgebra::Vector3<f64>, up: &nalgebra::
     (tilt > TOPPLED_DEG).then(|| format!("the {name} has toppled: {tilt:.0} deg from how it stood"))
 }
 
+/// The state of one monitored rollout between 50 Hz steps: the monitor, the running
+/// correction and everything the episode's record will say.
+struct Rollout<'a> {
+    generator: &'a DemoGenerator,
+    options: &'a MonitoredOptions,
+    /// Task index in the generator, and what seeds its corrections (`seed ^ number`).
+    index: usize,
+    correction_seed: u64,
+    compiled: motion::tasks::CompiledTask,
+    task: sim_twin::scene::TaskSpec,
+    watched: Watched,
+    monitor: ProgrammaticMonitor,
+    ensemble: Option<crate::eval::ensemble::TemporalEnsemble>,
+    period_ns: u64,
+    /// When the episode started on the twin's clock (for the loop's event stamps).
+    start_ns: u64,
+    measured: control::JointVector,
+    command: control::JointVector,
+    events: Vec<EpisodeEvent>,
+    next_request: u64,
+    /// The correction and its step, counted from the accepted gate.
+    correction: Option<(ActiveCorrection, usize)>,
+    requested: u32,
+    executed: u32,
+    recovery_ticks: u64,
+    last_failure: Option<Failure>,
+    correction_failures: Vec<String>,
+    ever_held: bool,
+    completed_by_gate: bool,
+    episode_ticks: u64,
+    step_records: Vec<control::TickRecord>,
+}
+
+impl Rollout<'_> {
+    fn push(&mut self, kind: EpisodeEventKind, reason: String, tick: u64) {
+        self.events.push(EpisodeEvent { time_s: tick as f64 * self.period_ns as f64 * 1e-9, kind, reason });
+    }
+
+    /// A running correction advances one step; when it ends, control goes back to the
+    /// policy, whose observation is refreshed in this same step.
+    fn advance_correction(&mut self, twin: &sim_twin::Twin, client: &mut ClientPorts<'_>, step: u64) {
+        let Some((mut c, mut r)) = self.correction.take() else { return };
+        r += 1;
+        let mut replan_failed = false;
+        if c.replan_due(r) {
+            // The arm is out of the way and what it touched has settled: the rest is
+            // planned from the scene as it is now (the simulation pauses again).
+            let tick = self.episode_ticks.saturating_sub(1);
+            match self.generator.plan_correction(twin, self.index, self.correction_seed, self.options.stand_aside) {
+                Ok((program, probed)) => {
+                    c.continue_with(r, &program, self.options.correction, probed);
+                    let why = format!("correction planned again once out of the way ({probed} candidate(s) probed)");
+                    self.push(EpisodeEventKind::Correction, why, tick);
+                }
+                Err(rejection) => {
+                    let failure = format!("once out of the way: {rejection}");
+                    let why = format!("no correction could be planned: {failure}");
+                    self.correction_failures.push(failure);
+                    self.push(EpisodeEventKind::RecoveryRequest, why, tick);
+                    replan_failed = true;
+                }
+            }
+        }
+        if replan_failed || c.finished(r) {
+            let input = if replan_failed { ControlInput::RecoveryFailed } else { ControlInput::RecoveryDone };
+            let _ = client.inputs.enqueue(input);
+            self.monitor.restart_clocks();
+            self.next_request = step;
+            if let Some(e) = self.ensemble.as_mut() {
+                e.clear();
+            }
+        } else {
+            if let Some(chunk) = c.chunk_at(r) {
+                let _ = client.recovery_chunks.enqueue(chunk);
+            }
+            self.correction = Some((c, r));
+        }
+    }
+
+    /// Asks the policy when its chunk is spent (never during a correction).
+    fn ask_policy(
+        &mut self,
+        twin: &sim_twin::Twin,
+        cameras: (&Renderer, &[Camera]),
+        policy: &mut dyn ChunkSource,
+        client: &mut ClientPorts<'_>,
+        step: u64,
+    ) -> Result<()> {
+        if self.correction.is_some() || step < self.next_request {
+            return Ok(());
+        }
+        let rollout = &self.options.rollout;
+        let (renderer, cams) = cameras;
+        let reply = crate::eval::rollout::ask(
+            policy,
+            twin,
+            renderer,
+            cams,
+            &self.measured,
+            &self.task.instruction,
+            step,
+            rollout,
+        )?;
+        let reply = match self.ensemble.as_mut() {
+            Some(e) => e.combine(reply),
+            None => reply,
+        };
+        let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
+        self.next_request = step + rollout.steps_to_execute(reply.actions.len());
+        Ok(())
+    }
+
+    /// The monitor looks at 5 Hz, from the state at the start of the step, and proposes
+    /// to the loop's gates.
+    fn watch(
+        &mut self,
+        twin: &sim_twin::Twin,
+        client: &mut ClientPorts<'_>,
+        judge: Option<&mut ExternalJudge>,
+        step: u64,
+    ) -> Result<()> {
+        if step % 10 != 0 || step == 0 {
+            return Ok(());
+        }
+        let time_s = step as f64 / POLICY_RATE_HZ;
+        let snap = self.watched.snapshot(twin, &self.command, time_s);
+        let mut d = self.monitor.observe(snap, twin.time_ns());
+        if let Some(j) = judge {
+            let request = serde_json::json!({
+                "kind": "decide", "task": self.task.id, "instruction": self.task.instruction,
+                "time_s": time_s, "programmatic": d,
+            });
+            d = j.decide(&request, &d)?;
+        }
+        self.ever_held |= d.ever_held;
+        if d.failure.is_some() {
+            self.last_failure = d.failure;
+        }
+        if d.decision.kind != control::DecisionKind::Continue {
+            let _ = client.decisions.enqueue(d.decision);
+            // The loop logs the request and its verdict; this is the monitor's why.
+            self.push(EpisodeEventKind::Gate, format!("monitor: {}", d.reason), self.episode_ticks);
+        }
+        Ok(())
+    }
+
+    /// After every tick: the record's figures, and the loop's events (an accepted
+    /// recovery is planned here, the simulation paused). False once the gates
+    /// completed the episode.
+    fn after_tick(
+        &mut self,
+        twin: &sim_twin::Twin,
+        record: &TickRecord,
+        client: &mut ClientPorts<'_>,
+        first: bool,
+    ) -> bool {
+        self.episode_ticks += 1;
+        self.measured = record.state.position;
+        self.command = record.command.position;
+        if record.source == Source::Recovery {
+            self.recovery_ticks += 1;
+        }
+        if first && self.options.keep_replay {
+            self.step_records.push(*record);
+        }
+        while client.records.dequeue().is_some() {}
+        while let Some(e) = client.events.dequeue() {
+            if let Some(ev) = EpisodeEvent::from_loop(&e, self.start_ns) {
+                self.events.push(ev);
+            }
+            match e.event {
+                Event::Gate { verdict: GateVerdict::RecoverAccepted, .. } => self.start_correction(twin, client),
+                Event::EpisodeComplete => self.completed_by_gate = true,
+                _ => {}
+            }
+        }
+        !self.completed_by_gate
+    }
+
+    /// Plans a correction for an accepted recovery from the twin as it is (only read:
+    /// probing cannot advance it) and sends its first chunk, or tells the loop it failed.
+    fn start_correction(&mut self, twin: &sim_twin::Twin, client: &mut ClientPorts<'_>) {
+        let tick = self.episode_ticks - 1;
+        self.requested += 1;
+        match self.generator.plan_correction(twin, self.index, self.correction_seed, self.options.stand_aside) {
+            Ok((program, probed)) => {
+                let c = ActiveCorrection::new(&program, self.options.correction, probed);
+                if let Some(chunk) = c.chunk_at(0) {
+                    let _ = client.recovery_chunks.enqueue(chunk);
+                }
+                let why = format!(
+                    "correction planned ({} steps, {probed} candidate(s) probed, {:?})",
+                    c.len(),
+                    self.options.correction
+                );
+                self.push(EpisodeEventKind::Correction, why, tick);
+                self.executed += 1;
+                self.correction = Some((c, 0));
+            }
+            Err(rejection) => {
+                let _ = client.inputs.enqueue(ControlInput::RecoveryFailed);
+                let mut failure = rejection.to_string();
+                let source = self.compiled.source;
+                let up = twin.object_pose(source).rotation * nalgebra::Vector3::z();
+                let name = &twin.scene().spec.objects[source].name;
+                if let Some(note) = toppled(name, &self.watched.source_up, &up) {
+                    failure += &format!(" ({note})");
+                }
+                let why = format!("no correction could be planned: {failure}");
+                self.correction_failures.push(failure);
+                self.push(EpisodeEventKind::RecoveryRequest, why, tick);
+            }
+        }
+    }
+}
+
 /// Runs rollout `number` of task `index` from the p_0 reset drawn with `seed`.
 #[allow(clippy::too_many_arguments)] // each is one independent input of the episode
 pub fn run_monitored(
@@ -164,216 +380,114 @@ pub fn run_monitored(
     if options.keep_replay {
         twin.log_commands();
     }
-    let mut step_records = Vec::new();
-    let mut monitor = ProgrammaticMonitor::new(options.monitor.clone());
     let config = LoopConfig { mode: options.mode, ..LoopConfig::default() };
     let settings = config.validate().context("loop configuration")?;
-    let period = settings.period_ns;
-    let ticks_per_step = (20_000_000 / period).max(1);
     let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    twin.enable().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let initial = twin.read_state().map_err(|e| anyhow::anyhow!("{e}"))?;
     let start_ns = twin.time_ns();
-    let mut cl = ControlLoop::new(settings, ports, &initial);
-    let mut pacer = LockstepPacer::new(period);
+    let (mut session, initial) =
+        LockstepSession::start(&mut twin, settings, &mut channels).map_err(|e| anyhow::anyhow!("{e}"))?;
     let renderer = Renderer::new(&twin);
     let cams = Camera::default_rig(options.rollout.image_size, options.rollout.image_size);
-    let _ = client.inputs.enqueue(ControlInput::StartPolicy);
-    let steps = (options.rollout.max_seconds * 50.0).ceil() as u64;
-    let (mut measured, mut command) = (initial.position, initial.position);
-    let mut events = Vec::new();
-    let mut next_request = 0u64;
-    // The correction and its step, counted from the accepted gate.
-    let mut correction: Option<(ActiveCorrection, usize)> = None;
-    let (mut requested, mut executed, mut recovery_ticks) = (0u32, 0u32, 0u64);
-    let mut last_failure: Option<Failure> = None;
-    let mut correction_failures = Vec::new();
-    let mut ever_held = false;
-    let mut completed_by_gate = false;
-    let mut episode_ticks = 0u64;
-    let mut ensemble =
-        options.rollout.temporal_ensemble.map(crate::eval::ensemble::TemporalEnsemble::new).transpose()?;
-    let push = |events: &mut Vec<EpisodeEvent>, kind, reason: String, tick: u64| {
-        events.push(EpisodeEvent { time_s: tick as f64 * period as f64 * 1e-9, kind, reason });
+    session.start_policy();
+    let mut run = Rollout {
+        generator,
+        options,
+        index,
+        correction_seed: seed ^ number,
+        compiled,
+        task,
+        watched,
+        monitor: ProgrammaticMonitor::new(options.monitor.clone()),
+        ensemble: options.rollout.temporal_ensemble.map(crate::eval::ensemble::TemporalEnsemble::new).transpose()?,
+        period_ns: session.settings().period_ns,
+        start_ns,
+        measured: initial.position,
+        command: initial.position,
+        events: Vec::new(),
+        next_request: 0,
+        correction: None,
+        requested: 0,
+        executed: 0,
+        recovery_ticks: 0,
+        last_failure: None,
+        correction_failures: Vec::new(),
+        ever_held: false,
+        completed_by_gate: false,
+        episode_ticks: 0,
+        step_records: Vec::new(),
     };
-    'episode: for step in 0..steps {
-        // A running correction advances one step; when it ends, control goes back to
-        // the policy, whose observation is refreshed in this same step.
-        if let Some((c, r)) = correction.as_mut() {
-            *r += 1;
-            let mut replan_failed = false;
-            if c.replan_due(*r) {
-                // The arm is out of the way and what it touched has settled: the rest is
-                // planned from the scene as it is now (the simulation pauses again).
-                match generator.plan_correction(&twin, index, seed ^ number, options.stand_aside) {
-                    Ok((program, probed)) => {
-                        c.continue_with(*r, &program, options.correction, probed);
-                        let why =
-                            format!("correction planned again once out of the way ({probed} candidate(s) probed)");
-                        push(&mut events, EpisodeEventKind::Correction, why, episode_ticks.saturating_sub(1));
-                    }
-                    Err(rejection) => {
-                        let failure = format!("once out of the way: {rejection}");
-                        let why = format!("no correction could be planned: {failure}");
-                        correction_failures.push(failure);
-                        push(&mut events, EpisodeEventKind::RecoveryRequest, why, episode_ticks.saturating_sub(1));
-                        replan_failed = true;
-                    }
-                }
-            }
-            if replan_failed || c.finished(*r) {
-                let input = if replan_failed { ControlInput::RecoveryFailed } else { ControlInput::RecoveryDone };
-                let _ = client.inputs.enqueue(input);
-                correction = None;
-                monitor.restart_clocks();
-                next_request = step;
-                if let Some(e) = ensemble.as_mut() {
-                    e.clear();
-                }
-            } else if let Some(chunk) = c.chunk_at(*r) {
-                let _ = client.recovery_chunks.enqueue(chunk);
-            }
-        }
-        if correction.is_none() && step >= next_request {
-            let reply = crate::eval::rollout::ask(
-                policy,
-                &twin,
-                &renderer,
-                &cams,
-                &measured,
-                &task.instruction,
-                step,
-                &options.rollout,
-            )?;
-            let reply = match ensemble.as_mut() {
-                Some(e) => e.combine(reply),
-                None => reply,
-            };
-            let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
-            next_request = step + options.rollout.steps_to_execute(reply.actions.len());
-        }
-        // The monitor looks at 5 Hz, from the state at the start of the step.
-        if step % 10 == 0 && step > 0 {
-            let snap = watched.snapshot(&twin, &command, step as f64 / 50.0);
-            let mut d = monitor.observe(snap, twin.time_ns());
-            if let Some(j) = judge.as_deref_mut() {
-                let request = serde_json::json!({
-                    "kind": "decide", "task": task.id, "instruction": task.instruction,
-                    "time_s": step as f64 / 50.0, "programmatic": d,
-                });
-                d = j.decide(&request, &d)?;
-            }
-            ever_held |= d.ever_held;
-            if d.failure.is_some() {
-                last_failure = d.failure;
-            }
-            if d.decision.kind != control::DecisionKind::Continue {
-                let _ = client.decisions.enqueue(d.decision);
-                // The loop logs the request and its verdict; this is the monitor's why.
-                push(&mut events, EpisodeEventKind::Gate, format!("monitor: {}", d.reason), episode_ticks);
-            }
-        }
-        for t in 0..ticks_per_step {
-            let start = pacer.wait_next();
-            let record = cl.tick(&mut twin, &start);
-            episode_ticks += 1;
-            measured = record.state.position;
-            command = record.command.position;
-            if record.source == Source::Recovery {
-                recovery_ticks += 1;
-            }
-            if t == 0 && options.keep_replay {
-                step_records.push(record);
-            }
-            while client.records.dequeue().is_some() {}
-            while let Some(e) = client.events.dequeue() {
-                if let Some(ev) = EpisodeEvent::from_loop(&e, start_ns) {
-                    events.push(ev);
-                }
-                match e.event {
-                    Event::Gate { verdict: GateVerdict::RecoverAccepted, .. } => {
-                        // The simulation pauses here: planning only reads the twin.
-                        match generator.plan_correction(&twin, index, seed ^ number, options.stand_aside) {
-                            Ok((program, probed)) => {
-                                let c = ActiveCorrection::new(&program, options.correction, probed);
-                                if let Some(chunk) = c.chunk_at(0) {
-                                    let _ = client.recovery_chunks.enqueue(chunk);
-                                }
-                                let why = format!(
-                                    "correction planned ({} steps, {probed} candidate(s) probed, {:?})",
-                                    c.len(),
-                                    options.correction
-                                );
-                                push(&mut events, EpisodeEventKind::Correction, why, episode_ticks - 1);
-                                executed += 1;
-                                requested += 1;
-                                correction = Some((c, 0));
-                            }
-                            Err(rejection) => {
-                                requested += 1;
-                                let _ = client.inputs.enqueue(ControlInput::RecoveryFailed);
-                                let mut failure = rejection.to_string();
-                                let up = twin.object_pose(compiled.source).rotation * nalgebra::Vector3::z();
-                                let name = &twin.scene().spec.objects[compiled.source].name;
-                                if let Some(note) = toppled(name, &watched.source_up, &up) {
-                                    failure += &format!(" ({note})");
-                                }
-                                let why = format!("no correction could be planned: {failure}");
-                                correction_failures.push(failure);
-                                push(&mut events, EpisodeEventKind::RecoveryRequest, why, episode_ticks - 1);
-                            }
-                        }
-                    }
-                    Event::EpisodeComplete => completed_by_gate = true,
-                    _ => {}
-                }
-            }
-            if completed_by_gate {
-                break 'episode;
-            }
+    let steps = (options.rollout.max_seconds * POLICY_RATE_HZ).ceil() as u64;
+    for step in 0..steps {
+        run.advance_correction(&twin, &mut session.client, step);
+        run.ask_policy(&twin, (&renderer, &cams), policy, &mut session.client, step)?;
+        run.watch(&twin, &mut session.client, judge.as_deref_mut(), step)?;
+        let mut first = true;
+        let going = session.step(&mut twin, |twin, record, client| {
+            let going = run.after_tick(twin, record, client, first);
+            first = false;
+            Ok::<_, std::convert::Infallible>(going)
+        })?;
+        if !going {
+            break;
         }
     }
+    let ticks_per_step = session.ticks_per_step();
     let replay = options.keep_replay.then(|| Replay {
         commands: twin.take_command_log(),
-        records: step_records,
+        records: std::mem::take(&mut run.step_records),
         ticks_per_step: ticks_per_step as usize,
         final_hash: twin.state_hash(),
     });
     if let Some(r) = &replay
-        && r.commands.len() as u64 != episode_ticks
+        && r.commands.len() as u64 != run.episode_ticks
     {
-        anyhow::bail!("{} physics steps for {episode_ticks} ticks: the replay needs one per tick", r.commands.len());
+        let ticks = run.episode_ticks;
+        anyhow::bail!("{} physics steps for {ticks} ticks: the replay needs one per tick", r.commands.len());
     }
-    let final_check = sim_twin::success::check(&twin, &task);
-    let success = final_check.success;
-    let outcome = if success { "success".to_string() } else { format!("failure: {}", final_check.reason) };
-    push(&mut events, EpisodeEventKind::Outcome, outcome, episode_ticks);
-    let data_source = if executed > 0 { DataSource::RolloutWithCorrection } else { DataSource::Rollout };
-    Ok(MonitoredEpisode {
-        record: RolloutRecord {
-            task: compiled.id.clone(),
-            number,
-            seed,
-            reset,
-            source_group,
-            target_group,
-            completed: true,
-            success,
-            recoveries_requested: requested,
-            corrections_executed: executed,
-            correction_failures,
-            failure: if success { None } else { last_failure },
-            ever_held,
-            seconds: episode_ticks as f64 * period as f64 * 1e-9,
-            episode_index: None,
-            attribution: None,
-        },
-        events,
-        data_source,
-        recovery_ticks,
-        replay,
-    })
+    Ok(run.finish(&twin, number, seed, (reset, source_group, target_group), replay))
+}
+
+impl Rollout<'_> {
+    /// The episode's record once the loop has stopped: the success predicate's verdict
+    /// is the outcome.
+    fn finish(
+        mut self,
+        twin: &sim_twin::Twin,
+        number: u64,
+        seed: u64,
+        (reset, source_group, target_group): (BTreeMap<String, [f64; 3]>, Option<String>, Option<String>),
+        replay: Option<Replay>,
+    ) -> MonitoredEpisode {
+        let final_check = sim_twin::success::check(twin, &self.task);
+        let success = final_check.success;
+        let outcome = if success { "success".to_string() } else { format!("failure: {}", final_check.reason) };
+        self.push(EpisodeEventKind::Outcome, outcome, self.episode_ticks);
+        let data_source = if self.executed > 0 { DataSource::RolloutWithCorrection } else { DataSource::Rollout };
+        MonitoredEpisode {
+            record: RolloutRecord {
+                task: self.compiled.id.clone(),
+                number,
+                seed,
+                reset,
+                source_group,
+                target_group,
+                completed: true,
+                success,
+                recoveries_requested: self.requested,
+                corrections_executed: self.executed,
+                correction_failures: self.correction_failures,
+                failure: if success { None } else { self.last_failure },
+                ever_held: self.ever_held,
+                seconds: self.episode_ticks as f64 * self.period_ns as f64 * 1e-9,
+                episode_index: None,
+                attribution: None,
+            },
+            events: self.events,
+            data_source,
+            recovery_ticks: self.recovery_ticks,
+            replay,
+        }
+    }
 }
 
 #[cfg(test)]

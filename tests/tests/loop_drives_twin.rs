@@ -2,8 +2,7 @@
 //! lockstep runs are bit-identical, and the loop's safety holds against the physics.
 
 use control::{
-    ActionChunk, ControlInput, ControlLoop, Event, JointVector, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot,
-    Source, StopCause, TickRecord,
+    ActionChunk, Event, JointVector, LockstepSession, LoopChannels, LoopConfig, Source, StopCause, TickRecord,
 };
 use sim_twin::{ArmKind, Scene, Station, Twin};
 
@@ -24,23 +23,20 @@ fn episode(seed: u64, ticks: u64, last_chunk_step: u64) -> (Vec<TickRecord>, Vec
     let mut twin = Twin::new(Scene::load("s1").unwrap(), Station::new(ArmKind::Piper).unwrap(), seed).unwrap();
     let settings = LoopConfig::default().validate().unwrap();
     let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    let mut cl = ControlLoop::new(settings, ports, &twin.read_state().unwrap());
-    let mut pacer = LockstepPacer::new(cl.settings().period_ns);
+    let (mut session, _) = LockstepSession::start(&mut twin, settings, &mut channels).unwrap();
     let home = twin.station().home;
-    client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
+    assert!(session.start_policy());
     let (mut records, mut events) = (Vec::new(), Vec::new());
     let mut next = 0;
     for _ in 0..ticks {
-        let start = pacer.wait_next();
-        let step = start.start_ns / 20_000_000;
+        let step = session.next_step();
         if step >= next && next <= last_chunk_step {
-            client.policy_chunks.enqueue(chunk(&home, next)).unwrap();
+            session.client.policy_chunks.enqueue(chunk(&home, next)).unwrap();
             next += 25;
         }
-        cl.tick(&mut twin, &start);
-        records.extend(std::iter::from_fn(|| client.records.dequeue()));
-        events.extend(std::iter::from_fn(|| client.events.dequeue()));
+        session.tick(&mut twin);
+        records.extend(std::iter::from_fn(|| session.client.records.dequeue()));
+        events.extend(std::iter::from_fn(|| session.client.events.dequeue()));
     }
     (records, events, twin.state_hash())
 }

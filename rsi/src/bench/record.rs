@@ -11,7 +11,7 @@
 //! coloured objects and +-1 LSB of sensor noise on every pixel, so PNG cannot shrink
 //! them to nothing.
 
-use crate::cpu_time::cpu_seconds;
+use control::cpu_time::cpu_seconds;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};

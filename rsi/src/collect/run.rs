@@ -109,7 +109,7 @@ impl TickObserver for Recorder<'_, '_> {
                 labelled.command.position[j] -= offset[j];
             }
         }
-        let frame = crate::twin_run::recorded_frame(twin, self.renderer, self.cameras, &labelled)?;
+        let frame = crate::cameras::recorded_frame(twin, self.renderer, self.cameras, &labelled)?;
         if let Some(e) = self.episode.as_mut() {
             e.push(frame)?;
         }
@@ -136,7 +136,7 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
         None => (0..generator.tasks().len()).collect(),
     };
     let cameras = Camera::default_rig(options.image_size, options.image_size);
-    let mut writer = DatasetWriter::create(&options.out, crate::twin_run::dataset_spec(&cameras, options.video))?;
+    let mut writer = DatasetWriter::create(&options.out, crate::cameras::dataset_spec(&cameras, options.video))?;
     let mut log = AttemptFile::create(&options.out.join("attempts.jsonl"))?;
     let probe = generator.twin(0, &BTreeMap::new())?;
     let renderer = Renderer::new(&probe);

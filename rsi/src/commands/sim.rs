@@ -12,17 +12,17 @@ pub fn sim(args: &SimArgs) -> Result<bool> {
     if !(1..=4096).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 1..=4096 px", args.image_size);
     }
-    let record = args.record.as_ref().map(|root| rsi::twin_run::RecordOptions {
+    let record = args.record.as_ref().map(|root| rsi::sim_run::RecordOptions {
         root: root.clone(),
         image_size: args.image_size,
         video: args.video,
     });
-    let mcap = args.mcap.as_ref().map(|path| rsi::twin_run::McapOptions { path: path.clone() });
+    let mcap = args.mcap.as_ref().map(|path| rsi::sim_run::McapOptions { path: path.clone() });
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, stop.clone()).context("installing the signal handler")?;
     }
-    let run = rsi::twin_run::SimRun {
+    let run = rsi::sim_run::SimRun {
         arm,
         seed: args.seed,
         seconds: args.seconds,
@@ -31,7 +31,7 @@ pub fn sim(args: &SimArgs) -> Result<bool> {
         mcap: mcap.as_ref(),
         policy: args.policy.as_deref(),
     };
-    let r = rsi::twin_run::run(scene, &run, &stop)?;
+    let r = rsi::sim_run::run(scene, &run, &stop)?;
     emit(&format!(
         "scene {} seed {}: {:.2} s simulated in {:.2} s wall, real-time factor {:.1}\n\
          {} ticks at 500 Hz, {} limited, {} objects moved, state hash {:016x}",

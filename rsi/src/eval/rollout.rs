@@ -5,7 +5,7 @@
 //! runs out.
 
 use anyhow::{Context, Result};
-use control::{ControlInput, ControlLoop, LockstepPacer, LoopChannels, LoopConfig, Pacer, Robot, RunMode};
+use control::{LockstepSession, LoopChannels, LoopConfig, POLICY_RATE_HZ, RunMode};
 use policy_bridge::protocol::{ActionReply, Observation};
 use policy_bridge::runner::PolicyTransport;
 use sim_twin::render::{Camera, Renderer};
@@ -115,7 +115,7 @@ pub(crate) fn ask(
     step: u64,
     options: &RolloutOptions,
 ) -> Result<ActionReply> {
-    let mut obs = crate::twin_run::observation(twin, renderer, cams, measured, instruction, step, step * 20_000_000)?;
+    let mut obs = crate::cameras::observation(twin, renderer, cams, measured, instruction, step)?;
     obs.advantage = Some(true);
     if options.advantage_text {
         obs.prompt = crate::learner::export::conditioned(&obs.prompt, Some(true));
@@ -152,18 +152,13 @@ pub fn rollout_observed(
     let mut ensemble = options.temporal_ensemble.map(super::ensemble::TemporalEnsemble::new).transpose()?;
     let config = LoopConfig { mode: RunMode::Evaluation, ..LoopConfig::default() };
     let settings = config.validate().context("loop configuration")?;
-    let period = settings.period_ns;
-    let ticks_per_step = (20_000_000 / period).max(1);
     let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    twin.enable().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let initial = twin.read_state().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut cl = ControlLoop::new(settings, ports, &initial);
-    let mut pacer = LockstepPacer::new(period);
+    let (mut session, initial) =
+        LockstepSession::start(&mut twin, settings, &mut channels).map_err(|e| anyhow::anyhow!("{e}"))?;
     let renderer = Renderer::new(&twin);
     let cams = Camera::default_rig(options.image_size, options.image_size);
-    let _ = client.inputs.enqueue(ControlInput::StartPolicy);
-    let steps = (options.max_seconds * 50.0).ceil() as u64;
+    session.start_policy();
+    let steps = (options.max_seconds * POLICY_RATE_HZ).ceil() as u64;
     let mut measured = initial.position;
     let (mut requests, mut interventions) = (0, 0);
     let mut last = sim_twin::success::check(&twin, task);
@@ -175,20 +170,18 @@ pub fn rollout_observed(
             if let Some(e) = ensemble.as_mut() {
                 reply = e.combine(reply);
             }
-            let _ = client.policy_chunks.enqueue(reply.to_chunk()?);
+            let _ = session.client.policy_chunks.enqueue(reply.to_chunk()?);
             next_request = step + options.steps_to_execute(reply.actions.len());
             requests += 1;
         }
-        for _ in 0..ticks_per_step {
-            let start = pacer.wait_next();
-            let record = cl.tick(&mut twin, &start);
+        session.step(&mut twin, |_, record, _| {
             measured = record.state.position;
             if matches!(record.source, control::Source::Recovery | control::Source::Operator) {
                 interventions += 1;
             }
-        }
-        while client.records.dequeue().is_some() {}
-        while client.events.dequeue().is_some() {}
+            Ok::<_, std::convert::Infallible>(true)
+        })?;
+        session.discard_output();
         observe(step, &twin);
         if let Some(r) = reach.as_mut() {
             r.observe(&twin, task);
@@ -199,7 +192,7 @@ pub fn rollout_observed(
             if last.success {
                 return Ok(RolloutOutcome {
                     success: true,
-                    seconds: (step + 1) as f64 / 50.0,
+                    seconds: (step + 1) as f64 / POLICY_RATE_HZ,
                     reason: String::new(),
                     source_in_target: last.source_in_target,
                     reset,

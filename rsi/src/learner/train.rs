@@ -377,7 +377,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
 /// as the checkpoint says); returns its mean loss. `epochs`: how many epochs the
 /// learning-rate schedule spans.
 fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs: u32) -> Result<EpochRecord> {
-    let (t0, cpu0) = (Instant::now(), crate::cpu_time::cpu_seconds(libc::RUSAGE_SELF));
+    let (t0, cpu0) = (Instant::now(), control::cpu_time::cpu_seconds(libc::RUSAGE_SELF));
     let config = &model.config;
     let mut order: Vec<usize> = (0..data.len()).collect();
     SplitMix(config.seed ^ u64::from(epoch).wrapping_mul(0xA24B_AED4_963E_E407)).shuffle(&mut order);
@@ -462,6 +462,6 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
         loss: sum / batches.max(1) as f64,
         seconds: t0.elapsed().as_secs_f64(),
         samples: data.len(),
-        cpu_seconds: Some(crate::cpu_time::cpu_seconds(libc::RUSAGE_SELF) - cpu0).filter(|s| s.is_finite()),
+        cpu_seconds: Some(control::cpu_time::cpu_seconds(libc::RUSAGE_SELF) - cpu0).filter(|s| s.is_finite()),
     })
 }

@@ -83,7 +83,7 @@ pub fn run(
     let scene = probe.scene().clone();
     let cameras = Camera::default_rig(plan.image_size, plan.image_size);
     let data = dir.join("data");
-    let mut writer = DatasetWriter::create(&data, crate::twin_run::dataset_spec(&cameras, false))?;
+    let mut writer = DatasetWriter::create(&data, crate::cameras::dataset_spec(&cameras, false))?;
     let renderer = Renderer::new(&probe);
     drop(probe);
     BuiltinPolicy::load(checkpoint).with_context(|| format!("{}", checkpoint.display()))?;
@@ -121,7 +121,7 @@ pub fn run(
                 let mut twin = generator.twin(ep.record.seed, &Default::default())?;
                 let mut episode = writer.begin_episode(&task.instruction)?;
                 let mut frame = |twin: &sim_twin::Twin, r: &control::TickRecord| -> Result<()> {
-                    episode.push(crate::twin_run::recorded_frame(twin, &renderer, &cameras, r)?)?;
+                    episode.push(crate::cameras::recorded_frame(twin, &renderer, &cameras, r)?)?;
                     Ok(())
                 };
                 crate::monitored::replay(&mut twin, &replay, period, &mut frame)

@@ -161,10 +161,10 @@ pub fn stage<T: Serialize + DeserializeOwned>(
         std::fs::remove_dir_all(dir).with_context(|| format!("clearing the stale stage {}", dir.display()))?;
     }
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let (wall_start, cpu_start) = (std::time::Instant::now(), crate::cpu_time::cpu_seconds(libc::RUSAGE_SELF));
+    let (wall_start, cpu_start) = (std::time::Instant::now(), control::cpu_time::cpu_seconds(libc::RUSAGE_SELF));
     let result = body(dir)?;
     let wall_s = wall_start.elapsed().as_secs_f64();
-    let cpu_s = crate::cpu_time::cpu_seconds(libc::RUSAGE_SELF) - cpu_start;
+    let cpu_s = control::cpu_time::cpu_seconds(libc::RUSAGE_SELF) - cpu_start;
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "key": key, "result": result, "build": current, "wall_s": wall_s, "cpu_s": cpu_s,
     }))?;
