@@ -13,10 +13,10 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
+use learner::model::BuiltinPolicy;
 use nalgebra::{DMatrix, DVector};
 use policy_bridge::protocol::{ActionReply, Observation};
 use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions, rollout_observed};
-use rsi::learner::model::BuiltinPolicy;
 use sim_twin::{ArmKind, Scene, Station};
 
 #[path = "common/fit.rs"]

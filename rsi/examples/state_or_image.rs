@@ -14,9 +14,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use control::Arm;
+use learner::model::BuiltinPolicy;
 use policy_bridge::protocol::{ImageView, ObservationView};
 use record::lerobot::Dataset;
-use rsi::learner::model::BuiltinPolicy;
 use sim_twin::{ArmKind, Station};
 
 #[path = "common/demos.rs"]

@@ -19,10 +19,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use control::Arm;
+use learner::model::BuiltinPolicy;
 use nalgebra::Vector3;
 use policy_bridge::protocol::{ActionReply, Observation};
 use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions, rollout_observed};
-use rsi::learner::model::BuiltinPolicy;
 use sim_twin::{ArmKind, Scene, Station, Twin};
 
 #[path = "common/fit.rs"]

@@ -773,8 +773,8 @@ pub struct TrainingFlags {
     /// Which cameras --shift-px moves: `all`, or `wrist` (only the cameras on a hand; a
     /// fixed camera's absolute pixels say where objects are, but on S3 it scored 53.0
     /// against 59.5 % at 50 demonstrations per subtask).
-    #[arg(long, value_enum, default_value_t = rsi::learner::augment::ShiftCameras::All)]
-    shift_cameras: rsi::learner::augment::ShiftCameras,
+    #[arg(long, value_enum, default_value_t = learner::augment::ShiftCameras::All)]
+    shift_cameras: learner::augment::ShiftCameras,
     /// Gaussian noise on the arm joints of every training state, in standard deviations of
     /// each joint over the data (0: none; grippers never; inference never adds it). Against
     /// copying the demonstrations' paths from the state. Measured on S3 (50 demonstrations
@@ -797,8 +797,8 @@ pub struct TrainingFlags {
     time_input: bool,
     /// Learning-rate schedule over the epochs: `cosine` (down to 5 % of --lr at the last
     /// update) or `constant`.
-    #[arg(long, value_enum, default_value_t = rsi::learner::augment::LrSchedule::Cosine)]
-    lr_schedule: rsi::learner::augment::LrSchedule,
+    #[arg(long, value_enum, default_value_t = learner::augment::LrSchedule::Cosine)]
+    lr_schedule: learner::augment::LrSchedule,
     /// Predict each arm joint's target relative to the joint state the policy is asked
     /// in (openpi's delta actions for ALOHA; the grippers stay absolute) instead of the
     /// absolute joint targets ACT predicts. A fine-tune keeps its start's choice.
@@ -908,12 +908,12 @@ pub struct ServePolicyArgs {
 
 fn main() -> ExitCode {
     // Before any thread starts, as glibc asks; see the module for the measured effect.
-    let malloc = rsi::malloc_tuning::keep_batch_buffers();
+    let malloc = batch::malloc_tuning::keep_batch_buffers();
     // Parsing starts no thread either, and the thread count has to be in the
     // environment before candle or rayon first read it.
     let cli = Cli::parse();
     // SAFETY: no thread has been started yet (tracing is not initialised either).
-    let compute_threads = unsafe { rsi::compute_threads::apply(cli.compute_threads) };
+    let compute_threads = unsafe { learner::compute_threads::apply(cli.compute_threads) };
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         // Colour codes only on a terminal, not in a log file or a pipe.

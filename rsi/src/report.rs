@@ -148,7 +148,7 @@ pub fn comparison_table(pairs: &[(RsiReport, RsiReport)]) -> String {
 /// bars), one colour per scene, like figure fig:sim_evolution.
 pub fn plot(reports: &[RsiReport], path: &Path) -> Result<()> {
     const SIZE: (u32, u32) = (760, 440);
-    crate::learner::plot::register_font();
+    batch::plot::register_font();
     let mut rgb = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, SIZE).into_drawing_area();
@@ -207,7 +207,7 @@ pub fn plot(reports: &[RsiReport], path: &Path) -> Result<()> {
             .map_err(|e| err(&e))?;
         root.present().map_err(|e| err(&e))?;
     }
-    crate::learner::plot::write_png(path, &rgb, SIZE)
+    batch::plot::write_png(path, &rgb, SIZE)
 }
 
 #[cfg(test)]

@@ -5,12 +5,12 @@
 use std::path::{Path, PathBuf};
 
 use control::Source;
+use learner::checkpoint::{CheckpointPaths, ModelKind};
+use learner::model::{BuiltinPolicy, Model, SampleInput};
+use learner::train::{TrainOptions, train};
 use policy_bridge::protocol::{ImageView, ObservationView};
 use record::lerobot::{DatasetSpec, DatasetWriter};
 use record::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
-use rsi::learner::checkpoint::{CheckpointPaths, ModelKind};
-use rsi::learner::model::{BuiltinPolicy, Model, SampleInput};
-use rsi::learner::train::{TrainOptions, train};
 
 const TASKS: [&str; 2] = ["Put the pencil case in the metal box.", "Place the soda bottle on the shelf."];
 const SIDE: usize = 16;
@@ -104,9 +104,9 @@ fn options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         horizon: 10,
         stride: 2,
         shift_px: 1,
-        shift_cameras: rsi::learner::augment::ShiftCameras::All,
+        shift_cameras: learner::augment::ShiftCameras::All,
         time_input: false,
-        lr_schedule: rsi::learner::augment::LrSchedule::Cosine,
+        lr_schedule: learner::augment::LrSchedule::Cosine,
         delta_actions: false,
         threads: 1,
         per_task: None,
@@ -238,7 +238,7 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     let losses = |m: &Model| m.config.history.iter().map(|r| r.loss).collect::<Vec<_>>();
     assert_eq!(losses(&straight), losses(&split));
     let weights = |m: &Model| {
-        let mut v: Vec<(String, Vec<f32>)> = rsi::learner::optim::sorted_vars(&m.vars)
+        let mut v: Vec<(String, Vec<f32>)> = learner::optim::sorted_vars(&m.vars)
             .into_iter()
             .map(|(k, var)| (k, var.flatten_all().unwrap().to_vec1::<f32>().unwrap()))
             .collect();
@@ -442,7 +442,7 @@ fn values_of(model: &Model, frames: &[RecordedFrame], task: usize) -> Vec<f32> {
         .iter()
         .map(|f| {
             let mut chw = vec![0u8; 3 * 8 * 8];
-            rsi::learner::samples::downsample_chw(&f.images[0].rgb, SIDE, SIDE, 8, &mut chw);
+            learner::samples::downsample_chw(&f.images[0].rgb, SIDE, SIDE, 8, &mut chw);
             chw
         })
         .collect();
@@ -479,8 +479,8 @@ fn the_value_model_learns_progress() {
 /// untouched), thresholded per task at the asked quantile, and training reads them.
 #[test]
 fn annotation_writes_the_labels_the_value_model_implies() {
-    use rsi::learner::advantage::{Threshold, labels, td_advantages};
-    use rsi::learner::annotate::{AnnotateOptions, annotate};
+    use learner::advantage::{Threshold, labels, td_advantages};
+    use learner::annotate::{AnnotateOptions, annotate};
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     tiny_dataset(&data);
@@ -524,9 +524,9 @@ fn annotation_writes_the_labels_the_value_model_implies() {
     // One episode per task: the median splits it in half.
     assert!((entry.positive_fraction - 0.5).abs() < 0.05, "{entry:?}");
     // The policy trains on the labels.
-    let loaded = rsi::learner::samples::load(
+    let loaded = learner::samples::load(
         &out,
-        &rsi::learner::samples::SampleOptions {
+        &learner::samples::SampleOptions {
             image_size: 8,
             cameras: vec!["cam_high".into()],
             horizon: 10,

@@ -4,7 +4,7 @@
 //! previous checkpoint, as the paper's rounds do, or from scratch) and evaluates each with the
 //! autonomous protocol. Every stage is kept on disk and reused by a rerun; a checkpoint
 //! there that was trained with other settings (another `--gripper-weight`, say) is refused
-//! with the settings named ([`crate::learner::train::differing_settings`]), never reported
+//! with the settings named ([`learner::train::differing_settings`]), never reported
 //! as this run's.
 
 use std::path::{Path, PathBuf};
@@ -15,9 +15,9 @@ use sim_twin::{ArmKind, Scene, Station};
 
 use crate::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
 use crate::eval::{EvalOptions, evaluate};
-use crate::learner::checkpoint::CheckpointPaths;
-use crate::learner::model::BuiltinPolicy;
-use crate::learner::train::{TrainOptions, train};
+use learner::checkpoint::CheckpointPaths;
+use learner::model::BuiltinPolicy;
+use learner::train::{TrainOptions, train};
 
 /// What to run.
 #[derive(Clone, Debug)]

@@ -47,7 +47,7 @@ pub fn run(
 ) -> Result<Vec<Timed>> {
     let task = generator.tasks()[index].id.clone();
     // An attempt's own error is its result; the batch goes on.
-    crate::parallel::map_in_order(
+    batch::pool::map_in_order(
         numbers.len(),
         threads,
         "attempt",

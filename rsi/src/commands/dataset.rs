@@ -8,7 +8,7 @@ use crate::DatasetCmd;
 pub fn dataset(which: &DatasetCmd) -> Result<bool> {
     match which {
         DatasetCmd::Export { datasets, out, image_size, video, no_text_condition, successful_only } => {
-            let report = rsi::learner::export::export(&rsi::learner::export::ExportOptions {
+            let report = learner::export::export(&learner::export::ExportOptions {
                 datasets: datasets.clone(),
                 out: out.clone(),
                 image_size: *image_size,

@@ -3,9 +3,9 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use learner::model::BuiltinPolicy;
 use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
 use rsi::eval::{EvalOptions, MakePolicy, evaluate};
-use rsi::learner::model::BuiltinPolicy;
 
 use super::{check_seconds, emit};
 use crate::EvalArgs;

@@ -4,9 +4,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result, bail};
+use learner::model::BuiltinPolicy;
+use learner::train::{TrainOptions, train as run_training};
 use policy_bridge::Policy;
-use rsi::learner::model::BuiltinPolicy;
-use rsi::learner::train::{TrainOptions, train as run_training};
 
 use super::emit;
 use crate::{AnnotateArgs, BenchLearnArgs, ServePolicyArgs, TrainArgs, TrainingFlags};
@@ -26,7 +26,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
             control::MAX_CHUNK_LEN
         );
     }
-    if !(8..=256).contains(&args.image_size) || args.image_size % rsi::learner::network::PATCH != 0 {
+    if !(8..=256).contains(&args.image_size) || args.image_size % learner::network::PATCH != 0 {
         bail!("--image-size: {} is invalid, expected a multiple of 4 in 8..=256 px", args.image_size);
     }
     if !(args.lr.is_finite() && args.lr > 0.0) {
@@ -78,7 +78,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         delta_actions: args.delta_actions,
         threads,
         per_task: None,
-        kind: rsi::learner::checkpoint::ModelKind::Policy,
+        kind: learner::checkpoint::ModelKind::Policy,
         value_horizon: 0,
     })
 }
@@ -94,11 +94,7 @@ pub fn train(args: &TrainArgs) -> Result<bool> {
         resume: args.resume,
         stop_after: args.stop_after,
         per_task: args.per_task,
-        kind: if args.value {
-            rsi::learner::checkpoint::ModelKind::Value
-        } else {
-            rsi::learner::checkpoint::ModelKind::Policy
-        },
+        kind: if args.value { learner::checkpoint::ModelKind::Value } else { learner::checkpoint::ModelKind::Policy },
         value_horizon: args.value_horizon,
         ..training_options(&args.training, super::bench::threads(args.threads)?, 20)?
     };
@@ -120,7 +116,7 @@ pub fn train(args: &TrainArgs) -> Result<bool> {
 }
 
 pub fn annotate(args: &AnnotateArgs) -> Result<bool> {
-    use rsi::learner::advantage::Threshold;
+    use learner::advantage::Threshold;
     if args.lookahead == 0 {
         bail!("--lookahead: 0 is invalid, expected at least 1 step");
     }
@@ -130,7 +126,7 @@ pub fn annotate(args: &AnnotateArgs) -> Result<bool> {
         None if (0.0..=1.0).contains(&args.quantile) => Threshold::Quantile(args.quantile),
         None => bail!("--quantile: {} is invalid, expected 0..=1", args.quantile),
     };
-    let r = rsi::learner::annotate::annotate(&rsi::learner::annotate::AnnotateOptions {
+    let r = learner::annotate::annotate(&learner::annotate::AnnotateOptions {
         dataset: args.dataset.clone(),
         value: args.value.clone(),
         out: args.out.clone(),

@@ -3,9 +3,9 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use learner::advantage::Threshold;
 use rsi::attribution::grid::GridSettings;
 use rsi::eval::rollout::RolloutOptions;
-use rsi::learner::advantage::Threshold;
 use rsi::monitored::MonitoredOptions;
 use rsi::rounds::stage::{OtherBuilds, Outcome};
 use rsi::rounds::{Collection, Quota, RsiOptions, RsiReport, scaled_schedule};

@@ -67,7 +67,7 @@ pub fn evaluate(
         picked
     };
     let jobs: Vec<(usize, u32)> = (0..tasks.len()).flat_map(|t| (0..options.episodes).map(move |k| (t, k))).collect();
-    let trials = crate::parallel::map_in_order(jobs.len(), options.threads, "evaluation", make_policy, |policy, i| {
+    let trials = batch::pool::map_in_order(jobs.len(), options.threads, "evaluation", make_policy, |policy, i| {
         let (t, k) = jobs[i];
         let task = &tasks[t];
         let seed = eval_seed(options.seed, &task.id, u64::from(k));

@@ -11,7 +11,7 @@ use plotters::prelude::*;
 use record::evaluation::EvaluationReport;
 use sim_twin::Scene;
 
-use crate::learner::plot::{register_font, write_png};
+use batch::plot::{register_font, write_png};
 
 /// Side of one subtask's panel, px.
 const PANEL: u32 = 300;

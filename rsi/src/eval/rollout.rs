@@ -118,7 +118,7 @@ pub(crate) fn ask(
     let mut obs = crate::cameras::observation(twin, renderer, cams, measured, instruction, step)?;
     obs.advantage = Some(true);
     if options.advantage_text {
-        obs.prompt = crate::learner::export::conditioned(&obs.prompt, Some(true));
+        obs.prompt = learner::export::conditioned(&obs.prompt, Some(true));
     }
     policy.chunk(&obs).with_context(|| format!("policy request at step {step}"))
 }

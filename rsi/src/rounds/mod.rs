@@ -27,12 +27,12 @@ use crate::attribution::grid::{GridSettings, SubjectGrid, grids};
 use crate::collect::run::{CollectOptions, collect};
 use crate::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
 use crate::eval::{EvalOptions, evaluate};
-use crate::learner::advantage::Threshold;
-use crate::learner::annotate::{AnnotateOptions, annotate};
-use crate::learner::checkpoint::ModelKind;
-use crate::learner::model::BuiltinPolicy;
-use crate::learner::train::{TrainOptions, train};
 use crate::monitored::MonitoredOptions;
+use learner::advantage::Threshold;
+use learner::annotate::{AnnotateOptions, annotate};
+use learner::checkpoint::ModelKind;
+use learner::model::BuiltinPolicy;
+use learner::train::{TrainOptions, train};
 use stage::{OtherBuilds, Outcome, digest, stage};
 
 /// The additions of one round, per subtask (table si-tab:data_schedule).
@@ -182,7 +182,7 @@ fn net_key(t: &TrainOptions) -> serde_json::Value {
     if t.keypoint_gain != 1.0 {
         key["keypoint_gain"] = t.keypoint_gain.into();
     }
-    if t.shift_cameras != crate::learner::augment::ShiftCameras::All {
+    if t.shift_cameras != learner::augment::ShiftCameras::All {
         key["shift_cameras"] = serde_json::json!(t.shift_cameras);
     }
     key

@@ -16,9 +16,9 @@ use sim_twin::render::{Camera, Renderer};
 
 use crate::attribution::{self, Attribution, RolloutRecord};
 use crate::eval::rollout::InProcess;
-use crate::learner::model::BuiltinPolicy;
 use crate::monitor::judge::ExternalJudge;
 use crate::monitored::{MonitoredOptions, run_monitored};
+use learner::model::BuiltinPolicy;
 
 /// Salt of the rollout reset seeds (disjoint from collection and evaluation).
 pub const ROLLOUT_SALT: u64 = 0x524f_4c4c << 24;
@@ -95,7 +95,7 @@ pub fn run(
     let mut tasks = Vec::new();
     for (index, task) in generator.tasks().iter().enumerate() {
         let seed_of = |j: u64| motion::demo::attempt_seed(plan.seed ^ ROLLOUT_SALT, &task.id, j);
-        let episodes = crate::parallel::map_in_order(
+        let episodes = batch::pool::map_in_order(
             plan.per_task,
             threads,
             "rollout",

@@ -386,7 +386,7 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
     let batch_size = config.batch.max(1);
     let per_epoch = data.len().div_ceil(batch_size);
     let updates = (per_epoch * epochs.max(1) as usize).max(2);
-    let bar = super::progress(data.len() as u64, &format!("epoch {epoch}"));
+    let bar = batch::progress::bar(data.len() as u64, &format!("epoch {epoch}"), "samples");
     let (mut sum, mut batches) = (0.0, 0usize);
     let mut shifted = vec![0u8; batch_size * data.image_len];
     let mut noisy = vec![0f32; batch_size * ROBOT_DOF];

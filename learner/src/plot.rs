@@ -1,37 +1,16 @@
 //! The loss curve of a checkpoint (`loss.png`), drawn with plotters into an RGB
-//! buffer and written with `png`; the labels use the embedded DejaVu Sans.
+//! buffer and written as a PNG (`batch::plot`).
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
+use batch::plot::{register_font, write_png};
 use plotters::prelude::*;
 
 use super::checkpoint::EpochRecord;
 
 /// Plot width and height, px.
 const SIZE: (u32, u32) = (720, 420);
-
-/// Registers the embedded font once (plotters looks fonts up by family name).
-pub(crate) fn register_font() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        let bytes: &'static [u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
-        // The font ships with the binary; a failure here would be a build defect.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, bytes);
-    });
-}
-
-/// Writes an RGB buffer as a PNG.
-pub(crate) fn write_png(path: &Path, rgb: &[u8], (w, h): (u32, u32)) -> Result<()> {
-    let file = std::fs::File::create(path).with_context(|| format!("{}", path.display()))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut writer = enc.write_header()?;
-    writer.write_image_data(rgb)?;
-    writer.finish()?;
-    Ok(())
-}
 
 /// Training loss per epoch (log scale) to `path`.
 pub fn loss_curve(history: &[EpochRecord], path: &Path) -> Result<()> {

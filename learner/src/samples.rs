@@ -210,7 +210,7 @@ pub fn load(
             t
         }
     };
-    let bar = crate::learner::progress(episodes.len() as u64, "reading episodes");
+    let bar = batch::progress::bar(episodes.len() as u64, "reading", "episodes");
     let threads = options.threads.max(1).min(episodes.len());
     let per = episodes.len().div_ceil(threads);
     let parts: Vec<Result<Samples>> = std::thread::scope(|s| {

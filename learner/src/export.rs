@@ -123,7 +123,7 @@ pub fn export(options: &ExportOptions) -> Result<ExportReport> {
     let mut writer =
         DatasetWriter::create(&options.out, spec).with_context(|| format!("--out {}", options.out.display()))?;
     let total: usize = sources.iter().map(|d| d.episodes.len()).sum();
-    let bar = super::progress(total as u64, "exporting");
+    let bar = batch::progress::bar(total as u64, "exporting", "episodes");
     let mut resizer = Resizer::new();
     let mut seen = BTreeSet::new();
     let mut report = ExportReport {

@@ -64,7 +64,7 @@ pub struct AnnotateReport {
 
 /// Frames valued per forward pass. The first layer's unfolded input is about 280 KB a
 /// frame (three cameras at 48 px); at 256 frames its 71 MB buffer was above the heap's
-/// mmap threshold (`crate::malloc_tuning`, 32 MiB), so every batch was mapped and its pages
+/// mmap threshold (`batch::malloc_tuning`, 32 MiB), so every batch was mapped and its pages
 /// faulted in and cleared again, a fifth of annotate's time under `perf`. At 64 it stays in
 /// the heap.
 const VALUE_BATCH: usize = 64;
@@ -116,9 +116,9 @@ pub fn annotate(options: &AnnotateOptions) -> Result<AnnotateReport> {
     // Pass 1: advantages of every episode, pooled per task for the thresholds. Episodes
     // are read and valued on every core (decoding and unfolding the images, not the
     // network, take most of the time); the results keep the dataset's order.
-    let bar = super::progress(ds.episodes.len() as u64, "values");
+    let bar = batch::progress::bar(ds.episodes.len() as u64, "values", "episodes");
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let valued = crate::parallel::map_in_order(
+    let valued = batch::map_in_order(
         ds.episodes.len(),
         threads,
         "value",

@@ -1,0 +1,27 @@
+//! The built-in CPU policy of EmbodiRSI and everything that trains or labels for it.
+//!
+//! - The policy: a keypoint CNN (`network`, with the convolution and soft-argmax
+//!   kernels of `layer_ops`) and an action-chunk head, loaded and run as a
+//!   [`policy_bridge::Policy`] by `model`; `checkpoint` is its folder format.
+//! - Training: `samples` (episodes into normalised samples), `augment` (random shifts,
+//!   the learning-rate schedule), `optim` (our Adam, resumable bit for bit), `train`
+//!   (epochs, checkpoints, `loss.png` from `plot`).
+//! - The value model and advantage labels of eq. td_advantage: `advantage` (the
+//!   labels), `annotate` (a labelled copy of a dataset).
+//! - `export`: datasets for openpi / LeRobot training, the label as text.
+//! - `compute_threads`: how many threads one network pass may use.
+#![warn(missing_docs)]
+
+pub mod advantage;
+pub mod annotate;
+pub mod augment;
+pub mod checkpoint;
+pub mod compute_threads;
+pub mod export;
+pub mod layer_ops;
+pub mod model;
+pub mod network;
+pub mod optim;
+pub mod plot;
+pub mod samples;
+pub mod train;
