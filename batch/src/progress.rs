@@ -13,13 +13,15 @@ pub fn bar(len: u64, what: &str, unit: &str) -> ProgressBar {
     bar
 }
 
-/// A spinner for work of unknown length, with the elapsed time and a message.
+/// A spinner for work of unknown length, with the elapsed time and a message; it
+/// ticks by itself (5 Hz).
 pub fn spinner() -> ProgressBar {
     let bar = ProgressBar::new_spinner();
     bar.set_style(
         ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
     bar
 }
 

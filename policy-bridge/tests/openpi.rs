@@ -3,7 +3,7 @@
 //! openpi's protocol, API keys, malformed frames.
 
 use std::io::BufRead;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
@@ -12,37 +12,6 @@ use std::time::Duration;
 use policy_bridge::openpi::{OpenpiClient, OpenpiServer};
 use policy_bridge::protocol::CAMERAS;
 use policy_bridge::{BridgeError, EchoPolicy, Image, Observation, Policy};
-
-/// A Python with openpi-client, in its own virtual environment (openpi-client pins
-/// numpy < 2, which the system's pyarrow refuses): made on first use.
-fn openpi_python() -> PathBuf {
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/py-openpi");
-    let python = venv.join("bin/python");
-    let lock = venv.with_extension("lock");
-    loop {
-        if python.exists()
-            && Command::new(&python)
-                .args(["-c", "import openpi_client.websocket_client_policy"])
-                .stderr(Stdio::null())
-                .status()
-                .is_ok_and(|s| s.success())
-        {
-            return python;
-        }
-        if std::fs::create_dir(&lock).is_ok() {
-            let ok = Command::new("python3").arg("-m").arg("venv").arg(&venv).status().is_ok_and(|s| s.success())
-                && Command::new(venv.join("bin/pip"))
-                    // openpi-client imports typing_extensions without declaring it.
-                    .args(["install", "--quiet", "--disable-pip-version-check", "openpi-client", "typing_extensions"])
-                    .status()
-                    .is_ok_and(|s| s.success());
-            let _ = std::fs::remove_dir(&lock);
-            assert!(ok, "could not install openpi-client into {}", venv.display());
-        } else {
-            std::thread::sleep(Duration::from_millis(500));
-        }
-    }
-}
 
 fn obs(step: u64) -> Observation {
     let image = |seed: u8| Image {
@@ -91,7 +60,7 @@ fn our_client_and_server_round_trip_a_chunk() {
 fn openpis_own_client_talks_to_our_server() {
     let (addr, stop) = serve(None);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/openpi_client_check.py");
-    let out = Command::new(openpi_python()).arg(script).arg(addr.port().to_string()).output().unwrap();
+    let out = Command::new(testkit::python::openpi_python()).arg(script).arg(addr.port().to_string()).output().unwrap();
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
 }
@@ -110,7 +79,7 @@ impl Drop for PyServer {
 
 fn py_server(key: Option<&str>) -> PyServer {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/openpi_server.py");
-    let mut cmd = Command::new(openpi_python());
+    let mut cmd = Command::new(testkit::python::openpi_python());
     cmd.arg(script).stdout(Stdio::piped()).stderr(Stdio::inherit());
     if let Some(k) = key {
         cmd.arg(k);

@@ -84,7 +84,7 @@ fn our_dataset_loads_with_pyarrow_with_the_documented_schema() {
     let root = tmp("pyarrow");
     write_two(&root);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/check_lerobot.py");
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(testkit::python::data_python())
         .arg(&script)
         .arg(&root)
         .output()
@@ -95,7 +95,7 @@ fn our_dataset_loads_with_pyarrow_with_the_documented_schema() {
 
 #[test]
 fn lerobots_own_datasets_open_and_validate() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/aloha-tiny-image");
+    let root = testkit::data::lerobot_written(testkit::data::IMAGE_DATASET);
     let ds = Dataset::open(&root).unwrap();
     assert_eq!(ds.info.total_episodes, 2);
     assert_eq!(ds.episodes[0].tasks, vec!["Put the pencil case in the metal box.".to_string()]);
@@ -172,7 +172,7 @@ fn merging_two_datasets_with_one_shared_episode_counts_it_once() {
 
 #[test]
 fn lerobots_own_episodes_read_back_frame_for_frame() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/aloha-tiny-image");
+    let root = testkit::data::lerobot_written(testkit::data::IMAGE_DATASET);
     let ds = Dataset::open(&root).unwrap();
     let frames = ds.read_episode(1).unwrap();
     assert_eq!(frames.len(), 20);
@@ -297,7 +297,7 @@ fn reset_parameters_and_episode_events_are_kept_per_episode() {
     assert_eq!(ds.episodes[0].meta, m);
     // As plain JSON columns for other tools.
     let check = "import sys, json, pyarrow.parquet as pq\nt = pq.read_table(sys.argv[1]).to_pydict()\nassert json.loads(t['events'][0])[0]['kind'] == 'recovery_request'\nassert json.loads(t['reset'][0])['pencil_case'][2] == 0.3\n";
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(testkit::python::data_python())
         .args(["-c", check])
         .arg(root.join("meta/episodes/chunk-000/file-000.parquet"))
         .output()

@@ -51,7 +51,7 @@ fn the_official_reader_reads_our_log() {
     assert_eq!((messages, dropped), (14, 0));
 
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/check_mcap.py");
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(testkit::python::data_python())
         .arg(&script)
         .arg(&path)
         .output()

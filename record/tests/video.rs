@@ -100,7 +100,7 @@ fn a_video_dataset_round_trips_and_validates_or_is_refused_without_ffmpeg() {
     }
     // The official tools agree: pyarrow reads the tables, ffprobe the videos.
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/check_lerobot_video.py");
-    let out = std::process::Command::new("python3").arg(&script).arg(&root).output().unwrap();
+    let out = std::process::Command::new(testkit::python::data_python()).arg(&script).arg(&root).output().unwrap();
     assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
 
     // A truncated video fails validation, naming the file.
@@ -114,7 +114,7 @@ fn a_video_dataset_round_trips_and_validates_or_is_refused_without_ffmpeg() {
 
 #[test]
 fn lerobots_own_video_dataset_reads_with_its_frames() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/aloha-tiny-video");
+    let root = testkit::data::lerobot_written(testkit::data::VIDEO_DATASET);
     let ds = Dataset::open(&root).unwrap();
     assert!(ds.has_video());
     assert_eq!(ds.cameras().len(), 3);

@@ -1,14 +1,68 @@
 //! `embodirsi eval`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use learner::model::BuiltinPolicy;
 use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
 use rsi::eval::{EvalOptions, MakePolicy, evaluate};
 
-use super::{check_seconds, emit};
-use crate::EvalArgs;
+use super::{EnsembleFlag, check_seconds, emit, parse_ensemble};
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// Scene id (s1, s2, s3) or a scene TOML file.
+    #[arg(long)]
+    pub(crate) scene: String,
+    /// The policy: a built-in checkpoint folder, `ws://HOST:PORT` (an openpi policy
+    /// server, e.g. a pi0.5 one) or `shm:NAME` (a shared-memory policy service).
+    #[arg(long)]
+    pub(crate) policy: String,
+    /// Subtasks to evaluate, comma separated (default: all of the scene's).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) task: Vec<String>,
+    /// Episodes per subtask.
+    #[arg(long, default_value_t = 50)]
+    pub(crate) episodes: u32,
+    /// Seed of the evaluation resets (their stream never meets collection's).
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Folder for report.json and report.md.
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    pub(crate) arm: String,
+    /// Give up on an episode after this many simulated seconds.
+    #[arg(long, default_value_t = 20.0)]
+    pub(crate) max_seconds: f64,
+    /// Camera image side, px.
+    #[arg(long, default_value_t = 224)]
+    pub(crate) image_size: usize,
+    /// Policy steps (50 Hz) executed from each chunk before the next request, at most the
+    /// chunk's length (default: 10 for a built-in checkpoint, with --temporal-ensemble;
+    /// the whole chunk for a remote policy; openpi's ALOHA runtime replans every 25 of 50).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub(crate) replan_steps: Option<u64>,
+    /// Temporal ensembling (ACT) of the replies, or `off`: each step's target is the mean
+    /// of every reply's prediction for it, the older weighted exp(-M) per step more than
+    /// the newer (ACT: 0.01). Default: 0.01 for a built-in checkpoint (on S3 it lifts
+    /// the README's 50-demonstration checkpoint from 39.0 % on whole chunks to 59.5 %
+    /// asked every 10 steps), off for a remote policy (it is not openpi's runtime).
+    #[arg(long, value_name = "M|off", value_parser = parse_ensemble)]
+    pub(crate) temporal_ensemble: Option<EnsembleFlag>,
+    /// Parallel episodes (built-in checkpoints; a remote policy is asked one at a time).
+    #[arg(long)]
+    pub(crate) threads: Option<usize>,
+    /// API key for an openpi server (`Authorization: Api-Key`).
+    #[arg(long)]
+    pub(crate) api_key: Option<String>,
+    /// Append " Advantage: positive" to the prompt, for a VLA trained on `dataset export`'s
+    /// text-conditioned instructions (our own policies read the advantage flag that every
+    /// observation carries; a stock openpi server sees only the prompt).
+    #[arg(long)]
+    pub(crate) advantage_text: bool,
+}
 
 /// Steps a built-in checkpoint executes per request unless `--replan-steps` says
 /// otherwise (with temporal ensembling; `bench learn` asks as often).
@@ -43,7 +97,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
     let (factory, parallel) = policy_factory(&args.policy, args.api_key.clone())?;
-    let threads = if parallel { super::bench::threads(args.threads)? } else { 1 };
+    let threads = if parallel { super::threads(args.threads)? } else { 1 };
     let builtin = parallel;
     let options = EvalOptions {
         tasks: args.task.clone(),
@@ -64,11 +118,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
         },
     };
     let n_tasks = if args.task.is_empty() { scene.spec.tasks.len() } else { args.task.len() };
-    let bar = indicatif::ProgressBar::new((n_tasks as u32 * args.episodes) as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("evaluating {bar:40} {pos}/{len} episodes {msg} [eta {eta}]")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = batch::progress::bar((n_tasks as u32 * args.episodes) as u64, "evaluating", "episodes");
     let successes = std::sync::atomic::AtomicU32::new(0);
     let on_trial = |t: &record::evaluation::Trial| {
         let s = successes.fetch_add(u32::from(t.success), std::sync::atomic::Ordering::Relaxed) + u32::from(t.success);

@@ -1,6 +1,6 @@
 //! `embodirsi rsi` and `embodirsi bench rsi`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use learner::advantage::Threshold;
@@ -10,8 +10,142 @@ use rsi::monitored::MonitoredOptions;
 use rsi::rounds::stage::{OtherBuilds, Outcome};
 use rsi::rounds::{Collection, Quota, RsiOptions, RsiReport, scaled_schedule};
 
-use super::emit;
-use crate::{BenchRsiArgs, RsiArgs, RsiFlags};
+use super::learn::TrainingFlags;
+use super::{EnsembleFlag, emit, parse_ensemble};
+
+/// The RSI loop's settings (shared by `rsi` and `bench rsi`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct RsiFlags {
+    /// Divide the paper's schedule (R0 50, R1 +100 new +50 rollouts, R2 +100 +100 per
+    /// subtask) by this (1: the paper's budgets).
+    #[arg(long, default_value_t = 10)]
+    pub(crate) budget_divisor: usize,
+    /// An explicit schedule instead: per round NEW+RETAINED per subtask, R0 first, comma
+    /// separated (the paper's: 50+0,100+50,100+100). Overrides --budget-divisor.
+    #[arg(long)]
+    pub(crate) schedule: Option<String>,
+    /// Monitored rollouts per subtask and round, as a multiple of the retained quota.
+    #[arg(long, default_value_t = 2)]
+    pub(crate) rollout_factor: usize,
+    /// Mixture weight alpha of the collection distribution (eq. collection_distribution).
+    #[arg(long, default_value_t = 0.5)]
+    pub(crate) alpha: f64,
+    /// Grid cells per axis (eq. grid_attribution).
+    #[arg(long, default_value_t = 3)]
+    pub(crate) grid_cells: usize,
+    /// Least completed episodes in a cell for it to be selected.
+    #[arg(long, default_value_t = 3)]
+    pub(crate) grid_min_observations: u32,
+    /// Least attributed failures in a cell for it to be selected.
+    #[arg(long, default_value_t = 2)]
+    pub(crate) grid_min_failures: u32,
+    /// Least attribution confidence that counts as a failure of a subject.
+    #[arg(long, default_value_t = 0.6)]
+    pub(crate) grid_min_confidence: f32,
+    /// What a correction provides: continue (the remaining program) or entry-to-grasp.
+    #[arg(long, value_enum, default_value_t = rsi::recovery::CorrectionMode::Continue)]
+    pub(crate) correction: rsi::recovery::CorrectionMode,
+    /// In a correction, the arm that would hold stands aside (up and home on a planned
+    /// path, then the rest is planned again) when it is within 1 cm of the object or
+    /// blocks every plan. Off by default: it corrects more S3-1 rollouts, but the one
+    /// half-budget run with it lost adaptive R2's S3-1 (see docs/rsi-loop.md).
+    #[arg(long)]
+    pub(crate) stand_aside: bool,
+    /// A VLM judge process for failure attribution (JSON lines on stdin/stdout, see
+    /// rsi::monitor::judge); the programmatic attributor otherwise.
+    #[arg(long)]
+    pub(crate) judge: Option<String>,
+    /// Evaluation episodes per subtask and round.
+    #[arg(long, default_value_t = 10)]
+    pub(crate) eval_episodes: u32,
+    /// Episode limit of rollouts and evaluation, simulated s.
+    #[arg(long, default_value_t = 20.0)]
+    pub(crate) max_seconds: f64,
+    /// Camera image side of recorded datasets, px.
+    #[arg(long, default_value_t = 96)]
+    pub(crate) collect_image_size: usize,
+    /// Camera image side the policy sees in rollouts and evaluation, px.
+    #[arg(long, default_value_t = 96)]
+    pub(crate) policy_image_size: usize,
+    /// Policy steps (50 Hz) executed from each chunk before the next request, in rollouts
+    /// and evaluations, at most the chunk's length (50: whole chunks; openpi's ALOHA
+    /// runtime: 25). 10 with --temporal-ensemble 0.01, as `eval` and `bench learn`: on S3,
+    /// R0 at the paper's 50 demonstrations per subtask scored 54.0 % so against 37.0 %
+    /// every 25 steps without ensembling, the main job's R2 checkpoint 16.0 against 8.0 %.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    pub(crate) replan_steps: u64,
+    /// Temporal ensembling (ACT) of the policy's replies in rollouts and evaluations, or
+    /// `off`: each step's target is the mean of every reply's prediction for it, the
+    /// older weighted exp(-M) per step more than the newer (ACT: 0.01); cleared after a
+    /// correction. Meant with a short --replan-steps.
+    #[arg(long, value_name = "M|off", default_value = "0.01", value_parser = parse_ensemble)]
+    pub(crate) temporal_ensemble: EnsembleFlag,
+    /// Policy epochs of each round after R0, which starts from the previous round's
+    /// checkpoint (R0 trains --epochs from scratch).
+    #[arg(long, default_value_t = 4)]
+    pub(crate) finetune_epochs: u32,
+    /// Value-model epochs of R0 (0: no advantage labels, every frame positive).
+    #[arg(long, default_value_t = 3)]
+    pub(crate) value_epochs: u32,
+    /// Value-model epochs of each round after R0, which starts from the previous round's
+    /// value model.
+    #[arg(long, default_value_t = 2)]
+    pub(crate) value_finetune_epochs: u32,
+    /// Advantage threshold delta per task as this quantile of its advantages.
+    #[arg(long, default_value_t = 0.3)]
+    pub(crate) advantage_quantile: f64,
+    /// Label with the value model alone; by default a correction's frames are positive and
+    /// the policy's frames right before a correction negative (RECAP's rule).
+    #[arg(long)]
+    pub(crate) value_labels_only: bool,
+    /// Keep the stages of --out that another build of embodirsi made. By default a rerun
+    /// redoes them (and what follows), since the code that made them may differ; with
+    /// this, for a change known to leave them as they are, they are kept and the report
+    /// names them under "Provenance".
+    #[arg(long)]
+    pub(crate) reuse_other_builds: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub(crate) threads: Option<usize>,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    pub(crate) arm: String,
+    #[command(flatten)]
+    pub(crate) training: TrainingFlags,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct RsiArgs {
+    /// Scene: s1, s2, s3 or a scene TOML file.
+    #[arg(long, default_value = "s3")]
+    pub(crate) scene: String,
+    /// Rounds after R0.
+    #[arg(long, default_value_t = 2)]
+    pub(crate) rounds: usize,
+    /// The static baseline: matched budgets of new p_0 demonstrations only.
+    #[arg(long)]
+    r#static: bool,
+    /// Output folder (r0/ shared, adaptive/ or static/, reports).
+    #[arg(long, default_value = "target/rsi")]
+    pub(crate) out: PathBuf,
+    #[command(flatten)]
+    pub(crate) flags: RsiFlags,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BenchRsiArgs {
+    /// Scenes, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "s1,s3")]
+    pub(crate) scenes: Vec<String>,
+    /// Rounds after R0.
+    #[arg(long, default_value_t = 2)]
+    pub(crate) rounds: usize,
+    /// Output folder (one sub-folder per scene; reused on rerun).
+    #[arg(long, default_value = "target/bench-rsi")]
+    pub(crate) out: PathBuf,
+    #[command(flatten)]
+    pub(crate) flags: RsiFlags,
+}
 
 fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) -> Result<RsiOptions> {
     super::check_seconds("--max-seconds", flags.max_seconds)?;
@@ -42,7 +176,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
             bail!("{flag}: {px} is invalid, expected 16..=1024 px");
         }
     }
-    let threads = super::bench::threads(flags.threads)?;
+    let threads = super::threads(flags.threads)?;
     Ok(RsiOptions {
         out: out.to_path_buf(),
         arm: sim_twin::ArmKind::from_name(&flags.arm).context("--arm")?,
@@ -108,18 +242,8 @@ fn parse_schedule(text: &str) -> Result<Vec<Quota>> {
     Ok(out)
 }
 
-fn spinner() -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new_spinner();
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
-    );
-    bar.enable_steady_tick(std::time::Duration::from_millis(200));
-    bar
-}
-
 fn run_one(scene: &sim_twin::Scene, o: &RsiOptions) -> Result<RsiReport> {
-    let bar = spinner();
+    let bar = batch::progress::spinner();
     let label = format!("{} {:?}", scene.spec.name, o.collection);
     bar.set_message(format!("{label}: starting"));
     // Each stage's wall time, so a user sees where a run's minutes go.
@@ -216,4 +340,42 @@ pub fn bench_rsi(args: &BenchRsiArgs) -> Result<bool> {
         args.out.display()
     ));
     Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Cli, Command};
+    use clap::Parser;
+
+    fn rsi_flags(args: &[&str]) -> RsiFlags {
+        let cli = Cli::try_parse_from([&["embodirsi", "rsi"], args].concat()).expect("parses");
+        match cli.command {
+            Command::Rsi(a) => a.flags,
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn the_loop_re_asks_every_10_steps_unless_told_otherwise() {
+        assert_eq!(rsi_flags(&[]).replan_steps, 10);
+        assert_eq!(rsi_flags(&["--replan-steps", "50"]).replan_steps, 50);
+        assert!(Cli::try_parse_from(["embodirsi", "rsi", "--replan-steps", "0"]).is_err());
+    }
+
+    #[test]
+    fn temporal_ensembling_is_a_decay_or_off() {
+        assert_eq!(rsi_flags(&[]).temporal_ensemble, EnsembleFlag(Some(0.01)));
+        assert_eq!(rsi_flags(&["--temporal-ensemble", "off"]).temporal_ensemble, EnsembleFlag(None));
+        assert_eq!(rsi_flags(&["--temporal-ensemble", "0.02"]).temporal_ensemble, EnsembleFlag(Some(0.02)));
+        for bad in ["-0.1", "nan", "soon"] {
+            let e = Cli::try_parse_from(["embodirsi", "rsi", &format!("--temporal-ensemble={bad}")]).unwrap_err();
+            assert!(e.to_string().contains("expected `off` or a decay"), "{bad}: {e}");
+        }
+        let cli = Cli::try_parse_from(["embodirsi", "bench", "learn"]).expect("parses");
+        let text = format!("{:?}", cli.command);
+        assert!(text.contains("replan_steps: 10") && text.contains("EnsembleFlag(Some(0.01))"), "{text}");
+        let cli = Cli::try_parse_from(["embodirsi", "bench", "learn", "--temporal-ensemble", "off"]).expect("parses");
+        assert!(format!("{:?}", cli.command).contains("EnsembleFlag(None)"));
+    }
 }

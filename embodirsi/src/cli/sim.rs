@@ -1,9 +1,73 @@
 //! `embodirsi sim` and `embodirsi render`.
 
+use std::path::PathBuf;
+
 use anyhow::{Context, Result, bail};
 
 use super::{check_seconds, emit};
-use crate::{RenderArgs, SimArgs};
+
+#[derive(clap::Args, Debug)]
+pub struct RenderArgs {
+    /// Scene: s1 (office), s2 (kitchen), s3 (household) or a scene TOML file.
+    #[arg(long, default_value = "s1")]
+    pub(crate) scene: String,
+    /// Seed of the reset draw.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Camera: cam_high, cam_left_wrist or cam_right_wrist.
+    #[arg(long, default_value = "cam_high")]
+    pub(crate) camera: String,
+    /// Output PNG file.
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Image width, px.
+    #[arg(long, default_value_t = 640)]
+    pub(crate) width: usize,
+    /// Image height, px.
+    #[arg(long, default_value_t = 480)]
+    pub(crate) height: usize,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    pub(crate) arm: String,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SimArgs {
+    /// Scene: s1 (office), s2 (kitchen), s3 (household) or a scene TOML file.
+    #[arg(long, default_value = "s1")]
+    pub(crate) scene: String,
+    /// Seed of the reset draw.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Simulated seconds to run.
+    #[arg(long, default_value_t = 5.0)]
+    pub(crate) seconds: f64,
+    /// Arm model: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    pub(crate) arm: String,
+    /// An out-of-process policy drives the arms instead of --motion: `shm:NAME` (shared
+    /// memory; e.g. `embodirsi-policy --shm NAME`) or `ws://HOST:PORT` (an openpi policy
+    /// server). The simulation waits for each chunk, so runs stay deterministic.
+    #[arg(long)]
+    pub(crate) policy: Option<String>,
+    /// What the arms do: hold the home pose, or sway under a scripted chunk policy.
+    #[arg(long, value_enum, default_value = "sway")]
+    pub(crate) motion: rsi::sim_run::Motion,
+    /// Record the run (50 Hz, three cameras) as a LeRobot v3.0 dataset in this new folder.
+    #[arg(long)]
+    pub(crate) record: Option<PathBuf>,
+    /// Side of the recorded camera images, px.
+    #[arg(long, default_value_t = 224)]
+    pub(crate) image_size: usize,
+    /// With --record: store the cameras as MP4 video (AV1 through ffmpeg, as LeRobot
+    /// does) instead of PNG images in the parquet files.
+    #[arg(long, requires = "record")]
+    pub(crate) video: bool,
+    /// Also log the run to this MCAP file for Foxglove (joint states, events, object
+    /// poses, cam_high at 10 Hz).
+    #[arg(long)]
+    pub(crate) mcap: Option<PathBuf>,
+}
 
 pub fn sim(args: &SimArgs) -> Result<bool> {
     check_seconds("--seconds", args.seconds)?;

@@ -162,11 +162,11 @@ fn a_rectified_scan_becomes_a_scene_that_simulates_and_renders() {
 
 #[test]
 fn dataset_validate_accepts_lerobots_data_and_names_a_missing_file() {
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/aloha-tiny-image");
-    let out = embodirsi().args(["dataset", "validate", root]).output().unwrap();
+    let root = testkit::data::lerobot_written(testkit::data::IMAGE_DATASET);
+    let out = embodirsi().args(["dataset", "validate"]).arg(&root).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8(out.stdout).unwrap().contains("2 episodes, 40 frames at 50 fps"));
-    let json = last_json(&embodirsi().args(["dataset", "info", root]).output().unwrap());
+    let json = last_json(&embodirsi().args(["dataset", "info"]).arg(&root).output().unwrap());
     assert_eq!(json["frames"], 40);
     let missing = std::env::temp_dir().join("embodirsi-no-dataset-here");
     let out = embodirsi().args(["dataset", "validate"]).arg(&missing).output().unwrap();
@@ -203,17 +203,18 @@ fn sim_logs_an_mcap_that_the_official_reader_opens() {
                  t = {c.topic: s.schemas[c.schema_id].name for c in s.channels.values()}\n\
                  assert t['/camera/cam_high'] == 'foxglove.CompressedImage' and t['/tf'] == 'foxglove.FrameTransforms', t\n\
                  assert s.statistics.message_count > 200, s.statistics.message_count\nprint('ok')\n";
-    let out = std::process::Command::new("python3").args(["-c", check]).arg(&path).output().unwrap();
+    let out =
+        std::process::Command::new(testkit::python::data_python()).args(["-c", check]).arg(&path).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
 #[test]
 fn dataset_merge_takes_lerobots_data_and_counts_each_episode_once() {
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/aloha-tiny-image");
+    let root = testkit::data::lerobot_written(testkit::data::IMAGE_DATASET);
     let out = std::env::temp_dir().join(format!("embodirsi-merge-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let json =
-        last_json(&embodirsi().args(["dataset", "merge", "--out"]).arg(&out).args([root, root]).output().unwrap());
+        last_json(&embodirsi().args(["dataset", "merge", "--out"]).arg(&out).args([&root, &root]).output().unwrap());
     assert_eq!(
         (json["episodes_read"].as_u64(), json["episodes_written"].as_u64(), json["duplicates"].as_u64()),
         (Some(4), Some(2), Some(2))
@@ -243,7 +244,8 @@ fn sigint_during_a_logged_run_finishes_the_mcap_and_records_no_half_episode() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("interrupted"));
     // The log has its summary (finished cleanly), and the dataset holds no episode.
     let check = "import sys\nfrom mcap.reader import make_reader\ns = make_reader(open(sys.argv[1], 'rb')).get_summary()\nassert s is not None and s.statistics.message_count > 0\nprint('ok')\n";
-    let py = std::process::Command::new("python3").args(["-c", check]).arg(&mcap).output().unwrap();
+    let py =
+        std::process::Command::new(testkit::python::data_python()).args(["-c", check]).arg(&mcap).output().unwrap();
     assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
     let info = embodirsi().args(["dataset", "info"]).arg(&dataset).output().unwrap();
     assert!(
@@ -275,7 +277,8 @@ fn kill_9_during_logging_leaves_an_mcap_that_recover_salvages() {
     assert_eq!(json["input_complete"], false);
     assert!(json["messages"].as_u64().unwrap() > 100, "{json}");
     let check = "import sys\nfrom mcap.reader import make_reader\ns = make_reader(open(sys.argv[1], 'rb')).get_summary()\nassert s.statistics.message_count > 100\nprint('ok')\n";
-    let py = std::process::Command::new("python3").args(["-c", check]).arg(&saved).output().unwrap();
+    let py =
+        std::process::Command::new(testkit::python::data_python()).args(["-c", check]).arg(&saved).output().unwrap();
     assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
 }
 

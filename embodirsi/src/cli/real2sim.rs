@@ -1,9 +1,41 @@
 //! `embodirsi real2sim rectify|scene`.
 
+use clap::Subcommand;
+use std::path::PathBuf;
+
 use anyhow::{Context, Result, bail};
 
 use super::emit;
-use crate::{ManifestSceneArgs, RectifyArgs};
+
+#[derive(Subcommand, Debug)]
+pub enum Real2Sim {
+    /// Removes interpenetration from a manifest: Parallel Horizontal Rectification between
+    /// support groups, then Adaptive Intra-group Rectification (vertical and horizontal).
+    Rectify(RectifyArgs),
+    /// Rectifies a manifest and writes it as a twin scene (TOML, mesh objects), ready for
+    /// `embodirsi sim --scene` and `embodirsi render --scene`.
+    Scene(ManifestSceneArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ManifestSceneArgs {
+    /// Reconstruction manifest (JSON; meshes relative to it).
+    #[arg(long)]
+    pub(crate) manifest: PathBuf,
+    /// Scene file to write (TOML).
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct RectifyArgs {
+    /// Reconstruction manifest (JSON; meshes relative to it).
+    #[arg(long)]
+    pub(crate) manifest: PathBuf,
+    /// Where to write the rectified manifest (JSON); not written when absent.
+    #[arg(long)]
+    pub(crate) out: Option<PathBuf>,
+}
 
 pub fn real2sim_rectify(args: &RectifyArgs) -> Result<bool> {
     let loaded = sim_twin::real2sim::LoadedManifest::load(&args.manifest)?;

@@ -1,9 +1,76 @@
 //! `embodirsi dataset info|validate|merge|recover`.
 
+use clap::Subcommand;
+use std::path::PathBuf;
+
 use anyhow::Result;
 
 use super::emit;
-use crate::DatasetCmd;
+
+#[derive(Subcommand, Debug)]
+pub enum DatasetCmd {
+    /// Prints a dataset's description: fps, features, episodes, frames, tasks (JSON).
+    Info {
+        /// Dataset root (the folder holding meta/ and data/).
+        root: PathBuf,
+    },
+    /// Checks every committed episode: files readable, indices contiguous, timestamps
+    /// exactly frame_index / fps. Exits 1 with the offending file named.
+    Validate {
+        /// Dataset root (the folder holding meta/ and data/).
+        root: PathBuf,
+    },
+    /// Salvages an MCAP log cut short (a killed recorder): every message of every complete
+    /// chunk goes into a new, finished file.
+    Recover {
+        /// The damaged MCAP file.
+        #[arg(long)]
+        mcap: PathBuf,
+        /// Where to write the salvaged log.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Exports datasets for training a VLA with openpi or LeRobot: LeRobot v3.0, images
+    /// resized with padding to 224 px, each frame's advantage label appended to its
+    /// instruction as text (" Advantage: positive" / " Advantage: negative"), each
+    /// episode once.
+    Export {
+        /// Source dataset (repeat for several: a round's demonstrations and rollouts).
+        #[arg(long = "dataset", required = true)]
+        datasets: Vec<PathBuf>,
+        /// New dataset to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Side of the square output images, px (openpi's ALOHA policies take 224).
+        #[arg(long, default_value_t = 224)]
+        image_size: usize,
+        /// MP4 video (AV1, as LeRobot stores it; needs ffmpeg) instead of PNG images.
+        #[arg(long)]
+        video: bool,
+        /// Keep the plain instructions (the advantage stays only as its column).
+        #[arg(long)]
+        no_text_condition: bool,
+        /// Only episodes marked successful.
+        #[arg(long)]
+        successful_only: bool,
+    },
+    /// Merges datasets into a new one, each episode counted once (by its episode id), with
+    /// optional filters, as rounds accumulate (paper eq. data_update).
+    Merge {
+        /// New dataset to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Keep only successful episodes.
+        #[arg(long)]
+        successful_only: bool,
+        /// At most this many episodes per task.
+        #[arg(long)]
+        max_per_task: Option<usize>,
+        /// Input datasets, in order (the first sets fps and cameras).
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+    },
+}
 
 pub fn dataset(which: &DatasetCmd) -> Result<bool> {
     match which {

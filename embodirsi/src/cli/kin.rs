@@ -1,9 +1,29 @@
 //! `embodirsi kin fk`.
 
 use anyhow::{Result, bail};
+use clap::Subcommand;
 
 use super::emit;
-use crate::FkArgs;
+
+#[derive(Subcommand, Debug)]
+pub enum Kin {
+    /// Prints the gripper pose (tool point between the finger pads) and the flange pose
+    /// in the arm's base frame as JSON: position in metres, quaternion (w, x, y, z).
+    Fk(FkArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct FkArgs {
+    /// Arm model: piper (AgileX Piper) or vx300s (ViperX 300 6DoF).
+    #[arg(long, default_value = "piper")]
+    pub(crate) arm: String,
+    /// Six joint angles in rad, waist to wrist_rotate, comma separated (e.g. 0,1.2,-1,0,0.3,0).
+    #[arg(long, value_delimiter = ',', required = true, allow_negative_numbers = true)]
+    pub(crate) joints: Vec<f64>,
+    /// Gripper opening, 0 = closed .. 1 = open.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) gripper: f64,
+}
 
 pub fn kin_fk(args: &FkArgs) -> Result<bool> {
     let model = sim_twin::ArmKind::from_name(&args.arm)?.load()?;

@@ -1,0 +1,111 @@
+//! A trained checkpoint through the command line: `serve-policy` answers over the
+//! openpi protocol and `eval` drives the twin with it; `dataset export` writes what
+//! openpi / LeRobot train on, the advantage label as text.
+
+use learner::train::train;
+use testkit::tiny::{tiny_dataset, train_options};
+
+/// `embodirsi serve-policy` answers over the openpi websocket protocol, and `embodirsi
+/// eval` drives the twin with it (and with the checkpoint loaded in process) and
+/// writes the report.
+#[test]
+fn the_checkpoint_serves_and_evaluates_in_the_twin() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("ckpt");
+    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
+    let exe = env!("CARGO_BIN_EXE_embodirsi");
+    let mut server = std::process::Command::new(exe)
+        .args(["serve-policy", "--transport", "websocket", "--addr", "127.0.0.1:0", "--ckpt"])
+        .arg(&ckpt)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(server.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let url = line.split_whitespace().find(|w| w.starts_with("ws://")).expect(&line).to_string();
+    for (policy, out) in [(url.as_str(), "eval-ws"), (ckpt.to_str().unwrap(), "eval-local")] {
+        let status = std::process::Command::new(exe)
+            .args(["eval", "--scene", "s3", "--task", "S3-2", "--episodes", "1", "--max-seconds", "1"])
+            .args(["--image-size", "32", "--policy", policy, "--out"])
+            .arg(dir.path().join(out))
+            .status()
+            .unwrap();
+        assert!(status.success(), "eval with {policy}");
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join(out).join("report.json")).unwrap()).unwrap();
+        assert_eq!(report["trials"].as_array().unwrap().len(), 1);
+        assert_eq!(report["tasks"][0]["task"], "S3-2");
+        let png = png::Decoder::new(std::io::BufReader::new(
+            std::fs::File::open(dir.path().join(out).join("resets.png")).unwrap(),
+        ));
+        assert_eq!(png.read_info().unwrap().info().width, 300, "one subtask, one panel");
+    }
+    let _ = server.kill();
+    let _ = server.wait();
+}
+
+/// `embodirsi dataset export`: the labels travel as text in each frame's task (the task
+/// changes within an episode where the label does), images come out 224 x 224, the
+/// advantage column stays, the result validates and pyarrow reads the same tasks; an
+/// input given twice is written once.
+#[test]
+fn the_export_for_openpi_conditions_each_frame_instruction_on_its_label() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ds = record::lerobot::Dataset::open(&data).unwrap();
+    // Hand-chosen labels: the first half of every episode negative, the rest positive.
+    let labels: Vec<Vec<bool>> =
+        ds.episodes.iter().map(|e| (0..e.length).map(|i| i >= e.length / 2).collect()).collect();
+    let labelled = dir.path().join("labelled");
+    record::lerobot::label::copy_with_advantage(&ds, &labels, &labelled).unwrap();
+    let out = dir.path().join("export");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_embodirsi"))
+        .args(["dataset", "export", "--dataset"])
+        .arg(&labelled)
+        .arg("--dataset")
+        .arg(&labelled)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ex = record::lerobot::Dataset::open(&out).unwrap();
+    ex.validate().unwrap();
+    assert_eq!(ex.episodes.len(), ds.episodes.len(), "the second copy of each episode is skipped");
+    assert!(ex.info.feature("advantage").is_some());
+    assert!(ex.cameras().iter().all(|(_, h, w)| (*h, *w) == (224, 224)));
+    for (e, want) in ex.episodes.iter().zip(&labels) {
+        let tasks = ex.frame_tasks(e.index).unwrap();
+        let instruction = &ds.episodes[e.index as usize].meta.task;
+        let expected: Vec<String> = want
+            .iter()
+            .map(|z| format!("{instruction} Advantage: {}", if *z { "positive" } else { "negative" }))
+            .collect();
+        assert_eq!(tasks, expected);
+        assert_eq!(e.tasks.len(), 2, "the episode lists both of its frames' tasks: {:?}", e.tasks);
+        let frames = ex.read_episode(e.index).unwrap();
+        assert_eq!(frames.iter().map(|f| f.advantage.unwrap()).collect::<Vec<_>>(), *want);
+        assert_eq!((frames[0].images[0].width, frames[0].images[0].height), (224, 224));
+    }
+    assert_eq!(ex.task_table().unwrap().len(), 4);
+    // An independent reader sees the same per-frame tasks.
+    let script = r#"
+import sys, pyarrow.parquet as pq
+root = sys.argv[1]
+tasks = pq.read_table(f"{root}/meta/tasks.parquet").to_pandas()
+by_index = {int(i): t for t, i in zip(tasks.index, tasks["task_index"])}
+data = pq.read_table(f"{root}/data/chunk-000/file-000.parquet").to_pydict()
+print(by_index[data["task_index"][0]])
+print(by_index[data["task_index"][-1]])
+"#;
+    let py =
+        std::process::Command::new(testkit::python::data_python()).arg("-c").arg(script).arg(&out).output().unwrap();
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let text = String::from_utf8_lossy(&py.stdout);
+    let lines: Vec<&str> = text.lines().collect();
+    assert!(lines[0].ends_with("Advantage: negative") && lines[1].ends_with("Advantage: positive"), "{text}");
+}

@@ -1,0 +1,51 @@
+//! Autonomous evaluation in the twin with a built-in checkpoint: deterministic, and
+//! independent of the worker count.
+
+use learner::model::BuiltinPolicy;
+use learner::train::train;
+use testkit::tiny::{tiny_dataset, train_options};
+
+/// Evaluation is deterministic and thread-count independent: the same seed gives the
+/// same trials (resets, outcomes, times) on one worker or two, and its resets are not
+/// the collection's; each trial says where the source object ended and what reset it drew.
+#[test]
+fn evaluation_trials_do_not_depend_on_the_worker_count() {
+    use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
+    use rsi::eval::{EvalOptions, eval_seed, evaluate};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("ckpt");
+    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
+    let scene = sim_twin::Scene::load("s3").unwrap();
+    let station = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap();
+    let make = || -> anyhow::Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&ckpt)?))) };
+    let run = |threads| {
+        let options = EvalOptions {
+            tasks: vec!["S3-2".into()],
+            episodes: 3,
+            seed: 5,
+            threads,
+            rollout: RolloutOptions { max_seconds: 0.6, image_size: 32, ..Default::default() },
+        };
+        evaluate(&scene, &station, "tiny", &options, &make, &|_| {}).unwrap()
+    };
+    let (one, two) = (run(1), run(2));
+    assert_eq!(one.trials, two.trials);
+    assert_eq!(one.trials.len(), 3);
+    for (k, t) in one.trials.iter().enumerate() {
+        assert_eq!(t.seed, Some(eval_seed(5, "S3-2", k as u64)));
+        assert_ne!(t.seed, Some(motion::demo::attempt_seed(5, "S3-2", k as u64)));
+        // 0.6 s in, the pencil case still lies where it was reset: about 0.21 m short of
+        // the metal box's centre along the box's x (scene file: x 0.25 against 0.46, resets
+        // a few cm), on the table.
+        let [x, y, z] = t.source_in_target_m.expect("a twin trial says where the source ended");
+        assert!((x + 0.21).abs() < 0.07 && y.abs() < 0.07 && z.abs() < 0.05, "{x} {y} {z}");
+        // And the reset it was drawn, the same the twin draws for that seed.
+        let twin = sim_twin::Twin::new(scene.clone(), station.clone(), t.seed.unwrap()).unwrap();
+        assert_eq!(t.reset, twin.reset_sample().offsets());
+        // Within the scene file's pencil-case range: x +-3 cm, y +-2 cm, yaw +-0.15 rad.
+        let [dx, dy, dyaw] = t.reset["pencil_case"];
+        assert!(dx.abs() <= 0.03 && dy.abs() <= 0.02 && dyaw.abs() <= 0.15 && dx != 0.0, "{dx} {dy} {dyaw}");
+    }
+}

@@ -1,0 +1,15 @@
+//! Test support shared by the workspace's tests (a dev-dependency only):
+//! - [`alloc`]: a global allocator that counts allocations while armed (the real-time
+//!   path's "a tick allocates nothing");
+//! - [`python`]: the project's own Python environments under `target/`, made on first
+//!   use, so a test that checks our files with pyarrow, mcap, openpi-client or lcm needs
+//!   nothing installed by hand;
+//! - [`data`]: where the LeRobot-written datasets the readers are tested against live in
+//!   the repository;
+//! - [`tiny`]: a two-task synthetic dataset and training settings small enough for a
+//!   test to train the built-in policy in seconds.
+
+pub mod alloc;
+pub mod data;
+pub mod python;
+pub mod tiny;

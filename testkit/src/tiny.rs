@@ -1,0 +1,119 @@
+//! A two-task synthetic dataset small enough to train the built-in policy on in
+//! seconds: 16 px images whose bright square moves with the task and the time, and
+//! actions that differ in sign and shape between the tasks (something to learn).
+
+use std::path::{Path, PathBuf};
+
+use control::Source;
+use learner::checkpoint::ModelKind;
+use learner::train::TrainOptions;
+use record::lerobot::{DatasetSpec, DatasetWriter};
+use record::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
+
+/// The two tasks' instructions.
+pub const TASKS: [&str; 2] = ["Put the pencil case in the metal box.", "Place the soda bottle on the shelf."];
+/// Image side, px.
+pub const SIDE: usize = 16;
+
+/// An image with a bright square whose place depends on the task and the time.
+pub fn image(task: usize, i: usize) -> CameraImage {
+    let mut rgb = vec![30u8; SIDE * SIDE * 3];
+    let (cx, cy) = (3 + (i / 8 + 5 * task) % 10, 4 + task * 6);
+    for y in cy..cy + 3 {
+        for x in cx..cx + 3 {
+            let p = (y * SIDE + x) * 3;
+            rgb[p..p + 3].copy_from_slice(&[220, 200 - 150 * task as u8, 40]);
+        }
+    }
+    CameraImage { width: SIDE, height: SIDE, rgb }
+}
+
+/// Two tasks whose actions differ in sign and shape: something to learn.
+pub fn episode(task: usize, n: usize) -> Vec<RecordedFrame> {
+    (0..n)
+        .map(|i| {
+            let t = i as f32 / n as f32;
+            let sign = if task == 0 { 1.0 } else { -1.0 };
+            let state: [f32; 14] = std::array::from_fn(|j| sign * 0.4 * (t * 3.0 + j as f32 * 0.3).sin());
+            let action: [f32; 14] = std::array::from_fn(|j| sign * 0.4 * ((t + 0.02) * 3.0 + j as f32 * 0.3).sin());
+            RecordedFrame {
+                state,
+                velocity: [0.0; 14],
+                effort: [0.0; 14],
+                action,
+                source: Source::Policy,
+                intervention: false,
+                recovery: false,
+                limited: false,
+                advantage: None,
+                images: vec![image(task, i); 3],
+            }
+        })
+        .collect()
+}
+
+/// Writes the dataset (one 80-frame episode per task, three cameras) at `root`.
+pub fn tiny_dataset(root: &Path) {
+    let spec = DatasetSpec {
+        fps: 50,
+        robot_type: "aloha".into(),
+        cameras: ["cam_high", "cam_left_wrist", "cam_right_wrist"]
+            .iter()
+            .map(|c| (c.to_string(), SIDE, SIDE))
+            .collect(),
+        video: false,
+        advantage: false,
+    };
+    let mut w = DatasetWriter::create(root, spec).unwrap();
+    for (k, task) in TASKS.iter().enumerate() {
+        let meta = EpisodeMeta {
+            task: task.to_string(),
+            scene: "s3_household".into(),
+            config_id: "seed-0".into(),
+            seed: k as u64,
+            round: 0,
+            data_source: DataSource::Demo,
+            success: Some(true),
+            episode_id: format!("tiny-{k}"),
+            reset: Default::default(),
+            events: Vec::new(),
+        };
+        w.write_episode(&meta, &episode(k, 80)).unwrap();
+    }
+    w.flush().unwrap();
+}
+
+/// Training settings for the tiny dataset at `data` into `out`: 8 px input, one camera,
+/// a small head, `epochs` epochs.
+pub fn train_options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
+    TrainOptions {
+        datasets: vec![data.to_path_buf()],
+        out,
+        init: None,
+        resume: false,
+        epochs,
+        stop_after: None,
+        batch: 16,
+        lr: 2e-3,
+        seed: 7,
+        image_size: 8,
+        cameras: vec!["cam_high".into()],
+        keypoints: 8,
+        per_camera: false,
+        keypoint_gain: 1.0,
+        state_noise: 0.0,
+        gripper_weight: 1.0,
+        hidden: 64,
+        horizon: 10,
+        stride: 2,
+        shift_px: 1,
+        shift_cameras: learner::augment::ShiftCameras::All,
+        time_input: false,
+        lr_schedule: learner::augment::LrSchedule::Cosine,
+        delta_actions: false,
+        threads: 1,
+        per_task: None,
+        kind: ModelKind::Policy,
+        value_horizon: 0,
+    }
+}
