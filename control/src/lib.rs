@@ -20,6 +20,8 @@
 extern crate std;
 
 pub mod arbiter;
+#[cfg(feature = "std")]
+pub mod bench;
 pub mod channels;
 pub mod chunk_scheduler;
 pub mod command;

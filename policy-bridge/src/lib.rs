@@ -10,6 +10,7 @@
 //!   ([`msgpack_numpy`]).
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod error;
 pub mod msgpack_numpy;
 pub mod openpi;

@@ -7,6 +7,7 @@
 //! bounded queues.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod episode;
 pub mod error;
 pub mod evaluation;

@@ -8,6 +8,7 @@
 //! training tools only, never for the policy.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod error;
 pub mod model;
 pub mod physics;

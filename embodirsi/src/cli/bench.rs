@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
 use control::LoopConfig;
+use control::bench::{self as control_loop, LoopBenchOptions};
 use control::rt_setup::RtConfig;
-use rsi::bench::control_loop::{self, LoopBenchOptions};
 
 use super::learn::BenchLearnArgs;
 use super::rsi::BenchRsiArgs;
@@ -192,7 +192,7 @@ pub fn bench_loop(args: &LoopArgs) -> Result<bool> {
         rt: RtConfig { lock_memory: args.lock_memory, fifo_priority: args.fifo_priority, cpu: args.cpu },
     };
     eprintln!("running the real-time loop, then the baseline, {:.1} s each ...", args.seconds);
-    let report = control_loop::run(&options)?;
+    let report = control_loop::run(&options).map_err(|e| anyhow::anyhow!(e))?;
     emit(control_loop::table(&report).trim_end());
     emit(&serde_json::to_string(&report)?);
     let met = report.realtime.p99_period_error_us <= 10.0 && report.p99_period_error_ratio >= 20.0;
@@ -207,8 +207,8 @@ pub fn bench_sim(args: &BenchSimArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
     let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
     eprintln!("simulating {:.1} s per drive ...", args.seconds);
-    let r = rsi::bench::sim::run(&scene, arm, args.seed, args.seconds)?;
-    emit(rsi::bench::sim::table(&r).trim_end());
+    let r = sim_twin::bench::physics::run(&scene, arm, args.seed, args.seconds).map_err(|e| anyhow::anyhow!(e))?;
+    emit(sim_twin::bench::physics::table(&r).trim_end());
     emit(&serde_json::to_string(&r)?);
     Ok(true)
 }
@@ -218,8 +218,8 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<bool> {
         bail!("--frames must be > 0 and --size within 1..=4096");
     }
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
-    let r = rsi::bench::render::run(scene, args.frames, args.size)?;
-    emit(rsi::bench::render::table(&r).trim_end());
+    let r = sim_twin::bench::render::run(scene, args.frames, args.size).map_err(|e| anyhow::anyhow!(e))?;
+    emit(sim_twin::bench::render::table(&r).trim_end());
     emit(&serde_json::to_string(&r)?);
     Ok(true)
 }
@@ -237,7 +237,7 @@ pub fn bench_record(args: &BenchRecordArgs) -> Result<bool> {
         Some(dir) => (dir.clone(), false),
         None => (std::env::temp_dir().join(format!("embodirsi-bench-record-{}", std::process::id())), true),
     };
-    let options = rsi::bench::record::RecordBenchOptions {
+    let options = record::bench::RecordBenchOptions {
         seconds: args.seconds,
         fps: args.fps,
         height: args.height,
@@ -247,12 +247,12 @@ pub fn bench_record(args: &BenchRecordArgs) -> Result<bool> {
         video: args.video,
     };
     eprintln!("recording {:.1} s of synthetic frames into {} ...", args.seconds, out.display());
-    let report = rsi::bench::record::run(&options);
+    let report = record::bench::run(&options);
     if temporary {
         let _ = std::fs::remove_dir_all(&out);
     }
-    let report = report?;
-    emit(rsi::bench::record::table(&report).trim_end());
+    let report = report.map_err(|e| anyhow::anyhow!(e))?;
+    emit(record::bench::table(&report).trim_end());
     emit(&serde_json::to_string(&report)?);
     let met = report.frames_dropped == 0 && report.writer_cpu_share < 0.25;
     if !met && args.check {
@@ -266,8 +266,8 @@ pub fn bench_bridge(args: &BenchBridgeArgs) -> Result<bool> {
         bail!("--round-trips must be >= 10");
     }
     eprintln!("timing {} round trips per transport and image size ...", args.round_trips);
-    let r = rsi::bench::bridge::run(args.round_trips)?;
-    emit(rsi::bench::bridge::table(&r).trim_end());
+    let r = policy_bridge::bench::run(args.round_trips).map_err(|e| anyhow::anyhow!(e))?;
+    emit(policy_bridge::bench::table(&r).trim_end());
     emit(&serde_json::to_string(&r)?);
     Ok(true)
 }

@@ -1,9 +1,6 @@
-//! Benchmarks behind `embodirsi bench ...`: each prints a table and, last on stdout, one JSON line.
+//! The loop's own benchmarks behind `embodirsi bench collect|learn` (the lower crates
+//! hold theirs: `control::bench`, `sim_twin::bench`, `record::bench`,
+//! `policy_bridge::bench`): each prints a table and, last on stdout, one JSON line.
 
-pub mod bridge;
 pub mod collect;
-pub mod control_loop;
 pub mod learn;
-pub mod record;
-pub mod render;
-pub mod sim;

@@ -12,14 +12,16 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
-use control::pacer::{TickStart, monotonic_now_ns};
-use control::rt_setup::{self, RtConfig, RtReport};
-use control::{
+use crate::pacer::{TickStart, monotonic_now_ns};
+use crate::rt_setup::{self, RtConfig, RtReport};
+use crate::{
     ActionChunk, ClientPorts, ControlInput, ControlLoop, IdealRobot, JointVector, LoopChannels, LoopSettings,
     LoopTiming, Robot, WallClockPacer,
 };
 use serde::Serialize;
+
+/// A benchmark's result: its figures, or what stopped it.
+pub type BenchResult<T> = Result<T, Box<dyn std::error::Error + Send + Sync>>;
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -157,15 +159,15 @@ enum Pacing {
     NaiveSleep,
 }
 
-fn run_one(settings: &LoopSettings, seconds: f64, pacing: Pacing) -> Result<(LoopFigures, Option<RtReport>)> {
+fn run_one(settings: &LoopSettings, seconds: f64, pacing: Pacing) -> BenchResult<(LoopFigures, Option<RtReport>)> {
     let mut channels = Box::new(LoopChannels::new());
     let (ports, client) = channels.split();
     let stop = AtomicBool::new(false);
     let policy_step = AtomicU64::new(0);
     let received = AtomicU64::new(0);
     let mut robot = IdealRobot::new(home());
-    robot.enable().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let initial = robot.read_state().map_err(|e| anyhow::anyhow!("{e}"))?;
+    robot.enable().map_err(|e| format!("{e}"))?;
+    let initial = robot.read_state().map_err(|e| format!("{e}"))?;
     let period = settings.period_ns;
     let ticks = (seconds * 1e9 / period as f64).ceil() as u64;
 
@@ -210,17 +212,18 @@ fn run_one(settings: &LoopSettings, seconds: f64, pacing: Pacing) -> Result<(Loo
         let _ = clients.join();
         out
     })
-    .map_err(|_| anyhow::anyhow!("the loop thread panicked"))?;
+    .map_err(|_| "the loop thread panicked")?;
     let received = received.load(Ordering::Relaxed);
     Ok((figures(&timing, ran, elapsed, received, dropped), report))
 }
 
 /// Runs the real loop, then the baseline, and reports both.
-pub fn run(options: &LoopBenchOptions) -> Result<LoopBenchReport> {
+pub fn run(options: &LoopBenchOptions) -> BenchResult<LoopBenchReport> {
     let s = &options.settings;
     let (realtime, report) = run_one(s, options.seconds, Pacing::Realtime { spin_ns: options.spin_ns, rt: options.rt })
-        .context("running the real-time loop")?;
-    let (baseline, _) = run_one(s, options.seconds, Pacing::NaiveSleep).context("running the baseline loop")?;
+        .map_err(|e| format!("running the real-time loop: {e}"))?;
+    let (baseline, _) =
+        run_one(s, options.seconds, Pacing::NaiveSleep).map_err(|e| format!("running the baseline loop: {e}"))?;
     let ratio = if realtime.p99_period_error_us > 0.0 {
         baseline.p99_period_error_us / realtime.p99_period_error_us
     } else {

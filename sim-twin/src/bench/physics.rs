@@ -3,12 +3,12 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use super::BenchResult;
+use crate::physics::arm::ArmDrive;
+use crate::twin::PHYSICS_DT_S;
+use crate::{ArmKind, Scene, Station, Twin};
 use control::{JointCommand, Robot};
 use serde::Serialize;
-use sim_twin::physics::arm::ArmDrive;
-use sim_twin::twin::PHYSICS_DT_S;
-use sim_twin::{ArmKind, Scene, Station, Twin};
 
 /// Figures of one configuration.
 #[derive(Clone, Debug, Serialize)]
@@ -54,10 +54,10 @@ pub struct SimBenchReport {
 
 /// Runs `seconds` of simulated time per drive, both arms swaying so contacts and
 /// joints are exercised; sleeping is off for every body.
-pub fn run(scene: &Scene, arm: ArmKind, seed: u64, seconds: f64) -> Result<SimBenchReport> {
+pub fn run(scene: &Scene, arm: ArmKind, seed: u64, seconds: f64) -> BenchResult<SimBenchReport> {
     let mut figures = Vec::new();
     let mut sizes = (0, 0);
-    let defaults = sim_twin::station::DEFAULT_SOLVER_ITERATIONS;
+    let defaults = crate::station::DEFAULT_SOLVER_ITERATIONS;
     for (drive, iterations) in [(ArmDrive::Servo, defaults), (ArmDrive::Servo, 2), (ArmDrive::Motors, defaults)] {
         let mut station = Station::new(arm)?;
         station.drive = drive;
@@ -75,7 +75,7 @@ pub fn run(scene: &Scene, arm: ArmKind, seed: u64, seconds: f64) -> Result<SimBe
                 target[base + 2] = home[base + 2] - 0.5 - 0.3 * (t * 1.1).sin();
                 target[base + 6] = 0.5 + 0.5 * (t * 2.0).cos();
             }
-            twin.write_command(&JointCommand::position(target)).map_err(|e| anyhow::anyhow!("{e}"))?;
+            twin.write_command(&JointCommand::position(target)).map_err(|e| format!("{e}"))?;
             twin.step();
         }
         let wall = t0.elapsed().as_secs_f64();
@@ -88,9 +88,9 @@ pub fn run(scene: &Scene, arm: ArmKind, seed: u64, seconds: f64) -> Result<SimBe
             mean_step_us: wall * 1e6 / steps as f64,
         });
     }
-    let motors = figures.pop().ok_or_else(|| anyhow::anyhow!("no motor run"))?;
-    let servo_fast = figures.pop().ok_or_else(|| anyhow::anyhow!("no fast servo run"))?;
-    let servo = figures.pop().ok_or_else(|| anyhow::anyhow!("no servo run"))?;
+    let motors = figures.pop().ok_or_else(|| format!("no motor run"))?;
+    let servo_fast = figures.pop().ok_or_else(|| format!("no fast servo run"))?;
+    let servo = figures.pop().ok_or_else(|| format!("no servo run"))?;
     Ok(SimBenchReport {
         scene: scene.spec.name.clone(),
         arm,

@@ -10,12 +10,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, anyhow};
-use policy_bridge::openpi::{OpenpiClient, OpenpiServer};
-use policy_bridge::protocol::CAMERAS;
-use policy_bridge::shm::{ShmClient, ShmServer};
-use policy_bridge::{EchoPolicy, Image, Observation, Policy};
+use crate::openpi::{OpenpiClient, OpenpiServer};
+use crate::protocol::CAMERAS;
+use crate::shm::{ShmClient, ShmServer};
+use crate::{EchoPolicy, Image, Observation, Policy};
 use serde::Serialize;
+
+/// A benchmark's result: its figures, or what stopped it.
+pub type BenchResult<T> = Result<T, Box<dyn std::error::Error + Send + Sync>>;
 
 /// Figures of one transport at one image size.
 #[derive(Clone, Debug, Serialize)]
@@ -71,7 +73,7 @@ fn latency(mut samples: Vec<f64>) -> Latency {
     Latency { p50_us: at(0.5), p99_us: at(0.99), max_us: *samples.last().unwrap_or(&0.0) }
 }
 
-fn time(n: usize, h: usize, w: usize, mut f: impl FnMut(&Observation) -> Result<()>) -> Result<Latency> {
+fn time(n: usize, h: usize, w: usize, mut f: impl FnMut(&Observation) -> BenchResult<()>) -> BenchResult<Latency> {
     let mut samples = Vec::with_capacity(n);
     for k in 0..n + n / 10 {
         let o = obs(k as u64, h, w);
@@ -85,12 +87,12 @@ fn time(n: usize, h: usize, w: usize, mut f: impl FnMut(&Observation) -> Result<
 }
 
 /// Runs `round_trips` per transport and image size.
-pub fn run(round_trips: usize) -> Result<BridgeBenchReport> {
+pub fn run(round_trips: usize) -> BenchResult<BridgeBenchReport> {
     let stop = Arc::new(AtomicBool::new(false));
     let name = format!("bench-{}", std::process::id());
     let shm_thread = {
         let (name, stop) = (name.clone(), stop.clone());
-        std::thread::spawn(move || -> Result<()> {
+        std::thread::spawn(move || -> BenchResult<()> {
             let mut server = ShmServer::create(&name)?;
             server.serve(&mut EchoPolicy { horizon: 50 }, &stop)?;
             Ok(())
@@ -103,18 +105,18 @@ pub fn run(round_trips: usize) -> Result<BridgeBenchReport> {
         let policy: Arc<Mutex<dyn Policy>> = Arc::new(Mutex::new(EchoPolicy { horizon: 50 }));
         std::thread::spawn(move || ws.serve(policy, stop))
     };
-    let result = (|| -> Result<BridgeBenchReport> {
+    let result = (|| -> BenchResult<BridgeBenchReport> {
         let mut shm = ShmClient::connect(&name, Duration::from_secs(10))?;
         let mut wsc = OpenpiClient::connect(&format!("ws://{addr}"), None, Duration::from_secs(10))?;
         let mut rows = Vec::new();
         for (h, w) in [(224, 224), (480, 640)] {
             let s = time(round_trips, h, w, |o| {
-                let r = shm.infer(o).map_err(|e| anyhow!("shm at step {}: {e}", o.step))?;
-                (r.actions.len() == 50).then_some(()).ok_or_else(|| anyhow!("shm: {} actions", r.actions.len()))
+                let r = shm.infer(o).map_err(|e| format!("shm at step {}: {e}", o.step))?;
+                (r.actions.len() == 50).then_some(()).ok_or_else(|| format!("shm: {} actions", r.actions.len()).into())
             })?;
             let ws = time(round_trips, h, w, |o| {
-                let r = wsc.infer(o).map_err(|e| anyhow!("websocket at step {}: {e}", o.step))?;
-                (r.actions.len() == 50).then_some(()).ok_or_else(|| anyhow!("ws: {} actions", r.actions.len()))
+                let r = wsc.infer(o).map_err(|e| format!("websocket at step {}: {e}", o.step))?;
+                (r.actions.len() == 50).then_some(()).ok_or_else(|| format!("ws: {} actions", r.actions.len()).into())
             })?;
             rows.push(Row { image: format!("{h}x{w}"), p99_ratio: ws.p99_us / s.p99_us, shm: s, websocket: ws });
         }

@@ -2,10 +2,10 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use super::BenchResult;
+use crate::render::{Camera, Frame, Renderer};
+use crate::{ArmKind, Scene, Station, Twin};
 use serde::Serialize;
-use sim_twin::render::{Camera, Frame, Renderer};
-use sim_twin::{ArmKind, Scene, Station, Twin};
 
 /// Result of the benchmark.
 #[derive(Clone, Debug, Serialize)]
@@ -27,7 +27,7 @@ pub struct RenderBenchReport {
 }
 
 /// Renders `frames` x 3 images while the arms stand still.
-pub fn run(scene: Scene, frames: usize, size: usize) -> Result<RenderBenchReport> {
+pub fn run(scene: Scene, frames: usize, size: usize) -> BenchResult<RenderBenchReport> {
     let twin = Twin::new(scene, Station::new(ArmKind::Piper)?, 0)?;
     let renderer = Renderer::new(&twin);
     let rig = Camera::default_rig(size, size);

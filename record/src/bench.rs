@@ -16,11 +16,13 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use crate::lerobot::{DatasetSpec, DatasetWriter};
+use crate::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
 use control::Source;
-use record::lerobot::{DatasetSpec, DatasetWriter};
-use record::{CameraImage, DataSource, EpisodeMeta, RecordedFrame};
 use serde::Serialize;
+
+/// A benchmark's result: its figures, or what stopped it.
+pub type BenchResult<T> = Result<T, Box<dyn std::error::Error + Send + Sync>>;
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -120,7 +122,7 @@ fn dir_bytes(dir: &Path) -> u64 {
 }
 
 /// Runs the benchmark; the dataset stays at `options.out`.
-pub fn run(options: &RecordBenchOptions) -> Result<RecordBenchReport> {
+pub fn run(options: &RecordBenchOptions) -> BenchResult<RecordBenchReport> {
     let RecordBenchOptions { seconds, fps, height, width, episode_seconds, ref out, .. } = *options;
     const CAMERAS: [&str; 3] = ["cam_high", "cam_left_wrist", "cam_right_wrist"];
     let spec = DatasetSpec {
@@ -130,7 +132,7 @@ pub fn run(options: &RecordBenchOptions) -> Result<RecordBenchReport> {
         video: options.video,
         advantage: false,
     };
-    let mut writer = DatasetWriter::create(out, spec).with_context(|| format!("creating {}", out.display()))?;
+    let mut writer = DatasetWriter::create(out, spec).map_err(|e| format!("creating {}: {e}", out.display()))?;
     let encoder_threads = writer.encoder_threads();
     // One second of distinct images per camera, made before the clock starts.
     let mut noise = 0x9E37_79B9_7F4A_7C15u64;
@@ -144,7 +146,7 @@ pub fn run(options: &RecordBenchOptions) -> Result<RecordBenchReport> {
     let dropped = AtomicU64::new(0);
     let cpu0 = cpu_seconds(libc::RUSAGE_SELF);
     let t0 = Instant::now();
-    let (episodes, written, writer_cpu) = std::thread::scope(|s| -> Result<(u64, u64, f64)> {
+    let (episodes, written, writer_cpu) = std::thread::scope(|s| -> BenchResult<(u64, u64, f64)> {
         let bank = &bank;
         let dropped = &dropped;
         s.spawn(move || {
@@ -173,7 +175,7 @@ pub fn run(options: &RecordBenchOptions) -> Result<RecordBenchReport> {
                 }
             }
         });
-        let writer_thread = s.spawn(move || -> Result<(u64, u64, f64)> {
+        let writer_thread = s.spawn(move || -> BenchResult<(u64, u64, f64)> {
             let (mut episodes, mut written) = (0u64, 0u64);
             let task = "Put the pencil case in the metal box.";
             let mut frames = rx.iter().peekable();
@@ -202,7 +204,7 @@ pub fn run(options: &RecordBenchOptions) -> Result<RecordBenchReport> {
             writer.flush()?;
             Ok((episodes, written, cpu_seconds(libc::RUSAGE_THREAD)))
         });
-        writer_thread.join().map_err(|_| anyhow::anyhow!("the writer thread panicked"))?
+        writer_thread.join().map_err(|_| format!("the writer thread panicked"))?
     })?;
     let wall = t0.elapsed().as_secs_f64();
     let process_cpu = cpu_seconds(libc::RUSAGE_SELF) - cpu0;
