@@ -11,6 +11,7 @@
 //! Layout under `--out`: `r0/` (shared), then `adaptive/rK/` or `static/rK/`, each stage
 //! a folder with its manifest ([`stage`]); `report.{md,json,png}` at the top.
 
+pub mod keys;
 pub mod rollouts;
 pub mod stage;
 
@@ -28,6 +29,7 @@ use crate::collect::run::{CollectOptions, collect};
 use crate::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
 use crate::eval::{EvalOptions, evaluate};
 use crate::monitored::MonitoredOptions;
+use keys::{BaseKey, DemosKey, EvalKey, NetKey, PolicyKey, RolloutsKey, ValueKey};
 use learner::advantage::Threshold;
 use learner::annotate::{AnnotateOptions, annotate};
 use learner::checkpoint::ModelKind;
@@ -158,47 +160,261 @@ pub struct RsiReport {
     pub rounds: Vec<RoundResult>,
 }
 
-/// Every training setting that changes a checkpoint (for stage keys).
-fn net_key(t: &TrainOptions) -> serde_json::Value {
-    let mut key = serde_json::json!({
-        "lr": t.lr, "batch": t.batch, "seed": t.seed, "image": t.image_size, "cameras": t.cameras,
-        "keypoints": t.keypoints, "hidden": t.hidden, "horizon": t.horizon, "stride": t.stride,
-        "shift_px": t.shift_px, "time_input": t.time_input, "lr_schedule": t.lr_schedule, "value_horizon": t.value_horizon, "per_task": t.per_task,
-    });
-    // Only when set: the stacked network and shifts of every camera are what earlier keys
-    // describe.
-    if t.per_camera {
-        key["per_camera"] = true.into();
-    }
-    if t.state_noise != 0.0 {
-        key["state_noise"] = t.state_noise.into();
-    }
-    if t.delta_actions {
-        key["delta_actions"] = true.into();
-    }
-    if t.gripper_weight != 1.0 {
-        key["gripper_weight"] = t.gripper_weight.into();
-    }
-    if t.keypoint_gain != 1.0 {
-        key["keypoint_gain"] = t.keypoint_gain.into();
-    }
-    if t.shift_cameras != learner::augment::ShiftCameras::All {
-        key["shift_cameras"] = serde_json::json!(t.shift_cameras);
-    }
-    key
-}
-
-/// `key` with the rollouts' temporal ensembling added where there is one (keys written
-/// before it existed stay valid without).
-fn with_ensemble(mut key: serde_json::Value, rollout: &RolloutOptions) -> serde_json::Value {
-    if let Some(m) = rollout.temporal_ensemble {
-        key["temporal_ensemble"] = m.into();
-    }
-    key
-}
-
 fn relative(p: &Path) -> String {
     p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// What the rounds hand on to each other.
+struct Carried {
+    /// Every dataset trained on so far (`D_k`), in the order they were made.
+    datasets: Vec<PathBuf>,
+    /// The previous round's checkpoint and the digest of its evaluation key.
+    previous: Option<(PathBuf, String)>,
+    /// The previous round's value model and its weights' digest.
+    previous_value: Option<(PathBuf, String)>,
+    /// The collection distribution of the next demonstrations.
+    distribution: CollectionDistribution,
+    /// Cumulative training episodes per subtask.
+    cumulative: usize,
+}
+
+/// One round's context: where it writes, what it was built from, and the stages
+/// another build made that it kept.
+struct Round<'a> {
+    scene: &'a Scene,
+    station: &'a Station,
+    generator: &'a DemoGenerator,
+    options: &'a RsiOptions,
+    k: usize,
+    dir: PathBuf,
+    /// The digest the round's first stage chains from.
+    upstream: String,
+    progress: &'a dyn Fn(&str, &Outcome),
+    from_other_builds: Vec<String>,
+}
+
+impl Round<'_> {
+    fn told(&mut self, name: String, outcome: Outcome) {
+        (self.progress)(&name, &outcome);
+        if let Outcome::ReusedFromOtherBuild(b) = &outcome {
+            self.from_other_builds.push(match b {
+                Some(b) => format!("{name} ({b})"),
+                None => format!("{name} (a build that did not record itself)"),
+            });
+        }
+    }
+
+    /// Adaptive rounds: monitored rollouts of the previous checkpoint, their attribution,
+    /// the grid and the next collection distribution. Returns the rollouts per subtask
+    /// and the cells selected.
+    fn rollouts(&mut self, carried: &mut Carried, retained: usize) -> Result<(Vec<rollouts::RolloutTask>, usize)> {
+        let (options, k) = (self.options, self.k);
+        let (ckpt, _) = carried.previous.as_ref().context("no checkpoint before a rollout round")?;
+        let plan = rollouts::RolloutPlan {
+            per_task: retained * options.rollout_factor.max(1),
+            retain: retained,
+            seed: options.seed ^ ((k as u64) << 32),
+            round: k as u32,
+            image_size: options.image_size,
+            monitored: MonitoredOptions {
+                rollout: RolloutOptions { max_seconds: options.max_seconds, ..options.monitored.rollout.clone() },
+                ..options.monitored.clone()
+            },
+            judge: options.judge.clone(),
+        };
+        let key = RolloutsKey {
+            stage: "rollouts",
+            up: &self.upstream,
+            per_task: plan.per_task,
+            retain: plan.retain,
+            correction: format!("{:?}", plan.monitored.correction),
+            monitor: &plan.monitored.monitor,
+            judge: &plan.judge,
+            max_seconds: options.max_seconds,
+            policy_image: plan.monitored.rollout.image_size,
+            replan: plan.monitored.rollout.replan_steps,
+            temporal_ensemble: plan.monitored.rollout.temporal_ensemble,
+            stand_aside: plan.monitored.stand_aside,
+        };
+        let sdir = self.dir.join("rollouts");
+        let (summary, outcome) = stage(&sdir, &key, options.other_builds, |d| {
+            rollouts::run(self.generator, ckpt, d, &plan, options.threads, &|| {})
+        })?;
+        self.told(format!("R{k} monitored rollouts"), outcome);
+        let records = rollouts::records(&sdir)?;
+        let full = self
+            .scene
+            .spec
+            .reset_groups
+            .iter()
+            .map(|g| (g.name.clone(), sim_twin::reset_sampler::ResetRange { x: g.x, y: g.y, yaw: g.yaw }))
+            .collect();
+        let g: Vec<SubjectGrid> = grids(&records, &full, &options.grid);
+        let selected = g.iter().map(|g| g.selected().count()).sum();
+        std::fs::write(sdir.join("grid.json"), serde_json::to_string_pretty(&g)?)?;
+        carried.distribution = CollectionDistribution::from_grids(&g, options.alpha);
+        std::fs::write(sdir.join("distribution.json"), serde_json::to_string_pretty(&carried.distribution)?)?;
+        if summary.tasks.iter().any(|t| t.retained > 0) {
+            carried.datasets.push(summary.dataset.clone());
+        }
+        // A shortfall of retained rollouts is not made up: the budget is what was kept.
+        Ok((summary.tasks, selected))
+    }
+
+    /// New validated demonstrations under p_{k+1} (p_0 for R0 and the static arm).
+    /// Returns the digest the training stages chain from.
+    fn demonstrations(&mut self, carried: &mut Carried, new_demos: usize) -> Result<String> {
+        let (options, k) = (self.options, self.k);
+        let upstream = self.upstream.clone();
+        let key = DemosKey {
+            stage: "demos",
+            up: &upstream,
+            n: new_demos,
+            distribution: &carried.distribution,
+            collection: (k > 0).then_some(options.collection),
+        };
+        let demos_dir = self.dir.join("demos");
+        let static_arm = k > 0 && options.collection == Collection::Static;
+        let demo_seed = options.seed ^ ((k as u64) << 40) ^ (u64::from(static_arm) << 48);
+        let (_, outcome) = stage(&demos_dir, &key, options.other_builds, |d| {
+            let c = CollectOptions {
+                out: d.join("data"),
+                arm: options.arm,
+                task: None,
+                episodes: new_demos,
+                seed: demo_seed,
+                attempt_factor: 3,
+                threads: options.threads,
+                image_size: options.image_size,
+                video: false,
+                distribution: carried.distribution.clone(),
+                round: k as u32,
+                repair: true,
+                perturb_rad: 0.0,
+            };
+            let stop = std::sync::atomic::AtomicBool::new(false);
+            let r = collect(self.scene.clone(), &c, &stop)?;
+            Ok(r.tasks.iter().map(|t| (t.task.clone(), t.accepted)).collect::<Vec<_>>())
+        })?;
+        self.told(format!("R{k} demonstrations"), outcome);
+        carried.datasets.push(demos_dir.join("data"));
+        Ok(digest(&serde_json::json!([upstream, key, carried.datasets])))
+    }
+
+    /// The value model on the accumulated data and, after R0, advantage labels on every
+    /// dataset. R0 trains its policy on the demonstrations alone, as Algorithm 1 trains
+    /// pi_0 before any round annotates: with no failure yet, the labels only split expert
+    /// frames by the value model's noise. Its value model is still trained, since R1's
+    /// starts from it. Returns the datasets the policy trains on and the digest its
+    /// stage chains from.
+    fn value(&mut self, carried: &mut Carried, up: String) -> Result<(Vec<PathBuf>, String)> {
+        let (options, k) = (self.options, self.k);
+        let label = k > 0;
+        let epochs = if k == 0 { options.value_epochs } else { options.value_finetune_epochs.max(1) };
+        let init = carried.previous_value.as_ref().map(|(p, _)| p.clone());
+        // The grippers' loss weight is the policy's: the value model has no gripper terms,
+        // so it neither trains with it nor keys its stage on it.
+        let value_train = TrainOptions { gripper_weight: 1.0, ..options.train.clone() };
+        let init_weights = carried.previous_value.as_ref().map(|(_, w)| w.clone());
+        let key = ValueKey {
+            stage: "value",
+            up: &up,
+            epochs,
+            init: init_weights.as_deref(),
+            threshold: format!("{:?}", options.threshold),
+            interventions: options.intervention_labels,
+            net: NetKey::of(&value_train),
+            labels: label,
+        };
+        let vdir = self.dir.join("value");
+        let datasets = &carried.datasets;
+        let (annotated, outcome) = stage(&vdir, &key, options.other_builds, |d| {
+            let ckpt = d.join("ckpt");
+            let value = TrainOptions {
+                datasets: datasets.clone(),
+                out: ckpt.clone(),
+                init: init.clone(),
+                resume: false,
+                epochs,
+                kind: ModelKind::Value,
+                ..value_train.clone()
+            };
+            train(&value)?;
+            let mut out = Vec::new();
+            // R0 keeps its demonstrations as they are (see `label`).
+            for (i, ds) in datasets.iter().enumerate().filter(|_| label) {
+                let target = d.join(format!("annotated-{i}-{}", relative(ds.parent().unwrap_or(ds))));
+                annotate(&AnnotateOptions {
+                    dataset: ds.clone(),
+                    value: ckpt.clone(),
+                    out: target.clone(),
+                    lookahead: 50,
+                    threshold: options.threshold,
+                    interventions: options.intervention_labels,
+                })?;
+                out.push(target);
+            }
+            Ok(out)
+        })?;
+        self.told(format!("R{k} value model{}", if label { " and advantage labels" } else { "" }), outcome);
+        let key_digest = digest(&key);
+        let value_ckpt = vdir.join("ckpt");
+        carried.previous_value = Some((value_ckpt.clone(), stage::file_digest(&value_ckpt.join("model.safetensors"))?));
+        let train_on = if label { annotated } else { carried.datasets.clone() };
+        Ok((train_on, key_digest))
+    }
+
+    /// The policy, from the previous round's checkpoint after R0. Returns the checkpoint
+    /// and its weights' digest.
+    fn policy(&mut self, carried: &Carried, train_on: &[PathBuf], up: &str) -> Result<(PathBuf, String)> {
+        let (options, k) = (self.options, self.k);
+        let epochs = if k == 0 { options.train.epochs } else { options.finetune_epochs.max(1) };
+        let key = PolicyKey { stage: "policy", up, epochs, net: NetKey::of(&options.train) };
+        let pdir = self.dir.join("policy");
+        let init = carried.previous.as_ref().map(|(p, _)| p.clone());
+        let ((_, weights), outcome) = stage(&pdir, &key, options.other_builds, |d| {
+            let t = TrainOptions {
+                datasets: train_on.to_vec(),
+                out: d.join("ckpt"),
+                init: init.clone(),
+                resume: false,
+                kind: ModelKind::Policy,
+                epochs,
+                seed: options.train.seed ^ k as u64,
+                ..options.train.clone()
+            };
+            let r = train(&t)?;
+            let weights = stage::file_digest(&d.join("ckpt").join("model.safetensors"))?;
+            Ok((r.last_loss, weights))
+        })?;
+        self.told(format!("R{k} policy"), outcome);
+        Ok((pdir.join("ckpt"), weights))
+    }
+
+    /// Policy-only evaluation on resets the collection never uses. Returns the report
+    /// and the digest of its key (what the next round chains from).
+    fn evaluation(&mut self, ckpt: &Path, weights: &str) -> Result<(EvaluationReport, String)> {
+        let (options, k) = (self.options, self.k);
+        let rollout = RolloutOptions { max_seconds: options.max_seconds, ..options.monitored.rollout.clone() };
+        let key = EvalKey::new(weights, options.eval_episodes, options.max_seconds, &options.monitored.rollout);
+        let (scene, station) = (self.scene, self.station);
+        let (evaluation, outcome) = stage(&self.dir.join("eval"), &key, options.other_builds, |d| {
+            let eval = EvalOptions {
+                tasks: Vec::new(),
+                episodes: options.eval_episodes,
+                seed: options.seed,
+                threads: options.threads,
+                rollout,
+            };
+            let c = ckpt.to_path_buf();
+            let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&c)?))) };
+            let r = evaluate(scene, station, &format!("R{k}"), &eval, &make, &|_| {})?;
+            crate::eval::write_views(&r, scene, d)?;
+            Ok(r)
+        })?;
+        self.told(format!("R{k} evaluation"), outcome);
+        Ok((evaluation, digest(&key)))
+    }
 }
 
 /// Runs the loop with `progress(stage, outcome)` told of each stage.
@@ -218,227 +434,68 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, &Outcome
         Collection::Adaptive => "adaptive",
         Collection::Static => "static",
     });
-    let mut datasets: Vec<PathBuf> = Vec::new();
-    let mut previous: Option<(PathBuf, String)> = None;
-    // The previous round's value model and its weights' digest.
-    let mut previous_value: Option<(PathBuf, String)> = None;
-    let mut distribution = CollectionDistribution::base();
+    let mut carried = Carried {
+        datasets: Vec::new(),
+        previous: None,
+        previous_value: None,
+        distribution: CollectionDistribution::base(),
+        cumulative: 0,
+    };
+    let base_key = BaseKey {
+        scene: &scene.spec.name,
+        arm: format!("{:?}", options.arm),
+        seed: options.seed,
+        image_size: options.image_size,
+        physics: sim_twin::PHYSICS_REVISION,
+    };
     let mut results = Vec::new();
-    let mut cumulative = 0;
-    let base_key = serde_json::json!({
-        "scene": scene.spec.name, "arm": format!("{:?}", options.arm), "seed": options.seed,
-        "image_size": options.image_size, "physics": sim_twin::PHYSICS_REVISION,
-    });
     for k in 0..=options.rounds {
-        let quota = options.schedule[k];
-        let dir = if k == 0 { options.out.join("r0") } else { arm_dir.join(format!("r{k}")) };
-        let upstream = previous.as_ref().map_or_else(|| digest(&base_key), |(_, d)| d.clone());
-        let mut rollout_tasks = Vec::new();
-        let mut selected = 0;
-        let mut from_other_builds = Vec::new();
-        let mut told = |name: String, outcome: Outcome| {
-            progress(&name, &outcome);
-            if let Outcome::ReusedFromOtherBuild(b) = &outcome {
-                from_other_builds.push(match b {
-                    Some(b) => format!("{name} ({b})"),
-                    None => format!("{name} (a build that did not record itself)"),
-                });
-            }
+        let mut round = Round {
+            scene,
+            station: &station,
+            generator: &generator,
+            options,
+            k,
+            dir: if k == 0 { options.out.join("r0") } else { arm_dir.join(format!("r{k}")) },
+            upstream: carried.previous.as_ref().map_or_else(|| digest(&base_key), |(_, d)| d.clone()),
+            progress,
+            from_other_builds: Vec::new(),
         };
-        let mut new_demos = quota.new_demos;
-        if k > 0 && options.collection == Collection::Adaptive {
-            let (ckpt, _) = previous.as_ref().context("no checkpoint before a rollout round")?;
-            let plan = rollouts::RolloutPlan {
-                per_task: quota.retained * options.rollout_factor.max(1),
-                retain: quota.retained,
-                seed: options.seed ^ ((k as u64) << 32),
-                round: k as u32,
-                image_size: options.image_size,
-                monitored: MonitoredOptions {
-                    rollout: RolloutOptions { max_seconds: options.max_seconds, ..options.monitored.rollout.clone() },
-                    ..options.monitored.clone()
-                },
-                judge: options.judge.clone(),
-            };
-            let key = serde_json::json!({"stage": "rollouts", "up": upstream, "per_task": plan.per_task,
-                "retain": plan.retain, "correction": format!("{:?}", plan.monitored.correction),
-                "monitor": plan.monitored.monitor, "judge": plan.judge, "max_seconds": options.max_seconds,
-                "policy_image": plan.monitored.rollout.image_size, "replan": plan.monitored.rollout.replan_steps});
-            let mut key = with_ensemble(key, &plan.monitored.rollout);
-            if plan.monitored.stand_aside {
-                // Only when on, so that the stages of runs without it stay valid.
-                key["stand_aside"] = serde_json::json!(true);
-            }
-            let sdir = dir.join("rollouts");
-            let (summary, outcome) = stage(&sdir, &key, options.other_builds, |d| {
-                rollouts::run(&generator, ckpt, d, &plan, options.threads, &|| {})
-            })?;
-            told(format!("R{k} monitored rollouts"), outcome);
-            let records = rollouts::records(&sdir)?;
-            let full = scene
-                .spec
-                .reset_groups
-                .iter()
-                .map(|g| (g.name.clone(), sim_twin::reset_sampler::ResetRange { x: g.x, y: g.y, yaw: g.yaw }))
-                .collect();
-            let g: Vec<SubjectGrid> = grids(&records, &full, &options.grid);
-            selected = g.iter().map(|g| g.selected().count()).sum();
-            std::fs::write(sdir.join("grid.json"), serde_json::to_string_pretty(&g)?)?;
-            distribution = CollectionDistribution::from_grids(&g, options.alpha);
-            std::fs::write(sdir.join("distribution.json"), serde_json::to_string_pretty(&distribution)?)?;
-            if summary.tasks.iter().any(|t| t.retained > 0) {
-                datasets.push(summary.dataset.clone());
-            }
-            // A shortfall of retained rollouts is not made up: the budget is what was kept.
-            rollout_tasks = summary.tasks;
-        } else if k > 0 {
-            // The static baseline: the same cumulative budget, all new p_0 demonstrations.
-            new_demos = quota.new_demos + quota.retained;
-            distribution = CollectionDistribution::base();
-        }
-        // New validated demonstrations under p_{k+1} (p_0 for R0 and the static arm).
-        let demos_key = serde_json::json!({"stage": "demos", "up": upstream, "n": new_demos,
-            "distribution": distribution, "collection": (k > 0).then_some(options.collection)});
-        let demos_dir = dir.join("demos");
-        let static_arm = k > 0 && options.collection == Collection::Static;
-        let demo_seed = options.seed ^ ((k as u64) << 40) ^ (u64::from(static_arm) << 48);
-        let (_, outcome) = stage(&demos_dir, &demos_key, options.other_builds, |d| {
-            let c = CollectOptions {
-                out: d.join("data"),
-                arm: options.arm,
-                task: None,
-                episodes: new_demos,
-                seed: demo_seed,
-                attempt_factor: 3,
-                threads: options.threads,
-                image_size: options.image_size,
-                video: false,
-                distribution: distribution.clone(),
-                round: k as u32,
-                repair: true,
-                perturb_rad: 0.0,
-            };
-            let stop = std::sync::atomic::AtomicBool::new(false);
-            let r = collect(scene.clone(), &c, &stop)?;
-            Ok(r.tasks.iter().map(|t| (t.task.clone(), t.accepted)).collect::<Vec<_>>())
-        })?;
-        told(format!("R{k} demonstrations"), outcome);
-        datasets.push(demos_dir.join("data"));
-        cumulative += quota.new_demos + quota.retained;
-        // Advantage labels from a value model on the accumulated data, then the policy.
-        // R0 trains its policy on the demonstrations alone, as Algorithm 1 trains pi_0
-        // before any round annotates: with no failure yet, the labels only split expert
-        // frames by the value model's noise. Its value model is still trained, since
-        // R1's starts from it.
-        let label = k > 0;
-        let mut train_on = datasets.clone();
-        let mut up = digest(&serde_json::json!([upstream, demos_key, datasets]));
-        if options.value_epochs > 0 {
-            let value_epochs = if k == 0 { options.value_epochs } else { options.value_finetune_epochs.max(1) };
-            let value_init = previous_value.as_ref().map(|(p, _)| p.clone());
-            // The grippers' loss weight is the policy's: the value model has no gripper
-            // terms, so it neither trains with it nor keys its stage on it.
-            let value_train = TrainOptions { gripper_weight: 1.0, ..options.train.clone() };
-            let mut vkey = serde_json::json!({"stage": "value", "up": up, "epochs": value_epochs,
-                "init": previous_value.as_ref().map(|(_, w)| w.clone()),
-                "threshold": format!("{:?}", options.threshold), "interventions": options.intervention_labels,
-                "net": net_key(&value_train)});
-            if !label {
-                vkey["labels"] = false.into();
-            }
-            let vdir = dir.join("value");
-            let (annotated, outcome) = stage(&vdir, &vkey, options.other_builds, |d| {
-                let ckpt = d.join("ckpt");
-                let value = TrainOptions {
-                    datasets: datasets.clone(),
-                    out: ckpt.clone(),
-                    init: value_init.clone(),
-                    resume: false,
-                    epochs: value_epochs,
-                    kind: ModelKind::Value,
-                    ..value_train.clone()
-                };
-                train(&value)?;
-                let mut out = Vec::new();
-                // R0 keeps its demonstrations as they are (see `label`).
-                if label {
-                    for (i, ds) in datasets.iter().enumerate() {
-                        let target = d.join(format!("annotated-{i}-{}", relative(ds.parent().unwrap_or(ds))));
-                        annotate(&AnnotateOptions {
-                            dataset: ds.clone(),
-                            value: ckpt.clone(),
-                            out: target.clone(),
-                            lookahead: 50,
-                            threshold: options.threshold,
-                            interventions: options.intervention_labels,
-                        })?;
-                        out.push(target);
-                    }
-                }
-                Ok(out)
-            })?;
-            told(format!("R{k} value model{}", if label { " and advantage labels" } else { "" }), outcome);
-            let value_ckpt = vdir.join("ckpt");
-            previous_value = Some((value_ckpt.clone(), stage::file_digest(&value_ckpt.join("model.safetensors"))?));
-            if label {
-                train_on = annotated;
-            }
-            up = digest(&vkey);
-        }
-        let policy_epochs = if k == 0 { options.train.epochs } else { options.finetune_epochs.max(1) };
-        let pkey = serde_json::json!({"stage": "policy", "up": up, "epochs": policy_epochs,
-            "net": net_key(&options.train)});
-        let pdir = dir.join("policy");
-        let init = previous.as_ref().map(|(p, _)| p.clone());
-        let ((_, weights), outcome) = stage(&pdir, &pkey, options.other_builds, |d| {
-            let t = TrainOptions {
-                datasets: train_on.clone(),
-                out: d.join("ckpt"),
-                init: init.clone(),
-                resume: false,
-                kind: ModelKind::Policy,
-                epochs: policy_epochs,
-                seed: options.train.seed ^ k as u64,
-                ..options.train.clone()
-            };
-            let r = train(&t)?;
-            let weights = stage::file_digest(&d.join("ckpt").join("model.safetensors"))?;
-            Ok((r.last_loss, weights))
-        })?;
-        told(format!("R{k} policy"), outcome);
-        let ckpt = pdir.join("ckpt");
-        // Keyed on the weights: a retrained but identical checkpoint keeps its evaluation.
-        let ekey = serde_json::json!({"stage": "eval", "weights": weights, "episodes": options.eval_episodes,
-            "max_seconds": options.max_seconds, "policy_image": options.monitored.rollout.image_size,
-            "replan": options.monitored.rollout.replan_steps, "advantage_text": options.monitored.rollout.advantage_text});
-        let ekey = with_ensemble(ekey, &options.monitored.rollout);
-        let (evaluation, outcome) = stage(&dir.join("eval"), &ekey, options.other_builds, |d| {
-            let eval = EvalOptions {
-                tasks: Vec::new(),
-                episodes: options.eval_episodes,
-                seed: options.seed,
-                threads: options.threads,
-                rollout: RolloutOptions { max_seconds: options.max_seconds, ..options.monitored.rollout.clone() },
-            };
-            let c = ckpt.clone();
-            let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&c)?))) };
-            let r = evaluate(scene, &station, &format!("R{k}"), &eval, &make, &|_| {})?;
-            crate::eval::write_views(&r, scene, d)?;
-            Ok(r)
-        })?;
-        told(format!("R{k} evaluation"), outcome);
-        results.push(RoundResult {
-            round: k,
-            collection: if k == 0 { Collection::Adaptive } else { options.collection },
-            cumulative_per_task: cumulative,
-            datasets: train_on,
-            checkpoint: ckpt.clone(),
-            evaluation,
-            rollouts: rollout_tasks,
-            selected_cells: selected,
-            from_other_builds,
-        });
-        previous = Some((ckpt, digest(&ekey)));
+        results.push(run_round(&mut round, &mut carried, options.schedule[k])?);
     }
     Ok(RsiReport { scene: scene.spec.name.clone(), rounds: results })
+}
+
+/// One round's stages in order (paper Algorithm alg:evolution).
+fn run_round(round: &mut Round<'_>, carried: &mut Carried, quota: Quota) -> Result<RoundResult> {
+    let (options, k) = (round.options, round.k);
+    let (mut rollout_tasks, mut selected) = (Vec::new(), 0);
+    let mut new_demos = quota.new_demos;
+    if k > 0 && options.collection == Collection::Adaptive {
+        (rollout_tasks, selected) = round.rollouts(carried, quota.retained)?;
+    } else if k > 0 {
+        // The static baseline: the same cumulative budget, all new p_0 demonstrations.
+        new_demos = quota.new_demos + quota.retained;
+        carried.distribution = CollectionDistribution::base();
+    }
+    let mut up = round.demonstrations(carried, new_demos)?;
+    carried.cumulative += quota.new_demos + quota.retained;
+    let mut train_on = carried.datasets.clone();
+    if options.value_epochs > 0 {
+        (train_on, up) = round.value(carried, up)?;
+    }
+    let (ckpt, weights) = round.policy(carried, &train_on, &up)?;
+    let (evaluation, eval_digest) = round.evaluation(&ckpt, &weights)?;
+    carried.previous = Some((ckpt.clone(), eval_digest));
+    Ok(RoundResult {
+        round: k,
+        collection: if k == 0 { Collection::Adaptive } else { options.collection },
+        cumulative_per_task: carried.cumulative,
+        datasets: train_on,
+        checkpoint: ckpt,
+        evaluation,
+        rollouts: rollout_tasks,
+        selected_cells: selected,
+        from_other_builds: std::mem::take(&mut round.from_other_builds),
+    })
 }

@@ -40,11 +40,19 @@ impl Fnv {
     }
 }
 
-/// A stable 64-bit FNV-1a digest of a key's JSON (for chaining keys).
-pub fn digest(value: &serde_json::Value) -> String {
+/// A stable 64-bit FNV-1a digest of a key's JSON (for chaining keys). The JSON is a
+/// `serde_json::Value`'s, whose objects list their fields sorted.
+pub fn digest(key: &impl Serialize) -> String {
     let mut h = Fnv::new();
-    h.update(value.to_string().as_bytes());
+    h.update(key_json(key).to_string().as_bytes());
     h.hex()
+}
+
+/// A key as JSON. Keys are plain records of numbers, strings and sequences, which
+/// always serialize; were one not to, the error text stands in for it (and can match no
+/// stored key).
+fn key_json(key: &impl Serialize) -> serde_json::Value {
+    serde_json::to_value(key).unwrap_or_else(|e| serde_json::Value::String(format!("unserializable key: {e}")))
 }
 
 /// A stable digest of a file's bytes (a checkpoint's weights), so that a stage keyed on
@@ -137,11 +145,12 @@ impl std::fmt::Display for Outcome {
 /// or by any under [`OtherBuilds::Reuse`]); returns the result and how it came to be.
 pub fn stage<T: Serialize + DeserializeOwned>(
     dir: &Path,
-    key: &serde_json::Value,
+    key: &impl Serialize,
     other_builds: OtherBuilds,
     body: impl FnOnce(&Path) -> Result<T>,
 ) -> Result<(T, Outcome)> {
     let manifest = dir.join(MANIFEST);
+    let key = &key_json(key);
     let current = Build::current();
     if let Ok(text) = std::fs::read_to_string(&manifest)
         && let Ok(stored) = serde_json::from_str::<serde_json::Value>(&text)
