@@ -430,6 +430,110 @@ fn stop_cause_name(c: StopCause) -> &'static str {
     }
 }
 
+/// The non-real-time side of a threaded session: operator input in, chunks out, every
+/// record and event to the peripherals and the tally.
+struct SessionWorker<'s, 'p, 'q> {
+    script: &'s WaypointScript,
+    peripherals: Peripherals<'p>,
+    client: &'s mut ClientPorts<'q>,
+    start: JointVector,
+    step_s: f64,
+    period_ns: u64,
+    report: SessionReport,
+    tally: Tally,
+    next_chunk_step: u64,
+    /// The latest tick's time and source: where operator commands apply.
+    last: (u64, Source),
+}
+
+impl SessionWorker<'_, '_, '_> {
+    /// Operator input from LCM and the keyboard: targets to the operator port,
+    /// commands applied.
+    fn operator_input(&mut self) {
+        let p = &mut self.peripherals;
+        let mut commands = Vec::new();
+        if let Some(l) = p.lcm.as_mut() {
+            while let Ok(m) = l.inputs.try_recv() {
+                use crate::lcm::station::OperatorMsg;
+                match m {
+                    OperatorMsg::Target(position) => {
+                        let target = control::OperatorTarget { time_ns: self.last.0, position };
+                        let _ = self.client.operator.enqueue(target);
+                    }
+                    OperatorMsg::Event(kind, detail) => match OperatorCommand::from_lcm(kind, &detail) {
+                        Some(c) => commands.push(c),
+                        None => self.report.operator_marks.push(format!("unknown event {kind} {detail}").trim().into()),
+                    },
+                }
+            }
+        }
+        if let Some(k) = p.keyboard.as_ref() {
+            commands.extend(k.try_iter());
+        }
+        for c in commands {
+            apply_command(c, self.last, self.client, p, &mut self.report);
+        }
+    }
+
+    /// One tick record: to the leader feed, LCM, the recorder and the tally; the next
+    /// chunk when one is due.
+    fn on_record(&mut self, r: &TickRecord) {
+        self.last = (r.time_ns, r.source);
+        let p = &mut self.peripherals;
+        if let Some(l) = p.leader.as_mut() {
+            l.on_tick(r, self.client);
+        }
+        if let Some(l) = p.lcm.as_mut() {
+            l.on_tick(r, self.tally.faults_now(r));
+        }
+        if let Some(rec) = p.recorder.as_mut() {
+            rec.on_tick(r);
+        }
+        if let Some(policy) = p.policy.as_mut() {
+            policy.feed(r, self.client);
+        } else if !self.script.waypoints.is_empty()
+            && r.source == Source::Policy
+            && r.policy_step + 5 >= self.next_chunk_step
+        {
+            let from = r.policy_step + 1;
+            let _ = self.client.policy_chunks.enqueue(self.script.chunk(from, self.step_s, &self.start));
+            self.next_chunk_step = from + 25;
+        }
+        self.tally.record(&mut self.report, r, self.period_ns, self.script.goal());
+    }
+
+    fn on_event(&mut self, e: &control::TimedEvent) {
+        if let Some(rec) = self.peripherals.recorder.as_mut() {
+            rec.on_event(e);
+        }
+        self.tally.event(&mut self.report, e);
+    }
+
+    /// The report once the loop has stopped and everything is drained: the
+    /// peripherals' figures, and the recording's last episode committed (or, between
+    /// evaluation trials, discarded).
+    fn finish(mut self) -> SessionReport {
+        self.tally.finish(&mut self.report);
+        let mut report = self.report;
+        let Peripherals { policy, lcm, recorder, evaluation, .. } = self.peripherals;
+        let evaluation_running = evaluation.as_ref().is_some_and(|e| e.running());
+        report.policy = policy.map(|p| p.requester.stats().clone());
+        report.lcm_published = lcm.map(|l| l.published);
+        report.evaluation = evaluation.map(|e| e.report());
+        if let Some(mut rec) = recorder {
+            match report.evaluation.as_ref().map(|_| evaluation_running) {
+                // Between evaluation trials: nothing to keep.
+                Some(false) => rec.discard(),
+                _ => rec.end_episode(Some(None), "end of the run"),
+            }
+            report.episodes_recorded = Some(rec.committed);
+            report.episodes_dropped = rec.dropped;
+            report.recording_error = rec.error;
+        }
+        report
+    }
+}
+
 /// Runs the loop on this thread (call it after the real-time setup) and everything
 /// else on a second one: feeding `script` as chunks, draining records and events,
 /// `record` (MCAP). They share only the loop's bounded queues. `after_tick` runs on
@@ -438,7 +542,7 @@ fn stop_cause_name(c: StopCause) -> &'static str {
 pub fn run_threaded<R: Robot, P: Pacer>(
     parts: SessionParts<'_, '_, R, P>,
     script: &WaypointScript,
-    mut peripherals: Peripherals<'_>,
+    peripherals: Peripherals<'_>,
     start: JointVector,
     ticks: Option<u64>,
     stop: &AtomicBool,
@@ -446,80 +550,40 @@ pub fn run_threaded<R: Robot, P: Pacer>(
     mut record: impl FnMut(Option<&TickRecord>, Option<&control::TimedEvent>) + Send,
 ) -> SessionReport {
     let SessionParts { cl, client, robot, pacer } = parts;
-    let step_s = cl.settings().chunk_step_ns as f64 * 1e-9;
-    let period = cl.settings().period_ns;
     let loop_done = AtomicBool::new(false);
     let mut late_ticks = 0;
     let mut ran = 0;
     if !script.waypoints.is_empty() || peripherals.policy.is_some() {
         let _ = client.inputs.enqueue(ControlInput::StartPolicy);
     }
+    let mut worker = SessionWorker {
+        script,
+        peripherals,
+        client,
+        start,
+        step_s: cl.settings().chunk_step_ns as f64 * 1e-9,
+        period_ns: cl.settings().period_ns,
+        report: SessionReport::default(),
+        tally: Tally::default(),
+        next_chunk_step: 0,
+        last: (0, Source::Hold),
+    };
     let mut report = std::thread::scope(|s| {
         let loop_done = &loop_done;
         let worker = s.spawn(move || {
-            let mut report = SessionReport::default();
-            let (mut next_chunk_step, mut tally) = (0, Tally::default());
             let mut idle = false;
-            // The latest tick's time and source: where operator commands apply.
-            let mut last = (0u64, Source::Hold);
             loop {
                 let finished = loop_done.load(Ordering::Acquire);
                 let mut any = false;
-                let p = &mut peripherals;
-                let mut commands = Vec::new();
-                if let Some(l) = p.lcm.as_mut() {
-                    while let Ok(m) = l.inputs.try_recv() {
-                        use crate::lcm::station::OperatorMsg;
-                        match m {
-                            OperatorMsg::Target(position) => {
-                                let _ = client.operator.enqueue(control::OperatorTarget { time_ns: last.0, position });
-                            }
-                            OperatorMsg::Event(kind, detail) => match OperatorCommand::from_lcm(kind, &detail) {
-                                Some(c) => commands.push(c),
-                                None => {
-                                    report.operator_marks.push(format!("unknown event {kind} {detail}").trim().into())
-                                }
-                            },
-                        }
-                    }
-                }
-                if let Some(k) = p.keyboard.as_ref() {
-                    commands.extend(k.try_iter());
-                }
-                for c in commands {
-                    apply_command(c, last, client, p, &mut report);
-                }
-                while let Some(r) = client.records.dequeue() {
+                worker.operator_input();
+                while let Some(r) = worker.client.records.dequeue() {
                     any = true;
-                    last = (r.time_ns, r.source);
-                    if let Some(l) = p.leader.as_mut() {
-                        l.on_tick(&r, client);
-                    }
-                    if let Some(l) = p.lcm.as_mut() {
-                        l.on_tick(&r, tally.faults_now(&r));
-                    }
-                    if let Some(rec) = p.recorder.as_mut() {
-                        rec.on_tick(&r);
-                    }
-                    if let Some(policy) = p.policy.as_mut() {
-                        policy.feed(&r, client);
-                    } else if !script.waypoints.is_empty()
-                        && r.source == Source::Policy
-                        && r.policy_step + 5 >= next_chunk_step
-                    {
-                        let from = r.policy_step + 1;
-                        let _ = client.policy_chunks.enqueue(script.chunk(from, step_s, &start));
-                        next_chunk_step = from + 25;
-                    }
-                    tally.record(&mut report, &r, period, script.goal());
+                    worker.on_record(&r);
                     record(Some(&r), None);
                 }
-                while let Some(e) = client.events.dequeue() {
+                while let Some(e) = worker.client.events.dequeue() {
                     any = true;
-                    if let Some(rec) = p.recorder.as_mut() {
-                        rec.on_event(&e);
-                    }
-                    tally.event(&mut report, &e);
+                    worker.on_event(&e);
                     record(None, Some(&e));
                 }
                 if finished && !any {
@@ -531,23 +595,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
                 }
                 std::thread::sleep(std::time::Duration::from_millis(1));
             }
-            tally.finish(&mut report);
-            let Peripherals { policy, lcm, recorder, evaluation, .. } = peripherals;
-            let evaluation_running = evaluation.as_ref().is_some_and(|e| e.running());
-            report.policy = policy.map(|p| p.requester.stats().clone());
-            report.lcm_published = lcm.map(|l| l.published);
-            report.evaluation = evaluation.map(|e| e.report());
-            if let Some(mut rec) = recorder {
-                match report.evaluation.as_ref().map(|_| evaluation_running) {
-                    // Between evaluation trials: nothing to keep.
-                    Some(false) => rec.discard(),
-                    _ => rec.end_episode(Some(None), "end of the run"),
-                }
-                report.episodes_recorded = Some(rec.committed);
-                report.episodes_dropped = rec.dropped;
-                report.recording_error = rec.error;
-            }
-            report
+            worker.finish()
         });
         while !stop.load(Ordering::Relaxed) && ticks.is_none_or(|n| ran < n) {
             let t = pacer.wait_next();

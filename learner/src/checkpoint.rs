@@ -189,7 +189,8 @@ impl PolicyConfig {
             bail!("{}: shape disagrees with its task or camera list", at.display());
         }
         let patch = super::network::PATCH;
-        if self.shape.horizon == 0 || self.shape.image_size < 2 * patch || self.shape.image_size % patch != 0 {
+        if self.shape.horizon == 0 || self.shape.image_size < 2 * patch || !self.shape.image_size.is_multiple_of(patch)
+        {
             bail!(
                 "{}: horizon must be > 0 and the image side a multiple of {patch} px, at least {}",
                 at.display(),

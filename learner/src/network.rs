@@ -216,7 +216,7 @@ impl PolicyNet {
     /// Builds the network's variables under `vb` (`enc1..3`, `fc1`, `fc2`, `out`). The
     /// image side must be a multiple of [`PATCH`].
     pub fn new(vb: VarBuilder<'_>, shape: &NetShape, device: &Device) -> Result<PolicyNet> {
-        if shape.image_size % PATCH != 0 || shape.image_size < 2 * PATCH {
+        if !shape.image_size.is_multiple_of(PATCH) || shape.image_size < 2 * PATCH {
             return Err(candle_core::Error::Msg(format!(
                 "image size {} px must be a multiple of {PATCH} and at least {}",
                 shape.image_size,

@@ -107,7 +107,7 @@ impl Samples {
 
 /// Box-filters an RGB image (HWC) to `size` x `size` and writes it CHW into `out`.
 pub fn downsample_chw(rgb: &[u8], height: usize, width: usize, size: usize, out: &mut [u8]) {
-    if size > 0 && height % size == 0 && width % size == 0 && rgb.len() >= height * width * 3 {
+    if size > 0 && height.is_multiple_of(size) && width.is_multiple_of(size) && rgb.len() >= height * width * 3 {
         return downsample_by_whole_blocks(rgb, width, height / size, width / size, size, out);
     }
     for oy in 0..size {

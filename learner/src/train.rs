@@ -2,7 +2,7 @@
 //! targets, as ACT), seeded, checkpointed after every epoch, resumable, and able to
 //! start from a previous round's checkpoint as the paper's rounds do.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -214,6 +214,144 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
     out
 }
 
+/// A checkpoint being trained: its model, its optimizer and the samples it trains on.
+type Started = (Model, Adam, Samples);
+
+/// Opens the checkpoint in `paths` to continue it: the same datasets and settings, or
+/// an error naming what differs.
+fn resume(options: &TrainOptions, paths: &CheckpointPaths) -> Result<Started> {
+    let model = Model::load(&paths.dir)?;
+    let wanted: Vec<String> = options.datasets.iter().map(|d| d.display().to_string()).collect();
+    if model.config.datasets != wanted {
+        bail!(
+            "{} was trained on {:?}, not {:?}: resume with the same datasets",
+            paths.dir.display(),
+            model.config.datasets,
+            wanted
+        );
+    }
+    let differing = differing_settings(&model.config, options);
+    if !differing.is_empty() {
+        bail!(
+            "{} was trained with other settings ({}): resume with the checkpoint's, or train into another --out",
+            paths.dir.display(),
+            differing.join("; ")
+        );
+    }
+    let mut adam = Adam::new(&model.vars, model.config.lr)?;
+    adam.load(&paths.optimizer()).with_context(|| format!("{}", paths.optimizer().display()))?;
+    // Every setting that shapes the samples matched above, so `options` reads them as
+    // the checkpoint was trained.
+    let data = read_all(options, Some(&model.config.tasks))?;
+    Ok((model, adam, data))
+}
+
+/// A fine-tune must keep what its start's head was fitted to: the time input, the
+/// keypoint gain and absolute or delta actions.
+fn check_init(init: &PolicyConfig, dir: &Path, options: &TrainOptions) -> Result<()> {
+    let policy = options.kind == ModelKind::Policy;
+    if policy && init.shape.time_input != options.time_input {
+        let fix = if init.shape.time_input {
+            "reads the time as an input: pass --time-input to fine-tune it"
+        } else {
+            "does not read the time: fine-tune it without --time-input"
+        };
+        bail!("{} {fix}", dir.display());
+    }
+    if init.shape.keypoint_gain != options.keypoint_gain {
+        bail!(
+            "{} was trained with --keypoint-gain {}: pass it to fine-tune it (its head is fitted to that scale)",
+            dir.display(),
+            init.shape.keypoint_gain
+        );
+    }
+    if policy && init.delta_actions != options.delta_actions {
+        let fix = if init.delta_actions { "pass --delta-actions" } else { "leave out --delta-actions" };
+        bail!(
+            "{} predicts {} actions: {fix} to fine-tune it",
+            dir.display(),
+            if init.delta_actions { "delta" } else { "absolute" }
+        );
+    }
+    Ok(())
+}
+
+/// The configuration of a new checkpoint for `options` on `data`, from `init`'s
+/// normalisation when it fine-tunes one.
+fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig>) -> PolicyConfig {
+    let value = options.kind == ModelKind::Value;
+    let shape = NetShape {
+        image_size: options.image_size,
+        cameras: options.cameras.len(),
+        keypoints: options.keypoints,
+        tasks: data.tasks.len(),
+        action_dim: ROBOT_DOF,
+        horizon: options.horizon,
+        hidden: options.hidden,
+        value_head: value,
+        time_input: options.time_input || value,
+        per_camera: options.per_camera,
+        keypoint_gain: options.keypoint_gain,
+    };
+    // A fine-tune keeps its start's normalisation: the weights were fitted to it.
+    let (state_norm, action_norm) = match init {
+        Some(c) => (c.state_norm.clone(), c.action_norm.clone()),
+        None => (Normalizer::fit(&data.states, ROBOT_DOF, 1e-2), Normalizer::fit(&data.actions, ROBOT_DOF, 1e-2)),
+    };
+    PolicyConfig {
+        format: FORMAT.into(),
+        version: VERSION,
+        kind: options.kind,
+        value_horizon: if value { options.value_horizon.max(1) } else { 0 },
+        shape,
+        cameras: options.cameras.clone(),
+        tasks: data.tasks.clone(),
+        fps: 50,
+        state_norm,
+        action_norm,
+        seed: options.seed,
+        lr: options.lr,
+        batch: options.batch,
+        stride: options.stride,
+        shift_px: options.shift_px,
+        shift_cameras: options.shift_cameras,
+        state_noise: options.state_noise,
+        // A value model has no gripper terms to weigh.
+        gripper_weight: if value { 1.0 } else { options.gripper_weight },
+        lr_schedule: options.lr_schedule,
+        delta_actions: options.delta_actions && !value,
+        planned_epochs: options.epochs,
+        datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),
+        init: options.init.as_ref().map(|d| d.display().to_string()),
+        history: Vec::new(),
+    }
+}
+
+/// A new checkpoint in `paths`, from scratch or from `options.init`'s weights.
+fn start(options: &TrainOptions, paths: &CheckpointPaths) -> Result<Started> {
+    let init = match &options.init {
+        Some(dir) => {
+            let c = CheckpointPaths { dir: dir.clone() }.read_config()?;
+            check_init(&c, dir, options)?;
+            Some(c)
+        }
+        None => None,
+    };
+    let data = read_all(options, init.as_ref().map(|c| c.tasks.as_slice()))?;
+    if data.is_empty() {
+        bail!("the datasets hold no frame to train on");
+    }
+    let config = new_config(options, &data, init.as_ref());
+    config.check(&paths.config())?;
+    let mut model = Model::new(config)?;
+    if let Some(dir) = &options.init {
+        model.load_weights(dir)?;
+    }
+    std::fs::create_dir_all(&paths.dir).with_context(|| format!("{}", paths.dir.display()))?;
+    let adam = Adam::new(&model.vars, options.lr)?;
+    Ok((model, adam, data))
+}
+
 /// Trains (or resumes) and writes the checkpoint after every epoch.
 pub fn train(options: &TrainOptions) -> Result<TrainReport> {
     let paths = CheckpointPaths { dir: options.out.clone() };
@@ -222,125 +360,7 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
     if exists && !options.resume {
         bail!("{} already holds a checkpoint: pass --resume to continue it, or another --out", paths.dir.display());
     }
-    let (mut model, mut adam, data) = if exists {
-        let model = Model::load(&paths.dir)?;
-        let wanted: Vec<String> = options.datasets.iter().map(|d| d.display().to_string()).collect();
-        if model.config.datasets != wanted {
-            bail!(
-                "{} was trained on {:?}, not {:?}: resume with the same datasets",
-                paths.dir.display(),
-                model.config.datasets,
-                wanted
-            );
-        }
-        let differing = differing_settings(&model.config, options);
-        if !differing.is_empty() {
-            bail!(
-                "{} was trained with other settings ({}): resume with the checkpoint's, or train into another --out",
-                paths.dir.display(),
-                differing.join("; ")
-            );
-        }
-        let mut adam = Adam::new(&model.vars, model.config.lr)?;
-        adam.load(&paths.optimizer()).with_context(|| format!("{}", paths.optimizer().display()))?;
-        // Every setting that shapes the samples matched above, so `options` reads them as
-        // the checkpoint was trained.
-        let data = read_all(options, Some(&model.config.tasks))?;
-        (model, adam, data)
-    } else {
-        let init = match &options.init {
-            Some(dir) => Some(CheckpointPaths { dir: dir.clone() }.read_config()?),
-            None => None,
-        };
-        if let (Some(c), Some(dir)) = (&init, &options.init)
-            && options.kind == ModelKind::Policy
-            && c.shape.time_input != options.time_input
-        {
-            let fix = if c.shape.time_input {
-                "reads the time as an input: pass --time-input to fine-tune it"
-            } else {
-                "does not read the time: fine-tune it without --time-input"
-            };
-            bail!("{} {fix}", dir.display());
-        }
-        if let (Some(c), Some(dir)) = (&init, &options.init)
-            && c.shape.keypoint_gain != options.keypoint_gain
-        {
-            bail!(
-                "{} was trained with --keypoint-gain {}: pass it to fine-tune it (its head is fitted to that scale)",
-                dir.display(),
-                c.shape.keypoint_gain
-            );
-        }
-        if let (Some(c), Some(dir)) = (&init, &options.init)
-            && options.kind == ModelKind::Policy
-            && c.delta_actions != options.delta_actions
-        {
-            let fix = if c.delta_actions { "pass --delta-actions" } else { "leave out --delta-actions" };
-            bail!(
-                "{} predicts {} actions: {fix} to fine-tune it",
-                dir.display(),
-                if c.delta_actions { "delta" } else { "absolute" }
-            );
-        }
-        let data = read_all(options, init.as_ref().map(|c| c.tasks.as_slice()))?;
-        if data.is_empty() {
-            bail!("the datasets hold no frame to train on");
-        }
-        let shape = NetShape {
-            image_size: options.image_size,
-            cameras: options.cameras.len(),
-            keypoints: options.keypoints,
-            tasks: data.tasks.len(),
-            action_dim: ROBOT_DOF,
-            horizon: options.horizon,
-            hidden: options.hidden,
-            value_head: options.kind == ModelKind::Value,
-            time_input: options.time_input || options.kind == ModelKind::Value,
-            per_camera: options.per_camera,
-            keypoint_gain: options.keypoint_gain,
-        };
-        // A fine-tune keeps its start's normalisation: the weights were fitted to it.
-        let (state_norm, action_norm) = match &init {
-            Some(c) => (c.state_norm.clone(), c.action_norm.clone()),
-            None => (Normalizer::fit(&data.states, ROBOT_DOF, 1e-2), Normalizer::fit(&data.actions, ROBOT_DOF, 1e-2)),
-        };
-        let config = PolicyConfig {
-            format: FORMAT.into(),
-            version: VERSION,
-            kind: options.kind,
-            value_horizon: if options.kind == ModelKind::Value { options.value_horizon.max(1) } else { 0 },
-            shape,
-            cameras: options.cameras.clone(),
-            tasks: data.tasks.clone(),
-            fps: 50,
-            state_norm,
-            action_norm,
-            seed: options.seed,
-            lr: options.lr,
-            batch: options.batch,
-            stride: options.stride,
-            shift_px: options.shift_px,
-            shift_cameras: options.shift_cameras,
-            state_noise: options.state_noise,
-            // A value model has no gripper terms to weigh.
-            gripper_weight: if options.kind == ModelKind::Value { 1.0 } else { options.gripper_weight },
-            lr_schedule: options.lr_schedule,
-            delta_actions: options.delta_actions && options.kind == ModelKind::Policy,
-            planned_epochs: options.epochs,
-            datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),
-            init: options.init.as_ref().map(|d| d.display().to_string()),
-            history: Vec::new(),
-        };
-        config.check(&paths.config())?;
-        let mut model = Model::new(config)?;
-        if let Some(dir) = &options.init {
-            model.load_weights(dir)?;
-        }
-        std::fs::create_dir_all(&paths.dir).with_context(|| format!("{}", paths.dir.display()))?;
-        let adam = Adam::new(&model.vars, options.lr)?;
-        (model, adam, data)
-    };
+    let (mut model, mut adam, data) = if exists { resume(options, &paths)? } else { start(options, &paths)? };
     let read_seconds = t_read.elapsed().as_secs_f64();
     let done = model.config.history.len() as u32;
     let mut trained = 0;

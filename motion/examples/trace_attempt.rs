@@ -16,7 +16,7 @@ struct Trace {
 
 impl TickObserver for Trace {
     fn observe(&mut self, twin: &Twin, record: &control::TickRecord, step: usize) -> Result<(), ObserverError> {
-        if step % 25 == 0 && record.state.time_ns % 20_000_000 == 0 {
+        if step.is_multiple_of(25) && record.state.time_ns.is_multiple_of(20_000_000) {
             let o = twin.object_pose(self.source).translation.vector;
             let q = sim_twin::Station::arm_joints(&record.state.position, self.arm);
             let tcp = twin.station().mount(self.arm) * twin.station().model.forward_kinematics(&q, 0.0).tcp;

@@ -104,7 +104,7 @@ impl Execution<'_, '_> {
     /// One 50 Hz step: a new chunk every 25 steps (past the end, holding the last
     /// target), then the step's ticks, each drained and shown to the observer.
     fn run_step(&mut self, twin: &mut Twin, step: usize, observer: &mut dyn TickObserver) -> Result<(), ExecError> {
-        if step % 25 == 0 {
+        if step.is_multiple_of(25) {
             let (program, last) = (self.program, self.last);
             let targets: [JointVector; MAX_CHUNK_LEN] = std::array::from_fn(|i| {
                 let clean = program.steps.get(step + i).copied().unwrap_or(last);

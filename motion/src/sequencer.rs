@@ -184,6 +184,33 @@ fn fallbacks(pose: &Isometry3<f64>, broad: bool) -> Vec<Isometry3<f64>> {
 /// A segment before timing: which, joint path, gripper opening, carrying, joint-space.
 type Draft = (Segment, Vec<[f64; 6]>, f64, bool, bool);
 
+/// A program's waypoints re-grounded to where its objects are now.
+struct Regrounded<'p> {
+    program: &'p Program,
+    source_now: Isometry3<f64>,
+    target_now: Isometry3<f64>,
+    source_name: String,
+}
+
+impl Regrounded<'_> {
+    /// The tool pose of waypoint `role`, on the object it is anchored to.
+    fn tool(&self, role: Role) -> Option<Isometry3<f64>> {
+        self.program
+            .waypoint(role)
+            .map(|w| w.reground(if w.anchor == Anchor::Source { &self.source_now } else { &self.target_now }))
+    }
+
+    /// [`Self::tool`], or unreachable when the program has no such waypoint.
+    fn need(&self, role: Role) -> Result<Isometry3<f64>, SequenceError> {
+        self.tool(role).ok_or(SequenceError::Unreachable(role))
+    }
+
+    /// Where the object is when the tool is at `tcp` with the program's grasp.
+    fn object_at(&self, tcp: &Isometry3<f64>) -> Isometry3<f64> {
+        tcp * self.program.grasp.tcp_in_object.inverse()
+    }
+}
+
 /// What sequencing needs of the world.
 pub struct Sequencer<'a> {
     /// Planning model (loop joint limits).
@@ -319,25 +346,36 @@ impl Sequencer<'_> {
         if let Some(path) = retreat {
             segments.push((Segment::Retreat, path, 1.0, false, false));
         }
-        let source_now = twin.object_pose(program.task.source);
-        let target_now = twin.object_pose(program.task.target);
-        let source_name = twin.scene().spec.objects[program.task.source].name.clone();
-        let tool = |role: Role| {
-            program
-                .waypoint(role)
-                .map(|w| w.reground(if w.anchor == Anchor::Source { &source_now } else { &target_now }))
+        let scene = Regrounded {
+            program,
+            source_now: twin.object_pose(program.task.source),
+            target_now: twin.object_pose(program.task.target),
+            source_name: twin.scene().spec.objects[program.task.source].name.clone(),
         };
-        let need = |role: Role| tool(role).ok_or(SequenceError::Unreachable(role));
-        let home_q: [f64; 6] = sim_twin::Station::arm_joints(&self.home, arm);
-        let own = [source_name.as_str()];
+        let q_grasp = self.pick(&scene, q_now, &mut segments)?;
+        let q_place = self.carry(&scene, &q_grasp, &mut segments)?;
+        let place_tcp = scene.need(Role::Place)?;
+        self.retract_and_home(&scene, &place_tcp, &q_place, &mut segments)?;
+        let place_pose = scene.object_at(&place_tcp);
+        let mut timed = self.time(arm, segments, program.grasp.tcp_in_object, place_pose);
+        timed.lift_m = program.grasp.lift;
+        Ok(timed)
+    }
 
-        // Pick side, anchored at the source.
-        let grasp = need(Role::Grasp)?;
+    /// Pick side, anchored at the source: to the pre-grasp, the straight approach and
+    /// the close. Returns the joints at the grasp.
+    fn pick(
+        &self,
+        scene: &Regrounded<'_>,
+        q_now: &[f64; 6],
+        segments: &mut Vec<Draft>,
+    ) -> Result<[f64; 6], SequenceError> {
+        let grasp = scene.need(Role::Grasp)?;
         // Route contraction: when the straight approach has no continuous joint path, a
         // shorter one (the pre-grasp moved towards the grasp) may.
         // Said as unreachable when no contraction's pre-grasp has an IK solution (a grasp
         // re-grounded to a toppled object), not as a crooked approach.
-        let stored_pre = need(Role::PreGrasp)?;
+        let stored_pre = scene.need(Role::PreGrasp)?;
         let mut reached = false;
         let (q_pre, down) = CONTRACTIONS
             .iter()
@@ -353,6 +391,7 @@ impl Sequencer<'_> {
                 SequenceError::Unreachable(Role::PreGrasp)
             })?;
         let q_grasp = *down.last().unwrap_or(&q_pre);
+        let arm = scene.program.arm;
         segments.push((
             Segment::ToPreGrasp,
             self.transit(self.world, arm, q_now, &q_pre, Segment::ToPreGrasp, 1.0, &[])?,
@@ -362,14 +401,25 @@ impl Sequencer<'_> {
         ));
         segments.push((Segment::Approach, down, 1.0, false, false));
         segments.push((Segment::Close, vec![q_grasp], 0.0, true, false));
+        Ok(q_grasp)
+    }
 
-        // The object route, from the grasp (the object where it is now) to the place
-        // (re-grounded to the target): lift, bypass, pre-place, place.
-        let object_at = |tcp: &Isometry3<f64>| tcp * program.grasp.tcp_in_object.inverse();
-        let mut keys = vec![(Role::Grasp, object_at(&grasp))];
+    /// The object route, from the grasp (the object where it is now) to the place
+    /// (re-grounded to the target): lift, transport to the pre-place, descent and
+    /// release, each contracted where the stored one has no straight path. Returns the
+    /// joints at the place.
+    fn carry(
+        &self,
+        scene: &Regrounded<'_>,
+        q_grasp: &[f64; 6],
+        segments: &mut Vec<Draft>,
+    ) -> Result<[f64; 6], SequenceError> {
+        let (program, arm) = (scene.program, scene.program.arm);
+        let own = [scene.source_name.as_str()];
+        let mut keys = vec![(Role::Grasp, scene.object_at(&scene.need(Role::Grasp)?))];
         for role in [Role::Lift, Role::Bypass, Role::PrePlace, Role::Place] {
-            if let Some(t) = tool(role) {
-                keys.push((role, object_at(&t)));
+            if let Some(t) = scene.tool(role) {
+                keys.push((role, scene.object_at(&t)));
             }
         }
         let dense = |keys: &[(Role, Isometry3<f64>)], a: usize, b: usize| -> Vec<Isometry3<f64>> {
@@ -389,11 +439,11 @@ impl Sequencer<'_> {
                 let lift = keys[0].1.lerp_slerp(&stored_lift, *f);
                 let tools =
                     routes::project_grasp(&routes::densify_segment(&keys[0].1, &lift), &program.grasp.tcp_in_object);
-                Some((lift, self.straight(&tools, &q_grasp)?))
+                Some((lift, self.straight(&tools, q_grasp)?))
             })
             .ok_or(SequenceError::NotStraight(Segment::Lift))?;
         keys[i_lift].1 = lift_pose;
-        let q_lift = *up.last().unwrap_or(&q_grasp);
+        let q_lift = *up.last().unwrap_or(q_grasp);
         segments.push((Segment::Lift, up, 0.0, true, false));
         // A lower pre-place when the carry to the stored one has no straight path.
         let stored_pre_place = keys[i_pre].1;
@@ -408,20 +458,19 @@ impl Sequencer<'_> {
         let (carry, joint_space) = match self.straight(&dense(&keys, i_lift, i_pre), &q_lift) {
             Some(path) => (path, false),
             None => {
-                let q_pre_place = self.solve(&need(Role::PrePlace)?, &q_lift, Role::PrePlace)?;
+                let q_pre_place = self.solve(&scene.need(Role::PrePlace)?, &q_lift, Role::PrePlace)?;
                 (self.transit(self.world, arm, &q_lift, &q_pre_place, Segment::Transport, 0.0, &own)?, true)
             }
         };
         let q_pre_place = *carry.last().unwrap_or(&q_lift);
         segments.push((Segment::Transport, carry, 0.0, true, joint_space));
-        let place_path = self.straight(&dense(&keys, i_pre, i_place), &q_pre_place);
-        let place_path = match place_path {
+        let place_path = match self.straight(&dense(&keys, i_pre, i_place), &q_pre_place) {
             Some(p) => p,
             None => {
                 // Tight planar fallback for the place: the descent from a shifted pre-place.
-                let place = need(Role::Place)?;
+                let place = scene.need(Role::Place)?;
                 let q_place = self.solve(&place, &q_pre_place, Role::Place)?;
-                self.straight(&[need(Role::PrePlace)?, place], &q_place)
+                self.straight(&[scene.need(Role::PrePlace)?, place], &q_place)
                     .filter(|p| p.len() == 2)
                     .map(|_| vec![q_pre_place, q_place])
                     .ok_or(SequenceError::NotStraight(Segment::Descend))?
@@ -430,24 +479,36 @@ impl Sequencer<'_> {
         let q_place = *place_path.last().unwrap_or(&q_pre_place);
         segments.push((Segment::Descend, place_path, 0.0, true, false));
         segments.push((Segment::Release, vec![q_place], 1.0, false, false));
-        let place_tcp = need(Role::Place)?;
-        let stored_retract = need(Role::Retract)?;
-        // Straight up if the arm can (contracted if need be); else any free way there.
+        Ok(q_place)
+    }
+
+    /// Straight up from the place if the arm can (contracted if need be), else any free
+    /// way there; then home through the scene with the object where it was put.
+    fn retract_and_home(
+        &self,
+        scene: &Regrounded<'_>,
+        place_tcp: &Isometry3<f64>,
+        q_place: &[f64; 6],
+        segments: &mut Vec<Draft>,
+    ) -> Result<(), SequenceError> {
+        let arm = scene.program.arm;
+        let own = [scene.source_name.as_str()];
+        let stored_retract = scene.need(Role::Retract)?;
         let straight_up = CONTRACTIONS.iter().find_map(|f| {
             let up = place_tcp.lerp_slerp(&stored_retract, *f);
-            self.straight(&routes::densify_segment(&place_tcp, &up), &q_place)
+            self.straight(&routes::densify_segment(place_tcp, &up), q_place)
         });
         let (back, joint_space) = match straight_up {
             Some(path) => (path, false),
             None => {
-                let q_up = self.solve(&stored_retract, &q_place, Role::Retract)?;
-                (self.transit(self.world, arm, &q_place, &q_up, Segment::Retract, 1.0, &own)?, true)
+                let q_up = self.solve(&stored_retract, q_place, Role::Retract)?;
+                (self.transit(self.world, arm, q_place, &q_up, Segment::Retract, 1.0, &own)?, true)
             }
         };
-        let q_retract = *back.last().unwrap_or(&q_place);
+        let q_retract = *back.last().unwrap_or(q_place);
         segments.push((Segment::Retract, back, 1.0, false, joint_space));
-        // Home through the scene with the object where it was put.
-        let placed = self.world.with_moved(&source_name, &source_now, &object_at(&place_tcp));
+        let home_q: [f64; 6] = sim_twin::Station::arm_joints(&self.home, arm);
+        let placed = self.world.with_moved(&scene.source_name, &scene.source_now, &scene.object_at(place_tcp));
         segments.push((
             Segment::Home,
             self.transit(&placed, arm, &q_retract, &home_q, Segment::Home, 1.0, &[])?,
@@ -456,11 +517,7 @@ impl Sequencer<'_> {
             false,
         ));
         segments.push((Segment::Settle, vec![home_q], 1.0, false, false));
-
-        let place_pose = object_at(&place_tcp);
-        let mut timed = self.time(arm, segments, program.grasp.tcp_in_object, place_pose);
-        timed.lift_m = program.grasp.lift;
-        Ok(timed)
+        Ok(())
     }
 
     /// Samples every segment at 50 Hz into 14-joint targets.

@@ -204,7 +204,7 @@ pub fn run(options: &RecordBenchOptions) -> BenchResult<RecordBenchReport> {
             writer.flush()?;
             Ok((episodes, written, cpu_seconds(libc::RUSAGE_THREAD)))
         });
-        writer_thread.join().map_err(|_| format!("the writer thread panicked"))?
+        writer_thread.join().map_err(|_| "the writer thread panicked")?
     })?;
     let wall = t0.elapsed().as_secs_f64();
     let process_cpu = cpu_seconds(libc::RUSAGE_SELF) - cpu0;

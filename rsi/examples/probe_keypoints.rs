@@ -47,7 +47,7 @@ fn main() -> Result<()> {
     let episodes: u64 = rest.first().map_or(Ok(200), |s| s.parse()).context("episodes")?;
     let seed: u64 = rest.get(1).map_or(Ok(0), |s| s.parse()).context("eval seed")?;
     let at: u64 = rest.get(2).map_or(Ok(0), |s| s.parse()).context("step")?;
-    if at % 10 != 0 {
+    if !at.is_multiple_of(10) {
         bail!("step: {at} is not a request step, expected a multiple of 10");
     }
     if episodes < 10 {

@@ -113,7 +113,7 @@ fn main() -> Result<()> {
             let tilt = (pose.rotation * Vector3::z()).z.clamp(-1.0, 1.0).acos().to_degrees();
             let just_tipped = tilt > 10.0 && !tipped;
             tipped |= tilt > 10.0;
-            if step % 25 == 0 || just_tipped {
+            if step.is_multiple_of(25) || just_tipped {
                 println!("    t {:5.2} s  {}", step as f64 / 50.0, where_things_are(twin, source, tilt));
             }
         };

@@ -254,7 +254,7 @@ impl Rollout<'_> {
         judge: Option<&mut ExternalJudge>,
         step: u64,
     ) -> Result<()> {
-        if step % 10 != 0 || step == 0 {
+        if !step.is_multiple_of(10) || step == 0 {
             return Ok(());
         }
         let time_s = step as f64 / POLICY_RATE_HZ;

@@ -107,7 +107,7 @@ impl ActiveCorrection {
     /// of the current plan), steps counted from the accepted gate; past the end it
     /// holds the last target.
     pub fn chunk_at(&self, r: usize) -> Option<ActionChunk> {
-        if r < self.chunks_from || (r - self.chunks_from) % RESEND_STEPS != 0 || r >= self.steps.len() {
+        if r < self.chunks_from || !(r - self.chunks_from).is_multiple_of(RESEND_STEPS) || r >= self.steps.len() {
             return None;
         }
         let last = *self.steps.last()?;

@@ -185,7 +185,7 @@ impl McapSink {
 
     /// Object poses on the first tick of every policy step, the camera on every fifth step.
     fn after_tick(&mut self, twin: &Twin, tick: u64, ticks_per_step: u64, now_ns: u64) -> Result<()> {
-        if tick % ticks_per_step == 0 {
+        if tick.is_multiple_of(ticks_per_step) {
             let objects: Vec<(String, [f64; 3], [f64; 4])> = (0..twin.scene().spec.objects.len())
                 .map(|i| {
                     let p = twin.object_pose(i);
@@ -195,7 +195,7 @@ impl McapSink {
                 .collect();
             self.log.log_objects(now_ns, &objects)?;
         }
-        if tick % (5 * ticks_per_step) == 0 {
+        if tick.is_multiple_of(5 * ticks_per_step) {
             let png = png_bytes(&render(twin, &self.renderer, &self.cam)?)?;
             self.log.log_image(self.cam.name.as_str(), now_ns, "png", &png)?;
         }

@@ -268,7 +268,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
             control::MAX_CHUNK_LEN
         );
     }
-    if !(8..=256).contains(&args.image_size) || args.image_size % learner::network::PATCH != 0 {
+    if !(8..=256).contains(&args.image_size) || !args.image_size.is_multiple_of(learner::network::PATCH) {
         bail!("--image-size: {} is invalid, expected a multiple of 4 in 8..=256 px", args.image_size);
     }
     if !(args.lr.is_finite() && args.lr > 0.0) {

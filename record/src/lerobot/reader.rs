@@ -101,27 +101,125 @@ fn i64_column(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<i64>> 
     Ok(a.iter().map(|v| v.unwrap_or(-1)).collect())
 }
 
+/// Reads and checks `meta/info.json`: a v3.0 dataset with a frame rate and the index
+/// features every frame has.
+fn read_info(root: &Path) -> Result<Info> {
+    let info_path = root.join("meta/info.json");
+    let text = std::fs::read_to_string(&info_path).map_err(|e| RecordError::io(&info_path, e))?;
+    let info: Info = serde_json::from_str(&text)
+        .map_err(|e| RecordError::invalid(&info_path, format!("not a LeRobot info.json: {e}")))?;
+    if info.codebase_version != "v3.0" {
+        return Err(RecordError::invalid(
+            &info_path,
+            format!("codebase_version `{}`, expected `v3.0`", info.codebase_version),
+        ));
+    }
+    if info.fps == 0 {
+        return Err(RecordError::invalid(&info_path, "fps must be > 0"));
+    }
+    for required in ["timestamp", "frame_index", "episode_index", "index", "task_index"] {
+        if !info.features.contains_key(required) {
+            return Err(RecordError::invalid(&info_path, format!("features lack `{required}`")));
+        }
+    }
+    Ok(info)
+}
+
+/// The video columns of an episodes table, one per video feature: the chunk, the file
+/// and the span in it of every row.
+fn video_columns(batch: &RecordBatch, info: &Info, path: &Path) -> Result<Vec<VideoColumns>> {
+    let f64s = |name: &str| {
+        batch.column_by_name(name).and_then(|c| c.as_primitive_opt::<Float64Type>().map(|a| a.values().to_vec()))
+    };
+    let mut spans: Vec<VideoColumns> = Vec::new();
+    for (key, f) in &info.features {
+        if f.get("dtype").and_then(|d| d.as_str()) != Some("video") {
+            continue;
+        }
+        let col = |p: &str| format!("videos/{key}/{p}");
+        let chunk = i64_column(batch, &col("chunk_index"), path)?;
+        let file = i64_column(batch, &col("file_index"), path)?;
+        let from = f64s(&col("from_timestamp"))
+            .ok_or_else(|| RecordError::invalid(path, format!("no float64 column `{}`", col("from_timestamp"))))?;
+        let to = f64s(&col("to_timestamp"))
+            .ok_or_else(|| RecordError::invalid(path, format!("no float64 column `{}`", col("to_timestamp"))))?;
+        spans.push((key.clone(), chunk, file, from, to));
+    }
+    Ok(spans)
+}
+
+/// The rows of one record batch of an episodes table (`path`) as episodes of the
+/// dataset at `root`; our own columns (ids, sources, resets, events) where they exist.
+fn episode_rows(batch: &RecordBatch, info: &Info, root: &Path, path: &Path) -> Result<Vec<EpisodeRow>> {
+    let idx = i64_column(batch, "episode_index", path)?;
+    let len = i64_column(batch, "length", path)?;
+    let chunk = i64_column(batch, "data/chunk_index", path)?;
+    let file = i64_column(batch, "data/file_index", path)?;
+    let from = i64_column(batch, "dataset_from_index", path)?;
+    let to = i64_column(batch, "dataset_to_index", path)?;
+    let tasks_col = batch.column_by_name("tasks").ok_or_else(|| RecordError::invalid(path, "no column `tasks`"))?;
+    let tasks =
+        tasks_col.as_list_opt::<i32>().ok_or_else(|| RecordError::invalid(path, "column `tasks` is not a list"))?;
+    let ids = string_column(batch, "episode_id");
+    let sources = string_column(batch, "data_source");
+    let configs = string_column(batch, "config_id");
+    let scenes = string_column(batch, "scene");
+    let resets = string_column(batch, "reset");
+    let event_lists = string_column(batch, "events");
+    let rounds = i64_column(batch, "round", path).ok();
+    let seeds = i64_column(batch, "seed", path).ok();
+    let success = batch.column_by_name("success").and_then(|c| c.as_boolean_opt().cloned());
+    let spans = video_columns(batch, info, path)?;
+    let mut rows = Vec::with_capacity(batch.num_rows());
+    for r in 0..batch.num_rows() {
+        let t = tasks.value(r);
+        let names: Vec<String> = match t.as_string_opt::<i32>() {
+            Some(s) => s.iter().flatten().map(str::to_string).collect(),
+            None => {
+                t.as_string_opt::<i64>().map(|s| s.iter().flatten().map(str::to_string).collect()).unwrap_or_default()
+            }
+        };
+        let pick = |v: &Option<Vec<String>>| v.as_ref().map(|v| v[r].clone()).unwrap_or_default();
+        let meta = EpisodeMeta {
+            task: names.first().cloned().unwrap_or_default(),
+            scene: pick(&scenes),
+            config_id: pick(&configs),
+            seed: seeds.as_ref().map_or(0, |v| v[r] as u64),
+            round: rounds.as_ref().map_or(0, |v| v[r] as u32),
+            data_source: data_source(&pick(&sources)),
+            success: success.as_ref().and_then(|b| if b.is_null(r) { None } else { Some(b.value(r)) }),
+            episode_id: ids.as_ref().map(|v| v[r].clone()).unwrap_or_else(|| format!("{}#{}", root.display(), idx[r])),
+            reset: resets.as_ref().and_then(|v| serde_json::from_str(&v[r]).ok()).unwrap_or_default(),
+            events: event_lists.as_ref().and_then(|v| serde_json::from_str(&v[r]).ok()).unwrap_or_default(),
+        };
+        rows.push(EpisodeRow {
+            meta,
+            index: idx[r] as u64,
+            tasks: names,
+            length: len[r] as u64,
+            chunk: chunk[r] as u64,
+            file: file[r] as u64,
+            from: from[r] as u64,
+            to: to[r] as u64,
+            videos: spans
+                .iter()
+                .map(|(key, c, f, a, b)| VideoSpan {
+                    key: key.clone(),
+                    chunk: c[r] as u64,
+                    file: f[r] as u64,
+                    from_s: a[r],
+                    to_s: b[r],
+                })
+                .collect(),
+        });
+    }
+    Ok(rows)
+}
+
 impl Dataset {
     /// Opens a dataset: reads `meta/info.json` and `meta/episodes`, with errors naming the file.
     pub fn open(root: &Path) -> Result<Dataset> {
-        let info_path = root.join("meta/info.json");
-        let text = std::fs::read_to_string(&info_path).map_err(|e| RecordError::io(&info_path, e))?;
-        let info: Info = serde_json::from_str(&text)
-            .map_err(|e| RecordError::invalid(&info_path, format!("not a LeRobot info.json: {e}")))?;
-        if info.codebase_version != "v3.0" {
-            return Err(RecordError::invalid(
-                &info_path,
-                format!("codebase_version `{}`, expected `v3.0`", info.codebase_version),
-            ));
-        }
-        if info.fps == 0 {
-            return Err(RecordError::invalid(&info_path, "fps must be > 0"));
-        }
-        for required in ["timestamp", "frame_index", "episode_index", "index", "task_index"] {
-            if !info.features.contains_key(required) {
-                return Err(RecordError::invalid(&info_path, format!("features lack `{required}`")));
-            }
-        }
+        let info = read_info(root)?;
         let mut episodes = Vec::new();
         if info.total_episodes > 0 {
             let dir = root.join("meta/episodes");
@@ -129,97 +227,7 @@ impl Dataset {
             files.sort();
             for path in files {
                 for batch in read_parquet(&path)? {
-                    let idx = i64_column(&batch, "episode_index", &path)?;
-                    let len = i64_column(&batch, "length", &path)?;
-                    let chunk = i64_column(&batch, "data/chunk_index", &path)?;
-                    let file = i64_column(&batch, "data/file_index", &path)?;
-                    let from = i64_column(&batch, "dataset_from_index", &path)?;
-                    let to = i64_column(&batch, "dataset_to_index", &path)?;
-                    let tasks_col = batch
-                        .column_by_name("tasks")
-                        .ok_or_else(|| RecordError::invalid(&path, "no column `tasks`"))?;
-                    let tasks = tasks_col
-                        .as_list_opt::<i32>()
-                        .ok_or_else(|| RecordError::invalid(&path, "column `tasks` is not a list"))?;
-                    let ids = string_column(&batch, "episode_id");
-                    let sources = string_column(&batch, "data_source");
-                    let configs = string_column(&batch, "config_id");
-                    let scenes = string_column(&batch, "scene");
-                    let resets = string_column(&batch, "reset");
-                    let event_lists = string_column(&batch, "events");
-                    let rounds = i64_column(&batch, "round", &path).ok();
-                    let seeds = i64_column(&batch, "seed", &path).ok();
-                    let success = batch.column_by_name("success").and_then(|c| c.as_boolean_opt().cloned());
-                    let f64s = |name: &str| {
-                        batch
-                            .column_by_name(name)
-                            .and_then(|c| c.as_primitive_opt::<Float64Type>().map(|a| a.values().to_vec()))
-                    };
-                    let mut spans: Vec<VideoColumns> = Vec::new();
-                    for (key, f) in &info.features {
-                        if f.get("dtype").and_then(|d| d.as_str()) != Some("video") {
-                            continue;
-                        }
-                        let col = |p: &str| format!("videos/{key}/{p}");
-                        let chunk = i64_column(&batch, &col("chunk_index"), &path)?;
-                        let file = i64_column(&batch, &col("file_index"), &path)?;
-                        let from = f64s(&col("from_timestamp")).ok_or_else(|| {
-                            RecordError::invalid(&path, format!("no float64 column `{}`", col("from_timestamp")))
-                        })?;
-                        let to = f64s(&col("to_timestamp")).ok_or_else(|| {
-                            RecordError::invalid(&path, format!("no float64 column `{}`", col("to_timestamp")))
-                        })?;
-                        spans.push((key.clone(), chunk, file, from, to));
-                    }
-                    for r in 0..batch.num_rows() {
-                        let t = tasks.value(r);
-                        let names: Vec<String> = match t.as_string_opt::<i32>() {
-                            Some(s) => s.iter().flatten().map(str::to_string).collect(),
-                            None => t
-                                .as_string_opt::<i64>()
-                                .map(|s| s.iter().flatten().map(str::to_string).collect())
-                                .unwrap_or_default(),
-                        };
-                        let pick = |v: &Option<Vec<String>>| v.as_ref().map(|v| v[r].clone()).unwrap_or_default();
-                        let meta = EpisodeMeta {
-                            task: names.first().cloned().unwrap_or_default(),
-                            scene: pick(&scenes),
-                            config_id: pick(&configs),
-                            seed: seeds.as_ref().map_or(0, |v| v[r] as u64),
-                            round: rounds.as_ref().map_or(0, |v| v[r] as u32),
-                            data_source: data_source(&pick(&sources)),
-                            success: success.as_ref().and_then(|b| if b.is_null(r) { None } else { Some(b.value(r)) }),
-                            episode_id: ids
-                                .as_ref()
-                                .map(|v| v[r].clone())
-                                .unwrap_or_else(|| format!("{}#{}", root.display(), idx[r])),
-                            reset: resets.as_ref().and_then(|v| serde_json::from_str(&v[r]).ok()).unwrap_or_default(),
-                            events: event_lists
-                                .as_ref()
-                                .and_then(|v| serde_json::from_str(&v[r]).ok())
-                                .unwrap_or_default(),
-                        };
-                        episodes.push(EpisodeRow {
-                            meta,
-                            index: idx[r] as u64,
-                            tasks: names,
-                            length: len[r] as u64,
-                            chunk: chunk[r] as u64,
-                            file: file[r] as u64,
-                            from: from[r] as u64,
-                            to: to[r] as u64,
-                            videos: spans
-                                .iter()
-                                .map(|(key, c, f, a, b)| VideoSpan {
-                                    key: key.clone(),
-                                    chunk: c[r] as u64,
-                                    file: f[r] as u64,
-                                    from_s: a[r],
-                                    to_s: b[r],
-                                })
-                                .collect(),
-                        });
-                    }
+                    episodes.extend(episode_rows(&batch, &info, root, &path)?);
                 }
             }
             episodes.sort_by_key(|e| e.index);

@@ -88,9 +88,9 @@ pub fn run(scene: &Scene, arm: ArmKind, seed: u64, seconds: f64) -> BenchResult<
             mean_step_us: wall * 1e6 / steps as f64,
         });
     }
-    let motors = figures.pop().ok_or_else(|| format!("no motor run"))?;
-    let servo_fast = figures.pop().ok_or_else(|| format!("no fast servo run"))?;
-    let servo = figures.pop().ok_or_else(|| format!("no servo run"))?;
+    let motors = figures.pop().ok_or("no motor run")?;
+    let servo_fast = figures.pop().ok_or("no fast servo run")?;
+    let servo = figures.pop().ok_or("no servo run")?;
     Ok(SimBenchReport {
         scene: scene.spec.name.clone(),
         arm,

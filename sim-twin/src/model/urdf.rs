@@ -80,13 +80,11 @@ fn axis(j: &urdf_rs::Joint, path: &Path) -> Result<Unit<Vector3<f64>>> {
     Ok(Unit::new_normalize(v))
 }
 
-pub(super) fn parse(text: &str, path: &Path) -> Result<ArmModel> {
-    let robot = urdf_rs::read_from_string(text)
-        .map_err(|e| TwinError::Parse { path: path.into(), message: format!("invalid URDF: {e}") })?;
-    let link_by_name = |name: &str| robot.links.iter().find(|l| l.name == name);
+/// The single link no joint has as its child.
+fn root_link<'r>(robot: &'r urdf_rs::Robot, path: &Path) -> Result<&'r urdf_rs::Link> {
     for j in &robot.joints {
         for (end, name) in [("parent", &j.parent.link), ("child", &j.child.link)] {
-            if link_by_name(name).is_none() {
+            if !robot.links.iter().any(|l| &l.name == name) {
                 return Err(TwinError::invalid(
                     path,
                     format!("joint.{}.{end}", j.name),
@@ -100,8 +98,23 @@ pub(super) fn parse(text: &str, path: &Path) -> Result<ArmModel> {
     let [root] = roots.as_slice() else {
         return Err(TwinError::invalid(path, "link", format!("expected one root link, found {}", roots.len())));
     };
+    Ok(root)
+}
 
-    let mut links = vec![link_model(root, path)?];
+fn link<'r>(robot: &'r urdf_rs::Robot, j: &urdf_rs::Joint, path: &Path) -> Result<&'r urdf_rs::Link> {
+    robot.links.iter().find(|l| l.name == j.child.link).ok_or_else(|| {
+        TwinError::invalid(path, format!("joint.{}.child", j.name), format!("no link named `{}`", j.child.link))
+    })
+}
+
+/// The six revolute arm joints from the root, one out of each link, and the links they
+/// move (appended to `links`). Returns the joints and the last link's name (the gripper).
+fn arm_chain(
+    robot: &urdf_rs::Robot,
+    root: &urdf_rs::Link,
+    links: &mut Vec<LinkModel>,
+    path: &Path,
+) -> Result<(Vec<RevoluteJoint>, String)> {
     let mut joints = Vec::new();
     let mut current = root.name.clone();
     for k in 0..6 {
@@ -135,9 +148,7 @@ pub(super) fn parse(text: &str, path: &Path) -> Result<ArmModel> {
                 format!("lower ({lower}) must not exceed upper ({upper})"),
             ));
         }
-        let child = link_by_name(&j.child.link).ok_or_else(|| {
-            TwinError::invalid(path, format!("joint.{}.child", j.name), format!("no link named `{}`", j.child.link))
-        })?;
+        let child = link(robot, j, path)?;
         joints.push(RevoluteJoint {
             name: j.name.clone(),
             origin: pose(&j.origin),
@@ -149,8 +160,17 @@ pub(super) fn parse(text: &str, path: &Path) -> Result<ArmModel> {
         links.push(link_model(child, path)?);
         current = child.name.clone();
     }
+    Ok((joints, current))
+}
 
-    let gripper = current.clone();
+/// The two prismatic finger joints on the gripper link, and their links (appended to
+/// `links`).
+fn finger_pair(
+    robot: &urdf_rs::Robot,
+    gripper: &str,
+    links: &mut Vec<LinkModel>,
+    path: &Path,
+) -> Result<[FingerJoint; 2]> {
     let finger_joints: Vec<&urdf_rs::Joint> = robot
         .joints
         .iter()
@@ -163,8 +183,7 @@ pub(super) fn parse(text: &str, path: &Path) -> Result<ArmModel> {
             format!("expected two prismatic finger joints on the gripper link, found {}", finger_joints.len()),
         ));
     };
-    let mut fingers = Vec::new();
-    for f in [f0, f1] {
+    let finger = |f: &urdf_rs::Joint, links: &mut Vec<LinkModel>| -> Result<FingerJoint> {
         let (lo, hi) = (f.limit.lower, f.limit.upper);
         if !finite(&[lo, hi]) || lo >= hi {
             return Err(TwinError::invalid(
@@ -175,13 +194,20 @@ pub(super) fn parse(text: &str, path: &Path) -> Result<ArmModel> {
         }
         // Closed is the end of the travel nearer zero, open the farther one.
         let (closed, open) = if lo.abs() <= hi.abs() { (lo, hi) } else { (hi, lo) };
-        let child = link_by_name(&f.child.link).ok_or_else(|| {
-            TwinError::invalid(path, format!("joint.{}.child", f.name), format!("no link named `{}`", f.child.link))
-        })?;
-        links.push(link_model(child, path)?);
-        fingers.push(FingerJoint { name: f.name.clone(), origin: pose(&f.origin), axis: axis(f, path)?, closed, open });
-    }
+        links.push(link_model(link(robot, f, path)?, path)?);
+        Ok(FingerJoint { name: f.name.clone(), origin: pose(&f.origin), axis: axis(f, path)?, closed, open })
+    };
+    let first = finger(f0, links)?;
+    Ok([first, finger(f1, links)?])
+}
 
+pub(super) fn parse(text: &str, path: &Path) -> Result<ArmModel> {
+    let robot = urdf_rs::read_from_string(text)
+        .map_err(|e| TwinError::Parse { path: path.into(), message: format!("invalid URDF: {e}") })?;
+    let root = root_link(&robot, path)?;
+    let mut links = vec![link_model(root, path)?];
+    let (joints, gripper) = arm_chain(&robot, root, &mut links, path)?;
+    let fingers = finger_pair(&robot, &gripper, &mut links, path)?;
     let tcp = robot
         .joints
         .iter()
@@ -195,11 +221,6 @@ pub(super) fn parse(text: &str, path: &Path) -> Result<ArmModel> {
                 format!("no fixed joint from `{gripper}` to a link named `tcp` (the point between the finger pads)"),
             )
         })?;
-
-    let fingers: [FingerJoint; 2] = match fingers.try_into() {
-        Ok(f) => f,
-        Err(_) => unreachable!("two fingers were checked above"),
-    };
     Ok(ArmModel { name: robot.name.clone(), links, joints, fingers, tcp: pose(&tcp.origin) })
 }
 
