@@ -2,13 +2,10 @@
 //!
 //! A training step allocates batch tensors of a few MiB and frees them again. glibc
 //! serves each one above its mmap threshold with a fresh `mmap` and gives it back with
-//! `munmap` (or trims the heap top), so every step faults the same pages in again: in
-//! the main job 22 % of the CPU time was system time, 133 M minor page faults. Keeping
-//! those buffers in the heap (the largest mmap threshold glibc accepts, 32 MiB, and no
-//! trimming below 2 GiB of free heap top) took one R0 epoch from 28.8-29.1 to 23.4 s of
-//! wall time (0.81x) and its minor faults from 1.3 M to 0.14 M, with bit-identical
-//! weights. The price is memory held after a peak: the main job's peak RSS rose from
-//! 0.93 to 1.24 GB.
+//! `munmap` (or trims the heap top), so every step faults the same pages in again.
+//! Keeping those buffers in the heap (the largest mmap threshold glibc accepts, 32 MiB,
+//! and no trimming below 2 GiB of free heap top) saves that time with bit-identical
+//! weights; the price is memory held after a peak (docs/results/learner.md has both).
 //!
 //! The process's own `GLIBC_TUNABLES` malloc settings win: when the user set any, this
 //! leaves malloc alone.

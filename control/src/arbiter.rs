@@ -8,8 +8,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::events::{ControlInput, RejectReason, Source, StopCause};
+use crate::events::{ControlInput, RejectReason};
 use crate::joint::JointVector;
+use crate::source::{Source, StopCause};
 
 /// What the loop is for; decides which sources may take control.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::events::Source;
+use crate::source::Source;
 
 /// What a monitor proposes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]

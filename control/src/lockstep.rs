@@ -132,9 +132,9 @@ impl<'q> LockstepSession<'q> {
 mod tests {
     use super::*;
     use crate::config::LoopConfig;
-    use crate::events::Source;
     use crate::ideal_robot::IdealRobot;
     use crate::joint::JointVector;
+    use crate::source::Source;
 
     #[test]
     fn a_session_steps_ten_ticks_per_policy_step_at_500_hz() {

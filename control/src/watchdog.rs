@@ -1,6 +1,6 @@
 //! Watchdog: each command source has a staleness budget; stale means hold, then controlled stop.
 
-use crate::events::Source;
+use crate::source::Source;
 
 /// How stale a source is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

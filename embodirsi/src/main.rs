@@ -23,10 +23,9 @@ mod cli;
 pub struct Cli {
     /// Threads one network pass may use (candle's matrix products and the im2col
     /// unfolding; every subcommand, and the processes it starts). Default 1, or
-    /// RAYON_NUM_THREADS when set: on a 2-core VM one thread trained an epoch in 0.9x the
-    /// wall time and 0.5x the CPU time of two (small batches split poorly), and
-    /// evaluation, annotation and collection already run their episodes on parallel
-    /// workers. The weights do not depend on it.
+    /// RAYON_NUM_THREADS when set: small batches split poorly, and evaluation,
+    /// annotation and collection already run their episodes on parallel workers. The
+    /// weights do not depend on it.
     #[arg(long, global = true)]
     compute_threads: Option<usize>,
     #[command(subcommand)]

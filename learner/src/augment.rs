@@ -81,9 +81,6 @@ pub enum ShiftCameras {
     /// Only the cameras that move with a hand (named `*wrist*`). A fixed camera's
     /// absolute pixel position is where an object is: on S3 the bottle's whole +-3 cm
     /// reset in x spans about 3 px of `cam_high` at 48 px, less than a +-3 px shift.
-    /// Measured, it does not help: on S3, 53.0 % against 59.5 % with every camera shifted
-    /// (43.0 % with none) at 50 demonstrations per subtask, 10 epochs; 50.0 against 57.0 %
-    /// (49.5 %) at 200, 4 epochs from scratch.
     Wrist,
 }
 

@@ -2,11 +2,9 @@
 //! im2col unfolding, both through rayon).
 //!
 //! The default is one. Our batches are small (64 samples, a 256-wide head), so splitting
-//! a product across cores costs more in hand-offs and spinning than it saves. Measured
-//! on the 2-core VM (S3, one epoch of 29 993 samples, alone on the machine): two threads
-//! took 20.4-22.8 s and 35.6-39.1 CPU-s, one thread 19.2-19.5 s and 19.1-19.5 CPU-s.
-//! One thread was faster in wall time and used half the CPU. The weights come out the
-//! same. The work that has parallelism to spare already runs it one level up:
+//! a product across cores costs more in hand-offs and spinning than it saves
+//! (docs/results/learner.md has the measurement). The weights come out the same. The
+//! work that has parallelism to spare already runs it one level up:
 //! evaluation episodes, annotation and collection attempts run on worker threads of
 //! their own.
 //!

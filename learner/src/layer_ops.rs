@@ -1,7 +1,7 @@
 //! The network's layers as custom candle ops that skip work candle's autodiff does
 //! and nothing reads. Each gives the values and gradients candle's own `Linear` and
 //! relu give, bit for bit: it reuses candle's products and adds in candle's order
-//! (tested here; the main job's checkpoints also came out byte for byte the same).
+//! (tested here).
 //!
 //! - [`data_matmul_t`]: `x · wᵀ` for a data matrix `x` (the encoder's first layer, whose
 //!   input is the batch's unfolded images). candle's matmul backward computes the
@@ -15,9 +15,7 @@
 //! - [`relu`]: candle's relu backward makes a zero tensor, compares against it, converts
 //!   the mask to f32 and multiplies: four passes over [B * cells, 64] where one does.
 //!
-//! With the unfolding on every core (`Model::encode`), the first two took a training
-//! epoch on the main job's R1 data from 28.8 to 16.2 s on 2 cores, and the relu (with a
-//! faster downsampling) a further 0.88x (README, "The built-in policy").
+//! What they saved per epoch is in docs/results/learner.md.
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Device, Layout, Result, Shape, Storage, Tensor};
 

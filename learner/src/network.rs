@@ -6,56 +6,22 @@
 //! but builds several times longer for what this network needs.
 //!
 //! Perception is learned: a small convolutional encoder over the camera images
-//! (stacked along the channels, 48 x 48 px by default) ends in a spatial soft-argmax, one expected image
-//! position per feature map (the keypoints of Levine et al. 2016), so that the policy
-//! head sees where things are rather than what colour they are. Nothing else reaches
-//! it but what a real robot has: the 14 joint positions, the instruction (as one of the
-//! tasks the checkpoint was trained on) and the advantage condition. Value models also
-//! see the time since the episode started (progress is a function of it); policies do
-//! not by default: a policy told the time can follow its demonstrations' timetable, and
-//! one that runs late (a slower grasp, a re-grasp) then acts for a later phase than it is
-//! in (our reading of the figures, not measured apart). Measured on S3 (50
-//! demonstrations per subtask, 10 epochs, evaluation seeds 0 / 1 with 50 episodes per
-//! subtask): 41.5 / 44.0 % with the time, 45.0 / 45.0 % without (50.0 / 51.5 % from
-//! another initialisation). The head, a two-layer MLP, predicts a whole action chunk (`horizon` x 14
+//! (stacked along the channels, 48 x 48 px by default) ends in a spatial soft-argmax, one
+//! expected image position per feature map (the keypoints of Levine et al. 2016), so
+//! that the policy head sees where things are rather than what colour they are. Nothing
+//! else reaches it but what a real robot has: the 14 joint positions, the instruction
+//! (as one of the tasks the checkpoint was trained on) and the advantage condition.
+//! Value models also see the time since the episode started (progress is a function of
+//! it); policies do not by default: a policy told the time can follow its
+//! demonstrations' timetable, and one that runs late then acts for a later phase than it
+//! is in. The head, a two-layer MLP, predicts a whole action chunk (`horizon` x 14
 //! normalized joint targets, ALOHA / ACT style).
 //!
 //! [`NetShape::per_camera`] gives each camera its own encoder and keypoints in its own
 //! image (robomimic's layout) instead of the stacked cameras' one encoder, whose
-//! keypoints each mix the three views. At the same CPU cost (16 keypoints per camera) it
-//! scored 33.0 % against the stacked network's 44.5 % on S3 (50 demonstrations per
-//! subtask, 10 epochs, one training seed), so the stacked one stays the default. A
-//! first layer of 4 x 4 patches (no overlap) instead of the 8 x 8 windows cost 0.8x
-//! the CPU time and scored 23.0 % against 59.5 % (asked every 10 steps, ensembled).
-//! The head is cheap beside the encoder: 1024 wide instead of 256 trained 200
-//! demonstrations per subtask for 4 epochs in 29.0 against 27.7 CPU-min, to a lower loss
-//! (0.020 against 0.032), and scored 56.5 against 57.0 %, so 256 stays the default.
-//! Tried and not kept: FiLM of the head's two hidden layers by the task (a gain and an
-//! offset per task and unit, zero at the start, as RT-1 conditions on language), against
-//! S3-3 failing outright on some initialisations (the hand closes about 12 cm above the
-//! snack bag, 1.6-2.1 s in, while a ridge probe places the bag from the keypoints to
-//! 0.25-0.6 cm, as on a seed that succeeds): on S3 at 50 demonstrations per subtask,
-//! training seed 1 scored 38.5 % (S3-3 2 %) against 39.5 % (0 %) without.
-//!
-//! What limits S3-1 is not what the keypoints hold. A ridge probe from them to where
-//! the bottle was put (`rsi/examples/probe_keypoints.rs`, 5-fold cross-validated over
-//! 100-200 evaluation resets) places it within 0.3-0.4 cm (r^2 0.94-0.97) in the first
-//! frame, and in x within 0.5 cm up to 4 s in (y 1.0 cm by then, the arm in the way),
-//! finer than a keypoint cell (4 px, about 8 cm of the table; the soft-argmax
-//! interpolates). S3-4's candy wrapper is the exception: 1.0-1.3 cm (r^2 0.3-0.5) at 50
-//! demonstrations per subtask. The demonstrations close the tool on the bottle exactly
-//! (slope 1.00 on its reset, `rsi/examples/demo_approach.rs`), and asked
-//! teacher-forced, on the demonstrations' own observations, the 200 checkpoint's chunks put the
-//! tool there too (slope 0.85-1.1, 0.4-0.7 cm rms, 0.2-1 s before the close; the 50
-//! checkpoint less closely: 0.66-0.90, 0.8-1.4 cm). In closed loop its hand follows the
-//! bottle with slope 0.49, and 0.56 even on resets it trained on
-//! (`rsi/examples/trace_rollout.rs`): the head fits the demonstrations, but its own
-//! small errors take the arm off their paths, and from there it follows the arm rather
-//! than the bottle (compounding error, which data from the policy's own states
-//! corrects: DAgger, DART, the RSI loop's corrections). S3-1 fails wherever that leaves
-//! the hand 1.5 cm or more off. Neither input change aimed at it helps on S3 at 50
-//! demonstrations per subtask: [`NetShape::keypoint_gain`] scores lower, training-state
-//! noise within the training seeds' spread (docs/learner.md).
+//! keypoints each mix the three views. The variants measured against these defaults
+//! (per-camera encoders, 4 x 4 patches, a wider head, FiLM, what the keypoints hold) are
+//! in docs/results/learner.md.
 
 use candle_core::{D, DType, Device, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
@@ -97,9 +63,7 @@ pub struct NetShape {
     /// Factor on the keypoint coordinates before the head (1: as they are, every
     /// checkpoint written before this field). An object's keypoint moves about 0.02 of
     /// the [-1, 1] image range per cm at 48 px while the state inputs are standardised;
-    /// a larger factor lets the head's updates reach the object's position sooner. On S3
-    /// (50 demonstrations per subtask, 10 epochs) 10 scored 44.0 / 39.0 % (training seeds
-    /// 0 / 1) against 59.5 / 39.5 % at 1, so 1 stays the default.
+    /// a larger factor lets the head's updates reach the object's position sooner.
     #[serde(default = "one")]
     pub keypoint_gain: f32,
 }

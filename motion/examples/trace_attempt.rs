@@ -69,7 +69,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let t = generator.tasks()[index].clone();
         let twin = generator.twin(seed, &BTreeMap::new())?;
         let world = motion::collision::CollisionWorld::from_twin(&twin);
-        let model = motion::program::planning_model(&twin.station().model, &generator.settings().limits);
+        let model = motion::authoring::planning_model(&twin.station().model, &generator.settings().limits);
         // Screening starts from the pose `make_programs` uses.
         let near = [0.0, 1.5, -1.5, 0.0, 0.8, 0.0];
         // The other arm's screen too: a task's arm is the one whose program was stored.
@@ -87,7 +87,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ok.iter().map(|g| g.grasp.quality).collect::<Vec<_>>(),
             &rejected[..rejected.len().min(30)]
         );
-        match motion::program::make_programs(&twin, &model, &world, &t, 8) {
+        match motion::authoring::make_programs(&twin, &model, &world, &t, 8) {
             Ok(v) => println!("fresh programs on this reset: {}", v.len()),
             Err(e) => println!("fresh programs on this reset: none ({e})"),
         }

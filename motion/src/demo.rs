@@ -17,10 +17,11 @@ use sim_twin::model::ArmModel;
 use sim_twin::reset_sampler::{ResetRange, ResetSample};
 use sim_twin::{Scene, Station, Twin};
 
+use crate::authoring;
 use crate::collision::CollisionWorld;
 use crate::execute::{self, ExecError, ExecReport, TickObserver};
 use crate::perturb::ReachPerturbation;
-use crate::program::{self, Program, ProgramError};
+use crate::program::{Program, ProgramError};
 use crate::sequencer::{Sequencer, TimedProgram};
 use crate::tasks::{self, CompiledTask};
 use crate::validate::{self, GeometricReviewer, Rejection, RouteReview, RouteReviewer, Validator};
@@ -131,7 +132,7 @@ impl DemoGenerator {
         only: Option<&str>,
     ) -> Result<DemoGenerator, DemoError> {
         let nominal = Twin::with_ranges(scene.clone(), station.clone(), 0, &nominal_ranges(&scene))?;
-        let model = program::planning_model(&station.model, &settings.limits);
+        let model = authoring::planning_model(&station.model, &settings.limits);
         let tasks = tasks::compile(&nominal)?;
         if let Some(id) = only
             && !tasks.iter().any(|t| t.id.eq_ignore_ascii_case(id))
@@ -184,9 +185,9 @@ impl DemoGenerator {
         other.arm = own.arm.other();
         let mut own_error = None;
         let mut first_planned = None;
-        for approach in program::Approach::ALL {
+        for approach in authoring::Approach::ALL {
             for (k, candidate) in [&own, &other].into_iter().enumerate() {
-                match program::make_program(nominal, &self.model, world, candidate, &[approach]) {
+                match authoring::make_program(nominal, &self.model, world, candidate, &[approach]) {
                     Ok(p) => {
                         if self.executes_on_nominal(index, &p)? {
                             return Ok((candidate.clone(), Ok(p)));
@@ -410,7 +411,7 @@ impl DemoGenerator {
             {
                 candidates.push(stored.clone());
             }
-            match program::make_programs(twin, &self.model, &world, &moving, REPAIR_PROGRAMS) {
+            match authoring::make_programs(twin, &self.model, &world, &moving, REPAIR_PROGRAMS) {
                 Ok(fresh) => candidates.extend(fresh),
                 Err(e) => last = Some(Rejection::new(Validator::Planning, format!("{arm:?} arm: {e}"))),
             }
@@ -442,7 +443,7 @@ impl DemoGenerator {
         let mut last = None;
         for &arm in arms {
             let task = CompiledTask { arm, ..task.clone() };
-            let fresh = match program::make_programs(twin, &self.model, &world, &task, REPAIR_PROGRAMS) {
+            let fresh = match authoring::make_programs(twin, &self.model, &world, &task, REPAIR_PROGRAMS) {
                 Ok(fresh) => fresh,
                 Err(e) => {
                     last = Some(Rejection::new(Validator::Planning, format!("{arm:?} arm: {e}")));

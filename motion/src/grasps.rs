@@ -246,11 +246,7 @@ pub fn lies_on_side(shape: &ShapeSpec, pose: &Isometry3<f64>) -> bool {
 /// The untilted grasps of a round part lying on its side at `pose`, best first: from
 /// above, the jaws across its axis, at its middle and then 2 cm to either side along a
 /// long part (the stored grasps of the upright part, carried to it by eq.
-/// recovery_grasp, come at it from below or along its axis). Measured on S3's soda
-/// bottle laid at 11 poses where policies leave it, arms at home: 3 corrections plan and
-/// put it on the shelf; the rest fail on reach (the left arm's, near its base), on the
-/// shelf beside the bottle (the open jaws), or slip in the pads. Slides of 4 cm and a
-/// 6 cm pre-grasp backoff let more plan but fewer hold (2 of 11).
+/// recovery_grasp, come at it from below or along its axis).
 fn lying_bases(shape: &ShapeSpec, pose: &Isometry3<f64>) -> Vec<Base> {
     let Some((radius, length)) = round_part(shape) else { return Vec::new() };
     if 2.0 * radius > MAX_SPAN_M {

@@ -9,7 +9,8 @@
 //! - [`grasps`]: grasp candidates per object shape, screened (quality, reach, clearance).
 //! - [`routes`]: object routes (lift, bypass, pre-place, place), densified; the grasp
 //!   projected along them; bounded place adjustments.
-//! - [`program`]: the stored waypoint program of a subtask and its re-grounding.
+//! - [`program`]: the stored waypoint program of a subtask and its re-grounding;
+//!   [`authoring`] makes one on the nominal scene.
 //! - [`planner`]: RRT-Connect in joint space, shortcut smoothing, time parameterization.
 //! - [`sequencer`]: sequential planning of a re-grounded program into 50 Hz targets.
 //! - [`validate`]: the planning validators of eq. accept (swept mesh, route review,
@@ -26,7 +27,9 @@
 //! away from the table, during a single-arm subtask), and the collision world is the
 //! scene as measured when the attempt starts.
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
+pub mod authoring;
 pub mod collision;
 pub mod demo;
 pub mod execute;

@@ -15,10 +15,8 @@
 //! and everything after run as planned and the demonstration is validated by the same
 //! execution checks as any other. An attempt whose detour moved any object more than
 //! [`crate::execute::MAX_DETOUR_DISTURBANCE_M`] by the grasp is rejected (a clean
-//! approach already nudges S3-1's bottle by 4-6 mm; at 0.03 rad, 3 of 35 S3-1 attempts
-//! and 28 of 78 S3-3 ones were rejected so). Measured on S3 (50 per subtask, README):
-//! through the approach at 0.03 rad, 61.5 / 57.0 % for two training seeds against
-//! 59.5 / 39.5 % unperturbed; ended at the pre-grasp, no better than unperturbed.
+//! approach already nudges S3-1's bottle by 4-6 mm). What it does to the built-in
+//! policy is in docs/results/learner.md.
 //! The other arm and both grippers are never perturbed.
 
 use control::JointVector;

@@ -5,9 +5,10 @@
 
 use std::collections::BTreeMap;
 
+use motion::authoring::Approach;
 use motion::collision::CollisionWorld;
 use motion::demo::DemoGenerator;
-use motion::program::{Approach, Role};
+use motion::program::Role;
 use motion::sequencer::Segment;
 use motion::validate::{self, Validator};
 use nalgebra::{Isometry3, Translation3, Vector3};
@@ -102,11 +103,11 @@ fn a_place_at_the_edge_of_reach_comes_down_from_a_lowered_pre_place() {
     let station = Station::new(ArmKind::Piper).unwrap();
     let nominal =
         sim_twin::Twin::with_ranges(scene.clone(), station.clone(), 0, &motion::demo::nominal_ranges(&scene)).unwrap();
-    let model = motion::program::planning_model(&station.model, &g.settings().limits);
+    let model = motion::authoring::planning_model(&station.model, &g.settings().limits);
     let world = CollisionWorld::from_twin(&nominal);
     for arm in [control::Arm::Left, control::Arm::Right] {
         let task = motion::tasks::CompiledTask { arm, ..g.tasks()[index].clone() };
-        let nominal_only = motion::program::make_program(&nominal, &model, &world, &task, &[Approach::Nominal]);
+        let nominal_only = motion::authoring::make_program(&nominal, &model, &world, &task, &[Approach::Nominal]);
         assert!(nominal_only.is_err(), "{arm:?} reaches the nominal pre-place");
     }
     let place = program.waypoint(Role::Place).unwrap().tcp;

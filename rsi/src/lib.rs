@@ -1,17 +1,25 @@
-//! The EmbodiRSI learning loop and the `embodirsi` command line.
+//! The EmbodiRSI loop (paper sec. 3.3, Algorithm alg:evolution), in the twin.
 //!
-//! Where each part of the loop lives: validated demonstrations (`collect`), the rollout
-//! monitor (`monitor`), Collaborative Error Correction (`recovery`), failure attribution,
-//! the grid and the collection distribution (`attribution`), the built-in learner, value
-//! model and advantage labels (`learner`), autonomous evaluation (`eval`), the rounds
-//! that tie them together (`rounds`) and their reports (`report`); `sim_run` runs the
-//! control loop against the twin, `bench` holds the benchmarks, `malloc_tuning` the allocator settings the batch jobs run with.
+//! - `collect`: validated expert demonstrations into a LeRobot dataset, attempts in
+//!   parallel, under a collection distribution.
+//! - `monitor` (programmatic checks, or an external judge) and `monitored`: rollouts of
+//!   the current policy watched at 5 Hz, proposing recoveries to the loop's gates.
+//! - `recovery`: Collaborative Error Correction, a planned correction on the recovery port.
+//! - `diagnosis`: the failures the monitor names and the reset subjects they point at.
+//! - `attribution`: failures to reset subjects, the grid and the next collection
+//!   distribution.
+//! - `eval`: autonomous, policy-only evaluation with its reports and plots.
+//! - `rounds`: the rounds and their resumable stages; `report`: the paper's tables.
+//! - `sim_run`: `embodirsi sim`; `cameras`: observations and dataset frames from the twin.
+//! - `bench`: the loop's own benchmarks (collection, learning).
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod attribution;
 pub mod bench;
 pub mod cameras;
 pub mod collect;
+pub mod diagnosis;
 pub mod eval;
 pub mod monitor;
 pub mod monitored;

@@ -60,9 +60,8 @@ impl ActiveCorrection {
     /// [`SETTLE_STEPS`], and is then planned again ([`Self::replan_due`],
     /// [`Self::continue_with`]): what that arm touched may move once it is let go, and
     /// the rest of the plan was made for where it stood. A plan that starts with the
-    /// moving arm's own rise out of contact ([`Segment::Retreat`]) runs whole: planned
-    /// again after the rise, R1's rollouts of the half-budget run (S3, 200) gained 5
-    /// successes and lost 9.
+    /// moving arm's own rise out of contact ([`Segment::Retreat`]) runs whole (planning
+    /// again after the rise lost more rollouts than it gained: docs/results/rsi-loop.md).
     pub fn new(program: &TimedProgram, mode: CorrectionMode, probed: usize) -> ActiveCorrection {
         let steps = executed_steps(program, mode);
         let moving_away = program.segments.first().filter(|s| s.segment == Segment::StandAside).map(|s| s.steps.1 + 1);

@@ -7,6 +7,7 @@
 //! [`success`] holds the task predicates. Object poses and contacts are for
 //! training tools only, never for the policy.
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod bench;
 pub mod error;

@@ -25,17 +25,14 @@ pub struct Station {
     /// Response of the servo drive.
     pub servo: ServoResponse,
     /// Velocity iterations (substeps) of the rapier solver per step. 3 (default) holds light
-    /// objects (a 5 g wrapper) between the fingers and all 14 scripted subtasks pass; 4 costs
-    /// ~14 % more per step and changes none of them; 2 runs ~15 % faster, and light or long
-    /// objects then slip in the grasp (the wrapper of S3-4 drops in transport).
+    /// objects (a 5 g wrapper) between the fingers; fewer let light or long objects slip
+    /// in the grasp, more cost time and change none of the scripted subtasks.
     pub solver_iterations: usize,
     /// Stabilization passes of the rapier solver per step (they take the position
-    /// correction's velocity back out of the bodies). 0 (default): a standing 13 cm bottle
-    /// never comes to rest (it rocks at 2-5 cm/s, and set down on the shelf rocks until it
-    /// falls over, 3-5 % of S3-1's demonstrations rejected so); 1 (rapier's default, ~8 %
-    /// of a step) brings it to rest and S3-1 to 91 % over 100 attempts (from 89 %), but the
-    /// 5 g wrapper of S3-4 then drops or misses the can in 32 of 100 (68 %, from 100 %).
-    /// `embodirsi bench collect --stabilization-iterations N` measures either.
+    /// correction's velocity back out of the bodies). 0 (default): a standing bottle never
+    /// quite comes to rest; 1 (rapier's default) brings it to rest, but light objects
+    /// (S3-4's 5 g wrapper) then drop from the grasp. `embodirsi bench collect
+    /// --stabilization-iterations N` measures either (docs/results/demonstrations.md).
     pub stabilization_iterations: usize,
 }
 

@@ -100,9 +100,8 @@ pub struct BenchCollectArgs {
     /// core-minute) is missed.
     #[arg(long)]
     pub(crate) check: bool,
-    /// Stabilization passes of the twin's physics solver per step. 0 (the twin's default):
-    /// a standing bottle keeps rocking; 1 (rapier's default, ~8 % of a step) brings it to
-    /// rest, S3-1 from 89 to 91 % and S3-4 from 100 to 68 % (its 5 g wrapper drops).
+    /// Stabilization passes of the twin's physics solver per step (0: the twin's
+    /// default; 1: rapier's, which brings a standing bottle to rest at some cost).
     #[arg(long, default_value_t = sim_twin::station::DEFAULT_STABILIZATION_ITERATIONS)]
     pub(crate) stabilization_iterations: usize,
 }

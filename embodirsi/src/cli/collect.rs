@@ -42,8 +42,7 @@ pub struct CollectArgs {
     /// Reject an attempt whose stored program fails on its reset instead of repairing it
     /// (a fresh grasp, or the other arm), so that every demonstration keeps one arm and
     /// grasp per subtask. Fewer resets are then covered (on S3-1, the far end of the
-    /// bottle's range); trained alone on 200 such S3-1 demonstrations the built-in policy
-    /// scored 54.0 %, on 200 with their repairs 72.0 % (docs/learner.md)
+    /// bottle's range).
     #[arg(long)]
     pub(crate) no_repair: bool,
     /// DART-style perturbed demonstrations: each attempt's reach (home to pre-grasp to
@@ -51,9 +50,7 @@ pub struct CollectArgs {
     /// arm's six joints, rad, rising once the arm is under way and fading to nothing at
     /// the grasp; the recorded actions stay the program's clean targets, so the policy
     /// sees states off the demonstrated path labelled with the way back. An attempt whose
-    /// detour moves an object more than 8 mm is rejected. 0: none (README: at 0.03 and 50
-    /// per subtask on S3, 61.5 / 57.0 % for two training seeds against 59.5 / 39.5 %
-    /// unperturbed, mostly from S3-3 on the second seed)
+    /// detour moves an object more than 8 mm is rejected. 0: none.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) perturb_rad: f64,
 }

@@ -46,9 +46,8 @@ pub struct EvalArgs {
     pub(crate) replan_steps: Option<u64>,
     /// Temporal ensembling (ACT) of the replies, or `off`: each step's target is the mean
     /// of every reply's prediction for it, the older weighted exp(-M) per step more than
-    /// the newer (ACT: 0.01). Default: 0.01 for a built-in checkpoint (on S3 it lifts
-    /// the README's 50-demonstration checkpoint from 39.0 % on whole chunks to 59.5 %
-    /// asked every 10 steps), off for a remote policy (it is not openpi's runtime).
+    /// the newer (ACT: 0.01). Default: 0.01 for a built-in checkpoint, off for a remote
+    /// policy (it is not openpi's runtime).
     #[arg(long, value_name = "M|off", value_parser = parse_ensemble)]
     pub(crate) temporal_ensemble: Option<EnsembleFlag>,
     /// Parallel episodes (built-in checkpoints; a remote policy is asked one at a time).
@@ -108,8 +107,8 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
             max_seconds: args.max_seconds,
             image_size: args.image_size,
             advantage_text: args.advantage_text,
-            // A built-in checkpoint does best asked every 10 steps and ensembled (README,
-            // "How it acts"); a remote policy gets its chunks as they come.
+            // A built-in checkpoint does best asked every 10 steps and ensembled
+            // (docs/results/learner.md); a remote policy gets its chunks as they come.
             replan_steps: args.replan_steps.or(builtin.then_some(BUILTIN_REPLAN_STEPS)),
             temporal_ensemble: match args.temporal_ensemble {
                 Some(flag) => flag.0,

@@ -38,8 +38,7 @@ pub struct BenchLearnArgs {
     pub(crate) replan_steps: u64,
     /// Temporal ensembling (ACT) of the replies, or `off`: each step's target is the mean
     /// of every reply's prediction for it, the older weighted exp(-M) per step more than
-    /// the newer (ACT: 0.01). With --replan-steps 10 it lifted both budgets' checkpoints
-    /// of the README's figures (S3: 39.0 -> 59.5 % at 50 demos per subtask).
+    /// the newer (ACT: 0.01).
     #[arg(long, value_name = "M|off", default_value = "0.01", value_parser = parse_ensemble)]
     pub(crate) temporal_ensemble: EnsembleFlag,
     /// Worker threads (default: all cores).
@@ -50,10 +49,7 @@ pub struct BenchLearnArgs {
     pub(crate) arm: String,
     /// Fine-tune each budget after the first from the previous budget's checkpoint for
     /// this many epochs (into `ckpt-B-finetuned`) instead of training every budget from
-    /// scratch for --epochs (default 10), the default since 2026-12-21: with one compute
-    /// thread 10 epochs at 200 demonstrations per subtask take 15-16 CPU-min. On S3, 4
-    /// epochs fine-tuned from the 50 checkpoint scored 54.5 %, 10 from scratch 59.5 /
-    /// 63.0 % (training seeds 0 / 1; another collection).
+    /// scratch for --epochs (default 10).
     #[arg(long, value_name = "EPOCHS")]
     pub(crate) finetune_later: Option<u32>,
     /// Collect DART-style perturbed demonstrations (`collect --perturb-rad`: a smooth
@@ -124,8 +120,7 @@ pub enum CameraEncoder {
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainingFlags {
     /// Epochs in all (a resumed run trains the missing ones); default 20, for `bench
-    /// learn` 10 (its first budget's: 15 CPU-min at 50 demos per subtask), and for `rsi`
-    /// and `bench rsi` 6 for R0 (later rounds: --finetune-epochs).
+    /// learn` 10, and for `rsi` and `bench rsi` 6 for R0 (later rounds: --finetune-epochs).
     #[arg(long)]
     pub(crate) epochs: Option<u32>,
     /// Samples per Adam update.
@@ -140,8 +135,7 @@ pub struct TrainingFlags {
     /// Side of the square network input, px (camera images are box-filtered to it).
     #[arg(long, default_value_t = 48)]
     pub(crate) image_size: usize,
-    /// Cameras stacked into the input, comma separated (the wrist cameras matter: on S3
-    /// with 50 demos per subtask, 7.5 % success from cam_high alone, 28.8 % with all three).
+    /// Cameras stacked into the input, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "cam_high,cam_left_wrist,cam_right_wrist")]
     pub(crate) cameras: Vec<String>,
     /// Keypoints (feature maps of the spatial soft-argmax), per encoder.
@@ -154,9 +148,6 @@ pub struct TrainingFlags {
     pub(crate) encoder: CameraEncoder,
     /// Factor on the keypoint coordinates before the head (an object's keypoint moves
     /// about 0.02 of the image's [-1, 1] per cm at 48 px; the joint state is standardised).
-    /// Measured on S3 (50 demonstrations per subtask, 10 epochs, training seeds 0 / 1):
-    /// 44.0 / 39.0 % at 10, 59.5 / 39.5 % at 1, though S3-1 trained alone on 50 rose from
-    /// 42 to 68 % at 10.
     #[arg(long, default_value_t = 1.0)]
     pub(crate) keypoint_gain: f32,
     /// Width of the MLP head.
@@ -172,29 +163,22 @@ pub struct TrainingFlags {
     /// (random-shift augmentation, as DrQ / robomimic; 0: none). Inference never shifts.
     #[arg(long, default_value_t = 3)]
     pub(crate) shift_px: usize,
-    /// Which cameras --shift-px moves: `all`, or `wrist` (only the cameras on a hand; a
-    /// fixed camera's absolute pixels say where objects are, but on S3 it scored 53.0
-    /// against 59.5 % at 50 demonstrations per subtask).
+    /// Which cameras --shift-px moves: `all`, or `wrist` (only the cameras on a hand,
+    /// keeping a fixed camera's absolute pixels, which say where objects are).
     #[arg(long, value_enum, default_value_t = learner::augment::ShiftCameras::All)]
     pub(crate) shift_cameras: learner::augment::ShiftCameras,
     /// Gaussian noise on the arm joints of every training state, in standard deviations of
-    /// each joint over the data (0: none; grippers never; inference never adds it). Against
-    /// copying the demonstrations' paths from the state. Measured on S3 (50 demonstrations
-    /// per subtask, 10 epochs, training seeds 0 / 1): 51.0 / 43.0 % at 0.1 against 59.5 /
-    /// 39.5 % without, 49.5 % at 0.3 (seed 0); it shifts where S3-1 fails, not how often.
+    /// each joint over the data (0: none; grippers never; inference never adds it), against
+    /// copying the demonstrations' paths from the state.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) state_noise: f32,
     /// Factor on the two grippers' terms of the policy's L1 action loss (1: every joint
-    /// alike, checkpoints before 2026-12-21). A gripper shut half a second early costs the
-    /// loss little and the episode everything: on S3 some initialisations close above the
-    /// snack bag (S3-3) before the arm has come down. Measured on S3: at 50 demonstrations
-    /// per subtask 69.0 / 60.5 % (training seeds 0 / 1) against 44.0 / 38.0 % at 1; the
-    /// main job's R2 checkpoint 22.5 % against 11.0 % (50 episodes per subtask).
+    /// alike, as older checkpoints trained). A gripper shut half a second early costs the
+    /// loss little and the episode everything.
     #[arg(long, default_value_t = 5.0)]
     pub(crate) gripper_weight: f32,
-    /// Give the policy the time since the episode started as an input, as checkpoints
-    /// before this flag had (value models always have it). Off by default: on S3 at 50
-    /// demonstrations per subtask, 41.5 % success with it, 45.0 % without.
+    /// Give the policy the time since the episode started as an input, as older
+    /// checkpoints had (value models always have it).
     #[arg(long)]
     pub(crate) time_input: bool,
     /// Learning-rate schedule over the epochs: `cosine` (down to 5 % of --lr at the last

@@ -47,8 +47,7 @@ pub struct RsiFlags {
     pub(crate) correction: rsi::recovery::CorrectionMode,
     /// In a correction, the arm that would hold stands aside (up and home on a planned
     /// path, then the rest is planned again) when it is within 1 cm of the object or
-    /// blocks every plan. Off by default: it corrects more S3-1 rollouts, but the one
-    /// half-budget run with it lost adaptive R2's S3-1 (see docs/rsi-loop.md).
+    /// blocks every plan. Off by default (docs/results/rsi-loop.md says why).
     #[arg(long)]
     pub(crate) stand_aside: bool,
     /// A VLM judge process for failure attribution (JSON lines on stdin/stdout, see
@@ -69,9 +68,7 @@ pub struct RsiFlags {
     pub(crate) policy_image_size: usize,
     /// Policy steps (50 Hz) executed from each chunk before the next request, in rollouts
     /// and evaluations, at most the chunk's length (50: whole chunks; openpi's ALOHA
-    /// runtime: 25). 10 with --temporal-ensemble 0.01, as `eval` and `bench learn`: on S3,
-    /// R0 at the paper's 50 demonstrations per subtask scored 54.0 % so against 37.0 %
-    /// every 25 steps without ensembling, the main job's R2 checkpoint 16.0 against 8.0 %.
+    /// runtime: 25). 10 with --temporal-ensemble 0.01, as `eval` and `bench learn`.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub(crate) replan_steps: u64,
     /// Temporal ensembling (ACT) of the policy's replies in rollouts and evaluations, or

@@ -16,8 +16,9 @@ use std::thread::JoinHandle;
 use crossbeam_channel::Sender;
 
 use super::info::Info;
+use super::meta_files::EpisodeRecord;
 use super::meta_files::{write_episodes_file, write_stats_file, write_tasks_file};
-use super::writer::{EpisodeRecord, write_atomic};
+use super::parquet_io::write_atomic;
 use crate::error::{RecordError, Result};
 
 /// One finished episode, its data file complete but not yet synced.

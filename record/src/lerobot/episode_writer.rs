@@ -19,9 +19,10 @@ use arrow_schema::{DataType, Field};
 use parquet::arrow::ArrowWriter;
 
 use super::encoder::{ImageTag, image_stat};
+use super::meta_files::EpisodeRecord;
 use super::stats::Stat;
 use super::video::VideoWriter;
-use super::writer::{CHUNKS_SIZE, DatasetWriter, EpisodeRecord, VECTOR_FEATURES, data_properties, image_fields};
+use super::writer::{CHUNKS_SIZE, DatasetWriter, VECTOR_FEATURES, data_properties, image_fields};
 use crate::episode::{EpisodeMeta, RecordedFrame, source_name};
 use crate::error::{RecordError, Result};
 
@@ -405,5 +406,26 @@ impl Drop for EpisodeWriter<'_> {
             }
             self.dataset.forget_task(self.task_index);
         }
+    }
+}
+
+impl DatasetWriter {
+    /// Starts an episode of `task` (its instruction); frames go to disk as they are
+    /// pushed, and the episode becomes visible only when [`EpisodeWriter::finish`] commits.
+    pub fn begin_episode(&mut self, task: &str) -> Result<EpisodeWriter<'_>> {
+        EpisodeWriter::begin(self, task)
+    }
+
+    /// Writes one episode held in memory and waits until it is committed; returns its
+    /// episode index. On error nothing of the episode is visible and every earlier
+    /// episode is intact.
+    pub fn write_episode(&mut self, meta: &EpisodeMeta, frames: &[RecordedFrame]) -> Result<u64> {
+        let mut episode = self.begin_episode(&meta.task)?;
+        for f in frames {
+            episode.push(f.clone())?;
+        }
+        let index = episode.finish(meta)?;
+        self.committer.wait_for(index + 1)?;
+        Ok(index)
     }
 }

@@ -10,9 +10,25 @@ use arrow_array::{ArrayRef, Int64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema};
 use serde_json::json;
 
+use super::parquet_io::{list_of, parquet_bytes, write_atomic};
 use super::stats::Stat;
-use super::writer::{EpisodeRecord, list_of, parquet_bytes, write_atomic};
+use crate::episode::EpisodeMeta;
 use crate::error::{RecordError, Result};
+
+/// One committed episode: its row of `meta/episodes`, its tasks and its statistics.
+#[derive(Clone, Debug)]
+pub(crate) struct EpisodeRecord {
+    pub index: u64,
+    pub task: String,
+    /// Further tasks its frames carry (per-frame instructions), in first-use order.
+    pub extra_tasks: Vec<String>,
+    pub length: u64,
+    pub from: u64,
+    pub chunk: u64,
+    pub file: u64,
+    pub stats: BTreeMap<String, Stat>,
+    pub meta: EpisodeMeta,
+}
 
 pub(crate) fn write_episodes_file(root: &Path, e: &[EpisodeRecord], video_keys: &[String], fps: u32) -> Result<()> {
     let path = root.join("meta/episodes/chunk-000/file-000.parquet");

@@ -8,6 +8,7 @@ pub mod info;
 pub mod label;
 pub mod merge;
 mod meta_files;
+mod parquet_io;
 pub mod reader;
 mod stats;
 pub mod video;

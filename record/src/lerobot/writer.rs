@@ -6,24 +6,20 @@
 //! an episode interrupted anywhere before that rename is simply absent, never half-visible.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow_array::RecordBatch;
 use arrow_schema::{DataType, Field, Fields, Schema, SchemaRef};
-use parquet::arrow::ArrowWriter;
 use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
 use serde_json::json;
 
 use super::committer::{CommitJob, Committer};
 use super::encoder::EncoderPool;
-use super::episode_writer::EpisodeWriter;
 use super::info::Info;
 use super::joint_names;
-use super::stats::Stat;
-use crate::episode::{EpisodeMeta, RecordedFrame};
+use super::meta_files::EpisodeRecord;
+use super::parquet_io::write_atomic;
 use crate::error::{RecordError, Result};
 
 /// What a new dataset holds.
@@ -41,21 +37,6 @@ pub struct DatasetSpec {
     /// Carry the per-frame `advantage` label column (bool; frames without a label
     /// write false).
     pub advantage: bool,
-}
-
-/// One committed episode.
-#[derive(Clone, Debug)]
-pub(crate) struct EpisodeRecord {
-    pub index: u64,
-    pub task: String,
-    /// Further tasks its frames carry (per-frame instructions), in first-use order.
-    pub extra_tasks: Vec<String>,
-    pub length: u64,
-    pub from: u64,
-    pub chunk: u64,
-    pub file: u64,
-    pub stats: BTreeMap<String, Stat>,
-    pub meta: EpisodeMeta,
 }
 
 /// Writes a LeRobot v3.0 dataset, one episode at a time: [`DatasetWriter::begin_episode`]
@@ -98,24 +79,6 @@ pub(crate) const VECTOR_FEATURES: [&str; 4] =
 pub(crate) const CHUNKS_SIZE: u64 = 1000;
 const VIDEO_PATH: &str = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4";
 
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp).map_err(|e| RecordError::io(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| RecordError::io(&tmp, e))?;
-    f.sync_all().map_err(|e| RecordError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| RecordError::io(path, e))
-}
-
-pub(crate) fn parquet_bytes(batch: &RecordBatch, path: &Path) -> Result<Vec<u8>> {
-    let props = WriterProperties::builder().set_compression(Compression::SNAPPY).build();
-    let mut buf = Vec::new();
-    let mut w = ArrowWriter::try_new(&mut buf, batch.schema(), Some(props))
-        .map_err(|e| RecordError::invalid(path, format!("parquet: {e}")))?;
-    w.write(batch).map_err(|e| RecordError::invalid(path, format!("parquet: {e}")))?;
-    w.close().map_err(|e| RecordError::invalid(path, format!("parquet: {e}")))?;
-    Ok(buf)
-}
-
 /// Data-file properties: snappy for the numeric columns; PNG bytes are stored as they
 /// are (compressing them again costs CPU and saves nothing), without dictionary or
 /// min/max statistics.
@@ -129,11 +92,6 @@ pub(crate) fn data_properties(spec: &DatasetSpec) -> WriterProperties {
             .set_column_statistics_enabled(col, parquet::file::properties::EnabledStatistics::None);
     }
     b.build()
-}
-
-/// A variable-length list of `item` values, as pyarrow names it.
-pub(crate) fn list_of(item: DataType) -> DataType {
-    DataType::List(Arc::new(Field::new("item", item, true)))
 }
 
 pub(crate) fn vector_field(name: &str, dim: usize) -> Field {
@@ -241,25 +199,6 @@ impl DatasetWriter {
         };
         w.write_info()?;
         Ok(w)
-    }
-
-    /// Starts an episode of `task` (its instruction); frames go to disk as they are
-    /// pushed, and the episode becomes visible only when [`EpisodeWriter::finish`] commits.
-    pub fn begin_episode(&mut self, task: &str) -> Result<EpisodeWriter<'_>> {
-        EpisodeWriter::begin(self, task)
-    }
-
-    /// Writes one episode held in memory and waits until it is committed; returns its
-    /// episode index. On error nothing of the episode is visible and every earlier
-    /// episode is intact.
-    pub fn write_episode(&mut self, meta: &EpisodeMeta, frames: &[RecordedFrame]) -> Result<u64> {
-        let mut episode = self.begin_episode(&meta.task)?;
-        for f in frames {
-            episode.push(f.clone())?;
-        }
-        let index = episode.finish(meta)?;
-        self.committer.wait_for(index + 1)?;
-        Ok(index)
     }
 
     /// Index of `task`, adding it to the task table when new (see [`Self::forget_task`]).

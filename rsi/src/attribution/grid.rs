@@ -184,7 +184,7 @@ mod tests {
     use super::*;
     use crate::attribution::Attribution;
     use crate::attribution::tests::record;
-    use crate::monitor::Failure;
+    use crate::diagnosis::Failure;
 
     fn full() -> BTreeMap<String, ResetRange> {
         let r = ResetRange { x: [-0.06, 0.06], y: [-0.03, 0.03], yaw: [-0.3, 0.3] };

@@ -15,19 +15,9 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::monitor::Failure;
+use crate::diagnosis::Failure;
 
-/// A reset subject of a task.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Subject {
-    /// The reset of the object to move.
-    Source,
-    /// The reset of the target anchor.
-    Target,
-    /// Neither reset explains the failure.
-    Neither,
-}
+pub use crate::diagnosis::Subject;
 
 /// One attribution of a final failure.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -44,8 +44,7 @@ pub struct LearnBench {
     pub train: TrainOptions,
     /// Fine-tune each later budget from the previous budget's checkpoint for this many
     /// epochs (folders `ckpt-B-finetuned`). `None`, the default: every budget trains
-    /// from scratch for `train.epochs`, the same recipe on more data (at 200
-    /// demonstrations per subtask 10 epochs take 15-16 CPU-min on one compute thread).
+    /// from scratch for `train.epochs`, the same recipe on more data.
     pub finetune_later: Option<u32>,
     /// Evaluation episode limit, s.
     pub max_seconds: f64,

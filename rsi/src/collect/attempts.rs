@@ -11,14 +11,6 @@ use sim_twin::reset_sampler::ResetRange;
 
 pub use motion::demo::attempt_seed;
 
-/// CPU time of the calling thread, s.
-pub fn thread_cpu_s() -> f64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid out-pointer; CLOCK_THREAD_CPUTIME_ID is always available on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
-}
-
 /// One attempt and the CPU it took.
 pub struct Timed {
     /// The attempt.
@@ -54,11 +46,11 @@ pub fn run(
         || Ok(()),
         |_, i| {
             let number = numbers[i];
-            let t0 = thread_cpu_s();
+            let t0 = control::cpu_time::thread_cpu_seconds();
             let r = generator
                 .attempt(index, attempt_seed(seed, &task, number), &ranges(number))
                 .map_err(anyhow::Error::from)
-                .map(|attempt| Timed { attempt, number, cpu_s: thread_cpu_s() - t0 });
+                .map(|attempt| Timed { attempt, number, cpu_s: control::cpu_time::thread_cpu_seconds() - t0 });
             if let Ok(t) = &r {
                 progress(&t.attempt);
             }

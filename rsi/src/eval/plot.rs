@@ -1,8 +1,7 @@
 //! Where the evaluation failed (`resets.png`): per subtask, each trial's reset offset of
 //! its source object's group (dx, dy from the nominal pose, world frame, cm) over the
 //! scene's admissible range, a success green and a failure red. A boundary in the reset
-//! space shows at a glance (on S3-1 the built-in policy fails nearly every reset that
-//! puts the bottle beyond its nominal x; docs/learner.md).
+//! space shows at a glance.
 
 use std::path::Path;
 

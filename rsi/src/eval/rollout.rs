@@ -46,9 +46,8 @@ pub struct RolloutOptions {
     /// Policy steps executed from each chunk before the next request; `None`: the whole
     /// chunk the reply holds. Without [`RolloutOptions::temporal_ensemble`] a closer
     /// re-query switches between the multimodal planner paths of the built-in policy's
-    /// demonstrations (S3, 50 demos per subtask: 20.5 % every 25 steps, 41.5 % every
-    /// 50); with it, every 10 steps does best (59.5 %; README, "How it acts"). openpi's
-    /// ALOHA runtime replans every 25 steps of a 50-step chunk.
+    /// demonstrations; with it, every 10 steps does best (docs/results/learner.md).
+    /// openpi's ALOHA runtime replans every 25 steps of a 50-step chunk.
     pub replan_steps: Option<u64>,
     /// Also put the positive condition into the prompt as text (" Advantage: positive"),
     /// for a VLA trained on `embodirsi dataset export`'s text-conditioned instructions.

@@ -41,7 +41,7 @@ pub struct DecideReply {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AttributeReply {
     /// `source`, `target` or `neither`.
-    pub subject: crate::attribution::Subject,
+    pub subject: crate::diagnosis::Subject,
     /// In [0, 1].
     pub confidence: f32,
     /// Why.
@@ -153,7 +153,7 @@ mod tests {
         assert_eq!((d.decision.kind, d.decision.confidence), (DecisionKind::Recover, 0.85));
         assert_eq!((d.decision.geometric_success, d.decision.observed_ns), (false, 7));
         let a = judge.attribute(&serde_json::json!({"kind": "attribute"})).unwrap();
-        assert_eq!(a.subject, crate::attribution::Subject::Target);
+        assert_eq!(a.subject, crate::diagnosis::Subject::Target);
         // A judge that answers nonsense is an error, not a decision.
         let mut bad = ExternalJudge::spawn("read -r line; echo '{\"decision\":\"maybe\"}'").unwrap();
         assert!(bad.decide(&serde_json::json!({"kind": "decide"}), &p).is_err());

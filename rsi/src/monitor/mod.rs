@@ -23,34 +23,7 @@ use serde::{Deserialize, Serialize};
 use sim_twin::Twin;
 use sim_twin::scene::TaskSpec;
 
-/// What the monitor diagnosed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Failure {
-    /// The gripper closed near the object but the object was not picked up.
-    MissedGrasp,
-    /// The object left the closed gripper on its way to the target.
-    Slip,
-    /// The object was let go and came to rest without the goal relation.
-    ReleaseOffTarget,
-    /// Neither the arms nor the object made progress for the stall time.
-    Stall,
-    /// Another object than the task's source was picked up or pushed.
-    WrongObject,
-}
-
-impl Failure {
-    /// Snake-case name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Failure::MissedGrasp => "missed_grasp",
-            Failure::Slip => "slip",
-            Failure::ReleaseOffTarget => "release_off_target",
-            Failure::Stall => "stall",
-            Failure::WrongObject => "wrong_object",
-        }
-    }
-}
+pub use crate::diagnosis::Failure;
 
 /// One observation of the monitored episode (5 Hz).
 #[derive(Clone, Debug, PartialEq)]
@@ -199,16 +172,9 @@ pub struct MonitorSettings {
     /// it: a missed grasp on its way, proposed while a correction can still grasp the
     /// object where it stands, deg. Without this check S3-1's open fingers tip the
     /// bottle over, the stall check fires seconds later, and no correction can grasp a
-    /// bottle lying on its side and stand it on the shelf. Measured on the half-budget
-    /// RSI run's R1 rollouts (S3, its R0 policy, 50 per subtask; docs/rsi-loop.md),
-    /// successes and corrected successes for S3-1 / S3-2 / S3-3: without the check
-    /// 33 (0) / 39 (3) / 32 (10); at 10 deg 34 (6) / 40 (3) / 34 (17); at 5 deg 36 (17)
-    /// / 40 (5) / 36 (20); at 3 deg 35 (28) / 40 (15) / 29 (16). Even at 5 deg it fires on
-    /// grasps that would have held (15 of the 33 S3-1 successes without it; 3 then failed
-    /// in the correction), and in R2 such failed corrections drew the grid to where the
-    /// policy does well. Waiting for a second snapshot over the threshold, or for the tilt
-    /// to grow, fired less on those but rescued fewer failures in proportion (S3-1: 3 and
-    /// 5 against 6), so the plain threshold stays.
+    /// bottle lying on its side and stand it on the shelf. It also fires on some grasps
+    /// that would have held; the thresholds and stricter checks measured are in
+    /// docs/results/rsi-loop.md.
     #[serde(default = "knock_tilt_default")]
     pub knock_tilt_deg: f64,
 }

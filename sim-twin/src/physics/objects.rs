@@ -145,7 +145,7 @@ pub fn build_object(
         let (local, shape) = parts.remove(0);
         // A lone faceted capsule or prism: bounded by its cached box (see `hull`). With a
         // stabilization pass, a part that tips easily stands on its whole base (without
-        // one, that base made S3-1 worse: 80 against 89 % over 100 attempts).
+        // one, that base made S3-1's demonstrations fail more often).
         let settling = state.params.num_internal_stabilization_iterations > 0;
         let shape =
             if settling && tips_easily(spec) { BoxedHull::wrap_spreading(shape) } else { BoxedHull::wrap(shape) };
