@@ -24,9 +24,11 @@ python3 -c "import venv, ensurepip" || { echo "error: python3 with the venv modu
 say "cargo test --workspace $*"
 cargo test --workspace "$@"
 
-# With arguments the caller picked what to test; the Python package is tested on a
-# full run only.
+# With arguments the caller picked what to test; the rest runs on a full run only.
 [ "$#" -gt 0 ] && exit 0
+
+say "the control core's tests against its no_std build (a separate build: the workspace's turns std on)"
+cargo test -p control --no-default-features
 
 say "the embodirsi Python package (pyo3 + maturin): pip install into target/py-package, then pytest"
 [ -x target/py-package/bin/python ] || python3 -m venv target/py-package

@@ -1,11 +1,13 @@
 //! A tick allocates nothing: a counting global allocator watches thousands of ticks
 //! that exercise chunks, handovers, gates, the limiter, the watchdog, faults, e-stop and full queues.
 
+use std::collections::HashSet;
+
 use control::{
     ActionChunk, ControlInput, ControlLoop, DecisionKind, FaultSet, IdealRobot, JointVector, LockstepPacer,
-    LoopChannels, LoopConfig, MonitorDecision, OperatorTarget, Pacer, Robot, RunMode,
+    LoopChannels, LoopConfig, MonitorDecision, OperatorTarget, Pacer, Robot, RunMode, Source, StopCause,
 };
-use testkit::alloc::{CountingAllocator, counted};
+use counting_alloc::{CountingAllocator, counted};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
@@ -34,6 +36,9 @@ fn ticks_allocate_nothing() {
         let mut pacer = LockstepPacer::new(cl.settings().period_ns);
         let mut total = 0;
         let mut ticks = 0;
+        // What the counted ticks did, so that "allocates nothing" covers every path.
+        let mut sources = HashSet::new();
+        let mut stops = HashSet::new();
         for k in 0..20_000u64 {
             // Inputs are pushed outside the counted window, as other threads would.
             let step = k / 20;
@@ -76,9 +81,11 @@ fn ticks_allocate_nothing() {
                 let _ = client.operator.enqueue(OperatorTarget { time_ns: pacer.now_ns(), position });
             }
             let start = pacer.wait_next();
-            let (_, n) = counted(|| cl.tick(&mut robot, &start));
+            let (record, n) = counted(|| cl.tick(&mut robot, &start));
             total += n;
             ticks += 1;
+            sources.insert(record.source);
+            stops.extend(cl.stop_cause());
             // Records are drained only now and then, so the queues also run full.
             if k % 3000 == 0 {
                 while client.records.dequeue().is_some() {}
@@ -87,6 +94,13 @@ fn ticks_allocate_nothing() {
         }
         assert!(cl.records_dropped() > 0, "the full-queue path was exercised");
         assert_eq!(total, 0, "{mode:?}: {total} allocations in {ticks} ticks");
+        let handover = if mode == RunMode::SimCollection { Source::Recovery } else { Source::Operator };
+        for source in [Source::Hold, Source::Policy, handover, Source::Stopped] {
+            assert!(sources.contains(&source), "{mode:?}: no counted tick ran {source:?} ({sources:?})");
+        }
+        for cause in [StopCause::Fault, StopCause::EStop] {
+            assert!(stops.contains(&cause), "{mode:?}: no counted tick stopped for {cause:?} ({stops:?})");
+        }
     }
 }
 

@@ -4,9 +4,11 @@
 use control::gates::GateSettings;
 use control::{
     ActionChunk, ControlInput, ControlLoop, DecisionKind, FaultSet, GateVerdict, Gates, IdealRobot, JointCommand,
-    JointLimits, JointVector, Limiter, LockstepPacer, LoopChannels, LoopConfig, MonitorDecision, OperatorTarget, Pacer,
-    Robot, RunMode, Source,
+    JointLimits, JointVector, Limiter, LockstepPacer, LoopChannels, LoopConfig, MonitorDecision, OperatorTarget,
+    POLICY_STEP_NS, Pacer, Robot, RunMode, Source,
 };
+use std::collections::{HashMap, HashSet};
+
 use proptest::prelude::*;
 
 const DT: f64 = 0.002;
@@ -112,60 +114,118 @@ fn stimulus() -> impl Strategy<Value = Stimulus> {
     ]
 }
 
+/// How a script opens: as it comes, or with a handover the random stimuli would
+/// rarely line up by themselves (a started policy, then an accepted recovery with its
+/// chunk, or an operator takeover with a target).
+#[derive(Clone, Copy, Debug)]
+enum Opening {
+    AsItComes,
+    Recovery,
+    Takeover,
+}
+
+impl Opening {
+    fn stimuli(self) -> Vec<Stimulus> {
+        let chunk = |recovery| Stimulus::Chunk { recovery, start_back: 0, targets: vec![JointVector::splat(0.4); 50] };
+        let policy = [Stimulus::Input(ControlInput::StartPolicy), chunk(false), Stimulus::Idle(5)];
+        match self {
+            Opening::AsItComes => Vec::new(),
+            Opening::Recovery => {
+                let recover = Stimulus::Decision(DecisionKind::Recover, 0.95, false, false);
+                [&policy[..], &[recover, chunk(true), Stimulus::Idle(30)]].concat()
+            }
+            Opening::Takeover => {
+                let takeover = Stimulus::Input(ControlInput::OperatorTakeover);
+                [&policy[..], &[takeover, Stimulus::Operator(JointVector::splat(0.2)), Stimulus::Idle(30)]].concat()
+            }
+        }
+    }
+}
+
+/// An opening, then up to 60 random stimuli.
+fn script() -> impl Strategy<Value = Vec<Stimulus>> {
+    let opening =
+        prop_oneof![2 => Just(Opening::AsItComes), 1 => Just(Opening::Recovery), 1 => Just(Opening::Takeover)];
+    (opening, proptest::collection::vec(stimulus(), 1..60))
+        .prop_map(|(opening, rest)| opening.stimuli().into_iter().chain(rest).collect())
+}
+
+fn mode() -> impl Strategy<Value = RunMode> {
+    prop_oneof![Just(RunMode::SimCollection), Just(RunMode::HilCollection), Just(RunMode::Evaluation)]
+}
+
+/// Runs `script` through the whole loop in `mode`: every command stays within the
+/// limits, evaluation never hands the arms to recovery or the operator. Returns the
+/// sources the loop reached.
+fn run_script(mode: RunMode, script: &[Stimulus]) -> Result<HashSet<Source>, TestCaseError> {
+    let config = LoopConfig { mode, ..LoopConfig::default() };
+    let settings = config.validate().unwrap();
+    let limits = settings.limits;
+    let dt = settings.period_ns as f64 * 1e-9;
+    let mut channels = Box::new(LoopChannels::new());
+    let (ports, mut client) = channels.split();
+    let home = JointVector::from_arms([0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5], [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5]);
+    let mut robot = IdealRobot::new(home);
+    robot.enable().unwrap();
+    let mut cl = ControlLoop::new(settings, ports, &robot.read_state().unwrap());
+    let mut pacer = LockstepPacer::new(cl.settings().period_ns);
+    let mut positions = vec![home, home];
+    let mut sources = HashSet::new();
+    for s in script {
+        let mut idle = 1;
+        let step = pacer.now_ns() / POLICY_STEP_NS;
+        match s {
+            Stimulus::Input(i) => {
+                let _ = client.inputs.enqueue(*i);
+            }
+            Stimulus::Chunk { recovery, start_back, targets } => {
+                let chunk = ActionChunk::from_slice(step.saturating_sub(*start_back), targets).unwrap();
+                let q = if *recovery { &mut client.recovery_chunks } else { &mut client.policy_chunks };
+                let _ = q.enqueue(chunk);
+            }
+            Stimulus::Operator(p) => {
+                let _ = client.operator.enqueue(OperatorTarget { time_ns: pacer.now_ns(), position: *p });
+            }
+            Stimulus::Decision(kind, confidence, geometric_success, valid_transport) => {
+                let _ = client.decisions.enqueue(MonitorDecision {
+                    kind: *kind,
+                    confidence: *confidence,
+                    geometric_success: *geometric_success,
+                    valid_transport: *valid_transport,
+                    observed_ns: pacer.now_ns(),
+                });
+            }
+            Stimulus::Fault(on) => robot.inject_faults(if *on { FaultSet::COLLISION } else { FaultSet::NONE }),
+            Stimulus::Idle(n) => idle = *n as usize,
+        }
+        for _ in 0..idle {
+            let start = pacer.wait_next();
+            let r = cl.tick(&mut robot, &start);
+            positions.push(r.command.position);
+            sources.insert(r.source);
+            while client.records.dequeue().is_some() {}
+            while client.events.dequeue().is_some() {}
+        }
+        if mode == RunMode::Evaluation {
+            prop_assert!(cl.source() != Source::Recovery && cl.source() != Source::Operator);
+        }
+    }
+    assert_within_limits(&limits, dt, &positions)?;
+    Ok(sources)
+}
+
+/// Cases of the arbitration property.
+const ARBITRATION_CASES: u32 = 48;
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: ARBITRATION_CASES, ..ProptestConfig::default() })]
 
     #[test]
     fn arbitration_never_steps_beyond_limits(
-        mode in prop_oneof![Just(RunMode::SimCollection), Just(RunMode::HilCollection), Just(RunMode::Evaluation)],
-        script in proptest::collection::vec(stimulus(), 1..60),
+        mode in mode(),
+        script in script(),
     ) {
-        let config = LoopConfig { mode, ..LoopConfig::default() };
-        let settings = config.validate().unwrap();
-        let limits = settings.limits;
-        let dt = settings.period_ns as f64 * 1e-9;
-        let mut channels = Box::new(LoopChannels::new());
-        let (ports, mut client) = channels.split();
-        let home = JointVector::from_arms([0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5], [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.5]);
-        let mut robot = IdealRobot::new(home);
-        robot.enable().unwrap();
-        let mut cl = ControlLoop::new(settings, ports, &robot.read_state().unwrap());
-        let mut pacer = LockstepPacer::new(cl.settings().period_ns);
-        let mut positions = vec![home, home];
-        let mut sources = std::collections::HashSet::new();
-        for s in &script {
-            let mut idle = 1;
-            let step = pacer.now_ns() / 20_000_000;
-            match s {
-                Stimulus::Input(i) => { let _ = client.inputs.enqueue(*i); }
-                Stimulus::Chunk { recovery, start_back, targets } => {
-                    let chunk = ActionChunk::from_slice(step.saturating_sub(*start_back), targets).unwrap();
-                    let q = if *recovery { &mut client.recovery_chunks } else { &mut client.policy_chunks };
-                    let _ = q.enqueue(chunk);
-                }
-                Stimulus::Operator(p) => { let _ = client.operator.enqueue(OperatorTarget { time_ns: pacer.now_ns(), position: *p }); }
-                Stimulus::Decision(kind, confidence, geometric_success, valid_transport) => {
-                    let _ = client.decisions.enqueue(MonitorDecision {
-                        kind: *kind, confidence: *confidence, geometric_success: *geometric_success,
-                        valid_transport: *valid_transport, observed_ns: pacer.now_ns(),
-                    });
-                }
-                Stimulus::Fault(on) => robot.inject_faults(if *on { FaultSet::COLLISION } else { FaultSet::NONE }),
-                Stimulus::Idle(n) => idle = *n as usize,
-            }
-            for _ in 0..idle {
-                let start = pacer.wait_next();
-                let r = cl.tick(&mut robot, &start);
-                positions.push(r.command.position);
-                sources.insert(r.source);
-                while client.records.dequeue().is_some() {}
-                while client.events.dequeue().is_some() {}
-            }
-            if mode == RunMode::Evaluation {
-                prop_assert!(cl.source() != Source::Recovery && cl.source() != Source::Operator);
-            }
-        }
-        assert_within_limits(&limits, dt, &positions)?;
+        run_script(mode, &script)?;
     }
 
     #[test]
@@ -198,6 +258,38 @@ proptest! {
                 gates.recovery_ended(now);
                 last_end = Some(now);
             }
+        }
+    }
+}
+
+/// The arbitration property is only as good as the sources its scripts reach: over as
+/// many cases as the property runs (from a fixed seed, so the check is reproducible),
+/// every mode reaches each source it allows (hold, policy, recovery in sim collection,
+/// the operator in HIL collection, the controlled stop), and the limits hold throughout.
+/// (Without the scripts' openings, random stimuli never reached recovery.)
+#[test]
+fn the_arbitration_property_reaches_every_source_each_mode_allows() {
+    let config = ProptestConfig { cases: ARBITRATION_CASES, failure_persistence: None, ..ProptestConfig::default() };
+    let rng = proptest::test_runner::TestRng::deterministic_rng(proptest::test_runner::RngAlgorithm::ChaCha);
+    let mut runner = proptest::test_runner::TestRunner::new_with_rng(config, rng);
+    let reached = std::cell::RefCell::new(HashMap::<RunMode, HashSet<Source>>::new());
+    let strategy = (mode(), script());
+    runner
+        .run(&strategy, |(mode, script)| {
+            let sources = run_script(mode, &script)?;
+            reached.borrow_mut().entry(mode).or_default().extend(sources);
+            Ok(())
+        })
+        .unwrap();
+    let reached = reached.into_inner();
+    for (mode, allowed) in [
+        (RunMode::SimCollection, &[Source::Hold, Source::Policy, Source::Recovery, Source::Stopped][..]),
+        (RunMode::HilCollection, &[Source::Hold, Source::Policy, Source::Operator, Source::Stopped][..]),
+        (RunMode::Evaluation, &[Source::Hold, Source::Policy, Source::Stopped][..]),
+    ] {
+        let got = reached.get(&mode).cloned().unwrap_or_default();
+        for source in allowed {
+            assert!(got.contains(source), "{mode:?}: the scripts never reached {source:?} (reached {got:?})");
         }
     }
 }

@@ -63,11 +63,33 @@ fn bench_loop_prints_a_table_and_a_json_last_line() {
     let last = text.lines().last().unwrap();
     let json: serde_json::Value = serde_json::from_str(last).unwrap();
     assert_eq!(json["rate_hz"], 1000.0);
+    let f = |side: &str, key: &str| json[side][key].as_f64().unwrap_or_else(|| panic!("{side}.{key}: {json}"));
     for side in ["realtime", "baseline"] {
         assert_eq!(json[side]["ticks"], 200);
-        assert!(json[side]["p99_period_error_us"].as_f64().unwrap() >= 0.0);
+        // The quantiles are ordered and the error is what a 1 ms loop can have: every tick
+        // ran, so none was late by the whole 0.2 s run.
+        let (p50, p99, max) =
+            (f(side, "p50_period_error_us"), f(side, "p99_period_error_us"), f(side, "max_period_error_us"));
+        assert!(0.0 <= p50 && p50 <= p99 && p99 <= max && max < 200_000.0, "{side}: {p50} {p99} {max}");
+        let (c50, c99, cmax) = (f(side, "p50_compute_us"), f(side, "p99_compute_us"), f(side, "max_compute_us"));
+        assert!(0.0 < c50 && c50 <= c99 && c99 <= cmax, "{side}: compute {c50} {c99} {cmax}");
+        // 200 ticks in at least 0.2 s of wall time (a tick can start late, never early).
+        let rate = f(side, "achieved_rate_hz");
+        assert!(rate > 0.0 && rate <= 1000.0 * 1.01, "{side}: {rate} Hz");
+        let received =
+            json[side]["records_received"].as_u64().unwrap() + json[side]["records_dropped"].as_u64().unwrap();
+        assert!(received <= 200, "{side}: {received} records of 200 ticks");
     }
-    assert!(json["p99_period_error_ratio"].as_f64().unwrap() > 0.0);
+    // The ratio is the baseline's p99 over the real-time loop's (JSON has no infinity:
+    // a real-time p99 of 0 gives null).
+    let realtime_p99 = f("realtime", "p99_period_error_us");
+    match json["p99_period_error_ratio"].as_f64() {
+        Some(ratio) => {
+            let want = f("baseline", "p99_period_error_us") / realtime_p99;
+            assert!((ratio - want).abs() <= 1e-9 * want.abs().max(1.0), "{ratio} against {want}");
+        }
+        None => assert_eq!(realtime_p99, 0.0, "{json}"),
+    }
 }
 
 fn last_json(out: &std::process::Output) -> serde_json::Value {
@@ -95,8 +117,10 @@ fn kin_fk_prints_the_tool_pose_of_both_models() {
 fn sim_runs_deterministically_and_reports_its_real_time_factor() {
     let run = || embodirsi().args(["sim", "--scene", "s3", "--seed", "1", "--seconds", "0.5"]).output().unwrap();
     let (a, b) = (last_json(&run()), last_json(&run()));
-    assert!(a["real_time_factor"].as_f64().unwrap() > 0.0);
     assert_eq!(a["ticks"], 250);
+    assert_eq!(a["sim_seconds"], 0.5);
+    let (rtf, wall) = (a["real_time_factor"].as_f64().unwrap(), a["wall_seconds"].as_f64().unwrap());
+    assert!(wall > 0.0 && (rtf - 0.5 / wall).abs() <= 1e-9 * rtf, "{a}");
     assert_eq!(a["state_hash"], b["state_hash"]);
     let out = embodirsi().args(["sim", "--scene", "s9"]).output().unwrap();
     assert!(String::from_utf8(out.stderr).unwrap().contains("unknown scene `s9`"));
@@ -119,10 +143,24 @@ fn render_writes_a_png_and_names_a_bad_camera() {
 #[test]
 fn bench_sim_and_render_print_their_figures() {
     let json = last_json(&embodirsi().args(["bench", "sim", "--scene", "s1", "--seconds", "0.2"]).output().unwrap());
-    assert!(json["servo"]["steps_per_s"].as_f64().unwrap() > 0.0);
-    assert!(json["speedup"].as_f64().unwrap() > 0.0);
+    let f = |v: &serde_json::Value, key: &str| v[key].as_f64().unwrap_or_else(|| panic!("{key}: {v}"));
+    for drive in ["servo", "servo_fast", "motors"] {
+        let d = &json[drive];
+        // 0.2 s of 2 ms steps; the rate, the step time and the real-time factor agree.
+        assert_eq!(d["steps"], 100, "{json}");
+        let (rate, step_us, rtf) = (f(d, "steps_per_s"), f(d, "mean_step_us"), f(d, "real_time_factor"));
+        assert!(rate > 0.0 && (rate * step_us * 1e-6 - 1.0).abs() < 1e-6, "{drive}: {rate} steps/s, {step_us} us");
+        assert!((rtf - rate * 0.002).abs() <= 1e-6 * rtf, "{drive}: real-time factor {rtf} at {rate} steps/s");
+    }
+    let speedup = f(&json, "speedup");
+    let want = f(&json["servo"], "steps_per_s") / f(&json["motors"], "steps_per_s");
+    assert!((speedup - want).abs() <= 1e-9 * want, "{speedup} against {want}");
     let json = last_json(&embodirsi().args(["bench", "render", "--frames", "5", "--size", "64"]).output().unwrap());
-    assert!(json["frames_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!((&json["frames"], &json["size"]), (&5.into(), &64.into()), "{json}");
+    let (fps, ips, image_us) = (f(&json, "frames_per_s"), f(&json, "images_per_s"), f(&json, "mean_image_us"));
+    // Three cameras a frame; the mean image time is the inverse of the image rate.
+    assert!(fps > 0.0 && (ips - 3.0 * fps).abs() <= 1e-6 * ips, "{json}");
+    assert!((ips * image_us * 1e-6 - 1.0).abs() < 1e-6, "{json}");
 }
 
 #[test]
@@ -365,4 +403,46 @@ fn sim_with_an_out_of_process_policy_is_deterministic_in_lockstep() {
     assert_ne!(a["state_hash"], hold["state_hash"], "the policy moved the arms");
     // 2 s at a chunk per 25 steps: 4 chunks per run.
     assert_eq!(served, 8);
+}
+
+/// Every command path of the binary (`[]`, `["sim"]`, `["bench", "loop"]`, ...), from
+/// the "Commands:" lists of the help texts.
+fn command_paths() -> Vec<Vec<String>> {
+    let mut out = Vec::new();
+    let mut todo = vec![Vec::<String>::new()];
+    while let Some(path) = todo.pop() {
+        let help = String::from_utf8(embodirsi().args(&path).arg("--help").output().unwrap().stdout).unwrap();
+        let commands = help.lines().skip_while(|l| *l != "Commands:").skip(1).take_while(|l| !l.trim().is_empty());
+        for name in commands.filter_map(|l| l.split_whitespace().next()).filter(|n| *n != "help") {
+            todo.push([path.clone(), vec![name.to_string()]].concat());
+        }
+        out.push(path);
+    }
+    out.sort();
+    out
+}
+
+/// docs/cli.md is the binary's own `--help` of every command, so it cannot drift from
+/// the code. `EMBODIRSI_WRITE_CLI_DOCS=1 cargo test -p embodirsi --test cli` rewrites it.
+#[test]
+fn docs_cli_md_is_every_commands_help() {
+    let mut doc = String::from(
+        "# The command line\n\nEvery `embodirsi` command's `--help`, as the binary prints it (generated: \
+         `EMBODIRSI_WRITE_CLI_DOCS=1 cargo test -p embodirsi --test cli`; a test fails when this file and the \
+         binary disagree). The robot process has its own: `firmware-host --help`.\n",
+    );
+    for path in command_paths() {
+        let help = String::from_utf8(embodirsi().args(&path).arg("--help").output().unwrap().stdout).unwrap();
+        let title = if path.is_empty() { "embodirsi".to_string() } else { format!("embodirsi {}", path.join(" ")) };
+        doc += &format!("\n## `{title}`\n\n```text\n{}\n```\n", help.trim_end());
+    }
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/cli.md");
+    if std::env::var_os("EMBODIRSI_WRITE_CLI_DOCS").is_some() {
+        std::fs::write(&file, &doc).unwrap();
+    }
+    let written = std::fs::read_to_string(&file).unwrap_or_default();
+    assert!(
+        written == doc,
+        "docs/cli.md is not the binary's help: run EMBODIRSI_WRITE_CLI_DOCS=1 cargo test -p embodirsi --test cli"
+    );
 }

@@ -5,10 +5,14 @@
 use std::path::Path;
 use std::process::Command;
 
+/// The loop at a tiny budget. Episodes get 14 simulated seconds: long enough for a
+/// correction that the stall check starts (4 s without progress) to finish, so that the
+/// run has corrected successes whose labels the test checks (at 6 s every correction
+/// ran out of time and the label check never ran).
 fn rsi(out: &Path, extra: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_embodirsi"))
         .args(["rsi", "--scene", "s3", "--rounds", "1", "--budget-divisor", "100", "--eval-episodes", "1"])
-        .args(["--epochs", "1", "--value-epochs", "1", "--max-seconds", "6", "--collect-image-size", "32"])
+        .args(["--epochs", "1", "--value-epochs", "1", "--max-seconds", "14", "--collect-image-size", "32"])
         .args(["--policy-image-size", "32", "--image-size", "16", "--threads", "2", "--out"])
         .arg(out)
         .args(extra)
@@ -70,27 +74,28 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
     }
     assert!(rollouts.join("grid.json").exists() && rollouts.join("distribution.json").exists());
     // Corrected successes are retained, and their labels follow the interventions: the
-    // correction's frames positive, the policy's frame just before it negative.
+    // correction's frames positive, the policy's frame just before it negative. The tiny
+    // run makes at least one (deterministically: same seed, same episodes), so the check
+    // below always runs; the labelling rule itself is also tested on a built correction
+    // (learner/tests/value.rs).
     let corrected = records.iter().filter(|r| r["success"] == true && r["corrections_executed"] != 0).count();
+    assert!(corrected > 0, "the tiny run made no corrected success: {records:?}");
     let labelled = out.join("adaptive/r1/value/annotated-1-rollouts");
-    assert_eq!(labelled.exists(), corrected > 0, "{corrected} corrected successes");
-    if corrected > 0 {
-        let ds = record::lerobot::Dataset::open(&labelled).unwrap();
-        let mut handovers = 0;
-        for e in &ds.episodes {
-            let frames = ds.read_episode(e.index).unwrap();
-            for (t, f) in frames.iter().enumerate() {
-                if f.source == control::Source::Recovery {
-                    assert_eq!(f.advantage, Some(true), "episode {} frame {t}", e.index);
-                    if t > 0 && frames[t - 1].source == control::Source::Policy {
-                        assert_eq!(frames[t - 1].advantage, Some(false), "episode {} frame {}", e.index, t - 1);
-                        handovers += 1;
-                    }
+    let ds = record::lerobot::Dataset::open(&labelled).unwrap();
+    let mut handovers = 0;
+    for e in &ds.episodes {
+        let frames = ds.read_episode(e.index).unwrap();
+        for (t, f) in frames.iter().enumerate() {
+            if f.source == control::Source::Recovery {
+                assert_eq!(f.advantage, Some(true), "episode {} frame {t}", e.index);
+                if t > 0 && frames[t - 1].source == control::Source::Policy {
+                    assert_eq!(frames[t - 1].advantage, Some(false), "episode {} frame {}", e.index, t - 1);
+                    handovers += 1;
                 }
             }
         }
-        assert!(handovers > 0, "no policy-to-correction handover in {}", labelled.display());
     }
+    assert!(handovers > 0, "no policy-to-correction handover in {}", labelled.display());
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("adaptive/report.json")).unwrap()).unwrap();
     let rounds = report["reports"][0]["rounds"].as_array().unwrap();

@@ -98,8 +98,10 @@ pub struct SessionReport {
     pub stop_cause: Option<String>,
     /// Ticks the limiter changed the command.
     pub limited_ticks: u64,
-    /// Largest change of a commanded joint between two ticks, rad.
+    /// Largest change of a commanded joint between two consecutive ticks, rad.
     pub max_command_step: f64,
+    /// The same per joint (ALOHA order), rad: each against its own velocity limit.
+    pub max_joint_steps: Vec<f64>,
     /// Ticks that started late (wall clock).
     pub late_ticks: u64,
     /// Every event, as JSON lines.
@@ -324,7 +326,9 @@ pub struct SessionParts<'a, 'q, R, P> {
 /// What both session runners learn from the loop's records and events.
 #[derive(Default)]
 struct Tally {
-    previous: Option<JointVector>,
+    /// The previous record's tick and command (steps are taken only between
+    /// consecutive ticks: a record the queue dropped would double one).
+    previous: Option<(u64, JointVector)>,
     /// Every fault the robot reported.
     seen: FaultSet,
     /// The faults of the latest fault event (what the robot reports now, while the
@@ -340,10 +344,16 @@ impl Tally {
         if r.flags.contains(control::TickFlags::INTERVENTION) {
             report.intervention_ticks += 1;
         }
-        if let Some(p) = self.previous {
+        if let Some((tick, p)) = self.previous
+            && tick + 1 == r.tick
+        {
             report.max_command_step = report.max_command_step.max(p.max_abs_diff(&r.command.position));
+            report.max_joint_steps.resize(control::DOF, 0.0);
+            for (j, step) in report.max_joint_steps.iter_mut().enumerate() {
+                *step = step.max((r.command.position[j] - p[j]).abs());
+            }
         }
-        self.previous = Some(r.command.position);
+        self.previous = Some((r.tick, r.command.position));
         report.ticks = r.tick + 1;
         report.seconds = (r.tick + 1) as f64 * period_ns as f64 * 1e-9;
         report.final_position = r.state.position.0.to_vec();

@@ -96,15 +96,16 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
     assert_eq!(first.meta.data_source, record::DataSource::Hil);
     assert_eq!(first.meta.task, "Hand the pen over.");
     assert!(first.meta.events.iter().any(|e| e.kind == record::EpisodeEventKind::Takeover), "{:?}", first.meta.events);
-    // No command stepped faster than its joint's velocity limit, through takeover and release.
-    let limits = control::LoopConfig::default().validate().unwrap().limits;
-    let slowest = (0..14).map(|j| limits.joint(j).velocity).fold(f64::INFINITY, f64::min);
-    let fastest = (0..14).map(|j| limits.joint(j).velocity).fold(0.0, f64::max);
-    let step = s["max_command_step"].as_f64().unwrap();
-    assert!(
-        step <= fastest * 0.002 + 1e-9,
-        "a command stepped {step} rad in one 2 ms tick (limits {slowest}..{fastest} rad/s)"
-    );
+    // No command stepped faster than its own joint's velocity limit, through takeover
+    // and release: each joint against its limit (a gripper is slower than a shoulder).
+    let settings = control::LoopConfig::default().validate().unwrap();
+    let dt = settings.period_ns as f64 * 1e-9;
+    let steps: Vec<f64> = s["max_joint_steps"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(steps.len(), 14, "{r}");
+    for (j, step) in steps.iter().enumerate() {
+        let limit = settings.limits.joint(j).velocity;
+        assert!(*step <= limit * dt * (1.0 + 1e-9), "joint {j} stepped {step} rad in one tick (limit {limit} rad/s)");
+    }
     let frames = ds.read_episode(0).unwrap();
     // The dataset marks exactly the takeover frames.
     assert!(frames.iter().all(|f| f.intervention == (f.source == control::Source::Operator)));

@@ -117,3 +117,67 @@ fn annotation_writes_the_labels_the_value_model_implies() {
     .unwrap();
     assert!(loaded.advantage.iter().any(|z| *z) && loaded.advantage.iter().any(|z| !*z));
 }
+
+/// Annotation applies the intervention rule to what the dataset records: where a
+/// correction commanded (episode 1, frames 40..60) the labels are positive and the
+/// policy's stretch before it negative, whatever the value model said; the rest of the
+/// episode keeps the value model's labels.
+#[test]
+fn annotation_labels_a_recorded_correction_positive_and_the_policy_before_it_negative() {
+    use control::Source;
+    use learner::advantage::{Threshold, labels, mark_interventions, td_advantages};
+    use learner::annotate::{AnnotateOptions, annotate};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let corrected = 40..60;
+    testkit::tiny::write_tiny(&data, |task, frames| {
+        if task == 1 {
+            for f in &mut frames[corrected.clone()] {
+                f.source = Source::Recovery;
+                f.recovery = true;
+            }
+        }
+    });
+    let value = dir.path().join("value");
+    let opts =
+        TrainOptions { kind: ModelKind::Value, value_horizon: 80, stride: 1, ..train_options(&data, value.clone(), 3) };
+    train(&opts).unwrap();
+    let out = dir.path().join("annotated");
+    let options = |interventions, out: std::path::PathBuf| AnnotateOptions {
+        dataset: data.clone(),
+        value: value.clone(),
+        out,
+        lookahead: 10,
+        threshold: Threshold::Quantile(0.5),
+        interventions,
+    };
+    let report = annotate(&options(true, out.clone())).unwrap();
+    let ds = record::lerobot::Dataset::open(&out).unwrap();
+    let frames = ds.read_episode(1).unwrap();
+    assert!(frames[corrected.clone()].iter().all(|f| f.source == Source::Recovery), "the dataset kept the sources");
+    // The labels are the value model's, with the rule applied over the recorded sources.
+    let model = Model::load(&value).unwrap();
+    let task = model.task_index(&ds.episodes[1].tasks[0]).unwrap();
+    let v: Vec<f64> = values_of(&model, &frames, task).into_iter().map(f64::from).collect();
+    let entry = report.tasks.iter().find(|t| t.task == ds.episodes[1].tasks[0]).unwrap();
+    let mut want = labels(&td_advantages(&v, 10, None), entry.delta);
+    let plain = want.clone();
+    let sources: Vec<Source> = frames.iter().map(|f| f.source).collect();
+    mark_interventions(&mut want, &sources);
+    let got: Vec<bool> = frames.iter().map(|f| f.advantage.unwrap()).collect();
+    assert_eq!(got, want);
+    assert!(got[corrected.clone()].iter().all(|z| *z), "the correction's frames are positive");
+    assert!(got[..corrected.start].iter().all(|z| !*z), "the policy's stretch before it is negative");
+    assert_ne!(got, plain, "the rule changed the value model's labels here");
+    // Without the rule the same frames keep the value model's labels.
+    let plain_out = dir.path().join("plain");
+    annotate(&options(false, plain_out.clone())).unwrap();
+    let plain_got: Vec<bool> = record::lerobot::Dataset::open(&plain_out)
+        .unwrap()
+        .read_episode(1)
+        .unwrap()
+        .iter()
+        .map(|f| f.advantage.unwrap())
+        .collect();
+    assert_eq!(plain_got, plain);
+}

@@ -45,26 +45,94 @@ fn the_stored_program_follows_a_reset_object_exactly() {
     assert!((rel_before.translation.vector - rel_after.translation.vector).norm() < 1e-12);
 }
 
+/// The dense check of `program` that shares no code with `motion::validate`: each
+/// joint's position and velocity against its own limit at every 50 Hz step, and the
+/// moving arm's exact clearance to the scene every 2 mrad between steps, positive
+/// throughout (`source` ignored from the approach on, where the hand closes on it).
+#[allow(clippy::needless_range_loop)] // joints are addressed by index, as in the limits
+fn independently_clear_and_within_limits(
+    world: &CollisionWorld,
+    program: &motion::sequencer::TimedProgram,
+    limits: &control::JointLimits,
+    source: &str,
+) {
+    let dt = 1.0 / motion::sequencer::RATE_HZ;
+    for (k, w) in program.steps.windows(2).enumerate() {
+        for j in 0..control::DOF {
+            let l = limits.joint(j);
+            assert!(w[1][j] >= l.min - 1e-9 && w[1][j] <= l.max + 1e-9, "step {}: joint {j} at {}", k + 1, w[1][j]);
+            let rate = (w[1][j] - w[0][j]).abs() / dt;
+            assert!(rate <= l.velocity * 1.02, "step {}: joint {j} at {rate} rad/s, limit {}", k + 1, l.velocity);
+        }
+    }
+    let o = program.arm.offset();
+    let approach = program.segment(Segment::Approach).map_or(0, |s| s.steps.0);
+    for s in &program.segments {
+        if matches!(s.segment, Segment::Retreat | Segment::StandAside) {
+            continue; // they start in the contact they lead out of
+        }
+        for k in s.steps.0.max(1)..=s.steps.1 {
+            let (a, b) = (&program.steps[k - 1], &program.steps[k]);
+            let qa: [f64; 6] = std::array::from_fn(|j| a[o + j]);
+            let qb: [f64; 6] = std::array::from_fn(|j| b[o + j]);
+            let ignore: &[&str] = if k > approach { &[source] } else { &[] };
+            let c = world.segment_clearance(program.arm, &qa, &qb, a[o + 6].min(b[o + 6]), ignore, 0.002);
+            assert!(c > 0.0, "{:?} step {k}: the arm touches the scene (clearance {c} m)", s.segment);
+        }
+    }
+}
+
 #[test]
-fn an_accepted_demonstration_is_reproducible_clear_and_solves_its_subtask() {
+fn accepted_demonstrations_are_reproducible_clear_and_solve_their_subtask() {
+    // Over a range of resets, not a chosen one: S1-4 accepts nearly every attempt, and
+    // each accepted one must pass the check below.
+    let g = generator("s1", "S1-4");
+    let index = g.task_index("S1-4").unwrap();
+    let mut accepted = 0;
+    for seed in 0..5 {
+        let a = g.attempt(index, seed, &BTreeMap::new()).unwrap();
+        let Ok(report) = a.outcome.as_ref() else { continue };
+        accepted += 1;
+        assert!(report.success.success, "seed {seed}");
+        let program = a.program.as_ref().unwrap();
+        // Independently of the planner and of the validator that accepted it: every
+        // 50 Hz step within each joint's own position and velocity limits, and the arm
+        // clear of the scene between steps by exact distances every 2 mrad (the validator
+        // tests freedom every 20 mrad); the mouse may touch the hand from the approach
+        // on, as it is grasped.
+        let twin = g.twin(seed, &BTreeMap::new()).unwrap();
+        let world = CollisionWorld::from_twin(&twin);
+        independently_clear_and_within_limits(&world, program, &g.settings().limits, "mouse");
+        // The second run of the same attempt is the same, bit for bit.
+        let b = g.attempt(index, seed, &BTreeMap::new()).unwrap();
+        assert_eq!(a.program, b.program);
+        let (twin_a, ra) = g.replay(&a, &BTreeMap::new(), &mut ()).unwrap();
+        let (twin_b, rb) = g.replay(&b, &BTreeMap::new(), &mut ()).unwrap();
+        assert!(ra.is_ok() && rb.is_ok());
+        assert_eq!(twin_a.state_hash(), twin_b.state_hash());
+    }
+    assert!(accepted >= 4, "{accepted} of 5 S1-4 attempts accepted");
+}
+
+/// The dense check can fail: with the basket stood where the hand passes mid-transport,
+/// the same accepted program touches the scene.
+#[test]
+#[should_panic(expected = "the arm touches the scene")]
+fn the_dense_check_fails_where_the_scene_is_in_the_way() {
     let g = generator("s1", "S1-4");
     let index = g.task_index("S1-4").unwrap();
     let a = g.attempt(index, 5, &BTreeMap::new()).unwrap();
-    let report = a.outcome.as_ref().unwrap_or_else(|r| panic!("rejected: {r}"));
-    assert!(report.success.success);
     let program = a.program.as_ref().unwrap();
-    // Independently of the planner: every 50 Hz step within the limits, the arm clear of
-    // the scene between steps (the carried mouse excepted).
     let twin = g.twin(5, &BTreeMap::new()).unwrap();
-    let world = CollisionWorld::from_twin(&twin);
-    validate::motion(&world, program, &g.settings().limits, "mouse").unwrap();
-    // The second run of the same attempt is the same, bit for bit.
-    let b = g.attempt(index, 5, &BTreeMap::new()).unwrap();
-    assert_eq!(a.program, b.program);
-    let (twin_a, ra) = g.replay(&a, &BTreeMap::new(), &mut ()).unwrap();
-    let (twin_b, rb) = g.replay(&b, &BTreeMap::new(), &mut ()).unwrap();
-    assert!(ra.is_ok() && rb.is_ok());
-    assert_eq!(twin_a.state_hash(), twin_b.state_hash());
+    let transport = program.segment(Segment::Transport).unwrap();
+    let mid = &program.steps[(transport.steps.0 + transport.steps.1) / 2];
+    let q = Station::arm_joints(mid, program.arm);
+    let hand = twin.station().mount(program.arm) * twin.station().model.forward_kinematics(&q, 0.0).tcp;
+    let basket = twin.scene().object_index("basket").unwrap();
+    let from = twin.object_pose(basket);
+    let to = Isometry3::from_parts(Translation3::from(hand.translation.vector), from.rotation);
+    let blocked = CollisionWorld::from_twin(&twin).with_moved("basket", &from, &to);
+    independently_clear_and_within_limits(&blocked, program, &g.settings().limits, "mouse");
 }
 
 #[test]
@@ -119,10 +187,13 @@ fn a_place_at_the_edge_of_reach_comes_down_from_a_lowered_pre_place() {
         "a lowered pre-place: {} m",
         rise.z
     );
-    // And it is a demonstration: the attempt passes every validator and solves the task.
-    let a = g.attempt(index, 3, &BTreeMap::new()).unwrap();
-    let report = a.outcome.as_ref().unwrap_or_else(|r| panic!("rejected: {r}"));
-    assert!(report.success.success);
+    // And it makes demonstrations: attempts over a range of resets pass every validator
+    // and solve the task.
+    for seed in 0..3 {
+        let a = g.attempt(index, seed, &BTreeMap::new()).unwrap();
+        let report = a.outcome.as_ref().unwrap_or_else(|r| panic!("seed {seed} rejected: {r}"));
+        assert!(report.success.success, "seed {seed}");
+    }
 }
 
 /// The largest tilt (rad from the world vertical) object `source` reaches in a run.
@@ -174,6 +245,7 @@ fn a_bottle_beyond_the_task_arms_reach_is_repaired_with_the_other_arm() {
     let index = g.task_index("S3-1").unwrap();
     assert_eq!(g.tasks()[index].arm, control::Arm::Right);
     let scene = Scene::load("s3").unwrap();
+    // The ranges below fix each reset (nominal, then the corner), so the seed draws nothing.
     let nominal = g.attempt(index, 0, &motion::demo::nominal_ranges(&scene)).unwrap();
     assert!(nominal.accepted() && !nominal.repaired, "{:?}", nominal.outcome.err());
     // At the far corner of the bottle's reset range the right arm no longer reaches it:
@@ -341,6 +413,8 @@ fn a_detour_that_moves_an_object_before_the_grasp_is_rejected() {
     // labels would no longer match the scene the cameras saw, so execution rejects it.
     let perturbed = generator("s3", "S3-3").with_perturbation(motion::perturb::ReachPerturbation { sigma_rad: 0.1 });
     let index = perturbed.task_index("S3-3").unwrap();
+    // The seed is one found by searching attempts for a detour that meets the bottle: a
+    // reset where the defect shows, not a typical one.
     let a = perturbed.attempt(index, 7_936_369_698_846_276_615, &BTreeMap::new()).unwrap();
     let why = a.outcome.as_ref().expect_err("a detour that moved the bottle was accepted");
     assert!(why.validator == Validator::Exec && why.detail.starts_with("detour:"), "{why}");

@@ -68,18 +68,24 @@ fn a_planned_path_around_obstacles_never_collides_and_is_reproducible() {
     let dt = 0.002;
     let samples = time_parameterize(&path, &vel, &acc, dt);
     assert_eq!(samples.last().unwrap().1, goal);
+    // Every window, the segment ends included (where a segment's last sample comes
+    // sooner than dt and an acceleration spike would show): finite differences over the
+    // samples' own times.
+    let mut uneven = 0;
     for s in samples.windows(3) {
-        let h = s[1].0 - s[0].0;
-        if h < dt * 0.5 || s[2].0 - s[1].0 < dt * 0.5 {
-            continue; // the last, shorter sample of a segment
+        let (h1, h2) = (s[1].0 - s[0].0, s[2].0 - s[1].0);
+        assert!(h1 > 0.0 && h2 > 0.0 && h1 <= dt + 1e-12 && h2 <= dt + 1e-12, "sample times {s:?}");
+        if (h1 - dt).abs() > 1e-9 || (h2 - dt).abs() > 1e-9 {
+            uneven += 1;
         }
         for j in 0..6 {
-            let v = (s[2].1[j] - s[1].1[j]) / dt;
-            let a = (s[2].1[j] - 2.0 * s[1].1[j] + s[0].1[j]) / (dt * dt);
-            assert!(v.abs() <= vel[j] * 1.01, "joint {j} at {:.3} s: {v} rad/s", s[1].0);
+            let (v1, v2) = ((s[1].1[j] - s[0].1[j]) / h1, (s[2].1[j] - s[1].1[j]) / h2);
+            let a = (v2 - v1) / (0.5 * (h1 + h2));
+            assert!(v2.abs() <= vel[j] * 1.01, "joint {j} at {:.3} s: {v2} rad/s", s[1].0);
             assert!(a.abs() <= acc[j] * 1.05, "joint {j} at {:.3} s: {a} rad/s^2", s[1].0);
         }
     }
+    assert!(uneven > 0, "the path's segment ends were among the windows checked");
 }
 
 #[test]

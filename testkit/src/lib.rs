@@ -9,7 +9,7 @@
 //! - [`tiny`]: a two-task synthetic dataset and training settings small enough for a
 //!   test to train the built-in policy in seconds.
 
-pub mod alloc;
+pub use counting_alloc as alloc;
 pub mod data;
 pub mod python;
 pub mod tiny;

@@ -54,6 +54,12 @@ pub fn episode(task: usize, n: usize) -> Vec<RecordedFrame> {
 
 /// Writes the dataset (one 80-frame episode per task, three cameras) at `root`.
 pub fn tiny_dataset(root: &Path) {
+    write_tiny(root, |_, _| {});
+}
+
+/// [`tiny_dataset`], each episode's frames first passed to `edit(task, frames)` (to hand
+/// some to a correction, say).
+pub fn write_tiny(root: &Path, mut edit: impl FnMut(usize, &mut Vec<RecordedFrame>)) {
     let spec = DatasetSpec {
         fps: 50,
         robot_type: "aloha".into(),
@@ -78,7 +84,9 @@ pub fn tiny_dataset(root: &Path) {
             reset: Default::default(),
             events: Vec::new(),
         };
-        w.write_episode(&meta, &episode(k, 80)).unwrap();
+        let mut frames = episode(k, 80);
+        edit(k, &mut frames);
+        w.write_episode(&meta, &frames).unwrap();
     }
     w.flush().unwrap();
 }
