@@ -15,8 +15,9 @@ if ! command -v ffmpeg >/dev/null 2>&1 || ! command -v ffprobe >/dev/null 2>&1; 
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends ffmpeg >/dev/null
 fi
-ffmpeg -hide_banner -encoders 2>/dev/null | grep -qE "libsvtav1|libx264" \
-  || { echo "error: ffmpeg lacks both libsvtav1 and libx264" >&2; exit 1; }
+# (Read whole first: grep -q stopping early would fail the pipe under pipefail.)
+encoders="$(ffmpeg -hide_banner -encoders 2>/dev/null)"
+grep -E "libsvtav1|libx264" <<<"$encoders" || { echo "error: ffmpeg lacks both libsvtav1 and libx264" >&2; exit 1; }
 
 say "python3 with venv (the tests make their own environments under target/)"
 python3 -c "import venv, ensurepip" || { echo "error: python3 with the venv module is needed" >&2; exit 1; }

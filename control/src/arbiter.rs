@@ -65,6 +65,9 @@ pub struct Arbiter {
     source: Source,
     stop_cause: Option<StopCause>,
     estop_latched: bool,
+    /// Whether the policy may be given the arms: false from any controlled stop until
+    /// a person re-arms it ([`ControlInput::Rearm`]).
+    armed: bool,
     resume_after_operator: Source,
     blend_from: JointVector,
     switched_ns: u64,
@@ -84,6 +87,7 @@ impl Arbiter {
             source: Source::Hold,
             stop_cause: None,
             estop_latched: false,
+            armed: true,
             resume_after_operator: Source::Hold,
             blend_from: JointVector::ZERO,
             switched_ns: 0,
@@ -110,8 +114,16 @@ impl Arbiter {
         self.estop_latched
     }
 
+    /// True while the policy may be given the arms (see [`ControlInput::Rearm`]).
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
     fn switch(&mut self, to: Source, cause: Option<StopCause>, now_ns: u64, position: &JointVector) -> Transition {
         let t = Transition { from: self.source, to, stop_cause: cause };
+        if to == Source::Stopped {
+            self.armed = false;
+        }
         self.source = to;
         self.stop_cause = cause;
         self.blend_from = *position;
@@ -164,6 +176,17 @@ impl Arbiter {
                 Ok(Some(self.switch(S::Hold, None, now_ns, position)))
             }
             _ if self.fault_stopped() => Err(RejectReason::FaultActive),
+            I::Rearm => {
+                if self.armed {
+                    return Err(RejectReason::WrongState);
+                }
+                self.armed = true;
+                // From a watchdog stop the arms hold until the policy is started.
+                match self.source {
+                    S::Stopped => Ok(Some(self.switch(S::Hold, None, now_ns, position))),
+                    _ => Ok(None),
+                }
+            }
             I::OperatorTakeover => {
                 if !self.mode.allows_operator() {
                     return Err(RejectReason::NotPermittedInMode);
@@ -181,11 +204,18 @@ impl Arbiter {
                 if self.source != S::Operator {
                     return Err(RejectReason::WrongState);
                 }
-                let to = self.resume_after_operator;
+                // Back to the policy only if it is armed: after a stop during the
+                // takeover the arms hold until a person re-arms and starts it.
+                let to = if self.resume_after_operator == S::Policy && !self.armed {
+                    S::Hold
+                } else {
+                    self.resume_after_operator
+                };
                 Ok(Some(self.switch(to, None, now_ns, position)))
             }
             _ if self.source == S::Operator && input != I::EndEpisode => Err(RejectReason::OperatorActive),
             I::StartPolicy => match self.source {
+                _ if !self.armed => Err(RejectReason::NotArmed),
                 S::Hold | S::Stopped => Ok(Some(self.switch(S::Policy, None, now_ns, position))),
                 _ => Err(RejectReason::WrongState),
             },
@@ -261,6 +291,42 @@ mod tests {
     use ControlInput as I;
 
     const Z: JointVector = JointVector::ZERO;
+
+    #[test]
+    fn after_any_controlled_stop_the_policy_needs_an_explicit_rearm() {
+        // A watchdog stop: neither a start nor an operator's hand-back gives the policy
+        // the arms until a person re-arms it.
+        let mut a = Arbiter::new(RunMode::HilCollection, 0);
+        a.handle(I::StartPolicy, 0, &Z, false).unwrap();
+        a.handle(I::OperatorTakeover, 1, &Z, false).unwrap();
+        assert_eq!(a.watchdog_stop(2, &Z).unwrap().stop_cause, Some(StopCause::Watchdog));
+        assert!(!a.armed());
+        assert_eq!(a.handle(I::StartPolicy, 3, &Z, false), Err(RejectReason::NotArmed));
+        a.handle(I::OperatorTakeover, 4, &Z, false).unwrap();
+        assert_eq!(a.handle(I::OperatorRelease, 5, &Z, false).unwrap().unwrap().to, Source::Hold);
+        assert_eq!(a.handle(I::StartPolicy, 6, &Z, false), Err(RejectReason::NotArmed));
+        assert_eq!(a.handle(I::Rearm, 7, &Z, false), Ok(None), "from hold: armed, no transition");
+        assert_eq!(a.handle(I::Rearm, 7, &Z, false), Err(RejectReason::WrongState), "armed already");
+        assert_eq!(a.handle(I::StartPolicy, 8, &Z, false).unwrap().unwrap().to, Source::Policy);
+        // Straight from the watchdog stop, a re-arm holds the arms.
+        a.watchdog_stop(9, &Z).unwrap();
+        assert_eq!(a.handle(I::Rearm, 10, &Z, false).unwrap().unwrap().to, Source::Hold);
+        // A fault stop: cleared first, then re-armed; a re-arm cannot clear the fault.
+        a.handle(I::StartPolicy, 11, &Z, false).unwrap();
+        a.fault(12, &Z).unwrap();
+        assert_eq!(a.handle(I::Rearm, 13, &Z, true), Err(RejectReason::FaultActive));
+        a.handle(I::ClearFault, 14, &Z, false).unwrap();
+        assert_eq!(a.handle(I::StartPolicy, 15, &Z, false), Err(RejectReason::NotArmed));
+        a.handle(I::Rearm, 16, &Z, false).unwrap();
+        a.handle(I::StartPolicy, 17, &Z, false).unwrap();
+        // The e-stop likewise: reset, then re-armed.
+        a.handle(I::EStop, 18, &Z, false).unwrap();
+        assert_eq!(a.handle(I::Rearm, 19, &Z, false), Err(RejectReason::EStopLatched));
+        a.handle(I::ResetEStop, 20, &Z, false).unwrap();
+        assert_eq!(a.handle(I::StartPolicy, 21, &Z, false), Err(RejectReason::NotArmed));
+        a.handle(I::Rearm, 22, &Z, false).unwrap();
+        assert_eq!(a.handle(I::StartPolicy, 23, &Z, false).unwrap().unwrap().to, Source::Policy);
+    }
 
     #[test]
     fn operator_outranks_policy_and_recovery_but_not_estop() {

@@ -71,6 +71,11 @@ impl<'q> ControlLoop<'q> {
         &self.settings
     }
 
+    /// Whether the policy may be given the arms (re-armed since the last controlled stop).
+    pub fn armed(&self) -> bool {
+        self.arbiter.armed()
+    }
+
     /// Active source.
     pub fn source(&self) -> Source {
         self.arbiter.source()
@@ -227,7 +232,11 @@ impl<'q> ControlLoop<'q> {
         while let Some(input) = self.ports.inputs.dequeue() {
             let position = *self.limiter.position();
             let faulted = !self.robot_faults.is_empty();
-            match self.arbiter.handle(input, self.now_ns, &position, faulted) {
+            let handled = self.arbiter.handle(input, self.now_ns, &position, faulted);
+            if input == ControlInput::Rearm && handled.is_ok() {
+                self.emit(Event::Rearmed);
+            }
+            match handled {
                 Ok(Some(t)) => self.on_transition(t, Some(input)),
                 Ok(None) => {}
                 Err(reason) => self.emit(Event::InputRejected { input, reason }),

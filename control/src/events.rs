@@ -31,6 +31,9 @@ pub enum ControlInput {
     ResetEStop,
     /// Clear a fault stop once the robot no longer reports the fault.
     ClearFault,
+    /// A person re-arms the policy after a controlled stop (watchdog, fault, e-stop):
+    /// until then neither a start nor an operator's hand-back gives it the arms.
+    Rearm,
 }
 
 /// Why an input or a chunk was refused.
@@ -51,6 +54,8 @@ pub enum RejectReason {
     BadChunkLength,
     /// A chunk or operator target with NaN or infinity.
     NonFinite,
+    /// The policy may not start: it has not been re-armed since the last controlled stop.
+    NotArmed,
 }
 
 /// Something that happened in the loop, in tick order.
@@ -66,6 +71,8 @@ pub enum Event {
         /// Set when `to` is [`Source::Stopped`].
         stop_cause: Option<StopCause>,
     },
+    /// The policy was re-armed after a controlled stop.
+    Rearmed,
     /// An input was refused.
     InputRejected {
         /// The input.

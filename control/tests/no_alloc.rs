@@ -72,6 +72,7 @@ fn ticks_allocate_nothing() {
                 }
                 1300 => client.inputs.enqueue(ControlInput::EStop).unwrap(),
                 1500 => client.inputs.enqueue(ControlInput::ResetEStop).unwrap(),
+                1550 => client.inputs.enqueue(ControlInput::Rearm).unwrap(),
                 1600 => client.inputs.enqueue(ControlInput::EndEpisode).unwrap(),
                 _ => {}
             }

@@ -101,6 +101,7 @@ fn stimulus() -> impl Strategy<Value = Stimulus> {
         Just(ControlInput::EStop),
         Just(ControlInput::ResetEStop),
         Just(ControlInput::ClearFault),
+        Just(ControlInput::Rearm),
     ];
     let kind = prop_oneof![Just(DecisionKind::Continue), Just(DecisionKind::Recover), Just(DecisionKind::Complete)];
     prop_oneof![

@@ -10,7 +10,7 @@ use firmware_host::can::CanBus;
 use firmware_host::can::emulated::{EmulatedBus, Side as BusSide};
 use firmware_host::can::socketcan_bus::SocketCanBus;
 use firmware_host::config::{EmulateConfig, Handover, RunConfig, Transport};
-use firmware_host::driver::{DriverClock, DriverEvent, PiperStation};
+use firmware_host::driver::{DriveGuard, DriverClock, DriverEvent, PiperStation};
 use firmware_host::emulator::Emulator;
 use firmware_host::operator::EvaluationLog;
 use firmware_host::session::{self, SessionParts};
@@ -43,43 +43,24 @@ pub fn run(path: &Path) -> Result<bool> {
     }
 }
 
-fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result<bool> {
-    let stop = stop_flag()?;
-    let settings = config.control.validate().context("[loop]")?;
-    eprintln!("starting the arms on {} and {} ...", config.bus.left, config.bus.right);
-    station.startup((config.run.startup_timeout_s * 1e9) as u64)?;
-    let initial = station.read_state().map_err(|e| anyhow!("{e}"))?;
-    let rt = rt_setup::apply(&RtConfig {
-        lock_memory: config.rt.lock_memory,
-        fifo_priority: config.rt.fifo_priority,
-        cpu: config.rt.cpu,
-    });
-    eprintln!("real-time setup: {rt}");
-    let mut log = match &config.recording.mcap {
+/// Everything of a run that can fail to open, opened before the drives are enabled: a
+/// wrong MCAP path or an unreachable policy is an error while the arms are still off.
+struct Opened {
+    log: Option<record::mcap_log::McapLog>,
+    policy: Option<session::PolicySource>,
+    lcm: Option<firmware_host::lcm::station::LcmStation>,
+    recorder: Option<firmware_host::hil_recording::HilRecorder>,
+    evaluation: Option<EvaluationLog>,
+    keyboard: Option<std::sync::mpsc::Receiver<firmware_host::operator::OperatorCommand>>,
+    /// Restores the terminal when dropped.
+    _terminal: Option<firmware_host::operator::TerminalGuard>,
+}
+
+fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Result<Opened> {
+    let log = match &config.recording.mcap {
         Some(p) => Some(record::mcap_log::McapLog::create(p).with_context(|| format!("recording to {}", p.display()))?),
         None => None,
     };
-    let mut channels = Box::new(LoopChannels::new());
-    let (ports, mut client) = channels.split();
-    let mut cl = ControlLoop::new(settings.clone(), ports, &initial);
-    let mut pacer = WallClockPacer::new(settings.period_ns, (config.rt.spin_us * 1e3) as u64);
-    let ticks = (config.run.seconds > 0.0).then(|| (config.run.seconds * 1e9 / settings.period_ns as f64) as u64);
-    let mut driver_events = Vec::new();
-    let mut log_error = None;
-    // Driver events (bus health, reopens) leave the loop thread through a bounded queue.
-    let mut events_queue = heapless::spsc::Queue::<DriverEvent, 64>::new();
-    let (mut events_in, mut events_out) = events_queue.split();
-    // Leader poses, likewise, when leader arms share the buses.
-    let mut leader_queue = heapless::spsc::Queue::<control::JointVector, 8>::new();
-    let (mut leader_in, leader_out) = leader_queue.split();
-    let mut leader =
-        config.operator.leader_arms.then(|| session::LeaderFeed::new(leader_out, config.operator.leader_takeover_rad));
-    if let Some(l) = leader.as_mut()
-        && config.operator.handover == Handover::WaitForAlignment
-    {
-        l.align_rad = Some(config.operator.align_rad);
-    }
-    let follow_leaders = config.operator.leader_arms;
     let policy = match &config.policy.spec {
         Some(spec) => {
             let timeout = std::time::Duration::from_secs_f64(config.policy.timeout_s);
@@ -94,7 +75,15 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         None => None,
     };
     let lcm = match config.lcm.enabled {
-        true => Some(firmware_host::lcm::station::LcmStation::start(&config.lcm).map_err(|e| anyhow!("[lcm]: {e}"))?),
+        true => {
+            let session = firmware_host::lcm::auth::new_session();
+            let station = firmware_host::lcm::station::LcmStation::start(&config.lcm, session)
+                .map_err(|e| anyhow!("[lcm]: {e}"))?;
+            if config.lcm.key_file.is_none() {
+                eprintln!("lcm: no key_file: state is published, operator messages are refused");
+            }
+            Some(station)
+        }
         false => None,
     };
     let evaluating = settings.mode == control::RunMode::Evaluation;
@@ -120,12 +109,68 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         }
         false => (None, None),
     };
-    if evaluating {
+    Ok(Opened { log, policy, lcm, recorder, evaluation, keyboard, _terminal })
+}
+
+/// What the run's worker collects besides the session report: driver events and the
+/// MCAP log's first error.
+#[derive(Default)]
+struct RunLog {
+    driver_events: Vec<serde_json::Value>,
+    log_error: Option<String>,
+}
+
+/// `firmware-host run` on an opened station: the peripherals opened, then the drives
+/// enabled under a [`DriveGuard`], the session run, the arms braked to rest and disabled.
+fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result<bool> {
+    let stop = stop_flag()?;
+    let settings = config.control.validate().context("[loop]")?;
+    let mut opened = open_peripherals(config, &settings)?;
+    eprintln!("starting the arms on {} and {} ...", config.bus.left, config.bus.right);
+    // From the first enable frame on, every way out disables the drives.
+    let mut guard = DriveGuard::new(&mut station);
+    guard.robot().startup((config.run.startup_timeout_s * 1e9) as u64)?;
+    let initial = guard.robot().read_state().map_err(|e| anyhow!("{e}"))?;
+    let rt = rt_setup::apply(&RtConfig {
+        lock_memory: config.rt.lock_memory,
+        fifo_priority: config.rt.fifo_priority,
+        cpu: config.rt.cpu,
+    });
+    eprintln!("real-time setup: {rt}");
+    let mut channels = Box::new(LoopChannels::new());
+    let (ports, mut client) = channels.split();
+    let mut cl = ControlLoop::new(settings.clone(), ports, &initial);
+    let mut pacer = WallClockPacer::new(settings.period_ns, (config.rt.spin_us * 1e3) as u64);
+    let ticks = (config.run.seconds > 0.0).then(|| (config.run.seconds * 1e9 / settings.period_ns as f64) as u64);
+    let mut run_log = RunLog::default();
+    // Driver events (bus health, reopens) leave the loop thread through a bounded queue.
+    let mut events_queue = heapless::spsc::Queue::<DriverEvent, 64>::new();
+    let (mut events_in, mut events_out) = events_queue.split();
+    // Leader poses, likewise, when leader arms share the buses.
+    let mut leader_queue = heapless::spsc::Queue::<control::JointVector, 8>::new();
+    let (mut leader_in, leader_out) = leader_queue.split();
+    let mut leader =
+        config.operator.leader_arms.then(|| session::LeaderFeed::new(leader_out, config.operator.leader_takeover_rad));
+    if let Some(l) = leader.as_mut()
+        && config.operator.handover == Handover::WaitForAlignment
+    {
+        l.align_rad = Some(config.operator.align_rad);
+    }
+    let follow_leaders = config.operator.leader_arms;
+    if settings.mode == control::RunMode::Evaluation {
         eprintln!("evaluation run: takeover and recovery are off; mark each trial success or failure, then next");
     }
-    let peripherals = session::Peripherals { policy, lcm, recorder, leader, keyboard, evaluation };
+    let peripherals = session::Peripherals {
+        policy: opened.policy.take(),
+        lcm: opened.lcm.take(),
+        recorder: opened.recorder.take(),
+        leader,
+        keyboard: opened.keyboard.take(),
+        evaluation: opened.evaluation.take(),
+    };
+    let log = &mut opened.log;
     let report = session::run_threaded(
-        SessionParts { cl: &mut cl, client: &mut client, robot: &mut station, pacer: &mut pacer },
+        SessionParts { cl: &mut cl, client: &mut client, robot: guard.robot(), pacer: &mut pacer },
         &config.motion,
         peripherals,
         initial.position,
@@ -139,57 +184,77 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
                 let _ = leader_in.enqueue(pose);
             }
         },
-        |tick, event| {
-            while let Some(e) = events_out.dequeue() {
-                let text = serde_json::to_string(&e).unwrap_or_default();
-                eprintln!("driver: {text}");
-                if let Some(l) = log.as_mut() {
-                    let now = tick.map_or(0, |t| t.time_ns);
-                    if let Err(err) = l.log_message(now, 3, "driver", &text, 0) {
-                        log_error.get_or_insert(err.to_string());
-                    }
-                }
-                driver_events.push(serde_json::to_value(e).unwrap_or_default());
-            }
-            let Some(l) = log.as_mut() else { return };
-            let r = match (tick, event) {
-                (Some(t), _) => l.log_tick(t),
-                (_, Some(e)) => l.log_event(e),
-                _ => Ok(()),
-            };
-            if let Err(e) = r {
-                log_error.get_or_insert(e.to_string());
-            }
-        },
+        |tick, event| log_to_mcap(log.as_mut(), &mut run_log, &mut events_out, tick, event),
     );
+    // The controlled stop, then the drives off (2 s of braking at most).
+    let max_brake_ticks = 2_000_000_000 / settings.period_ns.max(1);
+    let parts = SessionParts { cl: &mut cl, client: &mut client, robot: guard.robot(), pacer: &mut pacer };
+    let at_rest = session::brake_to_rest(parts, max_brake_ticks);
     while let Some(e) = events_out.dequeue() {
-        driver_events.push(serde_json::to_value(e).unwrap_or_default());
+        run_log.driver_events.push(serde_json::to_value(e).unwrap_or_default());
     }
-    station.drain_events(|e| driver_events.push(serde_json::to_value(e).unwrap_or_default()));
-    let counters = station.counters();
-    let _ = station.disable();
-    if let Some(l) = log {
+    guard.robot().drain_events(|e| run_log.driver_events.push(serde_json::to_value(e).unwrap_or_default()));
+    let counters = guard.robot().counters();
+    guard.disable().map_err(|e| anyhow!("disabling the drives: {e}"))?;
+    if let Some(l) = opened.log.take() {
         l.finish().context("finishing the MCAP log")?;
     }
-    let interrupted = stop.load(Ordering::Relaxed);
-    let report_evaluation = report.evaluation.clone();
     let out = serde_json::json!({
         "session": report,
         "bus_counters": {"left": counters[0], "right": counters[1]},
-        "driver_events": driver_events,
-        "interrupted": interrupted,
-        "recording_error": log_error,
+        "driver_events": run_log.driver_events,
+        "interrupted": stop.load(Ordering::Relaxed),
+        "at_rest_when_disabled": at_rest,
+        "recording_error": run_log.log_error,
     });
-    if let (Some(path), Some(eval)) = (&config.evaluation.report, &report_evaluation) {
+    write_reports(config, &report, &out)?;
+    Ok(true)
+}
+
+/// The worker's logging of one tick record or event (and of the driver's events) to
+/// the MCAP log; the first error is kept, the run goes on.
+fn log_to_mcap(
+    log: Option<&mut record::mcap_log::McapLog>,
+    run_log: &mut RunLog,
+    events_out: &mut heapless::spsc::Consumer<'_, DriverEvent>,
+    tick: Option<&control::TickRecord>,
+    event: Option<&control::TimedEvent>,
+) {
+    let mut log = log;
+    while let Some(e) = events_out.dequeue() {
+        let text = serde_json::to_string(&e).unwrap_or_default();
+        eprintln!("driver: {text}");
+        if let Some(l) = log.as_deref_mut() {
+            let now = tick.map_or(0, |t| t.time_ns);
+            if let Err(err) = l.log_message(now, 3, "driver", &text, 0) {
+                run_log.log_error.get_or_insert(err.to_string());
+            }
+        }
+        run_log.driver_events.push(serde_json::to_value(e).unwrap_or_default());
+    }
+    let Some(l) = log else { return };
+    let r = match (tick, event) {
+        (Some(t), _) => l.log_tick(t),
+        (_, Some(e)) => l.log_event(e),
+        _ => Ok(()),
+    };
+    if let Err(e) = r {
+        run_log.log_error.get_or_insert(e.to_string());
+    }
+}
+
+/// The evaluation report and the run report (files), and the run report's JSON line.
+fn write_reports(config: &RunConfig, report: &session::SessionReport, out: &serde_json::Value) -> Result<()> {
+    if let (Some(path), Some(eval)) = (&config.evaluation.report, &report.evaluation) {
         std::fs::write(path, serde_json::to_string_pretty(eval)?)
             .with_context(|| format!("writing {}", path.display()))?;
         eprintln!("{}", record::evaluation::table(eval).trim_end());
     }
     if let Some(p) = &config.run.report {
-        std::fs::write(p, serde_json::to_string_pretty(&out)?).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, serde_json::to_string_pretty(out)?).with_context(|| format!("writing {}", p.display()))?;
     }
-    emit(&serde_json::to_string(&out)?);
-    Ok(true)
+    emit(&serde_json::to_string(out)?);
+    Ok(())
 }
 
 /// `firmware-host emulate --config F`.

@@ -28,11 +28,13 @@
 //! [lcm]                        # state out (robot_state_t), operator commands and events in
 //! enabled = false
 //! url = "udpm://239.255.76.67:7667?ttl=0"
+//! interface = "127.0.0.1"      # the interface the group is joined and sent on
+//! # key_file = "/etc/embodirsi/lcm.key"  # mode 600; without it operator messages are refused
 //! [operator]
 //! # leader_arms = true         # teaching-mode leaders on the followers' buses
 //! # leader_takeover_rad = 0.2  # moving a leader this far takes over
 //! handover = "ramp"            # ramp | wait_for_alignment (then align_rad = 0.1)
-//! keyboard = false             # keys (or a foot pedal's key) on stdin: t r space s f x n e
+//! keyboard = false             # keys (or a foot pedal's key) on stdin: t r space s f x n e a
 //! [evaluation]                 # with [loop] mode = "evaluation": trials scored by marks
 //! # report = "eval.json"
 //! [motion]                     # without a policy: waypoints as policy chunks
@@ -363,7 +365,34 @@ impl RunConfig {
         {
             return Err(invalid(format!("rt.fifo_priority = {p}: expected 1..=99")));
         }
+        c.check_numbers().map_err(invalid)?;
         Ok(c)
+    }
+
+    /// Every number a run uses after the drives are enabled, checked before they are:
+    /// finite, in range, named when not.
+    fn check_numbers(&self) -> Result<(), String> {
+        let within = |name: &str, x: f64, lo: f64, hi: f64, what: &str| {
+            if x.is_finite() && x >= lo && x <= hi { Ok(()) } else { Err(format!("{name} = {x}: expected {what}")) }
+        };
+        within("policy.timeout_s", self.policy.timeout_s, 1e-3, 600.0, "a time in [0.001, 600] s")?;
+        if self.policy.replan_steps as usize > control::MAX_CHUNK_LEN {
+            return Err(format!(
+                "policy.replan_steps = {}: expected at most a chunk ({} steps)",
+                self.policy.replan_steps,
+                control::MAX_CHUNK_LEN
+            ));
+        }
+        let period_us = 1e6 / self.control.rate_hz;
+        within("rt.spin_us", self.rt.spin_us, 0.0, period_us, "0 ..= one loop period, us")?;
+        within("lcm.state_hz", self.lcm.state_hz, 1.0, 1000.0, "a rate in [1, 1000] Hz")?;
+        within("operator.leader_takeover_rad", self.operator.leader_takeover_rad, 0.0, 3.2, "0 ..= 3.2 rad")?;
+        if self.lcm.enabled
+            && let Some(path) = &self.lcm.key_file
+        {
+            crate::lcm::auth::OperatorKey::load(path).map_err(|e| format!("lcm.key_file: {e}"))?;
+        }
+        Ok(())
     }
 }
 
@@ -423,6 +452,14 @@ mod tests {
                 "motion.waypoints[1]",
             ),
             ("[loop]\nrate_hz = 0\n", "rate_hz"),
+            ("[policy]\ntimeout_s = -1\n", "policy.timeout_s"),
+            ("[policy]\ntimeout_s = nan\n", "policy.timeout_s"),
+            ("[policy]\ntimeout_s = inf\n", "policy.timeout_s"),
+            ("[policy]\nreplan_steps = 80\n", "policy.replan_steps"),
+            ("[rt]\nspin_us = -5\n", "rt.spin_us"),
+            ("[lcm]\nstate_hz = nan\n", "lcm.state_hz"),
+            ("[operator]\nleader_takeover_rad = inf\n", "operator.leader_takeover_rad"),
+            ("[lcm]\nenabled = true\nkey_file = \"/nonexistent/lcm.key\"\n", "lcm.key_file"),
         ] {
             std::fs::write(&path, text).unwrap();
             let e = RunConfig::load(&path).unwrap_err().to_string();

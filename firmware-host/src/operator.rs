@@ -41,10 +41,12 @@ pub enum OperatorCommand {
     Next,
     /// Emergency stop.
     EStop,
+    /// Re-arm the policy after a controlled stop (watchdog, fault, e-stop).
+    Rearm,
 }
 
 impl OperatorCommand {
-    /// The command of an LCM `operator_event_t` (kinds 0-6; see `lcm/operator_event_t.lcm`).
+    /// The command of an LCM `operator_event_t` (kinds 0-7; see `lcm/operator_event_t.lcm`).
     pub fn from_lcm(kind: i8, detail: &str) -> Option<OperatorCommand> {
         Some(match kind {
             0 => OperatorCommand::Takeover,
@@ -54,6 +56,7 @@ impl OperatorCommand {
             4 => OperatorCommand::Mark(EpisodeMark::ReRecord, detail.into()),
             5 => OperatorCommand::EStop,
             6 => OperatorCommand::Next,
+            7 => OperatorCommand::Rearm,
             _ => return None,
         })
     }
@@ -79,6 +82,8 @@ pub struct KeyMap {
     pub next: char,
     /// E-stop.
     pub estop: char,
+    /// Re-arm the policy after a stop.
+    pub rearm: char,
 }
 
 impl Default for KeyMap {
@@ -92,6 +97,7 @@ impl Default for KeyMap {
             rerecord: 'x',
             next: 'n',
             estop: 'e',
+            rearm: 'a',
         }
     }
 }
@@ -108,6 +114,7 @@ impl KeyMap {
             self.rerecord,
             self.next,
             self.estop,
+            self.rearm,
         ];
         for (i, a) in keys.iter().enumerate() {
             if keys[i + 1..].contains(a) {
@@ -129,6 +136,7 @@ impl KeyMap {
             _ if k == self.rerecord => OperatorCommand::Mark(EpisodeMark::ReRecord, "keyboard".into()),
             _ if k == self.next => OperatorCommand::Next,
             _ if k == self.estop => OperatorCommand::EStop,
+            _ if k == self.rearm => OperatorCommand::Rearm,
             _ => return None,
         })
     }

@@ -75,6 +75,20 @@ impl WaypointScript {
     }
 }
 
+/// Operator commands the report lists; later ones are applied, not listed.
+pub const MAX_LOGGED_COMMANDS: usize = 1000;
+/// Loop events the report lists.
+pub const MAX_LISTED_EVENTS: usize = 10_000;
+
+/// An operator command as the session's worker applied it.
+#[derive(Clone, Debug, Serialize)]
+pub struct AppliedCommand {
+    /// The latest tick record the worker had seen.
+    pub tick: u64,
+    /// The command (`Debug` spelling).
+    pub command: String,
+}
+
 /// What a session did.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct SessionReport {
@@ -104,16 +118,25 @@ pub struct SessionReport {
     pub max_joint_steps: Vec<f64>,
     /// Ticks that started late (wall clock).
     pub late_ticks: u64,
-    /// Every event, as JSON lines.
+    /// The loop's events, as JSON lines (the first [`MAX_LISTED_EVENTS`]).
     pub events: Vec<String>,
+    /// Events beyond those listed.
+    pub events_not_listed: u64,
     /// The out-of-process policy's counters, when one drove the arms.
     pub policy: Option<policy_bridge::runner::RequesterStats>,
     /// State messages published on LCM.
     pub lcm_published: Option<u64>,
+    /// Operator messages on LCM the station acted on.
+    pub lcm_accepted: Option<u64>,
+    /// Operator messages on LCM it refused, by reason (never acted on).
+    pub lcm_refused: Option<std::collections::BTreeMap<crate::lcm::auth::Rejected, u64>>,
     /// Ticks the operator commanded (`intervention`).
     pub intervention_ticks: u64,
     /// Episode marks the operator sent (success / failure / re-record).
     pub operator_marks: Vec<String>,
+    /// Operator commands (LCM, keyboard) as applied, each with the latest tick the worker
+    /// had seen: the loop applies it at its next tick. At most [`MAX_LOGGED_COMMANDS`].
+    pub operator_commands: Vec<AppliedCommand>,
     /// HIL episodes committed to the dataset.
     pub episodes_recorded: Option<u64>,
     /// Episodes the operator dropped (re-record).
@@ -241,6 +264,9 @@ fn apply_command(
         OperatorCommand::EStop => {
             let _ = client.inputs.enqueue(ControlInput::EStop);
         }
+        OperatorCommand::Rearm => {
+            let _ = client.inputs.enqueue(ControlInput::Rearm);
+        }
         OperatorCommand::Next => {
             if let Some(e) = p.evaluation.as_mut() {
                 if !e.start(now_ns) {
@@ -323,6 +349,29 @@ pub struct SessionParts<'a, 'q, R, P> {
     pub pacer: &'a mut P,
 }
 
+/// Joint speed below which the arms count as at rest, rad/s.
+pub const REST_SPEED: f64 = 0.01;
+
+/// The controlled stop at the end of a run: the loop ends the episode (Hold brakes every
+/// joint to rest within its limits, whoever had the arms) and ticks until the arms are
+/// at rest or `max_ticks` have passed. Returns whether they came to rest. Records and
+/// events of these ticks are discarded.
+pub fn brake_to_rest<R: Robot, P: Pacer>(parts: SessionParts<'_, '_, R, P>, max_ticks: u64) -> bool {
+    let SessionParts { cl, client, robot, pacer } = parts;
+    let _ = client.inputs.enqueue(ControlInput::EndEpisode);
+    for _ in 0..max_ticks {
+        let t = pacer.wait_next();
+        let r = cl.tick(robot, &t);
+        while client.records.dequeue().is_some() {}
+        while client.events.dequeue().is_some() {}
+        let braking = matches!(r.source, Source::Hold | Source::Stopped);
+        if braking && r.state.velocity.0.iter().all(|v| v.abs() < REST_SPEED) {
+            return true;
+        }
+    }
+    false
+}
+
 /// What both session runners learn from the loop's records and events.
 #[derive(Default)]
 struct Tally {
@@ -372,7 +421,13 @@ impl Tally {
         if let Event::SourceChanged { stop_cause: Some(c), .. } = e.event {
             report.stop_cause = Some(stop_cause_name(c).into());
         }
-        report.events.push(serde_json::to_string(e).unwrap_or_default());
+        // A long run's events are listed up to a bound, and counted beyond it (the MCAP
+        // log keeps them all).
+        if report.events.len() < MAX_LISTED_EVENTS {
+            report.events.push(serde_json::to_string(e).unwrap_or_default());
+        } else {
+            report.events_not_listed += 1;
+        }
     }
 
     /// Fault bits to publish with record `r`.
@@ -454,6 +509,8 @@ struct SessionWorker<'s, 'p, 'q> {
     next_chunk_step: u64,
     /// The latest tick's time and source: where operator commands apply.
     last: (u64, Source),
+    /// The latest tick record's tick.
+    last_tick: u64,
 }
 
 impl SessionWorker<'_, '_, '_> {
@@ -470,10 +527,8 @@ impl SessionWorker<'_, '_, '_> {
                         let target = control::OperatorTarget { time_ns: self.last.0, position };
                         let _ = self.client.operator.enqueue(target);
                     }
-                    OperatorMsg::Event(kind, detail) => match OperatorCommand::from_lcm(kind, &detail) {
-                        Some(c) => commands.push(c),
-                        None => self.report.operator_marks.push(format!("unknown event {kind} {detail}").trim().into()),
-                    },
+                    // The station admits only kinds `from_lcm` knows (and counts the rest).
+                    OperatorMsg::Event(kind, detail) => commands.extend(OperatorCommand::from_lcm(kind, &detail)),
                 }
             }
         }
@@ -481,6 +536,9 @@ impl SessionWorker<'_, '_, '_> {
             commands.extend(k.try_iter());
         }
         for c in commands {
+            if self.report.operator_commands.len() < MAX_LOGGED_COMMANDS {
+                self.report.operator_commands.push(AppliedCommand { tick: self.last_tick, command: format!("{c:?}") });
+            }
             apply_command(c, self.last, self.client, p, &mut self.report);
         }
     }
@@ -489,6 +547,7 @@ impl SessionWorker<'_, '_, '_> {
     /// chunk when one is due.
     fn on_record(&mut self, r: &TickRecord) {
         self.last = (r.time_ns, r.source);
+        self.last_tick = r.tick;
         let p = &mut self.peripherals;
         if let Some(l) = p.leader.as_mut() {
             l.on_tick(r, self.client);
@@ -528,7 +587,11 @@ impl SessionWorker<'_, '_, '_> {
         let Peripherals { policy, lcm, recorder, evaluation, .. } = self.peripherals;
         let evaluation_running = evaluation.as_ref().is_some_and(|e| e.running());
         report.policy = policy.map(|p| p.requester.stats().clone());
-        report.lcm_published = lcm.map(|l| l.published);
+        if let Some(l) = lcm {
+            report.lcm_published = Some(l.published);
+            report.lcm_accepted = Some(l.rejections.accepted.load(std::sync::atomic::Ordering::Relaxed));
+            report.lcm_refused = Some(l.rejections.snapshot());
+        }
         report.evaluation = evaluation.map(|e| e.report());
         if let Some(mut rec) = recorder {
             match report.evaluation.as_ref().map(|_| evaluation_running) {
@@ -577,6 +640,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
         tally: Tally::default(),
         next_chunk_step: 0,
         last: (0, Source::Hold),
+        last_tick: 0,
     };
     let mut report = std::thread::scope(|s| {
         let loop_done = &loop_done;

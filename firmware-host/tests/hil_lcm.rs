@@ -36,11 +36,13 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+    let key = common::operator_key(&d);
     std::fs::write(
         d.join("run.toml"),
         format!(
             "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n{driver}[loop]\nmode = \"hil_collection\"\n\
-             [run]\nseconds = 4.0\n[lcm]\nenabled = true\n[recording]\ndataset = {:?}\ntask = \"Hand the pen over.\"\n",
+             [run]\nseconds = 4.0\n[lcm]\nenabled = true\nkey_file = {key:?}\n\
+             [recording]\ndataset = {:?}\ntask = \"Hand the pen over.\"\n",
             d.join("dataset"),
             driver = common::SHARED_CPU_DRIVER,
         ),
@@ -60,6 +62,7 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
     let operator = Command::new(venv.join("bin/python"))
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/lcm_operator.py"))
         .arg(&gen_out)
+        .arg(&key)
         .output()
         .unwrap();
     let out = run.wait_with_output().unwrap();
@@ -86,6 +89,10 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
     assert!(err < 0.02, "joint error {err} to the operator's pose: {fin:?}");
     assert_eq!(s["operator_marks"], serde_json::json!(["success grasp fixed"]), "{r}");
     assert!(s["lcm_published"].as_u64().unwrap() > 300, "{r}");
+    // Every message of the signed operator was admitted (takeover, ~150 commands,
+    // release, mark) and none refused.
+    assert!(s["lcm_accepted"].as_u64().unwrap() > 100, "{r}");
+    assert_eq!(s["lcm_refused"], serde_json::json!({}), "{r}");
     // The HIL dataset: the episode the operator marked a success, with its policy and
     // operator segments, then the rest of the run, unjudged.
     assert_eq!(s["episodes_recorded"], 2, "{r}");

@@ -5,7 +5,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use firmware_host::lcm::types::{JointCommandMsg, LcmError, OperatorEventMsg, RobotStateMsg};
+use firmware_host::lcm::auth::OperatorKey;
+use firmware_host::lcm::types::{JointCommandMsg, LcmError, OperatorEventMsg, RobotStateMsg, Signature};
 
 mod common;
 use common::lcm_venv;
@@ -39,9 +40,17 @@ fn lcm_gen_classes_decode_our_messages_and_we_decode_theirs() {
         source: 3,
         faults: 5,
         intervention: true,
+        session: 99_887_766,
     };
     std::fs::write(dir.join("robot_state.bin"), state.encode()).unwrap();
-    let event = OperatorEventMsg { utime: 7, kind: 0, detail: "pedal down".into() };
+    let key = OperatorKey::from_bytes(b"0123456789abcdef0123456789abcdef").unwrap();
+    let mut event = OperatorEventMsg {
+        utime: 7,
+        kind: 0,
+        detail: "pedal down".into(),
+        signature: Signature { session: 99_887_766, sequence: 3, sender: "pedal".into(), mac: [0; 32] },
+    };
+    event.signature.mac = key.sign("EMBODIRSI_OPERATOR", &event.encode_unsigned());
     std::fs::write(dir.join("operator_event.bin"), event.encode()).unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/lcm_check.py");
     let out = Command::new(venv.join("bin/python")).arg(script).arg(&gen_out).arg(&dir).output().unwrap();
@@ -50,6 +59,11 @@ fn lcm_gen_classes_decode_our_messages_and_we_decode_theirs() {
     let c = JointCommandMsg::decode(&theirs).unwrap();
     assert_eq!(c.utime, 99);
     assert!((c.position[13] - 1.3).abs() < 1e-12);
+    // Python's HMAC over lcm-gen's encoding is the tag our gate verifies, and only on
+    // the channel it was signed for.
+    assert_eq!((c.signature.session, c.signature.sequence, c.signature.sender.as_str()), (99_887_766, 4, "bridge"));
+    assert!(key.verifies("EMBODIRSI_COMMAND", &c.encode_unsigned(), &c.signature.mac));
+    assert!(!key.verifies("EMBODIRSI_OPERATOR", &c.encode_unsigned(), &c.signature.mac));
     // Our own round trips, and a message of another type is refused by its fingerprint.
     assert_eq!(RobotStateMsg::decode(&state.encode()).unwrap(), state);
     assert_eq!(OperatorEventMsg::decode(&event.encode()).unwrap(), event);

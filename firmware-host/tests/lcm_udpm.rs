@@ -24,7 +24,7 @@ fn our_udp_multicast_transport_talks_to_official_lcm() {
     let gen_out = std::env::temp_dir().join(format!("fh-lcm-udpm-{}", std::process::id()));
     common::lcm_gen(&venv, &["robot_state_t", "joint_command_t"], &gen_out);
     let url = UdpmUrl::parse(DEFAULT_URL).unwrap();
-    let mut sub = LcmSubscriber::new(&url).unwrap();
+    let mut sub = LcmSubscriber::new(&url, std::net::Ipv4Addr::LOCALHOST).unwrap();
     let mut peer = Command::new(venv.join("bin/python"))
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/lcm_udpm_peer.py"))
         .arg(&gen_out)
@@ -33,7 +33,7 @@ fn our_udp_multicast_transport_talks_to_official_lcm() {
         .unwrap();
     let mut lines = std::io::BufReader::new(peer.stdout.take().unwrap()).lines();
     assert_eq!(lines.next().unwrap().unwrap(), "ready");
-    let mut publisher = LcmPublisher::new(&url).unwrap();
+    let mut publisher = LcmPublisher::new(&url, std::net::Ipv4Addr::LOCALHOST).unwrap();
     let state = RobotStateMsg {
         utime: 1,
         tick: 7,
@@ -44,6 +44,7 @@ fn our_udp_multicast_transport_talks_to_official_lcm() {
         source: 1,
         faults: 0,
         intervention: false,
+        session: 1,
     };
     publisher.publish("EMBODIRSI_STATE", &state.encode()).unwrap();
     let big: Vec<u8> = (0..200_000u32).map(|i| (i % 251) as u8).collect();

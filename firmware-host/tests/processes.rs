@@ -150,6 +150,71 @@ fn an_estop_injected_at_run_time_stops_the_arms_and_stays_reported() {
     assert_eq!(r["session"]["stop_cause"], "fault");
 }
 
+/// What fails to open (an MCAP path that cannot be written, a policy nobody serves, a
+/// setting that is not a number) is an error before the first enable frame: the drives
+/// are never powered.
+#[test]
+fn what_cannot_be_opened_fails_before_the_drives_are_enabled() {
+    let _serial = serial();
+    for (name, edit, named) in [
+        ("mcap", "mcap = \"/nonexistent/dir/run.mcap\"", "/nonexistent/dir/run.mcap"),
+        ("policy", "[policy]\nspec = \"ws://127.0.0.1:1\"\ntimeout_s = 0.3", "[policy] spec"),
+        ("timeout", "[policy]\ntimeout_s = nan", "policy.timeout_s"),
+    ] {
+        let d = dir(&format!("unopened-{name}"));
+        let emu = emulator(&d);
+        let cfg = run_config(&d, 1.0);
+        let text = std::fs::read_to_string(&cfg).unwrap();
+        let text = if name == "mcap" {
+            text.lines()
+                .map(|l| if l.starts_with("mcap") { edit.to_string() } else { l.to_string() })
+                .collect::<Vec<_>>()
+                .join("\n")
+        } else {
+            format!("{text}{edit}\n")
+        };
+        std::fs::write(&cfg, text).unwrap();
+        let out = bin().args(["run", "--config"]).arg(&cfg).output().unwrap();
+        let stats = stop(emu);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(named), "{name}: {err}");
+        assert_eq!(stats["stats"]["enabled_at_end"], serde_json::json!([false, false]), "{name}: {stats}");
+        assert_eq!(stats["stats"]["disables"], serde_json::json!([0, 0]), "{name}: never enabled: {stats}");
+    }
+}
+
+/// SIGINT in the middle of a motion: the loop brakes the arms to rest, then the drives
+/// are disabled (an arm disabled while moving would fall).
+#[test]
+fn an_interrupted_run_brakes_the_arms_to_rest_before_disabling_them() {
+    let _serial = serial();
+    let d = dir("interrupted");
+    let emu = emulator(&d);
+    let run = bin()
+        .args(["run", "--config"])
+        .arg(run_config(&d, 10.0))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Mid-motion: the script reaches its goal at 1.2 s from a start ~0.5 s in.
+    std::thread::sleep(Duration::from_millis(1200));
+    let pid = run.id().to_string();
+    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    let out = run.wait_with_output().unwrap();
+    let stats = stop(emu);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r = last_json(&out);
+    assert_eq!((&r["interrupted"], &r["at_rest_when_disabled"]), (&true.into(), &true.into()), "{r}");
+    let s = &stats["stats"];
+    assert_eq!(s["enabled_at_end"], serde_json::json!([false, false]), "{stats}");
+    assert_eq!(s["disables"], serde_json::json!([1, 1]), "{stats}");
+    for arm in 0..2 {
+        let speed = s["speed_at_disable"][arm].as_f64().unwrap();
+        assert!(speed < 0.05, "arm {arm} was disabled moving at {speed} rad/s: {stats}");
+    }
+}
+
 #[test]
 fn startup_checks_say_what_is_wrong() {
     let _serial = serial();

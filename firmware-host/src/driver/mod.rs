@@ -15,10 +15,12 @@
 
 mod arm;
 mod feedback;
+mod guard;
 mod station;
 
 pub use arm::{BusCounters, MAX_FRAMES_PER_POLL, PiperArm};
 pub use feedback::ArmFeedback;
+pub use guard::DriveGuard;
 pub use station::{DriverClock, DriverError, PiperStation, StartupError};
 
 use control::Arm;

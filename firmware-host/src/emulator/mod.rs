@@ -80,7 +80,7 @@ impl Default for EmulatorSettings {
 }
 
 /// Counters of one emulator run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct EmulatorStats {
     /// Physics steps.
     pub steps: u64,
@@ -98,6 +98,13 @@ pub struct EmulatorStats {
     pub faults_applied: u64,
     /// Run-time fault commands that did not parse.
     pub bad_commands: u64,
+    /// Times an arm's joint drives went from all powered to not (left, right).
+    pub disables: [u64; 2],
+    /// The fastest joint of the arm when its drives were last powered down, rad/s (an
+    /// arm disabled while moving would fall, so a controlled stop comes first).
+    pub speed_at_disable: [f64; 2],
+    /// Whether each arm's joint drives were all powered when the emulator stopped.
+    pub enabled_at_end: [bool; 2],
 }
 
 /// The control frames a leader arm in teaching mode sends for its follower.
@@ -225,7 +232,16 @@ impl Emulator {
 
     /// Counters.
     pub fn stats(&self) -> EmulatorStats {
-        self.stats
+        let mut s = self.stats;
+        s.enabled_at_end = std::array::from_fn(|i| self.arms[i].motors_enabled.iter().all(|e| *e));
+        s
+    }
+
+    /// The fastest joint of arm `i` (0 left, 1 right) now, rad/s.
+    fn arm_speed(&self, i: usize) -> f64 {
+        let v = self.twin.measured_state().velocity;
+        let o = self.arms[i].arm.offset();
+        (o..o + 6).map(|j| v[j].abs()).fold(0.0, f64::max)
     }
 
     /// Emulator time, ns.
@@ -347,7 +363,12 @@ impl Emulator {
                     Ok(Some(Incoming::Data(f))) => {
                         // Nothing gets through a bus that is off.
                         if self.bus_off_until[i].is_none() {
+                            let was = self.arms[i].motors_enabled.iter().all(|e| *e);
                             self.arms[i].on_frame(&f);
+                            if was && !self.arms[i].motors_enabled.iter().all(|e| *e) {
+                                self.stats.disables[i] += 1;
+                                self.stats.speed_at_disable[i] = self.arm_speed(i);
+                            }
                         }
                     }
                     Ok(Some(Incoming::Error(_))) => {}

@@ -4,20 +4,31 @@
 //! - `EMBODIRSI_STATE` (`robot_state_t`) at `state_hz`, from the loop's tick records.
 //! - `EMBODIRSI_COMMAND` (`joint_command_t`): operator joint targets (a leader-arm
 //!   bridge, a teleop tool); they drive the arms while the operator has taken over.
-//! - `EMBODIRSI_OPERATOR` (`operator_event_t`): takeover, release, e-stop, and the
-//!   episode marks success / failure / re-record.
+//! - `EMBODIRSI_OPERATOR` (`operator_event_t`): takeover, release, e-stop, re-arm, next,
+//!   and the episode marks success / failure / re-record.
+//!
+//! Operator messages are acted on only when [`super::auth::Gate`] accepts them (signed
+//! with the key of `key_file`, for this session, fresh, within the sender's rate);
+//! without a key the station publishes and refuses every operator message. The group is
+//! joined on `interface` only (loopback by default), and what is refused is counted.
 
+use std::net::Ipv4Addr;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, Sender};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use control::{JointVector, Source, TickRecord};
 use serde::{Deserialize, Serialize};
 
+use super::auth::{Gate, OperatorKey, Rejected, Rejections, Signed};
 use super::types::{JointCommandMsg, OperatorEventMsg, RobotStateMsg};
 use super::udpm::{DEFAULT_URL, LcmPublisher, LcmSubscriber, UdpmUrl};
+
+/// Operator messages waiting for the session's worker (it drains them every 1 ms).
+pub const INPUT_QUEUE: usize = 1024;
 
 /// `[lcm]` of the run config.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -35,6 +46,11 @@ pub struct LcmConfig {
     pub command_channel: String,
     /// Operator event channel.
     pub event_channel: String,
+    /// The pre-shared key that operator messages are signed with (a file only its owner
+    /// may read). Without one, operator messages are refused.
+    pub key_file: Option<PathBuf>,
+    /// The interface (its IPv4 address) the station joins the group and sends on.
+    pub interface: Ipv4Addr,
 }
 
 impl Default for LcmConfig {
@@ -46,6 +62,8 @@ impl Default for LcmConfig {
             state_hz: 100.0,
             command_channel: "EMBODIRSI_COMMAND".into(),
             event_channel: "EMBODIRSI_OPERATOR".into(),
+            key_file: None,
+            interface: Ipv4Addr::LOCALHOST,
         }
     }
 }
@@ -55,7 +73,7 @@ impl Default for LcmConfig {
 pub enum OperatorMsg {
     /// Joint targets.
     Target(JointVector),
-    /// An event (`operator_event_t.kind`) with its detail.
+    /// An event with its detail; its kind is one `OperatorCommand::from_lcm` knows.
     Event(i8, String),
 }
 
@@ -67,10 +85,13 @@ pub struct LcmStation {
     next_ns: u64,
     listener: Option<JoinHandle<()>>,
     stop: Arc<AtomicBool>,
-    /// Operator input, for the loop's client thread.
+    /// Operator input the gate accepted, for the loop's client thread.
     pub inputs: Receiver<OperatorMsg>,
     /// State messages published.
     pub published: u64,
+    /// Operator messages refused, by reason, and accepted.
+    pub rejections: Arc<Rejections>,
+    session: i64,
 }
 
 fn source_code(s: Source) -> i8 {
@@ -83,31 +104,96 @@ fn source_code(s: Source) -> i8 {
     }
 }
 
+/// The operator message of datagram `data` on `channel`, if the gate accepts it.
+fn admit(gate: &mut Gate, cfg: &LcmConfig, channel: &str, data: &[u8]) -> Result<OperatorMsg, Rejected> {
+    let now = Instant::now();
+    if channel == cfg.command_channel {
+        let c = JointCommandMsg::decode(data).map_err(|_| Rejected::Malformed)?;
+        let unsigned = c.encode_unsigned();
+        let s = &c.signature;
+        let m = Signed {
+            channel,
+            sender: &s.sender,
+            session: s.session,
+            sequence: s.sequence,
+            unsigned: &unsigned,
+            mac: &s.mac,
+            command: true,
+        };
+        gate.check(&m, now)?;
+        Ok(OperatorMsg::Target(JointVector(c.position)))
+    } else {
+        let e = OperatorEventMsg::decode(data).map_err(|_| Rejected::Malformed)?;
+        let unsigned = e.encode_unsigned();
+        let s = &e.signature;
+        let m = Signed {
+            channel,
+            sender: &s.sender,
+            session: s.session,
+            sequence: s.sequence,
+            unsigned: &unsigned,
+            mac: &s.mac,
+            command: false,
+        };
+        gate.check(&m, now)?;
+        if crate::operator::OperatorCommand::from_lcm(e.kind, &e.detail).is_none() {
+            return Err(Rejected::UnknownKind);
+        }
+        Ok(OperatorMsg::Event(e.kind, e.detail))
+    }
+}
+
+/// Counts a refusal and says so on stderr: the first few of each reason, then every
+/// thousandth, so that a flood cannot fill the log.
+fn refused(rejections: &Rejections, why: Rejected, channel: &str) {
+    let n = rejections.count(why);
+    if n <= 3 || n.is_multiple_of(1000) {
+        eprintln!("lcm: refused an operator message on {channel}: {why:?} ({n} so far)");
+    }
+}
+
 impl LcmStation {
-    /// Opens the publisher and starts listening.
-    pub fn start(cfg: &LcmConfig) -> Result<LcmStation, String> {
+    /// Opens the publisher and starts listening; `session` is the number operator
+    /// messages must be signed for (published in every state message).
+    pub fn start(cfg: &LcmConfig, session: i64) -> Result<LcmStation, String> {
         let url = UdpmUrl::parse(&cfg.url)?;
-        let publisher = LcmPublisher::new(&url).map_err(|e| format!("LCM publisher on {}: {e}", cfg.url))?;
-        let mut subscriber = LcmSubscriber::new(&url).map_err(|e| format!("LCM subscriber on {}: {e}", cfg.url))?;
-        let (tx, inputs): (Sender<OperatorMsg>, _) = std::sync::mpsc::channel();
+        let key = match &cfg.key_file {
+            Some(path) => Some(OperatorKey::load(path).map_err(|e| format!("key_file: {e}"))?),
+            None => None,
+        };
+        let publisher =
+            LcmPublisher::new(&url, cfg.interface).map_err(|e| format!("LCM publisher on {}: {e}", cfg.url))?;
+        let mut subscriber =
+            LcmSubscriber::new(&url, cfg.interface).map_err(|e| format!("LCM subscriber on {}: {e}", cfg.url))?;
+        let (tx, inputs): (SyncSender<OperatorMsg>, _) = std::sync::mpsc::sync_channel(INPUT_QUEUE);
         let stop = Arc::new(AtomicBool::new(false));
-        let (command, event, flag) = (cfg.command_channel.clone(), cfg.event_channel.clone(), stop.clone());
+        let rejections = Arc::new(Rejections::default());
+        let (listen_cfg, flag, counters) = (cfg.clone(), stop.clone(), rejections.clone());
+        let mut gate = Gate::new(key, session);
         let listener = std::thread::Builder::new()
             .name("lcm-listener".into())
             .spawn(move || {
+                let mut malformed = 0;
                 while !flag.load(Ordering::Relaxed) {
-                    let Ok(Some((ch, data))) = subscriber.recv(Duration::from_millis(100)) else { continue };
-                    let msg = if ch == command {
-                        JointCommandMsg::decode(&data).ok().map(|c| OperatorMsg::Target(JointVector(c.position)))
-                    } else if ch == event {
-                        OperatorEventMsg::decode(&data).ok().map(|e| OperatorMsg::Event(e.kind, e.detail))
-                    } else {
-                        None
-                    };
-                    if let Some(m) = msg
-                        && tx.send(m).is_err()
-                    {
-                        return;
+                    let got = subscriber.recv(Duration::from_millis(100));
+                    // Datagrams that were no LCM message (or a fragment beyond the bounds).
+                    for _ in malformed..subscriber.malformed {
+                        counters.count(Rejected::Malformed);
+                    }
+                    malformed = subscriber.malformed;
+                    let Ok(Some((ch, data))) = got else { continue };
+                    if ch != listen_cfg.command_channel && ch != listen_cfg.event_channel {
+                        continue;
+                    }
+                    match admit(&mut gate, &listen_cfg, &ch, &data) {
+                        Ok(m) => match tx.try_send(m) {
+                            Ok(()) => {
+                                counters.accepted.fetch_add(1, Ordering::Relaxed);
+                            }
+                            Err(TrySendError::Full(_)) => refused(&counters, Rejected::Overflow, &ch),
+                            Err(TrySendError::Disconnected(_)) => return,
+                        },
+                        Err(why) => refused(&counters, why, &ch),
                     }
                 }
             })
@@ -121,6 +207,8 @@ impl LcmStation {
             stop,
             inputs,
             published: 0,
+            rejections,
+            session,
         })
     }
 
@@ -141,6 +229,7 @@ impl LcmStation {
             source: source_code(r.source),
             faults: faults.0 as i32,
             intervention: r.flags.contains(control::TickFlags::INTERVENTION),
+            session: self.session,
         };
         if self.publisher.publish(&self.channel, &m.encode()).is_ok() {
             self.published += 1;

@@ -17,6 +17,8 @@ pub enum Primitive {
     Boolean,
     /// `string`
     String,
+    /// `byte`
+    Byte,
 }
 
 impl Primitive {
@@ -28,6 +30,7 @@ impl Primitive {
             Primitive::Double => "double",
             Primitive::Boolean => "boolean",
             Primitive::String => "string",
+            Primitive::Byte => "byte",
         }
     }
 }
@@ -155,6 +158,13 @@ impl<'a> Decoder<'a> {
         String::from_utf8(text.to_vec()).map_err(|_| LcmError::BadString("not UTF-8".into()))
     }
 
+    /// `byte x[N]`.
+    pub fn bytes<const N: usize>(&mut self) -> Result<[u8; N], LcmError> {
+        let mut out = [0; N];
+        out.copy_from_slice(self.take(N)?);
+        Ok(out)
+    }
+
     /// `double x[N]`.
     pub fn f64s<const N: usize>(&mut self) -> Result<[f64; N], LcmError> {
         let mut out = [0.0; N];
@@ -203,6 +213,11 @@ impl Encoder {
         self.0.push(x as u8);
     }
 
+    /// `byte x[N]`.
+    pub fn bytes(&mut self, b: &[u8]) {
+        self.0.extend_from_slice(b);
+    }
+
     /// `string`.
     pub fn string(&mut self, s: &str) {
         self.i32(s.len() as i32 + 1);
@@ -212,6 +227,42 @@ impl Encoder {
 }
 
 const J14: &[&str] = &["14"];
+const MAC: &[&str] = &["32"];
+
+/// The members every operator message ends with (`lcm/*.lcm`): the robot session it is
+/// signed for, the sender's sequence number and name, and the HMAC ([`super::auth`]).
+const SIGNATURE: [Member; 4] = [
+    Member { name: "session", ty: Primitive::Int64, dims: &[] },
+    Member { name: "sequence", ty: Primitive::Int64, dims: &[] },
+    Member { name: "sender", ty: Primitive::String, dims: &[] },
+    Member { name: "mac", ty: Primitive::Byte, dims: MAC },
+];
+
+/// The signature fields of an operator message.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Signature {
+    /// The robot session (`robot_state_t.session`) the message is for.
+    pub session: i64,
+    /// Increasing per sender within a session.
+    pub sequence: i64,
+    /// Who sends it (an operator's console, pedal or leader bridge).
+    pub sender: String,
+    /// HMAC-SHA256 over the channel and the message with this all zeros.
+    pub mac: [u8; 32],
+}
+
+impl Signature {
+    fn encode(&self, e: &mut Encoder, with_mac: bool) {
+        e.i64(self.session);
+        e.i64(self.sequence);
+        e.string(&self.sender);
+        e.bytes(if with_mac { &self.mac } else { &[0; 32] });
+    }
+
+    fn decode(d: &mut Decoder<'_>) -> Result<Signature, LcmError> {
+        Ok(Signature { session: d.i64()?, sequence: d.i64()?, sender: d.string()?, mac: d.bytes()? })
+    }
+}
 
 /// `embodirsi.robot_state_t`.
 #[derive(Clone, Debug, PartialEq)]
@@ -234,6 +285,8 @@ pub struct RobotStateMsg {
     pub faults: i32,
     /// The operator commands.
     pub intervention: bool,
+    /// This run's session: operator messages must be signed for it.
+    pub session: i64,
 }
 
 impl RobotStateMsg {
@@ -248,11 +301,12 @@ impl RobotStateMsg {
         Member { name: "source", ty: Primitive::Int8, dims: &[] },
         Member { name: "faults", ty: Primitive::Int32, dims: &[] },
         Member { name: "intervention", ty: Primitive::Boolean, dims: &[] },
+        Member { name: "session", ty: Primitive::Int64, dims: &[] },
     ];
 
     /// Encoded bytes.
     pub fn encode(&self) -> Vec<u8> {
-        let mut e = Encoder::new(fingerprint(Self::MEMBERS), 16 + 4 * 14 * 8 + 6);
+        let mut e = Encoder::new(fingerprint(Self::MEMBERS), 16 + 4 * 14 * 8 + 14);
         e.i64(self.utime);
         e.i64(self.tick);
         for a in [&self.position, &self.velocity, &self.effort, &self.command] {
@@ -261,6 +315,7 @@ impl RobotStateMsg {
         e.i8(self.source);
         e.i32(self.faults);
         e.bool(self.intervention);
+        e.i64(self.session);
         e.0
     }
 
@@ -277,6 +332,7 @@ impl RobotStateMsg {
             source: d.i8()?,
             faults: d.i32()?,
             intervention: d.bool()?,
+            session: d.i64()?,
         })
     }
 }
@@ -288,6 +344,8 @@ pub struct JointCommandMsg {
     pub utime: i64,
     /// Targets.
     pub position: [f64; 14],
+    /// The signature.
+    pub signature: Signature,
 }
 
 impl JointCommandMsg {
@@ -295,20 +353,34 @@ impl JointCommandMsg {
     pub const MEMBERS: &'static [Member] = &[
         Member { name: "utime", ty: Primitive::Int64, dims: &[] },
         Member { name: "position", ty: Primitive::Double, dims: J14 },
+        SIGNATURE[0],
+        SIGNATURE[1],
+        SIGNATURE[2],
+        SIGNATURE[3],
     ];
+
+    fn encode_with(&self, with_mac: bool) -> Vec<u8> {
+        let mut e = Encoder::new(fingerprint(Self::MEMBERS), 8 + 14 * 8 + 52 + self.signature.sender.len());
+        e.i64(self.utime);
+        e.f64s(&self.position);
+        self.signature.encode(&mut e, with_mac);
+        e.0
+    }
 
     /// Encoded bytes.
     pub fn encode(&self) -> Vec<u8> {
-        let mut e = Encoder::new(fingerprint(Self::MEMBERS), 8 + 14 * 8);
-        e.i64(self.utime);
-        e.f64s(&self.position);
-        e.0
+        self.encode_with(true)
+    }
+
+    /// Encoded with the MAC all zeros: what the MAC is taken over.
+    pub fn encode_unsigned(&self) -> Vec<u8> {
+        self.encode_with(false)
     }
 
     /// Decodes; the fingerprint must match.
     pub fn decode(b: &[u8]) -> Result<JointCommandMsg, LcmError> {
         let mut d = Decoder::new(b, fingerprint(Self::MEMBERS))?;
-        Ok(JointCommandMsg { utime: d.i64()?, position: d.f64s()? })
+        Ok(JointCommandMsg { utime: d.i64()?, position: d.f64s()?, signature: Signature::decode(&mut d)? })
     }
 }
 
@@ -317,10 +389,12 @@ impl JointCommandMsg {
 pub struct OperatorEventMsg {
     /// Time, us.
     pub utime: i64,
-    /// 0 takeover, 1 release, 2 success, 3 failure, 4 re-record, 5 e-stop.
+    /// 0 takeover, 1 release, 2 success, 3 failure, 4 re-record, 5 e-stop, 6 next, 7 re-arm.
     pub kind: i8,
     /// Free text.
     pub detail: String,
+    /// The signature.
+    pub signature: Signature,
 }
 
 impl OperatorEventMsg {
@@ -329,20 +403,40 @@ impl OperatorEventMsg {
         Member { name: "utime", ty: Primitive::Int64, dims: &[] },
         Member { name: "kind", ty: Primitive::Int8, dims: &[] },
         Member { name: "detail", ty: Primitive::String, dims: &[] },
+        SIGNATURE[0],
+        SIGNATURE[1],
+        SIGNATURE[2],
+        SIGNATURE[3],
     ];
 
-    /// Encoded bytes.
-    pub fn encode(&self) -> Vec<u8> {
-        let mut e = Encoder::new(fingerprint(Self::MEMBERS), 16 + self.detail.len());
+    fn encode_with(&self, with_mac: bool) -> Vec<u8> {
+        let len = 16 + self.detail.len() + 52 + self.signature.sender.len();
+        let mut e = Encoder::new(fingerprint(Self::MEMBERS), len);
         e.i64(self.utime);
         e.i8(self.kind);
         e.string(&self.detail);
+        self.signature.encode(&mut e, with_mac);
         e.0
+    }
+
+    /// Encoded bytes.
+    pub fn encode(&self) -> Vec<u8> {
+        self.encode_with(true)
+    }
+
+    /// Encoded with the MAC all zeros: what the MAC is taken over.
+    pub fn encode_unsigned(&self) -> Vec<u8> {
+        self.encode_with(false)
     }
 
     /// Decodes; the fingerprint must match.
     pub fn decode(b: &[u8]) -> Result<OperatorEventMsg, LcmError> {
         let mut d = Decoder::new(b, fingerprint(Self::MEMBERS))?;
-        Ok(OperatorEventMsg { utime: d.i64()?, kind: d.i8()?, detail: d.string()? })
+        Ok(OperatorEventMsg {
+            utime: d.i64()?,
+            kind: d.i8()?,
+            detail: d.string()?,
+            signature: Signature::decode(&mut d)?,
+        })
     }
 }

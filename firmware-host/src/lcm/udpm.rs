@@ -18,6 +18,11 @@ pub const SHORT_MESSAGE_MAX: usize = 65_499;
 pub const FRAGMENT_PAYLOAD: usize = 65_423;
 /// LCM's default URL.
 pub const DEFAULT_URL: &str = "udpm://239.255.76.67:7667?ttl=0";
+/// Largest fragmented message reassembled, bytes: the station's messages are a few
+/// hundred bytes, so this leaves room without letting a peer claim gigabytes.
+pub const MAX_MESSAGE: usize = 1 << 20;
+/// Fragmented messages being reassembled at once; a first fragment beyond them is dropped.
+pub const MAX_PARTIALS: usize = 16;
 
 /// A parsed `udpm://GROUP:PORT?ttl=N` URL.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -61,9 +66,13 @@ pub struct LcmPublisher {
 }
 
 impl LcmPublisher {
-    /// A publisher to `url`.
-    pub fn new(url: &UdpmUrl) -> io::Result<LcmPublisher> {
-        let socket = UdpSocket::bind((Ipv4Addr::UNSPECIFIED, 0))?;
+    /// A publisher to `url`, sending on the interface whose address is `interface`.
+    pub fn new(url: &UdpmUrl, interface: Ipv4Addr) -> io::Result<LcmPublisher> {
+        use socket2::{Domain, Protocol, Socket, Type};
+        let s = Socket::new(Domain::IPV4, Type::DGRAM, Some(Protocol::UDP))?;
+        s.set_multicast_if_v4(&interface)?;
+        s.bind(&SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0).into())?;
+        let socket: UdpSocket = s.into();
         socket.set_multicast_ttl_v4(url.ttl)?;
         socket.set_multicast_loop_v4(true)?;
         Ok(LcmPublisher { socket, dest: SocketAddrV4::new(url.group, url.port).into(), seq: 0 })
@@ -116,6 +125,8 @@ impl LcmPublisher {
 struct Partial {
     channel: Option<String>,
     data: Vec<u8>,
+    /// Which fragments came (a repeated one counts once).
+    seen: Vec<bool>,
     received: u16,
     total: u16,
     started: Instant,
@@ -144,14 +155,16 @@ fn be32(b: &[u8]) -> u32 {
 }
 
 impl LcmSubscriber {
-    /// Joins the group of `url` (the port may be shared with other LCM processes).
-    pub fn new(url: &UdpmUrl) -> io::Result<LcmSubscriber> {
+    /// Joins the group of `url` on the interface whose address is `interface` (the port
+    /// may be shared with other LCM processes). The socket is bound to the group, not to
+    /// every address, so datagrams sent to the port unicast never reach it.
+    pub fn new(url: &UdpmUrl, interface: Ipv4Addr) -> io::Result<LcmSubscriber> {
         use socket2::{Domain, Protocol, Socket, Type};
         let s = Socket::new(Domain::IPV4, Type::DGRAM, Some(Protocol::UDP))?;
         s.set_reuse_address(true)?;
         s.set_reuse_port(true)?;
-        s.bind(&SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, url.port).into())?;
-        s.join_multicast_v4(&url.group, &Ipv4Addr::UNSPECIFIED)?;
+        s.bind(&SocketAddrV4::new(url.group, url.port).into())?;
+        s.join_multicast_v4(&url.group, &interface)?;
         s.set_recv_buffer_size(2 << 20)?;
         Ok(LcmSubscriber { socket: s.into(), reassembler: Reassembler::default(), buf: vec![0; 65_536], malformed: 0 })
     }
@@ -202,26 +215,47 @@ impl Reassembler {
                 let (k, n) = (u16::from_be_bytes([d[16], d[17]]), u16::from_be_bytes([d[18], d[19]]));
                 // Forget messages whose fragments stopped coming.
                 self.partial.retain(|_, p| p.started.elapsed() < Duration::from_secs(2));
-                let p = self.partial.entry((from, seq)).or_insert_with(|| Partial {
+                let key = (from, seq);
+                // Sizes from the peer are checked before anything is allocated.
+                let new = !self.partial.contains_key(&key);
+                let most = size.div_ceil(FRAGMENT_PAYLOAD - 64) + 1;
+                if size == 0
+                    || size > MAX_MESSAGE
+                    || n == 0
+                    || k >= n
+                    || usize::from(n) > most
+                    || (new && self.partial.len() >= MAX_PARTIALS)
+                {
+                    self.malformed += 1;
+                    return None;
+                }
+                let p = self.partial.entry(key).or_insert_with(|| Partial {
                     channel: None,
-                    data: vec![0; size.min(64 << 20)],
+                    data: vec![0; size],
+                    seen: vec![false; usize::from(n)],
                     received: 0,
                     total: n,
                     started: Instant::now(),
                 });
                 let mut body = &d[20..];
                 if k == 0 {
-                    let end = channel_end(body)?;
+                    let Some(end) = channel_end(body) else {
+                        self.malformed += 1;
+                        self.partial.remove(&key);
+                        return None;
+                    };
                     p.channel = Some(String::from_utf8_lossy(&body[..end]).into_owned());
                     body = &body[end + 1..];
                 }
-                if offset + body.len() > p.data.len() || p.total != n {
+                if offset.checked_add(body.len()).is_none_or(|end| end > p.data.len()) || p.total != n {
                     self.malformed += 1;
                     self.partial.remove(&(from, seq));
                     return None;
                 }
                 p.data[offset..offset + body.len()].copy_from_slice(body);
-                p.received += 1;
+                if !std::mem::replace(&mut p.seen[usize::from(k)], true) {
+                    p.received += 1;
+                }
                 if p.received == p.total {
                     let p = self.partial.remove(&(from, seq))?;
                     return Some((p.channel?, p.data));

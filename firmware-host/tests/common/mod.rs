@@ -23,6 +23,15 @@ pub fn lcm_venv() -> PathBuf {
     testkit::python::lcm_venv()
 }
 
+/// A pre-shared operator key in `dir/lcm.key` (mode 600), as `[lcm] key_file` wants it.
+pub fn operator_key(dir: &Path) -> PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let path = dir.join("lcm.key");
+    std::fs::write(&path, "test-operator-key-0123456789abcdef\n").unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+    path
+}
+
 /// Runs test `test` of the current test binary again inside a new user and network
 /// namespace (`unshare -rn`) with multicast routed on its loopback, and checks that it
 /// passed there; returns false. Inside that namespace (`FH_LCM_NETNS` set) returns true:

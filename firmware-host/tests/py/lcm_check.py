@@ -1,17 +1,24 @@
-"""Our LCM bytes against lcm-gen's Python classes (generated from firmware-host/lcm)."""
+"""Our LCM bytes against lcm-gen's Python classes (generated from firmware-host/lcm), and
+a message signed here that the Rust gate must verify."""
+import os
 import sys
 
 sys.path.insert(0, sys.argv[1])  # the lcm-gen output
+sys.path.insert(0, os.path.dirname(__file__))
 from embodirsi import joint_command_t, operator_event_t, robot_state_t  # noqa: E402
+from lcm_sign import sign  # noqa: E402
 
 ours = sys.argv[2]
 s = robot_state_t.decode(open(f"{ours}/robot_state.bin", "rb").read())
 assert s.utime == 1234567 and s.tick == 42 and s.source == 3 and s.faults == 5 and s.intervention, vars(s)
+assert s.session == 99887766, vars(s)
 assert abs(s.position[13] - 0.25) < 1e-12 and abs(s.command[0] + 1.5) < 1e-12, s.position
 e = operator_event_t.decode(open(f"{ours}/operator_event.bin", "rb").read())
 assert e.kind == 0 and e.detail == "pedal down", vars(e)
+assert (e.session, e.sequence, e.sender) == (99887766, 3, "pedal") and len(e.mac) == 32, vars(e)
 c = joint_command_t()
 c.utime = 99
 c.position = [0.1 * j for j in range(14)]
-open(f"{ours}/joint_command_from_python.bin", "wb").write(c.encode())
+key = b"0123456789abcdef0123456789abcdef"
+open(f"{ours}/joint_command_from_python.bin", "wb").write(sign(c, "EMBODIRSI_COMMAND", key, 99887766, 4, "bridge"))
 print("ok", robot_state_t._get_packed_fingerprint().hex())

@@ -23,6 +23,7 @@ time.sleep(0.2)
 c = joint_command_t()
 c.utime = 5
 c.position = [0.5] * 14
+c.sender, c.mac = "peer", bytes(32)
 lc.publish("EMBODIRSI_COMMAND", c.encode())
 lc.publish("BIG_BACK", bytes(i % 13 for i in range(150_000)))
 print("ok", flush=True)
