@@ -1,0 +1,201 @@
+//! The threaded session of the robot process: the loop on the calling (real-time)
+//! thread, everything else on a worker that talks to it through the loop's queues.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::peripherals::{Peripherals, apply_command};
+use super::{AppliedCommand, MAX_LOGGED_COMMANDS, SessionParts, SessionReport, Tally, WaypointScript};
+use crate::operator::OperatorCommand;
+use control::{ClientPorts, ControlInput, JointVector, Pacer, Robot, Source, TickRecord};
+
+/// The non-real-time side of a threaded session: operator input in, chunks out, every
+/// record and event to the peripherals and the tally.
+struct SessionWorker<'s, 'p, 'q> {
+    script: &'s WaypointScript,
+    peripherals: Peripherals<'p>,
+    client: &'s mut ClientPorts<'q>,
+    start: JointVector,
+    step_s: f64,
+    period_ns: u64,
+    report: SessionReport,
+    tally: Tally,
+    next_chunk_step: u64,
+    /// The latest tick's time and source: where operator commands apply.
+    last: (u64, Source),
+    /// The latest tick record's tick.
+    last_tick: u64,
+}
+
+impl SessionWorker<'_, '_, '_> {
+    /// Operator input from LCM and the keyboard: targets to the operator port,
+    /// commands applied.
+    fn operator_input(&mut self) {
+        let p = &mut self.peripherals;
+        let mut commands = Vec::new();
+        if let Some(l) = p.lcm.as_mut() {
+            while let Ok(m) = l.inputs.try_recv() {
+                use crate::lcm::station::OperatorMsg;
+                match m {
+                    OperatorMsg::Target(position) => {
+                        let target = control::OperatorTarget { time_ns: self.last.0, position };
+                        let _ = self.client.operator.enqueue(target);
+                    }
+                    // The station admits only kinds `from_lcm` knows (and counts the rest).
+                    OperatorMsg::Event(kind, detail) => commands.extend(OperatorCommand::from_lcm(kind, &detail)),
+                }
+            }
+        }
+        if let Some(k) = p.keyboard.as_ref() {
+            commands.extend(k.try_iter());
+        }
+        for c in commands {
+            if self.report.operator_commands.len() < MAX_LOGGED_COMMANDS {
+                self.report.operator_commands.push(AppliedCommand { tick: self.last_tick, command: format!("{c:?}") });
+            }
+            apply_command(c, self.last, self.client, p, &mut self.report);
+        }
+    }
+
+    /// One tick record: to the leader feed, LCM, the recorder and the tally; the next
+    /// chunk when one is due.
+    fn on_record(&mut self, r: &TickRecord) {
+        self.last = (r.time_ns, r.source);
+        self.last_tick = r.tick;
+        let p = &mut self.peripherals;
+        if let Some(l) = p.leader.as_mut() {
+            l.on_tick(r, self.client);
+        }
+        if let Some(l) = p.lcm.as_mut() {
+            l.on_tick(r, self.tally.faults_now(r));
+        }
+        if let Some(rec) = p.recorder.as_mut() {
+            rec.on_tick(r);
+        }
+        if let Some(policy) = p.policy.as_mut() {
+            policy.feed(r, self.client);
+        } else if !self.script.waypoints.is_empty()
+            && r.source == Source::Policy
+            && r.policy_step + 5 >= self.next_chunk_step
+        {
+            let from = r.policy_step + 1;
+            let _ = self.client.policy_chunks.enqueue(self.script.chunk(from, self.step_s, &self.start));
+            self.next_chunk_step = from + 25;
+        }
+        self.tally.record(&mut self.report, r, self.period_ns, self.script.goal());
+    }
+
+    fn on_event(&mut self, e: &control::TimedEvent) {
+        if let Some(rec) = self.peripherals.recorder.as_mut() {
+            rec.on_event(e);
+        }
+        self.tally.event(&mut self.report, e);
+    }
+
+    /// The report once the loop has stopped and everything is drained: the
+    /// peripherals' figures, and the recording's last episode committed (or, between
+    /// evaluation trials, discarded).
+    fn finish(mut self) -> SessionReport {
+        self.tally.finish(&mut self.report);
+        let mut report = self.report;
+        let Peripherals { policy, lcm, recorder, evaluation, .. } = self.peripherals;
+        let evaluation_running = evaluation.as_ref().is_some_and(|e| e.running());
+        report.policy = policy.map(|p| p.requester.stats().clone());
+        if let Some(l) = lcm {
+            report.lcm_published = Some(l.published);
+            report.lcm_accepted = Some(l.rejections.accepted.load(std::sync::atomic::Ordering::Relaxed));
+            report.lcm_refused = Some(l.rejections.snapshot());
+        }
+        report.evaluation = evaluation.map(|e| e.report());
+        if let Some(mut rec) = recorder {
+            match report.evaluation.as_ref().map(|_| evaluation_running) {
+                // Between evaluation trials: nothing to keep.
+                Some(false) => rec.discard(),
+                _ => rec.end_episode(Some(None), "end of the run"),
+            }
+            report.episodes_recorded = Some(rec.committed);
+            report.episodes_dropped = rec.dropped;
+            report.recording_error = rec.error;
+        }
+        report
+    }
+}
+
+/// Runs the loop on this thread (call it after the real-time setup) and everything
+/// else on a second one: feeding `script` as chunks, draining records and events,
+/// `record` (MCAP). They share only the loop's bounded queues. `after_tick` runs on
+/// the loop thread after every tick (the driver's event hand-off); it must not block.
+#[allow(clippy::too_many_arguments)]
+pub fn run_threaded<R: Robot, P: Pacer>(
+    parts: SessionParts<'_, '_, R, P>,
+    script: &WaypointScript,
+    peripherals: Peripherals<'_>,
+    start: JointVector,
+    ticks: Option<u64>,
+    stop: &AtomicBool,
+    mut after_tick: impl FnMut(&mut R),
+    mut record: impl FnMut(Option<&TickRecord>, Option<&control::TimedEvent>) + Send,
+) -> SessionReport {
+    let SessionParts { cl, client, robot, pacer } = parts;
+    let loop_done = AtomicBool::new(false);
+    let mut late_ticks = 0;
+    let mut ran = 0;
+    if !script.waypoints.is_empty() || peripherals.policy.is_some() {
+        let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    }
+    let mut worker = SessionWorker {
+        script,
+        peripherals,
+        client,
+        start,
+        step_s: cl.settings().chunk_step_ns as f64 * 1e-9,
+        period_ns: cl.settings().period_ns,
+        report: SessionReport::default(),
+        tally: Tally::default(),
+        next_chunk_step: 0,
+        last: (0, Source::Hold),
+        last_tick: 0,
+    };
+    let mut report = std::thread::scope(|s| {
+        let loop_done = &loop_done;
+        let worker = s.spawn(move || {
+            let mut idle = false;
+            loop {
+                let finished = loop_done.load(Ordering::Acquire);
+                let mut any = false;
+                worker.operator_input();
+                while let Some(r) = worker.client.records.dequeue() {
+                    any = true;
+                    worker.on_record(&r);
+                    record(Some(&r), None);
+                }
+                while let Some(e) = worker.client.events.dequeue() {
+                    any = true;
+                    worker.on_event(&e);
+                    record(None, Some(&e));
+                }
+                if finished && !any {
+                    // One more pass after the loop ended drains what it left.
+                    if idle {
+                        break;
+                    }
+                    idle = true;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            worker.finish()
+        });
+        while !stop.load(Ordering::Relaxed) && ticks.is_none_or(|n| ran < n) {
+            let t = pacer.wait_next();
+            if t.skipped > 0 {
+                late_ticks += 1;
+            }
+            cl.tick(robot, &t);
+            after_tick(robot);
+            ran += 1;
+        }
+        loop_done.store(true, Ordering::Release);
+        worker.join().unwrap_or_default()
+    });
+    report.late_ticks = late_ticks;
+    report
+}
