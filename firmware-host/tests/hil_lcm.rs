@@ -18,24 +18,7 @@ fn an_operator_on_lcm_takes_over_commands_a_pose_and_hands_back() {
         return;
     }
     let bin = env!("CARGO_BIN_EXE_firmware-host");
-    let d = std::env::temp_dir().join(format!("fh-hil-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    let bus = d.join("bus");
-    std::fs::write(d.join("emulate.toml"), format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n"))
-        .unwrap();
-    let mut emu = Command::new(bin)
-        .args(["emulate", "--config"])
-        .arg(d.join("emulate.toml"))
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
-    for _ in 0..200 {
-        if bus.join("can1.dev").exists() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (d, bus, mut emu) = common::emulated_station("hil");
     let key = common::operator_key(&d);
     std::fs::write(
         d.join("run.toml"),

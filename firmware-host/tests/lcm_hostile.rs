@@ -19,24 +19,7 @@ fn a_hostile_peer_is_refused_and_counted_and_the_keyed_operator_still_takes_over
         return;
     }
     let bin = env!("CARGO_BIN_EXE_firmware-host");
-    let d = std::env::temp_dir().join(format!("fh-hostile-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    let bus = d.join("bus");
-    std::fs::write(d.join("emulate.toml"), format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n"))
-        .unwrap();
-    let mut emu = Command::new(bin)
-        .args(["emulate", "--config"])
-        .arg(d.join("emulate.toml"))
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
-    for _ in 0..200 {
-        if bus.join("can1.dev").exists() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (d, bus, mut emu) = common::emulated_station("hostile");
     let key = common::operator_key(&d);
     std::fs::write(
         d.join("run.toml"),

@@ -24,7 +24,7 @@ use control::{JointVector, Source, TickRecord};
 use serde::{Deserialize, Serialize};
 
 use super::auth::{Gate, OperatorKey, Rejected, Rejections, Signed};
-use super::types::{JointCommandMsg, OperatorEventMsg, RobotStateMsg};
+use super::types::{JointCommandMsg, OperatorEventMsg, RobotStateMsg, Signature};
 use super::udpm::{DEFAULT_URL, LcmPublisher, LcmSubscriber, UdpmUrl};
 
 /// Operator messages waiting for the session's worker (it drains them every 1 ms).
@@ -104,38 +104,30 @@ fn source_code(s: Source) -> i8 {
     }
 }
 
+/// Asks the gate about a message with `signature`, encoded as `unsigned` with its MAC
+/// zeroed, on `channel`.
+fn check_signed(
+    gate: &mut Gate,
+    channel: &str,
+    signature: &Signature,
+    unsigned: &[u8],
+    command: bool,
+) -> Result<(), Rejected> {
+    let s = signature;
+    let m =
+        Signed { channel, sender: &s.sender, session: s.session, sequence: s.sequence, unsigned, mac: &s.mac, command };
+    gate.check(&m, Instant::now())
+}
+
 /// The operator message of datagram `data` on `channel`, if the gate accepts it.
 fn admit(gate: &mut Gate, cfg: &LcmConfig, channel: &str, data: &[u8]) -> Result<OperatorMsg, Rejected> {
-    let now = Instant::now();
     if channel == cfg.command_channel {
         let c = JointCommandMsg::decode(data).map_err(|_| Rejected::Malformed)?;
-        let unsigned = c.encode_unsigned();
-        let s = &c.signature;
-        let m = Signed {
-            channel,
-            sender: &s.sender,
-            session: s.session,
-            sequence: s.sequence,
-            unsigned: &unsigned,
-            mac: &s.mac,
-            command: true,
-        };
-        gate.check(&m, now)?;
+        check_signed(gate, channel, &c.signature, &c.encode_unsigned(), true)?;
         Ok(OperatorMsg::Target(JointVector(c.position)))
     } else {
         let e = OperatorEventMsg::decode(data).map_err(|_| Rejected::Malformed)?;
-        let unsigned = e.encode_unsigned();
-        let s = &e.signature;
-        let m = Signed {
-            channel,
-            sender: &s.sender,
-            session: s.session,
-            sequence: s.sequence,
-            unsigned: &unsigned,
-            mac: &s.mac,
-            command: false,
-        };
-        gate.check(&m, now)?;
+        check_signed(gate, channel, &e.signature, &e.encode_unsigned(), false)?;
         if crate::operator::OperatorCommand::from_lcm(e.kind, &e.detail).is_none() {
             return Err(Rejected::UnknownKind);
         }

@@ -7,6 +7,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::Duration;
 
 /// A `[driver]` section for the `run` configs of tests against `firmware-host emulate`:
 /// feedback counts as stale after 200 ms instead of the hardware's 25 ms. In CI the
@@ -21,6 +22,31 @@ pub const SHARED_CPU_DRIVER: &str = "[driver]\nstale_after_ns = 200000000\n";
 /// The virtual environment with `lcm` (`bin/python`, `bin/lcm-gen`).
 pub fn lcm_venv() -> PathBuf {
     testkit::python::lcm_venv()
+}
+
+/// A fresh folder `fh-<name>-<pid>` for one test's files, and the emulator on the bus
+/// in its `bus/` folder, once it has bound its sockets. Returns the folder, the bus
+/// folder and the emulator.
+pub fn emulated_station(name: &str) -> (PathBuf, PathBuf, std::process::Child) {
+    let d = std::env::temp_dir().join(format!("fh-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let bus = d.join("bus");
+    std::fs::write(d.join("emulate.toml"), format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n"))
+        .unwrap();
+    let emu = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+        .args(["emulate", "--config"])
+        .arg(d.join("emulate.toml"))
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    for _ in 0..200 {
+        if bus.join("can1.dev").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (d, bus, emu)
 }
 
 /// A pre-shared operator key in `dir/lcm.key` (mode 600), as `[lcm] key_file` wants it.
