@@ -122,7 +122,29 @@ fn read_info(root: &Path) -> Result<Info> {
             return Err(RecordError::invalid(&info_path, format!("features lack `{required}`")));
         }
     }
+    // The file templates name files inside the dataset, never outside it.
+    for (field, template) in [("data_path", Some(&info.data_path)), ("video_path", info.video_path.as_ref())] {
+        let Some(t) = template else { continue };
+        let p = Path::new(t.as_str());
+        if p.is_absolute() || p.components().any(|c| !matches!(c, std::path::Component::Normal(_))) {
+            return Err(RecordError::invalid(
+                &info_path,
+                format!("{field} = {t:?}: expected a path inside the dataset (relative, no `..`)"),
+            ));
+        }
+    }
     Ok(info)
+}
+
+/// Most frames an episode may claim (about 15 days at 50 Hz): a length read from a file
+/// sizes allocations, so a larger one is refused rather than believed.
+pub const MAX_EPISODE_FRAMES: u64 = 64 << 20;
+/// Largest image side the reader decodes, px (the writer's own limit).
+pub const MAX_IMAGE_SIDE: u32 = 4096;
+
+/// `v` as an index, count or offset: non-negative, or an error naming `what`.
+fn non_negative(v: i64, what: &str, path: &Path) -> Result<u64> {
+    u64::try_from(v).map_err(|_| RecordError::invalid(path, format!("{what} = {v}: expected 0 or more")))
 }
 
 /// The video columns of an episodes table, one per video feature: the chunk, the file
@@ -192,25 +214,39 @@ fn episode_rows(batch: &RecordBatch, info: &Info, root: &Path, path: &Path) -> R
             reset: resets.as_ref().and_then(|v| serde_json::from_str(&v[r]).ok()).unwrap_or_default(),
             events: event_lists.as_ref().and_then(|v| serde_json::from_str(&v[r]).ok()).unwrap_or_default(),
         };
+        let at = |v: &[i64], what: &str| non_negative(v[r], &format!("row {r}: {what}"), path);
+        let (from_i, to_i, length) =
+            (at(&from, "dataset_from_index")?, at(&to, "dataset_to_index")?, at(&len, "length")?);
+        if length > MAX_EPISODE_FRAMES || to_i.checked_sub(from_i) != Some(length) {
+            return Err(RecordError::invalid(
+                path,
+                format!("row {r}: length {length} for frames {from_i}..{to_i} (at most {MAX_EPISODE_FRAMES})"),
+            ));
+        }
+        let mut videos = Vec::with_capacity(spans.len());
+        for (key, c, f, a, b) in &spans {
+            let (from_s, to_s) = (a[r], b[r]);
+            if !(from_s.is_finite() && to_s.is_finite() && 0.0 <= from_s && from_s <= to_s) {
+                return Err(RecordError::invalid(path, format!("row {r}: {key} spans {from_s}..{to_s} s")));
+            }
+            videos.push(VideoSpan {
+                key: key.clone(),
+                chunk: at(c, &format!("{key} chunk_index"))?,
+                file: at(f, &format!("{key} file_index"))?,
+                from_s,
+                to_s,
+            });
+        }
         rows.push(EpisodeRow {
             meta,
-            index: idx[r] as u64,
+            index: at(&idx, "episode_index")?,
             tasks: names,
-            length: len[r] as u64,
-            chunk: chunk[r] as u64,
-            file: file[r] as u64,
-            from: from[r] as u64,
-            to: to[r] as u64,
-            videos: spans
-                .iter()
-                .map(|(key, c, f, a, b)| VideoSpan {
-                    key: key.clone(),
-                    chunk: c[r] as u64,
-                    file: f[r] as u64,
-                    from_s: a[r],
-                    to_s: b[r],
-                })
-                .collect(),
+            length,
+            chunk: at(&chunk, "data/chunk_index")?,
+            file: at(&file, "data/file_index")?,
+            from: from_i,
+            to: to_i,
+            videos,
         });
     }
     Ok(rows)
@@ -332,6 +368,12 @@ impl Dataset {
                 format!("{checked} frames found for {expected} in meta/episodes"),
             ));
         }
+        // What the reader relies on besides the indices: every vector's width and every
+        // image's header (decoded for the first frame of each episode; the others share
+        // its column and its checks on read).
+        for e in &self.episodes {
+            self.read_episode_where(e.index, &|k| k == 0)?;
+        }
         Ok(checked)
     }
 }
@@ -413,7 +455,7 @@ impl Dataset {
         })?;
         let table = self.task_table()?;
         let path = self.root.join(self.info.data_file(e.chunk, e.file));
-        let mut out = Vec::with_capacity(e.length as usize);
+        let mut out = Vec::with_capacity(e.length.min(1 << 16) as usize);
         for batch in read_parquet(&path)? {
             let (ep, task) = (i64_column(&batch, "episode_index", &path)?, i64_column(&batch, "task_index", &path)?);
             for (e_i, t) in ep.iter().zip(task.iter()) {
@@ -452,7 +494,7 @@ impl Dataset {
                 decoded.push(self.video_frames(e, cam, *h, *w)?);
             }
         }
-        let mut frames = Vec::with_capacity(e.length as usize);
+        let mut frames = Vec::with_capacity(e.length.min(1 << 16) as usize);
         for batch in read_parquet(&path)? {
             let ep = i64_column(&batch, "episode_index", &path)?;
             let vec14 = |name: &str| -> Result<Option<Vec<f32>>> {
@@ -460,6 +502,13 @@ impl Dataset {
                 let list = col
                     .as_fixed_size_list_opt()
                     .ok_or_else(|| RecordError::invalid(&path, format!("`{name}` is not a fixed-size list")))?;
+                if list.value_length() != 14 {
+                    let n = list.value_length();
+                    return Err(RecordError::invalid(
+                        &path,
+                        format!("`{name}` holds {n} values per frame, expected 14"),
+                    ));
+                }
                 let values = list
                     .values()
                     .as_primitive_opt::<Float32Type>()
@@ -499,8 +548,8 @@ impl Dataset {
                 let k = frames.len();
                 let keep = with_images(k);
                 let mut imgs = Vec::with_capacity(if keep { cameras.len() } else { 0 });
-                for b in images.iter().filter(|_| keep) {
-                    imgs.push(decode_png(b.value(r), &path)?);
+                for (b, (_, h, w)) in images.iter().zip(&cameras).filter(|_| keep) {
+                    imgs.push(decode_png(b.value(r), (*w, *h), &path)?);
                 }
                 for (c, (_, h, w)) in cameras.iter().enumerate().filter(|_| video && keep) {
                     imgs.push(CameraImage { width: *w, height: *h, rgb: std::mem::take(&mut decoded[c][k]) });
@@ -536,9 +585,18 @@ impl Dataset {
     }
 }
 
-fn decode_png(bytes: &[u8], path: &Path) -> Result<CameraImage> {
+/// Decodes an 8-bit RGB PNG that the camera's feature says is `(width, height)`; the
+/// header's size is checked before anything is allocated for the pixels.
+fn decode_png(bytes: &[u8], (width, height): (usize, usize), path: &Path) -> Result<CameraImage> {
     let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
     let mut reader = decoder.read_info().map_err(|e| RecordError::invalid(path, format!("image: {e}")))?;
+    let (w, h) = (reader.info().width, reader.info().height);
+    if w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE || (w as usize, h as usize) != (width, height) {
+        return Err(RecordError::invalid(
+            path,
+            format!("image: {w}x{h} px, the feature says {width}x{height} (at most {MAX_IMAGE_SIDE} a side)"),
+        ));
+    }
     let mut buf = vec![0; reader.output_buffer_size().unwrap_or(0)];
     let info = reader.next_frame(&mut buf).map_err(|e| RecordError::invalid(path, format!("image: {e}")))?;
     if info.color_type != png::ColorType::Rgb || info.bit_depth != png::BitDepth::Eight {
