@@ -189,6 +189,8 @@ pub fn from_json(j: &serde_json::Value) -> Value {
 pub struct OpenpiClient {
     ws: WebSocket<TcpStream>,
     metadata: serde_json::Value,
+    /// The longest wait for one reply, whatever the server sends meanwhile.
+    timeout: Duration,
     /// Image side sent to the server, px (openpi: 224).
     pub image_size: usize,
 }
@@ -226,7 +228,7 @@ impl OpenpiClient {
         {
             return Err(BridgeError::Version { ours: crate::PROTOCOL_VERSION, theirs: theirs as u32 });
         }
-        Ok(OpenpiClient { ws, metadata, image_size: 224 })
+        Ok(OpenpiClient { ws, metadata, timeout, image_size: 224 })
     }
 
     /// The server's metadata.
@@ -234,13 +236,24 @@ impl OpenpiClient {
         &self.metadata
     }
 
-    /// One inference: the chunk starts at `obs.step`.
+    /// One inference: the chunk starts at `obs.step`. The reply must come within the
+    /// connection's timeout: pings and pongs in the meantime do not extend it.
     pub fn infer(&mut self, obs: &Observation) -> Result<ActionReply, BridgeError> {
         let bytes = pack(&request_value(obs, self.image_size));
         self.ws
             .send(Message::Binary(bytes.into()))
             .map_err(|e| BridgeError::transport("sending the observation", e))?;
+        let deadline = std::time::Instant::now() + self.timeout;
         loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                let waited = format!("no reply within {:.3} s", self.timeout.as_secs_f64());
+                return Err(BridgeError::transport("reading the reply", waited));
+            }
+            self.ws
+                .get_ref()
+                .set_read_timeout(Some(left))
+                .map_err(|e| BridgeError::transport("reading the reply", e))?;
             match self.ws.read() {
                 Ok(Message::Binary(b)) => return parse_reply(&unpack(&b)?, obs.step),
                 Ok(Message::Text(t)) => return Err(BridgeError::Server(t.to_string())),

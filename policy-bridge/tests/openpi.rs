@@ -136,6 +136,36 @@ fn our_server_checks_the_api_key_and_rejects_malformed_frames() {
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
 }
 
+/// A server that answers every observation with pings only: the client gives up at its
+/// timeout (before, each ping reset the socket's read timeout and it waited forever).
+#[test]
+fn the_client_honours_its_timeout_against_a_server_that_only_pings() {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    let server = std::thread::spawn(move || {
+        let (stream, _) = listener.accept().unwrap();
+        let mut ws = tungstenite::accept(stream).unwrap();
+        ws.send(tungstenite::Message::Binary(policy_bridge::msgpack_numpy::pack(&rmpv::Value::Map(Vec::new())).into()))
+            .unwrap();
+        let _observation = ws.read().unwrap();
+        let end = std::time::Instant::now() + Duration::from_secs(3);
+        while std::time::Instant::now() < end {
+            if ws.send(tungstenite::Message::Ping(Vec::new().into())).is_err() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    });
+    let mut c = OpenpiClient::connect(&format!("ws://{addr}"), None, Duration::from_millis(400)).unwrap();
+    let t0 = std::time::Instant::now();
+    let e = c.infer(&obs(0)).unwrap_err();
+    let waited = t0.elapsed();
+    assert!(waited < Duration::from_millis(1500), "waited {waited:?} for a reply that never came: {e}");
+    assert!(e.to_string().contains("no reply within 0.400 s"), "{e}");
+    drop(c);
+    let _ = server.join();
+}
+
 proptest::proptest! {
     #[test]
     fn fuzzed_requests_and_replies_never_panic(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..512)) {
