@@ -446,3 +446,26 @@ fn docs_cli_md_is_every_commands_help() {
         "docs/cli.md is not the binary's help: run EMBODIRSI_WRITE_CLI_DOCS=1 cargo test -p embodirsi --test cli"
     );
 }
+
+/// Sizes and counts from the command line are checked before anything is allocated for
+/// them: a huge frame or attempt plan is an error naming the flag, not an abort.
+#[test]
+fn huge_sizes_and_counts_are_refused_naming_the_flag() {
+    let png = std::env::temp_dir().join(format!("embodirsi-cli-{}-huge.png", std::process::id()));
+    let out = embodirsi()
+        .args(["render", "--scene", "s1", "--width", "100000", "--height", "100000", "--out"])
+        .arg(&png)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--width: 100000 is invalid"), "{err}");
+    let dir = tempfile::tempdir().unwrap();
+    let out = embodirsi()
+        .args(["collect", "--scene", "s1", "--episodes", "4294967295", "--out"])
+        .arg(dir.path().join("d"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--episodes: 4294967295 is invalid"), "{err}");
+    assert!(!dir.path().join("d").exists(), "nothing was written");
+}

@@ -55,14 +55,21 @@ pub struct CollectArgs {
     pub(crate) perturb_rad: f64,
 }
 
+/// Most demonstrations per subtask one `collect` makes.
+pub const MAX_EPISODES: usize = 100_000;
+
 pub fn collect(args: &CollectArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
     let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
     if !(16..=1024).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
-    if args.attempt_factor == 0 {
-        bail!("--attempt-factor: 0 is invalid, expected at least 1");
+    if args.attempt_factor == 0 || args.attempt_factor > 100 {
+        bail!("--attempt-factor: {} is invalid, expected 1..=100", args.attempt_factor);
+    }
+    // Counts size the attempt plan: a bound before anything is allocated for them.
+    if !(1..=MAX_EPISODES).contains(&args.episodes) {
+        bail!("--episodes: {} is invalid, expected 1..={MAX_EPISODES} per subtask", args.episodes);
     }
     let threads = super::threads(args.threads)?;
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));

@@ -120,6 +120,12 @@ pub fn sim(args: &SimArgs) -> Result<bool> {
 }
 
 pub fn render(args: &RenderArgs) -> Result<bool> {
+    // Checked before the frame is allocated (a 100000 x 100000 frame is 30 GB).
+    for (flag, side) in [("--width", args.width), ("--height", args.height)] {
+        if !(1..=4096).contains(&side) {
+            bail!("{flag}: {side} is invalid, expected 1..=4096 px");
+        }
+    }
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
     let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
     let name = sim_twin::render::CameraName::from_name(&args.camera).context("--camera")?;
