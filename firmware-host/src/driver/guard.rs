@@ -18,35 +18,35 @@ const HOLD_PERIOD: Duration = Duration::from_millis(2);
 
 /// Enabled drives of `R`; see the module doc.
 pub struct DriveGuard<'r, R: Robot> {
-    robot: Option<&'r mut R>,
+    robot: &'r mut R,
+    /// Set by [`DriveGuard::disable`]: the drop has nothing left to do.
+    disabled: bool,
 }
 
 impl<'r, R: Robot> DriveGuard<'r, R> {
     /// Takes charge of `robot`, whose drives are enabled (or being enabled).
     pub fn new(robot: &'r mut R) -> Self {
-        DriveGuard { robot: Some(robot) }
+        DriveGuard { robot, disabled: false }
     }
 
     /// The robot, to run the loop on.
     pub fn robot(&mut self) -> &mut R {
-        match self.robot.as_deref_mut() {
-            Some(r) => r,
-            None => unreachable!("the robot is taken only by disable(), which consumes the guard"),
-        }
+        self.robot
     }
 
     /// The normal end, after the controlled stop: disables the drives now.
     pub fn disable(mut self) -> Result<(), R::Error> {
-        match self.robot.take() {
-            Some(r) => r.disable(),
-            None => Ok(()),
-        }
+        self.disabled = true;
+        self.robot.disable()
     }
 }
 
 impl<R: Robot> Drop for DriveGuard<'_, R> {
     fn drop(&mut self) {
-        let Some(robot) = self.robot.take() else { return };
+        if self.disabled {
+            return;
+        }
+        let robot = &mut *self.robot;
         if let Ok(state) = robot.read_state() {
             let hold = JointCommand::position(state.position);
             let mut held = Duration::ZERO;
