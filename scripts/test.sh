@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The project's tests on a fresh machine: installs what they need that cargo cannot
-# (ffmpeg; the Python package's build and test tools, in target/py-package), then runs
-# every Rust test and the Python package's tests. The Python checkers the Rust tests call
+# (ffmpeg and GStreamer: scripts/system-deps.sh; the Python package's build and test
+# tools, in target/py-package), then runs every Rust test and the Python package's tests. The Python checkers the Rust tests call
 # (pyarrow, mcap, openpi-client, lcm) install themselves into target/py-* on first use
 # (testkit::python). Extra arguments go to `cargo test` (e.g. `scripts/test.sh -p record`).
 set -euo pipefail
@@ -9,15 +9,8 @@ cd "$(dirname "$0")/.."
 
 say() { printf '\n==== %s\n' "$*"; }
 
-say "ffmpeg (video datasets are encoded, decoded and probed with it)"
-if ! command -v ffmpeg >/dev/null 2>&1 || ! command -v ffprobe >/dev/null 2>&1; then
-  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends ffmpeg >/dev/null
-fi
-# (Read whole first: grep -q stopping early would fail the pipe under pipefail.)
-encoders="$(ffmpeg -hide_banner -encoders 2>/dev/null)"
-grep -E "libsvtav1|libx264" <<<"$encoders" || { echo "error: ffmpeg lacks both libsvtav1 and libx264" >&2; exit 1; }
+say "system packages (ffmpeg, GStreamer): scripts/system-deps.sh"
+scripts/system-deps.sh
 
 say "python3 with venv (the tests make their own environments under target/)"
 python3 -c "import venv, ensurepip" || { echo "error: python3 with the venv module is needed" >&2; exit 1; }
