@@ -225,6 +225,8 @@ impl Arbiter {
                 }
                 Ok(Some(self.switch(S::Hold, None, now_ns, position)))
             }
+            // The loop turns it into a fault stop before the arbiter sees it.
+            I::SensorFault => Ok(self.fault(now_ns, position)),
             I::RecoveryDone | I::RecoveryFailed => {
                 if self.source != S::Recovery {
                     return Err(RejectReason::WrongState);

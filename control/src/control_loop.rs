@@ -230,6 +230,10 @@ impl<'q> ControlLoop<'q> {
 
     fn take_inputs(&mut self) {
         while let Some(input) = self.ports.inputs.dequeue() {
+            if input == ControlInput::SensorFault {
+                self.on_fault(FaultSet::SENSOR, false);
+                continue;
+            }
             let position = *self.limiter.position();
             let faulted = !self.robot_faults.is_empty();
             let handled = self.arbiter.handle(input, self.now_ns, &position, faulted);

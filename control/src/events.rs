@@ -31,6 +31,9 @@ pub enum ControlInput {
     ResetEStop,
     /// Clear a fault stop once the robot no longer reports the fault.
     ClearFault,
+    /// A sensor the policy acts on (a camera) failed: a fault stop, as for stale joint
+    /// feedback ([`crate::FaultSet::SENSOR`]). The sender names the sensor in its own log.
+    SensorFault,
     /// A person re-arms the policy after a controlled stop (watchdog, fault, e-stop):
     /// until then neither a start nor an operator's hand-back gives it the arms.
     Rearm,

@@ -31,6 +31,10 @@ impl FaultSet {
     pub const JOINT_LIMIT: FaultSet = FaultSet(1 << 6);
     /// The drives are not enabled although the loop expects them to be.
     pub const NOT_ENABLED: FaultSet = FaultSet(1 << 7);
+    /// A sensor the policy acts on (a camera) stopped delivering or went stale; raised
+    /// by the process that reads it ([`crate::ControlInput::SensorFault`]), not by the
+    /// robot.
+    pub const SENSOR: FaultSet = FaultSet(1 << 8);
 
     /// True when no bit is set.
     pub const fn is_empty(self) -> bool {
@@ -50,7 +54,7 @@ impl FaultSet {
 
 impl fmt::Display for FaultSet {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        const NAMES: [&str; 8] = [
+        const NAMES: [&str; 9] = [
             "arm_estop",
             "collision",
             "communication",
@@ -59,6 +63,7 @@ impl fmt::Display for FaultSet {
             "low_voltage",
             "joint_limit",
             "not_enabled",
+            "sensor",
         ];
         if self.is_empty() {
             return write!(f, "none");

@@ -342,3 +342,27 @@ fn operator_takeover_blends_in_and_hands_back_to_the_policy() {
         }
     }
 }
+
+#[test]
+fn a_sensor_fault_stops_the_policy_at_the_next_tick_like_a_robot_fault() {
+    let settings = LoopConfig::default().validate().unwrap();
+    let mut channels = Box::new(LoopChannels::new());
+    let mut t = setup(&mut channels, settings);
+    t.client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
+    t.client.policy_chunks.enqueue(sway_chunk(0, 1)).unwrap();
+    t.run(50);
+    t.client.inputs.enqueue(ControlInput::SensorFault).unwrap();
+    let r = t.tick();
+    assert_eq!(r.source, Source::Stopped, "the tick that takes the input stops");
+    let events: Vec<_> = std::iter::from_fn(|| t.client.events.dequeue()).map(|e| e.event).collect();
+    assert!(events.contains(&control::Event::Fault { faults: control::FaultSet::SENSOR, robot_error: false }));
+    assert_eq!(control::FaultSet::SENSOR.to_string(), "sensor");
+    t.client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
+    t.run(5);
+    assert_eq!(t.cl.source(), Source::Stopped, "a start is refused until the fault is cleared and re-armed");
+    t.client.inputs.enqueue(ControlInput::ClearFault).unwrap();
+    t.client.inputs.enqueue(ControlInput::Rearm).unwrap();
+    t.client.inputs.enqueue(ControlInput::StartPolicy).unwrap();
+    t.run(1);
+    assert_eq!(t.cl.source(), Source::Policy);
+}
