@@ -89,7 +89,7 @@ pub fn resize_with_pad(image: &CameraImage, size: usize, resizer: &mut Resizer) 
         let at = ((y0 + y) * size + x0) * 3;
         rgb[at..at + w * 3].copy_from_slice(row);
     }
-    Ok(CameraImage { width: size, height: size, rgb })
+    Ok(CameraImage::from_rgb(size, size, rgb))
 }
 
 /// Runs the export (see the module docs).

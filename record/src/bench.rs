@@ -107,7 +107,7 @@ fn synthetic_image(cam: usize, k: usize, height: usize, width: usize, noise: &mu
             }
         }
     }
-    CameraImage { width, height, rgb }
+    CameraImage::from_rgb(width, height, rgb)
 }
 
 fn dir_bytes(dir: &Path) -> u64 {

@@ -34,15 +34,31 @@ impl DataSource {
     }
 }
 
-/// One RGB camera image, row-major from the top-left, 3 bytes per pixel.
+/// One RGB camera image, row-major from the top-left, 3 bytes per pixel; or, from a
+/// camera that sends JPEG (UVC MJPEG), that JPEG as it came.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraImage {
     /// Width, px.
     pub width: usize,
     /// Height, px.
     pub height: usize,
-    /// RGB bytes.
+    /// RGB bytes (`width * height * 3`); empty when `jpeg` holds the image.
     pub rgb: Vec<u8>,
+    /// The camera's own JPEG of this image: a dataset stores it as is (no decode, no
+    /// re-encode on the recording path), a reader decodes it to `rgb`.
+    pub jpeg: Option<std::sync::Arc<[u8]>>,
+}
+
+impl CameraImage {
+    /// An RGB image.
+    pub fn from_rgb(width: usize, height: usize, rgb: Vec<u8>) -> CameraImage {
+        CameraImage { width, height, rgb, jpeg: None }
+    }
+
+    /// A camera's JPEG of `width` x `height`, kept encoded.
+    pub fn from_jpeg(width: usize, height: usize, jpeg: std::sync::Arc<[u8]>) -> CameraImage {
+        CameraImage { width, height, rgb: Vec::new(), jpeg: Some(jpeg) }
+    }
 }
 
 /// One recorded frame (at the recording rate, 50 Hz).

@@ -30,7 +30,7 @@ fn frames(n: usize, seed: f32) -> Vec<RecordedFrame> {
             for (j, s) in state.iter_mut().enumerate() {
                 *s = 0.5 * (j as f32 + 0.1 * i as f32 + seed).sin();
             }
-            let image = CameraImage { width: 8, height: 6, rgb: (0..144).map(|k| ((k + i) % 256) as u8).collect() };
+            let image = CameraImage::from_rgb(8, 6, (0..144).map(|k| ((k + i) % 256) as u8).collect());
             RecordedFrame {
                 state,
                 velocity: [0.1; 14],

@@ -30,7 +30,7 @@ fn dataset(name: &str) -> PathBuf {
             recovery: false,
             limited: false,
             advantage: None,
-            images: vec![CameraImage { width: 8, height: 6, rgb: vec![(i * 20) as u8; 144] }],
+            images: vec![CameraImage::from_rgb(8, 6, vec![(i * 20) as u8; 144])],
         })
         .collect();
     let meta = EpisodeMeta {

@@ -35,7 +35,7 @@ fn frames(n: usize, seed: usize) -> Vec<RecordedFrame> {
                     [(x * 3 + i * 2 + seed) as u8, (y * 4 + seed) as u8, 128u8]
                 })
                 .collect();
-            let image = CameraImage { width: 64, height: 48, rgb };
+            let image = CameraImage::from_rgb(64, 48, rgb);
             RecordedFrame {
                 state: [0.1 * i as f32; 14],
                 velocity: [0.0; 14],

@@ -61,7 +61,7 @@ pub fn recorded_frame(
     let mut images = Vec::with_capacity(cams.len());
     for c in cams {
         let frame = render(twin, renderer, c)?;
-        images.push(CameraImage { width: frame.width, height: frame.height, rgb: frame.rgb });
+        images.push(CameraImage::from_rgb(frame.width, frame.height, frame.rgb));
     }
     Ok(RecordedFrame {
         state: to32(&r.state.position),

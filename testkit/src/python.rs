@@ -2,7 +2,8 @@
 //! on first use with the packages a test needs (from PyPI), so that tests need nothing
 //! installed by hand. Concurrent tests wait on a file lock while one of them installs.
 //!
-//! - `py-data`: pyarrow, pandas and mcap, the readers our files must load with;
+//! - `py-data`: pyarrow, pandas, mcap and Pillow, the readers our files must load with
+//!   (Pillow decodes image features as LeRobot does);
 //! - `py-openpi`: openpi-client (it pins numpy < 2, so it lives apart);
 //! - `py-lcm`: the official LCM bindings, which ship `lcm-gen`.
 
@@ -49,9 +50,9 @@ pub fn venv(name: &str, packages: &[&str], probe: &str) -> PathBuf {
     venv
 }
 
-/// A Python with pyarrow, pandas and mcap (`target/py-data/bin/python`).
+/// A Python with pyarrow, pandas, mcap and Pillow (`target/py-data/bin/python`).
 pub fn data_python() -> PathBuf {
-    venv("py-data", &["pyarrow", "pandas", "mcap"], "import pyarrow, pandas, mcap").join("bin/python")
+    venv("py-data", &["pyarrow", "pandas", "mcap", "pillow"], "import pyarrow, pandas, mcap, PIL").join("bin/python")
 }
 
 /// A Python with openpi-client (`target/py-openpi/bin/python`).

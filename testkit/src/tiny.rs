@@ -25,7 +25,7 @@ pub fn image(task: usize, i: usize) -> CameraImage {
             rgb[p..p + 3].copy_from_slice(&[220, 200 - 150 * task as u8, 40]);
         }
     }
-    CameraImage { width: SIDE, height: SIDE, rgb }
+    CameraImage::from_rgb(SIDE, SIDE, rgb)
 }
 
 /// Two tasks whose actions differ in sign and shape: something to learn.

@@ -48,6 +48,17 @@ pub(crate) fn encode_png(image: &CameraImage) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
+/// One job: a PNG of an RGB image, or a camera's JPEG as it is; with the statistics.
+fn encode(tag: ImageTag, image: &CameraImage) -> Encoded {
+    match &image.jpeg {
+        None => Encoded { tag, png: encode_png(image), stat: image_stat(image) },
+        Some(jpeg) => match super::jpeg::decode_for_stats(jpeg, image.width, image.height) {
+            Ok(small) => Encoded { tag, png: Ok(jpeg.to_vec()), stat: image_stat(&small) },
+            Err(e) => Encoded { tag, png: Err(e), stat: Stat::new(3) },
+        },
+    }
+}
+
 /// Per-channel statistics in [0, 1] on a grid with a stride that leaves about 150 px
 /// along the longer side (every pixel below 300 px, as LeRobot does).
 pub(crate) fn image_stat(image: &CameraImage) -> Stat {
@@ -74,7 +85,7 @@ impl EncoderPool {
                 let (job_rx, result_tx) = (job_rx.clone(), result_tx.clone());
                 std::thread::Builder::new().name(format!("png-encoder-{k}")).spawn(move || {
                     for (tag, image) in job_rx {
-                        let done = Encoded { tag, png: encode_png(&image), stat: image_stat(&image) };
+                        let done = encode(tag, &image);
                         if result_tx.send(done).is_err() {
                             return;
                         }

@@ -152,7 +152,11 @@ impl<'a> EpisodeWriter<'a> {
             )));
         }
         for (img, (cam, h, w)) in f.images.iter().zip(cameras) {
-            if img.width != *w || img.height != *h || img.rgb.len() != 3 * w * h {
+            let bytes_ok = match &img.jpeg {
+                Some(j) => super::jpeg::is_jpeg(j),
+                None => img.rgb.len() == 3 * w * h,
+            };
+            if img.width != *w || img.height != *h || !bytes_ok {
                 return Err(RecordError::BadEpisode(format!(
                     "frame {i}: {cam} is {}x{}, the dataset's is {w}x{h}",
                     img.width, img.height
@@ -200,6 +204,16 @@ impl<'a> EpisodeWriter<'a> {
         if !self.videos.is_empty() {
             // Video: ffmpeg encodes in its own process; statistics are cheap (thinned grid).
             for (c, image) in images.iter().enumerate() {
+                let decoded;
+                let image = match &image.jpeg {
+                    // ffmpeg takes raw frames: a camera's JPEG is decoded first.
+                    Some(jpeg) => {
+                        decoded = super::jpeg::decode(jpeg, image.width, image.height)
+                            .map_err(|e| RecordError::BadEpisode(format!("frame {}: {e}", self.pushed)))?;
+                        &decoded
+                    }
+                    None => image,
+                };
                 let cam = &self.dataset.spec.cameras[c].0;
                 self.stats
                     .entry(format!("observation.images.{cam}"))
@@ -290,8 +304,10 @@ impl<'a> EpisodeWriter<'a> {
         for c in 0..image_columns {
             let (mut bytes, mut paths) = (BinaryBuilder::new(), StringBuilder::new());
             for (k, p) in rows.iter().enumerate() {
-                bytes.append_value(p.png[c].as_deref().unwrap_or_default());
-                paths.append_value(format!("frame-{:06}.png", first + k));
+                let image = p.png[c].as_deref().unwrap_or_default();
+                let ext = if super::jpeg::is_jpeg(image) { "jpg" } else { "png" };
+                bytes.append_value(image);
+                paths.append_value(format!("frame-{:06}.{ext}", first + k));
             }
             columns.push(Arc::new(StructArray::new(
                 image_fields(),

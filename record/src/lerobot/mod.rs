@@ -5,6 +5,7 @@ mod committer;
 mod encoder;
 pub mod episode_writer;
 pub mod info;
+mod jpeg;
 pub mod label;
 pub mod merge;
 mod meta_files;

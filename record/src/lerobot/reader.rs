@@ -549,10 +549,10 @@ impl Dataset {
                 let keep = with_images(k);
                 let mut imgs = Vec::with_capacity(if keep { cameras.len() } else { 0 });
                 for (b, (_, h, w)) in images.iter().zip(&cameras).filter(|_| keep) {
-                    imgs.push(decode_png(b.value(r), (*w, *h), &path)?);
+                    imgs.push(decode_image(b.value(r), (*w, *h), &path)?);
                 }
                 for (c, (_, h, w)) in cameras.iter().enumerate().filter(|_| video && keep) {
-                    imgs.push(CameraImage { width: *w, height: *h, rgb: std::mem::take(&mut decoded[c][k]) });
+                    imgs.push(CameraImage::from_rgb(*w, *h, std::mem::take(&mut decoded[c][k])));
                 }
                 let source = match sources.as_ref().map(|s| s[r].as_str()) {
                     Some("hold") => control::Source::Hold,
@@ -585,6 +585,16 @@ impl Dataset {
     }
 }
 
+/// Decodes a stored image (PNG, or a camera's JPEG) that the camera's feature says is
+/// `(width, height)`, checking the header's size before allocating the pixels.
+fn decode_image(bytes: &[u8], (width, height): (usize, usize), path: &Path) -> Result<CameraImage> {
+    if super::jpeg::is_jpeg(bytes) {
+        return super::jpeg::decode(bytes, width, height)
+            .map_err(|e| RecordError::invalid(path, format!("image: {e}")));
+    }
+    decode_png(bytes, (width, height), path)
+}
+
 /// Decodes an 8-bit RGB PNG that the camera's feature says is `(width, height)`; the
 /// header's size is checked before anything is allocated for the pixels.
 fn decode_png(bytes: &[u8], (width, height): (usize, usize), path: &Path) -> Result<CameraImage> {
@@ -606,7 +616,7 @@ fn decode_png(bytes: &[u8], (width, height): (usize, usize), path: &Path) -> Res
         ));
     }
     buf.truncate(info.buffer_size());
-    Ok(CameraImage { width: info.width as usize, height: info.height as usize, rgb: buf })
+    Ok(CameraImage::from_rgb(info.width as usize, info.height as usize, buf))
 }
 
 fn walk_parquet(dir: &Path) -> Result<Vec<PathBuf>> {
