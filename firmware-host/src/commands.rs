@@ -52,11 +52,24 @@ struct Opened {
     recorder: Option<firmware_host::hil_recording::HilRecorder>,
     evaluation: Option<EvaluationLog>,
     keyboard: Option<std::sync::mpsc::Receiver<firmware_host::operator::OperatorCommand>>,
+    cameras: Option<firmware_host::vision::RobotCameras>,
     /// Restores the terminal when dropped.
     _terminal: Option<firmware_host::operator::TerminalGuard>,
 }
 
 fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Result<Opened> {
+    let cameras = match &config.cameras.rig {
+        Some(path) => {
+            let rig = cameras::Rig::load(path).with_context(|| "[cameras] rig")?;
+            let wait = std::time::Duration::from_secs_f64(config.cameras.first_frame_timeout_s);
+            eprintln!("opening {} cameras from {} ...", rig.cameras.len(), path.display());
+            let opened = firmware_host::vision::RobotCameras::open(rig, config.cameras.policy_image_size, wait)
+                .with_context(|| format!("[cameras] rig = {}", path.display()))?;
+            Some(opened)
+        }
+        None => None,
+    };
+    let dataset_cameras = cameras.as_ref().map(|c| c.dataset_cameras()).unwrap_or_default();
     let log = match &config.recording.mcap {
         Some(p) => Some(record::mcap_log::McapLog::create(p).with_context(|| format!("recording to {}", p.display()))?),
         None => None,
@@ -89,7 +102,7 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
     let evaluating = settings.mode == control::RunMode::Evaluation;
     let recorder = match &config.recording.dataset {
         Some(dir) => Some(
-            firmware_host::hil_recording::HilRecorder::create(dir, &config.recording.task)
+            firmware_host::hil_recording::HilRecorder::create(dir, &config.recording.task, dataset_cameras)
                 .with_context(|| format!("[recording] dataset = {}", dir.display()))?
                 .with_source(if evaluating { record::DataSource::Evaluation } else { record::DataSource::Hil }),
         ),
@@ -109,7 +122,7 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
         }
         false => (None, None),
     };
-    Ok(Opened { log, policy, lcm, recorder, evaluation, keyboard, _terminal })
+    Ok(Opened { log, policy, lcm, recorder, evaluation, keyboard, cameras, _terminal })
 }
 
 /// What the run's worker collects besides the session report: driver events and the
@@ -118,6 +131,10 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
 struct RunLog {
     driver_events: Vec<serde_json::Value>,
     log_error: Option<String>,
+    /// Camera frames to log (`foxglove.CompressedImage`, JPEG cameras).
+    frames: Option<firmware_host::vision::FrameFollower>,
+    /// Frames of RGB cameras, which the log does not hold (it would have to encode them).
+    frames_not_logged: u64,
 }
 
 /// `firmware-host run` on an opened station: the peripherals opened, then the drives
@@ -142,7 +159,8 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
     let mut cl = ControlLoop::new(settings.clone(), ports, &initial);
     let mut pacer = WallClockPacer::new(settings.period_ns, (config.rt.spin_us * 1e3) as u64);
     let ticks = (config.run.seconds > 0.0).then(|| (config.run.seconds * 1e9 / settings.period_ns as f64) as u64);
-    let mut run_log = RunLog::default();
+    let frames = opened.log.as_ref().and(opened.cameras.as_ref()).map(|c| c.follower());
+    let mut run_log = RunLog { frames, ..RunLog::default() };
     // Driver events (bus health, reopens) leave the loop thread through a bounded queue.
     let mut events_queue = heapless::spsc::Queue::<DriverEvent, 64>::new();
     let (mut events_in, mut events_out) = events_queue.split();
@@ -167,6 +185,7 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         leader,
         keyboard: opened.keyboard.take(),
         evaluation: opened.evaluation.take(),
+        cameras: opened.cameras.take(),
     };
     let log = &mut opened.log;
     let report = session::run_threaded(
@@ -206,6 +225,7 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         "interrupted": stop.load(Ordering::Relaxed),
         "at_rest_when_disabled": at_rest,
         "recording_error": run_log.log_error,
+        "camera_frames_not_logged": run_log.frames_not_logged,
     });
     write_reports(config, &report, &out)?;
     Ok(true)
@@ -233,6 +253,19 @@ fn log_to_mcap(
         run_log.driver_events.push(serde_json::to_value(e).unwrap_or_default());
     }
     let Some(l) = log else { return };
+    if tick.is_some()
+        && let Some(follower) = run_log.frames.as_mut()
+    {
+        for (camera, f) in follower.new_frames() {
+            if f.format != cameras::PixelFormat::Jpeg {
+                run_log.frames_not_logged += 1;
+                continue;
+            }
+            if let Err(e) = l.log_image(camera, f.taken_ns(), "jpeg", &f.data) {
+                run_log.log_error.get_or_insert(e.to_string());
+            }
+        }
+    }
     let r = match (tick, event) {
         (Some(t), _) => l.log_tick(t),
         (_, Some(e)) => l.log_event(e),

@@ -35,6 +35,10 @@
 //! # leader_takeover_rad = 0.2  # moving a leader this far takes over
 //! handover = "ramp"            # ramp | wait_for_alignment (then align_rad = 0.1)
 //! keyboard = false             # keys (or a foot pedal's key) on stdin: t r space s f x n e a
+//! [cameras]                    # images to the policy and into the dataset
+//! # rig = "rig.toml"           # cameras/rigs/aloha.toml is the format; unset: no cameras
+//! policy_image_size = 224      # square images the policy gets, padded (openpi: 224)
+//! first_frame_timeout_s = 5.0  # each camera's first frame, before the drives are enabled
 //! [evaluation]                 # with [loop] mode = "evaluation": trials scored by marks
 //! # report = "eval.json"
 //! [motion]                     # without a policy: waypoints as policy chunks
@@ -224,6 +228,26 @@ impl Default for EvaluationSection {
     }
 }
 
+/// The cameras.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CamerasSection {
+    /// The camera rig file (TOML; the shipped `cameras/rigs/aloha.toml` shows the
+    /// format); unset: the run has no cameras.
+    pub rig: Option<PathBuf>,
+    /// Side of the square images each observation carries to the policy, px (openpi's
+    /// ALOHA policies: 224; the built-in policy reduces any size to its own).
+    pub policy_image_size: usize,
+    /// Longest wait for each camera's first frame at start-up, s.
+    pub first_frame_timeout_s: f64,
+}
+
+impl Default for CamerasSection {
+    fn default() -> Self {
+        CamerasSection { rig: None, policy_image_size: 224, first_frame_timeout_s: 5.0 }
+    }
+}
+
 /// `firmware-host run --config F`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -251,6 +275,8 @@ pub struct RunConfig {
     pub operator: OperatorSection,
     /// Evaluation runs.
     pub evaluation: EvaluationSection,
+    /// Cameras.
+    pub cameras: CamerasSection,
 }
 
 /// The emulated station.
@@ -387,6 +413,17 @@ impl RunConfig {
         within("rt.spin_us", self.rt.spin_us, 0.0, period_us, "0 ..= one loop period, us")?;
         within("lcm.state_hz", self.lcm.state_hz, 1.0, 1000.0, "a rate in [1, 1000] Hz")?;
         within("operator.leader_takeover_rad", self.operator.leader_takeover_rad, 0.0, 3.2, "0 ..= 3.2 rad")?;
+        within("cameras.first_frame_timeout_s", self.cameras.first_frame_timeout_s, 0.01, 60.0, "(0, 60] s")?;
+        if !(1..=cameras::rig::MAX_SIDE).contains(&self.cameras.policy_image_size) {
+            return Err(format!(
+                "cameras.policy_image_size = {}: expected 1..={} px",
+                self.cameras.policy_image_size,
+                cameras::rig::MAX_SIDE
+            ));
+        }
+        if let Some(rig) = &self.cameras.rig {
+            cameras::Rig::load(rig).map_err(|e| format!("cameras.rig: {e}"))?;
+        }
         if self.lcm.enabled
             && let Some(path) = &self.lcm.key_file
         {
@@ -460,6 +497,9 @@ mod tests {
             ("[lcm]\nstate_hz = nan\n", "lcm.state_hz"),
             ("[operator]\nleader_takeover_rad = inf\n", "operator.leader_takeover_rad"),
             ("[lcm]\nenabled = true\nkey_file = \"/nonexistent/lcm.key\"\n", "lcm.key_file"),
+            ("[cameras]\nrig = \"/nonexistent/rig.toml\"\n", "cameras.rig"),
+            ("[cameras]\npolicy_image_size = 0\n", "cameras.policy_image_size"),
+            ("[cameras]\nfirst_frame_timeout_s = nan\n", "cameras.first_frame_timeout_s"),
         ] {
             std::fs::write(&path, text).unwrap();
             let e = RunConfig::load(&path).unwrap_err().to_string();

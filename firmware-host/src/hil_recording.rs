@@ -5,7 +5,10 @@
 //! commits the episode with that outcome, re-record drops it; whatever is left at the
 //! end of the run is committed unjudged. Off the real-time thread.
 //!
-//! The robot process has no cameras yet, so these datasets carry no images.
+//! With cameras, every frame holds each camera's newest frame at that tick (a camera's
+//! JPEG as it came). A camera fault ends the episode there: what was recorded is
+//! committed unjudged with the fault among its events (never as a success), and
+//! recording resumes with a new episode once every camera is fresh again.
 
 use std::path::Path;
 
@@ -29,13 +32,19 @@ pub struct HilRecorder {
     pub error: Option<String>,
     session: String,
     source: DataSource,
+    cameras: usize,
 }
 
 impl HilRecorder {
-    /// A new dataset at `root` for episodes of `task`.
-    pub fn create(root: &Path, task: &str) -> Result<HilRecorder, record::RecordError> {
-        let spec =
-            DatasetSpec { fps: 50, robot_type: "aloha".into(), cameras: Vec::new(), video: false, advantage: false };
+    /// A new dataset at `root` for episodes of `task`, with `cameras` (name, height,
+    /// width; empty for none).
+    pub fn create(
+        root: &Path,
+        task: &str,
+        cameras: Vec<(String, usize, usize)>,
+    ) -> Result<HilRecorder, record::RecordError> {
+        let count = cameras.len();
+        let spec = DatasetSpec { fps: 50, robot_type: "aloha".into(), cameras, video: false, advantage: false };
         let session = format!(
             "hil-{}",
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
@@ -52,6 +61,7 @@ impl HilRecorder {
             error: None,
             session,
             source: DataSource::Hil,
+            cameras: count,
         })
     }
 
@@ -61,12 +71,22 @@ impl HilRecorder {
         self
     }
 
-    /// Takes a frame every 20 ms of loop time.
-    pub fn on_tick(&mut self, r: &TickRecord) {
+    /// Takes a frame every 20 ms of loop time, with the cameras' newest frames.
+    pub fn on_tick(&mut self, r: &TickRecord, cameras: Option<&mut crate::vision::RobotCameras>) {
         if r.time_ns < self.next_ns || self.error.is_some() {
             return;
         }
         self.next_ns = r.time_ns + 20_000_000;
+        let images = match cameras {
+            Some(c) if self.cameras > 0 => match c.dataset_images(r.time_ns) {
+                Ok((images, _)) => images,
+                Err(fault) => {
+                    self.camera_fault(r.time_ns, &fault.to_string());
+                    return;
+                }
+            },
+            _ => Vec::new(),
+        };
         self.started_ns.get_or_insert(r.time_ns);
         let f32s = |v: &control::JointVector| v.0.map(|x| x as f32);
         self.frames.push(RecordedFrame {
@@ -79,8 +99,19 @@ impl HilRecorder {
             recovery: r.flags.contains(TickFlags::RECOVERY),
             limited: r.flags.contains(TickFlags::LIMITED),
             advantage: None,
-            images: Vec::new(),
+            images,
         });
+    }
+
+    /// A camera failed at `time_ns`: the episode so far is committed unjudged with the
+    /// fault among its events (nothing recorded is lost, nothing counts as a success).
+    pub fn camera_fault(&mut self, time_ns: u64, what: &str) {
+        if self.frames.is_empty() {
+            return;
+        }
+        let time_s = time_ns.saturating_sub(self.started_ns.unwrap_or(time_ns)) as f64 * 1e-9;
+        self.events.push(EpisodeEvent { time_s, kind: record::EpisodeEventKind::Fault, reason: what.to_string() });
+        self.end_episode(Some(None), what);
     }
 
     /// Keeps the loop events an episode records (takeovers, gates, outcome).

@@ -24,3 +24,4 @@ pub mod lcm;
 pub mod operator;
 pub mod protocol;
 pub mod session;
+pub mod vision;

@@ -142,6 +142,9 @@ pub enum EpisodeEventKind {
     Takeover,
     /// The episode's final outcome.
     Outcome,
+    /// A fault interrupted the episode (a camera that stopped or went stale); `reason`
+    /// names what failed.
+    Fault,
 }
 
 /// Name of a control source as written per frame (`control_source`).

@@ -150,6 +150,8 @@ pub struct SessionReport {
     pub recording_error: Option<String>,
     /// The evaluation report, in an evaluation run.
     pub evaluation: Option<record::evaluation::EvaluationReport>,
+    /// What the cameras did, in a run with cameras.
+    pub cameras: Option<crate::vision::CameraStats>,
 }
 
 /// Where a session runs.

@@ -89,6 +89,8 @@ pub struct Peripherals<'q> {
     pub keyboard: Option<std::sync::mpsc::Receiver<OperatorCommand>>,
     /// An evaluation run's trials.
     pub evaluation: Option<EvaluationLog>,
+    /// The cameras: images to the policy and into the dataset.
+    pub cameras: Option<crate::vision::RobotCameras>,
 }
 
 /// Applies one operator command (from LCM or the keyboard) on the worker thread.
@@ -167,8 +169,8 @@ pub(super) fn apply_command(
     }
 }
 
-/// An out-of-process policy as the chunk source: observations (joint state; this
-/// process has no cameras yet, so no images) go out when the requester wants one.
+/// An out-of-process policy as the chunk source: observations (joint state, and the
+/// cameras' images when the run has cameras) go out when the requester wants one.
 pub struct PolicySource {
     /// Requests chunks on its own thread.
     pub requester: policy_bridge::runner::ChunkRequester,
@@ -177,11 +179,23 @@ pub struct PolicySource {
 }
 
 impl PolicySource {
-    pub(super) fn feed(&mut self, r: &TickRecord, client: &mut ClientPorts<'_>) {
+    /// Sends the observation of `r` when one is due; without a usable image from every
+    /// camera none is sent (the camera fault stops the arms: see the session worker).
+    pub(super) fn feed(
+        &mut self,
+        r: &TickRecord,
+        client: &mut ClientPorts<'_>,
+        cameras: Option<&mut crate::vision::RobotCameras>,
+    ) {
         if r.source == Source::Policy && self.requester.wants_observation(r.policy_step) {
+            let images = match cameras.map(|c| c.policy_images(r.time_ns)) {
+                None => Vec::new(),
+                Some(Ok(images)) => images,
+                Some(Err(_)) => return,
+            };
             self.requester.send(policy_bridge::Observation {
                 state: r.state.position.0.map(|x| x as f32),
-                images: Vec::new(),
+                images,
                 prompt: self.prompt.clone(),
                 advantage: None,
                 episode: 0,

@@ -24,6 +24,8 @@ struct SessionWorker<'s, 'p, 'q> {
     last: (u64, Source),
     /// The latest tick record's tick.
     last_tick: u64,
+    /// When the worker last asked the loop for a sensor-fault stop (monotonic ns).
+    sensor_fault_sent_ns: u64,
 }
 
 impl SessionWorker<'_, '_, '_> {
@@ -68,11 +70,24 @@ impl SessionWorker<'_, '_, '_> {
         if let Some(l) = p.lcm.as_mut() {
             l.on_tick(r, self.tally.faults_now(r));
         }
+        if let Some(cams) = p.cameras.as_mut() {
+            let now = cameras::monotonic_ns();
+            if let Some(fault) = cams.check(now) {
+                eprintln!("{fault}");
+            }
+            // The images the policy acts on are gone: stop as for stale joint feedback
+            // (asked again at most every 100 ms while the policy still has the arms).
+            let acting = matches!(r.source, Source::Policy | Source::Recovery);
+            if acting && cams.fault().is_some() && now.saturating_sub(self.sensor_fault_sent_ns) > 100_000_000 {
+                let _ = self.client.inputs.enqueue(ControlInput::SensorFault);
+                self.sensor_fault_sent_ns = now;
+            }
+        }
         if let Some(rec) = p.recorder.as_mut() {
-            rec.on_tick(r);
+            rec.on_tick(r, p.cameras.as_mut());
         }
         if let Some(policy) = p.policy.as_mut() {
-            policy.feed(r, self.client);
+            policy.feed(r, self.client, p.cameras.as_mut());
         } else if !self.script.waypoints.is_empty()
             && r.source == Source::Policy
             && r.policy_step + 5 >= self.next_chunk_step
@@ -97,7 +112,8 @@ impl SessionWorker<'_, '_, '_> {
     fn finish(mut self) -> SessionReport {
         self.tally.finish(&mut self.report);
         let mut report = self.report;
-        let Peripherals { policy, lcm, recorder, evaluation, .. } = self.peripherals;
+        let Peripherals { policy, lcm, recorder, evaluation, cameras, .. } = self.peripherals;
+        report.cameras = cameras.map(|c| c.stats());
         let evaluation_running = evaluation.as_ref().is_some_and(|e| e.running());
         report.policy = policy.map(|p| p.requester.stats().clone());
         if let Some(l) = lcm {
@@ -154,6 +170,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
         next_chunk_step: 0,
         last: (0, Source::Hold),
         last_tick: 0,
+        sensor_fault_sent_ns: 0,
     };
     let mut report = std::thread::scope(|s| {
         let loop_done = &loop_done;
