@@ -28,12 +28,14 @@ pub struct RgbImage {
 pub struct FrameDecoder {
     resizer: Resizer,
     camera: String,
+    /// The last resized frame: its sequence number, size and image.
+    last: Option<(u64, usize, RgbImage)>,
 }
 
 impl FrameDecoder {
     /// A decoder for the frames of camera `camera` (named in its errors).
     pub fn new(camera: &str) -> FrameDecoder {
-        FrameDecoder { resizer: Resizer::new(), camera: camera.to_string() }
+        FrameDecoder { resizer: Resizer::new(), camera: camera.to_string(), last: None }
     }
 
     /// `frame` as RGB at its own size. A JPEG whose header disagrees with the frame's
@@ -52,15 +54,34 @@ impl FrameDecoder {
     }
 
     /// `frame` scaled to fit `size` x `size` keeping its aspect ratio, centred on black
-    /// (openpi's `resize_with_pad`; the size openpi's ALOHA policies take is 224).
+    /// (openpi's `resize_with_pad`; the size openpi's ALOHA policies take is 224). The
+    /// last result is kept: a 30 Hz camera's frame asked for again by the next 50 Hz
+    /// observation is not decoded twice.
     pub fn resized_with_pad(&mut self, frame: &Frame, size: usize) -> Result<RgbImage, CameraError> {
+        if let Some((seq, cached_size, image)) = &self.last
+            && (*seq, *cached_size) == (frame.seq, size)
+        {
+            return Ok(image.clone());
+        }
+        // A full decode: zune-jpeg's scaled decodes (1/2, 1/4) measured slower here.
         let full = self.rgb(frame)?;
-        resize_with_pad(&full, size, &mut self.resizer).map_err(|m| self.error(frame, m))
+        let image = resize_with_pad(&full, size, &mut self.resizer).map_err(|m| self.error(frame, m))?;
+        self.last = Some((frame.seq, size, image.clone()));
+        Ok(image)
     }
 
     fn error(&self, frame: &Frame, message: String) -> CameraError {
         CameraError::Decode { camera: self.camera.clone(), seq: frame.seq, message }
     }
+}
+
+/// The size a JPEG's header gives, px (width, height); `None` when it has no valid
+/// header. Reads the header only.
+pub fn jpeg_size(data: &[u8]) -> Option<(usize, usize)> {
+    let options = DecoderOptions::default().set_max_width(1 << 14).set_max_height(1 << 14);
+    let mut decoder = JpegDecoder::new_with_options(ZCursor::new(data), options);
+    decoder.decode_headers().ok()?;
+    decoder.info().map(|i| (usize::from(i.width), usize::from(i.height)))
 }
 
 /// Decodes one JPEG of `width` x `height` to RGB; a header claiming another size is

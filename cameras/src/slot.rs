@@ -73,10 +73,11 @@ impl FrameSlot {
         self.newest.load()
     }
 
-    /// Marks the capture as ended, with the error that ended it (the capture thread).
+    /// Marks the capture as ended, with the error that ended it (the capture thread);
+    /// the first error given is the one kept.
     pub fn stop(&self, error: Option<String>) {
         if let Some(e) = error {
-            self.error.store(Some(Arc::new(e)));
+            let _ = self.error.compare_and_swap(&None::<Arc<String>>, Some(Arc::new(e)));
         }
         self.stopped.store(true, Ordering::Release);
     }

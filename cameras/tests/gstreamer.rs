@@ -79,6 +79,8 @@ fn mjpeg_frames_are_kept_as_sent_and_decode_to_the_rigs_size() {
     // 320x240 in 224x224: 224x168, 28 rows of black padding above and below.
     assert!(small.rgb[..224 * 3 * 27].iter().all(|&b| b == 0));
     assert!(small.rgb[224 * 3 * 28..224 * 3 * 196].iter().any(|&b| b != 0));
+    // The same frame asked for again is the same image (decoded once).
+    assert_eq!(decoder.resized_with_pad(&frame, 224).unwrap(), small);
 }
 
 #[test]
@@ -117,4 +119,12 @@ fn a_source_that_stops_is_a_typed_fault_within_its_budget() {
         "{fault}"
     );
     assert_eq!(slot.health().frames, 10);
+}
+
+#[test]
+fn a_jpeg_source_of_another_size_is_a_startup_error_naming_both_sizes() {
+    let caps = "video/x-raw,width=320,height=240,framerate=30/1 ! jpegenc";
+    let rig = rig(&format!("{}\nformat = \"jpeg\"", test_pipeline(caps, "")), 640, 480);
+    let e = CameraSet::open(&rig, Duration::from_secs(5)).err().expect("must fail").to_string();
+    assert!(e.contains("cam_high") && e.contains("320x240") && e.contains("640x480"), "{e}");
 }

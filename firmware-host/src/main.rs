@@ -46,13 +46,30 @@ enum Command {
         #[arg(required = true, num_args = 1..)]
         command: Vec<String>,
     },
-    /// Benchmarks of the CAN path: command-to-feedback latency over the emulated bus and
-    /// the loop rates both arms sustain, against the 1 Mbit/s bus budget.
+    /// Benchmarks: without a subcommand, the CAN path (command-to-feedback latency over
+    /// the emulated bus and the loop rates both arms sustain, against the 1 Mbit/s bus
+    /// budget); `bench cameras`, the camera path.
     Bench(BenchArgs),
 }
 
 #[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
 struct BenchArgs {
+    #[command(subcommand)]
+    what: Option<BenchKind>,
+    #[command(flatten)]
+    can: CanBenchArgs,
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchKind {
+    /// The camera path with the recorder and the policy bridge on: capture-to-request
+    /// latency, dropped frames and CPU per camera, against a baseline without cameras.
+    Cameras(bench::cameras::CameraBenchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct CanBenchArgs {
     /// Round trips for the latency figure.
     #[arg(long, default_value_t = 5000)]
     round_trips: usize,
@@ -78,13 +95,14 @@ fn main() -> ExitCode {
         Command::Run { config } => commands::run(config),
         Command::Emulate { config } => commands::emulate(config),
         Command::Inject { dir, command } => commands::inject(dir, &command.join(" ")),
-        Command::Bench(args) => {
+        Command::Bench(BenchArgs { what: Some(BenchKind::Cameras(args)), .. }) => bench::cameras::run(args),
+        Command::Bench(BenchArgs { can: args, .. }) => {
             if !(args.seconds > 0.0 && args.seconds <= 600.0) || args.round_trips == 0 {
                 Err(anyhow::anyhow!("--seconds must be in (0, 600] and --round-trips > 0"))
             } else if args.rates.iter().any(|r| !(*r >= 10.0 && *r <= 10_000.0)) {
                 Err(anyhow::anyhow!("--rates must be within 10..=10000 Hz"))
             } else {
-                bench::run(args.round_trips, args.seconds, &args.rates)
+                bench::can::run(args.round_trips, args.seconds, &args.rates)
             }
         }
     };

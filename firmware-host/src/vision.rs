@@ -121,18 +121,25 @@ impl RobotCameras {
     }
 
     /// The images an observation for the tick at `tick_ns` carries: every camera's
-    /// newest frame, decoded and resized with padding to the policy's size.
-    pub fn policy_images(&mut self, tick_ns: u64) -> Result<Vec<(String, policy_bridge::Image)>, String> {
+    /// newest frame, decoded and resized with padding to the policy's size; with the
+    /// frame each used.
+    pub fn policy_images(
+        &mut self,
+        tick_ns: u64,
+    ) -> Result<(Vec<(String, policy_bridge::Image)>, Vec<FrameUse>), String> {
         let frames = self.fresh(cameras::monotonic_ns()).map_err(|f| f.to_string())?;
         let mut images = Vec::with_capacity(frames.len());
+        let mut used = Vec::with_capacity(frames.len());
         for ((frame, decoder), spec) in frames.iter().zip(&mut self.decoders).zip(&self.rig.cameras) {
             let rgb = decoder.resized_with_pad(frame, self.policy_size).map_err(|e| e.to_string())?;
-            self.stats.ages_ms.push(frame.age_ns(tick_ns) as f64 * 1e-6);
-            images
-                .push((spec.name.clone(), policy_bridge::Image { height: rgb.height, width: rgb.width, rgb: rgb.rgb }));
+            let age_ms = frame.age_ns(tick_ns) as f64 * 1e-6;
+            self.stats.ages_ms.push(age_ms);
+            used.push(FrameUse { seq: frame.seq, age_ms });
+            let image = policy_bridge::Image { height: rgb.height, width: rgb.width, rgb: rgb.rgb };
+            images.push((spec.name.clone(), image));
         }
         self.stats.observations += 1;
-        Ok(images)
+        Ok((images, used))
     }
 
     /// The images a dataset frame for the tick at `tick_ns` holds (a camera's JPEG as it

@@ -87,13 +87,16 @@ impl GstCamera {
             .by_name(SINK)
             .and_then(|e| e.downcast::<gst_app::AppSink>().ok())
             .ok_or_else(|| fail("the pipeline has no appsink".into()))?;
+        // JPEG streams without a parser (multipart, RTP, files) carry no size in their
+        // caps: each frame's header is checked instead (see `frame_callbacks`).
         let caps = match format {
-            PixelFormat::Jpeg => gst::Caps::builder("image/jpeg"),
-            PixelFormat::Rgb8 => gst::Caps::builder("video/x-raw").field("format", "RGB"),
-        }
-        .field("width", spec.width as i32)
-        .field("height", spec.height as i32)
-        .build();
+            PixelFormat::Jpeg => gst::Caps::builder("image/jpeg").build(),
+            PixelFormat::Rgb8 => gst::Caps::builder("video/x-raw")
+                .field("format", "RGB")
+                .field("width", spec.width as i32)
+                .field("height", spec.height as i32)
+                .build(),
+        };
         sink.set_caps(Some(&caps));
         sink.set_max_buffers(2);
         sink.set_drop(true);
@@ -111,7 +114,12 @@ impl GstCamera {
         self.pipeline.set_state(gst::State::Playing).map_err(|_| fail(self.startup_error(&bus)))?;
         let deadline = Instant::now() + first_frame;
         while self.slot.latest().is_none() {
+            if let Some(error) = self.slot.health().error {
+                return Err(fail(error));
+            }
             if let Some(message) = pop_failure(&bus, Duration::from_millis(20)) {
+                // The frame check's own words say more than the pipeline's error it causes.
+                let message = self.slot.health().error.unwrap_or(message);
                 return Err(fail(format!("{message}{}", self.offered())));
             }
             if Instant::now() > deadline {
@@ -213,6 +221,19 @@ fn frame_callbacks(
             if map.len() > MAX_FRAME_BYTES || (format == PixelFormat::Rgb8 && map.len() != width * height * 3) {
                 slot.stop(Some(format!("a frame of {} bytes for {width}x{height} {format:?}", map.len())));
                 return Err(gst::FlowError::Error);
+            }
+            if format == PixelFormat::Jpeg {
+                match crate::decode::jpeg_size(map.as_slice()) {
+                    Some(size) if size == (width, height) => {}
+                    Some((w, h)) => {
+                        slot.stop(Some(format!("the source sends {w}x{h} JPEG frames, the rig says {width}x{height}")));
+                        return Err(gst::FlowError::NotNegotiated);
+                    }
+                    None => {
+                        slot.stop(Some(format!("a frame of {} bytes is not a JPEG image", map.len())));
+                        return Err(gst::FlowError::Error);
+                    }
+                }
             }
             // V4L2 and live test sources number their buffers; gaps are dropped frames.
             let seq = match buffer.offset() {

@@ -190,7 +190,7 @@ impl PolicySource {
         if r.source == Source::Policy && self.requester.wants_observation(r.policy_step) {
             let images = match cameras.map(|c| c.policy_images(r.time_ns)) {
                 None => Vec::new(),
-                Some(Ok(images)) => images,
+                Some(Ok((images, _))) => images,
                 Some(Err(_)) => return,
             };
             self.requester.send(policy_bridge::Observation {

@@ -48,14 +48,23 @@ pub(crate) fn encode_png(image: &CameraImage) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
-/// One job: a PNG of an RGB image, or a camera's JPEG as it is; with the statistics.
+/// Of a camera's JPEG frames, every this many feed the image statistics (LeRobot, too,
+/// computes image statistics from a sample of an episode's frames).
+pub(crate) const JPEG_STATS_EVERY: usize = 5;
+
+/// One job: a PNG of an RGB image, or a camera's JPEG as it is; with the statistics
+/// (of a JPEG: from every [`JPEG_STATS_EVERY`]th frame, decoded in full, which
+/// zune-jpeg does faster than at a reduced scale; the rest add nothing to them).
 fn encode(tag: ImageTag, image: &CameraImage) -> Encoded {
-    match &image.jpeg {
-        None => Encoded { tag, png: encode_png(image), stat: image_stat(image) },
-        Some(jpeg) => match super::jpeg::decode_for_stats(jpeg, image.width, image.height) {
-            Ok(small) => Encoded { tag, png: Ok(jpeg.to_vec()), stat: image_stat(&small) },
-            Err(e) => Encoded { tag, png: Err(e), stat: Stat::new(3) },
-        },
+    let Some(jpeg) = &image.jpeg else {
+        return Encoded { tag, png: encode_png(image), stat: image_stat(image) };
+    };
+    if !tag.frame.is_multiple_of(JPEG_STATS_EVERY) {
+        return Encoded { tag, png: Ok(jpeg.to_vec()), stat: Stat::new(3) };
+    }
+    match super::jpeg::decode(jpeg, image.width, image.height) {
+        Ok(rgb) => Encoded { tag, png: Ok(jpeg.to_vec()), stat: image_stat(&rgb) },
+        Err(e) => Encoded { tag, png: Err(e), stat: Stat::new(3) },
     }
 }
 

@@ -5,7 +5,7 @@
 use zune_jpeg::JpegDecoder;
 use zune_jpeg::zune_core::bytestream::ZCursor;
 use zune_jpeg::zune_core::colorspace::ColorSpace;
-use zune_jpeg::zune_core::options::{DecoderOptions, JpegScale};
+use zune_jpeg::zune_core::options::DecoderOptions;
 
 use crate::episode::CameraImage;
 
@@ -14,17 +14,9 @@ pub(crate) fn is_jpeg(bytes: &[u8]) -> bool {
     bytes.starts_with(&[0xFF, 0xD8])
 }
 
-fn decoder(
-    bytes: &[u8],
-    width: usize,
-    height: usize,
-    scale: Option<JpegScale>,
-) -> Result<JpegDecoder<ZCursor<&[u8]>>, String> {
-    let options = DecoderOptions::default()
-        .jpeg_set_out_colorspace(ColorSpace::RGB)
-        .set_max_width(width)
-        .set_max_height(height)
-        .jpeg_set_scale(scale);
+fn decoder(bytes: &[u8], width: usize, height: usize) -> Result<JpegDecoder<ZCursor<&[u8]>>, String> {
+    let options =
+        DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB).set_max_width(width).set_max_height(height);
     let mut d = JpegDecoder::new_with_options(ZCursor::new(bytes), options);
     d.decode_headers().map_err(|e| format!("JPEG: {e:?}"))?;
     let info = d.info().ok_or("JPEG: no header")?;
@@ -37,28 +29,9 @@ fn decoder(
 /// Decodes a JPEG that the camera's feature says is `width` x `height` to RGB; a header
 /// claiming another size is refused before anything is allocated for the pixels.
 pub(crate) fn decode(bytes: &[u8], width: usize, height: usize) -> Result<CameraImage, String> {
-    let rgb = decoder(bytes, width, height, None)?.decode().map_err(|e| format!("JPEG: {e:?}"))?;
+    let rgb = decoder(bytes, width, height)?.decode().map_err(|e| format!("JPEG: {e:?}"))?;
     if rgb.len() != width * height * 3 {
         return Err(format!("JPEG: {} bytes decoded for {width}x{height} RGB", rgb.len()));
     }
     Ok(CameraImage { width, height, rgb, jpeg: None })
-}
-
-/// The image decoded at a reduced scale (longest side about 150 px or more, as LeRobot
-/// thins images for its statistics), cheap enough for every recorded frame.
-pub(crate) fn decode_for_stats(bytes: &[u8], width: usize, height: usize) -> Result<CameraImage, String> {
-    let longest = width.max(height);
-    let (scale, divisor) = match longest {
-        0..300 => (None, 1),
-        300..600 => (Some(JpegScale::Half), 2),
-        600..1200 => (Some(JpegScale::Quarter), 4),
-        _ => (Some(JpegScale::Eighth), 8),
-    };
-    let mut d = decoder(bytes, width, height, scale)?;
-    let rgb = d.decode().map_err(|e| format!("JPEG: {e:?}"))?;
-    let (w, h) = (width.div_ceil(divisor), height.div_ceil(divisor));
-    if rgb.len() != w * h * 3 {
-        return Err(format!("JPEG: {} bytes decoded at 1/{divisor} scale of {width}x{height}", rgb.len()));
-    }
-    Ok(CameraImage { width: w, height: h, rgb, jpeg: None })
 }

@@ -1,4 +1,4 @@
-//! `firmware-host bench`: the CAN path's figures.
+//! `firmware-host bench` (no subcommand): the CAN path's figures.
 //!
 //! 1. Command-to-feedback latency over the emulated bus: the host sends a joint-target
 //!    frame and a device thread answers it with a joint-feedback frame, as an arm
@@ -23,6 +23,7 @@ use firmware_host::protocol::{CanFrame, Message, decode};
 use firmware_host::session::{self, SessionParts, WaypointScript};
 use serde::Serialize;
 
+use super::percentile;
 use crate::emit;
 
 /// Bits of an 8-byte standard frame at worst-case stuffing and without stuffing.
@@ -57,10 +58,6 @@ fn scratch(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("fh-bench-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
 fn latency(round_trips: usize) -> Result<Vec<f64>> {
