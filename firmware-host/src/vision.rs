@@ -12,6 +12,9 @@ use cameras::{CameraError, CameraFault, CameraHealth, Frame, FrameSlot, PixelFor
 use record::CameraImage;
 use serde::Serialize;
 
+/// Images by camera name, in the rig's order, as an observation carries them.
+pub type NamedImages = Vec<(String, policy_bridge::Image)>;
+
 /// Faults the report lists; later ones are counted.
 pub const MAX_LISTED_FAULTS: usize = 100;
 
@@ -123,10 +126,7 @@ impl RobotCameras {
     /// The images an observation for the tick at `tick_ns` carries: every camera's
     /// newest frame, decoded and resized with padding to the policy's size; with the
     /// frame each used.
-    pub fn policy_images(
-        &mut self,
-        tick_ns: u64,
-    ) -> Result<(Vec<(String, policy_bridge::Image)>, Vec<FrameUse>), String> {
+    pub fn policy_images(&mut self, tick_ns: u64) -> Result<(NamedImages, Vec<FrameUse>), String> {
         let frames = self.fresh(cameras::monotonic_ns()).map_err(|f| f.to_string())?;
         let mut images = Vec::with_capacity(frames.len());
         let mut used = Vec::with_capacity(frames.len());
