@@ -73,7 +73,8 @@ pub fn look_at(eye: Vector, target: Vector) -> Pose {
 }
 
 impl Camera {
-    /// The default rig at `width` x `height`: head camera 0.6 m up behind the arms,
+    /// The default rig at `width` x `height` (`cameras/rigs/aloha.toml` describes the
+    /// same cameras; a test keeps them equal): head camera 0.6 m up behind the arms,
     /// wrist cameras 9 cm behind the tool point on the top of the gripper (tool +y),
     /// pitched towards the fingers, which show at the bottom of the image.
     pub fn default_rig(width: usize, height: usize) -> [Camera; 3] {
@@ -106,6 +107,42 @@ impl Camera {
         ]
     }
 
+    /// The twin's model of a rig camera (`cameras::Rig`): its ALOHA name, resolution,
+    /// vertical field of view from `fy` and mount. The rasterizer is an ideal pinhole
+    /// centred on the image: the principal point, `fx` != `fy` and lens distortion of a
+    /// calibration are not rendered.
+    pub fn from_spec(spec: &cameras::CameraSpec) -> Result<Camera> {
+        let name = CameraName::from_name(&spec.name)?;
+        let v = |a: &[f64; 3]| Vector::new(a[0] as f32, a[1] as f32, a[2] as f32);
+        let mount = match &spec.mount {
+            cameras::rig::Mount::World { eye, look_at: target } => CameraMount::World(look_at(v(eye), v(target))),
+            cameras::rig::Mount::Wrist { arm, xyz, rpy } => {
+                let arm = match arm {
+                    cameras::rig::WristArm::Left => Arm::Left,
+                    cameras::rig::WristArm::Right => Arm::Right,
+                };
+                let rotation = Rotation::from_rotation_z(rpy[2] as f32)
+                    * Rotation::from_rotation_y(rpy[1] as f32)
+                    * Rotation::from_rotation_x(rpy[0] as f32);
+                CameraMount::Wrist(arm, Pose::from_parts(v(xyz), rotation))
+            }
+        };
+        let camera = Camera {
+            name,
+            width: spec.width,
+            height: spec.height,
+            fov_y: spec.intrinsics.fov_y(spec.height) as f32,
+            mount,
+        };
+        camera.check()?;
+        Ok(camera)
+    }
+
+    /// The twin's cameras of a rig, in its order.
+    pub fn from_rig(rig: &cameras::Rig) -> Result<Vec<Camera>> {
+        rig.cameras.iter().map(Camera::from_spec).collect()
+    }
+
     /// Checks the image size (1..=4096 px per side) and field of view (0..170 deg).
     pub fn check(&self) -> Result<()> {
         if self.width == 0 || self.height == 0 || self.width > 4096 || self.height > 4096 {
@@ -123,5 +160,34 @@ impl Camera {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_rig_file_is_the_twins_default_rig() {
+        let from_file = Camera::from_rig(&cameras::Rig::aloha_default()).unwrap();
+        let default = Camera::default_rig(640, 480);
+        for (a, b) in from_file.iter().zip(&default) {
+            assert_eq!((a.name, a.width, a.height), (b.name, b.width, b.height));
+            assert!((a.fov_y - b.fov_y).abs() < 1e-6, "{:?}", a.name);
+            let (pa, pb) = match (a.mount, b.mount) {
+                (CameraMount::World(pa), CameraMount::World(pb)) => (pa, pb),
+                (CameraMount::Wrist(x, pa), CameraMount::Wrist(y, pb)) if x == y => (pa, pb),
+                m => panic!("mounts differ: {m:?}"),
+            };
+            assert!((pa.translation - pb.translation).length() < 1e-6, "{:?}", a.name);
+            assert!(pa.rotation.angle_between(pb.rotation) < 1e-5, "{:?}: {:?} vs {:?}", a.name, pa, pb);
+        }
+    }
+
+    #[test]
+    fn a_rig_camera_without_an_aloha_name_is_refused_by_the_twin() {
+        let text = cameras::rig::DEFAULT_RIG_TOML.replacen("name = \"cam_high\"", "name = \"cam_top\"", 1);
+        let rig = cameras::Rig::parse(&text, "rig", std::path::Path::new(".")).unwrap();
+        assert!(Camera::from_rig(&rig).unwrap_err().to_string().contains("cam_top"));
     }
 }
