@@ -16,10 +16,15 @@
 //! - [`decode`]: JPEG decode (zune-jpeg) and the resize to the policy's size
 //!   (fast_image_resize), as openpi's `resize_with_pad`.
 //!
+//! - [`emulated`]: the emulator's side of emulated cameras (the twin's renders served as
+//!   MJPEG on loopback), which the robot process captures like any other camera.
+//!
 //! The control tick never touches this crate.
 
 pub mod capture;
 pub mod decode;
+#[cfg(feature = "gstreamer")]
+pub mod emulated;
 mod error;
 pub mod frame;
 pub mod rig;

@@ -36,7 +36,7 @@ fn frames_arrive_in_order_stamped_on_the_monotonic_clock() {
     let caps = "video/x-raw,format=RGB,width=160,height=120,framerate=30/1";
     let rig = rig(&test_pipeline(caps, ""), 160, 120);
     let start = monotonic_ns();
-    let set = CameraSet::open(&rig, Duration::from_secs(5)).unwrap();
+    let set = CameraSet::open(&rig, Duration::from_secs(5), None).unwrap();
     std::thread::sleep(Duration::from_millis(400));
     let slot = &set.slots[0];
     let frame = slot.fresh(monotonic_ns(), rig.cameras[0].stale_after_ns).unwrap();
@@ -67,7 +67,7 @@ fn frames_arrive_in_order_stamped_on_the_monotonic_clock() {
 fn mjpeg_frames_are_kept_as_sent_and_decode_to_the_rigs_size() {
     let caps = "video/x-raw,width=320,height=240,framerate=30/1 ! jpegenc";
     let rig = rig(&format!("{}\nformat = \"jpeg\"", test_pipeline(caps, "")), 320, 240);
-    let camera = GstCamera::open(0, &rig.cameras[0], Duration::from_secs(5)).unwrap();
+    let camera = GstCamera::open(0, &rig.cameras[0], Duration::from_secs(5), None).unwrap();
     let frame = camera.slot().latest().unwrap();
     assert_eq!(frame.format, PixelFormat::Jpeg);
     assert_eq!(&frame.data[..2], [0xFF, 0xD8], "a JPEG starts with SOI");
@@ -87,7 +87,7 @@ fn mjpeg_frames_are_kept_as_sent_and_decode_to_the_rigs_size() {
 fn a_source_of_another_size_is_a_startup_error_that_says_what_it_offers() {
     let caps = "video/x-raw,format=RGB,width=320,height=240,framerate=30/1";
     let rig = rig(&test_pipeline(caps, ""), 640, 480);
-    let e = CameraSet::open(&rig, Duration::from_secs(5)).err().expect("must fail").to_string();
+    let e = CameraSet::open(&rig, Duration::from_secs(5), None).err().expect("must fail").to_string();
     assert!(e.starts_with("camera cam_high:"), "{e}");
     assert!(e.contains("offers") && e.contains("320"), "{e}");
 }
@@ -95,7 +95,7 @@ fn a_source_of_another_size_is_a_startup_error_that_says_what_it_offers() {
 #[test]
 fn a_missing_device_is_a_startup_error_naming_it() {
     let rig = rig("device = \"/dev/embodirsi-no-such-camera\"\nformat = \"mjpeg\"", 640, 480);
-    let e = CameraSet::open(&rig, Duration::from_secs(5)).err().expect("must fail").to_string();
+    let e = CameraSet::open(&rig, Duration::from_secs(5), None).err().expect("must fail").to_string();
     assert!(e.contains("cam_high") && e.contains("/dev/embodirsi-no-such-camera"), "{e}");
 }
 
@@ -104,7 +104,7 @@ fn a_source_that_stops_is_a_typed_fault_within_its_budget() {
     let caps = "video/x-raw,format=RGB,width=160,height=120,framerate=30/1";
     let rig = rig(&test_pipeline(caps, "num-buffers=10"), 160, 120);
     let budget = rig.cameras[0].stale_after_ns;
-    let set = CameraSet::open(&rig, Duration::from_secs(5)).unwrap();
+    let set = CameraSet::open(&rig, Duration::from_secs(5), None).unwrap();
     let slot = &set.slots[0];
     let t0 = std::time::Instant::now();
     let fault = loop {
@@ -125,6 +125,54 @@ fn a_source_that_stops_is_a_typed_fault_within_its_budget() {
 fn a_jpeg_source_of_another_size_is_a_startup_error_naming_both_sizes() {
     let caps = "video/x-raw,width=320,height=240,framerate=30/1 ! jpegenc";
     let rig = rig(&format!("{}\nformat = \"jpeg\"", test_pipeline(caps, "")), 640, 480);
-    let e = CameraSet::open(&rig, Duration::from_secs(5)).err().expect("must fail").to_string();
+    let e = CameraSet::open(&rig, Duration::from_secs(5), None).err().expect("must fail").to_string();
     assert!(e.contains("cam_high") && e.contains("320x240") && e.contains("640x480"), "{e}");
+}
+
+#[test]
+fn an_emulated_camera_is_captured_from_the_emulators_stream_like_any_other() {
+    let dir = std::env::temp_dir().join(format!("cameras-emulated-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rig = rig("emulated = true", 160, 120);
+    let e = CameraSet::open(&rig, Duration::from_secs(5), Some(&dir)).err().expect("no emulator yet").to_string();
+    assert!(e.contains("no emulator serves it"), "{e}");
+
+    let server = cameras::emulated::EmulatedCameraServer::start(&dir, &rig.cameras[0]).unwrap();
+    let (w, h) = (160, 120);
+    let pusher = {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        let t = std::thread::spawn(move || {
+            // A red frame with a white square that moves: what the twin would render.
+            let mut k = 0usize;
+            while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                let mut rgb = vec![0u8; w * h * 3];
+                for p in rgb.chunks_exact_mut(3) {
+                    p[0] = 200;
+                }
+                for y in 40..60 {
+                    for x in (k % 100)..(k % 100 + 20) {
+                        rgb[3 * (y * w + x)..3 * (y * w + x) + 3].fill(255);
+                    }
+                }
+                server.push(&rgb).unwrap();
+                k += 1;
+                std::thread::sleep(Duration::from_millis(33));
+            }
+            server
+        });
+        (stop, t)
+    };
+    let set = CameraSet::open(&rig, Duration::from_secs(5), Some(&dir)).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let frame = set.slots[0].fresh(monotonic_ns(), rig.cameras[0].stale_after_ns).unwrap();
+    assert_eq!(frame.format, PixelFormat::Jpeg);
+    let rgb = FrameDecoder::new("cam_high").rgb(&frame).unwrap();
+    let centre = &rgb.rgb[3 * (10 * w + 150)..3 * (10 * w + 150) + 3];
+    assert!(centre[0] > 150 && centre[1] < 60 && centre[2] < 60, "a red background: {centre:?}");
+    assert!(frame.seq >= 3, "frames keep coming: {}", frame.seq);
+    pusher.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    drop(pusher.1.join().unwrap());
+    assert!(!cameras::emulated::port_file(&dir, "cam_high").exists(), "the port file goes with the server");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

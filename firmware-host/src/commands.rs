@@ -63,8 +63,10 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
             let rig = cameras::Rig::load(path).with_context(|| "[cameras] rig")?;
             let wait = std::time::Duration::from_secs_f64(config.cameras.first_frame_timeout_s);
             eprintln!("opening {} cameras from {} ...", rig.cameras.len(), path.display());
-            let opened = firmware_host::vision::RobotCameras::open(rig, config.cameras.policy_image_size, wait)
-                .with_context(|| format!("[cameras] rig = {}", path.display()))?;
+            let emulated = (config.bus.transport == Transport::Emulated).then_some(config.bus.emulated_dir.as_path());
+            let opened =
+                firmware_host::vision::RobotCameras::open(rig, config.cameras.policy_image_size, wait, emulated)
+                    .with_context(|| format!("[cameras] rig = {}", path.display()))?;
             Some(opened)
         }
         None => None,
@@ -303,11 +305,39 @@ pub fn emulate(path: &Path) -> Result<bool> {
     let mut emulator =
         Emulator::new(twin, &config.bus.emulated_dir, names, config.emulator.clone(), config.run.control_socket)?;
     let stop = stop_flag()?;
+    let mut cameras = match &config.cameras.rig {
+        Some(path) => {
+            let rig = cameras::Rig::load(path).context("[cameras] rig")?;
+            let served = firmware_host::emulator::cameras::EmulatedCameras::start(
+                emulator.twin(),
+                &rig,
+                &config.bus.emulated_dir,
+            )
+            .with_context(|| format!("[cameras] rig = {}", path.display()))?;
+            eprintln!("serving {} emulated cameras", rig.cameras.len());
+            Some(served)
+        }
+        None => None,
+    };
     eprintln!("emulating both arms on {} and {} in {}", names[0], names[1], config.bus.emulated_dir.display());
     let seconds = (config.run.seconds > 0.0).then_some(config.run.seconds);
-    let late = emulator.run_realtime(&stop, seconds);
-    let out =
-        serde_json::json!({"stats": emulator.stats(), "late_steps": late, "time_s": emulator.time_ns() as f64 * 1e-9});
+    let mut camera_error = None;
+    let late = emulator.run_realtime_with(&stop, seconds, |twin, now_ns| {
+        if let Some(c) = cameras.as_mut()
+            && camera_error.is_none()
+            && let Err(e) = c.on_step(twin, now_ns)
+        {
+            eprintln!("emulated cameras stopped: {e:#}");
+            camera_error = Some(format!("{e:#}"));
+        }
+    });
+    let out = serde_json::json!({
+        "stats": emulator.stats(),
+        "late_steps": late,
+        "time_s": emulator.time_ns() as f64 * 1e-9,
+        "camera_frames": cameras.as_ref().map(|c| c.frames.clone()),
+        "camera_error": camera_error,
+    });
     emit(&serde_json::to_string(&out)?);
     Ok(true)
 }

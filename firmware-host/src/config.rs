@@ -325,6 +325,17 @@ pub struct EmulateConfig {
     pub emulator: EmulatorSettings,
     /// Duration.
     pub run: EmulateRunSection,
+    /// Cameras: the twin's renders of the rig, served to the robot process.
+    pub cameras: EmulateCamerasSection,
+}
+
+/// The emulator's cameras.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EmulateCamerasSection {
+    /// The rig file whose cameras the twin renders (the run's rig, with `emulated =
+    /// true` sources); unset: no cameras.
+    pub rig: Option<PathBuf>,
 }
 
 /// A config file that could not be used.
@@ -449,6 +460,9 @@ impl EmulateConfig {
         }
         if !c.run.seconds.is_finite() || c.run.seconds < 0.0 {
             return Err(invalid(format!("run.seconds = {}: expected 0 or a duration", c.run.seconds)));
+        }
+        if let Some(rig) = &c.cameras.rig {
+            cameras::Rig::load(rig).map_err(|e| invalid(format!("cameras.rig: {e}")))?;
         }
         Ok(c)
     }

@@ -62,8 +62,14 @@ impl RobotCameras {
     /// Opens every camera of `rig`: each must give a frame of the rig's format and size
     /// within `first_frame`. `policy_size` is the side of the square images the policy
     /// gets (openpi: 224).
-    pub fn open(rig: Rig, policy_size: usize, first_frame: Duration) -> Result<RobotCameras, CameraError> {
-        let set = CameraSet::open(&rig, first_frame)?;
+    /// Emulated cameras are found through `emulated_dir` (the emulated bus's folder).
+    pub fn open(
+        rig: Rig,
+        policy_size: usize,
+        first_frame: Duration,
+        emulated_dir: Option<&std::path::Path>,
+    ) -> Result<RobotCameras, CameraError> {
+        let set = CameraSet::open(&rig, first_frame, emulated_dir)?;
         let slots = set.slots.clone();
         Ok(RobotCameras::assemble(rig, slots, policy_size, Some(set)))
     }

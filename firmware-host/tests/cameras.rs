@@ -80,6 +80,26 @@ fn serve(name: &str) -> Served {
     Served { observations, bad, stop, thread }
 }
 
+/// The ALOHA rig with every camera emulated, at 160 x 120 and 15 Hz.
+fn emulated_rig(d: &Path) -> PathBuf {
+    let mut text = String::new();
+    for (i, name) in CAMERAS.iter().enumerate() {
+        let mount = if i == 0 {
+            "{ world = { eye = [-0.12, 0.0, 0.62], look_at = [0.36, 0.0, 0.0] } }".to_string()
+        } else {
+            let arm = if i == 1 { "left" } else { "right" };
+            format!("{{ wrist = {{ arm = \"{arm}\", xyz = [0.0, 0.06, -0.09], rpy = [-0.35, 0.0, 3.14159] }} }}")
+        };
+        text += &format!(
+            "[[camera]]\nname = \"{name}\"\nwidth = 160\nheight = 120\nfps = 15\nemulated = true\n\
+             stale_after_ms = 400\nfov_y_deg = 60\nmount = {mount}\n\n"
+        );
+    }
+    let path = d.join("emulated-rig.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 fn run(d: &Path, bus: &Path, rig: &Path, policy: &str, seconds: f64) -> serde_json::Value {
     let cfg = d.join("run.toml");
     std::fs::write(
@@ -204,5 +224,67 @@ fn a_camera_that_stops_mid_episode_stops_the_arms_and_the_episode_is_no_success(
         first.events
     );
     assert!(ds.episodes.iter().all(|e| e.meta.success != Some(true)));
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn the_emulator_serves_the_twins_cameras_and_the_robot_process_sees_the_scene() {
+    let _serial = serial();
+    let d = std::env::temp_dir().join(format!("fh-cameras-emulated-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let (bus, rig) = (d.join("bus"), emulated_rig(&d));
+    std::fs::write(
+        d.join("emulate.toml"),
+        format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[twin]\nscene = \"s1\"\n[cameras]\nrig = {rig:?}\n"),
+    )
+    .unwrap();
+    let emu = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+        .args(["emulate", "--config"])
+        .arg(d.join("emulate.toml"))
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    for _ in 0..300 {
+        if bus.join("can1.dev").exists() && bus.join("camera-cam_right_wrist.port").exists() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let name = format!("fh-camemu-{}", std::process::id());
+    let policy = serve(&name);
+    let r = run(&d, &bus, &rig, &name, 3.0);
+    policy.stop.store(true, Ordering::Relaxed);
+    policy.thread.join().unwrap();
+    stop(emu);
+    let s = &r["session"];
+    assert_eq!(s["faults_seen"], "none", "{r}");
+    assert!(policy.observations.load(Ordering::Relaxed) >= 3, "{r}");
+    assert_eq!(policy.bad.load(Ordering::Relaxed), 0, "observations without the three images");
+    // The recorded frames are the twin's renders: the head camera sees the table (not a
+    // flat image), and its view of the scene matches a render of the same rig here.
+    let ds = record::lerobot::Dataset::open(&d.join("dataset")).unwrap();
+    ds.validate().unwrap();
+    let frames = ds.read_episode(0).unwrap();
+    let head = &frames.last().unwrap().images[0];
+    assert_eq!((head.width, head.height), (160, 120));
+    let twin = sim_twin::Twin::new(
+        sim_twin::Scene::load("s1").unwrap(),
+        sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap(),
+        0,
+    )
+    .unwrap();
+    let rig = cameras::Rig::load(&rig).unwrap();
+    let camera = sim_twin::render::Camera::from_spec(&rig.cameras[0]).unwrap();
+    let mut local = sim_twin::render::Frame::new(160, 120);
+    sim_twin::render::Renderer::new(&twin).render(&twin, &camera, &mut local).unwrap();
+    let diff = head.rgb.iter().zip(&local.rgb).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+        / local.rgb.len() as f64;
+    let spread = {
+        let mean = local.rgb.iter().map(|&v| v as f64).sum::<f64>() / local.rgb.len() as f64;
+        local.rgb.iter().map(|&v| (v as f64 - mean).abs()).sum::<f64>() / local.rgb.len() as f64
+    };
+    assert!(spread > 10.0, "the head camera sees a scene, not a flat image ({spread})");
+    assert!(diff < spread / 3.0, "served head image differs from the twin's render by {diff} (spread {spread})");
     std::fs::remove_dir_all(&d).unwrap();
 }

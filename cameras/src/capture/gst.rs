@@ -37,7 +37,11 @@ pub struct GstCamera {
 
 /// The pipeline `gst-launch-1.0` would run for `spec` (the sink included), for logs and
 /// for a person reproducing a problem by hand.
-pub fn pipeline_description(spec: &CameraSpec) -> Result<(String, PixelFormat), CameraError> {
+/// An emulated camera's stream is found through `emulated_dir` (see [`crate::emulated`]).
+pub fn pipeline_description(
+    spec: &CameraSpec,
+    emulated_dir: Option<&std::path::Path>,
+) -> Result<(String, PixelFormat), CameraError> {
     let (w, h, fps) = (spec.width, spec.height, spec.fps);
     let sink = format!("appsink name={SINK}");
     match &spec.source {
@@ -64,21 +68,30 @@ pub fn pipeline_description(spec: &CameraSpec) -> Result<(String, PixelFormat), 
             })
         }
         SourceSpec::Pipeline { description, format } => Ok((format!("{description} ! {sink}"), *format)),
-        SourceSpec::Emulated => Err(CameraError::Open {
-            camera: spec.name.clone(),
-            message: "an emulated camera is served by the emulator, not opened through GStreamer".into(),
-        }),
+        SourceSpec::Emulated => match emulated_dir {
+            Some(dir) => Ok((format!("{} ! {sink}", crate::emulated::client_pipeline(dir, spec)?), PixelFormat::Jpeg)),
+            None => Err(CameraError::Open {
+                camera: spec.name.clone(),
+                message: "an emulated camera needs the emulator's folder (the run's bus.emulated_dir)".into(),
+            }),
+        },
     }
 }
 
 impl GstCamera {
     /// Opens camera `index` of a rig and waits up to `first_frame` for its first frame,
     /// checking that it has the rig's format and size. On failure the error names the
-    /// camera, what went wrong and, where the source says, what it offers.
-    pub fn open(index: usize, spec: &CameraSpec, first_frame: Duration) -> Result<GstCamera, CameraError> {
+    /// camera, what went wrong and, where the source says, what it offers. Emulated
+    /// cameras are found through `emulated_dir`.
+    pub fn open(
+        index: usize,
+        spec: &CameraSpec,
+        first_frame: Duration,
+        emulated_dir: Option<&std::path::Path>,
+    ) -> Result<GstCamera, CameraError> {
         let fail = |message: String| CameraError::Open { camera: spec.name.clone(), message };
         gst::init().map_err(|e| fail(format!("GStreamer: {e}")))?;
-        let (description, format) = pipeline_description(spec)?;
+        let (description, format) = pipeline_description(spec, emulated_dir)?;
         let pipeline = gst::parse::launch(&description)
             .map_err(|e| fail(format!("pipeline `{description}`: {e}")))?
             .downcast::<gst::Pipeline>()

@@ -22,20 +22,24 @@ pub struct CameraSet {
 impl CameraSet {
     /// Opens every camera of `rig` (each must give its first frame within
     /// `first_frame`), so a camera that is missing or offers another format or size is
-    /// an error before anything else starts. Emulated cameras are refused here: they
-    /// are the emulator's (see `firmware-host emulate`).
-    pub fn open(rig: &Rig, first_frame: Duration) -> Result<CameraSet, CameraError> {
+    /// an error before anything else starts. Emulated cameras are found through
+    /// `emulated_dir` (the emulator's folder; see [`crate::emulated`]).
+    pub fn open(
+        rig: &Rig,
+        first_frame: Duration,
+        emulated_dir: Option<&std::path::Path>,
+    ) -> Result<CameraSet, CameraError> {
         #[cfg(feature = "gstreamer")]
         {
             let mut cameras = Vec::with_capacity(rig.cameras.len());
             for (i, spec) in rig.cameras.iter().enumerate() {
-                cameras.push(gst::GstCamera::open(i, spec, first_frame)?);
+                cameras.push(gst::GstCamera::open(i, spec, first_frame, emulated_dir)?);
             }
             Ok(CameraSet { slots: cameras.iter().map(|c| c.slot().clone()).collect(), _cameras: cameras })
         }
         #[cfg(not(feature = "gstreamer"))]
         {
-            let _ = first_frame;
+            let _ = (first_frame, emulated_dir);
             Err(CameraError::Open {
                 camera: rig.cameras.first().map_or_else(String::new, |c| c.name.clone()),
                 message: "built without the `gstreamer` feature: no capture backend".into(),

@@ -15,6 +15,7 @@
 //! motors or arms, quick stop and collision.
 
 mod arm;
+pub mod cameras;
 pub mod faults;
 pub mod lockstep;
 
@@ -491,11 +492,23 @@ impl Emulator {
     /// `seconds` of emulator time passed. Returns the steps that were late by more than
     /// one period.
     pub fn run_realtime(&mut self, stop: &std::sync::atomic::AtomicBool, seconds: Option<f64>) -> u64 {
+        self.run_realtime_with(stop, seconds, |_, _| {})
+    }
+
+    /// As [`Self::run_realtime`], calling `after_step` with the twin and the emulator
+    /// time (ns) after every step (the emulated cameras render there).
+    pub fn run_realtime_with(
+        &mut self,
+        stop: &std::sync::atomic::AtomicBool,
+        seconds: Option<f64>,
+        mut after_step: impl FnMut(&Twin, u64),
+    ) -> u64 {
         let t0 = std::time::Instant::now();
         let mut late = 0;
         let end_ns = seconds.map(|s| (s * 1e9) as u64);
         while !stop.load(std::sync::atomic::Ordering::Relaxed) && end_ns.is_none_or(|e| self.time_ns < e) {
             self.step();
+            after_step(&self.twin, self.time_ns);
             let deadline = t0 + std::time::Duration::from_nanos(self.time_ns);
             let now = std::time::Instant::now();
             match deadline.checked_duration_since(now) {
