@@ -44,7 +44,14 @@ impl HilRecorder {
         cameras: Vec<(String, usize, usize)>,
     ) -> Result<HilRecorder, record::RecordError> {
         let count = cameras.len();
-        let spec = DatasetSpec { fps: 50, robot_type: "aloha".into(), cameras, video: false, advantage: false };
+        let spec = DatasetSpec {
+            fps: 50,
+            robot_type: "aloha".into(),
+            cameras,
+            video: false,
+            advantage: false,
+            camera_timing: count > 0,
+        };
         let session = format!(
             "hil-{}",
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
@@ -79,7 +86,11 @@ impl HilRecorder {
         self.next_ns = r.time_ns + 20_000_000;
         let images = match cameras {
             Some(c) if self.cameras > 0 => match c.dataset_images(r.time_ns) {
-                Ok((images, _)) => images,
+                Ok((images, used)) => images
+                    .into_iter()
+                    .zip(used)
+                    .map(|(i, u)| i.with_timing(record::FrameTiming { seq: u.seq, age_ms: u.age_ms as f32 }))
+                    .collect(),
                 Err(fault) => {
                     self.camera_fault(r.time_ns, &fault.to_string());
                     return;

@@ -160,12 +160,20 @@ fn the_policy_gets_every_cameras_image_and_the_dataset_holds_the_frames() {
     assert!(frames_checked > 100, "{frames_checked} frames");
     let frames = ds.read_episode(0).unwrap();
     assert!(frames.iter().all(|f| f.images.len() == 3 && f.images.iter().all(|i| (i.width, i.height) == (320, 240))));
+    // Each row names the frame each camera gave and its age: a 15 Hz camera's frame is
+    // held for about three 50 Hz rows, never older than the staleness budget.
+    let timing: Vec<_> = frames.iter().map(|f| f.images[0].timing.expect("camera timing")).collect();
+    assert!(timing.windows(2).all(|w| w[1].seq >= w[0].seq));
+    assert!(timing.iter().all(|t| (0.0..=300.0).contains(&t.age_ms)), "{timing:?}");
+    let distinct = timing.iter().map(|t| t.seq).collect::<std::collections::BTreeSet<_>>().len();
+    assert!(distinct * 2 < timing.len() && distinct * 5 > timing.len(), "{distinct} frames over {} rows", timing.len());
     let data = d.join("dataset/data/chunk-000/file-000.parquet");
     let check = "import sys, io, pyarrow.parquet as pq\nfrom PIL import Image\n\
                  t = pq.read_table(sys.argv[1]).to_pydict()\n\
                  for cam in ('cam_high', 'cam_left_wrist', 'cam_right_wrist'):\n\
                  \x20   im = Image.open(io.BytesIO(t['observation.images.' + cam][0]['bytes']))\n\
                  \x20   assert (im.format, im.size) == ('JPEG', (320, 240)), (cam, im.format, im.size)\n\
+                 assert len(t['observation.camera_frame_seq'][0]) == 3 and len(t['observation.camera_frame_age_ms'][0]) == 3\n\
                  print('ok', len(t['observation.state']))\n";
     let out = Command::new(testkit::python::data_python()).args(["-c", check]).arg(&data).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

@@ -119,6 +119,7 @@ pub fn export(options: &ExportOptions) -> Result<ExportReport> {
         cameras: cameras.iter().map(|c| (c.clone(), options.image_size, options.image_size)).collect(),
         video: options.video,
         advantage: labelled,
+        camera_timing: false,
     };
     let mut writer =
         DatasetWriter::create(&options.out, spec).with_context(|| format!("--out {}", options.out.display()))?;

@@ -131,6 +131,7 @@ pub fn run(options: &RecordBenchOptions) -> BenchResult<RecordBenchReport> {
         cameras: CAMERAS.iter().map(|c| (c.to_string(), height, width)).collect(),
         video: options.video,
         advantage: false,
+        camera_timing: false,
     };
     let mut writer = DatasetWriter::create(out, spec).map_err(|e| format!("creating {}: {e}", out.display()))?;
     let encoder_threads = writer.encoder_threads();

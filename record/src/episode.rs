@@ -47,17 +47,35 @@ pub struct CameraImage {
     /// The camera's own JPEG of this image: a dataset stores it as is (no decode, no
     /// re-encode on the recording path), a reader decodes it to `rgb`.
     pub jpeg: Option<std::sync::Arc<[u8]>>,
+    /// Which frame of its camera this is and its age at the recorded tick (cameras that
+    /// run at their own rate); datasets with camera timing store it per row.
+    pub timing: Option<FrameTiming>,
+}
+
+/// Which frame of a camera an image is, and how old it was when recorded.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameTiming {
+    /// The camera's frame sequence number.
+    pub seq: u64,
+    /// Its age at the recorded tick, ms.
+    pub age_ms: f32,
 }
 
 impl CameraImage {
     /// An RGB image.
     pub fn from_rgb(width: usize, height: usize, rgb: Vec<u8>) -> CameraImage {
-        CameraImage { width, height, rgb, jpeg: None }
+        CameraImage { width, height, rgb, jpeg: None, timing: None }
     }
 
     /// A camera's JPEG of `width` x `height`, kept encoded.
     pub fn from_jpeg(width: usize, height: usize, jpeg: std::sync::Arc<[u8]>) -> CameraImage {
-        CameraImage { width, height, rgb: Vec::new(), jpeg: Some(jpeg) }
+        CameraImage { width, height, rgb: Vec::new(), jpeg: Some(jpeg), timing: None }
+    }
+
+    /// The same image, naming its camera frame and age.
+    pub fn with_timing(mut self, timing: FrameTiming) -> CameraImage {
+        self.timing = Some(timing);
+        self
     }
 }
 

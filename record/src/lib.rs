@@ -14,5 +14,5 @@ pub mod evaluation;
 pub mod lerobot;
 pub mod mcap_log;
 
-pub use episode::{CameraImage, DataSource, EpisodeEvent, EpisodeEventKind, EpisodeMeta, RecordedFrame};
+pub use episode::{CameraImage, DataSource, EpisodeEvent, EpisodeEventKind, EpisodeMeta, FrameTiming, RecordedFrame};
 pub use error::{RecordError, Result};

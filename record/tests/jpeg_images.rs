@@ -57,6 +57,7 @@ fn jpeg_frames_are_stored_unchanged_and_read_back_as_rgb() {
         cameras: vec![("cam_high".into(), 12, 16)],
         video: false,
         advantage: false,
+        camera_timing: false,
     };
     let mut w = DatasetWriter::create(&root, spec).unwrap();
     let jpeg: Arc<[u8]> = Arc::from(JPEG);
@@ -101,6 +102,7 @@ fn a_jpeg_of_another_size_than_the_feature_is_refused() {
         cameras: vec![("cam_high".into(), 24, 32)],
         video: false,
         advantage: false,
+        camera_timing: false,
     };
     let mut w = DatasetWriter::create(&root, spec).unwrap();
     // The frame claims the feature's size; its JPEG says 16x12.

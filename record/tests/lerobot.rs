@@ -20,6 +20,7 @@ fn spec() -> DatasetSpec {
         cameras: vec![("cam_high".into(), 6, 8), ("cam_left_wrist".into(), 6, 8), ("cam_right_wrist".into(), 6, 8)],
         video: false,
         advantage: false,
+        camera_timing: false,
     }
 }
 

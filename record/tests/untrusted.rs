@@ -17,6 +17,7 @@ fn dataset(name: &str) -> PathBuf {
         cameras: vec![("cam_high".into(), 6, 8)],
         video: false,
         advantage: false,
+        camera_timing: false,
     };
     let mut w = DatasetWriter::create(&root, spec).unwrap();
     let frames: Vec<RecordedFrame> = (0..10)

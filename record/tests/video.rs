@@ -22,6 +22,7 @@ fn spec() -> DatasetSpec {
         cameras: cams.iter().map(|c| (c.to_string(), 48, 64)).collect(),
         video: true,
         advantage: false,
+        camera_timing: false,
     }
 }
 

@@ -47,6 +47,7 @@ pub fn dataset_spec(cameras: &[Camera], video: bool) -> DatasetSpec {
         cameras: cameras.iter().map(|c| (c.name.as_str().to_string(), c.height, c.width)).collect(),
         video,
         advantage: false,
+        camera_timing: false,
     }
 }
 

@@ -69,6 +69,7 @@ pub fn write_tiny(root: &Path, mut edit: impl FnMut(usize, &mut Vec<RecordedFram
             .collect(),
         video: false,
         advantage: false,
+        camera_timing: false,
     };
     let mut w = DatasetWriter::create(root, spec).unwrap();
     for (k, task) in TASKS.iter().enumerate() {

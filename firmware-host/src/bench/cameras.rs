@@ -325,7 +325,14 @@ pub fn run(args: &CameraBenchArgs) -> Result<bool> {
     let _ = std::fs::remove_dir_all(&out_dir);
     let (mut policy, server) = echo_policy(&format!("fh-bench-cam-{}", std::process::id()))?;
     let _server = Sources(vec![server]);
-    let spec = |cameras| DatasetSpec { fps: 50, robot_type: "aloha".into(), cameras, video: false, advantage: false };
+    let spec = |cameras| DatasetSpec {
+        fps: 50,
+        robot_type: "aloha".into(),
+        cameras,
+        video: false,
+        advantage: false,
+        camera_timing: false,
+    };
 
     eprintln!("baseline: the 50 Hz recording and policy requests without cameras ...");
     let mut writer = DatasetWriter::create(&out_dir.join("baseline"), spec(Vec::new()))?;

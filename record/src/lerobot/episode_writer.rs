@@ -41,6 +41,8 @@ struct Pending {
     missing: usize,
     /// The frame's task (the episode's, or its own instruction).
     task_index: usize,
+    /// Each camera's frame sequence number and age, ms (datasets with camera timing).
+    timing: Vec<(i64, f32)>,
 }
 
 /// An episode being written. See the module docs.
@@ -201,6 +203,10 @@ impl<'a> EpisodeWriter<'a> {
             self.stats.entry(name.to_string()).or_insert_with(|| Stat::new(14)).add(&v.map(|x| x as f64));
         }
         let images = std::mem::take(&mut frame.images);
+        let timing: Vec<(i64, f32)> = match self.dataset.spec.camera_timing {
+            true => images.iter().map(|i| i.timing.map_or((-1, f32::NAN), |t| (t.seq as i64, t.age_ms))).collect(),
+            false => Vec::new(),
+        };
         if !self.videos.is_empty() {
             // Video: ffmpeg encodes in its own process; statistics are cheap (thinned grid).
             for (c, image) in images.iter().enumerate() {
@@ -221,7 +227,14 @@ impl<'a> EpisodeWriter<'a> {
                     .merge(&image_stat(image));
                 self.videos[c].push(&image.rgb)?;
             }
-            self.pending.push_back(Pending { frame, png: Vec::new(), stats: Vec::new(), missing: 0, task_index });
+            self.pending.push_back(Pending {
+                frame,
+                png: Vec::new(),
+                stats: Vec::new(),
+                missing: 0,
+                task_index,
+                timing,
+            });
             self.pushed += 1;
             while self.complete_front() >= ROW_GROUP_FRAMES {
                 self.write_rows(ROW_GROUP_FRAMES)?;
@@ -238,6 +251,7 @@ impl<'a> EpisodeWriter<'a> {
             stats: vec![None; missing],
             missing,
             task_index,
+            timing,
         });
         self.pushed += 1;
         self.collect(false)?;
@@ -332,6 +346,16 @@ impl<'a> EpisodeWriter<'a> {
         if self.dataset.spec.advantage {
             let labels: Vec<bool> = rows.iter().map(|p| p.frame.advantage.unwrap_or(false)).collect();
             columns.push(Arc::new(BooleanArray::from(labels)));
+        }
+        if self.dataset.spec.camera_timing {
+            let n = self.dataset.spec.cameras.len() as i32;
+            let list = |t: DataType, values: ArrayRef| -> ArrayRef {
+                Arc::new(FixedSizeListArray::new(Arc::new(Field::new("element", t, true)), n, values, None))
+            };
+            let seq: Vec<i64> = rows.iter().flat_map(|p| p.timing.iter().map(|t| t.0)).collect();
+            let age: Vec<f32> = rows.iter().flat_map(|p| p.timing.iter().map(|t| t.1)).collect();
+            columns.push(list(DataType::Int64, Arc::new(Int64Array::from(seq))));
+            columns.push(list(DataType::Float32, Arc::new(Float32Array::from(age))));
         }
         let batch = RecordBatch::try_new(self.dataset.schema.clone(), columns)
             .map_err(|e| RecordError::invalid(&self.tmp, e.to_string()))?;

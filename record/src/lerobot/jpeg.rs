@@ -33,5 +33,5 @@ pub(crate) fn decode(bytes: &[u8], width: usize, height: usize) -> Result<Camera
     if rgb.len() != width * height * 3 {
         return Err(format!("JPEG: {} bytes decoded for {width}x{height} RGB", rgb.len()));
     }
-    Ok(CameraImage { width, height, rgb, jpeg: None })
+    Ok(CameraImage::from_rgb(width, height, rgb))
 }

@@ -60,6 +60,7 @@ pub fn copy_with_advantage(ds: &Dataset, labels: &[Vec<bool>], out: &Path) -> Re
         cameras: ds.cameras(),
         video: ds.has_video(),
         advantage: true,
+        camera_timing: ds.info.feature(super::writer::CAMERA_FRAME_SEQ).is_some(),
     };
     let mut files: Vec<(u64, u64)> = ds.episodes.iter().map(|e| (e.chunk, e.file)).collect();
     files.sort_unstable();

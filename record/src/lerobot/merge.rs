@@ -48,6 +48,7 @@ pub fn merge(inputs: &[PathBuf], out: &Path, filter: &MergeFilter) -> Result<Mer
         video: first.has_video() && super::video::available_encoder().is_some(),
         // Labels survive a merge only where every input has them.
         advantage: datasets.iter().all(|d| d.info.feature(super::writer::ADVANTAGE).is_some()),
+        camera_timing: datasets.iter().all(|d| d.info.feature(super::writer::CAMERA_FRAME_SEQ).is_some()),
     };
     for d in &datasets[1..] {
         if d.info.fps != spec.fps || d.cameras() != spec.cameras {

@@ -520,6 +520,7 @@ impl Dataset {
             let intervention = batch.column_by_name("intervention").and_then(|c| c.as_boolean_opt().cloned());
             let advantage = batch.column_by_name("advantage").and_then(|c| c.as_boolean_opt().cloned());
             let sources = string_column(&batch, "control_source");
+            let timing = camera_timing(&batch, cameras.len(), &path)?;
             let mut images = Vec::new();
             for (cam, _, _) in cameras.iter().filter(|_| !video) {
                 let col = batch
@@ -554,6 +555,13 @@ impl Dataset {
                 for (c, (_, h, w)) in cameras.iter().enumerate().filter(|_| video && keep) {
                     imgs.push(CameraImage::from_rgb(*w, *h, std::mem::take(&mut decoded[c][k])));
                 }
+                if let Some((seq, age)) = &timing {
+                    let n = cameras.len();
+                    for (c, img) in imgs.iter_mut().enumerate() {
+                        let (s, a) = (seq[r * n + c], age[r * n + c]);
+                        img.timing = (s >= 0).then_some(crate::FrameTiming { seq: s as u64, age_ms: a });
+                    }
+                }
                 let source = match sources.as_ref().map(|s| s[r].as_str()) {
                     Some("hold") => control::Source::Hold,
                     Some("recovery") => control::Source::Recovery,
@@ -583,6 +591,31 @@ impl Dataset {
         }
         Ok(frames)
     }
+}
+
+/// The camera-timing columns of a batch, flat (row-major, one value per camera), where
+/// the dataset has them; checked against the camera count.
+fn camera_timing(batch: &RecordBatch, cameras: usize, path: &Path) -> Result<Option<(Vec<i64>, Vec<f32>)>> {
+    use super::writer::{CAMERA_FRAME_AGE_MS, CAMERA_FRAME_SEQ};
+    let (Some(seq), Some(age)) = (batch.column_by_name(CAMERA_FRAME_SEQ), batch.column_by_name(CAMERA_FRAME_AGE_MS))
+    else {
+        return Ok(None);
+    };
+    let bad = |name: &str| RecordError::invalid(path, format!("`{name}`: expected {cameras} values per frame"));
+    let seq = seq
+        .as_fixed_size_list_opt()
+        .filter(|l| l.value_length() as usize == cameras)
+        .ok_or_else(|| bad(CAMERA_FRAME_SEQ))?;
+    let age = age
+        .as_fixed_size_list_opt()
+        .filter(|l| l.value_length() as usize == cameras)
+        .ok_or_else(|| bad(CAMERA_FRAME_AGE_MS))?;
+    let seq = seq.values().as_primitive_opt::<Int64Type>().ok_or_else(|| bad(CAMERA_FRAME_SEQ))?.values().to_vec();
+    let age = age.values().as_primitive_opt::<Float32Type>().ok_or_else(|| bad(CAMERA_FRAME_AGE_MS))?.values().to_vec();
+    if seq.len() != batch.num_rows() * cameras || age.len() != seq.len() {
+        return Err(bad(CAMERA_FRAME_SEQ));
+    }
+    Ok(Some((seq, age)))
 }
 
 /// Decodes a stored image (PNG, or a camera's JPEG) that the camera's feature says is

@@ -37,6 +37,11 @@ pub struct DatasetSpec {
     /// Carry the per-frame `advantage` label column (bool; frames without a label
     /// write false).
     pub advantage: bool,
+    /// Carry, per frame, which frame of each camera it holds and how old that frame was
+    /// at the frame's tick: [`CAMERA_FRAME_SEQ`] (int64 per camera) and
+    /// [`CAMERA_FRAME_AGE_MS`] (float32 per camera, ms), from each image's
+    /// [`crate::FrameTiming`] (cameras that run at their own rate, on the robot).
+    pub camera_timing: bool,
 }
 
 /// Writes a LeRobot v3.0 dataset, one episode at a time: [`DatasetWriter::begin_episode`]
@@ -73,6 +78,10 @@ const SCALAR_FEATURES: [(&str, &str); 7] = [
 
 /// The advantage-label column of annotated datasets.
 pub const ADVANTAGE: &str = "advantage";
+/// Each camera's frame sequence number per row (datasets with camera timing).
+pub const CAMERA_FRAME_SEQ: &str = "observation.camera_frame_seq";
+/// Each camera's frame age at the row's tick, ms (datasets with camera timing).
+pub const CAMERA_FRAME_AGE_MS: &str = "observation.camera_frame_age_ms";
 
 pub(crate) const VECTOR_FEATURES: [&str; 4] =
     ["observation.state", "action", "observation.velocity", "observation.effort"];
@@ -158,6 +167,12 @@ impl DatasetWriter {
         }
         if spec.advantage {
             features.insert(ADVANTAGE.into(), json!({"dtype": "bool", "shape": [1], "names": null}));
+        }
+        if spec.camera_timing {
+            let names: Vec<&str> = spec.cameras.iter().map(|(c, _, _)| c.as_str()).collect();
+            let n = names.len();
+            features.insert(CAMERA_FRAME_SEQ.into(), json!({"dtype": "int64", "shape": [n], "names": names}));
+            features.insert(CAMERA_FRAME_AGE_MS.into(), json!({"dtype": "float32", "shape": [n], "names": names}));
         }
         let info = Info {
             codebase_version: "v3.0".into(),
@@ -286,6 +301,12 @@ fn data_schema(spec: &DatasetSpec) -> Schema {
     if spec.advantage {
         fields.push(Field::new(ADVANTAGE, DataType::Boolean, true));
     }
+    if spec.camera_timing {
+        let n = spec.cameras.len() as i32;
+        let list = |t: DataType| DataType::FixedSizeList(Arc::new(Field::new("element", t, true)), n);
+        fields.push(Field::new(CAMERA_FRAME_SEQ, list(DataType::Int64), true));
+        fields.push(Field::new(CAMERA_FRAME_AGE_MS, list(DataType::Float32), true));
+    }
     Schema::new(fields)
         .with_metadata(std::collections::HashMap::from([("huggingface".to_string(), hf_features(spec).to_string())]))
 }
@@ -306,6 +327,12 @@ fn hf_features(spec: &DatasetSpec) -> serde_json::Value {
     }
     if spec.advantage {
         f.insert(ADVANTAGE.into(), json!({"dtype": "bool", "_type": "Value"}));
+    }
+    if spec.camera_timing {
+        let n = spec.cameras.len();
+        for (name, dtype) in [(CAMERA_FRAME_SEQ, "int64"), (CAMERA_FRAME_AGE_MS, "float32")] {
+            f.insert(name.into(), json!({"feature": {"dtype": dtype, "_type": "Value"}, "length": n, "_type": "List"}));
+        }
     }
     json!({"info": {"features": f}})
 }
