@@ -76,7 +76,11 @@ impl Drop for Sources {
 struct CameraRow {
     name: String,
     frames: u64,
+    /// Frames the source sent that never arrived: the frames its first-to-last arrival
+    /// span holds at the nominal rate, less those that arrived.
     dropped: u64,
+    /// Intervals longer than 1.5 nominal ones (a late frame; the next comes early).
+    late: u64,
     interval_p50_ms: f64,
     interval_p99_ms: f64,
     /// p99 of |interval - nominal|.
@@ -288,11 +292,13 @@ fn watch_arrivals(cams: &RobotCameras, stop: Arc<AtomicBool>) -> std::thread::Jo
 fn camera_row(name: String, arrivals: &[u64], ages: &mut [f64], fps: u32) -> CameraRow {
     let nominal = 1e3 / fps as f64;
     let mut intervals: Vec<f64> = arrivals.windows(2).map(|w| (w[1] - w[0]) as f64 * 1e-6).collect();
-    let dropped = intervals
-        .iter()
-        .filter(|i| **i > 1.5 * nominal)
-        .map(|i| ((i / nominal).round() as u64).saturating_sub(1))
-        .sum();
+    let late = intervals.iter().filter(|i| **i > 1.5 * nominal).count() as u64;
+    let span_ms = match (arrivals.first(), arrivals.last()) {
+        (Some(a), Some(b)) => (b - a) as f64 * 1e-6,
+        _ => 0.0,
+    };
+    let expected = (span_ms / nominal).round() as u64 + u64::from(!arrivals.is_empty());
+    let dropped = expected.saturating_sub(arrivals.len() as u64);
     let mut jitter: Vec<f64> = intervals.iter().map(|i| (i - nominal).abs()).collect();
     intervals.sort_by(f64::total_cmp);
     jitter.sort_by(f64::total_cmp);
@@ -302,6 +308,7 @@ fn camera_row(name: String, arrivals: &[u64], ages: &mut [f64], fps: u32) -> Cam
         name,
         frames: arrivals.len() as u64,
         dropped,
+        late,
         interval_p50_ms: percentile(&intervals, 0.5),
         interval_p99_ms: percentile(&intervals, 0.99),
         jitter_p99_ms: jitter_p99,
@@ -391,13 +398,16 @@ fn print_table(r: &Report) {
         r.policy_image_size,
         r.seconds
     );
-    eprintln!("camera   frames dropped  interval p50/p99 ms  jitter p99 ms  age at request p50/p99 ms  added p99 ms");
+    eprintln!(
+        "camera   frames dropped late  interval p50/p99 ms  jitter p99 ms  age at request p50/p99 ms  added p99 ms"
+    );
     for c in &r.per_camera {
         eprintln!(
-            "{:<8} {:>6} {:>7}  {:>8.1} / {:<8.1}  {:>13.2}  {:>11.1} / {:<11.1}  {:>12.2}",
+            "{:<8} {:>6} {:>7} {:>4}  {:>8.1} / {:<8.1}  {:>13.2}  {:>11.1} / {:<11.1}  {:>12.2}",
             c.name,
             c.frames,
             c.dropped,
+            c.late,
             c.interval_p50_ms,
             c.interval_p99_ms,
             c.jitter_p99_ms,
