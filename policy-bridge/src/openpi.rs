@@ -262,6 +262,13 @@ impl OpenpiClient {
                 Err(tungstenite::Error::ConnectionClosed | tungstenite::Error::AlreadyClosed) => {
                     return Err(BridgeError::Closed);
                 }
+                // The socket's read timeout can end a hair before the deadline: the
+                // check above then says why (tungstenite resumes a partial frame).
+                Err(tungstenite::Error::Io(e))
+                    if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) =>
+                {
+                    continue;
+                }
                 Err(e) => return Err(BridgeError::transport("reading the reply", e)),
             }
         }
