@@ -208,24 +208,6 @@ impl Rig {
         }
         Ok(Rig { cameras })
     }
-
-    /// The camera named `name`.
-    pub fn camera(&self, name: &str) -> Option<&CameraSpec> {
-        self.cameras.iter().find(|c| c.name == name)
-    }
-
-    /// The same rig with every camera at `width` x `height` (intrinsics scaled; the
-    /// aspect ratio must stay), as a sim run renders at its policy's size.
-    pub fn resized(&self, width: usize, height: usize) -> Result<Rig, CameraError> {
-        let mut rig = self.clone();
-        for c in &mut rig.cameras {
-            let field = format!("{}.resolution", c.name);
-            c.intrinsics = scale_intrinsics(&c.intrinsics, (c.width, c.height), (width, height))
-                .map_err(|m| CameraError::rig("<resize>", field, m))?;
-            (c.width, c.height) = (width, height);
-        }
-        Ok(rig)
-    }
 }
 
 impl CameraEntry {

@@ -4,7 +4,7 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use arc_swap::{ArcSwapOption, Guard};
+use arc_swap::ArcSwapOption;
 
 use crate::frame::Frame;
 
@@ -65,12 +65,6 @@ impl FrameSlot {
     /// The newest frame, if any has arrived (shared, not copied).
     pub fn latest(&self) -> Option<Arc<Frame>> {
         self.newest.load_full()
-    }
-
-    /// A borrowed look at the newest frame, cheaper than [`FrameSlot::latest`] for a
-    /// reader that only checks its time or sequence number.
-    pub fn peek(&self) -> Guard<Option<Arc<Frame>>> {
-        self.newest.load()
     }
 
     /// Marks the capture as ended, with the error that ended it (the capture thread);

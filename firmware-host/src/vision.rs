@@ -102,17 +102,23 @@ impl RobotCameras {
 
     /// Checks every camera at `now_ns`; returns a fault when one begins (once per
     /// fault: `None` while it lasts and once every camera is fresh again).
+    /// Called for every tick record, so it scans the slots without collecting them.
     pub fn check(&mut self, now_ns: u64) -> Option<CameraFault> {
-        match self.fresh(now_ns) {
-            Ok(_) => {
+        let first = self
+            .slots
+            .iter()
+            .zip(&self.rig.cameras)
+            .find_map(|(slot, spec)| slot.fresh(now_ns, spec.stale_after_ns).err());
+        match first {
+            None => {
                 self.fault = None;
                 None
             }
-            Err(f) if self.fault.is_some() => {
+            Some(f) if self.fault.is_some() => {
                 self.fault = Some(f);
                 None
             }
-            Err(f) => {
+            Some(f) => {
                 if self.stats.faults.len() < MAX_LISTED_FAULTS {
                     self.stats.faults.push(f.to_string());
                 } else {

@@ -165,7 +165,7 @@ fn rig(args: &CameraBenchArgs, ports: &[u16]) -> Result<Rig> {
 
 /// An echo policy on shared memory in its own process (`embodirsi-policy`, built beside
 /// this binary), so that its server's polling is not counted as this process's CPU.
-fn echo_policy(name: &str) -> Result<(Box<dyn PolicyTransport>, Child)> {
+fn echo_policy(name: &str) -> Result<(Box<dyn PolicyTransport>, Sources)> {
     let exe = std::env::current_exe()?;
     let server = exe.with_file_name("embodirsi-policy");
     let child = Command::new(&server)
@@ -173,10 +173,10 @@ fn echo_policy(name: &str) -> Result<(Box<dyn PolicyTransport>, Child)> {
         .stdout(Stdio::null())
         .spawn()
         .with_context(|| format!("starting {} (`cargo build --bins` builds it)", server.display()))?;
-    let guard = Sources(vec![child]);
+    // Killed if the connection fails, as at the end of the bench.
+    let server = Sources(vec![child]);
     let client = policy_bridge::runner::connect(&format!("shm:{name}"), None, Duration::from_secs(10))?;
-    let mut guard = guard;
-    Ok((client, guard.0.remove(0)))
+    Ok((client, server))
 }
 
 /// What one 50 Hz phase measured.
@@ -330,8 +330,7 @@ pub fn run(args: &CameraBenchArgs) -> Result<bool> {
     let rig = rig(args, &ports)?;
     let out_dir: PathBuf = std::env::temp_dir().join(format!("fh-bench-cameras-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out_dir);
-    let (mut policy, server) = echo_policy(&format!("fh-bench-cam-{}", std::process::id()))?;
-    let _server = Sources(vec![server]);
+    let (mut policy, _server) = echo_policy(&format!("fh-bench-cam-{}", std::process::id()))?;
     let spec = |cameras| DatasetSpec {
         fps: 50,
         robot_type: "aloha".into(),
