@@ -26,19 +26,8 @@ use crate::sequencer::{Sequencer, TimedProgram};
 use crate::tasks::{self, CompiledTask};
 use crate::validate::{self, GeometricReviewer, Rejection, RouteReview, RouteReviewer, Validator};
 
-/// The seed of attempt `k` of task `task` in a collection seeded `seed` (SplitMix64 of
-/// the three, so neighbouring attempts get unrelated resets).
-pub fn attempt_seed(seed: u64, task: &str, k: u64) -> u64 {
-    let mut h = seed ^ 0x9e37_79b9_7f4a_7c15;
-    for b in task.bytes() {
-        h = h.rotate_left(5) ^ u64::from(b);
-        h = h.wrapping_mul(0x100_0000_01b3);
-    }
-    let mut z = h.wrapping_add(k.wrapping_mul(0x9e37_79b9_7f4a_7c15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
+/// The seed of attempt `k` of task `task` (the twin's reset seeds live with its sampler).
+pub use sim_twin::reset_sampler::attempt_seed;
 
 /// Fresh programs (grasps) a repair tries.
 pub const REPAIR_PROGRAMS: usize = 4;

@@ -50,6 +50,31 @@ impl ResetSample {
     }
 }
 
+/// The seed of attempt `k` of task `task` in a collection seeded `seed` (SplitMix64 of
+/// the three, so neighbouring attempts get unrelated resets).
+pub fn attempt_seed(seed: u64, task: &str, k: u64) -> u64 {
+    let mut h = seed ^ 0x9e37_79b9_7f4a_7c15;
+    for b in task.bytes() {
+        h = h.rotate_left(5) ^ u64::from(b);
+        h = h.wrapping_mul(0x100_0000_01b3);
+    }
+    let mut z = h.wrapping_add(k.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// Salt of the evaluation seed stream: collection draws `attempt_seed(seed, task, k)`,
+/// evaluation `attempt_seed(seed ^ EVAL_SALT, task, k)`, so the two never share resets
+/// for the same seed (a collision of two 64-bit hashes aside).
+pub const EVAL_SALT: u64 = 0x45_56_41_4c_u64 << 32;
+
+/// The reset seed of evaluation trial `k` of `task` (`embodirsi eval --seed`, and the
+/// emulator's evaluation sessions).
+pub fn eval_seed(seed: u64, task: &str, k: u64) -> u64 {
+    attempt_seed(seed ^ EVAL_SALT, task, k)
+}
+
 fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
     // 53 random bits to [0, 1): the same numbers on every platform.
     let u = (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64);

@@ -263,6 +263,18 @@ impl Twin {
         body.set_angvel(Vector::ZERO, true);
     }
 
+    /// Resets the scene's objects (not the arms) to the draw of `seed` inside the scene's
+    /// ranges, at rest: what a person does between two trials on the robot, and what
+    /// the emulator does for them. Returns the draw; [`Twin::reset_sample`] is it after.
+    pub fn reset_objects(&mut self, seed: u64) -> Result<&ResetSample> {
+        let reset = sample(&self.scene, seed, &BTreeMap::new())?;
+        for (i, pose) in reset.object_poses(&self.scene).iter().enumerate() {
+            self.place_object(i, pose);
+        }
+        self.reset = reset;
+        Ok(&self.reset)
+    }
+
     /// Linear velocity of object `index`, m/s.
     pub fn object_velocity(&self, index: usize) -> Vector3<f64> {
         from_vector(self.state.bodies[self.objects[index]].linvel())

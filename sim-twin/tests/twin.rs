@@ -128,3 +128,25 @@ fn pens_and_markers_left_alone_stay_where_they_are() {
         }
     }
 }
+
+/// Between trials the objects go back to a seeded draw, as a fresh twin of that seed
+/// places them, wherever a trial left them; the arms stay where they are.
+#[test]
+fn reset_objects_places_the_draw_of_a_fresh_twin() {
+    let mut used = twin("s1", 1);
+    drive(&mut used, 300);
+    let moved = used.object_pose(0) * nalgebra::Translation3::new(0.05, 0.02, 0.0);
+    used.place_object(0, &moved);
+    let arms_before = used.measured_state().position;
+    let seed = sim_twin::reset_sampler::eval_seed(0, "S1-1", 2);
+    let offsets = used.reset_objects(seed).unwrap().offsets();
+    let fresh = twin("s1", seed);
+    assert_eq!(offsets, fresh.reset_sample().offsets());
+    for i in 0..used.scene().spec.objects.len() {
+        let d = (used.object_pose(i).translation.vector - fresh.object_pose(i).translation.vector).norm();
+        // A fresh twin lets its objects settle onto the table for a moment.
+        assert!(d < 2e-3, "object {i} is {d} m from the fresh draw");
+        assert_eq!(used.object_velocity(i).norm(), 0.0);
+    }
+    assert_eq!(used.measured_state().position, arms_before);
+}

@@ -14,15 +14,7 @@ use sim_twin::{Scene, Station};
 
 use rollout::{ChunkSource, RolloutOptions, rollout};
 
-/// Salt of the evaluation seed stream: collection draws `attempt_seed(seed, task, k)`,
-/// evaluation `attempt_seed(seed ^ EVAL_SALT, task, k)`, so the two never share resets
-/// for the same `--seed` (a collision of two 64-bit hashes aside).
-pub const EVAL_SALT: u64 = 0x45_56_41_4c_u64 << 32;
-
-/// The reset seed of evaluation episode `k` of `task`.
-pub fn eval_seed(seed: u64, task: &str, k: u64) -> u64 {
-    motion::demo::attempt_seed(seed ^ EVAL_SALT, task, k)
-}
+pub use sim_twin::reset_sampler::{EVAL_SALT, eval_seed};
 
 /// Makes one worker's policy: loads a checkpoint, or connects to a policy process.
 pub type MakePolicy<'a> = dyn Fn() -> Result<Box<dyn ChunkSource>> + Sync + 'a;
