@@ -81,6 +81,8 @@ pub struct ChunkRequester {
     in_flight: bool,
     /// Last policy step the accepted chunks cover.
     covered_until: Option<u64>,
+    /// The reply in flight answers an observation from before [`Self::restart`].
+    stale_in_flight: bool,
     step_s: f64,
     /// Extra policy steps of slack beyond the measured round trip.
     pub margin_steps: u64,
@@ -110,6 +112,7 @@ impl ChunkRequester {
             worker,
             in_flight: false,
             covered_until: None,
+            stale_in_flight: false,
             step_s,
             margin_steps: 5,
             stats: RequesterStats::default(),
@@ -134,6 +137,14 @@ impl ChunkRequester {
         }
     }
 
+    /// For a policy started again (the next evaluation trial), whose steps count from 0
+    /// once more: forgets what the chunks so far covered, so the next observation is
+    /// wanted at once, and drops the reply still in flight (its steps are the old count).
+    pub fn restart(&mut self) {
+        self.covered_until = None;
+        self.stale_in_flight = self.in_flight;
+    }
+
     /// Sends an observation (call when [`Self::wants_observation`]).
     pub fn send(&mut self, obs: Observation) {
         if self.requests.try_send(obs).is_ok() {
@@ -154,6 +165,9 @@ impl ChunkRequester {
             }
         };
         self.in_flight = false;
+        if std::mem::take(&mut self.stale_in_flight) {
+            return None;
+        }
         let ms = elapsed.as_secs_f64() * 1e3;
         self.stats.round_trip_ms = if self.stats.chunks == 0 { ms } else { 0.8 * self.stats.round_trip_ms + 0.2 * ms };
         let chunk = reply.and_then(|r| r.to_chunk());
@@ -179,5 +193,65 @@ impl Drop for ChunkRequester {
         // Closing the request channel ends the worker once its current call returns (a
         // hung policy's call ends at the transport's timeout); it is not waited for.
         self.worker.take();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    const DOF: usize = control::DOF;
+
+    /// Answers each observation with a 50-step chunk from its step, after `delay`.
+    struct Echo(Duration);
+
+    impl PolicyTransport for Echo {
+        fn infer(&mut self, obs: &Observation) -> Result<ActionReply, BridgeError> {
+            std::thread::sleep(self.0);
+            Ok(ActionReply { start_step: obs.step, actions: vec![obs.state; 50], infer_ms: 0.0, server_ms: None })
+        }
+    }
+
+    fn obs(step: u64) -> Observation {
+        Observation {
+            state: [0.1; DOF],
+            images: Vec::new(),
+            prompt: String::new(),
+            advantage: None,
+            episode: 0,
+            step,
+            timestamp_ns: 0,
+        }
+    }
+
+    fn wait_reply(r: &mut ChunkRequester, step: u64) -> Option<Result<control::ActionChunk, BridgeError>> {
+        for _ in 0..500 {
+            if let Some(c) = r.poll(step) {
+                return Some(c);
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        None
+    }
+
+    /// A second trial's steps count from 0 again: after `restart` the requester asks at
+    /// once, and the reply to an observation of the first trial never becomes a chunk.
+    #[test]
+    fn a_restarted_requester_asks_at_once_and_drops_the_old_reply() {
+        let mut r = ChunkRequester::start(Box::new(Echo(Duration::from_millis(30))), 0.02);
+        r.margin_steps = 25;
+        assert!(r.wants_observation(0));
+        r.send(obs(900));
+        assert_eq!(wait_reply(&mut r, 900).unwrap().unwrap().start_step, 900);
+        assert!(!r.wants_observation(0), "covered up to step 949");
+        r.send(obs(930));
+        r.restart();
+        assert!(!r.wants_observation(0), "one request at a time");
+        // The old reply arrives and is dropped.
+        std::thread::sleep(Duration::from_millis(100));
+        assert!(r.poll(0).is_none());
+        assert!(r.wants_observation(0));
+        r.send(obs(0));
+        assert_eq!(wait_reply(&mut r, 0).unwrap().unwrap().start_step, 0);
+        assert_eq!(r.stats().chunks, 2);
     }
 }
