@@ -113,7 +113,9 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
     let evaluation = evaluating.then(|| {
         let task = if config.evaluation.task.is_empty() { &config.recording.task } else { &config.evaluation.task };
         let policy = config.policy.spec.as_deref().unwrap_or("waypoints");
-        EvaluationLog::new(&config.evaluation.scene, task, policy)
+        let log = EvaluationLog::new(&config.evaluation.scene, task, policy);
+        // With a start pose the first trial, too, starts at "next" once the arms are there.
+        if config.evaluation.start_pose.is_some() { log.awaiting_next() } else { log }
     });
     // Keys (or a foot pedal) on stdin; the terminal is restored when the guard drops.
     let (keyboard, _terminal) = match config.operator.keyboard {
@@ -188,6 +190,14 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
         keyboard: opened.keyboard.take(),
         evaluation: opened.evaluation.take(),
         cameras: opened.cameras.take(),
+        trials: match (settings.mode, config.evaluation.start_pose) {
+            (control::RunMode::Evaluation, Some(pose)) => Some(session::trials::TrialCycle::new(
+                pose,
+                config.evaluation.start_move_s,
+                settings.chunk_step_ns as f64 * 1e-9,
+            )),
+            _ => None,
+        },
     };
     let log = &mut opened.log;
     let report = session::run_threaded(

@@ -220,11 +220,25 @@ pub struct EvaluationSection {
     pub scene: String,
     /// Task id in the report (e.g. `S1-2`; the recording task text when empty).
     pub task: String,
+    /// Where every trial starts: joint positions (rad; grippers 0 = closed .. 1 = open),
+    /// ALOHA order. With it, the arms are braked and moved there after each trial's mark
+    /// (and before the first), and a trial starts at the operator's "next" once they
+    /// are there, as ALOHA's evaluations reset the arms; without it, the first trial
+    /// starts with the run and each one where the last ended.
+    pub start_pose: Option<[f64; 14]>,
+    /// How long the move to `start_pose` takes, s (the limiter caps it further).
+    pub start_move_s: f64,
 }
 
 impl Default for EvaluationSection {
     fn default() -> Self {
-        EvaluationSection { report: None, scene: "robot".into(), task: String::new() }
+        EvaluationSection {
+            report: None,
+            scene: "robot".into(),
+            task: String::new(),
+            start_pose: None,
+            start_move_s: 3.0,
+        }
     }
 }
 
@@ -391,6 +405,9 @@ impl RunConfig {
         if c.operator.handover == Handover::WaitForAlignment && !c.operator.leader_arms {
             return Err(invalid("operator.handover = \"wait_for_alignment\" needs operator.leader_arms = true".into()));
         }
+        if c.evaluation.start_pose.is_some() && c.control.mode != control::RunMode::Evaluation {
+            return Err(invalid("evaluation.start_pose needs [loop] mode = \"evaluation\"".into()));
+        }
         if c.bus.left == c.bus.right {
             return Err(invalid(format!(
                 "bus.left and bus.right are both {:?}: each arm needs its own bus",
@@ -431,6 +448,14 @@ impl RunConfig {
                 self.cameras.policy_image_size,
                 cameras::rig::MAX_SIDE
             ));
+        }
+        within("evaluation.start_move_s", self.evaluation.start_move_s, 0.1, 60.0, "a time in [0.1, 60] s")?;
+        if let Some(pose) = &self.evaluation.start_pose {
+            let limits = self.control.limits.to_joint_limits().map_err(|e| format!("[loop.limits]: {e}"))?;
+            for (j, q) in pose.iter().enumerate() {
+                let l = limits.joint(j);
+                within(&format!("evaluation.start_pose[{j}]"), *q, l.min, l.max, "within the joint's limits")?;
+            }
         }
         if let Some(rig) = &self.cameras.rig {
             cameras::Rig::load(rig).map_err(|e| format!("cameras.rig: {e}"))?;
@@ -513,6 +538,12 @@ mod tests {
             ("[lcm]\nenabled = true\nkey_file = \"/nonexistent/lcm.key\"\n", "lcm.key_file"),
             ("[cameras]\nrig = \"/nonexistent/rig.toml\"\n", "cameras.rig"),
             ("[cameras]\npolicy_image_size = 0\n", "cameras.policy_image_size"),
+            ("[evaluation]\nstart_pose = [0,0,0,0,0,0,0,0,0,0,0,0,0,0]\n", "evaluation.start_pose needs"),
+            (
+                "[loop]\nmode = \"evaluation\"\n[evaluation]\nstart_pose = [0,9,0,0,0,0,0,0,0,0,0,0,0,0]\n",
+                "evaluation.start_pose[1]",
+            ),
+            ("[evaluation]\nstart_move_s = 0\n", "evaluation.start_move_s"),
             ("[cameras]\nfirst_frame_timeout_s = nan\n", "cameras.first_frame_timeout_s"),
         ] {
             std::fs::write(&path, text).unwrap();

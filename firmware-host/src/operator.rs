@@ -300,6 +300,12 @@ impl EvaluationLog {
         }
     }
 
+    /// The same log with no trial running: the first starts at the operator's "next".
+    pub fn awaiting_next(mut self) -> EvaluationLog {
+        self.running_since_ns = None;
+        self
+    }
+
     /// True while a trial runs.
     pub fn running(&self) -> bool {
         self.running_since_ns.is_some()

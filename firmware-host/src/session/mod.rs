@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 mod peripherals;
 mod threaded;
+pub mod trials;
 
 pub use peripherals::{LeaderFeed, Peripherals, PolicySource};
 pub use threaded::run_threaded;

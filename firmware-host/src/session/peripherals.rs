@@ -91,6 +91,8 @@ pub struct Peripherals<'q> {
     pub evaluation: Option<EvaluationLog>,
     /// The cameras: images to the policy and into the dataset.
     pub cameras: Option<crate::vision::RobotCameras>,
+    /// An evaluation's trial cycle through a start pose.
+    pub trials: Option<super::trials::TrialCycle>,
 }
 
 /// Applies one operator command (from LCM or the keyboard) on the worker thread.
@@ -128,18 +130,17 @@ pub(super) fn apply_command(
             let _ = client.inputs.enqueue(ControlInput::Rearm);
         }
         OperatorCommand::Next => {
-            if let Some(e) = p.evaluation.as_mut() {
-                if !e.start(now_ns) {
-                    report.operator_marks.push("next: a trial is already running".into());
-                    return;
-                }
-                // What was recorded while the operator reset the scene is no trial.
-                if let Some(rec) = p.recorder.as_mut() {
-                    rec.discard();
-                }
+            if let Some(c) = p.trials.as_mut()
+                && !c.on_next()
+            {
+                let why = match c.phase() {
+                    super::trials::Phase::Trial => "next: a trial is already running",
+                    _ => "next: the trial starts once the arms are at the start pose",
+                };
+                report.operator_marks.push(why.into());
+                return;
             }
-            let _ = client.inputs.enqueue(ControlInput::StartPolicy);
-            report.operator_marks.push("next".into());
+            start_trial(now_ns, client, p, report);
         }
         OperatorCommand::Toggle => unreachable!("resolved above"),
         OperatorCommand::Mark(mark, detail) => {
@@ -161,12 +162,38 @@ pub(super) fn apply_command(
                     report.operator_marks.push(format!("{text}: no trial is running (send next first)"));
                     return;
                 }
-                // The trial is over: hold until the operator has reset the scene.
+                // The trial is over: hold until the operator has reset the scene (with a
+                // start pose, brake and move there first).
                 let _ = client.inputs.enqueue(ControlInput::EndEpisode);
+                if let Some(c) = p.trials.as_mut() {
+                    c.on_mark();
+                }
             }
             report.operator_marks.push(text);
         }
     }
+}
+
+/// Starts the next trial (evaluation) or restarts the policy: the policy's steps count
+/// from 0 again, and what was recorded while the operator reset the scene is dropped.
+pub(super) fn start_trial(now_ns: u64, client: &mut ClientPorts<'_>, p: &mut Peripherals<'_>, report: &mut SessionReport) {
+    if let Some(e) = p.evaluation.as_mut() {
+        if !e.start(now_ns) {
+            report.operator_marks.push("next: a trial is already running".into());
+            return;
+        }
+        if let Some(rec) = p.recorder.as_mut() {
+            rec.discard();
+        }
+    }
+    if let Some(c) = p.trials.as_mut() {
+        c.started();
+    }
+    if let Some(policy) = p.policy.as_mut() {
+        policy.requester.restart();
+    }
+    let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    report.operator_marks.push("next".into());
 }
 
 /// An out-of-process policy as the chunk source: observations (joint state, and the

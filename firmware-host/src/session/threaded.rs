@@ -3,7 +3,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use super::peripherals::{Peripherals, apply_command};
+use super::peripherals::{Peripherals, apply_command, start_trial};
 use super::{AppliedCommand, MAX_LOGGED_COMMANDS, SessionParts, SessionReport, Tally, WaypointScript};
 use crate::operator::OperatorCommand;
 use control::{ClientPorts, ControlInput, JointVector, Pacer, Robot, Source, TickRecord};
@@ -86,8 +86,16 @@ impl SessionWorker<'_, '_, '_> {
         if let Some(rec) = p.recorder.as_mut() {
             rec.on_tick(r, p.cameras.as_mut());
         }
+        if let Some(c) = p.trials.as_mut()
+            && c.on_record(r, self.client)
+        {
+            start_trial(r.time_ns, self.client, p, &mut self.report);
+        }
+        let policy_may_act = p.trials.as_ref().is_none_or(|c| c.feeds_policy());
         if let Some(policy) = p.policy.as_mut() {
-            policy.feed(r, self.client, p.cameras.as_mut());
+            if policy_may_act {
+                policy.feed(r, self.client, p.cameras.as_mut());
+            }
         } else if !self.script.waypoints.is_empty()
             && r.source == Source::Policy
             && r.policy_step + 5 >= self.next_chunk_step
@@ -155,7 +163,8 @@ pub fn run_threaded<R: Robot, P: Pacer>(
     let loop_done = AtomicBool::new(false);
     let mut late_ticks = 0;
     let mut ran = 0;
-    if !script.waypoints.is_empty() || peripherals.policy.is_some() {
+    // With a trial cycle the arms first go to the start pose and the policy starts at "next".
+    if (!script.waypoints.is_empty() || peripherals.policy.is_some()) && peripherals.trials.is_none() {
         let _ = client.inputs.enqueue(ControlInput::StartPolicy);
     }
     let mut worker = SessionWorker {
