@@ -329,9 +329,18 @@ pub fn emulate(path: &Path) -> Result<bool> {
         }
         None => None,
     };
+    let mut session = match config.session.clone() {
+        Some(settings) => {
+            let s = firmware_host::emulator::session::EmulatedSession::start(settings, &config.lcm, emulator.twin())
+                .context("[session]")?;
+            eprintln!("emulated evaluation session: waiting for the robot process at the start pose");
+            Some(s)
+        }
+        None => None,
+    };
     eprintln!("emulating both arms on {} and {} in {}", names[0], names[1], config.bus.emulated_dir.display());
     let seconds = (config.run.seconds > 0.0).then_some(config.run.seconds);
-    let mut camera_error = None;
+    let (mut camera_error, mut report_error, mut reported) = (None, None, 0);
     let late = emulator.run_realtime_with(&stop, seconds, |twin, now_ns| {
         if let Some(c) = cameras.as_mut()
             && camera_error.is_none()
@@ -340,13 +349,35 @@ pub fn emulate(path: &Path) -> Result<bool> {
             eprintln!("emulated cameras stopped: {e:#}");
             camera_error = Some(format!("{e:#}"));
         }
+        if let Some(s) = session.as_mut() {
+            s.on_step(twin, now_ns);
+            // The report after every trial: a session cut short keeps what it scored.
+            if s.trials().len() > reported {
+                reported = s.trials().len();
+                if let Err(e) = s.write_report() {
+                    report_error.get_or_insert(format!("{e:#}"));
+                }
+                if s.done() {
+                    eprintln!("{}", record::evaluation::table(&s.report()).trim_end());
+                }
+            }
+        }
     });
+    if let Some(s) = session.as_ref() {
+        s.write_report().context("[session] report")?;
+    }
     let out = serde_json::json!({
         "stats": emulator.stats(),
         "late_steps": late,
         "time_s": emulator.time_ns() as f64 * 1e-9,
         "camera_frames": cameras.as_ref().map(|c| c.frames.clone()),
         "camera_error": camera_error,
+        "session": session.as_ref().map(|s| serde_json::json!({
+            "trials": s.trials().len(),
+            "done": s.done(),
+            "aborted": s.aborted,
+            "report_error": report_error,
+        })),
     });
     emit(&serde_json::to_string(&out)?);
     Ok(true)

@@ -341,6 +341,10 @@ pub struct EmulateConfig {
     pub run: EmulateRunSection,
     /// Cameras: the twin's renders of the rig, served to the robot process.
     pub cameras: EmulateCamerasSection,
+    /// LCM, as the robot process's `[lcm]`: an emulated session talks on it as an operator.
+    pub lcm: crate::lcm::station::LcmConfig,
+    /// An emulated evaluation session (resets, next, the twin's verdict, the report).
+    pub session: Option<crate::emulator::session::SessionSettings>,
 }
 
 /// The emulator's cameras.
@@ -488,6 +492,19 @@ impl EmulateConfig {
         }
         if let Some(rig) = &c.cameras.rig {
             cameras::Rig::load(rig).map_err(|e| invalid(format!("cameras.rig: {e}")))?;
+        }
+        if let Some(s) = &c.session {
+            if !(c.lcm.enabled && c.lcm.key_file.is_some()) {
+                return Err(invalid(
+                    "[session] needs [lcm] enabled = true and a key_file (its messages are signed)".into(),
+                ));
+            }
+            if s.trials == 0 || !(s.max_seconds.is_finite() && s.max_seconds > 0.0 && s.max_seconds <= 3600.0) {
+                return Err(invalid(format!(
+                    "session.trials = {}, max_seconds = {}: expected at least 1 trial of (0, 3600] s",
+                    s.trials, s.max_seconds
+                )));
+            }
         }
         Ok(c)
     }

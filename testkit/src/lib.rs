@@ -6,10 +6,12 @@
 //!   nothing installed by hand;
 //! - [`data`]: where the LeRobot-written datasets the readers are tested against live in
 //!   the repository;
+//! - [`bins`]: another package's binary, for a test that runs several;
 //! - [`tiny`]: a two-task synthetic dataset and training settings small enough for a
 //!   test to train the built-in policy in seconds.
 
 pub use counting_alloc as alloc;
+pub mod bins;
 pub mod data;
 pub mod python;
 pub mod tiny;

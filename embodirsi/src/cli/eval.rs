@@ -50,6 +50,11 @@ pub struct EvalArgs {
     /// policy (it is not openpi's runtime).
     #[arg(long, value_name = "M|off", value_parser = parse_ensemble)]
     pub(crate) temporal_ensemble: Option<EnsembleFlag>,
+    /// 50 Hz steps between an observation and its reply reaching the control loop (the
+    /// loop starts a reply at the step it arrives): the robot's round trip, to compare an
+    /// evaluation in the twin with one through the robot process. 0: lockstep.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) latency_steps: u64,
     /// Parallel episodes (built-in checkpoints; a remote policy is asked one at a time).
     #[arg(long)]
     pub(crate) threads: Option<usize>,
@@ -107,6 +112,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
             max_seconds: args.max_seconds,
             image_size: args.image_size,
             advantage_text: args.advantage_text,
+            latency_steps: args.latency_steps,
             // A built-in checkpoint does best asked every 10 steps and ensembled
             // (docs/results/learner.md); a remote policy gets its chunks as they come.
             replan_steps: args.replan_steps.or(builtin.then_some(BUILTIN_REPLAN_STEPS)),

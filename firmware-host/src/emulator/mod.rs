@@ -18,6 +18,7 @@ mod arm;
 pub mod cameras;
 pub mod faults;
 pub mod lockstep;
+pub mod session;
 
 pub use arm::ArmEmulator;
 pub use faults::{Fault, ScheduledFault, Side};
@@ -496,19 +497,20 @@ impl Emulator {
     }
 
     /// As [`Self::run_realtime`], calling `after_step` with the twin and the emulator
-    /// time (ns) after every step (the emulated cameras render there).
+    /// time (ns) after every step (the emulated cameras render there; an emulated
+    /// session resets the scene there).
     pub fn run_realtime_with(
         &mut self,
         stop: &std::sync::atomic::AtomicBool,
         seconds: Option<f64>,
-        mut after_step: impl FnMut(&Twin, u64),
+        mut after_step: impl FnMut(&mut Twin, u64),
     ) -> u64 {
         let t0 = std::time::Instant::now();
         let mut late = 0;
         let end_ns = seconds.map(|s| (s * 1e9) as u64);
         while !stop.load(std::sync::atomic::Ordering::Relaxed) && end_ns.is_none_or(|e| self.time_ns < e) {
             self.step();
-            after_step(&self.twin, self.time_ns);
+            after_step(&mut self.twin, self.time_ns);
             let deadline = t0 + std::time::Duration::from_nanos(self.time_ns);
             let now = std::time::Instant::now();
             match deadline.checked_duration_since(now) {

@@ -176,7 +176,12 @@ pub(super) fn apply_command(
 
 /// Starts the next trial (evaluation) or restarts the policy: the policy's steps count
 /// from 0 again, and what was recorded while the operator reset the scene is dropped.
-pub(super) fn start_trial(now_ns: u64, client: &mut ClientPorts<'_>, p: &mut Peripherals<'_>, report: &mut SessionReport) {
+pub(super) fn start_trial(
+    now_ns: u64,
+    client: &mut ClientPorts<'_>,
+    p: &mut Peripherals<'_>,
+    report: &mut SessionReport,
+) {
     if let Some(e) = p.evaluation.as_mut() {
         if !e.start(now_ns) {
             report.operator_marks.push("next: a trial is already running".into());

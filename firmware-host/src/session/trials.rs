@@ -186,9 +186,11 @@ mod tests {
                     cycle.started();
                     started_at = Some(r.state.position);
                 }
-                if cycle.phase() == Phase::Trial && started_at.is_some() && r.source == Source::Policy {
+                if let Some(at) = started_at
+                    && cycle.phase() == Phase::Trial
+                    && r.source == Source::Policy
+                {
                     assert!(r.policy_step < 2, "the trial's steps count from 0: {}", r.policy_step);
-                    let at = started_at.unwrap();
                     assert!(home.max_abs_diff(&at) <= AT_START_RAD, "started {at:?}");
                     return;
                 }

@@ -110,6 +110,9 @@ pub fn setting(rollout: &RolloutOptions) -> String {
     if let Some(m) = rollout.temporal_ensemble {
         s.push_str(&format!(", temporal ensemble m = {m}"));
     }
+    if rollout.latency_steps > 0 {
+        s.push_str(&format!(", replies {} steps late", rollout.latency_steps));
+    }
     s
 }
 
@@ -122,5 +125,7 @@ mod tests {
         assert_eq!(setting(&RolloutOptions::default()), "autonomous (policy only)");
         let asked = RolloutOptions { replan_steps: Some(10), temporal_ensemble: Some(0.01), ..Default::default() };
         assert_eq!(setting(&asked), "autonomous (policy only), asked every 10 steps, temporal ensemble m = 0.01");
+        let late = RolloutOptions { latency_steps: 2, ..Default::default() };
+        assert_eq!(setting(&late), "autonomous (policy only), replies 2 steps late");
     }
 }

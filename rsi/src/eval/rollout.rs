@@ -55,6 +55,10 @@ pub struct RolloutOptions {
     /// Temporal ensembling of the replies (ACT), with this weight decay per 50 Hz step
     /// ([`super::ensemble`]); `None`: each reply is executed as it came.
     pub temporal_ensemble: Option<f64>,
+    /// 50 Hz steps between an observation and its reply reaching the loop, as on the
+    /// robot, where the reply comes back after the round trip and the loop starts it at
+    /// the step it arrives (the steps before are skipped); 0: at once (lockstep).
+    pub latency_steps: u64,
 }
 
 impl RolloutOptions {
@@ -74,6 +78,7 @@ impl Default for RolloutOptions {
             replan_steps: None,
             advantage_text: false,
             temporal_ensemble: None,
+            latency_steps: 0,
         }
     }
 }
@@ -163,15 +168,22 @@ pub fn rollout_observed(
     let mut last = sim_twin::success::check(&twin, task);
     let mut reach = super::progress::ReachTracker::new(&twin, task);
     let mut next_request = 0;
+    // Replies on their way to the loop: (the step they arrive at, the chunk).
+    let mut in_flight = std::collections::VecDeque::new();
     for step in 0..steps {
         if step >= next_request {
             let mut reply = ask(policy, &twin, &renderer, &cams, &measured, &task.instruction, step, options)?;
             if let Some(e) = ensemble.as_mut() {
                 reply = e.combine(reply);
             }
-            let _ = session.client.policy_chunks.enqueue(reply.to_chunk()?);
+            in_flight.push_back((step + options.latency_steps, reply.to_chunk()?));
             next_request = step + options.steps_to_execute(reply.actions.len());
             requests += 1;
+        }
+        while in_flight.front().is_some_and(|(due, _)| *due <= step) {
+            if let Some((_, chunk)) = in_flight.pop_front() {
+                let _ = session.client.policy_chunks.enqueue(chunk);
+            }
         }
         session.step(&mut twin, |_, record, _| {
             measured = record.state.position;

@@ -1,0 +1,331 @@
+//! Whole evaluation sessions in the emulator: it plays the world and the person at the
+//! robot. Once the robot process holds the arms at rest at the start pose (its
+//! `[evaluation] start_pose`, the twin's home), it resets the scene's objects from the
+//! scene's seeded reset sampler (trial k of task T from `eval_seed(seed, T, k)`: the
+//! resets of `embodirsi eval --seed`) and says "next"; it judges the trial with the twin's
+//! success predicate every 0.2 s from the start, as `eval` does, and marks it success, or
+//! failure at `max_seconds`. It talks as an operator does: LCM `operator_event_t`
+//! messages signed with the operator key, for the session that the robot process
+//! publishes in `robot_state_t`. At the end it writes the `record::evaluation` report
+//! that `eval` writes, with each trial's seed, reset and the predicate's last reason.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, TryRecvError};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use control::JointVector;
+use record::evaluation::{EvaluationReport, Trial};
+use serde::{Deserialize, Serialize};
+use sim_twin::Twin;
+use sim_twin::scene::TaskSpec;
+
+use crate::lcm::auth::OperatorKey;
+use crate::lcm::station::LcmConfig;
+use crate::lcm::types::{OperatorEventMsg, RobotStateMsg, Signature};
+use crate::lcm::udpm::{LcmPublisher, LcmSubscriber, UdpmUrl};
+
+/// `[session]` of the emulator config.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SessionSettings {
+    /// The subtask of the twin's scene the trials are of (e.g. `S1-1`); the robot
+    /// process's `[policy] prompt` should be its instruction.
+    pub task: String,
+    /// Trials to run.
+    pub trials: u32,
+    /// Evaluation seed: trial k resets with `eval_seed(seed, task, k)` (`eval --seed`).
+    pub seed: u64,
+    /// A trial the predicate has not passed by then is a failure, s (`eval --max-seconds`).
+    pub max_seconds: f64,
+    /// Folder for `report.json` and `report.md`.
+    pub report: Option<PathBuf>,
+    /// What is evaluated, for the report (the policy the robot process runs).
+    pub policy: String,
+    /// The sender name of the emulator's operator messages.
+    pub sender: String,
+}
+
+impl Default for SessionSettings {
+    fn default() -> Self {
+        SessionSettings {
+            task: String::new(),
+            trials: 1,
+            seed: 0,
+            max_seconds: 20.0,
+            report: None,
+            policy: "robot process".into(),
+            sender: "emulator".into(),
+        }
+    }
+}
+
+/// The robot process at rest at the start pose for this long says "ready", ns.
+const READY_FOR_NS: u64 = 300_000_000;
+/// Joint error to the start pose that counts as there, rad (the robot's own tolerance,
+/// `session::trials::AT_START_RAD`, plus the feedback's noise).
+const AT_START_RAD: f64 = 0.03;
+/// Joint speed that counts as at rest, rad/s.
+const REST_SPEED: f64 = 0.02;
+/// The predicate's period, ns (`eval` checks every 10th 50 Hz step).
+const CHECK_EVERY_NS: u64 = 200_000_000;
+/// A "next" not answered by the policy taking the arms is sent again after this, ns.
+const RESEND_NEXT_NS: u64 = 1_000_000_000;
+/// Tries of "next" before the session gives up.
+const NEXT_TRIES: u32 = 5;
+
+/// `operator_event_t.kind` values.
+const KIND_SUCCESS: i8 = 2;
+const KIND_FAILURE: i8 = 3;
+const KIND_NEXT: i8 = 6;
+/// `robot_state_t.source` values.
+const SOURCE_HOLD: i8 = 0;
+const SOURCE_POLICY: i8 = 1;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Phase {
+    /// Waiting for the arms at rest at the start pose, holding (since when).
+    WaitReady(Option<u64>),
+    /// "next" sent (when, and how often).
+    Starting(u64, u32),
+    /// The trial runs since then; the next check is due then.
+    Running { since_ns: u64, next_check_ns: u64 },
+    /// Every trial is scored (or the session gave up).
+    Done,
+}
+
+/// One emulated evaluation session. See the module docs.
+pub struct EmulatedSession {
+    settings: SessionSettings,
+    task: TaskSpec,
+    scene: String,
+    start_pose: JointVector,
+    key: OperatorKey,
+    publisher: LcmPublisher,
+    event_channel: String,
+    states: Receiver<RobotStateMsg>,
+    stop: Arc<AtomicBool>,
+    listener: Option<JoinHandle<()>>,
+    latest: Option<RobotStateMsg>,
+    phase: Phase,
+    sequence: i64,
+    trials: Vec<Trial>,
+    /// Why the session ended before its last trial, if it did.
+    pub aborted: Option<String>,
+}
+
+impl EmulatedSession {
+    /// A session on `twin`'s scene, talking on `lcm` (its `key_file` signs the messages).
+    pub fn start(settings: SessionSettings, lcm: &LcmConfig, twin: &Twin) -> Result<EmulatedSession> {
+        let scene = twin.scene();
+        let Some(task) = scene.spec.tasks.iter().find(|t| t.id.eq_ignore_ascii_case(&settings.task)) else {
+            let ids: Vec<_> = scene.spec.tasks.iter().map(|t| t.id.as_str()).collect();
+            bail!("session.task = {:?}: scene {} has the tasks {}", settings.task, scene.spec.name, ids.join(", "));
+        };
+        if settings.trials == 0 || !(settings.max_seconds.is_finite() && settings.max_seconds > 0.0) {
+            bail!("session.trials must be at least 1 and session.max_seconds a time > 0 s");
+        }
+        let key_file = lcm.key_file.as_ref().ok_or_else(|| anyhow!("[session] needs [lcm] key_file: it signs"))?;
+        let key = OperatorKey::load(key_file).map_err(|e| anyhow!("lcm.key_file: {e}"))?;
+        let url = UdpmUrl::parse(&lcm.url).map_err(|e| anyhow!("lcm.url: {e}"))?;
+        let publisher = LcmPublisher::new(&url, lcm.interface).with_context(|| format!("LCM on {}", lcm.url))?;
+        let mut subscriber = LcmSubscriber::new(&url, lcm.interface).with_context(|| format!("LCM on {}", lcm.url))?;
+        let (tx, states) = std::sync::mpsc::sync_channel(64);
+        let stop = Arc::new(AtomicBool::new(false));
+        let (flag, channel) = (stop.clone(), lcm.state_channel.clone());
+        let listener = std::thread::Builder::new()
+            .name("session-lcm".into())
+            .spawn(move || {
+                while !flag.load(Ordering::Relaxed) {
+                    let Ok(Some((ch, data))) = subscriber.recv(Duration::from_millis(100)) else { continue };
+                    if ch == channel
+                        && let Ok(m) = RobotStateMsg::decode(&data)
+                    {
+                        // A full queue means the emulator is behind: the newest state wins later.
+                        let _ = tx.try_send(m);
+                    }
+                }
+            })
+            .context("starting the session's LCM listener")?;
+        Ok(EmulatedSession {
+            task: task.clone(),
+            scene: scene.spec.name.clone(),
+            start_pose: twin.station().home,
+            settings,
+            key,
+            publisher,
+            event_channel: lcm.event_channel.clone(),
+            states,
+            stop,
+            listener: Some(listener),
+            latest: None,
+            phase: Phase::WaitReady(None),
+            sequence: 0,
+            trials: Vec::new(),
+            aborted: None,
+        })
+    }
+
+    /// True once every trial is scored (or the session gave up).
+    pub fn done(&self) -> bool {
+        self.phase == Phase::Done
+    }
+
+    /// Trials scored so far.
+    pub fn trials(&self) -> &[Trial] {
+        &self.trials
+    }
+
+    /// The report of the trials scored so far, in `embodirsi eval`'s format.
+    pub fn report(&self) -> EvaluationReport {
+        let setting = "autonomous (policy only), emulated: the robot process over the emulated CAN bus and cameras";
+        record::evaluation::summarize(&self.settings.policy, setting, self.trials.clone())
+    }
+
+    /// Writes `report.json` and `report.md` into the configured folder (if any).
+    pub fn write_report(&self) -> Result<Option<PathBuf>> {
+        let Some(dir) = &self.settings.report else { return Ok(None) };
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let report = self.report();
+        let path = dir.join("report.json");
+        write_whole(&path, serde_json::to_string_pretty(&report)?.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+        let md = dir.join("report.md");
+        write_whole(&md, record::evaluation::markdown(&report).as_bytes())
+            .with_context(|| format!("writing {}", md.display()))?;
+        Ok(Some(path))
+    }
+
+    fn send(&mut self, kind: i8, detail: &str) {
+        let Some(session) = self.latest.as_ref().map(|s| s.session) else { return };
+        self.sequence += 1;
+        let mut m = OperatorEventMsg {
+            utime: (cameras::monotonic_ns() / 1000) as i64,
+            kind,
+            detail: detail.into(),
+            signature: Signature {
+                session,
+                sequence: self.sequence,
+                sender: self.settings.sender.clone(),
+                mac: [0; 32],
+            },
+        };
+        m.signature.mac = self.key.sign(&self.event_channel, &m.encode_unsigned());
+        if let Err(e) = self.publisher.publish(&self.event_channel, &m.encode()) {
+            eprintln!("session: sending an operator event: {e}");
+        }
+    }
+
+    fn ready(&self) -> bool {
+        self.latest.as_ref().is_some_and(|s| {
+            s.source == SOURCE_HOLD
+                && s.velocity.iter().all(|v| v.abs() < REST_SPEED)
+                && self.start_pose.max_abs_diff(&JointVector(s.position)) <= AT_START_RAD
+        })
+    }
+
+    /// After every emulator step (time `now_ns`): reads the robot's state, and resets,
+    /// starts, judges and marks trials.
+    pub fn on_step(&mut self, twin: &mut Twin, now_ns: u64) {
+        loop {
+            match self.states.try_recv() {
+                Ok(m) => self.latest = Some(m),
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    self.abort("the session's LCM listener stopped".into());
+                    return;
+                }
+            }
+        }
+        let k = self.trials.len() as u32;
+        match self.phase {
+            Phase::Done => {}
+            Phase::WaitReady(since) => match (self.ready(), since) {
+                (false, _) => self.phase = Phase::WaitReady(None),
+                (true, None) => self.phase = Phase::WaitReady(Some(now_ns)),
+                (true, Some(t)) if now_ns - t >= READY_FOR_NS => {
+                    let seed = sim_twin::reset_sampler::eval_seed(self.settings.seed, &self.task.id, u64::from(k));
+                    if let Err(e) = twin.reset_objects(seed) {
+                        self.abort(format!("resetting the scene for trial {k}: {e}"));
+                        return;
+                    }
+                    eprintln!("session: trial {} of {}: scene reset (seed {seed}), next", k + 1, self.settings.trials);
+                    self.send(KIND_NEXT, "");
+                    self.phase = Phase::Starting(now_ns, 1);
+                }
+                (true, Some(_)) => {}
+            },
+            Phase::Starting(sent_ns, tries) => {
+                if self.latest.as_ref().is_some_and(|s| s.source == SOURCE_POLICY) {
+                    self.phase = Phase::Running { since_ns: now_ns, next_check_ns: now_ns + CHECK_EVERY_NS };
+                } else if now_ns - sent_ns >= RESEND_NEXT_NS {
+                    if tries >= NEXT_TRIES {
+                        self.abort(format!(
+                            "the robot process did not start trial {k} after {tries} \"next\" messages \
+                             (are its [lcm] key_file and interface the emulator's?)"
+                        ));
+                        return;
+                    }
+                    self.send(KIND_NEXT, "");
+                    self.phase = Phase::Starting(now_ns, tries + 1);
+                }
+            }
+            Phase::Running { since_ns, next_check_ns } => {
+                if now_ns < next_check_ns {
+                    return;
+                }
+                let verdict = sim_twin::success::check(twin, &self.task);
+                let elapsed_s = (now_ns - since_ns) as f64 * 1e-9;
+                let out_of_time = elapsed_s + 1e-9 >= self.settings.max_seconds;
+                if !(verdict.success || out_of_time) {
+                    self.phase = Phase::Running { since_ns, next_check_ns: next_check_ns + CHECK_EVERY_NS };
+                    return;
+                }
+                let seed = sim_twin::reset_sampler::eval_seed(self.settings.seed, &self.task.id, u64::from(k));
+                self.trials.push(Trial {
+                    scene: self.scene.clone(),
+                    task: self.task.id.clone(),
+                    trial: k,
+                    success: verdict.success,
+                    duration_s: if verdict.success { elapsed_s } else { self.settings.max_seconds },
+                    seed: Some(seed),
+                    note: verdict.reason.clone(),
+                    source_in_target_m: Some(verdict.source_in_target),
+                    reset: twin.reset_sample().offsets(),
+                    reached: None,
+                });
+                let (kind, word) = if verdict.success { (KIND_SUCCESS, "success") } else { (KIND_FAILURE, "failure") };
+                eprintln!("session: trial {} {word} after {elapsed_s:.1} s {}", k + 1, verdict.reason);
+                self.send(kind, &verdict.reason);
+                self.phase =
+                    if self.trials.len() as u32 >= self.settings.trials { Phase::Done } else { Phase::WaitReady(None) };
+            }
+        }
+    }
+
+    fn abort(&mut self, why: String) {
+        eprintln!("session: {why}");
+        self.aborted = Some(why);
+        self.phase = Phase::Done;
+    }
+}
+
+/// Writes `path` whole or not at all (a temporary file renamed over it): the report is
+/// rewritten after every trial, and a reader never sees half of one.
+fn write_whole(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}
+
+impl Drop for EmulatedSession {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(l) = self.listener.take() {
+            let _ = l.join();
+        }
+    }
+}
