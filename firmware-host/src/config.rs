@@ -533,6 +533,28 @@ mod tests {
         assert_eq!(c.driver.stale_after_ns, DriverConfig::default().stale_after_ns);
     }
 
+    /// The shipped examples hold only keys the configs know, each of the right type (the
+    /// files they name, a key or a rig, are the user's to make).
+    #[test]
+    fn the_example_configs_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            let text = std::fs::read_to_string(&path).unwrap();
+            if name.starts_with("run") {
+                toml::from_str::<RunConfig>(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
+            } else if name.starts_with("emulate") {
+                toml::from_str::<EmulateConfig>(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
+            } else {
+                continue;
+            }
+            seen += 1;
+        }
+        assert!(seen >= 4, "{seen} example configs");
+    }
+
     #[test]
     fn bad_values_name_their_key() {
         let path = std::env::temp_dir().join(format!("fh-config-bad-{}.toml", std::process::id()));

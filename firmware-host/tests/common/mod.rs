@@ -75,6 +75,8 @@ pub fn inside_netns(test: &str) -> bool {
     let out = Command::new("unshare").args(["-rn", "sh", "-c", &script]).env("FH_LCM_NETNS", "1").output().unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success() && text.contains("1 passed"), "inside the network namespace:\n{text}");
+    // What the test printed there (shown with --nocapture).
+    eprintln!("{text}");
     false
 }
 
