@@ -80,7 +80,9 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
         Some(spec) => {
             let timeout = std::time::Duration::from_secs_f64(config.policy.timeout_s);
             eprintln!("connecting to the policy {spec} ...");
-            let transport = policy_bridge::runner::connect(spec, config.policy.api_key.as_deref(), timeout)
+            let key = policy_bridge::openpi::api_key(config.policy.api_key_file.as_deref())
+                .map_err(|e| anyhow!("[policy] api_key_file: {e}"))?;
+            let transport = policy_bridge::runner::connect(spec, key.as_deref(), timeout)
                 .with_context(|| format!("[policy] spec = {spec:?}"))?;
             let mut requester =
                 policy_bridge::runner::ChunkRequester::start(transport, settings.chunk_step_ns as f64 * 1e-9);

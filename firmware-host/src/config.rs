@@ -147,8 +147,9 @@ pub struct PolicySection {
     /// `shm:NAME` (shared memory) or `ws://HOST:PORT` (an openpi policy server); unset:
     /// the arms follow `[motion]` waypoints.
     pub spec: Option<String>,
-    /// `Authorization: Api-Key` for openpi servers.
-    pub api_key: Option<String>,
+    /// A file holding the `Authorization: Api-Key` for an openpi server, only its owner
+    /// may read it (default: the EMBODIRSI_API_KEY environment variable).
+    pub api_key_file: Option<PathBuf>,
     /// Longest wait to connect and for one reply, s.
     pub timeout_s: f64,
     /// Ask for the next chunk this many policy steps before the current one runs out,
@@ -160,7 +161,7 @@ pub struct PolicySection {
 
 impl Default for PolicySection {
     fn default() -> Self {
-        PolicySection { spec: None, api_key: None, timeout_s: 5.0, replan_steps: 25, prompt: String::new() }
+        PolicySection { spec: None, api_key_file: None, timeout_s: 5.0, replan_steps: 25, prompt: String::new() }
     }
 }
 
@@ -434,6 +435,8 @@ impl RunConfig {
             if x.is_finite() && x >= lo && x <= hi { Ok(()) } else { Err(format!("{name} = {x}: expected {what}")) }
         };
         within("policy.timeout_s", self.policy.timeout_s, 1e-3, 600.0, "a time in [0.001, 600] s")?;
+        policy_bridge::openpi::api_key(self.policy.api_key_file.as_deref())
+            .map_err(|e| format!("policy.api_key_file: {e}"))?;
         if self.policy.replan_steps as usize > control::MAX_CHUNK_LEN {
             return Err(format!(
                 "policy.replan_steps = {}: expected at most a chunk ({} steps)",

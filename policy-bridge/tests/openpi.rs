@@ -9,7 +9,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use policy_bridge::openpi::{OpenpiClient, OpenpiServer};
+use policy_bridge::openpi::{OpenpiClient, OpenpiServer, ServerLimits};
 use policy_bridge::protocol::CAMERAS;
 use policy_bridge::{BridgeError, EchoPolicy, Image, Observation, Policy};
 
@@ -191,4 +191,120 @@ fn a_rust_policy_process_serves_the_openpi_protocol() {
     let _ = child.wait();
     let r = result.unwrap();
     assert_eq!((r.start_step, r.actions.len()), (4, 30));
+}
+
+/// A server with `limits`, its address, its stop flag and its thread.
+fn serve_limited(limits: ServerLimits) -> (std::net::SocketAddr, Arc<AtomicBool>, std::thread::JoinHandle<()>) {
+    let server = OpenpiServer::bind("127.0.0.1:0", None).unwrap().with_limits(limits);
+    let addr = server.local_addr();
+    let stop = Arc::new(AtomicBool::new(false));
+    let policy: Arc<Mutex<dyn Policy>> = Arc::new(Mutex::new(EchoPolicy { horizon: 50 }));
+    let s = stop.clone();
+    (addr, stop, std::thread::spawn(move || server.serve(policy, s)))
+}
+
+fn threads_of_this_process() -> usize {
+    std::fs::read_dir("/proc/self/task").unwrap().count()
+}
+
+/// Connections beyond the pool are refused with 503 and served once a slot is free; a
+/// client that connects and never shakes hands loses its slot at the handshake timeout;
+/// thousands of connect-and-close leave the server serving with its threads bounded.
+#[test]
+fn the_server_serves_a_bounded_pool_and_frees_stalled_slots() {
+    let limits =
+        ServerLimits { max_connections: 2, handshake_timeout: Duration::from_millis(300), ..ServerLimits::default() };
+    let (addr, stop, thread) = serve_limited(limits);
+    let url = format!("ws://{addr}");
+    let a = OpenpiClient::connect(&url, None, Duration::from_secs(5)).unwrap();
+    let b = OpenpiClient::connect(&url, None, Duration::from_secs(5)).unwrap();
+    let third = OpenpiClient::connect(&url, None, Duration::from_secs(5)).map(|_| ()).unwrap_err();
+    assert!(third.to_string().contains("503"), "{third}");
+    drop(a);
+    std::thread::sleep(Duration::from_millis(400));
+    let mut c = OpenpiClient::connect(&url, None, Duration::from_secs(5)).expect("a slot freed by a client leaving");
+    assert_eq!(c.infer(&obs(0)).unwrap().actions.len(), 50);
+    drop((b, c));
+    std::thread::sleep(Duration::from_millis(400));
+    // Two silent sockets take both slots, until the handshake timeout frees them.
+    let silent = [std::net::TcpStream::connect(addr).unwrap(), std::net::TcpStream::connect(addr).unwrap()];
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(OpenpiClient::connect(&url, None, Duration::from_secs(5)).is_err(), "the silent sockets hold the pool");
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(OpenpiClient::connect(&url, None, Duration::from_secs(5)).is_ok(), "freed at the handshake timeout");
+    drop(silent);
+    // A flood of connect-and-close: no thread per socket, and the server still answers.
+    let before = threads_of_this_process();
+    for _ in 0..3000 {
+        drop(std::net::TcpStream::connect(addr).unwrap());
+    }
+    assert!(
+        threads_of_this_process() <= before + 2,
+        "{} threads after the flood, {before} before",
+        threads_of_this_process()
+    );
+    std::thread::sleep(Duration::from_millis(700));
+    let mut d = OpenpiClient::connect(&url, None, Duration::from_secs(5)).expect("serving after the flood");
+    assert_eq!(d.infer(&obs(50)).unwrap().start_step, 50);
+    drop(d);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    thread.join().unwrap();
+}
+
+/// A message above the limit is closed with code 1009 (the server goes on serving), an
+/// idle connection is closed, and a server stops promptly with a client connected.
+#[test]
+fn the_server_closes_big_and_idle_connections_and_stops_with_clients_connected() {
+    let limits = ServerLimits {
+        max_message_bytes: 1 << 20,
+        idle_timeout: Duration::from_millis(600),
+        ..ServerLimits::default()
+    };
+    let (addr, stop, thread) = serve_limited(limits);
+    let url = format!("ws://{addr}");
+    let (mut ws, _) = tungstenite::connect(url.as_str()).unwrap();
+    let _metadata = ws.read().unwrap();
+    ws.send(tungstenite::Message::Binary(vec![0u8; 2 << 20].into())).unwrap();
+    let closed = loop {
+        match ws.read() {
+            Ok(tungstenite::Message::Close(frame)) => break frame,
+            Ok(_) => continue,
+            Err(e) => panic!("expected a close frame, got {e}"),
+        }
+    };
+    let frame = closed.expect("a close frame with a code");
+    assert_eq!(u16::from(frame.code), 1009, "{frame:?}");
+    assert!(frame.reason.contains("too big"), "{frame:?}");
+    // Still serving; an idle client is let go.
+    let mut c = OpenpiClient::connect(&url, None, Duration::from_secs(5)).unwrap();
+    assert_eq!(c.infer(&obs(0)).unwrap().actions.len(), 50);
+    std::thread::sleep(Duration::from_millis(1200));
+    assert!(c.infer(&obs(25)).is_err(), "closed after 0.6 s idle");
+    // Stopping with a client connected (and one mid-handshake) ends the server promptly.
+    let _connected = OpenpiClient::connect(&url, None, Duration::from_secs(5)).unwrap();
+    let _silent = std::net::TcpStream::connect(addr).unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    let t0 = std::time::Instant::now();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    thread.join().unwrap();
+    assert!(t0.elapsed() < Duration::from_secs(6), "stopped after {:?}", t0.elapsed());
+}
+
+/// API keys come from a file only its owner may read (one line), never a flag.
+#[test]
+fn api_keys_come_from_a_private_file() {
+    use std::os::unix::fs::PermissionsExt;
+    let d = std::env::temp_dir().join(format!("pb-api-key-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    let path = d.join("key");
+    std::fs::write(&path, "s3cret\n").unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let open = policy_bridge::openpi::api_key(Some(&path)).unwrap_err();
+    assert!(open.to_string().contains("chmod 600"), "{open}");
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+    assert_eq!(policy_bridge::openpi::api_key(Some(&path)).unwrap().as_deref(), Some("s3cret"));
+    std::fs::write(&path, "two\nlines\n").unwrap();
+    assert!(policy_bridge::openpi::api_key(Some(&path)).is_err());
+    assert!(policy_bridge::openpi::api_key(Some(&d.join("missing"))).is_err());
+    std::fs::remove_dir_all(&d).unwrap();
 }

@@ -58,9 +58,10 @@ pub struct EvalArgs {
     /// Parallel episodes (built-in checkpoints; a remote policy is asked one at a time).
     #[arg(long)]
     pub(crate) threads: Option<usize>,
-    /// API key for an openpi server (`Authorization: Api-Key`).
-    #[arg(long)]
-    pub(crate) api_key: Option<String>,
+    /// A file holding the API key for an openpi server (`Authorization: Api-Key`), only
+    /// its owner may read it (default: the EMBODIRSI_API_KEY environment variable).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) api_key_file: Option<PathBuf>,
     /// Append " Advantage: positive" to the prompt, for a VLA trained on `dataset export`'s
     /// text-conditioned instructions (our own policies read the advantage flag that every
     /// observation carries; a stock openpi server sees only the prompt).
@@ -100,7 +101,8 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     if !(16..=1024).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
-    let (factory, parallel) = policy_factory(&args.policy, args.api_key.clone())?;
+    let key = policy_bridge::openpi::api_key(args.api_key_file.as_deref()).context("--api-key-file")?;
+    let (factory, parallel) = policy_factory(&args.policy, key)?;
     let threads = if parallel { super::threads(args.threads)? } else { 1 };
     let builtin = parallel;
     let options = EvalOptions {

@@ -232,9 +232,11 @@ pub struct ServePolicyArgs {
     /// Address to listen on (websocket): clients connect to `ws://ADDR`.
     #[arg(long, default_value = "127.0.0.1:8000")]
     pub(crate) addr: String,
-    /// Require `Authorization: Api-Key <KEY>` (websocket).
-    #[arg(long)]
-    pub(crate) api_key: Option<String>,
+    /// A file holding the API key that clients must send (`Authorization: Api-Key`),
+    /// only its owner may read it (default: the EMBODIRSI_API_KEY environment variable;
+    /// no key: none required).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) api_key_file: Option<PathBuf>,
 }
 
 /// Checks the training flags and fills the options they set (datasets, out, init and
@@ -385,8 +387,10 @@ pub fn serve_policy(args: &ServePolicyArgs) -> Result<bool> {
             server.serve(&mut policy, &stop)?;
         }
         "websocket" => {
-            let server =
-                policy_bridge::openpi::OpenpiServer::bind(&args.addr, args.api_key.clone()).context("--addr")?;
+            let server = {
+                let key = policy_bridge::openpi::api_key(args.api_key_file.as_deref()).context("--api-key-file")?;
+                policy_bridge::openpi::OpenpiServer::bind(&args.addr, key).context("--addr")?
+            };
             emit(&format!("serving {} on ws://{} (tasks: {tasks})", args.ckpt.display(), server.local_addr()));
             let shared: Arc<Mutex<dyn Policy>> = Arc::new(Mutex::new(policy));
             server.serve(shared, stop);

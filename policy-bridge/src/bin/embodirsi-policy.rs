@@ -31,9 +31,10 @@ struct Args {
     /// Answer actions with NaN from this request on (a broken policy).
     #[arg(long)]
     nan_at: Option<u64>,
-    /// Require `Authorization: Api-Key <KEY>` (websocket).
-    #[arg(long)]
-    api_key: Option<String>,
+    /// A file holding the API key clients must send (`Authorization: Api-Key`), only its
+    /// owner may read it (default: the EMBODIRSI_API_KEY environment variable).
+    #[arg(long, value_name = "FILE")]
+    api_key_file: Option<std::path::PathBuf>,
     /// Die abruptly (abort) when this request arrives: a policy process that crashes.
     #[arg(long)]
     die_at: Option<u64>,
@@ -111,11 +112,13 @@ fn main() -> std::process::ExitCode {
             println!("serving {name} over shared memory");
             s.serve(&mut policy, &stop)
         }),
-        (None, Some(addr)) => OpenpiServer::bind(addr, args.api_key.clone()).map(|s| {
-            println!("serving ws://{}", s.local_addr());
-            let shared: Arc<Mutex<dyn Policy>> = Arc::new(Mutex::new(policy));
-            s.serve(shared, stop);
-        }),
+        (None, Some(addr)) => policy_bridge::openpi::api_key(args.api_key_file.as_deref())
+            .and_then(|key| OpenpiServer::bind(addr, key))
+            .map(|s| {
+                println!("serving ws://{}", s.local_addr());
+                let shared: Arc<Mutex<dyn Policy>> = Arc::new(Mutex::new(policy));
+                s.serve(shared, stop);
+            }),
         (None, None) => Err(policy_bridge::BridgeError::transport("arguments", "give --shm NAME or --ws ADDR")),
     };
     match result {

@@ -9,18 +9,18 @@
 //! [`OpenpiClient`] lets the loop drive a pi0 / pi0.5 served by openpi unchanged;
 //! [`OpenpiServer`] serves our own policies so that `openpi_client` talks to them.
 
-use std::net::{TcpListener, TcpStream, ToSocketAddrs};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::net::{TcpStream, ToSocketAddrs};
+use std::time::Duration;
 
 use rmpv::Value;
-use tungstenite::handshake::server::{ErrorResponse, Request, Response};
 use tungstenite::{Message, WebSocket};
+
+mod server;
+pub use server::{OpenpiServer, ServerLimits};
 
 use crate::error::BridgeError;
 use crate::msgpack_numpy::{NdArray, get, pack, unpack};
-use crate::protocol::{ActionReply, Image, Observation, Policy, resize_with_pad};
+use crate::protocol::{ActionReply, Image, Observation, resize_with_pad};
 
 /// Metadata key with our protocol version (openpi servers do not send it; that is fine).
 pub const VERSION_KEY: &str = "embodirsi_protocol";
@@ -275,116 +275,30 @@ impl OpenpiClient {
     }
 }
 
-/// Serves a policy over the openpi protocol.
-pub struct OpenpiServer {
-    listener: TcpListener,
-    api_key: Option<String>,
-}
+/// The environment variable an API key is read from when no key file is given.
+pub const API_KEY_ENV: &str = "EMBODIRSI_API_KEY";
 
-impl OpenpiServer {
-    /// Binds `addr` (use `127.0.0.1:8000`; binding other interfaces exposes the policy).
-    pub fn bind(addr: &str, api_key: Option<String>) -> Result<OpenpiServer, BridgeError> {
-        let listener = TcpListener::bind(addr).map_err(|e| BridgeError::transport(format!("binding {addr}"), e))?;
-        listener.set_nonblocking(true).map_err(|e| BridgeError::transport("listener", e))?;
-        Ok(OpenpiServer { listener, api_key })
-    }
-
-    /// The bound address.
-    pub fn local_addr(&self) -> std::net::SocketAddr {
-        self.listener.local_addr().unwrap_or_else(|_| ([127, 0, 0, 1], 0).into())
-    }
-
-    /// Serves connections (one thread each, the policy shared) until `stop` is set.
-    pub fn serve(self, policy: Arc<Mutex<dyn Policy>>, stop: Arc<AtomicBool>) {
-        let mut workers = Vec::new();
-        while !stop.load(Ordering::Relaxed) {
-            match self.listener.accept() {
-                Ok((stream, _)) => {
-                    let (policy, stop, key) = (policy.clone(), stop.clone(), self.api_key.clone());
-                    workers.push(std::thread::spawn(move || {
-                        let _ = serve_connection(stream, policy, &stop, key.as_deref());
-                    }));
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(Duration::from_millis(5)),
-                Err(_) => std::thread::sleep(Duration::from_millis(5)),
-            }
-        }
-        for w in workers {
-            let _ = w.join();
-        }
-    }
-}
-
-fn serve_connection(
-    stream: TcpStream,
-    policy: Arc<Mutex<dyn Policy>>,
-    stop: &AtomicBool,
-    api_key: Option<&str>,
-) -> Result<(), BridgeError> {
-    stream.set_nonblocking(false).map_err(|e| BridgeError::transport("connection", e))?;
-    stream.set_nodelay(true).map_err(|e| BridgeError::transport("connection", e))?;
-    let check = |req: &Request, resp: Response| -> Result<Response, ErrorResponse> {
-        let Some(key) = api_key else { return Ok(resp) };
-        let given = req.headers().get("Authorization").and_then(|v| v.to_str().ok());
-        if given == Some(format!("Api-Key {key}").as_str()) {
-            Ok(resp)
-        } else {
-            let mut e = ErrorResponse::new(Some("missing or wrong API key".into()));
-            *e.status_mut() = tungstenite::http::StatusCode::UNAUTHORIZED;
-            Err(e)
-        }
+/// The API key (`Authorization: Api-Key`) from `file` (its contents, a trailing newline
+/// dropped; a file others may read is refused), else from [`API_KEY_ENV`], else none.
+/// Never from the command line, where every user of the machine sees it in `ps`.
+pub fn api_key(file: Option<&std::path::Path>) -> Result<Option<String>, BridgeError> {
+    let Some(path) = file else {
+        return Ok(std::env::var(API_KEY_ENV).ok().filter(|k| !k.is_empty()));
     };
-    let mut ws = tungstenite::accept_hdr(stream, check).map_err(|e| BridgeError::transport("handshake", e))?;
-    let meta = {
-        let p = policy.lock().map_err(|_| BridgeError::Closed)?;
-        let mut m = p.metadata();
-        if let Some(o) = m.as_object_mut() {
-            o.insert(VERSION_KEY.into(), crate::PROTOCOL_VERSION.into());
-        }
-        m
-    };
-    ws.send(Message::Binary(pack(&from_json(&meta)).into())).map_err(|e| BridgeError::transport("metadata", e))?;
-    // Reads time out so that `stop` is noticed.
-    let _ = ws.get_ref().set_read_timeout(Some(Duration::from_millis(200)));
-    while !stop.load(Ordering::Relaxed) {
-        let msg = match ws.read() {
-            Ok(m) => m,
-            Err(tungstenite::Error::Io(e))
-                if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) =>
-            {
-                continue;
-            }
-            Err(_) => return Ok(()),
-        };
-        let bytes = match msg {
-            Message::Binary(b) => b,
-            Message::Close(_) => return Ok(()),
-            Message::Text(_) => {
-                let _ = ws.send(Message::Text("expected a binary msgpack frame".into()));
-                let _ = ws.close(None);
-                return Ok(());
-            }
-            _ => continue,
-        };
-        let t0 = Instant::now();
-        let outcome = unpack(&bytes).and_then(|v| parse_request(&v)).and_then(|obs| {
-            let t = Instant::now();
-            let mut p = policy.lock().map_err(|_| BridgeError::Closed)?;
-            let actions = p.infer(&obs.view()).map_err(BridgeError::Server)?;
-            Ok((actions, t.elapsed().as_secs_f64() * 1e3))
-        });
-        match outcome {
-            Ok((actions, infer_ms)) => {
-                let reply = reply_value(&actions, infer_ms, t0.elapsed().as_secs_f64() * 1e3);
-                ws.send(Message::Binary(pack(&reply).into())).map_err(|e| BridgeError::transport("reply", e))?;
-            }
-            Err(e) => {
-                // As openpi does: the error as a text frame, then close.
-                let _ = ws.send(Message::Text(e.to_string().into()));
-                let _ = ws.close(None);
-                return Ok(());
-            }
+    let context = format!("API key file {}", path.display());
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(path).map_err(|e| BridgeError::transport(&context, e))?.permissions().mode();
+        if mode & 0o077 != 0 {
+            let why = format!("mode {:o} lets others read the key; chmod 600 it", mode & 0o777);
+            return Err(BridgeError::transport(&context, why));
         }
     }
-    Ok(())
+    let text = std::fs::read_to_string(path).map_err(|e| BridgeError::transport(&context, e))?;
+    let key = text.trim_end_matches(['\n', '\r']);
+    if key.is_empty() || key.contains(['\n', '\r']) {
+        return Err(BridgeError::transport(&context, "expected one line holding the key"));
+    }
+    Ok(Some(key.to_string()))
 }
