@@ -158,9 +158,11 @@ fn an_emulated_evaluation_scores_the_trials_that_embodirsi_eval_scores() {
             "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n{SHARED_CPU_DRIVER}[loop]\nmode = \"evaluation\"\n\
              [run]\nseconds = 300\n[policy]\nspec = \"{url}\"\nprompt = {instruction:?}\nreplan_steps = {REPLAN}\n\
              [cameras]\nrig = {rig:?}\npolicy_image_size = {IMAGE}\n{lcm}\
-             [evaluation]\nreport = {:?}\nscene = \"s1_office\"\ntask = \"{TASK}\"\nstart_pose = {:?}\n",
+             [evaluation]\nreport = {:?}\nscene = \"s1_office\"\ntask = \"{TASK}\"\nstart_pose = {:?}\n\
+             [recording]\ndataset = {:?}\ntask = {instruction:?}\n",
             d.join("run-eval.json"),
             home.0,
+            d.join("robot-data"),
         ),
     )
     .unwrap();
@@ -220,6 +222,26 @@ fn an_emulated_evaluation_scores_the_trials_that_embodirsi_eval_scores() {
             outcome(b),
             b["note"],
         );
+    }
+    // Each trial's first frame shows the trial's own reset, as the twin renders it (the
+    // session once said "next" with the scene just reset, and the first observation
+    // showed the trial before: 8-10 of 255 off, and a first chunk up to 0.8 rad apart).
+    let ds = record::lerobot::Dataset::open(&d.join("robot-data")).unwrap();
+    ds.validate().unwrap();
+    assert_eq!(ds.episodes.len(), TRIALS, "one evaluation episode per trial");
+    let station = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap();
+    let head = sim_twin::render::Camera::default_rig(IMAGE, IMAGE)[0].clone();
+    for (k, e) in ds.episodes.iter().enumerate() {
+        assert_eq!(e.meta.success, Some(outcome(&emulated[k])), "episode {k} is marked as its trial");
+        let first = ds.read_episode(e.index).unwrap().swap_remove(0);
+        let seed = sim_twin::reset_sampler::eval_seed(0, TASK, k as u64);
+        let twin = sim_twin::Twin::new(scene.clone(), station.clone(), seed).unwrap();
+        let mut frame = sim_twin::render::Frame::new(IMAGE, IMAGE);
+        sim_twin::render::Renderer::new(&twin).render(&twin, &head, &mut frame).unwrap();
+        let seen = &first.images[0].rgb;
+        let diff = seen.iter().zip(&frame.rgb).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+            / frame.rgb.len() as f64;
+        assert!(diff < 3.0, "trial {k}: the first head image is {diff:.1} of 255 off the twin's render of its reset");
     }
     // The policy drove every trial from the start pose.
     let requests = s["policy"]["requests"].as_u64().unwrap();

@@ -2,12 +2,13 @@
 //! robot. Once the robot process holds the arms at rest at the start pose (its
 //! `[evaluation] start_pose`, the twin's home), it resets the scene's objects from the
 //! scene's seeded reset sampler (trial k of task T from `eval_seed(seed, T, k)`: the
-//! resets of `embodirsi eval --seed`) and says "next"; it judges the trial with the twin's
-//! success predicate every 0.2 s from the start, as `eval` does, and marks it success, or
-//! failure at `max_seconds`. It talks as an operator does: LCM `operator_event_t`
-//! messages signed with the operator key, for the session that the robot process
-//! publishes in `robot_state_t`. At the end it writes the `record::evaluation` report
-//! that `eval` writes, with each trial's seed, reset and the predicate's last reason.
+//! resets of `embodirsi eval --seed`), lets them settle and the cameras show them, and
+//! says "next"; it judges the trial with the twin's success predicate every 0.2 s from
+//! the start, as `eval` does, and marks it success, or failure at `max_seconds`. It talks
+//! as an operator does: LCM `operator_event_t` messages signed with the operator key,
+//! for the session that the robot process publishes in `robot_state_t`. It writes the
+//! `record::evaluation` report that `eval` writes, with each trial's seed, reset and the
+//! predicate's last reason.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -72,6 +73,11 @@ const AT_START_RAD: f64 = 0.03;
 const REST_SPEED: f64 = 0.02;
 /// The predicate's period, ns (`eval` checks every 10th 50 Hz step).
 const CHECK_EVERY_NS: u64 = 200_000_000;
+/// From the reset to "next", ns: the objects settle (as a fresh twin's do for
+/// `sim_twin::twin::SETTLE_S`) and the cameras' frames of the reset scene reach the robot
+/// process (a 30 Hz frame, its encoding and transport: under 0.1 s). Sent at once, the
+/// first observation showed the scene of the trial before.
+const RESET_TO_NEXT_NS: u64 = 500_000_000;
 /// A "next" not answered by the policy taking the arms is sent again after this, ns.
 const RESEND_NEXT_NS: u64 = 1_000_000_000;
 /// Tries of "next" before the session gives up.
@@ -89,6 +95,8 @@ const SOURCE_POLICY: i8 = 1;
 enum Phase {
     /// Waiting for the arms at rest at the start pose, holding (since when).
     WaitReady(Option<u64>),
+    /// The scene was reset then; "next" follows once it has settled and been seen.
+    Settling(u64),
     /// "next" sent (when, and how often).
     Starting(u64, u32),
     /// The trial runs since then; the next check is due then.
@@ -252,12 +260,17 @@ impl EmulatedSession {
                         self.abort(format!("resetting the scene for trial {k}: {e}"));
                         return;
                     }
-                    eprintln!("session: trial {} of {}: scene reset (seed {seed}), next", k + 1, self.settings.trials);
-                    self.send(KIND_NEXT, "");
-                    self.phase = Phase::Starting(now_ns, 1);
+                    eprintln!("session: trial {} of {}: scene reset (seed {seed})", k + 1, self.settings.trials);
+                    self.phase = Phase::Settling(now_ns);
                 }
                 (true, Some(_)) => {}
             },
+            Phase::Settling(reset_ns) => {
+                if now_ns - reset_ns >= RESET_TO_NEXT_NS {
+                    self.send(KIND_NEXT, "");
+                    self.phase = Phase::Starting(now_ns, 1);
+                }
+            }
             Phase::Starting(sent_ns, tries) => {
                 if self.latest.as_ref().is_some_and(|s| s.source == SOURCE_POLICY) {
                     self.phase = Phase::Running { since_ns: now_ns, next_check_ns: now_ns + CHECK_EVERY_NS };

@@ -1,0 +1,92 @@
+//! Compares what the robot process saw at the start of each trial of an emulated
+//! evaluation (its `[recording] dataset`: the first frame of each episode) with what the
+//! twin shows at the same reset (`eval_seed(seed, task, k)`, arms at home): each camera's
+//! image (mean absolute difference, 0..255), the joint state, and the first chunk a
+//! built-in checkpoint answers to each, also with the images and the state swapped, to
+//! tell an image difference from a state difference. For explaining why an emulated
+//! session's trials end otherwise than `embodirsi eval`'s.
+//!
+//! `cargo run -p rsi --example emulated_vs_twin -- CKPT DATASET SCENE TASK [eval seed] [image size]`
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use learner::model::BuiltinPolicy;
+use policy_bridge::{Image, Observation, Policy};
+use sim_twin::render::{Camera, Renderer};
+use sim_twin::{ArmKind, Scene, Station, Twin};
+
+fn chunk_gap(a: &[[f32; 14]], b: &[[f32; 14]]) -> f32 {
+    a.iter().zip(b).flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| (p - q).abs())).fold(0.0, f32::max)
+}
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    if args.len() < 5 {
+        bail!("usage: emulated_vs_twin CKPT DATASET SCENE TASK [eval seed] [image size]");
+    }
+    let mut policy = BuiltinPolicy::load(&PathBuf::from(&args[1]))?;
+    let ds = record::lerobot::Dataset::open(&PathBuf::from(&args[2]))?;
+    let scene = Scene::load(&args[3])?;
+    let task = scene.spec.tasks.iter().find(|t| t.id == args[4]).context("no such task")?.clone();
+    let seed: u64 = args.get(5).map(|s| s.parse()).transpose()?.unwrap_or(0);
+    let size: usize = args.get(6).map(|s| s.parse()).transpose()?.unwrap_or(96);
+    let station = Station::new(ArmKind::Piper)?;
+    let names: Vec<String> = ds.cameras().into_iter().map(|(n, _, _)| n).collect();
+    println!(
+        "trial  image diff per camera (0..255)  state diff (rad)  first chunk: robot vs twin, twin images + robot state, robot images + twin state"
+    );
+    for (k, episode) in ds.episodes.iter().enumerate() {
+        let frames = ds.read_episode(episode.index)?;
+        let first = frames.first().context("an empty episode")?;
+        let twin =
+            Twin::new(scene.clone(), station.clone(), sim_twin::reset_sampler::eval_seed(seed, &task.id, k as u64))?;
+        let renderer = Renderer::new(&twin);
+        let cams = Camera::default_rig(size, size);
+        let home = twin.measured_state().position;
+        let mut in_twin = rsi::cameras::observation(&twin, &renderer, &cams, &home, &task.instruction, 0)?;
+        in_twin.advantage = Some(true);
+        let robot_images: Vec<(String, Image)> = names
+            .iter()
+            .zip(&first.images)
+            .map(|(n, i)| (n.clone(), Image { height: i.height, width: i.width, rgb: i.rgb.clone() }))
+            .collect();
+        let on_robot = Observation {
+            state: first.state,
+            images: robot_images.clone(),
+            prompt: task.instruction.clone(),
+            advantage: Some(true),
+            episode: 0,
+            step: 0,
+            timestamp_ns: 0,
+        };
+        let diffs: Vec<String> = in_twin
+            .images
+            .iter()
+            .map(|(name, t)| {
+                let Some((_, r)) = robot_images.iter().find(|(n, _)| n == name) else { return "-".to_string() };
+                if r.rgb.len() != t.rgb.len() {
+                    return format!("{}x{} vs {}x{}", r.width, r.height, t.width, t.height);
+                }
+                let d = r.rgb.iter().zip(&t.rgb).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>();
+                format!("{:.1}", d / t.rgb.len() as f64)
+            })
+            .collect();
+        let state_gap = first.state.iter().zip(&in_twin.state).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        let infer = |p: &mut BuiltinPolicy, o: &Observation| p.infer(&o.view()).map_err(anyhow::Error::msg);
+        let twin_chunk = infer(&mut policy, &in_twin)?;
+        let robot_chunk = infer(&mut policy, &on_robot)?;
+        let twin_images_robot_state = infer(&mut policy, &Observation { state: first.state, ..in_twin.clone() })?;
+        let robot_images_twin_state = infer(&mut policy, &Observation { state: in_twin.state, ..on_robot.clone() })?;
+        println!(
+            "{k:5}  {:30}  {state_gap:16.4}  {:.4} {:.4} {:.4}  ({} frames, success {:?})",
+            diffs.join(" "),
+            chunk_gap(&robot_chunk, &twin_chunk),
+            chunk_gap(&twin_images_robot_state, &twin_chunk),
+            chunk_gap(&robot_images_twin_state, &twin_chunk),
+            frames.len(),
+            episode.meta.success,
+        );
+    }
+    Ok(())
+}
