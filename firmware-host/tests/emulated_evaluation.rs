@@ -230,7 +230,7 @@ fn an_emulated_evaluation_scores_the_trials_that_embodirsi_eval_scores() {
     ds.validate().unwrap();
     assert_eq!(ds.episodes.len(), TRIALS, "one evaluation episode per trial");
     let station = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap();
-    let head = sim_twin::render::Camera::default_rig(IMAGE, IMAGE)[0].clone();
+    let head = sim_twin::render::Camera::default_rig(IMAGE, IMAGE)[0];
     for (k, e) in ds.episodes.iter().enumerate() {
         assert_eq!(e.meta.success, Some(outcome(&emulated[k])), "episode {k} is marked as its trial");
         let first = ds.read_episode(e.index).unwrap().swap_remove(0);
