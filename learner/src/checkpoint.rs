@@ -197,9 +197,46 @@ impl PolicyConfig {
                 2 * patch
             );
         }
+        // Sizes the network is built from, bounded before anything is allocated: a
+        // policy.json is a file anyone may hand over.
+        let s = &self.shape;
+        let sizes = [
+            ("shape.image_size", s.image_size, MAX_IMAGE_SIDE),
+            ("shape.cameras", s.cameras, MAX_CAMERAS),
+            ("shape.keypoints", s.keypoints, MAX_WIDTH),
+            ("shape.hidden", s.hidden, MAX_WIDTH),
+            ("shape.tasks", s.tasks, MAX_TASKS),
+            ("shape.horizon", s.horizon, control::MAX_CHUNK_LEN),
+            ("value_horizon", self.value_horizon, 100_000),
+        ];
+        for (name, value, most) in sizes {
+            if value > most {
+                bail!("{}: {name} = {value}: at most {most}", at.display());
+            }
+        }
+        if s.keypoints == 0 || s.hidden == 0 || s.cameras == 0 {
+            bail!("{}: shape.keypoints, shape.hidden and shape.cameras must be > 0", at.display());
+        }
+        if !(1..=1000).contains(&self.fps) {
+            bail!("{}: fps = {}: expected 1..=1000 Hz", at.display(), self.fps);
+        }
+        for (name, n) in [("state_norm", &self.state_norm), ("action_norm", &self.action_norm)] {
+            if n.mean.iter().any(|m| !m.is_finite()) || n.std.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
+                bail!("{}: {name}: means must be finite and standard deviations finite and > 0", at.display());
+            }
+        }
         Ok(())
     }
 }
+
+/// Largest input image side a checkpoint may ask for, px.
+pub const MAX_IMAGE_SIDE: usize = 1024;
+/// Most cameras a checkpoint may stack.
+pub const MAX_CAMERAS: usize = 16;
+/// Most keypoints or head width.
+pub const MAX_WIDTH: usize = 16_384;
+/// Most tasks in a checkpoint's vocabulary.
+pub const MAX_TASKS: usize = 100_000;
 
 /// Serde default of [`PolicyConfig::gripper_weight`] for checkpoints written before it.
 fn unit_weight() -> f32 {

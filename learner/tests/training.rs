@@ -291,6 +291,31 @@ fn a_checkpoint_for_another_action_dimension_is_refused() {
     let e = BuiltinPolicy::load(&ckpt).err().expect("a 7-dimensional checkpoint must be refused");
     let msg = format!("{e:#}");
     assert!(msg.contains("action dimension is 7") && msg.contains("14"), "{msg}");
+    // Sizes and numbers a hostile policy.json could hold are refused before the network
+    // is built (an image side of 400000 px once aborted on an 80 GB allocation).
+    for (field, value, named) in [
+        (["shape", "image_size"], serde_json::json!(400_000), "shape.image_size = 400000"),
+        (["shape", "hidden"], serde_json::json!(1u64 << 40), "shape.hidden"),
+        (["shape", "horizon"], serde_json::json!(10_000), "shape.horizon"),
+        (["fps", ""], serde_json::json!(0), "fps = 0"),
+    ] {
+        let mut bad = json.clone();
+        bad["shape"]["action_dim"] = 14.into();
+        if field[1].is_empty() {
+            bad[field[0]] = value;
+        } else {
+            bad[field[0]][field[1]] = value;
+        }
+        std::fs::write(&path, bad.to_string()).unwrap();
+        let e = BuiltinPolicy::load(&ckpt).err().expect("refused");
+        assert!(format!("{e:#}").contains(named), "{field:?}: {e:#}");
+    }
+    let mut zero_std = json.clone();
+    zero_std["shape"]["action_dim"] = 14.into();
+    zero_std["state_norm"]["std"][3] = 0.0.into();
+    std::fs::write(&path, zero_std.to_string()).unwrap();
+    let e = BuiltinPolicy::load(&ckpt).err().expect("refused");
+    assert!(format!("{e:#}").contains("state_norm"), "{e:#}");
     // Not a checkpoint at all: named as such.
     let e = BuiltinPolicy::load(dir.path()).err().unwrap();
     assert!(format!("{e:#}").contains("is not a checkpoint"), "{e:#}");
