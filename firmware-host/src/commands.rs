@@ -87,6 +87,7 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
             let mut requester =
                 policy_bridge::runner::ChunkRequester::start(transport, settings.chunk_step_ns as f64 * 1e-9);
             requester.margin_steps = config.policy.replan_steps;
+            requester.ask_every = config.policy.ask_every_steps;
             Some(session::PolicySource { requester, prompt: config.policy.prompt.clone() })
         }
         None => None,

@@ -155,13 +155,24 @@ pub struct PolicySection {
     /// Ask for the next chunk this many policy steps before the current one runs out,
     /// beyond the measured round trip (25 re-plans every half chunk of 50).
     pub replan_steps: u64,
+    /// Ask at fixed steps instead, every this many policy steps (as `embodirsi eval
+    /// --replan-steps N` and openpi's ALOHA runtime ask); a reply is used from the step it
+    /// arrives. Unset: ask by `replan_steps` and the round trip.
+    pub ask_every_steps: Option<u64>,
     /// Instruction sent with each observation.
     pub prompt: String,
 }
 
 impl Default for PolicySection {
     fn default() -> Self {
-        PolicySection { spec: None, api_key_file: None, timeout_s: 5.0, replan_steps: 25, prompt: String::new() }
+        PolicySection {
+            spec: None,
+            api_key_file: None,
+            timeout_s: 5.0,
+            replan_steps: 25,
+            ask_every_steps: None,
+            prompt: String::new(),
+        }
     }
 }
 
@@ -437,6 +448,11 @@ impl RunConfig {
         within("policy.timeout_s", self.policy.timeout_s, 1e-3, 600.0, "a time in [0.001, 600] s")?;
         policy_bridge::openpi::api_key(self.policy.api_key_file.as_deref())
             .map_err(|e| format!("policy.api_key_file: {e}"))?;
+        if let Some(n) = self.policy.ask_every_steps
+            && !(1..=control::MAX_CHUNK_LEN as u64).contains(&n)
+        {
+            return Err(format!("policy.ask_every_steps = {n}: expected 1..={} steps", control::MAX_CHUNK_LEN));
+        }
         if self.policy.replan_steps as usize > control::MAX_CHUNK_LEN {
             return Err(format!(
                 "policy.replan_steps = {}: expected at most a chunk ({} steps)",
@@ -574,6 +590,7 @@ mod tests {
             ("[policy]\ntimeout_s = nan\n", "policy.timeout_s"),
             ("[policy]\ntimeout_s = inf\n", "policy.timeout_s"),
             ("[policy]\nreplan_steps = 80\n", "policy.replan_steps"),
+            ("[policy]\nask_every_steps = 0\n", "policy.ask_every_steps"),
             ("[rt]\nspin_us = -5\n", "rt.spin_us"),
             ("[lcm]\nstate_hz = nan\n", "lcm.state_hz"),
             ("[operator]\nleader_takeover_rad = inf\n", "operator.leader_takeover_rad"),

@@ -25,7 +25,8 @@ const TRIALS: usize = 4;
 const IMAGE: usize = 96;
 /// Trial length, s (this checkpoint's successes take 6 to 9 s).
 const MAX_SECONDS: f64 = 12.0;
-/// Both ask the policy every 25 of its 50 steps (openpi's ALOHA runtime does).
+/// Both ask the policy at steps 0, 25, 50, ... (openpi's ALOHA runtime does; the robot
+/// process with `[policy] ask_every_steps`).
 const REPLAN: u64 = 25;
 
 fn embodirsi(exe: &Path, args: &[&str], d: &Path) {
@@ -156,7 +157,7 @@ fn an_emulated_evaluation_scores_the_trials_that_embodirsi_eval_scores() {
         d.join("run.toml"),
         format!(
             "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n{SHARED_CPU_DRIVER}[loop]\nmode = \"evaluation\"\n\
-             [run]\nseconds = 300\n[policy]\nspec = \"{url}\"\nprompt = {instruction:?}\nreplan_steps = {REPLAN}\n\
+             [run]\nseconds = 300\n[policy]\nspec = \"{url}\"\nprompt = {instruction:?}\nask_every_steps = {REPLAN}\n\
              [cameras]\nrig = {rig:?}\npolicy_image_size = {IMAGE}\n{lcm}\
              [evaluation]\nreport = {:?}\nscene = \"s1_office\"\ntask = \"{TASK}\"\nstart_pose = {:?}\n\
              [recording]\ndataset = {:?}\ntask = {instruction:?}\n",

@@ -86,6 +86,12 @@ pub struct ChunkRequester {
     step_s: f64,
     /// Extra policy steps of slack beyond the measured round trip.
     pub margin_steps: u64,
+    /// Ask at fixed steps instead: every this many policy steps from the start (as
+    /// `embodirsi eval --replan-steps N` and openpi's ALOHA runtime ask), whatever the
+    /// round trip; a reply is used from the step it arrives.
+    pub ask_every: Option<u64>,
+    /// With `ask_every`: the step the next observation is due at.
+    next_ask: u64,
     stats: RequesterStats,
 }
 
@@ -115,6 +121,8 @@ impl ChunkRequester {
             stale_in_flight: false,
             step_s,
             margin_steps: 5,
+            ask_every: None,
+            next_ask: 0,
             stats: RequesterStats::default(),
         }
     }
@@ -125,10 +133,14 @@ impl ChunkRequester {
     }
 
     /// True when an observation should be taken now, at policy step `step`: nothing is
-    /// in flight and the covered steps ahead are down to the round trip plus the margin.
+    /// in flight and the covered steps ahead are down to the round trip plus the margin
+    /// (or, with [`Self::ask_every`], the step is a due one).
     pub fn wants_observation(&self, step: u64) -> bool {
         if self.in_flight || self.worker.is_none() {
             return false;
+        }
+        if self.ask_every.is_some() {
+            return step >= self.next_ask;
         }
         let latency_steps = (self.stats.round_trip_ms * 1e-3 / self.step_s).ceil() as u64;
         match self.covered_until {
@@ -142,12 +154,17 @@ impl ChunkRequester {
     /// wanted at once, and drops the reply still in flight (its steps are the old count).
     pub fn restart(&mut self) {
         self.covered_until = None;
+        self.next_ask = 0;
         self.stale_in_flight = self.in_flight;
     }
 
     /// Sends an observation (call when [`Self::wants_observation`]).
     pub fn send(&mut self, obs: Observation) {
+        let due = self.ask_every.map(|n| obs.step + n.max(1));
         if self.requests.try_send(obs).is_ok() {
+            if let Some(due) = due {
+                self.next_ask = due;
+            }
             self.in_flight = true;
             self.stats.requests += 1;
         }
@@ -231,6 +248,25 @@ mod tests {
             std::thread::sleep(Duration::from_millis(2));
         }
         None
+    }
+
+    /// Asked at fixed steps, the requester wants observations at 0, N, 2N, ... whatever
+    /// the round trip.
+    #[test]
+    fn a_fixed_schedule_asks_every_n_steps() {
+        let mut r = ChunkRequester::start(Box::new(Echo(Duration::from_millis(1))), 0.02);
+        r.ask_every = Some(25);
+        let mut asked = Vec::new();
+        for step in 0..80 {
+            if r.wants_observation(step) {
+                r.send(obs(step));
+                asked.push(step);
+                wait_reply(&mut r, step).unwrap().unwrap();
+            }
+        }
+        assert_eq!(asked, [0, 25, 50, 75]);
+        r.restart();
+        assert!(r.wants_observation(0));
     }
 
     /// A second trial's steps count from 0 again: after `restart` the requester asks at
