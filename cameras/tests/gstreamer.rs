@@ -2,6 +2,8 @@
 //! timestamps and sequence numbers, JPEG frames kept as sent, and the errors a camera
 //! that is missing, offers another size, or stops gives.
 
+#![cfg(feature = "gstreamer")]
+
 use std::path::Path;
 use std::time::Duration;
 
@@ -67,7 +69,7 @@ fn frames_arrive_in_order_stamped_on_the_monotonic_clock() {
 fn mjpeg_frames_are_kept_as_sent_and_decode_to_the_rigs_size() {
     let caps = "video/x-raw,width=320,height=240,framerate=30/1 ! jpegenc";
     let rig = rig(&format!("{}\nformat = \"jpeg\"", test_pipeline(caps, "")), 320, 240);
-    let camera = GstCamera::open(0, &rig.cameras[0], Duration::from_secs(5), None).unwrap();
+    let camera = GstCamera::open(0, &rig.cameras[0], Duration::from_secs(5), None, false).unwrap();
     let frame = camera.slot().latest().unwrap();
     assert_eq!(frame.format, PixelFormat::Jpeg);
     assert_eq!(&frame.data[..2], [0xFF, 0xD8], "a JPEG starts with SOI");
@@ -175,4 +177,39 @@ fn an_emulated_camera_is_captured_from_the_emulators_stream_like_any_other() {
     drop(pusher.1.join().unwrap());
     assert!(!cameras::emulated::port_file(&dir, "cam_high").exists(), "the port file goes with the server");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// An RGB camera opened with a JPEG log also delivers its frames as JPEG (encoded in the
+/// pipeline) into a log slot, frame for frame with its RGB ones; without the log it has
+/// none, and a JPEG camera's log slot is its own.
+#[test]
+fn an_rgb_camera_logs_its_frames_as_jpeg_encoded_in_the_pipeline() {
+    let caps = "video/x-raw,format=RGB,width=160,height=120,framerate=30/1";
+    let rgb = rig(&test_pipeline(caps, ""), 160, 120);
+    let set = CameraSet::open_with_log(&rgb, Duration::from_secs(5), None, true).unwrap();
+    std::thread::sleep(Duration::from_millis(400));
+    let log = set.log_slots[0].as_ref().expect("an RGB camera with a JPEG log");
+    let jpeg = log.latest().expect("log frames arrive");
+    assert_eq!((jpeg.format, jpeg.width, jpeg.height), (PixelFormat::Jpeg, 160, 120));
+    let decoded = cameras::decode::decode_jpeg(&jpeg.data, 160, 120).unwrap();
+    assert_eq!(decoded.rgb.len(), 160 * 120 * 3);
+    let rgb_frame = set.slots[0].latest().unwrap();
+    assert_eq!(rgb_frame.format, PixelFormat::Rgb8);
+    assert!(jpeg.seq.abs_diff(rgb_frame.seq) <= 2, "log {} frames {}", jpeg.seq, rgb_frame.seq);
+    // The two branches see the same picture (the ball): JPEG loses little of it.
+    let f = set.slots[0].latest().unwrap();
+    let j = log.latest().unwrap();
+    if f.seq == j.seq {
+        let d = cameras::decode::decode_jpeg(&j.data, 160, 120).unwrap();
+        let diff = d.rgb.iter().zip(f.data.iter()).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+            / d.rgb.len() as f64;
+        assert!(diff < 8.0, "JPEG of the same frame differs by {diff}");
+    }
+    drop(set);
+    let plain = CameraSet::open(&rgb, Duration::from_secs(5), None).unwrap();
+    assert!(plain.log_slots[0].is_none());
+    let jpeg_caps = "video/x-raw,width=160,height=120,framerate=30/1 ! jpegenc";
+    let jpeg_rig = rig(&format!("{}\nformat = \"jpeg\"", test_pipeline(jpeg_caps, "")), 160, 120);
+    let own = CameraSet::open_with_log(&jpeg_rig, Duration::from_secs(5), None, true).unwrap();
+    assert!(std::sync::Arc::ptr_eq(own.log_slots[0].as_ref().unwrap(), &own.slots[0]));
 }

@@ -64,9 +64,14 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
             let wait = std::time::Duration::from_secs_f64(config.cameras.first_frame_timeout_s);
             eprintln!("opening {} cameras from {} ...", rig.cameras.len(), path.display());
             let emulated = (config.bus.transport == Transport::Emulated).then_some(config.bus.emulated_dir.as_path());
-            let opened =
-                firmware_host::vision::RobotCameras::open(rig, config.cameras.policy_image_size, wait, emulated)
-                    .with_context(|| format!("[cameras] rig = {}", path.display()))?;
+            let opened = firmware_host::vision::RobotCameras::open(
+                rig,
+                config.cameras.policy_image_size,
+                wait,
+                emulated,
+                config.recording.mcap.is_some(),
+            )
+            .with_context(|| format!("[cameras] rig = {}", path.display()))?;
             Some(opened)
         }
         None => None,

@@ -22,6 +22,9 @@ pub const MAX_LISTED_FAULTS: usize = 100;
 pub struct RobotCameras {
     rig: Rig,
     slots: Vec<Arc<FrameSlot>>,
+    /// Where the log follows each camera: its JPEG frames (the camera's own, or an RGB
+    /// camera's encoded branch), else its frames as they come.
+    log_slots: Vec<Arc<FrameSlot>>,
     decoders: Vec<FrameDecoder>,
     policy_size: usize,
     _capture: Option<CameraSet>,
@@ -63,15 +66,21 @@ impl RobotCameras {
     /// within `first_frame`. `policy_size` is the side of the square images the policy
     /// gets (openpi: 224).
     /// Emulated cameras are found through `emulated_dir` (the emulated bus's folder).
+    /// With `jpeg_log` (a run that logs to MCAP), RGB cameras also encode their frames
+    /// to JPEG in their pipelines, for [`Self::follower`].
     pub fn open(
         rig: Rig,
         policy_size: usize,
         first_frame: Duration,
         emulated_dir: Option<&std::path::Path>,
+        jpeg_log: bool,
     ) -> Result<RobotCameras, CameraError> {
-        let set = CameraSet::open(&rig, first_frame, emulated_dir)?;
+        let set = CameraSet::open_with_log(&rig, first_frame, emulated_dir, jpeg_log)?;
         let slots = set.slots.clone();
-        Ok(RobotCameras::assemble(rig, slots, policy_size, Some(set)))
+        let log_slots = set.log_slots.iter().zip(&slots).map(|(l, s)| l.clone().unwrap_or_else(|| s.clone())).collect();
+        let mut cameras = RobotCameras::assemble(rig, slots, policy_size, Some(set));
+        cameras.log_slots = log_slots;
+        Ok(cameras)
     }
 
     /// Cameras whose frames arrive in `slots` from elsewhere (in the rig's order).
@@ -81,7 +90,16 @@ impl RobotCameras {
 
     fn assemble(rig: Rig, slots: Vec<Arc<FrameSlot>>, policy_size: usize, set: Option<CameraSet>) -> RobotCameras {
         let decoders = rig.cameras.iter().map(|c| FrameDecoder::new(&c.name)).collect();
-        RobotCameras { rig, slots, decoders, policy_size, _capture: set, fault: None, stats: CameraStats::default() }
+        RobotCameras {
+            rig,
+            log_slots: slots.clone(),
+            slots,
+            decoders,
+            policy_size,
+            _capture: set,
+            fault: None,
+            stats: CameraStats::default(),
+        }
     }
 
     /// The rig.
@@ -171,9 +189,10 @@ impl RobotCameras {
         Ok((images, used))
     }
 
-    /// A follower of every camera's new frames (for the MCAP log).
+    /// A follower of every camera's new frames for the MCAP log (as JPEG where the
+    /// camera sends JPEG or was opened with a JPEG log).
     pub fn follower(&self) -> FrameFollower {
-        FrameFollower { slots: self.slots.clone(), last: vec![None; self.slots.len()] }
+        FrameFollower { slots: self.log_slots.clone(), last: vec![None; self.log_slots.len()] }
     }
 
     /// What the cameras did.

@@ -20,8 +20,9 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 const CAMERAS: [&str; 3] = ["cam_high", "cam_left_wrist", "cam_right_wrist"];
 
-/// A rig of three live test sources, 320 x 240 JPEG at 15 Hz; `cam_left_wrist` ends
-/// after `left_frames` frames when given.
+/// A rig of three live test sources at 320 x 240 and 15 Hz: two sending JPEG (as a UVC
+/// camera sends MJPEG), `cam_right_wrist` RGB (as a YUYV camera arrives, converted);
+/// `cam_left_wrist` ends after `left_frames` frames when given.
 fn rig(d: &Path, left_frames: Option<u32>) -> PathBuf {
     let mut text = String::new();
     for (i, name) in CAMERAS.iter().enumerate() {
@@ -29,10 +30,12 @@ fn rig(d: &Path, left_frames: Option<u32>) -> PathBuf {
             (1, Some(n)) => format!(" num-buffers={n}"),
             _ => String::new(),
         };
+        let (encode, format) =
+            if i == 2 { ("videoconvert ! video/x-raw,format=RGB", "rgb") } else { ("jpegenc", "jpeg") };
         text += &format!(
             "[[camera]]\nname = \"{name}\"\nwidth = 320\nheight = 240\nfps = 15\n\
-             pipeline = \"videotestsrc is-live=true pattern=ball{limit} ! video/x-raw,width=320,height=240,framerate=15/1 ! jpegenc\"\n\
-             format = \"jpeg\"\nstale_after_ms = 300\nfov_y_deg = 60\n\
+             pipeline = \"videotestsrc is-live=true pattern=ball{limit} ! video/x-raw,width=320,height=240,framerate=15/1 ! {encode}\"\n\
+             format = \"{format}\"\nstale_after_ms = 300\nfov_y_deg = 60\n\
              mount = {{ world = {{ eye = [0.0, 0.0, 0.6], look_at = [0.4, 0.0, 0.0] }} }}\n\n"
         );
     }
@@ -170,14 +173,16 @@ fn the_policy_gets_every_cameras_image_and_the_dataset_holds_the_frames() {
     let data = d.join("dataset/data/chunk-000/file-000.parquet");
     let check = "import sys, io, pyarrow.parquet as pq\nfrom PIL import Image\n\
                  t = pq.read_table(sys.argv[1]).to_pydict()\n\
-                 for cam in ('cam_high', 'cam_left_wrist', 'cam_right_wrist'):\n\
+                 for cam, kind in (('cam_high', 'JPEG'), ('cam_left_wrist', 'JPEG'), ('cam_right_wrist', 'PNG')):\n\
                  \x20   im = Image.open(io.BytesIO(t['observation.images.' + cam][0]['bytes']))\n\
-                 \x20   assert (im.format, im.size) == ('JPEG', (320, 240)), (cam, im.format, im.size)\n\
+                 \x20   assert (im.format, im.size) == (kind, (320, 240)), (cam, im.format, im.size)\n\
                  assert len(t['observation.camera_frame_seq'][0]) == 3 and len(t['observation.camera_frame_age_ms'][0]) == 3\n\
                  print('ok', len(t['observation.state']))\n";
     let out = Command::new(testkit::python::data_python()).args(["-c", check]).arg(&data).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    // The MCAP log holds every camera's frames as foxglove.CompressedImage.
+    // The MCAP log holds every camera's frames as foxglove.CompressedImage: the JPEG
+    // cameras' own, the RGB camera's encoded in its pipeline.
+    assert_eq!(r["camera_frames_not_logged"], 0, "{r}");
     let check = "import sys, json, base64, collections\nfrom mcap.reader import make_reader\n\
                  n = collections.Counter()\n\
                  for schema, channel, message in make_reader(open(sys.argv[1], 'rb')).iter_messages():\n\

@@ -5,7 +5,10 @@
 //! MJPEG frames are kept as the camera encoded them (decoded only where RGB is needed:
 //! the policy's input), YUYV is converted to RGB in the pipeline. The sink keeps at most
 //! two buffers and drops the oldest, so a slow reader never backs up the camera; the
-//! frames it drops show as gaps in the sequence numbers.
+//! frames it drops show as gaps in the sequence numbers. An RGB camera whose frames are
+//! also logged gets a second branch that encodes them to JPEG in the pipeline (GStreamer's
+//! `jpegenc` on its own queue thread) into a log slot: MCAP holds compressed images, and
+//! no thread of ours encodes.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -23,6 +26,8 @@ use crate::slot::FrameSlot;
 
 /// The sink's name in the pipeline.
 const SINK: &str = "embodirsi_sink";
+/// The JPEG log branch's sink (RGB cameras whose frames are logged).
+const LOG_SINK: &str = "embodirsi_log";
 /// Largest frame accepted from a source, bytes (a 4096 x 4096 RGB image).
 const MAX_FRAME_BYTES: usize = 4096 * 4096 * 3;
 
@@ -30,6 +35,8 @@ const MAX_FRAME_BYTES: usize = 4096 * 4096 * 3;
 pub struct GstCamera {
     pipeline: gst::Pipeline,
     slot: Arc<FrameSlot>,
+    /// The JPEG frames of an RGB camera, for logs.
+    log_slot: Option<Arc<FrameSlot>>,
     stop: Arc<AtomicBool>,
     watcher: Option<JoinHandle<()>>,
     device: bool,
@@ -38,12 +45,29 @@ pub struct GstCamera {
 /// The pipeline `gst-launch-1.0` would run for `spec` (the sink included), for logs and
 /// for a person reproducing a problem by hand.
 /// An emulated camera's stream is found through `emulated_dir` (see [`crate::emulated`]).
+/// With `jpeg_log`, an RGB camera's frames also go, JPEG-encoded, to a second sink.
 pub fn pipeline_description(
     spec: &CameraSpec,
     emulated_dir: Option<&std::path::Path>,
+    jpeg_log: bool,
 ) -> Result<(String, PixelFormat), CameraError> {
     let (w, h, fps) = (spec.width, spec.height, spec.fps);
-    let sink = format!("appsink name={SINK}");
+    let rgb = !matches!(
+        &spec.source,
+        SourceSpec::Device { format: DeviceFormat::Mjpeg, .. }
+            | SourceSpec::Pipeline { format: PixelFormat::Jpeg, .. }
+            | SourceSpec::Emulated
+    );
+    let sink = if jpeg_log && rgb {
+        // Leaky queues: a slow encoder drops log frames, never the policy's.
+        format!(
+            "tee name=embodirsi_tee ! queue max-size-buffers=2 leaky=downstream ! appsink name={SINK} \
+             embodirsi_tee. ! queue max-size-buffers=2 leaky=downstream ! videoconvert ! jpegenc quality=85 \
+             ! appsink name={LOG_SINK}"
+        )
+    } else {
+        format!("appsink name={SINK}")
+    };
     match &spec.source {
         SourceSpec::Device { path, format } => {
             let device = path.display().to_string();
@@ -83,15 +107,18 @@ impl GstCamera {
     /// checking that it has the rig's format and size. On failure the error names the
     /// camera, what went wrong and, where the source says, what it offers. Emulated
     /// cameras are found through `emulated_dir`.
+    /// With `jpeg_log`, an RGB camera also fills [`Self::log_slot`] with its frames as
+    /// JPEG.
     pub fn open(
         index: usize,
         spec: &CameraSpec,
         first_frame: Duration,
         emulated_dir: Option<&std::path::Path>,
+        jpeg_log: bool,
     ) -> Result<GstCamera, CameraError> {
         let fail = |message: String| CameraError::Open { camera: spec.name.clone(), message };
         gst::init().map_err(|e| fail(format!("GStreamer: {e}")))?;
-        let (description, format) = pipeline_description(spec, emulated_dir)?;
+        let (description, format) = pipeline_description(spec, emulated_dir, jpeg_log)?;
         let pipeline = gst::parse::launch(&description)
             .map_err(|e| fail(format!("pipeline `{description}`: {e}")))?
             .downcast::<gst::Pipeline>()
@@ -116,8 +143,21 @@ impl GstCamera {
         sink.set_property("sync", false);
         let slot = FrameSlot::new(&spec.name);
         sink.set_callbacks(frame_callbacks(index, spec, format, slot.clone(), &pipeline));
+        let log_slot = match pipeline.by_name(LOG_SINK).and_then(|e| e.downcast::<gst_app::AppSink>().ok()) {
+            Some(log) => {
+                log.set_caps(Some(&gst::Caps::builder("image/jpeg").build()));
+                log.set_max_buffers(2);
+                log.set_drop(true);
+                log.set_property("sync", false);
+                let log_slot = FrameSlot::new(&spec.name);
+                log.set_callbacks(frame_callbacks(index, spec, PixelFormat::Jpeg, log_slot.clone(), &pipeline));
+                Some(log_slot)
+            }
+            None => None,
+        };
         let device = matches!(spec.source, SourceSpec::Device { .. });
-        let camera = GstCamera { pipeline, slot, stop: Arc::new(AtomicBool::new(false)), watcher: None, device };
+        let stop = Arc::new(AtomicBool::new(false));
+        let camera = GstCamera { pipeline, slot, log_slot, stop, watcher: None, device };
         camera.start(spec, first_frame)
     }
 
@@ -160,6 +200,12 @@ impl GstCamera {
         &self.slot
     }
 
+    /// The slot its frames arrive in as JPEG, for logs, when it is an RGB camera opened
+    /// with a JPEG log.
+    pub fn log_slot(&self) -> Option<&Arc<FrameSlot>> {
+        self.log_slot.as_ref()
+    }
+
     fn startup_error(&self, bus: &gst::Bus) -> String {
         let message = pop_failure(bus, Duration::from_millis(500)).unwrap_or_else(|| "cannot start".into());
         format!("{message}{}", self.offered())
@@ -193,8 +239,10 @@ impl Drop for GstCamera {
         if let Some(w) = self.watcher.take() {
             let _ = w.join();
         }
-        if !self.slot.is_stopped() {
-            self.slot.stop(None);
+        for slot in std::iter::once(&self.slot).chain(&self.log_slot) {
+            if !slot.is_stopped() {
+                slot.stop(None);
+            }
         }
     }
 }

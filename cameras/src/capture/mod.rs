@@ -15,6 +15,9 @@ use crate::slot::FrameSlot;
 pub struct CameraSet {
     /// Each camera's newest frame, in the rig's order.
     pub slots: Vec<Arc<FrameSlot>>,
+    /// Each camera's newest frame as JPEG for logs: a JPEG camera's own slot, an RGB
+    /// camera's encoded branch when opened with a JPEG log (else none).
+    pub log_slots: Vec<Option<Arc<FrameSlot>>>,
     #[cfg(feature = "gstreamer")]
     _cameras: Vec<gst::GstCamera>,
 }
@@ -29,17 +32,37 @@ impl CameraSet {
         first_frame: Duration,
         emulated_dir: Option<&std::path::Path>,
     ) -> Result<CameraSet, CameraError> {
+        Self::open_with_log(rig, first_frame, emulated_dir, false)
+    }
+
+    /// As [`Self::open`]; with `jpeg_log`, RGB cameras also encode their frames to JPEG
+    /// (in the pipeline) for [`Self::log_slots`].
+    pub fn open_with_log(
+        rig: &Rig,
+        first_frame: Duration,
+        emulated_dir: Option<&std::path::Path>,
+        jpeg_log: bool,
+    ) -> Result<CameraSet, CameraError> {
         #[cfg(feature = "gstreamer")]
         {
             let mut cameras = Vec::with_capacity(rig.cameras.len());
             for (i, spec) in rig.cameras.iter().enumerate() {
-                cameras.push(gst::GstCamera::open(i, spec, first_frame, emulated_dir)?);
+                cameras.push(gst::GstCamera::open(i, spec, first_frame, emulated_dir, jpeg_log)?);
             }
-            Ok(CameraSet { slots: cameras.iter().map(|c| c.slot().clone()).collect(), _cameras: cameras })
+            let slots: Vec<_> = cameras.iter().map(|c| c.slot().clone()).collect();
+            let log_slots = cameras
+                .iter()
+                .zip(&slots)
+                .map(|(c, s)| match c.log_slot() {
+                    Some(log) => Some(log.clone()),
+                    None => s.latest().is_some_and(|f| f.format == crate::PixelFormat::Jpeg).then(|| s.clone()),
+                })
+                .collect();
+            Ok(CameraSet { slots, log_slots, _cameras: cameras })
         }
         #[cfg(not(feature = "gstreamer"))]
         {
-            let _ = (first_frame, emulated_dir);
+            let _ = (first_frame, emulated_dir, jpeg_log);
             Err(CameraError::Open {
                 camera: rig.cameras.first().map_or_else(String::new, |c| c.name.clone()),
                 message: "built without the `gstreamer` feature: no capture backend".into(),

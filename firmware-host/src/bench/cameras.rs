@@ -349,7 +349,7 @@ pub fn run(args: &CameraBenchArgs) -> Result<bool> {
         "with {} cameras at {}x{} {} Hz for {} s ...",
         args.cameras, args.width, args.height, args.fps, args.seconds
     );
-    let mut cams = RobotCameras::open(rig, args.policy_image_size, Duration::from_secs(10), None)?;
+    let mut cams = RobotCameras::open(rig, args.policy_image_size, Duration::from_secs(10), None, false)?;
     std::thread::sleep(Duration::from_millis(500));
     let stop_watch = Arc::new(AtomicBool::new(false));
     let watcher = watch_arrivals(&cams, stop_watch.clone());
