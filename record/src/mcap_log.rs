@@ -210,30 +210,77 @@ pub struct RecoverReport {
     pub input_complete: bool,
 }
 
-/// Salvages an MCAP file cut short (a killed recorder): copies every message of every
-/// complete chunk, in order, into a new, finished file.
-pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
-    let bytes = std::fs::read(input).map_err(|e| RecordError::io(input, e))?;
-    let options = mcap::read::Options::IgnoreEndMagic | mcap::read::Options::ValidateChunkCrcs;
-    let stream = mcap::MessageStream::new_with_options(&bytes, options)
-        .map_err(|e| RecordError::invalid(input, format!("not an MCAP file: {e}")))?;
-    let err = |e: mcap::McapError| RecordError::invalid(output, format!("MCAP: {e}"));
-    let mut writer = open_writer(output)?;
-    let mut messages = 0;
-    let mut input_complete = true;
-    for message in stream {
-        match message {
-            Ok(m) => {
-                writer.write(&m).map_err(err)?;
-                messages += 1;
-            }
-            // The first damaged record ends what can be trusted.
-            Err(_) => {
-                input_complete = false;
-                break;
-            }
+/// The MCAP magic every file starts with.
+const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+/// The length of `bytes` that holds whole top-level records: each record's length is
+/// checked against what is left before anything reads it (a length of u64::MAX once
+/// panicked inside the mcap crate), and the first that does not fit ends the file.
+fn whole_records(bytes: &[u8]) -> usize {
+    let mut at = MCAP_MAGIC.len();
+    while let Some(header) = bytes.get(at..at + 9) {
+        let len = u64::from_le_bytes(header[1..9].try_into().unwrap_or([0xff; 8]));
+        match usize::try_from(len).ok().and_then(|l| (at + 9).checked_add(l)) {
+            Some(end) if end <= bytes.len() => at = end,
+            _ => break,
         }
     }
+    // A finished file ends in the magic again, after its footer record.
+    if bytes.get(at..) == Some(&MCAP_MAGIC[..]) { bytes.len() } else { at }
+}
+
+/// Salvages an MCAP file cut short (a killed recorder): copies every message of every
+/// complete chunk, in order, into a new, finished file, written whole or not at all
+/// (a temporary file renamed over `output`, its folder synced). A file that is not MCAP
+/// (no magic), or whose first record is already damaged, is an error, not "0 messages".
+pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
+    let bytes = std::fs::read(input).map_err(|e| RecordError::io(input, e))?;
+    if !bytes.starts_with(MCAP_MAGIC) {
+        return Err(RecordError::invalid(input, "not an MCAP file (it does not start with the MCAP magic)"));
+    }
+    let whole = whole_records(&bytes);
+    let options = mcap::read::Options::IgnoreEndMagic | mcap::read::Options::ValidateChunkCrcs;
+    let stream = mcap::MessageStream::new_with_options(&bytes[..whole], options)
+        .map_err(|e| RecordError::invalid(input, format!("not an MCAP file: {e}")))?;
+    let tmp = output.with_extension("mcap.tmp");
+    let err = |e: mcap::McapError| RecordError::invalid(output, format!("MCAP: {e}"));
+    let mut writer = open_writer(&tmp)?;
+    let mut messages = 0;
+    let mut input_complete = whole == bytes.len();
+    // A chunk's own records are the mcap crate's to parse: should it panic on one,
+    // that record ends what can be trusted, as a damaged one does.
+    let copied = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| -> Result<bool> {
+        for message in stream {
+            match message {
+                Ok(m) => {
+                    writer.write(&m).map_err(err)?;
+                    messages += 1;
+                }
+                // The first damaged record ends what can be trusted.
+                Err(_) => return Ok(false),
+            }
+        }
+        Ok(true)
+    }));
+    match copied {
+        Ok(Ok(read_to_end)) => input_complete &= read_to_end,
+        Ok(Err(e)) => {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(e);
+        }
+        Err(_) => input_complete = false,
+    }
+    if messages == 0 && !input_complete {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(RecordError::invalid(input, "no readable message: the file is damaged from its first record on"));
+    }
     writer.finish().map_err(err)?;
+    drop(writer);
+    let sync = |p: &Path| File::open(p).and_then(|f| f.sync_all()).map_err(|e| RecordError::io(p, e));
+    sync(&tmp)?;
+    std::fs::rename(&tmp, output).map_err(|e| RecordError::io(output, e))?;
+    if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
+        sync(dir)?;
+    }
     Ok(RecoverReport { messages, input_complete })
 }

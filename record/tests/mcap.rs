@@ -132,3 +132,52 @@ fn the_official_reader_reads_back_every_message_we_wrote() {
     sequences.sort_unstable();
     assert_eq!(sequences, (0..14).collect::<Vec<_>>());
 }
+
+/// `recover` of hostile or damaged input: garbage and a file damaged from its first
+/// record are errors (not "0 messages"), a record claiming u64::MAX bytes ends what is
+/// salvaged instead of panicking, a finished file reads as complete, and the output is
+/// written whole (no temporary file left, nothing at `out` after an error).
+#[test]
+fn recover_refuses_garbage_bounds_record_lengths_and_writes_whole_files() {
+    use record::mcap_log::recover;
+    let dir = tempfile::tempdir().unwrap();
+    let (log_path, out) = (dir.path().join("log.mcap"), dir.path().join("out.mcap"));
+    let mut log = McapLog::create(&log_path).unwrap();
+    // Enough ticks for several chunks.
+    for k in 0..20_000 {
+        log.log_tick(&tick(k)).unwrap();
+    }
+    log.finish().unwrap();
+    let whole = std::fs::read(&log_path).unwrap();
+    let r = recover(&log_path, &out).unwrap();
+    assert_eq!((r.messages, r.input_complete), (20_000, true));
+
+    let garbage = dir.path().join("garbage.mcap");
+    std::fs::write(&garbage, (0..4096u32).map(|i| i.wrapping_mul(2654435761) as u8).collect::<Vec<_>>()).unwrap();
+    let _ = std::fs::remove_file(&out);
+    let e = recover(&garbage, &out).unwrap_err().to_string();
+    assert!(e.contains("not an MCAP file"), "{e}");
+    assert!(!out.exists());
+
+    // The magic, then a record that claims u64::MAX bytes.
+    let huge = dir.path().join("huge.mcap");
+    let mut bytes = whole[..8].to_vec();
+    bytes.push(0x01);
+    bytes.extend_from_slice(&u64::MAX.to_le_bytes());
+    bytes.extend_from_slice(&[0u8; 64]);
+    std::fs::write(&huge, &bytes).unwrap();
+    let e = recover(&huge, &out).unwrap_err().to_string();
+    assert!(e.contains("no readable message"), "{e}");
+    assert!(!out.exists());
+
+    // A good file whose tail is overwritten with a huge length: what came before is kept.
+    let cut = dir.path().join("cut.mcap");
+    let mut bytes = whole[..whole.len() / 2].to_vec();
+    bytes.push(0x06);
+    bytes.extend_from_slice(&u64::MAX.to_le_bytes());
+    std::fs::write(&cut, &bytes).unwrap();
+    let r = recover(&cut, &out).unwrap();
+    assert!(!r.input_complete && r.messages > 0 && r.messages < 20_000, "{r:?}");
+    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(names.iter().all(|n| !n.to_string_lossy().ends_with(".tmp")), "{names:?}");
+}

@@ -59,10 +59,13 @@ impl State {
             let f = File::open(tmp).map_err(|e| RecordError::io(tmp, e))?;
             f.sync_all().map_err(|e| RecordError::io(tmp, e))?;
             std::fs::rename(tmp, path).map_err(|e| RecordError::io(path, e))?;
+            // The rename is durable only once the folder's entry is.
+            super::parquet_io::sync_parent(path)?;
         }
         job.file.sync_all().map_err(|e| RecordError::io(&job.tmp, e))?;
         drop(job.file);
         std::fs::rename(&job.tmp, &job.path).map_err(|e| RecordError::io(&job.path, e))?;
+        super::parquet_io::sync_parent(&job.path)?;
         self.episodes.push(job.record);
         let written = (|| {
             write_episodes_file(&self.root, &self.episodes, &self.video_keys, self.info.fps)?;
