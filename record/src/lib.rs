@@ -8,6 +8,7 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod durable;
 pub mod episode;
 pub mod error;
 pub mod evaluation;

@@ -276,11 +276,8 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
     }
     writer.finish().map_err(err)?;
     drop(writer);
-    let sync = |p: &Path| File::open(p).and_then(|f| f.sync_all()).map_err(|e| RecordError::io(p, e));
-    sync(&tmp)?;
+    File::open(&tmp).and_then(|f| f.sync_all()).map_err(|e| RecordError::io(&tmp, e))?;
     std::fs::rename(&tmp, output).map_err(|e| RecordError::io(output, e))?;
-    if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
-        sync(dir)?;
-    }
+    crate::durable::sync_parent(output)?;
     Ok(RecoverReport { messages, input_complete })
 }

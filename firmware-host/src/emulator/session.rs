@@ -199,10 +199,10 @@ impl EmulatedSession {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let report = self.report();
         let path = dir.join("report.json");
-        write_whole(&path, serde_json::to_string_pretty(&report)?.as_bytes())
+        record::durable::write_atomic(&path, serde_json::to_string_pretty(&report)?.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
         let md = dir.join("report.md");
-        write_whole(&md, record::evaluation::markdown(&report).as_bytes())
+        record::durable::write_atomic(&md, record::evaluation::markdown(&report).as_bytes())
             .with_context(|| format!("writing {}", md.display()))?;
         Ok(Some(path))
     }
@@ -324,14 +324,6 @@ impl EmulatedSession {
         self.aborted = Some(why);
         self.phase = Phase::Done;
     }
-}
-
-/// Writes `path` whole or not at all (a temporary file renamed over it): the report is
-/// rewritten after every trial, and a reader never sees half of one.
-fn write_whole(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
 }
 
 impl Drop for EmulatedSession {

@@ -18,7 +18,7 @@ use crossbeam_channel::Sender;
 use super::info::Info;
 use super::meta_files::EpisodeRecord;
 use super::meta_files::{write_episodes_file, write_stats_file, write_tasks_file};
-use super::parquet_io::write_atomic;
+use crate::durable::write_atomic;
 use crate::error::{RecordError, Result};
 
 /// One finished episode, its data file complete but not yet synced.
@@ -60,12 +60,12 @@ impl State {
             f.sync_all().map_err(|e| RecordError::io(tmp, e))?;
             std::fs::rename(tmp, path).map_err(|e| RecordError::io(path, e))?;
             // The rename is durable only once the folder's entry is.
-            super::parquet_io::sync_parent(path)?;
+            crate::durable::sync_parent(path)?;
         }
         job.file.sync_all().map_err(|e| RecordError::io(&job.tmp, e))?;
         drop(job.file);
         std::fs::rename(&job.tmp, &job.path).map_err(|e| RecordError::io(&job.path, e))?;
-        super::parquet_io::sync_parent(&job.path)?;
+        crate::durable::sync_parent(&job.path)?;
         self.episodes.push(job.record);
         let written = (|| {
             write_episodes_file(&self.root, &self.episodes, &self.video_keys, self.info.fps)?;

@@ -137,5 +137,5 @@ pub fn copy_with_advantage(ds: &Dataset, labels: &[Vec<bool>], out: &Path) -> Re
     let text = serde_json::to_string_pretty(&info).map_err(|e| RecordError::invalid(&info_path, e.to_string()))?;
     std::fs::write(&info_path, text).map_err(|e| RecordError::io(&info_path, e))?;
     std::fs::rename(&partial, out).map_err(|e| RecordError::io(out, e))?;
-    super::parquet_io::sync_parent(out)
+    crate::durable::sync_parent(out)
 }

@@ -10,8 +10,9 @@ use arrow_array::{ArrayRef, Int64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema};
 use serde_json::json;
 
-use super::parquet_io::{list_of, parquet_bytes, write_atomic};
+use super::parquet_io::{list_of, parquet_bytes};
 use super::stats::Stat;
+use crate::durable::write_atomic;
 use crate::episode::EpisodeMeta;
 use crate::error::{RecordError, Result};
 

@@ -19,7 +19,7 @@ use super::encoder::EncoderPool;
 use super::info::Info;
 use super::joint_names;
 use super::meta_files::EpisodeRecord;
-use super::parquet_io::write_atomic;
+use crate::durable::write_atomic;
 use crate::error::{RecordError, Result};
 
 /// What a new dataset holds.
