@@ -75,6 +75,24 @@ impl WaypointScript {
         ActionChunk::from_slice(start_step, &targets).unwrap_or_else(|_| unreachable!("50 targets fit a chunk"))
     }
 
+    /// The chunk to send after a record at `policy_step`, when one is due: from the
+    /// next step, every 25 steps, asked 5 steps before the last runs out (`next` keeps
+    /// the step the next one is due at; 0 at the start).
+    pub fn next_chunk(
+        &self,
+        policy_step: u64,
+        next: &mut u64,
+        step_s: f64,
+        start: &JointVector,
+    ) -> Option<ActionChunk> {
+        if policy_step + 5 < *next {
+            return None;
+        }
+        let from = policy_step + 1;
+        *next = from + 25;
+        Some(self.chunk(from, step_s, start))
+    }
+
     /// The last waypoint's position.
     pub fn goal(&self) -> Option<JointVector> {
         self.waypoints.last().map(|w| JointVector(w.position))

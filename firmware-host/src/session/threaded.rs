@@ -98,11 +98,9 @@ impl SessionWorker<'_, '_, '_> {
             }
         } else if !self.script.waypoints.is_empty()
             && r.source == Source::Policy
-            && r.policy_step + 5 >= self.next_chunk_step
+            && let Some(c) = self.script.next_chunk(r.policy_step, &mut self.next_chunk_step, self.step_s, &self.start)
         {
-            let from = r.policy_step + 1;
-            let _ = self.client.policy_chunks.enqueue(self.script.chunk(from, self.step_s, &self.start));
-            self.next_chunk_step = from + 25;
+            let _ = self.client.policy_chunks.enqueue(c);
         }
         self.tally.record(&mut self.report, r, self.period_ns, self.script.goal());
     }

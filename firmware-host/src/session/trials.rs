@@ -127,11 +127,8 @@ impl TrialCycle {
             let to = Waypoint { at_s: self.move_s, position: self.start_pose.0 };
             (WaypointScript { waypoints: vec![to] }, r.state.position)
         });
-        // As the waypoint script is fed: a chunk from the next step every 25 steps.
-        if r.policy_step + 5 >= self.next_chunk_step {
-            let first = r.policy_step + 1;
-            let _ = client.policy_chunks.enqueue(script.chunk(first, self.step_s, from));
-            self.next_chunk_step = first + 25;
+        if let Some(c) = script.next_chunk(r.policy_step, &mut self.next_chunk_step, self.step_s, from) {
+            let _ = client.policy_chunks.enqueue(c);
         }
         let elapsed_s = r.policy_step as f64 * self.step_s;
         let error = self.start_pose.max_abs_diff(&r.state.position);
