@@ -66,11 +66,12 @@ impl Default for SessionSettings {
 
 /// The robot process at rest at the start pose for this long says "ready", ns.
 const READY_FOR_NS: u64 = 300_000_000;
-/// Joint error to the start pose that counts as there, rad (the robot's own tolerance,
-/// `session::trials::AT_START_RAD`, plus the feedback's noise).
-const AT_START_RAD: f64 = 0.03;
-/// Joint speed that counts as at rest, rad/s.
-const REST_SPEED: f64 = 0.02;
+/// Joint error to the start pose that counts as there, rad: the robot's own tolerance
+/// plus the feedback's noise.
+const AT_START_RAD: f64 = crate::session::trials::AT_START_RAD + 0.01;
+/// Joint speed that counts as at rest, rad/s: the robot's own, with slack for the
+/// state messages' decimation.
+const REST_SPEED: f64 = 2.0 * crate::session::REST_SPEED;
 /// The predicate's period, ns (`eval` checks every 10th 50 Hz step).
 const CHECK_EVERY_NS: u64 = 200_000_000;
 /// From the reset to "next", ns: the objects settle (as a fresh twin's do for
