@@ -77,22 +77,26 @@ impl RobotCameras {
     ) -> Result<RobotCameras, CameraError> {
         let set = CameraSet::open_with_log(&rig, first_frame, emulated_dir, jpeg_log)?;
         let slots = set.slots.clone();
-        let log_slots = set.log_slots.iter().zip(&slots).map(|(l, s)| l.clone().unwrap_or_else(|| s.clone())).collect();
-        let mut cameras = RobotCameras::assemble(rig, slots, policy_size, Some(set));
-        cameras.log_slots = log_slots;
-        Ok(cameras)
+        let log_slots = set.log_slots.iter().zip(&slots).map(|(l, s)| l.as_ref().unwrap_or(s).clone()).collect();
+        Ok(RobotCameras::assemble(rig, slots, log_slots, policy_size, Some(set)))
     }
 
     /// Cameras whose frames arrive in `slots` from elsewhere (in the rig's order).
     pub fn from_slots(rig: Rig, slots: Vec<Arc<FrameSlot>>, policy_size: usize) -> RobotCameras {
-        RobotCameras::assemble(rig, slots, policy_size, None)
+        RobotCameras::assemble(rig, slots.clone(), slots, policy_size, None)
     }
 
-    fn assemble(rig: Rig, slots: Vec<Arc<FrameSlot>>, policy_size: usize, set: Option<CameraSet>) -> RobotCameras {
+    fn assemble(
+        rig: Rig,
+        slots: Vec<Arc<FrameSlot>>,
+        log_slots: Vec<Arc<FrameSlot>>,
+        policy_size: usize,
+        set: Option<CameraSet>,
+    ) -> RobotCameras {
         let decoders = rig.cameras.iter().map(|c| FrameDecoder::new(&c.name)).collect();
         RobotCameras {
             rig,
-            log_slots: slots.clone(),
+            log_slots,
             slots,
             decoders,
             policy_size,

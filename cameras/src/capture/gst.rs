@@ -37,6 +37,8 @@ pub struct GstCamera {
     slot: Arc<FrameSlot>,
     /// The JPEG frames of an RGB camera, for logs.
     log_slot: Option<Arc<FrameSlot>>,
+    /// What its frames are.
+    format: PixelFormat,
     stop: Arc<AtomicBool>,
     watcher: Option<JoinHandle<()>>,
     device: bool,
@@ -52,13 +54,41 @@ pub fn pipeline_description(
     jpeg_log: bool,
 ) -> Result<(String, PixelFormat), CameraError> {
     let (w, h, fps) = (spec.width, spec.height, spec.fps);
-    let rgb = !matches!(
-        &spec.source,
-        SourceSpec::Device { format: DeviceFormat::Mjpeg, .. }
-            | SourceSpec::Pipeline { format: PixelFormat::Jpeg, .. }
-            | SourceSpec::Emulated
-    );
-    let sink = if jpeg_log && rgb {
+    let (source, format) = match &spec.source {
+        SourceSpec::Device { path, format } => {
+            let device = path.display().to_string();
+            if device.contains(['"', '!', '\n']) {
+                return Err(CameraError::Open {
+                    camera: spec.name.clone(),
+                    message: format!("device path {device:?}"),
+                });
+            }
+            match format {
+                DeviceFormat::Mjpeg => (
+                    format!("v4l2src device=\"{device}\" ! image/jpeg,width={w},height={h},framerate={fps}/1"),
+                    PixelFormat::Jpeg,
+                ),
+                DeviceFormat::Yuyv => (
+                    format!(
+                        "v4l2src device=\"{device}\" ! video/x-raw,format=YUY2,width={w},height={h},framerate={fps}/1 \
+                         ! videoconvert ! video/x-raw,format=RGB"
+                    ),
+                    PixelFormat::Rgb8,
+                ),
+            }
+        }
+        SourceSpec::Pipeline { description, format } => (description.clone(), *format),
+        SourceSpec::Emulated => match emulated_dir {
+            Some(dir) => (crate::emulated::client_pipeline(dir, spec)?, PixelFormat::Jpeg),
+            None => {
+                return Err(CameraError::Open {
+                    camera: spec.name.clone(),
+                    message: "an emulated camera needs the emulator's folder (the run's bus.emulated_dir)".into(),
+                });
+            }
+        },
+    };
+    let sink = if jpeg_log && format == PixelFormat::Rgb8 {
         // Leaky queues: a slow encoder drops log frames, never the policy's.
         format!(
             "tee name=embodirsi_tee ! queue max-size-buffers=2 leaky=downstream ! appsink name={SINK} \
@@ -68,38 +98,7 @@ pub fn pipeline_description(
     } else {
         format!("appsink name={SINK}")
     };
-    match &spec.source {
-        SourceSpec::Device { path, format } => {
-            let device = path.display().to_string();
-            if device.contains(['"', '!', '\n']) {
-                return Err(CameraError::Open {
-                    camera: spec.name.clone(),
-                    message: format!("device path {device:?}"),
-                });
-            }
-            Ok(match format {
-                DeviceFormat::Mjpeg => (
-                    format!("v4l2src device=\"{device}\" ! image/jpeg,width={w},height={h},framerate={fps}/1 ! {sink}"),
-                    PixelFormat::Jpeg,
-                ),
-                DeviceFormat::Yuyv => (
-                    format!(
-                        "v4l2src device=\"{device}\" ! video/x-raw,format=YUY2,width={w},height={h},framerate={fps}/1 \
-                         ! videoconvert ! video/x-raw,format=RGB ! {sink}"
-                    ),
-                    PixelFormat::Rgb8,
-                ),
-            })
-        }
-        SourceSpec::Pipeline { description, format } => Ok((format!("{description} ! {sink}"), *format)),
-        SourceSpec::Emulated => match emulated_dir {
-            Some(dir) => Ok((format!("{} ! {sink}", crate::emulated::client_pipeline(dir, spec)?), PixelFormat::Jpeg)),
-            None => Err(CameraError::Open {
-                camera: spec.name.clone(),
-                message: "an emulated camera needs the emulator's folder (the run's bus.emulated_dir)".into(),
-            }),
-        },
-    }
+    Ok((format!("{source} ! {sink}"), format))
 }
 
 impl GstCamera {
@@ -157,7 +156,7 @@ impl GstCamera {
         };
         let device = matches!(spec.source, SourceSpec::Device { .. });
         let stop = Arc::new(AtomicBool::new(false));
-        let camera = GstCamera { pipeline, slot, log_slot, stop, watcher: None, device };
+        let camera = GstCamera { pipeline, slot, log_slot, format, stop, watcher: None, device };
         camera.start(spec, first_frame)
     }
 
@@ -200,10 +199,13 @@ impl GstCamera {
         &self.slot
     }
 
-    /// The slot its frames arrive in as JPEG, for logs, when it is an RGB camera opened
-    /// with a JPEG log.
+    /// The slot its frames arrive in as JPEG, for logs: its own slot for a JPEG camera,
+    /// the encoded branch for an RGB camera opened with a JPEG log, else none.
     pub fn log_slot(&self) -> Option<&Arc<FrameSlot>> {
-        self.log_slot.as_ref()
+        match self.format {
+            PixelFormat::Jpeg => Some(&self.slot),
+            PixelFormat::Rgb8 => self.log_slot.as_ref(),
+        }
     }
 
     fn startup_error(&self, bus: &gst::Bus) -> String {

@@ -49,15 +49,8 @@ impl CameraSet {
             for (i, spec) in rig.cameras.iter().enumerate() {
                 cameras.push(gst::GstCamera::open(i, spec, first_frame, emulated_dir, jpeg_log)?);
             }
-            let slots: Vec<_> = cameras.iter().map(|c| c.slot().clone()).collect();
-            let log_slots = cameras
-                .iter()
-                .zip(&slots)
-                .map(|(c, s)| match c.log_slot() {
-                    Some(log) => Some(log.clone()),
-                    None => s.latest().is_some_and(|f| f.format == crate::PixelFormat::Jpeg).then(|| s.clone()),
-                })
-                .collect();
+            let slots = cameras.iter().map(|c| c.slot().clone()).collect();
+            let log_slots = cameras.iter().map(|c| c.log_slot().cloned()).collect();
             Ok(CameraSet { slots, log_slots, _cameras: cameras })
         }
         #[cfg(not(feature = "gstreamer"))]
