@@ -54,6 +54,18 @@ fn rig(d: &Path) -> PathBuf {
     path
 }
 
+/// `firmware-host COMMAND --config d/COMMAND.toml`, its report on a pipe, its log in
+/// `d/COMMAND.log`.
+fn firmware_host(command: &str, d: &Path) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+        .args([command, "--config"])
+        .arg(d.join(format!("{command}.toml")))
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(d.join(format!("{command}.log"))).unwrap())
+        .spawn()
+        .unwrap()
+}
+
 fn interrupt(child: &mut Child) {
     let _ = Command::new("kill").args(["-INT", &child.id().to_string()]).status();
 }
@@ -135,13 +147,7 @@ fn an_emulated_evaluation_scores_the_trials_that_embodirsi_eval_scores() {
         ),
     )
     .unwrap();
-    let mut emu = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
-        .args(["emulate", "--config"])
-        .arg(d.join("emulate.toml"))
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(d.join("emulate.log")).unwrap())
-        .spawn()
-        .unwrap();
+    let mut emu = firmware_host("emulate", &d);
     for _ in 0..500 {
         if bus.join("can1.dev").exists() && bus.join("camera-cam_right_wrist.port").exists() {
             break;
@@ -167,13 +173,7 @@ fn an_emulated_evaluation_scores_the_trials_that_embodirsi_eval_scores() {
         ),
     )
     .unwrap();
-    let mut run = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
-        .args(["run", "--config"])
-        .arg(d.join("run.toml"))
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(d.join("run.log")).unwrap())
-        .spawn()
-        .unwrap();
+    let mut run = firmware_host("run", &d);
     let emu_report = d.join("emu-eval/report.json");
     let t0 = Instant::now();
     while trials(&emu_report).len() < TRIALS && t0.elapsed() < Duration::from_secs(240) {

@@ -27,7 +27,7 @@ fn main() -> Result<()> {
     if args.len() < 5 {
         bail!("usage: emulated_vs_twin CKPT DATASET SCENE TASK [eval seed] [image size]");
     }
-    let mut policy = BuiltinPolicy::load(&PathBuf::from(&args[1]))?;
+    let mut in_process = rsi::eval::rollout::InProcess(BuiltinPolicy::load(&PathBuf::from(&args[1]))?);
     let ds = record::lerobot::Dataset::open(&PathBuf::from(&args[2]))?;
     let scene = Scene::load(&args[3])?;
     let task = scene.spec.tasks.iter().find(|t| t.id == args[4]).context("no such task")?.clone();
@@ -77,11 +77,12 @@ fn main() -> Result<()> {
             })
             .collect();
         let state_gap = first.state.iter().zip(&in_twin.state).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
-        let infer = |p: &mut BuiltinPolicy, o: &Observation| p.infer(&o.view()).map_err(anyhow::Error::msg);
-        let twin_chunk = infer(&mut policy, &in_twin)?;
-        let robot_chunk = infer(&mut policy, &on_robot)?;
-        let twin_images_robot_state = infer(&mut policy, &Observation { state: first.state, ..in_twin.clone() })?;
-        let robot_images_twin_state = infer(&mut policy, &Observation { state: in_twin.state, ..on_robot.clone() })?;
+        let policy = &mut in_process.0;
+        let mut infer = |o: &Observation| policy.infer(&o.view()).map_err(anyhow::Error::msg);
+        let twin_chunk = infer(&in_twin)?;
+        let robot_chunk = infer(&on_robot)?;
+        let twin_images_robot_state = infer(&Observation { state: first.state, ..in_twin.clone() })?;
+        let robot_images_twin_state = infer(&Observation { state: in_twin.state, ..on_robot.clone() })?;
         println!(
             "{k:5}  {:30}  {state_gap:16.4}  {:.4} {:.4} {:.4}  ({} frames, success {:?})",
             diffs.join(" "),
@@ -100,7 +101,6 @@ fn main() -> Result<()> {
             ..Default::default()
         };
         let (mut joints, mut targets) = (Vec::new(), Vec::new());
-        let mut in_process = rsi::eval::rollout::InProcess(BuiltinPolicy::load(&PathBuf::from(&args[1]))?);
         let seed = sim_twin::reset_sampler::eval_seed(seed, &task.id, k as u64);
         let out = rsi::eval::rollout::rollout_observed(
             &scene,
@@ -146,16 +146,6 @@ fn main() -> Result<()> {
         println!("       at 1 s, robot: {}\n              twin:  {}", robot_at.join(" "), twin_at.join(" "));
         let robot_cmd: Vec<String> = (0..7).map(|j| format!("{:.2}", frames[at].action[j])).collect();
         let twin_cmd: Vec<String> = (0..7).map(|j| format!("{:.2}", targets[at][j])).collect();
-        if std::env::var("SERIES").is_ok() {
-            for i in (0..70).step_by(4) {
-                if i < frames.len() && i < targets.len() {
-                    println!(
-                        "         step {i:3}: shoulder commanded robot {:.3} twin {:.3}",
-                        frames[i].action[1], targets[i][1]
-                    );
-                }
-            }
-        }
         println!("       commanded, robot: {}\n                  twin:  {}", robot_cmd.join(" "), twin_cmd.join(" "));
         println!(
             "       joints apart (rad) at 0.2 / 0.5 / 1 / 2 / 4 s: {:.3} {:.3} {:.3} {:.3} {:.3}; twin {} in {:.1} s",
