@@ -7,11 +7,30 @@ use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use super::{ArmModel, CollisionShape, FingerJoint, LinkModel, Primitive, RevoluteJoint};
 use crate::error::{Result, TwinError};
 
-fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
+/// Largest length, offset or angle magnitude a robot description may hold (m or rad):
+/// an arm fits in this, and the physics takes f32, where 1e300 is inf.
+pub const MAX_MAGNITUDE: f64 = 10.0;
+
+/// Largest link mass, kg, and inertia term, kg m^2.
+pub const MAX_LINK_MASS_KG: f64 = 100.0;
+
+fn bounded(values: &[f64]) -> bool {
+    values.iter().all(|v| v.is_finite() && v.abs() <= MAX_MAGNITUDE)
+}
+
+/// An `<origin>`, checked: finite and within [`MAX_MAGNITUDE`].
+fn pose(p: &urdf_rs::Pose, path: &Path, field: impl FnOnce() -> String) -> Result<Isometry3<f64>> {
     let [x, y, z] = p.xyz.0;
     let [r, pi, ya] = p.rpy.0;
+    if !bounded(&[x, y, z, r, pi, ya]) {
+        return Err(TwinError::invalid(
+            path,
+            field(),
+            format!("xyz {:?} rpy {:?}: every value must be finite and within +-{MAX_MAGNITUDE}", p.xyz.0, p.rpy.0),
+        ));
+    }
     // URDF rpy: fixed-axis roll about x, then pitch about y, then yaw about z.
-    Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(r, pi, ya))
+    Ok(Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(r, pi, ya)))
 }
 
 fn finite(values: &[f64]) -> bool {
@@ -22,20 +41,32 @@ fn link_model(link: &urdf_rs::Link, path: &Path) -> Result<LinkModel> {
     let field = |f: &str| format!("link.{}.{f}", link.name);
     let i = &link.inertial;
     let mass = i.mass.value;
-    if !mass.is_finite() || mass < 0.0 {
-        return Err(TwinError::invalid(path, field("inertial.mass"), format!("{mass} is not a mass in kg >= 0")));
+    if !(mass.is_finite() && (0.0..=MAX_LINK_MASS_KG).contains(&mass)) {
+        return Err(TwinError::invalid(
+            path,
+            field("inertial.mass"),
+            format!("{mass} is not a mass in kg within [0, {MAX_LINK_MASS_KG}]"),
+        ));
     }
     let inertia = Vector3::new(i.inertia.ixx, i.inertia.iyy, i.inertia.izz);
-    if !finite(inertia.as_slice()) || inertia.iter().any(|v| *v < 0.0) {
-        return Err(TwinError::invalid(path, field("inertial.inertia"), "diagonal terms must be finite and >= 0"));
+    if !finite(inertia.as_slice()) || inertia.iter().any(|v| !(0.0..=MAX_LINK_MASS_KG).contains(v)) {
+        return Err(TwinError::invalid(
+            path,
+            field("inertial.inertia"),
+            format!("diagonal terms must be finite and within [0, {MAX_LINK_MASS_KG}]"),
+        ));
     }
     let mut collisions = Vec::new();
     for (k, c) in link.collision.iter().enumerate() {
         let positive = |v: f64, what: &str| -> Result<f64> {
-            if v.is_finite() && v > 0.0 {
+            if v.is_finite() && v > 0.0 && v <= MAX_MAGNITUDE {
                 Ok(v)
             } else {
-                Err(TwinError::invalid(path, field(&format!("collision[{k}].{what}")), format!("{v} must be > 0")))
+                Err(TwinError::invalid(
+                    path,
+                    field(&format!("collision[{k}].{what}")),
+                    format!("{v} must be within (0, {MAX_MAGNITUDE}] m"),
+                ))
             }
         };
         let primitive = match &c.geometry {
@@ -65,9 +96,17 @@ fn link_model(link: &urdf_rs::Link, path: &Path) -> Result<LinkModel> {
                 ));
             }
         };
-        collisions.push(CollisionShape { origin: pose(&c.origin), primitive });
+        let origin = pose(&c.origin, path, || field(&format!("collision[{k}].origin")))?;
+        collisions.push(CollisionShape { origin, primitive });
     }
     let [cx, cy, cz] = i.origin.xyz.0;
+    if !bounded(&[cx, cy, cz]) {
+        return Err(TwinError::invalid(
+            path,
+            field("inertial.origin"),
+            format!("must be finite and within +-{MAX_MAGNITUDE} m"),
+        ));
+    }
     Ok(LinkModel { name: link.name.clone(), mass, center_of_mass: Vector3::new(cx, cy, cz), inertia, collisions })
 }
 
@@ -141,17 +180,21 @@ fn arm_chain(
             urdf_rs::JointType::Continuous => (-std::f64::consts::PI, std::f64::consts::PI),
             _ => (j.limit.lower, j.limit.upper),
         };
-        if !finite(&[lower, upper]) || lower > upper {
+        if !bounded(&[lower, upper]) || lower > upper || !(j.limit.velocity.is_finite() && j.limit.velocity >= 0.0) {
             return Err(TwinError::invalid(
                 path,
                 format!("joint.{}.limit", j.name),
-                format!("lower ({lower}) must not exceed upper ({upper})"),
+                format!(
+                    "lower ({lower}) must not exceed upper ({upper}), both within +-{MAX_MAGNITUDE} rad, and the \
+                     velocity ({}) must be finite and >= 0",
+                    j.limit.velocity
+                ),
             ));
         }
         let child = link(robot, j, path)?;
         joints.push(RevoluteJoint {
             name: j.name.clone(),
-            origin: pose(&j.origin),
+            origin: pose(&j.origin, path, || format!("joint.{}.origin", j.name))?,
             axis: axis(j, path)?,
             lower,
             upper,
@@ -185,7 +228,7 @@ fn finger_pair(
     };
     let finger = |f: &urdf_rs::Joint, links: &mut Vec<LinkModel>| -> Result<FingerJoint> {
         let (lo, hi) = (f.limit.lower, f.limit.upper);
-        if !finite(&[lo, hi]) || lo >= hi {
+        if !bounded(&[lo, hi]) || lo >= hi {
             return Err(TwinError::invalid(
                 path,
                 format!("joint.{}.limit", f.name),
@@ -195,7 +238,8 @@ fn finger_pair(
         // Closed is the end of the travel nearer zero, open the farther one.
         let (closed, open) = if lo.abs() <= hi.abs() { (lo, hi) } else { (hi, lo) };
         links.push(link_model(link(robot, f, path)?, path)?);
-        Ok(FingerJoint { name: f.name.clone(), origin: pose(&f.origin), axis: axis(f, path)?, closed, open })
+        let origin = pose(&f.origin, path, || format!("joint.{}.origin", f.name))?;
+        Ok(FingerJoint { name: f.name.clone(), origin, axis: axis(f, path)?, closed, open })
     };
     let first = finger(f0, links)?;
     Ok([first, finger(f1, links)?])
@@ -221,7 +265,8 @@ pub(super) fn parse(text: &str, path: &Path) -> Result<ArmModel> {
                 format!("no fixed joint from `{gripper}` to a link named `tcp` (the point between the finger pads)"),
             )
         })?;
-    Ok(ArmModel { name: robot.name.clone(), links, joints, fingers, tcp: pose(&tcp.origin) })
+    let tcp = pose(&tcp.origin, path, || format!("joint.{}.origin", tcp.name))?;
+    Ok(ArmModel { name: robot.name.clone(), links, joints, fingers, tcp })
 }
 
 #[cfg(test)]
@@ -244,10 +289,25 @@ mod tests {
     }
 
     #[test]
+    fn values_f32_cannot_hold_are_refused_naming_the_field() {
+        let piper = ArmKind::Piper.urdf_text();
+        let huge = piper.replacen(r#"<origin xyz="-0.0098 0 0.041"/>"#, r#"<origin xyz="1e300 0 0.041"/>"#, 1);
+        let err = ArmModel::from_urdf_str(&huge, Path::new("huge.urdf")).unwrap_err().to_string();
+        assert!(err.contains("within +-10"), "{err}");
+        let nan = piper.replacen(r#"<origin xyz="0 0 0.06"/>"#, r#"<origin xyz="NaN 0 0.06"/>"#, 1);
+        assert!(ArmModel::from_urdf_str(&nan, Path::new("nan.urdf")).is_err());
+        let box_at = piper.find("<box size=\"").expect("the Piper has box collisions") + "<box size=\"".len();
+        let first_value = piper[box_at..].find(' ').unwrap() + box_at;
+        let big_box = format!("{}1e300{}", &piper[..box_at], &piper[first_value..]);
+        let err = ArmModel::from_urdf_str(&big_box, Path::new("box.urdf")).unwrap_err().to_string();
+        assert!(err.contains("box.size") && err.contains("(0, 10]"), "{err}");
+    }
+
+    #[test]
     fn malformed_urdf_names_the_file_and_joint() {
         let text = ArmKind::Piper.urdf_text().replace(r#"lower="-2.967" upper="0""#, r#"lower="0.5" upper="-0.5""#);
         let err = ArmModel::from_urdf_str(&text, Path::new("bad.urdf")).unwrap_err().to_string();
-        assert_eq!(err, "bad.urdf: joint.joint3.limit: lower (0.5) must not exceed upper (-0.5)");
+        assert!(err.starts_with("bad.urdf: joint.joint3.limit: lower (0.5) must not exceed upper (-0.5)"), "{err}");
         let err = ArmModel::from_urdf_str("<robot name=\"x\"><link", Path::new("cut.urdf")).unwrap_err().to_string();
         assert!(err.starts_with("cut.urdf: invalid URDF"), "{err}");
         let text = ArmKind::Vx300s.urdf_text().replace("name=\"tcp\"", "name=\"tool\"");

@@ -19,6 +19,16 @@ const BUILTIN: [(&str, &str, &str); 3] = [
     ("s3", "s3_household.toml", include_str!("../../assets/scenes/s3_household.toml")),
 ];
 
+/// Largest mass of a scene object, kg.
+pub const MAX_MASS_KG: f64 = 100.0;
+
+/// Largest friction coefficient.
+pub const MAX_FRICTION: f64 = 10.0;
+
+/// Largest magnitude of a pose coordinate (m, from the table centre) or yaw (rad), and of
+/// a reset range's bounds: the twin's world is a table, and f32 keeps mm there.
+pub const MAX_COORDINATE: f64 = 5.0;
+
 /// A validated scene.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scene {
@@ -93,18 +103,18 @@ impl Scene {
             if let Err((what, msg)) = o.shape.check() {
                 return bad(f(&format!("shape.{what}")), msg);
             }
-            let mass_ok = o.mass.is_finite() && o.mass > 0.0;
+            let mass_ok = o.mass.is_finite() && o.mass > 0.0 && o.mass <= MAX_MASS_KG;
             if !o.fixed && !mass_ok {
-                return bad(f("mass"), format!("{} must be a mass in kg > 0", o.mass));
+                return bad(f("mass"), format!("{} must be a mass in kg within (0, {MAX_MASS_KG}]", o.mass));
             }
-            if !(o.friction.is_finite() && o.friction >= 0.0) {
-                return bad(f("friction"), format!("{} must be >= 0", o.friction));
+            if !(o.friction.is_finite() && (0.0..=MAX_FRICTION).contains(&o.friction)) {
+                return bad(f("friction"), format!("{} must be within [0, {MAX_FRICTION}]", o.friction));
             }
             if o.color.iter().any(|c| !(0.0..=1.0).contains(c)) {
                 return bad(f("color"), format!("{:?}: each channel must be in [0, 1]", o.color));
             }
-            if o.pose.xyz.iter().chain([&o.pose.yaw]).any(|v| !v.is_finite()) {
-                return bad(f("pose"), "every coordinate must be a finite number".into());
+            if o.pose.xyz.iter().chain([&o.pose.yaw]).any(|v| !(v.is_finite() && v.abs() <= MAX_COORDINATE)) {
+                return bad(f("pose"), format!("every coordinate must be a finite number within +-{MAX_COORDINATE}"));
             }
         }
         let mut ids = HashSet::new();
@@ -146,8 +156,11 @@ impl Scene {
                 }
             }
             for (what, [lo, hi]) in [("x", g.x), ("y", g.y), ("yaw", g.yaw)] {
-                if !lo.is_finite() || !hi.is_finite() || lo > hi {
-                    return bad(f(what), format!("[{lo}, {hi}] is not a range (min <= max)"));
+                if !lo.is_finite() || !hi.is_finite() || lo > hi || lo.abs().max(hi.abs()) > MAX_COORDINATE {
+                    return bad(
+                        f(what),
+                        format!("[{lo}, {hi}] is not a range (min <= max, within +-{MAX_COORDINATE})"),
+                    );
                 }
             }
         }
@@ -158,8 +171,8 @@ impl Scene {
             ("support_gap", t.support_gap),
             ("rest_speed", t.rest_speed),
         ] {
-            if !v.is_finite() || v < 0.0 {
-                return bad(format!("success.{what}"), format!("{v} must be >= 0"));
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return bad(format!("success.{what}"), format!("{v} must be within [0, 1] (m or m/s)"));
             }
         }
         Ok(())
@@ -194,5 +207,46 @@ mod tests {
         let err = Scene::from_toml_str(&format!("{text}\nlighting = 3\n"), Path::new("k.toml")).unwrap_err();
         assert!(err.to_string().contains("lighting"), "{err}");
         assert!(Scene::load("s9").is_err());
+    }
+
+    /// A scene with one mesh object (`mesh.obj` written beside it) and a box.
+    fn mesh_scene(obj: &str, scale: &str, box_size: &str) -> Result<Scene> {
+        let dir = std::env::temp_dir().join(format!("scene-bounds-{}-{}", std::process::id(), obj.len()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("mesh.obj"), obj).unwrap();
+        let text = format!(
+            "name = \"m\"\ntitle = \"m\"\n\
+             [[objects]]\nname = \"scan\"\ncategory = \"scan\"\nmass = 0.1\ncolor = [0.5, 0.5, 0.5]\n\
+             shape = {{ kind = \"mesh\", file = \"mesh.obj\", scale = {scale} }}\npose = {{ xyz = [0.3, 0.0, 0.0] }}\n\
+             [[objects]]\nname = \"plate\"\ncategory = \"plate\"\nfixed = true\ncolor = [0.9, 0.9, 0.9]\n\
+             shape = {{ kind = \"box\", size = [{box_size}, 0.1, 0.01] }}\npose = {{ xyz = [0.3, -0.2, 0.0] }}\n"
+        );
+        let scene = Scene::from_toml_str(&text, &dir.join("scene.toml"));
+        std::fs::remove_dir_all(&dir).unwrap();
+        scene
+    }
+
+    const CUBE: &str = "v 0 0 0\nv 0.05 0 0\nv 0.05 0.05 0\nv 0 0.05 0\nv 0 0 0.05\nv 0.05 0 0.05\nv 0.05 0.05 0.05\n\
+                        v 0 0.05 0.05\nf 1 3 2\nf 1 4 3\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\nf 2 3 7\nf 2 7 6\n\
+                        f 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n";
+
+    #[test]
+    fn sizes_that_f32_cannot_hold_and_degenerate_meshes_are_refused_before_the_physics_sees_them() {
+        assert!(mesh_scene(CUBE, "1.0", "0.1").is_ok());
+        // Finite in f64, inf in f32 (parry panicked on it).
+        let err = mesh_scene(CUBE, "1e300", "0.1").unwrap_err().to_string();
+        assert!(err.contains("objects.scan.shape.file") && err.contains("at most 2 m a side"), "{err}");
+        let err = mesh_scene(CUBE, "1.0", "1e300").unwrap_err().to_string();
+        assert!(err.contains("objects.plate.shape.size") && err.contains("(0, 2]"), "{err}");
+        // A flat mesh, tilted so that no axis shows it (parry's decomposition panicked).
+        let flat = "v 0 0 0\nv 0.05 0 0.05\nv 0.05 0.05 0.05\nv 0 0.05 0\nf 1 2 3\nf 1 3 4\n";
+        let err = mesh_scene(flat, "1.0", "0.1").unwrap_err().to_string();
+        assert!(err.contains("flat or degenerate"), "{err}");
+        // Every vertex in one place.
+        let point = "v 0.1 0.1 0.1\nv 0.1 0.1 0.1\nv 0.1 0.1 0.1\nv 0.1 0.1 0.1\nf 1 2 3\nf 1 3 4\n";
+        assert!(mesh_scene(point, "1.0", "0.1").unwrap_err().to_string().contains("flat or degenerate"));
+        // A face naming a vertex the file does not have.
+        let dangling = "v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0 0 0.05\nf 1 2 9\n";
+        assert!(mesh_scene(dangling, "1.0", "0.1").is_err());
     }
 }

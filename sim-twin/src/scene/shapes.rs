@@ -6,6 +6,10 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use super::spec::{Axis, ShapeSpec};
 
+/// Largest extent of an object along any axis, m (a tabletop object; the table is
+/// smaller than this).
+pub const MAX_OBJECT_SIZE_M: f64 = 2.0;
+
 /// Segments of a cup's wall (its cross-section is a regular polygon).
 const CUP_WALL_SEGMENTS: usize = 12;
 
@@ -138,8 +142,13 @@ impl ShapeSpec {
 
     /// Checks sizes; returns the field name and a message when something is wrong.
     pub fn check(&self) -> Result<(), (&'static str, String)> {
+        // Bounded above as well: the physics and the renderer take f32, where 1e300 is inf.
         let pos = |what: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 { Ok(()) } else { Err((what, format!("{v} must be a length in m > 0"))) }
+            if v.is_finite() && v > 0.0 && v <= MAX_OBJECT_SIZE_M {
+                Ok(())
+            } else {
+                Err((what, format!("{v} must be a length in m within (0, {MAX_OBJECT_SIZE_M}]")))
+            }
         };
         match *self {
             ShapeSpec::Box { size } => size.iter().try_for_each(|v| pos("size", *v)),
@@ -174,11 +183,13 @@ impl ShapeSpec {
                 Ok(())
             }
             ShapeSpec::Mesh { scale, ref data, .. } => {
-                pos("scale", scale)?;
-                if data.is_none() {
-                    return Err(("file", "the mesh was not loaded".into()));
+                if !(scale.is_finite() && scale > 0.0) {
+                    return Err(("scale", format!("{scale} must be a factor > 0")));
                 }
-                Ok(())
+                match data {
+                    None => Err(("file", "the mesh was not loaded".into())),
+                    Some(mesh) => mesh.check_size().map_err(|m| ("file", m)),
+                }
             }
         }
     }

@@ -163,25 +163,52 @@ pub struct MeshData {
     pub max: [f64; 3],
 }
 
+/// Most vertices a scene mesh may have (a decimated reconstruction has a few thousand).
+pub const MAX_MESH_VERTICES: usize = 200_000;
+
+/// Most triangles a scene mesh may have.
+pub const MAX_MESH_TRIANGLES: usize = 400_000;
+
+/// Thinnest a mesh may be across its narrowest direction, m: a flat or degenerate mesh
+/// has no volume to collide with (and parry's decomposition fails on it).
+pub const MIN_MESH_THICKNESS_M: f64 = 5e-4;
+
 impl MeshData {
-    /// Loads an OBJ file, triangulated and scaled.
+    /// Loads an OBJ file, triangulated and scaled; its counts and indices are checked
+    /// before the mesh is built (see [`MeshData::check_size`] for its extent).
     pub fn load_obj(path: &std::path::Path, scale: f64) -> Result<MeshData, String> {
+        let at = |m: String| format!("{}: {m}", path.display());
         let options = tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() };
-        let (models, _) = tobj::load_obj(path, &options).map_err(|e| format!("{}: {e}", path.display()))?;
-        let mut vertices = Vec::new();
-        let mut triangles = Vec::new();
+        let (models, _) = tobj::load_obj(path, &options).map_err(|e| at(e.to_string()))?;
+        let vertex_count: usize = models.iter().map(|m| m.mesh.positions.len() / 3).sum();
+        let triangle_count: usize = models.iter().map(|m| m.mesh.indices.len() / 3).sum();
+        if vertex_count > MAX_MESH_VERTICES || triangle_count > MAX_MESH_TRIANGLES {
+            return Err(at(format!(
+                "{vertex_count} vertices and {triangle_count} triangles: at most {MAX_MESH_VERTICES} and \
+                 {MAX_MESH_TRIANGLES} (decimate the reconstruction)"
+            )));
+        }
+        let mut vertices = Vec::with_capacity(vertex_count);
+        let mut triangles = Vec::with_capacity(triangle_count);
         for m in &models {
-            let base = vertices.len() as u32;
+            let base = vertices.len();
+            let count = m.mesh.positions.len() / 3;
             vertices.extend(
                 m.mesh
                     .positions
                     .chunks_exact(3)
                     .map(|p| [p[0] as f64 * scale, p[1] as f64 * scale, p[2] as f64 * scale]),
             );
-            triangles.extend(m.mesh.indices.chunks_exact(3).map(|t| [base + t[0], base + t[1], base + t[2]]));
+            for t in m.mesh.indices.chunks_exact(3) {
+                if t.iter().any(|&i| i as usize >= count) {
+                    return Err(at(format!("a face refers to vertex {t:?} of {count}")));
+                }
+                // Within MAX_MESH_VERTICES: the sum fits u32.
+                triangles.push([t[0], t[1], t[2]].map(|i| (base + i as usize) as u32));
+            }
         }
         if vertices.len() < 4 || triangles.is_empty() || vertices.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(format!("{}: needs at least 4 finite vertices and one face", path.display()));
+            return Err(at("needs at least 4 finite vertices and one face".into()));
         }
         let mut min = [f64::INFINITY; 3];
         let mut max = [f64::NEG_INFINITY; 3];
@@ -191,7 +218,36 @@ impl MeshData {
                 max[k] = max[k].max(v[k]);
             }
         }
-        Ok(MeshData { vertices, triangles, min, max })
+        let mesh = MeshData { vertices, triangles, min, max };
+        mesh.check_size().map_err(at)?;
+        Ok(mesh)
+    }
+
+    /// Checks the scaled mesh's extent: at most [`super::shapes::MAX_OBJECT_SIZE_M`] along
+    /// every axis, and at least [`MIN_MESH_THICKNESS_M`] thick across its flattest direction
+    /// (the smallest spread of its vertices about their centre).
+    pub fn check_size(&self) -> Result<(), String> {
+        let most = super::shapes::MAX_OBJECT_SIZE_M;
+        let extent: [f64; 3] = std::array::from_fn(|k| self.max[k] - self.min[k]);
+        if extent.iter().any(|e| !(e.is_finite() && *e <= most)) {
+            return Err(format!("scaled, the mesh spans {extent:?} m: at most {most} m a side (is `scale` right?)"));
+        }
+        let n = self.vertices.len() as f64;
+        let centre = self.vertices.iter().fold(nalgebra::Vector3::zeros(), |c, v| c + nalgebra::Vector3::from(*v) / n);
+        let spread = self.vertices.iter().fold(nalgebra::Matrix3::zeros(), |m, v| {
+            let d = nalgebra::Vector3::from(*v) - centre;
+            m + d * d.transpose() / n
+        });
+        // The standard deviation across the flattest direction; a box of thickness t has t / sqrt(12).
+        let thinnest = spread.symmetric_eigenvalues().min().max(0.0).sqrt() * 12f64.sqrt();
+        if thinnest < MIN_MESH_THICKNESS_M {
+            return Err(format!(
+                "the mesh is flat or degenerate ({:.2e} m thick across its flattest direction, at least \
+                 {MIN_MESH_THICKNESS_M} m)",
+                thinnest
+            ));
+        }
+        Ok(())
     }
 }
 
