@@ -217,6 +217,12 @@ impl PolicyConfig {
         if s.keypoints == 0 || s.hidden == 0 || s.cameras == 0 {
             bail!("{}: shape.keypoints, shape.hidden and shape.cameras must be > 0", at.display());
         }
+        if s.parameters() > MAX_PARAMETERS {
+            bail!("{}: the shape holds {} parameters: at most {MAX_PARAMETERS}", at.display(), s.parameters());
+        }
+        if !(s.keypoint_gain.is_finite() && s.keypoint_gain > 0.0) {
+            bail!("{}: shape.keypoint_gain = {}: expected a finite gain > 0", at.display(), s.keypoint_gain);
+        }
         if !(1..=1000).contains(&self.fps) {
             bail!("{}: fps = {}: expected 1..=1000 Hz", at.display(), self.fps);
         }
@@ -237,6 +243,9 @@ pub const MAX_CAMERAS: usize = 16;
 pub const MAX_WIDTH: usize = 16_384;
 /// Most tasks in a checkpoint's vocabulary.
 pub const MAX_TASKS: usize = 100_000;
+/// Most parameters a checkpoint's network may hold (200 MB of f32; the built-in
+/// policies hold about 1 M). Each size may be at its own limit while the product is not.
+pub const MAX_PARAMETERS: usize = 50_000_000;
 
 /// Serde default of [`PolicyConfig::gripper_weight`] for checkpoints written before it.
 fn unit_weight() -> f32 {

@@ -102,6 +102,21 @@ impl NetShape {
     pub fn out_dim(&self) -> usize {
         if self.value_head { 1 } else { self.horizon * self.action_dim }
     }
+
+    /// Weights and biases the network of this shape holds (saturating: a shape read
+    /// from a file is counted before anything is allocated for it).
+    pub fn parameters(&self) -> usize {
+        let dense = |inputs: usize, outputs: usize| inputs.saturating_add(1).saturating_mul(outputs);
+        let encoder = dense(unfolded_len(self.cameras_per_encoder()), WIDTH)
+            .saturating_add(dense(WIDTH, WIDTH))
+            .saturating_add(dense(WIDTH, self.keypoints));
+        let head_in = self.total_keypoints().saturating_mul(2).saturating_add(self.low_dim());
+        encoder
+            .saturating_mul(self.encoders())
+            .saturating_add(dense(head_in, self.hidden))
+            .saturating_add(dense(self.hidden, self.hidden))
+            .saturating_add(dense(self.hidden, self.out_dim()))
+    }
 }
 
 /// Stride of the encoder's cells, px: one keypoint-map cell per 4 x 4 px.

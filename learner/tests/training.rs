@@ -298,6 +298,9 @@ fn a_checkpoint_for_another_action_dimension_is_refused() {
         (["shape", "hidden"], serde_json::json!(1u64 << 40), "shape.hidden"),
         (["shape", "horizon"], serde_json::json!(10_000), "shape.horizon"),
         (["fps", ""], serde_json::json!(0), "fps = 0"),
+        // Each width within its limit, their product (a 16384 x 16384 layer, 1 GiB) not.
+        (["shape", "hidden"], serde_json::json!(16_384), "parameters: at most"),
+        (["shape", "keypoint_gain"], serde_json::json!(-1.0), "shape.keypoint_gain"),
     ] {
         let mut bad = json.clone();
         bad["shape"]["action_dim"] = 14.into();
