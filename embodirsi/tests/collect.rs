@@ -122,3 +122,52 @@ fn a_perturbed_collection_records_the_clean_targets_as_actions_and_the_detoured_
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--perturb-rad"), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+#[test]
+fn an_interrupted_collection_says_exactly_what_is_on_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("cut");
+    let mut child = embodirsi()
+        .args(["collect", "--scene", "s1", "--task", "S1-4", "--episodes", "40", "--seed", "3", "--image-size", "32"])
+        .args(["--threads", "2", "--out"])
+        .arg(&out)
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Interrupt as soon as the first episode is committed, while later ones are in flight.
+    let committed = |out: &std::path::Path| -> u64 {
+        std::fs::read_to_string(out.join("meta/info.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["total_episodes"].as_u64())
+            .unwrap_or(0)
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(240);
+    while committed(&out) == 0 {
+        assert!(std::time::Instant::now() < deadline, "no episode committed in 240 s");
+        assert!(child.try_wait().unwrap().is_none(), "collect ended before it was interrupted");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let sent = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(sent.success());
+    let result = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(!result.status.success(), "{stderr}");
+    let said: u64 = stderr
+        .split("interrupted: ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no 'interrupted: N episodes' in {stderr}"));
+    assert_eq!(said, committed(&out), "{stderr}");
+    // Every accepted attempt in the log is one of them.
+    let logged = std::fs::read_to_string(out.join("attempts.jsonl"))
+        .unwrap()
+        .lines()
+        .filter(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["episode_index"].is_u64())
+        .count() as u64;
+    assert_eq!(logged, said);
+    let v = embodirsi().args(["dataset", "validate"]).arg(&out).output().unwrap();
+    assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stderr));
+}

@@ -158,15 +158,20 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
         let mut rejected_by = BTreeMap::new();
         while accepted < options.episodes && made < budget {
             if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                bail!("interrupted: {} episodes are committed in {}", writer.episodes(), options.out.display());
+                return Err(interrupted(&writer, &options.out));
             }
             bar.set_message(format!("{} (attempt {made})", task.id));
-            // A batch as large as the work still wanted, at least one per thread.
-            let size = (options.episodes - accepted).max(options.threads).min(budget - made);
+            // A batch as large as the work still wanted, at least one and at most four per
+            // thread (a stop waits for one batch). Attempts are numbered, so the dataset
+            // does not depend on the batch size.
+            let size = (options.episodes - accepted).clamp(options.threads, 4 * options.threads).min(budget - made);
             let numbers: Vec<u64> = (made as u64..(made + size) as u64).collect();
             let ranges = |k: u64| options.distribution.ranges_for(options.seed, &task.id, k).0;
             let batch = attempts::run(&generator, index, options.seed, &numbers, &ranges, options.threads, &|_| {})?;
             for t in batch {
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    return Err(interrupted(&writer, &options.out));
+                }
                 made += 1;
                 let mut line = AttemptLog::of(&name, &t);
                 line.hard_region = options.distribution.ranges_for(options.seed, &task.id, t.number).1;
@@ -224,6 +229,15 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
         frames,
         wall_s: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// The error of a stopped collection, once the episodes already finished are committed,
+/// so that the count it says is the count on disk.
+fn interrupted(writer: &DatasetWriter, out: &Path) -> anyhow::Error {
+    match writer.flush() {
+        Ok(()) => anyhow::anyhow!("interrupted: {} episodes are committed in {}", writer.episodes(), out.display()),
+        Err(e) => anyhow::anyhow!("interrupted, and committing the finished episodes failed: {e}"),
+    }
 }
 
 /// `attempts.jsonl`, one line per attempt, flushed as it goes (a crash keeps the log).
