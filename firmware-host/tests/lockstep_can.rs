@@ -71,6 +71,23 @@ fn scripted_motion_through_can_frames_ends_within_tolerance() {
     assert_eq!((left.malformed, left.unknown_ids, left.tx_no_ack, left.tx_full), (0, 0, 0, 0));
     assert!(rig.emulator.arm(Side::Left).frames_rx > 4 * 1400);
     assert_eq!(rig.emulator.arm(Side::Right).malformed_rx, 0);
+    assert_eq!(rig.emulator.stats().targets_beyond_range, [0, 0]);
+}
+
+#[test]
+fn the_emulator_counts_joint_targets_beyond_the_arms_range() {
+    let mut rig = rig("range", EmulatorSettings::default());
+    let mut command = rig.read_state().unwrap().position;
+    let (_, upper) = rig.emulator.twin().station().model.joint_ranges()[2];
+    // The driver sends what it is given: the loop's limiter is what keeps it in range,
+    // and the emulator checks what reached the bus.
+    command[7 + 2] = upper + 0.05;
+    rig.write_command(&control::JointCommand::position(command)).unwrap();
+    rig.advance_time(2_000_000);
+    let stats = rig.emulator.stats();
+    assert_eq!(stats.targets_beyond_range[0], 0);
+    assert!(stats.targets_beyond_range[1] > 0, "{stats:?}");
+    assert!((stats.worst_beyond_range_rad[1] - 0.05).abs() < 1e-3, "{stats:?}");
 }
 
 fn with_fault(fault: Fault) -> EmulatorSettings {

@@ -107,7 +107,15 @@ pub struct EmulatorStats {
     pub speed_at_disable: [f64; 2],
     /// Whether each arm's joint drives were all powered when the emulator stopped.
     pub enabled_at_end: [bool; 2],
+    /// Physics steps at which some joint target the host had sent lay beyond the arm
+    /// model's joint range (by more than [`TARGET_RANGE_SLACK_RAD`]), per arm.
+    pub targets_beyond_range: [u64; 2],
+    /// How far the worst such target lay beyond its range, rad, per arm.
+    pub worst_beyond_range_rad: [f64; 2],
 }
+
+/// Slack of the range check on joint targets, rad (the protocol's 0.001 degree steps).
+pub const TARGET_RANGE_SLACK_RAD: f64 = 1e-4;
 
 /// The control frames a leader arm in teaching mode sends for its follower.
 fn leader_frames(q: &[f64; 7], stroke_mm: f64) -> [CanFrame; 4] {
@@ -237,6 +245,24 @@ impl Emulator {
         let mut s = self.stats;
         s.enabled_at_end = std::array::from_fn(|i| self.arms[i].motors_enabled.iter().all(|e| *e));
         s
+    }
+
+    /// Counts the step if a joint target the host sent lies beyond the arm model's range:
+    /// an independent check of the robot process's limits, on what reached the bus.
+    fn check_target_ranges(&mut self) {
+        let ranges = self.twin.station().model.joint_ranges();
+        for (i, arm) in self.arms.iter().enumerate() {
+            let beyond = arm
+                .targets
+                .iter()
+                .zip(ranges)
+                .filter_map(|(t, (lo, hi))| t.map(|t| (lo - t).max(t - hi)))
+                .fold(0.0, f64::max);
+            if beyond > TARGET_RANGE_SLACK_RAD {
+                self.stats.targets_beyond_range[i] += 1;
+                self.stats.worst_beyond_range_rad[i] = self.stats.worst_beyond_range_rad[i].max(beyond);
+            }
+        }
     }
 
     /// The fastest joint of arm `i` (0 left, 1 right) now, rad/s.
@@ -378,6 +404,7 @@ impl Emulator {
                 }
             }
         }
+        self.check_target_ranges();
         let measured = self.twin.read_state().map(|s| s.position).unwrap_or(self.targets);
         for a in &self.arms {
             let o = a.arm.offset();
