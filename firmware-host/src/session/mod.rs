@@ -101,7 +101,8 @@ impl WaypointScript {
 
 /// Operator commands the report lists; later ones are applied, not listed.
 pub const MAX_LOGGED_COMMANDS: usize = 1000;
-/// Loop events the report lists.
+/// Loop events the report lists: this many source changes and faults, and this many
+/// others.
 pub const MAX_LISTED_EVENTS: usize = 10_000;
 
 /// An operator command as the session's worker applied it.
@@ -142,7 +143,8 @@ pub struct SessionReport {
     pub max_joint_steps: Vec<f64>,
     /// Ticks that started late (wall clock).
     pub late_ticks: u64,
-    /// The loop's events, as JSON lines (the first [`MAX_LISTED_EVENTS`]).
+    /// The loop's events, as JSON lines (the first [`MAX_LISTED_EVENTS`] source changes
+    /// and faults, and as many others).
     pub events: Vec<String>,
     /// Events beyond those listed.
     pub events_not_listed: u64,
@@ -219,6 +221,10 @@ struct Tally {
     /// The faults of the latest fault event (what the robot reports now, while the
     /// records carry the fault flag).
     current: FaultSet,
+    /// Source changes and faults listed in the report.
+    key_events_listed: usize,
+    /// Other events listed.
+    other_events_listed: usize,
 }
 
 impl Tally {
@@ -258,8 +264,13 @@ impl Tally {
             report.stop_cause = Some(stop_cause_name(c).into());
         }
         // A long run's events are listed up to a bound, and counted beyond it (the MCAP
-        // log keeps them all).
-        if report.events.len() < MAX_LISTED_EVENTS {
+        // log keeps them all). Who has the arms and the faults have a bound of their own,
+        // so that a flood of others (a policy the limiter clips every tick) cannot hide
+        // how the run ended.
+        let key = matches!(e.event, Event::SourceChanged { .. } | Event::Fault { .. });
+        let listed = if key { &mut self.key_events_listed } else { &mut self.other_events_listed };
+        if *listed < MAX_LISTED_EVENTS {
+            *listed += 1;
             report.events.push(serde_json::to_string(e).unwrap_or_default());
         } else {
             report.events_not_listed += 1;
@@ -328,5 +339,28 @@ fn stop_cause_name(c: StopCause) -> &'static str {
         StopCause::EStop => "estop",
         StopCause::Fault => "fault",
         StopCause::Watchdog => "watchdog",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use control::{Event, Source, TimedEvent};
+
+    #[test]
+    fn a_flood_of_limiter_events_does_not_hide_how_the_run_ended() {
+        let mut tally = Tally::default();
+        let mut report = SessionReport::default();
+        let limited = Event::Limited(control::limiter::Interventions::default());
+        for tick in 0..(MAX_LISTED_EVENTS as u64 + 50) {
+            tally.event(&mut report, &TimedEvent { tick, time_ns: tick, event: limited });
+        }
+        let stop =
+            Event::SourceChanged { from: Source::Policy, to: Source::Stopped, stop_cause: Some(StopCause::Fault) };
+        tally.event(&mut report, &TimedEvent { tick: 99_999, time_ns: 99_999, event: stop });
+        assert_eq!(report.events_not_listed, 50);
+        assert_eq!(report.events.len(), MAX_LISTED_EVENTS + 1);
+        assert!(report.events.last().unwrap().contains("\"to\":\"stopped\""), "{:?}", report.events.last());
+        assert_eq!(report.stop_cause.as_deref(), Some("fault"));
     }
 }
