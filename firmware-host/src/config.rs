@@ -389,15 +389,24 @@ pub enum ConfigError {
     },
 }
 
-fn load<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io { path: path.into(), cause })?;
-    toml::from_str(&text).map_err(|e| ConfigError::Invalid { path: path.into(), message: e.to_string() })
+fn read(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|cause| ConfigError::Io { path: path.into(), cause })
+}
+
+fn parse<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e| ConfigError::Invalid { path: path.into(), message: e.to_string() })
 }
 
 impl RunConfig {
     /// Reads and checks a run config.
     pub fn load(path: &Path) -> Result<RunConfig, ConfigError> {
-        let c: RunConfig = load(path)?;
+        Self::from_toml_str(&read(path)?, path)
+    }
+
+    /// Parses and checks run-config text; `path` names it in messages and anchors nothing
+    /// else (files the config names are opened as written).
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<RunConfig, ConfigError> {
+        let c: RunConfig = parse(text, path)?;
         let invalid = |message: String| ConfigError::Invalid { path: path.into(), message };
         c.control.validate().map_err(|e| invalid(format!("[loop]: {e}")))?;
         c.motion.validate().map_err(invalid)?;
@@ -495,7 +504,12 @@ impl RunConfig {
 impl EmulateConfig {
     /// Reads and checks an emulator config.
     pub fn load(path: &Path) -> Result<EmulateConfig, ConfigError> {
-        let c: EmulateConfig = load(path)?;
+        Self::from_toml_str(&read(path)?, path)
+    }
+
+    /// Parses and checks emulator-config text; `path` names it in messages.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<EmulateConfig, ConfigError> {
+        let c: EmulateConfig = parse(text, path)?;
         let invalid = |message: String| ConfigError::Invalid { path: path.into(), message };
         if c.bus.left == c.bus.right {
             return Err(invalid(format!("bus.left and bus.right are both {:?}", c.bus.left)));

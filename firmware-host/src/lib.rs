@@ -24,4 +24,5 @@ pub mod lcm;
 pub mod operator;
 pub mod protocol;
 pub mod session;
+pub mod soak;
 pub mod vision;

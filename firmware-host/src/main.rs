@@ -46,6 +46,12 @@ enum Command {
         #[arg(required = true, num_args = 1..)]
         command: Vec<String>,
     },
+    /// Fault soak: the robot process against the emulator for a given time, under a
+    /// seeded schedule of faults and disturbances, each session checked (the stop and its
+    /// detection time, commands within limits, arms disabled at rest, every committed
+    /// episode readable, memory). Writes `soak.json` and `soak.md`; exits non-zero if any
+    /// check failed.
+    Soak(SoakArgs),
     /// Benchmarks: without a subcommand, the CAN path (command-to-feedback latency over
     /// the emulated bus and the loop rates both arms sustain, against the 1 Mbit/s bus
     /// budget); `bench cameras`, the camera path.
@@ -59,6 +65,30 @@ struct BenchArgs {
     what: Option<BenchKind>,
     #[command(flatten)]
     can: CanBenchArgs,
+}
+
+#[derive(clap::Args, Debug)]
+struct SoakArgs {
+    /// Total time, minutes.
+    #[arg(long, default_value_t = 30.0)]
+    minutes: f64,
+    /// Length of one session's loop, s (each session ends in a stopping fault).
+    #[arg(long, default_value_t = 60.0)]
+    session_s: f64,
+    /// Seed of the schedule (the same seed, the same faults at the same times).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output folder: one folder per session (configs, logs, MCAP, dataset), soak.json
+    /// and soak.md.
+    #[arg(long)]
+    out: PathBuf,
+    /// The driver's feedback staleness deadline, ms (the hardware default is 25; a
+    /// machine shared with other load may need more).
+    #[arg(long, default_value_t = 25.0)]
+    stale_after_ms: f64,
+    /// The policy process (default: `embodirsi-policy` beside this executable).
+    #[arg(long)]
+    policy_exe: Option<PathBuf>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -95,6 +125,7 @@ fn main() -> ExitCode {
         Command::Run { config } => commands::run(config),
         Command::Emulate { config } => commands::emulate(config),
         Command::Inject { dir, command } => commands::inject(dir, &command.join(" ")),
+        Command::Soak(args) => soak(args),
         Command::Bench(BenchArgs { what: Some(BenchKind::Cameras(args)), .. }) => bench::cameras::run(args),
         Command::Bench(BenchArgs { can: args, .. }) => {
             if !(args.seconds > 0.0 && args.seconds <= 600.0) || args.round_trips == 0 {
@@ -114,6 +145,23 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn soak(args: &SoakArgs) -> Result<bool> {
+    let me = std::env::current_exe().context("finding this executable")?;
+    let beside = me.with_file_name("embodirsi-policy");
+    let options = firmware_host::soak::SoakOptions {
+        seconds: args.minutes * 60.0,
+        session_s: args.session_s,
+        seed: args.seed,
+        out: args.out.clone(),
+        stale_after_ms: args.stale_after_ms,
+        firmware_host: me,
+        policy: args.policy_exe.clone().unwrap_or(beside),
+    };
+    let report = firmware_host::soak::run(&options)?;
+    emit(&report.markdown());
+    Ok(report.sessions_failed == 0)
 }
 
 /// Prints one line to stdout; a closed pipe ends output quietly.

@@ -193,6 +193,11 @@ impl LcmSubscriber {
 }
 
 impl Reassembler {
+    /// Messages waiting for fragments (at most [`MAX_PARTIALS`]).
+    pub fn pending(&self) -> usize {
+        self.partial.len()
+    }
+
     /// Files one datagram from `from`; returns a message when one is complete. Malformed
     /// datagrams are counted in `malformed` and dropped.
     pub fn feed(&mut self, d: &[u8], from: SocketAddr) -> Option<(String, Vec<u8>)> {
