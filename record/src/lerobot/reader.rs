@@ -619,8 +619,9 @@ fn camera_timing(batch: &RecordBatch, cameras: usize, path: &Path) -> Result<Opt
 }
 
 /// Decodes a stored image (PNG, or a camera's JPEG) that the camera's feature says is
-/// `(width, height)`, checking the header's size before allocating the pixels.
-fn decode_image(bytes: &[u8], (width, height): (usize, usize), path: &Path) -> Result<CameraImage> {
+/// `(width, height)`, checking the header's size before allocating the pixels; `path`
+/// names the file in errors.
+pub fn decode_image(bytes: &[u8], (width, height): (usize, usize), path: &Path) -> Result<CameraImage> {
     if super::jpeg::is_jpeg(bytes) {
         return super::jpeg::decode(bytes, width, height)
             .map_err(|e| RecordError::invalid(path, format!("image: {e}")));

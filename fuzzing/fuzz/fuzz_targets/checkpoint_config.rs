@@ -1,0 +1,2 @@
+#![no_main]
+libfuzzer_sys::fuzz_target!(|data: &[u8]| (fuzzing::target("checkpoint_config").expect("a target of fuzzing::TARGETS"))(data));
