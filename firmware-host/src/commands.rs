@@ -349,10 +349,10 @@ pub fn emulate(path: &Path) -> Result<bool> {
     eprintln!("emulating both arms on {} and {} in {}", names[0], names[1], config.bus.emulated_dir.display());
     let seconds = (config.run.seconds > 0.0).then_some(config.run.seconds);
     let (mut camera_error, mut report_error, mut reported) = (None, None, 0);
-    let late = emulator.run_realtime_with(&stop, seconds, |twin, now_ns| {
+    let late = emulator.run_realtime_with(&stop, seconds, |twin, now_ns, silent_cameras| {
         if let Some(c) = cameras.as_mut()
             && camera_error.is_none()
-            && let Err(e) = c.on_step(twin, now_ns)
+            && let Err(e) = c.on_step(twin, now_ns, silent_cameras)
         {
             eprintln!("emulated cameras stopped: {e:#}");
             camera_error = Some(format!("{e:#}"));
@@ -379,6 +379,7 @@ pub fn emulate(path: &Path) -> Result<bool> {
         "late_steps": late,
         "time_s": emulator.time_ns() as f64 * 1e-9,
         "camera_frames": cameras.as_ref().map(|c| c.frames.clone()),
+        "camera_frames_withheld": cameras.as_ref().map(|c| c.withheld.clone()),
         "camera_error": camera_error,
         "session": session.as_ref().map(|s| serde_json::json!({
             "trials": s.trials().len(),

@@ -37,7 +37,7 @@ enum Command {
         config: PathBuf,
     },
     /// Send one run-time fault command to a running emulator (e.g. `bus_off left 200`,
-    /// `estop right`, `drop 0.05`, `recover left`).
+    /// `estop right`, `drop 0.05`, `recover left`, `camera_silent 1`).
     Inject {
         /// The emulated bus directory of the emulator.
         #[arg(long, default_value = "/tmp/embodirsi-can")]

@@ -267,9 +267,30 @@ fn the_emulator_serves_the_twins_cameras_and_the_robot_process_sees_the_scene() 
     let name = format!("fh-camemu-{}", std::process::id());
     let policy = serve(&name);
     let r = run(&d, &bus, &rig, &name, 3.0);
+    // A camera the emulator silences at run time (`camera_silent`) is a camera fault:
+    // the arms stop.
+    std::fs::rename(d.join("dataset"), d.join("dataset-first")).unwrap();
+    let silence = {
+        let bus = bus.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_millis(1500));
+            Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+                .args(["inject", "--dir"])
+                .arg(&bus)
+                .args(["camera_silent", "2"])
+                .status()
+                .unwrap()
+        })
+    };
+    let silenced = run(&d, &bus, &rig, &name, 3.0);
+    assert!(silence.join().unwrap().success());
+    std::fs::remove_dir_all(d.join("dataset")).unwrap();
+    std::fs::rename(d.join("dataset-first"), d.join("dataset")).unwrap();
     policy.stop.store(true, Ordering::Relaxed);
     policy.thread.join().unwrap();
     stop(emu);
+    assert_eq!(silenced["session"]["stop_cause"], "fault", "{silenced}");
+    assert!(silenced.to_string().contains("cam_right_wrist"), "the camera is named: {silenced}");
     let s = &r["session"];
     assert_eq!(s["faults_seen"], "none", "{r}");
     assert!(policy.observations.load(Ordering::Relaxed) >= 3, "{r}");

@@ -13,8 +13,10 @@ pub struct EmulatedCameras {
     renderer: Renderer,
     cameras: Vec<(Camera, EmulatedCameraServer, u64)>,
     frame: Frame,
-    /// Frames rendered and streamed, per camera.
+    /// Frames due, per camera (streamed, or withheld while the camera is silent).
     pub frames: Vec<u64>,
+    /// Frames withheld while the camera was silent, per camera.
+    pub withheld: Vec<u64>,
 }
 
 impl EmulatedCameras {
@@ -26,19 +28,24 @@ impl EmulatedCameras {
             let server = EmulatedCameraServer::start(dir, spec)?;
             cameras.push((camera, server, spec.frame_interval_ns()));
         }
-        let frames = vec![0; cameras.len()];
-        Ok(EmulatedCameras { renderer: Renderer::new(twin), cameras, frame: Frame::new(1, 1), frames })
+        let (frames, withheld) = (vec![0; cameras.len()], vec![0; cameras.len()]);
+        Ok(EmulatedCameras { renderer: Renderer::new(twin), cameras, frame: Frame::new(1, 1), frames, withheld })
     }
 
-    /// Renders and streams each camera whose next frame is due at emulator time `now_ns`.
-    pub fn on_step(&mut self, twin: &Twin, now_ns: u64) -> anyhow::Result<()> {
+    /// Renders and streams each camera whose next frame is due at emulator time `now_ns`;
+    /// the cameras in the `silent` mask (bit k: camera k) skip their frames (a camera lost).
+    pub fn on_step(&mut self, twin: &Twin, now_ns: u64, silent: u32) -> anyhow::Result<()> {
         for (k, (camera, server, interval)) in self.cameras.iter().enumerate() {
             if now_ns < self.frames[k] * interval {
                 continue;
             }
+            self.frames[k] += 1;
+            if silent & (1 << k.min(31)) != 0 {
+                self.withheld[k] += 1;
+                continue;
+            }
             self.renderer.render(twin, camera, &mut self.frame)?;
             server.push(&self.frame.rgb)?;
-            self.frames[k] += 1;
         }
         Ok(())
     }

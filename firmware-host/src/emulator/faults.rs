@@ -99,6 +99,16 @@ pub enum Fault {
         /// Arm.
         arm: Side,
     },
+    /// A camera of the rig (by its index in the rig file) stops sending frames.
+    CameraSilent {
+        /// Index in the rig, from 0.
+        camera: u8,
+    },
+    /// The camera sends frames again.
+    CameraRecover {
+        /// Index in the rig, from 0.
+        camera: u8,
+    },
 }
 
 fn default_bus_off_ms() -> f64 {
@@ -138,6 +148,17 @@ fn number<T: std::str::FromStr>(word: Option<&str>, what: &str) -> Result<T, Str
     w.parse().map_err(|_| format!("{w:?} is not a valid {what}"))
 }
 
+fn camera(word: Option<&str>) -> Result<u8, String> {
+    let c: u8 = number(word, "camera index")?;
+    if usize::from(c) >= MAX_CAMERAS {
+        return Err(format!("camera {c} is not 0..{MAX_CAMERAS}"));
+    }
+    Ok(c)
+}
+
+/// Cameras a camera fault can name (bits of a mask).
+pub const MAX_CAMERAS: usize = 32;
+
 fn motor(word: Option<&str>) -> Result<u8, String> {
     let m: u8 = number(word, "motor number")?;
     if !(1..=6).contains(&m) {
@@ -148,7 +169,7 @@ fn motor(word: Option<&str>) -> Result<u8, String> {
 
 /// Parses a run-time command: `bus_off left [ms]`, `error_passive right`, `estop left`,
 /// `collision left`, `motor_error left 3 0x04`, `silent_motor left 3`, `drive_off left 2`, `silent_arm right`,
-/// `drop 0.05`, `delay 30`, `garbage 100`, `recover left`.
+/// `drop 0.05`, `delay 30`, `garbage 100`, `recover left`, `camera_silent 0`, `camera_recover 0`.
 pub fn parse_command(line: &str) -> Result<Fault, String> {
     let mut w = line.split_whitespace();
     let kind = w.next().ok_or("empty command")?;
@@ -180,6 +201,8 @@ pub fn parse_command(line: &str) -> Result<Fault, String> {
         "delay" => Fault::Delay { ms: number(w.next(), "delay in ms")? },
         "garbage" => Fault::Garbage { per_s: number(w.next(), "frames per second")? },
         "recover" => Fault::Recover { arm: side(w.next())? },
+        "camera_silent" => Fault::CameraSilent { camera: camera(w.next())? },
+        "camera_recover" => Fault::CameraRecover { camera: camera(w.next())? },
         other => return Err(format!("unknown fault {other:?}")),
     };
     if let Some(extra) = w.next() {
@@ -201,6 +224,8 @@ mod tests {
             Ok(Fault::MotorError { arm: Side::Left, motor: 3, bits: 4 })
         );
         assert_eq!(parse_command("drop 0.05"), Ok(Fault::Drop { probability: 0.05 }));
+        assert_eq!(parse_command("camera_silent 2"), Ok(Fault::CameraSilent { camera: 2 }));
+        assert!(parse_command("camera_silent 32").unwrap_err().contains("not 0..32"));
         assert!(parse_command("drop 2").unwrap_err().contains("0..=1"));
         assert!(parse_command("estop middle").unwrap_err().contains("not an arm"));
         assert!(parse_command("silent_motor left 9").unwrap_err().contains("1..=6"));

@@ -169,6 +169,8 @@ pub struct Emulator {
     control: Option<UnixDatagram>,
     stats: EmulatorStats,
     next_leader_ns: u64,
+    /// Cameras that send no frames (bit k: the rig's camera k).
+    silent_cameras: u32,
 }
 
 impl Emulator {
@@ -222,6 +224,7 @@ impl Emulator {
             control,
             stats: EmulatorStats::default(),
             next_leader_ns: 0,
+            silent_cameras: 0,
         })
     }
 
@@ -307,6 +310,8 @@ impl Emulator {
             Fault::Drop { probability } => self.drop_probability = probability.clamp(0.0, 1.0),
             Fault::Delay { ms } => self.delay_ns = (ms.max(0.0) * 1e6) as u64,
             Fault::Garbage { per_s } => self.garbage_per_s = per_s.max(0.0),
+            Fault::CameraSilent { camera } => self.silent_cameras |= 1 << camera,
+            Fault::CameraRecover { camera } => self.silent_cameras &= !(1u32 << camera),
             Fault::Recover { arm } => {
                 let i = arm.index();
                 let a = &mut self.arms[i];
@@ -520,24 +525,29 @@ impl Emulator {
     /// `seconds` of emulator time passed. Returns the steps that were late by more than
     /// one period.
     pub fn run_realtime(&mut self, stop: &std::sync::atomic::AtomicBool, seconds: Option<f64>) -> u64 {
-        self.run_realtime_with(stop, seconds, |_, _| {})
+        self.run_realtime_with(stop, seconds, |_, _, _| {})
     }
 
-    /// As [`Self::run_realtime`], calling `after_step` with the twin and the emulator
-    /// time (ns) after every step (the emulated cameras render there; an emulated
-    /// session resets the scene there).
+    /// Cameras that send no frames now (bit k: the rig's camera k; `camera_silent`).
+    pub fn silent_cameras(&self) -> u32 {
+        self.silent_cameras
+    }
+
+    /// As [`Self::run_realtime`], calling `after_step` with the twin, the emulator time
+    /// (ns) and the silent cameras' mask after every step (the emulated cameras render
+    /// there; an emulated session resets the scene there).
     pub fn run_realtime_with(
         &mut self,
         stop: &std::sync::atomic::AtomicBool,
         seconds: Option<f64>,
-        mut after_step: impl FnMut(&mut Twin, u64),
+        mut after_step: impl FnMut(&mut Twin, u64, u32),
     ) -> u64 {
         let t0 = std::time::Instant::now();
         let mut late = 0;
         let end_ns = seconds.map(|s| (s * 1e9) as u64);
         while !stop.load(std::sync::atomic::Ordering::Relaxed) && end_ns.is_none_or(|e| self.time_ns < e) {
             self.step();
-            after_step(&mut self.twin, self.time_ns);
+            after_step(&mut self.twin, self.time_ns, self.silent_cameras);
             let deadline = t0 + std::time::Duration::from_nanos(self.time_ns);
             let now = std::time::Instant::now();
             match deadline.checked_duration_since(now) {

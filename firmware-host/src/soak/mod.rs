@@ -7,8 +7,8 @@
 //! ride out (lost, late and garbage frames, operator takeovers and releases, episode
 //! marks) and, last, one fault that must end in the controlled stop (an arm's e-stop or
 //! collision, motor errors, a silent motor or arm, a drive powering down, bus-off, an
-//! error-passive controller, feedback later than the staleness deadline, the policy
-//! process crashing or hanging, the operator's e-stop). A session ends there because
+//! error-passive controller, feedback later than the staleness deadline, a camera that
+//! stops sending, the policy process crashing or hanging, the operator's e-stop). A session ends there because
 //! after a fault stop the robot process needs a person (its fault cleared at the arm and
 //! a re-arm); the next session starts fresh processes, as the person would.
 //!
@@ -19,7 +19,6 @@
 //! beyond the arm's range (the emulator's own check); the drives were disabled at rest
 //! and no arm was left enabled; every committed episode opens, validates and reads, as
 //! many as the robot said; and the processes' memory, early and late in the session.
-//! Camera loss is not injected: the emulator's cameras have no fault hook yet.
 
 pub mod plan;
 pub mod processes;
@@ -129,6 +128,7 @@ fn run_session(options: &SoakOptions, plan: &SessionPlan) -> Result<SessionOutco
     outcome.rss_early_kib = [robot.pid().and_then(rss_kib), emulator.pid().and_then(rss_kib)];
     for (at_s, d) in &plan.disturbances {
         sleep_until(t0, *at_s);
+        outcome.robot_rss_trace.push((*at_s, robot.pid().and_then(rss_kib).unwrap_or(0)));
         match d {
             Disturbance::Emulator { command, undo, for_s } => {
                 inject(&dir, command)?;

@@ -7,7 +7,8 @@ use serde::Serialize;
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "snake_case", tag = "by", content = "what")]
 pub enum StopFault {
-    /// A run-time emulator command (`estop left`, `silent_motor right 3`, ...).
+    /// A run-time emulator command (`estop left`, `silent_motor right 3`,
+    /// `camera_silent 1`, ...).
     Emulator(String),
     /// The policy process is killed (SIGKILL): a crash.
     PolicyCrash,
@@ -137,6 +138,7 @@ pub fn stop_faults(rng: &mut SplitMix, stale_after_ms: f64) -> Vec<StopFault> {
         StopFault::Emulator(format!("drive_off {} {}", arm(rng), motor(rng))),
         StopFault::Emulator(format!("bus_off {} 300", arm(rng))),
         StopFault::Emulator(format!("error_passive {}", arm(rng))),
+        StopFault::Emulator(format!("camera_silent {}", rng.below(3))),
         StopFault::Emulator(format!("delay {:.0}", stale_after_ms + 60.0)),
         StopFault::PolicyCrash,
         StopFault::PolicyHang,

@@ -75,17 +75,48 @@ pub fn last_json(stdout: &str) -> Option<serde_json::Value> {
     stdout.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok().filter(|v| v.is_object()))
 }
 
+/// Feedback age at which a soak camera counts as lost, ms (its frames come every 67 ms).
+pub const CAMERA_STALE_AFTER_MS: f64 = 200.0;
+
+/// The soak's camera rig: the ALOHA three, small and at 15 Hz, so that rendering them
+/// leaves the loop its CPU on a small machine.
+fn write_rig(dir: &Path) -> Result<PathBuf> {
+    let mut text = String::new();
+    for (name, fov, mount) in [
+        ("cam_high", 55, "{ world = { eye = [-0.12, 0.0, 0.62], look_at = [0.36, 0.0, 0.0] } }"),
+        (
+            "cam_left_wrist",
+            70,
+            "{ wrist = { arm = \"left\", xyz = [0.0, 0.06, -0.09], rpy = [-0.35, 0.0, 3.141592653589793] } }",
+        ),
+        (
+            "cam_right_wrist",
+            70,
+            "{ wrist = { arm = \"right\", xyz = [0.0, 0.06, -0.09], rpy = [-0.35, 0.0, 3.141592653589793] } }",
+        ),
+    ] {
+        text += &format!(
+            "[[camera]]\nname = \"{name}\"\nwidth = 160\nheight = 120\nfps = 15\nemulated = true\n\
+             stale_after_ms = {CAMERA_STALE_AFTER_MS}\nfov_y_deg = {fov}\nmount = {mount}\n\n"
+        );
+    }
+    let rig = dir.join("rig.toml");
+    std::fs::write(&rig, text)?;
+    Ok(rig)
+}
+
 /// `firmware-host emulate` on the bus in `dir/bus`, with the sway policy's centre as the
-/// leader arms' pose; returns once its sockets are bound.
+/// leader arms' pose and the soak's cameras; returns once its sockets are bound.
 pub fn start_emulator(exe: &Path, dir: &Path) -> Result<Reaped> {
     let bus = dir.join("bus");
+    let rig = write_rig(dir)?;
     let pose = "[0.0, 0.6, -0.6, 0.0, 0.0, 0.0, 0.5]";
     let config = dir.join("emulate.toml");
     std::fs::write(
         &config,
         format!(
             "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[twin]\nscene = \"s1\"\n\
-             [emulator]\nleaders = [{{ at_s = 0.0, arm = \"left\", position = {pose} }}, \
+             [cameras]\nrig = {rig:?}\n[emulator]\nleaders = [{{ at_s = 0.0, arm = \"left\", position = {pose} }}, \
              {{ at_s = 0.0, arm = \"right\", position = {pose} }}]\n"
         ),
     )?;
@@ -128,8 +159,9 @@ pub fn start_policy(exe: &Path, dir: &Path) -> Result<(Reaped, String)> {
     Ok((policy, url))
 }
 
-/// The run config of one session: HIL collection from the policy at `url`, keys on
-/// stdin, the emulator's leader arms for takeovers, a dataset and an MCAP log.
+/// The run config of one session: HIL collection from the policy at `url` with the
+/// emulator's cameras, keys on stdin, the emulator's leader arms for takeovers, a
+/// dataset and an MCAP log.
 pub fn run_config(dir: &Path, url: &str, seconds: f64, stale_after_ms: f64) -> Result<PathBuf> {
     let config = dir.join("run.toml");
     std::fs::write(
@@ -137,10 +169,11 @@ pub fn run_config(dir: &Path, url: &str, seconds: f64, stale_after_ms: f64) -> R
         format!(
             "[bus]\ntransport = \"emulated\"\nemulated_dir = {:?}\n[driver]\nstale_after_ns = {}\n\
              [loop]\nmode = \"hil_collection\"\n[run]\nseconds = {seconds}\n\
-             [policy]\nspec = {url:?}\n[operator]\nkeyboard = true\nleader_arms = true\nleader_takeover_rad = 3.0\n\
+             [cameras]\nrig = {:?}\npolicy_image_size = 64\n[policy]\nspec = {url:?}\n[operator]\nkeyboard = true\nleader_arms = true\nleader_takeover_rad = 3.0\n\
              [recording]\nmcap = {:?}\ndataset = {:?}\ntask = \"Place the mouse on the mouse pad.\"\n",
             dir.join("bus"),
             (stale_after_ms * 1e6) as u64,
+            dir.join("rig.toml"),
             dir.join("run.mcap"),
             dir.join("dataset"),
         ),

@@ -11,7 +11,8 @@ use super::plan::{SessionPlan, StopFault};
 use crate::driver::DriverConfig;
 
 /// Longest a fault may take from its command to the loop's stop event, s: feedback or
-/// status going stale (the driver's deadlines) for the arm's faults; the rest of the
+/// status going stale (the driver's deadlines) for the arm's faults, a camera's
+/// staleness deadline for a lost camera; the rest of the
 /// last chunk plus the watchdog's stop budget for the policy's; a keyboard read and a
 /// tick for the operator's e-stop. 100 ms of slack each (process scheduling on a
 /// shared machine).
@@ -19,6 +20,9 @@ pub fn budget_s(fault: &StopFault, stale_after_ms: f64) -> f64 {
     let driver = DriverConfig::default();
     let watchdog = control::config::WatchdogConfig::default();
     match fault {
+        StopFault::Emulator(c) if c.starts_with("camera_silent") => {
+            super::processes::CAMERA_STALE_AFTER_MS * 1e-3 + 0.1
+        }
         StopFault::Emulator(_) => (stale_after_ms * 1e-3).max(driver.status_stale_after_ns as f64 * 1e-9) + 0.1,
         // The policy process's chunks: 50 steps at 50 Hz.
         StopFault::PolicyCrash | StopFault::PolicyHang => 1.0 + watchdog.policy.stop_after_s + 0.1,
@@ -60,6 +64,9 @@ pub struct SessionOutcome {
     pub rss_early_kib: [Option<u64>; 2],
     /// The same just before the stopping fault, KiB.
     pub rss_late_kib: [Option<u64>; 2],
+    /// The robot process's memory at the start of each disturbance: (s into the
+    /// session, KiB).
+    pub robot_rss_trace: Vec<(f64, u64)>,
     /// Operator takeovers the loop made.
     pub takeovers: u64,
     /// Frames the robot's buses counted as malformed (garbage injected).
@@ -96,6 +103,7 @@ impl SessionOutcome {
             episodes_read: 0,
             rss_early_kib: [None; 2],
             rss_late_kib: [None; 2],
+            robot_rss_trace: Vec::new(),
             takeovers: 0,
             malformed_frames: 0,
             failures: Vec::new(),
