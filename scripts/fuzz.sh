@@ -19,11 +19,14 @@ export RUST_LIB_BACKTRACE=0 RUST_BACKTRACE=0
 targets=$(sed -n 's/^    ("\([a-z_]*\)", targets::.*/\1/p' src/lib.rs)
 
 fuzz_one() {
-  local target=$1 seconds=$2
+  local target=$1 seconds=$2 timeout=10
+  # These build the twin (a convex decomposition, a settle): 0.5 s for the scanned mug
+  # on the stable build, over 10 s instrumented with the sanitizer.
+  case "$target" in scene_mesh|urdf) timeout=60 ;; esac
   mkdir -p "fuzz/corpus/$target" "fuzz/artifacts/$target"
   echo "== $target: ${seconds} s"
   cargo +nightly fuzz run --release "$target" "fuzz/corpus/$target" -- \
-    -max_total_time="$seconds" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 2>&1 \
+    -max_total_time="$seconds" -rss_limit_mb=2048 -timeout="$timeout" -print_final_stats=1 2>&1 \
     | grep -E '^(#[0-9]+.*DONE|stat::|==[0-9]+==|SUMMARY|Done)|panicked|artifact_prefix|Test unit written' || true
   # Keep the smallest set of inputs that covers what the run found.
   cargo +nightly fuzz cmin --release "$target" "fuzz/corpus/$target" 2>&1 | grep -E 'MERGE-OUTER: [0-9]+ new files' || true
