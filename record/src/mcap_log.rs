@@ -213,17 +213,73 @@ pub struct RecoverReport {
 /// The MCAP magic every file starts with.
 const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
+/// Largest uncompressed chunk `recover` takes, bytes (our recorder's chunks are under
+/// 1 MiB).
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// MCAP's chunk record opcode.
+const CHUNK_OPCODE: u8 = 0x06;
+
+/// Whether a chunk record's body (after opcode and length) can be handed to the mcap
+/// crate: its declared uncompressed size at most [`MAX_CHUNK_BYTES`], its records
+/// decompress (none or lz4) to that size, and each record inside fits in what is left.
+/// The mcap crate reserves whatever an inner record claims before checking it (4e18
+/// bytes aborted the process; found by fuzzing), so the lengths are checked here first.
+fn chunk_is_sound(body: &[u8]) -> bool {
+    let u64_at = |at: usize| body.get(at..at + 8).and_then(|b| b.try_into().ok()).map(u64::from_le_bytes);
+    let u32_at = |at: usize| body.get(at..at + 4).and_then(|b| b.try_into().ok()).map(u32::from_le_bytes);
+    // Message start and end time, uncompressed size, uncompressed CRC, compression, records.
+    let Some(size) = u64_at(16).filter(|s| *s <= MAX_CHUNK_BYTES) else { return false };
+    let Some(name_len) = u32_at(28).map(|n| n as usize) else { return false };
+    let Some(compression) = body.get(32..32 + name_len) else { return false };
+    let at = 32 + name_len;
+    let Some(records_len) = u64_at(at).and_then(|n| usize::try_from(n).ok()) else { return false };
+    let Some(records) = at.checked_add(8 + records_len).and_then(|end| body.get(at + 8..end)) else { return false };
+    let plain = match compression {
+        b"" => records.to_vec(),
+        b"lz4" => {
+            use std::io::Read;
+            let Ok(decoder) = lz4::Decoder::new(records) else { return false };
+            let mut out = Vec::new();
+            if decoder.take(size + 1).read_to_end(&mut out).is_err() {
+                return false;
+            }
+            out
+        }
+        _ => return false,
+    };
+    if plain.len() as u64 != size {
+        return false;
+    }
+    let mut at = 0;
+    while at < plain.len() {
+        let Some(len) = plain.get(at + 1..at + 9).and_then(|b| b.try_into().ok()).map(u64::from_le_bytes) else {
+            return false;
+        };
+        match usize::try_from(len).ok().and_then(|l| (at + 9).checked_add(l)) {
+            Some(end) if end <= plain.len() => at = end,
+            _ => return false,
+        }
+    }
+    true
+}
+
 /// The length of `bytes` that holds whole top-level records: each record's length is
 /// checked against what is left before anything reads it (a length of u64::MAX once
-/// panicked inside the mcap crate), and the first that does not fit ends the file.
+/// panicked inside the mcap crate), and each chunk's inside ([`chunk_is_sound`]); the
+/// first record that fails ends the file.
 fn whole_records(bytes: &[u8]) -> usize {
     let mut at = MCAP_MAGIC.len();
     while let Some(header) = bytes.get(at..at + 9) {
         let len = u64::from_le_bytes(header[1..9].try_into().unwrap_or([0xff; 8]));
-        match usize::try_from(len).ok().and_then(|l| (at + 9).checked_add(l)) {
-            Some(end) if end <= bytes.len() => at = end,
+        let end = match usize::try_from(len).ok().and_then(|l| (at + 9).checked_add(l)) {
+            Some(end) if end <= bytes.len() => end,
             _ => break,
+        };
+        if header[0] == CHUNK_OPCODE && !chunk_is_sound(&bytes[at + 9..end]) {
+            break;
         }
+        at = end;
     }
     // A finished file ends in the magic again, after its footer record.
     if bytes.get(at..) == Some(&MCAP_MAGIC[..]) { bytes.len() } else { at }

@@ -180,4 +180,26 @@ fn recover_refuses_garbage_bounds_record_lengths_and_writes_whole_files() {
     assert!(!r.input_complete && r.messages > 0 && r.messages < 20_000, "{r:?}");
     let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert!(names.iter().all(|n| !n.to_string_lossy().ends_with(".tmp")), "{names:?}");
+
+    // A chunk that declares 4e18 uncompressed bytes: the mcap crate reserved them and
+    // the process aborted (fuzzing found it). The chunks before it are kept.
+    let mut bytes = whole.clone();
+    let mut at = 8;
+    let mut chunks = 0;
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == 0x06 {
+            chunks += 1;
+            if chunks == 2 {
+                bytes[at + 25..at + 33].copy_from_slice(&0x4240_0000_0001_1010u64.to_le_bytes());
+                break;
+            }
+        }
+        at += 9 + len;
+    }
+    assert_eq!(chunks, 2, "the log has several chunks");
+    let bomb = dir.path().join("bomb.mcap");
+    std::fs::write(&bomb, &bytes).unwrap();
+    let r = recover(&bomb, &out).unwrap();
+    assert!(!r.input_complete && r.messages > 0 && r.messages < 20_000, "{r:?}");
 }

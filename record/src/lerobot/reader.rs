@@ -369,10 +369,12 @@ impl Dataset {
             ));
         }
         // What the reader relies on besides the indices: every vector's width and every
-        // image's header (decoded for the first frame of each episode; the others share
-        // its column and its checks on read).
+        // stored image, decoded (one corrupt PNG in a late frame passed a check of the
+        // first frames and then failed training; found by fuzzing). A video's frames are
+        // counted above and its first frame decoded here.
+        let every_image = !self.has_video();
         for e in &self.episodes {
-            self.read_episode_where(e.index, &|k| k == 0)?;
+            self.read_episode_where(e.index, &|k| every_image || k == 0)?;
         }
         Ok(checked)
     }
