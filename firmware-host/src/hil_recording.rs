@@ -3,7 +3,11 @@
 //! commands), so an episode keeps both the policy's and the operator's segments.
 //! The operator's marks end episodes as LeRobot's HIL flow does: success or failure
 //! commits the episode with that outcome, re-record drops it; whatever is left at the
-//! end of the run is committed unjudged. Off the real-time thread.
+//! end of the run is committed unjudged. Off the real-time thread. Frames stream into
+//! the dataset as they come (images encoded on the writer's threads, a row group on disk
+//! every second), so an episode's length does not grow the process: the whole episode
+//! held in memory grew it by 0.45 MB/s with three small cameras (found by the fault
+//! soak).
 //!
 //! With cameras, every frame holds each camera's newest frame at that tick (a camera's
 //! JPEG as it came). A camera fault ends the episode there: what was recorded is
@@ -13,14 +17,22 @@
 use std::path::Path;
 
 use control::{TickFlags, TickRecord, TimedEvent};
+use record::lerobot::episode_writer::EpisodeWriter;
 use record::lerobot::{DatasetSpec, DatasetWriter};
 use record::{DataSource, EpisodeEvent, EpisodeMeta, RecordedFrame};
 
+/// The dataset writer between episodes, or the episode being written (which holds it).
+enum Writing {
+    Idle(Box<DatasetWriter>),
+    Episode(Box<EpisodeWriter<'static, Box<DatasetWriter>>>),
+    /// After an error that lost the writer (recording has stopped).
+    Lost,
+}
+
 /// Records the session's episodes.
 pub struct HilRecorder {
-    writer: DatasetWriter,
+    writing: Writing,
     task: String,
-    frames: Vec<RecordedFrame>,
     events: Vec<EpisodeEvent>,
     started_ns: Option<u64>,
     next_ns: u64,
@@ -57,9 +69,8 @@ impl HilRecorder {
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
         );
         Ok(HilRecorder {
-            writer: DatasetWriter::create(root, spec)?,
+            writing: Writing::Idle(Box::new(DatasetWriter::create(root, spec)?)),
             task: task.to_string(),
-            frames: Vec::new(),
             events: Vec::new(),
             started_ns: None,
             next_ns: 0,
@@ -98,9 +109,8 @@ impl HilRecorder {
             },
             _ => Vec::new(),
         };
-        self.started_ns.get_or_insert(r.time_ns);
         let f32s = |v: &control::JointVector| v.0.map(|x| x as f32);
-        self.frames.push(RecordedFrame {
+        let frame = RecordedFrame {
             state: f32s(&r.state.position),
             velocity: f32s(&r.state.velocity),
             effort: f32s(&r.state.effort),
@@ -111,13 +121,47 @@ impl HilRecorder {
             limited: r.flags.contains(TickFlags::LIMITED),
             advantage: None,
             images,
-        });
+        };
+        if let Writing::Idle(_) = self.writing {
+            let Writing::Idle(writer) = std::mem::replace(&mut self.writing, Writing::Lost) else { return };
+            self.writing = match writer.begin_owned_episode(&self.task) {
+                Ok(episode) => Writing::Episode(Box::new(episode)),
+                Err((e, writer)) => {
+                    self.error = Some(e.to_string());
+                    Writing::Idle(writer)
+                }
+            };
+        }
+        let Writing::Episode(episode) = &mut self.writing else { return };
+        self.started_ns.get_or_insert(r.time_ns);
+        if let Err(e) = episode.push(frame) {
+            self.error = Some(e.to_string());
+            self.abandon();
+        }
+    }
+
+    /// Frames of the episode being recorded.
+    pub fn frames(&self) -> usize {
+        match &self.writing {
+            Writing::Episode(e) => e.frames(),
+            _ => 0,
+        }
+    }
+
+    /// Drops the episode being written (its files go; the writer stays for the next).
+    fn abandon(&mut self) {
+        if let Writing::Episode(_) = self.writing {
+            let Writing::Episode(episode) = std::mem::replace(&mut self.writing, Writing::Lost) else { return };
+            if let Some(writer) = episode.abandon() {
+                self.writing = Writing::Idle(writer);
+            }
+        }
     }
 
     /// A camera failed at `time_ns`: the episode so far is committed unjudged with the
     /// fault among its events (nothing recorded is lost, nothing counts as a success).
     pub fn camera_fault(&mut self, time_ns: u64, what: &str) {
-        if self.frames.is_empty() {
+        if self.frames() == 0 {
             return;
         }
         let time_s = time_ns.saturating_sub(self.started_ns.unwrap_or(time_ns)) as f64 * 1e-9;
@@ -135,25 +179,27 @@ impl HilRecorder {
     /// Forgets the frames since the last episode ended without counting a drop (the
     /// operator resetting the scene between evaluation trials).
     pub fn discard(&mut self) {
-        self.frames.clear();
+        self.abandon();
         self.events.clear();
         self.started_ns = None;
     }
 
     /// Ends the current episode: `Some(outcome)` commits it, `None` drops it (re-record).
     pub fn end_episode(&mut self, outcome: Option<Option<bool>>, why: &str) {
-        let frames = std::mem::take(&mut self.frames);
+        let frames = self.frames();
         let mut events = std::mem::take(&mut self.events);
         let start = self.started_ns.take();
         let Some(success) = outcome else {
+            self.abandon();
             self.dropped += 1;
             return;
         };
-        if frames.is_empty() || self.error.is_some() {
+        if frames == 0 || self.error.is_some() {
+            self.abandon();
             return;
         }
         events.push(EpisodeEvent {
-            time_s: frames.len() as f64 * 0.02,
+            time_s: frames as f64 * 0.02,
             kind: record::EpisodeEventKind::Outcome,
             reason: why.to_string(),
         });
@@ -169,9 +215,16 @@ impl HilRecorder {
             reset: Default::default(),
             events,
         };
-        match self.writer.write_episode(&meta, &frames) {
-            Ok(_) => self.committed += 1,
+        let Writing::Episode(episode) = std::mem::replace(&mut self.writing, Writing::Lost) else { return };
+        let (done, writer) = episode.finish_owned(&meta);
+        // Committed means on disk: wait for the commit thread (off the real-time thread).
+        let done = done.and_then(|_| writer.as_ref().map_or(Ok(()), |w| w.flush()));
+        match done {
+            Ok(()) => self.committed += 1,
             Err(e) => self.error = Some(e.to_string()),
+        }
+        if let Some(writer) = writer {
+            self.writing = Writing::Idle(writer);
         }
     }
 }

@@ -9,6 +9,8 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::fs::File;
+use std::marker::PhantomData;
+use std::ops::DerefMut;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -45,9 +47,14 @@ struct Pending {
     timing: Vec<(i64, f32)>,
 }
 
-/// An episode being written. See the module docs.
-pub struct EpisodeWriter<'a> {
-    dataset: &'a mut DatasetWriter,
+/// An episode being written. See the module docs. It holds its dataset writer as `D`:
+/// borrowed (`begin_episode`), or owned (`begin_owned_episode`: a recorder that keeps
+/// the writer between episodes and the open episode in one place), given back by
+/// [`EpisodeWriter::finish_owned`] and [`EpisodeWriter::abandon`].
+pub struct EpisodeWriter<'a, D: DerefMut<Target = DatasetWriter> = &'a mut DatasetWriter> {
+    /// `None` only once finished or abandoned.
+    dataset: Option<D>,
+    borrow: PhantomData<&'a mut DatasetWriter>,
     task: String,
     task_index: usize,
     /// Tasks its frames added to the table beyond the episode's (forgotten if abandoned).
@@ -67,6 +74,24 @@ pub struct EpisodeWriter<'a> {
     stats: BTreeMap<String, Stat>,
     /// One ffmpeg per camera in video datasets (empty otherwise).
     videos: Vec<VideoWriter>,
+}
+
+/// The episode's dataset writer (an error once the episode is finished or abandoned).
+macro_rules! dataset {
+    ($writer:ident) => {
+        $writer.dataset.as_deref_mut().ok_or_else(closed)?
+    };
+}
+
+/// The same, read only.
+macro_rules! dataset_ref {
+    ($writer:ident) => {
+        $writer.dataset.as_deref().ok_or_else(closed)?
+    };
+}
+
+fn closed() -> RecordError {
+    RecordError::BadEpisode("the episode is already finished".into())
 }
 
 /// Reads one 14-vector feature of a frame.
@@ -92,30 +117,45 @@ fn start_writeback(file: &File) {
     }
 }
 
-impl<'a> EpisodeWriter<'a> {
-    pub(crate) fn begin(dataset: &'a mut DatasetWriter, task: &str) -> Result<EpisodeWriter<'a>> {
-        let (index, from) = dataset.next_episode();
-        let path = dataset.root.join(dataset.info.data_file(index / CHUNKS_SIZE, index % CHUNKS_SIZE));
-        let tmp = path.with_extension("parquet.tmp");
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|e| RecordError::io(dir, e))?;
+/// The files of a new episode: its index and first global frame, the temporary and
+/// final data file paths, the parquet writer and, in video datasets, one encoder per
+/// camera.
+type EpisodeFiles = (u64, u64, PathBuf, PathBuf, ArrowWriter<File>, Vec<VideoWriter>);
+
+fn open_files(dataset: &mut DatasetWriter) -> Result<EpisodeFiles> {
+    let (index, from) = dataset.next_episode();
+    let path = dataset.root.join(dataset.info.data_file(index / CHUNKS_SIZE, index % CHUNKS_SIZE));
+    let tmp = path.with_extension("parquet.tmp");
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| RecordError::io(dir, e))?;
+    }
+    let file = File::create(&tmp).map_err(|e| RecordError::io(&tmp, e))?;
+    let parquet = ArrowWriter::try_new(file, dataset.schema.clone(), Some(data_properties(&dataset.spec)))
+        .map_err(|e| RecordError::invalid(&tmp, format!("parquet: {e}")))?;
+    let mut videos = Vec::new();
+    if let Some(encoder) = dataset.video_encoder {
+        for (cam, h, w) in &dataset.spec.cameras {
+            let key = format!("observation.images.{cam}");
+            let rel = dataset.info.video_file(&key, index / CHUNKS_SIZE, index % CHUNKS_SIZE).unwrap_or_default();
+            videos.push(VideoWriter::start(&dataset.root.join(rel), *w, *h, dataset.spec.fps, encoder)?);
         }
-        let file = File::create(&tmp).map_err(|e| RecordError::io(&tmp, e))?;
-        let parquet = ArrowWriter::try_new(file, dataset.schema.clone(), Some(data_properties(&dataset.spec)))
-            .map_err(|e| RecordError::invalid(&tmp, format!("parquet: {e}")))?;
-        let mut videos = Vec::new();
-        if let Some(encoder) = dataset.video_encoder {
-            for (cam, h, w) in &dataset.spec.cameras {
-                let key = format!("observation.images.{cam}");
-                let rel = dataset.info.video_file(&key, index / CHUNKS_SIZE, index % CHUNKS_SIZE).unwrap_or_default();
-                videos.push(VideoWriter::start(&dataset.root.join(rel), *w, *h, dataset.spec.fps, encoder)?);
-            }
-        }
+    }
+    Ok((index, from, tmp, path, parquet, videos))
+}
+
+impl<'a, D: DerefMut<Target = DatasetWriter>> EpisodeWriter<'a, D> {
+    /// Opens the episode's files; on error the dataset writer comes back with it.
+    pub(crate) fn begin(mut dataset: D, task: &str) -> std::result::Result<Self, (RecordError, D)> {
+        let (index, from, tmp, path, parquet, videos) = match open_files(&mut dataset) {
+            Ok(files) => files,
+            Err(e) => return Err((e, dataset)),
+        };
         dataset.generation += 1;
         let generation = dataset.generation;
         let task_index = dataset.task_index(task);
         Ok(EpisodeWriter {
-            dataset,
+            dataset: Some(dataset),
+            borrow: PhantomData,
             task: task.to_string(),
             task_index,
             extra_tasks: Vec::new(),
@@ -145,7 +185,7 @@ impl<'a> EpisodeWriter<'a> {
         if all.into_iter().any(|v| !v.is_finite()) {
             return Err(RecordError::BadEpisode(format!("frame {i}: a joint value is not finite")));
         }
-        let cameras = &self.dataset.spec.cameras;
+        let cameras = &dataset_ref!(self).spec.cameras;
         if f.images.len() != cameras.len() {
             return Err(RecordError::BadEpisode(format!(
                 "frame {i}: {} images for {} cameras",
@@ -183,7 +223,7 @@ impl<'a> EpisodeWriter<'a> {
         } else if let Some((_, t)) = self.extra_tasks.iter().find(|(name, _)| name == task) {
             *t
         } else {
-            let t = self.dataset.task_index(task);
+            let t = dataset!(self).task_index(task);
             self.extra_tasks.push((task.to_string(), t));
             t
         };
@@ -203,7 +243,7 @@ impl<'a> EpisodeWriter<'a> {
             self.stats.entry(name.to_string()).or_insert_with(|| Stat::new(14)).add(&v.map(|x| x as f64));
         }
         let images = std::mem::take(&mut frame.images);
-        let timing: Vec<(i64, f32)> = match self.dataset.spec.camera_timing {
+        let timing: Vec<(i64, f32)> = match dataset_ref!(self).spec.camera_timing {
             true => images.iter().map(|i| i.timing.map_or((-1, f32::NAN), |t| (t.seq as i64, t.age_ms))).collect(),
             false => Vec::new(),
         };
@@ -220,7 +260,7 @@ impl<'a> EpisodeWriter<'a> {
                     }
                     None => image,
                 };
-                let cam = &self.dataset.spec.cameras[c].0;
+                let cam = &dataset_ref!(self).spec.cameras[c].0;
                 self.stats
                     .entry(format!("observation.images.{cam}"))
                     .or_insert_with(|| Stat::new(3))
@@ -243,7 +283,8 @@ impl<'a> EpisodeWriter<'a> {
         }
         let missing = images.len();
         for (camera, image) in images.into_iter().enumerate() {
-            self.dataset.encoder.submit(ImageTag { generation: self.generation, frame: self.pushed, camera }, image);
+            let tag = ImageTag { generation: self.generation, frame: self.pushed, camera };
+            dataset!(self).encoder.submit(tag, image);
         }
         self.pending.push_back(Pending {
             frame,
@@ -267,13 +308,13 @@ impl<'a> EpisodeWriter<'a> {
         loop {
             let done = if blocking {
                 blocking = false;
-                let next = self.dataset.encoder.recv();
+                let next = dataset!(self).encoder.recv();
                 if next.is_none() {
                     return Err(RecordError::BadEpisode("the image encoder threads have stopped".into()));
                 }
                 next
             } else {
-                self.dataset.encoder.try_recv()
+                dataset!(self).encoder.try_recv()
             };
             let Some(done) = done else { break };
             if done.tag.generation != self.generation {
@@ -301,20 +342,20 @@ impl<'a> EpisodeWriter<'a> {
         for p in &rows {
             for (c, stat) in p.stats.iter().enumerate() {
                 if let Some(stat) = stat {
-                    let cam = &self.dataset.spec.cameras[c].0;
+                    let cam = &dataset_ref!(self).spec.cameras[c].0;
                     self.stats.entry(format!("observation.images.{cam}")).or_insert_with(|| Stat::new(3)).merge(stat);
                 }
             }
         }
         let first = self.first_pending;
         self.first_pending += n;
-        let fps = self.dataset.spec.fps as f64;
+        let fps = dataset_ref!(self).spec.fps as f64;
         let mut columns: Vec<ArrayRef> = Vec::new();
         let vectors: [&VectorOf; 4] = [&|f| f.state, &|f| f.action, &|f| f.velocity, &|f| f.effort];
         for get in vectors {
             columns.push(vector(rows.iter().flat_map(|p| get(&p.frame)).collect()));
         }
-        let image_columns = if self.videos.is_empty() { self.dataset.spec.cameras.len() } else { 0 };
+        let image_columns = if self.videos.is_empty() { dataset_ref!(self).spec.cameras.len() } else { 0 };
         for c in 0..image_columns {
             let (mut bytes, mut paths) = (BinaryBuilder::new(), StringBuilder::new());
             for (k, p) in rows.iter().enumerate() {
@@ -343,12 +384,12 @@ impl<'a> EpisodeWriter<'a> {
         }
         columns.push(Arc::new(BooleanArray::from(rows.iter().map(|p| p.frame.intervention).collect::<Vec<_>>())));
         columns.push(Arc::new(StringArray::from(rows.iter().map(|p| source_name(p.frame.source)).collect::<Vec<_>>())));
-        if self.dataset.spec.advantage {
+        if dataset_ref!(self).spec.advantage {
             let labels: Vec<bool> = rows.iter().map(|p| p.frame.advantage.unwrap_or(false)).collect();
             columns.push(Arc::new(BooleanArray::from(labels)));
         }
-        if self.dataset.spec.camera_timing {
-            let n = self.dataset.spec.cameras.len() as i32;
+        if dataset_ref!(self).spec.camera_timing {
+            let n = dataset_ref!(self).spec.cameras.len() as i32;
             let list = |t: DataType, values: ArrayRef| -> ArrayRef {
                 Arc::new(FixedSizeListArray::new(Arc::new(Field::new("element", t, true)), n, values, None))
             };
@@ -357,7 +398,7 @@ impl<'a> EpisodeWriter<'a> {
             columns.push(list(DataType::Int64, Arc::new(Int64Array::from(seq))));
             columns.push(list(DataType::Float32, Arc::new(Float32Array::from(age))));
         }
-        let batch = RecordBatch::try_new(self.dataset.schema.clone(), columns)
+        let batch = RecordBatch::try_new(dataset_ref!(self).schema.clone(), columns)
             .map_err(|e| RecordError::invalid(&self.tmp, e.to_string()))?;
         let parquet = self.parquet.as_mut().ok_or_else(|| RecordError::BadEpisode("episode already closed".into()))?;
         let io = |e: parquet::errors::ParquetError| match e {
@@ -378,6 +419,41 @@ impl<'a> EpisodeWriter<'a> {
     /// must be the task the episode began with. Returns its episode index. On error
     /// nothing of the episode is visible.
     pub fn finish(mut self, meta: &EpisodeMeta) -> Result<u64> {
+        self.complete(meta)
+    }
+
+    /// As [`EpisodeWriter::finish`], giving the dataset writer back whatever happened
+    /// (an owned episode's writer goes on to the next episode).
+    pub fn finish_owned(mut self, meta: &EpisodeMeta) -> (Result<u64>, Option<D>) {
+        let done = self.complete(meta);
+        self.discard();
+        (done, self.dataset.take())
+    }
+
+    /// Drops the episode (nothing of it becomes visible) and gives the dataset writer back.
+    pub fn abandon(mut self) -> Option<D> {
+        self.discard();
+        self.dataset.take()
+    }
+
+    /// Removes an unfinished episode's temporary file and the tasks it added.
+    fn discard(&mut self) {
+        if self.task_index == usize::MAX {
+            return;
+        }
+        self.parquet = None;
+        let _ = std::fs::remove_file(&self.tmp);
+        if let Some(dataset) = self.dataset.as_deref_mut() {
+            // Newest first: the table is a stack of the tasks this episode added.
+            for (_, t) in self.extra_tasks.iter().rev() {
+                dataset.forget_task(*t);
+            }
+            dataset.forget_task(self.task_index);
+        }
+        self.task_index = usize::MAX;
+    }
+
+    fn complete(&mut self, meta: &EpisodeMeta) -> Result<u64> {
         if self.pushed == 0 {
             return Err(RecordError::BadEpisode("no frames".into()));
         }
@@ -397,7 +473,7 @@ impl<'a> EpisodeWriter<'a> {
         let file = parquet.into_inner().map_err(|e| RecordError::invalid(&self.tmp, format!("parquet: {e}")))?;
         let n = self.pushed as u64;
         let mut stats = std::mem::take(&mut self.stats);
-        let fps = self.dataset.spec.fps as f64;
+        let fps = dataset_ref!(self).spec.fps as f64;
         let (index, from) = (self.index, self.from);
         let columns: [(&str, &dyn Fn(u64) -> f64); 4] = [
             ("timestamp", &|i| (i as f64 / fps) as f32 as f64),
@@ -428,24 +504,16 @@ impl<'a> EpisodeWriter<'a> {
             videos.push((v.tmp.clone(), v.path.clone()));
         }
         let (tmp, path) = (self.tmp.clone(), self.path.clone());
-        let index = self.dataset.hand_over(tmp, path, file, record, videos)?;
+        let index = dataset!(self).hand_over(tmp, path, file, record, videos)?;
         self.task_index = usize::MAX; // handed over: Drop leaves the tmp file and tasks alone
         Ok(index)
     }
 }
 
-impl Drop for EpisodeWriter<'_> {
+impl<D: DerefMut<Target = DatasetWriter>> Drop for EpisodeWriter<'_, D> {
     fn drop(&mut self) {
         // Unfinished (or failed while finishing): the temporary file must not linger.
-        if self.task_index != usize::MAX {
-            self.parquet = None;
-            let _ = std::fs::remove_file(&self.tmp);
-            // Newest first: the table is a stack of the tasks this episode added.
-            for (_, t) in self.extra_tasks.iter().rev() {
-                self.dataset.forget_task(*t);
-            }
-            self.dataset.forget_task(self.task_index);
-        }
+        self.discard();
     }
 }
 
@@ -453,6 +521,17 @@ impl DatasetWriter {
     /// Starts an episode of `task` (its instruction); frames go to disk as they are
     /// pushed, and the episode becomes visible only when [`EpisodeWriter::finish`] commits.
     pub fn begin_episode(&mut self, task: &str) -> Result<EpisodeWriter<'_>> {
+        EpisodeWriter::begin(self, task).map_err(|(e, _)| e)
+    }
+
+    /// As [`DatasetWriter::begin_episode`], the episode owning the writer (given back by
+    /// [`EpisodeWriter::finish_owned`] and [`EpisodeWriter::abandon`], and with the error
+    /// when the episode's files cannot be opened).
+    #[allow(clippy::type_complexity)]
+    pub fn begin_owned_episode(
+        self: Box<Self>,
+        task: &str,
+    ) -> std::result::Result<EpisodeWriter<'static, Box<DatasetWriter>>, (RecordError, Box<DatasetWriter>)> {
         EpisodeWriter::begin(self, task)
     }
 
