@@ -25,7 +25,8 @@ fuzz_one() {
   case "$target" in scene_mesh|urdf) timeout=60 ;; esac
   mkdir -p "fuzz/corpus/$target" "fuzz/artifacts/$target"
   echo "== $target: ${seconds} s"
-  cargo +nightly fuzz run --release "$target" "fuzz/corpus/$target" -- \
+  # Absolute: the run_config target works from the repository root (its example paths).
+  cargo +nightly fuzz run --release "$target" "$PWD/fuzz/corpus/$target" -- \
     -max_total_time="$seconds" -rss_limit_mb=2048 -timeout="$timeout" -print_final_stats=1 2>&1 \
     | grep -E '^(#[0-9]+.*DONE|stat::|==[0-9]+==|SUMMARY|Done)|panicked|artifact_prefix|Test unit written' || true
   # Keep the smallest set of inputs that covers what the run found.

@@ -257,7 +257,57 @@ fn chunk_is_sound(body: &[u8]) -> bool {
             return false;
         };
         match usize::try_from(len).ok().and_then(|l| (at + 9).checked_add(l)) {
-            Some(end) if end <= plain.len() => at = end,
+            Some(end) if end <= plain.len() && fields_fit(plain[at], &plain[at + 9..end]) => at = end,
+            _ => return false,
+        }
+    }
+    true
+}
+
+/// A length-prefixed or fixed field of an MCAP record, for [`fields_fit`].
+#[derive(Clone, Copy)]
+enum Field {
+    /// Fixed size, bytes.
+    Fixed(usize),
+    /// u32 length, then that many bytes (strings, maps, arrays, schema data).
+    Prefixed32,
+    /// u64 length, then that many bytes (attachment data, chunk records).
+    Prefixed64,
+}
+
+/// The fields of each record type that carries a length-prefixed field (MCAP spec), up
+/// to the last such field; the others are fixed-size or opaque.
+fn layout(opcode: u8) -> &'static [Field] {
+    use Field::*;
+    match opcode {
+        0x01 => &[Prefixed32, Prefixed32],                        // header: profile, library
+        0x03 => &[Fixed(2), Prefixed32, Prefixed32, Prefixed32],  // schema
+        0x04 => &[Fixed(4), Prefixed32, Prefixed32, Prefixed32],  // channel
+        0x06 => &[Fixed(28), Prefixed32, Prefixed64],             // chunk
+        0x07 => &[Fixed(2), Prefixed32],                          // message index
+        0x08 => &[Fixed(32), Prefixed32, Fixed(8), Prefixed32],   // chunk index
+        0x09 => &[Fixed(16), Prefixed32, Prefixed32, Prefixed64], // attachment
+        0x0A => &[Fixed(40), Prefixed32, Prefixed32],             // attachment index
+        0x0B => &[Fixed(42), Prefixed32],                         // statistics
+        0x0C => &[Prefixed32, Prefixed32],                        // metadata
+        0x0D => &[Fixed(16), Prefixed32],                         // metadata index
+        _ => &[],
+    }
+}
+
+/// Whether every length-prefixed field of a record fits in its body: the mcap crate
+/// allocates what a field claims before checking it against the record (a header whose
+/// 24-byte record claimed a 2.3 GB library string; found by fuzzing).
+fn fields_fit(opcode: u8, body: &[u8]) -> bool {
+    let mut at = 0usize;
+    for field in layout(opcode) {
+        let (prefix, len) = match field {
+            Field::Fixed(n) => (0, Some(*n as u64)),
+            Field::Prefixed32 => (4, body.get(at..at + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as u64)),
+            Field::Prefixed64 => (8, body.get(at..at + 8).and_then(|b| b.try_into().ok()).map(u64::from_le_bytes)),
+        };
+        match len.and_then(|l| usize::try_from(l).ok()).and_then(|l| (at + prefix).checked_add(l)) {
+            Some(end) if end <= body.len() => at = end,
             _ => return false,
         }
     }
@@ -276,7 +326,8 @@ fn whole_records(bytes: &[u8]) -> usize {
             Some(end) if end <= bytes.len() => end,
             _ => break,
         };
-        if header[0] == CHUNK_OPCODE && !chunk_is_sound(&bytes[at + 9..end]) {
+        let body = &bytes[at + 9..end];
+        if !fields_fit(header[0], body) || (header[0] == CHUNK_OPCODE && !chunk_is_sound(body)) {
             break;
         }
         at = end;

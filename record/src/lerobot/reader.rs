@@ -83,14 +83,21 @@ pub struct Dataset {
     pub episodes: Vec<EpisodeRow>,
 }
 
+/// Every record batch of a parquet file. The parquet crate (60.2) panics on some corrupt
+/// column data instead of erroring (found by fuzzing): a panic while reading is this
+/// file's error, not the process's end.
 fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>> {
     let file = std::fs::File::open(path).map_err(|e| RecordError::io(path, e))?;
-    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
-        .and_then(|b| b.build())
-        .map_err(|e| RecordError::invalid(path, format!("not a readable parquet file: {e}")))?;
-    reader
-        .collect::<std::result::Result<Vec<_>, _>>()
-        .map_err(|e| RecordError::invalid(path, format!("corrupt parquet data: {e}")))
+    let read = std::panic::catch_unwind(move || {
+        let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+            .and_then(|b| b.build())
+            .map_err(|e| format!("not a readable parquet file: {e}"))?;
+        reader.collect::<std::result::Result<Vec<_>, _>>().map_err(|e| format!("corrupt parquet data: {e}"))
+    });
+    match read {
+        Ok(batches) => batches.map_err(|m| RecordError::invalid(path, m)),
+        Err(_) => Err(RecordError::invalid(path, "corrupt parquet data (the parquet reader gave up on it)")),
+    }
 }
 
 fn i64_column(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<i64>> {
