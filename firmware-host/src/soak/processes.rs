@@ -130,7 +130,20 @@ pub fn start_emulator(exe: &Path, dir: &Path) -> Result<Reaped> {
         .context("starting the emulator")?;
     let emulator = Reaped(Some(child), out);
     let deadline = Instant::now() + Duration::from_secs(20);
-    while !(bus.join("can1.dev").exists() && bus.join("emulator.ctl").exists()) {
+    // The cameras' sockets too: a robot process started before them finds no camera
+    // (the 14th session of the first 30-minute soak did).
+    let bound = |b: &Path| {
+        [
+            "can1.dev",
+            "emulator.ctl",
+            "camera-cam_high.port",
+            "camera-cam_left_wrist.port",
+            "camera-cam_right_wrist.port",
+        ]
+        .iter()
+        .all(|f| b.join(f).exists())
+    };
+    while !bound(&bus) {
         if Instant::now() > deadline {
             bail!("the emulator did not bind its sockets in 20 s (see {})", dir.join("emulator.log").display());
         }
