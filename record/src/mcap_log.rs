@@ -273,6 +273,9 @@ enum Field {
     Prefixed32,
     /// u64 length, then that many bytes (attachment data, chunk records).
     Prefixed64,
+    /// u32 byte length, then string-to-string entries (each a u32-prefixed key and value)
+    /// that fill it exactly.
+    StringMap,
 }
 
 /// The fields of each record type that carries a length-prefixed field (MCAP spec), up
@@ -282,14 +285,14 @@ fn layout(opcode: u8) -> &'static [Field] {
     match opcode {
         0x01 => &[Prefixed32, Prefixed32],                        // header: profile, library
         0x03 => &[Fixed(2), Prefixed32, Prefixed32, Prefixed32],  // schema
-        0x04 => &[Fixed(4), Prefixed32, Prefixed32, Prefixed32],  // channel
+        0x04 => &[Fixed(4), Prefixed32, Prefixed32, StringMap],   // channel
         0x06 => &[Fixed(28), Prefixed32, Prefixed64],             // chunk
         0x07 => &[Fixed(2), Prefixed32],                          // message index
         0x08 => &[Fixed(32), Prefixed32, Fixed(8), Prefixed32],   // chunk index
         0x09 => &[Fixed(16), Prefixed32, Prefixed32, Prefixed64], // attachment
         0x0A => &[Fixed(40), Prefixed32, Prefixed32],             // attachment index
         0x0B => &[Fixed(42), Prefixed32],                         // statistics
-        0x0C => &[Prefixed32, Prefixed32],                        // metadata
+        0x0C => &[Prefixed32, StringMap],                         // metadata
         0x0D => &[Fixed(16), Prefixed32],                         // metadata index
         _ => &[],
     }
@@ -303,11 +306,36 @@ fn fields_fit(opcode: u8, body: &[u8]) -> bool {
     for field in layout(opcode) {
         let (prefix, len) = match field {
             Field::Fixed(n) => (0, Some(*n as u64)),
-            Field::Prefixed32 => (4, body.get(at..at + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as u64)),
+            Field::Prefixed32 | Field::StringMap => {
+                (4, body.get(at..at + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as u64))
+            }
             Field::Prefixed64 => (8, body.get(at..at + 8).and_then(|b| b.try_into().ok()).map(u64::from_le_bytes)),
         };
         match len.and_then(|l| usize::try_from(l).ok()).and_then(|l| (at + prefix).checked_add(l)) {
-            Some(end) if end <= body.len() => at = end,
+            Some(end) if end <= body.len() => {
+                // A map's keys and values are allocated from their own lengths (a 42-byte
+                // map whose key claimed 3.6 GB; found by fuzzing).
+                if matches!(field, Field::StringMap) && !fields_tile(&body[at + prefix..end]) {
+                    return false;
+                }
+                at = end;
+            }
+            _ => return false,
+        }
+    }
+    true
+}
+
+/// Whether `bytes` is a whole number of u32-prefixed strings, none claiming more than is
+/// left.
+fn fields_tile(bytes: &[u8]) -> bool {
+    let mut at = 0usize;
+    while at < bytes.len() {
+        let Some(len) = bytes.get(at..at + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize) else {
+            return false;
+        };
+        match (at + 4).checked_add(len) {
+            Some(end) if end <= bytes.len() => at = end,
             _ => return false,
         }
     }

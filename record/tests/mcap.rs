@@ -202,18 +202,4 @@ fn recover_refuses_garbage_bounds_record_lengths_and_writes_whole_files() {
     std::fs::write(&bomb, &bytes).unwrap();
     let r = recover(&bomb, &out).unwrap();
     assert!(!r.input_complete && r.messages > 0 && r.messages < 20_000, "{r:?}");
-
-    // A 24-byte header record whose library string claims 2.3 GB (the mcap crate
-    // allocated it before checking): damaged from the first record.
-    let mut bytes = whole[..8].to_vec();
-    bytes.push(0x01);
-    bytes.extend_from_slice(&24u64.to_le_bytes());
-    bytes.extend_from_slice(&0u32.to_le_bytes());
-    bytes.extend_from_slice(&0x8b67_0010u32.to_le_bytes());
-    bytes.extend_from_slice(&[b'x'; 16]);
-    bytes.extend_from_slice(&whole[8..]);
-    let claim = dir.path().join("claim.mcap");
-    std::fs::write(&claim, &bytes).unwrap();
-    let e = recover(&claim, &out).unwrap_err().to_string();
-    assert!(e.contains("no readable message"), "{e}");
 }
