@@ -130,10 +130,14 @@ fn leader_frames(q: &[f64; 7], stroke_mm: f64) -> [CanFrame; 4] {
 }
 
 /// splitmix64: small, seeded, deterministic.
-struct Rng(u64);
+/// SplitMix64, seeded: the emulator's frame drops and garbage, and the soak's schedule
+/// (neither may depend on a crate's stream changing between versions).
+#[derive(Clone, Debug)]
+pub struct Rng(pub u64);
 
 impl Rng {
-    fn next(&mut self) -> u64 {
+    /// The next 64 bits.
+    pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -141,8 +145,19 @@ impl Rng {
         z ^ (z >> 31)
     }
 
-    fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.unit()
+    }
+
+    /// Uniform index below `n` (> 0).
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n as u64) as usize
     }
 }
 
@@ -371,7 +386,7 @@ impl Emulator {
     }
 
     fn garbage_frame(&mut self) -> CanFrame {
-        let r = self.rng.next();
+        let r = self.rng.next_u64();
         let bytes = r.to_be_bytes();
         match r % 4 {
             0 => CanFrame::new(0x300 + (r >> 8) as u16 % 0x100, &bytes), // unknown ID

@@ -3,6 +3,8 @@
 
 use serde::Serialize;
 
+use crate::emulator::Rng;
+
 /// A fault that must stop the arms, and how it is caused.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "snake_case", tag = "by", content = "what")]
@@ -96,38 +98,12 @@ pub struct SessionPlan {
     pub stop: StopFault,
 }
 
-/// SplitMix64: a small, seedable generator (the schedule must not depend on a crate's
-/// stream changing between versions).
-#[derive(Clone, Debug)]
-pub struct SplitMix(pub u64);
-
-impl SplitMix {
-    /// The next 64 bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Uniform index below `n` (> 0).
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n as u64) as usize
-    }
-}
-
 /// The stopping faults a session draws from, in turn: every kind comes up once per
 /// this many sessions. Feedback is delayed past the driver's staleness deadline
 /// (`stale_after_ms`) by 60 ms.
-pub fn stop_faults(rng: &mut SplitMix, stale_after_ms: f64) -> Vec<StopFault> {
-    let arm = |rng: &mut SplitMix| if rng.below(2) == 0 { "left" } else { "right" };
-    let motor = |rng: &mut SplitMix| 1 + rng.below(6);
+pub fn stop_faults(rng: &mut Rng, stale_after_ms: f64) -> Vec<StopFault> {
+    let arm = |rng: &mut Rng| if rng.below(2) == 0 { "left" } else { "right" };
+    let motor = |rng: &mut Rng| 1 + rng.below(6);
     let bits = [0x01, 0x02, 0x04];
     vec![
         StopFault::Emulator(format!("estop {}", arm(rng))),
@@ -153,12 +129,12 @@ pub const SETTLE_S: f64 = 3.0;
 /// driver whose feedback goes stale after `stale_after_ms`: the same seed gives the
 /// same soak.
 pub fn session(seed: u64, index: usize, session_s: f64, stale_after_ms: f64) -> SessionPlan {
-    let mut rng = SplitMix(seed ^ (index as u64).wrapping_mul(0xA076_1D64_78BD_642F));
+    let mut rng = Rng(seed ^ (index as u64).wrapping_mul(0xA076_1D64_78BD_642F));
     let faults = stop_faults(&mut rng, stale_after_ms);
     // The kinds in a seeded order, a fresh order every cycle through them.
     let cycle = index / faults.len();
     let mut order: Vec<usize> = (0..faults.len()).collect();
-    let mut shuffle = SplitMix(seed ^ (cycle as u64).wrapping_mul(0xE703_7ED1_A0B4_28DB));
+    let mut shuffle = Rng(seed ^ (cycle as u64).wrapping_mul(0xE703_7ED1_A0B4_28DB));
     for k in (1..order.len()).rev() {
         order.swap(k, shuffle.below(k + 1));
     }
@@ -204,7 +180,7 @@ mod tests {
 
     #[test]
     fn the_same_seed_gives_the_same_soak_and_every_stop_fault_comes_up_each_cycle() {
-        let n = stop_faults(&mut SplitMix(0), 25.0).len();
+        let n = stop_faults(&mut Rng(0), 25.0).len();
         let plans: Vec<SessionPlan> = (0..2 * n).map(|i| session(7, i, 60.0, 25.0)).collect();
         assert_eq!(plans, (0..2 * n).map(|i| session(7, i, 60.0, 25.0)).collect::<Vec<_>>());
         assert_ne!(plans[0], session(8, 0, 60.0, 25.0));
