@@ -63,6 +63,8 @@ impl HilRecorder {
             video: false,
             advantage: false,
             camera_timing: count > 0,
+            // The robot knows no object poses.
+            privileged_objects: Vec::new(),
         };
         let session = format!(
             "hil-{}",
@@ -121,6 +123,7 @@ impl HilRecorder {
             limited: r.flags.contains(TickFlags::LIMITED),
             advantage: None,
             images,
+            privileged_object_poses: Vec::new(),
         };
         if let Writing::Idle(_) = self.writing {
             let Writing::Idle(writer) = std::mem::replace(&mut self.writing, Writing::Lost) else { return };

@@ -120,6 +120,8 @@ pub fn export(options: &ExportOptions) -> Result<ExportReport> {
         video: options.video,
         advantage: labelled,
         camera_timing: false,
+        // Privileged labels are for our learner's training only: never exported.
+        privileged_objects: Vec::new(),
     };
     let mut writer =
         DatasetWriter::create(&options.out, spec).with_context(|| format!("--out {}", options.out.display()))?;

@@ -26,6 +26,7 @@ fn write_robot_dataset(root: &std::path::Path) {
         video: false,
         advantage: false,
         camera_timing: true,
+        privileged_objects: Vec::new(),
     };
     let mut w = DatasetWriter::create(root, spec).unwrap();
     let jpeg: Arc<[u8]> = Arc::from(JPEG);

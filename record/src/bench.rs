@@ -132,6 +132,7 @@ pub fn run(options: &RecordBenchOptions) -> BenchResult<RecordBenchReport> {
         video: options.video,
         advantage: false,
         camera_timing: false,
+        privileged_objects: Vec::new(),
     };
     let mut writer = DatasetWriter::create(out, spec).map_err(|e| format!("creating {}: {e}", out.display()))?;
     let encoder_threads = writer.encoder_threads();
@@ -170,6 +171,7 @@ pub fn run(options: &RecordBenchOptions) -> BenchResult<RecordBenchReport> {
                     limited: false,
                     advantage: None,
                     images: bank[k as usize % bank.len()].clone(),
+                    privileged_object_poses: Vec::new(),
                 };
                 if tx.try_send(frame).is_err() {
                     dropped.fetch_add(1, Ordering::Relaxed);

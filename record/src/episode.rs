@@ -105,7 +105,17 @@ pub struct RecordedFrame {
     pub advantage: Option<bool>,
     /// Camera images in the dataset's camera order (may be empty when it has none).
     pub images: Vec<CameraImage>,
+    /// Privileged, training-only labels of twin datasets: the pose of every object of
+    /// the dataset's [`crate::lerobot::DatasetSpec::privileged_objects`], in turn,
+    /// [`OBJECT_POSE_LEN`] values each: x, y, z (m) then the unit quaternion w, x, y, z,
+    /// in the table frame (the twin's world frame: z up, z = 0 on the tabletop). Empty
+    /// where the dataset has none (the robot, LeRobot data). No policy input, export or
+    /// served observation reads it; learners may, for auxiliary losses.
+    pub privileged_object_poses: Vec<f32>,
 }
+
+/// Values per object in [`RecordedFrame::privileged_object_poses`].
+pub const OBJECT_POSE_LEN: usize = 7;
 
 /// Everything about one episode that is not per frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

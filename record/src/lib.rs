@@ -15,5 +15,7 @@ pub mod evaluation;
 pub mod lerobot;
 pub mod mcap_log;
 
-pub use episode::{CameraImage, DataSource, EpisodeEvent, EpisodeEventKind, EpisodeMeta, FrameTiming, RecordedFrame};
+pub use episode::{
+    CameraImage, DataSource, EpisodeEvent, EpisodeEventKind, EpisodeMeta, FrameTiming, OBJECT_POSE_LEN, RecordedFrame,
+};
 pub use error::{RecordError, Result};

@@ -24,6 +24,7 @@ fn frame(image: CameraImage) -> RecordedFrame {
         limited: false,
         advantage: None,
         images: vec![image],
+        privileged_object_poses: Vec::new(),
     }
 }
 
@@ -58,6 +59,7 @@ fn jpeg_frames_are_stored_unchanged_and_read_back_as_rgb() {
         video: false,
         advantage: false,
         camera_timing: false,
+        privileged_objects: Vec::new(),
     };
     let mut w = DatasetWriter::create(&root, spec).unwrap();
     let jpeg: Arc<[u8]> = Arc::from(JPEG);
@@ -103,6 +105,7 @@ fn a_jpeg_of_another_size_than_the_feature_is_refused() {
         video: false,
         advantage: false,
         camera_timing: false,
+        privileged_objects: Vec::new(),
     };
     let mut w = DatasetWriter::create(&root, spec).unwrap();
     // The frame claims the feature's size; its JPEG says 16x12.

@@ -21,6 +21,7 @@ fn spec() -> DatasetSpec {
         video: false,
         advantage: false,
         camera_timing: false,
+        privileged_objects: Vec::new(),
     }
 }
 
@@ -43,6 +44,7 @@ fn frames(n: usize, seed: f32) -> Vec<RecordedFrame> {
                 limited: false,
                 advantage: None,
                 images: vec![image.clone(), image.clone(), image],
+                privileged_object_poses: Vec::new(),
             }
         })
         .collect()

@@ -18,6 +18,7 @@ fn dataset(name: &str) -> PathBuf {
         video: false,
         advantage: false,
         camera_timing: false,
+        privileged_objects: Vec::new(),
     };
     let mut w = DatasetWriter::create(&root, spec).unwrap();
     let frames: Vec<RecordedFrame> = (0..10)
@@ -32,6 +33,7 @@ fn dataset(name: &str) -> PathBuf {
             limited: false,
             advantage: None,
             images: vec![CameraImage::from_rgb(8, 6, vec![(i * 20) as u8; 144])],
+            privileged_object_poses: Vec::new(),
         })
         .collect();
     let meta = EpisodeMeta {

@@ -23,6 +23,7 @@ fn spec() -> DatasetSpec {
         video: true,
         advantage: false,
         camera_timing: false,
+        privileged_objects: Vec::new(),
     }
 }
 
@@ -48,6 +49,7 @@ fn frames(n: usize, seed: usize) -> Vec<RecordedFrame> {
                 limited: false,
                 advantage: None,
                 images: vec![image.clone(), image.clone(), image],
+                privileged_object_poses: Vec::new(),
             }
         })
         .collect()

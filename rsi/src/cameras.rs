@@ -6,6 +6,7 @@ use anyhow::Result;
 use control::POLICY_STEP_NS;
 use record::lerobot::DatasetSpec;
 use record::{CameraImage, RecordedFrame};
+use sim_twin::Scene;
 use sim_twin::Twin;
 use sim_twin::render::{Camera, Frame, Renderer};
 
@@ -39,8 +40,9 @@ pub fn observation(
     })
 }
 
-/// The dataset of twin episodes: 50 Hz, ALOHA, the twin's cameras (PNG, or MP4 video).
-pub fn dataset_spec(cameras: &[Camera], video: bool) -> DatasetSpec {
+/// The dataset of twin episodes: 50 Hz, ALOHA, the twin's cameras (PNG, or MP4 video),
+/// and every object of `scene` in the privileged, training-only pose column.
+pub fn dataset_spec(cameras: &[Camera], video: bool, scene: &Scene) -> DatasetSpec {
     DatasetSpec {
         fps: (1_000_000_000 / POLICY_STEP_NS) as u32,
         robot_type: "aloha".into(),
@@ -48,10 +50,12 @@ pub fn dataset_spec(cameras: &[Camera], video: bool) -> DatasetSpec {
         video,
         advantage: false,
         camera_timing: false,
+        privileged_objects: scene.spec.objects.iter().map(|o| o.name.clone()).collect(),
     }
 }
 
-/// One dataset frame: the tick's state and command, and the cameras rendered now.
+/// One dataset frame: the tick's state and command, the cameras rendered now and, in
+/// the privileged column only, where every object is now.
 pub fn recorded_frame(
     twin: &Twin,
     renderer: &Renderer,
@@ -75,7 +79,21 @@ pub fn recorded_frame(
         limited: r.flags.contains(control::TickFlags::LIMITED),
         advantage: None,
         images,
+        privileged_object_poses: object_poses(twin),
     })
+}
+
+/// Every object's pose now, [`record::OBJECT_POSE_LEN`] values each (x, y, z in m, then
+/// the quaternion w, x, y, z), in the table frame (the twin's world frame: z = 0 on the
+/// tabletop), for the privileged column.
+pub fn object_poses(twin: &Twin) -> Vec<f32> {
+    let mut out = Vec::with_capacity(twin.scene().spec.objects.len() * record::OBJECT_POSE_LEN);
+    for i in 0..twin.scene().spec.objects.len() {
+        let pose = twin.object_pose(i);
+        let (t, q) = (pose.translation.vector, pose.rotation.quaternion());
+        out.extend([t.x, t.y, t.z, q.w, q.i, q.j, q.k].map(|v| v as f32));
+    }
+    out
 }
 
 /// Camera `cam` rendered now.

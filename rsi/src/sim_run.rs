@@ -260,7 +260,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &AtomicBool) -> Result<SimR
     // stream to disk as they are rendered; the episode commits only when complete.
     let mut writer = match options.record {
         Some(o) => {
-            let spec = dataset_spec(&Camera::default_rig(o.image_size, o.image_size), o.video);
+            let spec = dataset_spec(&Camera::default_rig(o.image_size, o.image_size), o.video, twin.scene());
             Some((DatasetWriter::create(&o.root, spec)?, o.image_size))
         }
         None => None,

@@ -47,6 +47,7 @@ pub fn episode(task: usize, n: usize) -> Vec<RecordedFrame> {
                 limited: false,
                 advantage: None,
                 images: vec![image(task, i); 3],
+                privileged_object_poses: Vec::new(),
             }
         })
         .collect()
@@ -70,6 +71,7 @@ pub fn write_tiny(root: &Path, mut edit: impl FnMut(usize, &mut Vec<RecordedFram
         video: false,
         advantage: false,
         camera_timing: false,
+        privileged_objects: Vec::new(),
     };
     let mut w = DatasetWriter::create(root, spec).unwrap();
     for (k, task) in TASKS.iter().enumerate() {

@@ -223,6 +223,7 @@ fn phase(
             limited: false,
             advantage: None,
             images,
+            privileged_object_poses: Vec::new(),
         })?;
         out.recorded += 1;
         if step % args.observe_every != 0 {
@@ -338,6 +339,7 @@ pub fn run(args: &CameraBenchArgs) -> Result<bool> {
         video: false,
         advantage: false,
         camera_timing: false,
+        privileged_objects: Vec::new(),
     };
 
     eprintln!("baseline: the 50 Hz recording and policy requests without cameras ...");

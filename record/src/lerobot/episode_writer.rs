@@ -24,7 +24,9 @@ use super::encoder::{ImageTag, image_stat};
 use super::meta_files::EpisodeRecord;
 use super::stats::Stat;
 use super::video::VideoWriter;
-use super::writer::{CHUNKS_SIZE, DatasetWriter, VECTOR_FEATURES, data_properties, image_fields};
+use super::writer::{
+    CHUNKS_SIZE, DatasetWriter, PRIVILEGED_OBJECT_POSES, VECTOR_FEATURES, data_properties, image_fields, privileged_len,
+};
 use crate::episode::{EpisodeMeta, RecordedFrame, source_name};
 use crate::error::{RecordError, Result};
 
@@ -185,6 +187,16 @@ impl<'a, D: DerefMut<Target = DatasetWriter>> EpisodeWriter<'a, D> {
         if all.into_iter().any(|v| !v.is_finite()) {
             return Err(RecordError::BadEpisode(format!("frame {i}: a joint value is not finite")));
         }
+        let privileged = privileged_len(&dataset_ref!(self).spec);
+        if privileged > 0 {
+            let poses = &f.privileged_object_poses;
+            if poses.len() != privileged || poses.iter().any(|v| !v.is_finite()) {
+                return Err(RecordError::BadEpisode(format!(
+                    "frame {i}: {} privileged pose values (want {privileged}, all finite)",
+                    poses.len()
+                )));
+            }
+        }
         let cameras = &dataset_ref!(self).spec.cameras;
         if f.images.len() != cameras.len() {
             return Err(RecordError::BadEpisode(format!(
@@ -241,6 +253,11 @@ impl<'a, D: DerefMut<Target = DatasetWriter>> EpisodeWriter<'a, D> {
         ];
         for (name, v) in getters {
             self.stats.entry(name.to_string()).or_insert_with(|| Stat::new(14)).add(&v.map(|x| x as f64));
+        }
+        let privileged = privileged_len(&dataset_ref!(self).spec);
+        if privileged > 0 {
+            let values: Vec<f64> = frame.privileged_object_poses.iter().map(|x| f64::from(*x)).collect();
+            self.stats.entry(PRIVILEGED_OBJECT_POSES.to_string()).or_insert_with(|| Stat::new(privileged)).add(&values);
         }
         let images = std::mem::take(&mut frame.images);
         let timing: Vec<(i64, f32)> = match dataset_ref!(self).spec.camera_timing {
@@ -397,6 +414,17 @@ impl<'a, D: DerefMut<Target = DatasetWriter>> EpisodeWriter<'a, D> {
             let age: Vec<f32> = rows.iter().flat_map(|p| p.timing.iter().map(|t| t.1)).collect();
             columns.push(list(DataType::Int64, Arc::new(Int64Array::from(seq))));
             columns.push(list(DataType::Float32, Arc::new(Float32Array::from(age))));
+        }
+        let privileged = privileged_len(&dataset_ref!(self).spec);
+        if privileged > 0 {
+            let values: Vec<f32> = rows.iter().flat_map(|p| p.frame.privileged_object_poses.iter().copied()).collect();
+            let field = Arc::new(Field::new("element", DataType::Float32, true));
+            columns.push(Arc::new(FixedSizeListArray::new(
+                field,
+                privileged as i32,
+                Arc::new(Float32Array::from(values)),
+                None,
+            )));
         }
         let batch = RecordBatch::try_new(dataset_ref!(self).schema.clone(), columns)
             .map_err(|e| RecordError::invalid(&self.tmp, e.to_string()))?;

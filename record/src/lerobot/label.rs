@@ -61,6 +61,8 @@ pub fn copy_with_advantage(ds: &Dataset, labels: &[Vec<bool>], out: &Path) -> Re
         video: ds.has_video(),
         advantage: true,
         camera_timing: ds.info.feature(super::writer::CAMERA_FRAME_SEQ).is_some(),
+        // The data files' other columns are copied as they are (the privileged poses too).
+        privileged_objects: Vec::new(),
     };
     let mut files: Vec<(u64, u64)> = ds.episodes.iter().map(|e| (e.chunk, e.file)).collect();
     files.sort_unstable();

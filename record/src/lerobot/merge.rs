@@ -49,6 +49,11 @@ pub fn merge(inputs: &[PathBuf], out: &Path, filter: &MergeFilter) -> Result<Mer
         // Labels survive a merge only where every input has them.
         advantage: datasets.iter().all(|d| d.info.feature(super::writer::ADVANTAGE).is_some()),
         camera_timing: datasets.iter().all(|d| d.info.feature(super::writer::CAMERA_FRAME_SEQ).is_some()),
+        // The privileged poses too: only where every input has the same objects.
+        privileged_objects: {
+            let objects: Vec<Vec<String>> = datasets.iter().map(Dataset::privileged_objects).collect::<Result<_>>()?;
+            if objects.iter().all(|o| *o == objects[0]) { objects[0].clone() } else { Vec::new() }
+        },
     };
     for d in &datasets[1..] {
         if d.info.fps != spec.fps || d.cameras() != spec.cameras {

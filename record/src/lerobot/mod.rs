@@ -19,7 +19,7 @@ pub use episode_writer::EpisodeWriter;
 pub use info::{Feature, Info};
 pub use merge::{MergeFilter, MergeReport, merge};
 pub use reader::{Dataset, EpisodeRow};
-pub use writer::{ADVANTAGE, DatasetSpec, DatasetWriter};
+pub use writer::{ADVANTAGE, DatasetSpec, DatasetWriter, PRIVILEGED_OBJECT_POSES};
 
 /// Names of the 14 joints as LeRobot's ALOHA features list them.
 pub fn joint_names() -> Vec<String> {

@@ -402,6 +402,39 @@ impl Dataset {
             .collect()
     }
 
+    /// The objects whose poses the privileged, training-only
+    /// [`super::PRIVILEGED_OBJECT_POSES`] column holds, in order (empty when the dataset
+    /// has no such column), from the feature's value names (`<object>.x` .. `.qz`).
+    pub fn privileged_objects(&self) -> Result<Vec<String>> {
+        use super::writer::{POSE_VALUE_NAMES, PRIVILEGED_OBJECT_POSES};
+        let Some(value) = self.info.features.get(PRIVILEGED_OBJECT_POSES) else { return Ok(Vec::new()) };
+        let bad = |why: &str| {
+            RecordError::invalid(self.root.join("meta/info.json"), format!("{PRIVILEGED_OBJECT_POSES}: {why}"))
+        };
+        let names: Vec<&str> = value
+            .get("names")
+            .and_then(|n| n.as_array())
+            .ok_or_else(|| bad("no list of value names"))?
+            .iter()
+            .map(|n| n.as_str().ok_or_else(|| bad("a value name is not a string")))
+            .collect::<Result<_>>()?;
+        if names.is_empty() || !names.len().is_multiple_of(crate::OBJECT_POSE_LEN) {
+            return Err(bad(&format!("{} value names, not {} per object", names.len(), crate::OBJECT_POSE_LEN)));
+        }
+        let mut objects = Vec::with_capacity(names.len() / crate::OBJECT_POSE_LEN);
+        for group in names.chunks_exact(crate::OBJECT_POSE_LEN) {
+            let object =
+                group[0].strip_suffix(".x").ok_or_else(|| bad(&format!("{:?} should end in `.x`", group[0])))?;
+            for (name, value) in group.iter().zip(POSE_VALUE_NAMES) {
+                if name.strip_prefix(object).and_then(|r| r.strip_prefix('.')) != Some(value) {
+                    return Err(bad(&format!("{name:?} should be `{object}.{value}`")));
+                }
+            }
+            objects.push(object.to_string());
+        }
+        Ok(objects)
+    }
+
     /// True when the cameras are stored as MP4 video.
     pub fn has_video(&self) -> bool {
         self.info.features.values().any(|f| f.get("dtype").and_then(|d| d.as_str()) == Some("video"))
@@ -503,6 +536,7 @@ impl Dataset {
                 decoded.push(self.video_frames(e, cam, *h, *w)?);
             }
         }
+        let privileged = self.privileged_objects()?.len() * crate::OBJECT_POSE_LEN;
         let mut frames = Vec::with_capacity(e.length.min(1 << 16) as usize);
         for batch in read_parquet(&path)? {
             let ep = i64_column(&batch, "episode_index", &path)?;
@@ -530,6 +564,7 @@ impl Dataset {
             let advantage = batch.column_by_name("advantage").and_then(|c| c.as_boolean_opt().cloned());
             let sources = string_column(&batch, "control_source");
             let timing = camera_timing(&batch, cameras.len(), &path)?;
+            let poses = privileged_poses(&batch, privileged, &path)?;
             let mut images = Vec::new();
             for (cam, _, _) in cameras.iter().filter(|_| !video) {
                 let col = batch
@@ -589,6 +624,9 @@ impl Dataset {
                     limited: false,
                     advantage: advantage.as_ref().map(|b| b.value(r)),
                     images: imgs,
+                    privileged_object_poses: poses
+                        .as_ref()
+                        .map_or_else(Vec::new, |p| p[r * privileged..(r + 1) * privileged].to_vec()),
                 });
             }
         }
@@ -600,6 +638,28 @@ impl Dataset {
         }
         Ok(frames)
     }
+}
+
+/// The privileged object poses of a batch, flat (`per_row` values a row), where the
+/// dataset declares them (`per_row` > 0); the column must then be there, float32, that wide.
+fn privileged_poses(batch: &RecordBatch, per_row: usize, path: &Path) -> Result<Option<Vec<f32>>> {
+    use super::writer::PRIVILEGED_OBJECT_POSES;
+    if per_row == 0 {
+        return Ok(None);
+    }
+    let bad = || {
+        RecordError::invalid(path, format!("`{PRIVILEGED_OBJECT_POSES}`: expected {per_row} float32 values per frame"))
+    };
+    let list = batch
+        .column_by_name(PRIVILEGED_OBJECT_POSES)
+        .and_then(|c| c.as_fixed_size_list_opt())
+        .filter(|l| l.value_length() as usize == per_row)
+        .ok_or_else(bad)?;
+    let values = list.values().as_primitive_opt::<Float32Type>().ok_or_else(bad)?.values().to_vec();
+    if values.len() != batch.num_rows() * per_row {
+        return Err(bad());
+    }
+    Ok(Some(values))
 }
 
 /// The camera-timing columns of a batch, flat (row-major, one value per camera), where

@@ -42,6 +42,10 @@ pub struct DatasetSpec {
     /// [`CAMERA_FRAME_AGE_MS`] (float32 per camera, ms), from each image's
     /// [`crate::FrameTiming`] (cameras that run at their own rate, on the robot).
     pub camera_timing: bool,
+    /// Objects whose poses each frame carries in the privileged, training-only
+    /// [`PRIVILEGED_OBJECT_POSES`] column (twin datasets; empty: no such column, and
+    /// frames' [`crate::RecordedFrame::privileged_object_poses`] are not stored).
+    pub privileged_objects: Vec<String>,
 }
 
 /// Writes a LeRobot v3.0 dataset, one episode at a time: [`DatasetWriter::begin_episode`]
@@ -82,6 +86,13 @@ pub const ADVANTAGE: &str = "advantage";
 pub const CAMERA_FRAME_SEQ: &str = "observation.camera_frame_seq";
 /// Each camera's frame age at the row's tick, ms (datasets with camera timing).
 pub const CAMERA_FRAME_AGE_MS: &str = "observation.camera_frame_age_ms";
+/// The privileged, training-only object poses (float32, [`crate::OBJECT_POSE_LEN`] per
+/// object, names `<object>.x` .. `<object>.qz`): outside `observation.*`, so that
+/// LeRobot and openpi training, which take their inputs from `observation.*`, never
+/// read them.
+pub const PRIVILEGED_OBJECT_POSES: &str = "privileged.object_poses";
+/// Names of one object's pose values in [`PRIVILEGED_OBJECT_POSES`], in order.
+pub const POSE_VALUE_NAMES: [&str; crate::OBJECT_POSE_LEN] = ["x", "y", "z", "qw", "qx", "qy", "qz"];
 
 pub(crate) const VECTOR_FEATURES: [&str; 4] =
     ["observation.state", "action", "observation.velocity", "observation.effort"];
@@ -128,6 +139,14 @@ impl DatasetWriter {
         if spec.fps == 0 {
             return Err(RecordError::BadEpisode("fps must be > 0".into()));
         }
+        for (i, name) in spec.privileged_objects.iter().enumerate() {
+            // Readers take the objects back from the value names (`<object>.x`).
+            if name.is_empty() || name.contains('.') || spec.privileged_objects[..i].contains(name) {
+                return Err(RecordError::BadEpisode(format!(
+                    "privileged object {name:?}: names must be non-empty, unique and without a `.`"
+                )));
+            }
+        }
         for dir in ["meta/episodes/chunk-000", "data/chunk-000"] {
             std::fs::create_dir_all(root.join(dir)).map_err(|e| RecordError::io(root.join(dir), e))?;
         }
@@ -173,6 +192,13 @@ impl DatasetWriter {
             let n = names.len();
             features.insert(CAMERA_FRAME_SEQ.into(), json!({"dtype": "int64", "shape": [n], "names": names}));
             features.insert(CAMERA_FRAME_AGE_MS.into(), json!({"dtype": "float32", "shape": [n], "names": names}));
+        }
+        if !spec.privileged_objects.is_empty() {
+            let names = privileged_names(&spec.privileged_objects);
+            features.insert(
+                PRIVILEGED_OBJECT_POSES.into(),
+                json!({"dtype": "float32", "shape": [names.len()], "names": names}),
+            );
         }
         let info = Info {
             codebase_version: "v3.0".into(),
@@ -307,6 +333,9 @@ fn data_schema(spec: &DatasetSpec) -> Schema {
         fields.push(Field::new(CAMERA_FRAME_SEQ, list(DataType::Int64), true));
         fields.push(Field::new(CAMERA_FRAME_AGE_MS, list(DataType::Float32), true));
     }
+    if !spec.privileged_objects.is_empty() {
+        fields.push(vector_field(PRIVILEGED_OBJECT_POSES, privileged_len(spec)));
+    }
     Schema::new(fields)
         .with_metadata(std::collections::HashMap::from([("huggingface".to_string(), hf_features(spec).to_string())]))
 }
@@ -334,5 +363,21 @@ fn hf_features(spec: &DatasetSpec) -> serde_json::Value {
             f.insert(name.into(), json!({"feature": {"dtype": dtype, "_type": "Value"}, "length": n, "_type": "List"}));
         }
     }
+    if !spec.privileged_objects.is_empty() {
+        f.insert(
+            PRIVILEGED_OBJECT_POSES.into(),
+            json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": privileged_len(spec), "_type": "List"}),
+        );
+    }
     json!({"info": {"features": f}})
+}
+
+/// Values per frame in the [`PRIVILEGED_OBJECT_POSES`] column of `spec`.
+pub(crate) fn privileged_len(spec: &DatasetSpec) -> usize {
+    spec.privileged_objects.len() * crate::OBJECT_POSE_LEN
+}
+
+/// The [`PRIVILEGED_OBJECT_POSES`] feature's value names: `<object>.x` .. `<object>.qz`.
+pub(crate) fn privileged_names(objects: &[String]) -> Vec<String> {
+    objects.iter().flat_map(|o| POSE_VALUE_NAMES.iter().map(move |v| format!("{o}.{v}"))).collect()
 }

@@ -136,9 +136,10 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
         None => (0..generator.tasks().len()).collect(),
     };
     let cameras = Camera::default_rig(options.image_size, options.image_size);
-    let mut writer = DatasetWriter::create(&options.out, crate::cameras::dataset_spec(&cameras, options.video))?;
-    let mut log = AttemptFile::create(&options.out.join("attempts.jsonl"))?;
     let probe = generator.twin(0, &BTreeMap::new())?;
+    let spec = crate::cameras::dataset_spec(&cameras, options.video, probe.scene());
+    let mut writer = DatasetWriter::create(&options.out, spec)?;
+    let mut log = AttemptFile::create(&options.out.join("attempts.jsonl"))?;
     let renderer = Renderer::new(&probe);
     drop(probe);
     let total = (indices.len() * options.episodes) as u64;

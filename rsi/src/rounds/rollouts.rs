@@ -83,7 +83,7 @@ pub fn run(
     let scene = probe.scene().clone();
     let cameras = Camera::default_rig(plan.image_size, plan.image_size);
     let data = dir.join("data");
-    let mut writer = DatasetWriter::create(&data, crate::cameras::dataset_spec(&cameras, false))?;
+    let mut writer = DatasetWriter::create(&data, crate::cameras::dataset_spec(&cameras, false, &scene))?;
     let renderer = Renderer::new(&probe);
     drop(probe);
     BuiltinPolicy::load(checkpoint).with_context(|| format!("{}", checkpoint.display()))?;

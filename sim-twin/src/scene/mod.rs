@@ -97,8 +97,9 @@ impl Scene {
         let mut names = HashSet::new();
         for o in &s.objects {
             let f = |what: &str| format!("objects.{}.{what}", o.name);
-            if o.name.is_empty() || !names.insert(o.name.as_str()) {
-                return bad("objects.name".into(), format!("`{}` is empty or used twice", o.name));
+            // A `.` would make field paths (here, in datasets' pose columns) ambiguous.
+            if o.name.is_empty() || o.name.contains('.') || !names.insert(o.name.as_str()) {
+                return bad("objects.name".into(), format!("`{}` is empty, holds a `.` or is used twice", o.name));
             }
             if let Err((what, msg)) = o.shape.check() {
                 return bad(f(&format!("shape.{what}")), msg);
