@@ -142,6 +142,22 @@ pub struct PolicyConfig {
     /// Learning-rate schedule over the checkpoint's epochs.
     #[serde(default)]
     pub lr_schedule: super::augment::LrSchedule,
+    /// With the object head: the normalisation of its labels
+    /// ([`crate::objects::OBJECT_LABELS`] entries) and of the tools' positions
+    /// ([`crate::objects::TOOL_INPUTS`]), fitted on the training set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object_norm: Option<Normalizer>,
+    /// See [`PolicyConfig::object_norm`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool_norm: Option<Normalizer>,
+    /// Factor on the object head's loss (mean squared error on the normalised labels,
+    /// where labels exist) added to the action loss.
+    #[serde(default)]
+    pub object_weight: f32,
+    /// The arm model whose forward kinematics gives the tools' positions (`piper`,
+    /// `vx300s`).
+    #[serde(default = "default_arm")]
+    pub arm: String,
     /// Epochs the schedule spans (the `--epochs` the checkpoint began with, or a larger
     /// one a resume asked for).
     #[serde(default)]
@@ -226,7 +242,29 @@ impl PolicyConfig {
         if !(1..=1000).contains(&self.fps) {
             bail!("{}: fps = {}: expected 1..=1000 Hz", at.display(), self.fps);
         }
-        for (name, n) in [("state_norm", &self.state_norm), ("action_norm", &self.action_norm)] {
+        let mut norms = vec![("state_norm", &self.state_norm), ("action_norm", &self.action_norm)];
+        if s.object_head {
+            let (Some(objects), Some(tools)) = (&self.object_norm, &self.tool_norm) else {
+                bail!("{}: a checkpoint with an object head needs object_norm and tool_norm", at.display());
+            };
+            let sized = |n: &Normalizer, d: usize| n.mean.len() == d && n.std.len() == d;
+            if !sized(objects, crate::objects::OBJECT_LABELS) || !sized(tools, crate::objects::TOOL_INPUTS) {
+                bail!(
+                    "{}: object_norm and tool_norm must have {} and {} entries",
+                    at.display(),
+                    crate::objects::OBJECT_LABELS,
+                    crate::objects::TOOL_INPUTS
+                );
+            }
+            if sim_twin::ArmKind::from_name(&self.arm).is_err() {
+                bail!("{}: arm {:?} is not a known arm model (piper, vx300s)", at.display(), self.arm);
+            }
+            if !(self.object_weight.is_finite() && self.object_weight >= 0.0) {
+                bail!("{}: object_weight = {}: expected a finite weight >= 0", at.display(), self.object_weight);
+            }
+            norms.extend([("object_norm", objects), ("tool_norm", tools)]);
+        }
+        for (name, n) in norms {
             if n.mean.iter().any(|m| !m.is_finite()) || n.std.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
                 bail!("{}: {name}: means must be finite and standard deviations finite and > 0", at.display());
             }
@@ -250,6 +288,11 @@ pub const MAX_PARAMETERS: usize = 50_000_000;
 /// Serde default of [`PolicyConfig::gripper_weight`] for checkpoints written before it.
 fn unit_weight() -> f32 {
     1.0
+}
+
+/// Serde default of [`PolicyConfig::arm`]: the station's default arm.
+fn default_arm() -> String {
+    "piper".into()
 }
 
 /// Files of a checkpoint folder.

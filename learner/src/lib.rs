@@ -9,6 +9,8 @@
 //! - The value model and advantage labels of eq. td_advantage: `advantage` (the
 //!   labels), `annotate` (a labelled copy of a dataset).
 //! - `export`: datasets for openpi / LeRobot training, the label as text.
+//! - `objects`: the object bottleneck's training-only labels (from a twin dataset's
+//!   privileged poses) and the tools' forward kinematics.
 //! - `compute_threads`: how many threads one network pass may use.
 #![warn(missing_docs)]
 
@@ -21,6 +23,7 @@ pub mod export;
 pub mod layer_ops;
 pub mod model;
 pub mod network;
+pub mod objects;
 pub mod optim;
 pub mod plot;
 pub mod samples;

@@ -13,8 +13,10 @@ use rayon::prelude::*;
 
 use super::checkpoint::{CheckpointPaths, ModelKind, PolicyConfig, ROBOT_DOF};
 use super::network::{PolicyNet, unfold, unfolded_len};
+use super::objects::{OBJECT_LABELS, ToolKinematics};
 use super::optim::seeded_init;
 use super::samples::downsample_chw;
+use sim_twin::ArmKind;
 
 /// Pixel normalisation: `(x / 255 - 0.5) / 0.25`.
 fn pixel(v: u8) -> f32 {
@@ -32,6 +34,8 @@ pub struct Model {
     pub vars: VarMap,
     /// The network.
     pub net: PolicyNet,
+    /// The tools' forward kinematics, for a network with the object head.
+    tools: Option<ToolKinematics>,
     device: Device,
 }
 
@@ -57,7 +61,11 @@ impl Model {
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
         let net = PolicyNet::new(vb, &config.shape, &device)?;
         seeded_init(&vars, config.seed, &device)?;
-        Ok(Model { config, vars, net, device })
+        let tools = match config.shape.object_head {
+            true => Some(ToolKinematics::new(ArmKind::from_name(&config.arm)?)?),
+            false => None,
+        };
+        Ok(Model { config, vars, net, tools, device })
     }
 
     /// Loads a checkpoint folder: `policy.json` checked (format, robot dimension), then
@@ -122,6 +130,10 @@ impl Model {
             if shape.time_input {
                 low.push(input.time_s / TIME_SCALE_S);
             }
+            if let (Some(kinematics), Some(norm)) = (&self.tools, &self.config.tool_norm) {
+                let tools = kinematics.tools(input.state);
+                low.extend(tools.iter().enumerate().map(|(d, v)| norm.apply(d, *v)));
+            }
         }
         let b = inputs.len();
         let row = unfolded_len(per_encoder);
@@ -140,13 +152,43 @@ impl Model {
         ))
     }
 
+    /// Normalised object labels (the object head's target and input scale) for `labels`
+    /// (one [`OBJECT_LABELS`] row each, table frame), [B, OBJECT_LABELS].
+    pub fn object_tensor(&self, labels: &[[f32; OBJECT_LABELS]]) -> Result<Tensor> {
+        let Some(norm) = &self.config.object_norm else { bail!("this checkpoint has no object head") };
+        let flat: Vec<f32> = labels.iter().flat_map(|l| l.iter().enumerate().map(|(d, v)| norm.apply(d, *v))).collect();
+        Ok(Tensor::from_vec(flat, (labels.len(), OBJECT_LABELS), &self.device)?)
+    }
+
+    /// The object head's poses for `inputs` (denormalised: m and cos / sin, table frame).
+    pub fn predict_objects(&self, inputs: &[SampleInput<'_>]) -> Result<Vec<[f32; OBJECT_LABELS]>> {
+        let Some(norm) = &self.config.object_norm else { bail!("this checkpoint has no object head") };
+        let (images, low) = self.encode(inputs)?;
+        let Some(objects) = self.net.forward_with_objects(&images, &low, None)?.1 else {
+            bail!("this checkpoint has no object head")
+        };
+        Ok(objects.to_vec2::<f32>()?.iter().map(|row| std::array::from_fn(|d| norm.invert(d, row[d]))).collect())
+    }
+
     /// Action chunks for `inputs`, denormalized: one `horizon x 14` chunk each.
     pub fn predict(&self, inputs: &[SampleInput<'_>]) -> Result<Vec<Vec<[f32; ROBOT_DOF]>>> {
+        self.predict_with_objects(inputs, None)
+    }
+
+    /// [`Model::predict`], with the action head reading `objects` (one label row per
+    /// input, table frame) in place of the object head's prediction: the upper-bound
+    /// diagnostic (true poses) or a probe (edited ones). Never a policy result.
+    pub fn predict_with_objects(
+        &self,
+        inputs: &[SampleInput<'_>],
+        objects: Option<&[[f32; OBJECT_LABELS]]>,
+    ) -> Result<Vec<Vec<[f32; ROBOT_DOF]>>> {
         if self.config.kind != ModelKind::Policy {
             bail!("this checkpoint is a value model, not a policy");
         }
         let (images, low) = self.encode(inputs)?;
-        let out = self.net.forward(&images, &low)?.to_vec2::<f32>()?;
+        let given = objects.map(|o| self.object_tensor(o)).transpose()?;
+        let out = self.net.forward_with_objects(&images, &low, given.as_ref())?.0.to_vec2::<f32>()?;
         let norm = &self.config.action_norm;
         let delta = self.config.delta_actions;
         Ok(out
@@ -218,9 +260,27 @@ impl BuiltinPolicy {
 
     /// One chunk for `obs`.
     pub fn chunk(&mut self, obs: &ObservationView<'_>) -> Result<Vec<[f32; ROBOT_DOF]>> {
+        self.chunk_with_objects(obs, None)
+    }
+
+    /// One chunk for `obs` with the action head reading `objects` instead of the object
+    /// head's prediction ([`Model::predict_with_objects`]; a diagnostic, never a result).
+    pub fn chunk_with_objects(
+        &mut self,
+        obs: &ObservationView<'_>,
+        objects: Option<&[f32; OBJECT_LABELS]>,
+    ) -> Result<Vec<[f32; ROBOT_DOF]>> {
         let input = network_input(&self.model, &mut self.scratch, obs)?;
-        let mut chunks = self.model.predict(std::slice::from_ref(&input))?;
+        let objects = objects.map(std::slice::from_ref);
+        let mut chunks = self.model.predict_with_objects(std::slice::from_ref(&input), objects)?;
         chunks.pop().ok_or_else(|| anyhow::anyhow!("the network returned no chunk"))
+    }
+
+    /// The object head's poses for `obs` (checkpoints with an object head).
+    pub fn objects(&mut self, obs: &ObservationView<'_>) -> Result<[f32; OBJECT_LABELS]> {
+        let input = network_input(&self.model, &mut self.scratch, obs)?;
+        let mut poses = self.model.predict_objects(std::slice::from_ref(&input))?;
+        poses.pop().ok_or_else(|| anyhow::anyhow!("the network returned no poses"))
     }
 
     /// The spatial soft-argmax keypoints the network computes for `obs`: for each

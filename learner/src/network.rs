@@ -66,6 +66,18 @@ pub struct NetShape {
     /// a larger factor lets the head's updates reach the object's position sooner.
     #[serde(default = "one")]
     pub keypoint_gain: f32,
+    /// The object bottleneck: an object head predicts the task's source and target
+    /// poses ([`crate::objects::OBJECT_LABELS`]) from the keypoints, and the action head
+    /// reads that prediction and the tools' positions from the forward kinematics
+    /// ([`crate::objects::TOOL_INPUTS`], part of the low-dimensional input). False in
+    /// every checkpoint written before this field.
+    #[serde(default)]
+    pub object_head: bool,
+    /// The raw keypoints reach the action head too (always without
+    /// [`NetShape::object_head`]); without them, all it knows of the images is the
+    /// predicted object poses.
+    #[serde(default = "yes")]
+    pub head_keypoints: bool,
 }
 
 fn yes() -> bool {
@@ -80,7 +92,16 @@ impl NetShape {
     /// Width of the low-dimensional input: state, task one-hot, advantage and, if
     /// [`NetShape::time_input`], time.
     pub fn low_dim(&self) -> usize {
-        self.action_dim + self.tasks + 1 + usize::from(self.time_input)
+        let tools = if self.object_head { crate::objects::TOOL_INPUTS } else { 0 };
+        self.action_dim + self.tasks + 1 + usize::from(self.time_input) + tools
+    }
+
+    /// Width of the action head's input: the keypoints (unless dropped), the predicted
+    /// object poses (with the object head) and the low-dimensional input.
+    pub fn head_in(&self) -> usize {
+        let keypoints = if self.object_head && !self.head_keypoints { 0 } else { 2 * self.total_keypoints() };
+        let objects = if self.object_head { crate::objects::OBJECT_LABELS } else { 0 };
+        keypoints.saturating_add(objects).saturating_add(self.low_dim())
     }
 
     /// Keypoints in all: [`NetShape::keypoints`] per encoder.
@@ -110,10 +131,15 @@ impl NetShape {
         let encoder = dense(unfolded_len(self.cameras_per_encoder()), WIDTH)
             .saturating_add(dense(WIDTH, WIDTH))
             .saturating_add(dense(WIDTH, self.keypoints));
-        let head_in = self.total_keypoints().saturating_mul(2).saturating_add(self.low_dim());
+        let objects = match self.object_head {
+            true => dense(self.total_keypoints().saturating_mul(2), OBJECT_HIDDEN)
+                .saturating_add(dense(OBJECT_HIDDEN, crate::objects::OBJECT_LABELS)),
+            false => 0,
+        };
         encoder
             .saturating_mul(self.encoders())
-            .saturating_add(dense(head_in, self.hidden))
+            .saturating_add(objects)
+            .saturating_add(dense(self.head_in(), self.hidden))
             .saturating_add(dense(self.hidden, self.hidden))
             .saturating_add(dense(self.hidden, self.out_dim()))
     }
@@ -125,6 +151,8 @@ pub const PATCH: usize = 4;
 pub const WINDOW: usize = 8;
 /// Channels of the encoder's feature maps.
 const WIDTH: usize = 64;
+/// Width of the object head's hidden layer.
+const OBJECT_HIDDEN: usize = 128;
 
 /// Keypoint encoder(s) + MLP head.
 ///
@@ -140,6 +168,9 @@ const WIDTH: usize = 64;
 /// input holds every camera's rows in turn (camera-major).
 pub struct PolicyNet {
     encoders: Vec<[Linear; 3]>,
+    /// The object head ([`NetShape::object_head`]).
+    objects: Option<[Linear; 2]>,
+    head_keypoints: bool,
     head: [Linear; 3],
     keypoint_gain: f32,
     side: usize,
@@ -227,10 +258,19 @@ impl PolicyNet {
         } else {
             vec![encoder(vb.clone())?]
         };
+        let objects = match shape.object_head {
+            true => Some([
+                linear(2 * shape.total_keypoints(), OBJECT_HIDDEN, vb.pp("obj1"))?,
+                linear(OBJECT_HIDDEN, crate::objects::OBJECT_LABELS, vb.pp("obj2"))?,
+            ]),
+            false => None,
+        };
         Ok(PolicyNet {
             encoders,
+            objects,
+            head_keypoints: !shape.object_head || shape.head_keypoints,
             head: [
-                linear(2 * shape.total_keypoints() + shape.low_dim(), shape.hidden, vb.pp("fc1"))?,
+                linear(shape.head_in(), shape.hidden, vb.pp("fc1"))?,
                 linear(shape.hidden, shape.hidden, vb.pp("fc2"))?,
                 linear(shape.hidden, shape.out_dim(), vb.pp("out"))?,
             ],
@@ -268,12 +308,41 @@ impl PolicyNet {
     /// `unfolded`: [E * B * cells, row] (see [`PolicyNet::keypoints`]); `low`: [B,
     /// low_dim]. Returns the normalized action chunk, [B, horizon * action_dim].
     pub fn forward(&self, unfolded: &Tensor, low: &Tensor) -> Result<Tensor> {
+        Ok(self.forward_with_objects(unfolded, low, None)?.0)
+    }
+
+    /// [`PolicyNet::forward`], and with the object head its normalised object poses
+    /// [B, OBJECT_LABELS]. `objects_in` replaces the predicted poses the action head
+    /// reads ([B, OBJECT_LABELS], normalised): the true ones in the upper-bound
+    /// diagnostic, or edited ones in a probe; never in a policy result.
+    pub fn forward_with_objects(
+        &self,
+        unfolded: &Tensor,
+        low: &Tensor,
+        objects_in: Option<&Tensor>,
+    ) -> Result<(Tensor, Option<Tensor>)> {
         let b = low.dim(0)?;
         let keypoints = (self.keypoints(unfolded, b)? * f64::from(self.keypoint_gain))?;
-        let z = Tensor::cat(&[&keypoints, &low.to_dtype(DType::F32)?], 1)?;
+        let predicted = match &self.objects {
+            Some([hidden, out]) => {
+                let h = relu(&affine(&keypoints, hidden, Input::Computed)?)?;
+                Some(affine(&h, out, Input::Computed)?)
+            }
+            None => None,
+        };
+        let low = low.to_dtype(DType::F32)?;
+        let mut parts: Vec<&Tensor> = Vec::with_capacity(3);
+        if self.head_keypoints {
+            parts.push(&keypoints);
+        }
+        if let Some(p) = &predicted {
+            parts.push(objects_in.unwrap_or(p));
+        }
+        parts.push(&low);
+        let z = Tensor::cat(&parts, 1)?;
         let z = relu(&affine(&z, &self.head[0], Input::Computed)?)?;
         let z = relu(&affine(&z, &self.head[1], Input::Computed)?)?;
-        affine(&z, &self.head[2], Input::Computed)
+        Ok((affine(&z, &self.head[2], Input::Computed)?, predicted))
     }
 }
 

@@ -8,9 +8,11 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use control::joint::GRIPPERS;
+use record::OBJECT_POSE_LEN;
 use record::lerobot::Dataset;
 
 use super::checkpoint::ROBOT_DOF;
+use super::objects::{OBJECT_LABELS, TaskObjectResolver, TaskObjects, frame_label};
 
 /// How samples are cut from episodes.
 #[derive(Clone, Debug)]
@@ -54,6 +56,12 @@ pub struct Samples {
     /// Value targets: -(steps to the episode's successful end) / value_horizon, clamped
     /// at -1; -1 throughout a failed episode.
     pub values: Vec<f32>,
+    /// Training-only object labels ([`OBJECT_LABELS`] per sample, table frame; see
+    /// [`crate::objects`]), from the dataset's privileged poses; zeros where it has none.
+    pub object_labels: Vec<f32>,
+    /// Weight of each label value in the object loss ([`OBJECT_LABELS`] per sample): 0
+    /// for samples without labels (robot and LeRobot data) and for round objects' yaw.
+    pub label_weights: Vec<f32>,
     /// Instructions, index = task id.
     pub tasks: Vec<String>,
     /// Episodes the samples come from.
@@ -83,6 +91,8 @@ impl Samples {
         self.advantage.extend(other.advantage);
         self.actions.extend(other.actions);
         self.values.extend(other.values);
+        self.object_labels.extend(other.object_labels);
+        self.label_weights.extend(other.label_weights);
         self.episodes += other.episodes;
         self.frames += other.frames;
     }
@@ -172,6 +182,7 @@ pub fn load(
     kept: &mut PerTaskCount,
 ) -> Result<Samples> {
     let dataset = Dataset::open(root).with_context(|| format!("dataset {}", root.display()))?;
+    let privileged = dataset.privileged_objects()?;
     let cameras = dataset.cameras();
     let mut camera_index = Vec::new();
     for want in &options.cameras {
@@ -210,17 +221,32 @@ pub fn load(
             t
         }
     };
+    let mut resolver = TaskObjectResolver::default();
+    let task_objects: Vec<Option<TaskObjects>> = episodes
+        .iter()
+        .map(|e| resolver.resolve(&e.meta.scene, e.tasks.first().map_or("", String::as_str), &privileged))
+        .collect();
+    let labelled = task_objects.iter().filter(|t| t.is_some()).count();
+    if !privileged.is_empty() && labelled < episodes.len() {
+        tracing::warn!(
+            dataset = %root.display(),
+            "{} of {} episodes have no object labels (their scene or task is not one the twin ships)",
+            episodes.len() - labelled,
+            episodes.len()
+        );
+    }
     let bar = batch::progress::bar(episodes.len() as u64, "reading", "episodes");
     let threads = options.threads.max(1).min(episodes.len());
     let per = episodes.len().div_ceil(threads);
     let parts: Vec<Result<Samples>> = std::thread::scope(|s| {
         let handles: Vec<_> = episodes
             .chunks(per)
-            .map(|chunk| {
+            .zip(task_objects.chunks(per))
+            .map(|(chunk, objects)| {
                 let (dataset, vocabulary, camera_index, bar) = (&dataset, &vocabulary, &camera_index, &bar);
                 s.spawn(move || {
                     let mut out = Samples::default();
-                    for e in chunk {
+                    for (e, objects) in chunk.iter().zip(objects) {
                         let task = e.tasks.first().cloned().unwrap_or_default();
                         let Some(t) = vocabulary.iter().position(|v| *v == task) else {
                             bail!("episode {} has task {task:?}, which the checkpoint was not trained on", e.index);
@@ -229,7 +255,8 @@ pub fn load(
                         let stride = options.stride.max(1);
                         let frames = dataset.read_episode_where(e.index, &|t| t % stride == 0)?;
                         let success = e.meta.success != Some(false);
-                        out.append(episode_samples(&frames, camera_index, t as u16, success, options)?);
+                        let cut = Cut { camera_index, task: t as u16, success, objects: *objects };
+                        out.append(episode_samples(&frames, &cut, options)?);
                         bar.inc(1);
                     }
                     Ok(out)
@@ -249,14 +276,18 @@ pub fn load(
     Ok(all)
 }
 
-fn episode_samples(
-    frames: &[record::RecordedFrame],
-    camera_index: &[usize],
+/// What one episode's samples are cut with.
+struct Cut<'a> {
+    camera_index: &'a [usize],
     task: u16,
     success: bool,
-    options: &SampleOptions,
-) -> Result<Samples> {
-    let values = super::advantage::value_targets(frames.len(), success, options.value_horizon);
+    /// The task's objects in the privileged poses, where the episode has labels.
+    objects: Option<TaskObjects>,
+}
+
+fn episode_samples(frames: &[record::RecordedFrame], cut: &Cut<'_>, options: &SampleOptions) -> Result<Samples> {
+    let (camera_index, task) = (cut.camera_index, cut.task);
+    let values = super::advantage::value_targets(frames.len(), cut.success, options.value_horizon);
     let s = options.image_size;
     let image_len = 3 * camera_index.len() * s * s;
     let mut out = Samples { image_len, episodes: 1, frames: frames.len(), ..Samples::default() };
@@ -275,6 +306,19 @@ fn episode_samples(
         // Unlabelled data (demonstrations before any annotation) counts as positive.
         out.advantage.push(f.advantage.unwrap_or(true));
         out.values.push(values[t] as f32);
+        let start = &frames[0].privileged_object_poses;
+        let holds = |poses: &[f32], o: &TaskObjects| poses.len() >= (o.source.max(o.target) + 1) * OBJECT_POSE_LEN;
+        match cut.objects.filter(|o| holds(&f.privileged_object_poses, o) && holds(start, o)) {
+            Some(objects) => {
+                let (label, weight) = frame_label(&f.privileged_object_poses, start, &objects);
+                out.object_labels.extend(label);
+                out.label_weights.extend(weight);
+            }
+            None => {
+                out.object_labels.extend([0.0; OBJECT_LABELS]);
+                out.label_weights.extend([0.0; OBJECT_LABELS]);
+            }
+        }
         for k in 0..options.horizon {
             out.actions.extend_from_slice(&frames[(t + k).min(frames.len() - 1)].action);
         }

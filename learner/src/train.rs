@@ -85,6 +85,15 @@ pub struct TrainOptions {
     pub kind: ModelKind,
     /// Value models: steps to success that map to value -1.
     pub value_horizon: usize,
+    /// The object bottleneck ([`NetShape::object_head`]): predict the task's object
+    /// poses from the keypoints, then act on them and the tools' positions.
+    pub object_head: bool,
+    /// With the object head, the raw keypoints reach the action head too.
+    pub head_keypoints: bool,
+    /// Factor on the object head's loss ([`PolicyConfig::object_weight`]).
+    pub object_weight: f32,
+    /// Arm model of the tools' forward kinematics (`piper`, `vx300s`).
+    pub arm: String,
 }
 
 /// What a run did.
@@ -202,6 +211,10 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
         ("--hidden", shape.hidden.to_string(), options.hidden.to_string()),
         ("--horizon", shape.horizon.to_string(), options.horizon.to_string()),
         ("--time-input", shape.time_input.to_string(), (options.time_input || value).to_string()),
+        ("--object-head", shape.object_head.to_string(), options.object_head.to_string()),
+        ("--head-keypoints", shape.head_keypoints.to_string(), options.head_keypoints.to_string()),
+        ("--object-weight", config.object_weight.to_string(), object_weight(options).to_string()),
+        ("--arm", config.arm.clone(), options.arm.clone()),
     ];
     let mut out: Vec<String> = pairs
         .into_iter()
@@ -278,7 +291,7 @@ fn check_init(init: &PolicyConfig, dir: &Path, options: &TrainOptions) -> Result
 
 /// The configuration of a new checkpoint for `options` on `data`, from `init`'s
 /// normalisation when it fine-tunes one.
-fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig>) -> PolicyConfig {
+fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig>) -> Result<PolicyConfig> {
     let value = options.kind == ModelKind::Value;
     let shape = NetShape {
         image_size: options.image_size,
@@ -292,13 +305,20 @@ fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig
         time_input: options.time_input || value,
         per_camera: options.per_camera,
         keypoint_gain: options.keypoint_gain,
+        object_head: options.object_head,
+        head_keypoints: options.head_keypoints || !options.object_head,
+    };
+    let (object_norm, tool_norm) = match (options.object_head, init) {
+        (false, _) => (None, None),
+        (true, Some(c)) => (c.object_norm.clone(), c.tool_norm.clone()),
+        (true, None) => (Some(fit_labels(data)), Some(fit_tools(data, &options.arm)?)),
     };
     // A fine-tune keeps its start's normalisation: the weights were fitted to it.
     let (state_norm, action_norm) = match init {
         Some(c) => (c.state_norm.clone(), c.action_norm.clone()),
         None => (Normalizer::fit(&data.states, ROBOT_DOF, 1e-2), Normalizer::fit(&data.actions, ROBOT_DOF, 1e-2)),
     };
-    PolicyConfig {
+    Ok(PolicyConfig {
         format: FORMAT.into(),
         version: VERSION,
         kind: options.kind,
@@ -319,12 +339,50 @@ fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig
         // A value model has no gripper terms to weigh.
         gripper_weight: if value { 1.0 } else { options.gripper_weight },
         lr_schedule: options.lr_schedule,
+        object_norm,
+        tool_norm,
+        object_weight: object_weight(options),
+        arm: options.arm.clone(),
         delta_actions: options.delta_actions && !value,
         planned_epochs: options.epochs,
         datasets: options.datasets.iter().map(|d| d.display().to_string()).collect(),
         init: options.init.as_ref().map(|d| d.display().to_string()),
         history: Vec::new(),
+    })
+}
+
+/// The object loss's weight a run asks for (none without the object head).
+fn object_weight(options: &TrainOptions) -> f32 {
+    if options.object_head { options.object_weight } else { 0.0 }
+}
+
+/// Normalisation of the object labels over the samples that have them (each value over
+/// the samples where it counts); mean 0 and SD 1 where none does.
+fn fit_labels(data: &Samples) -> Normalizer {
+    use super::objects::OBJECT_LABELS;
+    let mut mean = vec![0.0f32; OBJECT_LABELS];
+    let mut std = vec![1.0f32; OBJECT_LABELS];
+    for d in 0..OBJECT_LABELS {
+        let values: Vec<f32> = data
+            .object_labels
+            .chunks_exact(OBJECT_LABELS)
+            .zip(data.label_weights.chunks_exact(OBJECT_LABELS))
+            .filter(|(_, w)| w[d] > 0.0)
+            .map(|(l, _)| l[d])
+            .collect();
+        if !values.is_empty() {
+            let n = Normalizer::fit(&values, 1, 1e-3);
+            (mean[d], std[d]) = (n.mean[0], n.std[0]);
+        }
     }
+    Normalizer { mean, std }
+}
+
+/// Normalisation of the tools' positions over the training states.
+fn fit_tools(data: &Samples, arm: &str) -> Result<Normalizer> {
+    let kinematics = super::objects::ToolKinematics::new(sim_twin::ArmKind::from_name(arm)?)?;
+    let tools: Vec<f32> = data.states.chunks_exact(ROBOT_DOF).flat_map(|s| kinematics.tools(s)).collect();
+    Ok(Normalizer::fit(&tools, super::objects::TOOL_INPUTS, 1e-3))
 }
 
 /// A new checkpoint in `paths`, from scratch or from `options.init`'s weights.
@@ -341,7 +399,13 @@ fn start(options: &TrainOptions, paths: &CheckpointPaths) -> Result<Started> {
     if data.is_empty() {
         bail!("the datasets hold no frame to train on");
     }
-    let config = new_config(options, &data, init.as_ref());
+    if options.object_head && data.label_weights.iter().all(|w| *w == 0.0) {
+        tracing::warn!(
+            "--object-head: no dataset holds object labels (twin datasets carry them), so the object head learns \
+             from the action loss alone"
+        );
+    }
+    let config = new_config(options, &data, init.as_ref())?;
     config.check(&paths.config())?;
     let mut model = Model::new(config)?;
     if let Some(dir) = &options.init {
@@ -391,6 +455,24 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
         seconds_per_epoch: if trained > 0 { t_train.elapsed().as_secs_f64() / f64::from(trained) } else { 0.0 },
         read_seconds,
     })
+}
+
+/// The object head's loss on one batch: the squared error on the normalised labels,
+/// weighted per value ([`Samples::label_weights`]: 0 where a sample has no label) and
+/// averaged over the batch's values.
+fn object_loss(model: &Model, data: &Samples, batch: &[usize], predicted: &Tensor) -> Result<Tensor> {
+    use super::objects::OBJECT_LABELS;
+    let mut labels = Vec::with_capacity(batch.len());
+    let mut weights = Vec::with_capacity(batch.len() * OBJECT_LABELS);
+    for &i in batch {
+        let mut label = [0.0; OBJECT_LABELS];
+        label.copy_from_slice(&data.object_labels[i * OBJECT_LABELS..(i + 1) * OBJECT_LABELS]);
+        labels.push(label);
+        weights.extend_from_slice(&data.label_weights[i * OBJECT_LABELS..(i + 1) * OBJECT_LABELS]);
+    }
+    let target = model.object_tensor(&labels)?;
+    let weights = Tensor::from_vec(weights, (batch.len(), OBJECT_LABELS), model.device())?;
+    Ok((predicted - target)?.sqr()?.mul(&weights)?.mean_all()?)
 }
 
 /// One pass over the samples in a seeded order (images shifted and the rate scheduled
@@ -465,11 +547,15 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
             target.extend(chunk.iter().enumerate().map(|(k, v)| config.action_norm.apply(k % ROBOT_DOF, *v)));
         }
         let target = Tensor::from_vec(target, (batch.len(), chunk_len), model.device())?;
-        let error = (model.net.forward(&images, &low)? - target)?.abs()?;
-        let loss = match &loss_weights {
+        let (actions, objects) = model.net.forward_with_objects(&images, &low, None)?;
+        let error = (actions - target)?.abs()?;
+        let mut loss = match &loss_weights {
             Some(w) => error.broadcast_mul(w)?.mean_all()?,
             None => error.mean_all()?,
         };
+        if let Some(predicted) = objects.filter(|_| config.object_weight > 0.0) {
+            loss = (loss + object_loss(model, data, batch, &predicted)? * f64::from(config.object_weight))?;
+        }
         sum += f64::from(loss.to_scalar::<f32>()?);
         batches += 1;
         adam.backward_step(&loss)?;

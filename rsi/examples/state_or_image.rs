@@ -8,6 +8,12 @@
 //! copies the demonstrated path from the state follows the state's. This is the test of
 //! "copycat" behaviour cloning behind the closed-loop slopes of `trace_rollout`.
 //!
+//! With a checkpoint that has an object head (`train --object-head`) it also asks once
+//! with only the predicted object poses swapped for the partner demonstration's (the
+//! images and the state as recorded): an action head that acts on its object poses
+//! moves the tool with the poses' reset (coefficient near 1). And it reports the object
+//! head's error against the dataset's privileged poses at the frames asked.
+//!
 //! `cargo run --release -p rsi --example state_or_image -- DATASET S3-1 bottle CKPT [episodes] [lead steps]`
 
 use std::path::PathBuf;
@@ -15,6 +21,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use control::Arm;
 use learner::model::BuiltinPolicy;
+use learner::objects::OBJECT_LABELS;
 use policy_bridge::protocol::{ImageView, ObservationView};
 use record::lerobot::Dataset;
 use sim_twin::{ArmKind, Station};
@@ -34,6 +41,26 @@ struct Asked {
     images: Vec<(usize, usize, Vec<u8>)>,
     prompt: String,
     step: u64,
+    /// The task's source x, y in the table frame (m), from the privileged poses.
+    truth: Option<[f32; 2]>,
+}
+
+/// `a`'s images as an observation's, named by `cameras`.
+fn view<'a>(cameras: &'a [String], a: &'a Asked) -> Vec<(&'a str, ImageView<'a>)> {
+    cameras
+        .iter()
+        .zip(&a.images)
+        .map(|(c, (h, w, rgb))| (c.as_str(), ImageView { height: *h, width: *w, rgb }))
+        .collect()
+}
+
+/// The source's position in `poses` (a frame's privileged poses) for `task`.
+fn source_position(data: &Dataset, episode: u64, task: &str, poses: &[f32]) -> Option<[f32; 2]> {
+    let objects = data.privileged_objects().ok()?;
+    let scene = data.episodes.iter().find(|e| e.index == episode)?.meta.scene.clone();
+    let found = learner::objects::TaskObjectResolver::default().resolve(&scene, task, &objects)?;
+    let at = found.source * record::OBJECT_POSE_LEN;
+    Some([*poses.get(at)?, *poses.get(at + 1)?])
 }
 
 /// Least-squares coefficients of `y` on two centred regressors.
@@ -68,29 +95,60 @@ fn main() -> Result<()> {
         let f = &demo.frames[k];
         let prompt = data.frame_tasks(demo.index)?.into_iter().next().unwrap_or_default();
         let images = f.images.iter().map(|i| (i.height, i.width, i.rgb.clone())).collect();
-        asked.push(Asked { offset: demo.offset, arm: demo.arm, state: f.state, images, prompt, step: k as u64 });
+        let truth = source_position(&data, demo.index, &prompt, &f.privileged_object_poses);
+        asked.push(Asked { offset: demo.offset, arm: demo.arm, state: f.state, images, prompt, step: k as u64, truth });
         Ok(asked.len() < most)
     })?;
     let n = asked.len();
     if n < 4 {
         bail!("only {n} demonstrations of {task} by the right arm with {lead} steps before the close");
     }
-    let mut ask = |image_of: &Asked, state_of: &Asked| -> Result<[f64; 3]> {
-        let images = cameras
+    let object_head = policy.model().config.shape.object_head;
+    // The object head's own poses at each asked frame, and their error against the truth.
+    let mut predicted = Vec::with_capacity(n);
+    for a in &asked {
+        if !object_head {
+            break;
+        }
+        let obs = ObservationView {
+            state: a.state,
+            images: view(&cameras, a),
+            prompt: &a.prompt,
+            advantage: Some(true),
+            episode: 0,
+            step: a.step,
+            timestamp_ns: 0,
+        };
+        predicted.push(policy.objects(&obs)?);
+    }
+    if object_head {
+        let errors: Vec<f64> = predicted
             .iter()
-            .zip(&image_of.images)
-            .map(|(c, (h, w, rgb))| (c.as_str(), ImageView { height: *h, width: *w, rgb }))
+            .zip(&asked)
+            .filter_map(|(p, a)| a.truth.map(|t| f64::from((p[0] - t[0]).hypot(p[1] - t[1]))))
             .collect();
+        if !errors.is_empty() {
+            let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+            let worst = errors.iter().copied().fold(0.0, f64::max);
+            println!(
+                "object head: source position {:.2} cm rms, worst {:.2} cm, over {} frames",
+                100.0 * rms,
+                100.0 * worst,
+                errors.len()
+            );
+        }
+    }
+    let mut ask = |image_of: &Asked, state_of: &Asked, objects: Option<&[f32; OBJECT_LABELS]>| -> Result<[f64; 3]> {
         let obs = ObservationView {
             state: state_of.state,
-            images,
+            images: view(&cameras, image_of),
             prompt: &image_of.prompt,
             advantage: Some(true),
             episode: 0,
             step: image_of.step,
             timestamp_ns: 0,
         };
-        let chunk = policy.chunk(&obs)?;
+        let chunk = policy.chunk_with_objects(&obs, objects)?;
         // Step h of a chunk is the target h steps on; a lead of the whole chunk takes its
         // last step, 20 ms short of the close (as `demo_approach` does). Past it, no step
         // reaches the close.
@@ -106,9 +164,13 @@ fn main() -> Result<()> {
     let partner = |i: usize| (i + n / 2) % n;
     let mut own = Vec::with_capacity(n);
     let mut swapped = Vec::with_capacity(n);
+    let mut objects_swapped = Vec::with_capacity(n);
     for i in 0..n {
-        own.push(ask(&asked[i], &asked[i])?);
-        swapped.push(ask(&asked[i], &asked[partner(i)])?);
+        own.push(ask(&asked[i], &asked[i], None)?);
+        swapped.push(ask(&asked[i], &asked[partner(i)], None)?);
+        if object_head {
+            objects_swapped.push(ask(&asked[i], &asked[i], Some(&predicted[partner(i)]))?);
+        }
     }
     for (axis, name) in ["x", "y"].iter().enumerate() {
         let image: Vec<f64> = asked.iter().map(|a| a.offset[axis]).collect();
@@ -122,6 +184,14 @@ fn main() -> Result<()> {
              state swapped: on the image's reset {si:.2}, on the state's reset {ss:.2}",
             lead as f64 / 50.0
         );
+        if object_head {
+            let y: Vec<f64> = objects_swapped.iter().map(|t| t[axis]).collect();
+            let (own_reset, poses_reset) = two_slopes(&image, &state, &y);
+            println!(
+                "{name}: predicted object poses swapped (images and state as recorded): on the poses' reset \
+                 {poses_reset:.2}, on the images' and state's own {own_reset:.2}"
+            );
+        }
     }
     Ok(())
 }

@@ -126,5 +126,9 @@ pub fn train_options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         per_task: None,
         kind: ModelKind::Policy,
         value_horizon: 0,
+        object_head: false,
+        head_keypoints: true,
+        object_weight: 1.0,
+        arm: "piper".into(),
     }
 }

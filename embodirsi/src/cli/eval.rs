@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use learner::model::BuiltinPolicy;
+use rsi::eval::oracle::OracleObjects;
 use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
 use rsi::eval::{EvalOptions, MakePolicy, evaluate};
 
@@ -58,6 +59,11 @@ pub struct EvalArgs {
     /// Parallel episodes (built-in checkpoints; a remote policy is asked one at a time).
     #[arg(long)]
     pub(crate) threads: Option<usize>,
+    /// Upper-bound diagnostic, never a policy result: a built-in checkpoint with an
+    /// object head (`train --object-head`) acts on the task's true object poses from the
+    /// twin instead of its own predicted ones. The report names the run as the oracle.
+    #[arg(long)]
+    pub(crate) oracle_objects: bool,
     /// A file holding the API key for an openpi server (`Authorization: Api-Key`), only
     /// its owner may read it (default: the EMBODIRSI_API_KEY environment variable).
     #[arg(long, value_name = "FILE")]
@@ -91,6 +97,18 @@ pub fn policy_factory(spec: &str, api_key: Option<String>) -> Result<(Box<MakePo
     Ok((Box::new(f), true))
 }
 
+/// The upper-bound diagnostic's workers: `spec` must be a built-in checkpoint with an
+/// object head.
+fn oracle_factory(spec: &str) -> Result<(Box<MakePolicy<'static>>, bool)> {
+    if spec.starts_with("ws://") || spec.starts_with("shm:") {
+        bail!("--oracle-objects takes a built-in checkpoint folder, not {spec}");
+    }
+    let dir = Path::new(spec).to_path_buf();
+    OracleObjects::load(&dir).with_context(|| format!("--policy {spec}"))?;
+    let f = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(OracleObjects::load(&dir)?)) };
+    Ok((Box::new(f), true))
+}
+
 pub fn eval(args: &EvalArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
     let station = sim_twin::Station::new(sim_twin::ArmKind::from_name(&args.arm).context("--arm")?)?;
@@ -102,7 +120,14 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
     let key = policy_bridge::openpi::api_key(args.api_key_file.as_deref()).context("--api-key-file")?;
-    let (factory, parallel) = policy_factory(&args.policy, key)?;
+    let (factory, parallel) = match args.oracle_objects {
+        true => oracle_factory(&args.policy)?,
+        false => policy_factory(&args.policy, key)?,
+    };
+    let policy_name = match args.oracle_objects {
+        true => format!("{} with {}", args.policy, rsi::eval::oracle::ORACLE_NAME),
+        false => args.policy.clone(),
+    };
     let threads = if parallel { super::threads(args.threads)? } else { 1 };
     let builtin = parallel;
     let options = EvalOptions {
@@ -132,7 +157,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
         bar.inc(1);
         bar.set_message(format!("{s} successes"));
     };
-    let report = evaluate(&scene, &station, &args.policy, &options, factory.as_ref(), &on_trial)?;
+    let report = evaluate(&scene, &station, &policy_name, &options, factory.as_ref(), &on_trial)?;
     bar.finish_and_clear();
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     let table = record::evaluation::table(&report);
@@ -145,7 +170,8 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     }
     emit(&serde_json::to_string(&serde_json::json!({
         "scene": scene.spec.name,
-        "policy": args.policy,
+        "policy": policy_name,
+        "oracle_objects": args.oracle_objects,
         "episodes_per_task": args.episodes,
         "tasks": report.tasks.iter().map(|t| (t.task.clone(), t.success_percent)).collect::<std::collections::BTreeMap<_, _>>(),
         "scene_mean_percent": report.scenes.first().map(|s| s.mean_percent),

@@ -64,6 +64,11 @@ pub struct BenchLearnArgs {
     /// evaluates into eval-B-train-seed-S/) beside the first's.
     #[arg(long)]
     pub(crate) train_seed: Option<u64>,
+    /// Also evaluate each checkpoint with the true object poses in place of its object
+    /// head's (needs --object-head; into eval-B-oracle/): the upper-bound diagnostic,
+    /// printed beside each budget's figures and never as them.
+    #[arg(long)]
+    pub(crate) oracle_objects: bool,
     #[command(flatten)]
     pub(crate) training: TrainingFlags,
 }
@@ -190,6 +195,20 @@ pub struct TrainingFlags {
     /// absolute joint targets ACT predicts. A fine-tune keeps its start's choice.
     #[arg(long)]
     pub(crate) delta_actions: bool,
+    /// The object bottleneck: an object head predicts the task's source and target poses
+    /// from the keypoints (trained on the privileged poses twin datasets carry; masked
+    /// where a dataset has none), and the action head acts on that prediction, the tools'
+    /// positions from the forward kinematics, the state, the task and the advantage flag.
+    #[arg(long)]
+    pub(crate) object_head: bool,
+    /// With --object-head, keep the raw keypoints out of the action head: all it knows of
+    /// the images is then the predicted object poses.
+    #[arg(long, requires = "object_head")]
+    pub(crate) no_head_keypoints: bool,
+    /// Factor on the object head's loss (squared error on the normalised poses) added to
+    /// the action loss.
+    #[arg(long, default_value_t = 1.0)]
+    pub(crate) object_weight: f32,
 }
 
 #[derive(clap::Args, Debug)]
@@ -272,6 +291,9 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
     if !(args.gripper_weight.is_finite() && args.gripper_weight > 0.0) {
         bail!("--gripper-weight: {} is invalid, expected a positive factor", args.gripper_weight);
     }
+    if !(args.object_weight.is_finite() && args.object_weight >= 0.0) {
+        bail!("--object-weight: {} is invalid, expected a factor of 0 or more", args.object_weight);
+    }
     if args.shift_px >= args.image_size / 2 {
         bail!(
             "--shift-px: {} px is invalid, expected less than half the image ({} px)",
@@ -308,6 +330,10 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         per_task: None,
         kind: learner::checkpoint::ModelKind::Policy,
         value_horizon: 0,
+        object_head: args.object_head,
+        head_keypoints: !args.no_head_keypoints,
+        object_weight: args.object_weight,
+        arm: "piper".into(),
     })
 }
 
@@ -425,6 +451,7 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         image_size: args.collect_image_size,
         train: TrainOptions {
             seed: args.train_seed.unwrap_or(args.training.seed),
+            arm: args.arm.clone(),
             ..training_options(&args.training, threads, 10)?
         },
         finetune_later: args.finetune_later,
@@ -432,7 +459,11 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         replan_steps: Some(args.replan_steps),
         temporal_ensemble: args.temporal_ensemble.0,
         perturb_rad: args.perturb_rad,
+        oracle_beside: args.oracle_objects,
     };
+    if args.oracle_objects && !args.training.object_head {
+        bail!("--oracle-objects evaluates checkpoints with an object head: pass --object-head too");
+    }
     let r = rsi::bench::learn::run(&scene, &bench)?;
     let tasks: Vec<String> =
         r.budgets.first().map(|b| b.success_percent.iter().map(|t| t.0.clone()).collect()).unwrap_or_default();
@@ -467,6 +498,13 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
             record::evaluation::round_half_up(b.scene_mean_percent, 1),
             b.scene_sd_percent.map_or(0.0, |s| record::evaluation::round_half_up(s, 1))
         );
+        if let (Some(tasks), Some(mean)) = (&b.oracle_success_percent, b.oracle_scene_mean_percent) {
+            table += &format!("{:>43}", "oracle (true poses, not a result)");
+            for (_, p) in tasks {
+                table += &format!("{:>7.1}%", record::evaluation::round_half_up(*p, 1));
+            }
+            table += &format!("{:>8.1}\n", record::evaluation::round_half_up(mean, 1));
+        }
     }
     emit(table.trim_end());
     emit(&serde_json::to_string(&r)?);

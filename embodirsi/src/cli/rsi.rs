@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use learner::advantage::Threshold;
+use learner::train::TrainOptions;
 use rsi::attribution::grid::GridSettings;
 use rsi::eval::rollout::RolloutOptions;
 use rsi::monitored::MonitoredOptions;
@@ -210,7 +211,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         judge: flags.judge.clone(),
         eval_episodes: flags.eval_episodes,
         max_seconds: flags.max_seconds,
-        train: super::learn::training_options(&flags.training, threads, 6)?,
+        train: TrainOptions { arm: flags.arm.clone(), ..super::learn::training_options(&flags.training, threads, 6)? },
         finetune_epochs: flags.finetune_epochs,
         value_epochs: flags.value_epochs,
         value_finetune_epochs: flags.value_finetune_epochs,

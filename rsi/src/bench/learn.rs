@@ -13,6 +13,7 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use sim_twin::{ArmKind, Scene, Station};
 
+use crate::eval::oracle::OracleObjects;
 use crate::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
 use crate::eval::{EvalOptions, evaluate};
 use learner::checkpoint::CheckpointPaths;
@@ -54,6 +55,10 @@ pub struct LearnBench {
     pub temporal_ensemble: Option<f64>,
     /// DART reach perturbation of the collection, rad (`collect --perturb-rad`; 0: none).
     pub perturb_rad: f64,
+    /// Also evaluate each checkpoint (which must have an object head) with the true
+    /// object poses ([`crate::eval::oracle`], into `eval-B-oracle/`): the upper-bound
+    /// diagnostic, reported beside the policy's figures, never as them.
+    pub oracle_beside: bool,
 }
 
 /// Figures of one budget.
@@ -78,6 +83,14 @@ pub struct BudgetFigures {
     pub scene_mean_percent: f64,
     /// Sample SD over subtasks, %.
     pub scene_sd_percent: Option<f64>,
+    /// The upper-bound diagnostic's success per subtask, % (with
+    /// [`LearnBench::oracle_beside`]): the same head on the true object poses. Not a
+    /// policy result.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub oracle_success_percent: Option<Vec<(String, f64)>>,
+    /// The diagnostic's scene mean, %.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub oracle_scene_mean_percent: Option<f64>,
 }
 
 /// The whole benchmark.
@@ -277,6 +290,20 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         std::fs::create_dir_all(&eval_dir)?;
         std::fs::write(eval_dir.join("report.json"), serde_json::to_string_pretty(&report)?)?;
         crate::eval::write_views(&report, scene, &eval_dir)?;
+        let oracle = match bench.oracle_beside {
+            false => None,
+            true => {
+                let dir = ckpt.clone();
+                let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(OracleObjects::load(&dir)?)) };
+                let policy = format!("{} with {}", ckpt.display(), crate::eval::oracle::ORACLE_NAME);
+                let report = evaluate(scene, &station, &policy, &eval, &make, &|_| {})?;
+                let oracle_dir = bench.out.join(format!("eval-{name}-oracle"));
+                std::fs::create_dir_all(&oracle_dir)?;
+                std::fs::write(oracle_dir.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+                crate::eval::write_views(&report, scene, &oracle_dir)?;
+                Some(report)
+            }
+        };
         let scene_result = report.scenes.first();
         figures.push(BudgetFigures {
             demos_per_task: b,
@@ -288,6 +315,10 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             success_percent: report.tasks.iter().map(|t| (t.task.clone(), t.success_percent)).collect(),
             scene_mean_percent: scene_result.map_or(0.0, |s| s.mean_percent),
             scene_sd_percent: scene_result.and_then(|s| s.sd_percent),
+            oracle_success_percent: oracle
+                .as_ref()
+                .map(|r| r.tasks.iter().map(|t| (t.task.clone(), t.success_percent)).collect()),
+            oracle_scene_mean_percent: oracle.as_ref().and_then(|r| r.scenes.first().map(|s| s.mean_percent)),
         });
         previous = Some(ckpt);
     }

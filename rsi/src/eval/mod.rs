@@ -4,6 +4,7 @@
 //! reported with the paper's statistics (`record::evaluation`).
 
 pub mod ensemble;
+pub mod oracle;
 pub mod plot;
 pub mod progress;
 pub mod rollout;

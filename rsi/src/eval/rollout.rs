@@ -17,6 +17,12 @@ use sim_twin::{Scene, Station, Twin};
 pub trait ChunkSource {
     /// The chunk for `obs`, starting at `obs.step`.
     fn chunk(&mut self, obs: &Observation) -> Result<ActionReply>;
+
+    /// [`ChunkSource::chunk`], asked in the twin `twin`: the same for every policy but
+    /// the upper-bound diagnostic ([`super::oracle`]), which reads the true object poses.
+    fn chunk_in_twin(&mut self, obs: &Observation, _twin: &Twin) -> Result<ActionReply> {
+        self.chunk(obs)
+    }
 }
 
 /// A policy in this process (e.g. the built-in one).
@@ -124,7 +130,7 @@ pub(crate) fn ask(
     if options.advantage_text {
         obs.prompt = learner::export::conditioned(&obs.prompt, Some(true));
     }
-    policy.chunk(&obs).with_context(|| format!("policy request at step {step}"))
+    policy.chunk_in_twin(&obs, twin).with_context(|| format!("policy request at step {step}"))
 }
 
 /// Runs `task` from the reset drawn with `seed`, the policy alone.

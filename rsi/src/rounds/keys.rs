@@ -69,6 +69,14 @@ pub struct NetKey<'a> {
     keypoint_gain: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     shift_cameras: Option<ShiftCameras>,
+    #[serde(skip_serializing_if = "is_false")]
+    object_head: bool,
+    #[serde(skip_serializing_if = "is_true")]
+    head_keypoints: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    object_weight: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    tool_arm: Option<&'a str>,
 }
 
 impl<'a> NetKey<'a> {
@@ -95,6 +103,10 @@ impl<'a> NetKey<'a> {
             gripper_weight: (t.gripper_weight != 1.0).then_some(t.gripper_weight),
             keypoint_gain: (t.keypoint_gain != 1.0).then_some(t.keypoint_gain),
             shift_cameras: (t.shift_cameras != ShiftCameras::All).then_some(t.shift_cameras),
+            object_head: t.object_head,
+            head_keypoints: t.head_keypoints || !t.object_head,
+            object_weight: t.object_head.then_some(t.object_weight),
+            tool_arm: t.object_head.then_some(t.arm.as_str()),
         }
     }
 }
@@ -254,6 +266,10 @@ mod tests {
             per_task: None,
             kind: learner::checkpoint::ModelKind::Policy,
             value_horizon: 0,
+            object_head: false,
+            head_keypoints: true,
+            object_weight: 1.0,
+            arm: "piper".into(),
         }
     }
 

@@ -1,0 +1,201 @@
+//! The object bottleneck: the privileged object poses of twin datasets train the object
+//! head and nothing else. The policy's inputs are the same whether the poses are there,
+//! scrambled or gone; datasets without them still train; the head learns the poses from
+//! the images; and the oracle's true poses reach the action head only when asked for.
+
+use std::path::Path;
+
+use learner::model::{Model, SampleInput};
+use learner::objects::OBJECT_LABELS;
+use learner::samples::{self, SampleOptions};
+use learner::train::{TrainOptions, train};
+use record::lerobot::{DatasetSpec, DatasetWriter};
+use record::{DataSource, EpisodeMeta, OBJECT_POSE_LEN, RecordedFrame};
+use testkit::tiny::{SIDE, TASKS, episode};
+
+/// S3's objects, as a twin dataset of S3 lists them.
+const OBJECTS: [&str; 7] = ["soda_bottle", "shelf", "snack_bag", "pencil_case", "metal_box", "candy_wrapper", "can"];
+
+/// Where the tiny dataset's bright square is in frame `i` of task `task` (px), which the
+/// source's pose follows: something the images show.
+fn square(task: usize, i: usize) -> (f32, f32) {
+    ((3 + (i / 8 + 5 * task) % 10) as f32, (4 + task * 6) as f32)
+}
+
+/// Every object's pose in frame `i`: the task's source (S3's pencil case for task 0, the
+/// soda bottle for task 1) where the square is, the rest fixed.
+fn poses(task: usize, i: usize) -> Vec<f32> {
+    let source = if task == 0 { "pencil_case" } else { "soda_bottle" };
+    let (x, y) = square(task, i);
+    OBJECTS
+        .iter()
+        .enumerate()
+        .flat_map(|(k, o)| {
+            let at = if *o == source { [0.3 + 0.01 * x, 0.01 * y] } else { [0.5, 0.1 * k as f32 - 0.3] };
+            [at[0], at[1], 0.0, 1.0, 0.0, 0.0, 0.0]
+        })
+        .collect()
+}
+
+/// The tiny dataset at `root`, with the privileged poses that `poses(task, frame)`
+/// gives (`None`: no privileged column at all, as a robot's dataset).
+fn write(root: &Path, poses: Option<&dyn Fn(usize, usize) -> Vec<f32>>) {
+    let spec = DatasetSpec {
+        fps: 50,
+        robot_type: "aloha".into(),
+        cameras: ["cam_high", "cam_left_wrist", "cam_right_wrist"]
+            .iter()
+            .map(|c| (c.to_string(), SIDE, SIDE))
+            .collect(),
+        video: false,
+        advantage: false,
+        camera_timing: false,
+        privileged_objects: if poses.is_some() { OBJECTS.iter().map(|o| o.to_string()).collect() } else { Vec::new() },
+    };
+    let mut w = DatasetWriter::create(root, spec).unwrap();
+    for (k, task) in TASKS.iter().enumerate() {
+        let meta = EpisodeMeta {
+            task: task.to_string(),
+            scene: "s3_household".into(),
+            config_id: "seed-0".into(),
+            seed: k as u64,
+            round: 0,
+            data_source: DataSource::Demo,
+            success: Some(true),
+            episode_id: format!("tiny-{k}"),
+            reset: Default::default(),
+            events: Vec::new(),
+        };
+        let frames: Vec<RecordedFrame> = episode(k, 80)
+            .into_iter()
+            .enumerate()
+            .map(|(i, f)| RecordedFrame { privileged_object_poses: poses.map_or_else(Vec::new, |p| p(k, i)), ..f })
+            .collect();
+        w.write_episode(&meta, &frames).unwrap();
+    }
+    w.flush().unwrap();
+}
+
+fn object_options(data: &Path, out: std::path::PathBuf, epochs: u32) -> TrainOptions {
+    TrainOptions { object_head: true, hidden: 32, ..testkit::tiny::train_options(data, out, epochs) }
+}
+
+fn sample_options() -> SampleOptions {
+    SampleOptions {
+        image_size: 8,
+        cameras: vec!["cam_high".into()],
+        horizon: 10,
+        stride: 2,
+        threads: 1,
+        per_task: None,
+        include_failures: false,
+        value_horizon: 1,
+    }
+}
+
+/// The network's outputs for every sample of `data`, as the policy computes them.
+fn predictions(model: &Model, data: &samples::Samples) -> Vec<Vec<[f32; 14]>> {
+    let inputs: Vec<SampleInput<'_>> = (0..data.len())
+        .map(|i| SampleInput {
+            images: &data.images[i * data.image_len..(i + 1) * data.image_len],
+            state: &data.states[i * 14..(i + 1) * 14],
+            task: usize::from(data.task[i]),
+            advantage: data.advantage[i],
+            time_s: data.times[i],
+        })
+        .collect();
+    model.predict(&inputs).unwrap()
+}
+
+#[test]
+fn privileged_poses_never_reach_the_policys_inputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let (labelled, scrambled, bare) =
+        (dir.path().join("labelled"), dir.path().join("scrambled"), dir.path().join("bare"));
+    write(&labelled, Some(&poses));
+    // Poses that say nothing about the images: far off and shuffled.
+    write(&scrambled, Some(&|task, i| poses(1 - task, 79 - i).iter().map(|v| -3.0 * v + 0.7).collect()));
+    write(&bare, None);
+    let ckpt = dir.path().join("ckpt");
+    train(&object_options(&labelled, ckpt.clone(), 3)).unwrap();
+    let model = Model::load(&ckpt).unwrap();
+    assert!(model.config.shape.object_head);
+
+    let read = |root: &Path| {
+        samples::load(root, &sample_options(), Some(&model.config.tasks), &mut Default::default()).unwrap()
+    };
+    let (a, b, c) = (read(&labelled), read(&scrambled), read(&bare));
+    // The labels are read (and differ), or are absent and weigh nothing ...
+    assert_ne!(a.object_labels, b.object_labels);
+    assert!(a.label_weights.iter().any(|w| *w > 0.0));
+    assert!(c.label_weights.iter().all(|w| *w == 0.0) && c.object_labels.len() == c.len() * OBJECT_LABELS);
+    // ... but every policy input is the same, and so is every chunk.
+    for other in [&b, &c] {
+        assert_eq!(
+            (&a.images, &a.states, &a.task, &a.advantage, &a.times),
+            (&other.images, &other.states, &other.task, &other.advantage, &other.times)
+        );
+    }
+    let want = predictions(&model, &a);
+    assert_eq!(want, predictions(&model, &b));
+    assert_eq!(want, predictions(&model, &c));
+    // Handing the action head other object poses (the oracle's way in) does change them:
+    // the comparison above would have seen a leak.
+    let inputs = [SampleInput {
+        images: &a.images[..a.image_len],
+        state: &a.states[..14],
+        task: 0,
+        advantage: true,
+        time_s: 0.0,
+    }];
+    let mut moved = [[0.0f32; OBJECT_LABELS]];
+    moved[0].copy_from_slice(&b.object_labels[..OBJECT_LABELS]);
+    assert_ne!(model.predict(&inputs).unwrap(), model.predict_with_objects(&inputs, Some(&moved)).unwrap());
+}
+
+#[test]
+fn datasets_without_poses_still_train_with_the_object_head() {
+    let dir = tempfile::tempdir().unwrap();
+    let (bare, labelled) = (dir.path().join("bare"), dir.path().join("labelled"));
+    write(&bare, None);
+    write(&labelled, Some(&poses));
+    let alone = train(&object_options(&bare, dir.path().join("alone"), 2)).unwrap();
+    assert!(alone.last_loss.unwrap().is_finite());
+    // Mixed: a robot's dataset beside a twin's trains on both.
+    let mixed = TrainOptions {
+        datasets: vec![bare, labelled],
+        ..object_options(&dir.path().join("x"), dir.path().join("mixed"), 2)
+    };
+    let report = train(&mixed).unwrap();
+    assert_eq!(report.episodes, 4);
+}
+
+#[test]
+fn the_object_head_learns_the_sources_place_from_the_images() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    write(&data, Some(&poses));
+    let ckpt = dir.path().join("ckpt");
+    train(&TrainOptions { object_weight: 5.0, ..object_options(&data, ckpt.clone(), 40) }).unwrap();
+    let model = Model::load(&ckpt).unwrap();
+    let s = samples::load(&data, &sample_options(), Some(&model.config.tasks), &mut Default::default()).unwrap();
+    let inputs: Vec<SampleInput<'_>> = (0..s.len())
+        .map(|i| SampleInput {
+            images: &s.images[i * s.image_len..(i + 1) * s.image_len],
+            state: &s.states[i * 14..(i + 1) * 14],
+            task: usize::from(s.task[i]),
+            advantage: true,
+            time_s: 0.0,
+        })
+        .collect();
+    let predicted = model.predict_objects(&inputs).unwrap();
+    // The source's x against the truth, and against the best constant (its mean).
+    let truth: Vec<f32> = (0..s.len()).map(|i| s.object_labels[i * OBJECT_LABELS]).collect();
+    let mean = truth.iter().sum::<f32>() / truth.len() as f32;
+    let rms = |f: &dyn Fn(usize) -> f32| {
+        ((0..truth.len()).map(|i| (f(i) - truth[i]).powi(2)).sum::<f32>() / truth.len() as f32).sqrt()
+    };
+    let (head, constant) = (rms(&|i| predicted[i][0]), rms(&|_| mean));
+    assert!(head < 0.5 * constant, "source x: {head:.4} m rms against {constant:.4} m for the mean");
+    assert_eq!(OBJECT_POSE_LEN, 7);
+}
