@@ -71,6 +71,21 @@ pub fn state_noise(seed: u64, epoch: u32, index: usize, sigma: f32) -> [f32; 14]
     out
 }
 
+/// Seeded Gaussian noise of `sigma` (in normalised units) on each value of sample
+/// `index`'s teacher object poses in `epoch`: the action head learns to act on poses as
+/// imprecise as the object head's will be.
+pub fn pose_noise(seed: u64, epoch: u32, index: usize, sigma: f32) -> [f32; crate::objects::OBJECT_LABELS] {
+    let mut rng = SplitMix(
+        seed ^ 0x0B1E_C7ED_9A5E
+            ^ u64::from(epoch).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (index as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9),
+    );
+    std::array::from_fn(|_| {
+        let (u1, u2) = (rng.unit().max(f64::MIN_POSITIVE), rng.unit());
+        sigma * ((-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()) as f32
+    })
+}
+
 /// Which cameras the random shift moves.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]

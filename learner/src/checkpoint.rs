@@ -142,11 +142,12 @@ pub struct PolicyConfig {
     /// Learning-rate schedule over the checkpoint's epochs.
     #[serde(default)]
     pub lr_schedule: super::augment::LrSchedule,
-    /// With the object head: the normalisation of its labels
-    /// ([`crate::objects::OBJECT_LABELS`] entries) and of the tools' positions
-    /// ([`crate::objects::TOOL_INPUTS`]), fitted on the training set.
+    /// With the object head: the normalisation of its labels, one per task of
+    /// [`PolicyConfig::tasks`] ([`crate::objects::OBJECT_LABELS`] entries each: within a
+    /// task the objects move a few cm, across tasks they are different objects), and
+    /// of the tools' positions ([`crate::objects::TOOL_INPUTS`]), fitted on the training set.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub object_norm: Option<Normalizer>,
+    pub object_norm: Option<Vec<Normalizer>>,
     /// See [`PolicyConfig::object_norm`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tool_norm: Option<Normalizer>,
@@ -154,6 +155,16 @@ pub struct PolicyConfig {
     /// where labels exist) added to the action loss.
     #[serde(default)]
     pub object_weight: f32,
+    /// While training, the action head read the true object poses (with
+    /// [`PolicyConfig::pose_noise`]) where a sample has them, instead of the object
+    /// head's: it learns to act on poses while the object head learns to see them
+    /// ("learning by cheating"). At inference it reads the object head's, always.
+    #[serde(default)]
+    pub teacher_poses: bool,
+    /// Gaussian noise on those teacher poses, in standard deviations of each value's
+    /// per-task normalisation.
+    #[serde(default)]
+    pub pose_noise: f32,
     /// The arm model whose forward kinematics gives the tools' positions (`piper`,
     /// `vx300s`).
     #[serde(default = "default_arm")]
@@ -248,21 +259,30 @@ impl PolicyConfig {
                 bail!("{}: a checkpoint with an object head needs object_norm and tool_norm", at.display());
             };
             let sized = |n: &Normalizer, d: usize| n.mean.len() == d && n.std.len() == d;
-            if !sized(objects, crate::objects::OBJECT_LABELS) || !sized(tools, crate::objects::TOOL_INPUTS) {
+            let per_task = objects.len() == self.tasks.len();
+            if !per_task
+                || !objects.iter().all(|n| sized(n, crate::objects::OBJECT_LABELS))
+                || !sized(tools, crate::objects::TOOL_INPUTS)
+            {
                 bail!(
-                    "{}: object_norm and tool_norm must have {} and {} entries",
+                    "{}: object_norm must hold one normaliser of {} entries per task ({}), tool_norm {} entries",
                     at.display(),
                     crate::objects::OBJECT_LABELS,
+                    self.tasks.len(),
                     crate::objects::TOOL_INPUTS
                 );
             }
             if sim_twin::ArmKind::from_name(&self.arm).is_err() {
                 bail!("{}: arm {:?} is not a known arm model (piper, vx300s)", at.display(), self.arm);
             }
+            if !(self.pose_noise.is_finite() && self.pose_noise >= 0.0) {
+                bail!("{}: pose_noise = {}: expected a finite spread >= 0", at.display(), self.pose_noise);
+            }
             if !(self.object_weight.is_finite() && self.object_weight >= 0.0) {
                 bail!("{}: object_weight = {}: expected a finite weight >= 0", at.display(), self.object_weight);
             }
-            norms.extend([("object_norm", objects), ("tool_norm", tools)]);
+            norms.extend(objects.iter().map(|n| ("object_norm", n)));
+            norms.push(("tool_norm", tools));
         }
         for (name, n) in norms {
             if n.mean.iter().any(|m| !m.is_finite()) || n.std.iter().any(|x| !(x.is_finite() && *x > 0.0)) {

@@ -12,8 +12,8 @@ use policy_bridge::protocol::ObservationView;
 use rayon::prelude::*;
 
 use super::checkpoint::{CheckpointPaths, ModelKind, PolicyConfig, ROBOT_DOF};
-use super::network::{PolicyNet, unfold, unfolded_len};
-use super::objects::{OBJECT_LABELS, ToolKinematics};
+use super::network::{GivenObjects, PolicyNet, unfold, unfolded_len};
+use super::objects::{OBJECT_LABELS, ObjectLabel, ToolKinematics};
 use super::optim::seeded_init;
 use super::samples::downsample_chw;
 use sim_twin::ArmKind;
@@ -153,21 +153,32 @@ impl Model {
     }
 
     /// Normalised object labels (the object head's target and input scale) for `labels`
-    /// (one [`OBJECT_LABELS`] row each, table frame), [B, OBJECT_LABELS].
-    pub fn object_tensor(&self, labels: &[[f32; OBJECT_LABELS]]) -> Result<Tensor> {
-        let Some(norm) = &self.config.object_norm else { bail!("this checkpoint has no object head") };
-        let flat: Vec<f32> = labels.iter().flat_map(|l| l.iter().enumerate().map(|(d, v)| norm.apply(d, *v))).collect();
+    /// (one [`OBJECT_LABELS`] row each, table frame) of samples of tasks `tasks` (each
+    /// task has its own normalisation), [B, OBJECT_LABELS].
+    pub fn object_tensor(&self, labels: &[[f32; OBJECT_LABELS]], tasks: &[usize]) -> Result<Tensor> {
+        let Some(norms) = &self.config.object_norm else { bail!("this checkpoint has no object head") };
+        let mut flat = Vec::with_capacity(labels.len() * OBJECT_LABELS);
+        for (label, task) in labels.iter().zip(tasks) {
+            let Some(norm) = norms.get(*task) else { bail!("task {task} is not in the checkpoint's vocabulary") };
+            flat.extend(label.iter().enumerate().map(|(d, v)| norm.apply(d, *v)));
+        }
         Ok(Tensor::from_vec(flat, (labels.len(), OBJECT_LABELS), &self.device)?)
     }
 
     /// The object head's poses for `inputs` (denormalised: m and cos / sin, table frame).
     pub fn predict_objects(&self, inputs: &[SampleInput<'_>]) -> Result<Vec<[f32; OBJECT_LABELS]>> {
-        let Some(norm) = &self.config.object_norm else { bail!("this checkpoint has no object head") };
+        let Some(norms) = &self.config.object_norm else { bail!("this checkpoint has no object head") };
         let (images, low) = self.encode(inputs)?;
         let Some(objects) = self.net.forward_with_objects(&images, &low, None)?.1 else {
             bail!("this checkpoint has no object head")
         };
-        Ok(objects.to_vec2::<f32>()?.iter().map(|row| std::array::from_fn(|d| norm.invert(d, row[d]))).collect())
+        // `encode` checked every task against the vocabulary, which `check` sized `norms` to.
+        Ok(objects
+            .to_vec2::<f32>()?
+            .iter()
+            .zip(inputs)
+            .map(|(row, input)| std::array::from_fn(|d| norms[input.task].invert(d, row[d])))
+            .collect())
     }
 
     /// Action chunks for `inputs`, denormalized: one `horizon x 14` chunk each.
@@ -175,20 +186,31 @@ impl Model {
         self.predict_with_objects(inputs, None)
     }
 
-    /// [`Model::predict`], with the action head reading `objects` (one label row per
-    /// input, table frame) in place of the object head's prediction: the upper-bound
-    /// diagnostic (true poses) or a probe (edited ones). Never a policy result.
+    /// [`Model::predict`], with the action head reading `objects` (one label row and its
+    /// weights per input, table frame; see [`crate::objects::frame_label`]) in place of
+    /// the object head's prediction where the weight is 1: the upper-bound diagnostic
+    /// (true poses) or a probe (edited ones). Never a policy result.
     pub fn predict_with_objects(
         &self,
         inputs: &[SampleInput<'_>],
-        objects: Option<&[[f32; OBJECT_LABELS]]>,
+        objects: Option<&[ObjectLabel]>,
     ) -> Result<Vec<Vec<[f32; ROBOT_DOF]>>> {
         if self.config.kind != ModelKind::Policy {
             bail!("this checkpoint is a value model, not a policy");
         }
         let (images, low) = self.encode(inputs)?;
-        let given = objects.map(|o| self.object_tensor(o)).transpose()?;
-        let out = self.net.forward_with_objects(&images, &low, given.as_ref())?.0.to_vec2::<f32>()?;
+        let tasks: Vec<usize> = inputs.iter().map(|i| i.task).collect();
+        let given = match objects {
+            Some(o) => {
+                let labels: Vec<[f32; OBJECT_LABELS]> = o.iter().map(|l| l.0).collect();
+                let weights: Vec<f32> = o.iter().flat_map(|l| l.1).collect();
+                let weights = Tensor::from_vec(weights, (o.len(), OBJECT_LABELS), &self.device)?;
+                Some((self.object_tensor(&labels, &tasks)?, weights))
+            }
+            None => None,
+        };
+        let given = given.as_ref().map(|(poses, weights)| GivenObjects { poses, weights });
+        let out = self.net.forward_with_objects(&images, &low, given)?.0.to_vec2::<f32>()?;
         let norm = &self.config.action_norm;
         let delta = self.config.delta_actions;
         Ok(out
@@ -268,7 +290,7 @@ impl BuiltinPolicy {
     pub fn chunk_with_objects(
         &mut self,
         obs: &ObservationView<'_>,
-        objects: Option<&[f32; OBJECT_LABELS]>,
+        objects: Option<&ObjectLabel>,
     ) -> Result<Vec<[f32; ROBOT_DOF]>> {
         let input = network_input(&self.model, &mut self.scratch, obs)?;
         let objects = objects.map(std::slice::from_ref);

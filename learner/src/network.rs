@@ -67,7 +67,7 @@ pub struct NetShape {
     #[serde(default = "one")]
     pub keypoint_gain: f32,
     /// The object bottleneck: an object head predicts the task's source and target
-    /// poses ([`crate::objects::OBJECT_LABELS`]) from the keypoints, and the action head
+    /// poses ([`crate::objects::OBJECT_LABELS`]) from the keypoints and the task, and the action head
     /// reads that prediction and the tools' positions from the forward kinematics
     /// ([`crate::objects::TOOL_INPUTS`], part of the low-dimensional input). False in
     /// every checkpoint written before this field.
@@ -94,6 +94,12 @@ impl NetShape {
     pub fn low_dim(&self) -> usize {
         let tools = if self.object_head { crate::objects::TOOL_INPUTS } else { 0 };
         self.action_dim + self.tasks + 1 + usize::from(self.time_input) + tools
+    }
+
+    /// Width of the object head's input: the keypoints and the task one-hot (which
+    /// object is the task's source is the instruction's to say, not the image's).
+    pub fn object_in(&self) -> usize {
+        self.total_keypoints().saturating_mul(2).saturating_add(self.tasks)
     }
 
     /// Width of the action head's input: the keypoints (unless dropped), the predicted
@@ -132,7 +138,7 @@ impl NetShape {
             .saturating_add(dense(WIDTH, WIDTH))
             .saturating_add(dense(WIDTH, self.keypoints));
         let objects = match self.object_head {
-            true => dense(self.total_keypoints().saturating_mul(2), OBJECT_HIDDEN)
+            true => dense(self.object_in(), OBJECT_HIDDEN)
                 .saturating_add(dense(OBJECT_HIDDEN, crate::objects::OBJECT_LABELS)),
             false => 0,
         };
@@ -171,6 +177,8 @@ pub struct PolicyNet {
     /// The object head ([`NetShape::object_head`]).
     objects: Option<[Linear; 2]>,
     head_keypoints: bool,
+    /// Where the task one-hot sits in the low-dimensional input: (first column, width).
+    task_columns: (usize, usize),
     head: [Linear; 3],
     keypoint_gain: f32,
     side: usize,
@@ -260,7 +268,7 @@ impl PolicyNet {
         };
         let objects = match shape.object_head {
             true => Some([
-                linear(2 * shape.total_keypoints(), OBJECT_HIDDEN, vb.pp("obj1"))?,
+                linear(shape.object_in(), OBJECT_HIDDEN, vb.pp("obj1"))?,
                 linear(OBJECT_HIDDEN, crate::objects::OBJECT_LABELS, vb.pp("obj2"))?,
             ]),
             false => None,
@@ -269,6 +277,7 @@ impl PolicyNet {
             encoders,
             objects,
             head_keypoints: !shape.object_head || shape.head_keypoints,
+            task_columns: (shape.action_dim, shape.tasks),
             head: [
                 linear(shape.head_in(), shape.hidden, vb.pp("fc1"))?,
                 linear(shape.hidden, shape.hidden, vb.pp("fc2"))?,
@@ -312,31 +321,38 @@ impl PolicyNet {
     }
 
     /// [`PolicyNet::forward`], and with the object head its normalised object poses
-    /// [B, OBJECT_LABELS]. `objects_in` replaces the predicted poses the action head
-    /// reads ([B, OBJECT_LABELS], normalised): the true ones in the upper-bound
-    /// diagnostic, or edited ones in a probe; never in a policy result.
+    /// [B, OBJECT_LABELS]. `given` replaces the predicted poses the action head reads
+    /// where its weights are 1 (see [`GivenObjects`]): the true ones while training
+    /// with teacher poses and in the upper-bound diagnostic, or edited ones in a probe;
+    /// never in a policy result.
     pub fn forward_with_objects(
         &self,
         unfolded: &Tensor,
         low: &Tensor,
-        objects_in: Option<&Tensor>,
+        given: Option<GivenObjects<'_>>,
     ) -> Result<(Tensor, Option<Tensor>)> {
         let b = low.dim(0)?;
         let keypoints = (self.keypoints(unfolded, b)? * f64::from(self.keypoint_gain))?;
+        let low = low.to_dtype(DType::F32)?;
         let predicted = match &self.objects {
             Some([hidden, out]) => {
-                let h = relu(&affine(&keypoints, hidden, Input::Computed)?)?;
+                let task = low.narrow(1, self.task_columns.0, self.task_columns.1)?;
+                let h = relu(&affine(&Tensor::cat(&[&keypoints, &task], 1)?, hidden, Input::Computed)?)?;
                 Some(affine(&h, out, Input::Computed)?)
             }
             None => None,
         };
-        let low = low.to_dtype(DType::F32)?;
         let mut parts: Vec<&Tensor> = Vec::with_capacity(3);
         if self.head_keypoints {
             parts.push(&keypoints);
         }
-        if let Some(p) = &predicted {
-            parts.push(objects_in.unwrap_or(p));
+        let read = match (&predicted, given) {
+            (Some(p), Some(g)) => Some((g.poses.mul(g.weights)? + p.mul(&g.weights.affine(-1.0, 1.0)?)?)?),
+            (Some(p), None) => Some(p.clone()),
+            (None, _) => None,
+        };
+        if let Some(r) = &read {
+            parts.push(r);
         }
         parts.push(&low);
         let z = Tensor::cat(&parts, 1)?;
@@ -344,6 +360,17 @@ impl PolicyNet {
         let z = relu(&affine(&z, &self.head[1], Input::Computed)?)?;
         Ok((affine(&z, &self.head[2], Input::Computed)?, predicted))
     }
+}
+
+/// Object poses handed to the action head in place of the object head's: `poses` where
+/// `weights` is 1, the prediction where it is 0 (both [B, OBJECT_LABELS], the poses
+/// normalised as the labels are).
+#[derive(Clone, Copy)]
+pub struct GivenObjects<'a> {
+    /// The poses, normalised.
+    pub poses: &'a Tensor,
+    /// 1 where a pose replaces the prediction, 0 where the prediction stays.
+    pub weights: &'a Tensor,
 }
 
 /// Where a layer's input comes from: data (no gradient wanted) or the network.

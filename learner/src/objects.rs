@@ -18,8 +18,14 @@ use sim_twin::{Scene, Station};
 /// Values of one sample's object label, all in the table frame (the twin's world frame,
 /// z = 0 on the tabletop): the task's source x, y (m), cos and sin of twice its yaw
 /// (yaw modulo 180°; 0 weight for round objects), the same four for the target, and
-/// +1 while the source still stands where it started, -1 once it has been moved.
+/// +1 while the source still stands where it started, -1 once it has been moved. The
+/// source's four weigh nothing once it has been moved: the reach needs where it was
+/// put, and a carried object's place is the hand's (which the state says); so the
+/// labels' spread, and the head's precision, is the reset range's.
 pub const OBJECT_LABELS: usize = 9;
+
+/// One sample's label and the weight of each of its values ([`frame_label`]).
+pub type ObjectLabel = ([f32; OBJECT_LABELS], [f32; OBJECT_LABELS]);
 
 /// Tool-point positions (x, y, z in m, table frame) of the left then the right arm.
 pub const TOOL_INPUTS: usize = 6;
@@ -103,7 +109,8 @@ pub fn frame_label(poses: &[f32], start: &[f32], task: &TaskObjects) -> ([f32; O
     let (tc, ts) = doubled_yaw(&target);
     let label = [source[0], source[1], sc, ss, target[0], target[1], tc, ts, if standing { 1.0 } else { -1.0 }];
     let (sy, ty) = (f32::from(u8::from(task.source_yaw)), f32::from(u8::from(task.target_yaw)));
-    (label, [1.0, 1.0, sy, sy, 1.0, 1.0, ty, ty, 1.0])
+    let s = f32::from(u8::from(standing));
+    (label, [s, s, s * sy, s * sy, 1.0, 1.0, ty, ty, 1.0])
 }
 
 /// The tools' positions from the joint state: the station's forward kinematics.
@@ -156,9 +163,11 @@ mod tests {
         assert!(near(label[6], 0.6f32.cos()) && near(label[7], 0.6f32.sin()), "{label:?}");
         assert_eq!(label[8], 1.0);
         assert_eq!(weight, [1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
-        // Carried 2 cm: moved.
+        // Carried 2 cm: moved, and its place no longer counts.
         let later = [pose(0.5, 0.1, 0.3), pose(0.0, 0.0, 0.0), pose(0.42, -0.1, 1.0)].concat();
-        assert_eq!(frame_label(&later, &start, &task).0[8], -1.0);
+        let (label, weight) = frame_label(&later, &start, &task);
+        assert_eq!(label[8], -1.0);
+        assert_eq!(weight, [0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
     }
 
     #[test]

@@ -15,7 +15,7 @@ use super::checkpoint::{
     CheckpointPaths, EpochRecord, FORMAT, ModelKind, Normalizer, PolicyConfig, ROBOT_DOF, VERSION,
 };
 use super::model::{Model, SampleInput};
-use super::network::NetShape;
+use super::network::{GivenObjects, NetShape};
 use super::optim::{Adam, SplitMix};
 use super::samples::{self, SampleOptions, Samples};
 
@@ -94,6 +94,11 @@ pub struct TrainOptions {
     pub object_weight: f32,
     /// Arm model of the tools' forward kinematics (`piper`, `vx300s`).
     pub arm: String,
+    /// With the object head, train the action head on the true poses
+    /// ([`PolicyConfig::teacher_poses`]).
+    pub teacher_poses: bool,
+    /// Noise on the teacher poses ([`PolicyConfig::pose_noise`]).
+    pub pose_noise: f32,
 }
 
 /// What a run did.
@@ -215,6 +220,12 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
         ("--head-keypoints", shape.head_keypoints.to_string(), options.head_keypoints.to_string()),
         ("--object-weight", config.object_weight.to_string(), object_weight(options).to_string()),
         ("--arm", config.arm.clone(), options.arm.clone()),
+        (
+            "--teacher-poses",
+            config.teacher_poses.to_string(),
+            (options.teacher_poses && options.object_head).to_string(),
+        ),
+        ("--pose-noise", config.pose_noise.to_string(), teacher_noise(options).to_string()),
     ];
     let mut out: Vec<String> = pairs
         .into_iter()
@@ -342,6 +353,8 @@ fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig
         object_norm,
         tool_norm,
         object_weight: object_weight(options),
+        teacher_poses: options.teacher_poses && options.object_head,
+        pose_noise: teacher_noise(options),
         arm: options.arm.clone(),
         delta_actions: options.delta_actions && !value,
         planned_epochs: options.epochs,
@@ -351,31 +364,41 @@ fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig
     })
 }
 
+/// The teacher poses' noise a run asks for (none without teacher poses).
+fn teacher_noise(options: &TrainOptions) -> f32 {
+    if options.teacher_poses && options.object_head { options.pose_noise } else { 0.0 }
+}
+
 /// The object loss's weight a run asks for (none without the object head).
 fn object_weight(options: &TrainOptions) -> f32 {
     if options.object_head { options.object_weight } else { 0.0 }
 }
 
-/// Normalisation of the object labels over the samples that have them (each value over
-/// the samples where it counts); mean 0 and SD 1 where none does.
-fn fit_labels(data: &Samples) -> Normalizer {
+/// Normalisation of the object labels, per task, over the samples that have them (each
+/// value over the samples where it counts); mean 0 and SD 1 where none does.
+fn fit_labels(data: &Samples) -> Vec<Normalizer> {
     use super::objects::OBJECT_LABELS;
-    let mut mean = vec![0.0f32; OBJECT_LABELS];
-    let mut std = vec![1.0f32; OBJECT_LABELS];
-    for d in 0..OBJECT_LABELS {
-        let values: Vec<f32> = data
-            .object_labels
-            .chunks_exact(OBJECT_LABELS)
-            .zip(data.label_weights.chunks_exact(OBJECT_LABELS))
-            .filter(|(_, w)| w[d] > 0.0)
-            .map(|(l, _)| l[d])
-            .collect();
-        if !values.is_empty() {
-            let n = Normalizer::fit(&values, 1, 1e-3);
-            (mean[d], std[d]) = (n.mean[0], n.std[0]);
-        }
-    }
-    Normalizer { mean, std }
+    (0..data.tasks.len())
+        .map(|task| {
+            let mut mean = vec![0.0f32; OBJECT_LABELS];
+            let mut std = vec![1.0f32; OBJECT_LABELS];
+            for d in 0..OBJECT_LABELS {
+                let values: Vec<f32> = data
+                    .object_labels
+                    .chunks_exact(OBJECT_LABELS)
+                    .zip(data.label_weights.chunks_exact(OBJECT_LABELS))
+                    .zip(&data.task)
+                    .filter(|((_, w), t)| w[d] > 0.0 && usize::from(**t) == task)
+                    .map(|((l, _), _)| l[d])
+                    .collect();
+                if !values.is_empty() {
+                    let n = Normalizer::fit(&values, 1, 1e-3);
+                    (mean[d], std[d]) = (n.mean[0], n.std[0]);
+                }
+            }
+            Normalizer { mean, std }
+        })
+        .collect()
 }
 
 /// Normalisation of the tools' positions over the training states.
@@ -470,9 +493,32 @@ fn object_loss(model: &Model, data: &Samples, batch: &[usize], predicted: &Tenso
         labels.push(label);
         weights.extend_from_slice(&data.label_weights[i * OBJECT_LABELS..(i + 1) * OBJECT_LABELS]);
     }
-    let target = model.object_tensor(&labels)?;
+    let tasks: Vec<usize> = batch.iter().map(|&i| usize::from(data.task[i])).collect();
+    let target = model.object_tensor(&labels, &tasks)?;
     let weights = Tensor::from_vec(weights, (batch.len(), OBJECT_LABELS), model.device())?;
     Ok((predicted - target)?.sqr()?.mul(&weights)?.mean_all()?)
+}
+
+/// The batch's true object poses (normalised, with the checkpoint's pose noise) and
+/// where they replace the object head's (the label weights: 0 where a sample has no
+/// label and for round objects' yaw).
+fn teacher_poses(model: &Model, data: &Samples, batch: &[usize], epoch: u32) -> Result<(Tensor, Tensor)> {
+    use super::objects::OBJECT_LABELS;
+    let config = &model.config;
+    let labels: Vec<[f32; OBJECT_LABELS]> =
+        batch.iter().map(|&i| std::array::from_fn(|d| data.object_labels[i * OBJECT_LABELS + d])).collect();
+    let tasks: Vec<usize> = batch.iter().map(|&i| usize::from(data.task[i])).collect();
+    let mut poses = model.object_tensor(&labels, &tasks)?;
+    if config.pose_noise > 0.0 {
+        let noise: Vec<f32> =
+            batch.iter().flat_map(|&i| super::augment::pose_noise(config.seed, epoch, i, config.pose_noise)).collect();
+        poses = (poses + Tensor::from_vec(noise, (batch.len(), OBJECT_LABELS), model.device())?)?;
+    }
+    let weights: Vec<f32> = batch
+        .iter()
+        .flat_map(|&i| data.label_weights[i * OBJECT_LABELS..(i + 1) * OBJECT_LABELS].iter().copied())
+        .collect();
+    Ok((poses, Tensor::from_vec(weights, (batch.len(), OBJECT_LABELS), model.device())?))
 }
 
 /// One pass over the samples in a seeded order (images shifted and the rate scheduled
@@ -547,7 +593,12 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
             target.extend(chunk.iter().enumerate().map(|(k, v)| config.action_norm.apply(k % ROBOT_DOF, *v)));
         }
         let target = Tensor::from_vec(target, (batch.len(), chunk_len), model.device())?;
-        let (actions, objects) = model.net.forward_with_objects(&images, &low, None)?;
+        let teacher = match config.teacher_poses && config.shape.object_head {
+            true => Some(teacher_poses(model, data, batch, epoch)?),
+            false => None,
+        };
+        let given = teacher.as_ref().map(|(poses, weights)| GivenObjects { poses, weights });
+        let (actions, objects) = model.net.forward_with_objects(&images, &low, given)?;
         let error = (actions - target)?.abs()?;
         let mut loss = match &loss_weights {
             Some(w) => error.broadcast_mul(w)?.mean_all()?,

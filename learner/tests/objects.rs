@@ -11,22 +11,25 @@ use learner::samples::{self, SampleOptions};
 use learner::train::{TrainOptions, train};
 use record::lerobot::{DatasetSpec, DatasetWriter};
 use record::{DataSource, EpisodeMeta, OBJECT_POSE_LEN, RecordedFrame};
-use testkit::tiny::{SIDE, TASKS, episode};
+use testkit::tiny::{SIDE, TASKS, episode, image};
 
 /// S3's objects, as a twin dataset of S3 lists them.
 const OBJECTS: [&str; 7] = ["soda_bottle", "shelf", "snack_bag", "pencil_case", "metal_box", "candy_wrapper", "can"];
 
-/// Where the tiny dataset's bright square is in frame `i` of task `task` (px), which the
-/// source's pose follows: something the images show.
-fn square(task: usize, i: usize) -> (f32, f32) {
-    ((3 + (i / 8 + 5 * task) % 10) as f32, (4 + task * 6) as f32)
+/// Episodes per task, each with its source put elsewhere.
+const EPISODES: usize = 5;
+
+/// Where the bright square is in episode `e` of task `task` (px): the tiny dataset's
+/// image of frame `16 e`, held for the whole episode.
+fn square(task: usize, e: usize) -> (f32, f32) {
+    ((3 + (2 * e + 5 * task) % 10) as f32, (4 + task * 6) as f32)
 }
 
-/// Every object's pose in frame `i`: the task's source (S3's pencil case for task 0, the
-/// soda bottle for task 1) where the square is, the rest fixed.
-fn poses(task: usize, i: usize) -> Vec<f32> {
+/// Every object's pose in episode `e`: the task's source (S3's pencil case for task 0,
+/// the soda bottle for task 1) where the square is, standing there, the rest fixed.
+fn poses(task: usize, e: usize) -> Vec<f32> {
     let source = if task == 0 { "pencil_case" } else { "soda_bottle" };
-    let (x, y) = square(task, i);
+    let (x, y) = square(task, e);
     OBJECTS
         .iter()
         .enumerate()
@@ -37,8 +40,9 @@ fn poses(task: usize, i: usize) -> Vec<f32> {
         .collect()
 }
 
-/// The tiny dataset at `root`, with the privileged poses that `poses(task, frame)`
-/// gives (`None`: no privileged column at all, as a robot's dataset).
+/// A dataset of [`EPISODES`] 40-frame episodes per task of the tiny dataset's two, the
+/// square (and the source) put in another place in each, with the privileged poses that
+/// `poses(task, episode)` gives (`None`: no privileged column at all, as a robot's dataset).
 fn write(root: &Path, poses: Option<&dyn Fn(usize, usize) -> Vec<f32>>) {
     let spec = DatasetSpec {
         fps: 50,
@@ -54,24 +58,29 @@ fn write(root: &Path, poses: Option<&dyn Fn(usize, usize) -> Vec<f32>>) {
     };
     let mut w = DatasetWriter::create(root, spec).unwrap();
     for (k, task) in TASKS.iter().enumerate() {
-        let meta = EpisodeMeta {
-            task: task.to_string(),
-            scene: "s3_household".into(),
-            config_id: "seed-0".into(),
-            seed: k as u64,
-            round: 0,
-            data_source: DataSource::Demo,
-            success: Some(true),
-            episode_id: format!("tiny-{k}"),
-            reset: Default::default(),
-            events: Vec::new(),
-        };
-        let frames: Vec<RecordedFrame> = episode(k, 80)
-            .into_iter()
-            .enumerate()
-            .map(|(i, f)| RecordedFrame { privileged_object_poses: poses.map_or_else(Vec::new, |p| p(k, i)), ..f })
-            .collect();
-        w.write_episode(&meta, &frames).unwrap();
+        for e in 0..EPISODES {
+            let meta = EpisodeMeta {
+                task: task.to_string(),
+                scene: "s3_household".into(),
+                config_id: format!("seed-{e}"),
+                seed: e as u64,
+                round: 0,
+                data_source: DataSource::Demo,
+                success: Some(true),
+                episode_id: format!("tiny-{k}-{e}"),
+                reset: Default::default(),
+                events: Vec::new(),
+            };
+            let frames: Vec<RecordedFrame> = episode(k, 40)
+                .into_iter()
+                .map(|f| RecordedFrame {
+                    images: vec![image(k, 16 * e); 3],
+                    privileged_object_poses: poses.map_or_else(Vec::new, |p| p(k, e)),
+                    ..f
+                })
+                .collect();
+            w.write_episode(&meta, &frames).unwrap();
+        }
     }
     w.flush().unwrap();
 }
@@ -114,7 +123,7 @@ fn privileged_poses_never_reach_the_policys_inputs() {
         (dir.path().join("labelled"), dir.path().join("scrambled"), dir.path().join("bare"));
     write(&labelled, Some(&poses));
     // Poses that say nothing about the images: far off and shuffled.
-    write(&scrambled, Some(&|task, i| poses(1 - task, 79 - i).iter().map(|v| -3.0 * v + 0.7).collect()));
+    write(&scrambled, Some(&|task, e| poses(1 - task, EPISODES - 1 - e).iter().map(|v| -3.0 * v + 0.7).collect()));
     write(&bare, None);
     let ckpt = dir.path().join("ckpt");
     train(&object_options(&labelled, ckpt.clone(), 3)).unwrap();
@@ -148,9 +157,12 @@ fn privileged_poses_never_reach_the_policys_inputs() {
         advantage: true,
         time_s: 0.0,
     }];
-    let mut moved = [[0.0f32; OBJECT_LABELS]];
-    moved[0].copy_from_slice(&b.object_labels[..OBJECT_LABELS]);
+    let mut moved = [([0.0f32; OBJECT_LABELS], [1.0f32; OBJECT_LABELS])];
+    moved[0].0.copy_from_slice(&b.object_labels[..OBJECT_LABELS]);
     assert_ne!(model.predict(&inputs).unwrap(), model.predict_with_objects(&inputs, Some(&moved)).unwrap());
+    // Weights of 0 keep the head's own prediction: the same chunks as asked plainly.
+    moved[0].1 = [0.0; OBJECT_LABELS];
+    assert_eq!(model.predict(&inputs).unwrap(), model.predict_with_objects(&inputs, Some(&moved)).unwrap());
 }
 
 #[test]
@@ -167,7 +179,7 @@ fn datasets_without_poses_still_train_with_the_object_head() {
         ..object_options(&dir.path().join("x"), dir.path().join("mixed"), 2)
     };
     let report = train(&mixed).unwrap();
-    assert_eq!(report.episodes, 4);
+    assert_eq!(report.episodes, 4 * EPISODES);
 }
 
 #[test]
@@ -198,4 +210,24 @@ fn the_object_head_learns_the_sources_place_from_the_images() {
     let (head, constant) = (rms(&|i| predicted[i][0]), rms(&|_| mean));
     assert!(head < 0.5 * constant, "source x: {head:.4} m rms against {constant:.4} m for the mean");
     assert_eq!(OBJECT_POSE_LEN, 7);
+}
+
+#[test]
+fn teacher_poses_train_the_action_head_on_the_truth_and_are_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    write(&data, Some(&poses));
+    let (plain, teacher) = (dir.path().join("plain"), dir.path().join("teacher"));
+    train(&object_options(&data, plain.clone(), 2)).unwrap();
+    let with = TrainOptions { teacher_poses: true, pose_noise: 0.2, ..object_options(&data, teacher.clone(), 2) };
+    train(&with).unwrap();
+    let (a, b) = (Model::load(&plain).unwrap(), Model::load(&teacher).unwrap());
+    assert!(b.config.teacher_poses && b.config.pose_noise == 0.2 && !a.config.teacher_poses);
+    // The action head saw other poses, so it trained to other weights; asked, both read
+    // only the images and the state (no label is needed to act).
+    let s = samples::load(&data, &sample_options(), Some(&a.config.tasks), &mut Default::default()).unwrap();
+    assert_ne!(predictions(&a, &s), predictions(&b, &s));
+    // A resume that asks otherwise is refused, naming the flag.
+    let e = train(&TrainOptions { resume: true, teacher_poses: false, ..with.clone() }).unwrap_err();
+    assert!(e.to_string().contains("--teacher-poses true (asked: false)"), "{e}");
 }

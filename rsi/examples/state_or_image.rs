@@ -21,7 +21,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use control::Arm;
 use learner::model::BuiltinPolicy;
-use learner::objects::OBJECT_LABELS;
+use learner::objects::{OBJECT_LABELS, ObjectLabel};
 use policy_bridge::protocol::{ImageView, ObservationView};
 use record::lerobot::Dataset;
 use sim_twin::{ArmKind, Station};
@@ -138,7 +138,7 @@ fn main() -> Result<()> {
             );
         }
     }
-    let mut ask = |image_of: &Asked, state_of: &Asked, objects: Option<&[f32; OBJECT_LABELS]>| -> Result<[f64; 3]> {
+    let mut ask = |image_of: &Asked, state_of: &Asked, objects: Option<&ObjectLabel>| -> Result<[f64; 3]> {
         let obs = ObservationView {
             state: state_of.state,
             images: view(&cameras, image_of),
@@ -169,7 +169,9 @@ fn main() -> Result<()> {
         own.push(ask(&asked[i], &asked[i], None)?);
         swapped.push(ask(&asked[i], &asked[partner(i)], None)?);
         if object_head {
-            objects_swapped.push(ask(&asked[i], &asked[i], Some(&predicted[partner(i)]))?);
+            // Every value of the partner's prediction replaces this frame's.
+            let partners = (predicted[partner(i)], [1.0; OBJECT_LABELS]);
+            objects_swapped.push(ask(&asked[i], &asked[i], Some(&partners))?);
         }
     }
     for (axis, name) in ["x", "y"].iter().enumerate() {

@@ -130,5 +130,7 @@ pub fn train_options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         head_keypoints: true,
         object_weight: 1.0,
         arm: "piper".into(),
+        teacher_poses: false,
+        pose_noise: 0.0,
     }
 }

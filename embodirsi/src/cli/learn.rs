@@ -209,6 +209,16 @@ pub struct TrainingFlags {
     /// the action loss.
     #[arg(long, default_value_t = 1.0)]
     pub(crate) object_weight: f32,
+    /// With --object-head, train the action head on the true object poses where a
+    /// dataset has them (the object head still learns to predict them, and the policy
+    /// always acts on its predictions): it learns to act on poses while the object head
+    /// learns to see them ("learning by cheating").
+    #[arg(long, requires = "object_head")]
+    pub(crate) teacher_poses: bool,
+    /// Gaussian noise on the teacher poses, in standard deviations of each value's
+    /// per-task spread, so that the action head tolerates the object head's errors.
+    #[arg(long, default_value_t = 0.0, requires = "teacher_poses")]
+    pub(crate) pose_noise: f32,
 }
 
 #[derive(clap::Args, Debug)]
@@ -291,6 +301,9 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
     if !(args.gripper_weight.is_finite() && args.gripper_weight > 0.0) {
         bail!("--gripper-weight: {} is invalid, expected a positive factor", args.gripper_weight);
     }
+    if !(args.pose_noise.is_finite() && args.pose_noise >= 0.0) {
+        bail!("--pose-noise: {} is invalid, expected 0 or more standard deviations", args.pose_noise);
+    }
     if !(args.object_weight.is_finite() && args.object_weight >= 0.0) {
         bail!("--object-weight: {} is invalid, expected a factor of 0 or more", args.object_weight);
     }
@@ -334,6 +347,8 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         head_keypoints: !args.no_head_keypoints,
         object_weight: args.object_weight,
         arm: "piper".into(),
+        teacher_poses: args.teacher_poses,
+        pose_noise: args.pose_noise,
     })
 }
 

@@ -6,7 +6,7 @@
 
 use anyhow::{Context, Result, bail};
 use learner::model::BuiltinPolicy;
-use learner::objects::{OBJECT_LABELS, TaskObjects, frame_label};
+use learner::objects::{ObjectLabel, TaskObjects, frame_label};
 use policy_bridge::protocol::{ActionReply, Observation};
 use sim_twin::Twin;
 
@@ -32,8 +32,8 @@ impl OracleObjects {
         Ok(OracleObjects { policy, start: None })
     }
 
-    /// The true label of `obs`'s task in `twin` now.
-    fn truth(&mut self, obs: &Observation, twin: &Twin) -> Result<[f32; OBJECT_LABELS]> {
+    /// The true label (and its weights) of `obs`'s task in `twin` now.
+    fn truth(&mut self, obs: &Observation, twin: &Twin) -> Result<ObjectLabel> {
         let names: Vec<String> = twin.scene().spec.objects.iter().map(|o| o.name.clone()).collect();
         let task = TaskObjects::find(twin.scene(), &obs.prompt, &names)
             .with_context(|| format!("the scene has no task {:?} to take true poses for", obs.prompt))?;
@@ -41,7 +41,7 @@ impl OracleObjects {
         if obs.step == 0 || self.start.is_none() {
             self.start = Some(poses.clone());
         }
-        Ok(frame_label(&poses, self.start.as_deref().unwrap_or(&poses), &task).0)
+        Ok(frame_label(&poses, self.start.as_deref().unwrap_or(&poses), &task))
     }
 }
 

@@ -77,6 +77,10 @@ pub struct NetKey<'a> {
     object_weight: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     tool_arm: Option<&'a str>,
+    #[serde(skip_serializing_if = "is_false")]
+    teacher_poses: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pose_noise: Option<f32>,
 }
 
 impl<'a> NetKey<'a> {
@@ -107,6 +111,8 @@ impl<'a> NetKey<'a> {
             head_keypoints: t.head_keypoints || !t.object_head,
             object_weight: t.object_head.then_some(t.object_weight),
             tool_arm: t.object_head.then_some(t.arm.as_str()),
+            teacher_poses: t.teacher_poses && t.object_head,
+            pose_noise: (t.teacher_poses && t.object_head && t.pose_noise != 0.0).then_some(t.pose_noise),
         }
     }
 }
@@ -270,6 +276,8 @@ mod tests {
             head_keypoints: true,
             object_weight: 1.0,
             arm: "piper".into(),
+            teacher_poses: false,
+            pose_noise: 0.0,
         }
     }
 
