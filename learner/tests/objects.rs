@@ -9,9 +9,9 @@ use learner::model::{Model, SampleInput};
 use learner::objects::OBJECT_LABELS;
 use learner::samples::{self, SampleOptions};
 use learner::train::{TrainOptions, train};
-use record::lerobot::{DatasetSpec, DatasetWriter};
-use record::{DataSource, EpisodeMeta, OBJECT_POSE_LEN, RecordedFrame};
-use testkit::tiny::{SIDE, TASKS, episode, image};
+use record::lerobot::DatasetWriter;
+use record::{OBJECT_POSE_LEN, RecordedFrame};
+use testkit::tiny::{TASKS, episode, image, tiny_meta, tiny_spec};
 
 /// S3's objects, as a twin dataset of S3 lists them.
 const OBJECTS: [&str; 7] = ["soda_bottle", "shelf", "snack_bag", "pencil_case", "metal_box", "candy_wrapper", "can"];
@@ -44,33 +44,11 @@ fn poses(task: usize, e: usize) -> Vec<f32> {
 /// square (and the source) put in another place in each, with the privileged poses that
 /// `poses(task, episode)` gives (`None`: no privileged column at all, as a robot's dataset).
 fn write(root: &Path, poses: Option<&dyn Fn(usize, usize) -> Vec<f32>>) {
-    let spec = DatasetSpec {
-        fps: 50,
-        robot_type: "aloha".into(),
-        cameras: ["cam_high", "cam_left_wrist", "cam_right_wrist"]
-            .iter()
-            .map(|c| (c.to_string(), SIDE, SIDE))
-            .collect(),
-        video: false,
-        advantage: false,
-        camera_timing: false,
-        privileged_objects: if poses.is_some() { OBJECTS.iter().map(|o| o.to_string()).collect() } else { Vec::new() },
-    };
-    let mut w = DatasetWriter::create(root, spec).unwrap();
+    let objects = if poses.is_some() { OBJECTS.iter().map(|o| o.to_string()).collect() } else { Vec::new() };
+    let mut w = DatasetWriter::create(root, tiny_spec(objects)).unwrap();
     for (k, task) in TASKS.iter().enumerate() {
         for e in 0..EPISODES {
-            let meta = EpisodeMeta {
-                task: task.to_string(),
-                scene: "s3_household".into(),
-                config_id: format!("seed-{e}"),
-                seed: e as u64,
-                round: 0,
-                data_source: DataSource::Demo,
-                success: Some(true),
-                episode_id: format!("tiny-{k}-{e}"),
-                reset: Default::default(),
-                events: Vec::new(),
-            };
+            let meta = tiny_meta(task, e as u64, format!("tiny-{k}-{e}"));
             let frames: Vec<RecordedFrame> = episode(k, 40)
                 .into_iter()
                 .map(|f| RecordedFrame {

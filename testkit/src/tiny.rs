@@ -61,7 +61,20 @@ pub fn tiny_dataset(root: &Path) {
 /// [`tiny_dataset`], each episode's frames first passed to `edit(task, frames)` (to hand
 /// some to a correction, say).
 pub fn write_tiny(root: &Path, mut edit: impl FnMut(usize, &mut Vec<RecordedFrame>)) {
-    let spec = DatasetSpec {
+    let mut w = DatasetWriter::create(root, tiny_spec(Vec::new())).unwrap();
+    for (k, task) in TASKS.iter().enumerate() {
+        let meta = tiny_meta(task, k as u64, format!("tiny-{k}"));
+        let mut frames = episode(k, 80);
+        edit(k, &mut frames);
+        w.write_episode(&meta, &frames).unwrap();
+    }
+    w.flush().unwrap();
+}
+
+/// The tiny dataset's spec (three 16 px cameras, 50 Hz), with `privileged_objects` in
+/// its privileged pose column (none: no column).
+pub fn tiny_spec(privileged_objects: Vec<String>) -> DatasetSpec {
+    DatasetSpec {
         fps: 50,
         robot_type: "aloha".into(),
         cameras: ["cam_high", "cam_left_wrist", "cam_right_wrist"]
@@ -71,27 +84,24 @@ pub fn write_tiny(root: &Path, mut edit: impl FnMut(usize, &mut Vec<RecordedFram
         video: false,
         advantage: false,
         camera_timing: false,
-        privileged_objects: Vec::new(),
-    };
-    let mut w = DatasetWriter::create(root, spec).unwrap();
-    for (k, task) in TASKS.iter().enumerate() {
-        let meta = EpisodeMeta {
-            task: task.to_string(),
-            scene: "s3_household".into(),
-            config_id: "seed-0".into(),
-            seed: k as u64,
-            round: 0,
-            data_source: DataSource::Demo,
-            success: Some(true),
-            episode_id: format!("tiny-{k}"),
-            reset: Default::default(),
-            events: Vec::new(),
-        };
-        let mut frames = episode(k, 80);
-        edit(k, &mut frames);
-        w.write_episode(&meta, &frames).unwrap();
+        privileged_objects,
     }
-    w.flush().unwrap();
+}
+
+/// A successful S3 demonstration of `task` with reset seed `seed`, stored as `id`.
+pub fn tiny_meta(task: &str, seed: u64, id: String) -> EpisodeMeta {
+    EpisodeMeta {
+        task: task.to_string(),
+        scene: "s3_household".into(),
+        config_id: format!("seed-{seed}"),
+        seed,
+        round: 0,
+        data_source: DataSource::Demo,
+        success: Some(true),
+        episode_id: id,
+        reset: Default::default(),
+        events: Vec::new(),
+    }
 }
 
 /// Training settings for the tiny dataset at `data` into `out`: 8 px input, one camera,
