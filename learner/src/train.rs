@@ -480,45 +480,40 @@ pub fn train(options: &TrainOptions) -> Result<TrainReport> {
     })
 }
 
-/// The object head's loss on one batch: the squared error on the normalised labels,
-/// weighted per value ([`Samples::label_weights`]: 0 where a sample has no label) and
-/// averaged over the batch's values.
-fn object_loss(model: &Model, data: &Samples, batch: &[usize], predicted: &Tensor) -> Result<Tensor> {
+/// The batch's object labels, normalised as the object head predicts them, and the
+/// weight of each value ([`Samples::label_weights`]: 0 where a sample has no label and for
+/// round objects' yaw), both [B, OBJECT_LABELS]: the object loss's target and the
+/// teacher poses.
+fn batch_labels(model: &Model, data: &Samples, batch: &[usize]) -> Result<(Tensor, Tensor)> {
     use super::objects::OBJECT_LABELS;
-    let mut labels = Vec::with_capacity(batch.len());
-    let mut weights = Vec::with_capacity(batch.len() * OBJECT_LABELS);
-    for &i in batch {
-        let mut label = [0.0; OBJECT_LABELS];
-        label.copy_from_slice(&data.object_labels[i * OBJECT_LABELS..(i + 1) * OBJECT_LABELS]);
-        labels.push(label);
-        weights.extend_from_slice(&data.label_weights[i * OBJECT_LABELS..(i + 1) * OBJECT_LABELS]);
-    }
-    let tasks: Vec<usize> = batch.iter().map(|&i| usize::from(data.task[i])).collect();
-    let target = model.object_tensor(&labels, &tasks)?;
-    let weights = Tensor::from_vec(weights, (batch.len(), OBJECT_LABELS), model.device())?;
-    Ok((predicted - target)?.sqr()?.mul(&weights)?.mean_all()?)
-}
-
-/// The batch's true object poses (normalised, with the checkpoint's pose noise) and
-/// where they replace the object head's (the label weights: 0 where a sample has no
-/// label and for round objects' yaw).
-fn teacher_poses(model: &Model, data: &Samples, batch: &[usize], epoch: u32) -> Result<(Tensor, Tensor)> {
-    use super::objects::OBJECT_LABELS;
-    let config = &model.config;
     let labels: Vec<[f32; OBJECT_LABELS]> =
         batch.iter().map(|&i| std::array::from_fn(|d| data.object_labels[i * OBJECT_LABELS + d])).collect();
     let tasks: Vec<usize> = batch.iter().map(|&i| usize::from(data.task[i])).collect();
-    let mut poses = model.object_tensor(&labels, &tasks)?;
-    if config.pose_noise > 0.0 {
-        let noise: Vec<f32> =
-            batch.iter().flat_map(|&i| super::augment::pose_noise(config.seed, epoch, i, config.pose_noise)).collect();
-        poses = (poses + Tensor::from_vec(noise, (batch.len(), OBJECT_LABELS), model.device())?)?;
-    }
     let weights: Vec<f32> = batch
         .iter()
         .flat_map(|&i| data.label_weights[i * OBJECT_LABELS..(i + 1) * OBJECT_LABELS].iter().copied())
         .collect();
-    Ok((poses, Tensor::from_vec(weights, (batch.len(), OBJECT_LABELS), model.device())?))
+    let weights = Tensor::from_vec(weights, (batch.len(), OBJECT_LABELS), model.device())?;
+    Ok((model.object_tensor(&labels, &tasks)?, weights))
+}
+
+/// The object head's loss on one batch: the squared error on the normalised labels,
+/// weighted per value and averaged over the batch's values.
+fn object_loss(predicted: &Tensor, (target, weights): &(Tensor, Tensor)) -> Result<Tensor> {
+    Ok((predicted - target)?.sqr()?.mul(weights)?.mean_all()?)
+}
+
+/// The teacher poses the action head reads in place of the object head's: the batch's
+/// true poses with the checkpoint's pose noise, where the label weights are 1.
+fn teacher_poses(model: &Model, batch: &[usize], epoch: u32, (labels, _): &(Tensor, Tensor)) -> Result<Tensor> {
+    let config = &model.config;
+    if config.pose_noise <= 0.0 {
+        return Ok(labels.clone());
+    }
+    let noise: Vec<f32> =
+        batch.iter().flat_map(|&i| super::augment::pose_noise(config.seed, epoch, i, config.pose_noise)).collect();
+    let rows = super::objects::OBJECT_LABELS;
+    Ok((labels + Tensor::from_vec(noise, (batch.len(), rows), model.device())?)?)
 }
 
 /// One pass over the samples in a seeded order (images shifted and the rate scheduled
@@ -593,9 +588,13 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
             target.extend(chunk.iter().enumerate().map(|(k, v)| config.action_norm.apply(k % ROBOT_DOF, *v)));
         }
         let target = Tensor::from_vec(target, (batch.len(), chunk_len), model.device())?;
-        let teacher = match config.teacher_poses && config.shape.object_head {
-            true => Some(teacher_poses(model, data, batch, epoch)?),
+        let labels = match config.shape.object_head {
+            true => Some(batch_labels(model, data, batch)?),
             false => None,
+        };
+        let teacher = match (&labels, config.teacher_poses) {
+            (Some(l), true) => Some((teacher_poses(model, batch, epoch, l)?, &l.1)),
+            _ => None,
         };
         let given = teacher.as_ref().map(|(poses, weights)| GivenObjects { poses, weights });
         let (actions, objects) = model.net.forward_with_objects(&images, &low, given)?;
@@ -604,8 +603,8 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
             Some(w) => error.broadcast_mul(w)?.mean_all()?,
             None => error.mean_all()?,
         };
-        if let Some(predicted) = objects.filter(|_| config.object_weight > 0.0) {
-            loss = (loss + object_loss(model, data, batch, &predicted)? * f64::from(config.object_weight))?;
+        if let (Some(predicted), Some(labels)) = (objects.filter(|_| config.object_weight > 0.0), &labels) {
+            loss = (loss + object_loss(&predicted, labels)? * f64::from(config.object_weight))?;
         }
         sum += f64::from(loss.to_scalar::<f32>()?);
         batches += 1;

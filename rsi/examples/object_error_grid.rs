@@ -13,15 +13,15 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use learner::model::BuiltinPolicy;
-use learner::objects::{TaskObjects, frame_label};
 use policy_bridge::protocol::{ActionReply, Observation};
+use rsi::eval::oracle::TrueObjects;
 use rsi::eval::rollout::{ChunkSource, RolloutOptions, rollout};
 use sim_twin::{ArmKind, Scene, Station, Twin};
 
 /// The checkpoint, and the squared errors (m^2) of its requests so far.
 struct Measured {
     policy: BuiltinPolicy,
-    start: Vec<f32>,
+    truth: TrueObjects,
     source: Vec<f64>,
     target: Vec<f64>,
 }
@@ -32,13 +32,7 @@ impl ChunkSource for Measured {
     }
 
     fn chunk_in_twin(&mut self, obs: &Observation, twin: &Twin) -> Result<ActionReply> {
-        let poses = rsi::cameras::object_poses(twin);
-        if obs.step == 0 {
-            self.start = poses.clone();
-        }
-        let names: Vec<String> = twin.scene().spec.objects.iter().map(|o| o.name.clone()).collect();
-        let task = TaskObjects::find(twin.scene(), &obs.prompt, &names).context("the task's objects")?;
-        let (truth, _) = frame_label(&poses, &self.start, &task);
+        let (truth, _) = self.truth.label(obs, twin)?;
         // Only while the source stands where it was put: once carried, "where it is" is
         // in the hand, which the head is not asked to see.
         if truth[8] > 0.0 {
@@ -77,7 +71,7 @@ fn main() -> Result<()> {
         max_seconds: seconds,
         ..Default::default()
     };
-    let mut measured = Measured { policy, start: Vec::new(), source: Vec::new(), target: Vec::new() };
+    let mut measured = Measured { policy, truth: TrueObjects::default(), source: Vec::new(), target: Vec::new() };
     let cells = 3;
     let mut worst: Option<(String, [usize; 2], f64)> = None;
     for task in &scene.spec.tasks {
