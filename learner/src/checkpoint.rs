@@ -165,6 +165,11 @@ pub struct PolicyConfig {
     /// per-task normalisation.
     #[serde(default)]
     pub pose_noise: f32,
+    /// The first this many epochs, the action loss trained only the action head: the
+    /// image encoder and the object head learnt from the object loss alone, so that the
+    /// keypoints settle on the objects before the actions shape them.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub object_encoder_epochs: u32,
     /// The arm model whose forward kinematics gives the tools' positions (`piper`,
     /// `vx300s`).
     #[serde(default = "default_arm")]
@@ -313,6 +318,11 @@ fn unit_weight() -> f32 {
 /// Serde default of [`PolicyConfig::arm`]: the station's default arm.
 fn default_arm() -> String {
     "piper".into()
+}
+
+/// Serde: leave a zero count out, so that checkpoints without it read as before.
+fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 /// Files of a checkpoint folder.

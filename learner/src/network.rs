@@ -331,6 +331,19 @@ impl PolicyNet {
         low: &Tensor,
         given: Option<GivenObjects<'_>>,
     ) -> Result<(Tensor, Option<Tensor>)> {
+        self.forward_training(unfolded, low, given, ActionGradient::ReachesEncoder)
+    }
+
+    /// [`PolicyNet::forward_with_objects`], with the choice of whether the action loss's
+    /// gradient reaches the image encoder and the object head (the values are the same
+    /// either way).
+    pub fn forward_training(
+        &self,
+        unfolded: &Tensor,
+        low: &Tensor,
+        given: Option<GivenObjects<'_>>,
+        gradient: ActionGradient,
+    ) -> Result<(Tensor, Option<Tensor>)> {
         let b = low.dim(0)?;
         let keypoints = (self.keypoints(unfolded, b)? * f64::from(self.keypoint_gain))?;
         let low = low.to_dtype(DType::F32)?;
@@ -342,13 +355,18 @@ impl PolicyNet {
             }
             None => None,
         };
+        let seen = |t: &Tensor| match gradient {
+            ActionGradient::ReachesEncoder => t.clone(),
+            ActionGradient::StopsAtHead => t.detach(),
+        };
+        let head_keypoints = seen(&keypoints);
         let mut parts: Vec<&Tensor> = Vec::with_capacity(3);
         if self.head_keypoints {
-            parts.push(&keypoints);
+            parts.push(&head_keypoints);
         }
-        let read = match (&predicted, given) {
+        let read = match (predicted.as_ref().map(seen), given) {
             (Some(p), Some(g)) => Some((g.poses.mul(g.weights)? + p.mul(&g.weights.affine(-1.0, 1.0)?)?)?),
-            (Some(p), None) => Some(p.clone()),
+            (Some(p), None) => Some(p),
             (None, _) => None,
         };
         if let Some(r) = &read {
@@ -360,6 +378,17 @@ impl PolicyNet {
         let z = relu(&affine(&z, &self.head[1], Input::Computed)?)?;
         Ok((affine(&z, &self.head[2], Input::Computed)?, predicted))
     }
+}
+
+/// Whether the action loss trains the image encoder (and the object head) or only the
+/// action head.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActionGradient {
+    /// The action loss trains the whole network (the default).
+    ReachesEncoder,
+    /// The action head reads the keypoints and the predicted poses without passing its
+    /// gradient back: the encoder and the object head learn from the object loss alone.
+    StopsAtHead,
 }
 
 /// Object poses handed to the action head in place of the object head's: `poses` where

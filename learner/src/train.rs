@@ -15,7 +15,7 @@ use super::checkpoint::{
     CheckpointPaths, EpochRecord, FORMAT, ModelKind, Normalizer, PolicyConfig, ROBOT_DOF, VERSION,
 };
 use super::model::{Model, SampleInput};
-use super::network::{GivenObjects, NetShape};
+use super::network::{ActionGradient, GivenObjects, NetShape};
 use super::optim::{Adam, SplitMix};
 use super::samples::{self, SampleOptions, Samples};
 
@@ -99,6 +99,9 @@ pub struct TrainOptions {
     pub teacher_poses: bool,
     /// Noise on the teacher poses ([`PolicyConfig::pose_noise`]).
     pub pose_noise: f32,
+    /// With the object head, the first this many epochs train the image encoder on the
+    /// object loss alone ([`PolicyConfig::object_encoder_epochs`]).
+    pub object_encoder_epochs: u32,
 }
 
 /// What a run did.
@@ -226,6 +229,11 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
             (options.teacher_poses && options.object_head).to_string(),
         ),
         ("--pose-noise", config.pose_noise.to_string(), teacher_noise(options).to_string()),
+        (
+            "--object-encoder-epochs",
+            config.object_encoder_epochs.to_string(),
+            object_encoder_epochs(options).to_string(),
+        ),
     ];
     let mut out: Vec<String> = pairs
         .into_iter()
@@ -355,6 +363,7 @@ fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig
         object_weight: object_weight(options),
         teacher_poses: options.teacher_poses && options.object_head,
         pose_noise: teacher_noise(options),
+        object_encoder_epochs: object_encoder_epochs(options),
         arm: options.arm.clone(),
         delta_actions: options.delta_actions && !value,
         planned_epochs: options.epochs,
@@ -367,6 +376,11 @@ fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig
 /// The teacher poses' noise a run asks for (none without teacher poses).
 fn teacher_noise(options: &TrainOptions) -> f32 {
     if options.teacher_poses && options.object_head { options.pose_noise } else { 0.0 }
+}
+
+/// The object-only encoder epochs a run asks for (none without the object head).
+fn object_encoder_epochs(options: &TrainOptions) -> u32 {
+    if options.object_head { options.object_encoder_epochs } else { 0 }
 }
 
 /// The object loss's weight a run asks for (none without the object head).
@@ -597,7 +611,11 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
             _ => None,
         };
         let given = teacher.as_ref().map(|(poses, weights)| GivenObjects { poses, weights });
-        let (actions, objects) = model.net.forward_with_objects(&images, &low, given)?;
+        let gradient = match epoch <= config.object_encoder_epochs {
+            true => ActionGradient::StopsAtHead,
+            false => ActionGradient::ReachesEncoder,
+        };
+        let (actions, objects) = model.net.forward_training(&images, &low, given, gradient)?;
         let error = (actions - target)?.abs()?;
         let mut loss = match &loss_weights {
             Some(w) => error.broadcast_mul(w)?.mean_all()?,

@@ -209,3 +209,48 @@ fn teacher_poses_train_the_action_head_on_the_truth_and_are_recorded() {
     let e = train(&TrainOptions { resume: true, teacher_poses: false, ..with.clone() }).unwrap_err();
     assert!(e.to_string().contains("--teacher-poses true (asked: false)"), "{e}");
 }
+
+/// The weights of `ckpt` whose names start with `prefix` (`enc1.weight`, ...), by name.
+fn weights(ckpt: &Path, prefix: &str) -> Vec<(String, Vec<f32>)> {
+    let tensors = candle_core::safetensors::load(ckpt.join("model.safetensors"), &candle_core::Device::Cpu).unwrap();
+    let mut out: Vec<(String, Vec<f32>)> = tensors
+        .into_iter()
+        .filter(|(name, _)| name.starts_with(prefix))
+        .map(|(name, t)| (name, t.flatten_all().unwrap().to_vec1::<f32>().unwrap()))
+        .collect();
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    assert!(!out.is_empty(), "no weights named {prefix}*");
+    out
+}
+
+#[test]
+fn object_encoder_epochs_keep_the_action_loss_out_of_the_encoder() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    write(&data, Some(&poses));
+    // Without the object loss, an encoder the action loss cannot reach keeps its seeded
+    // initial weights however long it trains, while the action head learns.
+    let alone = |epochs, encoder_epochs, out: &str| {
+        let out = dir.path().join(out);
+        let options = TrainOptions {
+            object_weight: 0.0,
+            object_encoder_epochs: encoder_epochs,
+            teacher_poses: true,
+            ..object_options(&data, out.clone(), epochs)
+        };
+        train(&options).unwrap();
+        out
+    };
+    let (one, two, joint) = (alone(1, 1, "one"), alone(2, 2, "two"), alone(1, 0, "joint"));
+    assert_eq!(weights(&one, "enc"), weights(&two, "enc"));
+    assert_eq!(weights(&one, "obj"), weights(&two, "obj"));
+    assert_ne!(weights(&one, "fc1"), weights(&two, "fc1"));
+    // With the gradient through, the same first epoch moves the encoder.
+    assert_ne!(weights(&one, "enc"), weights(&joint, "enc"));
+    assert_eq!(Model::load(&two).unwrap().config.object_encoder_epochs, 2);
+    // A resume that asks otherwise is refused, naming the flag.
+    let e =
+        train(&TrainOptions { resume: true, object_weight: 0.0, teacher_poses: true, ..object_options(&data, two, 3) })
+            .unwrap_err();
+    assert!(e.to_string().contains("--object-encoder-epochs 2 (asked: 0)"), "{e}");
+}

@@ -142,5 +142,6 @@ pub fn train_options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         arm: "piper".into(),
         teacher_poses: false,
         pose_noise: 0.0,
+        object_encoder_epochs: 0,
     }
 }

@@ -219,6 +219,11 @@ pub struct TrainingFlags {
     /// per-task spread, so that the action head tolerates the object head's errors.
     #[arg(long, default_value_t = 0.0, requires = "teacher_poses")]
     pub(crate) pose_noise: f32,
+    /// With --object-head, the first N epochs train the image encoder and the object head
+    /// on the object loss alone (the action head still learns, reading them without
+    /// passing its gradient back), so that the keypoints settle on the objects first.
+    #[arg(long, value_name = "N", default_value_t = 0, requires = "object_head")]
+    pub(crate) object_encoder_epochs: u32,
 }
 
 #[derive(clap::Args, Debug)]
@@ -349,6 +354,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         arm: "piper".into(),
         teacher_poses: args.teacher_poses,
         pose_noise: args.pose_noise,
+        object_encoder_epochs: args.object_encoder_epochs,
     })
 }
 

@@ -81,6 +81,8 @@ pub struct NetKey<'a> {
     teacher_poses: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
     pose_noise: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    object_encoder_epochs: Option<u32>,
 }
 
 impl<'a> NetKey<'a> {
@@ -113,6 +115,7 @@ impl<'a> NetKey<'a> {
             tool_arm: t.object_head.then_some(t.arm.as_str()),
             teacher_poses: t.teacher_poses && t.object_head,
             pose_noise: (t.teacher_poses && t.object_head && t.pose_noise != 0.0).then_some(t.pose_noise),
+            object_encoder_epochs: (t.object_head && t.object_encoder_epochs != 0).then_some(t.object_encoder_epochs),
         }
     }
 }
@@ -278,6 +281,7 @@ mod tests {
             arm: "piper".into(),
             teacher_poses: false,
             pose_noise: 0.0,
+            object_encoder_epochs: 0,
         }
     }
 
