@@ -90,6 +90,8 @@ fn every_message_round_trips() {
         Message::GripperTarget { stroke_um: 10_000, effort_mnm: 1000, control: 1, set_zero: 0 },
         Message::Mit { joint: 3, raw },
         Message::MotorEnable { motor: 4, enable: false },
+        Message::FirmwareRead { data: firmware_host::protocol::FIRMWARE_QUERY, len: 8 },
+        Message::FirmwareRead { data: *b"S-V1.8\0\0", len: 6 },
     ];
     for m in all {
         assert_eq!(decode(&m.encode()), Ok(Some(m)), "{m:?}");

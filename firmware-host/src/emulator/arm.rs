@@ -41,7 +41,21 @@ pub struct ArmEmulator {
     pub malformed_rx: u64,
     /// Frames with IDs the arm does not use.
     pub unknown_rx: u64,
+    /// Frames that move, enable, disable, stop or configure the arm
+    /// ([`Message::commands_the_arm`]).
+    pub commands_rx: u64,
+    /// Firmware queries (0x4AF) received.
+    pub firmware_queries: u64,
+    /// A firmware query waits for its reply (sent with the next feedback).
+    pub firmware_reply_due: bool,
+    /// Added to what the arm reports of each joint (J1..J6, rad) and of the gripper
+    /// (opening): a slipped encoder, or a joint moved beyond its limit by hand.
+    pub reading_offset: [f64; 7],
 }
+
+/// The firmware text an emulated arm sends in reply to a query: the version, `S-V` and
+/// the 7 bytes after it, spans two frames, as a real arm's text spans several.
+pub const FIRMWARE_TEXT: &[u8; 16] = b"EMU-FW S-V1.8-5\0";
 
 impl ArmEmulator {
     /// A powered-down arm.
@@ -63,6 +77,10 @@ impl ArmEmulator {
             frames_rx: 0,
             malformed_rx: 0,
             unknown_rx: 0,
+            commands_rx: 0,
+            firmware_queries: 0,
+            firmware_reply_due: false,
+            reading_offset: [0.0; 7],
         }
     }
 
@@ -85,7 +103,14 @@ impl ArmEmulator {
                 return;
             }
         };
+        if m.commands_the_arm() {
+            self.commands_rx += 1;
+        }
         match m {
+            Message::FirmwareRead { data, len } if len >= 1 && data[0] == protocol::FIRMWARE_QUERY[0] => {
+                self.firmware_queries += 1;
+                self.firmware_reply_due = true;
+            }
             Message::MotorEnable { motor, enable } => {
                 let powered = enable && !self.estop;
                 match motor {
@@ -135,11 +160,12 @@ impl ArmEmulator {
 
     /// The 10 fast feedback frames (joints, gripper, high-speed motor feedback) from the
     /// measured state: `q` J1..J6 rad and the gripper opening, `dq` rad/s, `effort` N*m.
-    pub fn fast_frames(&self, q: &[f64], dq: &[f64], effort: &[f64]) -> heapless::Vec<CanFrame, 10> {
+    pub fn fast_frames(&self, measured: &[f64], dq: &[f64], effort: &[f64]) -> heapless::Vec<CanFrame, 10> {
         let mut out = heapless::Vec::new();
         if self.silent {
             return out;
         }
+        let q: [f64; 7] = std::array::from_fn(|k| measured[k] + self.reading_offset[k]);
         for pair in 0..3u8 {
             let p = pair as usize;
             let m = Message::JointFeedback { pair, mdeg: [rad_to_mdeg(q[2 * p]), rad_to_mdeg(q[2 * p + 1])] };
@@ -169,6 +195,19 @@ impl ArmEmulator {
                 }
                 .encode(),
             );
+        }
+        out
+    }
+
+    /// The reply to a firmware query, once: [`FIRMWARE_TEXT`] in 8-byte pieces (none
+    /// from a silent arm).
+    pub fn firmware_frames(&mut self) -> heapless::Vec<CanFrame, 2> {
+        let mut out = heapless::Vec::new();
+        if !std::mem::take(&mut self.firmware_reply_due) || self.silent {
+            return out;
+        }
+        for piece in FIRMWARE_TEXT.chunks(8) {
+            let _ = out.push(CanFrame::new(protocol::id::FIRMWARE_READ, piece));
         }
         out
     }

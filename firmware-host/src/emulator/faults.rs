@@ -78,6 +78,16 @@ pub enum Fault {
         /// Arm.
         arm: Side,
     },
+    /// A joint's reading is off by `rad` (J1..J6, rad; 7: the gripper, in opening): a
+    /// slipped encoder, or a joint moved beyond its limit by hand while unpowered.
+    JointOffset {
+        /// Arm.
+        arm: Side,
+        /// Joint 1..=6, or 7 for the gripper.
+        joint: u8,
+        /// Offset, rad (gripper: opening).
+        rad: f64,
+    },
     /// Each feedback frame is lost with this probability (both buses).
     Drop {
         /// Probability 0..=1.
@@ -93,7 +103,7 @@ pub enum Fault {
         /// Frames per second per bus.
         per_s: f64,
     },
-    /// Clears injected bus, motor and silence faults on an arm (not e-stop or collision:
+    /// Clears injected bus, motor, reading and silence faults on an arm (not e-stop or collision:
     /// those need the host's resume).
     Recover {
         /// Arm.
@@ -169,6 +179,7 @@ fn motor(word: Option<&str>) -> Result<u8, String> {
 
 /// Parses a run-time command: `bus_off left [ms]`, `error_passive right`, `estop left`,
 /// `collision left`, `motor_error left 3 0x04`, `silent_motor left 3`, `drive_off left 2`, `silent_arm right`,
+/// `joint_offset left 3 2.5`,
 /// `drop 0.05`, `delay 30`, `garbage 100`, `recover left`, `camera_silent 0`, `camera_recover 0`.
 pub fn parse_command(line: &str) -> Result<Fault, String> {
     let mut w = line.split_whitespace();
@@ -191,6 +202,18 @@ pub fn parse_command(line: &str) -> Result<Fault, String> {
         "silent_motor" => Fault::SilentMotor { arm: side(w.next())?, motor: motor(w.next())? },
         "silent_arm" => Fault::SilentArm { arm: side(w.next())? },
         "drive_off" => Fault::DriveOff { arm: side(w.next())?, motor: motor(w.next())? },
+        "joint_offset" => {
+            let arm = side(w.next())?;
+            let joint: u8 = number(w.next(), "joint number")?;
+            if !(1..=7).contains(&joint) {
+                return Err(format!("joint {joint} is not 1..=7 (7: the gripper)"));
+            }
+            let rad: f64 = number(w.next(), "offset in rad")?;
+            if !rad.is_finite() {
+                return Err(format!("offset {rad} is not a finite number of rad"));
+            }
+            Fault::JointOffset { arm, joint, rad }
+        }
         "drop" => {
             let probability: f64 = number(w.next(), "probability")?;
             if !(0.0..=1.0).contains(&probability) {
@@ -224,6 +247,12 @@ mod tests {
             Ok(Fault::MotorError { arm: Side::Left, motor: 3, bits: 4 })
         );
         assert_eq!(parse_command("drop 0.05"), Ok(Fault::Drop { probability: 0.05 }));
+        assert_eq!(
+            parse_command("joint_offset right 3 -2.5"),
+            Ok(Fault::JointOffset { arm: Side::Right, joint: 3, rad: -2.5 })
+        );
+        assert!(parse_command("joint_offset right 8 1").unwrap_err().contains("1..=7"));
+        assert!(parse_command("joint_offset right 2 inf").unwrap_err().contains("finite"));
         assert_eq!(parse_command("camera_silent 2"), Ok(Fault::CameraSilent { camera: 2 }));
         assert!(parse_command("camera_silent 32").unwrap_err().contains("not 0..32"));
         assert!(parse_command("drop 2").unwrap_err().contains("0..=1"));

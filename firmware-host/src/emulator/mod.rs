@@ -112,6 +112,11 @@ pub struct EmulatorStats {
     pub targets_beyond_range: [u64; 2],
     /// How far the worst such target lay beyond its range, rad, per arm.
     pub worst_beyond_range_rad: [f64; 2],
+    /// Frames received that move, enable, disable, stop or configure the arm, per arm
+    /// ([`crate::protocol::Message::commands_the_arm`]; `firmware-host probe` sends none).
+    pub commands_rx: [u64; 2],
+    /// Firmware queries received, per arm.
+    pub firmware_queries: [u64; 2],
 }
 
 /// Slack of the range check on joint targets, rad (the protocol's 0.001 degree steps).
@@ -262,6 +267,8 @@ impl Emulator {
     pub fn stats(&self) -> EmulatorStats {
         let mut s = self.stats;
         s.enabled_at_end = std::array::from_fn(|i| self.arms[i].motors_enabled.iter().all(|e| *e));
+        s.commands_rx = std::array::from_fn(|i| self.arms[i].commands_rx);
+        s.firmware_queries = std::array::from_fn(|i| self.arms[i].firmware_queries);
         s
     }
 
@@ -319,6 +326,9 @@ impl Emulator {
             }
             Fault::SilentMotor { arm, motor } => self.arms[arm.index()].silent_motors |= 1 << (motor.clamp(1, 6) - 1),
             Fault::SilentArm { arm } => self.arms[arm.index()].silent = true,
+            Fault::JointOffset { arm, joint, rad } => {
+                self.arms[arm.index()].reading_offset[usize::from(joint.clamp(1, 7) - 1)] = rad
+            }
             Fault::DriveOff { arm, motor } => {
                 self.arms[arm.index()].motors_enabled[(motor.clamp(1, 6) - 1) as usize] = false
             }
@@ -331,6 +341,7 @@ impl Emulator {
                 let i = arm.index();
                 let a = &mut self.arms[i];
                 a.injected_status = [0; 6];
+                a.reading_offset = [0.0; 7];
                 a.silent_motors = 0;
                 a.silent = false;
                 self.bus_off_until[i] = None;
@@ -468,7 +479,8 @@ impl Emulator {
                     }
                     v
                 };
-                for f in frames {
+                let reply = self.arms[i].firmware_frames();
+                for f in frames.into_iter().chain(reply) {
                     self.send_feedback(i, f);
                 }
             }

@@ -38,7 +38,14 @@ pub mod id {
     pub const MIT_1: u16 = 0x15A;
     /// Motor enable / disable.
     pub const MOTOR_ENABLE: u16 = 0x471;
+    /// Firmware read: the host's query ([`super::FIRMWARE_QUERY`]) and the arm's reply,
+    /// the version text in pieces.
+    pub const FIRMWARE_READ: u16 = 0x4AF;
 }
+
+/// The data of the firmware query (0x4AF): it asks the arm for its version text and
+/// changes nothing on the arm.
+pub const FIRMWARE_QUERY: [u8; 8] = [0x01, 0, 0, 0, 0, 0, 0, 0];
 
 /// Arm status codes of 0x2A1 byte 1.
 pub mod arm_status {
@@ -213,6 +220,31 @@ pub enum Message {
         /// True: enable (0x02); false: disable (0x01).
         enable: bool,
     },
+    /// 0x4AF: from the host, the firmware query ([`FIRMWARE_QUERY`]); from the arm, a
+    /// piece of its firmware text (the version is the 8 bytes from `S-V`, as `S-V1.6-3`,
+    /// across pieces).
+    FirmwareRead {
+        /// The frame's bytes (the first `len`).
+        data: [u8; 8],
+        /// Data bytes, 0..=8.
+        len: u8,
+    },
+}
+
+impl Message {
+    /// True for a frame that moves, enables, disables, stops or configures an arm (what
+    /// a bring-up check must never send).
+    pub fn commands_the_arm(&self) -> bool {
+        matches!(
+            self,
+            Message::MotionControl { .. }
+                | Message::ModeControl { .. }
+                | Message::JointTarget { .. }
+                | Message::GripperTarget { .. }
+                | Message::Mit { .. }
+                | Message::MotorEnable { .. }
+        )
+    }
 }
 
 /// Why a known frame could not be decoded.
@@ -361,6 +393,12 @@ pub fn decode(frame: &CanFrame) -> Result<Option<Message>, DecodeError> {
             };
             Message::MotorEnable { motor: d[0], enable }
         }
+        id::FIRMWARE_READ => {
+            let d = frame.data();
+            let mut data = [0u8; 8];
+            data[..d.len()].copy_from_slice(d);
+            Message::FirmwareRead { data, len: d.len() as u8 }
+        }
         _ => return Ok(None),
     };
     Ok(Some(m))
@@ -436,6 +474,7 @@ impl Message {
             Message::MotorEnable { motor, enable } => {
                 CanFrame::with_bytes(id::MOTOR_ENABLE, [motor, if enable { 0x02 } else { 0x01 }, 0, 0, 0, 0, 0, 0])
             }
+            Message::FirmwareRead { data, len } => CanFrame::new(id::FIRMWARE_READ, &data[..usize::from(len.min(8))]),
         }
     }
 }
