@@ -219,7 +219,7 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
             station.drain_events(|e| {
                 let _ = events_in.enqueue(e);
             });
-            if follow_leaders && let Some(pose) = station.leader_target(50_000_000) {
+            if follow_leaders && let Some(pose) = station.leader_target(firmware_host::operator::LEADER_MAX_AGE_NS) {
                 let _ = leader_in.enqueue(pose);
             }
         },
@@ -390,6 +390,49 @@ pub fn emulate(path: &Path) -> Result<bool> {
     });
     emit(&serde_json::to_string(&out)?);
     Ok(true)
+}
+
+/// `firmware-host probe --config F`: see [`firmware_host::probe`]. Prints the table;
+/// true when the station is ready.
+pub fn probe(path: &Path, seconds: f64, record: Option<&Path>, report: Option<&Path>) -> Result<bool> {
+    use firmware_host::probe::{self, ListenOnly};
+    if !(seconds.is_finite() && (0.2..=60.0).contains(&seconds)) {
+        return Err(anyhow!("--seconds: {seconds} is invalid, expected 0.2 to 60 s"));
+    }
+    let config = RunConfig::load(path)?;
+    let names = [config.bus.left.as_str(), config.bus.right.as_str()];
+    // Files are created before listening, so a bad path fails before the window.
+    let mut record_file =
+        record.map(|p| std::fs::File::create(p).with_context(|| format!("--record {}", p.display()))).transpose()?;
+    let mut traffic = record_file.is_some().then(probe::Traffic::new);
+    let heard = match config.bus.transport {
+        Transport::Socketcan => {
+            let interfaces = names.map(|n| Some(probe::interface::read(n)));
+            let mut buses = [ListenOnly::new(open_socketcan(names[0])?), ListenOnly::new(open_socketcan(names[1])?)];
+            (probe::listen(&mut buses, seconds, traffic.as_mut()), interfaces)
+        }
+        Transport::Emulated => {
+            let dir = &config.bus.emulated_dir;
+            let open = |n| EmulatedBus::open(dir, n, BusSide::Host).map(ListenOnly::new);
+            let mut buses = [open(names[0])?, open(names[1])?];
+            (probe::listen(&mut buses, seconds, traffic.as_mut()), [None, None])
+        }
+    };
+    let ((captures, queries), interfaces) = heard;
+    let result = probe::assess(&captures, queries, interfaces, names, &config).context("[loop.limits]")?;
+    if let (Some(file), Some(frames)) = (record_file.as_mut(), traffic.as_ref()) {
+        use std::io::Write;
+        let mut out = std::io::BufWriter::new(file);
+        writeln!(out, "# firmware-host probe: every frame heard, and the firmware queries sent (4AF#01...)")?;
+        probe::listen::write_candump(&mut out, frames)?;
+        out.flush().context("--record")?;
+    }
+    if let Some(p) = report {
+        std::fs::write(p, serde_json::to_string_pretty(&result)?)
+            .with_context(|| format!("--report {}", p.display()))?;
+    }
+    emit(&result.table());
+    Ok(result.ready)
 }
 
 /// `firmware-host inject --dir D words...`.

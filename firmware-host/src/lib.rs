@@ -11,6 +11,7 @@
 //! - [`hil_recording`]: HIL episodes (policy and operator segments, marks) as LeRobot datasets.
 //! - [`operator`]: keyboard and foot-pedal input, and the trials of an evaluation run.
 //! - [`session`]: the loop driving the station from a waypoint script, with its report.
+//! - [`probe`]: the bring-up check that never enables or moves a drive.
 //! - [`lcm`]: LCM message types wire-compatible with lcm-gen.
 //! - [`config`]: the TOML files of `firmware-host run` and `firmware-host emulate`.
 #![warn(missing_docs)]
@@ -22,6 +23,7 @@ pub mod emulator;
 pub mod hil_recording;
 pub mod lcm;
 pub mod operator;
+pub mod probe;
 pub mod protocol;
 pub mod session;
 pub mod soak;

@@ -29,6 +29,11 @@ enum Command {
         #[arg(long)]
         config: PathBuf,
     },
+    /// Bring-up check that never enables or moves a drive: opens both buses of a run
+    /// config, listens, asks each arm its firmware version, and prints a readiness table
+    /// (interface, feedback rates, firmware, joints within limits, status bits, leader
+    /// arms, bus errors). Exits non-zero if anything is not ready, naming it.
+    Probe(ProbeArgs),
     /// Emulate both arms on the emulated bus, moving like the twin, with the faults of
     /// the config (and run-time fault commands on `<emulated_dir>/emulator.ctl`).
     Emulate {
@@ -65,6 +70,24 @@ struct BenchArgs {
     what: Option<BenchKind>,
     #[command(flatten)]
     can: CanBenchArgs,
+}
+
+#[derive(clap::Args, Debug)]
+struct ProbeArgs {
+    /// The run config of the station (`firmware-host run`'s): its buses, the driver's
+    /// staleness budgets, the joint limits and whether leader arms are fitted.
+    #[arg(long)]
+    config: PathBuf,
+    /// How long to listen, s.
+    #[arg(long, default_value_t = 2.0)]
+    seconds: f64,
+    /// Keep every frame heard (and the firmware queries sent) as a candump log, to
+    /// replay in tests.
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+    /// Also write the report as JSON.
+    #[arg(long, value_name = "FILE")]
+    report: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -123,6 +146,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Run { config } => commands::run(config),
+        Command::Probe(args) => {
+            commands::probe(&args.config, args.seconds, args.record.as_deref(), args.report.as_deref())
+        }
         Command::Emulate { config } => commands::emulate(config),
         Command::Inject { dir, command } => commands::inject(dir, &command.join(" ")),
         Command::Soak(args) => soak(args),

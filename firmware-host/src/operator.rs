@@ -14,6 +14,10 @@ use std::sync::mpsc::{Receiver, Sender, channel};
 
 use serde::{Deserialize, Serialize};
 
+/// The oldest leader-arm frames the follower still follows during a takeover, ns (a
+/// leader whose frames are older is not followed).
+pub const LEADER_MAX_AGE_NS: u64 = 50_000_000;
+
 /// An episode mark (LeRobot's HIL flow).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
