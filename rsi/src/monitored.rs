@@ -250,6 +250,7 @@ impl Rollout<'_> {
     fn watch(
         &mut self,
         twin: &sim_twin::Twin,
+        (renderer, cams): (&Renderer, &[Camera]),
         client: &mut ClientPorts<'_>,
         judge: Option<&mut ExternalJudge>,
         step: u64,
@@ -261,6 +262,12 @@ impl Rollout<'_> {
         let snap = self.watched.snapshot(twin, &self.command, time_s);
         let mut d = self.monitor.observe(snap, twin.time_ns());
         if let Some(j) = judge {
+            // The judge sees what the cameras see now, with the looks before it.
+            let frames = cams
+                .iter()
+                .map(|c| Ok((c.name.as_str().to_string(), crate::cameras::render(twin, renderer, c)?)))
+                .collect::<Result<Vec<_>>>()?;
+            j.see(time_s, &frames)?;
             let request = serde_json::json!({
                 "kind": "decide", "task": self.task.id, "instruction": self.task.instruction,
                 "time_s": time_s, "programmatic": d,
@@ -388,6 +395,9 @@ pub fn run_monitored(
         LockstepSession::start(&mut twin, settings, &mut channels).map_err(|e| anyhow::anyhow!("{e}"))?;
     let renderer = Renderer::new(&twin);
     let cams = Camera::default_rig(options.rollout.image_size, options.rollout.image_size);
+    if let Some(j) = judge.as_deref_mut() {
+        j.clear_window();
+    }
     session.start_policy();
     let mut run = Rollout {
         generator,
@@ -420,7 +430,7 @@ pub fn run_monitored(
     for step in 0..steps {
         run.advance_correction(&twin, &mut session.client, step);
         run.ask_policy(&twin, (&renderer, &cams), policy, &mut session.client, step)?;
-        run.watch(&twin, &mut session.client, judge.as_deref_mut(), step)?;
+        run.watch(&twin, (&renderer, &cams), &mut session.client, judge.as_deref_mut(), step)?;
         let mut first = true;
         let going = session.step(&mut twin, |twin, record, client| {
             let going = run.after_tick(twin, record, client, first);

@@ -4,7 +4,8 @@
 //! Requests (`kind` says which):
 //! ```json
 //! {"kind":"decide","task":"S3-1","instruction":"put the soda bottle on the shelf",
-//!  "time_s":4.2,"images":{"cam_high":"/tmp/.../cam_high.png"},
+//!  "time_s":4.2,"image_times_s":[3.4,3.6,3.8,4.0,4.2],
+//!  "images":{"cam_high":["/tmp/.../000017-cam_high.png", ...], "cam_left_wrist":[...], ...},
 //!  "programmatic":{"decision":{"kind":"recover","confidence":0.8,...},"failure":"slip",...}}
 //! {"kind":"attribute","task":"S3-1","instruction":"...","record":{...the episode record...}}
 //! ```
@@ -13,8 +14,11 @@
 //! {"decision":"continue|recover|complete","confidence":0.0-1.0,"reason":"..."}
 //! {"subject":"source|target|neither","confidence":0.0-1.0,"reason":"..."}
 //! ```
-//! The judge proposes only: the geometric success check and the object-holding test
-//! stay programmatic, and the loop's gates still decide.
+//! The images are the monitor's window: every camera as the monitor saw it at each of
+//! its last [`WINDOW_FRAMES`] looks (5 Hz, so the last second), oldest first, as PNG
+//! files in a folder of the judge's own that holds only the window (it is removed with
+//! the judge). The judge proposes only: the geometric success check and the
+//! object-holding test stay programmatic, and the loop's gates still decide.
 
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
@@ -49,12 +53,60 @@ pub struct AttributeReply {
     pub reason: String,
 }
 
+/// Looks of the monitor a `decide` request shows the judge (5 Hz: the last second).
+pub const WINDOW_FRAMES: usize = 5;
+
+/// The monitor's last looks, as PNG files: their times (s) and per camera the files.
+struct FrameWindow {
+    dir: tempfile::TempDir,
+    looks: std::collections::VecDeque<(f64, Vec<(String, std::path::PathBuf)>)>,
+    written: u64,
+}
+
+impl FrameWindow {
+    /// Adds a look at `time_s`; the oldest beyond the window is deleted.
+    fn push(&mut self, time_s: f64, frames: &[(String, sim_twin::render::Frame)]) -> Result<()> {
+        let mut files = Vec::with_capacity(frames.len());
+        for (camera, frame) in frames {
+            let path = self.dir.path().join(format!("{:06}-{camera}.png", self.written));
+            frame.write_png(&path).with_context(|| format!("writing {} for the judge", path.display()))?;
+            files.push((camera.clone(), path));
+        }
+        self.written += 1;
+        self.looks.push_back((time_s, files));
+        while self.looks.len() > WINDOW_FRAMES {
+            if let Some((_, old)) = self.looks.pop_front() {
+                for (_, path) in old {
+                    let _ = std::fs::remove_file(path);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// `images` (per camera, the files oldest first) and `image_times_s` of a request.
+    fn fields(&self) -> (serde_json::Value, serde_json::Value) {
+        let mut images = serde_json::Map::new();
+        for (_, files) in &self.looks {
+            for (camera, path) in files {
+                let list = images.entry(camera.clone()).or_insert_with(|| serde_json::Value::Array(Vec::new()));
+                if let serde_json::Value::Array(v) = list {
+                    v.push(serde_json::Value::String(path.display().to_string()));
+                }
+            }
+        }
+        let times: Vec<f64> = self.looks.iter().map(|(t, _)| *t).collect();
+        (serde_json::Value::Object(images), serde_json::json!(times))
+    }
+}
+
 /// A running judge process.
 pub struct ExternalJudge {
     child: Child,
     stdin: ChildStdin,
     stdout: BufReader<ChildStdout>,
     command: String,
+    window: FrameWindow,
 }
 
 impl ExternalJudge {
@@ -70,7 +122,24 @@ impl ExternalJudge {
             .with_context(|| format!("starting the judge `{command}`"))?;
         let stdin = child.stdin.take().context("the judge's stdin")?;
         let stdout = BufReader::new(child.stdout.take().context("the judge's stdout")?);
-        Ok(ExternalJudge { child, stdin, stdout, command: command.into() })
+        let dir = tempfile::Builder::new().prefix("embodirsi-judge-").tempdir().context("the judge's image folder")?;
+        let window = FrameWindow { dir, looks: Default::default(), written: 0 };
+        Ok(ExternalJudge { child, stdin, stdout, command: command.into(), window })
+    }
+
+    /// What the monitor saw at `time_s` (s into the episode): each camera's frame, named.
+    /// The next `decide` requests show it, with the rest of the window.
+    pub fn see(&mut self, time_s: f64, frames: &[(String, sim_twin::render::Frame)]) -> Result<()> {
+        self.window.push(time_s, frames)
+    }
+
+    /// Forgets the window (a new episode starts).
+    pub fn clear_window(&mut self) {
+        for (_, files) in self.window.looks.drain(..) {
+            for (_, path) in files {
+                let _ = std::fs::remove_file(path);
+            }
+        }
     }
 
     fn ask<T: for<'de> Deserialize<'de>>(&mut self, request: &serde_json::Value) -> Result<T> {
@@ -91,7 +160,13 @@ impl ExternalJudge {
     /// Asks for a decision; `request` is the `decide` request of the module docs.
     /// The reply replaces the proposal's kind, confidence and reason.
     pub fn decide(&mut self, request: &serde_json::Value, programmatic: &Diagnosis) -> Result<Diagnosis> {
-        let r: DecideReply = self.ask(request)?;
+        let mut request = request.clone();
+        if let serde_json::Value::Object(fields) = &mut request {
+            let (images, times) = self.window.fields();
+            fields.insert("images".into(), images);
+            fields.insert("image_times_s".into(), times);
+        }
+        let r: DecideReply = self.ask(&request)?;
         if !(0.0..=1.0).contains(&r.confidence) {
             bail!("the judge's confidence {} is outside [0, 1]", r.confidence);
         }
