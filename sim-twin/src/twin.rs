@@ -110,7 +110,7 @@ impl Twin {
     ) -> (PhysicsState, [ArmBodies; 2], Vec<RigidBodyHandle>, RigidBodyHandle) {
         let mut state =
             PhysicsState::new(PHYSICS_DT_S as f32, station.solver_iterations, station.stabilization_iterations);
-        let table = build_table(&mut state);
+        let table = build_table(&mut state, &station.table);
         let poses = reset.object_poses(scene);
         let objects = scene
             .spec

@@ -9,11 +9,6 @@ use super::{PhysicsState, groups};
 use crate::scene::shapes::Part;
 use crate::scene::{ObjectSpec, PoseSpec};
 
-/// Half extents of the table top (m); its top face is z = 0, centred in front of the arms.
-pub const TABLE_HALF: [f64; 3] = [0.45, 0.6, 0.02];
-/// Centre of the table top in x (m).
-pub const TABLE_CENTER_X: f64 = 0.3;
-
 /// World pose of an object's frame (bottom-face centre) from its scene pose.
 pub fn object_pose(p: &PoseSpec) -> Isometry3<f64> {
     Isometry3::from_parts(
@@ -22,14 +17,15 @@ pub fn object_pose(p: &PoseSpec) -> Isometry3<f64> {
     )
 }
 
-/// Adds the table.
-pub fn build_table(state: &mut PhysicsState) -> RigidBodyHandle {
+/// Adds the table (its top face at z = 0).
+pub fn build_table(state: &mut PhysicsState, table: &crate::station::Table) -> RigidBodyHandle {
+    let [hx, hy, hz] = table.half_extents_m;
     let body = state.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(
-        TABLE_CENTER_X as f32,
+        table.center_x_m as f32,
         0.0,
-        -TABLE_HALF[2] as f32,
+        -hz as f32,
     )));
-    let collider = ColliderBuilder::cuboid(TABLE_HALF[0] as f32, TABLE_HALF[1] as f32, TABLE_HALF[2] as f32)
+    let collider = ColliderBuilder::cuboid(hx as f32, hy as f32, hz as f32)
         .friction(0.7)
         .collision_groups(InteractionGroups::new(groups::TABLE, Group::ALL, InteractionTestMode::And));
     state.colliders.insert_with_parent(collider, body, &mut state.bodies);

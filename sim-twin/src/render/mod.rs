@@ -19,7 +19,6 @@ use raster::Intrinsics;
 use crate::error::{Result, TwinError};
 use crate::model::Primitive;
 use crate::physics::convert::{to_pose, to_vector};
-use crate::physics::objects::TABLE_HALF;
 use crate::scene::shapes::Part;
 use crate::twin::Twin;
 
@@ -89,7 +88,8 @@ impl Renderer {
             }
         }
         // The table last: most of its pixels behind objects then fail the depth test unwritten.
-        let table = mesh::cuboid(to_vector(&nalgebra::Vector3::from(TABLE_HALF)), &Pose::IDENTITY);
+        let half = nalgebra::Vector3::from(twin.station().table.half_extents_m);
+        let table = mesh::cuboid(to_vector(&half), &Pose::IDENTITY);
         items.push((twin.table_body(), Mesh::new(table, TABLE_COLOR)));
         Renderer { items }
     }

@@ -1,4 +1,8 @@
-//! The dual-arm station: which arm model, where the two arms are mounted, their home pose.
+//! The dual-arm station: which arm model, where the two arms are mounted, the table,
+//! their home pose. [`Station::new`] is the Cobot Magic layout; a lab's own comes from a
+//! station file ([`file`]).
+
+pub mod file;
 
 use control::{ARM_DOF, Arm, JointVector};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
@@ -18,6 +22,8 @@ pub struct Station {
     pub mounts: [Isometry3<f64>; 2],
     /// Home pose in ALOHA order (rad; grippers normalized, 1 = open).
     pub home: JointVector,
+    /// The table in front of the arms.
+    pub table: Table,
     /// Motor gains of the joints and fingers.
     pub gains: MotorGains,
     /// How the arm joints move.
@@ -34,6 +40,31 @@ pub struct Station {
     /// (S3-4's 5 g wrapper) then drop from the grasp. `embodirsi bench collect
     /// --stabilization-iterations N` measures either (docs/results/demonstrations.md).
     pub stabilization_iterations: usize,
+}
+
+/// The table: a box whose top face is the world's z = 0, centred on y = 0.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Table {
+    /// Half extents, m: along x (away from the arms), y and z (half the thickness).
+    pub half_extents_m: [f64; 3],
+    /// Centre of the tabletop along x, m.
+    pub center_x_m: f64,
+}
+
+impl Default for Table {
+    /// The Cobot Magic's table: 0.9 x 1.2 m, 4 cm thick, its centre 0.3 m in front of the
+    /// arm bases.
+    fn default() -> Self {
+        Table { half_extents_m: [0.45, 0.6, 0.02], center_x_m: 0.3 }
+    }
+}
+
+impl Table {
+    /// True when world point `p` (m) lies inside the table's box (top face excluded).
+    pub fn contains(&self, p: &nalgebra::Point3<f64>) -> bool {
+        let [hx, hy, hz] = self.half_extents_m;
+        (p.x - self.center_x_m).abs() < hx && p.y.abs() < hy && p.z < 0.0 && p.z > -2.0 * hz
+    }
 }
 
 /// Stabilization passes of [`Station::new`].
@@ -63,6 +94,7 @@ impl Station {
             model,
             mounts: [mount(ARM_SPACING_Y), mount(-ARM_SPACING_Y)],
             home: JointVector::from_arms(left, left),
+            table: Table::default(),
             gains: MotorGains::default(),
             drive: ArmDrive::default(),
             servo: ServoResponse::default(),
