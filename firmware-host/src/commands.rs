@@ -317,8 +317,8 @@ pub fn emulate(path: &Path) -> Result<bool> {
         return Err(anyhow!("{}: bus.transport must be \"emulated\" for the emulator", path.display()));
     }
     let scene = sim_twin::Scene::load(&config.twin.scene).context("twin.scene")?;
-    let arm = sim_twin::ArmKind::from_name(&config.twin.arm).context("twin.arm")?;
-    let twin = sim_twin::Twin::new(scene, sim_twin::Station::new(arm)?, config.twin.seed)?;
+    let station = config.twin.station()?;
+    let twin = sim_twin::Twin::new(scene, station, config.twin.seed)?;
     let names = [config.bus.left.as_str(), config.bus.right.as_str()];
     let mut emulator =
         Emulator::new(twin, &config.bus.emulated_dir, names, config.emulator.clone(), config.run.control_socket)?;

@@ -315,11 +315,34 @@ pub struct TwinSection {
     pub seed: u64,
     /// Arm model (piper; vx300s for the original ALOHA's geometry).
     pub arm: String,
+    /// A lab's station file (mounts, table, home pose, joint limits, and its arm model,
+    /// which `arm` must name too); unset: the default layout of `arm`.
+    pub station: Option<PathBuf>,
 }
 
 impl Default for TwinSection {
     fn default() -> Self {
-        TwinSection { scene: "s1".into(), seed: 0, arm: "piper".into() }
+        TwinSection { scene: "s1".into(), seed: 0, arm: "piper".into(), station: None }
+    }
+}
+
+impl TwinSection {
+    /// The station behind the emulated arms: the station file's, or the default layout
+    /// of `arm`.
+    pub fn station(&self) -> anyhow::Result<sim_twin::Station> {
+        use anyhow::Context;
+        let kind = sim_twin::ArmKind::from_name(&self.arm).context("twin.arm")?;
+        let Some(file) = &self.station else { return Ok(sim_twin::Station::new(kind)?) };
+        let station = sim_twin::Station::load(file).context("twin.station")?;
+        if station.kind != kind {
+            anyhow::bail!(
+                "twin.arm = {:?}, but the station file {} is of {:?} arms: name the same model in both",
+                self.arm,
+                file.display(),
+                station.kind.name()
+            );
+        }
+        Ok(station)
     }
 }
 

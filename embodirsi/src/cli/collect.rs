@@ -39,6 +39,11 @@ pub struct CollectArgs {
     /// Arm model: piper or vx300s.
     #[arg(long, default_value = "piper")]
     pub(crate) arm: String,
+    /// The station file of a lab's own layout (arm model, mounts, table, home pose,
+    /// joint limits; `sim_twin::station::file` documents it), instead of the default
+    /// Cobot Magic layout of --arm.
+    #[arg(long, value_name = "FILE", conflicts_with = "arm")]
+    pub(crate) station: Option<PathBuf>,
     /// Reject an attempt whose stored program fails on its reset instead of repairing it
     /// (a fresh grasp, or the other arm), so that every demonstration keeps one arm and
     /// grasp per subtask. Fewer resets are then covered (on S3-1, the far end of the
@@ -60,7 +65,11 @@ pub const MAX_EPISODES: usize = 100_000;
 
 pub fn collect(args: &CollectArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
-    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    let station = args.station.as_deref().map(sim_twin::Station::load).transpose().context("--station")?;
+    let arm = match &station {
+        Some(s) => s.kind,
+        None => sim_twin::ArmKind::from_name(&args.arm).context("--arm")?,
+    };
     if !(16..=1024).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
@@ -90,6 +99,7 @@ pub fn collect(args: &CollectArgs) -> Result<bool> {
         round: 0,
         repair: !args.no_repair,
         perturb_rad: args.perturb_rad,
+        station,
     };
     let r = rsi::collect::run::collect(scene, &options, &stop)?;
     let mut table =

@@ -224,6 +224,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             distribution: Default::default(),
             round: 0,
             repair: true,
+            station: None,
             perturb_rad: bench.perturb_rad,
         };
         crate::collect::run::collect(scene.clone(), &options, &stop)?;

@@ -27,8 +27,10 @@ use crate::attribution::distribution::CollectionDistribution;
 pub struct CollectOptions {
     /// Dataset folder (must not hold a dataset yet).
     pub out: PathBuf,
-    /// Arm model.
+    /// Arm model (of the default station).
     pub arm: ArmKind,
+    /// The station, when not the default one of `arm` (a lab's station file).
+    pub station: Option<Station>,
     /// Only this subtask; all of the scene's otherwise.
     pub task: Option<String>,
     /// Accepted demonstrations wanted per subtask.
@@ -128,7 +130,11 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
     }
     let name = scene.spec.name.clone();
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
-    let generator = DemoGenerator::for_task(scene, Station::new(options.arm)?, settings, options.task.as_deref())?;
+    let station = match &options.station {
+        Some(s) => s.clone(),
+        None => Station::new(options.arm)?,
+    };
+    let generator = DemoGenerator::for_task(scene, station, settings, options.task.as_deref())?;
     let generator = if options.repair { generator } else { generator.without_repair() };
     let generator = generator.with_perturbation(motion::perturb::ReachPerturbation { sigma_rad: options.perturb_rad });
     let indices: Vec<usize> = match &options.task {

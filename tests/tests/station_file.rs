@@ -1,0 +1,108 @@
+//! A lab's station file (mounts 10 cm further apart than the default and each turned
+//! 5 degrees inwards): the twin, the motion planner and the emulator, each reading the
+//! file its own way, place every tool frame within 1e-6 m of one another; the twin's
+//! simulated links follow within the physics' tolerance; and `collect` makes accepted
+//! demonstrations on it.
+//!
+//! The robot process (`firmware-host run`) does not read the station file yet: it
+//! computes no forward kinematics (its frames come with the live view, issue 46).
+
+use std::sync::atomic::AtomicBool;
+
+use control::{Arm, Robot};
+use sim_twin::{Scene, Station, Twin};
+
+const STATION: &str = "arm = \"piper\"\n\
+    [mounts.left]\nposition_m = [0.0, 0.35, 0.0]\nrpy_deg = [0.0, 0.0, -5.0]\n\
+    [mounts.right]\nposition_m = [0.0, -0.35, 0.0]\nrpy_deg = [0.0, 0.0, 5.0]\n";
+
+/// Joint configurations to compare at (rad), within the Piper's ranges.
+const POSES: [[f64; 6]; 3] = [[0.0; 6], [0.3, 0.8, -0.9, 0.2, 0.4, -0.3], [-0.5, 1.2, -1.5, -0.4, -0.6, 0.8]];
+
+/// The tool frame (the last link) of `arm` at `q` by a station's own kinematics, world frame.
+fn tool(station: &Station, arm: Arm, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+    station.mount(arm) * *station.model.forward_kinematics(q, 0.5).links.last().unwrap()
+}
+
+#[test]
+fn the_twin_the_planner_and_the_emulator_read_one_station_alike() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("station.toml");
+    std::fs::write(&file, STATION).unwrap();
+    let station = Station::load(&file).unwrap();
+    let default = Station::new(sim_twin::ArmKind::Piper).unwrap();
+    let twin = Twin::new(Scene::load("s1").unwrap(), station.clone(), 0).unwrap();
+    let planner = motion::collision::CollisionWorld::from_twin(&twin);
+    let emulate = format!("[bus]\ntransport = \"emulated\"\n[twin]\nscene = \"s1\"\nstation = {file:?}\n");
+    let config =
+        firmware_host::config::EmulateConfig::from_toml_str(&emulate, std::path::Path::new("emulate.toml")).unwrap();
+    let emulated = config.twin.station().unwrap();
+    for arm in [Arm::Left, Arm::Right] {
+        for q in &POSES {
+            let reference = tool(twin.station(), arm, q);
+            let by_planner = *planner.link_poses(arm, q, 0.5).last().unwrap();
+            let by_emulator = tool(&emulated, arm, q);
+            for (who, pose) in [("planner", by_planner), ("emulator", by_emulator)] {
+                let d = (pose.translation.vector - reference.translation.vector).norm();
+                let r = pose.rotation.angle_to(&reference.rotation);
+                assert!(d < 1e-6 && r < 1e-6, "{arm:?} at {q:?}: the {who} is {d:e} m / {r:e} rad off the twin");
+            }
+            // And the file did move the arms: the default layout puts the tool elsewhere.
+            let moved = (tool(&default, arm, q).translation.vector - reference.translation.vector).norm();
+            assert!(moved > 0.02, "{arm:?} at {q:?}: only {moved} m from the default station's tool");
+        }
+    }
+    // An emulator told another arm model than the file's is refused, naming both.
+    let vx = emulate.replace("[twin]\n", "[twin]\narm = \"vx300s\"\n");
+    let config = firmware_host::config::EmulateConfig::from_toml_str(&vx, std::path::Path::new("e.toml")).unwrap();
+    let e = config.twin.station().unwrap_err().to_string();
+    assert!(e.contains("vx300s") && e.contains("piper"), "{e}");
+}
+
+#[test]
+fn the_twins_links_follow_the_moved_mounts() {
+    let station = Station::from_toml_str(STATION, std::path::Path::new("station.toml")).unwrap();
+    let mut twin = Twin::new(Scene::load("s1").unwrap(), station, 0).unwrap();
+    twin.enable().unwrap();
+    let mut target = twin.station().home;
+    target.0[..6].copy_from_slice(&POSES[1]);
+    target.0[7..13].copy_from_slice(&POSES[2]);
+    for _ in 0..1500 {
+        twin.write_command(&control::JointCommand::position(target)).unwrap();
+        twin.step();
+    }
+    let s = twin.measured_state();
+    for arm in [Arm::Left, Arm::Right] {
+        let o = arm.offset();
+        let q: [f64; 6] = s.position.0[o..o + 6].try_into().unwrap();
+        let fk = twin.station().model.forward_kinematics(&q, s.position[o + 6]);
+        for (k, pose) in twin.link_poses(arm).iter().enumerate().take(7) {
+            let d = (pose.translation.vector - (twin.station().mount(arm) * fk.links[k]).translation.vector).norm();
+            assert!(d < 2e-3, "{arm:?} link {k} is {d} m off the model");
+        }
+    }
+}
+
+#[test]
+fn collect_makes_accepted_demonstrations_on_the_station() {
+    let dir = tempfile::tempdir().unwrap();
+    let station = Station::from_toml_str(STATION, std::path::Path::new("station.toml")).unwrap();
+    let options = rsi::collect::run::CollectOptions {
+        out: dir.path().join("demos"),
+        arm: station.kind,
+        station: Some(station),
+        task: Some("S1-1".into()),
+        episodes: 2,
+        seed: 0,
+        attempt_factor: 3,
+        threads: 2,
+        image_size: 16,
+        video: false,
+        distribution: Default::default(),
+        round: 0,
+        repair: true,
+        perturb_rad: 0.0,
+    };
+    let report = rsi::collect::run::collect(Scene::load("s1").unwrap(), &options, &AtomicBool::new(false)).unwrap();
+    assert_eq!(report.episodes, 2, "{:?}", report.tasks);
+}
