@@ -6,4 +6,4 @@ pub mod to_scene;
 
 pub use manifest::{LoadedManifest, Manifest, ManifestObject, SupportRelation};
 pub use rectify::{RectifyReport, rectify};
-pub use to_scene::to_scene;
+pub use to_scene::{TaskList, to_scene};

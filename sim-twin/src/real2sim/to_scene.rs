@@ -2,6 +2,8 @@
 
 use std::path::Path;
 
+use crate::error::{Result, TwinError};
+use crate::scene::spec::{ResetGroupSpec, TaskSpec};
 use crate::scene::{ObjectSpec, PoseSpec, SceneSpec, ShapeSpec, SuccessTolerances};
 
 use super::manifest::Manifest;
@@ -26,9 +28,36 @@ fn category_color(category: &str) -> [f64; 3] {
     PALETTE[(h % PALETTE.len() as u64) as usize]
 }
 
+/// What a reconstruction cannot know: a scene's subtasks and its reset groups, as a TOML
+/// file of `[[tasks]]` and `[[reset_groups]]` written as in a scene file.
+#[derive(Clone, Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskList {
+    /// The subtasks.
+    #[serde(default)]
+    pub tasks: Vec<TaskSpec>,
+    /// The reset groups.
+    #[serde(default)]
+    pub reset_groups: Vec<ResetGroupSpec>,
+}
+
+impl TaskList {
+    /// Reads a task list (its names are checked when the scene loads).
+    pub fn load(path: &Path) -> Result<TaskList> {
+        let text = std::fs::read_to_string(path).map_err(|cause| TwinError::Io { path: path.into(), cause })?;
+        toml::from_str(&text).map_err(|e| TwinError::Parse { path: path.into(), message: e.to_string() })
+    }
+
+    /// Puts the subtasks and reset groups into `spec`.
+    pub fn apply(self, spec: &mut SceneSpec) {
+        spec.tasks = self.tasks;
+        spec.reset_groups = self.reset_groups;
+    }
+}
+
 /// The scene of a manifest whose meshes live in `mesh_dir` (paths are written absolute, so
-/// the scene file can be saved anywhere). No tasks or reset groups: those come from task
-/// compilation, which needs the organized target scene too.
+/// the scene file can be saved anywhere). No tasks or reset groups: a [`TaskList`] adds
+/// them.
 pub fn to_scene(manifest: &Manifest, mesh_dir: &Path) -> SceneSpec {
     let objects = manifest
         .objects
