@@ -74,6 +74,11 @@ pub enum Command {
         #[command(subcommand)]
         which: Real2Sim,
     },
+    /// Scene tools: `scene check` checks a lab's scene subtask by subtask.
+    Scene {
+        #[command(subcommand)]
+        which: cli::scene::SceneCmd,
+    },
     /// Kinematics of the shipped arm models.
     Kin {
         #[command(subcommand)]
@@ -122,6 +127,7 @@ fn main() -> ExitCode {
         Command::Bench { which: Bench::Collect(args) } => cli::bench::bench_collect(args),
         Command::Bench { which: Bench::Learn(args) } => cli::learn::bench_learn(args),
         Command::Kin { which: Kin::Fk(args) } => cli::kin::kin_fk(args),
+        Command::Scene { which } => cli::scene::scene(which),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

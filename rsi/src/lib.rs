@@ -11,6 +11,7 @@
 //! - `eval`: autonomous, policy-only evaluation with its reports and plots.
 //! - `rounds`: the rounds and their resumable stages; `report`: the paper's tables.
 //! - `sim_run`: `embodirsi sim`; `cameras`: observations and dataset frames from the twin.
+//! - `scene_check`: `embodirsi scene check`, a lab's scene checked subtask by subtask.
 //! - `bench`: the loop's own benchmarks (collection, learning).
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
@@ -26,4 +27,5 @@ pub mod monitored;
 pub mod recovery;
 pub mod report;
 pub mod rounds;
+pub mod scene_check;
 pub mod sim_run;

@@ -9,6 +9,7 @@ pub mod kin;
 pub mod learn;
 pub mod real2sim;
 pub mod rsi;
+pub mod scene;
 pub mod sim;
 
 use anyhow::{Result, bail};

@@ -13,7 +13,8 @@ pub enum Real2Sim {
     /// support groups, then Adaptive Intra-group Rectification (vertical and horizontal).
     Rectify(RectifyArgs),
     /// Rectifies a manifest and writes it as a twin scene (TOML, mesh objects), ready for
-    /// `embodirsi sim --scene` and `embodirsi render --scene`.
+    /// `embodirsi sim --scene` and `embodirsi render --scene`; with --tasks, a complete
+    /// scene (its subtasks and reset groups) for `collect` and `scene check`.
     Scene(ManifestSceneArgs),
 }
 
@@ -25,6 +26,11 @@ pub struct ManifestSceneArgs {
     /// Scene file to write (TOML).
     #[arg(long)]
     pub(crate) out: PathBuf,
+    /// The scene's subtasks and reset groups (TOML: `[[tasks]]` with id, instruction,
+    /// source, target, relation; `[[reset_groups]]` with name, members and x / y / yaw
+    /// ranges, as in a scene file), naming the manifest's objects.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) tasks: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -77,13 +83,17 @@ pub fn real2sim_scene(args: &ManifestSceneArgs) -> Result<bool> {
         bail!("{}: overlaps remain after rectification: {:?}", args.manifest.display(), report.overlaps_after);
     }
     let dir = args.manifest.parent().unwrap_or(std::path::Path::new("."));
-    let spec = sim_twin::real2sim::to_scene(&rectified, dir);
+    let mut spec = sim_twin::real2sim::to_scene(&rectified, dir);
+    if let Some(path) = &args.tasks {
+        sim_twin::real2sim::TaskList::load(path).context("--tasks")?.apply(&mut spec);
+    }
     let text = toml::to_string(&spec).context("encoding the scene")?;
     std::fs::write(&args.out, &text).with_context(|| format!("writing {}", args.out.display()))?;
     // Load it back the way `--scene` will: a scene we cannot load is not written silently.
     let scene = sim_twin::Scene::load(&args.out.display().to_string())?;
     emit(&serde_json::to_string(&serde_json::json!({
-        "scene": scene.spec.name, "objects": scene.spec.objects.len(), "out": args.out,
+        "scene": scene.spec.name, "objects": scene.spec.objects.len(), "tasks": scene.spec.tasks.len(),
+        "reset_groups": scene.spec.reset_groups.len(), "out": args.out,
         "overlaps_before": report.overlaps_before.len(), "overlaps_after": 0,
     }))?);
     Ok(true)

@@ -1,0 +1,70 @@
+//! `embodirsi scene check`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Subcommand;
+
+use super::emit;
+
+#[derive(Subcommand, Debug)]
+pub enum SceneCmd {
+    /// Checks a scene file a lab wrote, without reading code: it compiles, each subtask
+    /// makes demonstrations from a few of the scene's resets (through `collect`'s
+    /// validators: reach and grasp, the carried object's sweep, limits and clearance, the
+    /// twin's run and its success check), and each camera's view is written as a PNG.
+    /// Prints one row per subtask with why it fails, then one JSON line; exits non-zero
+    /// when a subtask makes none.
+    Check(SceneCheckArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SceneCheckArgs {
+    /// The scene: s1, s2, s3 or a scene TOML file.
+    #[arg(long)]
+    pub(crate) scene: String,
+    /// A station file of the lab's layout (default: the Cobot Magic layout of the Piper).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) station: Option<PathBuf>,
+    /// Attempts per subtask, each from its own reset.
+    #[arg(long, default_value_t = 3)]
+    pub(crate) attempts: usize,
+    /// Seed of the resets (attempt k gets the reset `collect --seed` gives attempt k).
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Folder for each camera's view of the scene (PNG).
+    #[arg(long)]
+    pub(crate) out: Option<PathBuf>,
+    /// Side of the rendered views, px.
+    #[arg(long, default_value_t = 224)]
+    pub(crate) image_size: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub(crate) threads: Option<usize>,
+}
+
+pub fn scene(which: &SceneCmd) -> Result<bool> {
+    let SceneCmd::Check(args) = which;
+    if !(1..=100).contains(&args.attempts) {
+        bail!("--attempts: {} is invalid, expected 1..=100", args.attempts);
+    }
+    if !(16..=1024).contains(&args.image_size) {
+        bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
+    }
+    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let station = match &args.station {
+        Some(file) => sim_twin::Station::load(file).context("--station")?,
+        None => sim_twin::Station::new(sim_twin::ArmKind::Piper)?,
+    };
+    let options = rsi::scene_check::CheckOptions {
+        attempts: args.attempts,
+        seed: args.seed,
+        image_size: args.image_size,
+        out: args.out.clone(),
+        threads: super::threads(args.threads)?,
+    };
+    let report = rsi::scene_check::check(scene, station, &options)?;
+    emit(report.table().trim_end());
+    emit(&serde_json::to_string(&report)?);
+    Ok(report.ok())
+}
