@@ -74,6 +74,11 @@ pub enum Command {
         #[command(subcommand)]
         which: Real2Sim,
     },
+    /// Evaluation report tools: `report merge-shards` joins a sharded evaluation.
+    Report {
+        #[command(subcommand)]
+        which: cli::report::ReportCmd,
+    },
     /// Scene tools: `scene check` checks a lab's scene subtask by subtask.
     Scene {
         #[command(subcommand)]
@@ -128,6 +133,7 @@ fn main() -> ExitCode {
         Command::Bench { which: Bench::Learn(args) } => cli::learn::bench_learn(args),
         Command::Kin { which: Kin::Fk(args) } => cli::kin::kin_fk(args),
         Command::Scene { which } => cli::scene::scene(which),
+        Command::Report { which } => cli::report::report(which),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

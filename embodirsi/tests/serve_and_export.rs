@@ -109,3 +109,54 @@ print(by_index[data["task_index"][-1]])
     let lines: Vec<&str> = text.lines().collect();
     assert!(lines[0].ends_with("Advantage: negative") && lines[1].ends_with("Advantage: positive"), "{text}");
 }
+
+/// `eval --num-shards 3` run as three shards (the index from the flag, and from a Slurm
+/// array's environment), joined by `report merge-shards`, writes the report.json that
+/// the one-process `eval` writes, byte for byte.
+#[test]
+fn a_sharded_eval_merges_into_the_one_process_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("ckpt");
+    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
+    let exe = env!("CARGO_BIN_EXE_embodirsi");
+    let eval = |out: &str, shard: &[&str], env: Option<&str>| {
+        let mut cmd = std::process::Command::new(exe);
+        cmd.args(["eval", "--scene", "s3", "--task", "S3-2,S3-1", "--episodes", "2", "--max-seconds", "0.4"])
+            .args(["--image-size", "32", "--policy"])
+            .arg(&ckpt)
+            .arg("--out")
+            .arg(dir.path().join(out))
+            .args(shard)
+            .env_remove("SLURM_ARRAY_TASK_ID")
+            .env_remove("JOB_COMPLETION_INDEX");
+        if let Some(index) = env {
+            cmd.env("SLURM_ARRAY_TASK_ID", index);
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    };
+    eval("whole", &[], None);
+    eval("shard0", &["--num-shards", "3", "--shard-index", "0"], None);
+    eval("shard1", &["--num-shards", "3"], Some("1"));
+    eval("shard2", &["--num-shards", "3", "--shard-index", "2"], None);
+    let merge = std::process::Command::new(exe)
+        .args(["report", "merge-shards", "--out"])
+        .arg(dir.path().join("merged"))
+        .args(["shard2", "shard0", "shard1"].map(|s| dir.path().join(s)))
+        .output()
+        .unwrap();
+    assert!(merge.status.success(), "{}", String::from_utf8_lossy(&merge.stderr));
+    let read = |d: &str| std::fs::read_to_string(dir.path().join(d).join("report.json")).unwrap();
+    assert_eq!(read("merged"), read("whole"));
+    assert!(dir.path().join("merged/resets.png").exists());
+    // Two shards of three are not the evaluation.
+    let short = std::process::Command::new(exe)
+        .args(["report", "merge-shards", "--out"])
+        .arg(dir.path().join("short"))
+        .args(["shard0", "shard1"].map(|s| dir.path().join(s)))
+        .output()
+        .unwrap();
+    assert!(!short.status.success() && String::from_utf8_lossy(&short.stderr).contains("shard 2 of 3 is missing"));
+}

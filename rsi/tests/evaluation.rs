@@ -27,6 +27,7 @@ fn evaluation_trials_do_not_depend_on_the_worker_count() {
             seed: 5,
             threads,
             rollout: RolloutOptions { max_seconds: 0.6, image_size: 32, ..Default::default() },
+            shard: None,
         };
         evaluate(&scene, &station, "tiny", &options, &make, &|_| {}).unwrap()
     };
@@ -48,4 +49,47 @@ fn evaluation_trials_do_not_depend_on_the_worker_count() {
         let [dx, dy, dyaw] = t.reset["pencil_case"];
         assert!(dx.abs() <= 0.03 && dy.abs() <= 0.02 && dyaw.abs() <= 0.15 && dx != 0.0, "{dx} {dy} {dyaw}");
     }
+}
+
+/// An evaluation sharded three ways, merged, is the one-process evaluation byte for byte:
+/// each shard runs every third trial with the trial's own number and seed.
+#[test]
+fn three_shards_merge_into_the_one_process_report() {
+    use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
+    use rsi::eval::{EvalOptions, Shard, evaluate};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.path().join("ckpt");
+    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
+    let scene = sim_twin::Scene::load("s3").unwrap();
+    let station = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap();
+    let make = || -> anyhow::Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&ckpt)?))) };
+    let run = |shard| {
+        let options = EvalOptions {
+            tasks: vec!["S3-2".into(), "S3-1".into()],
+            episodes: 4,
+            seed: 5,
+            threads: 2,
+            rollout: RolloutOptions { max_seconds: 0.4, image_size: 32, ..Default::default() },
+            shard,
+        };
+        evaluate(&scene, &station, "tiny", &options, &make, &|_| {}).unwrap()
+    };
+    let whole = run(None);
+    let shards: Vec<_> = (0..3).rev().map(|index| run(Some(Shard { index, count: 3 }))).collect();
+    assert_eq!(shards.iter().map(|s| s.trials.len()).collect::<Vec<_>>(), [2, 3, 3]);
+    let merged = record::evaluation::shards::merge(shards).unwrap();
+    assert_eq!(serde_json::to_string_pretty(&merged).unwrap(), serde_json::to_string_pretty(&whole).unwrap());
+    assert!(whole.shard.is_none() && whole.trials.len() == 8);
+    let none = EvalOptions {
+        tasks: vec!["S3-2".into()],
+        episodes: 1,
+        seed: 5,
+        threads: 1,
+        rollout: RolloutOptions::default(),
+        shard: Some(Shard { index: 3, count: 3 }),
+    };
+    let e = evaluate(&scene, &station, "tiny", &none, &make, &|_| {}).unwrap_err();
+    assert!(e.to_string().contains("shard 3 of 3"), "{e}");
 }

@@ -64,6 +64,15 @@ pub struct EvalArgs {
     /// twin instead of its own predicted ones. The report names the run as the oracle.
     #[arg(long)]
     pub(crate) oracle_objects: bool,
+    /// Run one shard of the evaluation: every --num-shards-th trial of the task-major
+    /// trial list, from this index (each trial keeps its number and reset seed). Default
+    /// with --num-shards: SLURM_ARRAY_TASK_ID, or a Kubernetes Indexed Job's
+    /// JOB_COMPLETION_INDEX. `embodirsi report merge-shards` joins the shards' reports.
+    #[arg(long, requires = "num_shards")]
+    pub(crate) shard_index: Option<u32>,
+    /// Shards the evaluation is split into.
+    #[arg(long)]
+    pub(crate) num_shards: Option<u32>,
     /// A file holding the API key for an openpi server (`Authorization: Api-Key`), only
     /// its owner may read it (default: the EMBODIRSI_API_KEY environment variable).
     #[arg(long, value_name = "FILE")]
@@ -109,6 +118,27 @@ fn oracle_factory(spec: &str) -> Result<(Box<MakePolicy<'static>>, bool)> {
     Ok((Box::new(f), true))
 }
 
+/// The shard to run: `--shard-index`, or the array index a cluster scheduler gives.
+fn shard(index: Option<u32>, count: Option<u32>) -> Result<Option<rsi::eval::Shard>> {
+    let Some(count) = count else { return Ok(None) };
+    let index = match index {
+        Some(i) => i,
+        None => {
+            let from_env = ["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"]
+                .into_iter()
+                .find_map(|k| std::env::var(k).ok().map(|v| (k, v)));
+            let Some((name, value)) = from_env else {
+                bail!("--num-shards without --shard-index: set it, or run as a Slurm array / Kubernetes Indexed Job")
+            };
+            value.trim().parse().with_context(|| format!("{name} = {value:?} is not a shard index"))?
+        }
+    };
+    if count == 0 || index >= count {
+        bail!("--shard-index {index} of --num-shards {count}: expected an index below the count");
+    }
+    Ok(Some(rsi::eval::Shard { index, count }))
+}
+
 pub fn eval(args: &EvalArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
     let station = sim_twin::Station::new(sim_twin::ArmKind::from_name(&args.arm).context("--arm")?)?;
@@ -131,6 +161,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     let threads = if parallel { super::threads(args.threads)? } else { 1 };
     let builtin = parallel;
     let options = EvalOptions {
+        shard: shard(args.shard_index, args.num_shards)?,
         tasks: args.task.clone(),
         episodes: args.episodes,
         seed: args.seed,
@@ -150,7 +181,12 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
         },
     };
     let n_tasks = if args.task.is_empty() { scene.spec.tasks.len() } else { args.task.len() };
-    let bar = batch::progress::bar((n_tasks as u32 * args.episodes) as u64, "evaluating", "episodes");
+    let jobs = n_tasks as u64 * u64::from(args.episodes);
+    let mine = match options.shard {
+        Some(s) => (0..jobs).filter(|j| j % u64::from(s.count) == u64::from(s.index)).count() as u64,
+        None => jobs,
+    };
+    let bar = batch::progress::bar(mine, "evaluating", "episodes");
     let successes = std::sync::atomic::AtomicU32::new(0);
     let on_trial = |t: &record::evaluation::Trial| {
         let s = successes.fetch_add(u32::from(t.success), std::sync::atomic::Ordering::Relaxed) + u32::from(t.success);

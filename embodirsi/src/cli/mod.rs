@@ -8,6 +8,7 @@ pub mod eval;
 pub mod kin;
 pub mod learn;
 pub mod real2sim;
+pub mod report;
 pub mod rsi;
 pub mod scene;
 pub mod sim;

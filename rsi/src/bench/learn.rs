@@ -284,6 +284,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             seed: bench.seed,
             threads: bench.threads,
             rollout,
+            shard: None,
         };
         let dir = ckpt.clone();
         let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&dir)?))) };

@@ -33,6 +33,18 @@ pub struct EvalOptions {
     pub threads: usize,
     /// How each episode runs.
     pub rollout: RolloutOptions,
+    /// Run only shard `index` of `count` (every `count`-th trial of the task-major trial
+    /// list, from `index`; [`record::evaluation::shards`]); none: every trial.
+    pub shard: Option<Shard>,
+}
+
+/// One shard of an evaluation: `index` of `count`, from 0.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    /// This shard, from 0.
+    pub index: u32,
+    /// Shards in all.
+    pub count: u32,
 }
 
 /// Runs the evaluation; `make_policy` gives each worker its policy (a loaded built-in
@@ -59,7 +71,25 @@ pub fn evaluate(
         }
         picked
     };
-    let jobs: Vec<(usize, u32)> = (0..tasks.len()).flat_map(|t| (0..options.episodes).map(move |k| (t, k))).collect();
+    let all: Vec<(usize, u32)> = (0..tasks.len()).flat_map(|t| (0..options.episodes).map(move |k| (t, k))).collect();
+    let shard = options.shard.map(|s| record::evaluation::shards::ShardInfo {
+        index: s.index,
+        count: s.count,
+        tasks: tasks.iter().map(|t| t.id.clone()).collect(),
+        episodes: options.episodes,
+    });
+    if let Some(s) = &shard
+        && (s.count == 0 || s.index >= s.count)
+    {
+        bail!("shard {} of {} does not exist: expected an index below the count", s.index, s.count);
+    }
+    // A shard's trials keep their numbers and seeds: they do not depend on the count.
+    let jobs: Vec<(usize, u32)> = all
+        .iter()
+        .enumerate()
+        .filter(|(j, _)| shard.as_ref().is_none_or(|s| s.owns(*j)))
+        .map(|(_, job)| *job)
+        .collect();
     let trials = batch::pool::map_in_order(jobs.len(), options.threads, "evaluation", make_policy, |policy, i| {
         let (t, k) = jobs[i];
         let task = &tasks[t];
@@ -89,7 +119,7 @@ pub fn evaluate(
         Ok(trial)
     })?;
     // Job order, whatever thread ran what: the report is thread-count independent.
-    Ok(summarize(policy_name, &setting(&options.rollout), trials))
+    Ok(EvaluationReport { shard, ..summarize(policy_name, &setting(&options.rollout), trials) })
 }
 
 /// Writes the report's human views into `dir`: `report.md` (the table and how the

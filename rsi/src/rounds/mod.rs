@@ -406,6 +406,7 @@ impl Round<'_> {
                 seed: options.seed,
                 threads: options.threads,
                 rollout,
+                shard: None,
             };
             let c = ckpt.to_path_buf();
             let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&c)?))) };

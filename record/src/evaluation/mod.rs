@@ -6,6 +6,8 @@
 //! scene-balanced mean over scenes (without an overall SD, as the paper keeps it).
 //! Figures keep full precision; [`round_half_up`] to one decimal is for display only.
 
+pub mod shards;
+
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
@@ -129,6 +131,9 @@ pub struct EvaluationReport {
     /// Trials in all.
     #[serde(default)]
     pub pooled_trials: u32,
+    /// The slice of a sharded evaluation this report holds (none: the whole of it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<shards::ShardInfo>,
 }
 
 /// The 95 % Wilson interval of `successes` in `n` trials, as fractions (eq. si-eq:wilson).
@@ -233,6 +238,7 @@ pub fn summarize(policy: &str, setting: &str, trials: Vec<Trial>) -> EvaluationR
         scene_balanced_percent,
         pooled_successes,
         pooled_trials,
+        shard: None,
     }
 }
 
