@@ -12,6 +12,7 @@
 //! - `rounds`: the rounds and their resumable stages; `report`: the paper's tables.
 //! - `sim_run`: `embodirsi sim`; `cameras`: observations and dataset frames from the twin.
 //! - `scene_check`: `embodirsi scene check`, a lab's scene checked subtask by subtask.
+//! - `shard`: one shard of an evaluation or a collection, for many machines.
 //! - `bench`: the loop's own benchmarks (collection, learning).
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
@@ -28,4 +29,5 @@ pub mod recovery;
 pub mod report;
 pub mod rounds;
 pub mod scene_check;
+pub mod shard;
 pub mod sim_run;

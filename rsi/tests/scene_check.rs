@@ -82,6 +82,7 @@ fn a_scene_from_a_manifest_and_a_task_list_is_checked_and_collected() {
         round: 0,
         repair: true,
         perturb_rad: 0.0,
+        shard: None,
     };
     // The scene with D-2 alone: the collection compiles every subtask it is given.
     let mut doable = scene;

@@ -102,6 +102,7 @@ fn collect_makes_accepted_demonstrations_on_the_station() {
         round: 0,
         repair: true,
         perturb_rad: 0.0,
+        shard: None,
     };
     let report = rsi::collect::run::collect(Scene::load("s1").unwrap(), &options, &AtomicBool::new(false)).unwrap();
     assert_eq!(report.episodes, 2, "{:?}", report.tasks);

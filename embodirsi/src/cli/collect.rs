@@ -44,6 +44,15 @@ pub struct CollectArgs {
     /// Cobot Magic layout of --arm.
     #[arg(long, value_name = "FILE", conflicts_with = "arm")]
     pub(crate) station: Option<PathBuf>,
+    /// Collect one shard: this shard's contiguous block of the subtasks (each subtask's
+    /// attempts and seeds are its own, so the shards' datasets merged in shard order with
+    /// `dataset merge` are the one-machine dataset). Default with --num-shards:
+    /// SLURM_ARRAY_TASK_ID, or a Kubernetes Indexed Job's JOB_COMPLETION_INDEX.
+    #[arg(long, requires = "num_shards")]
+    pub(crate) shard_index: Option<u32>,
+    /// Shards the collection is split into (at most one per subtask).
+    #[arg(long)]
+    pub(crate) num_shards: Option<u32>,
     /// Reject an attempt whose stored program fails on its reset instead of repairing it
     /// (a fresh grasp, or the other arm), so that every demonstration keeps one arm and
     /// grasp per subtask. Fewer resets are then covered (on S3-1, the far end of the
@@ -100,6 +109,7 @@ pub fn collect(args: &CollectArgs) -> Result<bool> {
         repair: !args.no_repair,
         perturb_rad: args.perturb_rad,
         station,
+        shard: super::shard(args.shard_index, args.num_shards)?,
     };
     let r = rsi::collect::run::collect(scene, &options, &stop)?;
     let mut table =

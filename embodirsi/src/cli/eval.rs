@@ -118,27 +118,6 @@ fn oracle_factory(spec: &str) -> Result<(Box<MakePolicy<'static>>, bool)> {
     Ok((Box::new(f), true))
 }
 
-/// The shard to run: `--shard-index`, or the array index a cluster scheduler gives.
-fn shard(index: Option<u32>, count: Option<u32>) -> Result<Option<rsi::eval::Shard>> {
-    let Some(count) = count else { return Ok(None) };
-    let index = match index {
-        Some(i) => i,
-        None => {
-            let from_env = ["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"]
-                .into_iter()
-                .find_map(|k| std::env::var(k).ok().map(|v| (k, v)));
-            let Some((name, value)) = from_env else {
-                bail!("--num-shards without --shard-index: set it, or run as a Slurm array / Kubernetes Indexed Job")
-            };
-            value.trim().parse().with_context(|| format!("{name} = {value:?} is not a shard index"))?
-        }
-    };
-    if count == 0 || index >= count {
-        bail!("--shard-index {index} of --num-shards {count}: expected an index below the count");
-    }
-    Ok(Some(rsi::eval::Shard { index, count }))
-}
-
 pub fn eval(args: &EvalArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
     let station = sim_twin::Station::new(sim_twin::ArmKind::from_name(&args.arm).context("--arm")?)?;
@@ -161,7 +140,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     let threads = if parallel { super::threads(args.threads)? } else { 1 };
     let builtin = parallel;
     let options = EvalOptions {
-        shard: shard(args.shard_index, args.num_shards)?,
+        shard: super::shard(args.shard_index, args.num_shards)?,
         tasks: args.task.clone(),
         episodes: args.episodes,
         seed: args.seed,

@@ -53,3 +53,25 @@ pub(crate) fn parse_ensemble(s: &str) -> Result<EnsembleFlag, String> {
         _ => Err(format!("{s:?} is invalid, expected `off` or a decay per step >= 0 (ACT: 0.01)")),
     }
 }
+
+/// The shard to run: `--shard-index`, or the array index a cluster scheduler gives.
+pub(crate) fn shard(index: Option<u32>, count: Option<u32>) -> Result<Option<::rsi::shard::Shard>> {
+    use anyhow::Context;
+    let Some(count) = count else { return Ok(None) };
+    let index = match index {
+        Some(i) => i,
+        None => {
+            let from_env = ["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"]
+                .into_iter()
+                .find_map(|k| std::env::var(k).ok().map(|v| (k, v)));
+            let Some((name, value)) = from_env else {
+                bail!("--num-shards without --shard-index: set it, or run as a Slurm array / Kubernetes Indexed Job")
+            };
+            value.trim().parse().with_context(|| format!("{name} = {value:?} is not a shard index"))?
+        }
+    };
+    if count == 0 || index >= count {
+        bail!("--shard-index {index} of --num-shards {count}: expected an index below the count");
+    }
+    Ok(Some(::rsi::shard::Shard { index, count }))
+}

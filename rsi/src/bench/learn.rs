@@ -226,6 +226,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             repair: true,
             station: None,
             perturb_rad: bench.perturb_rad,
+            shard: None,
         };
         crate::collect::run::collect(scene.clone(), &options, &stop)?;
         t0.elapsed().as_secs_f64()

@@ -56,6 +56,10 @@ pub struct CollectOptions {
     /// Spread of the DART detour on each arm joint during the reach, rad (0: none;
     /// [`motion::perturb`]). The recorded actions stay the program's clean targets.
     pub perturb_rad: f64,
+    /// Collect only this shard's contiguous block of the subtasks (each subtask's
+    /// attempts and seeds are its own, so the shards' datasets, merged in shard order,
+    /// are the one-machine dataset); none: every subtask.
+    pub shard: Option<crate::shard::Shard>,
 }
 
 /// Per-subtask result.
@@ -137,10 +141,23 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
     let generator = DemoGenerator::for_task(scene, station, settings, options.task.as_deref())?;
     let generator = if options.repair { generator } else { generator.without_repair() };
     let generator = generator.with_perturbation(motion::perturb::ReachPerturbation { sigma_rad: options.perturb_rad });
-    let indices: Vec<usize> = match &options.task {
+    let mut indices: Vec<usize> = match &options.task {
         Some(id) => vec![generator.task_index(id)?],
         None => (0..generator.tasks().len()).collect(),
     };
+    if let Some(s) = options.shard {
+        let block = s.block(indices.len());
+        if block.is_empty() {
+            bail!(
+                "shard {} of {} has no subtask: there are {} to collect, so use at most {} shards",
+                s.index,
+                s.count,
+                indices.len(),
+                indices.len()
+            );
+        }
+        indices = indices[block].to_vec();
+    }
     let cameras = Camera::default_rig(options.image_size, options.image_size);
     let probe = generator.twin(0, &BTreeMap::new())?;
     let spec = crate::cameras::dataset_spec(&cameras, options.video, probe.scene());

@@ -38,14 +38,7 @@ pub struct EvalOptions {
     pub shard: Option<Shard>,
 }
 
-/// One shard of an evaluation: `index` of `count`, from 0.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Shard {
-    /// This shard, from 0.
-    pub index: u32,
-    /// Shards in all.
-    pub count: u32,
-}
+pub use crate::shard::Shard;
 
 /// Runs the evaluation; `make_policy` gives each worker its policy (a loaded built-in
 /// checkpoint, or a connection to a policy process). `on_trial` sees each trial as it

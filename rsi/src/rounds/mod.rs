@@ -291,6 +291,7 @@ impl Round<'_> {
                 round: k as u32,
                 repair: true,
                 perturb_rad: 0.0,
+                shard: None,
                 station: None,
             };
             let stop = std::sync::atomic::AtomicBool::new(false);
