@@ -5,6 +5,15 @@
 use learner::train::train;
 use testkit::tiny::{tiny_dataset, train_options};
 
+/// A checkpoint trained one epoch on the tiny dataset, in `dir/ckpt`.
+fn tiny_checkpoint(dir: &std::path::Path) -> std::path::PathBuf {
+    let data = dir.join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.join("ckpt");
+    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
+    ckpt
+}
+
 /// `embodirsi serve-policy` answers over the openpi websocket protocol, and `embodirsi
 /// eval` drives the twin with it (and with the checkpoint loaded in process) and
 /// writes the report.
@@ -12,10 +21,7 @@ use testkit::tiny::{tiny_dataset, train_options};
 fn the_checkpoint_serves_and_evaluates_in_the_twin() {
     use std::io::BufRead;
     let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    tiny_dataset(&data);
-    let ckpt = dir.path().join("ckpt");
-    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
+    let ckpt = tiny_checkpoint(dir.path());
     let exe = env!("CARGO_BIN_EXE_embodirsi");
     let mut server = std::process::Command::new(exe)
         .args(["serve-policy", "--transport", "websocket", "--addr", "127.0.0.1:0", "--ckpt"])
@@ -116,10 +122,7 @@ print(by_index[data["task_index"][-1]])
 #[test]
 fn a_sharded_eval_merges_into_the_one_process_report() {
     let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    tiny_dataset(&data);
-    let ckpt = dir.path().join("ckpt");
-    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
+    let ckpt = tiny_checkpoint(dir.path());
     let exe = env!("CARGO_BIN_EXE_embodirsi");
     let eval = |out: &str, shard: &[&str], env: Option<&str>| {
         let mut cmd = std::process::Command::new(exe);

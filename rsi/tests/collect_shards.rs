@@ -10,23 +10,7 @@ use rsi::collect::run::{CollectOptions, collect};
 use rsi::shard::Shard;
 
 fn options(out: &Path, shard: Option<Shard>) -> CollectOptions {
-    CollectOptions {
-        out: out.to_path_buf(),
-        arm: sim_twin::ArmKind::Piper,
-        station: None,
-        task: None,
-        episodes: 1,
-        seed: 3,
-        attempt_factor: 3,
-        threads: 2,
-        image_size: 16,
-        video: false,
-        distribution: Default::default(),
-        round: 0,
-        repair: true,
-        perturb_rad: 0.0,
-        shard,
-    }
+    CollectOptions { seed: 3, threads: 2, image_size: 16, shard, ..CollectOptions::new(out.to_path_buf(), 1) }
 }
 
 #[test]

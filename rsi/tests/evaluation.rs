@@ -3,23 +3,33 @@
 
 use learner::model::BuiltinPolicy;
 use learner::train::train;
+use rsi::eval::rollout::ChunkSource;
 use testkit::tiny::{tiny_dataset, train_options};
+
+/// A checkpoint trained one epoch on the tiny dataset in `dir`, and S3 on the Piper.
+fn tiny_checkpoint(dir: &std::path::Path) -> (std::path::PathBuf, sim_twin::Scene, sim_twin::Station) {
+    let data = dir.join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.join("ckpt");
+    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
+    (ckpt, sim_twin::Scene::load("s3").unwrap(), sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap())
+}
+
+/// Each worker's policy: the checkpoint, in process.
+fn in_process(ckpt: &std::path::Path) -> impl Fn() -> anyhow::Result<Box<dyn ChunkSource>> + Sync + '_ {
+    move || Ok(Box::new(rsi::eval::rollout::InProcess(BuiltinPolicy::load(ckpt)?)))
+}
 
 /// Evaluation is deterministic and thread-count independent: the same seed gives the
 /// same trials (resets, outcomes, times) on one worker or two, and its resets are not
 /// the collection's; each trial says where the source object ended and what reset it drew.
 #[test]
 fn evaluation_trials_do_not_depend_on_the_worker_count() {
-    use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
+    use rsi::eval::rollout::RolloutOptions;
     use rsi::eval::{EvalOptions, eval_seed, evaluate};
     let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    tiny_dataset(&data);
-    let ckpt = dir.path().join("ckpt");
-    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
-    let scene = sim_twin::Scene::load("s3").unwrap();
-    let station = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap();
-    let make = || -> anyhow::Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&ckpt)?))) };
+    let (ckpt, scene, station) = tiny_checkpoint(dir.path());
+    let make = in_process(&ckpt);
     let run = |threads| {
         let options = EvalOptions {
             tasks: vec!["S3-2".into()],
@@ -55,16 +65,11 @@ fn evaluation_trials_do_not_depend_on_the_worker_count() {
 /// each shard runs every third trial with the trial's own number and seed.
 #[test]
 fn three_shards_merge_into_the_one_process_report() {
-    use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions};
+    use rsi::eval::rollout::RolloutOptions;
     use rsi::eval::{EvalOptions, Shard, evaluate};
     let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    tiny_dataset(&data);
-    let ckpt = dir.path().join("ckpt");
-    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
-    let scene = sim_twin::Scene::load("s3").unwrap();
-    let station = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap();
-    let make = || -> anyhow::Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&ckpt)?))) };
+    let (ckpt, scene, station) = tiny_checkpoint(dir.path());
+    let make = in_process(&ckpt);
     let run = |shard| {
         let options = EvalOptions {
             tasks: vec!["S3-2".into(), "S3-1".into()],

@@ -68,21 +68,10 @@ fn a_scene_from_a_manifest_and_a_task_list_is_checked_and_collected() {
     }
 
     let collect = rsi::collect::run::CollectOptions {
-        out: dir.path().join("demos"),
-        arm: station.kind,
-        station: None,
         task: Some("D-2".into()),
-        episodes: 1,
-        seed: 0,
-        attempt_factor: 3,
         threads: 2,
         image_size: 16,
-        video: false,
-        distribution: Default::default(),
-        round: 0,
-        repair: true,
-        perturb_rad: 0.0,
-        shard: None,
+        ..rsi::collect::run::CollectOptions::new(dir.path().join("demos"), 1)
     };
     // The scene with D-2 alone: the collection compiles every subtask it is given.
     let mut doable = scene;

@@ -88,21 +88,12 @@ fn collect_makes_accepted_demonstrations_on_the_station() {
     let dir = tempfile::tempdir().unwrap();
     let station = Station::from_toml_str(STATION, std::path::Path::new("station.toml")).unwrap();
     let options = rsi::collect::run::CollectOptions {
-        out: dir.path().join("demos"),
         arm: station.kind,
         station: Some(station),
         task: Some("S1-1".into()),
-        episodes: 2,
-        seed: 0,
-        attempt_factor: 3,
         threads: 2,
         image_size: 16,
-        video: false,
-        distribution: Default::default(),
-        round: 0,
-        repair: true,
-        perturb_rad: 0.0,
-        shard: None,
+        ..rsi::collect::run::CollectOptions::new(dir.path().join("demos"), 2)
     };
     let report = rsi::collect::run::collect(Scene::load("s1").unwrap(), &options, &AtomicBool::new(false)).unwrap();
     assert_eq!(report.episodes, 2, "{:?}", report.tasks);

@@ -62,6 +62,32 @@ pub struct CollectOptions {
     pub shard: Option<crate::shard::Shard>,
 }
 
+impl CollectOptions {
+    /// `episodes` demonstrations per subtask of every subtask into `out`, as `embodirsi
+    /// collect` does by default: the Piper's default station, seed 0, three attempts per
+    /// demonstration, every core, 224 px PNG images, the scene's own resets (p_0),
+    /// round 0, repairs on, no DART detour, every subtask.
+    pub fn new(out: PathBuf, episodes: usize) -> CollectOptions {
+        CollectOptions {
+            out,
+            arm: ArmKind::Piper,
+            station: None,
+            task: None,
+            episodes,
+            seed: 0,
+            attempt_factor: 3,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            image_size: 224,
+            video: false,
+            distribution: Default::default(),
+            round: 0,
+            repair: true,
+            perturb_rad: 0.0,
+            shard: None,
+        }
+    }
+}
+
 /// Per-subtask result.
 #[derive(Clone, Debug, Serialize)]
 pub struct CollectedTask {
