@@ -59,7 +59,8 @@ fn probe(d: &Path, config: &Path, record: Option<&Path>) -> (bool, String, serde
     }
     let out = cmd.output().unwrap();
     let table = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(out.stderr.is_empty() || out.status.code() == Some(1), "{}", String::from_utf8_lossy(&out.stderr));
+    // A station that is not ready is a verdict on stdout, not an error.
+    assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
     let json = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     (out.status.success(), table, json)
 }

@@ -2,13 +2,11 @@
 //! machines: `index` of `count`, from 0. What a shard owns never changes a job's own
 //! numbering or seeds, so the shards' results merge into the one-machine result.
 
-/// Shard `index` of `count`.
+/// Shard `index` of `count`; only [`Shard::new`] makes one, so it always exists.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Shard {
-    /// This shard, from 0.
-    pub index: u32,
-    /// Shards in all.
-    pub count: u32,
+    index: u32,
+    count: u32,
 }
 
 impl Shard {
@@ -18,6 +16,22 @@ impl Shard {
             return Err(format!("shard {index} of {count} does not exist: expected an index below the count"));
         }
         Ok(Shard { index, count })
+    }
+
+    /// This shard, from 0.
+    pub fn index(&self) -> u32 {
+        self.index
+    }
+
+    /// Shards in all.
+    pub fn count(&self) -> u32 {
+        self.count
+    }
+
+    /// Whether job `job` of a round-robin split is this shard's (an evaluation's trials;
+    /// the rule [`record::evaluation::shards`] merges by).
+    pub fn owns(&self, job: usize) -> bool {
+        record::evaluation::shards::owns(self.index, self.count, job)
     }
 
     /// This shard's contiguous block of `n` items (items `[start, end)`): the first

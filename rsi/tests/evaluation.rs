@@ -82,19 +82,12 @@ fn three_shards_merge_into_the_one_process_report() {
         evaluate(&scene, &station, "tiny", &options, &make, &|_| {}).unwrap()
     };
     let whole = run(None);
-    let shards: Vec<_> = (0..3).rev().map(|index| run(Some(Shard { index, count: 3 }))).collect();
+    let shards: Vec<_> = (0..3).rev().map(|index| run(Some(Shard::new(index, 3).unwrap()))).collect();
     assert_eq!(shards.iter().map(|s| s.trials.len()).collect::<Vec<_>>(), [2, 3, 3]);
     let merged = record::evaluation::shards::merge(shards).unwrap();
     assert_eq!(serde_json::to_string_pretty(&merged).unwrap(), serde_json::to_string_pretty(&whole).unwrap());
     assert!(whole.shard.is_none() && whole.trials.len() == 8);
-    let none = EvalOptions {
-        tasks: vec!["S3-2".into()],
-        episodes: 1,
-        seed: 5,
-        threads: 1,
-        rollout: RolloutOptions::default(),
-        shard: Some(Shard { index: 3, count: 3 }),
-    };
-    let e = evaluate(&scene, &station, "tiny", &none, &make, &|_| {}).unwrap_err();
+    // A shard that does not exist cannot be asked for.
+    let e = Shard::new(3, 3).unwrap_err();
     assert!(e.to_string().contains("shard 3 of 3"), "{e}");
 }

@@ -161,10 +161,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     };
     let n_tasks = if args.task.is_empty() { scene.spec.tasks.len() } else { args.task.len() };
     let jobs = n_tasks as u64 * u64::from(args.episodes);
-    let mine = match options.shard {
-        Some(s) => (0..jobs).filter(|j| j % u64::from(s.count) == u64::from(s.index)).count() as u64,
-        None => jobs,
-    };
+    let mine = (0..jobs as usize).filter(|j| options.shard.is_none_or(|s| s.owns(*j))).count() as u64;
     let bar = batch::progress::bar(mine, "evaluating", "episodes");
     let successes = std::sync::atomic::AtomicU32::new(0);
     let on_trial = |t: &record::evaluation::Trial| {

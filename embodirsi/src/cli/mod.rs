@@ -70,8 +70,7 @@ pub(crate) fn shard(index: Option<u32>, count: Option<u32>) -> Result<Option<::r
             value.trim().parse().with_context(|| format!("{name} = {value:?} is not a shard index"))?
         }
     };
-    if count == 0 || index >= count {
-        bail!("--shard-index {index} of --num-shards {count}: expected an index below the count");
-    }
-    Ok(Some(::rsi::shard::Shard { index, count }))
+    let shard =
+        ::rsi::shard::Shard::new(index, count).map_err(|e| anyhow::anyhow!("--shard-index, --num-shards: {e}"))?;
+    Ok(Some(shard))
 }

@@ -196,6 +196,11 @@ impl Capture {
         Some(out)
     }
 
+    /// The rate of each ID of `kind` over the window, Hz, from its stream `s`.
+    pub fn rate_hz(&self, kind: FrameKind, s: &Stream) -> f64 {
+        s.frames as f64 / kind.ids().count() as f64 / self.window_s().max(1e-9)
+    }
+
     /// Frames of `kind` heard at all (some IDs may be missing).
     pub fn heard(&self, kind: FrameKind) -> bool {
         kind.ids().any(|id| self.times.contains_key(&id))

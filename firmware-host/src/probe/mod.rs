@@ -287,8 +287,7 @@ fn feedback_row(c: &Capture, config: &RunConfig) -> (Readiness, String) {
             None if c.heard(kind) => problems.push(format!("{}: some frames missing", kind.name())),
             None => problems.push(format!("{}: none", kind.name())),
             Some(s) => {
-                let per_id = kind.ids().count() as f64;
-                parts.push(format!("{} {:.0} Hz", kind.name(), s.frames as f64 / per_id / c.window_s().max(1e-9)));
+                parts.push(format!("{} {:.0} Hz", kind.name(), c.rate_hz(kind, &s)));
                 if s.worst_gap_ms > budget_ms {
                     problems.push(format!(
                         "{}: a {:.0} ms gap, beyond the driver's {budget_ms:.0} ms",
@@ -374,7 +373,7 @@ fn leader_row(c: &Capture) -> (Readiness, String) {
             Readiness::NotReady,
             format!("leader frames with a {:.0} ms gap, beyond the takeover's {budget_ms:.0} ms", s.worst_gap_ms),
         ),
-        Some(s) => (Readiness::Ready, format!("leader {:.0} Hz", s.frames as f64 / 3.0 / c.window_s().max(1e-9))),
+        Some(s) => (Readiness::Ready, format!("leader {:.0} Hz", c.rate_hz(FrameKind::Leader, &s))),
     }
 }
 

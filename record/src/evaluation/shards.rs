@@ -21,10 +21,16 @@ pub struct ShardInfo {
     pub episodes: u32,
 }
 
+/// Whether job `job` (its place in the task-major trial list) is shard `index` of
+/// `count`'s: every `count`-th job, from `index`.
+pub fn owns(index: u32, count: u32, job: usize) -> bool {
+    count > 0 && job % count as usize == index as usize
+}
+
 impl ShardInfo {
-    /// Whether job `job` (its place in the task-major trial list) is this shard's.
+    /// Whether job `job` is this shard's ([`owns`]).
     pub fn owns(&self, job: usize) -> bool {
-        self.count > 0 && job % self.count as usize == self.index as usize
+        owns(self.index, self.count, job)
     }
 }
 

@@ -176,8 +176,8 @@ pub fn collect(scene: Scene, options: &CollectOptions, stop: &std::sync::atomic:
         if block.is_empty() {
             bail!(
                 "shard {} of {} has no subtask: there are {} to collect, so use at most {} shards",
-                s.index,
-                s.count,
+                s.index(),
+                s.count(),
                 indices.len(),
                 indices.len()
             );

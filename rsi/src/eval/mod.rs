@@ -65,24 +65,15 @@ pub fn evaluate(
         picked
     };
     let all: Vec<(usize, u32)> = (0..tasks.len()).flat_map(|t| (0..options.episodes).map(move |k| (t, k))).collect();
+    // A shard's trials keep their numbers and seeds: they do not depend on the count.
+    let jobs: Vec<(usize, u32)> =
+        all.iter().enumerate().filter(|(j, _)| options.shard.is_none_or(|s| s.owns(*j))).map(|(_, job)| *job).collect();
     let shard = options.shard.map(|s| record::evaluation::shards::ShardInfo {
-        index: s.index,
-        count: s.count,
+        index: s.index(),
+        count: s.count(),
         tasks: tasks.iter().map(|t| t.id.clone()).collect(),
         episodes: options.episodes,
     });
-    if let Some(s) = &shard
-        && (s.count == 0 || s.index >= s.count)
-    {
-        bail!("shard {} of {} does not exist: expected an index below the count", s.index, s.count);
-    }
-    // A shard's trials keep their numbers and seeds: they do not depend on the count.
-    let jobs: Vec<(usize, u32)> = all
-        .iter()
-        .enumerate()
-        .filter(|(j, _)| shard.as_ref().is_none_or(|s| s.owns(*j)))
-        .map(|(_, job)| *job)
-        .collect();
     let trials = batch::pool::map_in_order(jobs.len(), options.threads, "evaluation", make_policy, |policy, i| {
         let (t, k) = jobs[i];
         let task = &tasks[t];

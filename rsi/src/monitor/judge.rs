@@ -74,14 +74,19 @@ impl FrameWindow {
         }
         self.written += 1;
         self.looks.push_back((time_s, files));
-        while self.looks.len() > WINDOW_FRAMES {
+        self.keep(WINDOW_FRAMES);
+        Ok(())
+    }
+
+    /// Drops the oldest looks, and their files, beyond the newest `n`.
+    fn keep(&mut self, n: usize) {
+        while self.looks.len() > n {
             if let Some((_, old)) = self.looks.pop_front() {
                 for (_, path) in old {
                     let _ = std::fs::remove_file(path);
                 }
             }
         }
-        Ok(())
     }
 
     /// `images` (per camera, the files oldest first) and `image_times_s` of a request.
@@ -135,11 +140,7 @@ impl ExternalJudge {
 
     /// Forgets the window (a new episode starts).
     pub fn clear_window(&mut self) {
-        for (_, files) in self.window.looks.drain(..) {
-            for (_, path) in files {
-                let _ = std::fs::remove_file(path);
-            }
-        }
+        self.window.keep(0);
     }
 
     fn ask<T: for<'de> Deserialize<'de>>(&mut self, request: &serde_json::Value) -> Result<T> {
