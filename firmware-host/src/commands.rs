@@ -6,6 +6,11 @@ use std::sync::atomic::Ordering;
 use anyhow::{Context, Result, anyhow};
 use control::rt_setup::{self, RtConfig};
 use control::{ControlLoop, LoopChannels, Robot, WallClockPacer};
+use std::path::PathBuf;
+
+use firmware_host::campaign::Campaign;
+use firmware_host::campaign::plan::{Kind, LoadedPlan};
+use firmware_host::campaign::state::{CampaignState, SessionEntry};
 use firmware_host::can::CanBus;
 use firmware_host::can::emulated::{EmulatedBus, Side as BusSide};
 use firmware_host::can::socketcan_bus::SocketCanBus;
@@ -29,18 +34,86 @@ fn open_socketcan(name: &str) -> Result<SocketCanBus> {
 /// `firmware-host run --config F`.
 pub fn run(path: &Path) -> Result<bool> {
     let config = RunConfig::load(path)?;
+    run_config(&config, None)
+}
+
+/// A campaign to run in the session: its plan, its state (new or resumed), its folder.
+struct CampaignParts {
+    plan: LoadedPlan,
+    state: CampaignState,
+    out: PathBuf,
+}
+
+/// Opens the buses of `config` and runs it (with a campaign, if given).
+fn run_config(config: &RunConfig, campaign: Option<CampaignParts>) -> Result<bool> {
     match config.bus.transport {
         Transport::Socketcan => {
             let (l, r) = (open_socketcan(&config.bus.left)?, open_socketcan(&config.bus.right)?);
-            run_on(PiperStation::new(l, r, config.driver.clone(), DriverClock::Monotonic), &config)
+            run_on(PiperStation::new(l, r, config.driver.clone(), DriverClock::Monotonic), config, campaign)
         }
         Transport::Emulated => {
             let dir = &config.bus.emulated_dir;
             let l = EmulatedBus::open(dir, &config.bus.left, BusSide::Host)?;
             let r = EmulatedBus::open(dir, &config.bus.right, BusSide::Host)?;
-            run_on(PiperStation::new(l, r, config.driver.clone(), DriverClock::Monotonic), &config)
+            run_on(PiperStation::new(l, r, config.driver.clone(), DriverClock::Monotonic), config, campaign)
         }
     }
+}
+
+/// `firmware-host campaign --plan F --out DIR`: the plan's run config with the mode, the
+/// policy and the recording folders the campaign sets, checked before anything opens;
+/// a resumed campaign continues at its first trial without a score.
+pub fn campaign(plan_path: &Path, out: &Path) -> Result<bool> {
+    let plan = LoadedPlan::load(plan_path)?;
+    let config_path = plan.run_config_path();
+    let mut config = RunConfig::load(&config_path).context("the campaign's run_config")?;
+    config.control.mode = match plan.plan.kind {
+        Kind::Evaluation => control::RunMode::Evaluation,
+        Kind::Collection => control::RunMode::HilCollection,
+    };
+    if let Some(spec) = &plan.plan.policy {
+        config.policy.spec = Some(spec.clone());
+    }
+    let policy = match (&config.policy.spec, plan.plan.kind) {
+        (Some(spec), _) => spec.clone(),
+        (None, Kind::Evaluation) => {
+            return Err(anyhow!("an evaluation campaign needs a policy: `policy` in the plan or [policy] spec"));
+        }
+        (None, Kind::Collection) => "operator".into(),
+    };
+    let setting = match config.bus.transport {
+        Transport::Socketcan => "robot",
+        Transport::Emulated => "emulated robot (firmware-host emulate)",
+    };
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut state = CampaignState::resume_or_new(out, &plan, &policy, setting)?;
+    if state.next_pending().is_none() {
+        state.write(out)?;
+        eprintln!("campaign: complete ({} trials); nothing to run", state.scored());
+        eprintln!("{}", record::evaluation::table(&state.report()).trim_end());
+        return Ok(true);
+    }
+    // Each run of the command records into a folder of its own: nothing a stopped run
+    // committed is touched by the next.
+    let index = state.sessions.len() as u32;
+    let folder = format!("sessions/{index:03}");
+    let dir = out.join(&folder);
+    if dir.exists() {
+        return Err(anyhow!("{} exists but the campaign state does not list it: move it away", dir.display()));
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    if config.recording.dataset.is_some() || plan.plan.kind == Kind::Collection {
+        config.recording.dataset = Some(dir.join("dataset"));
+    }
+    if config.recording.mcap.is_some() {
+        config.recording.mcap = Some(dir.join("log.mcap"));
+    }
+    config.evaluation.report = None;
+    config.run.report = Some(dir.join("run.json"));
+    config.run.seconds = 0.0;
+    config.validate(&config_path)?;
+    state.sessions.push(SessionEntry { index, folder });
+    run_config(&config, Some(CampaignParts { plan, state, out: out.to_path_buf() }))
 }
 
 /// Everything of a run that can fail to open, opened before the drives are enabled: a
@@ -151,7 +224,11 @@ struct RunLog {
 
 /// `firmware-host run` on an opened station: the peripherals opened, then the drives
 /// enabled under a [`DriveGuard`], the session run, the arms braked to rest and disabled.
-fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result<bool> {
+fn run_on<B: CanBus>(
+    mut station: PiperStation<B>,
+    config: &RunConfig,
+    campaign: Option<CampaignParts>,
+) -> Result<bool> {
     let stop = stop_flag()?;
     let settings = config.control.validate().context("[loop]")?;
     let mut opened = open_peripherals(config, &settings)?;
@@ -206,6 +283,7 @@ fn run_on<B: CanBus>(mut station: PiperStation<B>, config: &RunConfig) -> Result
             )),
             _ => None,
         },
+        campaign: campaign.map(|c| Campaign::new(c.plan, c.state, c.out, stop.clone())),
     };
     let log = &mut opened.log;
     let report = session::run_threaded(

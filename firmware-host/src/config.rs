@@ -430,6 +430,14 @@ impl RunConfig {
     /// else (files the config names are opened as written).
     pub fn from_toml_str(text: &str, path: &Path) -> Result<RunConfig, ConfigError> {
         let c: RunConfig = parse(text, path)?;
+        c.validate(path)?;
+        Ok(c)
+    }
+
+    /// Checks a run config (one read from `path`, perhaps changed since: a campaign sets
+    /// its mode, policy and recording folders).
+    pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
+        let c = self;
         let invalid = |message: String| ConfigError::Invalid { path: path.into(), message };
         c.control.validate().map_err(|e| invalid(format!("[loop]: {e}")))?;
         c.motion.validate().map_err(invalid)?;
@@ -468,7 +476,7 @@ impl RunConfig {
             return Err(invalid(format!("rt.fifo_priority = {p}: expected 1..=99")));
         }
         c.check_numbers().map_err(invalid)?;
-        Ok(c)
+        Ok(())
     }
 
     /// Every number a run uses after the drives are enabled, checked before they are:

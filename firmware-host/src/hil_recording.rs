@@ -45,6 +45,8 @@ pub struct HilRecorder {
     session: String,
     source: DataSource,
     cameras: usize,
+    /// The scene, reset seed and reset of the episodes (a campaign's trial).
+    trial: Option<(String, u64, std::collections::BTreeMap<String, [f64; 3]>)>,
 }
 
 impl HilRecorder {
@@ -82,6 +84,7 @@ impl HilRecorder {
             session,
             source: DataSource::Hil,
             cameras: count,
+            trial: None,
         })
     }
 
@@ -89,6 +92,20 @@ impl HilRecorder {
     pub fn with_source(mut self, source: DataSource) -> HilRecorder {
         self.source = source;
         self
+    }
+
+    /// The episodes from the next one on are of `task` (its instruction), on `scene`
+    /// with the reset of `seed` (`reset`: per group, `[dx m, dy m, dyaw rad]`): a
+    /// campaign's trial. An episode already begun keeps the task it began with.
+    pub fn set_trial(
+        &mut self,
+        task: &str,
+        scene: &str,
+        seed: u64,
+        reset: std::collections::BTreeMap<String, [f64; 3]>,
+    ) {
+        self.task = task.to_string();
+        self.trial = Some((scene.to_string(), seed, reset));
     }
 
     /// Takes a frame every 20 ms of loop time, with the cameras' newest frames.
@@ -208,14 +225,14 @@ impl HilRecorder {
         });
         let meta = EpisodeMeta {
             task: self.task.clone(),
-            scene: "robot".into(),
+            scene: self.trial.as_ref().map_or_else(|| "robot".into(), |t| t.0.clone()),
             config_id: String::new(),
-            seed: 0,
+            seed: self.trial.as_ref().map_or(0, |t| t.1),
             round: 0,
             data_source: self.source,
             success,
             episode_id: format!("{}-{}-{}", self.session, self.committed, start.unwrap_or(0)),
-            reset: Default::default(),
+            reset: self.trial.as_ref().map(|t| t.2.clone()).unwrap_or_default(),
             events,
         };
         let Writing::Episode(episode) = std::mem::replace(&mut self.writing, Writing::Lost) else { return };

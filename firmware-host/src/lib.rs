@@ -10,12 +10,14 @@
 //!   injection.
 //! - [`hil_recording`]: HIL episodes (policy and operator segments, marks) as LeRobot datasets.
 //! - [`operator`]: keyboard and foot-pedal input, and the trials of an evaluation run.
+//! - [`campaign`]: a scene's subtasks x trials (or a HIL quota) as one resumable plan.
 //! - [`session`]: the loop driving the station from a waypoint script, with its report.
 //! - [`probe`]: the bring-up check that never enables or moves a drive.
 //! - [`lcm`]: LCM message types wire-compatible with lcm-gen.
 //! - [`config`]: the TOML files of `firmware-host run` and `firmware-host emulate`.
 #![warn(missing_docs)]
 
+pub mod campaign;
 pub mod can;
 pub mod config;
 pub mod driver;

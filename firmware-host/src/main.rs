@@ -29,6 +29,12 @@ enum Command {
         #[arg(long)]
         config: PathBuf,
     },
+    /// Run a campaign: a scene's subtasks x trials (an evaluation) or HIL episodes to a
+    /// quota per task, trial by trial in one run of the station: each trial announced
+    /// (task, instruction, where each object goes) on stderr and LCM, the policy's prompt
+    /// set from its task, its mark recorded, the state and the report written after
+    /// every trial. Rerun the same command to resume at the first unfinished trial.
+    Campaign(CampaignArgs),
     /// Bring-up check that never enables or moves a drive: opens both buses of a run
     /// config, listens, asks each arm its firmware version, and prints a readiness table
     /// (interface, feedback rates, firmware, joints within limits, status bits, leader
@@ -70,6 +76,19 @@ struct BenchArgs {
     what: Option<BenchKind>,
     #[command(flatten)]
     can: CanBenchArgs,
+}
+
+#[derive(clap::Args, Debug)]
+struct CampaignArgs {
+    /// The campaign file (TOML: kind, run_config, scene, subtasks, trials, order, seed,
+    /// policy; see `docs/robot.md`).
+    #[arg(long, value_name = "FILE")]
+    plan: PathBuf,
+    /// The campaign folder: `campaign.json` (the state), `report.json` / `report.md`, and
+    /// one `sessions/NNN` folder per run (dataset, MCAP log, run report). An existing one
+    /// of the same plan is resumed.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -146,6 +165,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Run { config } => commands::run(config),
+        Command::Campaign(args) => commands::campaign(&args.plan, &args.out),
         Command::Probe(args) => {
             commands::probe(&args.config, args.seconds, args.record.as_deref(), args.report.as_deref())
         }

@@ -350,7 +350,16 @@ impl EvaluationLog {
         true
     }
 
-    /// Trials voided by re-record.
+    /// Voids the running trial (a fault stopped the arms during it); false if none runs.
+    pub fn abort(&mut self) -> bool {
+        if self.running_since_ns.take().is_none() {
+            return false;
+        }
+        self.voided += 1;
+        true
+    }
+
+    /// Trials voided by re-record (or a fault).
     pub fn voided(&self) -> u32 {
         self.voided
     }

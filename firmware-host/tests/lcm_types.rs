@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use firmware_host::lcm::auth::OperatorKey;
-use firmware_host::lcm::types::{JointCommandMsg, LcmError, OperatorEventMsg, RobotStateMsg, Signature};
+use firmware_host::lcm::types::{
+    CampaignTrialMsg, JointCommandMsg, LcmError, OperatorEventMsg, RobotStateMsg, Signature,
+};
 
 mod common;
 use common::lcm_venv;
@@ -17,7 +19,7 @@ fn lcm_gen_classes_decode_our_messages_and_we_decode_theirs() {
     let dir = std::env::temp_dir().join(format!("fh-lcm-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let types: Vec<PathBuf> = ["robot_state_t", "joint_command_t", "operator_event_t"]
+    let types: Vec<PathBuf> = ["robot_state_t", "joint_command_t", "operator_event_t", "campaign_trial_t"]
         .iter()
         .map(|t| Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("lcm/{t}.lcm")))
         .collect();
@@ -52,6 +54,23 @@ fn lcm_gen_classes_decode_our_messages_and_we_decode_theirs() {
     };
     event.signature.mac = key.sign("EMBODIRSI_OPERATOR", &event.encode_unsigned());
     std::fs::write(dir.join("operator_event.bin"), event.encode()).unwrap();
+    let trial = CampaignTrialMsg {
+        utime: 5,
+        session: 99_887_766,
+        campaign: "0a1b2c3d4e5f6071".into(),
+        trial: 4,
+        trials: 6,
+        attempt: 2,
+        scene: "s1_office".into(),
+        task: "S1-2".into(),
+        instruction: "Put the pen in the holder.".into(),
+        task_trial: 1,
+        reset_seed: -3,
+        placement: "pen at x +0.100 m".into(),
+        running: true,
+        done: false,
+    };
+    std::fs::write(dir.join("campaign_trial.bin"), trial.encode()).unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/lcm_check.py");
     let out = Command::new(venv.join("bin/python")).arg(script).arg(&gen_out).arg(&dir).output().unwrap();
     assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -67,6 +86,7 @@ fn lcm_gen_classes_decode_our_messages_and_we_decode_theirs() {
     // Our own round trips, and a message of another type is refused by its fingerprint.
     assert_eq!(RobotStateMsg::decode(&state.encode()).unwrap(), state);
     assert_eq!(OperatorEventMsg::decode(&event.encode()).unwrap(), event);
+    assert_eq!(CampaignTrialMsg::decode(&trial.encode()).unwrap(), trial);
     assert!(matches!(RobotStateMsg::decode(&theirs), Err(LcmError::Fingerprint { .. })));
     assert!(matches!(RobotStateMsg::decode(&state.encode()[..40]), Err(LcmError::Short(_))));
 }

@@ -1,4 +1,4 @@
-//! `embodirsi report merge-shards`.
+//! `embodirsi report merge | merge-shards`.
 
 use std::path::PathBuf;
 
@@ -14,6 +14,30 @@ pub enum ReportCmd {
     /// shards of different evaluations, a missing shard, one given twice or cut short.
     /// Writes report.json, report.md and resets.png into --out.
     MergeShards(MergeShardsArgs),
+    /// Pools whole evaluations (campaigns on the robot over days or robots, `eval` runs)
+    /// into one table: every trial of every report, in the order given, each task's
+    /// trials numbered again; refuses reports of different policies, settings or scenes
+    /// unless --allow-mixed, a shard's report, and a report given twice. Writes
+    /// report.json, report.md and resets.png into --out.
+    Merge(MergeArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct MergeArgs {
+    /// The reports' report.json files (or the folders holding them: a campaign's
+    /// folder, an `eval --out`).
+    #[arg(required = true)]
+    pub(crate) reports: Vec<PathBuf>,
+    /// Folder for the pooled report.
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Pool reports of different policies, settings or scenes (the report names each).
+    #[arg(long)]
+    pub(crate) allow_mixed: bool,
+    /// The scene (s1, s2, s3 or a scene TOML file), for the resets plot (default: the
+    /// scene the trials name, if it is a shipped one; without one, no plot).
+    #[arg(long)]
+    pub(crate) scene: Option<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -34,9 +58,16 @@ pub struct MergeShardsArgs {
 const MAX_REPORT_BYTES: u64 = 256 << 20;
 
 pub fn report(which: &ReportCmd) -> Result<bool> {
-    let ReportCmd::MergeShards(args) = which;
-    let mut reports = Vec::with_capacity(args.reports.len());
-    for path in &args.reports {
+    match which {
+        ReportCmd::MergeShards(args) => merge_shards(args),
+        ReportCmd::Merge(args) => merge(args),
+    }
+}
+
+/// Reads every report of `paths` (files, or folders holding a report.json).
+fn read_reports(paths: &[PathBuf]) -> Result<Vec<record::evaluation::EvaluationReport>> {
+    let mut reports = Vec::with_capacity(paths.len());
+    for path in paths {
         let file = if path.is_dir() { path.join("report.json") } else { path.clone() };
         let size = std::fs::metadata(&file).with_context(|| format!("{}", file.display()))?.len();
         if size > MAX_REPORT_BYTES {
@@ -47,7 +78,26 @@ pub fn report(which: &ReportCmd) -> Result<bool> {
             serde_json::from_str(&text).with_context(|| format!("{}: not an evaluation report", file.display()))?;
         reports.push(r);
     }
-    let merged = record::evaluation::shards::merge(reports)?;
+    Ok(reports)
+}
+
+fn merge(args: &MergeArgs) -> Result<bool> {
+    let pooled = record::evaluation::pool::pool(read_reports(&args.reports)?, args.allow_mixed)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
+    std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&pooled)?)?;
+    let named = args.scene.clone().or_else(|| pooled.trials.first().map(|t| t.scene.clone()));
+    match named.as_deref().map(|s| (s, sim_twin::Scene::load(s))) {
+        Some((_, Ok(scene))) => rsi::eval::write_views(&pooled, &scene, &args.out)?,
+        Some((name, Err(_))) if args.scene.is_some() => bail!("--scene {name:?}: not a scene"),
+        // Reports of the robot name no scene of the twin: the table without the plot.
+        _ => std::fs::write(args.out.join("report.md"), record::evaluation::markdown(&pooled))?,
+    }
+    emit(&record::evaluation::table(&pooled));
+    Ok(true)
+}
+
+fn merge_shards(args: &MergeShardsArgs) -> Result<bool> {
+    let merged = record::evaluation::shards::merge(read_reports(&args.reports)?)?;
     let scene_name = match &args.scene {
         Some(s) => s.clone(),
         None => merged.trials.first().map(|t| t.scene.clone()).unwrap_or_default(),

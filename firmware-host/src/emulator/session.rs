@@ -9,6 +9,11 @@
 //! for the session that the robot process publishes in `robot_state_t`. It writes the
 //! `record::evaluation` report that `eval` writes, with each trial's seed, reset and the
 //! predicate's last reason.
+//!
+//! With `follow_campaign`, the trials are a campaign's (`firmware-host campaign`): each
+//! one's task and reset seed come from the robot process's `campaign_trial_t`
+//! announcement, as a person at the robot reads them, and each attempt it announces is
+//! set up, started and judged once (a redone trial is a new attempt).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -26,7 +31,7 @@ use sim_twin::scene::TaskSpec;
 
 use crate::lcm::auth::OperatorKey;
 use crate::lcm::station::LcmConfig;
-use crate::lcm::types::{OperatorEventMsg, RobotStateMsg, Signature};
+use crate::lcm::types::{CampaignTrialMsg, OperatorEventMsg, RobotStateMsg, Signature};
 use crate::lcm::udpm::{LcmPublisher, LcmSubscriber, UdpmUrl};
 
 /// `[session]` of the emulator config.
@@ -48,6 +53,9 @@ pub struct SessionSettings {
     pub policy: String,
     /// The sender name of the emulator's operator messages.
     pub sender: String,
+    /// Play the person at the robot for a campaign: each trial's task and reset from
+    /// the robot process's announcements (`task`, `trials` and `seed` are not used).
+    pub follow_campaign: bool,
 }
 
 impl Default for SessionSettings {
@@ -60,6 +68,7 @@ impl Default for SessionSettings {
             report: None,
             policy: "robot process".into(),
             sender: "emulator".into(),
+            follow_campaign: false,
         }
     }
 }
@@ -81,6 +90,8 @@ const CHECK_EVERY_NS: u64 = 200_000_000;
 const RESET_TO_NEXT_NS: u64 = 500_000_000;
 /// A "next" not answered by the policy taking the arms is sent again after this, ns.
 const RESEND_NEXT_NS: u64 = 1_000_000_000;
+/// A robot state older than this means the robot process is not there.
+const STATE_FRESH: Duration = Duration::from_millis(500);
 /// Tries of "next" before the session gives up.
 const NEXT_TRIES: u32 = 5;
 
@@ -106,6 +117,12 @@ enum Phase {
     Done,
 }
 
+/// What the session's listener heard.
+enum Heard {
+    State(Box<RobotStateMsg>),
+    Campaign(Box<CampaignTrialMsg>),
+}
+
 /// One emulated evaluation session. See the module docs.
 pub struct EmulatedSession {
     settings: SessionSettings,
@@ -115,13 +132,21 @@ pub struct EmulatedSession {
     key: OperatorKey,
     publisher: LcmPublisher,
     event_channel: String,
-    states: Receiver<RobotStateMsg>,
+    states: Receiver<Heard>,
     stop: Arc<AtomicBool>,
     listener: Option<JoinHandle<()>>,
     latest: Option<RobotStateMsg>,
+    /// When the latest state arrived: a robot process that is gone is not ready.
+    latest_heard: Option<std::time::Instant>,
     phase: Phase,
     sequence: i64,
     trials: Vec<Trial>,
+    /// The latest campaign announcement (`follow_campaign`).
+    announced: Option<CampaignTrialMsg>,
+    /// The campaign attempt set up last: session, slot, attempt.
+    attempt: Option<(i64, i32, i32)>,
+    /// The trial's number within its task and its reset seed.
+    running_trial: (u32, u64),
     /// Why the session ended before its last trial, if it did.
     pub aborted: Option<String>,
 }
@@ -130,7 +155,9 @@ impl EmulatedSession {
     /// A session on `twin`'s scene, talking on `lcm` (its `key_file` signs the messages).
     pub fn start(settings: SessionSettings, lcm: &LcmConfig, twin: &Twin) -> Result<EmulatedSession> {
         let scene = twin.scene();
-        let Some(task) = scene.spec.tasks.iter().find(|t| t.id.eq_ignore_ascii_case(&settings.task)) else {
+        let first = if settings.follow_campaign { scene.spec.tasks.first() } else { None };
+        let Some(task) = first.or_else(|| scene.spec.tasks.iter().find(|t| t.id.eq_ignore_ascii_case(&settings.task)))
+        else {
             let ids: Vec<_> = scene.spec.tasks.iter().map(|t| t.id.as_str()).collect();
             bail!("session.task = {:?}: scene {} has the tasks {}", settings.task, scene.spec.name, ids.join(", "));
         };
@@ -144,17 +171,22 @@ impl EmulatedSession {
         let mut subscriber = LcmSubscriber::new(&url, lcm.interface).with_context(|| format!("LCM on {}", lcm.url))?;
         let (tx, states) = std::sync::mpsc::sync_channel(64);
         let stop = Arc::new(AtomicBool::new(false));
-        let (flag, channel) = (stop.clone(), lcm.state_channel.clone());
+        let (flag, channel, campaign) = (stop.clone(), lcm.state_channel.clone(), lcm.campaign_channel.clone());
         let listener = std::thread::Builder::new()
             .name("session-lcm".into())
             .spawn(move || {
                 while !flag.load(Ordering::Relaxed) {
                     let Ok(Some((ch, data))) = subscriber.recv(Duration::from_millis(100)) else { continue };
-                    if ch == channel
-                        && let Ok(m) = RobotStateMsg::decode(&data)
-                    {
-                        // A full queue means the emulator is behind: the newest state wins later.
-                        let _ = tx.try_send(m);
+                    let heard = if ch == channel {
+                        RobotStateMsg::decode(&data).ok().map(|m| Heard::State(Box::new(m)))
+                    } else if ch == campaign {
+                        CampaignTrialMsg::decode(&data).ok().map(|m| Heard::Campaign(Box::new(m)))
+                    } else {
+                        None
+                    };
+                    // A full queue means the emulator is behind: the newest message wins later.
+                    if let Some(h) = heard {
+                        let _ = tx.try_send(h);
                     }
                 }
             })
@@ -171,9 +203,13 @@ impl EmulatedSession {
             stop,
             listener: Some(listener),
             latest: None,
+            latest_heard: None,
             phase: Phase::WaitReady(None),
             sequence: 0,
             trials: Vec::new(),
+            announced: None,
+            attempt: None,
+            running_trial: (0, 0),
             aborted: None,
         })
     }
@@ -229,11 +265,13 @@ impl EmulatedSession {
     }
 
     fn ready(&self) -> bool {
-        self.latest.as_ref().is_some_and(|s| {
-            s.source == SOURCE_HOLD
-                && s.velocity.iter().all(|v| v.abs() < REST_SPEED)
-                && self.start_pose.max_abs_diff(&JointVector(s.position)) <= AT_START_RAD
-        })
+        let fresh = self.latest_heard.is_some_and(|t| t.elapsed() < STATE_FRESH);
+        fresh
+            && self.latest.as_ref().is_some_and(|s| {
+                s.source == SOURCE_HOLD
+                    && s.velocity.iter().all(|v| v.abs() < REST_SPEED)
+                    && self.start_pose.max_abs_diff(&JointVector(s.position)) <= AT_START_RAD
+            })
     }
 
     /// After every emulator step (time `now_ns`): reads the robot's state, and resets,
@@ -241,7 +279,11 @@ impl EmulatedSession {
     pub fn on_step(&mut self, twin: &mut Twin, now_ns: u64) {
         loop {
             match self.states.try_recv() {
-                Ok(m) => self.latest = Some(m),
+                Ok(Heard::State(m)) => {
+                    self.latest = Some(*m);
+                    self.latest_heard = Some(std::time::Instant::now());
+                }
+                Ok(Heard::Campaign(m)) => self.announced = Some(*m),
                 Err(TryRecvError::Empty) => break,
                 Err(TryRecvError::Disconnected) => {
                     self.abort("the session's LCM listener stopped".into());
@@ -256,12 +298,21 @@ impl EmulatedSession {
                 (false, _) => self.phase = Phase::WaitReady(None),
                 (true, None) => self.phase = Phase::WaitReady(Some(now_ns)),
                 (true, Some(t)) if now_ns - t >= READY_FOR_NS => {
-                    let seed = sim_twin::reset_sampler::eval_seed(self.settings.seed, &self.task.id, u64::from(k));
+                    let next = if self.settings.follow_campaign {
+                        match self.campaign_trial(twin) {
+                            Some(next) => next,
+                            None => return,
+                        }
+                    } else {
+                        (k, sim_twin::reset_sampler::eval_seed(self.settings.seed, &self.task.id, u64::from(k)))
+                    };
+                    let (task_trial, seed) = next;
                     if let Err(e) = twin.reset_objects(seed) {
                         self.abort(format!("resetting the scene for trial {k}: {e}"));
                         return;
                     }
-                    eprintln!("session: trial {} of {}: scene reset (seed {seed})", k + 1, self.settings.trials);
+                    self.running_trial = (task_trial, seed);
+                    eprintln!("session: trial {}: scene reset (seed {seed})", k + 1);
                     self.phase = Phase::Settling(now_ns);
                 }
                 (true, Some(_)) => {}
@@ -276,6 +327,13 @@ impl EmulatedSession {
                 if self.latest.as_ref().is_some_and(|s| s.source == SOURCE_POLICY) {
                     self.phase = Phase::Running { since_ns: now_ns, next_check_ns: now_ns + CHECK_EVERY_NS };
                 } else if now_ns - sent_ns >= RESEND_NEXT_NS {
+                    if tries >= NEXT_TRIES && self.settings.follow_campaign {
+                        // The robot process may have gone (a campaign is resumed by a new
+                        // one): wait for it, and for its announcement, again.
+                        eprintln!("session: the robot process did not start the trial; waiting for it again");
+                        self.phase = Phase::WaitReady(None);
+                        return;
+                    }
                     if tries >= NEXT_TRIES {
                         self.abort(format!(
                             "the robot process did not start trial {k} after {tries} \"next\" messages \
@@ -298,11 +356,11 @@ impl EmulatedSession {
                     self.phase = Phase::Running { since_ns, next_check_ns: next_check_ns + CHECK_EVERY_NS };
                     return;
                 }
-                let seed = sim_twin::reset_sampler::eval_seed(self.settings.seed, &self.task.id, u64::from(k));
+                let (task_trial, seed) = self.running_trial;
                 self.trials.push(Trial {
                     scene: self.scene.clone(),
                     task: self.task.id.clone(),
-                    trial: k,
+                    trial: task_trial,
                     success: verdict.success,
                     duration_s: if verdict.success { elapsed_s } else { self.settings.max_seconds },
                     seed: Some(seed),
@@ -314,10 +372,41 @@ impl EmulatedSession {
                 let (kind, word) = if verdict.success { (KIND_SUCCESS, "success") } else { (KIND_FAILURE, "failure") };
                 eprintln!("session: trial {} {word} after {elapsed_s:.1} s {}", k + 1, verdict.reason);
                 self.send(kind, &verdict.reason);
-                self.phase =
-                    if self.trials.len() as u32 >= self.settings.trials { Phase::Done } else { Phase::WaitReady(None) };
+                let all = !self.settings.follow_campaign && self.trials.len() as u32 >= self.settings.trials;
+                self.phase = if all { Phase::Done } else { Phase::WaitReady(None) };
             }
         }
+    }
+
+    /// The announced campaign trial to set up next, once: its number within its task and
+    /// its reset seed (the task becomes the announced one). `None` while none is due.
+    fn campaign_trial(&mut self, twin: &Twin) -> Option<(u32, u64)> {
+        let session = self.latest.as_ref()?.session;
+        let m = self.announced.as_ref().filter(|m| m.session == session && !m.running)?;
+        if m.done {
+            eprintln!("session: the campaign is complete");
+            self.phase = Phase::Done;
+            return None;
+        }
+        let key = (m.session, m.trial, m.attempt);
+        if self.attempt == Some(key) {
+            return None;
+        }
+        if m.scene != self.scene {
+            let why = format!("the campaign is of scene {:?}, the twin holds {:?}", m.scene, self.scene);
+            self.abort(why);
+            return None;
+        }
+        let Some(task) = twin.scene().spec.tasks.iter().find(|t| t.id == m.task) else {
+            let why = format!("the campaign announced task {:?}, not one of scene {}", m.task, self.scene);
+            self.abort(why);
+            return None;
+        };
+        eprintln!("session: campaign trial {} of {} (attempt {}): {}", m.trial + 1, m.trials, m.attempt, m.task);
+        let next = (u32::try_from(m.task_trial).unwrap_or(0), m.reset_seed as u64);
+        self.task = task.clone();
+        self.attempt = Some(key);
+        Some(next)
     }
 
     fn abort(&mut self, why: String) {

@@ -6,6 +6,7 @@
 //!   bridge, a teleop tool); they drive the arms while the operator has taken over.
 //! - `EMBODIRSI_OPERATOR` (`operator_event_t`): takeover, release, e-stop, re-arm, next,
 //!   and the episode marks success / failure / re-record.
+//! - `EMBODIRSI_CAMPAIGN` (`campaign_trial_t`, out): a campaign's next trial and its reset.
 //!
 //! Operator messages are acted on only when [`super::auth::Gate`] accepts them (signed
 //! with the key of `key_file`, for this session, fresh, within the sender's rate);
@@ -46,6 +47,8 @@ pub struct LcmConfig {
     pub command_channel: String,
     /// Operator event channel.
     pub event_channel: String,
+    /// A campaign's next trial (`campaign_trial_t`), published by `firmware-host campaign`.
+    pub campaign_channel: String,
     /// The pre-shared key that operator messages are signed with (a file only its owner
     /// may read). Without one, operator messages are refused.
     pub key_file: Option<PathBuf>,
@@ -62,6 +65,7 @@ impl Default for LcmConfig {
             state_hz: 100.0,
             command_channel: "EMBODIRSI_COMMAND".into(),
             event_channel: "EMBODIRSI_OPERATOR".into(),
+            campaign_channel: "EMBODIRSI_CAMPAIGN".into(),
             key_file: None,
             interface: Ipv4Addr::LOCALHOST,
         }
@@ -92,6 +96,7 @@ pub struct LcmStation {
     /// Operator messages refused, by reason, and accepted.
     pub rejections: Arc<Rejections>,
     session: i64,
+    campaign_channel: String,
 }
 
 fn source_code(s: Source) -> i8 {
@@ -201,6 +206,7 @@ impl LcmStation {
             published: 0,
             rejections,
             session,
+            campaign_channel: cfg.campaign_channel.clone(),
         })
     }
 
@@ -226,6 +232,18 @@ impl LcmStation {
         if self.publisher.publish(&self.channel, &m.encode()).is_ok() {
             self.published += 1;
         }
+    }
+}
+
+impl LcmStation {
+    /// This run's session (the number operator messages are signed for).
+    pub fn session(&self) -> i64 {
+        self.session
+    }
+
+    /// Publishes a campaign's trial on the campaign channel; false if sending failed.
+    pub fn publish_campaign(&mut self, m: &super::types::CampaignTrialMsg) -> bool {
+        self.publisher.publish(&self.campaign_channel, &m.encode()).is_ok()
     }
 }
 

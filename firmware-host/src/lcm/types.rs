@@ -440,3 +440,99 @@ impl OperatorEventMsg {
         })
     }
 }
+
+/// `embodirsi.campaign_trial_t`: a campaign's next (or running) trial.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CampaignTrialMsg {
+    /// Time, us (`CLOCK_MONOTONIC` of the robot process).
+    pub utime: i64,
+    /// The run's session (`robot_state_t.session`).
+    pub session: i64,
+    /// The campaign's fingerprint.
+    pub campaign: String,
+    /// The slot in the campaign's order, from 0.
+    pub trial: i32,
+    /// Slots in all.
+    pub trials: i32,
+    /// Attempts at this slot so far, from 1.
+    pub attempt: i32,
+    /// Scene id.
+    pub scene: String,
+    /// Task id.
+    pub task: String,
+    /// The task's instruction (the policy's prompt).
+    pub instruction: String,
+    /// The trial's number within its task, from 0.
+    pub task_trial: i32,
+    /// The reset's seed (`embodirsi eval --seed`'s trial `task_trial` of `task`).
+    pub reset_seed: i64,
+    /// Where each object goes, for a person.
+    pub placement: String,
+    /// The trial has started.
+    pub running: bool,
+    /// No trial is left.
+    pub done: bool,
+}
+
+impl CampaignTrialMsg {
+    /// Members as in `campaign_trial_t.lcm`.
+    pub const MEMBERS: &'static [Member] = &[
+        Member { name: "utime", ty: Primitive::Int64, dims: &[] },
+        Member { name: "session", ty: Primitive::Int64, dims: &[] },
+        Member { name: "campaign", ty: Primitive::String, dims: &[] },
+        Member { name: "trial", ty: Primitive::Int32, dims: &[] },
+        Member { name: "trials", ty: Primitive::Int32, dims: &[] },
+        Member { name: "attempt", ty: Primitive::Int32, dims: &[] },
+        Member { name: "scene", ty: Primitive::String, dims: &[] },
+        Member { name: "task", ty: Primitive::String, dims: &[] },
+        Member { name: "instruction", ty: Primitive::String, dims: &[] },
+        Member { name: "task_trial", ty: Primitive::Int32, dims: &[] },
+        Member { name: "reset_seed", ty: Primitive::Int64, dims: &[] },
+        Member { name: "placement", ty: Primitive::String, dims: &[] },
+        Member { name: "running", ty: Primitive::Boolean, dims: &[] },
+        Member { name: "done", ty: Primitive::Boolean, dims: &[] },
+    ];
+
+    /// Encoded bytes.
+    pub fn encode(&self) -> Vec<u8> {
+        let texts = [&self.campaign, &self.scene, &self.task, &self.instruction, &self.placement];
+        let len = 8 + 8 + 4 * 4 + 8 + 2 + texts.iter().map(|s| 5 + s.len()).sum::<usize>();
+        let mut e = Encoder::new(fingerprint(Self::MEMBERS), len);
+        e.i64(self.utime);
+        e.i64(self.session);
+        e.string(&self.campaign);
+        e.i32(self.trial);
+        e.i32(self.trials);
+        e.i32(self.attempt);
+        e.string(&self.scene);
+        e.string(&self.task);
+        e.string(&self.instruction);
+        e.i32(self.task_trial);
+        e.i64(self.reset_seed);
+        e.string(&self.placement);
+        e.bool(self.running);
+        e.bool(self.done);
+        e.0
+    }
+
+    /// Decodes; the fingerprint must match.
+    pub fn decode(b: &[u8]) -> Result<CampaignTrialMsg, LcmError> {
+        let mut d = Decoder::new(b, fingerprint(Self::MEMBERS))?;
+        Ok(CampaignTrialMsg {
+            utime: d.i64()?,
+            session: d.i64()?,
+            campaign: d.string()?,
+            trial: d.i32()?,
+            trials: d.i32()?,
+            attempt: d.i32()?,
+            scene: d.string()?,
+            task: d.string()?,
+            instruction: d.string()?,
+            task_trial: d.i32()?,
+            reset_seed: d.i64()?,
+            placement: d.string()?,
+            running: d.bool()?,
+            done: d.bool()?,
+        })
+    }
+}

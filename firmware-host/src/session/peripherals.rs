@@ -93,6 +93,8 @@ pub struct Peripherals<'q> {
     pub cameras: Option<crate::vision::RobotCameras>,
     /// An evaluation's trial cycle through a start pose.
     pub trials: Option<super::trials::TrialCycle>,
+    /// A campaign: which trial is next, its prompt, its state on disk.
+    pub campaign: Option<crate::campaign::Campaign>,
 }
 
 /// Applies one operator command (from LCM or the keyboard) on the worker thread.
@@ -150,6 +152,11 @@ pub(super) fn apply_command(
                 EpisodeMark::ReRecord => "re-record",
             };
             let text = format!("{name} {detail}").trim().to_string();
+            let in_campaign = p.campaign.as_ref().is_some_and(|c| c.running());
+            if p.campaign.is_some() && !in_campaign {
+                report.operator_marks.push(format!("{text}: no campaign trial is running (send next first)"));
+                return;
+            }
             if let Some(rec) = p.recorder.as_mut() {
                 match mark {
                     EpisodeMark::Success => rec.end_episode(Some(Some(true)), &text),
@@ -169,6 +176,9 @@ pub(super) fn apply_command(
                     c.on_mark();
                 }
             }
+            if let Some(c) = p.campaign.as_mut() {
+                c.mark(mark, &detail, now_ns);
+            }
             report.operator_marks.push(text);
         }
     }
@@ -182,6 +192,34 @@ pub(super) fn start_trial(
     p: &mut Peripherals<'_>,
     report: &mut SessionReport,
 ) {
+    if let Some(c) = p.campaign.as_mut() {
+        if c.running() || p.evaluation.as_ref().is_some_and(|e| e.running()) {
+            report.operator_marks.push("next: a trial is already running".into());
+            return;
+        }
+        let Some((task, instruction)) = c.begin(now_ns) else {
+            report.operator_marks.push("next: the campaign is complete".into());
+            return;
+        };
+        // The prompt, the report's task and the episode's task come from the trial.
+        if let Some(policy) = p.policy.as_mut() {
+            policy.prompt = instruction.clone();
+        }
+        if let Some(e) = p.evaluation.as_mut() {
+            e.task = task;
+            e.scene = c.state().scene.clone();
+        }
+        if let Some(rec) = p.recorder.as_mut() {
+            let slot = c.current_slot();
+            rec.set_trial(
+                &instruction,
+                &c.state().scene,
+                slot.map_or(0, |s| s.seed),
+                slot.map(|s| s.reset.clone()).unwrap_or_default(),
+            );
+            rec.discard();
+        }
+    }
     if let Some(e) = p.evaluation.as_mut() {
         if !e.start(now_ns) {
             report.operator_marks.push("next: a trial is already running".into());
@@ -197,8 +235,29 @@ pub(super) fn start_trial(
     if let Some(policy) = p.policy.as_mut() {
         policy.requester.restart();
     }
-    let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    // A collection campaign without a policy is the operator's alone: the arms hold
+    // until they take over (a policy source with nothing to send would time out).
+    let operator_only =
+        p.campaign.as_ref().is_some_and(|c| c.kind() == crate::campaign::plan::Kind::Collection) && p.policy.is_none();
+    if !operator_only {
+        let _ = client.inputs.enqueue(ControlInput::StartPolicy);
+    }
     report.operator_marks.push("next".into());
+}
+
+/// A fault stopped the arms (`why`) at `now_ns`: a campaign trial running then is void
+/// (done again once the operator has re-armed); the arms go back to the start pose.
+pub(super) fn fault_stop(now_ns: u64, why: &str, p: &mut Peripherals<'_>) {
+    let Some(c) = p.campaign.as_mut() else { return };
+    if !c.interrupt(why, now_ns) {
+        return;
+    }
+    if let Some(e) = p.evaluation.as_mut() {
+        e.abort();
+    }
+    if let Some(t) = p.trials.as_mut() {
+        t.on_mark();
+    }
 }
 
 /// An out-of-process policy as the chunk source: observations (joint state, and the

@@ -3,7 +3,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use super::peripherals::{Peripherals, apply_command, start_trial};
+use super::peripherals::{Peripherals, apply_command, fault_stop, start_trial};
 use super::{AppliedCommand, MAX_LOGGED_COMMANDS, SessionParts, SessionReport, Tally, WaypointScript};
 use crate::operator::OperatorCommand;
 use control::{ClientPorts, ControlInput, JointVector, Pacer, Robot, Source, TickRecord};
@@ -86,6 +86,9 @@ impl SessionWorker<'_, '_, '_> {
         if let Some(rec) = p.recorder.as_mut() {
             rec.on_tick(r, p.cameras.as_mut());
         }
+        if let Some(c) = p.campaign.as_mut() {
+            c.on_record(r.time_ns, p.lcm.as_mut());
+        }
         if let Some(c) = p.trials.as_mut()
             && c.on_record(r, self.client)
         {
@@ -108,6 +111,10 @@ impl SessionWorker<'_, '_, '_> {
     fn on_event(&mut self, e: &control::TimedEvent) {
         if let Some(rec) = self.peripherals.recorder.as_mut() {
             rec.on_event(e);
+        }
+        if let control::Event::SourceChanged { to: Source::Stopped, stop_cause, .. } = e.event {
+            let why = stop_cause.map_or("stopped", super::stop_cause_name);
+            fault_stop(e.time_ns, &format!("{why} stop"), &mut self.peripherals);
         }
         self.tally.event(&mut self.report, e);
     }

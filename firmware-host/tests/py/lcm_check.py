@@ -5,7 +5,7 @@ import sys
 
 sys.path.insert(0, sys.argv[1])  # the lcm-gen output
 sys.path.insert(0, os.path.dirname(__file__))
-from embodirsi import joint_command_t, operator_event_t, robot_state_t  # noqa: E402
+from embodirsi import campaign_trial_t, joint_command_t, operator_event_t, robot_state_t  # noqa: E402
 from lcm_sign import sign  # noqa: E402
 
 ours = sys.argv[2]
@@ -16,6 +16,10 @@ assert abs(s.position[13] - 0.25) < 1e-12 and abs(s.command[0] + 1.5) < 1e-12, s
 e = operator_event_t.decode(open(f"{ours}/operator_event.bin", "rb").read())
 assert e.kind == 0 and e.detail == "pedal down", vars(e)
 assert (e.session, e.sequence, e.sender) == (99887766, 3, "pedal") and len(e.mac) == 32, vars(e)
+t = campaign_trial_t.decode(open(f"{ours}/campaign_trial.bin", "rb").read())
+assert (t.trial, t.trials, t.attempt, t.task_trial, t.reset_seed) == (4, 6, 2, 1, -3), vars(t)
+assert (t.scene, t.task, t.running, t.done) == ("s1_office", "S1-2", True, False), vars(t)
+assert t.instruction == "Put the pen in the holder." and t.placement.startswith("pen at"), vars(t)
 c = joint_command_t()
 c.utime = 99
 c.position = [0.1 * j for j in range(14)]

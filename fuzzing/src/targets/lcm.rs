@@ -4,7 +4,7 @@
 
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
 
-use firmware_host::lcm::types::{JointCommandMsg, OperatorEventMsg, RobotStateMsg};
+use firmware_host::lcm::types::{CampaignTrialMsg, JointCommandMsg, OperatorEventMsg, RobotStateMsg};
 use firmware_host::lcm::udpm::{MAX_PARTIALS, Reassembler};
 
 /// Datagrams framed as `[sender byte][length u16 BE][bytes]`, fed in order.
@@ -33,5 +33,8 @@ fn decode_all(payload: &[u8]) {
     }
     if let Ok(m) = OperatorEventMsg::decode(payload) {
         assert_eq!(OperatorEventMsg::decode(&m.encode()).map(|m| m.encode()).ok(), Some(m.encode()));
+    }
+    if let Ok(m) = CampaignTrialMsg::decode(payload) {
+        assert_eq!(CampaignTrialMsg::decode(&m.encode()).map(|m| m.encode()).ok(), Some(m.encode()));
     }
 }

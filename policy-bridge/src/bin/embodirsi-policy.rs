@@ -41,6 +41,10 @@ struct Args {
     /// Stop answering (hang) from this request on.
     #[arg(long)]
     hang_at: Option<u64>,
+    /// Append each request's policy step and prompt to this file (one line each, the
+    /// step, a tab, the prompt): what a client asked for, for tests.
+    #[arg(long, value_name = "FILE")]
+    log_prompts: Option<std::path::PathBuf>,
 }
 
 struct Faulty {
@@ -50,6 +54,7 @@ struct Faulty {
     die_at: Option<u64>,
     hang_at: Option<u64>,
     nan_at: Option<u64>,
+    prompts: Option<std::fs::File>,
 }
 
 /// Both arms swaying around a reachable Piper pose, grippers opening and closing.
@@ -74,6 +79,10 @@ fn sway(step: u64, horizon: usize) -> Vec<[f32; 14]> {
 impl Policy for Faulty {
     fn infer(&mut self, obs: &ObservationView<'_>) -> Result<Vec<[f32; 14]>, String> {
         self.count += 1;
+        if let Some(f) = self.prompts.as_mut() {
+            use std::io::Write;
+            writeln!(f, "{}\t{}", obs.step, obs.prompt).map_err(|e| format!("--log-prompts: {e}"))?;
+        }
         if self.die_at == Some(self.count) {
             std::process::abort();
         }
@@ -99,6 +108,16 @@ fn main() -> std::process::ExitCode {
         eprintln!("error: --policy must be echo or sway");
         return std::process::ExitCode::FAILURE;
     }
+    let prompts = match &args.log_prompts {
+        Some(path) => match std::fs::OpenOptions::new().create(true).append(true).open(path) {
+            Ok(f) => Some(f),
+            Err(e) => {
+                eprintln!("error: --log-prompts {}: {e}", path.display());
+                return std::process::ExitCode::FAILURE;
+            }
+        },
+        None => None,
+    };
     let mut policy = Faulty {
         inner: EchoPolicy { horizon: args.horizon },
         sway: args.policy == "sway",
@@ -106,6 +125,7 @@ fn main() -> std::process::ExitCode {
         die_at: args.die_at,
         hang_at: args.hang_at,
         nan_at: args.nan_at,
+        prompts,
     };
     let result = match (&args.shm, &args.ws) {
         (Some(name), _) => ShmServer::create(name).and_then(|mut s| {

@@ -6,6 +6,7 @@
 //! scene-balanced mean over scenes (without an overall SD, as the paper keeps it).
 //! Figures keep full precision; [`round_half_up`] to one decimal is for display only.
 
+pub mod pool;
 pub mod shards;
 
 use std::collections::BTreeMap;
