@@ -88,7 +88,7 @@ pub fn campaign(plan_path: &Path, out: &Path) -> Result<bool> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut state = CampaignState::resume_or_new(out, &plan, &policy, setting)?;
     if state.next_pending().is_none() {
-        state.write(out)?;
+        state.write(out, &plan.scene)?;
         eprintln!("campaign: complete ({} trials); nothing to run", state.scored());
         eprintln!("{}", record::evaluation::table(&state.report()).trim_end());
         return Ok(true);

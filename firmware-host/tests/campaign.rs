@@ -244,6 +244,7 @@ fn a_campaign_killed_after_four_trials_resumes_and_scores_each_trial_once() {
     let report: serde_json::Value = serde_json::from_str(&log("out/report.json")).unwrap();
     let trials = report["trials"].as_array().unwrap();
     assert_eq!(trials.len(), 6, "{context}");
+    assert!(out.join("report.md").exists() && out.join("resets.png").exists(), "eval's three views");
     assert_eq!(s["sessions"].as_array().unwrap().len(), 2, "two runs of the command");
     for (slot, t) in slots.iter().zip(trials) {
         assert_eq!((&slot["task"], &slot["task_trial"], &slot["seed"]), (&t["task"], &t["trial"], &t["seed"]));
@@ -348,7 +349,7 @@ fn report_merge_pools_two_campaigns_and_refuses_another_policy() {
         }
         let dir = d.path().join(name);
         std::fs::create_dir_all(&dir).unwrap();
-        s.write(&dir).unwrap();
+        s.write(&dir, &plan.scene).unwrap();
     }
     let merge = |extra: &[&str], inputs: &[&str]| {
         let mut c = Command::new(&exe);

@@ -97,7 +97,7 @@ impl Campaign {
     }
 
     fn write(&mut self) {
-        if let Err(e) = self.state.write(&self.out) {
+        if let Err(e) = self.state.write(&self.out, &self.plan.scene) {
             eprintln!("campaign: {e:#}");
             self.write_error.get_or_insert(format!("{e:#}"));
         }

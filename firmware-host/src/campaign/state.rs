@@ -220,8 +220,10 @@ impl CampaignState {
         record::evaluation::summarize(&self.policy, &self.setting, trials)
     }
 
-    /// Writes `campaign.json`, `report.json` and `report.md` into `dir`, each atomically.
-    pub fn write(&self, dir: &Path) -> Result<()> {
+    /// Writes `campaign.json`, `report.json`, `report.md` and `resets.png` (each trial
+    /// over its source's reset range of `scene`, as `embodirsi eval` draws it) into `dir`,
+    /// each file atomically.
+    pub fn write(&self, dir: &Path, scene: &sim_twin::Scene) -> Result<()> {
         let put = |name: &str, bytes: &[u8]| {
             let path = dir.join(name);
             record::durable::write_atomic(&path, bytes).with_context(|| format!("writing {}", path.display()))
@@ -230,6 +232,11 @@ impl CampaignState {
         let report = self.report();
         put("report.json", serde_json::to_string_pretty(&report)?.as_bytes())?;
         put("report.md", record::evaluation::markdown(&report).as_bytes())?;
+        // The plot is drawn beside and renamed over the last one, like the files above.
+        let (png, partial) = (dir.join("resets.png"), dir.join(".resets.png.partial"));
+        if batch::reset_map::reset_map(&report, scene, &partial)? {
+            std::fs::rename(&partial, &png).with_context(|| format!("writing {}", png.display()))?;
+        }
         Ok(())
     }
 }
@@ -262,7 +269,7 @@ mod tests {
         s.begin(1, 0);
         assert!(!s.end(1, Ended::Fault, "estop", 1.0));
         s.begin(1, 0);
-        s.write(dir.path()).unwrap();
+        s.write(dir.path(), &p.scene).unwrap();
         // Killed here: the resumed state shows the attempt interrupted and slot 1 pending.
         let mut r = CampaignState::resume_or_new(dir.path(), &p, "ws://policy", "robot").unwrap();
         assert_eq!(r.slots[1].attempts.last().unwrap().ended, Ended::Interrupted);

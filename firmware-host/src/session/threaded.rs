@@ -125,7 +125,7 @@ impl SessionWorker<'_, '_, '_> {
     fn finish(mut self) -> SessionReport {
         self.tally.finish(&mut self.report);
         let mut report = self.report;
-        let Peripherals { policy, lcm, recorder, evaluation, cameras, .. } = self.peripherals;
+        let Peripherals { policy, lcm, recorder, evaluation, cameras, campaign, .. } = self.peripherals;
         report.cameras = cameras.map(|c| c.stats());
         let evaluation_running = evaluation.as_ref().is_some_and(|e| e.running());
         report.policy = policy.map(|p| p.requester.stats().clone());
@@ -136,9 +136,11 @@ impl SessionWorker<'_, '_, '_> {
         }
         report.evaluation = evaluation.map(|e| e.report());
         if let Some(mut rec) = recorder {
+            let between_campaign_trials = campaign.as_ref().is_some_and(|c| !c.running());
             match report.evaluation.as_ref().map(|_| evaluation_running) {
-                // Between evaluation trials: nothing to keep.
+                // Between evaluation or campaign trials: nothing to keep.
                 Some(false) => rec.discard(),
+                _ if between_campaign_trials => rec.discard(),
                 _ => rec.end_episode(Some(None), "end of the run"),
             }
             report.episodes_recorded = Some(rec.committed);

@@ -5,7 +5,6 @@
 
 pub mod ensemble;
 pub mod oracle;
-pub mod plot;
 pub mod progress;
 pub mod rollout;
 
@@ -111,7 +110,7 @@ pub fn evaluate(
 /// `eval`, `bench learn` and the RSI loop's evaluations leave them.
 pub fn write_views(report: &EvaluationReport, scene: &Scene, dir: &std::path::Path) -> Result<()> {
     std::fs::write(dir.join("report.md"), record::evaluation::markdown(report))?;
-    plot::reset_map(report, scene, &dir.join("resets.png"))?;
+    batch::reset_map::reset_map(report, scene, &dir.join("resets.png"))?;
     Ok(())
 }
 

@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use record::evaluation::EvaluationReport;
 use sim_twin::Scene;
 
-use batch::plot::{register_font, write_png};
+use crate::plot::{register_font, write_png};
 
 /// Side of one subtask's panel, px.
 const PANEL: u32 = 300;
