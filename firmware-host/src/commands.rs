@@ -126,6 +126,7 @@ struct Opened {
     evaluation: Option<EvaluationLog>,
     keyboard: Option<std::sync::mpsc::Receiver<firmware_host::operator::OperatorCommand>>,
     cameras: Option<firmware_host::vision::RobotCameras>,
+    live: Option<live::LiveView>,
     /// Restores the terminal when dropped.
     _terminal: Option<firmware_host::operator::TerminalGuard>,
 }
@@ -142,7 +143,7 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
                 config.cameras.policy_image_size,
                 wait,
                 emulated,
-                config.recording.mcap.is_some(),
+                config.recording.mcap.is_some() || config.live.enabled,
             )
             .with_context(|| format!("[cameras] rig = {}", path.display()))?;
             Some(opened)
@@ -207,7 +208,19 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
         }
         false => (None, None),
     };
-    Ok(Opened { log, policy, lcm, recorder, evaluation, keyboard, cameras, _terminal })
+    let live = match config.live.enabled {
+        true => {
+            let view = live::LiveView::start(config.live.bind, config.live.joint_hz)?;
+            let host = config.live.bind.ip();
+            eprintln!(
+                "live view: ws://{host}:{} (Foxglove: Open connection, Foxglove WebSocket; layout in docs/foxglove-layout.json)",
+                view.port()
+            );
+            Some(view)
+        }
+        false => None,
+    };
+    Ok(Opened { log, policy, lcm, recorder, evaluation, keyboard, cameras, live, _terminal })
 }
 
 /// What the run's worker collects besides the session report: driver events and the
@@ -267,7 +280,10 @@ fn run_on<B: CanBus>(
     if settings.mode == control::RunMode::Evaluation {
         eprintln!("evaluation run: takeover and recovery are off; mark each trial success or failure, then next");
     }
+    let live_frames = opened.cameras.as_ref().map(|c| c.follower());
+    let live = opened.live.take().map(|v| session::live::LiveFeed::new(v, live_frames, config.live.status_hz));
     let peripherals = session::Peripherals {
+        live,
         policy: opened.policy.take(),
         lcm: opened.lcm.take(),
         recorder: opened.recorder.take(),

@@ -303,6 +303,35 @@ pub struct RunConfig {
     pub evaluation: EvaluationSection,
     /// Cameras.
     pub cameras: CamerasSection,
+    /// The live view (Foxglove WebSocket).
+    pub live: LiveSection,
+}
+
+/// The live view: a Foxglove WebSocket server with the MCAP log's topics and the
+/// session's status (`/session`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LiveSection {
+    /// Serve it.
+    pub enabled: bool,
+    /// Address and port; loopback unless set wider on purpose (port 0: any free one,
+    /// printed at start).
+    pub bind: std::net::SocketAddr,
+    /// Joint states per second to clients (the loop's ticks, decimated).
+    pub joint_hz: f64,
+    /// Session status messages per second.
+    pub status_hz: f64,
+}
+
+impl Default for LiveSection {
+    fn default() -> Self {
+        LiveSection {
+            enabled: false,
+            bind: std::net::SocketAddr::from(([127, 0, 0, 1], 8765)),
+            joint_hz: 50.0,
+            status_hz: 2.0,
+        }
+    }
 }
 
 /// The emulated station.
@@ -513,6 +542,8 @@ impl RunConfig {
             ));
         }
         within("evaluation.start_move_s", self.evaluation.start_move_s, 0.1, 60.0, "a time in [0.1, 60] s")?;
+        within("live.joint_hz", self.live.joint_hz, 1.0, 1000.0, "a rate in [1, 1000] Hz")?;
+        within("live.status_hz", self.live.status_hz, 0.1, 100.0, "a rate in [0.1, 100] Hz")?;
         if let Some(pose) = &self.evaluation.start_pose {
             let limits = self.control.limits.to_joint_limits().map_err(|e| format!("[loop.limits]: {e}"))?;
             for (j, q) in pose.iter().enumerate() {

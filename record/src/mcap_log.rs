@@ -9,54 +9,12 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use base64::Engine;
-use control::{Event, JOINT_NAMES, TickRecord, TimedEvent};
-use serde_json::json;
+use control::{TickRecord, TimedEvent};
 
-use crate::episode::{EpisodeMeta, source_name};
+use crate::episode::EpisodeMeta;
 use crate::error::{RecordError, Result};
-
-/// Topics written.
-pub mod topics {
-    /// Joint states and commands, every recorded tick.
-    pub const JOINT_STATES: &str = "/joint_states";
-    /// Loop events (source changes, gates, limiter, faults) as log messages.
-    pub const EVENTS: &str = "/events";
-    /// Object poses in the twin.
-    pub const TF: &str = "/tf";
-    /// Episode metadata.
-    pub const EPISODE: &str = "/episode";
-    /// Camera images: `/camera/<name>`.
-    pub const CAMERA_PREFIX: &str = "/camera/";
-}
-
-const JOINT_STATES_SCHEMA: &str = r#"{"title":"embodirsi.JointStates","type":"object","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"tick":{"type":"integer"},"name":{"type":"array","items":{"type":"string"}},
-"position":{"type":"array","items":{"type":"number"}},"velocity":{"type":"array","items":{"type":"number"}},
-"effort":{"type":"array","items":{"type":"number"}},"command":{"type":"array","items":{"type":"number"}},
-"source":{"type":"string"},"flags":{"type":"integer"},"records_dropped":{"type":"integer"}}}"#;
-
-const COMPRESSED_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.CompressedImage","type":"object","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#;
-
-const FRAME_TRANSFORMS_SCHEMA: &str = r#"{"title":"foxglove.FrameTransforms","type":"object","properties":{
-"transforms":{"type":"array","items":{"type":"object","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},
-"translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},
-"rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}}"#;
-
-const LOG_SCHEMA: &str = r#"{"title":"foxglove.Log","type":"object","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"level":{"type":"integer"},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#;
-
-const EPISODE_SCHEMA: &str = r#"{"title":"embodirsi.Episode","type":"object"}"#;
-
-fn stamp(ns: u64) -> serde_json::Value {
-    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
-}
+pub use crate::log_messages::topics;
+use crate::log_messages::{self as messages, Topic};
 
 /// A new LZ4-chunked MCAP file at `path`.
 fn open_writer(path: &Path) -> Result<mcap::Writer<BufWriter<File>>> {
@@ -86,19 +44,15 @@ impl McapLog {
         let mut writer = open_writer(path)?;
         let mut channels = BTreeMap::new();
         let none = BTreeMap::new();
-        for (topic, schema, text) in [
-            (topics::JOINT_STATES, "embodirsi.JointStates", JOINT_STATES_SCHEMA),
-            (topics::EVENTS, "foxglove.Log", LOG_SCHEMA),
-            (topics::TF, "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
-            (topics::EPISODE, "embodirsi.Episode", EPISODE_SCHEMA),
-        ] {
-            let sid = writer.add_schema(schema, "jsonschema", text.as_bytes()).map_err(err)?;
-            let cid = writer.add_channel(sid, topic, "json", &none).map_err(err)?;
-            channels.insert(topic.to_string(), cid);
+        for Topic { name, schema_name, schema } in
+            [messages::JOINT_STATES, messages::EVENTS, messages::TF, messages::EPISODE]
+        {
+            let sid = writer.add_schema(schema_name, "jsonschema", schema.as_bytes()).map_err(err)?;
+            let cid = writer.add_channel(sid, name, "json", &none).map_err(err)?;
+            channels.insert(name.to_string(), cid);
         }
-        let image_schema = writer
-            .add_schema("foxglove.CompressedImage", "jsonschema", COMPRESSED_IMAGE_SCHEMA.as_bytes())
-            .map_err(err)?;
+        let (image_name, image_schema) = messages::IMAGE_SCHEMA;
+        let image_schema = writer.add_schema(image_name, "jsonschema", image_schema.as_bytes()).map_err(err)?;
         Ok(McapLog { path: path.into(), writer, channels, image_schema, sequence: 0, records_dropped: 0, messages: 0 })
     }
 
@@ -123,46 +77,23 @@ impl McapLog {
     /// Logs one tick record as joint states.
     pub fn log_tick(&mut self, r: &TickRecord) -> Result<()> {
         self.records_dropped = self.records_dropped.max(r.records_dropped);
-        let v = json!({
-            "timestamp": stamp(r.time_ns), "tick": r.tick, "name": JOINT_NAMES,
-            "position": r.state.position.0, "velocity": r.state.velocity.0, "effort": r.state.effort.0,
-            "command": r.command.position.0, "source": source_name(r.source), "flags": r.flags.0,
-            "records_dropped": r.records_dropped,
-        });
-        self.write(topics::JOINT_STATES, r.time_ns, &v)
+        self.write(topics::JOINT_STATES, r.time_ns, &messages::joint_states(r))
     }
 
-    /// Logs one loop event as a foxglove.Log message (level: 2 info, 3 warning, 4 error).
+    /// Logs one loop event as a foxglove.Log message ([`messages::event`]).
     pub fn log_event(&mut self, e: &TimedEvent) -> Result<()> {
-        let level = match e.event {
-            Event::Fault { .. } | Event::EStopLatched => 4,
-            Event::WatchdogHold { .. }
-            | Event::InputRejected { .. }
-            | Event::TargetRejected { .. }
-            | Event::EventsDropped { .. } => 3,
-            _ => 2,
-        };
-        let message = serde_json::to_string(&e.event).unwrap_or_default();
-        self.log_message(e.time_ns, level, "control_loop", &message, e.tick)
+        self.write(topics::EVENTS, e.time_ns, &messages::event(e))
     }
 
     /// Logs a foxglove.Log message from `name` (level: 2 info, 3 warning, 4 error; `line`
     /// carries the tick where one applies).
     pub fn log_message(&mut self, time_ns: u64, level: u8, name: &str, message: &str, line: u64) -> Result<()> {
-        let v = json!({"timestamp": stamp(time_ns), "level": level, "message": message, "name": name, "file": "", "line": line});
-        self.write(topics::EVENTS, time_ns, &v)
+        self.write(topics::EVENTS, time_ns, &messages::log(time_ns, level, name, message, line))
     }
 
     /// Logs object poses (world frame: position m, quaternion xyzw) as frame transforms.
     pub fn log_objects(&mut self, time_ns: u64, objects: &[(String, [f64; 3], [f64; 4])]) -> Result<()> {
-        let transforms: Vec<_> = objects
-            .iter()
-            .map(|(name, t, q)| {
-                json!({"timestamp": stamp(time_ns), "parent_frame_id": "world", "child_frame_id": name,
-                       "translation": {"x": t[0], "y": t[1], "z": t[2]}, "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}})
-            })
-            .collect();
-        self.write(topics::TF, time_ns, &json!({ "transforms": transforms }))
+        self.write(topics::TF, time_ns, &messages::objects(time_ns, objects))
     }
 
     /// Logs an encoded camera image (`format`: `png` or `jpeg`) on `/camera/<name>`.
@@ -175,15 +106,12 @@ impl McapLog {
                 .map_err(|e| RecordError::invalid(&self.path, format!("MCAP: {e}")))?;
             self.channels.insert(topic.clone(), cid);
         }
-        let v = json!({"timestamp": stamp(time_ns), "frame_id": camera, "format": format,
-                       "data": base64::engine::general_purpose::STANDARD.encode(data)});
-        self.write(&topic, time_ns, &v)
+        self.write(&topic, time_ns, &messages::image(camera, time_ns, format, data))
     }
 
     /// Logs the episode's metadata.
     pub fn log_episode(&mut self, time_ns: u64, meta: &EpisodeMeta) -> Result<()> {
-        let v = serde_json::to_value(meta).map_err(|e| RecordError::invalid(&self.path, e.to_string()))?;
-        self.write(topics::EPISODE, time_ns, &v)
+        self.write(topics::EPISODE, time_ns, &messages::episode(meta))
     }
 
     /// Finishes the file (summary, index, footer) and reports messages written and

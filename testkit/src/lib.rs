@@ -4,6 +4,7 @@
 //! - [`python`]: the project's own Python environments under `target/`, made on first
 //!   use, so a test that checks our files with pyarrow, mcap, openpi-client or lcm needs
 //!   nothing installed by hand;
+//! - [`node`]: the Node.js modules of tests (Foxglove's WebSocket client), likewise;
 //! - [`data`]: where the LeRobot-written datasets the readers are tested against live in
 //!   the repository;
 //! - [`bins`]: another package's binary, for a test that runs several;
@@ -13,5 +14,6 @@
 pub use counting_alloc as alloc;
 pub mod bins;
 pub mod data;
+pub mod node;
 pub mod python;
 pub mod tiny;

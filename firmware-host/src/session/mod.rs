@@ -13,6 +13,7 @@ use control::{
 };
 use serde::{Deserialize, Serialize};
 
+pub mod live;
 mod peripherals;
 mod threaded;
 pub mod trials;
@@ -173,6 +174,8 @@ pub struct SessionReport {
     pub evaluation: Option<record::evaluation::EvaluationReport>,
     /// What the cameras did, in a run with cameras.
     pub cameras: Option<crate::vision::CameraStats>,
+    /// What the live view did, when it ran.
+    pub live: Option<::live::LiveStats>,
 }
 
 /// Where a session runs.

@@ -95,6 +95,8 @@ pub struct Peripherals<'q> {
     pub trials: Option<super::trials::TrialCycle>,
     /// A campaign: which trial is next, its prompt, its state on disk.
     pub campaign: Option<crate::campaign::Campaign>,
+    /// The live view.
+    pub live: Option<super::live::LiveFeed>,
 }
 
 /// Applies one operator command (from LCM or the keyboard) on the worker thread.

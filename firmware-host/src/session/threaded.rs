@@ -86,6 +86,15 @@ impl SessionWorker<'_, '_, '_> {
         if let Some(rec) = p.recorder.as_mut() {
             rec.on_tick(r, p.cameras.as_mut());
         }
+        if let Some(l) = p.live.as_mut() {
+            let (campaign, evaluation, recorder) = (&p.campaign, &p.evaluation, &p.recorder);
+            let marks = &self.report.operator_marks;
+            l.on_record(r, self.tally.faults_now(r), || super::live::Progress {
+                trial: trial_text(campaign.as_ref(), evaluation.as_ref()),
+                episodes: recorder.as_ref().map_or(0, |r| r.committed),
+                last_mark: marks.last().cloned().unwrap_or_default(),
+            });
+        }
         if let Some(c) = p.campaign.as_mut() {
             c.on_record(r.time_ns, p.lcm.as_mut());
         }
@@ -112,6 +121,9 @@ impl SessionWorker<'_, '_, '_> {
         if let Some(rec) = self.peripherals.recorder.as_mut() {
             rec.on_event(e);
         }
+        if let Some(l) = self.peripherals.live.as_ref() {
+            l.on_event(e);
+        }
         if let control::Event::SourceChanged { to: Source::Stopped, stop_cause, .. } = e.event {
             let why = stop_cause.map_or("stopped", super::stop_cause_name);
             fault_stop(e.time_ns, &format!("{why} stop"), &mut self.peripherals);
@@ -125,7 +137,8 @@ impl SessionWorker<'_, '_, '_> {
     fn finish(mut self) -> SessionReport {
         self.tally.finish(&mut self.report);
         let mut report = self.report;
-        let Peripherals { policy, lcm, recorder, evaluation, cameras, campaign, .. } = self.peripherals;
+        let Peripherals { policy, lcm, recorder, evaluation, cameras, campaign, live, .. } = self.peripherals;
+        report.live = live.map(|l| l.stats());
         report.cameras = cameras.map(|c| c.stats());
         let evaluation_running = evaluation.as_ref().is_some_and(|e| e.running());
         report.policy = policy.map(|p| p.requester.stats().clone());
@@ -148,6 +161,32 @@ impl SessionWorker<'_, '_, '_> {
             report.recording_error = rec.error;
         }
         report
+    }
+}
+
+/// The trial the status shows: a campaign's slot, or an evaluation's trial number.
+fn trial_text(
+    campaign: Option<&crate::campaign::Campaign>,
+    evaluation: Option<&crate::operator::EvaluationLog>,
+) -> String {
+    if let Some(c) = campaign {
+        let total = c.state().slots.len();
+        return match c.current_slot() {
+            Some(s) => {
+                let at = c.state().next_pending().map_or(total, |i| i + 1);
+                let running = if c.running() { "running" } else { "next" };
+                format!("{at} of {total}: {} #{} ({running})", s.task, s.task_trial)
+            }
+            None => format!("campaign complete ({total} trials)"),
+        };
+    }
+    match evaluation {
+        Some(e) => format!(
+            "{} {}",
+            e.trials.len() + usize::from(e.running()),
+            if e.running() { "(running)" } else { "scored" }
+        ),
+        None => String::new(),
     }
 }
 

@@ -1,0 +1,203 @@
+//! The live view of `firmware-host run` against the emulator (its rendered cameras), with
+//! Foxglove's own WebSocket client (`@foxglove/ws-protocol` under Node): the joint
+//! states, a camera, the session's status and the events arrive at their rates with
+//! increasing timestamps; a second client that subscribes to everything and then stops
+//! reading changes nothing in the run (no fault, no late recording, every frame of the
+//! dataset there).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+mod common;
+use common::SHARED_CPU_DRIVER;
+
+const IMAGE: usize = 64;
+/// The run's length, s.
+const RUN_S: f64 = 8.0;
+/// How long the reading client listens, s.
+const LISTEN_S: f64 = 3.0;
+
+/// The twin's default rig, square at [`IMAGE`] and emulated.
+fn rig(d: &Path) -> PathBuf {
+    let shipped = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../cameras/rigs/aloha.toml"));
+    let text = shipped
+        .unwrap()
+        .lines()
+        .map(|l| match l.split(" = ").next() {
+            Some("width") | Some("height") => format!("{} = {IMAGE}", l.split(" = ").next().unwrap()),
+            Some("device") => "emulated = true".into(),
+            Some("format") => String::new(),
+            Some("stale_after_ms") => "stale_after_ms = 400".into(),
+            _ => l.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let path = d.join("rig.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn client(modules: &Path, url: &str, seconds: f64, mode: &str, topics: &[&str]) -> std::process::Child {
+    Command::new("node")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/js/live_client.js"))
+        .args([url, &seconds.to_string(), mode])
+        .args(topics)
+        .env("NODE_PATH", modules.join("node_modules"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Per topic: messages, and whether log times and stamps both increase strictly.
+fn increasing(v: &serde_json::Value) -> (usize, bool) {
+    let ns = |key: &str| -> Vec<u128> {
+        v[key].as_array().unwrap().iter().map(|x| x.as_str().unwrap().parse().unwrap()).collect()
+    };
+    let (log, stamp) = (ns("log_ns"), ns("stamp_ns"));
+    let up = |x: &[u128]| x.windows(2).all(|w| w[0] < w[1]);
+    (log.len(), up(&log) && up(&stamp) && stamp.len() == log.len())
+}
+
+/// The run without the live view; its report (the last stdout line).
+fn run(d: &Path, bus: &Path, rig: &Path, goal: &[f64; 14]) -> serde_json::Value {
+    let cfg = d.join("run-off.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n{SHARED_CPU_DRIVER}[loop]\nmode = \"hil_collection\"\n\
+             [run]\nseconds = {RUN_S}\n[motion]\nwaypoints = [{{ at_s = 4.0, position = {goal:?} }}]\n\
+             [recording]\ndataset = {:?}\ntask = \"watch\"\n[cameras]\nrig = {rig:?}\npolicy_image_size = {IMAGE}\n",
+            d.join("dataset-off"),
+        ),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_firmware-host")).args(["run", "--config"]).arg(&cfg).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap()
+}
+
+/// Frames in the dataset at `dir`, which must validate.
+fn frames(dir: &Path) -> u64 {
+    let ds = record::lerobot::Dataset::open(dir).unwrap();
+    ds.validate().unwrap();
+    ds.episodes.iter().map(|e| e.length).sum()
+}
+
+#[test]
+fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
+    let modules = testkit::node::foxglove_client();
+    let d = std::env::temp_dir().join(format!("fh-live-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let (bus, rig) = (d.join("bus"), rig(&d));
+    std::fs::write(
+        d.join("emulate.toml"),
+        format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[twin]\nscene = \"s1\"\n[cameras]\nrig = {rig:?}\n"),
+    )
+    .unwrap();
+    let mut emu = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+        .args(["emulate", "--config"])
+        .arg(d.join("emulate.toml"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    for _ in 0..500 {
+        if bus.join("can1.dev").exists() && bus.join("camera-cam_right_wrist.port").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut goal = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap().home.0;
+    goal[0] += 0.3;
+    goal[7] -= 0.3;
+    // The same run without the live view: the baseline of what a client must not change.
+    let baseline = run(&d, &bus, &rig, &goal);
+    let base_frames = frames(&d.join("dataset-off"));
+    std::fs::write(
+        d.join("run.toml"),
+        format!(
+            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n{SHARED_CPU_DRIVER}[loop]\nmode = \"hil_collection\"\n\
+             [run]\nseconds = {RUN_S}\n[motion]\nwaypoints = [{{ at_s = 4.0, position = {goal:?} }}]\n\
+             [recording]\ndataset = {:?}\ntask = \"watch\"\n[cameras]\nrig = {rig:?}\npolicy_image_size = {IMAGE}\n\
+             [live]\nenabled = true\nbind = \"127.0.0.1:0\"\n",
+            d.join("dataset"),
+        ),
+    )
+    .unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+        .args(["run", "--config"])
+        .arg(d.join("run.toml"))
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(d.join("run.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let log = || std::fs::read_to_string(d.join("run.log")).unwrap_or_default();
+    let t0 = Instant::now();
+    let url = loop {
+        if let Some(url) = log().split_whitespace().find(|w| w.starts_with("ws://127.0.0.1:")) {
+            break url.to_string();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "no live view address:\n{}", log());
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let stalled = client(&modules, &url, RUN_S, "stall", &[]);
+    let topics = ["/joint_states", "/camera/cam_high", "/session", "/events"];
+    let reader = client(&modules, &url, LISTEN_S, "read", &topics).wait_with_output().unwrap();
+    let out = run.wait_with_output().unwrap();
+    let _ = stalled.wait_with_output();
+    let _ = Command::new("kill").args(["-INT", &emu.id().to_string()]).status();
+    let _ = emu.wait();
+    assert!(out.status.success(), "{}", log());
+    let seen: serde_json::Value = serde_json::from_slice(&reader.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&reader.stderr)));
+    let context = format!(
+        "{:.3000}\nclient stderr: {}\nrun.log:\n{}",
+        seen.to_string(),
+        String::from_utf8_lossy(&reader.stderr),
+        log()
+    );
+    for topic in topics {
+        assert!(seen[topic].is_object(), "no {topic}: {context}");
+    }
+
+    // At their rates (joint states 50 Hz, the camera 30 Hz, the status 2 Hz; a loaded
+    // machine may start a client late), each in order, in the MCAP log's schemas.
+    for (topic, hz, schema) in [
+        ("/joint_states", 50.0, "embodirsi.JointStates"),
+        ("/camera/cam_high", 30.0, "foxglove.CompressedImage"),
+        ("/session", 2.0, "embodirsi.SessionStatus"),
+    ] {
+        let (n, up) = increasing(&seen[topic]);
+        assert!(n as f64 >= 0.6 * hz * LISTEN_S, "{topic}: {n} messages in {LISTEN_S} s\n{seen}");
+        assert!(n as f64 <= 1.2 * hz * LISTEN_S + 2.0, "{topic}: {n} messages in {LISTEN_S} s: not decimated");
+        assert!(up, "{topic}: times out of order\n{seen}");
+        assert_eq!(seen[topic]["schema"], schema);
+        assert_eq!(seen[topic]["encoding"], "json");
+    }
+    assert_eq!(seen["/camera/cam_high"]["sample"]["format"], "jpeg");
+    assert_eq!(seen["/joint_states"]["sample"]["position"].as_array().unwrap().len(), 14);
+    let status = &seen["/session"]["sample"];
+    assert!(["policy", "hold"].contains(&status["source"].as_str().unwrap()), "{status}");
+    assert_eq!(status["faults"], "none", "{status}");
+
+    // The run did as the same run without the live view did: no fault, the same frames
+    // in the dataset (within two 20 ms steps: the cameras' first frames arrive when they
+    // do), as many camera rows recorded.
+    let r: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    let (s, b) = (&r["session"], &baseline["session"]);
+    assert_eq!((&s["faults_seen"], &b["faults_seen"]), (&"none".into(), &"none".into()), "{r}");
+    assert!(s["live"]["published"].as_u64().unwrap() > 0, "{r}");
+    let live_frames = frames(&d.join("dataset"));
+    assert!(live_frames.abs_diff(base_frames) <= 2, "{live_frames} frames with the clients, {base_frames} without");
+    let recorded = |x: &serde_json::Value| x["cameras"]["recorded_frames"].as_u64().unwrap();
+    assert!(recorded(s).abs_diff(recorded(b)) <= 2, "camera rows {} against {}", recorded(s), recorded(b));
+    eprintln!(
+        "live: {} / late ticks {} (without the live view {}) / frames {live_frames} ({base_frames})",
+        s["live"], s["late_ticks"], b["late_ticks"]
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -1,0 +1,282 @@
+//! The operator's live view: a Foxglove WebSocket server (the official `foxglove` SDK)
+//! publishing what the MCAP logs hold, with the same topics and schemas
+//! ([`record::log_messages`]), plus the session's status on `/session`.
+//!
+//! Publishing never waits. The caller (the session's worker, never the control tick)
+//! hands each message to a bounded queue and goes on; a full queue drops it and counts
+//! it ([`LiveStats::dropped`]). A publisher thread encodes and logs what a client has
+//! subscribed to; the SDK keeps a bounded backlog per client and drops the oldest for a
+//! client that does not read, so a client that connects, stalls or disconnects changes
+//! nothing in the run. The server binds loopback unless told otherwise.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use control::{TickRecord, TimedEvent};
+use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
+use record::log_messages::{self as messages, SessionStatus, Topic, topics};
+
+/// Messages waiting for the publisher thread; more are dropped (counted).
+pub const QUEUE: usize = 512;
+/// Messages the server holds per client before it drops that client's oldest.
+pub const CLIENT_BACKLOG: usize = 256;
+
+/// Why the live view did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    /// The server did not bind or start.
+    #[error("the live view on {bind}: {message}")]
+    Start {
+        /// The address asked for.
+        bind: SocketAddr,
+        /// Why.
+        message: String,
+    },
+}
+
+/// What the live view did.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct LiveStats {
+    /// Messages handed to the publisher.
+    pub queued: u64,
+    /// Messages dropped because the publisher's queue was full.
+    pub dropped: u64,
+    /// Messages logged to the server (some client had subscribed to their topic).
+    pub published: u64,
+}
+
+enum Item {
+    Tick(Box<TickRecord>),
+    Event(TimedEvent),
+    Image { camera: String, time_ns: u64, format: &'static str, data: Vec<u8> },
+    Status(Box<SessionStatus>),
+    Log { time_ns: u64, level: u8, name: String, message: String },
+}
+
+#[derive(Default)]
+struct Counters {
+    queued: AtomicU64,
+    dropped: AtomicU64,
+    published: AtomicU64,
+}
+
+/// The running live view. See the crate docs.
+pub struct LiveView {
+    tx: Option<SyncSender<Item>>,
+    counters: Arc<Counters>,
+    publisher: Option<JoinHandle<()>>,
+    server: Option<WebSocketServerHandle>,
+    port: u16,
+    /// Joint states are published at most this often, ns.
+    joint_every_ns: u64,
+    next_joint_ns: u64,
+    /// Cameras with a channel, and those with a subscribed client, as the publisher last
+    /// saw them.
+    wanted: Arc<Mutex<Cameras>>,
+    _runtime: tokio::runtime::Runtime,
+}
+
+/// Which cameras have a channel (`known`) and which a client watches.
+#[derive(Default, PartialEq)]
+struct Cameras {
+    known: Vec<String>,
+    watched: Vec<String>,
+}
+
+/// The fixed channels and the cameras' (made on first use).
+struct Channels {
+    ctx: Arc<Context>,
+    fixed: BTreeMap<&'static str, Arc<RawChannel>>,
+    cameras: BTreeMap<String, Arc<RawChannel>>,
+}
+
+fn raw_channel(ctx: &Arc<Context>, topic: &str, schema_name: &str, schema: &'static str) -> Option<Arc<RawChannel>> {
+    ctx.channel_builder(topic)
+        .message_encoding("json")
+        .schema(Schema::new(schema_name, "jsonschema", schema.as_bytes()))
+        .build_raw()
+        .ok()
+}
+
+impl Channels {
+    fn new(ctx: Arc<Context>) -> Channels {
+        let mut fixed = BTreeMap::new();
+        for Topic { name, schema_name, schema } in [messages::JOINT_STATES, messages::EVENTS, messages::SESSION] {
+            if let Some(c) = raw_channel(&ctx, name, schema_name, schema) {
+                fixed.insert(name, c);
+            }
+        }
+        Channels { ctx, fixed, cameras: BTreeMap::new() }
+    }
+
+    fn camera(&mut self, camera: &str) -> Option<&Arc<RawChannel>> {
+        if !self.cameras.contains_key(camera) {
+            let (name, schema) = messages::IMAGE_SCHEMA;
+            let c = raw_channel(&self.ctx, &format!("{}{camera}", topics::CAMERA_PREFIX), name, schema)?;
+            self.cameras.insert(camera.to_string(), c);
+        }
+        self.cameras.get(camera)
+    }
+}
+
+/// Logs `value` on `channel` at `time_ns` if a client listens; true if it did.
+fn publish(channel: Option<&Arc<RawChannel>>, time_ns: u64, value: impl FnOnce() -> serde_json::Value) -> bool {
+    let Some(c) = channel.filter(|c| c.has_sinks()) else { return false };
+    let Ok(bytes) = serde_json::to_vec(&value()) else { return false };
+    c.log_with_meta(&bytes, PartialMetadata { log_time: Some(time_ns) });
+    true
+}
+
+fn publisher(rx: Receiver<Item>, mut channels: Channels, counters: Arc<Counters>, wanted: Arc<Mutex<Cameras>>) {
+    for item in rx {
+        let sent = match item {
+            Item::Tick(r) => {
+                publish(channels.fixed.get(topics::JOINT_STATES), r.time_ns, || messages::joint_states(&r))
+            }
+            Item::Event(e) => publish(channels.fixed.get(topics::EVENTS), e.time_ns, || messages::event(&e)),
+            Item::Log { time_ns, level, name, message } => publish(channels.fixed.get(topics::EVENTS), time_ns, || {
+                messages::log(time_ns, level, &name, &message, 0)
+            }),
+            Item::Status(s) => publish(channels.fixed.get(topics::SESSION), s.time_ns, || messages::session(&s)),
+            Item::Image { camera, time_ns, format, data } => {
+                publish(channels.camera(&camera), time_ns, || messages::image(&camera, time_ns, format, &data))
+            }
+        };
+        if sent {
+            counters.published.fetch_add(1, Ordering::Relaxed);
+        }
+        // Which cameras to send: copying a frame nobody watches is wasted work upstream.
+        let now = Cameras {
+            known: channels.cameras.keys().cloned().collect(),
+            watched: channels.cameras.iter().filter(|(_, c)| c.has_sinks()).map(|(n, _)| n.clone()).collect(),
+        };
+        if let Ok(mut w) = wanted.lock()
+            && *w != now
+        {
+            *w = now;
+        }
+    }
+}
+
+impl LiveView {
+    /// Starts the server on `bind` (port 0: any free one) on a runtime of its own (one
+    /// thread), publishing joint states at most `joint_hz` times a second.
+    pub fn start(bind: SocketAddr, joint_hz: f64) -> Result<LiveView, LiveError> {
+        let fail = |message: String| LiveError::Start { bind, message };
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("live-view")
+            .enable_all()
+            .build()
+            .map_err(|e| fail(format!("starting its runtime: {e}")))?;
+        let ctx = Context::new();
+        let server = WebSocketServer::new()
+            .name("embodirsi")
+            .context(&ctx)
+            .bind(bind.ip().to_string(), bind.port())
+            .message_backlog_size(CLIENT_BACKLOG)
+            .tokio_runtime(runtime.handle())
+            .start_blocking()
+            .map_err(|e| fail(e.to_string()))?;
+        let port = server.port();
+        let channels = Channels::new(ctx);
+        let counters = Arc::new(Counters::default());
+        let wanted = Arc::new(Mutex::new(Cameras::default()));
+        let (tx, rx) = std::sync::mpsc::sync_channel(QUEUE);
+        let (c, w) = (counters.clone(), wanted.clone());
+        let publisher = std::thread::Builder::new()
+            .name("live-publisher".into())
+            .spawn(move || publisher(rx, channels, c, w))
+            .map_err(|e| fail(format!("starting its publisher: {e}")))?;
+        let joint_every_ns = if joint_hz > 0.0 { (1e9 / joint_hz) as u64 } else { 0 };
+        Ok(LiveView {
+            tx: Some(tx),
+            counters,
+            publisher: Some(publisher),
+            server: Some(server),
+            port,
+            joint_every_ns,
+            next_joint_ns: 0,
+            wanted,
+            _runtime: runtime,
+        })
+    }
+
+    /// The port the server listens on.
+    pub fn port(&self) -> u16 {
+        self.port
+    }
+
+    fn send(&self, item: Item) {
+        let Some(tx) = &self.tx else { return };
+        match tx.try_send(item) {
+            Ok(()) => self.counters.queued.fetch_add(1, Ordering::Relaxed),
+            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
+                self.counters.dropped.fetch_add(1, Ordering::Relaxed)
+            }
+        };
+    }
+
+    /// A tick record: joint states, decimated to the view's rate.
+    pub fn tick(&mut self, r: &TickRecord) {
+        if r.time_ns < self.next_joint_ns {
+            return;
+        }
+        self.next_joint_ns = r.time_ns + self.joint_every_ns;
+        self.send(Item::Tick(Box::new(*r)));
+    }
+
+    /// A loop event, as a `foxglove.Log` line.
+    pub fn event(&self, e: &TimedEvent) {
+        self.send(Item::Event(*e));
+    }
+
+    /// A log line (level: 2 info, 3 warning, 4 error) from `name`.
+    pub fn log(&self, time_ns: u64, level: u8, name: &str, message: &str) {
+        self.send(Item::Log { time_ns, level, name: name.into(), message: message.into() });
+    }
+
+    /// The session's status.
+    pub fn status(&self, s: SessionStatus) {
+        self.send(Item::Status(Box::new(SessionStatus { live_dropped: self.stats().dropped, ..s })));
+    }
+
+    /// Whether a frame of `camera` would reach a client (it is copied only then; a
+    /// camera's first frame always goes, to make its channel).
+    pub fn wants_image(&self, camera: &str) -> bool {
+        // A camera not seen yet has no channel to subscribe to: its first frame makes one.
+        self.wanted
+            .lock()
+            .map_or(true, |w| !w.known.iter().any(|c| c == camera) || w.watched.iter().any(|c| c == camera))
+    }
+
+    /// An encoded camera frame (`format`: `jpeg` or `png`) of `camera` at `time_ns`.
+    pub fn image(&self, camera: &str, time_ns: u64, format: &'static str, data: &[u8]) {
+        self.send(Item::Image { camera: camera.into(), time_ns, format, data: data.to_vec() });
+    }
+
+    /// What it did so far.
+    pub fn stats(&self) -> LiveStats {
+        LiveStats {
+            queued: self.counters.queued.load(Ordering::Relaxed),
+            dropped: self.counters.dropped.load(Ordering::Relaxed),
+            published: self.counters.published.load(Ordering::Relaxed),
+        }
+    }
+}
+
+impl Drop for LiveView {
+    fn drop(&mut self) {
+        drop(self.tx.take());
+        if let Some(p) = self.publisher.take() {
+            let _ = p.join();
+        }
+        if let Some(s) = self.server.take() {
+            let _ = s.stop();
+        }
+    }
+}
