@@ -318,6 +318,7 @@ fn run_on<B: CanBus>(
             }
         },
         |tick, event| log_to_mcap(log.as_mut(), &mut run_log, &mut events_out, tick, event),
+        session::StatusLine::every(config.run.status_every_s),
     );
     // The controlled stop, then the drives off (2 s of braking at most).
     let max_brake_ticks = 2_000_000_000 / settings.period_ns.max(1);

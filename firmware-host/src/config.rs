@@ -120,11 +120,14 @@ pub struct RunSection {
     pub startup_timeout_s: f64,
     /// Write the session report (JSON) here.
     pub report: Option<PathBuf>,
+    /// A status line on stderr this often, s (who has the arms, the trial, episodes,
+    /// the last mark, faults, drops); 0: none.
+    pub status_every_s: f64,
 }
 
 impl Default for RunSection {
     fn default() -> Self {
-        RunSection { seconds: 0.0, startup_timeout_s: 3.0, report: None }
+        RunSection { seconds: 0.0, startup_timeout_s: 3.0, report: None, status_every_s: 5.0 }
     }
 }
 
@@ -542,6 +545,7 @@ impl RunConfig {
             ));
         }
         within("evaluation.start_move_s", self.evaluation.start_move_s, 0.1, 60.0, "a time in [0.1, 60] s")?;
+        within("run.status_every_s", self.run.status_every_s, 0.0, 3600.0, "0 (off) ..= 3600 s")?;
         within("live.joint_hz", self.live.joint_hz, 1.0, 1000.0, "a rate in [1, 1000] Hz")?;
         within("live.status_hz", self.live.status_hz, 0.1, 100.0, "a rate in [0.1, 100] Hz")?;
         if let Some(pose) = &self.evaluation.start_pose {

@@ -195,6 +195,9 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     assert!(live_frames.abs_diff(base_frames) <= 2, "{live_frames} frames with the clients, {base_frames} without");
     let recorded = |x: &serde_json::Value| x["cameras"]["recorded_frames"].as_u64().unwrap();
     assert!(recorded(s).abs_diff(recorded(b)) <= 2, "camera rows {} against {}", recorded(s), recorded(b));
+    // The terminal's status line, every 5 s by default.
+    let lines: Vec<String> = log().lines().filter(|l| l.starts_with("status: ")).map(String::from).collect();
+    assert!(lines.len() >= 2 && lines.iter().all(|l| l.contains("| faults none |")), "{lines:?}");
     eprintln!(
         "live: {} / late ticks {} (without the live view {}) / frames {live_frames} ({base_frames})",
         s["live"], s["late_ticks"], b["late_ticks"]

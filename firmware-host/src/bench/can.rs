@@ -133,6 +133,7 @@ fn rate_row(rate_hz: f64, seconds: f64) -> Result<RateRow> {
                 &AtomicBool::new(false),
                 |_| {},
                 |_, _| {},
+                None,
             );
             let after = station.counters();
             let frames = |i: usize| {

@@ -19,7 +19,7 @@ mod threaded;
 pub mod trials;
 
 pub use peripherals::{LeaderFeed, Peripherals, PolicySource};
-pub use threaded::run_threaded;
+pub use threaded::{StatusLine, run_threaded};
 
 /// One waypoint: where the 14 joints should be at a time.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

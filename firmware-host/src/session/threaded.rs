@@ -26,6 +26,42 @@ struct SessionWorker<'s, 'p, 'q> {
     last_tick: u64,
     /// When the worker last asked the loop for a sensor-fault stop (monotonic ns).
     sensor_fault_sent_ns: u64,
+    /// The terminal's status line, when on.
+    status_line: Option<StatusLine>,
+}
+
+/// A status line on stderr every `every_ns` of loop time.
+pub struct StatusLine {
+    every_ns: u64,
+    next_ns: u64,
+}
+
+impl StatusLine {
+    /// A line every `seconds` (none for 0).
+    pub fn every(seconds: f64) -> Option<StatusLine> {
+        (seconds > 0.0).then_some(StatusLine { every_ns: (seconds * 1e9) as u64, next_ns: 0 })
+    }
+}
+
+/// The status line: who has the arms, the trial, episodes, the last mark, faults, drops.
+fn status_text(
+    r: &TickRecord,
+    elapsed_s: f64,
+    faults: control::FaultSet,
+    p: &super::live::Progress,
+    live_dropped: Option<u64>,
+) -> String {
+    let mut line = format!("status: {} | {elapsed_s:.0} s", record::episode::source_name(r.source));
+    if !p.trial.is_empty() {
+        line += &format!(" | trial {}", p.trial);
+    }
+    line +=
+        &format!(" | episodes {} | last mark: {}", p.episodes, if p.last_mark.is_empty() { "-" } else { &p.last_mark });
+    line += &format!(" | faults {faults} | records dropped {}", r.records_dropped);
+    if let Some(d) = live_dropped {
+        line += &format!(" | live dropped {d}");
+    }
+    line
 }
 
 impl SessionWorker<'_, '_, '_> {
@@ -86,14 +122,23 @@ impl SessionWorker<'_, '_, '_> {
         if let Some(rec) = p.recorder.as_mut() {
             rec.on_tick(r, p.cameras.as_mut());
         }
+        let (campaign, evaluation, recorder) = (&p.campaign, &p.evaluation, &p.recorder);
+        let marks = &self.report.operator_marks;
+        let progress = || super::live::Progress {
+            trial: trial_text(campaign.as_ref(), evaluation.as_ref()),
+            episodes: recorder.as_ref().map_or(0, |r| r.committed),
+            last_mark: marks.last().cloned().unwrap_or_default(),
+        };
         if let Some(l) = p.live.as_mut() {
-            let (campaign, evaluation, recorder) = (&p.campaign, &p.evaluation, &p.recorder);
-            let marks = &self.report.operator_marks;
-            l.on_record(r, self.tally.faults_now(r), || super::live::Progress {
-                trial: trial_text(campaign.as_ref(), evaluation.as_ref()),
-                episodes: recorder.as_ref().map_or(0, |r| r.committed),
-                last_mark: marks.last().cloned().unwrap_or_default(),
-            });
+            l.on_record(r, self.tally.faults_now(r), progress);
+        }
+        if let Some(line) = self.status_line.as_mut()
+            && r.time_ns >= line.next_ns
+        {
+            line.next_ns = r.time_ns + line.every_ns;
+            let live = p.live.as_ref().map(|l| l.stats().dropped);
+            let elapsed_s = (r.tick + 1) as f64 * self.period_ns as f64 * 1e-9;
+            eprintln!("{}", status_text(r, elapsed_s, self.tally.faults_now(r), &progress(), live));
         }
         if let Some(c) = p.campaign.as_mut() {
             c.on_record(r.time_ns, p.lcm.as_mut());
@@ -204,6 +249,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
     stop: &AtomicBool,
     mut after_tick: impl FnMut(&mut R),
     mut record: impl FnMut(Option<&TickRecord>, Option<&control::TimedEvent>) + Send,
+    status_line: Option<StatusLine>,
 ) -> SessionReport {
     let SessionParts { cl, client, robot, pacer } = parts;
     let loop_done = AtomicBool::new(false);
@@ -226,6 +272,7 @@ pub fn run_threaded<R: Robot, P: Pacer>(
         last: (0, Source::Hold),
         last_tick: 0,
         sensor_fault_sent_ns: 0,
+        status_line,
     };
     let mut report = std::thread::scope(|s| {
         let loop_done = &loop_done;
