@@ -138,6 +138,20 @@ enum BenchKind {
     /// The camera path with the recorder and the policy bridge on: capture-to-request
     /// latency, dropped frames and CPU per camera, against a baseline without cameras.
     Cameras(bench::cameras::CameraBenchArgs),
+    /// What the live view costs the loop: its period error p50 / p99 / max without the
+    /// live view, with it, with a Foxglove client that reads and with one that stalls,
+    /// in one run against the emulator.
+    Live(LiveBenchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct LiveBenchArgs {
+    /// Loop rate, Hz.
+    #[arg(long, default_value_t = 500.0)]
+    rate: f64,
+    /// Seconds per run (four runs).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
 }
 
 #[derive(clap::Args, Debug)]
@@ -173,6 +187,13 @@ fn main() -> ExitCode {
         Command::Inject { dir, command } => commands::inject(dir, &command.join(" ")),
         Command::Soak(args) => soak(args),
         Command::Bench(BenchArgs { what: Some(BenchKind::Cameras(args)), .. }) => bench::cameras::run(args),
+        Command::Bench(BenchArgs { what: Some(BenchKind::Live(args)), .. }) => {
+            if !(args.seconds > 0.0 && args.seconds <= 600.0) || !(args.rate >= 10.0 && args.rate <= 10_000.0) {
+                Err(anyhow::anyhow!("--seconds must be in (0, 600] and --rate within 10..=10000 Hz"))
+            } else {
+                bench::live::run(args.rate, args.seconds)
+            }
+        }
         Command::Bench(BenchArgs { can: args, .. }) => {
             if !(args.seconds > 0.0 && args.seconds <= 600.0) || args.round_trips == 0 {
                 Err(anyhow::anyhow!("--seconds must be in (0, 600] and --round-trips > 0"))
