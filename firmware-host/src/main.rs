@@ -188,7 +188,7 @@ fn main() -> ExitCode {
         Command::Soak(args) => soak(args),
         Command::Bench(BenchArgs { what: Some(BenchKind::Cameras(args)), .. }) => bench::cameras::run(args),
         Command::Bench(BenchArgs { what: Some(BenchKind::Live(args)), .. }) => {
-            if !(args.seconds > 0.0 && args.seconds <= 600.0) || !(args.rate >= 10.0 && args.rate <= 10_000.0) {
+            if !(args.seconds > 0.0 && args.seconds <= 600.0 && args.rate >= 10.0 && args.rate <= 10_000.0) {
                 Err(anyhow::anyhow!("--seconds must be in (0, 600] and --rate within 10..=10000 Hz"))
             } else {
                 bench::live::run(args.rate, args.seconds)

@@ -24,7 +24,7 @@ use crate::emit;
 /// The kinds of run, in order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
-enum Client {
+enum Setup {
     NoLiveView,
     NoClient,
     Reading,
@@ -33,7 +33,7 @@ enum Client {
 
 #[derive(Serialize)]
 struct Row {
-    run: Client,
+    run: Setup,
     ticks: u64,
     late_ticks: u64,
     period_error_p50_us: f64,
@@ -93,7 +93,7 @@ fn client(port: u16, read: bool, stop: Arc<AtomicBool>, count: Arc<AtomicU64>) -
     }))
 }
 
-fn one_run(kind: Client, rate_hz: f64, seconds: f64) -> Result<Row> {
+fn one_run(kind: Setup, rate_hz: f64, seconds: f64) -> Result<Row> {
     let dir = std::env::temp_dir().join(format!("fh-bench-live-{kind:?}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let twin = sim_twin::Twin::new(sim_twin::Scene::load("s1")?, sim_twin::Station::new(sim_twin::ArmKind::Piper)?, 0)?;
@@ -110,13 +110,13 @@ fn one_run(kind: Client, rate_hz: f64, seconds: f64) -> Result<Row> {
     let result = (|| -> Result<Row> {
         station.startup(3_000_000_000).map_err(|e| anyhow!("startup: {e}"))?;
         let view = match kind {
-            Client::NoLiveView => None,
+            Setup::NoLiveView => None,
             _ => Some(live::LiveView::start(std::net::SocketAddr::from(([127, 0, 0, 1], 0)), 50.0)?),
         };
         let (stop_client, count) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicU64::new(0)));
         let reader = match (kind, view.as_ref()) {
-            (Client::Reading | Client::Stalled, Some(v)) => {
-                Some(client(v.port(), kind == Client::Reading, stop_client.clone(), count.clone())?)
+            (Setup::Reading | Setup::Stalled, Some(v)) => {
+                Some(client(v.port(), kind == Setup::Reading, stop_client.clone(), count.clone())?)
             }
             _ => None,
         };
@@ -170,7 +170,7 @@ fn one_run(kind: Client, rate_hz: f64, seconds: f64) -> Result<Row> {
             period_error_p99_us: percentile(&errors, 0.99),
             period_error_max_us: errors.last().copied().unwrap_or(0.0),
             live: r.live,
-            client_messages: (kind == Client::Reading).then(|| count.load(Ordering::Relaxed)),
+            client_messages: (kind == Setup::Reading).then(|| count.load(Ordering::Relaxed)),
         })
     })();
     stop_emulator.store(true, Ordering::Relaxed);
@@ -182,7 +182,7 @@ fn one_run(kind: Client, rate_hz: f64, seconds: f64) -> Result<Row> {
 /// Runs the four kinds at `rate_hz` for `seconds` each and prints the table, then one
 /// JSON line.
 pub fn run(rate_hz: f64, seconds: f64) -> Result<bool> {
-    let kinds = [Client::NoLiveView, Client::NoClient, Client::Reading, Client::Stalled];
+    let kinds = [Setup::NoLiveView, Setup::NoClient, Setup::Reading, Setup::Stalled];
     let rows = kinds.iter().map(|k| one_run(*k, rate_hz, seconds)).collect::<Result<Vec<_>>>()?;
     let base = rows[0].period_error_p99_us.max(1e-3);
     let mut out = format!(
