@@ -54,6 +54,7 @@ enum Item {
     Event(TimedEvent),
     Image { camera: String, time_ns: u64, format: &'static str, data: Vec<u8> },
     Status(Box<SessionStatus>),
+    Objects { time_ns: u64, objects: Vec<(String, [f64; 3], [f64; 4])> },
     Log { time_ns: u64, level: u8, name: String, message: String },
 }
 
@@ -105,7 +106,9 @@ fn raw_channel(ctx: &Arc<Context>, topic: &str, schema_name: &str, schema: &'sta
 impl Channels {
     fn new(ctx: Arc<Context>) -> Channels {
         let mut fixed = BTreeMap::new();
-        for Topic { name, schema_name, schema } in [messages::JOINT_STATES, messages::EVENTS, messages::SESSION] {
+        for Topic { name, schema_name, schema } in
+            [messages::JOINT_STATES, messages::EVENTS, messages::SESSION, messages::TF]
+        {
             if let Some(c) = raw_channel(&ctx, name, schema_name, schema) {
                 fixed.insert(name, c);
             }
@@ -142,6 +145,9 @@ fn publisher(rx: Receiver<Item>, mut channels: Channels, counters: Arc<Counters>
                 messages::log(time_ns, level, &name, &message, 0)
             }),
             Item::Status(s) => publish(channels.fixed.get(topics::SESSION), s.time_ns, || messages::session(&s)),
+            Item::Objects { time_ns, objects } => {
+                publish(channels.fixed.get(topics::TF), time_ns, || messages::objects(time_ns, &objects))
+            }
             Item::Image { camera, time_ns, format, data } => {
                 publish(channels.camera(&camera), time_ns, || messages::image(&camera, time_ns, format, &data))
             }
@@ -243,6 +249,12 @@ impl LiveView {
     /// The session's status.
     pub fn status(&self, s: SessionStatus) {
         self.send(Item::Status(Box::new(SessionStatus { live_dropped: self.stats().dropped, ..s })));
+    }
+
+    /// Object poses (world frame: position m, quaternion xyzw) as frame transforms (the
+    /// twin's objects).
+    pub fn objects(&self, time_ns: u64, objects: Vec<(String, [f64; 3], [f64; 4])>) {
+        self.send(Item::Objects { time_ns, objects });
     }
 
     /// Whether a frame of `camera` would reach a client (it is copied only then; a

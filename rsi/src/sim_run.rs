@@ -3,7 +3,7 @@
 //! dataset and logged to MCAP.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
 use control::{
@@ -62,6 +62,8 @@ pub struct SimRun<'a> {
     pub record: Option<&'a RecordOptions>,
     /// Log to MCAP.
     pub mcap: Option<&'a McapOptions>,
+    /// Serve a live view (Foxglove WebSocket) on this address, paced to real time.
+    pub live: Option<std::net::SocketAddr>,
     /// An out-of-process policy (`shm:NAME` or `ws://HOST:PORT`) instead of `motion`.
     /// The simulation waits for each chunk (lockstep): the run is deterministic whatever
     /// the policy's latency.
@@ -186,14 +188,7 @@ impl McapSink {
     /// Object poses on the first tick of every policy step, the camera on every fifth step.
     fn after_tick(&mut self, twin: &Twin, tick: u64, ticks_per_step: u64, now_ns: u64) -> Result<()> {
         if tick.is_multiple_of(ticks_per_step) {
-            let objects: Vec<(String, [f64; 3], [f64; 4])> = (0..twin.scene().spec.objects.len())
-                .map(|i| {
-                    let p = twin.object_pose(i);
-                    let (t, q) = (p.translation.vector, p.rotation);
-                    (twin.scene().spec.objects[i].name.clone(), [t.x, t.y, t.z], [q.i, q.j, q.k, q.w])
-                })
-                .collect();
-            self.log.log_objects(now_ns, &objects)?;
+            self.log.log_objects(now_ns, &object_poses(twin))?;
         }
         if tick.is_multiple_of(5 * ticks_per_step) {
             let png = png_bytes(&render(twin, &self.renderer, &self.cam)?)?;
@@ -201,6 +196,64 @@ impl McapSink {
         }
         Ok(())
     }
+}
+
+/// The live view of a run (`--live`): joint states, events, object poses at 50 Hz,
+/// `cam_high` at about 17 Hz while a client watches it, the status at 2 Hz; the run is
+/// paced to real time so that a person can follow it.
+struct LiveSink {
+    view: live::LiveView,
+    renderer: Renderer,
+    cam: Camera,
+    started: Instant,
+}
+
+impl LiveSink {
+    fn start(bind: std::net::SocketAddr, twin: &Twin) -> Result<LiveSink> {
+        let view = live::LiveView::start(bind, 50.0)?;
+        eprintln!("live view: ws://{}:{} (Foxglove: Open connection, Foxglove WebSocket)", bind.ip(), view.port());
+        let cam = Camera::default_rig(320, 240)[0];
+        Ok(LiveSink { view, renderer: Renderer::new(twin), cam, started: Instant::now() })
+    }
+
+    fn after_tick(&mut self, twin: &Twin, r: &TickRecord, k: u64, ticks_per_step: u64, elapsed_ns: u64) -> Result<()> {
+        self.view.tick(r);
+        if k.is_multiple_of(ticks_per_step) {
+            self.view.objects(r.time_ns, object_poses(twin));
+        }
+        if k.is_multiple_of(3 * ticks_per_step) && self.view.wants_image(self.cam.name.as_str()) {
+            let png = png_bytes(&render(twin, &self.renderer, &self.cam)?)?;
+            self.view.image(self.cam.name.as_str(), r.time_ns, "png", &png);
+        }
+        if k.is_multiple_of(25 * ticks_per_step) {
+            self.view.status(record::log_messages::SessionStatus {
+                time_ns: r.time_ns,
+                source: record::episode::source_name(r.source).into(),
+                tick: r.tick,
+                elapsed_s: elapsed_ns as f64 * 1e-9,
+                faults: "none".into(),
+                records_dropped: r.records_dropped,
+                ..Default::default()
+            });
+        }
+        // Real time: the lockstep twin waits here when it is ahead of the wall clock.
+        let ahead = Duration::from_nanos(elapsed_ns).saturating_sub(self.started.elapsed());
+        if ahead > Duration::from_millis(2) {
+            std::thread::sleep(ahead);
+        }
+        Ok(())
+    }
+}
+
+/// The twin's object poses (world frame: position m, quaternion xyzw), named.
+fn object_poses(twin: &Twin) -> Vec<(String, [f64; 3], [f64; 4])> {
+    (0..twin.scene().spec.objects.len())
+        .map(|i| {
+            let p = twin.object_pose(i);
+            let (t, q) = (p.translation.vector, p.rotation);
+            (twin.scene().spec.objects[i].name.clone(), [t.x, t.y, t.z], [q.i, q.j, q.k, q.w])
+        })
+        .collect()
 }
 
 /// The dataset episode being recorded, with the cameras it renders.
@@ -212,7 +265,12 @@ struct Recorder<'w> {
 
 /// The loop's queues feed the log and the episode's events, as a recorder thread
 /// would on the robot.
-fn drain(client: &mut ClientPorts<'_>, log: Option<&mut McapSink>, events: &mut Vec<EpisodeEvent>) -> Result<()> {
+fn drain(
+    client: &mut ClientPorts<'_>,
+    log: Option<&mut McapSink>,
+    live: Option<&LiveSink>,
+    events: &mut Vec<EpisodeEvent>,
+) -> Result<()> {
     let mut log = log;
     while let Some(r) = client.records.dequeue() {
         if let Some(l) = log.as_deref_mut() {
@@ -222,6 +280,9 @@ fn drain(client: &mut ClientPorts<'_>, log: Option<&mut McapSink>, events: &mut 
     while let Some(e) = client.events.dequeue() {
         if let Some(l) = log.as_deref_mut() {
             l.log.log_event(&e)?;
+        }
+        if let Some(l) = live {
+            l.view.event(&e);
         }
         events.extend(EpisodeEvent::from_loop(&e, 0));
     }
@@ -274,6 +335,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &AtomicBool) -> Result<SimR
         None => None,
     };
     let mut log = options.mcap.map(|o| McapSink::create(o, &twin)).transpose()?;
+    let mut live = options.live.map(|bind| LiveSink::start(bind, &twin)).transpose()?;
     let ticks_per_frame = session.ticks_per_step();
     let t0 = Instant::now();
     let (mut ran, mut limited) = (0, 0);
@@ -294,9 +356,12 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &AtomicBool) -> Result<SimR
         {
             r.episode.push(recorded_frame(&twin, &r.renderer, &r.cams, &record)?)?;
         }
-        drain(&mut session.client, log.as_mut(), &mut episode_events)?;
+        drain(&mut session.client, log.as_mut(), live.as_ref(), &mut episode_events)?;
         if let Some(l) = log.as_mut() {
             l.after_tick(&twin, k, ticks_per_frame, now_ns)?;
+        }
+        if let Some(l) = live.as_mut() {
+            l.after_tick(&twin, &record, k, ticks_per_frame, (k + 1) * period)?;
         }
         if k % 500 == 0 {
             bar.set_position(k);

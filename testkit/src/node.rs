@@ -44,6 +44,23 @@ pub fn modules(name: &str, packages: &[&str], probe: &str) -> PathBuf {
     dir
 }
 
+/// Starts Foxglove's WebSocket client (`testkit/js/live_client.js`, `@foxglove/ws-protocol`
+/// under Node) on `url` for `seconds`: `mode` `read` subscribes to `topics` and prints per
+/// topic what arrived as JSON on stdout; `stall` subscribes to every topic and stops
+/// reading.
+pub fn live_client(url: &str, seconds: f64, mode: &str, topics: &[&str]) -> std::process::Child {
+    let modules = foxglove_client();
+    Command::new("node")
+        .arg(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("js/live_client.js"))
+        .args([url, &seconds.to_string(), mode])
+        .args(topics)
+        .env("NODE_PATH", modules.join("node_modules"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("node runs")
+}
+
 /// `@foxglove/ws-protocol` and `ws` (`target/js-foxglove`).
 pub fn foxglove_client() -> PathBuf {
     modules("js-foxglove", &["@foxglove/ws-protocol@0.8", "ws@8"], "@foxglove/ws-protocol")

@@ -67,6 +67,14 @@ pub struct SimArgs {
     /// poses, cam_high at 10 Hz).
     #[arg(long)]
     pub(crate) mcap: Option<PathBuf>,
+    /// Serve a live view for Foxglove (WebSocket: joint states, events, object poses,
+    /// cam_high while watched, the status) and pace the run to real time; open Foxglove,
+    /// Open connection, Foxglove WebSocket, the printed address.
+    #[arg(long)]
+    pub(crate) live: bool,
+    /// The live view's address (loopback by default; a wider one on purpose only).
+    #[arg(long, default_value = "127.0.0.1:8765", requires = "live")]
+    pub(crate) live_bind: std::net::SocketAddr,
 }
 
 pub fn sim(args: &SimArgs) -> Result<bool> {
@@ -93,6 +101,7 @@ pub fn sim(args: &SimArgs) -> Result<bool> {
         motion: args.motion,
         record: record.as_ref(),
         mcap: mcap.as_ref(),
+        live: args.live.then_some(args.live_bind),
         policy: args.policy.as_deref(),
     };
     let r = rsi::sim_run::run(scene, &run, &stop)?;

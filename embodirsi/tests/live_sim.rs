@@ -1,0 +1,60 @@
+//! `embodirsi sim --live`: Foxglove's own WebSocket client (`@foxglove/ws-protocol` under
+//! Node) sees the twin's joint states, `cam_high`, the objects' transforms and the status
+//! at their rates, in order, while the run is paced to real time; and the run is the one
+//! without the live view, bit for bit (the same final state hash).
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn exe() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_embodirsi"))
+}
+
+fn state_hash(stdout: &[u8]) -> serde_json::Value {
+    let text = String::from_utf8_lossy(stdout);
+    let r: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    r["state_hash"].clone()
+}
+
+#[test]
+fn a_foxglove_client_watches_the_twin_and_the_run_stays_bit_identical() {
+    let d = tempfile::tempdir().unwrap();
+    let args = ["sim", "--scene", "s1", "--seed", "3", "--seconds", "5"];
+    let plain = exe().args(args).output().unwrap();
+    assert!(plain.status.success(), "{}", String::from_utf8_lossy(&plain.stderr));
+
+    let log = d.path().join("live.log");
+    let run = exe()
+        .args(args)
+        .args(["--live", "--live-bind", "127.0.0.1:0"])
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let url = loop {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        if let Some(url) = text.split_whitespace().find(|w| w.starts_with("ws://127.0.0.1:")) {
+            break url.to_string();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "no live view address: {text}");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let topics = ["/joint_states", "/camera/cam_high", "/tf", "/session"];
+    let seconds = 3.0;
+    let client = testkit::node::live_client(&url, seconds, "read", &topics).wait_with_output().unwrap();
+    let out = run.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", std::fs::read_to_string(&log).unwrap_or_default());
+    let seen: serde_json::Value = serde_json::from_slice(&client.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&client.stderr)));
+    for (topic, hz) in [("/joint_states", 50.0), ("/camera/cam_high", 50.0 / 3.0), ("/tf", 50.0), ("/session", 2.0)] {
+        let log_ns: Vec<u128> =
+            seen[topic]["log_ns"].as_array().unwrap().iter().map(|x| x.as_str().unwrap().parse().unwrap()).collect();
+        let n = log_ns.len() as f64;
+        assert!(n >= 0.6 * hz * seconds && n <= 1.3 * hz * seconds + 2.0, "{topic}: {n} in {seconds} s: {seen:.500}");
+        assert!(log_ns.windows(2).all(|w| w[0] < w[1]), "{topic}: out of order");
+    }
+    assert_eq!(seen["/camera/cam_high"]["sample"]["format"], "png");
+    assert!(seen["/tf"]["sample"]["transforms"].as_array().unwrap().len() >= 2);
+    assert_eq!(state_hash(&out.stdout), state_hash(&plain.stdout), "the live view changes nothing in the twin");
+}
