@@ -63,7 +63,7 @@ const EPISODE_SCHEMA: &str = r#"{"title":"embodirsi.Episode","type":"object"}"#;
 const SESSION_SCHEMA: &str = r#"{"title":"embodirsi.SessionStatus","type":"object","properties":{
 "timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
 "source":{"type":"string"},"tick":{"type":"integer"},"elapsed_s":{"type":"number"},"faults":{"type":"string"},
-"trial":{"type":"string"},"episode":{"type":"integer"},"last_mark":{"type":"string"},
+"trial":{"type":"string"},"setup":{"type":"string"},"episode":{"type":"integer"},"last_mark":{"type":"string"},
 "records_dropped":{"type":"integer"},"live_dropped":{"type":"integer"}}}"#;
 
 /// Joint states and commands.
@@ -158,6 +158,9 @@ pub struct SessionStatus {
     /// The trial, when the run has trials (a campaign's or an evaluation's): e.g.
     /// `3 of 6: S1-2 #1`.
     pub trial: String,
+    /// What the person at the robot sets up for the next trial (a campaign's
+    /// announcement: the task, its instruction, where each object goes).
+    pub setup: String,
     /// Episodes committed to the dataset so far.
     pub episode: u64,
     /// The operator's latest mark or command.

@@ -124,6 +124,18 @@ impl Campaign {
             .join("; ")
     }
 
+    /// What to set up for the announced trial (task, instruction, where each object
+    /// goes), empty once complete or while a trial runs.
+    pub fn setup(&self) -> String {
+        match self.current.filter(|_| !self.running()) {
+            Some(i) => {
+                let s = &self.state.slots[i];
+                format!("{} #{} \"{}\": {}", s.task, s.task_trial, self.plan.instruction(&s.task), self.placement(i))
+            }
+            None => String::new(),
+        }
+    }
+
     /// Says on stderr which trial is next and how to set it up.
     fn announce(&mut self) {
         let Some(i) = self.current else {

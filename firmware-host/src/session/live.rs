@@ -19,6 +19,8 @@ pub struct LiveFeed {
 pub struct Progress {
     /// The trial, when there are trials (a campaign's or an evaluation's).
     pub trial: String,
+    /// What to set up for the next trial (a campaign's announcement).
+    pub setup: String,
     /// Episodes committed.
     pub episodes: u64,
     /// The operator's latest mark or command.
@@ -54,6 +56,7 @@ impl LiveFeed {
             elapsed_s: (r.time_ns - first) as f64 * 1e-9,
             faults: faults.to_string(),
             trial: p.trial,
+            setup: p.setup,
             episode: p.episodes,
             last_mark: p.last_mark,
             records_dropped: r.records_dropped,

@@ -126,6 +126,7 @@ impl SessionWorker<'_, '_, '_> {
         let marks = &self.report.operator_marks;
         let progress = || super::live::Progress {
             trial: trial_text(campaign.as_ref(), evaluation.as_ref()),
+            setup: campaign.as_ref().map(|c| c.setup()).unwrap_or_default(),
             episodes: recorder.as_ref().map_or(0, |r| r.committed),
             last_mark: marks.last().cloned().unwrap_or_default(),
         };
