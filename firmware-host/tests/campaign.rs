@@ -26,26 +26,6 @@ const IMAGE: usize = 64;
 /// The emulator fails a trial the predicate has not passed after this, s.
 const MAX_SECONDS: f64 = 3.0;
 
-/// The twin's default rig, square at [`IMAGE`] and emulated.
-fn rig(d: &Path) -> PathBuf {
-    let shipped = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../cameras/rigs/aloha.toml"));
-    let text = shipped
-        .unwrap()
-        .lines()
-        .map(|l| match l.split(" = ").next() {
-            Some("width") | Some("height") => format!("{} = {IMAGE}", l.split(" = ").next().unwrap()),
-            Some("device") => "emulated = true".into(),
-            Some("format") => String::new(),
-            Some("stale_after_ms") => "stale_after_ms = 400".into(),
-            _ => l.to_string(),
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
-    let path = d.join("rig.toml");
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
 fn state(out: &Path) -> serde_json::Value {
     std::fs::read_to_string(out.join("campaign.json"))
         .ok()
@@ -139,7 +119,8 @@ fn a_campaign_killed_after_four_trials_resumes_and_scores_each_trial_once() {
     let d = std::env::temp_dir().join(format!("fh-campaign-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    let (bus, rig, key, out) = (d.join("bus"), rig(&d), common::operator_key(&d), d.join("out"));
+    let (bus, rig, key, out) =
+        (d.join("bus"), common::emulated_rig(&d, IMAGE), common::operator_key(&d), d.join("out"));
     let lcm = format!("[lcm]\nenabled = true\nkey_file = {key:?}\nstate_hz = 50\n");
 
     // The policy: the echo policy, logging the prompts it is sent.

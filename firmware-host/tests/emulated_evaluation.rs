@@ -11,7 +11,7 @@
 //! the emulated runs differ from one another; the figures are in
 //! `docs/results/2026-12-24-emulated-evaluation.md`.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -32,26 +32,6 @@ const REPLAN: u64 = 25;
 fn embodirsi(exe: &Path, args: &[&str], d: &Path) {
     let out = Command::new(exe).args(args).current_dir(d).output().unwrap();
     assert!(out.status.success(), "embodirsi {args:?}: {}", String::from_utf8_lossy(&out.stderr));
-}
-
-/// The twin's default rig (`cameras/rigs/aloha.toml`), square at [`IMAGE`] and emulated.
-fn rig(d: &Path) -> PathBuf {
-    let shipped = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../cameras/rigs/aloha.toml"));
-    let text = shipped
-        .unwrap()
-        .lines()
-        .map(|l| match l.split(" = ").next() {
-            Some("width") | Some("height") => format!("{} = {IMAGE}", l.split(" = ").next().unwrap()),
-            Some("device") => "emulated = true".into(),
-            Some("format") => String::new(),
-            Some("stale_after_ms") => "stale_after_ms = 400".into(),
-            _ => l.to_string(),
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
-    let path = d.join("rig.toml");
-    std::fs::write(&path, text).unwrap();
-    path
 }
 
 /// `firmware-host COMMAND --config d/COMMAND.toml`, its report on a pipe, its log in
@@ -135,7 +115,7 @@ fn an_emulated_evaluation_scores_the_trials_that_embodirsi_eval_scores() {
     let mut line = String::new();
     std::io::BufRead::read_line(&mut std::io::BufReader::new(server.stdout.take().unwrap()), &mut line).unwrap();
     let url = line.split_whitespace().find(|w| w.starts_with("ws://")).expect(&line).to_string();
-    let (bus, rig, key) = (d.join("bus"), rig(&d), common::operator_key(&d));
+    let (bus, rig, key) = (d.join("bus"), common::emulated_rig(&d, IMAGE), common::operator_key(&d));
     let lcm = format!("[lcm]\nenabled = true\nkey_file = {key:?}\nstate_hz = 50\n");
     std::fs::write(
         d.join("emulate.toml"),

@@ -5,7 +5,7 @@
 //! reading changes nothing in the run (no fault, no late recording, every frame of the
 //! dataset there).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -17,26 +17,6 @@ const IMAGE: usize = 64;
 const RUN_S: f64 = 8.0;
 /// How long the reading client listens, s.
 const LISTEN_S: f64 = 3.0;
-
-/// The twin's default rig, square at [`IMAGE`] and emulated.
-fn rig(d: &Path) -> PathBuf {
-    let shipped = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../cameras/rigs/aloha.toml"));
-    let text = shipped
-        .unwrap()
-        .lines()
-        .map(|l| match l.split(" = ").next() {
-            Some("width") | Some("height") => format!("{} = {IMAGE}", l.split(" = ").next().unwrap()),
-            Some("device") => "emulated = true".into(),
-            Some("format") => String::new(),
-            Some("stale_after_ms") => "stale_after_ms = 400".into(),
-            _ => l.to_string(),
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
-    let path = d.join("rig.toml");
-    std::fs::write(&path, text).unwrap();
-    path
-}
 
 /// Per topic: messages, and whether log times and stamps both increase strictly.
 fn increasing(v: &serde_json::Value) -> (usize, bool) {
@@ -78,7 +58,7 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     let d = std::env::temp_dir().join(format!("fh-live-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    let (bus, rig) = (d.join("bus"), rig(&d));
+    let (bus, rig) = (d.join("bus"), common::emulated_rig(&d, IMAGE));
     std::fs::write(
         d.join("emulate.toml"),
         format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[twin]\nscene = \"s1\"\n[cameras]\nrig = {rig:?}\n"),

@@ -87,3 +87,24 @@ pub fn lcm_gen(venv: &Path, types: &[&str], out: &Path) {
     let ok = Command::new(venv.join("bin/lcm-gen")).arg("-p").arg("--ppath").arg(out).args(&files).status();
     assert!(ok.is_ok_and(|s| s.success()), "lcm-gen failed on {types:?}");
 }
+
+/// The twin's default camera rig (`cameras/rigs/aloha.toml`), every camera square at
+/// `side` px and emulated (served by `firmware-host emulate`), written to `dir/rig.toml`.
+pub fn emulated_rig(dir: &Path, side: usize) -> PathBuf {
+    let shipped = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../cameras/rigs/aloha.toml"));
+    let text = shipped
+        .unwrap()
+        .lines()
+        .map(|l| match l.split(" = ").next() {
+            Some(key @ ("width" | "height")) => format!("{key} = {side}"),
+            Some("device") => "emulated = true".into(),
+            Some("format") => String::new(),
+            Some("stale_after_ms") => "stale_after_ms = 400".into(),
+            _ => l.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let path = dir.join("rig.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
