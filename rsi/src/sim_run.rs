@@ -14,7 +14,7 @@ use record::mcap_log::McapLog;
 use record::{DataSource, EpisodeEvent, EpisodeMeta};
 use serde::Serialize;
 use sim_twin::render::{Camera, Renderer};
-use sim_twin::{ArmKind, Scene, Station, Twin};
+use sim_twin::{Scene, Station, Twin};
 
 use crate::cameras::{dataset_spec, observation, png_bytes, recorded_frame, render};
 
@@ -50,8 +50,8 @@ pub struct McapOptions {
 /// What `embodirsi sim` runs.
 #[derive(Clone, Copy, Debug)]
 pub struct SimRun<'a> {
-    /// Arm model.
-    pub arm: ArmKind,
+    /// The station: arm model, mounts, table, home pose, limits.
+    pub station: &'a Station,
     /// Seed of the reset draw.
     pub seed: u64,
     /// Simulated seconds.
@@ -302,7 +302,7 @@ fn progress_bar(ticks: u64) -> indicatif::ProgressBar {
 /// `stop` (SIGINT, SIGTERM) ends it between ticks, with the logs finished cleanly.
 pub fn run(scene: Scene, options: &SimRun<'_>, stop: &AtomicBool) -> Result<SimRunReport> {
     let name = scene.spec.name.clone();
-    let mut twin = Twin::new(scene, Station::new(options.arm)?, options.seed)?;
+    let mut twin = Twin::new(scene, options.station.clone(), options.seed)?;
     let start_poses: Vec<_> = (0..twin.scene().spec.objects.len()).map(|i| twin.object_pose(i)).collect();
     let settings = LoopConfig::default().validate().context("loop configuration")?;
     let period = settings.period_ns;

@@ -98,3 +98,29 @@ fn collect_makes_accepted_demonstrations_on_the_station() {
     let report = rsi::collect::run::collect(Scene::load("s1").unwrap(), &options, &AtomicBool::new(false)).unwrap();
     assert_eq!(report.episodes, 2, "{:?}", report.tasks);
 }
+
+/// `embodirsi sim --station` runs the twin on the file's layout: the shipped default file
+/// gives the default run bit for bit, the moved mounts another one.
+#[test]
+fn sim_runs_on_the_station_file() {
+    let hash = |station: &Station| {
+        let run = rsi::sim_run::SimRun {
+            station,
+            seed: 0,
+            seconds: 1.0,
+            motion: rsi::sim_run::Motion::Sway,
+            record: None,
+            mcap: None,
+            live: None,
+            policy: None,
+        };
+        rsi::sim_run::run(Scene::load("s1").unwrap(), &run, &AtomicBool::new(false)).unwrap().state_hash
+    };
+    let default = Station::new(sim_twin::ArmKind::Piper).unwrap();
+    let shipped =
+        Station::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim-twin/stations/cobot_magic.toml"))
+            .unwrap();
+    let moved = Station::from_toml_str(STATION, std::path::Path::new("station.toml")).unwrap();
+    assert_eq!(hash(&shipped), hash(&default));
+    assert_ne!(hash(&moved), hash(&default));
+}

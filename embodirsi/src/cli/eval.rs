@@ -34,6 +34,11 @@ pub struct EvalArgs {
     /// Arm model: piper or vx300s.
     #[arg(long, default_value = "piper")]
     pub(crate) arm: String,
+    /// The station file of a lab's own layout (arm model, mounts, table, home pose,
+    /// joint limits; `sim_twin::station::file` documents it), instead of the default
+    /// Cobot Magic layout of --arm.
+    #[arg(long, value_name = "FILE", conflicts_with = "arm")]
+    pub(crate) station: Option<PathBuf>,
     /// Give up on an episode after this many simulated seconds.
     #[arg(long, default_value_t = 20.0)]
     pub(crate) max_seconds: f64,
@@ -120,7 +125,10 @@ fn oracle_factory(spec: &str) -> Result<(Box<MakePolicy<'static>>, bool)> {
 
 pub fn eval(args: &EvalArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
-    let station = sim_twin::Station::new(sim_twin::ArmKind::from_name(&args.arm).context("--arm")?)?;
+    let station = match &args.station {
+        Some(path) => sim_twin::Station::load(path).context("--station")?,
+        None => sim_twin::Station::new(sim_twin::ArmKind::from_name(&args.arm).context("--arm")?)?,
+    };
     check_seconds("--max-seconds", args.max_seconds)?;
     if args.episodes == 0 {
         bail!("--episodes: 0 is invalid, expected at least 1");

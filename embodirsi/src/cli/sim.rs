@@ -45,6 +45,11 @@ pub struct SimArgs {
     /// Arm model: piper or vx300s.
     #[arg(long, default_value = "piper")]
     pub(crate) arm: String,
+    /// The station file of a lab's own layout (arm model, mounts, table, home pose,
+    /// joint limits; `sim_twin::station::file` documents it), instead of the default
+    /// Cobot Magic layout of --arm.
+    #[arg(long, value_name = "FILE", conflicts_with = "arm")]
+    pub(crate) station: Option<PathBuf>,
     /// An out-of-process policy drives the arms instead of --motion: `shm:NAME` (shared
     /// memory; e.g. `embodirsi-policy --shm NAME`) or `ws://HOST:PORT` (an openpi policy
     /// server). The simulation waits for each chunk, so runs stay deterministic.
@@ -80,7 +85,10 @@ pub struct SimArgs {
 pub fn sim(args: &SimArgs) -> Result<bool> {
     check_seconds("--seconds", args.seconds)?;
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
-    let arm = sim_twin::ArmKind::from_name(&args.arm).context("--arm")?;
+    let station = match &args.station {
+        Some(path) => sim_twin::Station::load(path).context("--station")?,
+        None => sim_twin::Station::new(sim_twin::ArmKind::from_name(&args.arm).context("--arm")?)?,
+    };
     if !(1..=4096).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 1..=4096 px", args.image_size);
     }
@@ -95,7 +103,7 @@ pub fn sim(args: &SimArgs) -> Result<bool> {
         signal_hook::flag::register(signal, stop.clone()).context("installing the signal handler")?;
     }
     let run = rsi::sim_run::SimRun {
-        arm,
+        station: &station,
         seed: args.seed,
         seconds: args.seconds,
         motion: args.motion,
