@@ -119,8 +119,7 @@ fn a_campaign_killed_after_four_trials_resumes_and_scores_each_trial_once() {
     let d = std::env::temp_dir().join(format!("fh-campaign-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    let (bus, rig, key, out) =
-        (d.join("bus"), common::emulated_rig(&d, IMAGE), common::operator_key(&d), d.join("out"));
+    let (key, out) = (common::operator_key(&d), d.join("out"));
     let lcm = format!("[lcm]\nenabled = true\nkey_file = {key:?}\nstate_hz = 50\n");
 
     // The policy: the echo policy, logging the prompts it is sent.
@@ -137,28 +136,9 @@ fn a_campaign_killed_after_four_trials_resumes_and_scores_each_trial_once() {
     let line = String::from_utf8_lossy(&first[..n]).to_string();
     let url = line.split_whitespace().find(|w| w.starts_with("ws://")).expect(&line).to_string();
 
-    std::fs::write(
-        d.join("emulate.toml"),
-        format!(
-            "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[twin]\nscene = \"s1\"\n[cameras]\nrig = {rig:?}\n\
-             {lcm}[session]\nfollow_campaign = true\nmax_seconds = {MAX_SECONDS}\nreport = {:?}\n",
-            d.join("emu")
-        ),
-    )
-    .unwrap();
-    let mut emu = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
-        .args(["emulate", "--config"])
-        .arg(d.join("emulate.toml"))
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(d.join("emulate.log")).unwrap())
-        .spawn()
-        .unwrap();
-    for _ in 0..500 {
-        if bus.join("can1.dev").exists() && bus.join("camera-cam_right_wrist.port").exists() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let session =
+        format!("[session]\nfollow_campaign = true\nmax_seconds = {MAX_SECONDS}\nreport = {:?}\n", d.join("emu"));
+    let (bus, rig, mut emu) = common::camera_emulator(&d, IMAGE, &format!("{lcm}{session}"));
     let home = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap().home;
     std::fs::write(
         d.join("run.toml"),

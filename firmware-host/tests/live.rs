@@ -58,25 +58,7 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     let d = std::env::temp_dir().join(format!("fh-live-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    let (bus, rig) = (d.join("bus"), common::emulated_rig(&d, IMAGE));
-    std::fs::write(
-        d.join("emulate.toml"),
-        format!("[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[twin]\nscene = \"s1\"\n[cameras]\nrig = {rig:?}\n"),
-    )
-    .unwrap();
-    let mut emu = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
-        .args(["emulate", "--config"])
-        .arg(d.join("emulate.toml"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    for _ in 0..500 {
-        if bus.join("can1.dev").exists() && bus.join("camera-cam_right_wrist.port").exists() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (bus, rig, mut emu) = common::camera_emulator(&d, IMAGE, "");
     let mut goal = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap().home.0;
     goal[0] += 0.3;
     goal[7] -= 0.3;

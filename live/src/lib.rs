@@ -22,6 +22,8 @@ use record::log_messages::{self as messages, SessionStatus, Topic, topics};
 
 /// Messages waiting for the publisher thread; more are dropped (counted).
 pub const QUEUE: usize = 512;
+/// How often the publisher looks at which cameras a client watches.
+const WATCHED_EVERY: std::time::Duration = std::time::Duration::from_millis(100);
 /// Messages the server holds per client before it drops that client's oldest.
 pub const CLIENT_BACKLOG: usize = 256;
 
@@ -135,6 +137,7 @@ fn publish(channel: Option<&Arc<RawChannel>>, time_ns: u64, value: impl FnOnce()
 }
 
 fn publisher(rx: Receiver<Item>, mut channels: Channels, counters: Arc<Counters>, wanted: Arc<Mutex<Cameras>>) {
+    let mut checked: Option<std::time::Instant> = None;
     for item in rx {
         let sent = match item {
             Item::Tick(r) => {
@@ -156,6 +159,11 @@ fn publisher(rx: Receiver<Item>, mut channels: Channels, counters: Arc<Counters>
             counters.published.fetch_add(1, Ordering::Relaxed);
         }
         // Which cameras to send: copying a frame nobody watches is wasted work upstream.
+        // Subscriptions change at a person's pace: looked at ten times a second.
+        if checked.is_some_and(|t| t.elapsed() < WATCHED_EVERY) {
+            continue;
+        }
+        checked = Some(std::time::Instant::now());
         let now = Cameras {
             known: channels.cameras.keys().cloned().collect(),
             watched: channels.cameras.iter().filter(|(_, c)| c.has_sinks()).map(|(n, _)| n.clone()).collect(),

@@ -231,7 +231,8 @@ impl LiveSink {
                 source: record::episode::source_name(r.source).into(),
                 tick: r.tick,
                 elapsed_s: elapsed_ns as f64 * 1e-9,
-                faults: "none".into(),
+                // The twin's robot reports no fault bits; a loop fault stop shows in the flag.
+                faults: if r.flags.contains(control::TickFlags::FAULT) { "fault" } else { "none" }.into(),
                 records_dropped: r.records_dropped,
                 ..Default::default()
             });

@@ -42,6 +42,9 @@ pub struct Campaign {
     /// When the running attempt started (loop time, ns).
     running_since_ns: Option<u64>,
     next_announce_ns: u64,
+    /// Where each object of the current slot's reset goes ([`Self::placement_of`]), drawn
+    /// once per announcement: the status and LCM repeat it twice a second.
+    placement: String,
     /// Set once every slot is scored: the run ends.
     stop: Arc<AtomicBool>,
     /// The first error writing the state (the run goes on; the state on disk is the last
@@ -63,10 +66,11 @@ impl Campaign {
             current,
             running_since_ns: None,
             next_announce_ns: 0,
+            placement: String::new(),
             stop,
             write_error: None,
         };
-        c.write();
+        c.write(true);
         c.announce();
         c
     }
@@ -96,15 +100,22 @@ impl Campaign {
         self.running_since_ns.is_some()
     }
 
-    fn write(&mut self) {
-        if let Err(e) = self.state.write(&self.out, &self.plan.scene) {
+    /// Writes the state, and with `report` the report and its plot too (on the worker:
+    /// a trial's start writes only the state, so that the policy's first observation does
+    /// not wait for a plot).
+    fn write(&mut self, report: bool) {
+        let written = match report {
+            true => self.state.write(&self.out, &self.plan.scene),
+            false => self.state.write_state(&self.out),
+        };
+        if let Err(e) = written {
             eprintln!("campaign: {e:#}");
             self.write_error.get_or_insert(format!("{e:#}"));
         }
     }
 
     /// Where each object of slot `i`'s reset goes, for a person: world frame, m and deg.
-    fn placement(&self, i: usize) -> String {
+    fn placement_of(&self, i: usize) -> String {
         let scene = &self.plan.scene;
         let seed = self.state.slots[i].seed;
         let Ok(sample) = sim_twin::reset_sampler::sample(scene, seed, &Default::default()) else {
@@ -130,7 +141,7 @@ impl Campaign {
         match self.current.filter(|_| !self.running()) {
             Some(i) => {
                 let s = &self.state.slots[i];
-                format!("{} #{} \"{}\": {}", s.task, s.task_trial, self.plan.instruction(&s.task), self.placement(i))
+                format!("{} #{} \"{}\": {}", s.task, s.task_trial, self.plan.instruction(&s.task), self.placement)
             }
             None => String::new(),
         }
@@ -145,9 +156,11 @@ impl Campaign {
                 self.state.slots.len(),
                 self.out.join("report.md").display()
             );
+            self.placement.clear();
             self.stop.store(true, Ordering::Relaxed);
             return;
         };
+        self.placement = self.placement_of(i);
         let s = &self.state.slots[i];
         let attempt = s.attempts.len() + 1;
         let again = if attempt > 1 { format!(" (attempt {attempt})") } else { String::new() };
@@ -158,7 +171,7 @@ impl Campaign {
             s.task,
             s.task_trial,
             self.plan.instruction(&s.task),
-            self.placement(i),
+            self.placement,
         );
         self.next_announce_ns = 0;
     }
@@ -183,7 +196,7 @@ impl Campaign {
             m.instruction = self.plan.instruction(&s.task).into();
             m.task_trial = s.task_trial as i32;
             m.reset_seed = s.seed as i64;
-            m.placement = self.placement(i);
+            m.placement = self.placement.clone();
         }
         m
     }
@@ -210,7 +223,7 @@ impl Campaign {
         self.state.begin(i, self.session);
         self.running_since_ns = Some(now_ns);
         self.next_announce_ns = 0;
-        self.write();
+        self.write(false);
         let task = self.state.slots[i].task.clone();
         let instruction = self.plan.instruction(&task).to_string();
         eprintln!("campaign: trial {} of {} started: {task}", i + 1, self.state.slots.len());
@@ -243,7 +256,7 @@ impl Campaign {
         };
         eprintln!("campaign: trial {} {ended:?} {note:?}: {word}", i + 1);
         self.current = self.state.next_pending();
-        self.write();
+        self.write(true);
         self.announce();
         true
     }

@@ -220,6 +220,13 @@ impl CampaignState {
         record::evaluation::summarize(&self.policy, &self.setting, trials)
     }
 
+    /// Writes `campaign.json` alone, atomically (a trial's start changes no report).
+    pub fn write_state(&self, dir: &Path) -> Result<()> {
+        let path = dir.join(STATE_FILE);
+        record::durable::write_atomic(&path, serde_json::to_string_pretty(self)?.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))
+    }
+
     /// Writes `campaign.json`, `report.json`, `report.md` and `resets.png` (each trial
     /// over its source's reset range of `scene`, as `embodirsi eval` draws it) into `dir`,
     /// each file atomically.
@@ -228,7 +235,7 @@ impl CampaignState {
             let path = dir.join(name);
             record::durable::write_atomic(&path, bytes).with_context(|| format!("writing {}", path.display()))
         };
-        put(STATE_FILE, serde_json::to_string_pretty(self)?.as_bytes())?;
+        self.write_state(dir)?;
         let report = self.report();
         put("report.json", serde_json::to_string_pretty(&report)?.as_bytes())?;
         put("report.md", record::evaluation::markdown(&report).as_bytes())?;

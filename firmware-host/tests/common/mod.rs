@@ -108,3 +108,29 @@ pub fn emulated_rig(dir: &Path, side: usize) -> PathBuf {
     std::fs::write(&path, text).unwrap();
     path
 }
+
+/// `firmware-host emulate` on the bus in `dir/bus` with scene s1's twin and its cameras
+/// (the default rig at `side` px, [`emulated_rig`]), plus the config text `extra` (an
+/// `[lcm]`, a `[session]`); its log in `dir/emulate.log`. Returns the bus folder, the rig
+/// and the emulator, once it has bound its bus and its last camera's port.
+pub fn camera_emulator(dir: &Path, side: usize, extra: &str) -> (PathBuf, PathBuf, std::process::Child) {
+    let (bus, rig) = (dir.join("bus"), emulated_rig(dir, side));
+    let config = format!(
+        "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n[twin]\nscene = \"s1\"\n[cameras]\nrig = {rig:?}\n{extra}"
+    );
+    std::fs::write(dir.join("emulate.toml"), config).unwrap();
+    let emu = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+        .args(["emulate", "--config"])
+        .arg(dir.join("emulate.toml"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(dir.join("emulate.log")).unwrap())
+        .spawn()
+        .unwrap();
+    for _ in 0..500 {
+        if bus.join("can1.dev").exists() && bus.join("camera-cam_right_wrist.port").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (bus, rig, emu)
+}
