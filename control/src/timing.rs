@@ -6,6 +6,15 @@ use crate::pacer::TickStart;
 const TIERS: [(u64, usize); 3] = [(10, 1000), (1_000, 990), (100_000, 990)]; // (bin width ns, bins)
 const BINS: usize = 1000 + 990 + 990 + 1; // last bin: >= 100 ms
 
+/// When a decimated stream (one message every `every_ns` of the loop's ticks) is next
+/// due, after one was sent at `now_ns` that was due at `due_ns`: on the grid of the first,
+/// so that a tick a little late does not push every later message back, and one period
+/// after `now_ns` when the stream fell more than a period behind (no burst to catch up).
+pub const fn next_on_grid(due_ns: u64, every_ns: u64, now_ns: u64) -> u64 {
+    let next = due_ns.saturating_add(every_ns);
+    if next > now_ns { next } else { now_ns.saturating_add(every_ns) }
+}
+
 /// A fixed-size histogram of durations (ns): 10 ns bins up to 10 us, 1 us bins up
 /// to 1 ms, 100 us bins up to 100 ms, one overflow bin. Recording allocates nothing; the exact maximum
 /// is kept beside the bins.
@@ -138,6 +147,23 @@ impl LoopTiming {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_decimated_stream_keeps_its_grid_and_never_bursts() {
+        use super::next_on_grid;
+        // 2 ms ticks with jitter, one message per 20 ms: ten ticks apart, none skipped.
+        let (mut due, mut sent) = (0, Vec::new());
+        for k in 0..100u64 {
+            let now = k * 2_000_000 + if k % 3 == 0 { 150_000 } else { 0 };
+            if now >= due {
+                sent.push(k);
+                due = next_on_grid(due, 20_000_000, now);
+            }
+        }
+        assert_eq!(sent, (0..10).map(|i| i * 10).collect::<Vec<_>>());
+        // After a stall of 1 s the next is one period on, not a burst of fifty.
+        assert_eq!(next_on_grid(20_000_000, 20_000_000, 1_000_000_000), 1_020_000_000);
+    }
+
     use super::*;
 
     #[test]

@@ -40,21 +40,26 @@ fn a_foxglove_client_watches_the_twin_and_the_run_stays_bit_identical() {
         assert!(t0.elapsed() < Duration::from_secs(30), "no live view address: {text}");
         std::thread::sleep(Duration::from_millis(20));
     };
-    let topics = ["/joint_states", "/camera/cam_high", "/tf", "/session"];
+    let topics = ["/joint_states", "/camera/cam_high", "/tf", "/session", "/robot_description"];
     let seconds = 3.0;
     let client = testkit::node::live_client(&url, seconds, "read", &topics).wait_with_output().unwrap();
     let out = run.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", std::fs::read_to_string(&log).unwrap_or_default());
     let seen: serde_json::Value = serde_json::from_slice(&client.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&client.stderr)));
-    for (topic, hz) in [("/joint_states", 50.0), ("/camera/cam_high", 50.0 / 3.0), ("/tf", 50.0), ("/session", 2.0)] {
+    // `/tf`: the arms' links with each joint state and the objects every policy step, two
+    // messages at the same loop time.
+    for (topic, hz) in [("/joint_states", 50.0), ("/camera/cam_high", 50.0 / 3.0), ("/tf", 100.0), ("/session", 2.0)] {
         let log_ns: Vec<u128> =
             seen[topic]["log_ns"].as_array().unwrap().iter().map(|x| x.as_str().unwrap().parse().unwrap()).collect();
         let n = log_ns.len() as f64;
         assert!(n >= 0.6 * hz * seconds && n <= 1.3 * hz * seconds + 2.0, "{topic}: {n} in {seconds} s: {seen:.500}");
-        assert!(log_ns.windows(2).all(|w| w[0] < w[1]), "{topic}: out of order");
+        let same_time = usize::from(topic == "/tf");
+        assert!(log_ns.windows(2).all(|w| w[0] < w[1] + same_time as u128), "{topic}: out of order");
     }
     assert_eq!(seen["/camera/cam_high"]["sample"]["format"], "png");
     assert!(seen["/tf"]["sample"]["transforms"].as_array().unwrap().len() >= 2);
+    let urdf = seen["/robot_description"]["sample"]["data"].as_str().unwrap_or_default();
+    assert!(urdf.contains("\"left/link6\""), "no station URDF: {urdf:.200}");
     assert_eq!(state_hash(&out.stdout), state_hash(&plain.stdout), "the live view changes nothing in the twin");
 }

@@ -131,7 +131,11 @@ struct Opened {
     _terminal: Option<firmware_host::operator::TerminalGuard>,
 }
 
-fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Result<Opened> {
+fn open_peripherals(
+    config: &RunConfig,
+    settings: &control::LoopSettings,
+    station: &sim_twin::Station,
+) -> Result<Opened> {
     let cameras = match &config.cameras.rig {
         Some(path) => {
             let rig = cameras::Rig::load(path).with_context(|| "[cameras] rig")?;
@@ -152,7 +156,12 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
     };
     let dataset_cameras = cameras.as_ref().map(|c| c.dataset_cameras()).unwrap_or_default();
     let log = match &config.recording.mcap {
-        Some(p) => Some(record::mcap_log::McapLog::create(p).with_context(|| format!("recording to {}", p.display()))?),
+        Some(p) => {
+            let mut log =
+                record::mcap_log::McapLog::create(p).with_context(|| format!("recording to {}", p.display()))?;
+            log.log_robot_description(0, &station.robot_description())?;
+            Some(log)
+        }
         None => None,
     };
     let policy = match &config.policy.spec {
@@ -210,7 +219,7 @@ fn open_peripherals(config: &RunConfig, settings: &control::LoopSettings) -> Res
     };
     let live = match config.live.enabled {
         true => {
-            let view = live::LiveView::start(config.live.bind, config.live.joint_hz)?;
+            let view = live::LiveView::start(config.live.bind, config.live.joint_hz, Some(station.clone()))?;
             let host = config.live.bind.ip();
             eprintln!(
                 "live view: ws://{host}:{} (Foxglove: Open connection, Foxglove WebSocket; layout in docs/foxglove-layout.json)",
@@ -233,7 +242,14 @@ struct RunLog {
     frames: Option<firmware_host::vision::FrameFollower>,
     /// Frames of RGB cameras, which the log does not hold (it would have to encode them).
     frames_not_logged: u64,
+    /// The station whose arm links the log's `/tf` holds, and when they are next due.
+    arms: Option<sim_twin::Station>,
+    next_arms_ns: u64,
 }
+
+/// How often the log holds the arms' link transforms: the policy's rate (50 Hz), enough
+/// to replay the motion in a 3D panel without writing 14 transforms every tick.
+const ARM_FRAMES_EVERY_NS: u64 = control::POLICY_STEP_NS;
 
 /// `firmware-host run` on an opened station: the peripherals opened, then the drives
 /// enabled under a [`DriveGuard`], the session run, the arms braked to rest and disabled.
@@ -243,8 +259,9 @@ fn run_on<B: CanBus>(
     campaign: Option<CampaignParts>,
 ) -> Result<bool> {
     let stop = stop_flag()?;
-    let settings = config.control.validate().context("[loop]")?;
-    let mut opened = open_peripherals(config, &settings)?;
+    let station_model = config.station().map_err(|e| anyhow!(e))?;
+    let settings = config.loop_settings(&station_model).map_err(|e| anyhow!(e))?;
+    let mut opened = open_peripherals(config, &settings, &station_model)?;
     eprintln!("starting the arms on {} and {} ...", config.bus.left, config.bus.right);
     // From the first enable frame on, every way out disables the drives.
     let mut guard = DriveGuard::new(&mut station);
@@ -262,7 +279,7 @@ fn run_on<B: CanBus>(
     let mut pacer = WallClockPacer::new(settings.period_ns, (config.rt.spin_us * 1e3) as u64);
     let ticks = (config.run.seconds > 0.0).then(|| (config.run.seconds * 1e9 / settings.period_ns as f64) as u64);
     let frames = opened.log.as_ref().and(opened.cameras.as_ref()).map(|c| c.follower());
-    let mut run_log = RunLog { frames, ..RunLog::default() };
+    let mut run_log = RunLog { frames, arms: Some(station_model.clone()), ..RunLog::default() };
     // Driver events (bus health, reopens) leave the loop thread through a bounded queue.
     let mut events_queue = heapless::spsc::Queue::<DriverEvent, 64>::new();
     let (mut events_in, mut events_out) = events_queue.split();
@@ -379,6 +396,17 @@ fn log_to_mcap(
             if let Err(e) = l.log_image(camera, f.taken_ns(), "jpeg", &f.data) {
                 run_log.log_error.get_or_insert(e.to_string());
             }
+        }
+    }
+    if let (Some(t), Some(station)) = (tick, run_log.arms.as_ref())
+        && t.time_ns >= run_log.next_arms_ns
+    {
+        // On a 20 ms grid from the first: a tick a little early or late does not skip a step.
+        run_log.next_arms_ns = control::timing::next_on_grid(run_log.next_arms_ns, ARM_FRAMES_EVERY_NS, t.time_ns);
+        let frames = station.frame_transforms(&t.state.position);
+        let items = frames.iter().map(|f| (f.parent.as_str(), f.child.as_str(), f.translation, f.rotation));
+        if let Err(e) = l.log_transforms(t.time_ns, items) {
+            run_log.log_error.get_or_insert(e.to_string());
         }
     }
     let r = match (tick, event) {

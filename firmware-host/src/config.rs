@@ -308,6 +308,21 @@ pub struct RunConfig {
     pub cameras: CamerasSection,
     /// The live view (Foxglove WebSocket).
     pub live: LiveSection,
+    /// The station: mounts, table, joint limits (the twin's station file).
+    pub station: StationSection,
+}
+
+/// `[station]`: the robot's station, in the twin's station-file format (`sim-twin`'s
+/// `station::file`), so that the robot process, the twin, the planner and the emulator
+/// read one file. The robot process takes from it the arms' forward kinematics (the
+/// `/tf` frames and URDF of its MCAP log and live view) and the joint ranges: the loop's
+/// `[loop.limits]` are narrowed to them before the first enable. Default: the Cobot Magic
+/// layout with Piper arms.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StationSection {
+    /// The station file (TOML); none: the default layout.
+    pub file: Option<PathBuf>,
 }
 
 /// The live view: a Foxglove WebSocket server with the MCAP log's topics and the
@@ -466,12 +481,58 @@ impl RunConfig {
         Ok(c)
     }
 
+    /// The station of `[station]`: its file's, or the default layout. The drivers speak
+    /// the Piper's CAN protocol: a station of other arms is an error.
+    pub fn station(&self) -> Result<sim_twin::Station, String> {
+        let station = match &self.station.file {
+            Some(file) => sim_twin::Station::load(file).map_err(|e| format!("station.file: {e}"))?,
+            None => sim_twin::Station::new(sim_twin::ArmKind::Piper).map_err(|e| e.to_string())?,
+        };
+        if station.kind != sim_twin::ArmKind::Piper {
+            return Err(format!(
+                "station.file: its arms are {:?}, but this robot process drives AgileX Piper arms (CAN)",
+                station.kind.name()
+            ));
+        }
+        Ok(station)
+    }
+
+    /// The loop's settings with each arm joint's range narrowed to `station`'s (a
+    /// `[loop.limits]` range wider than the station allows is cut to it; one that does
+    /// not meet it is an error naming the joint).
+    pub fn loop_settings(&self, station: &sim_twin::Station) -> Result<control::LoopSettings, String> {
+        let mut control = self.control.clone();
+        let ranges = station.model.joint_ranges();
+        for (side, arm) in [("left", &mut control.limits.left), ("right", &mut control.limits.right)] {
+            let joints = [
+                &mut arm.waist,
+                &mut arm.shoulder,
+                &mut arm.elbow,
+                &mut arm.forearm_roll,
+                &mut arm.wrist_angle,
+                &mut arm.wrist_rotate,
+            ];
+            for ((limit, (lo, hi)), name) in joints.into_iter().zip(ranges).zip(control::joint::ARM_JOINT_NAMES) {
+                let (min, max) = (limit.min.max(lo), limit.max.min(hi));
+                if min > max {
+                    return Err(format!(
+                        "loop.limits.{side}.{name} = [{}, {}] rad lies outside the station's range [{lo}, {hi}] rad",
+                        limit.min, limit.max
+                    ));
+                }
+                (limit.min, limit.max) = (min, max);
+            }
+        }
+        control.validate().map_err(|e| format!("[loop]: {e}"))
+    }
+
     /// Checks a run config (one read from `path`, perhaps changed since: a campaign sets
     /// its mode, policy and recording folders).
     pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
         let c = self;
         let invalid = |message: String| ConfigError::Invalid { path: path.into(), message };
-        c.control.validate().map_err(|e| invalid(format!("[loop]: {e}")))?;
+        let station = c.station().map_err(invalid)?;
+        c.loop_settings(&station).map_err(invalid)?;
         c.motion.validate().map_err(invalid)?;
         if !c.run.seconds.is_finite() || c.run.seconds < 0.0 {
             return Err(invalid(format!("run.seconds = {}: expected 0 (until SIGINT) or a duration", c.run.seconds)));

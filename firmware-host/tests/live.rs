@@ -3,7 +3,9 @@
 //! states, a camera, the session's status and the events arrive at their rates with
 //! increasing timestamps; a second client that subscribes to everything and then stops
 //! reading changes nothing in the run (no fault, no late recording, every frame of the
-//! dataset there).
+//! dataset there). The station's URDF and the arms' link transforms (forward kinematics
+//! of the joint states) reach the client and the MCAP log, and compose to the twin's tool
+//! poses.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -28,7 +30,8 @@ fn increasing(v: &serde_json::Value) -> (usize, bool) {
     (log.len(), up(&log) && up(&stamp) && stamp.len() == log.len())
 }
 
-/// The run without the live view; its report (the last stdout line).
+/// The run without the live view (with an MCAP log, `log.mcap`); its report (the last
+/// stdout line).
 fn run(d: &Path, bus: &Path, rig: &Path, goal: &[f64; 14]) -> serde_json::Value {
     let cfg = d.join("run-off.toml");
     std::fs::write(
@@ -36,8 +39,9 @@ fn run(d: &Path, bus: &Path, rig: &Path, goal: &[f64; 14]) -> serde_json::Value 
         format!(
             "[bus]\ntransport = \"emulated\"\nemulated_dir = {bus:?}\n{SHARED_CPU_DRIVER}[loop]\nmode = \"hil_collection\"\n\
              [run]\nseconds = {RUN_S}\n[motion]\nwaypoints = [{{ at_s = 4.0, position = {goal:?} }}]\n\
-             [recording]\ndataset = {:?}\ntask = \"watch\"\n[cameras]\nrig = {rig:?}\npolicy_image_size = {IMAGE}\n",
+             [recording]\ndataset = {:?}\nmcap = {:?}\ntask = \"watch\"\n[cameras]\nrig = {rig:?}\npolicy_image_size = {IMAGE}\n",
             d.join("dataset-off"),
+            d.join("log.mcap"),
         ),
     )
     .unwrap();
@@ -93,7 +97,7 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
         std::thread::sleep(Duration::from_millis(50));
     };
     let stalled = testkit::node::live_client(&url, RUN_S, "stall", &[]);
-    let topics = ["/joint_states", "/camera/cam_high", "/session", "/events"];
+    let topics = ["/joint_states", "/camera/cam_high", "/session", "/events", "/tf", "/robot_description"];
     let reader = testkit::node::live_client(&url, LISTEN_S, "read", &topics).wait_with_output().unwrap();
     let out = run.wait_with_output().unwrap();
     let _ = stalled.wait_with_output();
@@ -133,6 +137,18 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     let status = &seen["/session"]["sample"];
     assert!(["policy", "hold"].contains(&status["source"].as_str().unwrap()), "{status}");
     assert_eq!(status["faults"], "none", "{status}");
+    // The arms: the URDF (again every second) and every link's transform with each joint
+    // state.
+    let urdf = seen["/robot_description"]["sample"]["data"].as_str().unwrap_or_default();
+    assert_eq!(seen["/robot_description"]["schema"], "std_msgs/String");
+    assert!(urdf.contains("<robot name=\"embodirsi_piper_station\">") && urdf.contains("\"right/tcp\""), "{urdf:.300}");
+    let described = seen["/robot_description"]["log_ns"].as_array().unwrap().len() as f64;
+    assert!((0.5 * LISTEN_S..=LISTEN_S + 2.0).contains(&described), "{described} descriptions in {LISTEN_S} s");
+    let tf = seen["/tf"]["log_ns"].as_array().unwrap().len() as f64;
+    assert!(tf >= 0.6 * 50.0 * LISTEN_S, "{tf} /tf messages in {LISTEN_S} s");
+    let tcp =
+        seen["/tf"]["sample"]["transforms"].as_array().unwrap().iter().find(|t| t["child_frame_id"] == "right/tcp");
+    assert_eq!(tcp.map(|t| &t["parent_frame_id"]), Some(&"right/link6".into()), "{}", seen["/tf"]["sample"]);
 
     // The run did as the same run without the live view did: no fault, the same frames
     // in the dataset (within two 20 ms steps: the cameras' first frames arrive when they
@@ -149,9 +165,64 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     // The terminal's status line, every 5 s by default.
     let lines: Vec<String> = log().lines().filter(|l| l.starts_with("status: ")).map(String::from).collect();
     assert!(lines.len() >= 2 && lines.iter().all(|l| l.contains("| faults none |")), "{lines:?}");
+    arms_in_the_log(&d.join("log.mcap"));
     eprintln!(
         "live: {} / late ticks {} (without the live view {}) / frames {live_frames} ({base_frames})",
         s["live"], s["late_ticks"], b["late_ticks"]
     );
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// The MCAP log holds the station's URDF once and the arms' links at 50 Hz; composed
+/// from `world`, the links put each tool where the twin's forward kinematics does for the
+/// joint state logged at the same time.
+fn arms_in_the_log(path: &Path) {
+    let bytes = std::fs::read(path).unwrap();
+    let (mut joints, mut frames, mut urdfs) = (std::collections::BTreeMap::new(), Vec::new(), 0);
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        match m.channel.topic.as_str() {
+            "/joint_states" => {
+                joints.insert(m.log_time, v["position"].clone());
+            }
+            "/tf" => frames.push((m.log_time, v)),
+            "/robot_description" => urdfs += 1,
+            _ => {}
+        }
+    }
+    assert_eq!(urdfs, 1);
+    let span_s = (frames.last().unwrap().0 - frames[0].0) as f64 * 1e-9;
+    assert!((frames.len() as f64 - 50.0 * span_s).abs() <= 2.0, "{} /tf messages over {span_s} s", frames.len());
+    let station = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap();
+    let mut worst: f64 = 0.0;
+    for (time, v) in &frames {
+        let q: Vec<f64> = serde_json::from_value(joints[time].clone()).unwrap();
+        let q = control::JointVector(q.try_into().unwrap());
+        let mut poses = std::collections::BTreeMap::from([("world".to_string(), nalgebra::Isometry3::identity())]);
+        for t in v["transforms"].as_array().unwrap() {
+            let f = |o: &serde_json::Value, k: &str| o[k].as_f64().unwrap();
+            let (tr, r) = (&t["translation"], &t["rotation"]);
+            let pose = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(f(tr, "x"), f(tr, "y"), f(tr, "z")),
+                nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                    f(r, "w"),
+                    f(r, "x"),
+                    f(r, "y"),
+                    f(r, "z"),
+                )),
+            );
+            let parent = poses[t["parent_frame_id"].as_str().unwrap()];
+            poses.insert(t["child_frame_id"].as_str().unwrap().to_string(), parent * pose);
+        }
+        for arm in control::Arm::BOTH {
+            let fk = station.model.forward_kinematics(&sim_twin::Station::arm_joints(&q, arm), q.arm(arm)[6]);
+            let side = if arm == control::Arm::Left { "left" } else { "right" };
+            let d = (poses[&format!("{side}/tcp")].translation.vector
+                - (station.mount(arm) * fk.tcp).translation.vector)
+                .norm();
+            worst = worst.max(d);
+        }
+    }
+    assert!(worst < 1e-6, "a logged tool frame is {worst:e} m off the twin's forward kinematics");
 }

@@ -8,6 +8,11 @@
 //! subscribed to; the SDK keeps a bounded backlog per client and drops the oldest for a
 //! client that does not read, so a client that connects, stalls or disconnects changes
 //! nothing in the run. The server binds loopback unless told otherwise.
+//!
+//! Given the station, the view also draws the arms: the station's URDF on
+//! `/robot_description` (again every second, for a client that connects later) and, with
+//! each joint-state message, every link's transform on `/tf` from forward kinematics
+//! ([`sim_twin::Station::frame_transforms`]), computed on the publisher thread.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -24,6 +29,8 @@ use record::log_messages::{self as messages, SessionStatus, Topic, topics};
 pub const QUEUE: usize = 512;
 /// How often the publisher looks at which cameras a client watches.
 const WATCHED_EVERY: std::time::Duration = std::time::Duration::from_millis(100);
+/// How often the robot description is sent again (a client that connects later gets it).
+const DESCRIPTION_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 /// Messages the server holds per client before it drops that client's oldest.
 pub const CLIENT_BACKLOG: usize = 256;
 
@@ -109,7 +116,7 @@ impl Channels {
     fn new(ctx: Arc<Context>) -> Channels {
         let mut fixed = BTreeMap::new();
         for Topic { name, schema_name, schema } in
-            [messages::JOINT_STATES, messages::EVENTS, messages::SESSION, messages::TF]
+            [messages::JOINT_STATES, messages::EVENTS, messages::SESSION, messages::TF, messages::ROBOT_DESCRIPTION]
         {
             if let Some(c) = raw_channel(&ctx, name, schema_name, schema) {
                 fixed.insert(name, c);
@@ -136,12 +143,46 @@ fn publish(channel: Option<&Arc<RawChannel>>, time_ns: u64, value: impl FnOnce()
     true
 }
 
-fn publisher(rx: Receiver<Item>, mut channels: Channels, counters: Arc<Counters>, wanted: Arc<Mutex<Cameras>>) {
+/// The station the view draws: its URDF and when it was last sent.
+struct Drawing {
+    station: sim_twin::Station,
+    urdf: String,
+    sent: Option<std::time::Instant>,
+}
+
+impl Drawing {
+    /// The arms' link transforms at `r`'s joint position, and the URDF when due.
+    fn publish(&mut self, channels: &Channels, r: &TickRecord) -> bool {
+        if self.sent.is_none_or(|t| t.elapsed() >= DESCRIPTION_EVERY)
+            && publish(channels.fixed.get(topics::ROBOT_DESCRIPTION), r.time_ns, || {
+                messages::robot_description(&self.urdf)
+            })
+        {
+            self.sent = Some(std::time::Instant::now());
+        }
+        publish(channels.fixed.get(topics::TF), r.time_ns, || {
+            let frames = self.station.frame_transforms(&r.state.position);
+            messages::transforms(
+                r.time_ns,
+                frames.iter().map(|f| (f.parent.as_str(), f.child.as_str(), f.translation, f.rotation)),
+            )
+        })
+    }
+}
+
+fn publisher(
+    rx: Receiver<Item>,
+    mut channels: Channels,
+    counters: Arc<Counters>,
+    wanted: Arc<Mutex<Cameras>>,
+    mut drawing: Option<Drawing>,
+) {
     let mut checked: Option<std::time::Instant> = None;
     for item in rx {
         let sent = match item {
             Item::Tick(r) => {
-                publish(channels.fixed.get(topics::JOINT_STATES), r.time_ns, || messages::joint_states(&r))
+                let arms = drawing.as_mut().is_some_and(|d| d.publish(&channels, &r));
+                publish(channels.fixed.get(topics::JOINT_STATES), r.time_ns, || messages::joint_states(&r)) || arms
             }
             Item::Event(e) => publish(channels.fixed.get(topics::EVENTS), e.time_ns, || messages::event(&e)),
             Item::Log { time_ns, level, name, message } => publish(channels.fixed.get(topics::EVENTS), time_ns, || {
@@ -178,8 +219,9 @@ fn publisher(rx: Receiver<Item>, mut channels: Channels, counters: Arc<Counters>
 
 impl LiveView {
     /// Starts the server on `bind` (port 0: any free one) on a runtime of its own (one
-    /// thread), publishing joint states at most `joint_hz` times a second.
-    pub fn start(bind: SocketAddr, joint_hz: f64) -> Result<LiveView, LiveError> {
+    /// thread), publishing joint states at most `joint_hz` times a second; with a
+    /// `station`, its URDF and the arms' link transforms too.
+    pub fn start(bind: SocketAddr, joint_hz: f64, station: Option<sim_twin::Station>) -> Result<LiveView, LiveError> {
         let fail = |message: String| LiveError::Start { bind, message };
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
@@ -202,9 +244,10 @@ impl LiveView {
         let wanted = Arc::new(Mutex::new(Cameras::default()));
         let (tx, rx) = std::sync::mpsc::sync_channel(QUEUE);
         let (c, w) = (counters.clone(), wanted.clone());
+        let drawing = station.map(|station| Drawing { urdf: station.robot_description(), station, sent: None });
         let publisher = std::thread::Builder::new()
             .name("live-publisher".into())
-            .spawn(move || publisher(rx, channels, c, w))
+            .spawn(move || publisher(rx, channels, c, w, drawing))
             .map_err(|e| fail(format!("starting its publisher: {e}")))?;
         let joint_every_ns = if joint_hz > 0.0 { (1e9 / joint_hz) as u64 } else { 0 };
         Ok(LiveView {
@@ -240,7 +283,8 @@ impl LiveView {
         if r.time_ns < self.next_joint_ns {
             return;
         }
-        self.next_joint_ns = r.time_ns + self.joint_every_ns;
+        // On a grid from the first tick: a tick a little early or late does not skip a step.
+        self.next_joint_ns = control::timing::next_on_grid(self.next_joint_ns, self.joint_every_ns, r.time_ns);
         self.send(Item::Tick(Box::new(*r)));
     }
 

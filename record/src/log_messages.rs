@@ -26,8 +26,11 @@ pub mod topics {
     pub const JOINT_STATES: &str = "/joint_states";
     /// Loop events (source changes, gates, limiter, faults) as log messages.
     pub const EVENTS: &str = "/events";
-    /// Object poses in the twin.
+    /// Frame transforms: the arms' links (forward kinematics of the joint states) and,
+    /// in the twin, the objects.
     pub const TF: &str = "/tf";
+    /// The station's URDF (both arms on their mounts, the table), for the 3D panel.
+    pub const ROBOT_DESCRIPTION: &str = "/robot_description";
     /// Episode metadata.
     pub const EPISODE: &str = "/episode";
     /// Camera images: `/camera/<name>`.
@@ -58,6 +61,9 @@ const LOG_SCHEMA: &str = r#"{"title":"foxglove.Log","type":"object","properties"
 "timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
 "level":{"type":"integer"},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#;
 
+// `std_msgs/String` in JSON: the schema Foxglove's 3D panel loads a URDF topic from.
+const STRING_SCHEMA: &str = r#"{"title":"std_msgs/String","type":"object","properties":{"data":{"type":"string"}}}"#;
+
 const EPISODE_SCHEMA: &str = r#"{"title":"embodirsi.Episode","type":"object"}"#;
 
 const SESSION_SCHEMA: &str = r#"{"title":"embodirsi.SessionStatus","type":"object","properties":{
@@ -71,9 +77,12 @@ pub const JOINT_STATES: Topic =
     Topic { name: topics::JOINT_STATES, schema_name: "embodirsi.JointStates", schema: JOINT_STATES_SCHEMA };
 /// Loop events and other log lines.
 pub const EVENTS: Topic = Topic { name: topics::EVENTS, schema_name: "foxglove.Log", schema: LOG_SCHEMA };
-/// Object poses.
+/// Frame transforms (arm links, objects).
 pub const TF: Topic =
     Topic { name: topics::TF, schema_name: "foxglove.FrameTransforms", schema: FRAME_TRANSFORMS_SCHEMA };
+/// The station's URDF, as `std_msgs/String` (`data`).
+pub const ROBOT_DESCRIPTION: Topic =
+    Topic { name: topics::ROBOT_DESCRIPTION, schema_name: "std_msgs/String", schema: STRING_SCHEMA };
 /// Episode metadata.
 pub const EPISODE: Topic = Topic { name: topics::EPISODE, schema_name: "embodirsi.Episode", schema: EPISODE_SCHEMA };
 /// The session's status.
@@ -120,14 +129,25 @@ pub fn event(e: &TimedEvent) -> Value {
 
 /// Object poses (world frame: position m, quaternion xyzw) as frame transforms.
 pub fn objects(time_ns: u64, objects: &[(String, [f64; 3], [f64; 4])]) -> Value {
-    let transforms: Vec<_> = objects
-        .iter()
-        .map(|(name, t, q)| {
-            json!({"timestamp": stamp(time_ns), "parent_frame_id": "world", "child_frame_id": name,
+    transforms(time_ns, objects.iter().map(|(name, t, q)| ("world", name.as_str(), *t, *q)))
+}
+
+/// Frame transforms `(parent, child, translation m, rotation xyzw)`: the pose of each
+/// child in its parent, as `foxglove.FrameTransforms`.
+pub fn transforms<'a>(time_ns: u64, items: impl IntoIterator<Item = (&'a str, &'a str, [f64; 3], [f64; 4])>) -> Value {
+    let transforms: Vec<_> = items
+        .into_iter()
+        .map(|(parent, child, t, q)| {
+            json!({"timestamp": stamp(time_ns), "parent_frame_id": parent, "child_frame_id": child,
                    "translation": {"x": t[0], "y": t[1], "z": t[2]}, "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}})
         })
         .collect();
     json!({ "transforms": transforms })
+}
+
+/// A URDF as the `/robot_description` message.
+pub fn robot_description(urdf: &str) -> Value {
+    json!({ "data": urdf })
 }
 
 /// An encoded camera image (`format`: `png` or `jpeg`) as `foxglove.CompressedImage`.

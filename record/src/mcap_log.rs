@@ -45,7 +45,7 @@ impl McapLog {
         let mut channels = BTreeMap::new();
         let none = BTreeMap::new();
         for Topic { name, schema_name, schema } in
-            [messages::JOINT_STATES, messages::EVENTS, messages::TF, messages::EPISODE]
+            [messages::JOINT_STATES, messages::EVENTS, messages::TF, messages::ROBOT_DESCRIPTION, messages::EPISODE]
         {
             let sid = writer.add_schema(schema_name, "jsonschema", schema.as_bytes()).map_err(err)?;
             let cid = writer.add_channel(sid, name, "json", &none).map_err(err)?;
@@ -94,6 +94,22 @@ impl McapLog {
     /// Logs object poses (world frame: position m, quaternion xyzw) as frame transforms.
     pub fn log_objects(&mut self, time_ns: u64, objects: &[(String, [f64; 3], [f64; 4])]) -> Result<()> {
         self.write(topics::TF, time_ns, &messages::objects(time_ns, objects))
+    }
+
+    /// Logs frame transforms `(parent, child, translation m, rotation xyzw)` (the arms'
+    /// links from forward kinematics).
+    pub fn log_transforms<'a>(
+        &mut self,
+        time_ns: u64,
+        items: impl IntoIterator<Item = (&'a str, &'a str, [f64; 3], [f64; 4])>,
+    ) -> Result<()> {
+        self.write(topics::TF, time_ns, &messages::transforms(time_ns, items))
+    }
+
+    /// Logs the station's URDF on `/robot_description` (once, at the start, is enough for
+    /// a file: a player keeps the latest message).
+    pub fn log_robot_description(&mut self, time_ns: u64, urdf: &str) -> Result<()> {
+        self.write(topics::ROBOT_DESCRIPTION, time_ns, &messages::robot_description(urdf))
     }
 
     /// Logs an encoded camera image (`format`: `png` or `jpeg`) on `/camera/<name>`.

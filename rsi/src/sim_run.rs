@@ -171,8 +171,8 @@ impl Driver {
     }
 }
 
-/// The MCAP log of a run: ticks and events as they come, object poses at 50 Hz and
-/// `cam_high` at 10 Hz.
+/// The MCAP log of a run: ticks and events as they come, the station's URDF once, the
+/// arms' links and the object poses at 50 Hz, `cam_high` at 10 Hz.
 struct McapSink {
     log: McapLog,
     renderer: Renderer,
@@ -182,12 +182,25 @@ struct McapSink {
 impl McapSink {
     fn create(options: &McapOptions, twin: &Twin) -> Result<McapSink> {
         let cam = Camera::default_rig(320, 240)[0];
-        Ok(McapSink { log: McapLog::create(&options.path)?, renderer: Renderer::new(twin), cam })
+        let mut log = McapLog::create(&options.path)?;
+        log.log_robot_description(0, &twin.station().robot_description())?;
+        Ok(McapSink { log, renderer: Renderer::new(twin), cam })
     }
 
-    /// Object poses on the first tick of every policy step, the camera on every fifth step.
-    fn after_tick(&mut self, twin: &Twin, tick: u64, ticks_per_step: u64, now_ns: u64) -> Result<()> {
+    /// The arms' links (at the measured `position`) and the object poses on the first tick
+    /// of every policy step, the camera on every fifth step.
+    fn after_tick(
+        &mut self,
+        twin: &Twin,
+        position: &control::JointVector,
+        tick: u64,
+        ticks_per_step: u64,
+        now_ns: u64,
+    ) -> Result<()> {
         if tick.is_multiple_of(ticks_per_step) {
+            let frames = twin.station().frame_transforms(position);
+            let items = frames.iter().map(|f| (f.parent.as_str(), f.child.as_str(), f.translation, f.rotation));
+            self.log.log_transforms(now_ns, items)?;
             self.log.log_objects(now_ns, &object_poses(twin))?;
         }
         if tick.is_multiple_of(5 * ticks_per_step) {
@@ -210,7 +223,7 @@ struct LiveSink {
 
 impl LiveSink {
     fn start(bind: std::net::SocketAddr, twin: &Twin) -> Result<LiveSink> {
-        let view = live::LiveView::start(bind, 50.0)?;
+        let view = live::LiveView::start(bind, 50.0, Some(twin.station().clone()))?;
         eprintln!("live view: ws://{}:{} (Foxglove: Open connection, Foxglove WebSocket)", bind.ip(), view.port());
         let cam = Camera::default_rig(320, 240)[0];
         Ok(LiveSink { view, renderer: Renderer::new(twin), cam, started: Instant::now() })
@@ -359,7 +372,7 @@ pub fn run(scene: Scene, options: &SimRun<'_>, stop: &AtomicBool) -> Result<SimR
         }
         drain(&mut session.client, log.as_mut(), live.as_ref(), &mut episode_events)?;
         if let Some(l) = log.as_mut() {
-            l.after_tick(&twin, k, ticks_per_frame, now_ns)?;
+            l.after_tick(&twin, &measured, k, ticks_per_frame, now_ns)?;
         }
         if let Some(l) = live.as_mut() {
             l.after_tick(&twin, &record, k, ticks_per_frame, (k + 1) * period)?;

@@ -41,7 +41,8 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
     s.stamp_ns.push((BigInt(msg.timestamp.sec) * 1000000000n + BigInt(msg.timestamp.nsec)).toString());
   }
   if (s.sample === null) {
-    if (typeof msg.data === "string") msg.data = `${msg.data.length} base64 chars`;
+    // An image's data is long base64; a robot description's (`std_msgs/String`) is kept.
+    if (typeof msg.data === "string" && typeof msg.format === "string") msg.data = `${msg.data.length} base64 chars`;
     s.sample = msg;
   }
 });

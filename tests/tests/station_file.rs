@@ -1,11 +1,10 @@
 //! A lab's station file (mounts 10 cm further apart than the default and each turned
-//! 5 degrees inwards): the twin, the motion planner and the emulator, each reading the
-//! file its own way, place every tool frame within 1e-6 m of one another; the twin's
-//! simulated links follow within the physics' tolerance; and `collect` makes accepted
-//! demonstrations on it.
-//!
-//! The robot process (`firmware-host run`) does not read the station file yet: it
-//! computes no forward kinematics (its frames come with the live view, issue 46).
+//! 5 degrees inwards): the twin, the motion planner, the emulator and the robot process
+//! (`[station] file` of `firmware-host run`: the frames of its log and live view), each
+//! reading the file its own way, place every tool frame within 1e-6 m of one another;
+//! the robot process narrows its loop's limits to the file's; the twin's simulated links
+//! follow within the physics' tolerance; and `collect` makes accepted demonstrations on
+//! it.
 
 use std::sync::atomic::AtomicBool;
 
@@ -18,6 +17,20 @@ const STATION: &str = "arm = \"piper\"\n\
 
 /// Joint configurations to compare at (rad), within the Piper's ranges.
 const POSES: [[f64; 6]; 3] = [[0.0; 6], [0.3, 0.8, -0.9, 0.2, 0.4, -0.3], [-0.5, 1.2, -1.5, -0.4, -0.6, 0.8]];
+
+/// The tool frame (the last link) of `arm` at `q` composed from the frame transforms the
+/// robot process publishes (`/tf` of its log and live view), world frame.
+fn published_tool(station: &Station, arm: Arm, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+    let mut v = station.home;
+    v.0[arm.offset()..arm.offset() + 6].copy_from_slice(q);
+    v.0[arm.offset() + 6] = 0.5;
+    let mut poses = std::collections::BTreeMap::from([("world".to_string(), nalgebra::Isometry3::identity())]);
+    for t in station.frame_transforms(&v) {
+        let pose = poses[&t.parent] * t.isometry();
+        poses.insert(t.child, pose);
+    }
+    poses[&sim_twin::station::description::frame(arm, &station.model.links.last().unwrap().name)]
+}
 
 /// The tool frame (the last link) of `arm` at `q` by a station's own kinematics, world frame.
 fn tool(station: &Station, arm: Arm, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
@@ -37,12 +50,16 @@ fn the_twin_the_planner_and_the_emulator_read_one_station_alike() {
     let config =
         firmware_host::config::EmulateConfig::from_toml_str(&emulate, std::path::Path::new("emulate.toml")).unwrap();
     let emulated = config.twin.station().unwrap();
+    let run = format!("[bus]\ntransport = \"emulated\"\n[station]\nfile = {file:?}\n");
+    let run = firmware_host::config::RunConfig::from_toml_str(&run, std::path::Path::new("run.toml")).unwrap();
+    let robot = run.station().unwrap();
     for arm in [Arm::Left, Arm::Right] {
         for q in &POSES {
             let reference = tool(twin.station(), arm, q);
             let by_planner = *planner.link_poses(arm, q, 0.5).last().unwrap();
             let by_emulator = tool(&emulated, arm, q);
-            for (who, pose) in [("planner", by_planner), ("emulator", by_emulator)] {
+            let by_robot = published_tool(&robot, arm, q);
+            for (who, pose) in [("planner", by_planner), ("emulator", by_emulator), ("robot process", by_robot)] {
                 let d = (pose.translation.vector - reference.translation.vector).norm();
                 let r = pose.rotation.angle_to(&reference.rotation);
                 assert!(d < 1e-6 && r < 1e-6, "{arm:?} at {q:?}: the {who} is {d:e} m / {r:e} rad off the twin");
@@ -52,6 +69,23 @@ fn the_twin_the_planner_and_the_emulator_read_one_station_alike() {
             assert!(moved > 0.02, "{arm:?} at {q:?}: only {moved} m from the default station's tool");
         }
     }
+    // The robot process's loop limits are narrowed to the file's joint ranges, and a
+    // station of arms its drivers do not speak is refused.
+    let file = dir.path().join("narrowed.toml");
+    std::fs::write(&file, format!("{STATION}[joint_limits]\nelbow = [-2.0, 0.0]\nshoulder = [0.0, 2.5]\n")).unwrap();
+    let config = format!("[bus]\ntransport = \"emulated\"\n[station]\nfile = {file:?}\n");
+    let config = firmware_host::config::RunConfig::from_toml_str(&config, std::path::Path::new("run.toml")).unwrap();
+    let settings = config.loop_settings(&config.station().unwrap()).unwrap();
+    for arm in [Arm::Left, Arm::Right] {
+        let elbow = settings.limits.joint(arm.offset() + 2);
+        assert_eq!((elbow.min, elbow.max), (-2.0, 0.0), "{arm:?}");
+        assert_eq!(settings.limits.joint(arm.offset() + 1).max, 2.5, "{arm:?}");
+        assert_eq!(settings.limits.joint(arm.offset()).max, 2.618, "the waist keeps the loop's own range");
+    }
+    std::fs::write(&file, "arm = \"vx300s\"\n").unwrap();
+    let vx_run = format!("[bus]\ntransport = \"emulated\"\n[station]\nfile = {file:?}\n");
+    let e = firmware_host::config::RunConfig::from_toml_str(&vx_run, std::path::Path::new("run.toml")).unwrap_err();
+    assert!(e.to_string().contains("drives AgileX Piper arms"), "{e}");
     // An emulator told another arm model than the file's is refused, naming both.
     let vx = emulate.replace("[twin]\n", "[twin]\narm = \"vx300s\"\n");
     let config = firmware_host::config::EmulateConfig::from_toml_str(&vx, std::path::Path::new("e.toml")).unwrap();

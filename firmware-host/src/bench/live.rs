@@ -96,7 +96,8 @@ fn client(port: u16, read: bool, stop: Arc<AtomicBool>, count: Arc<AtomicU64>) -
 fn one_run(kind: Setup, rate_hz: f64, seconds: f64) -> Result<Row> {
     let dir = std::env::temp_dir().join(format!("fh-bench-live-{kind:?}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let twin = sim_twin::Twin::new(sim_twin::Scene::load("s1")?, sim_twin::Station::new(sim_twin::ArmKind::Piper)?, 0)?;
+    let arms = sim_twin::Station::new(sim_twin::ArmKind::Piper)?;
+    let twin = sim_twin::Twin::new(sim_twin::Scene::load("s1")?, arms.clone(), 0)?;
     let mut emulator = Emulator::new(twin, &dir, ["can0", "can1"], EmulatorSettings::default(), false)?;
     let stop_emulator = Arc::new(AtomicBool::new(false));
     let flag = stop_emulator.clone();
@@ -111,7 +112,7 @@ fn one_run(kind: Setup, rate_hz: f64, seconds: f64) -> Result<Row> {
         station.startup(3_000_000_000).map_err(|e| anyhow!("startup: {e}"))?;
         let view = match kind {
             Setup::NoLiveView => None,
-            _ => Some(live::LiveView::start(std::net::SocketAddr::from(([127, 0, 0, 1], 0)), 50.0)?),
+            _ => Some(live::LiveView::start(std::net::SocketAddr::from(([127, 0, 0, 1], 0)), 50.0, Some(arms))?),
         };
         let (stop_client, count) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicU64::new(0)));
         let reader = match (kind, view.as_ref()) {

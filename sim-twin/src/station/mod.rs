@@ -2,6 +2,7 @@
 //! their home pose. [`Station::new`] is the Cobot Magic layout; a lab's own comes from a
 //! station file ([`file`]).
 
+pub mod description;
 pub mod file;
 
 use control::{ARM_DOF, Arm, JointVector};
