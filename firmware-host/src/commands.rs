@@ -469,6 +469,19 @@ pub fn emulate(path: &Path) -> Result<bool> {
         }
         None => None,
     };
+    let mut live = match config.live.enabled {
+        true => {
+            let view =
+                live::LiveView::start(config.live.bind, config.live.joint_hz, Some(emulator.twin().station().clone()))?;
+            eprintln!(
+                "emulator live view: ws://{}:{} (the twin: its arms, objects and session)",
+                config.live.bind.ip(),
+                view.port()
+            );
+            Some(EmulatorView::new(view, &config.live))
+        }
+        false => None,
+    };
     eprintln!("emulating both arms on {} and {} in {}", names[0], names[1], config.bus.emulated_dir.display());
     let seconds = (config.run.seconds > 0.0).then_some(config.run.seconds);
     let (mut camera_error, mut report_error, mut reported) = (None, None, 0);
@@ -479,6 +492,9 @@ pub fn emulate(path: &Path) -> Result<bool> {
         {
             eprintln!("emulated cameras stopped: {e:#}");
             camera_error = Some(format!("{e:#}"));
+        }
+        if let Some(v) = live.as_mut() {
+            v.on_step(twin, now_ns, session.as_ref());
         }
         if let Some(s) = session.as_mut() {
             s.on_step(twin, now_ns);
@@ -504,6 +520,7 @@ pub fn emulate(path: &Path) -> Result<bool> {
         "camera_frames": cameras.as_ref().map(|c| c.frames.clone()),
         "camera_frames_withheld": cameras.as_ref().map(|c| c.withheld.clone()),
         "camera_error": camera_error,
+        "live": live.as_ref().map(|v| v.view.stats()),
         "session": session.as_ref().map(|s| serde_json::json!({
             "trials": s.trials().len(),
             "done": s.done(),
@@ -513,6 +530,58 @@ pub fn emulate(path: &Path) -> Result<bool> {
     });
     emit(&serde_json::to_string(&out)?);
     Ok(true)
+}
+
+/// The emulator's live view: the twin's arms (their true joint positions) and objects at
+/// `[live] joint_hz`, the status (the session's trials) at `status_hz`.
+struct EmulatorView {
+    view: live::LiveView,
+    every_ns: u64,
+    status_every_ns: u64,
+    next_ns: u64,
+    next_status_ns: u64,
+}
+
+impl EmulatorView {
+    fn new(view: live::LiveView, config: &firmware_host::config::LiveSection) -> EmulatorView {
+        let every = |hz: f64| (1e9 / hz.max(0.1)) as u64;
+        EmulatorView {
+            view,
+            every_ns: every(config.joint_hz),
+            status_every_ns: every(config.status_hz),
+            next_ns: 0,
+            next_status_ns: 0,
+        }
+    }
+
+    fn on_step(
+        &mut self,
+        twin: &sim_twin::Twin,
+        now_ns: u64,
+        session: Option<&firmware_host::emulator::session::EmulatedSession>,
+    ) {
+        if now_ns >= self.next_ns {
+            self.next_ns = control::timing::next_on_grid(self.next_ns, self.every_ns, now_ns);
+            self.view.arms(now_ns, &twin.measured_state().position);
+            self.view.objects(now_ns, twin.named_object_poses());
+        }
+        if now_ns >= self.next_status_ns {
+            self.next_status_ns = control::timing::next_on_grid(self.next_status_ns, self.status_every_ns, now_ns);
+            let trials = session.map(|s| s.trials());
+            self.view.status(record::log_messages::SessionStatus {
+                time_ns: now_ns,
+                source: "twin".into(),
+                elapsed_s: now_ns as f64 * 1e-9,
+                faults: "none".into(),
+                trial: trials.map(|t| format!("{} judged", t.len())).unwrap_or_default(),
+                last_mark: trials
+                    .and_then(|t| t.last())
+                    .map(|t| format!("{} {}", t.task, if t.success { "success" } else { "failure" }))
+                    .unwrap_or_default(),
+                ..Default::default()
+            });
+        }
+    }
 }
 
 /// `firmware-host probe --config F`: see [`firmware_host::probe`]. Prints the table;

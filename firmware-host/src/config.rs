@@ -341,6 +341,13 @@ pub struct LiveSection {
     pub status_hz: f64,
 }
 
+impl LiveSection {
+    /// The emulator's default: as the robot process's, on the next port.
+    pub fn emulator() -> LiveSection {
+        LiveSection { bind: std::net::SocketAddr::from(([127, 0, 0, 1], 8766)), ..LiveSection::default() }
+    }
+}
+
 impl Default for LiveSection {
     fn default() -> Self {
         LiveSection {
@@ -427,6 +434,11 @@ pub struct EmulateConfig {
     pub lcm: crate::lcm::station::LcmConfig,
     /// An emulated evaluation session (resets, next, the twin's verdict, the report).
     pub session: Option<crate::emulator::session::SessionSettings>,
+    /// The emulated scene's live view: the twin's arms (their true joint positions), its
+    /// objects and the session's trials, on a port of its own (8766 by default; the
+    /// robot process's view is 8765).
+    #[serde(default = "LiveSection::emulator")]
+    pub live: LiveSection,
 }
 
 /// The emulator's cameras.

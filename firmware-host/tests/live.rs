@@ -5,7 +5,8 @@
 //! reading changes nothing in the run (no fault, no late recording, every frame of the
 //! dataset there). The station's URDF and the arms' link transforms (forward kinematics
 //! of the joint states) reach the client and the MCAP log, and compose to the twin's tool
-//! poses.
+//! poses. The emulator's own live view shows the twin: its arms, its objects, its
+//! status.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -62,7 +63,8 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     let d = std::env::temp_dir().join(format!("fh-live-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    let (bus, rig, mut emu) = common::camera_emulator(&d, IMAGE, "");
+    let (bus, rig, mut emu) =
+        common::camera_emulator(&d, IMAGE, "[live]\nenabled = true\nbind = \"127.0.0.1:0\"\n");
     let mut goal = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap().home.0;
     goal[0] += 0.3;
     goal[7] -= 0.3;
@@ -97,10 +99,14 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
         std::thread::sleep(Duration::from_millis(50));
     };
     let stalled = testkit::node::live_client(&url, RUN_S, "stall", &[]);
+    let emulate_log = std::fs::read_to_string(d.join("emulate.log")).unwrap();
+    let twin_url = emulate_log.split_whitespace().find(|w| w.starts_with("ws://127.0.0.1:")).expect("the emulator's view");
+    let twin_view = testkit::node::live_client(twin_url, LISTEN_S, "read", &["/tf", "/robot_description", "/session"]);
     let topics = ["/joint_states", "/camera/cam_high", "/session", "/events", "/tf", "/robot_description"];
     let reader = testkit::node::live_client(&url, LISTEN_S, "read", &topics).wait_with_output().unwrap();
     let out = run.wait_with_output().unwrap();
     let _ = stalled.wait_with_output();
+    let twin_view = twin_view.wait_with_output().unwrap();
     let _ = Command::new("kill").args(["-INT", &emu.id().to_string()]).status();
     let _ = emu.wait();
     assert!(out.status.success(), "{}", log());
@@ -166,6 +172,7 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     let lines: Vec<String> = log().lines().filter(|l| l.starts_with("status: ")).map(String::from).collect();
     assert!(lines.len() >= 2 && lines.iter().all(|l| l.contains("| faults none |")), "{lines:?}");
     arms_in_the_log(&d.join("log.mcap"));
+    the_emulators_view(&twin_view);
     eprintln!(
         "live: {} / late ticks {} (without the live view {}) / frames {live_frames} ({base_frames})",
         s["live"], s["late_ticks"], b["late_ticks"]
@@ -225,4 +232,15 @@ fn arms_in_the_log(path: &Path) {
         }
     }
     assert!(worst < 1e-6, "a logged tool frame is {worst:e} m off the twin's forward kinematics");
+}
+
+/// The emulator's view: the twin's arms and objects on `/tf` (at 50 Hz each), its URDF,
+/// its status.
+fn the_emulators_view(out: &std::process::Output) {
+    let seen: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
+    let tf = seen["/tf"]["log_ns"].as_array().unwrap().len() as f64;
+    assert!(tf >= 0.6 * 2.0 * 50.0 * LISTEN_S, "{tf} /tf messages from the emulator in {LISTEN_S} s");
+    assert!(seen["/robot_description"]["sample"]["data"].as_str().unwrap_or_default().contains("\"left/tcp\""));
+    assert_eq!(seen["/session"]["sample"]["source"], "twin", "{}", seen["/session"]);
 }

@@ -64,6 +64,7 @@ enum Item {
     Image { camera: String, time_ns: u64, format: &'static str, data: Vec<u8> },
     Status(Box<SessionStatus>),
     Objects { time_ns: u64, objects: Vec<(String, [f64; 3], [f64; 4])> },
+    Arms { time_ns: u64, position: Box<control::JointVector> },
     Log { time_ns: u64, level: u8, name: String, message: String },
 }
 
@@ -151,19 +152,20 @@ struct Drawing {
 }
 
 impl Drawing {
-    /// The arms' link transforms at `r`'s joint position, and the URDF when due.
-    fn publish(&mut self, channels: &Channels, r: &TickRecord) -> bool {
+    /// The arms' link transforms at joint `position` (loop time `time_ns`), and the URDF
+    /// when due.
+    fn publish(&mut self, channels: &Channels, time_ns: u64, position: &control::JointVector) -> bool {
         if self.sent.is_none_or(|t| t.elapsed() >= DESCRIPTION_EVERY)
-            && publish(channels.fixed.get(topics::ROBOT_DESCRIPTION), r.time_ns, || {
+            && publish(channels.fixed.get(topics::ROBOT_DESCRIPTION), time_ns, || {
                 messages::robot_description(&self.urdf)
             })
         {
             self.sent = Some(std::time::Instant::now());
         }
-        publish(channels.fixed.get(topics::TF), r.time_ns, || {
-            let frames = self.station.frame_transforms(&r.state.position);
+        publish(channels.fixed.get(topics::TF), time_ns, || {
+            let frames = self.station.frame_transforms(position);
             messages::transforms(
-                r.time_ns,
+                time_ns,
                 frames.iter().map(|f| (f.parent.as_str(), f.child.as_str(), f.translation, f.rotation)),
             )
         })
@@ -181,7 +183,7 @@ fn publisher(
     for item in rx {
         let sent = match item {
             Item::Tick(r) => {
-                let arms = drawing.as_mut().is_some_and(|d| d.publish(&channels, &r));
+                let arms = drawing.as_mut().is_some_and(|d| d.publish(&channels, r.time_ns, &r.state.position));
                 publish(channels.fixed.get(topics::JOINT_STATES), r.time_ns, || messages::joint_states(&r)) || arms
             }
             Item::Event(e) => publish(channels.fixed.get(topics::EVENTS), e.time_ns, || messages::event(&e)),
@@ -189,6 +191,9 @@ fn publisher(
                 messages::log(time_ns, level, &name, &message, 0)
             }),
             Item::Status(s) => publish(channels.fixed.get(topics::SESSION), s.time_ns, || messages::session(&s)),
+            Item::Arms { time_ns, position } => {
+                drawing.as_mut().is_some_and(|d| d.publish(&channels, time_ns, &position))
+            }
             Item::Objects { time_ns, objects } => {
                 publish(channels.fixed.get(topics::TF), time_ns, || messages::objects(time_ns, &objects))
             }
@@ -307,6 +312,12 @@ impl LiveView {
     /// twin's objects).
     pub fn objects(&self, time_ns: u64, objects: Vec<(String, [f64; 3], [f64; 4])>) {
         self.send(Item::Objects { time_ns, objects });
+    }
+
+    /// The arms at joint `position` (rad; grippers normalized) without a tick record (the
+    /// emulator's twin): their link transforms, when the view was given a station.
+    pub fn arms(&self, time_ns: u64, position: &control::JointVector) {
+        self.send(Item::Arms { time_ns, position: Box::new(*position) });
     }
 
     /// Whether a frame of `camera` would reach a client (it is copied only then; a

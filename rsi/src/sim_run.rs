@@ -201,7 +201,7 @@ impl McapSink {
             let frames = twin.station().frame_transforms(position);
             let items = frames.iter().map(|f| (f.parent.as_str(), f.child.as_str(), f.translation, f.rotation));
             self.log.log_transforms(now_ns, items)?;
-            self.log.log_objects(now_ns, &object_poses(twin))?;
+            self.log.log_objects(now_ns, &twin.named_object_poses())?;
         }
         if tick.is_multiple_of(5 * ticks_per_step) {
             let png = png_bytes(&render(twin, &self.renderer, &self.cam)?)?;
@@ -232,7 +232,7 @@ impl LiveSink {
     fn after_tick(&mut self, twin: &Twin, r: &TickRecord, k: u64, ticks_per_step: u64, elapsed_ns: u64) -> Result<()> {
         self.view.tick(r);
         if k.is_multiple_of(ticks_per_step) {
-            self.view.objects(r.time_ns, object_poses(twin));
+            self.view.objects(r.time_ns, twin.named_object_poses());
         }
         if k.is_multiple_of(3 * ticks_per_step) && self.view.wants_image(self.cam.name.as_str()) {
             let png = png_bytes(&render(twin, &self.renderer, &self.cam)?)?;
@@ -257,17 +257,6 @@ impl LiveSink {
         }
         Ok(())
     }
-}
-
-/// The twin's object poses (world frame: position m, quaternion xyzw), named.
-fn object_poses(twin: &Twin) -> Vec<(String, [f64; 3], [f64; 4])> {
-    (0..twin.scene().spec.objects.len())
-        .map(|i| {
-            let p = twin.object_pose(i);
-            let (t, q) = (p.translation.vector, p.rotation);
-            (twin.scene().spec.objects[i].name.clone(), [t.x, t.y, t.z], [q.i, q.j, q.k, q.w])
-        })
-        .collect()
 }
 
 /// The dataset episode being recorded, with the cameras it renders.

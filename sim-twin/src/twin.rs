@@ -252,6 +252,18 @@ impl Twin {
         to_isometry(self.state.bodies[self.objects[index]].position())
     }
 
+    /// Every object's world pose, named (position m, quaternion x, y, z, w): what a log's
+    /// or a live view's `/tf` shows of the scene.
+    pub fn named_object_poses(&self) -> Vec<(String, [f64; 3], [f64; 4])> {
+        (0..self.objects.len())
+            .map(|i| {
+                let p = self.object_pose(i);
+                let (t, q) = (p.translation.vector, p.rotation);
+                (self.scene().spec.objects[i].name.clone(), [t.x, t.y, t.z], [q.i, q.j, q.k, q.w])
+            })
+            .collect()
+    }
+
     /// Puts object `index` at `pose` (world frame, its bottom-face centre), at rest:
     /// for what-if probes of the planners and for tests that need an object where no
     /// reset puts it (lying on its side, say). Training tools only; a real scene is never
