@@ -1,7 +1,9 @@
 //! `embodirsi sim --live`: Foxglove's own WebSocket client (`@foxglove/ws-protocol` under
 //! Node) sees the twin's joint states, `cam_high`, the objects' transforms and the status
 //! at their rates, in order, while the run is paced to real time; and the run is the one
-//! without the live view, bit for bit (the same final state hash).
+//! without the live view, bit for bit (the same final state hash). `embodirsi eval --live`
+//! shows one episode at a time (the arms, the objects, the trial) and writes the report
+//! the evaluation without it writes, byte for byte.
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -62,4 +64,49 @@ fn a_foxglove_client_watches_the_twin_and_the_run_stays_bit_identical() {
     let urdf = seen["/robot_description"]["sample"]["data"].as_str().unwrap_or_default();
     assert!(urdf.contains("\"left/link6\""), "no station URDF: {urdf:.200}");
     assert_eq!(state_hash(&out.stdout), state_hash(&plain.stdout), "the live view changes nothing in the twin");
+}
+
+#[test]
+fn eval_live_shows_an_episode_and_reports_as_without_it() {
+    let d = tempfile::tempdir().unwrap();
+    let ckpt = testkit::tiny::tiny_checkpoint(d.path());
+    let eval = |out: &str, live: bool, log: &std::path::Path| {
+        let mut cmd = exe();
+        cmd.args(["eval", "--scene", "s3", "--task", "S3-2", "--episodes", "3", "--max-seconds", "2"])
+            .args(["--image-size", "32", "--threads", "2", "--policy"])
+            .arg(&ckpt)
+            .arg("--out")
+            .arg(d.path().join(out));
+        if live {
+            cmd.args(["--live", "--live-bind", "127.0.0.1:0"]);
+        }
+        cmd.stdout(Stdio::null()).stderr(std::fs::File::create(log).unwrap()).spawn().unwrap()
+    };
+    let plain = eval("plain", false, &d.path().join("plain.log")).wait().unwrap();
+    assert!(plain.success());
+    let log = d.path().join("live.log");
+    let run = eval("live", true, &log);
+    let t0 = Instant::now();
+    let url = loop {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        if let Some(url) = text.split_whitespace().find(|w| w.starts_with("ws://127.0.0.1:")) {
+            break url.to_string();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "no live view address: {text}");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let topics = ["/tf", "/session", "/robot_description"];
+    let client = testkit::node::live_client(&url, 1.5, "read", &topics).wait_with_output().unwrap();
+    let status = run.wait_with_output().unwrap().status;
+    assert!(status.success(), "{}", std::fs::read_to_string(&log).unwrap_or_default());
+    let seen: serde_json::Value = serde_json::from_slice(&client.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&client.stderr)));
+    // In real time: the arms and the objects every 20 ms (two messages), not a burst.
+    let tf = seen["/tf"]["log_ns"].as_array().map_or(0, |a| a.len());
+    assert!((40..=2 * 75 + 4).contains(&tf), "{tf} /tf messages in 1.5 s: {seen:.600}");
+    let trial = seen["/session"]["sample"]["trial"].as_str().unwrap_or_default();
+    assert!(trial.starts_with("S3-2 #"), "{}", seen["/session"]);
+    assert!(seen["/robot_description"]["sample"]["data"].as_str().unwrap_or_default().contains("right/link6"));
+    let report = |out: &str| std::fs::read_to_string(d.path().join(out).join("report.json")).unwrap();
+    assert_eq!(report("live"), report("plain"), "the live view changed the evaluation");
 }

@@ -2,17 +2,7 @@
 //! openpi protocol and `eval` drives the twin with it; `dataset export` writes what
 //! openpi / LeRobot train on, the advantage label as text.
 
-use learner::train::train;
-use testkit::tiny::{tiny_dataset, train_options};
-
-/// A checkpoint trained one epoch on the tiny dataset, in `dir/ckpt`.
-fn tiny_checkpoint(dir: &std::path::Path) -> std::path::PathBuf {
-    let data = dir.join("data");
-    tiny_dataset(&data);
-    let ckpt = dir.join("ckpt");
-    train(&train_options(&data, ckpt.clone(), 1)).unwrap();
-    ckpt
-}
+use testkit::tiny::{tiny_checkpoint, tiny_dataset};
 
 /// `embodirsi serve-policy` answers over the openpi websocket protocol, and `embodirsi
 /// eval` drives the twin with it (and with the checkpoint loaded in process) and

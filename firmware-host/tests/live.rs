@@ -63,8 +63,7 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     let d = std::env::temp_dir().join(format!("fh-live-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    let (bus, rig, mut emu) =
-        common::camera_emulator(&d, IMAGE, "[live]\nenabled = true\nbind = \"127.0.0.1:0\"\n");
+    let (bus, rig, mut emu) = common::camera_emulator(&d, IMAGE, "[live]\nenabled = true\nbind = \"127.0.0.1:0\"\n");
     let mut goal = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap().home.0;
     goal[0] += 0.3;
     goal[7] -= 0.3;
@@ -100,7 +99,8 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     };
     let stalled = testkit::node::live_client(&url, RUN_S, "stall", &[]);
     let emulate_log = std::fs::read_to_string(d.join("emulate.log")).unwrap();
-    let twin_url = emulate_log.split_whitespace().find(|w| w.starts_with("ws://127.0.0.1:")).expect("the emulator's view");
+    let twin_url =
+        emulate_log.split_whitespace().find(|w| w.starts_with("ws://127.0.0.1:")).expect("the emulator's view");
     let twin_view = testkit::node::live_client(twin_url, LISTEN_S, "read", &["/tf", "/robot_description", "/session"]);
     let topics = ["/joint_states", "/camera/cam_high", "/session", "/events", "/tf", "/robot_description"];
     let reader = testkit::node::live_client(&url, LISTEN_S, "read", &topics).wait_with_output().unwrap();
@@ -237,8 +237,8 @@ fn arms_in_the_log(path: &Path) {
 /// The emulator's view: the twin's arms and objects on `/tf` (at 50 Hz each), its URDF,
 /// its status.
 fn the_emulators_view(out: &std::process::Output) {
-    let seen: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
+    let seen: serde_json::Value =
+        serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
     let tf = seen["/tf"]["log_ns"].as_array().unwrap().len() as f64;
     assert!(tf >= 0.6 * 2.0 * 50.0 * LISTEN_S, "{tf} /tf messages from the emulator in {LISTEN_S} s");
     assert!(seen["/robot_description"]["sample"]["data"].as_str().unwrap_or_default().contains("\"left/tcp\""));

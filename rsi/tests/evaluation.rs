@@ -38,6 +38,7 @@ fn evaluation_trials_do_not_depend_on_the_worker_count() {
             threads,
             rollout: RolloutOptions { max_seconds: 0.6, image_size: 32, ..Default::default() },
             shard: None,
+            watch: None,
         };
         evaluate(&scene, &station, "tiny", &options, &make, &|_| {}).unwrap()
     };
@@ -78,6 +79,7 @@ fn three_shards_merge_into_the_one_process_report() {
             threads: 2,
             rollout: RolloutOptions { max_seconds: 0.4, image_size: 32, ..Default::default() },
             shard,
+            watch: None,
         };
         evaluate(&scene, &station, "tiny", &options, &make, &|_| {}).unwrap()
     };

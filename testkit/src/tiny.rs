@@ -145,3 +145,15 @@ pub fn train_options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         object_encoder_epochs: 0,
     }
 }
+
+/// A checkpoint trained one epoch on the tiny dataset (written to `dir/data`), in
+/// `dir/ckpt`: a real policy to drive commands with, in seconds.
+pub fn tiny_checkpoint(dir: &Path) -> PathBuf {
+    let data = dir.join("data");
+    tiny_dataset(&data);
+    let ckpt = dir.join("ckpt");
+    if let Err(e) = learner::train::train(&train_options(&data, ckpt.clone(), 1)) {
+        panic!("training the tiny checkpoint: {e:#}");
+    }
+    ckpt
+}

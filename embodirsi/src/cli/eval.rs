@@ -87,6 +87,14 @@ pub struct EvalArgs {
     /// observation carries; a stock openpi server sees only the prompt).
     #[arg(long)]
     pub(crate) advantage_text: bool,
+    /// Serve a live view for Foxglove (WebSocket: the arms, the objects, cam_high while
+    /// watched, the status with the trial): one episode at a time, paced to real time,
+    /// while the other workers run at full speed; the report is the one without it.
+    #[arg(long)]
+    pub(crate) live: bool,
+    /// The live view's address (loopback by default; a wider one on purpose only).
+    #[arg(long, default_value = "127.0.0.1:8765", requires = "live")]
+    pub(crate) live_bind: std::net::SocketAddr,
 }
 
 /// Steps a built-in checkpoint executes per request unless `--replan-steps` says
@@ -147,7 +155,12 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     };
     let threads = if parallel { super::threads(args.threads)? } else { 1 };
     let builtin = parallel;
+    let watch = match args.live {
+        true => Some(std::sync::Arc::new(rsi::eval::watch::Watch::start(args.live_bind, &station)?)),
+        false => None,
+    };
     let options = EvalOptions {
+        watch,
         shard: super::shard(args.shard_index, args.num_shards)?,
         tasks: args.task.clone(),
         episodes: args.episodes,

@@ -286,6 +286,7 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
             threads: bench.threads,
             rollout,
             shard: None,
+            watch: None,
         };
         let dir = ckpt.clone();
         let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&dir)?))) };

@@ -7,12 +7,13 @@ pub mod ensemble;
 pub mod oracle;
 pub mod progress;
 pub mod rollout;
+pub mod watch;
 
 use anyhow::{Result, bail};
 use record::evaluation::{EvaluationReport, Trial, summarize};
 use sim_twin::{Scene, Station};
 
-use rollout::{ChunkSource, RolloutOptions, rollout};
+use rollout::{ChunkSource, RolloutOptions, rollout, rollout_observed};
 
 pub use sim_twin::reset_sampler::{EVAL_SALT, eval_seed};
 
@@ -35,6 +36,8 @@ pub struct EvalOptions {
     /// Run only shard `index` of `count` (every `count`-th trial of the task-major trial
     /// list, from `index`; [`record::evaluation::shards`]); none: every trial.
     pub shard: Option<Shard>,
+    /// A live view that shows one episode at a time in real time (`eval --live`).
+    pub watch: Option<std::sync::Arc<watch::Watch>>,
 }
 
 pub use crate::shard::Shard;
@@ -77,7 +80,14 @@ pub fn evaluate(
         let (t, k) = jobs[i];
         let task = &tasks[t];
         let seed = eval_seed(options.seed, &task.id, u64::from(k));
-        let out = rollout(scene, station, task, seed, policy.as_mut(), &options.rollout)?;
+        let out = watch::with_view(
+            options.watch.as_deref(),
+            || format!("{} #{k}", task.id),
+            |observe| match observe {
+                Some(o) => rollout_observed(scene, station, task, seed, policy.as_mut(), &options.rollout, o),
+                None => rollout(scene, station, task, seed, policy.as_mut(), &options.rollout),
+            },
+        )?;
         // A result that is not the policy's alone must never be reported.
         if out.interventions > 0 {
             bail!(
