@@ -181,3 +181,42 @@ fn bad_settings_are_refused_before_any_work() {
         assert!(!dir.path().join(d).exists(), "{d}");
     }
 }
+
+/// `rsi --station`: the loop runs on a lab's station file. Its demonstrations start at
+/// the file's home pose, not the default layout's.
+#[test]
+fn the_loop_runs_on_a_station_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let home = [0.1, 0.3, -0.3, 0.0, 0.2, 0.0, 1.0, -0.1, 0.3, -0.3, 0.0, 0.2, 0.0, 1.0];
+    let file = dir.path().join("station.toml");
+    std::fs::write(&file, format!("arm = \"piper\"\nhome = {home:?}\n")).unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_embodirsi"))
+        .args(["rsi", "--scene", "s3", "--rounds", "0", "--budget-divisor", "100", "--eval-episodes", "1"])
+        .args(["--epochs", "1", "--value-epochs", "1", "--max-seconds", "4", "--collect-image-size", "32"])
+        .args(["--policy-image-size", "32", "--image-size", "16", "--threads", "2", "--station"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let tail: String = stderr(&o).lines().rev().take(8).collect::<Vec<_>>().join("\n");
+    assert!(o.status.success(), "{tail}");
+    // R0 is shared by both arms of the comparison: it sits above them.
+    let demos = out.join("r0/demos/data");
+    let ds = record::lerobot::Dataset::open(&demos).unwrap_or_else(|e| panic!("{}: {e}", demos.display()));
+    assert!(!ds.episodes.is_empty());
+    let first = &ds.read_episode(0).unwrap()[0];
+    for (got, want) in first.state.iter().zip(home) {
+        assert!((f64::from(*got) - want).abs() < 0.02, "starts at {:?}, the file's home is {home:?}", first.state);
+    }
+    // The file and --arm name the arm twice: refused.
+    let both = Command::new(env!("CARGO_BIN_EXE_embodirsi"))
+        .args(["rsi", "--scene", "s3", "--arm", "piper", "--station"])
+        .arg(&file)
+        .args(["--out"])
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
+    assert!(!both.status.success() && stderr(&both).contains("--station"), "{}", stderr(&both));
+}

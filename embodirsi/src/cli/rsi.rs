@@ -108,6 +108,11 @@ pub struct RsiFlags {
     /// Arm model: piper or vx300s.
     #[arg(long, default_value = "piper")]
     pub(crate) arm: String,
+    /// The station file of a lab's own layout (arm model, mounts, table, home pose,
+    /// joint limits; `sim_twin::station::file` documents it), instead of the default
+    /// layout of --arm: demonstrations, rollouts and evaluations all run on it.
+    #[arg(long, value_name = "FILE", conflicts_with = "arm")]
+    pub(crate) station: Option<PathBuf>,
     #[command(flatten)]
     pub(crate) training: TrainingFlags,
 }
@@ -175,9 +180,15 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         }
     }
     let threads = super::threads(flags.threads)?;
+    let station = flags.station.as_deref().map(sim_twin::Station::load).transpose().context("--station")?;
+    let arm = match &station {
+        Some(s) => s.kind,
+        None => sim_twin::ArmKind::from_name(&flags.arm).context("--arm")?,
+    };
     Ok(RsiOptions {
         out: out.to_path_buf(),
-        arm: sim_twin::ArmKind::from_name(&flags.arm).context("--arm")?,
+        arm,
+        station,
         rounds,
         collection,
         schedule: match &flags.schedule {

@@ -30,12 +30,25 @@ pub struct BaseKey<'a> {
     pub scene: &'a str,
     /// Arm model (`Debug` spelling).
     pub arm: String,
+    /// A station other than the arm's default layout: its description (the URDF of
+    /// mounts, table, model and limits, and the home pose); absent for the default, so
+    /// that runs on it keep their keys.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub station: Option<String>,
     /// Master seed.
     pub seed: u64,
     /// Recorded camera side, px.
     pub image_size: usize,
     /// `sim_twin::PHYSICS_REVISION`.
     pub physics: u32,
+}
+
+/// [`BaseKey::station`] of `station`: none when it is its arm's default layout.
+pub fn station_key(station: &sim_twin::Station) -> anyhow::Result<Option<String>> {
+    let describe = |s: &sim_twin::Station| format!("{}\nhome {:?}", s.robot_description(), s.home.0);
+    let default = sim_twin::Station::new(station.kind)?;
+    let mine = describe(station);
+    Ok((mine != describe(&default)).then_some(mine))
 }
 
 /// Every training setting that changes a checkpoint.
@@ -244,6 +257,20 @@ impl<'a> EvalKey<'a> {
 mod tests {
     use super::*;
     use crate::rounds::stage::digest;
+
+    #[test]
+    fn the_default_station_keeps_the_keys_and_another_changes_them() {
+        let default = sim_twin::Station::new(sim_twin::ArmKind::Piper).unwrap();
+        let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim-twin/stations/cobot_magic.toml");
+        assert_eq!(station_key(&default).unwrap(), None);
+        assert_eq!(station_key(&sim_twin::Station::load(&shipped).unwrap()).unwrap(), None);
+        let mut moved = default.clone();
+        moved.mounts[0].translation.y += 0.05;
+        let mut home = default.clone();
+        home.home.0[1] = 0.3;
+        let (a, b) = (station_key(&moved).unwrap(), station_key(&home).unwrap());
+        assert!(a.is_some() && b.is_some() && a != b);
+    }
 
     fn options() -> TrainOptions {
         TrainOptions {

@@ -81,6 +81,9 @@ pub struct RsiOptions {
     pub out: PathBuf,
     /// Arm model.
     pub arm: ArmKind,
+    /// A lab's station (mounts, table, home pose, joint limits; its arm model is `arm`'s);
+    /// none: the default layout of `arm`.
+    pub station: Option<Station>,
     /// Rounds after R0.
     pub rounds: usize,
     /// Adaptive or static.
@@ -292,7 +295,7 @@ impl Round<'_> {
                 repair: true,
                 perturb_rad: 0.0,
                 shard: None,
-                station: None,
+                station: Some(self.station.clone()),
             };
             let stop = std::sync::atomic::AtomicBool::new(false);
             let r = collect(self.scene.clone(), &c, &stop)?;
@@ -426,7 +429,13 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, &Outcome
     if options.schedule.len() < options.rounds + 1 {
         bail!("the schedule has {} rounds, {} asked for", options.schedule.len(), options.rounds + 1);
     }
-    let station = Station::new(options.arm)?;
+    let station = match &options.station {
+        Some(s) if s.kind != options.arm => {
+            bail!("the station's arms are {:?}, the run's {:?}: name one model", s.kind.name(), options.arm.name())
+        }
+        Some(s) => s.clone(),
+        None => Station::new(options.arm)?,
+    };
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
     let generator = DemoGenerator::for_task(scene.clone(), station.clone(), settings, None)?;
     // Keys name datasets by path: one spelling of the folder (`target/rsi`,
@@ -448,6 +457,7 @@ pub fn run(scene: &Scene, options: &RsiOptions, progress: &dyn Fn(&str, &Outcome
     let base_key = BaseKey {
         scene: &scene.spec.name,
         arm: format!("{:?}", options.arm),
+        station: keys::station_key(&station)?,
         seed: options.seed,
         image_size: options.image_size,
         physics: sim_twin::PHYSICS_REVISION,
