@@ -16,6 +16,8 @@ use sim_twin::scene::{Axis, ShapeSpec};
 use crate::collision::CollisionWorld;
 use crate::kinematics;
 
+pub mod mesh;
+
 /// Widest part the open jaws span, m (Piper: two 38 mm strokes, less 2 mm a side).
 pub const MAX_SPAN_M: f64 = 0.072;
 /// Height of the finger pads' lower edge below the tool point, m.
@@ -140,6 +142,8 @@ fn bases(shape: &ShapeSpec) -> Vec<Base> {
                 });
             }
         }
+        // A reconstruction: its own cross-sections, not its bounding box.
+        ShapeSpec::Mesh { data: Some(ref m), .. } => out = mesh::bases(m, grip_z),
         ShapeSpec::Tray { size, wall } => {
             // Pinch the middle of each wall, the long walls first.
             for (k, (axis, sign)) in [(1, 1.0), (1, -1.0), (0, 1.0), (0, -1.0)].into_iter().enumerate() {
