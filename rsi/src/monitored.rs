@@ -43,6 +43,8 @@ pub struct MonitoredOptions {
     pub mode: RunMode,
     /// Keep what a bit-identical replay needs ([`Replay`]).
     pub keep_replay: bool,
+    /// A live view that shows one rollout at a time in real time (`rsi --live`).
+    pub watch: Option<std::sync::Arc<crate::eval::watch::Watch>>,
 }
 
 impl Default for MonitoredOptions {
@@ -54,6 +56,7 @@ impl Default for MonitoredOptions {
             stand_aside: false,
             mode: RunMode::SimCollection,
             keep_replay: false,
+            watch: None,
         }
     }
 }
@@ -427,6 +430,7 @@ pub fn run_monitored(
         step_records: Vec::new(),
     };
     let steps = (options.rollout.max_seconds * POLICY_RATE_HZ).ceil() as u64;
+    let mut view = options.watch.as_deref().and_then(|w| w.claim(format!("{} rollout {number}", run.compiled.id)));
     for step in 0..steps {
         run.advance_correction(&twin, &mut session.client, step);
         run.ask_policy(&twin, (&renderer, &cams), policy, &mut session.client, step)?;
@@ -437,10 +441,14 @@ pub fn run_monitored(
             first = false;
             Ok::<_, std::convert::Infallible>(going)
         })?;
+        if let Some(v) = view.as_mut() {
+            v.observe(step, &twin, if run.correction.is_some() { "recovery" } else { "policy" });
+        }
         if !going {
             break;
         }
     }
+    drop(view);
     let ticks_per_step = session.ticks_per_step();
     let replay = options.keep_replay.then(|| Replay {
         commands: twin.take_command_log(),

@@ -216,3 +216,38 @@ fn a_knocked_object_is_corrected_before_it_falls() {
     let unchecked = run(f64::INFINITY);
     assert!(!unchecked.record.success, "{:#?}", unchecked.events);
 }
+
+/// `rsi --live`: a monitored rollout on the live view, in real time, shows the policy
+/// and then the correction (`recovery`) to a Foxglove client, and is the same episode
+/// as without the view, bit for bit.
+#[test]
+fn a_watched_rollout_shows_its_correction_and_stays_bit_identical() {
+    let g = generator();
+    let index = g.task_index("S1-4").unwrap();
+    let seed = motion::demo::attempt_seed(11, "S1-4", 0);
+    let collect = MonitoredOptions { keep_replay: true, ..options(RunMode::SimCollection) };
+    let plain = run_monitored(&g, index, seed, 0, &mut Still, &collect, None).unwrap();
+    let bind = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
+    let station = sim_twin::Station::new(Default::default()).unwrap();
+    let watch = std::sync::Arc::new(rsi::eval::watch::Watch::start(bind, &station).unwrap());
+    let url = format!("ws://127.0.0.1:{}", watch.port());
+    let client = testkit::node::live_client(&url, 60.0, "read", &["/session", "/tf"]);
+    // Let the client subscribe before the episode starts.
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let watched = MonitoredOptions { watch: Some(watch.clone()), ..collect.clone() };
+    let t0 = std::time::Instant::now();
+    let ep = run_monitored(&g, index, seed, 0, &mut Still, &watched, None).unwrap();
+    let wall = t0.elapsed().as_secs_f64();
+    let _ = std::process::Command::new("kill").args(["-TERM", &client.id().to_string()]).status();
+    let out = client.wait_with_output().unwrap();
+    let seen: serde_json::Value =
+        serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
+    let sources = &seen["/session"]["sources"];
+    assert_eq!(sources, &serde_json::json!(["policy", "recovery"]), "{}", seen["/session"]);
+    assert!(seen["/session"]["sample"]["trial"].as_str().unwrap().starts_with("S1-4 rollout 0"));
+    // Paced: the episode took about its simulated length on the wall clock.
+    let simulated = ep.replay.as_ref().unwrap().records.len() as f64 / 50.0;
+    assert!(wall >= 0.9 * simulated, "{wall:.1} s on the wall clock for {simulated:.1} simulated s");
+    assert_eq!(ep.replay.as_ref().unwrap().final_hash, plain.replay.as_ref().unwrap().final_hash);
+    assert_eq!(ep.record.success, plain.record.success);
+}

@@ -3,6 +3,7 @@
 // MODE "read" subscribes to TOPICs and prints, as JSON, per topic the messages received,
 // their log times and message timestamps (ns) in order, and one decoded message.
 // MODE "stall" subscribes to every advertised topic and then stops reading the socket.
+// It prints at SECONDS, or earlier on SIGTERM (a test that knows when the run ended).
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
 const WebSocket = require("ws");
 
@@ -23,7 +24,7 @@ client.on("advertise", (channels) => {
     if (mode === "stall" || topics.includes(ch.topic)) {
       const id = client.subscribe(ch.id);
       bySubscription.set(id, ch.topic);
-      seen[ch.topic] = { schema: ch.schemaName, encoding: ch.encoding, log_ns: [], stamp_ns: [], sample: null };
+      seen[ch.topic] = { schema: ch.schemaName, encoding: ch.encoding, log_ns: [], stamp_ns: [], sample: null, sources: [] };
     }
   }
   if (mode === "stall") {
@@ -40,13 +41,17 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   if (msg.timestamp) {
     s.stamp_ns.push((BigInt(msg.timestamp.sec) * 1000000000n + BigInt(msg.timestamp.nsec)).toString());
   }
+  // Every `source` a status message named, in order of first appearance.
+  if (typeof msg.source === "string" && !s.sources.includes(msg.source)) s.sources.push(msg.source);
   if (s.sample === null) {
     // An image's data is long base64; a robot description's (`std_msgs/String`) is kept.
     if (typeof msg.data === "string" && typeof msg.format === "string") msg.data = `${msg.data.length} base64 chars`;
     s.sample = msg;
   }
 });
-setTimeout(() => {
+const report = () => {
   console.log(JSON.stringify(seen));
   process.exit(0);
-}, Number(seconds) * 1000);
+};
+process.on("SIGTERM", report);
+setTimeout(report, Number(seconds) * 1000);

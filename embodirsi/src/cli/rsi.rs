@@ -113,6 +113,14 @@ pub struct RsiFlags {
     /// layout of --arm: demonstrations, rollouts and evaluations all run on it.
     #[arg(long, value_name = "FILE", conflicts_with = "arm")]
     pub(crate) station: Option<PathBuf>,
+    /// Serve a live view for Foxglove (WebSocket: the arms, the objects, cam_high while
+    /// watched, the status): one monitored rollout or evaluation episode at a time, paced
+    /// to real time (corrections show as `recovery`), the other workers at full speed.
+    #[arg(long)]
+    pub(crate) live: bool,
+    /// The live view's address (loopback by default; a wider one on purpose only).
+    #[arg(long, default_value = "127.0.0.1:8765", requires = "live")]
+    pub(crate) live_bind: std::net::SocketAddr,
     #[command(flatten)]
     pub(crate) training: TrainingFlags,
 }
@@ -188,7 +196,7 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
     Ok(RsiOptions {
         out: out.to_path_buf(),
         arm,
-        station,
+        station: station.clone(),
         rounds,
         collection,
         schedule: match &flags.schedule {
@@ -217,12 +225,26 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
             },
             correction: flags.correction,
             stand_aside: flags.stand_aside,
+            watch: match flags.live {
+                true => {
+                    let shown = match &station {
+                        Some(s) => s.clone(),
+                        None => sim_twin::Station::new(arm)?,
+                    };
+                    Some(std::sync::Arc::new(rsi::eval::watch::Watch::start(flags.live_bind, &shown)?))
+                }
+                false => None,
+            },
             ..Default::default()
         },
         judge: flags.judge.clone(),
         eval_episodes: flags.eval_episodes,
         max_seconds: flags.max_seconds,
-        train: TrainOptions { arm: flags.arm.clone(), ..super::learn::training_options(&flags.training, threads, 6)? },
+        // The station's arm model when a file names it (--arm is then left at its default).
+        train: TrainOptions {
+            arm: arm.name().to_string(),
+            ..super::learn::training_options(&flags.training, threads, 6)?
+        },
         finetune_epochs: flags.finetune_epochs,
         value_epochs: flags.value_epochs,
         value_finetune_epochs: flags.value_finetune_epochs,

@@ -1,4 +1,5 @@
-//! `embodirsi eval --live`: one episode at a time on the live view, in real time. The
+//! `embodirsi eval --live` and `rsi --live`: one episode at a time on the live view
+//! (an evaluation's trial, a monitored rollout with its corrections), in real time. The
 //! first worker to start an episode while none is watched takes the view, publishes its
 //! episode (the arms, the objects, `cam_high` while a client watches it, the status with
 //! the trial) and paces it to the wall clock so that a person can follow it; the other
@@ -51,6 +52,11 @@ impl Watch {
         })
     }
 
+    /// The port the view listens on.
+    pub fn port(&self) -> u16 {
+        self.view.port()
+    }
+
     /// What the view did.
     pub fn stats(&self) -> live::LiveStats {
         self.view.stats()
@@ -67,9 +73,10 @@ pub struct Watched<'a> {
 }
 
 impl Watched<'_> {
-    /// After 50 Hz step `step`: the arms and objects, the camera every third step while
-    /// watched, the status every 25th; then waits until the wall clock catches up.
-    pub fn observe(&mut self, step: u64, twin: &Twin) {
+    /// After 50 Hz step `step` under `source` (`policy`, `recovery`): the arms and
+    /// objects, the camera every third step while watched, the status every 25th; then
+    /// waits until the wall clock catches up.
+    pub fn observe(&mut self, step: u64, twin: &Twin, source: &str) {
         let time_ns = step * control::POLICY_STEP_NS;
         let view = &self.watch.view;
         view.arms(time_ns, &twin.measured_state().position);
@@ -84,7 +91,7 @@ impl Watched<'_> {
         if step.is_multiple_of(25) {
             view.status(SessionStatus {
                 time_ns,
-                source: "policy".into(),
+                source: source.into(),
                 tick: step,
                 elapsed_s: time_ns as f64 * 1e-9,
                 faults: "none".into(),
@@ -113,7 +120,7 @@ pub fn with_view<T>(
     f: impl FnOnce(Option<&mut dyn FnMut(u64, &Twin)>) -> T,
 ) -> T {
     match watch.and_then(|w| w.claim(trial())) {
-        Some(mut watched) => f(Some(&mut |step, twin| watched.observe(step, twin))),
+        Some(mut watched) => f(Some(&mut |step, twin| watched.observe(step, twin, "policy"))),
         None => f(None),
     }
 }

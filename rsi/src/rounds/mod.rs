@@ -411,7 +411,7 @@ impl Round<'_> {
                 threads: options.threads,
                 rollout,
                 shard: None,
-                watch: None,
+                watch: options.monitored.watch.clone(),
             };
             let c = ckpt.to_path_buf();
             let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&c)?))) };
