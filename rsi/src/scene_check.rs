@@ -106,6 +106,16 @@ impl SceneCheck {
 
 /// Checks `scene` on `station` (see the module docs).
 pub fn check(scene: Scene, station: Station, options: &CheckOptions) -> Result<SceneCheck> {
+    check_with(scene, station, options, &|| {})
+}
+
+/// [`check`], calling `on_attempt` after each attempt (of `attempts` per subtask).
+pub fn check_with(
+    scene: Scene,
+    station: Station,
+    options: &CheckOptions,
+    on_attempt: &(dyn Fn() + Sync),
+) -> Result<SceneCheck> {
     let name = scene.spec.name.clone();
     let objects = scene.spec.objects.len();
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
@@ -145,7 +155,7 @@ pub fn check(scene: Scene, station: Station, options: &CheckOptions) -> Result<S
             &numbers,
             &ranges,
             options.threads,
-            &|_| {},
+            &|_| on_attempt(),
         )?;
         let mut check = SubtaskCheck {
             task: task.id.clone(),

@@ -110,7 +110,12 @@ pub fn dataset(which: &DatasetCmd) -> Result<bool> {
         DatasetCmd::Merge { out, successful_only, max_per_task, inputs } => {
             let filter =
                 record::lerobot::MergeFilter { successful_only: *successful_only, max_per_task: *max_per_task };
-            let report = record::lerobot::merge(inputs, out, &filter)?;
+            let bar = batch::progress::bar(0, "merging", "episodes");
+            let report = record::lerobot::merge_with(inputs, out, &filter, &mut |done, total| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            })?;
+            bar.finish_and_clear();
             emit(&format!(
                 "{}: {} episodes written of {} read ({} duplicates, {} filtered)",
                 out.display(),
@@ -136,7 +141,12 @@ pub fn dataset(which: &DatasetCmd) -> Result<bool> {
         }
         DatasetCmd::Validate { root } => {
             let ds = record::lerobot::Dataset::open(root)?;
-            let frames = ds.validate()?;
+            let bar = batch::progress::bar(0, "validating", "data files");
+            let frames = ds.validate_with(&mut |done, total| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            })?;
+            bar.finish_and_clear();
             emit(&format!(
                 "{}: valid LeRobot v3.0 dataset, {} episodes, {frames} frames at {} fps",
                 root.display(),

@@ -63,7 +63,10 @@ pub fn scene(which: &SceneCmd) -> Result<bool> {
         out: args.out.clone(),
         threads: super::threads(args.threads)?,
     };
-    let report = rsi::scene_check::check(scene, station, &options)?;
+    let attempts = (scene.spec.tasks.len() * args.attempts) as u64;
+    let bar = batch::progress::bar(attempts, "checking", "attempts");
+    let report = rsi::scene_check::check_with(scene, station, &options, &|| bar.inc(1))?;
+    bar.finish_and_clear();
     emit(report.table().trim_end());
     emit(&serde_json::to_string(&report)?);
     Ok(report.ok())

@@ -74,14 +74,22 @@ pub fn run(options: &SoakOptions) -> Result<SoakReport> {
     let started = Instant::now();
     let mut report = SoakReport::new(options);
     let mut index = 0;
+    let bar = batch::progress::bar(options.seconds as u64, "soak", "s");
     while started.elapsed().as_secs_f64() + options.session_s + 10.0 <= options.seconds || index == 0 {
         let plan = plan::session(options.seed, index, options.session_s, options.stale_after_ms);
         let outcome = run_session(options, &plan)?;
-        eprintln!("{}", outcome.line());
+        bar.set_position(started.elapsed().as_secs());
+        // Above the bar (a hidden bar, as in a log, prints it plainly).
+        if bar.is_hidden() {
+            eprintln!("{}", outcome.line());
+        } else {
+            bar.println(outcome.line());
+        }
         report.add(outcome);
         report.write(&options.out, started.elapsed().as_secs_f64())?;
         index += 1;
     }
+    bar.finish_and_clear();
     report.write(&options.out, started.elapsed().as_secs_f64())?;
     Ok(report)
 }

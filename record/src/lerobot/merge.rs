@@ -36,6 +36,16 @@ pub struct MergeReport {
 
 /// Merges `inputs` (in order) into a new dataset at `out`.
 pub fn merge(inputs: &[PathBuf], out: &Path, filter: &MergeFilter) -> Result<MergeReport> {
+    merge_with(inputs, out, filter, &mut |_, _| {})
+}
+
+/// [`merge`], telling `progress(read, total)` after each input episode.
+pub fn merge_with(
+    inputs: &[PathBuf],
+    out: &Path,
+    filter: &MergeFilter,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<MergeReport> {
     let datasets: Vec<Dataset> = inputs.iter().map(|p| Dataset::open(p)).collect::<Result<_>>()?;
     let Some(first) = datasets.first() else {
         return Err(RecordError::invalid(out, "no input datasets"));
@@ -74,8 +84,10 @@ pub fn merge(inputs: &[PathBuf], out: &Path, filter: &MergeFilter) -> Result<Mer
     let mut seen = HashSet::new();
     let mut report =
         MergeReport { episodes_read: 0, episodes_written: 0, duplicates: 0, filtered: 0, per_task: BTreeMap::new() };
+    let total: usize = datasets.iter().map(|d| d.episodes.len()).sum();
     for d in &datasets {
         for e in &d.episodes {
+            progress(report.episodes_read as usize, total);
             report.episodes_read += 1;
             if !seen.insert(e.meta.episode_id.clone()) {
                 report.duplicates += 1;
@@ -93,5 +105,6 @@ pub fn merge(inputs: &[PathBuf], out: &Path, filter: &MergeFilter) -> Result<Mer
             *report.per_task.entry(e.meta.task.clone()).or_insert(0) += 1;
         }
     }
+    progress(total, total);
     Ok(report)
 }

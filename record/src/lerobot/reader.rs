@@ -290,12 +290,22 @@ impl Dataset {
     /// 0..length, global indices match the episode table, and timestamps equal
     /// frame_index / fps within [`TIMESTAMP_TOLERANCE_S`]. Returns the frames checked.
     pub fn validate(&self) -> Result<u64> {
+        self.validate_with(&mut |_, _| {})
+    }
+
+    /// [`Dataset::validate`], telling `progress(done, total)` after each data file.
+    pub fn validate_with(&self, progress: &mut dyn FnMut(usize, usize)) -> Result<u64> {
         let fps = self.info.fps as f64;
         let mut checked = 0;
         let mut files: Vec<(u64, u64)> = self.episodes.iter().map(|e| (e.chunk, e.file)).collect();
         files.sort();
         files.dedup();
-        for (chunk, file) in files {
+        // By index: a row's episode is found in O(1), not by a scan per row.
+        let by_index: std::collections::HashMap<i64, &EpisodeRow> =
+            self.episodes.iter().map(|e| (e.index as i64, e)).collect();
+        let total = files.len();
+        for (done, (chunk, file)) in files.into_iter().enumerate() {
+            progress(done, total);
             let path = self.root.join(self.info.data_file(chunk, file));
             for batch in read_parquet(&path)? {
                 let ep = i64_column(&batch, "episode_index", &path)?;
@@ -309,7 +319,7 @@ impl Dataset {
                     None => return Err(RecordError::invalid(&path, "column `timestamp` is not float32")),
                 };
                 for r in 0..batch.num_rows() {
-                    let Some(e) = self.episodes.iter().find(|e| e.index as i64 == ep[r]) else { continue };
+                    let Some(e) = by_index.get(&ep[r]) else { continue };
                     if frame[r] < 0 || frame[r] as u64 >= e.length {
                         return Err(RecordError::invalid(
                             &path,
@@ -342,6 +352,7 @@ impl Dataset {
                 }
             }
         }
+        progress(total, total);
         // Videos hold every episode's frames.
         let mut counted: std::collections::BTreeMap<String, u64> = std::collections::BTreeMap::new();
         for e in &self.episodes {
