@@ -84,6 +84,12 @@ pub enum Command {
         #[command(subcommand)]
         which: cli::scene::SceneCmd,
     },
+    /// A stage (`eval`, `collect`) as shards on a cluster, and their merge: writes a
+    /// Slurm job array or a Kubernetes Indexed Job, the merge job and a submit script.
+    Cluster {
+        #[command(subcommand)]
+        which: cli::cluster::ClusterCmd,
+    },
     /// Kinematics of the shipped arm models.
     Kin {
         #[command(subcommand)]
@@ -133,6 +139,7 @@ fn main() -> ExitCode {
         Command::Bench { which: Bench::Learn(args) } => cli::learn::bench_learn(args),
         Command::Kin { which: Kin::Fk(args) } => cli::kin::kin_fk(args),
         Command::Scene { which } => cli::scene::scene(which),
+        Command::Cluster { which } => cli::cluster::cluster(which),
         Command::Report { which } => cli::report::report(which),
     };
     match result {

@@ -16,4 +16,5 @@ pub mod bins;
 pub mod data;
 pub mod node;
 pub mod python;
+pub mod slurm;
 pub mod tiny;

@@ -2,6 +2,7 @@
 //! checks them and calls the library crates. `main.rs` only parses and dispatches.
 
 pub mod bench;
+pub mod cluster;
 pub mod collect;
 pub mod dataset;
 pub mod eval;
