@@ -25,7 +25,9 @@ fn topic_refs(v: &serde_json::Value, key: &str, out: &mut Vec<(String, String)>)
 fn panels(v: &serde_json::Value, out: &mut Vec<String>) {
     match v {
         serde_json::Value::String(s) => out.push(s.clone()),
-        serde_json::Value::Object(m) => ["first", "second"].iter().filter_map(|k| m.get(*k)).for_each(|x| panels(x, out)),
+        serde_json::Value::Object(m) => {
+            ["first", "second"].iter().filter_map(|k| m.get(*k)).for_each(|x| panels(x, out))
+        }
         _ => {}
     }
 }
