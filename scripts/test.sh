@@ -28,8 +28,9 @@ say "the embodirsi Python package (pyo3 + maturin): pip install into target/py-p
 [ -x target/py-package/bin/python ] || python3 -m venv target/py-package
 # The dev profile, as the tests: a release build of the extension and its dependencies
 # would be a second full build. A user's `pip install ./policy-bridge/python` builds release.
+# With the `ray` extra: tests/test_ray.py runs a stage's shards on a local Ray instance.
 target/py-package/bin/pip install --quiet --disable-pip-version-check pytest \
-  --config-settings=build-args="--profile dev" ./policy-bridge/python
+  --config-settings=build-args="--profile dev" "./policy-bridge/python[ray]"
 # The package's tests start the workspace's binaries (the policy process).
 cargo build --workspace --bins
 target/py-package/bin/python -m pytest -q policy-bridge/python/tests

@@ -203,8 +203,10 @@ impl Client {
     }
 }
 
-/// The Python module.
+/// The native part of the Python package (`embodirsi._embodirsi`; `embodirsi`
+/// re-exports it beside its pure-Python modules, such as `embodirsi.ray`).
 #[pymodule]
+#[pyo3(name = "_embodirsi")]
 fn embodirsi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(serve, m)?)?;
     m.add_class::<Client>()?;
