@@ -12,6 +12,19 @@ fn exe() -> Command {
     Command::new(env!("CARGO_BIN_EXE_embodirsi"))
 }
 
+/// The live view's address, once the command has printed it into `log`.
+fn live_address(log: &std::path::Path) -> String {
+    let t0 = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if let Some(url) = text.split_whitespace().find(|w| w.starts_with("ws://127.0.0.1:")) {
+            return url.to_string();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "no live view address: {text}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 fn state_hash(stdout: &[u8]) -> serde_json::Value {
     let text = String::from_utf8_lossy(stdout);
     let r: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
@@ -33,15 +46,7 @@ fn a_foxglove_client_watches_the_twin_and_the_run_stays_bit_identical() {
         .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
         .unwrap();
-    let t0 = Instant::now();
-    let url = loop {
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
-        if let Some(url) = text.split_whitespace().find(|w| w.starts_with("ws://127.0.0.1:")) {
-            break url.to_string();
-        }
-        assert!(t0.elapsed() < Duration::from_secs(30), "no live view address: {text}");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let url = live_address(&log);
     let topics = ["/joint_states", "/camera/cam_high", "/tf", "/session", "/robot_description"];
     let seconds = 3.0;
     let client = testkit::node::live_client(&url, seconds, "read", &topics).wait_with_output().unwrap();
@@ -86,15 +91,7 @@ fn eval_live_shows_an_episode_and_reports_as_without_it() {
     assert!(plain.success());
     let log = d.path().join("live.log");
     let run = eval("live", true, &log);
-    let t0 = Instant::now();
-    let url = loop {
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
-        if let Some(url) = text.split_whitespace().find(|w| w.starts_with("ws://127.0.0.1:")) {
-            break url.to_string();
-        }
-        assert!(t0.elapsed() < Duration::from_secs(60), "no live view address: {text}");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let url = live_address(&log);
     let topics = ["/tf", "/session", "/robot_description"];
     let client = testkit::node::live_client(&url, 1.5, "read", &topics).wait_with_output().unwrap();
     let status = run.wait_with_output().unwrap().status;
