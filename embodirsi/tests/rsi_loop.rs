@@ -210,6 +210,21 @@ fn the_loop_runs_on_a_station_file() {
     for (got, want) in first.state.iter().zip(home) {
         assert!((f64::from(*got) - want).abs() < 0.02, "starts at {:?}, the file's home is {home:?}", first.state);
     }
+    // Mounts 5 cm further out leave S3-4 without a demonstration at this budget (its
+    // attempts fail in execution): the loop says so after R0's collection, naming it,
+    // instead of failing at the evaluation.
+    let wide = dir.path().join("wide.toml");
+    let mounts = "[mounts.left]\nposition_m = [0.0, 0.35, 0.0]\n[mounts.right]\nposition_m = [0.0, -0.35, 0.0]\n";
+    std::fs::write(&wide, format!("arm = \"piper\"\nhome = {home:?}\n{mounts}")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_embodirsi"))
+        .args(["rsi", "--scene", "s3", "--rounds", "0", "--budget-divisor", "100", "--eval-episodes", "1"])
+        .args(["--collect-image-size", "32", "--threads", "2", "--station"])
+        .arg(&wide)
+        .arg("--out")
+        .arg(dir.path().join("wide"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && stderr(&o).contains("R0 collected no demonstration of S3-4"), "{}", stderr(&o));
     // The file and --arm name the arm twice: refused.
     let both = Command::new(env!("CARGO_BIN_EXE_embodirsi"))
         .args(["rsi", "--scene", "s3", "--arm", "piper", "--station"])

@@ -279,7 +279,7 @@ impl Round<'_> {
         let demos_dir = self.dir.join("demos");
         let static_arm = k > 0 && options.collection == Collection::Static;
         let demo_seed = options.seed ^ ((k as u64) << 40) ^ (u64::from(static_arm) << 48);
-        let (_, outcome) = stage(&demos_dir, &key, options.other_builds, |d| {
+        let (accepted, outcome) = stage(&demos_dir, &key, options.other_builds, |d| {
             let c = CollectOptions {
                 out: d.join("data"),
                 arm: options.arm,
@@ -302,6 +302,17 @@ impl Round<'_> {
             Ok(r.tasks.iter().map(|t| (t.task.clone(), t.accepted)).collect::<Vec<_>>())
         })?;
         self.told(format!("R{k} demonstrations"), outcome);
+        // R0's policy is trained on these alone: a subtask without one would reach the
+        // evaluation as an instruction the policy never saw. Said now, not there.
+        let none: Vec<&str> = accepted.iter().filter(|(_, n)| *n == 0).map(|(t, _)| t.as_str()).collect();
+        if k == 0 && !none.is_empty() {
+            bail!(
+                "R0 collected no demonstration of {} ({}): the round cannot train a policy for it; raise the \
+                 budget (--budget-divisor, --schedule) or check the subtask (embodirsi scene check)",
+                none.join(", "),
+                demos_dir.join("data/attempts.jsonl").display()
+            );
+        }
         carried.datasets.push(demos_dir.join("data"));
         Ok(digest(&serde_json::json!([upstream, key, carried.datasets])))
     }
