@@ -156,12 +156,7 @@ fn open_peripherals(
     };
     let dataset_cameras = cameras.as_ref().map(|c| c.dataset_cameras()).unwrap_or_default();
     let log = match &config.recording.mcap {
-        Some(p) => {
-            let mut log =
-                record::mcap_log::McapLog::create(p).with_context(|| format!("recording to {}", p.display()))?;
-            log.log_robot_description(0, &station.robot_description())?;
-            Some(log)
-        }
+        Some(p) => Some(record::mcap_log::McapLog::create(p).with_context(|| format!("recording to {}", p.display()))?),
         None => None,
     };
     let policy = match &config.policy.spec {
@@ -245,6 +240,9 @@ struct RunLog {
     /// The station whose arm links the log's `/tf` holds, and when they are next due.
     arms: Option<sim_twin::Station>,
     next_arms_ns: u64,
+    /// Whether the log holds the station's URDF yet (written with the first tick, at its
+    /// time: a message at 0 would stretch a player's timeline back to the clock's epoch).
+    described: bool,
 }
 
 /// How often the log holds the arms' link transforms: the policy's rate (50 Hz), enough
@@ -396,6 +394,12 @@ fn log_to_mcap(
             if let Err(e) = l.log_image(camera, f.taken_ns(), "jpeg", &f.data) {
                 run_log.log_error.get_or_insert(e.to_string());
             }
+        }
+    }
+    if let (Some(t), Some(station), false) = (tick, run_log.arms.as_ref(), run_log.described) {
+        run_log.described = true;
+        if let Err(e) = l.log_robot_description(t.time_ns, &station.robot_description()) {
+            run_log.log_error.get_or_insert(e.to_string());
         }
     }
     if let (Some(t), Some(station)) = (tick, run_log.arms.as_ref())

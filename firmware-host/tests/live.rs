@@ -157,17 +157,19 @@ fn foxglove_clients_see_the_run_live_and_a_stalled_one_changes_nothing() {
     assert_eq!(tcp.map(|t| &t["parent_frame_id"]), Some(&"right/link6".into()), "{}", seen["/tf"]["sample"]);
 
     // The run did as the same run without the live view did: no fault, the same frames
-    // in the dataset (within two 20 ms steps: the cameras' first frames arrive when they
-    // do), as many camera rows recorded.
+    // in the dataset and as many camera rows, within five 20 ms steps: the two runs are
+    // separate processes, and when the cameras' first frames arrive (recording waits for
+    // them) varies by that much on a loaded 2-core machine (383 against 380 seen). A
+    // client that held the worker up would cost far more over 8 s.
     let r: serde_json::Value =
         serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
     let (s, b) = (&r["session"], &baseline["session"]);
     assert_eq!((&s["faults_seen"], &b["faults_seen"]), (&"none".into(), &"none".into()), "{r}");
     assert!(s["live"]["published"].as_u64().unwrap() > 0, "{r}");
     let live_frames = frames(&d.join("dataset"));
-    assert!(live_frames.abs_diff(base_frames) <= 2, "{live_frames} frames with the clients, {base_frames} without");
+    assert!(live_frames.abs_diff(base_frames) <= 5, "{live_frames} frames with the clients, {base_frames} without");
     let recorded = |x: &serde_json::Value| x["cameras"]["recorded_frames"].as_u64().unwrap();
-    assert!(recorded(s).abs_diff(recorded(b)) <= 2, "camera rows {} against {}", recorded(s), recorded(b));
+    assert!(recorded(s).abs_diff(recorded(b)) <= 5, "camera rows {} against {}", recorded(s), recorded(b));
     // The terminal's status line, every 5 s by default.
     let lines: Vec<String> = log().lines().filter(|l| l.starts_with("status: ")).map(String::from).collect();
     assert!(lines.len() >= 2 && lines.iter().all(|l| l.contains("| faults none |")), "{lines:?}");

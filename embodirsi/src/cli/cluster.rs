@@ -215,6 +215,9 @@ pub fn cluster(which: &ClusterCmd) -> Result<bool> {
 fn slurm(args: &SlurmArgs) -> Result<bool> {
     let common = &args.common;
     // Checked before any folder is made.
+    if common.out.to_str().is_some_and(|o| o.chars().any(char::is_whitespace)) {
+        bail!("--out {}: #SBATCH directives cannot hold a path with spaces", common.out.display());
+    }
     let stage = check_stage(common, &common.out.display().to_string())?;
     let out = absolute(&common.out)?;
     let exe = exe(common)?;
@@ -300,7 +303,7 @@ fn k8s(args: &K8sArgs) -> Result<bool> {
         serde_json::json!({
             "name": job,
             "image": args.image,
-            "command": ["bash", "-c", format!("set -euo pipefail; mkdir -p {out}; exec {command}")],
+            "command": ["bash", "-c", format!("set -euo pipefail; mkdir -p {}; exec {command}", quote(&out))],
             "resources": {
                 "requests": {"cpu": cpus.to_string(), "memory": args.mem},
                 "limits": {"cpu": cpus.to_string(), "memory": args.mem},
