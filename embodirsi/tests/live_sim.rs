@@ -83,7 +83,8 @@ fn eval_live_shows_an_episode_and_reports_as_without_it() {
             .arg("--out")
             .arg(d.path().join(out));
         if live {
-            cmd.args(["--live", "--live-bind", "127.0.0.1:0"]);
+            // The first episode waits for the client: a loaded machine starts Node slowly.
+            cmd.args(["--live", "--live-bind", "127.0.0.1:0", "--live-wait", "60"]);
         }
         cmd.stdout(Stdio::null()).stderr(std::fs::File::create(log).unwrap()).spawn().unwrap()
     };

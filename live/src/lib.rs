@@ -73,6 +73,8 @@ struct Counters {
     queued: AtomicU64,
     dropped: AtomicU64,
     published: AtomicU64,
+    /// Whether some client has subscribed to a topic (as the publisher last looked).
+    watched: std::sync::atomic::AtomicBool,
 }
 
 /// The running live view. See the crate docs.
@@ -180,26 +182,37 @@ fn publisher(
     mut drawing: Option<Drawing>,
 ) {
     let mut checked: Option<std::time::Instant> = None;
-    for item in rx {
+    loop {
+        // Woken at least as often as it looks at the subscriptions, items or not.
+        let item = match rx.recv_timeout(WATCHED_EVERY) {
+            Ok(item) => Some(item),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        };
         let sent = match item {
-            Item::Tick(r) => {
-                let arms = drawing.as_mut().is_some_and(|d| d.publish(&channels, r.time_ns, &r.state.position));
-                publish(channels.fixed.get(topics::JOINT_STATES), r.time_ns, || messages::joint_states(&r)) || arms
-            }
-            Item::Event(e) => publish(channels.fixed.get(topics::EVENTS), e.time_ns, || messages::event(&e)),
-            Item::Log { time_ns, level, name, message } => publish(channels.fixed.get(topics::EVENTS), time_ns, || {
-                messages::log(time_ns, level, &name, &message, 0)
-            }),
-            Item::Status(s) => publish(channels.fixed.get(topics::SESSION), s.time_ns, || messages::session(&s)),
-            Item::Arms { time_ns, position } => {
-                drawing.as_mut().is_some_and(|d| d.publish(&channels, time_ns, &position))
-            }
-            Item::Objects { time_ns, objects } => {
-                publish(channels.fixed.get(topics::TF), time_ns, || messages::objects(time_ns, &objects))
-            }
-            Item::Image { camera, time_ns, format, data } => {
-                publish(channels.camera(&camera), time_ns, || messages::image(&camera, time_ns, format, &data))
-            }
+            None => false,
+            Some(item) => match item {
+                Item::Tick(r) => {
+                    let arms = drawing.as_mut().is_some_and(|d| d.publish(&channels, r.time_ns, &r.state.position));
+                    publish(channels.fixed.get(topics::JOINT_STATES), r.time_ns, || messages::joint_states(&r)) || arms
+                }
+                Item::Event(e) => publish(channels.fixed.get(topics::EVENTS), e.time_ns, || messages::event(&e)),
+                Item::Log { time_ns, level, name, message } => {
+                    publish(channels.fixed.get(topics::EVENTS), time_ns, || {
+                        messages::log(time_ns, level, &name, &message, 0)
+                    })
+                }
+                Item::Status(s) => publish(channels.fixed.get(topics::SESSION), s.time_ns, || messages::session(&s)),
+                Item::Arms { time_ns, position } => {
+                    drawing.as_mut().is_some_and(|d| d.publish(&channels, time_ns, &position))
+                }
+                Item::Objects { time_ns, objects } => {
+                    publish(channels.fixed.get(topics::TF), time_ns, || messages::objects(time_ns, &objects))
+                }
+                Item::Image { camera, time_ns, format, data } => {
+                    publish(channels.camera(&camera), time_ns, || messages::image(&camera, time_ns, format, &data))
+                }
+            },
         };
         if sent {
             counters.published.fetch_add(1, Ordering::Relaxed);
@@ -210,6 +223,8 @@ fn publisher(
             continue;
         }
         checked = Some(std::time::Instant::now());
+        let any = channels.fixed.values().chain(channels.cameras.values()).any(|c| c.has_sinks());
+        counters.watched.store(any, Ordering::Relaxed);
         let now = Cameras {
             known: channels.cameras.keys().cloned().collect(),
             watched: channels.cameras.iter().filter(|(_, c)| c.has_sinks()).map(|(n, _)| n.clone()).collect(),
@@ -332,6 +347,21 @@ impl LiveView {
     /// An encoded camera frame (`format`: `jpeg` or `png`) of `camera` at `time_ns`.
     pub fn image(&self, camera: &str, time_ns: u64, format: &'static str, data: &[u8]) {
         self.send(Item::Image { camera: camera.into(), time_ns, format, data: data.to_vec() });
+    }
+
+    /// Waits up to `timeout` until some client has subscribed to a topic; true if one
+    /// has (the publisher looks ten times a second).
+    pub fn wait_for_client(&self, timeout: std::time::Duration) -> bool {
+        let t0 = std::time::Instant::now();
+        loop {
+            if self.counters.watched.load(Ordering::Relaxed) {
+                return true;
+            }
+            if t0.elapsed() >= timeout {
+                return false;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
     }
 
     /// What it did so far.

@@ -229,7 +229,7 @@ fn a_watched_rollout_shows_its_correction_and_stays_bit_identical() {
     let plain = run_monitored(&g, index, seed, 0, &mut Still, &collect, None).unwrap();
     let bind = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
     let station = sim_twin::Station::new(Default::default()).unwrap();
-    let watch = std::sync::Arc::new(rsi::eval::watch::Watch::start(bind, &station).unwrap());
+    let watch = std::sync::Arc::new(rsi::eval::watch::Watch::start(bind, &station, Default::default()).unwrap());
     let url = format!("ws://127.0.0.1:{}", watch.port());
     let client = testkit::node::live_client(&url, 60.0, "read", &["/session", "/tf"]);
     // Let the client subscribe before the episode starts.

@@ -95,6 +95,10 @@ pub struct EvalArgs {
     /// The live view's address (loopback by default; a wider one on purpose only).
     #[arg(long, default_value = "127.0.0.1:8765", requires = "live")]
     pub(crate) live_bind: std::net::SocketAddr,
+    /// Seconds the first episode waits for a Foxglove client to connect (time to open
+    /// it; 0: start at once).
+    #[arg(long, default_value_t = 0.0, requires = "live")]
+    pub(crate) live_wait: f64,
 }
 
 /// Steps a built-in checkpoint executes per request unless `--replan-steps` says
@@ -156,7 +160,13 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     let threads = if parallel { super::threads(args.threads)? } else { 1 };
     let builtin = parallel;
     let watch = match args.live {
-        true => Some(std::sync::Arc::new(rsi::eval::watch::Watch::start(args.live_bind, &station)?)),
+        true => {
+            if !(args.live_wait.is_finite() && (0.0..=3600.0).contains(&args.live_wait)) {
+                bail!("--live-wait: {} is invalid, expected 0..=3600 s", args.live_wait);
+            }
+            let wait = std::time::Duration::from_secs_f64(args.live_wait);
+            Some(std::sync::Arc::new(rsi::eval::watch::Watch::start(args.live_bind, &station, wait)?))
+        }
         false => None,
     };
     let options = EvalOptions {

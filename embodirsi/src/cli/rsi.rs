@@ -121,6 +121,10 @@ pub struct RsiFlags {
     /// The live view's address (loopback by default; a wider one on purpose only).
     #[arg(long, default_value = "127.0.0.1:8765", requires = "live")]
     pub(crate) live_bind: std::net::SocketAddr,
+    /// Seconds the first episode shown waits for a Foxglove client to connect (0: start
+    /// at once).
+    #[arg(long, default_value_t = 0.0, requires = "live")]
+    pub(crate) live_wait: f64,
     #[command(flatten)]
     pub(crate) training: TrainingFlags,
 }
@@ -231,7 +235,11 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
                         Some(s) => s.clone(),
                         None => sim_twin::Station::new(arm)?,
                     };
-                    Some(std::sync::Arc::new(rsi::eval::watch::Watch::start(flags.live_bind, &shown)?))
+                    if !(flags.live_wait.is_finite() && (0.0..=3600.0).contains(&flags.live_wait)) {
+                        bail!("--live-wait: {} is invalid, expected 0..=3600 s", flags.live_wait);
+                    }
+                    let wait = std::time::Duration::from_secs_f64(flags.live_wait);
+                    Some(std::sync::Arc::new(rsi::eval::watch::Watch::start(flags.live_bind, &shown, wait)?))
                 }
                 false => None,
             },

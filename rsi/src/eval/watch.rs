@@ -20,6 +20,9 @@ use crate::cameras::{png_bytes, render};
 pub struct Watch {
     view: live::LiveView,
     busy: AtomicBool,
+    /// How long the first episode waits for a client to subscribe (once).
+    wait: Duration,
+    waited: std::sync::Once,
 }
 
 impl std::fmt::Debug for Watch {
@@ -29,20 +32,26 @@ impl std::fmt::Debug for Watch {
 }
 
 impl Watch {
-    /// Starts the live view on `bind` for `station`'s arms.
-    pub fn start(bind: std::net::SocketAddr, station: &Station) -> Result<Watch> {
+    /// Starts the live view on `bind` for `station`'s arms; the first episode shown waits
+    /// up to `wait` for a client to subscribe (`--live-wait`: time to open Foxglove).
+    pub fn start(bind: std::net::SocketAddr, station: &Station, wait: Duration) -> Result<Watch> {
         let view = live::LiveView::start(bind, 50.0, Some(station.clone()))?;
         eprintln!(
             "live view: ws://{}:{} (Foxglove: Open connection, Foxglove WebSocket; one episode at a time, in real time)",
             bind.ip(),
             view.port()
         );
-        Ok(Watch { view, busy: AtomicBool::new(false) })
+        Ok(Watch { view, busy: AtomicBool::new(false), wait, waited: std::sync::Once::new() })
     }
 
     /// The view for the episode `trial` (`S1-2 #3`), unless another episode has it.
     pub fn claim(&self, trial: String) -> Option<Watched<'_>> {
         self.busy.compare_exchange(false, true, Ordering::AcqRel, Ordering::Acquire).ok()?;
+        self.waited.call_once(|| {
+            if !self.wait.is_zero() && !self.view.wait_for_client(self.wait) {
+                eprintln!("live view: no client after {:.0} s; the episodes go on", self.wait.as_secs_f64());
+            }
+        });
         Some(Watched {
             watch: self,
             trial,
