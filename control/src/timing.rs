@@ -151,15 +151,18 @@ mod tests {
     fn a_decimated_stream_keeps_its_grid_and_never_bursts() {
         use super::next_on_grid;
         // 2 ms ticks with jitter, one message per 20 ms: ten ticks apart, none skipped.
-        let (mut due, mut sent) = (0, Vec::new());
+        // (No Vec: these tests also run against the no_std build.)
+        let (mut due, mut sent, mut n) = (0, [0u64; 10], 0);
         for k in 0..100u64 {
             let now = k * 2_000_000 + if k % 3 == 0 { 150_000 } else { 0 };
             if now >= due {
-                sent.push(k);
+                assert!(n < sent.len(), "more than ten sent");
+                sent[n] = k;
+                n += 1;
                 due = next_on_grid(due, 20_000_000, now);
             }
         }
-        assert_eq!(sent, (0..10).map(|i| i * 10).collect::<Vec<_>>());
+        assert_eq!((n, sent), (10, [0, 10, 20, 30, 40, 50, 60, 70, 80, 90]));
         // After a stall of 1 s the next is one period on, not a burst of fifty.
         assert_eq!(next_on_grid(20_000_000, 20_000_000, 1_000_000_000), 1_020_000_000);
     }
