@@ -87,18 +87,8 @@ pub struct EvalArgs {
     /// observation carries; a stock openpi server sees only the prompt).
     #[arg(long)]
     pub(crate) advantage_text: bool,
-    /// Serve a live view for Foxglove (WebSocket: the arms, the objects, cam_high while
-    /// watched, the status with the trial): one episode at a time, paced to real time,
-    /// while the other workers run at full speed; the report is the one without it.
-    #[arg(long)]
-    pub(crate) live: bool,
-    /// The live view's address (loopback by default; a wider one on purpose only).
-    #[arg(long, default_value = "127.0.0.1:8765", requires = "live")]
-    pub(crate) live_bind: std::net::SocketAddr,
-    /// Seconds the first episode waits for a Foxglove client to connect (time to open
-    /// it; 0: start at once).
-    #[arg(long, default_value_t = 0.0, requires = "live")]
-    pub(crate) live_wait: f64,
+    #[command(flatten)]
+    pub(crate) watch: super::WatchFlags,
 }
 
 /// Steps a built-in checkpoint executes per request unless `--replan-steps` says
@@ -159,16 +149,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     };
     let threads = if parallel { super::threads(args.threads)? } else { 1 };
     let builtin = parallel;
-    let watch = match args.live {
-        true => {
-            if !(args.live_wait.is_finite() && (0.0..=3600.0).contains(&args.live_wait)) {
-                bail!("--live-wait: {} is invalid, expected 0..=3600 s", args.live_wait);
-            }
-            let wait = std::time::Duration::from_secs_f64(args.live_wait);
-            Some(std::sync::Arc::new(rsi::eval::watch::Watch::start(args.live_bind, &station, wait)?))
-        }
-        false => None,
-    };
+    let watch = args.watch.watch(|| Ok(station.clone()))?;
     let options = EvalOptions {
         watch,
         shard: super::shard(args.shard_index, args.num_shards)?,

@@ -75,3 +75,39 @@ pub(crate) fn shard(index: Option<u32>, count: Option<u32>) -> Result<Option<::r
         ::rsi::shard::Shard::new(index, count).map_err(|e| anyhow::anyhow!("--shard-index, --num-shards: {e}"))?;
     Ok(Some(shard))
 }
+
+/// `--live`, `--live-bind` and `--live-wait` of the commands that show one episode at a
+/// time (`eval`, `rsi`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct WatchFlags {
+    /// Serve a live view for Foxglove (WebSocket: the arms, the objects, cam_high while
+    /// watched, the status with the trial): one episode at a time (an evaluation's trial,
+    /// a monitored rollout, its corrections shown as `recovery`), paced to real time,
+    /// while the other workers run at full speed; the results are those without it.
+    #[arg(long)]
+    pub(crate) live: bool,
+    /// The live view's address (loopback by default; a wider one on purpose only).
+    #[arg(long, default_value = "127.0.0.1:8765", requires = "live")]
+    pub(crate) live_bind: std::net::SocketAddr,
+    /// Seconds the first episode shown waits for a Foxglove client to connect (time to
+    /// open it; 0: start at once).
+    #[arg(long, default_value_t = 0.0, requires = "live")]
+    pub(crate) live_wait: f64,
+}
+
+impl WatchFlags {
+    /// The live view, when `--live` asks for one, drawing `station()`'s arms.
+    pub(crate) fn watch(
+        &self,
+        station: impl FnOnce() -> Result<sim_twin::Station>,
+    ) -> Result<Option<std::sync::Arc<::rsi::eval::watch::Watch>>> {
+        if !self.live {
+            return Ok(None);
+        }
+        if !(self.live_wait.is_finite() && (0.0..=3600.0).contains(&self.live_wait)) {
+            bail!("--live-wait: {} is invalid, expected 0..=3600 s", self.live_wait);
+        }
+        let wait = std::time::Duration::from_secs_f64(self.live_wait);
+        Ok(Some(std::sync::Arc::new(::rsi::eval::watch::Watch::start(self.live_bind, &station()?, wait)?)))
+    }
+}

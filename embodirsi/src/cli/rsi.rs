@@ -113,18 +113,8 @@ pub struct RsiFlags {
     /// layout of --arm: demonstrations, rollouts and evaluations all run on it.
     #[arg(long, value_name = "FILE", conflicts_with = "arm")]
     pub(crate) station: Option<PathBuf>,
-    /// Serve a live view for Foxglove (WebSocket: the arms, the objects, cam_high while
-    /// watched, the status): one monitored rollout or evaluation episode at a time, paced
-    /// to real time (corrections show as `recovery`), the other workers at full speed.
-    #[arg(long)]
-    pub(crate) live: bool,
-    /// The live view's address (loopback by default; a wider one on purpose only).
-    #[arg(long, default_value = "127.0.0.1:8765", requires = "live")]
-    pub(crate) live_bind: std::net::SocketAddr,
-    /// Seconds the first episode shown waits for a Foxglove client to connect (0: start
-    /// at once).
-    #[arg(long, default_value_t = 0.0, requires = "live")]
-    pub(crate) live_wait: f64,
+    #[command(flatten)]
+    pub(crate) watch: super::WatchFlags,
     #[command(flatten)]
     pub(crate) training: TrainingFlags,
 }
@@ -229,20 +219,10 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
             },
             correction: flags.correction,
             stand_aside: flags.stand_aside,
-            watch: match flags.live {
-                true => {
-                    let shown = match &station {
-                        Some(s) => s.clone(),
-                        None => sim_twin::Station::new(arm)?,
-                    };
-                    if !(flags.live_wait.is_finite() && (0.0..=3600.0).contains(&flags.live_wait)) {
-                        bail!("--live-wait: {} is invalid, expected 0..=3600 s", flags.live_wait);
-                    }
-                    let wait = std::time::Duration::from_secs_f64(flags.live_wait);
-                    Some(std::sync::Arc::new(rsi::eval::watch::Watch::start(flags.live_bind, &shown, wait)?))
-                }
-                false => None,
-            },
+            watch: flags.watch.watch(|| match &station {
+                Some(s) => Ok(s.clone()),
+                None => Ok(sim_twin::Station::new(arm)?),
+            })?,
             ..Default::default()
         },
         judge: flags.judge.clone(),
