@@ -1,0 +1,185 @@
+//! Validators that look at the artifact itself, not at a manifest: a dataset opens,
+//! every frame checks and it holds the expected episodes; a checkpoint loads, trained
+//! every epoch asked for, and answers a probe observation with a finite chunk; a report
+//! parses and has every subtask with its trials; a scene check covers every subtask and
+//! each made demonstrations. A skill completes only when its job exited 0 and every
+//! output it requires passes.
+
+use std::path::Path;
+
+use policy_bridge::protocol::{ImageView, ObservationView};
+use serde::{Deserialize, Serialize};
+
+/// What a required output must be.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Artifact {
+    /// `scene check`'s report over exactly these subtasks, every one of which made a
+    /// demonstration.
+    SceneCheck {
+        /// The subtasks.
+        tasks: Vec<String>,
+    },
+    /// A LeRobot v3.0 dataset with this many committed episodes, every frame valid.
+    Dataset {
+        /// Episodes.
+        episodes: u64,
+    },
+    /// A built-in checkpoint that trained this many epochs over this many tasks.
+    Checkpoint {
+        /// Epochs.
+        epochs: u32,
+        /// Tasks of its instruction vocabulary.
+        tasks: usize,
+    },
+    /// An evaluation report with `episodes` trials of each of these subtasks.
+    Report {
+        /// The subtasks.
+        tasks: Vec<String>,
+        /// Trials per subtask.
+        episodes: u32,
+    },
+}
+
+impl Artifact {
+    /// The artifact's type, for messages.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            Artifact::SceneCheck { .. } => "scene check",
+            Artifact::Dataset { .. } => "dataset",
+            Artifact::Checkpoint { .. } => "checkpoint",
+            Artifact::Report { .. } => "report",
+        }
+    }
+
+    /// Checks the artifact at `path`: `Ok(())`, or why it is not what the skill must
+    /// produce (a sentence naming the file and what is wrong).
+    pub fn validate(&self, path: &Path) -> Result<(), String> {
+        if !path.exists() {
+            return Err(format!("{} does not exist", path.display()));
+        }
+        match self {
+            Artifact::SceneCheck { tasks } => scene_check(path, tasks),
+            Artifact::Dataset { episodes } => dataset(path, *episodes),
+            Artifact::Checkpoint { epochs, tasks } => checkpoint(path, *epochs, *tasks),
+            Artifact::Report { tasks, episodes } => report(path, tasks, *episodes),
+        }
+    }
+}
+
+/// What `embodirsi scene check --report` writes (the fields read here).
+#[derive(Deserialize)]
+struct SceneCheckReport {
+    subtasks: Vec<SubtaskCheck>,
+}
+
+#[derive(Deserialize)]
+struct SubtaskCheck {
+    task: String,
+    accepted: usize,
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn scene_check(path: &Path, tasks: &[String]) -> Result<(), String> {
+    let report: SceneCheckReport = read_json(path)?;
+    for task in tasks {
+        match report.subtasks.iter().find(|s| &s.task == task) {
+            None => return Err(format!("{}: no check of subtask {task}", path.display())),
+            Some(s) if s.accepted == 0 => {
+                return Err(format!("{}: subtask {task} made no demonstration", path.display()));
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(())
+}
+
+fn dataset(path: &Path, episodes: u64) -> Result<(), String> {
+    let data = record::lerobot::Dataset::open(path).map_err(|e| e.to_string())?;
+    if data.info.total_episodes != episodes {
+        return Err(format!("{}: {} episodes, the skill makes {episodes}", path.display(), data.info.total_episodes));
+    }
+    data.validate().map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+fn checkpoint(path: &Path, epochs: u32, tasks: usize) -> Result<(), String> {
+    let config =
+        learner::checkpoint::CheckpointPaths { dir: path.into() }.read_config().map_err(|e| format!("{e:#}"))?;
+    if config.history.len() != epochs as usize {
+        return Err(format!("{}: trained {} of {epochs} epochs", path.display(), config.history.len()));
+    }
+    if config.tasks.len() != tasks {
+        return Err(format!("{}: {} tasks, the workflow has {tasks}", path.display(), config.tasks.len()));
+    }
+    let mut policy = learner::model::BuiltinPolicy::load(path).map_err(|e| format!("{e:#}"))?;
+    probe(&mut policy).map_err(|e| format!("{}: the probe observation: {e}", path.display()))
+}
+
+/// Asks the policy for one chunk on a mid-grey observation at the zero joint state, for
+/// its first task, and checks that the chunk is the checkpoint's horizon of finite steps.
+fn probe(policy: &mut learner::model::BuiltinPolicy) -> Result<(), String> {
+    let config = &policy.model().config;
+    let (side, horizon) = (config.shape.image_size, config.shape.horizon);
+    let cameras = config.cameras.clone();
+    let prompt = config.tasks.first().cloned().ok_or("no task")?;
+    let grey = vec![128u8; side * side * 3];
+    let images = cameras.iter().map(|c| (c.as_str(), ImageView { height: side, width: side, rgb: &grey })).collect();
+    let obs = ObservationView {
+        state: [0.0; learner::checkpoint::ROBOT_DOF],
+        images,
+        prompt: &prompt,
+        advantage: Some(true),
+        episode: 0,
+        step: 0,
+        timestamp_ns: 0,
+    };
+    let chunk = policy.chunk(&obs).map_err(|e| format!("{e:#}"))?;
+    if chunk.len() != horizon {
+        return Err(format!("{} steps, the checkpoint's horizon is {horizon}", chunk.len()));
+    }
+    if chunk.iter().flatten().any(|v| !v.is_finite()) {
+        return Err("a non-finite action".into());
+    }
+    Ok(())
+}
+
+fn report(path: &Path, tasks: &[String], episodes: u32) -> Result<(), String> {
+    let report: record::evaluation::EvaluationReport = read_json(path)?;
+    for task in tasks {
+        match report.tasks.iter().find(|t| &t.task == task) {
+            None => return Err(format!("{}: no result for subtask {task}", path.display())),
+            Some(t) if t.trials != episodes => {
+                return Err(format!("{}: {task} has {} trials, the skill runs {episodes}", path.display(), t.trials));
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_or_malformed_artifact_is_invalid_and_says_why() {
+        let dir = tempfile::tempdir().unwrap();
+        let gone = Artifact::Dataset { episodes: 2 }.validate(&dir.path().join("none")).unwrap_err();
+        assert!(gone.contains("does not exist"), "{gone}");
+        let check = dir.path().join("check.json");
+        std::fs::write(&check, r#"{"subtasks":[{"task":"S3-1","accepted":2},{"task":"S3-2","accepted":0}]}"#).unwrap();
+        let one = Artifact::SceneCheck { tasks: vec!["S3-1".into()] };
+        assert_eq!(one.validate(&check), Ok(()));
+        let both = Artifact::SceneCheck { tasks: vec!["S3-1".into(), "S3-2".into()] };
+        assert!(both.validate(&check).unwrap_err().contains("S3-2 made no demonstration"));
+        std::fs::write(&check, "{").unwrap();
+        assert!(one.validate(&check).is_err());
+        let not_a_checkpoint = Artifact::Checkpoint { epochs: 1, tasks: 1 }.validate(dir.path()).unwrap_err();
+        assert!(not_a_checkpoint.contains("policy.json"), "{not_a_checkpoint}");
+    }
+}

@@ -1,0 +1,437 @@
+//! The supervisor: eligibility, completion and repair over the skill graph, with every
+//! decision in the run folder's database.
+//!
+//! - A skill is *valid* when its newest job succeeded, read the upstream jobs that are
+//!   valid now, and every required output still passes its validator (looked at now,
+//!   not remembered).
+//! - A skill is *ready* when every skill it needs is valid and it is not beyond the
+//!   requested boundary (paper, eq. K_ready).
+//! - A job *completes* only when it exited 0 and every output validated (eq. Complete).
+//! - Running to a boundary redoes the earliest skill that is not valid and, since their
+//!   inputs then change, the skills after it; valid ones before it are kept. A skill's
+//!   old outputs are moved aside under `.superseded/`, never deleted.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::Child;
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::job::{self, Liveness};
+use crate::skill::{self, Skill, SkillKind};
+use crate::spec::WorkflowSpec;
+use crate::store::{JobRecord, JobState, Store};
+
+/// The human-readable copy of the spec in a run folder.
+pub const WORKFLOW_FILE: &str = "workflow.toml";
+/// Where a redone skill's old outputs go.
+pub const SUPERSEDED: &str = ".superseded";
+/// How often a waiting supervisor looks at its jobs.
+pub const POLL: Duration = Duration::from_millis(200);
+/// How long a job recorded as starting may take to write its pid before it counts as lost.
+pub const START_GRACE: Duration = Duration::from_secs(10);
+
+/// Where a skill stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Status {
+    /// Done, and its outputs validate now.
+    Valid,
+    /// A job of it runs.
+    Running,
+    /// Ready to run (or waiting for a skill it needs).
+    Pending,
+    /// Its newest job failed (the next run retries it).
+    Failed,
+    /// It succeeded once, but an output fails its validator now or an upstream changed.
+    Invalid,
+}
+
+/// One row of a plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct SkillStatus {
+    /// The skill.
+    pub skill: SkillKind,
+    /// Where it stands.
+    pub status: Status,
+    /// Its newest job.
+    pub job: Option<i64>,
+    /// Why it is not valid.
+    pub detail: Option<String>,
+}
+
+/// What one scheduling step did.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Step {
+    /// Started this job.
+    Started(JobRecord),
+    /// A job runs; nothing to start.
+    Waiting(i64),
+    /// Every skill to the boundary is valid.
+    Done,
+}
+
+/// What the supervisor tells a watcher.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Event {
+    /// A job started.
+    Started(JobRecord),
+    /// A job ended (succeeded, failed, lost).
+    Ended(JobRecord),
+    /// A restart found this job and what it decided.
+    Reconciled(JobRecord, String),
+}
+
+/// The supervisor of one run folder.
+pub struct Supervisor {
+    run: PathBuf,
+    program: PathBuf,
+    store: Store,
+    spec: WorkflowSpec,
+    skills: Vec<Skill>,
+    children: HashMap<i64, Child>,
+}
+
+/// The first top-level field in which two specs differ.
+fn first_difference(a: &WorkflowSpec, b: &WorkflowSpec) -> String {
+    let (a, b) = (serde_json::to_value(a).unwrap_or_default(), serde_json::to_value(b).unwrap_or_default());
+    if let (Some(a), Some(b)) = (a.as_object(), b.as_object()) {
+        for (k, v) in a {
+            if b.get(k) != Some(v) {
+                return k.clone();
+            }
+        }
+    }
+    "the spec".into()
+}
+
+impl Supervisor {
+    /// Makes the run folder `run` for `spec`, or opens it when it already holds the same
+    /// workflow ([`Error::OtherWorkflow`] when it holds another). `program` is the
+    /// `embodirsi` binary the skills' jobs run.
+    pub fn create(run: &Path, spec: &WorkflowSpec, program: &Path) -> Result<(Supervisor, Vec<Event>)> {
+        spec.check()?;
+        std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
+        let store = Store::open(run)?;
+        match store.spec()? {
+            Some(text) => {
+                let stored = WorkflowSpec::from_toml(&text, &run.join(WORKFLOW_FILE))?;
+                if &stored != spec {
+                    return Err(Error::OtherWorkflow { path: run.into(), field: first_difference(spec, &stored) });
+                }
+            }
+            None => {
+                let text = spec.to_toml();
+                let file = run.join(WORKFLOW_FILE);
+                std::fs::write(&file, &text).map_err(|e| Error::io(&file, e))?;
+                store.set_spec(&text)?;
+            }
+        }
+        drop(store);
+        Supervisor::open(run, program)
+    }
+
+    /// Opens the run folder `run` and reconciles its jobs (see [`crate::job`]).
+    pub fn open(run: &Path, program: &Path) -> Result<(Supervisor, Vec<Event>)> {
+        let mut sup = Supervisor::attach(run, program)?;
+        let events = sup.reconcile()?;
+        Ok((sup, events))
+    }
+
+    /// Opens the run folder `run` without reconciling its jobs: a reader beside the
+    /// supervisor that runs them.
+    pub fn attach(run: &Path, program: &Path) -> Result<Supervisor> {
+        if !run.join(crate::store::DATABASE).exists() {
+            return Err(Error::NoWorkflow(run.into()));
+        }
+        let store = Store::open(run)?;
+        let text = store.spec()?.ok_or_else(|| Error::NoWorkflow(run.into()))?;
+        let spec = WorkflowSpec::from_toml(&text, &run.join(WORKFLOW_FILE))?;
+        let skills = skill::workflow(&spec, run)?;
+        Ok(Supervisor { run: run.into(), program: program.into(), store, spec, skills, children: HashMap::new() })
+    }
+
+    /// The workflow.
+    pub fn spec(&self) -> &WorkflowSpec {
+        &self.spec
+    }
+
+    /// The run folder.
+    pub fn run_dir(&self) -> &Path {
+        &self.run
+    }
+
+    /// The skills, in dependency order.
+    pub fn skills(&self) -> &[Skill] {
+        &self.skills
+    }
+
+    /// Every job, in start order.
+    pub fn jobs(&self) -> Result<Vec<JobRecord>> {
+        self.store.jobs()
+    }
+
+    /// Job `id`.
+    pub fn job(&self, id: i64) -> Result<JobRecord> {
+        self.store.job(id)
+    }
+
+    /// The event log: (unix time, job, message).
+    pub fn events(&self) -> Result<Vec<(f64, Option<i64>, String)>> {
+        self.store.events()
+    }
+
+    /// After a restart: each job the database says is starting or running is looked up
+    /// in its folder: exited (its outputs are validated now), alive (reattached) or lost.
+    fn reconcile(&mut self) -> Result<Vec<Event>> {
+        let mut events = Vec::new();
+        for job in self.store.jobs()?.into_iter().filter(|j| j.state.is_active()) {
+            let mut live = job::liveness(&job.dir);
+            // A job recorded just before a crash may not have written its pid yet.
+            let deadline = Instant::now()
+                + START_GRACE.saturating_sub(Duration::from_secs_f64(
+                    (crate::store::now() - job.started_at).clamp(0.0, START_GRACE.as_secs_f64()),
+                ));
+            while live == Liveness::Gone && job::wrapper_pid(&job.dir).is_none() && Instant::now() < deadline {
+                std::thread::sleep(POLL);
+                live = job::liveness(&job.dir);
+            }
+            let what = match live {
+                Liveness::Exited(status) => {
+                    let ended = self.complete(&job, status)?;
+                    format!("exited while the supervisor was away ({}): {:?}", status.describe(), ended.state)
+                }
+                Liveness::Alive => {
+                    if let Some((pid, _)) = job::wrapper_pid(&job.dir) {
+                        self.store.set_running(job.id, pid)?;
+                    }
+                    "still running: reattached".to_string()
+                }
+                Liveness::Gone => {
+                    let why = "its process is gone without an exit status; the skill is scheduled again";
+                    self.store.finish(job.id, JobState::Lost, None, Some(why))?;
+                    format!("lost: {why}")
+                }
+            };
+            self.store.event(Some(job.id), &format!("reconciled after a restart: {what}"))?;
+            events.push(Event::Reconciled(self.store.job(job.id)?, what));
+        }
+        Ok(events)
+    }
+
+    /// Ends `job` after its process exited with `status`: succeeded only with exit code 0
+    /// and every output valid.
+    fn complete(&mut self, job: &JobRecord, status: job::ExitStatus) -> Result<JobRecord> {
+        let code = status.code.map(i64::from);
+        if !status.success() {
+            self.store.finish(job.id, JobState::Failed, code, Some(&status.describe()))?;
+        } else {
+            match self.invalid_output(job.skill) {
+                Some(why) => {
+                    self.store.finish(job.id, JobState::Failed, code, Some(&format!("exit code 0, but {why}")))?
+                }
+                None => self.store.finish(job.id, JobState::Succeeded, code, None)?,
+            }
+        }
+        self.children.remove(&job.id);
+        let ended = self.store.job(job.id)?;
+        self.store.event(Some(job.id), &format!("{} {:?}", job.skill, ended.state))?;
+        Ok(ended)
+    }
+
+    /// The first required output of `skill` that fails its validator, and why.
+    fn invalid_output(&self, skill: SkillKind) -> Option<String> {
+        let s = self.skills.iter().find(|s| s.kind == skill)?;
+        s.outputs.iter().find_map(|o| {
+            o.artifact.validate(&o.path).err().map(|why| format!("its {} is invalid: {why}", o.artifact.type_name()))
+        })
+    }
+
+    /// Looks at the active jobs: the ones that ended are completed, the vanished lost.
+    pub fn poll(&mut self) -> Result<Vec<Event>> {
+        let mut events = Vec::new();
+        for job in self.store.jobs()?.into_iter().filter(|j| j.state.is_active()) {
+            if let Some(child) = self.children.get_mut(&job.id) {
+                // Reap our own child, so that it is not left a zombie that reads as alive.
+                let _ = child.try_wait();
+            }
+            match job::liveness(&job.dir) {
+                Liveness::Alive => {}
+                Liveness::Exited(status) => events.push(Event::Ended(self.complete(&job, status)?)),
+                // Its wrapper has not written its pid yet (it was started a moment ago).
+                Liveness::Gone
+                    if job::wrapper_pid(&job.dir).is_none()
+                        && crate::store::now() - job.started_at < START_GRACE.as_secs_f64() => {}
+                Liveness::Gone => {
+                    let why = "its process is gone without an exit status";
+                    self.store.finish(job.id, JobState::Lost, None, Some(why))?;
+                    self.store.event(Some(job.id), why)?;
+                    self.children.remove(&job.id);
+                    events.push(Event::Ended(self.store.job(job.id)?));
+                }
+            }
+        }
+        Ok(events)
+    }
+
+    /// Where every skill up to and including `boundary` stands, in dependency order.
+    pub fn plan(&self, boundary: SkillKind) -> Result<Vec<SkillStatus>> {
+        let mut valid: HashMap<SkillKind, i64> = HashMap::new();
+        let mut rows = Vec::new();
+        for s in self.skills.iter().filter(|s| s.kind <= boundary) {
+            let latest = self.store.latest(s.kind)?;
+            let row = |status, detail: Option<String>| SkillStatus {
+                skill: s.kind,
+                status,
+                job: latest.as_ref().map(|j| j.id),
+                detail,
+            };
+            let waits_for = s.kind.needs().iter().find(|n| !valid.contains_key(n));
+            rows.push(match &latest {
+                None => row(Status::Pending, waits_for.map(|n| format!("waits for {n}"))),
+                Some(j) if j.state.is_active() => row(Status::Running, None),
+                Some(j) if j.state == JobState::Succeeded => {
+                    let upstream_changed = j.inputs.iter().find(|(k, id)| valid.get(k) != Some(id));
+                    match (waits_for, upstream_changed, self.invalid_output(s.kind)) {
+                        (Some(n), _, _) => row(Status::Invalid, Some(format!("{n}, which it read, is not valid"))),
+                        (None, Some((k, _)), _) => row(Status::Invalid, Some(format!("{k} was redone since it ran"))),
+                        (None, None, Some(why)) => row(Status::Invalid, Some(why)),
+                        (None, None, None) => {
+                            valid.insert(s.kind, j.id);
+                            row(Status::Valid, None)
+                        }
+                    }
+                }
+                Some(j) if j.state == JobState::Failed => row(Status::Failed, j.detail.clone()),
+                Some(j) => row(Status::Pending, j.detail.clone()),
+            });
+        }
+        Ok(rows)
+    }
+
+    /// One scheduling step towards `boundary`: completes what ended, then starts the
+    /// earliest skill that is not valid, unless a job runs.
+    pub fn step(&mut self, boundary: SkillKind) -> Result<Step> {
+        self.poll()?;
+        // One job at a time; while it runs, the others' artifacts are not validated again.
+        if let Some(active) = self.store.jobs()?.into_iter().find(|j| j.state.is_active() && j.skill <= boundary) {
+            return Ok(Step::Waiting(active.id));
+        }
+        let plan = self.plan(boundary)?;
+        let Some(first) = plan.iter().find(|r| r.status != Status::Valid) else {
+            return Ok(Step::Done);
+        };
+        if first.status == Status::Running {
+            return Ok(Step::Waiting(first.job.unwrap_or_default()));
+        }
+        let kind = first.skill;
+        // The upstream valid jobs it reads (every skill before it is valid).
+        let inputs: Vec<(SkillKind, i64)> = kind
+            .needs()
+            .iter()
+            .filter_map(|n| plan.iter().find(|r| r.skill == *n).and_then(|r| r.job).map(|id| (*n, id)))
+            .collect();
+        if first.status == Status::Invalid
+            && let Some(id) = first.job
+        {
+            self.store.set_stale(id, first.detail.as_deref().unwrap_or("invalid"))?;
+        }
+        let skill = self.skills.iter().find(|s| s.kind == kind).cloned().ok_or_else(|| Error::UnknownSkill {
+            name: kind.name().into(),
+            known: self.skills.iter().map(|s| s.kind.name().to_string()).collect(),
+        })?;
+        let job = self.store.insert_job(kind, &skill.argv, &inputs)?;
+        self.set_aside(kind, job.id)?;
+        let child = job::spawn(&self.program, &job.dir, &skill.argv, skill.server.as_deref());
+        match child {
+            Ok(child) => {
+                self.store.set_running(job.id, i64::from(child.id()))?;
+                self.children.insert(job.id, child);
+                self.store.event(Some(job.id), &format!("started {kind}"))?;
+            }
+            Err(e) => {
+                self.store.finish(job.id, JobState::Failed, None, Some(&e.to_string()))?;
+            }
+        }
+        Ok(Step::Started(self.store.job(job.id)?))
+    }
+
+    /// Moves the skill's output folder aside before job `job` writes a new one.
+    fn set_aside(&self, kind: SkillKind, job: i64) -> Result<()> {
+        let dir = kind.dir(&self.run);
+        if dir.exists() {
+            let aside = self.run.join(SUPERSEDED);
+            std::fs::create_dir_all(&aside).map_err(|e| Error::io(&aside, e))?;
+            let to = aside.join(format!("{kind}-before-job-{job}"));
+            std::fs::rename(&dir, &to).map_err(|e| Error::io(&dir, e))?;
+            self.store.event(Some(job), &format!("moved the old {kind} outputs to {}", to.display()))?;
+        }
+        Ok(())
+    }
+
+    /// Runs the workflow to `boundary`, telling `on_event` what happens; returns the plan
+    /// at the end. A job this call started that fails ends it with
+    /// [`Error::SkillFailed`] (a later run retries the skill).
+    pub fn run_to(&mut self, boundary: SkillKind, on_event: &mut dyn FnMut(&Event)) -> Result<Vec<SkillStatus>> {
+        let mut started: Vec<i64> = Vec::new();
+        loop {
+            for id in &started {
+                let j = self.store.job(*id)?;
+                if j.state == JobState::Cancelled {
+                    return Err(Error::SkillFailed {
+                        skill: j.skill.name().into(),
+                        job: j.id,
+                        reason: "cancelled".into(),
+                        log: job::log_path(&j.dir),
+                    });
+                }
+            }
+            for e in self.poll()? {
+                on_event(&e);
+                if let Event::Ended(j) = &e
+                    && started.contains(&j.id)
+                    && j.state != JobState::Succeeded
+                {
+                    return Err(Error::SkillFailed {
+                        skill: j.skill.name().into(),
+                        job: j.id,
+                        reason: j.detail.clone().unwrap_or_else(|| format!("{:?}", j.state)),
+                        log: job::log_path(&j.dir),
+                    });
+                }
+            }
+            match self.step(boundary)? {
+                Step::Done => return self.plan(boundary),
+                Step::Started(j) => {
+                    on_event(&Event::Started(j.clone()));
+                    if j.state == JobState::Failed {
+                        return Err(Error::SkillFailed {
+                            skill: j.skill.name().into(),
+                            job: j.id,
+                            reason: j.detail.unwrap_or_default(),
+                            log: job::log_path(&j.dir),
+                        });
+                    }
+                    started.push(j.id);
+                }
+                Step::Waiting(_) => std::thread::sleep(POLL),
+            }
+        }
+    }
+
+    /// Cancels job `id` if it is active (its process group gets SIGTERM).
+    pub fn cancel(&mut self, id: i64) -> Result<JobRecord> {
+        let job = self.store.job(id)?;
+        if job.state.is_active() {
+            self.store.finish(id, JobState::Cancelled, None, Some("cancelled on request"))?;
+            job::terminate(&job.dir);
+            if let Some(mut child) = self.children.remove(&id) {
+                let _ = child.wait();
+            }
+            self.store.event(Some(id), "cancelled")?;
+        }
+        self.store.job(id)
+    }
+}

@@ -1,0 +1,245 @@
+//! The workflow a run folder holds: the goal (a scene, its subtasks, the budgets) and
+//! the execution backend of each skill, as `workflow.toml`. It is fixed when the run
+//! folder is made; a run folder asked for another workflow is refused, never mixed.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// The scene-to-policy workflow of one run folder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct WorkflowSpec {
+    /// Scene: `s1`, `s2`, `s3` or a scene TOML file.
+    pub scene: String,
+    /// Only this subtask (e.g. `S3-2`); every subtask of the scene when absent.
+    #[serde(default)]
+    pub task: Option<String>,
+    /// Seed of the scene check's, the collection's, the training's and the evaluation's
+    /// streams.
+    #[serde(default)]
+    pub seed: u64,
+    /// Worker threads each skill may use (default: all cores). Results do not depend on it.
+    #[serde(default)]
+    pub threads: Option<u32>,
+    /// The `scene` skill.
+    #[serde(default)]
+    pub scene_check: SceneCheckSpec,
+    /// The `motion` skill: validated demonstrations.
+    #[serde(default)]
+    pub motion: MotionSpec,
+    /// The `train` skill.
+    #[serde(default)]
+    pub train: TrainSpec,
+    /// The `eval` skill.
+    #[serde(default)]
+    pub eval: EvalSpec,
+}
+
+/// Settings of the `scene` skill (`embodirsi scene check`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SceneCheckSpec {
+    /// Attempts per subtask.
+    pub attempts: u32,
+    /// Side of the camera views written, px.
+    pub image_size: u32,
+}
+
+impl Default for SceneCheckSpec {
+    fn default() -> Self {
+        Self { attempts: 3, image_size: 224 }
+    }
+}
+
+/// Settings of the `motion` skill (`embodirsi collect`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct MotionSpec {
+    /// Accepted demonstrations per subtask.
+    pub episodes: u32,
+    /// Side of the recorded camera images, px.
+    pub image_size: u32,
+}
+
+impl Default for MotionSpec {
+    fn default() -> Self {
+        Self { episodes: 50, image_size: 224 }
+    }
+}
+
+/// Settings and backend of the `train` skill.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TrainSpec {
+    /// Epochs of the built-in learner.
+    pub epochs: u32,
+    /// Side of the network input, px.
+    pub image_size: u32,
+    /// Further `embodirsi train` flags (built-in backend only).
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// An external training command instead of the built-in learner, as argv with
+    /// `{dataset}` (the demonstrations' LeRobot v3.0 folder), `{out}` (the checkpoint
+    /// folder to write), `{epochs}` and `{seed}` replaced (e.g. an openpi or LeRobot
+    /// training script). Its checkpoint must be one `eval`'s policy can serve.
+    #[serde(default)]
+    pub command: Option<Vec<String>>,
+}
+
+impl Default for TrainSpec {
+    fn default() -> Self {
+        Self { epochs: 20, image_size: 48, args: Vec::new(), command: None }
+    }
+}
+
+/// Settings and backend of the `eval` skill.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct EvalSpec {
+    /// Episodes per subtask.
+    pub episodes: u32,
+    /// Give up on an episode after this many simulated seconds.
+    pub max_seconds: f64,
+    /// Camera image side, px.
+    pub image_size: u32,
+    /// Further `embodirsi eval` flags (e.g. `--replan-steps 10 --temporal-ensemble 0.01`,
+    /// which a remote policy otherwise does not get).
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// A policy server to evaluate through instead of loading the checkpoint in
+    /// process: argv that serves `{checkpoint}` on `{port}` (an openpi websocket
+    /// server; `embodirsi serve-policy` for the built-in learner's). The supervisor starts
+    /// it for the skill, evaluates `ws://127.0.0.1:{port}`, and stops it.
+    #[serde(default)]
+    pub policy_server: Option<Vec<String>>,
+}
+
+impl Default for EvalSpec {
+    fn default() -> Self {
+        Self { episodes: 50, max_seconds: 20.0, image_size: 224, args: Vec::new(), policy_server: None }
+    }
+}
+
+impl WorkflowSpec {
+    /// A workflow of `scene` with the default budgets.
+    pub fn new(scene: &str) -> Self {
+        Self {
+            scene: scene.into(),
+            task: None,
+            seed: 0,
+            threads: None,
+            scene_check: SceneCheckSpec::default(),
+            motion: MotionSpec::default(),
+            train: TrainSpec::default(),
+            eval: EvalSpec::default(),
+        }
+    }
+
+    /// Parses `workflow.toml` text and checks every field (`path` names it in errors).
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
+        let spec: Self = toml::from_str(text)
+            .map_err(|e| Error::InvalidSpec { field: format!("{}", path.display()), reason: e.to_string() })?;
+        spec.check()?;
+        Ok(spec)
+    }
+
+    /// The spec as `workflow.toml` text.
+    pub fn to_toml(&self) -> String {
+        // A plain record of strings, numbers and sequences always serializes.
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Checks every field's range, and that the scene compiles and has the subtask.
+    pub fn check(&self) -> Result<()> {
+        let bad = |field: &str, reason: String| Err(Error::InvalidSpec { field: field.into(), reason });
+        let scene = sim_twin::Scene::load(&self.scene)
+            .map_err(|e| Error::InvalidSpec { field: "scene".into(), reason: e.to_string() })?;
+        if let Some(task) = &self.task {
+            scene.task(task).map_err(|e| Error::InvalidSpec { field: "task".into(), reason: e.to_string() })?;
+        }
+        if !(1..=100).contains(&self.scene_check.attempts) {
+            return bad("scene_check.attempts", format!("{} is not in 1..=100", self.scene_check.attempts));
+        }
+        for (field, px) in [
+            ("scene_check.image_size", self.scene_check.image_size),
+            ("motion.image_size", self.motion.image_size),
+            ("train.image_size", self.train.image_size),
+            ("eval.image_size", self.eval.image_size),
+        ] {
+            if !(16..=1024).contains(&px) {
+                return bad(field, format!("{px} px is not in 16..=1024"));
+            }
+        }
+        if !(1..=100_000).contains(&self.motion.episodes) {
+            return bad("motion.episodes", format!("{} is not in 1..=100000", self.motion.episodes));
+        }
+        if !(1..=10_000).contains(&self.train.epochs) {
+            return bad("train.epochs", format!("{} is not in 1..=10000", self.train.epochs));
+        }
+        if !(1..=100_000).contains(&self.eval.episodes) {
+            return bad("eval.episodes", format!("{} is not in 1..=100000", self.eval.episodes));
+        }
+        if !(self.eval.max_seconds > 0.0 && self.eval.max_seconds <= 600.0) {
+            return bad("eval.max_seconds", format!("{} s is not in (0, 600]", self.eval.max_seconds));
+        }
+        if self.threads == Some(0) {
+            return bad("threads", "0 threads".into());
+        }
+        for (field, argv) in [("train.command", &self.train.command), ("eval.policy_server", &self.eval.policy_server)]
+        {
+            if argv.as_ref().is_some_and(|a| a.is_empty() || a[0].is_empty()) {
+                return bad(field, "an empty command".into());
+            }
+        }
+        if let Some(server) = &self.eval.policy_server
+            && !server.iter().any(|a| a.contains("{port}"))
+        {
+            return bad("eval.policy_server", "names no {port} to serve on".into());
+        }
+        Ok(())
+    }
+
+    /// The subtasks the workflow covers, in the scene's order.
+    pub fn tasks(&self) -> Result<Vec<String>> {
+        let scene = sim_twin::Scene::load(&self.scene)
+            .map_err(|e| Error::InvalidSpec { field: "scene".into(), reason: e.to_string() })?;
+        Ok(match &self.task {
+            Some(t) => vec![
+                scene
+                    .task(t)
+                    .map_err(|e| Error::InvalidSpec { field: "task".into(), reason: e.to_string() })?
+                    .id
+                    .clone(),
+            ],
+            None => scene.spec.tasks.iter().map(|t| t.id.clone()).collect(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_spec_reads_back_what_it_wrote_and_checks_its_fields() {
+        let mut spec = WorkflowSpec::new("s3");
+        spec.task = Some("S3-2".into());
+        let back = WorkflowSpec::from_toml(&spec.to_toml(), Path::new("workflow.toml")).unwrap();
+        assert_eq!(back, spec);
+        assert_eq!(back.tasks().unwrap(), ["S3-2"]);
+
+        spec.train.epochs = 0;
+        match spec.check() {
+            Err(Error::InvalidSpec { field, .. }) => assert_eq!(field, "train.epochs"),
+            other => panic!("{other:?}"),
+        }
+        spec.train.epochs = 1;
+        spec.task = Some("S9-9".into());
+        assert!(matches!(spec.check(), Err(Error::InvalidSpec { field, .. }) if field == "task"));
+        let unknown = "scene = \"s3\"\nbogus = 1\n";
+        assert!(WorkflowSpec::from_toml(unknown, Path::new("w.toml")).is_err());
+    }
+}
