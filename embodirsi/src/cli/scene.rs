@@ -26,6 +26,9 @@ pub struct SceneCheckArgs {
     /// A station file of the lab's layout (default: the Cobot Magic layout of the Piper).
     #[arg(long, value_name = "FILE")]
     pub(crate) station: Option<PathBuf>,
+    /// Only this subtask (e.g. S3-2); every subtask of the scene otherwise.
+    #[arg(long)]
+    pub(crate) task: Option<String>,
     /// Attempts per subtask, each from its own reset.
     #[arg(long, default_value_t = 3)]
     pub(crate) attempts: usize,
@@ -38,6 +41,10 @@ pub struct SceneCheckArgs {
     /// Side of the rendered views, px.
     #[arg(long, default_value_t = 224)]
     pub(crate) image_size: usize,
+    /// Also write the JSON line's report to this file (the supervisor's `scene` skill
+    /// validates it), whether or not every subtask passed.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) report: Option<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub(crate) threads: Option<usize>,
@@ -51,7 +58,11 @@ pub fn scene(which: &SceneCmd) -> Result<bool> {
     if !(16..=1024).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
-    let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    let mut scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
+    if let Some(task) = &args.task {
+        let id = scene.task(task).context("--task")?.id.clone();
+        scene.spec.tasks.retain(|t| t.id == id);
+    }
     let station = match &args.station {
         Some(file) => sim_twin::Station::load(file).context("--station")?,
         None => sim_twin::Station::new(sim_twin::ArmKind::Piper)?,
@@ -68,6 +79,16 @@ pub fn scene(which: &SceneCmd) -> Result<bool> {
     let report = rsi::scene_check::check_with(scene, station, &options, &|| bar.inc(1))?;
     bar.finish_and_clear();
     emit(report.table().trim_end());
-    emit(&serde_json::to_string(&report)?);
+    let json = serde_json::to_string(&report)?;
+    emit(&json);
+    if let Some(file) = &args.report {
+        if let Some(dir) = file.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("--report: {}", dir.display()))?;
+        }
+        // Written whole or not at all: a validator never reads half a report.
+        let tmp = file.with_extension("tmp");
+        std::fs::write(&tmp, &json).with_context(|| format!("--report: {}", tmp.display()))?;
+        std::fs::rename(&tmp, file).with_context(|| format!("--report: {}", file.display()))?;
+    }
     Ok(report.ok())
 }
