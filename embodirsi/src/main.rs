@@ -90,6 +90,17 @@ pub enum Command {
         #[command(subcommand)]
         which: cli::cluster::ClusterCmd,
     },
+    /// The supervisor's workflow (scene check, demonstrations, training, evaluation as
+    /// typed skills with validated artifacts and durable jobs): init, plan, run to a
+    /// boundary, jobs, logs, cancel. `supervise` offers the same over MCP.
+    Workflow {
+        #[command(subcommand)]
+        which: cli::workflow::WorkflowCmd,
+    },
+    /// The supervisor as an MCP server over stdin / stdout (the official Rust SDK) for one
+    /// run folder: tools to init, plan, start, wait, repair, list, inspect and cancel jobs
+    /// and read logs; logs and artifacts as resources.
+    Supervise(cli::workflow::SuperviseArgs),
     /// Kinematics of the shipped arm models.
     Kin {
         #[command(subcommand)]
@@ -141,6 +152,8 @@ fn main() -> ExitCode {
         Command::Scene { which } => cli::scene::scene(which),
         Command::Cluster { which } => cli::cluster::cluster(which),
         Command::Report { which } => cli::report::report(which),
+        Command::Workflow { which } => cli::workflow::workflow(which),
+        Command::Supervise(args) => cli::workflow::supervise(args),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -13,6 +13,7 @@ pub mod report;
 pub mod rsi;
 pub mod scene;
 pub mod sim;
+pub mod workflow;
 
 use anyhow::{Result, bail};
 
