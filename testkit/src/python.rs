@@ -5,7 +5,8 @@
 //! - `py-data`: pyarrow, pandas, mcap and Pillow, the readers our files must load with
 //!   (Pillow decodes image features as LeRobot does);
 //! - `py-openpi`: openpi-client (it pins numpy < 2, so it lives apart);
-//! - `py-lcm`: the official LCM bindings, which ship `lcm-gen`.
+//! - `py-lcm`: the official LCM bindings, which ship `lcm-gen`;
+//! - `py-mcp`: the official MCP SDK, the client an agent drives the supervisor with.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -60,6 +61,12 @@ pub fn openpi_python() -> PathBuf {
     // openpi-client imports typing_extensions without declaring it.
     venv("py-openpi", &["openpi-client", "typing_extensions"], "import openpi_client.websocket_client_policy")
         .join("bin/python")
+}
+
+/// A Python with the official MCP SDK (`mcp`: `ClientSession`, `stdio_client`), as an
+/// agent drives the supervisor (`target/py-mcp/bin/python`).
+pub fn mcp_python() -> PathBuf {
+    venv("py-mcp", &["mcp>=2.3,<3"], "import mcp.client.stdio, mcp.shared.exceptions").join("bin/python")
 }
 
 /// The environment with the official LCM bindings (`bin/python`, `bin/lcm-gen`).
