@@ -32,6 +32,9 @@ pub enum Artifact {
         /// Tasks of its instruction vocabulary.
         tasks: usize,
     },
+    /// A lab's own checkpoint (an external trainer's): a folder that holds files. Its
+    /// real check is the `eval` skill's policy server serving it.
+    ExternalCheckpoint,
     /// An evaluation report with `episodes` trials of each of these subtasks.
     Report {
         /// The subtasks.
@@ -48,6 +51,7 @@ impl Artifact {
             Artifact::SceneCheck { .. } => "scene check",
             Artifact::Dataset { .. } => "dataset",
             Artifact::Checkpoint { .. } => "checkpoint",
+            Artifact::ExternalCheckpoint => "external checkpoint",
             Artifact::Report { .. } => "report",
         }
     }
@@ -62,6 +66,7 @@ impl Artifact {
             Artifact::SceneCheck { tasks } => scene_check(path, tasks),
             Artifact::Dataset { episodes } => dataset(path, *episodes),
             Artifact::Checkpoint { epochs, tasks } => checkpoint(path, *epochs, *tasks),
+            Artifact::ExternalCheckpoint => external_checkpoint(path),
             Artifact::Report { tasks, episodes } => report(path, tasks, *episodes),
         }
     }
@@ -118,6 +123,14 @@ fn checkpoint(path: &Path, epochs: u32, tasks: usize) -> Result<(), String> {
     }
     let mut policy = learner::model::BuiltinPolicy::load(path).map_err(|e| format!("{e:#}"))?;
     probe(&mut policy).map_err(|e| format!("{}: the probe observation: {e}", path.display()))
+}
+
+fn external_checkpoint(path: &Path) -> Result<(), String> {
+    let mut entries = std::fs::read_dir(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    match entries.next() {
+        Some(_) => Ok(()),
+        None => Err(format!("{} is empty", path.display())),
+    }
 }
 
 /// Asks the policy for one chunk on a mid-grey observation at the zero joint state, for

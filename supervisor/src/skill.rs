@@ -192,12 +192,13 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
             (argv, Backend::Builtin)
         }
     };
+    let checkpoint = match train_backend {
+        Backend::External => Artifact::ExternalCheckpoint,
+        _ => Artifact::Checkpoint { epochs: spec.train.epochs, tasks: tasks.len() },
+    };
     let train = Skill {
         kind: SkillKind::Train,
-        outputs: vec![Output {
-            path: checkpoint_dir(run),
-            artifact: Artifact::Checkpoint { epochs: spec.train.epochs, tasks: tasks.len() },
-        }],
+        outputs: vec![Output { path: checkpoint_dir(run), artifact: checkpoint }],
         backend: train_backend,
         argv: train_argv,
         server: None,
@@ -236,6 +237,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_shipped_workflow_examples_are_valid() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
+        let mut checked = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let spec = WorkflowSpec::from_toml(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
+                workflow(&spec, Path::new("/run")).unwrap();
+                checked += 1;
+            }
+        }
+        assert!(checked >= 2, "{checked} examples in {}", dir.display());
+    }
+
+    #[test]
     fn the_workflow_is_in_dependency_order_and_names_its_outputs() {
         let mut spec = WorkflowSpec::new("s3");
         spec.task = Some("S3-2".into());
@@ -255,6 +271,7 @@ mod tests {
         spec.eval.policy_server = Some(vec!["serve".into(), "{checkpoint}".into(), "{port}".into()]);
         let skills = workflow(&spec, Path::new("/run")).unwrap();
         assert_eq!(skills[2].argv, ["python", "train.py", "/run/motion/demos", "/run/train/policy"]);
+        assert_eq!(skills[2].outputs[0].artifact, Artifact::ExternalCheckpoint);
         assert_eq!(skills[3].server.as_deref().unwrap(), ["serve", "/run/train/policy", "{port}"]);
         assert!(skills[3].argv.windows(2).any(|w| w == ["--policy", "ws://127.0.0.1:{port}"]));
     }

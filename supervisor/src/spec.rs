@@ -40,7 +40,8 @@ pub struct WorkflowSpec {
 
 /// Settings of the `scene` skill (`embodirsi scene check`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields)]
+// A field left out keeps its default.
+#[serde(deny_unknown_fields, default)]
 pub struct SceneCheckSpec {
     /// Attempts per subtask.
     pub attempts: u32,
@@ -56,7 +57,8 @@ impl Default for SceneCheckSpec {
 
 /// Settings of the `motion` skill (`embodirsi collect`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields)]
+// A field left out keeps its default.
+#[serde(deny_unknown_fields, default)]
 pub struct MotionSpec {
     /// Accepted demonstrations per subtask.
     pub episodes: u32,
@@ -72,7 +74,8 @@ impl Default for MotionSpec {
 
 /// Settings and backend of the `train` skill.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields)]
+// A field left out keeps its default.
+#[serde(deny_unknown_fields, default)]
 pub struct TrainSpec {
     /// Epochs of the built-in learner.
     pub epochs: u32,
@@ -97,7 +100,8 @@ impl Default for TrainSpec {
 
 /// Settings and backend of the `eval` skill.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields)]
+// A field left out keeps its default.
+#[serde(deny_unknown_fields, default)]
 pub struct EvalSpec {
     /// Episodes per subtask.
     pub episodes: u32,
