@@ -4,6 +4,9 @@ SIGKILL while its training job runs and reconnecting to a new one.
 
 Usage: mcp_client.py EMBODIRSI RUN_DIR SPEC_JSON. Prints one JSON line: the jobs, the
 bad-input errors and the report's trials.
+
+Or: mcp_client.py --http URL TOKEN: plans to `eval` over streamable HTTP with the bearer
+token, and checks that a client without it is refused. Prints the plan as one JSON line.
 """
 
 import asyncio
@@ -17,7 +20,8 @@ from mcp import ClientSession, StdioServerParameters
 from mcp.client.stdio import stdio_client
 from mcp.shared.exceptions import MCPError
 
-EXE, RUN, SPEC = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+if sys.argv[1] != "--http":
+    EXE, RUN, SPEC = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 
 
 def reply(result):
@@ -137,4 +141,27 @@ async def main():
     print(json.dumps(out))
 
 
-asyncio.run(main())
+async def over_http(url, token):
+    from mcp.client.streamable_http import streamable_http_client
+    from mcp.shared._httpx_utils import create_mcp_http_client
+
+    async def plan(headers):
+        async with create_mcp_http_client(headers=headers) as client:
+            async with streamable_http_client(url, http_client=client) as streams:
+                async with ClientSession(streams[0], streams[1]) as session:
+                    await session.initialize()
+                    return reply(await session.call_tool("plan", {"boundary": "eval"}))
+
+    try:
+        await plan({"Authorization": "Bearer not-the-token"})
+        refused = False
+    except BaseException:  # the 401 fails the initialize request
+        refused = True
+    assert refused, "a client with a wrong token was served"
+    print(json.dumps(await plan({"Authorization": f"Bearer {token}"})))
+
+
+if sys.argv[1] == "--http":
+    asyncio.run(over_http(sys.argv[2], sys.argv[3]))
+else:
+    asyncio.run(main())

@@ -176,6 +176,58 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     );
     assert!(out["progress"].as_array().is_some_and(|p| !p.is_empty()), "no progress notifications: {out}");
 
+    // The same server over streamable HTTP, on loopback with a bearer token: the finished
+    // run plans as valid to the end; a wrong token is refused.
+    let token_file = dir.path().join("token");
+    std::fs::write(&token_file, "s3cret-token\n").unwrap();
+    std::fs::set_permissions(&token_file, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    let mut http = Command::new(env!("CARGO_BIN_EXE_embodirsi"))
+        .args(["supervise", "--http", "127.0.0.1:0", "--token-file"])
+        .arg(&token_file)
+        .arg("--run")
+        .arg(&through_mcp)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let url = {
+        use std::io::BufRead;
+        let mut lines = std::io::BufReader::new(http.stderr.take().unwrap()).lines();
+        let line =
+            lines.find_map(|l| l.ok().filter(|l| l.contains("streamable HTTP at "))).expect("the server's address");
+        // Keep reading its stderr: a closed pipe would end the server at its next line.
+        std::thread::spawn(move || lines.for_each(drop));
+        line.rsplit(' ').next().unwrap().to_string()
+    };
+    let ask = |auth: &str| {
+        use std::io::{Read, Write};
+        let addr = url.trim_start_matches("http://").trim_end_matches("/mcp");
+        let mut tcp = std::net::TcpStream::connect(addr).unwrap();
+        let body = r#"{"jsonrpc":"2.0","id":1,"method":"ping"}"#;
+        let head = format!("POST /mcp HTTP/1.1\r\nHost: {addr}\r\n{auth}Content-Type: application/json\r\n");
+        let request = format!(
+            "{head}Accept: application/json, text/event-stream\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+            body.len()
+        );
+        tcp.write_all(request.as_bytes()).unwrap();
+        let mut reply = String::new();
+        let _ = tcp.read_to_string(&mut reply);
+        reply
+    };
+    assert!(ask("").starts_with("HTTP/1.1 401"), "{}", ask(""));
+    assert!(ask("Authorization: Bearer s3cret-tokem\r\n").starts_with("HTTP/1.1 401"));
+    let o = Command::new(testkit::python::mcp_python())
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcp_client.py"))
+        .args(["--http", &url, "s3cret-token"])
+        .output()
+        .unwrap();
+    let _ = http.kill();
+    let _ = http.wait();
+    assert!(o.status.success(), "{}", text(&o));
+    let plan: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
+    let statuses: Vec<&serde_json::Value> = plan["skills"].as_array().unwrap().iter().map(|r| &r["status"]).collect();
+    assert_eq!(statuses, ["valid"; 4], "{plan}");
+
     // The external backends: training by a command template (here the built-in learner's
     // own command, as a lab's script would be), evaluation through a websocket policy
     // server the job starts (openpi's protocol), with the in-process run's replanning.

@@ -99,6 +99,14 @@ pub struct JobExecArgs {
 pub struct SuperviseArgs {
     #[command(flatten)]
     pub(crate) dir: DirArgs,
+    /// Serve streamable HTTP at this loopback address (`http://ADDR/mcp`; port 0 picks a
+    /// free one, printed on stderr) instead of stdio; needs --token-file.
+    #[arg(long, value_name = "ADDR", requires = "token_file")]
+    pub(crate) http: Option<std::net::SocketAddr>,
+    /// The bearer token every HTTP request must carry (`Authorization: Bearer ...`): a
+    /// file of one line that only its owner may read.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) token_file: Option<PathBuf>,
 }
 
 fn program() -> Result<PathBuf> {
@@ -208,6 +216,12 @@ pub fn workflow(which: &WorkflowCmd) -> Result<bool> {
 
 pub fn supervise(args: &SuperviseArgs) -> Result<bool> {
     std::fs::create_dir_all(&args.dir.run).with_context(|| format!("--run {}", args.dir.run.display()))?;
-    supervisor::mcp::SupervisorServer::new(&args.dir.run, &program()?).serve_stdio()?;
+    let server = supervisor::mcp::SupervisorServer::new(&args.dir.run, &program()?);
+    match (args.http, &args.token_file) {
+        (Some(addr), Some(token)) => supervisor::mcp::http::serve(server, addr, token)?,
+        (None, None) => server.serve_stdio()?,
+        (None, Some(_)) => bail!("--token-file is for --http"),
+        (Some(_), None) => bail!("--http needs --token-file"),
+    }
     Ok(true)
 }

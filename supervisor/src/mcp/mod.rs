@@ -1,4 +1,5 @@
-//! The MCP server (the official Rust SDK, `rmcp`) over one run folder: an agent makes the
+//! The MCP server (the official Rust SDK, `rmcp`) over one run folder, on stdio or
+//! streamable HTTP ([`http`]: loopback, bearer token): an agent makes the
 //! workflow, plans it to a boundary, starts it, watches and cancels its jobs, reads their
 //! logs and the artifacts, and repairs what went invalid. Tools answer at once; `start`
 //! runs the workflow on a thread of the server, and `wait` blocks (with progress
@@ -7,6 +8,8 @@
 //!
 //! Errors are typed: a bad field is `invalid_params` with `data.field` naming it, an
 //! unknown job or resource `resource_not_found`; nothing already produced is touched.
+
+pub mod http;
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
