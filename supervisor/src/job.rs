@@ -6,7 +6,6 @@
 //! each job from these files alone: exited (its status is there), still running (the
 //! same process is alive: reattached) or lost (neither: scheduled again).
 
-use std::io::Write;
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -156,12 +155,9 @@ pub fn terminate(dir: &Path) {
     }
 }
 
-fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(text.as_bytes())?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, path)
+/// The project's durable write (a reader sees the old file or the new one, never a part).
+fn write_atomic(path: &Path, text: &str) -> record::Result<()> {
+    record::durable::write_atomic(path, text.as_bytes())
 }
 
 /// A free loopback port (the kernel's pick; a race with another process binding it is
@@ -171,11 +167,11 @@ fn free_port() -> std::io::Result<u16> {
 }
 
 /// Starts the policy server and waits until it accepts connections on `port`.
-fn start_server(argv: &[String], port: u16) -> anyhow::Result<Child> {
-    let argv: Vec<String> = argv.iter().map(|a| a.replace("{port}", &port.to_string())).collect();
+fn start_server(argv: &[String], port: &str) -> anyhow::Result<Child> {
+    let argv: Vec<String> = argv.iter().map(|a| a.replace("{port}", port)).collect();
     eprintln!("job-exec: starting the policy server: {}", argv.join(" "));
     let mut child = Command::new(&argv[0]).args(&argv[1..]).stdin(Stdio::null()).spawn()?;
-    let addr = SocketAddr::from(([127, 0, 0, 1], port));
+    let addr = SocketAddr::from(([127, 0, 0, 1], port.parse::<u16>()?));
     let start = Instant::now();
     loop {
         if TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_ok() {
@@ -223,19 +219,21 @@ pub fn exec(dir: &Path, argv: &[String], server: Option<&[String]>) -> anyhow::R
             std::thread::sleep(HEARTBEAT_PERIOD);
         }
     });
-    let port = free_port()?;
-    let mut server = match server {
-        Some(s) => match start_server(s, port) {
-            Ok(child) => Some(child),
-            Err(e) => {
-                eprintln!("job-exec: {e:#}");
-                write_atomic(&dir.join(EXIT), &serde_json::to_string(&ExitStatus { code: Some(1), signal: None })?)?;
-                return Ok(1);
+    let (mut server, argv) = match server {
+        None => (None, argv.to_vec()),
+        Some(s) => {
+            let port = free_port()?.to_string();
+            match start_server(s, &port) {
+                Ok(child) => (Some(child), argv.iter().map(|a| a.replace("{port}", &port)).collect()),
+                Err(e) => {
+                    eprintln!("job-exec: {e:#}");
+                    let failed = ExitStatus { code: Some(1), signal: None };
+                    write_atomic(&dir.join(EXIT), &serde_json::to_string(&failed)?)?;
+                    return Ok(1);
+                }
             }
-        },
-        None => None,
+        }
     };
-    let argv: Vec<String> = argv.iter().map(|a| a.replace("{port}", &port.to_string())).collect();
     eprintln!("job-exec: {}", argv.join(" "));
     let status = match Command::new(&argv[0]).args(&argv[1..]).stdin(Stdio::null()).status() {
         Ok(s) => ExitStatus { code: s.code(), signal: s.signal() },
@@ -264,7 +262,7 @@ pub fn log_tail(dir: &Path, max_bytes: usize) -> Result<String> {
     })
 }
 
-/// The folder of a job's log, for messages.
+/// The log file of the job in folder `dir`.
 pub fn log_path(dir: &Path) -> PathBuf {
     dir.join(LOG)
 }

@@ -86,9 +86,7 @@ pub fn scene(which: &SceneCmd) -> Result<bool> {
             std::fs::create_dir_all(dir).with_context(|| format!("--report: {}", dir.display()))?;
         }
         // Written whole or not at all: a validator never reads half a report.
-        let tmp = file.with_extension("tmp");
-        std::fs::write(&tmp, &json).with_context(|| format!("--report: {}", tmp.display()))?;
-        std::fs::rename(&tmp, file).with_context(|| format!("--report: {}", file.display()))?;
+        record::durable::write_atomic(file, json.as_bytes()).context("--report")?;
     }
     Ok(report.ok())
 }
