@@ -130,28 +130,28 @@ pub fn scene_check_path(run: &Path) -> PathBuf {
     SkillKind::Scene.dir(run).join("check.json")
 }
 
+/// An argv from anything that displays (flags, numbers, paths as `.display()`).
+macro_rules! argv {
+    ($($arg:expr),* $(,)?) => { vec![$($arg.to_string()),*] };
+}
+
 /// The workflow's skills, in dependency order, for the run folder `run`.
 pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
     let tasks = spec.tasks()?;
-    let s = |x: &dyn ToString| x.to_string();
-    let path = |p: PathBuf| p.display().to_string();
-    let mut common = vec![s(&"--seed"), s(&spec.seed)];
+    let (dataset, checkpoint) = (dataset_dir(run), checkpoint_dir(run));
+    let mut common = argv!["--seed", spec.seed];
     if let Some(t) = spec.threads {
-        common.extend([s(&"--threads"), s(&t)]);
+        common.extend(argv!["--threads", t]);
     }
-    let task_args: Vec<String> = spec.task.iter().flat_map(|t| [s(&"--task"), t.clone()]).collect();
+    let task_args: Vec<String> = spec.task.iter().flat_map(|t| argv!["--task", t]).collect();
 
-    let mut scene_argv = vec![s(&PROGRAM), s(&"scene"), s(&"check"), s(&"--scene"), spec.scene.clone()];
-    scene_argv.extend(task_args.clone());
-    scene_argv.extend([
-        s(&"--attempts"),
-        s(&spec.scene_check.attempts),
-        s(&"--image-size"),
-        s(&spec.scene_check.image_size),
-    ]);
-    scene_argv.extend([s(&"--out"), path(SkillKind::Scene.dir(run).join("views"))]);
-    scene_argv.extend([s(&"--report"), path(scene_check_path(run))]);
-    scene_argv.extend(common.clone());
+    let c = &spec.scene_check;
+    let mut scene_argv = argv![PROGRAM, "scene", "check", "--scene", spec.scene];
+    scene_argv.extend(task_args.iter().cloned());
+    scene_argv.extend(argv!["--attempts", c.attempts, "--image-size", c.image_size]);
+    scene_argv.extend(argv!["--out", SkillKind::Scene.dir(run).join("views").display()]);
+    scene_argv.extend(argv!["--report", scene_check_path(run).display()]);
+    scene_argv.extend(common.iter().cloned());
     let scene = Skill {
         kind: SkillKind::Scene,
         outputs: vec![Output { path: scene_check_path(run), artifact: Artifact::SceneCheck { tasks: tasks.clone() } }],
@@ -160,71 +160,63 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
         server: None,
     };
 
-    let mut motion_argv = vec![s(&PROGRAM), s(&"collect"), s(&"--scene"), spec.scene.clone()];
-    motion_argv.extend(task_args.clone());
-    motion_argv.extend([s(&"--episodes"), s(&spec.motion.episodes), s(&"--image-size"), s(&spec.motion.image_size)]);
-    motion_argv.extend([s(&"--out"), path(dataset_dir(run))]);
-    motion_argv.extend(common.clone());
-    let episodes = u64::from(spec.motion.episodes) * tasks.len() as u64;
+    let m = &spec.motion;
+    let mut motion_argv = argv![PROGRAM, "collect", "--scene", spec.scene];
+    motion_argv.extend(task_args.iter().cloned());
+    motion_argv.extend(argv!["--episodes", m.episodes, "--image-size", m.image_size, "--out", dataset.display()]);
+    motion_argv.extend(common.iter().cloned());
+    let episodes = u64::from(m.episodes) * tasks.len() as u64;
     let motion = Skill {
         kind: SkillKind::Motion,
-        outputs: vec![Output { path: dataset_dir(run), artifact: Artifact::Dataset { episodes } }],
+        outputs: vec![Output { path: dataset.clone(), artifact: Artifact::Dataset { episodes } }],
         backend: Backend::Builtin,
         argv: motion_argv,
         server: None,
     };
 
-    let (train_argv, train_backend) = match &spec.train.command {
+    let t = &spec.train;
+    let (train_argv, train_backend, checkpoint_artifact) = match &t.command {
         Some(template) => {
             let fill = |a: &String| {
-                a.replace("{dataset}", &path(dataset_dir(run)))
-                    .replace("{out}", &path(checkpoint_dir(run)))
-                    .replace("{epochs}", &s(&spec.train.epochs))
-                    .replace("{seed}", &s(&spec.seed))
+                a.replace("{dataset}", &dataset.display().to_string())
+                    .replace("{out}", &checkpoint.display().to_string())
+                    .replace("{epochs}", &t.epochs.to_string())
+                    .replace("{seed}", &spec.seed.to_string())
             };
-            (template.iter().map(fill).collect(), Backend::External)
+            (template.iter().map(fill).collect(), Backend::External, Artifact::ExternalCheckpoint)
         }
         None => {
-            let mut argv = vec![s(&PROGRAM), s(&"train"), s(&"--dataset"), path(dataset_dir(run))];
-            argv.extend([s(&"--out"), path(checkpoint_dir(run)), s(&"--epochs"), s(&spec.train.epochs)]);
-            argv.extend([s(&"--image-size"), s(&spec.train.image_size), s(&"--seed"), s(&spec.seed)]);
-            argv.extend(spec.train.args.iter().cloned());
-            (argv, Backend::Builtin)
+            let mut argv = argv![PROGRAM, "train", "--dataset", dataset.display(), "--out", checkpoint.display()];
+            argv.extend(argv!["--epochs", t.epochs, "--image-size", t.image_size, "--seed", spec.seed]);
+            argv.extend(t.args.iter().cloned());
+            (argv, Backend::Builtin, Artifact::Checkpoint { epochs: t.epochs, tasks: tasks.len() })
         }
-    };
-    let checkpoint = match train_backend {
-        Backend::External => Artifact::ExternalCheckpoint,
-        _ => Artifact::Checkpoint { epochs: spec.train.epochs, tasks: tasks.len() },
     };
     let train = Skill {
         kind: SkillKind::Train,
-        outputs: vec![Output { path: checkpoint_dir(run), artifact: checkpoint }],
+        outputs: vec![Output { path: checkpoint.clone(), artifact: checkpoint_artifact }],
         backend: train_backend,
         argv: train_argv,
         server: None,
     };
 
-    let (policy, server, eval_backend) = match &spec.eval.policy_server {
+    let e = &spec.eval;
+    let (policy, server, eval_backend) = match &e.policy_server {
         Some(template) => {
-            let fill = |a: &String| a.replace("{checkpoint}", &path(checkpoint_dir(run)));
-            (s(&"ws://127.0.0.1:{port}"), Some(template.iter().map(fill).collect()), Backend::PolicyServer)
+            let fill = |a: &String| a.replace("{checkpoint}", &checkpoint.display().to_string());
+            ("ws://127.0.0.1:{port}".to_string(), Some(template.iter().map(fill).collect()), Backend::PolicyServer)
         }
-        None => (path(checkpoint_dir(run)), None, Backend::Builtin),
+        None => (checkpoint.display().to_string(), None, Backend::Builtin),
     };
-    let mut eval_argv = vec![s(&PROGRAM), s(&"eval"), s(&"--scene"), spec.scene.clone(), s(&"--policy"), policy];
-    if let Some(t) = &spec.task {
-        eval_argv.extend([s(&"--task"), t.clone()]);
-    }
-    eval_argv.extend([s(&"--episodes"), s(&spec.eval.episodes), s(&"--max-seconds"), s(&spec.eval.max_seconds)]);
-    eval_argv.extend([s(&"--image-size"), s(&spec.eval.image_size), s(&"--out"), path(SkillKind::Eval.dir(run))]);
+    let mut eval_argv = argv![PROGRAM, "eval", "--scene", spec.scene, "--policy", policy];
+    eval_argv.extend(task_args);
+    eval_argv.extend(argv!["--episodes", e.episodes, "--max-seconds", e.max_seconds, "--image-size", e.image_size]);
+    eval_argv.extend(argv!["--out", SkillKind::Eval.dir(run).display()]);
     eval_argv.extend(common);
-    eval_argv.extend(spec.eval.args.iter().cloned());
+    eval_argv.extend(e.args.iter().cloned());
     let eval = Skill {
         kind: SkillKind::Eval,
-        outputs: vec![Output {
-            path: report_path(run),
-            artifact: Artifact::Report { tasks, episodes: spec.eval.episodes },
-        }],
+        outputs: vec![Output { path: report_path(run), artifact: Artifact::Report { tasks, episodes: e.episodes } }],
         backend: eval_backend,
         argv: eval_argv,
         server,

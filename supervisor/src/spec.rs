@@ -159,11 +159,7 @@ impl WorkflowSpec {
     /// Checks every field's range, and that the scene compiles and has the subtask.
     pub fn check(&self) -> Result<()> {
         let bad = |field: &str, reason: String| Err(Error::InvalidSpec { field: field.into(), reason });
-        let scene = sim_twin::Scene::load(&self.scene)
-            .map_err(|e| Error::InvalidSpec { field: "scene".into(), reason: e.to_string() })?;
-        if let Some(task) = &self.task {
-            scene.task(task).map_err(|e| Error::InvalidSpec { field: "task".into(), reason: e.to_string() })?;
-        }
+        self.tasks()?;
         if !(1..=100).contains(&self.scene_check.attempts) {
             return bad("scene_check.attempts", format!("{} is not in 1..=100", self.scene_check.attempts));
         }
