@@ -97,6 +97,8 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     let train = loop {
         if let Some(j) = Store::open(&killed).ok().and_then(|s| s.latest(SkillKind::Train).ok().flatten())
             && j.state == JobState::Running
+            // Its wrapper has written its pid (a moment after the spawn).
+            && supervisor::job::wrapper_pid(&j.dir).is_some()
         {
             break j;
         }

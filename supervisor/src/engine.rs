@@ -14,7 +14,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::Child;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
@@ -190,11 +190,8 @@ impl Supervisor {
         for job in self.store.jobs()?.into_iter().filter(|j| j.state.is_active()) {
             let mut live = job::liveness(&job.dir);
             // A job recorded just before a crash may not have written its pid yet.
-            let deadline = Instant::now()
-                + START_GRACE.saturating_sub(Duration::from_secs_f64(
-                    (crate::store::now() - job.started_at).clamp(0.0, START_GRACE.as_secs_f64()),
-                ));
-            while live == Liveness::Gone && job::wrapper_pid(&job.dir).is_none() && Instant::now() < deadline {
+            let young = || crate::store::now() - job.started_at < START_GRACE.as_secs_f64();
+            while live == Liveness::Gone && job::wrapper_pid(&job.dir).is_none() && young() {
                 std::thread::sleep(POLL);
                 live = job::liveness(&job.dir);
             }
@@ -291,7 +288,11 @@ impl Supervisor {
             let waits_for = s.kind.needs().iter().find(|n| !valid.contains_key(n));
             rows.push(match &latest {
                 None => row(Status::Pending, waits_for.map(|n| format!("waits for {n}"))),
-                Some(j) if j.state.is_active() => row(Status::Running, None),
+                Some(j) if j.state.is_active() => {
+                    let beat =
+                        job::last_heartbeat(&j.dir).map(|t| format!("heartbeat {:.1} s ago", crate::store::now() - t));
+                    row(Status::Running, beat)
+                }
                 Some(j) if j.state == JobState::Succeeded => {
                     let upstream_changed = j.inputs.iter().find(|(k, id)| valid.get(k) != Some(id));
                     match (waits_for, upstream_changed, self.invalid_output(s.kind)) {

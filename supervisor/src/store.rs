@@ -51,16 +51,17 @@ impl JobState {
         }
     }
 
-    fn parse(s: &str) -> JobState {
-        match s {
+    fn parse(s: &str) -> Option<JobState> {
+        Some(match s {
             "starting" => JobState::Starting,
             "running" => JobState::Running,
             "succeeded" => JobState::Succeeded,
             "failed" => JobState::Failed,
+            "lost" => JobState::Lost,
             "cancelled" => JobState::Cancelled,
             "stale" => JobState::Stale,
-            _ => JobState::Lost,
-        }
+            _ => return None,
+        })
     }
 
     /// True while the job may still produce its outputs.
@@ -186,13 +187,16 @@ impl Store {
         let argv: String = r.get(2)?;
         let inputs: String = r.get(3)?;
         let state: String = r.get(4)?;
+        // A row this module did not write (an edited database) is an error, not a guess.
+        let bad = |column: usize, what: String| {
+            rusqlite::Error::FromSqlConversionFailure(column, rusqlite::types::Type::Text, what.into())
+        };
         Ok(JobRecord {
             id,
-            // Rows are only written by this module, from a SkillKind.
-            skill: SkillKind::parse(&skill).unwrap_or(SkillKind::Scene),
-            argv: serde_json::from_str(&argv).unwrap_or_default(),
-            inputs: serde_json::from_str(&inputs).unwrap_or_default(),
-            state: JobState::parse(&state),
+            skill: SkillKind::parse(&skill).map_err(|e| bad(1, format!("job {id}: {e}")))?,
+            argv: serde_json::from_str(&argv).map_err(|e| bad(2, format!("job {id}: argv: {e}")))?,
+            inputs: serde_json::from_str(&inputs).map_err(|e| bad(3, format!("job {id}: inputs: {e}")))?,
+            state: JobState::parse(&state).ok_or_else(|| bad(4, format!("job {id}: unknown state {state:?}")))?,
             pid: r.get(5)?,
             exit_code: r.get(6)?,
             detail: r.get(7)?,
@@ -213,7 +217,9 @@ impl Store {
 
     /// The newest job of `skill`, if any.
     pub fn latest(&self, skill: SkillKind) -> Result<Option<JobRecord>> {
-        Ok(self.jobs()?.into_iter().rev().find(|j| j.skill == skill))
+        let id: Option<i64> =
+            self.conn.query_row("SELECT MAX(id) FROM jobs WHERE skill = ?1", [skill.name()], |r| r.get(0))?;
+        id.map(|id| self.job(id)).transpose()
     }
 
     /// Records the wrapper's pid and marks the job running.
