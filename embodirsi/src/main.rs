@@ -55,6 +55,15 @@ pub enum Command {
     /// evaluation resets from their own seed stream, N episodes per subtask; writes
     /// report.json and report.md (per-task success, Wilson 95 %, scene mean and SD).
     Eval(EvalArgs),
+    /// An RSI round's monitored rollouts: the policy (a checkpoint or a policy server) runs
+    /// every subtask under the monitor with Collaborative Error Correction; successful
+    /// episodes are kept as a LeRobot dataset up to --retain, every rollout's record (its
+    /// final failure attributed) goes to rollouts.jsonl.
+    Rollouts(cli::round::RolloutsArgs),
+    /// An RSI round's attribution: the grid of final failures over the reset ranges and
+    /// the next collection distribution (for `collect --distribution`) from a `rollouts`
+    /// folder.
+    Attribute(cli::round::AttributeArgs),
     /// The RSI loop: R0 demonstrations, then per round monitored rollouts with
     /// Collaborative Error Correction, failure attribution and the grid, new
     /// demonstrations under the adapted distribution, advantage labels, training from the
@@ -137,6 +146,8 @@ fn main() -> ExitCode {
         Command::Train(args) => cli::learn::train(args),
         Command::Annotate(args) => cli::learn::annotate(args),
         Command::Eval(args) => cli::eval::eval(args),
+        Command::Rollouts(args) => cli::round::rollouts(args),
+        Command::Attribute(args) => cli::round::attribute(args),
         Command::Rsi(args) => cli::rsi::rsi(args),
         Command::Bench { which: Bench::Rsi(args) } => cli::rsi::bench_rsi(args),
         Command::ServePolicy(args) => cli::learn::serve_policy(args),

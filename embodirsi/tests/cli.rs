@@ -469,3 +469,38 @@ fn huge_sizes_and_counts_are_refused_naming_the_flag() {
     assert!(!out.status.success() && err.contains("--episodes: 4294967295 is invalid"), "{err}");
     assert!(!dir.path().join("d").exists(), "nothing was written");
 }
+
+#[test]
+fn the_round_commands_name_bad_input_before_running() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let o = embodirsi().args(args).current_dir(dir.path()).output().unwrap();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let e = run(&["rollouts", "--scene", "s3", "--policy", "none", "--per-task", "2", "--retain", "3", "--out", "r"]);
+    assert!(e.contains("--retain: 3 is invalid"), "{e}");
+    let e = run(&["rollouts", "--scene", "s3", "--policy", "no-such-checkpoint", "--out", "r"]);
+    assert!(e.contains("--policy no-such-checkpoint"), "{e}");
+    // Rollouts that never finished (an empty log) are no input for attribution.
+    std::fs::create_dir_all(dir.path().join("empty")).unwrap();
+    std::fs::write(dir.path().join("empty/rollouts.jsonl"), "").unwrap();
+    let e = run(&["attribute", "--scene", "s3", "--rollouts", "empty", "--out", "a"]);
+    assert!(e.contains("holds no rollout record"), "{e}");
+    let e = run(&["attribute", "--scene", "s3", "--rollouts", "none", "--out", "a"]);
+    assert!(e.contains("--rollouts"), "{e}");
+    // A hand-edited distribution: a weight beyond [0, 1], a task or group of another scene.
+    for (text, says) in [
+        (r#"{"alpha": 2.0, "hard": {}}"#, "alpha 2 is invalid"),
+        (r#"{"alpha": 0.5, "hard": {"S9-1": []}}"#, "task S9-1 is not of scene"),
+        (
+            r#"{"alpha": 0.5, "hard": {"S3-2": [{"group": "moon", "range": {"x": [0, 0], "y": [0, 0], "yaw": [0, 0]}, "weight": 1}]}}"#,
+            "reset group moon",
+        ),
+    ] {
+        std::fs::write(dir.path().join("d.json"), text).unwrap();
+        let e = run(&["collect", "--scene", "s3", "--task", "S3-2", "--distribution", "d.json", "--out", "c"]);
+        assert!(e.contains("--distribution") && e.contains(says), "{e}");
+        assert!(!dir.path().join("c").exists(), "a dataset was begun");
+    }
+}

@@ -67,6 +67,14 @@ pub struct CollectArgs {
     /// detour moves an object more than 8 mm is rejected. 0: none.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) perturb_rad: f64,
+    /// Draw the resets from this collection distribution (`distribution.json` of
+    /// `embodirsi attribute`: the weak cells with probability alpha, p_0 otherwise), as an
+    /// RSI round's adaptive collection does; p_0 alone by default.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) distribution: Option<PathBuf>,
+    /// Round number written to the episodes (0: R0's demonstrations).
+    #[arg(long, default_value_t = 0)]
+    pub(crate) round: u32,
 }
 
 /// Most demonstrations per subtask one `collect` makes.
@@ -104,8 +112,11 @@ pub fn collect(args: &CollectArgs) -> Result<bool> {
         threads,
         image_size: args.image_size,
         video: args.video,
-        distribution: Default::default(),
-        round: 0,
+        distribution: match &args.distribution {
+            Some(path) => super::round::read_distribution(path, &scene).context("--distribution")?,
+            None => Default::default(),
+        },
+        round: args.round,
         repair: !args.no_repair,
         perturb_rad: args.perturb_rad,
         station,

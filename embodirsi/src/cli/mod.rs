@@ -10,6 +10,7 @@ pub mod kin;
 pub mod learn;
 pub mod real2sim;
 pub mod report;
+pub mod round;
 pub mod rsi;
 pub mod scene;
 pub mod sim;

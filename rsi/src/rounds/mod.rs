@@ -224,6 +224,7 @@ impl Round<'_> {
                 ..options.monitored.clone()
             },
             judge: options.judge.clone(),
+            task: None,
         };
         let key = RolloutsKey {
             stage: "rollouts",
@@ -241,7 +242,9 @@ impl Round<'_> {
         };
         let sdir = self.dir.join("rollouts");
         let (summary, outcome) = stage(&sdir, &key, options.other_builds, |d| {
-            rollouts::run(self.generator, ckpt, d, &plan, options.threads, &|| {})
+            let c = ckpt.clone();
+            let make = move || -> Result<Box<dyn ChunkSource>> { Ok(Box::new(InProcess(BuiltinPolicy::load(&c)?))) };
+            rollouts::run(self.generator, &make, d, &plan, options.threads, &|| {})
         })?;
         self.told(format!("R{k} monitored rollouts"), outcome);
         let records = rollouts::records(&sdir)?;

@@ -15,10 +15,9 @@ use serde::{Deserialize, Serialize};
 use sim_twin::render::{Camera, Renderer};
 
 use crate::attribution::{self, Attribution, RolloutRecord};
-use crate::eval::rollout::InProcess;
+use crate::eval::MakePolicy;
 use crate::monitor::judge::ExternalJudge;
 use crate::monitored::{MonitoredOptions, run_monitored};
-use learner::model::BuiltinPolicy;
 
 /// Salt of the rollout reset seeds (disjoint from collection and evaluation).
 pub const ROLLOUT_SALT: u64 = 0x524f_4c4c << 24;
@@ -40,6 +39,8 @@ pub struct RolloutPlan {
     pub monitored: MonitoredOptions,
     /// A judge process for attribution (programmatic if none).
     pub judge: Option<String>,
+    /// Only this subtask (by id); every one of the generator's otherwise.
+    pub task: Option<String>,
 }
 
 /// Per subtask.
@@ -66,14 +67,16 @@ pub struct RolloutSummary {
     pub tasks: Vec<RolloutTask>,
 }
 
-/// Runs the stage into `dir` (`data/`, `rollouts.jsonl`). Per subtask the rollouts run
-/// on `threads` workers (each with its own copy of the policy) without rendering; the
+/// Runs the stage into `dir` (`data/`, `rollouts.jsonl`) with the policies `make` makes
+/// (a built-in checkpoint in process, or a policy server's client: an external model gets
+/// the same monitor and corrections). Per subtask the rollouts run on `threads` workers
+/// (each with its own policy from `make`) without rendering; the
 /// successful ones, in rollout order up to the quota, are then replayed bit for bit
 /// with the cameras rendered and written, so the dataset does not depend on the
 /// number of threads and failed rollouts cost no rendering.
 pub fn run(
     generator: &DemoGenerator,
-    checkpoint: &Path,
+    make: &MakePolicy<'_>,
     dir: &Path,
     plan: &RolloutPlan,
     threads: usize,
@@ -86,29 +89,24 @@ pub fn run(
     let mut writer = DatasetWriter::create(&data, crate::cameras::dataset_spec(&cameras, false, &scene))?;
     let renderer = Renderer::new(&probe);
     drop(probe);
-    BuiltinPolicy::load(checkpoint).with_context(|| format!("{}", checkpoint.display()))?;
     let mut judge = plan.judge.as_deref().map(ExternalJudge::spawn).transpose()?;
     let monitored = MonitoredOptions { keep_replay: true, ..plan.monitored.clone() };
     let period = control::LoopConfig::default().validate().context("loop configuration")?.period_ns;
     let path = dir.join("rollouts.jsonl");
     let mut log = std::io::BufWriter::new(std::fs::File::create(&path).with_context(|| format!("{}", path.display()))?);
     let mut tasks = Vec::new();
-    for (index, task) in generator.tasks().iter().enumerate() {
+    let only = plan.task.as_deref().map(|id| generator.task_index(id)).transpose()?;
+    for (index, task) in generator.tasks().iter().enumerate().filter(|(i, _)| only.is_none_or(|o| o == *i)) {
         let seed_of = |j: u64| motion::demo::attempt_seed(plan.seed ^ ROLLOUT_SALT, &task.id, j);
-        let episodes = batch::pool::map_in_order(
-            plan.per_task,
-            threads,
-            "rollout",
-            || Ok(InProcess(BuiltinPolicy::load(checkpoint)?)),
-            |policy, j| {
-                let mut ep = run_monitored(generator, index, seed_of(j as u64), j as u64, policy, &monitored, None)?;
-                if !ep.record.success {
-                    ep.replay = None; // failures feed attribution only
-                }
-                progress();
-                Ok(ep)
-            },
-        )?;
+        let episodes = batch::pool::map_in_order(plan.per_task, threads, "rollout", make, |policy, j| {
+            let mut ep =
+                run_monitored(generator, index, seed_of(j as u64), j as u64, policy.as_mut(), &monitored, None)?;
+            if !ep.record.success {
+                ep.replay = None; // failures feed attribution only
+            }
+            progress();
+            Ok(ep)
+        })?;
         let mut t =
             RolloutTask { task: task.id.clone(), rollouts: 0, successes: 0, corrected_successes: 0, retained: 0 };
         for mut ep in episodes {
