@@ -1,9 +1,10 @@
 """Drives `embodirsi supervise` with the official Python MCP client (ClientSession over
-stdio_client) through a tiny workflow to the `eval` boundary, killing the server with
-SIGKILL while its training job runs and reconnecting to a new one.
+stdio_client) through a tiny RSI workflow (R0 and one round) to its last `r1/eval`,
+killing the server with SIGKILL while R0's training job runs and reconnecting to a new
+one.
 
 Usage: mcp_client.py EMBODIRSI RUN_DIR SPEC_JSON. Prints one JSON line: the jobs, the
-bad-input errors and the report's trials.
+bad-input errors and both rounds' reports' trials.
 
 Or: mcp_client.py --http URL TOKEN: plans to `eval` over streamable HTTP with the bearer
 token, and checks that a client without it is refused. Prints the plan as one JSON line.
@@ -82,7 +83,7 @@ async def first_session():
             errors["unknown_skill"] = await expect_error(session, "plan", {"boundary": "grasp"})
             errors["malformed"] = await expect_error(session, "plan", {"boundary": 5})
             errors["unknown_job"] = await expect_error(session, "job", {"id": 999})
-            plan = reply(await session.call_tool("start", {"boundary": "eval"}))
+            plan = reply(await session.call_tool("start", {"boundary": "r1/eval"}))
             assert plan["running"], plan
             # Wait for the training job, then kill the server (SIGKILL) under the client.
             deadline = time.time() + 600
@@ -107,17 +108,21 @@ async def second_session():
     async with stdio_client(params()) as (read, write):
         async with ClientSession(read, write) as session:
             await session.initialize()
-            reply(await session.call_tool("start", {"boundary": "eval"}))
+            # No boundary: the workflow's goal (its last round's eval).
+            reply(await session.call_tool("start", {}))
             done = reply(await session.call_tool("wait", {"timeout_s": 900}, progress_callback=on_progress))
             assert done["state"] == "done", done
             jobs = reply(await session.call_tool("jobs", {}))["jobs"]
             resources = (await session.list_resources()).resources
-            report = [r for r in resources if str(r.uri).endswith("/eval/report.json")]
-            assert report, [str(r.uri) for r in resources]
-            text = (await session.read_resource(report[0].uri)).contents[0].text
+            reports = {}
+            for name in ("eval", "r1/eval"):
+                path = os.path.join(os.path.abspath(RUN), name, "report.json")
+                found = [r for r in resources if str(r.uri) == f"file://{path}"]
+                assert found, [str(r.uri) for r in resources]
+                reports[name] = json.loads((await session.read_resource(found[0].uri)).contents[0].text)
             log = await session.call_tool("log", {"id": jobs[-1]["id"]})
             assert "job-exec: exit code 0" in log.content[0].text, log
-            return jobs, json.loads(text), progress
+            return jobs, reports, progress
 
 
 async def main():
@@ -129,13 +134,15 @@ async def main():
         if "train" not in STATE:
             raise
     errors, train_id = STATE["errors"], STATE["train"]
-    jobs, report, progress = await second_session()
+    jobs, reports, progress = await second_session()
     out = {
         "errors": errors,
         "killed_during_job": train_id,
         "jobs": [{"id": j["id"], "skill": j["skill"], "state": j["state"]} for j in jobs],
-        "trials": report["trials"],
-        "tasks": report["tasks"],
+        "reports": {
+            "r0": {"trials": reports["eval"]["trials"], "tasks": reports["eval"]["tasks"]},
+            "r1": {"trials": reports["r1/eval"]["trials"], "tasks": reports["r1/eval"]["tasks"]},
+        },
         "progress": progress,
     }
     print(json.dumps(out))

@@ -1,21 +1,24 @@
-//! The supervisor end to end on a tiny S3 workflow (scene check, demonstrations,
-//! training, evaluation) through `embodirsi workflow`: a supervisor killed with SIGKILL
+//! The supervisor end to end on a tiny S3 RSI workflow (R0's scene check,
+//! demonstrations, training and evaluation, then one round of monitored rollouts,
+//! attribution, adaptive demonstrations, accumulation, training from R0's policy and
+//! evaluation) through `embodirsi workflow` and MCP: a supervisor killed with SIGKILL
 //! while its training job runs is restarted and reconciles the job instead of rerunning
-//! it, and the report equals an uninterrupted run's; a truncated dataset file makes
-//! exactly its skill and the ones after it redo, with the old outputs kept aside.
+//! it, and the reports equal an uninterrupted run's; a corrupt artifact makes exactly its
+//! skill and its dependents redo, with the old outputs kept aside.
 
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use supervisor::store::Store;
-use supervisor::{JobState, SkillKind};
+use supervisor::{JobState, SkillId, SkillKind};
 
 const SPEC: &str = r#"
 scene = "s3"
 task = "S3-2"
 seed = 0
 threads = 2
+rounds = 1
 
 [scene_check]
 attempts = 1
@@ -34,7 +37,24 @@ image_size = 16
 episodes = 2
 max_seconds = 8.0
 image_size = 32
+
+[round]
+rollouts = 4
+retain = 2
+# Time for a correction to finish the task (the tiny R0 policy needs them all).
+max_seconds = 20.0
+episodes = 2
+epochs = 4
+attribute_args = ["--grid-min-observations", "1", "--grid-min-failures", "1"]
 "#;
+
+/// The workflow's skills, in order.
+fn skills() -> Vec<SkillId> {
+    let spec = supervisor::WorkflowSpec::from_toml(SPEC, Path::new("spec.toml")).unwrap();
+    supervisor::skill::workflow(&spec, Path::new("/run")).unwrap().iter().map(|s| s.id).collect()
+}
+
+const R0_TRAIN: SkillId = SkillId::r0(SkillKind::Train);
 
 fn embodirsi(args: &[&str], run: &Path) -> Output {
     Command::new(env!("CARGO_BIN_EXE_embodirsi")).args(args).arg("--run").arg(run).output().unwrap()
@@ -57,15 +77,18 @@ fn init(run: &Path, spec_text: &str) {
     assert!(o.status.success(), "{}", text(&o));
 }
 
-/// The report's trials, without the policy's path (which names the run folder).
+/// R0's and R1's reports' trials, without the policy's path (which names the run folder).
 fn trials(run: &Path) -> serde_json::Value {
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(supervisor::skill::report_path(run)).unwrap()).unwrap();
-    assert_eq!(report["tasks"][0]["trials"], 2, "{report}");
-    serde_json::json!({ "trials": report["trials"], "tasks": report["tasks"] })
+    let of = |round| {
+        let path = supervisor::skill::report_path(run, round);
+        let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        assert_eq!(report["tasks"][0]["trials"], 2, "{report}");
+        serde_json::json!({ "trials": report["trials"], "tasks": report["tasks"] })
+    };
+    serde_json::json!({ "r0": of(0), "r1": of(1) })
 }
 
-fn jobs_of(run: &Path, skill: SkillKind) -> Vec<supervisor::JobRecord> {
+fn jobs_of(run: &Path, skill: SkillId) -> Vec<supervisor::JobRecord> {
     Store::open(run).unwrap().jobs().unwrap().into_iter().filter(|j| j.skill == skill).collect()
 }
 
@@ -76,18 +99,26 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     // The uninterrupted run.
     let straight = dir.path().join("straight");
     init(&straight, SPEC);
-    let o = embodirsi(&["workflow", "run", "--to", "eval"], &straight);
+    let o = embodirsi(&["workflow", "run", "--to", "r1/eval"], &straight);
     assert!(o.status.success(), "{}", text(&o));
     let expected = trials(&straight);
-    for skill in SkillKind::ALL {
+    for skill in skills() {
         assert_eq!(jobs_of(&straight, skill).len(), 1, "{skill}");
     }
+    // The round's rollouts were corrected, kept and accumulated with both rounds'
+    // demonstrations.
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(straight.join("r1/rollouts/summary.json")).unwrap()).unwrap();
+    let kept = summary["tasks"][0]["retained"].as_u64().unwrap();
+    assert!(kept > 0, "no rollout kept: {summary}");
+    let merged = record::lerobot::Dataset::open(&supervisor::skill::training_data(&straight, 1)).unwrap();
+    assert_eq!(merged.info.total_episodes, 2 + kept + 2);
 
     // The same workflow, its supervisor killed while the training job runs.
     let killed = dir.path().join("killed");
     init(&killed, SPEC);
     let mut sup = Command::new(env!("CARGO_BIN_EXE_embodirsi"))
-        .args(["workflow", "run", "--to", "eval", "--run"])
+        .args(["workflow", "run", "--run"])
         .arg(&killed)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -95,7 +126,7 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
         .unwrap();
     let start = Instant::now();
     let train = loop {
-        if let Some(j) = Store::open(&killed).ok().and_then(|s| s.latest(SkillKind::Train).ok().flatten())
+        if let Some(j) = Store::open(&killed).ok().and_then(|s| s.latest(R0_TRAIN).ok().flatten())
             && j.state == JobState::Running
             // Its wrapper has written its pid (a moment after the spawn).
             && supervisor::job::wrapper_pid(&j.dir).is_some()
@@ -111,35 +142,63 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     // The job is not the supervisor's: it runs on (or has just ended) without it.
     assert_ne!(supervisor::job::liveness(&train.dir), supervisor::job::Liveness::Gone);
 
-    let o = embodirsi(&["workflow", "run", "--to", "eval"], &killed);
+    let o = embodirsi(&["workflow", "run"], &killed);
     assert!(o.status.success(), "{}", text(&o));
     let log = text(&o);
     assert!(log.contains(&format!("job {} (train) still running: reattached", train.id)), "{log}");
-    let trains = jobs_of(&killed, SkillKind::Train);
+    let trains = jobs_of(&killed, R0_TRAIN);
     assert_eq!(trains.len(), 1, "the training job was rerun: {trains:?}");
     assert_eq!(trains[0].state, JobState::Succeeded);
     assert_eq!(trials(&killed), expected, "the interrupted run's report differs");
 
-    // A dataset file truncated: scene stays, motion and everything after it is redone.
-    let parquet = supervisor::skill::dataset_dir(&straight).join("data/chunk-000/file-000.parquet");
+    let plan_of = |run: &Path| -> Vec<supervisor::SkillStatus> {
+        let o = embodirsi(&["workflow", "plan"], run);
+        assert!(o.status.success(), "{}", text(&o));
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap()
+    };
+    let redone = |run: &Path, which: &[SkillId]| {
+        for skill in skills() {
+            let states: Vec<JobState> = jobs_of(run, skill).iter().map(|j| j.state).collect();
+            match which.contains(&skill) {
+                true => assert_eq!(states, [JobState::Stale, JobState::Succeeded], "{skill}"),
+                false => assert_eq!(states, [JobState::Succeeded], "{skill} was redone"),
+            }
+        }
+    };
+    use supervisor::Status::{Invalid, Valid};
+
+    // R0's report corrupted: only R0's evaluation is redone; the round, which reads R0's
+    // policy and data but not its report, stays valid.
+    std::fs::write(supervisor::skill::report_path(&straight, 0), "{").unwrap();
+    let plan = plan_of(&straight);
+    let invalid: Vec<SkillId> = plan.iter().filter(|r| r.status != Valid).map(|r| r.skill).collect();
+    assert_eq!(invalid, [SkillId::r0(SkillKind::Eval)], "{plan:?}");
+    let o = embodirsi(&["workflow", "run"], &straight);
+    assert!(o.status.success(), "{}", text(&o));
+    redone(&straight, &[SkillId::r0(SkillKind::Eval)]);
+    assert_eq!(trials(&straight), expected);
+
+    // A dataset file truncated: scene stays, R0's motion and everything that reads it,
+    // directly or not, is redone.
+    let parquet = supervisor::skill::dataset_dir(&straight, 0).join("data/chunk-000/file-000.parquet");
     let bytes = std::fs::read(&parquet).unwrap();
     std::fs::write(&parquet, &bytes[..bytes.len() / 2]).unwrap();
-    let o = embodirsi(&["workflow", "plan", "--to", "eval"], &straight);
-    assert!(o.status.success(), "{}", text(&o));
-    let plan: Vec<supervisor::SkillStatus> =
-        serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
+    let plan = plan_of(&straight);
     let statuses: Vec<supervisor::Status> = plan.iter().map(|r| r.status).collect();
-    use supervisor::Status::{Invalid, Valid};
-    assert_eq!(statuses, [Valid, Invalid, Invalid, Invalid], "{}", text(&o));
+    assert_eq!(statuses[..2], [Valid, Invalid], "{plan:?}");
+    assert!(statuses[2..].iter().all(|s| *s == Invalid), "{plan:?}");
     assert!(plan[1].detail.as_deref().unwrap().contains("dataset"), "{plan:?}");
 
-    let o = embodirsi(&["workflow", "run", "--to", "eval"], &straight);
+    let o = embodirsi(&["workflow", "run"], &straight);
     assert!(o.status.success(), "{}", text(&o));
-    assert_eq!(jobs_of(&straight, SkillKind::Scene).len(), 1, "the valid scene check was redone");
-    for skill in [SkillKind::Motion, SkillKind::Train, SkillKind::Eval] {
-        let jobs = jobs_of(&straight, skill);
-        assert_eq!(jobs.iter().map(|j| j.state).collect::<Vec<_>>(), [JobState::Stale, JobState::Succeeded], "{skill}");
+    let all = skills();
+    let without_scene: Vec<SkillId> = all.iter().copied().filter(|s| s.kind != SkillKind::Scene).collect();
+    for skill in &without_scene {
+        let jobs = jobs_of(&straight, *skill);
+        assert_eq!(jobs.last().map(|j| j.state), Some(JobState::Succeeded), "{skill}");
+        assert_eq!(jobs[jobs.len() - 2].state, JobState::Stale, "{skill}");
     }
+    assert_eq!(jobs_of(&straight, all[0]).len(), 1, "the valid scene check was redone");
     assert_eq!(trials(&straight), expected);
     // Nothing produced was deleted: the truncated dataset is kept aside.
     let aside = straight.join(".superseded");
@@ -161,7 +220,7 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     assert!(o.status.success(), "{}", text(&o));
     let out: serde_json::Value =
         serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
-    assert_eq!(serde_json::json!({ "trials": out["trials"], "tasks": out["tasks"] }), expected, "{out}");
+    assert_eq!(out["reports"], expected, "{out}");
     let trains: Vec<&serde_json::Value> =
         out["jobs"].as_array().unwrap().iter().filter(|j| j["skill"] == "train").collect();
     assert_eq!(trains.len(), 1, "the training job was rerun: {out}");
@@ -228,7 +287,7 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     let plan: serde_json::Value =
         serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
     let statuses: Vec<&serde_json::Value> = plan["skills"].as_array().unwrap().iter().map(|r| &r["status"]).collect();
-    assert_eq!(statuses, ["valid"; 4], "{plan}");
+    assert_eq!(statuses, ["valid"; 4], "{plan}"); // to R0's eval, as the client asked
 
     // The external backends: training by a command template (here the built-in learner's
     // own command, as a lab's script would be), evaluation through a websocket policy
@@ -237,16 +296,24 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     let train_command = r#"command = ["{embodirsi}", "train", "--dataset", "{dataset}", "--out", "{out}", "--epochs", "{epochs}", "--seed", "{seed}", "--image-size", "16"]"#;
     let server = r#"policy_server = ["{embodirsi}", "serve-policy", "--ckpt", "{checkpoint}", "--transport", "websocket", "--addr", "127.0.0.1:{port}"]"#;
     let eval_args = r#"args = ["--replan-steps", "10", "--temporal-ensemble", "0.01"]"#;
+    // Round 1's training continues from R0's checkpoint as the built-in one does.
+    let init_args = r#"init_args = ["--init", "{init}"]"#;
+    let rollout_args = r#"rollout_args = ["--replan-steps", "10", "--temporal-ensemble", "0.01"]"#;
     let spec_text = SPEC
-        .replace("[train]\n", &format!("[train]\n{train_command}\n"))
-        .replace("[eval]\n", &format!("[eval]\n{server}\n{eval_args}\n"));
+        .replace("[train]\n", &format!("[train]\n{train_command}\n{init_args}\n"))
+        .replace("[eval]\n", &format!("[eval]\n{server}\n{eval_args}\n"))
+        .replace("[round]\n", &format!("[round]\n{rollout_args}\n"));
     init(&external, &spec_text);
-    let o = embodirsi(&["workflow", "run", "--to", "eval"], &external);
+    let o = embodirsi(&["workflow", "run"], &external);
     assert!(o.status.success(), "{}", text(&o));
-    let eval_job = jobs_of(&external, SkillKind::Eval).pop().unwrap();
-    let log = supervisor::job::log_tail(&eval_job.dir, 1 << 20).unwrap();
-    assert!(log.contains("starting the policy server") && log.contains("--policy ws://127.0.0.1:"), "{log}");
-    assert_eq!(trials(&external), expected, "the external backends' report differs from the in-process run's");
+    for skill in [SkillId::r0(SkillKind::Eval), SkillId::of(1, SkillKind::Rollouts), SkillId::of(1, SkillKind::Eval)] {
+        let job = jobs_of(&external, skill).pop().unwrap();
+        let log = supervisor::job::log_tail(&job.dir, 1 << 20).unwrap();
+        assert!(log.contains("starting the policy server") && log.contains("--policy ws://127.0.0.1:"), "{log}");
+    }
+    let rollouts = |run: &Path| std::fs::read_to_string(run.join("r1/rollouts/rollouts.jsonl")).unwrap();
+    assert_eq!(rollouts(&external), rollouts(&straight), "the rollouts through the server differ");
+    assert_eq!(trials(&external), expected, "the external backends' reports differ from the in-process run's");
 
     // Bad input: an unknown boundary names the skills there are.
     let o = embodirsi(&["workflow", "plan", "--to", "grasp"], &straight);

@@ -35,6 +35,22 @@ pub enum Artifact {
     /// A lab's own checkpoint (an external trainer's): a folder that holds files. Its
     /// real check is the `eval` skill's policy server serving it.
     ExternalCheckpoint,
+    /// A `rollouts` folder: `per_task` records of each subtask in `rollouts.jsonl`, a
+    /// summary that agrees, and the kept episodes' dataset holding what it says.
+    Rollouts {
+        /// The subtasks.
+        tasks: Vec<String>,
+        /// Rollouts per subtask.
+        per_task: u32,
+    },
+    /// `attribute`'s collection distribution: a mixture weight in [0, 1] and weak regions
+    /// of positive weight.
+    Distribution,
+    /// The accumulated dataset: every episode of these input datasets, once.
+    Accumulated {
+        /// The datasets merged, in order.
+        inputs: Vec<std::path::PathBuf>,
+    },
     /// An evaluation report with `episodes` trials of each of these subtasks.
     Report {
         /// The subtasks.
@@ -53,6 +69,9 @@ impl Artifact {
             Artifact::Checkpoint { .. } => "checkpoint",
             Artifact::ExternalCheckpoint => "external checkpoint",
             Artifact::Report { .. } => "report",
+            Artifact::Rollouts { .. } => "rollouts",
+            Artifact::Distribution => "collection distribution",
+            Artifact::Accumulated { .. } => "accumulated dataset",
         }
     }
 
@@ -68,6 +87,9 @@ impl Artifact {
             Artifact::Checkpoint { epochs, tasks } => checkpoint(path, *epochs, *tasks),
             Artifact::ExternalCheckpoint => external_checkpoint(path),
             Artifact::Report { tasks, episodes } => report(path, tasks, *episodes),
+            Artifact::Rollouts { tasks, per_task } => rollouts(path, tasks, *per_task),
+            Artifact::Distribution => distribution(path),
+            Artifact::Accumulated { inputs } => accumulated(path, inputs),
         }
     }
 }
@@ -173,6 +195,78 @@ fn report(path: &Path, tasks: &[String], episodes: u32) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// `summary.json` of a `rollouts` folder (the fields read here).
+#[derive(Deserialize)]
+struct RolloutSummary {
+    tasks: Vec<RolloutTask>,
+}
+
+#[derive(Deserialize)]
+struct RolloutTask {
+    task: String,
+    rollouts: u64,
+    retained: u64,
+}
+
+/// One line of `rollouts.jsonl` (the field read here).
+#[derive(Deserialize)]
+struct RolloutLine {
+    task: String,
+}
+
+fn rollouts(dir: &Path, tasks: &[String], per_task: u32) -> Result<(), String> {
+    let summary: RolloutSummary = read_json(&dir.join("summary.json"))?;
+    let log = dir.join("rollouts.jsonl");
+    let text = std::fs::read_to_string(&log).map_err(|e| format!("{}: {e}", log.display()))?;
+    let mut counted: std::collections::BTreeMap<String, u64> = Default::default();
+    for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let r: RolloutLine =
+            serde_json::from_str(line).map_err(|e| format!("{} line {}: {e}", log.display(), i + 1))?;
+        *counted.entry(r.task).or_default() += 1;
+    }
+    for task in tasks {
+        let logged = counted.get(task).copied().unwrap_or(0);
+        let summed = summary.tasks.iter().find(|t| &t.task == task).map(|t| t.rollouts);
+        if logged != u64::from(per_task) || summed != Some(logged) {
+            return Err(format!(
+                "{}: {task} has {logged} rollout records (the summary says {summed:?}), the skill runs {per_task}",
+                dir.display()
+            ));
+        }
+    }
+    let kept: u64 = summary.tasks.iter().map(|t| t.retained).sum();
+    dataset(&dir.join("data"), kept)
+}
+
+fn distribution(path: &Path) -> Result<(), String> {
+    #[derive(Deserialize)]
+    struct Region {
+        weight: f64,
+    }
+    #[derive(Deserialize)]
+    struct Distribution {
+        alpha: f64,
+        hard: std::collections::BTreeMap<String, Vec<Region>>,
+    }
+    let d: Distribution = read_json(path)?;
+    if !(0.0..=1.0).contains(&d.alpha) {
+        return Err(format!("{}: alpha {} is not a weight in [0, 1]", path.display(), d.alpha));
+    }
+    if let Some((task, _)) = d.hard.iter().find(|(_, r)| r.iter().any(|r| !(r.weight.is_finite() && r.weight > 0.0))) {
+        return Err(format!("{}: a weak region of {task} has no positive weight", path.display()));
+    }
+    Ok(())
+}
+
+fn accumulated(path: &Path, inputs: &[std::path::PathBuf]) -> Result<(), String> {
+    let mut episodes = 0;
+    for input in inputs {
+        let d = record::lerobot::Dataset::open(input).map_err(|e| format!("its input {e}"))?;
+        episodes += d.info.total_episodes;
+    }
+    dataset(path, episodes)
 }
 
 #[cfg(test)]

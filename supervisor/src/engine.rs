@@ -8,8 +8,8 @@
 //!   requested boundary (paper, eq. K_ready).
 //! - A job *completes* only when it exited 0 and every output validated (eq. Complete).
 //! - Running to a boundary redoes the earliest skill that is not valid and, since their
-//!   inputs then change, the skills after it; valid ones before it are kept. A skill's
-//!   old outputs are moved aside under `.superseded/`, never deleted.
+//!   inputs then change, the skills that read it, directly or not; the other valid ones
+//!   are kept. A skill's old outputs are moved aside under `.superseded/`, never deleted.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::job::{self, Liveness};
-use crate::skill::{self, Skill, SkillKind};
+use crate::skill::{self, Skill, SkillId};
 use crate::spec::WorkflowSpec;
 use crate::store::{JobRecord, JobState, Store};
 
@@ -53,7 +53,7 @@ pub enum Status {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SkillStatus {
     /// The skill.
-    pub skill: SkillKind,
+    pub skill: SkillId,
     /// Where it stands.
     pub status: Status,
     /// Its newest job.
@@ -168,6 +168,21 @@ impl Supervisor {
         &self.skills
     }
 
+    /// The workflow's skill named `name` (`train`, `r1/eval`), or
+    /// [`Error::UnknownSkill`] naming the workflow's skills.
+    pub fn skill(&self, name: &str) -> Result<SkillId> {
+        SkillId::parse(name).ok().filter(|id| self.skills.iter().any(|s| s.id == *id)).ok_or_else(|| self.unknown(name))
+    }
+
+    /// The workflow's goal: its last skill (the last round's evaluation).
+    pub fn goal(&self) -> SkillId {
+        self.skills.last().map_or(SkillId::r0(crate::skill::SkillKind::Eval), |s| s.id)
+    }
+
+    fn unknown(&self, name: &str) -> Error {
+        Error::UnknownSkill { name: name.into(), known: self.skills.iter().map(|s| s.id.name()).collect() }
+    }
+
     /// Every job, in start order.
     pub fn jobs(&self) -> Result<Vec<JobRecord>> {
         self.store.jobs()
@@ -239,8 +254,8 @@ impl Supervisor {
     }
 
     /// The first required output of `skill` that fails its validator, and why.
-    fn invalid_output(&self, skill: SkillKind) -> Option<String> {
-        let s = self.skills.iter().find(|s| s.kind == skill)?;
+    fn invalid_output(&self, skill: SkillId) -> Option<String> {
+        let s = self.skills.iter().find(|s| s.id == skill)?;
         s.outputs.iter().find_map(|o| {
             o.artifact.validate(&o.path).err().map(|why| format!("its {} is invalid: {why}", o.artifact.type_name()))
         })
@@ -274,18 +289,18 @@ impl Supervisor {
     }
 
     /// Where every skill up to and including `boundary` stands, in dependency order.
-    pub fn plan(&self, boundary: SkillKind) -> Result<Vec<SkillStatus>> {
-        let mut valid: HashMap<SkillKind, i64> = HashMap::new();
+    pub fn plan(&self, boundary: SkillId) -> Result<Vec<SkillStatus>> {
+        let mut valid: HashMap<SkillId, i64> = HashMap::new();
         let mut rows = Vec::new();
-        for s in self.skills.iter().filter(|s| s.kind <= boundary) {
-            let latest = self.store.latest(s.kind)?;
+        for s in self.skills.iter().filter(|s| s.id <= boundary) {
+            let latest = self.store.latest(s.id)?;
             let row = |status, detail: Option<String>| SkillStatus {
-                skill: s.kind,
+                skill: s.id,
                 status,
                 job: latest.as_ref().map(|j| j.id),
                 detail,
             };
-            let waits_for = s.kind.needs().iter().find(|n| !valid.contains_key(n));
+            let waits_for = s.needs.iter().find(|n| !valid.contains_key(n));
             rows.push(match &latest {
                 None => row(Status::Pending, waits_for.map(|n| format!("waits for {n}"))),
                 Some(j) if j.state.is_active() => {
@@ -295,12 +310,12 @@ impl Supervisor {
                 }
                 Some(j) if j.state == JobState::Succeeded => {
                     let upstream_changed = j.inputs.iter().find(|(k, id)| valid.get(k) != Some(id));
-                    match (waits_for, upstream_changed, self.invalid_output(s.kind)) {
+                    match (waits_for, upstream_changed, self.invalid_output(s.id)) {
                         (Some(n), _, _) => row(Status::Invalid, Some(format!("{n}, which it read, is not valid"))),
                         (None, Some((k, _)), _) => row(Status::Invalid, Some(format!("{k} was redone since it ran"))),
                         (None, None, Some(why)) => row(Status::Invalid, Some(why)),
                         (None, None, None) => {
-                            valid.insert(s.kind, j.id);
+                            valid.insert(s.id, j.id);
                             row(Status::Valid, None)
                         }
                     }
@@ -314,7 +329,7 @@ impl Supervisor {
 
     /// One scheduling step towards `boundary`: completes what ended, then starts the
     /// earliest skill that is not valid, unless a job runs.
-    pub fn step(&mut self, boundary: SkillKind) -> Result<Step> {
+    pub fn step(&mut self, boundary: SkillId) -> Result<Step> {
         self.poll()?;
         // One job at a time; while it runs, the others' artifacts are not validated again.
         if let Some(active) = self.store.jobs()?.into_iter().find(|j| j.state.is_active() && j.skill <= boundary) {
@@ -328,9 +343,10 @@ impl Supervisor {
             return Ok(Step::Waiting(first.job.unwrap_or_default()));
         }
         let kind = first.skill;
+        let skill = self.skills.iter().find(|s| s.id == kind).cloned().ok_or_else(|| self.unknown(&kind.name()))?;
         // The upstream valid jobs it reads (every skill before it is valid).
-        let inputs: Vec<(SkillKind, i64)> = kind
-            .needs()
+        let inputs: Vec<(SkillId, i64)> = skill
+            .needs
             .iter()
             .filter_map(|n| plan.iter().find(|r| r.skill == *n).and_then(|r| r.job).map(|id| (*n, id)))
             .collect();
@@ -339,10 +355,6 @@ impl Supervisor {
         {
             self.store.set_stale(id, first.detail.as_deref().unwrap_or("invalid"))?;
         }
-        let skill = self.skills.iter().find(|s| s.kind == kind).cloned().ok_or_else(|| Error::UnknownSkill {
-            name: kind.name().into(),
-            known: self.skills.iter().map(|s| s.kind.name().to_string()).collect(),
-        })?;
         let job = self.store.insert_job(kind, &skill.argv, &inputs)?;
         self.set_aside(kind, job.id)?;
         let child = job::spawn(&self.program, &job.dir, &skill.argv, skill.server.as_deref());
@@ -360,12 +372,12 @@ impl Supervisor {
     }
 
     /// Moves the skill's output folder aside before job `job` writes a new one.
-    fn set_aside(&self, kind: SkillKind, job: i64) -> Result<()> {
+    fn set_aside(&self, kind: SkillId, job: i64) -> Result<()> {
         let dir = kind.dir(&self.run);
         if dir.exists() {
             let aside = self.run.join(SUPERSEDED);
             std::fs::create_dir_all(&aside).map_err(|e| Error::io(&aside, e))?;
-            let to = aside.join(format!("{kind}-before-job-{job}"));
+            let to = aside.join(format!("{}-before-job-{job}", kind.name().replace('/', "-")));
             std::fs::rename(&dir, &to).map_err(|e| Error::io(&dir, e))?;
             self.store.event(Some(job), &format!("moved the old {kind} outputs to {}", to.display()))?;
         }
@@ -375,14 +387,14 @@ impl Supervisor {
     /// Runs the workflow to `boundary`, telling `on_event` what happens; returns the plan
     /// at the end. A job this call started that fails ends it with
     /// [`Error::SkillFailed`] (a later run retries the skill).
-    pub fn run_to(&mut self, boundary: SkillKind, on_event: &mut dyn FnMut(&Event)) -> Result<Vec<SkillStatus>> {
+    pub fn run_to(&mut self, boundary: SkillId, on_event: &mut dyn FnMut(&Event)) -> Result<Vec<SkillStatus>> {
         let mut started: Vec<i64> = Vec::new();
         loop {
             for id in &started {
                 let j = self.store.job(*id)?;
                 if j.state == JobState::Cancelled {
                     return Err(Error::SkillFailed {
-                        skill: j.skill.name().into(),
+                        skill: j.skill.name(),
                         job: j.id,
                         reason: "cancelled".into(),
                         log: job::log_path(&j.dir),
@@ -396,7 +408,7 @@ impl Supervisor {
                     && j.state != JobState::Succeeded
                 {
                     return Err(Error::SkillFailed {
-                        skill: j.skill.name().into(),
+                        skill: j.skill.name(),
                         job: j.id,
                         reason: j.detail.clone().unwrap_or_else(|| format!("{:?}", j.state)),
                         log: job::log_path(&j.dir),
@@ -409,7 +421,7 @@ impl Supervisor {
                     on_event(&Event::Started(j.clone()));
                     if j.state == JobState::Failed {
                         return Err(Error::SkillFailed {
-                            skill: j.skill.name().into(),
+                            skill: j.skill.name(),
                             job: j.id,
                             reason: j.detail.unwrap_or_default(),
                             log: job::log_path(&j.dir),

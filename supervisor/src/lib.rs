@@ -16,6 +16,6 @@ pub mod store;
 
 pub use engine::{Event, SkillStatus, Status, Step, Supervisor};
 pub use error::{Error, Result};
-pub use skill::SkillKind;
+pub use skill::{SkillId, SkillKind};
 pub use spec::WorkflowSpec;
 pub use store::{JobRecord, JobState};

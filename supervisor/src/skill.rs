@@ -12,61 +12,148 @@ use crate::artifact::Artifact;
 use crate::error::{Error, Result};
 use crate::spec::WorkflowSpec;
 
-/// The skills of the scene-to-policy workflow, in dependency order.
+/// The kinds of skill of the scene-to-policy workflow, in dependency order within a
+/// round (R0 has scene, motion, train and eval; every later round rollouts, attribute,
+/// motion, data, train and eval).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum SkillKind {
     /// The scene compiles and every subtask makes demonstrations (`scene check`).
     Scene,
+    /// Monitored rollouts of the previous round's policy with Collaborative Error
+    /// Correction (`rollouts`): the kept episodes and every rollout's record.
+    Rollouts,
+    /// Failure attribution, the grid and the next collection distribution (`attribute`).
+    Attribute,
     /// Validated expert demonstrations (`collect`): a LeRobot v3.0 dataset.
     Motion,
-    /// A policy trained on the demonstrations: a checkpoint.
+    /// The accumulated dataset (paper eq. data_update: `D_{k+1} = D_k + D_k^roll +
+    /// D_k^new`, `dataset merge`).
+    Data,
+    /// A policy trained on the data: a checkpoint.
     Train,
     /// Autonomous evaluation of the policy in the twin: a report.
     Eval,
 }
 
 impl SkillKind {
-    /// Every skill, in dependency order.
-    pub const ALL: [SkillKind; 4] = [SkillKind::Scene, SkillKind::Motion, SkillKind::Train, SkillKind::Eval];
+    /// Every kind, in dependency order.
+    pub const ALL: [SkillKind; 7] = [
+        SkillKind::Scene,
+        SkillKind::Rollouts,
+        SkillKind::Attribute,
+        SkillKind::Motion,
+        SkillKind::Data,
+        SkillKind::Train,
+        SkillKind::Eval,
+    ];
 
-    /// The skill's name (as in `workflow.toml`, the CLI and the MCP tools).
+    /// The kind's name (as in `workflow.toml`, the CLI and the MCP tools).
     pub fn name(self) -> &'static str {
         match self {
             SkillKind::Scene => "scene",
+            SkillKind::Rollouts => "rollouts",
+            SkillKind::Attribute => "attribute",
             SkillKind::Motion => "motion",
+            SkillKind::Data => "data",
             SkillKind::Train => "train",
             SkillKind::Eval => "eval",
         }
-    }
-
-    /// A skill by name, or [`Error::UnknownSkill`] naming the known ones.
-    pub fn parse(name: &str) -> Result<SkillKind> {
-        SkillKind::ALL.into_iter().find(|k| k.name() == name).ok_or_else(|| Error::UnknownSkill {
-            name: name.into(),
-            known: SkillKind::ALL.iter().map(|k| k.name().to_string()).collect(),
-        })
-    }
-
-    /// The skills whose outputs this one reads.
-    pub fn needs(self) -> &'static [SkillKind] {
-        match self {
-            SkillKind::Scene => &[],
-            SkillKind::Motion => &[SkillKind::Scene],
-            SkillKind::Train => &[SkillKind::Motion],
-            SkillKind::Eval => &[SkillKind::Train],
-        }
-    }
-
-    /// The folder of the run that holds the skill's outputs.
-    pub fn dir(self, run: &Path) -> PathBuf {
-        run.join(self.name())
     }
 }
 
 impl std::fmt::Display for SkillKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+/// One skill of a workflow: a kind in a round. Its name is the kind's for R0 (`train`)
+/// and `rK/kind` after (`r1/train`), which is also its folder in the run. The order is
+/// the workflow's dependency order: by round, then by kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct SkillId {
+    /// 0 for R0.
+    pub round: u32,
+    /// What it does.
+    pub kind: SkillKind,
+}
+
+impl SkillId {
+    /// A skill of R0.
+    pub const fn r0(kind: SkillKind) -> SkillId {
+        SkillId { round: 0, kind }
+    }
+
+    /// A skill of round `round`.
+    pub const fn of(round: u32, kind: SkillKind) -> SkillId {
+        SkillId { round, kind }
+    }
+
+    /// `train`, `r1/train`.
+    pub fn name(&self) -> String {
+        match self.round {
+            0 => self.kind.name().to_string(),
+            k => format!("r{k}/{}", self.kind.name()),
+        }
+    }
+
+    /// A skill by name, or [`Error::UnknownSkill`] naming the kinds there are (whether
+    /// the workflow has it is [`crate::Supervisor::skill`]'s question).
+    pub fn parse(name: &str) -> Result<SkillId> {
+        let unknown = || Error::UnknownSkill {
+            name: name.into(),
+            known: SkillKind::ALL.iter().map(|k| k.name().to_string()).collect(),
+        };
+        let (round, kind) = match name.split_once('/') {
+            Some((r, kind)) => {
+                let k: u32 = r.strip_prefix('r').and_then(|n| n.parse().ok()).ok_or_else(unknown)?;
+                if k == 0 {
+                    return Err(unknown());
+                }
+                (k, kind)
+            }
+            None => (0, name),
+        };
+        let kind = SkillKind::ALL.into_iter().find(|k| k.name() == kind).ok_or_else(unknown)?;
+        Ok(SkillId { round, kind })
+    }
+
+    /// The folder of the run that holds the skill's outputs.
+    pub fn dir(&self, run: &Path) -> PathBuf {
+        run.join(self.name())
+    }
+}
+
+impl std::fmt::Display for SkillId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.name())
+    }
+}
+
+impl Serialize for SkillId {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(&self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for SkillId {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        SkillId::parse(&name).map_err(serde::de::Error::custom)
+    }
+}
+
+impl schemars::JsonSchema for SkillId {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "SkillId".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "string",
+            "description": "A skill: scene, motion, train or eval of R0, or rK/KIND of round K (rollouts, attribute, motion, data, train, eval)"
+        })
     }
 }
 
@@ -95,7 +182,9 @@ pub enum Backend {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Skill {
     /// Which skill.
-    pub kind: SkillKind,
+    pub id: SkillId,
+    /// The skills whose outputs it reads.
+    pub needs: Vec<SkillId>,
     /// Its required outputs.
     pub outputs: Vec<Output>,
     /// How it runs.
@@ -110,24 +199,33 @@ pub struct Skill {
 /// Placeholder for this program's path in a skill's argv.
 pub const PROGRAM: &str = "{embodirsi}";
 
-/// The dataset folder `motion` writes.
-pub fn dataset_dir(run: &Path) -> PathBuf {
-    SkillKind::Motion.dir(run).join("demos")
+/// The demonstrations `motion` of round `round` writes.
+pub fn dataset_dir(run: &Path, round: u32) -> PathBuf {
+    SkillId::of(round, SkillKind::Motion).dir(run).join("demos")
 }
 
-/// The checkpoint folder `train` writes.
-pub fn checkpoint_dir(run: &Path) -> PathBuf {
-    SkillKind::Train.dir(run).join("policy")
+/// The dataset a round's policy trains on: R0's demonstrations, later the accumulated
+/// data.
+pub fn training_data(run: &Path, round: u32) -> PathBuf {
+    match round {
+        0 => dataset_dir(run, 0),
+        k => SkillId::of(k, SkillKind::Data).dir(run).join("merged"),
+    }
 }
 
-/// The report `eval` writes.
-pub fn report_path(run: &Path) -> PathBuf {
-    SkillKind::Eval.dir(run).join("report.json")
+/// The checkpoint folder `train` of round `round` writes.
+pub fn checkpoint_dir(run: &Path, round: u32) -> PathBuf {
+    SkillId::of(round, SkillKind::Train).dir(run).join("policy")
+}
+
+/// The report `eval` of round `round` writes.
+pub fn report_path(run: &Path, round: u32) -> PathBuf {
+    SkillId::of(round, SkillKind::Eval).dir(run).join("report.json")
 }
 
 /// The scene check's report `scene` writes.
 pub fn scene_check_path(run: &Path) -> PathBuf {
-    SkillKind::Scene.dir(run).join("check.json")
+    SkillId::r0(SkillKind::Scene).dir(run).join("check.json")
 }
 
 /// An argv from anything that displays (flags, numbers, paths as `.display()`).
@@ -135,93 +233,176 @@ macro_rules! argv {
     ($($arg:expr),* $(,)?) => { vec![$($arg.to_string()),*] };
 }
 
+/// What every skill's argv shares.
+struct Common<'a> {
+    spec: &'a WorkflowSpec,
+    run: &'a Path,
+    tasks: Vec<String>,
+    /// `--task T` when the workflow has one subtask.
+    task_args: Vec<String>,
+    /// `--threads N` when the spec sets it.
+    threads: Vec<String>,
+}
+
+impl Common<'_> {
+    fn skill(&self, id: SkillId, needs: Vec<SkillId>, path: PathBuf, artifact: Artifact, argv: Vec<String>) -> Skill {
+        Skill { id, needs, outputs: vec![Output { path, artifact }], backend: Backend::Builtin, argv, server: None }
+    }
+
+    /// A policy argument for `checkpoint`: the folder itself, or a server that the job
+    /// starts with `[eval] policy_server`.
+    fn policy(&self, checkpoint: &Path) -> (String, Option<Vec<String>>, Backend) {
+        match &self.spec.eval.policy_server {
+            Some(template) => {
+                let fill = |a: &String| a.replace("{checkpoint}", &checkpoint.display().to_string());
+                ("ws://127.0.0.1:{port}".to_string(), Some(template.iter().map(fill).collect()), Backend::PolicyServer)
+            }
+            None => (checkpoint.display().to_string(), None, Backend::Builtin),
+        }
+    }
+
+    /// The demonstrations of round `round`: p_0 for R0, the adapted distribution after.
+    fn motion(&self, round: u32, episodes: u32) -> Skill {
+        let (spec, run) = (self.spec, self.run);
+        let id = SkillId::of(round, SkillKind::Motion);
+        let mut argv = argv![PROGRAM, "collect", "--scene", spec.scene];
+        argv.extend(self.task_args.iter().cloned());
+        argv.extend(argv!["--episodes", episodes, "--image-size", spec.motion.image_size]);
+        argv.extend(argv!["--out", dataset_dir(run, round).display()]);
+        // Each round's resets (and so its episodes' ids) are its own.
+        argv.extend(argv!["--seed", spec.seed ^ (u64::from(round) << 40)]);
+        let mut needs = vec![SkillId::r0(SkillKind::Scene)];
+        if round > 0 {
+            let attribute = SkillId::of(round, SkillKind::Attribute);
+            argv.extend(argv!["--round", round, "--distribution", attribute.dir(run).join(DISTRIBUTION).display()]);
+            needs = vec![attribute];
+        }
+        argv.extend(self.threads.iter().cloned());
+        let artifact = Artifact::Dataset { episodes: u64::from(episodes) * self.tasks.len() as u64 };
+        self.skill(id, needs, dataset_dir(run, round), artifact, argv)
+    }
+
+    fn train(&self, round: u32, epochs: u32) -> Skill {
+        let (spec, run) = (self.spec, self.run);
+        let (data, checkpoint) = (training_data(run, round), checkpoint_dir(run, round));
+        let id = SkillId::of(round, SkillKind::Train);
+        let data_skill = SkillId::of(round, if round == 0 { SkillKind::Motion } else { SkillKind::Data });
+        let t = &spec.train;
+        match &t.command {
+            Some(template) => {
+                let fill = |a: &String| {
+                    a.replace("{dataset}", &data.display().to_string())
+                        .replace("{out}", &checkpoint.display().to_string())
+                        .replace("{epochs}", &epochs.to_string())
+                        .replace("{seed}", &spec.seed.to_string())
+                };
+                let mut argv: Vec<String> = template.iter().map(fill).collect();
+                let mut needs = vec![data_skill];
+                if round > 0 && !t.init_args.is_empty() {
+                    let init = checkpoint_dir(run, round - 1).display().to_string();
+                    argv.extend(t.init_args.iter().map(|a| fill(a).replace("{init}", &init)));
+                    needs.push(SkillId::of(round - 1, SkillKind::Train));
+                }
+                let skill = self.skill(id, needs, checkpoint, Artifact::ExternalCheckpoint, argv);
+                Skill { backend: Backend::External, ..skill }
+            }
+            None => {
+                let mut argv = argv![PROGRAM, "train", "--dataset", data.display(), "--out", checkpoint.display()];
+                argv.extend(argv!["--epochs", epochs, "--image-size", t.image_size, "--seed", spec.seed]);
+                let mut needs = vec![data_skill];
+                if round > 0 {
+                    // The paper's rounds continue from the previous round's policy.
+                    argv.extend(argv!["--init", checkpoint_dir(run, round - 1).display()]);
+                    needs.push(SkillId::of(round - 1, SkillKind::Train));
+                }
+                argv.extend(t.args.iter().cloned());
+                let artifact = Artifact::Checkpoint { epochs, tasks: self.tasks.len() };
+                self.skill(id, needs, checkpoint, artifact, argv)
+            }
+        }
+    }
+
+    fn eval(&self, round: u32) -> Skill {
+        let (spec, run) = (self.spec, self.run);
+        let e = &spec.eval;
+        let id = SkillId::of(round, SkillKind::Eval);
+        let (policy, server, backend) = self.policy(&checkpoint_dir(run, round));
+        let mut argv = argv![PROGRAM, "eval", "--scene", spec.scene, "--policy", policy];
+        argv.extend(self.task_args.iter().cloned());
+        argv.extend(argv!["--episodes", e.episodes, "--max-seconds", e.max_seconds, "--image-size", e.image_size]);
+        // Every round is evaluated on the same resets: its figures pair with R0's.
+        argv.extend(argv!["--out", id.dir(run).display(), "--seed", spec.seed]);
+        argv.extend(self.threads.iter().cloned());
+        argv.extend(e.args.iter().cloned());
+        let artifact = Artifact::Report { tasks: self.tasks.clone(), episodes: e.episodes };
+        let needs = vec![SkillId::of(round, SkillKind::Train)];
+        Skill { backend, server, ..self.skill(id, needs, report_path(run, round), artifact, argv) }
+    }
+
+    /// Round `k`'s rollouts (of round `k - 1`'s policy), attribution and accumulation.
+    fn round_skills(&self, k: u32) -> [Skill; 3] {
+        let (spec, run, r) = (self.spec, self.run, &self.spec.round);
+        let rollouts = SkillId::of(k, SkillKind::Rollouts);
+        let (policy, server, backend) = self.policy(&checkpoint_dir(run, k - 1));
+        let mut argv = argv![PROGRAM, "rollouts", "--scene", spec.scene, "--policy", policy];
+        argv.extend(self.task_args.iter().cloned());
+        argv.extend(argv!["--per-task", r.rollouts, "--retain", r.retain, "--round", k]);
+        argv.extend(argv!["--seed", spec.seed ^ (u64::from(k) << 32), "--max-seconds", r.max_seconds]);
+        argv.extend(argv!["--image-size", spec.eval.image_size, "--out", rollouts.dir(run).display()]);
+        argv.extend(self.threads.iter().cloned());
+        argv.extend(r.rollout_args.iter().cloned());
+        let artifact = Artifact::Rollouts { tasks: self.tasks.clone(), per_task: r.rollouts };
+        let needs = vec![SkillId::of(k - 1, SkillKind::Train)];
+        let rollout_skill = Skill { backend, server, ..self.skill(rollouts, needs, rollouts.dir(run), artifact, argv) };
+
+        let attribute = SkillId::of(k, SkillKind::Attribute);
+        let mut argv = argv![PROGRAM, "attribute", "--scene", spec.scene, "--rollouts", rollouts.dir(run).display()];
+        argv.extend(argv!["--alpha", r.alpha, "--out", attribute.dir(run).display()]);
+        argv.extend(r.attribute_args.iter().cloned());
+        let attribute_skill =
+            self.skill(attribute, vec![rollouts], attribute.dir(run).join(DISTRIBUTION), Artifact::Distribution, argv);
+
+        let data = SkillId::of(k, SkillKind::Data);
+        let previous = if k == 1 { SkillId::r0(SkillKind::Motion) } else { SkillId::of(k - 1, SkillKind::Data) };
+        let inputs = vec![training_data(run, k - 1), rollouts.dir(run).join("data"), dataset_dir(run, k)];
+        let mut argv = argv![PROGRAM, "dataset", "merge", "--out", training_data(run, k).display()];
+        argv.extend(inputs.iter().map(|p| p.display().to_string()));
+        let needs = vec![previous, rollouts, SkillId::of(k, SkillKind::Motion)];
+        let data_skill = self.skill(data, needs, training_data(run, k), Artifact::Accumulated { inputs }, argv);
+        [rollout_skill, attribute_skill, data_skill]
+    }
+}
+
+/// The distribution `attribute` writes (`embodirsi attribute`'s file name).
+pub const DISTRIBUTION: &str = "distribution.json";
+
 /// The workflow's skills, in dependency order, for the run folder `run`.
 pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
     let tasks = spec.tasks()?;
-    let (dataset, checkpoint) = (dataset_dir(run), checkpoint_dir(run));
-    let mut common = argv!["--seed", spec.seed];
-    if let Some(t) = spec.threads {
-        common.extend(argv!["--threads", t]);
+    let c = Common {
+        spec,
+        run,
+        task_args: spec.task.iter().flat_map(|t| argv!["--task", t]).collect(),
+        threads: spec.threads.iter().flat_map(|t| argv!["--threads", t]).collect(),
+        tasks: tasks.clone(),
+    };
+    let check = &spec.scene_check;
+    let id = SkillId::r0(SkillKind::Scene);
+    let mut argv = argv![PROGRAM, "scene", "check", "--scene", spec.scene];
+    argv.extend(c.task_args.iter().cloned());
+    argv.extend(argv!["--attempts", check.attempts, "--image-size", check.image_size]);
+    argv.extend(argv!["--out", id.dir(run).join("views").display()]);
+    argv.extend(argv!["--report", scene_check_path(run).display(), "--seed", spec.seed]);
+    argv.extend(c.threads.iter().cloned());
+    let scene = c.skill(id, Vec::new(), scene_check_path(run), Artifact::SceneCheck { tasks }, argv);
+
+    let mut skills = vec![scene, c.motion(0, spec.motion.episodes), c.train(0, spec.train.epochs), c.eval(0)];
+    for k in 1..=spec.rounds {
+        let [rollouts, attribute, data] = c.round_skills(k);
+        skills.extend([rollouts, attribute, c.motion(k, spec.round.episodes), data]);
+        skills.extend([c.train(k, spec.round.epochs), c.eval(k)]);
     }
-    let task_args: Vec<String> = spec.task.iter().flat_map(|t| argv!["--task", t]).collect();
-
-    let c = &spec.scene_check;
-    let mut scene_argv = argv![PROGRAM, "scene", "check", "--scene", spec.scene];
-    scene_argv.extend(task_args.iter().cloned());
-    scene_argv.extend(argv!["--attempts", c.attempts, "--image-size", c.image_size]);
-    scene_argv.extend(argv!["--out", SkillKind::Scene.dir(run).join("views").display()]);
-    scene_argv.extend(argv!["--report", scene_check_path(run).display()]);
-    scene_argv.extend(common.iter().cloned());
-    let scene = Skill {
-        kind: SkillKind::Scene,
-        outputs: vec![Output { path: scene_check_path(run), artifact: Artifact::SceneCheck { tasks: tasks.clone() } }],
-        backend: Backend::Builtin,
-        argv: scene_argv,
-        server: None,
-    };
-
-    let m = &spec.motion;
-    let mut motion_argv = argv![PROGRAM, "collect", "--scene", spec.scene];
-    motion_argv.extend(task_args.iter().cloned());
-    motion_argv.extend(argv!["--episodes", m.episodes, "--image-size", m.image_size, "--out", dataset.display()]);
-    motion_argv.extend(common.iter().cloned());
-    let episodes = u64::from(m.episodes) * tasks.len() as u64;
-    let motion = Skill {
-        kind: SkillKind::Motion,
-        outputs: vec![Output { path: dataset.clone(), artifact: Artifact::Dataset { episodes } }],
-        backend: Backend::Builtin,
-        argv: motion_argv,
-        server: None,
-    };
-
-    let t = &spec.train;
-    let (train_argv, train_backend, checkpoint_artifact) = match &t.command {
-        Some(template) => {
-            let fill = |a: &String| {
-                a.replace("{dataset}", &dataset.display().to_string())
-                    .replace("{out}", &checkpoint.display().to_string())
-                    .replace("{epochs}", &t.epochs.to_string())
-                    .replace("{seed}", &spec.seed.to_string())
-            };
-            (template.iter().map(fill).collect(), Backend::External, Artifact::ExternalCheckpoint)
-        }
-        None => {
-            let mut argv = argv![PROGRAM, "train", "--dataset", dataset.display(), "--out", checkpoint.display()];
-            argv.extend(argv!["--epochs", t.epochs, "--image-size", t.image_size, "--seed", spec.seed]);
-            argv.extend(t.args.iter().cloned());
-            (argv, Backend::Builtin, Artifact::Checkpoint { epochs: t.epochs, tasks: tasks.len() })
-        }
-    };
-    let train = Skill {
-        kind: SkillKind::Train,
-        outputs: vec![Output { path: checkpoint.clone(), artifact: checkpoint_artifact }],
-        backend: train_backend,
-        argv: train_argv,
-        server: None,
-    };
-
-    let e = &spec.eval;
-    let (policy, server, eval_backend) = match &e.policy_server {
-        Some(template) => {
-            let fill = |a: &String| a.replace("{checkpoint}", &checkpoint.display().to_string());
-            ("ws://127.0.0.1:{port}".to_string(), Some(template.iter().map(fill).collect()), Backend::PolicyServer)
-        }
-        None => (checkpoint.display().to_string(), None, Backend::Builtin),
-    };
-    let mut eval_argv = argv![PROGRAM, "eval", "--scene", spec.scene, "--policy", policy];
-    eval_argv.extend(task_args);
-    eval_argv.extend(argv!["--episodes", e.episodes, "--max-seconds", e.max_seconds, "--image-size", e.image_size]);
-    eval_argv.extend(argv!["--out", SkillKind::Eval.dir(run).display()]);
-    eval_argv.extend(common);
-    eval_argv.extend(e.args.iter().cloned());
-    let eval = Skill {
-        kind: SkillKind::Eval,
-        outputs: vec![Output { path: report_path(run), artifact: Artifact::Report { tasks, episodes: e.episodes } }],
-        backend: eval_backend,
-        argv: eval_argv,
-        server,
-    };
-    Ok(vec![scene, motion, train, eval])
+    Ok(skills)
 }
 
 #[cfg(test)]
@@ -248,16 +429,12 @@ mod tests {
         let mut spec = WorkflowSpec::new("s3");
         spec.task = Some("S3-2".into());
         let skills = workflow(&spec, Path::new("/run")).unwrap();
-        let kinds: Vec<SkillKind> = skills.iter().map(|s| s.kind).collect();
-        assert_eq!(kinds, SkillKind::ALL);
-        for (i, s) in skills.iter().enumerate() {
-            for need in s.kind.needs() {
-                assert!(kinds[..i].contains(need), "{} needs {need}, which comes later", s.kind);
-            }
-        }
+        let ids: Vec<SkillId> = skills.iter().map(|s| s.id).collect();
+        let r0 = [SkillKind::Scene, SkillKind::Motion, SkillKind::Train, SkillKind::Eval].map(SkillId::r0);
+        assert_eq!(ids, r0);
+        assert!(matches!(SkillId::parse("grasp"), Err(Error::UnknownSkill { .. })));
         assert_eq!(skills[1].outputs[0].artifact, Artifact::Dataset { episodes: 50 });
         assert!(skills[3].argv.windows(2).any(|w| w == ["--policy", "/run/train/policy"]));
-        assert!(matches!(SkillKind::parse("grasp"), Err(Error::UnknownSkill { .. })));
 
         spec.train.command = Some(vec!["python".into(), "train.py".into(), "{dataset}".into(), "{out}".into()]);
         spec.eval.policy_server = Some(vec!["serve".into(), "{checkpoint}".into(), "{port}".into()]);
@@ -266,5 +443,36 @@ mod tests {
         assert_eq!(skills[2].outputs[0].artifact, Artifact::ExternalCheckpoint);
         assert_eq!(skills[3].server.as_deref().unwrap(), ["serve", "/run/train/policy", "{port}"]);
         assert!(skills[3].argv.windows(2).any(|w| w == ["--policy", "ws://127.0.0.1:{port}"]));
+    }
+
+    #[test]
+    fn rounds_are_a_graph_in_dependency_order_whose_names_read_back() {
+        let mut spec = WorkflowSpec::new("s3");
+        spec.rounds = 2;
+        let skills = workflow(&spec, Path::new("/run")).unwrap();
+        assert_eq!(skills.len(), 4 + 2 * 6);
+        for (i, s) in skills.iter().enumerate() {
+            assert!(i == 0 || skills[i - 1].id < s.id, "{} is out of order", s.id);
+            assert_eq!(SkillId::parse(&s.id.name()).unwrap(), s.id);
+            for need in &s.needs {
+                assert!(skills[..i].iter().any(|e| e.id == *need), "{} needs {need}, which is not before it", s.id);
+            }
+        }
+        let named = |n: &str| skills.iter().find(|s| s.id.name() == n).unwrap();
+        // Round 2 rolls out round 1's policy, accumulates onto round 1's data and starts
+        // its training from round 1's checkpoint.
+        assert!(named("r2/rollouts").argv.windows(2).any(|w| w == ["--policy", "/run/r1/train/policy"]));
+        assert!(
+            named("r2/data")
+                .argv
+                .ends_with(&["/run/r1/data/merged", "/run/r2/rollouts/data", "/run/r2/motion/demos"].map(String::from))
+        );
+        assert!(named("r2/train").argv.windows(2).any(|w| w == ["--init", "/run/r1/train/policy"]));
+        assert!(
+            named("r2/motion").argv.windows(2).any(|w| w == ["--distribution", "/run/r2/attribute/distribution.json"])
+        );
+        for bad in ["r0/train", "r/train", "rx/eval", "r1/grasp", "r1/"] {
+            assert!(SkillId::parse(bad).is_err(), "{bad}");
+        }
     }
 }

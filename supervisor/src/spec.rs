@@ -24,6 +24,12 @@ pub struct WorkflowSpec {
     /// Worker threads each skill may use (default: all cores). Results do not depend on it.
     #[serde(default)]
     pub threads: Option<u32>,
+    /// RSI rounds after R0 (paper Algorithm alg:evolution): each rolls the previous
+    /// round's policy out under the monitor, attributes the failures, collects new
+    /// demonstrations under the adapted distribution, accumulates the data, trains and
+    /// evaluates. 0: R0 alone (scene, motion, train, eval).
+    #[serde(default)]
+    pub rounds: u32,
     /// The `scene` skill.
     #[serde(default)]
     pub scene_check: SceneCheckSpec,
@@ -36,6 +42,52 @@ pub struct WorkflowSpec {
     /// The `eval` skill.
     #[serde(default)]
     pub eval: EvalSpec,
+    /// The budgets of every round after R0.
+    #[serde(default)]
+    pub round: RoundSpec,
+}
+
+/// Settings of the rounds after R0 (the same for each).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+// A field left out keeps its default.
+#[serde(deny_unknown_fields, default)]
+pub struct RoundSpec {
+    /// Monitored rollouts per subtask (`embodirsi rollouts`), of the previous round's
+    /// policy, with Collaborative Error Correction.
+    pub rollouts: u32,
+    /// Successful rollouts (corrected ones included) kept per subtask, at most
+    /// (`D_k^roll`).
+    pub retain: u32,
+    /// Give up on a rollout after this many simulated seconds.
+    pub max_seconds: f64,
+    /// New demonstrations per subtask under the adapted distribution (`D_k^new`).
+    pub episodes: u32,
+    /// Mixture weight alpha of the adapted distribution (eq. collection_distribution).
+    pub alpha: f64,
+    /// Epochs of the built-in learner, starting from the previous round's checkpoint. An
+    /// external trainer gets them as `{epochs}` and trains on the accumulated data.
+    pub epochs: u32,
+    /// Further `embodirsi rollouts` flags (e.g. `--judge CMD`, `--correction`).
+    #[serde(default)]
+    pub rollout_args: Vec<String>,
+    /// Further `embodirsi attribute` flags (the grid's thresholds).
+    #[serde(default)]
+    pub attribute_args: Vec<String>,
+}
+
+impl Default for RoundSpec {
+    fn default() -> Self {
+        Self {
+            rollouts: 20,
+            retain: 10,
+            max_seconds: 20.0,
+            episodes: 100,
+            alpha: 0.5,
+            epochs: 4,
+            rollout_args: Vec::new(),
+            attribute_args: Vec::new(),
+        }
+    }
 }
 
 /// Settings of the `scene` skill (`embodirsi scene check`).
@@ -90,11 +142,17 @@ pub struct TrainSpec {
     /// training script). Its checkpoint must be one `eval`'s policy can serve.
     #[serde(default)]
     pub command: Option<Vec<String>>,
+    /// With `command`: argv appended in the rounds after R0, with `{init}` replaced by
+    /// the previous round's checkpoint (e.g. `["--init", "{init}"]`), for a trainer that
+    /// continues from it as the paper's rounds do; without it each round trains from the
+    /// trainer's own starting point on the accumulated data.
+    #[serde(default)]
+    pub init_args: Vec<String>,
 }
 
 impl Default for TrainSpec {
     fn default() -> Self {
-        Self { epochs: 20, image_size: 48, args: Vec::new(), command: None }
+        Self { epochs: 20, image_size: 48, args: Vec::new(), command: None, init_args: Vec::new() }
     }
 }
 
@@ -135,10 +193,12 @@ impl WorkflowSpec {
             task: None,
             seed: 0,
             threads: None,
+            rounds: 0,
             scene_check: SceneCheckSpec::default(),
             motion: MotionSpec::default(),
             train: TrainSpec::default(),
             eval: EvalSpec::default(),
+            round: RoundSpec::default(),
         }
     }
 
@@ -185,6 +245,24 @@ impl WorkflowSpec {
         if !(self.eval.max_seconds > 0.0 && self.eval.max_seconds <= 600.0) {
             return bad("eval.max_seconds", format!("{} s is not in (0, 600]", self.eval.max_seconds));
         }
+        let r = &self.round;
+        if self.rounds > 10 {
+            return bad("rounds", format!("{} is not in 0..=10", self.rounds));
+        }
+        for (field, n) in [("round.rollouts", r.rollouts), ("round.episodes", r.episodes), ("round.epochs", r.epochs)] {
+            if !(1..=100_000).contains(&n) {
+                return bad(field, format!("{n} is not in 1..=100000"));
+            }
+        }
+        if r.retain > r.rollouts {
+            return bad("round.retain", format!("{} is more than round.rollouts ({})", r.retain, r.rollouts));
+        }
+        if !(0.0..=1.0).contains(&r.alpha) {
+            return bad("round.alpha", format!("{} is not a weight in [0, 1]", r.alpha));
+        }
+        if !(r.max_seconds > 0.0 && r.max_seconds <= 600.0) {
+            return bad("round.max_seconds", format!("{} s is not in (0, 600]", r.max_seconds));
+        }
         if self.threads == Some(0) {
             return bad("threads", "0 threads".into());
         }
@@ -193,6 +271,12 @@ impl WorkflowSpec {
             if argv.as_ref().is_some_and(|a| a.is_empty() || a[0].is_empty()) {
                 return bad(field, "an empty command".into());
             }
+        }
+        if !self.train.init_args.is_empty() && self.train.command.is_none() {
+            return bad(
+                "train.init_args",
+                "is for an external train.command (the built-in learner gets --init)".into(),
+            );
         }
         if let Some(server) = &self.eval.policy_server
             && !server.iter().any(|a| a.contains("{port}"))

@@ -11,7 +11,7 @@ use rusqlite::{Connection, OptionalExtension, params};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::skill::SkillKind;
+use crate::skill::SkillId;
 
 /// The database file of a run folder.
 pub const DATABASE: &str = "supervisor.db";
@@ -76,11 +76,11 @@ pub struct JobRecord {
     /// Job id (from 1, in start order).
     pub id: i64,
     /// The skill it runs.
-    pub skill: SkillKind,
+    pub skill: SkillId,
     /// Its argv.
     pub argv: Vec<String>,
     /// The upstream jobs whose outputs it read: (skill, job id).
-    pub inputs: Vec<(SkillKind, i64)>,
+    pub inputs: Vec<(SkillId, i64)>,
     /// Its state.
     pub state: JobState,
     /// The wrapper process's pid, once started.
@@ -153,7 +153,7 @@ impl Store {
     }
 
     /// Records a new job of `skill` in [`JobState::Starting`] and returns it.
-    pub fn insert_job(&self, skill: SkillKind, argv: &[String], inputs: &[(SkillKind, i64)]) -> Result<JobRecord> {
+    pub fn insert_job(&self, skill: SkillId, argv: &[String], inputs: &[(SkillId, i64)]) -> Result<JobRecord> {
         let argv_json = serde_json::to_string(argv).unwrap_or_default();
         let inputs_json = serde_json::to_string(inputs).unwrap_or_default();
         self.conn.execute(
@@ -193,7 +193,7 @@ impl Store {
         };
         Ok(JobRecord {
             id,
-            skill: SkillKind::parse(&skill).map_err(|e| bad(1, format!("job {id}: {e}")))?,
+            skill: SkillId::parse(&skill).map_err(|e| bad(1, format!("job {id}: {e}")))?,
             argv: serde_json::from_str(&argv).map_err(|e| bad(2, format!("job {id}: argv: {e}")))?,
             inputs: serde_json::from_str(&inputs).map_err(|e| bad(3, format!("job {id}: inputs: {e}")))?,
             state: JobState::parse(&state).ok_or_else(|| bad(4, format!("job {id}: unknown state {state:?}")))?,
@@ -216,7 +216,7 @@ impl Store {
     }
 
     /// The newest job of `skill`, if any.
-    pub fn latest(&self, skill: SkillKind) -> Result<Option<JobRecord>> {
+    pub fn latest(&self, skill: SkillId) -> Result<Option<JobRecord>> {
         let id: Option<i64> =
             self.conn.query_row("SELECT MAX(id) FROM jobs WHERE skill = ?1", [skill.name()], |r| r.get(0))?;
         id.map(|id| self.job(id)).transpose()
@@ -261,6 +261,7 @@ impl Store {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::skill::SkillKind;
 
     #[test]
     fn jobs_and_their_states_outlive_the_connection() {
@@ -269,17 +270,19 @@ mod tests {
             let store = Store::open(dir.path()).unwrap();
             store.set_spec("scene = \"s3\"\n").unwrap();
             assert!(store.set_spec("again").is_err(), "one workflow per run folder");
-            let job = store.insert_job(SkillKind::Train, &["train".into()], &[(SkillKind::Motion, 1)]).unwrap();
+            let job = store
+                .insert_job(SkillId::r0(SkillKind::Train), &["train".into()], &[(SkillId::r0(SkillKind::Motion), 1)])
+                .unwrap();
             assert_eq!(job.state, JobState::Starting);
             store.set_running(job.id, 4242).unwrap();
             store.event(Some(job.id), "started").unwrap();
         }
         let store = Store::open(dir.path()).unwrap();
         assert_eq!(store.spec().unwrap().as_deref(), Some("scene = \"s3\"\n"));
-        let job = store.latest(SkillKind::Train).unwrap().unwrap();
+        let job = store.latest(SkillId::r0(SkillKind::Train)).unwrap().unwrap();
         assert_eq!(
             (job.state, job.pid, job.inputs.clone()),
-            (JobState::Running, Some(4242), vec![(SkillKind::Motion, 1)])
+            (JobState::Running, Some(4242), vec![(SkillId::r0(SkillKind::Motion), 1)])
         );
         store.finish(job.id, JobState::Succeeded, Some(0), None).unwrap();
         assert_eq!(store.job(job.id).unwrap().state, JobState::Succeeded);

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use supervisor::{Event, SkillKind, SkillStatus, Supervisor, WorkflowSpec};
+use supervisor::{Event, SkillStatus, Supervisor, WorkflowSpec};
 
 use super::emit;
 
@@ -43,8 +43,8 @@ pub struct DirArgs {
 pub struct InitArgs {
     #[command(flatten)]
     pub(crate) dir: DirArgs,
-    /// A workflow.toml (scene, task, seed, and the [scene_check], [motion], [train] and
-    /// [eval] tables; `supervisor::spec` documents every field).
+    /// A workflow.toml (scene, task, seed, rounds, and the [scene_check], [motion],
+    /// [train], [eval] and [round] tables; `supervisor::spec` documents every field).
     #[arg(long, value_name = "FILE", conflicts_with = "scene")]
     pub(crate) spec: Option<PathBuf>,
     /// A scene (s1, s2, s3 or a scene TOML file), with the default budgets.
@@ -59,9 +59,11 @@ pub struct InitArgs {
 pub struct RunArgs {
     #[command(flatten)]
     pub(crate) dir: DirArgs,
-    /// The last skill to run (scene, motion, train, eval).
-    #[arg(long, default_value = "eval")]
-    pub(crate) to: String,
+    /// The last skill to run: scene, motion, train or eval of R0, or rK/KIND of round K
+    /// (rollouts, attribute, motion, data, train, eval; e.g. r1/eval). Default: the
+    /// workflow's goal, its last round's eval.
+    #[arg(long)]
+    pub(crate) to: Option<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -114,12 +116,12 @@ fn program() -> Result<PathBuf> {
 }
 
 fn table(plan: &[SkillStatus]) -> String {
-    let mut out = format!("{:<8}{:<10}{:>6}  detail\n", "skill", "status", "job");
+    let mut out = format!("{:<13}{:<10}{:>6}  detail\n", "skill", "status", "job");
     for row in plan {
         let job = row.job.map(|j| j.to_string()).unwrap_or_else(|| "-".into());
         let status =
             serde_json::to_value(row.status).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
-        out += &format!("{:<8}{:<10}{:>6}  {}\n", row.skill, status, job, row.detail.as_deref().unwrap_or(""));
+        out += &format!("{:<13}{:<10}{:>6}  {}\n", row.skill.name(), status, job, row.detail.as_deref().unwrap_or(""));
     }
     out
 }
@@ -138,6 +140,14 @@ fn describe(event: &Event) -> String {
         ),
         Event::Reconciled(j, what) => format!("job {} ({}) {what}", j.id, j.skill),
     }
+}
+
+/// `--to`, checked against the workflow; its goal when absent.
+fn boundary(sup: &Supervisor, args: &RunArgs) -> Result<supervisor::SkillId> {
+    Ok(match &args.to {
+        Some(name) => sup.skill(name).context("--to")?,
+        None => sup.goal(),
+    })
 }
 
 fn open(run: &Path) -> Result<Supervisor> {
@@ -160,19 +170,20 @@ pub fn workflow(which: &WorkflowCmd) -> Result<bool> {
                 (None, None) => bail!("--spec or --scene is needed"),
             };
             let (sup, _) = Supervisor::create(&args.dir.run, &spec, &program()?)?;
-            emit(table(&sup.plan(SkillKind::Eval)?).trim_end());
+            emit(table(&sup.plan(sup.goal())?).trim_end());
             emit(&format!("workflow: {}", args.dir.run.join(supervisor::engine::WORKFLOW_FILE).display()));
             Ok(true)
         }
         WorkflowCmd::Plan(args) => {
-            let plan = open(&args.dir.run)?.plan(SkillKind::parse(&args.to)?)?;
+            let sup = open(&args.dir.run)?;
+            let plan = sup.plan(boundary(&sup, args)?)?;
             emit(table(&plan).trim_end());
             emit(&serde_json::to_string(&plan)?);
             Ok(true)
         }
         WorkflowCmd::Run(args) => {
-            let boundary = SkillKind::parse(&args.to)?;
             let mut sup = open(&args.dir.run)?;
+            let boundary = boundary(&sup, args)?;
             let plan = sup.run_to(boundary, &mut |e| eprintln!("{}", describe(e)))?;
             emit(table(&plan).trim_end());
             emit(&serde_json::to_string(&plan)?);
@@ -183,7 +194,7 @@ pub fn workflow(which: &WorkflowCmd) -> Result<bool> {
             for j in &jobs {
                 let code = j.exit_code.map(|c| c.to_string()).unwrap_or_else(|| "-".into());
                 emit(&format!(
-                    "{:>4}  {:<7} {:<10} exit {code:<4} {}",
+                    "{:>4}  {:<12} {:<10} exit {code:<4} {}",
                     j.id,
                     j.skill.name(),
                     format!("{:?}", j.state),

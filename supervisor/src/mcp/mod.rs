@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::engine::{SkillStatus, Supervisor};
 use crate::error::Error;
-use crate::skill::SkillKind;
+use crate::skill::SkillId;
 use crate::spec::WorkflowSpec;
 use crate::store::JobRecord;
 
@@ -51,7 +51,7 @@ pub struct SupervisorServer {
 #[derive(Default)]
 struct Driver {
     thread: Option<JoinHandle<Outcome>>,
-    boundary: Option<SkillKind>,
+    boundary: Option<SkillId>,
     last: Option<Outcome>,
 }
 
@@ -90,8 +90,11 @@ pub struct InitArgs {
 /// Arguments naming a boundary skill.
 #[derive(Debug, Deserialize, schemars::JsonSchema)]
 pub struct BoundaryArgs {
-    /// The last skill to run: `scene`, `motion`, `train` or `eval`.
-    pub boundary: String,
+    /// The last skill to run: `scene`, `motion`, `train` or `eval` of R0, or `rK/KIND` of
+    /// round K (`r1/rollouts`, `r1/attribute`, `r1/motion`, `r1/data`, `r1/train`,
+    /// `r1/eval`). Default: the workflow's goal, its last round's `eval`.
+    #[serde(default)]
+    pub boundary: Option<String>,
 }
 
 /// Arguments naming a job.
@@ -168,6 +171,15 @@ impl SupervisorServer {
         Supervisor::open(&self.run, &self.program).map(|(s, _)| s).map_err(to_mcp)
     }
 
+    /// The boundary a call names, checked against the workflow (its goal by default).
+    fn boundary(&self, args: &BoundaryArgs) -> Result<SkillId, ErrorData> {
+        let sup = Supervisor::attach(&self.run, &self.program).map_err(to_mcp)?;
+        match &args.boundary {
+            Some(name) => sup.skill(name).map_err(to_mcp),
+            None => Ok(sup.goal()),
+        }
+    }
+
     fn is_running(&self) -> bool {
         let mut d = self.driver.lock().unwrap_or_else(|p| p.into_inner());
         if d.thread.as_ref().is_some_and(|t| t.is_finished()) {
@@ -177,12 +189,12 @@ impl SupervisorServer {
         d.thread.is_some()
     }
 
-    fn plan_reply(&self, boundary: SkillKind) -> Result<PlanReply, ErrorData> {
+    fn plan_reply(&self, boundary: SkillId) -> Result<PlanReply, ErrorData> {
         let skills = self.open()?.plan(boundary).map_err(to_mcp)?;
         Ok(PlanReply { skills, running: self.is_running() })
     }
 
-    fn start_driver(&self, boundary: SkillKind) -> Result<PlanReply, ErrorData> {
+    fn start_driver(&self, boundary: SkillId) -> Result<PlanReply, ErrorData> {
         let reply = self.plan_reply(boundary)?;
         if reply.running {
             return Ok(reply);
@@ -200,10 +212,6 @@ impl SupervisorServer {
     }
 }
 
-fn boundary(args: &BoundaryArgs) -> Result<SkillKind, ErrorData> {
-    SkillKind::parse(&args.boundary).map_err(to_mcp)
-}
-
 #[tool_router]
 impl SupervisorServer {
     /// Makes the run folder's workflow (or confirms it holds this one).
@@ -212,8 +220,10 @@ impl SupervisorServer {
         input_schema = schema_for_type::<InitArgs>()
     )]
     async fn init(&self, Args(args): Args<InitArgs>) -> Result<Json<PlanReply>, ErrorData> {
-        Supervisor::create(&self.run, &args.spec, &self.program).map_err(to_mcp)?;
-        self.plan_reply(SkillKind::Eval).map(Json)
+        let (sup, _) = Supervisor::create(&self.run, &args.spec, &self.program).map_err(to_mcp)?;
+        let goal = sup.goal();
+        drop(sup);
+        self.plan_reply(goal).map(Json)
     }
 
     /// Where every skill to the boundary stands.
@@ -222,7 +232,7 @@ impl SupervisorServer {
         input_schema = schema_for_type::<BoundaryArgs>()
     )]
     async fn plan(&self, Args(args): Args<BoundaryArgs>) -> Result<Json<PlanReply>, ErrorData> {
-        self.plan_reply(boundary(&args)?).map(Json)
+        self.plan_reply(self.boundary(&args)?).map(Json)
     }
 
     /// Starts running to the boundary.
@@ -231,7 +241,7 @@ impl SupervisorServer {
         input_schema = schema_for_type::<BoundaryArgs>()
     )]
     async fn start(&self, Args(args): Args<BoundaryArgs>) -> Result<Json<PlanReply>, ErrorData> {
-        self.start_driver(boundary(&args)?).map(Json)
+        self.start_driver(self.boundary(&args)?).map(Json)
     }
 
     /// Repairs: the same as start, named for what it does after a validator failed.
@@ -240,7 +250,7 @@ impl SupervisorServer {
         input_schema = schema_for_type::<BoundaryArgs>()
     )]
     async fn repair(&self, Args(args): Args<BoundaryArgs>) -> Result<Json<PlanReply>, ErrorData> {
-        self.start_driver(boundary(&args)?).map(Json)
+        self.start_driver(self.boundary(&args)?).map(Json)
     }
 
     /// Waits for the run the server started.
@@ -328,12 +338,15 @@ fn resources(sup: &Supervisor) -> Vec<(String, PathBuf, &'static str)> {
     for skill in sup.skills() {
         for o in &skill.outputs {
             let file = match o.artifact {
-                crate::artifact::Artifact::Dataset { .. } => o.path.join("meta").join("info.json"),
+                crate::artifact::Artifact::Dataset { .. } | crate::artifact::Artifact::Accumulated { .. } => {
+                    o.path.join("meta").join("info.json")
+                }
+                crate::artifact::Artifact::Rollouts { .. } => o.path.join("summary.json"),
                 crate::artifact::Artifact::Checkpoint { .. } => o.path.join("policy.json"),
                 _ => o.path.clone(),
             };
             if file.is_file() {
-                out.push((format!("{} output: {}", skill.kind, o.artifact.type_name()), file, "application/json"));
+                out.push((format!("{} output: {}", skill.id, o.artifact.type_name()), file, "application/json"));
             }
         }
     }
