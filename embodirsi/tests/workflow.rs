@@ -1,7 +1,7 @@
 //! The supervisor end to end on a tiny S3 RSI workflow (R0's scene check,
 //! demonstrations, training and evaluation, then one round of monitored rollouts,
-//! attribution, adaptive demonstrations, accumulation, training from R0's policy and
-//! evaluation) through `embodirsi workflow` and MCP: a supervisor killed with SIGKILL
+//! attribution, adaptive demonstrations, accumulation, a value model and advantage
+//! labels, training from R0's policy and evaluation) through `embodirsi workflow` and MCP: a supervisor killed with SIGKILL
 //! while its training job runs is restarted and reconciles the job instead of rerunning
 //! it, and the reports equal an uninterrupted run's; a corrupt artifact makes exactly its
 //! skill and its dependents redo, with the old outputs kept aside.
@@ -113,6 +113,10 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     assert!(kept > 0, "no rollout kept: {summary}");
     let merged = record::lerobot::Dataset::open(&supervisor::skill::training_data(&straight, 1)).unwrap();
     assert_eq!(merged.info.total_episodes, 2 + kept + 2);
+    // The round's policy trained on the value model's labelled copy of that data.
+    let r1_train = jobs_of(&straight, SkillId::of(1, SkillKind::Train)).pop().unwrap();
+    let labelled = supervisor::skill::annotated_dir(&straight, 1).display().to_string();
+    assert!(r1_train.argv.windows(2).any(|w| w == ["--dataset", labelled.as_str()]), "{:?}", r1_train.argv);
 
     // The same workflow, its supervisor killed while the training job runs.
     let killed = dir.path().join("killed");

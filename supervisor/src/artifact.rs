@@ -51,6 +51,20 @@ pub enum Artifact {
         /// The datasets merged, in order.
         inputs: Vec<std::path::PathBuf>,
     },
+    /// A value model (`train --value`) that trained this many epochs over this many
+    /// tasks and loads.
+    ValueModel {
+        /// Epochs.
+        epochs: u32,
+        /// Tasks of its instruction vocabulary.
+        tasks: usize,
+    },
+    /// A labelled copy of `source`: every one of its episodes, every frame valid, with
+    /// the advantage column.
+    Annotated {
+        /// The dataset labelled.
+        source: std::path::PathBuf,
+    },
     /// An evaluation report with `episodes` trials of each of these subtasks.
     Report {
         /// The subtasks.
@@ -72,6 +86,8 @@ impl Artifact {
             Artifact::Rollouts { .. } => "rollouts",
             Artifact::Distribution => "collection distribution",
             Artifact::Accumulated { .. } => "accumulated dataset",
+            Artifact::ValueModel { .. } => "value model",
+            Artifact::Annotated { .. } => "annotated dataset",
         }
     }
 
@@ -90,6 +106,8 @@ impl Artifact {
             Artifact::Rollouts { tasks, per_task } => rollouts(path, tasks, *per_task),
             Artifact::Distribution => distribution(path),
             Artifact::Accumulated { inputs } => accumulated(path, inputs),
+            Artifact::ValueModel { epochs, tasks } => value_model(path, *epochs, *tasks),
+            Artifact::Annotated { source } => annotated(path, source),
         }
     }
 }
@@ -267,6 +285,33 @@ fn accumulated(path: &Path, inputs: &[std::path::PathBuf]) -> Result<(), String>
         episodes += d.info.total_episodes;
     }
     dataset(path, episodes)
+}
+
+fn value_model(path: &Path, epochs: u32, tasks: usize) -> Result<(), String> {
+    let config =
+        learner::checkpoint::CheckpointPaths { dir: path.into() }.read_config().map_err(|e| format!("{e:#}"))?;
+    if config.kind != learner::checkpoint::ModelKind::Value {
+        return Err(format!("{}: a {:?} checkpoint, not a value model", path.display(), config.kind));
+    }
+    if config.history.len() != epochs as usize || config.tasks.len() != tasks {
+        return Err(format!(
+            "{}: trained {} of {epochs} epochs over {} of {tasks} tasks",
+            path.display(),
+            config.history.len(),
+            config.tasks.len()
+        ));
+    }
+    learner::model::Model::load(path).map(drop).map_err(|e| format!("{}: {e:#}", path.display()))
+}
+
+fn annotated(path: &Path, source: &Path) -> Result<(), String> {
+    let episodes = record::lerobot::Dataset::open(source).map_err(|e| format!("its source {e}"))?.info.total_episodes;
+    dataset(path, episodes)?;
+    let data = record::lerobot::Dataset::open(path).map_err(|e| e.to_string())?;
+    match data.info.feature(record::lerobot::ADVANTAGE) {
+        Some(_) => Ok(()),
+        None => Err(format!("{}: no {} column", path.display(), record::lerobot::ADVANTAGE)),
+    }
 }
 
 #[cfg(test)]

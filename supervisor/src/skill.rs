@@ -30,6 +30,10 @@ pub enum SkillKind {
     /// The accumulated dataset (paper eq. data_update: `D_{k+1} = D_k + D_k^roll +
     /// D_k^new`, `dataset merge`).
     Data,
+    /// The value model on the accumulated data (`train --value`).
+    Value,
+    /// The accumulated data with advantage labels from the value model (`annotate`).
+    Annotate,
     /// A policy trained on the data: a checkpoint.
     Train,
     /// Autonomous evaluation of the policy in the twin: a report.
@@ -38,12 +42,14 @@ pub enum SkillKind {
 
 impl SkillKind {
     /// Every kind, in dependency order.
-    pub const ALL: [SkillKind; 7] = [
+    pub const ALL: [SkillKind; 9] = [
         SkillKind::Scene,
         SkillKind::Rollouts,
         SkillKind::Attribute,
         SkillKind::Motion,
         SkillKind::Data,
+        SkillKind::Value,
+        SkillKind::Annotate,
         SkillKind::Train,
         SkillKind::Eval,
     ];
@@ -56,6 +62,8 @@ impl SkillKind {
             SkillKind::Attribute => "attribute",
             SkillKind::Motion => "motion",
             SkillKind::Data => "data",
+            SkillKind::Value => "value",
+            SkillKind::Annotate => "annotate",
             SkillKind::Train => "train",
             SkillKind::Eval => "eval",
         }
@@ -204,12 +212,32 @@ pub fn dataset_dir(run: &Path, round: u32) -> PathBuf {
     SkillId::of(round, SkillKind::Motion).dir(run).join("demos")
 }
 
-/// The dataset a round's policy trains on: R0's demonstrations, later the accumulated
-/// data.
+/// The data of round `round`: R0's demonstrations, later the accumulated data (what the
+/// next round accumulates onto).
 pub fn training_data(run: &Path, round: u32) -> PathBuf {
     match round {
         0 => dataset_dir(run, 0),
         k => SkillId::of(k, SkillKind::Data).dir(run).join("merged"),
+    }
+}
+
+/// The value model `value` of round `round` writes.
+pub fn value_dir(run: &Path, round: u32) -> PathBuf {
+    SkillId::of(round, SkillKind::Value).dir(run).join("model")
+}
+
+/// The labelled copy `annotate` of round `round` writes.
+pub fn annotated_dir(run: &Path, round: u32) -> PathBuf {
+    SkillId::of(round, SkillKind::Annotate).dir(run).join("data")
+}
+
+/// What round `round`'s policy trains on, and the skill that makes it: the labelled
+/// copy when the rounds train a value model, the data itself otherwise.
+fn policy_data(spec: &WorkflowSpec, run: &Path, round: u32) -> (PathBuf, SkillId) {
+    match round {
+        0 => (dataset_dir(run, 0), SkillId::r0(SkillKind::Motion)),
+        k if spec.round.value_epochs > 0 => (annotated_dir(run, k), SkillId::of(k, SkillKind::Annotate)),
+        k => (training_data(run, k), SkillId::of(k, SkillKind::Data)),
     }
 }
 
@@ -284,9 +312,8 @@ impl Common<'_> {
 
     fn train(&self, round: u32, epochs: u32) -> Skill {
         let (spec, run) = (self.spec, self.run);
-        let (data, checkpoint) = (training_data(run, round), checkpoint_dir(run, round));
+        let ((data, data_skill), checkpoint) = (policy_data(spec, run, round), checkpoint_dir(run, round));
         let id = SkillId::of(round, SkillKind::Train);
-        let data_skill = SkillId::of(round, if round == 0 { SkillKind::Motion } else { SkillKind::Data });
         let t = &spec.train;
         match &t.command {
             Some(template) => {
@@ -371,6 +398,31 @@ impl Common<'_> {
         let data_skill = self.skill(data, needs, training_data(run, k), Artifact::Accumulated { inputs }, argv);
         [rollout_skill, attribute_skill, data_skill]
     }
+
+    /// Round `k`'s value model and the labelled copy of its data.
+    fn value_skills(&self, k: u32) -> [Skill; 2] {
+        let (spec, run, r) = (self.spec, self.run, &self.spec.round);
+        let (data, model) = (training_data(run, k), value_dir(run, k));
+        let id = SkillId::of(k, SkillKind::Value);
+        let mut argv = argv![PROGRAM, "train", "--value", "--dataset", data.display(), "--out", model.display()];
+        argv.extend(argv!["--epochs", r.value_epochs, "--image-size", spec.train.image_size, "--seed", spec.seed]);
+        let mut needs = vec![SkillId::of(k, SkillKind::Data)];
+        if k > 1 {
+            // As the policy, each round's value model continues from the previous one's.
+            argv.extend(argv!["--init", value_dir(run, k - 1).display()]);
+            needs.push(SkillId::of(k - 1, SkillKind::Value));
+        }
+        let artifact = Artifact::ValueModel { epochs: r.value_epochs, tasks: self.tasks.len() };
+        let value = self.skill(id, needs, model.clone(), artifact, argv);
+
+        let id = SkillId::of(k, SkillKind::Annotate);
+        let out = annotated_dir(run, k);
+        let mut argv = argv![PROGRAM, "annotate", "--dataset", data.display(), "--value", model.display()];
+        argv.extend(argv!["--out", out.display()]);
+        argv.extend(r.annotate_args.iter().cloned());
+        let needs = vec![SkillId::of(k, SkillKind::Data), SkillId::of(k, SkillKind::Value)];
+        [value, self.skill(id, needs, out, Artifact::Annotated { source: data }, argv)]
+    }
 }
 
 /// The distribution `attribute` writes (`embodirsi attribute`'s file name).
@@ -400,6 +452,9 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
     for k in 1..=spec.rounds {
         let [rollouts, attribute, data] = c.round_skills(k);
         skills.extend([rollouts, attribute, c.motion(k, spec.round.episodes), data]);
+        if spec.round.value_epochs > 0 {
+            skills.extend(c.value_skills(k));
+        }
         skills.extend([c.train(k, spec.round.epochs), c.eval(k)]);
     }
     Ok(skills)
@@ -450,7 +505,7 @@ mod tests {
         let mut spec = WorkflowSpec::new("s3");
         spec.rounds = 2;
         let skills = workflow(&spec, Path::new("/run")).unwrap();
-        assert_eq!(skills.len(), 4 + 2 * 6);
+        assert_eq!(skills.len(), 4 + 2 * 8);
         for (i, s) in skills.iter().enumerate() {
             assert!(i == 0 || skills[i - 1].id < s.id, "{} is out of order", s.id);
             assert_eq!(SkillId::parse(&s.id.name()).unwrap(), s.id);
@@ -468,6 +523,13 @@ mod tests {
                 .ends_with(&["/run/r1/data/merged", "/run/r2/rollouts/data", "/run/r2/motion/demos"].map(String::from))
         );
         assert!(named("r2/train").argv.windows(2).any(|w| w == ["--init", "/run/r1/train/policy"]));
+        assert!(named("r2/train").argv.windows(2).any(|w| w == ["--dataset", "/run/r2/annotate/data"]));
+        assert!(named("r2/value").argv.windows(2).any(|w| w == ["--init", "/run/r1/value/model"]));
+        spec.round.value_epochs = 0;
+        let plain = workflow(&spec, Path::new("/run")).unwrap();
+        assert_eq!(plain.len(), 4 + 2 * 6, "no value model: no value or annotate skills");
+        let train = plain.iter().find(|s| s.id.name() == "r2/train").unwrap();
+        assert!(train.argv.windows(2).any(|w| w == ["--dataset", "/run/r2/data/merged"]));
         assert!(
             named("r2/motion").argv.windows(2).any(|w| w == ["--distribution", "/run/r2/attribute/distribution.json"])
         );

@@ -67,6 +67,14 @@ pub struct RoundSpec {
     /// Epochs of the built-in learner, starting from the previous round's checkpoint. An
     /// external trainer gets them as `{epochs}` and trains on the accumulated data.
     pub epochs: u32,
+    /// Epochs of the value model (eq. td_advantage) on the accumulated data, from the
+    /// previous round's value model after round 1; the data is then annotated with
+    /// advantage labels (`embodirsi annotate`) and the policy trains on the labelled
+    /// copy. 0: no value model, every frame positive.
+    pub value_epochs: u32,
+    /// Further `embodirsi annotate` flags (`--quantile`, `--value-labels-only`).
+    #[serde(default)]
+    pub annotate_args: Vec<String>,
     /// Further `embodirsi rollouts` flags (e.g. `--judge CMD`, `--correction`).
     #[serde(default)]
     pub rollout_args: Vec<String>,
@@ -84,6 +92,8 @@ impl Default for RoundSpec {
             episodes: 100,
             alpha: 0.5,
             epochs: 4,
+            value_epochs: 2,
+            annotate_args: Vec::new(),
             rollout_args: Vec::new(),
             attribute_args: Vec::new(),
         }
@@ -253,6 +263,9 @@ impl WorkflowSpec {
             if !(1..=100_000).contains(&n) {
                 return bad(field, format!("{n} is not in 1..=100000"));
             }
+        }
+        if r.value_epochs > 10_000 {
+            return bad("round.value_epochs", format!("{} is not in 0..=10000", r.value_epochs));
         }
         if r.retain > r.rollouts {
             return bad("round.retain", format!("{} is more than round.rollouts ({})", r.retain, r.rollouts));
