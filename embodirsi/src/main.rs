@@ -60,6 +60,10 @@ pub enum Command {
     /// episodes are kept as a LeRobot dataset up to --retain, every rollout's record (its
     /// final failure attributed) goes to rollouts.jsonl.
     Rollouts(cli::round::RolloutsArgs),
+    /// Joins the shards of a sharded `rollouts` run into the folder the one-process run
+    /// writes: every record, and the first --retain successes of each subtask, frame for
+    /// frame.
+    MergeRollouts(cli::round::MergeRolloutsArgs),
     /// An RSI round's attribution: the grid of final failures over the reset ranges and
     /// the next collection distribution (for `collect --distribution`) from a `rollouts`
     /// folder.
@@ -93,7 +97,7 @@ pub enum Command {
         #[command(subcommand)]
         which: cli::scene::SceneCmd,
     },
-    /// A stage (`eval`, `collect`) as shards on a cluster, and their merge: writes a
+    /// A stage (`eval`, `collect`, `rollouts`) as shards on a cluster, and their merge: writes a
     /// Slurm job array or a Kubernetes Indexed Job, the merge job and a submit script.
     Cluster {
         #[command(subcommand)]
@@ -147,6 +151,7 @@ fn main() -> ExitCode {
         Command::Annotate(args) => cli::learn::annotate(args),
         Command::Eval(args) => cli::eval::eval(args),
         Command::Rollouts(args) => cli::round::rollouts(args),
+        Command::MergeRollouts(args) => cli::round::merge_rollouts(args),
         Command::Attribute(args) => cli::round::attribute(args),
         Command::Rsi(args) => cli::rsi::rsi(args),
         Command::Bench { which: Bench::Rsi(args) } => cli::rsi::bench_rsi(args),

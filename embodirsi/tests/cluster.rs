@@ -96,6 +96,36 @@ fn a_sharded_eval_on_slurm_and_by_the_k8s_commands_equals_one_process() {
     assert!(o.status.success(), "merge: {}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(read(&k8s_out.join("merged/report.json")), expected, "the k8s commands' report differs");
     assert!(read(&manifests.join("submit.sh")).contains("kubectl wait --for=condition=complete"));
+
+    // An RSI round's monitored rollouts the same way: the merge Job's folder is the
+    // one-process run's, record for record.
+    let stage: Vec<String> = ["rollouts", "--scene", "s3", "--task", "S3-2", "--per-task", "4", "--retain", "2"]
+        .into_iter()
+        .map(String::from)
+        .chain(["--max-seconds", "20", "--image-size", "32", "--policy"].map(String::from))
+        .chain([ckpt.display().to_string()])
+        .collect();
+    let whole = dir.path().join("rollouts-whole");
+    ok(&run(&[stage.clone(), vec!["--out".into(), whole.display().to_string()]].concat()));
+    let (manifests, k8s_out) = (dir.path().join("k8s-rollouts"), claim.join("rollouts"));
+    let m = manifests.display().to_string();
+    let args = ["--image", "embodirsi:test", "--claim", "work", "--mount", &c, "--manifests", &m, "--exe", EXE];
+    let mut a: Vec<String> = ["cluster", "k8s", "--shards", "3", "--cpus", "1", "--out"].map(String::from).to_vec();
+    a.push(k8s_out.display().to_string());
+    a.extend(args.iter().map(|s| s.to_string()));
+    a.push("--".into());
+    a.extend(stage);
+    ok(&run(&a));
+    let job: serde_json::Value = serde_json::from_str(&read(&manifests.join("shards.yaml"))).unwrap();
+    for i in 0..3 {
+        let o = Command::new("bash").args(&command(&job)[1..]).env("JOB_COMPLETION_INDEX", i.to_string()).output();
+        let o = o.unwrap();
+        assert!(o.status.success(), "rollouts index {i}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+    let merge: serde_json::Value = serde_json::from_str(&read(&manifests.join("merge.yaml"))).unwrap();
+    let o = Command::new("bash").args(&command(&merge)[1..]).output().unwrap();
+    assert!(o.status.success(), "merge-rollouts: {}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(read(&k8s_out.join("merged/rollouts.jsonl")), read(&whole.join("rollouts.jsonl")));
 }
 
 #[test]
@@ -113,7 +143,7 @@ fn a_stage_the_cluster_cannot_run_is_refused_before_anything_is_written() {
         assert!(!r.status.success() && e.contains(why), "{stage:?}: {e}");
         assert!(!out.join("submit.sh").exists());
     };
-    refuse(&["train", "--out", "x"], "2", "expected `eval ...` or `collect ...`");
+    refuse(&["train", "--out", "x"], "2", "expected `eval ...`, `collect ...` or `rollouts ...`");
     refuse(&["eval", "--scene", "s1", "--policy", "p", "--out", "y"], "2", "the cluster sets it");
     refuse(&["eval", "--scene", "s1", "--policy", "p", "--episodez", "3"], "2", "--episodez");
     // S1 has six subtasks: a collection shards by subtask.

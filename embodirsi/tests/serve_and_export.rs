@@ -153,3 +153,59 @@ fn a_sharded_eval_merges_into_the_one_process_report() {
         .unwrap();
     assert!(!short.status.success() && String::from_utf8_lossy(&short.stderr).contains("shard 2 of 3 is missing"));
 }
+
+/// `rollouts` in three shards (one taking its index from a Slurm array variable), joined
+/// by `merge-rollouts`, is the one-process run: the same records byte for byte and the
+/// same retained episodes frame for frame; a missing shard or one of another plan is
+/// refused.
+#[test]
+fn sharded_rollouts_merge_into_the_one_process_rollouts() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = tiny_checkpoint(dir.path());
+    let exe = env!("CARGO_BIN_EXE_embodirsi");
+    let rollouts = |out: &str, extra: &[&str], env: Option<(&str, &str)>| {
+        let mut c = std::process::Command::new(exe);
+        c.args(["rollouts", "--scene", "s3", "--task", "S3-2", "--per-task", "5", "--retain", "2"]);
+        c.args(["--image-size", "32", "--max-seconds", "20", "--seed", "4", "--threads", "2", "--policy"]);
+        c.arg(&ckpt).arg("--out").arg(dir.path().join(out)).args(extra);
+        if let Some((k, v)) = env {
+            c.env(k, v);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    rollouts("whole", &[], None);
+    rollouts("s0", &["--num-shards", "3", "--shard-index", "0"], None);
+    rollouts("s1", &["--num-shards", "3"], Some(("SLURM_ARRAY_TASK_ID", "1")));
+    rollouts("s2", &["--num-shards", "3", "--shard-index", "2"], None);
+    let merge = |out: &str, shards: &[&str]| {
+        std::process::Command::new(exe)
+            .args(["merge-rollouts", "--out"])
+            .arg(dir.path().join(out))
+            .args(shards.iter().map(|s| dir.path().join(s)))
+            .output()
+            .unwrap()
+    };
+    // Given in any order.
+    let o = merge("merged", &["s2", "s0", "s1"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let read = |p: &str| std::fs::read_to_string(dir.path().join(p)).unwrap();
+    assert_eq!(read("merged/rollouts.jsonl"), read("whole/rollouts.jsonl"));
+    let summary = |p: &str| serde_json::from_str::<serde_json::Value>(&read(p)).unwrap()["tasks"].clone();
+    assert_eq!(summary("merged/summary.json"), summary("whole/summary.json"));
+    let kept = summary("whole/summary.json")[0]["retained"].as_u64().unwrap();
+    assert!(kept > 0, "no rollout was kept, so the datasets compare nothing");
+    let open = |p: &str| record::lerobot::Dataset::open(&dir.path().join(p)).unwrap();
+    let (a, b) = (open("whole/data"), open("merged/data"));
+    assert_eq!(a.episodes.len() as u64, kept);
+    assert_eq!(a.episodes.len(), b.episodes.len());
+    for (x, y) in a.episodes.iter().zip(&b.episodes) {
+        assert_eq!((x.index, x.length, &x.meta), (y.index, y.length, &y.meta));
+        assert_eq!(a.read_episode(x.index).unwrap(), b.read_episode(y.index).unwrap(), "episode {}", x.index);
+    }
+    let o = merge("partial", &["s0", "s2"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("shard 1 of 3 is missing"));
+    rollouts("other", &["--num-shards", "3", "--shard-index", "1", "--round", "2"], None);
+    let o = merge("mixed", &["s0", "other", "s2"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("another plan"));
+}

@@ -1,4 +1,4 @@
-//! `embodirsi cluster slurm|k8s`: a stage (`eval ...` or `collect ...`) as N shards on a
+//! `embodirsi cluster slurm|k8s`: a stage (`eval ...`, `collect ...` or `rollouts ...`) as N shards on a
 //! cluster, and the merge that joins them once every shard succeeded. Writes the scripts
 //! (a Slurm job array and a dependent merge job; a Kubernetes Indexed Job and a merge
 //! Job) and a `submit.sh` that submits them in order; the stage's own flags are checked
@@ -41,7 +41,7 @@ pub struct ClusterArgs {
     /// image, `embodirsi` on its PATH).
     #[arg(long)]
     pub(crate) exe: Option<String>,
-    /// The stage, after `--`: `eval ...` or `collect ...` with its own flags, but not
+    /// The stage, after `--`: `eval ...`, `collect ...` or `rollouts ...` with its own flags, but not
     /// --out, --num-shards, --shard-index or --threads (the cluster sets them).
     #[arg(last = true, required = true, num_args = 1..)]
     pub(crate) stage: Vec<String>,
@@ -93,6 +93,7 @@ pub struct K8sArgs {
 enum Stage {
     Eval,
     Collect,
+    Rollouts,
 }
 
 impl Stage {
@@ -100,6 +101,7 @@ impl Stage {
         match self {
             Stage::Eval => "eval",
             Stage::Collect => "collect",
+            Stage::Rollouts => "rollouts",
         }
     }
 
@@ -109,6 +111,7 @@ impl Stage {
         let mut args: Vec<String> = match self {
             Stage::Eval => vec!["report".into(), "merge-shards".into()],
             Stage::Collect => vec!["dataset".into(), "merge".into()],
+            Stage::Rollouts => vec!["merge-rollouts".into()],
         };
         args.extend(["--out".into(), format!("{out}/merged")]);
         args.extend((0..shards).map(|i| format!("{out}/shard-{i}")));
@@ -121,7 +124,8 @@ fn check_stage(common: &ClusterArgs, out: &str) -> Result<Stage> {
     let stage = match common.stage.first().map(String::as_str) {
         Some("eval") => Stage::Eval,
         Some("collect") => Stage::Collect,
-        Some(other) => bail!("the stage {other:?}: expected `eval ...` or `collect ...` after --"),
+        Some("rollouts") => Stage::Rollouts,
+        Some(other) => bail!("the stage {other:?}: expected `eval ...`, `collect ...` or `rollouts ...` after --"),
         None => bail!("no stage after --"),
     };
     for flag in ["--out", "--num-shards", "--shard-index", "--threads"] {

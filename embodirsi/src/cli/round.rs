@@ -84,6 +84,50 @@ pub struct RolloutsArgs {
     /// rollout's record, its final failure attributed) and `summary.json`.
     #[arg(long)]
     pub(crate) out: PathBuf,
+    /// Run one shard: every --num-shards-th rollout of the task-major list, from this
+    /// index (each rollout keeps its number and reset seed; the shard keeps every
+    /// success). Default with --num-shards: SLURM_ARRAY_TASK_ID, or a Kubernetes Indexed
+    /// Job's JOB_COMPLETION_INDEX. `embodirsi merge-rollouts` joins the shards into the
+    /// one-process folder.
+    #[arg(long, requires = "num_shards")]
+    pub(crate) shard_index: Option<u32>,
+    /// Shards the rollouts are split into.
+    #[arg(long)]
+    pub(crate) num_shards: Option<u32>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct MergeRolloutsArgs {
+    /// New folder for the joined rollouts (`data/`, `rollouts.jsonl`, `summary.json`).
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// The shards' `rollouts --num-shards` folders, every one of them once.
+    #[arg(required = true)]
+    pub(crate) shards: Vec<PathBuf>,
+}
+
+pub fn merge_rollouts(args: &MergeRolloutsArgs) -> Result<bool> {
+    if args.out.join("data").exists() || args.out.join("rollouts.jsonl").exists() {
+        bail!("--out {}: holds rollouts already; name a new folder", args.out.display());
+    }
+    let summary = rollouts::merge_shards(&args.shards, &args.out)?;
+    let path = args.out.join(ROLLOUT_SUMMARY);
+    record::durable::write_atomic(&path, serde_json::to_string_pretty(&summary)?.as_bytes())
+        .with_context(|| format!("{}", path.display()))?;
+    emit(&summary_table(&summary, &args.out));
+    emit(&serde_json::to_string(&summary)?);
+    Ok(true)
+}
+
+fn summary_table(summary: &rollouts::RolloutSummary, out: &std::path::Path) -> String {
+    let mut table = format!("{:<8}{:>10}{:>11}{:>11}{:>10}\n", "task", "rollouts", "successes", "corrected", "kept");
+    for t in &summary.tasks {
+        table += &format!(
+            "{:<8}{:>10}{:>11}{:>11}{:>10}\n",
+            t.task, t.rollouts, t.successes, t.corrected_successes, t.retained
+        );
+    }
+    table + &format!("records: {}", out.join("rollouts.jsonl").display())
 }
 
 /// Most rollouts per subtask one command runs.
@@ -136,24 +180,18 @@ pub fn rollouts(args: &RolloutsArgs) -> Result<bool> {
         },
         judge: args.judge.clone(),
         task: args.task.clone(),
+        shard: super::shard(args.shard_index, args.num_shards)?,
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
-    let total = (if args.task.is_some() { 1 } else { generator.tasks().len() } * args.per_task) as u64;
+    let jobs = if args.task.is_some() { 1 } else { generator.tasks().len() } * args.per_task;
+    let total = (0..jobs).filter(|j| plan.shard.is_none_or(|s| s.owns(*j))).count() as u64;
     let bar = batch::progress::bar(total, "rolling out", "rollouts");
     let summary = rollouts::run(&generator, make.as_ref(), &args.out, &plan, threads, &|| bar.inc(1))?;
     bar.finish_and_clear();
     let path = args.out.join(ROLLOUT_SUMMARY);
     record::durable::write_atomic(&path, serde_json::to_string_pretty(&summary)?.as_bytes())
         .with_context(|| format!("{}", path.display()))?;
-    let mut table = format!("{:<8}{:>10}{:>11}{:>11}{:>10}\n", "task", "rollouts", "successes", "corrected", "kept");
-    for t in &summary.tasks {
-        table += &format!(
-            "{:<8}{:>10}{:>11}{:>11}{:>10}\n",
-            t.task, t.rollouts, t.successes, t.corrected_successes, t.retained
-        );
-    }
-    table += &format!("records: {}", args.out.join("rollouts.jsonl").display());
-    emit(&table);
+    emit(&summary_table(&summary, &args.out));
     emit(&serde_json::to_string(&summary)?);
     Ok(true)
 }

@@ -39,16 +39,12 @@ pub fn merge(inputs: &[PathBuf], out: &Path, filter: &MergeFilter) -> Result<Mer
     merge_with(inputs, out, filter, &mut |_, _| {})
 }
 
-/// [`merge`], telling `progress(read, total)` after each input episode.
-pub fn merge_with(
-    inputs: &[PathBuf],
-    out: &Path,
-    filter: &MergeFilter,
-    progress: &mut dyn FnMut(usize, usize),
-) -> Result<MergeReport> {
-    let datasets: Vec<Dataset> = inputs.iter().map(|p| Dataset::open(p)).collect::<Result<_>>()?;
+/// The spec of a dataset that holds episodes of every one of `datasets`: the first's fps,
+/// cameras and storage; the advantage, camera-timing and privileged columns where every
+/// one has them. Datasets of other fps or cameras are an error naming the file.
+pub fn joint_spec(datasets: &[Dataset]) -> Result<DatasetSpec> {
     let Some(first) = datasets.first() else {
-        return Err(RecordError::invalid(out, "no input datasets"));
+        return Err(RecordError::invalid("(none)", "no input datasets"));
     };
     let spec = DatasetSpec {
         fps: first.info.fps,
@@ -80,6 +76,21 @@ pub fn merge_with(
             ));
         }
     }
+    Ok(spec)
+}
+
+/// [`merge`], telling `progress(read, total)` after each input episode.
+pub fn merge_with(
+    inputs: &[PathBuf],
+    out: &Path,
+    filter: &MergeFilter,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<MergeReport> {
+    let datasets: Vec<Dataset> = inputs.iter().map(|p| Dataset::open(p)).collect::<Result<_>>()?;
+    if datasets.is_empty() {
+        return Err(RecordError::invalid(out, "no input datasets"));
+    }
+    let spec = joint_spec(&datasets)?;
     let mut writer = DatasetWriter::create(out, spec)?;
     let mut seen = HashSet::new();
     let mut report =

@@ -17,7 +17,7 @@ pub mod writer;
 
 pub use episode_writer::EpisodeWriter;
 pub use info::{Feature, Info};
-pub use merge::{MergeFilter, MergeReport, merge, merge_with};
+pub use merge::{MergeFilter, MergeReport, joint_spec, merge, merge_with};
 pub use reader::{Dataset, EpisodeRow};
 pub use writer::{ADVANTAGE, DatasetSpec, DatasetWriter, PRIVILEGED_OBJECT_POSES};
 

@@ -225,6 +225,7 @@ impl Round<'_> {
             },
             judge: options.judge.clone(),
             task: None,
+            shard: None,
         };
         let key = RolloutsKey {
             stage: "rollouts",

@@ -41,7 +41,36 @@ pub struct RolloutPlan {
     pub judge: Option<String>,
     /// Only this subtask (by id); every one of the generator's otherwise.
     pub task: Option<String>,
+    /// Run one shard: every `count`-th rollout of the task-major list (task after task,
+    /// rollout after rollout), each with its own number and seed. A shard keeps every
+    /// success in its dataset; [`merge_shards`] picks the retained ones.
+    pub shard: Option<crate::shard::Shard>,
 }
+
+/// What a shard's folder says of the plan it ran (`shard.json`), so that a merge joins
+/// only shards of one plan, each once.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShardPlan {
+    /// This shard.
+    pub index: u32,
+    /// Shards in all.
+    pub count: u32,
+    /// The scene.
+    pub scene: String,
+    /// The subtasks, in the plan's order.
+    pub tasks: Vec<String>,
+    /// Rollouts per subtask.
+    pub per_task: usize,
+    /// Successes kept per subtask once merged.
+    pub retain: usize,
+    /// Seed of the resets.
+    pub seed: u64,
+    /// Round number.
+    pub round: u32,
+}
+
+/// The file a shard's plan is in.
+pub const SHARD_FILE: &str = "shard.json";
 
 /// Per subtask.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -96,9 +125,29 @@ pub fn run(
     let mut log = std::io::BufWriter::new(std::fs::File::create(&path).with_context(|| format!("{}", path.display()))?);
     let mut tasks = Vec::new();
     let only = plan.task.as_deref().map(|id| generator.task_index(id)).transpose()?;
-    for (index, task) in generator.tasks().iter().enumerate().filter(|(i, _)| only.is_none_or(|o| o == *i)) {
+    let indices: Vec<usize> = (0..generator.tasks().len()).filter(|i| only.is_none_or(|o| o == *i)).collect();
+    if let Some(shard) = plan.shard {
+        let record = ShardPlan {
+            index: shard.index(),
+            count: shard.count(),
+            scene: scene.spec.name.clone(),
+            tasks: indices.iter().map(|&i| generator.tasks()[i].id.clone()).collect(),
+            per_task: plan.per_task,
+            retain: plan.retain,
+            seed: plan.seed,
+            round: plan.round,
+        };
+        record::durable::write_atomic(&dir.join(SHARD_FILE), serde_json::to_string_pretty(&record)?.as_bytes())?;
+    }
+    // A shard keeps every success: which ones the round retains depends on the others'.
+    let keep = if plan.shard.is_some() { usize::MAX } else { plan.retain };
+    for (position, &index) in indices.iter().enumerate() {
+        let task = &generator.tasks()[index];
         let seed_of = |j: u64| motion::demo::attempt_seed(plan.seed ^ ROLLOUT_SALT, &task.id, j);
-        let episodes = batch::pool::map_in_order(plan.per_task, threads, "rollout", make, |policy, j| {
+        let mine: Vec<usize> =
+            (0..plan.per_task).filter(|j| plan.shard.is_none_or(|s| s.owns(position * plan.per_task + j))).collect();
+        let episodes = batch::pool::map_in_order(mine.len(), threads, "rollout", make, |policy, k| {
+            let j = mine[k];
             let mut ep =
                 run_monitored(generator, index, seed_of(j as u64), j as u64, policy.as_mut(), &monitored, None)?;
             if !ep.record.success {
@@ -115,7 +164,7 @@ pub fn run(
                 t.successes += 1;
                 t.corrected_successes += usize::from(ep.record.corrections_executed > 0);
             }
-            if let Some(replay) = ep.replay.take().filter(|_| t.retained < plan.retain) {
+            if let Some(replay) = ep.replay.take().filter(|_| t.retained < keep) {
                 let mut twin = generator.twin(ep.record.seed, &Default::default())?;
                 let mut episode = writer.begin_episode(&task.instruction)?;
                 let mut frame = |twin: &sim_twin::Twin, r: &control::TickRecord| -> Result<()> {
@@ -162,6 +211,85 @@ pub fn run(
         }
         tasks.push(t);
     }
+    writer.flush()?;
+    Ok(RolloutSummary { dataset: data, tasks })
+}
+
+/// Joins the folders of a sharded `rollouts` run into `out` as the one-process run would
+/// have written it: every record in task and rollout order, and in `out/data` the first
+/// `retain` successes of each subtask in that order, frame for frame the shards' (each
+/// episode is the same replay wherever it ran). Refuses shards of other plans, a missing
+/// or doubled shard, and a shard cut short.
+pub fn merge_shards(shards: &[PathBuf], out: &Path) -> Result<RolloutSummary> {
+    let mut plans = Vec::new();
+    for s in shards {
+        let path = s.join(SHARD_FILE);
+        let text =
+            std::fs::read_to_string(&path).with_context(|| format!("{}: not a rollouts shard", path.display()))?;
+        plans.push(serde_json::from_str::<ShardPlan>(&text).with_context(|| format!("{}", path.display()))?);
+    }
+    let Some(first) = plans.first().cloned() else { anyhow::bail!("no shards to merge") };
+    for (p, s) in plans.iter().zip(shards) {
+        if (ShardPlan { index: first.index, ..p.clone() }) != first {
+            anyhow::bail!("{}: a shard of another plan than {}'s", s.display(), shards[0].display());
+        }
+    }
+    let mut indices: Vec<u32> = plans.iter().map(|p| p.index).collect();
+    indices.sort_unstable();
+    if let Some(missing) = (0..first.count).find(|i| indices.binary_search(i).is_err()) {
+        anyhow::bail!("shard {missing} of {} is missing", first.count);
+    }
+    if indices.len() != first.count as usize {
+        anyhow::bail!("a shard is given twice ({} folders for {} shards)", indices.len(), first.count);
+    }
+    let mut records: Vec<(usize, RolloutRecord)> = Vec::new();
+    for (i, s) in shards.iter().enumerate() {
+        records.extend(self::records(s)?.into_iter().map(|r| (i, r)));
+    }
+    let position = |task: &str| first.tasks.iter().position(|t| t == task);
+    records.sort_by_key(|(_, r)| (position(&r.task), r.number));
+    for task in &first.tasks {
+        let numbers: Vec<u64> = records.iter().filter(|(_, r)| &r.task == task).map(|(_, r)| r.number).collect();
+        if numbers != (0..first.per_task as u64).collect::<Vec<_>>() {
+            anyhow::bail!(
+                "{task}: the shards hold rollouts {numbers:?}, not 0..{} (a shard cut short?)",
+                first.per_task
+            );
+        }
+    }
+    let datasets: Vec<record::lerobot::Dataset> =
+        shards.iter().map(|s| record::lerobot::Dataset::open(&s.join("data"))).collect::<Result<_, _>>()?;
+    std::fs::create_dir_all(out).with_context(|| format!("{}", out.display()))?;
+    let data = out.join("data");
+    let mut writer = DatasetWriter::create(&data, record::lerobot::joint_spec(&datasets)?)?;
+    let path = out.join("rollouts.jsonl");
+    let mut log = std::io::BufWriter::new(std::fs::File::create(&path).with_context(|| format!("{}", path.display()))?);
+    let mut tasks: Vec<RolloutTask> = first
+        .tasks
+        .iter()
+        .map(|t| RolloutTask { task: t.clone(), rollouts: 0, successes: 0, corrected_successes: 0, retained: 0 })
+        .collect();
+    for (shard, mut r) in records {
+        let t = &mut tasks[position(&r.task).unwrap_or_default()];
+        t.rollouts += 1;
+        let in_shard = r.episode_index.take();
+        if r.success {
+            t.successes += 1;
+            t.corrected_successes += usize::from(r.corrections_executed > 0);
+        }
+        if let Some(e) = in_shard.filter(|_| r.success && t.retained < first.retain) {
+            let d = &datasets[shard];
+            let episode =
+                d.episodes.iter().find(|x| x.index == e).with_context(|| {
+                    format!("{}: no episode {e} for {} rollout {}", d.root.display(), r.task, r.number)
+                })?;
+            r.episode_index = Some(writer.write_episode(&episode.meta, &d.read_episode(e)?)?);
+            t.retained += 1;
+        }
+        serde_json::to_writer(&mut log, &r)?;
+        log.write_all(b"\n")?;
+    }
+    log.flush()?;
     writer.flush()?;
     Ok(RolloutSummary { dataset: data, tasks })
 }
