@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::skill::PROGRAM;
+use crate::skill::{JOB_DIR, PROGRAM};
 
 /// The skill's stdout and stderr.
 pub const LOG: &str = "log";
@@ -114,14 +114,17 @@ pub fn last_heartbeat(dir: &Path) -> Option<f64> {
 
 /// Starts job folder `dir`'s wrapper around `argv` (and `server`, a policy server it
 /// starts first) in a session of its own, so that the supervisor's end is not the job's.
-/// [`PROGRAM`] in either argv becomes `program`.
+/// [`PROGRAM`] in either argv becomes `program`, and [`JOB_DIR`] in any argument `dir`.
 pub fn spawn(program: &Path, dir: &Path, argv: &[String], server: Option<&[String]>) -> Result<Child> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let log_path = dir.join(LOG);
     let log =
         std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(|e| Error::io(&log_path, e))?;
     let err = log.try_clone().map_err(|e| Error::io(&log_path, e))?;
-    let fill = |a: &String| if a == PROGRAM { program.display().to_string() } else { a.clone() };
+    let fill = |a: &String| match a == PROGRAM {
+        true => program.display().to_string(),
+        false => a.replace(JOB_DIR, &dir.display().to_string()),
+    };
     let mut cmd = Command::new(program);
     cmd.args(["workflow", "job-exec", "--job-dir"]).arg(dir);
     if let Some(server) = server {

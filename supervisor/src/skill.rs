@@ -184,6 +184,8 @@ pub enum Backend {
     External,
     /// A policy server the job starts, then evaluates through, then stops.
     PolicyServer,
+    /// The skill's command as shards on a Ray cluster, merged into its output.
+    Ray,
 }
 
 /// A skill as the workflow runs it: its record and its job's command.
@@ -206,6 +208,9 @@ pub struct Skill {
 
 /// Placeholder for this program's path in a skill's argv.
 pub const PROGRAM: &str = "{embodirsi}";
+/// Placeholder for the job's own folder in a skill's argv (the shards of a sharded job
+/// live there, so that a redone skill never reuses another job's).
+pub const JOB_DIR: &str = "{job_dir}";
 
 /// The demonstrations `motion` of round `round` writes.
 pub fn dataset_dir(run: &Path, round: u32) -> PathBuf {
@@ -457,7 +462,44 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
         }
         skills.extend([c.train(k, spec.round.epochs), c.eval(k)]);
     }
+    if let Some(cluster) = &spec.cluster {
+        for s in skills.iter_mut().filter(|s| cluster.skills.iter().any(|k| k == s.id.kind.name())) {
+            sharded(s, cluster)?;
+        }
+    }
     Ok(skills)
+}
+
+/// Makes `skill`'s job the Ray driver around its command: the shards in the job's folder,
+/// merged into the command's `--out`, each shard with `cluster.cpus` threads.
+fn sharded(skill: &mut Skill, cluster: &crate::spec::ClusterSpec) -> Result<()> {
+    let mut stage: Vec<String> = Vec::new();
+    let mut out = None;
+    let mut args = skill.argv.iter().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--out" => out = args.next().cloned(),
+            // The driver gives each shard its own.
+            "--threads" => {
+                args.next();
+            }
+            _ => stage.push(a.clone()),
+        }
+    }
+    let out = out.ok_or_else(|| Error::InvalidSpec {
+        field: "cluster.skills".into(),
+        reason: format!("{}'s command names no --out to merge into", skill.id),
+    })?;
+    let mut argv = argv![cluster.python, "-m", "embodirsi.ray", "--out", format!("{JOB_DIR}/shards"), "--merged", out];
+    argv.extend(argv!["--shards", cluster.shards, "--cpus", cluster.cpus, "--exe", PROGRAM]);
+    if let Some(address) = &cluster.address {
+        argv.extend(argv!["--address", address]);
+    }
+    argv.push("--".into());
+    argv.extend(stage);
+    skill.argv = argv;
+    skill.backend = Backend::Ray;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -536,5 +578,46 @@ mod tests {
         for bad in ["r0/train", "r/train", "rx/eval", "r1/grasp", "r1/"] {
             assert!(SkillId::parse(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_cluster_makes_the_sharded_skills_ray_drivers_around_their_commands() {
+        let mut spec = WorkflowSpec::new("s3");
+        spec.rounds = 1;
+        spec.threads = Some(2);
+        spec.cluster = Some(crate::spec::ClusterSpec {
+            backend: "ray".into(),
+            shards: 3,
+            cpus: 2,
+            address: Some("auto".into()),
+            python: "python3".into(),
+            skills: vec!["rollouts".into(), "eval".into()],
+        });
+        let skills = workflow(&spec, Path::new("/run")).unwrap();
+        let named = |n: &str| skills.iter().find(|s| s.id.name() == n).unwrap();
+        let eval = named("r1/eval");
+        assert_eq!(eval.backend, Backend::Ray);
+        let split = eval.argv.iter().position(|a| a == "--").unwrap();
+        let driver = &eval.argv[..split];
+        assert_eq!(driver[..5], ["python3", "-m", "embodirsi.ray", "--out", "{job_dir}/shards"].map(String::from));
+        assert!(driver.windows(2).any(|w| w == ["--merged", "/run/r1/eval"]), "{driver:?}");
+        assert!(driver.windows(2).any(|w| w == ["--exe", PROGRAM]), "{driver:?}");
+        // The stage is the command without the flags the driver sets.
+        let stage = &eval.argv[split + 1..];
+        assert_eq!(stage[0], "eval");
+        assert!(!stage.iter().any(|a| a == "--out" || a == "--threads"), "{stage:?}");
+        assert_eq!(named("r1/rollouts").backend, Backend::Ray);
+        assert_eq!(named("r1/motion").backend, Backend::Builtin);
+        assert_eq!(named("r1/train").backend, Backend::Builtin);
+        // A collection shards by subtask; a policy server stays on this machine.
+        let mut one_task = spec.clone();
+        one_task.task = Some("S3-2".into());
+        one_task.cluster.as_mut().unwrap().skills.push("motion".into());
+        assert!(matches!(one_task.check(), Err(Error::InvalidSpec { field, .. }) if field == "cluster.shards"));
+        let mut served = spec.clone();
+        served.eval.policy_server = Some(vec!["serve".into(), "{port}".into()]);
+        assert!(matches!(served.check(), Err(Error::InvalidSpec { field, .. }) if field == "cluster.skills"));
+        spec.cluster.as_mut().unwrap().skills = vec!["train".into()];
+        assert!(matches!(spec.check(), Err(Error::InvalidSpec { field, .. }) if field == "cluster.skills"));
     }
 }

@@ -45,7 +45,53 @@ pub struct WorkflowSpec {
     /// The budgets of every round after R0.
     #[serde(default)]
     pub round: RoundSpec,
+    /// Shards of the collection, rollout and evaluation skills on a cluster; on this
+    /// machine, in one process each, when absent.
+    #[serde(default)]
+    pub cluster: Option<ClusterSpec>,
 }
+
+/// A cluster backend for the skills that shard (`motion`, `rollouts`, `eval`): each such
+/// job runs the Ray driver (`python -m embodirsi.ray`), which runs the skill's command as
+/// `shards` Ray tasks, retries a shard whose worker died, and merges them into the
+/// skill's output, the one-process artifact.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ClusterSpec {
+    /// `ray` (the only backend the supervisor drives; `embodirsi cluster slurm|k8s`
+    /// writes a stage's job scripts for the others).
+    pub backend: String,
+    /// Shards of each skill (a collection shards by subtask: at most one per subtask).
+    pub shards: u32,
+    /// CPUs of each shard (its `--threads`).
+    #[serde(default = "one_cpu")]
+    pub cpus: u32,
+    /// The Ray cluster's address (`auto`: the one running here); a local Ray instance
+    /// for the job when absent.
+    #[serde(default)]
+    pub address: Option<String>,
+    /// The Python interpreter that has the `embodirsi` package with its `ray` extra.
+    #[serde(default = "python3")]
+    pub python: String,
+    /// The kinds of skill that shard: any of `motion`, `rollouts`, `eval` (default: all).
+    #[serde(default = "sharded_kinds")]
+    pub skills: Vec<String>,
+}
+
+fn one_cpu() -> u32 {
+    1
+}
+
+fn python3() -> String {
+    "python3".into()
+}
+
+fn sharded_kinds() -> Vec<String> {
+    ["motion", "rollouts", "eval"].map(String::from).to_vec()
+}
+
+/// The kinds of skill a cluster can shard.
+pub const SHARDED_KINDS: [&str; 3] = ["motion", "rollouts", "eval"];
 
 /// Settings of the rounds after R0 (the same for each).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -209,6 +255,7 @@ impl WorkflowSpec {
             train: TrainSpec::default(),
             eval: EvalSpec::default(),
             round: RoundSpec::default(),
+            cluster: None,
         }
     }
 
@@ -276,6 +323,9 @@ impl WorkflowSpec {
         if !(r.max_seconds > 0.0 && r.max_seconds <= 600.0) {
             return bad("round.max_seconds", format!("{} s is not in (0, 600]", r.max_seconds));
         }
+        if let Some(c) = &self.cluster {
+            self.check_cluster(c)?;
+        }
         if self.threads == Some(0) {
             return bad("threads", "0 threads".into());
         }
@@ -295,6 +345,40 @@ impl WorkflowSpec {
             && !server.iter().any(|a| a.contains("{port}"))
         {
             return bad("eval.policy_server", "names no {port} to serve on".into());
+        }
+        Ok(())
+    }
+
+    fn check_cluster(&self, c: &ClusterSpec) -> Result<()> {
+        let bad = |field: &str, reason: String| Err(Error::InvalidSpec { field: field.into(), reason });
+        if c.backend != "ray" {
+            return bad("cluster.backend", format!("{:?} is not a backend the supervisor drives (ray)", c.backend));
+        }
+        if !(1..=10_000).contains(&c.shards) {
+            return bad("cluster.shards", format!("{} is not in 1..=10000", c.shards));
+        }
+        if !(1..=1024).contains(&c.cpus) {
+            return bad("cluster.cpus", format!("{} is not in 1..=1024", c.cpus));
+        }
+        if c.python.is_empty() {
+            return bad("cluster.python", "an empty interpreter".into());
+        }
+        if let Some(k) = c.skills.iter().find(|k| !SHARDED_KINDS.contains(&k.as_str())) {
+            return bad("cluster.skills", format!("{k:?} does not shard; the kinds that do are {SHARDED_KINDS:?}"));
+        }
+        let tasks = self.tasks()?.len();
+        if c.skills.iter().any(|k| k == "motion") && c.shards as usize > tasks {
+            return bad(
+                "cluster.shards",
+                format!("{} shards of `motion`, which shards by subtask: the workflow has {tasks}", c.shards),
+            );
+        }
+        if self.eval.policy_server.is_some() && c.skills.iter().any(|k| k == "rollouts" || k == "eval") {
+            return bad(
+                "cluster.skills",
+                "eval.policy_server serves on this machine only; shard `rollouts` and `eval` with the built-in checkpoint"
+                    .into(),
+            );
         }
         Ok(())
     }

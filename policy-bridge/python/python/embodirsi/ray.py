@@ -21,7 +21,7 @@ then renames the folder to ``OUT/shard-I`` when the command exits 0. So:
   (``OUT/logs/shard-I.log``) named: that is a bad input, not a lost node.
 
 The merge (``report merge-shards`` for ``eval``, ``dataset merge`` in shard order for
-``collect``) runs on the driver into ``OUT/merged``. Shards and seeds are the command
+``collect``, ``merge-rollouts`` for an RSI round's ``rollouts``) runs on the driver into ``OUT/merged``. Shards and seeds are the command
 line's (``--num-shards``), so the result equals the one-process run, whatever ran where.
 Every node needs the ``embodirsi`` binary (``exe``) and the shared ``out`` folder.
 """
@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 #: The stages that shard, and the command that joins their shards.
-MERGE = {"eval": ["report", "merge-shards"], "collect": ["dataset", "merge"]}
+MERGE = {"eval": ["report", "merge-shards"], "collect": ["dataset", "merge"], "rollouts": ["merge-rollouts"]}
 #: Flags the driver sets for each shard; a stage must leave them out.
 RESERVED = ("--out", "--num-shards", "--shard-index", "--threads")
 
@@ -56,10 +56,10 @@ def _die_with_parent() -> None:
 
 
 def check_stage(stage: Sequence[str]) -> str:
-    """The stage's name, or ValueError: ``eval`` or ``collect``, without the flags the
-    driver sets."""
+    """The stage's name, or ValueError: ``eval``, ``collect`` or ``rollouts``, without
+    the flags the driver sets."""
     if not stage or stage[0] not in MERGE:
-        raise ValueError(f"the stage {list(stage[:1])}: expected `eval ...` or `collect ...`")
+        raise ValueError(f"the stage {list(stage[:1])}: expected `eval ...`, `collect ...` or `rollouts ...`")
     for a in stage:
         for flag in RESERVED:
             if a == flag or a.startswith(flag + "="):
@@ -106,11 +106,16 @@ def run_shard(exe: str, stage: Sequence[str], shards: int, index: int, cpus: int
     return {"index": index, "skipped": False, "seconds": time.monotonic() - started}
 
 
-def merge(exe: str, stage_name: str, out: str, shards: int) -> dict:
-    """Joins the shards (in shard order) into ``out/merged``."""
+def merge(exe: str, stage_name: str, out: str, shards: int, merged: Optional[str] = None) -> dict:
+    """Joins the shards (in shard order) into ``merged`` (default ``out/merged``)."""
     root = Path(out)
-    merged = root / "merged"
-    shutil.rmtree(merged, ignore_errors=True)
+    if merged is None:
+        # The driver's own folder: a rerun merges again.
+        merged = root / "merged"
+        shutil.rmtree(merged, ignore_errors=True)
+    elif Path(merged).exists() and any(Path(merged).iterdir()):
+        raise ValueError(f"--merged {merged}: holds files already; name a new folder")
+    merged = Path(merged)
     started = time.monotonic()
     inputs = [str(root / f"shard-{i}") for i in range(shards)]
     r = subprocess.run([exe, *MERGE[stage_name], "--out", str(merged), *inputs], capture_output=True, text=True)
@@ -127,6 +132,7 @@ def run_stage(
     exe: Optional[str] = None,
     max_retries: int = 3,
     address: Optional[str] = None,
+    merged: Optional[str] = None,
 ) -> dict:
     """Runs ``stage`` as ``shards`` Ray tasks and merges them (see the module docs).
     Connects to ``address`` (``auto``: a running cluster) unless Ray is initialised;
@@ -146,7 +152,7 @@ def run_stage(
     task = ray.remote(num_cpus=cpus_per_shard, max_retries=max_retries, retry_exceptions=False)(run_shard)
     started = time.monotonic()
     results = ray.get([task.remote(exe, list(stage), shards, i, cpus_per_shard, out) for i in range(shards)])
-    m = merge(exe, name, out, shards)
+    m = merge(exe, name, out, shards, merged)
     return {
         "merged": m["merged"],
         "shards": results,
@@ -169,9 +175,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--address", default=None, help="a Ray cluster's address (auto: the running one)")
     p.add_argument("--exe", default=None, help="the embodirsi binary on every node")
     p.add_argument("--max-retries", type=int, default=3, help="retries of a shard whose worker died")
+    p.add_argument("--merged", default=None, help="where the merge writes (default: OUT/merged)")
     a = p.parse_args(argv[:split])
     try:
-        r = run_stage(argv[split + 1 :], a.out, a.shards, a.cpus, a.exe, a.max_retries, a.address)
+        r = run_stage(argv[split + 1 :], a.out, a.shards, a.cpus, a.exe, a.max_retries, a.address, a.merged)
     except (ValueError, FileNotFoundError, ShardFailed) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
