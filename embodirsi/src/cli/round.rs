@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use rsi::attribution::distribution::CollectionDistribution;
-use rsi::attribution::grid::{GridSettings, SubjectGrid, grids};
+use rsi::attribution::grid::{GridSettings, SubjectGrid, full_ranges, grids};
 use rsi::eval::rollout::RolloutOptions;
 use rsi::monitored::MonitoredOptions;
 use rsi::rounds::rollouts::{self, RolloutPlan};
@@ -111,11 +111,16 @@ pub fn merge_rollouts(args: &MergeRolloutsArgs) -> Result<bool> {
         bail!("--out {}: holds rollouts already; name a new folder", args.out.display());
     }
     let summary = rollouts::merge_shards(&args.shards, &args.out)?;
-    let path = args.out.join(ROLLOUT_SUMMARY);
-    record::durable::write_atomic(&path, serde_json::to_string_pretty(&summary)?.as_bytes())
+    write_summary(&summary, &args.out)
+}
+
+/// Writes `summary.json` into `out` and prints the table and the JSON line.
+fn write_summary(summary: &rollouts::RolloutSummary, out: &std::path::Path) -> Result<bool> {
+    let path = out.join(ROLLOUT_SUMMARY);
+    record::durable::write_atomic(&path, serde_json::to_string_pretty(summary)?.as_bytes())
         .with_context(|| format!("{}", path.display()))?;
-    emit(&summary_table(&summary, &args.out));
-    emit(&serde_json::to_string(&summary)?);
+    emit(&summary_table(summary, out));
+    emit(&serde_json::to_string(summary)?);
     Ok(true)
 }
 
@@ -188,22 +193,13 @@ pub fn rollouts(args: &RolloutsArgs) -> Result<bool> {
     let bar = batch::progress::bar(total, "rolling out", "rollouts");
     let summary = rollouts::run(&generator, make.as_ref(), &args.out, &plan, threads, &|| bar.inc(1))?;
     bar.finish_and_clear();
-    let path = args.out.join(ROLLOUT_SUMMARY);
-    record::durable::write_atomic(&path, serde_json::to_string_pretty(&summary)?.as_bytes())
-        .with_context(|| format!("{}", path.display()))?;
-    emit(&summary_table(&summary, &args.out));
-    emit(&serde_json::to_string(&summary)?);
-    Ok(true)
+    write_summary(&summary, &args.out)
 }
 
-#[derive(clap::Args, Debug)]
-pub struct AttributeArgs {
-    /// Scene id (s1, s2, s3) or a scene TOML file (its reset groups span the grids).
-    #[arg(long)]
-    pub(crate) scene: String,
-    /// A `rollouts` folder (its `rollouts.jsonl`).
-    #[arg(long)]
-    pub(crate) rollouts: PathBuf,
+/// The grid's thresholds and the mixture weight (eq. grid_attribution and
+/// collection_distribution), for `attribute` and the RSI loop.
+#[derive(clap::Args, Debug, Clone)]
+pub struct GridFlags {
     /// Mixture weight alpha of the collection distribution (eq. collection_distribution).
     #[arg(long, default_value_t = 0.5)]
     pub(crate) alpha: f64,
@@ -219,6 +215,40 @@ pub struct AttributeArgs {
     /// Least attribution confidence that counts as a failure of a subject.
     #[arg(long, default_value_t = 0.6)]
     pub(crate) grid_min_confidence: f32,
+}
+
+impl GridFlags {
+    /// The grid's settings, each flag checked.
+    pub(crate) fn settings(&self) -> Result<GridSettings> {
+        if !(0.0..=1.0).contains(&self.alpha) {
+            bail!("--alpha: {} is invalid, expected a weight in [0, 1]", self.alpha);
+        }
+        if !(1..=64).contains(&self.grid_cells) {
+            bail!("--grid-cells: {} is invalid, expected 1..=64", self.grid_cells);
+        }
+        if !(0.0..=1.0).contains(&self.grid_min_confidence) {
+            bail!("--grid-min-confidence: {} is invalid, expected [0, 1]", self.grid_min_confidence);
+        }
+        Ok(GridSettings {
+            cells: self.grid_cells,
+            min_observations: self.grid_min_observations,
+            min_failures: self.grid_min_failures,
+            min_confidence: self.grid_min_confidence,
+            ..GridSettings::default()
+        })
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct AttributeArgs {
+    /// Scene id (s1, s2, s3) or a scene TOML file (its reset groups span the grids).
+    #[arg(long)]
+    pub(crate) scene: String,
+    /// A `rollouts` folder (its `rollouts.jsonl`).
+    #[arg(long)]
+    pub(crate) rollouts: PathBuf,
+    #[command(flatten)]
+    pub(crate) grid: GridFlags,
     /// Folder for `grid.json` (every subject's grid) and `distribution.json` (the next
     /// collection distribution, for `collect --distribution`).
     #[arg(long)]
@@ -227,12 +257,7 @@ pub struct AttributeArgs {
 
 pub fn attribute(args: &AttributeArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
-    if !(0.0..=1.0).contains(&args.alpha) {
-        bail!("--alpha: {} is invalid, expected a weight in [0, 1]", args.alpha);
-    }
-    if !(1..=64).contains(&args.grid_cells) {
-        bail!("--grid-cells: {} is invalid, expected 1..=64", args.grid_cells);
-    }
+    let settings = args.grid.settings()?;
     let records = rollouts::records(&args.rollouts).context("--rollouts")?;
     if records.is_empty() {
         bail!("--rollouts {}: holds no rollout record (did its `rollouts` finish?)", args.rollouts.display());
@@ -241,21 +266,8 @@ pub fn attribute(args: &AttributeArgs) -> Result<bool> {
     if let Some(r) = records.iter().find(|r| !known.contains(&r.task.as_str())) {
         bail!("--rollouts: a record of task {} is not of scene {} ({})", r.task, scene.spec.name, known.join(", "));
     }
-    let full = scene
-        .spec
-        .reset_groups
-        .iter()
-        .map(|g| (g.name.clone(), sim_twin::reset_sampler::ResetRange { x: g.x, y: g.y, yaw: g.yaw }))
-        .collect();
-    let settings = GridSettings {
-        cells: args.grid_cells,
-        min_observations: args.grid_min_observations,
-        min_failures: args.grid_min_failures,
-        min_confidence: args.grid_min_confidence,
-        ..GridSettings::default()
-    };
-    let g: Vec<SubjectGrid> = grids(&records, &full, &settings);
-    let distribution = CollectionDistribution::from_grids(&g, args.alpha);
+    let g: Vec<SubjectGrid> = grids(&records, &full_ranges(&scene), &settings);
+    let distribution = CollectionDistribution::from_grids(&g, args.grid.alpha);
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     record::durable::write_atomic(&args.out.join("grid.json"), serde_json::to_string_pretty(&g)?.as_bytes())?;
     let path = args.out.join(DISTRIBUTION);
@@ -267,7 +279,7 @@ pub fn attribute(args: &AttributeArgs) -> Result<bool> {
          the next demonstrations draw from them with probability {}: {}",
         records.len(),
         g.len(),
-        args.alpha,
+        args.grid.alpha,
         path.display()
     ));
     emit(&serde_json::to_string(&serde_json::json!({

@@ -5,7 +5,6 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use learner::advantage::Threshold;
 use learner::train::TrainOptions;
-use rsi::attribution::grid::GridSettings;
 use rsi::eval::rollout::RolloutOptions;
 use rsi::monitored::MonitoredOptions;
 use rsi::rounds::stage::{OtherBuilds, Outcome};
@@ -28,21 +27,8 @@ pub struct RsiFlags {
     /// Monitored rollouts per subtask and round, as a multiple of the retained quota.
     #[arg(long, default_value_t = 2)]
     pub(crate) rollout_factor: usize,
-    /// Mixture weight alpha of the collection distribution (eq. collection_distribution).
-    #[arg(long, default_value_t = 0.5)]
-    pub(crate) alpha: f64,
-    /// Grid cells per axis (eq. grid_attribution).
-    #[arg(long, default_value_t = 3)]
-    pub(crate) grid_cells: usize,
-    /// Least completed episodes in a cell for it to be selected.
-    #[arg(long, default_value_t = 3)]
-    pub(crate) grid_min_observations: u32,
-    /// Least attributed failures in a cell for it to be selected.
-    #[arg(long, default_value_t = 2)]
-    pub(crate) grid_min_failures: u32,
-    /// Least attribution confidence that counts as a failure of a subject.
-    #[arg(long, default_value_t = 0.6)]
-    pub(crate) grid_min_confidence: f32,
+    #[command(flatten)]
+    pub(crate) grid: super::round::GridFlags,
     /// What a correction provides: continue (the remaining program) or entry-to-grasp.
     #[arg(long, value_enum, default_value_t = rsi::recovery::CorrectionMode::Continue)]
     pub(crate) correction: rsi::recovery::CorrectionMode,
@@ -164,9 +150,10 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
             "--budget-divisor, --eval-episodes, --rollout-factor, --finetune-epochs and --value-finetune-epochs must be at least 1"
         );
     }
-    if !(0.0..=1.0).contains(&flags.alpha) || !(0.0..1.0).contains(&flags.advantage_quantile) {
-        bail!("--alpha must lie in [0, 1] and --advantage-quantile in [0, 1)");
+    if !(0.0..1.0).contains(&flags.advantage_quantile) {
+        bail!("--advantage-quantile must lie in [0, 1)");
     }
+    let grid = flags.grid.settings()?;
     let rounds_in_schedule = flags.schedule.as_deref().map_or(Ok(3), |s| parse_schedule(s).map(|v| v.len()))?;
     if rounds + 1 > rounds_in_schedule {
         bail!(
@@ -201,14 +188,8 @@ fn options(flags: &RsiFlags, out: &Path, rounds: usize, collection: Collection) 
         threads,
         image_size: flags.collect_image_size,
         rollout_factor: flags.rollout_factor,
-        alpha: flags.alpha,
-        grid: GridSettings {
-            cells: flags.grid_cells.max(1),
-            min_observations: flags.grid_min_observations,
-            min_failures: flags.grid_min_failures,
-            min_confidence: flags.grid_min_confidence,
-            ..GridSettings::default()
-        },
+        alpha: flags.grid.alpha,
+        grid,
         monitored: MonitoredOptions {
             rollout: RolloutOptions {
                 max_seconds: flags.max_seconds,

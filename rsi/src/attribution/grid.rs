@@ -15,6 +15,11 @@ use sim_twin::reset_sampler::ResetRange;
 
 use super::{RolloutRecord, Subject};
 
+/// Every reset group's whole range in `scene` (what the grids span), by group.
+pub fn full_ranges(scene: &sim_twin::Scene) -> BTreeMap<String, ResetRange> {
+    scene.spec.reset_groups.iter().map(|g| (g.name.clone(), ResetRange { x: g.x, y: g.y, yaw: g.yaw })).collect()
+}
+
 /// Thresholds of the grid (all configurable from the RSI command).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GridSettings {

@@ -249,14 +249,7 @@ impl Round<'_> {
         })?;
         self.told(format!("R{k} monitored rollouts"), outcome);
         let records = rollouts::records(&sdir)?;
-        let full = self
-            .scene
-            .spec
-            .reset_groups
-            .iter()
-            .map(|g| (g.name.clone(), sim_twin::reset_sampler::ResetRange { x: g.x, y: g.y, yaw: g.yaw }))
-            .collect();
-        let g: Vec<SubjectGrid> = grids(&records, &full, &options.grid);
+        let g: Vec<SubjectGrid> = grids(&records, &crate::attribution::grid::full_ranges(self.scene), &options.grid);
         let selected = g.iter().map(|g| g.selected().count()).sum();
         std::fs::write(sdir.join("grid.json"), serde_json::to_string_pretty(&g)?)?;
         carried.distribution = CollectionDistribution::from_grids(&g, options.alpha);
