@@ -170,12 +170,6 @@ pub struct PolicyConfig {
     /// keypoints settle on the objects before the actions shape them.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub object_encoder_epochs: u32,
-    /// On frames of an episode's reach (first arm motion to the grasp), the action loss's
-    /// gradient through the head's joint-state and tool inputs was scaled by this (the
-    /// values unchanged), so that the reach is learnt from what the images show more than
-    /// from where the arm is. 1: unscaled (older checkpoints).
-    #[serde(default = "unit_scale", skip_serializing_if = "is_unit")]
-    pub reach_state_gradient: f32,
     /// The arm model whose forward kinematics gives the tools' positions (`piper`,
     /// `vx300s`).
     #[serde(default = "default_arm")]
@@ -322,14 +316,6 @@ fn unit_weight() -> f32 {
 }
 
 /// Serde default of [`PolicyConfig::arm`]: the station's default arm.
-fn unit_scale() -> f32 {
-    1.0
-}
-
-fn is_unit(v: &f32) -> bool {
-    *v == 1.0
-}
-
 fn default_arm() -> String {
     "piper".into()
 }

@@ -331,21 +331,18 @@ impl PolicyNet {
         low: &Tensor,
         given: Option<GivenObjects<'_>>,
     ) -> Result<(Tensor, Option<Tensor>)> {
-        self.forward_training(unfolded, low, given, ActionGradient::ReachesEncoder, None)
+        self.forward_training(unfolded, low, given, ActionGradient::ReachesEncoder)
     }
 
     /// [`PolicyNet::forward_with_objects`], with the choice of whether the action loss's
-    /// gradient reaches the image encoder and the object head, and `proprio_gradient`
-    /// ([B, 1]): per sample, the scale of the gradient that the action head's first
-    /// layer gets through its proprioceptive inputs (the joint state and the tools'
-    /// positions). The values are the same either way.
+    /// gradient reaches the image encoder and the object head (the values are the same
+    /// either way).
     pub fn forward_training(
         &self,
         unfolded: &Tensor,
         low: &Tensor,
         given: Option<GivenObjects<'_>>,
         gradient: ActionGradient,
-        proprio_gradient: Option<&Tensor>,
     ) -> Result<(Tensor, Option<Tensor>)> {
         let b = low.dim(0)?;
         let keypoints = (self.keypoints(unfolded, b)? * f64::from(self.keypoint_gain))?;
@@ -377,36 +374,9 @@ impl PolicyNet {
         }
         parts.push(&low);
         let z = Tensor::cat(&parts, 1)?;
-        let mut h = affine(&z, &self.head[0], Input::Computed)?;
-        if let Some(scale) = proprio_gradient {
-            h = self.scale_proprio_gradient(&z, low.dim(1)?, h, scale)?;
-        }
-        let z = relu(&h)?;
+        let z = relu(&affine(&z, &self.head[0], Input::Computed)?)?;
         let z = relu(&affine(&z, &self.head[1], Input::Computed)?)?;
         Ok((affine(&z, &self.head[2], Input::Computed)?, predicted))
-    }
-}
-
-impl PolicyNet {
-    /// `h` (the head's first layer on `z`, whose last `low_dim` columns are the
-    /// low-dimensional input) with the gradient through the state's and the tools'
-    /// columns scaled by `scale` per sample: `h - (1 - scale) (p - detach(p))`, `p` those
-    /// columns' share of `h`, is `h` in value.
-    fn scale_proprio_gradient(&self, z: &Tensor, low_dim: usize, h: Tensor, scale: &Tensor) -> Result<Tensor> {
-        let low_start = z.dim(1)? - low_dim;
-        let mut columns = vec![(low_start, crate::checkpoint::ROBOT_DOF)];
-        if self.objects.is_some() {
-            columns.push((low_start + low_dim - crate::objects::TOOL_INPUTS, crate::objects::TOOL_INPUTS));
-        }
-        let keep = scale.affine(-1.0, 1.0)?; // 1 - scale
-        let weight = self.head[0].weight();
-        let mut h = h;
-        for (start, len) in columns {
-            let share = z.narrow(1, start, len)?.matmul(&weight.narrow(1, start, len)?.t()?)?;
-            let gradient_only = (&share - share.detach())?;
-            h = (h - gradient_only.broadcast_mul(&keep)?)?;
-        }
-        Ok(h)
     }
 }
 
@@ -476,52 +446,5 @@ mod tests {
         }
         // The border cells' windows reach outside on every side.
         assert!(zeros > 0 && zeros < out.len() / 2);
-    }
-
-    #[test]
-    fn the_reach_scale_changes_the_state_columns_gradient_and_nothing_else() {
-        let device = Device::Cpu;
-        let shape = NetShape {
-            image_size: 16,
-            cameras: 1,
-            keypoints: 4,
-            tasks: 2,
-            action_dim: 14,
-            horizon: 2,
-            hidden: 8,
-            value_head: false,
-            time_input: false,
-            per_camera: false,
-            keypoint_gain: 1.0,
-            object_head: false,
-            head_keypoints: true,
-        };
-        let vars = candle_nn::VarMap::new();
-        let net = PolicyNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), &shape, &device).unwrap();
-        let b = 3;
-        let cells = net.cells();
-        let pixels: Vec<f32> = (0..b * cells * unfolded_len(1)).map(|i| (i % 7) as f32 * 0.1).collect();
-        let unfolded = Tensor::from_vec(pixels, (b * cells, unfolded_len(1)), &device).unwrap();
-        let low: Vec<f32> = (0..b * shape.low_dim()).map(|i| (i % 5) as f32 * 0.3 - 0.5).collect();
-        let low = Tensor::from_vec(low, (b, shape.low_dim()), &device).unwrap();
-        let weight = net.head[0].weight().clone();
-        let run = |scale: Option<&Tensor>| {
-            let (out, _) = net.forward_training(&unfolded, &low, None, ActionGradient::ReachesEncoder, scale).unwrap();
-            let grads = out.sum_all().unwrap().backward().unwrap();
-            (out.flatten_all().unwrap().to_vec1::<f32>().unwrap(), grads.get(&weight).unwrap().clone())
-        };
-        // The first sample reaches (scale 0.25), the others not.
-        let scale = Tensor::from_vec(vec![0.25f32, 1.0, 1.0], (b, 1), &device).unwrap();
-        let (plain, g1) = run(None);
-        let (scaled, g2) = run(Some(&scale));
-        assert_eq!(plain, scaled, "the values changed");
-        let state = shape.head_in() - shape.low_dim();
-        let cols =
-            |g: &Tensor, start, len| g.narrow(1, start, len).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        // Elsewhere the gradient is the same; on the state columns it is smaller.
-        assert_eq!(cols(&g1, 0, state), cols(&g2, 0, state));
-        assert_eq!(cols(&g1, state + 14, shape.low_dim() - 14), cols(&g2, state + 14, shape.low_dim() - 14));
-        let (a, c) = (cols(&g1, state, 14), cols(&g2, state, 14));
-        assert!(a.iter().zip(&c).any(|(a, c)| (a - c).abs() > 1e-6), "the state columns' gradient is unchanged");
     }
 }

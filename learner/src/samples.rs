@@ -51,9 +51,6 @@ pub struct Samples {
     pub task: Vec<u16>,
     /// Advantage label z (demonstrations and unlabelled data: positive).
     pub advantage: Vec<bool>,
-    /// Whether the frame lies in its episode's reach: from the first arm motion to the
-    /// first grasp (see [`reach_frames`]).
-    pub reaching: Vec<bool>,
     /// Target chunks, `horizon * 14` per sample.
     pub actions: Vec<f32>,
     /// Value targets: -(steps to the episode's successful end) / value_horizon, clamped
@@ -92,7 +89,6 @@ impl Samples {
         self.times.extend(other.times);
         self.task.extend(other.task);
         self.advantage.extend(other.advantage);
-        self.reaching.extend(other.reaching);
         self.actions.extend(other.actions);
         self.values.extend(other.values);
         self.object_labels.extend(other.object_labels);
@@ -289,45 +285,12 @@ struct Cut<'a> {
     objects: Option<TaskObjects>,
 }
 
-/// Arm joints move by more than this from the first frame's command when the reach
-/// starts, rad.
-const REACH_START_RAD: f32 = 0.01;
-
-/// The frames of an episode's reach: from the first frame whose commanded arm joints
-/// (ALOHA order, `actions[t]`) leave the first frame's by [`REACH_START_RAD`] to the first
-/// frame where a gripper's command falls below the middle of its range over the episode
-/// (the grasp closing), exclusive. Empty when no gripper closes by at least 0.1 of its
-/// range (0..1).
-pub fn reach_frames(actions: &[&[f32]]) -> std::ops::Range<usize> {
-    let Some(first) = actions.first().filter(|a| a.len() >= ROBOT_DOF) else { return 0..0 };
-    let arm_joints = |d: usize| d != 6 && d != 13;
-    let start = actions
-        .iter()
-        .position(|a| (0..ROBOT_DOF).filter(|d| arm_joints(*d)).any(|d| (a[d] - first[d]).abs() > REACH_START_RAD))
-        .unwrap_or(actions.len());
-    let grasp = [6usize, 13]
-        .iter()
-        .filter_map(|&g| {
-            let (lo, hi) =
-                actions.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), a| (lo.min(a[g]), hi.max(a[g])));
-            let mid = 0.5 * (lo + hi);
-            (hi - lo >= 0.1).then(|| actions.iter().position(|a| a[g] < mid && first[g] >= mid)).flatten()
-        })
-        .min();
-    match grasp {
-        Some(grasp) if grasp > start => start..grasp,
-        _ => 0..0,
-    }
-}
-
 fn episode_samples(frames: &[record::RecordedFrame], cut: &Cut<'_>, options: &SampleOptions) -> Result<Samples> {
     let (camera_index, task) = (cut.camera_index, cut.task);
     let values = super::advantage::value_targets(frames.len(), cut.success, options.value_horizon);
     let s = options.image_size;
     let image_len = 3 * camera_index.len() * s * s;
     let mut out = Samples { image_len, episodes: 1, frames: frames.len(), ..Samples::default() };
-    let actions: Vec<&[f32]> = frames.iter().map(|f| f.action.as_slice()).collect();
-    let reach = reach_frames(&actions);
     for t in (0..frames.len()).step_by(options.stride.max(1)) {
         let f = &frames[t];
         let start = out.images.len();
@@ -342,7 +305,6 @@ fn episode_samples(frames: &[record::RecordedFrame], cut: &Cut<'_>, options: &Sa
         out.task.push(task);
         // Unlabelled data (demonstrations before any annotation) counts as positive.
         out.advantage.push(f.advantage.unwrap_or(true));
-        out.reaching.push(reach.contains(&t));
         out.values.push(values[t] as f32);
         let start = &frames[0].privileged_object_poses;
         let holds = |poses: &[f32], o: &TaskObjects| poses.len() >= (o.source.max(o.target) + 1) * OBJECT_POSE_LEN;
@@ -367,28 +329,6 @@ fn episode_samples(frames: &[record::RecordedFrame], cut: &Cut<'_>, options: &Sa
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_reach_runs_from_the_first_arm_motion_to_the_grasp() {
-        // Still for 3 frames, then the left shoulder moves; the left gripper closes at 7.
-        let frames: Vec<[f32; ROBOT_DOF]> = (0..10)
-            .map(|t| {
-                let mut a = [0.0; ROBOT_DOF];
-                a[0] = if t >= 3 { 0.05 * t as f32 } else { 0.0 };
-                a[6] = if t >= 7 { 0.0 } else { 1.0 };
-                a[13] = 1.0;
-                a
-            })
-            .collect();
-        let actions: Vec<&[f32]> = frames.iter().map(|a| a.as_slice()).collect();
-        assert_eq!(reach_frames(&actions), 3..7);
-        // No gripper closes: no reach (a push has no grasp to end it).
-        let open: Vec<[f32; ROBOT_DOF]> =
-            frames.iter().map(|a| [a[0], 0., 0., 0., 0., 0., 1., 0., 0., 0., 0., 0., 0., 1.]).collect();
-        let actions: Vec<&[f32]> = open.iter().map(|a| a.as_slice()).collect();
-        assert_eq!(reach_frames(&actions), 0..0);
-        assert_eq!(reach_frames(&[]), 0..0);
-    }
 
     #[test]
     fn relative_actions_subtract_the_sample_state_from_the_arm_joints_only() {

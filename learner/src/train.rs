@@ -102,9 +102,6 @@ pub struct TrainOptions {
     /// With the object head, the first this many epochs train the image encoder on the
     /// object loss alone ([`PolicyConfig::object_encoder_epochs`]).
     pub object_encoder_epochs: u32,
-    /// Scale of the gradient through the state and tool inputs on reach frames
-    /// ([`PolicyConfig::reach_state_gradient`]; 1: unscaled).
-    pub reach_state_gradient: f32,
 }
 
 /// What a run did.
@@ -237,7 +234,6 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
             config.object_encoder_epochs.to_string(),
             object_encoder_epochs(options).to_string(),
         ),
-        ("--reach-state-gradient", config.reach_state_gradient.to_string(), reach_state_gradient(options).to_string()),
     ];
     let mut out: Vec<String> = pairs
         .into_iter()
@@ -368,7 +364,6 @@ fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig
         teacher_poses: options.teacher_poses && options.object_head,
         pose_noise: teacher_noise(options),
         object_encoder_epochs: object_encoder_epochs(options),
-        reach_state_gradient: reach_state_gradient(options),
         arm: options.arm.clone(),
         delta_actions: options.delta_actions && !value,
         planned_epochs: options.epochs,
@@ -384,11 +379,6 @@ fn teacher_noise(options: &TrainOptions) -> f32 {
 }
 
 /// The object-only encoder epochs a run asks for (none without the object head).
-/// A value model reads no reach: its gradient is never scaled.
-fn reach_state_gradient(options: &TrainOptions) -> f32 {
-    if options.kind == ModelKind::Value { 1.0 } else { options.reach_state_gradient }
-}
-
 fn object_encoder_epochs(options: &TrainOptions) -> u32 {
     if options.object_head { options.object_encoder_epochs } else { 0 }
 }
@@ -625,15 +615,7 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
             true => ActionGradient::StopsAtHead,
             false => ActionGradient::ReachesEncoder,
         };
-        let proprio_gradient = (config.reach_state_gradient != 1.0)
-            .then(|| {
-                let scale: Vec<f32> =
-                    batch.iter().map(|&i| if data.reaching[i] { config.reach_state_gradient } else { 1.0 }).collect();
-                Tensor::from_vec(scale, (batch.len(), 1), model.device())
-            })
-            .transpose()?;
-        let (actions, objects) =
-            model.net.forward_training(&images, &low, given, gradient, proprio_gradient.as_ref())?;
+        let (actions, objects) = model.net.forward_training(&images, &low, given, gradient)?;
         let error = (actions - target)?.abs()?;
         let mut loss = match &loss_weights {
             Some(w) => error.broadcast_mul(w)?.mean_all()?,

@@ -235,7 +235,6 @@ fn object_encoder_epochs_keep_the_action_loss_out_of_the_encoder() {
         let options = TrainOptions {
             object_weight: 0.0,
             object_encoder_epochs: encoder_epochs,
-            reach_state_gradient: 1.0,
             teacher_poses: true,
             ..object_options(&data, out.clone(), epochs)
         };

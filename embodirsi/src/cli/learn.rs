@@ -224,12 +224,6 @@ pub struct TrainingFlags {
     /// passing its gradient back), so that the keypoints settle on the objects first.
     #[arg(long, value_name = "N", default_value_t = 0, requires = "object_head")]
     pub(crate) object_encoder_epochs: u32,
-    /// On frames of each episode's reach (from the first arm motion to the grasp), scale
-    /// the action loss's gradient through the head's joint-state inputs (and the tools'
-    /// positions with --object-head) by this, the values unchanged: the reach is then
-    /// learnt more from what the images show than from where the arm is. 1: unscaled.
-    #[arg(long, value_name = "G", default_value_t = 1.0)]
-    pub(crate) reach_state_gradient: f32,
 }
 
 #[derive(clap::Args, Debug)]
@@ -315,9 +309,6 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
     if !(args.pose_noise.is_finite() && args.pose_noise >= 0.0) {
         bail!("--pose-noise: {} is invalid, expected 0 or more standard deviations", args.pose_noise);
     }
-    if !(0.0..=1.0).contains(&args.reach_state_gradient) {
-        bail!("--reach-state-gradient: {} is invalid, expected a scale in [0, 1]", args.reach_state_gradient);
-    }
     if !(args.object_weight.is_finite() && args.object_weight >= 0.0) {
         bail!("--object-weight: {} is invalid, expected a factor of 0 or more", args.object_weight);
     }
@@ -364,7 +355,6 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         teacher_poses: args.teacher_poses,
         pose_noise: args.pose_noise,
         object_encoder_epochs: args.object_encoder_epochs,
-        reach_state_gradient: args.reach_state_gradient,
     })
 }
 

@@ -96,8 +96,6 @@ pub struct NetKey<'a> {
     pose_noise: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     object_encoder_epochs: Option<u32>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    reach_state_gradient: Option<f32>,
 }
 
 impl<'a> NetKey<'a> {
@@ -131,7 +129,6 @@ impl<'a> NetKey<'a> {
             teacher_poses: t.teacher_poses && t.object_head,
             pose_noise: (t.teacher_poses && t.object_head && t.pose_noise != 0.0).then_some(t.pose_noise),
             object_encoder_epochs: (t.object_head && t.object_encoder_epochs != 0).then_some(t.object_encoder_epochs),
-            reach_state_gradient: (t.reach_state_gradient != 1.0).then_some(t.reach_state_gradient),
         }
     }
 }
@@ -312,7 +309,6 @@ mod tests {
             teacher_poses: false,
             pose_noise: 0.0,
             object_encoder_epochs: 0,
-            reach_state_gradient: 1.0,
         }
     }
 
