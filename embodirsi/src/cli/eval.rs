@@ -95,6 +95,19 @@ pub struct EvalArgs {
 /// otherwise (with temporal ensembling; `bench learn` asks as often).
 const BUILTIN_REPLAN_STEPS: u64 = 10;
 
+/// The replanning interval and the temporal ensembling a policy gets unless
+/// `--replan-steps` / `--temporal-ensemble` say otherwise: a built-in checkpoint does best
+/// asked every 10 steps and ensembled (docs/results/learner.md); a remote policy gets its
+/// chunks as they come.
+pub(crate) fn pacing(builtin: bool, replan: Option<u64>, ensemble: Option<EnsembleFlag>) -> (Option<u64>, Option<f64>) {
+    let replan = replan.or(builtin.then_some(BUILTIN_REPLAN_STEPS));
+    let ensemble = match ensemble {
+        Some(flag) => flag.0,
+        None => builtin.then_some(rsi::eval::ensemble::ACT_DECAY_PER_STEP),
+    };
+    (replan, ensemble)
+}
+
 /// A policy spec as `--policy` takes it: a checkpoint folder, `ws://...` or `shm:...`.
 pub fn policy_factory(spec: &str, api_key: Option<String>) -> Result<(Box<MakePolicy<'static>>, bool)> {
     if spec.starts_with("ws://") || spec.starts_with("shm:") {
@@ -127,10 +140,7 @@ fn oracle_factory(spec: &str) -> Result<(Box<MakePolicy<'static>>, bool)> {
 
 pub fn eval(args: &EvalArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
-    let station = match &args.station {
-        Some(path) => sim_twin::Station::load(path).context("--station")?,
-        None => sim_twin::Station::new(sim_twin::ArmKind::from_name(&args.arm).context("--arm")?)?,
-    };
+    let station = super::station(args.station.as_deref(), &args.arm)?;
     check_seconds("--max-seconds", args.max_seconds)?;
     if args.episodes == 0 {
         bail!("--episodes: 0 is invalid, expected at least 1");
@@ -150,6 +160,7 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
     let threads = if parallel { super::threads(args.threads)? } else { 1 };
     let builtin = parallel;
     let watch = args.watch.watch(|| Ok(station.clone()))?;
+    let (replan_steps, temporal_ensemble) = pacing(builtin, args.replan_steps, args.temporal_ensemble);
     let options = EvalOptions {
         watch,
         shard: super::shard(args.shard_index, args.num_shards)?,
@@ -162,13 +173,8 @@ pub fn eval(args: &EvalArgs) -> Result<bool> {
             image_size: args.image_size,
             advantage_text: args.advantage_text,
             latency_steps: args.latency_steps,
-            // A built-in checkpoint does best asked every 10 steps and ensembled
-            // (docs/results/learner.md); a remote policy gets its chunks as they come.
-            replan_steps: args.replan_steps.or(builtin.then_some(BUILTIN_REPLAN_STEPS)),
-            temporal_ensemble: match args.temporal_ensemble {
-                Some(flag) => flag.0,
-                None => builtin.then_some(rsi::eval::ensemble::ACT_DECAY_PER_STEP),
-            },
+            replan_steps,
+            temporal_ensemble,
         },
     };
     let n_tasks = if args.task.is_empty() { scene.spec.tasks.len() } else { args.task.len() };

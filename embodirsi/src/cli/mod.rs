@@ -42,6 +42,15 @@ pub fn threads(requested: Option<usize>) -> Result<usize> {
     }
 }
 
+/// `--station FILE`, or the default layout of `--arm`.
+pub(crate) fn station(file: Option<&std::path::Path>, arm: &str) -> Result<sim_twin::Station> {
+    use anyhow::Context;
+    match file {
+        Some(path) => sim_twin::Station::load(path).context("--station"),
+        None => Ok(sim_twin::Station::new(sim_twin::ArmKind::from_name(arm).context("--arm")?)?),
+    }
+}
+
 /// `--temporal-ensemble`: the weight decay per 50 Hz step, or `off` (`None`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EnsembleFlag(pub Option<f64>);

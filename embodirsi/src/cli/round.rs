@@ -140,10 +140,7 @@ pub const MAX_ROLLOUTS: usize = 100_000;
 
 pub fn rollouts(args: &RolloutsArgs) -> Result<bool> {
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
-    let station = match &args.station {
-        Some(path) => sim_twin::Station::load(path).context("--station")?,
-        None => sim_twin::Station::new(sim_twin::ArmKind::from_name(&args.arm).context("--arm")?)?,
-    };
+    let station = super::station(args.station.as_deref(), &args.arm)?;
     super::check_seconds("--max-seconds", args.max_seconds)?;
     if !(1..=MAX_ROLLOUTS).contains(&args.per_task) {
         bail!("--per-task: {} is invalid, expected 1..={MAX_ROLLOUTS}", args.per_task);
@@ -160,6 +157,7 @@ pub fn rollouts(args: &RolloutsArgs) -> Result<bool> {
     let key = policy_bridge::openpi::api_key(args.api_key_file.as_deref()).context("--api-key-file")?;
     let (make, builtin) = super::eval::policy_factory(&args.policy, key)?;
     let threads = if builtin { super::threads(args.threads)? } else { 1 };
+    let (replan_steps, temporal_ensemble) = super::eval::pacing(builtin, args.replan_steps, args.temporal_ensemble);
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
     let generator = motion::demo::DemoGenerator::for_task(scene.clone(), station, settings, args.task.as_deref())
         .with_context(|| format!("--task {}", args.task.as_deref().unwrap_or("(all)")))?;
@@ -173,11 +171,8 @@ pub fn rollouts(args: &RolloutsArgs) -> Result<bool> {
             rollout: RolloutOptions {
                 max_seconds: args.max_seconds,
                 image_size: args.image_size,
-                replan_steps: args.replan_steps.or(builtin.then_some(10)),
-                temporal_ensemble: match args.temporal_ensemble {
-                    Some(flag) => flag.0,
-                    None => builtin.then_some(rsi::eval::ensemble::ACT_DECAY_PER_STEP),
-                },
+                replan_steps,
+                temporal_ensemble,
                 ..Default::default()
             },
             correction: args.correction,

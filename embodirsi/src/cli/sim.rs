@@ -85,10 +85,7 @@ pub struct SimArgs {
 pub fn sim(args: &SimArgs) -> Result<bool> {
     check_seconds("--seconds", args.seconds)?;
     let scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
-    let station = match &args.station {
-        Some(path) => sim_twin::Station::load(path).context("--station")?,
-        None => sim_twin::Station::new(sim_twin::ArmKind::from_name(&args.arm).context("--arm")?)?,
-    };
+    let station = super::station(args.station.as_deref(), &args.arm)?;
     if !(1..=4096).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 1..=4096 px", args.image_size);
     }

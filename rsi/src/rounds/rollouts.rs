@@ -247,6 +247,9 @@ pub fn merge_shards(shards: &[PathBuf], out: &Path) -> Result<RolloutSummary> {
         records.extend(self::records(s)?.into_iter().map(|r| (i, r)));
     }
     let position = |task: &str| first.tasks.iter().position(|t| t == task);
+    if let Some((i, r)) = records.iter().find(|(_, r)| position(&r.task).is_none()) {
+        anyhow::bail!("{}: a record of {}, which its plan does not hold", shards[*i].display(), r.task);
+    }
     records.sort_by_key(|(_, r)| (position(&r.task), r.number));
     for task in &first.tasks {
         let numbers: Vec<u64> = records.iter().filter(|(_, r)| &r.task == task).map(|(_, r)| r.number).collect();

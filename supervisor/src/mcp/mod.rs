@@ -246,7 +246,7 @@ impl SupervisorServer {
 
     /// Repairs: the same as start, named for what it does after a validator failed.
     #[tool(
-        description = "Repair the workflow to a boundary: redo the earliest skill whose artifact fails its validator, and the skills after it, keeping the valid ones before",
+        description = "Repair the workflow to a boundary: redo the earliest skill whose artifact fails its validator and every skill that reads it, keeping the other valid ones",
         input_schema = schema_for_type::<BoundaryArgs>()
     )]
     async fn repair(&self, Args(args): Args<BoundaryArgs>) -> Result<Json<PlanReply>, ErrorData> {
