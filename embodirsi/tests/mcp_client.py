@@ -108,18 +108,20 @@ async def second_session():
     async with stdio_client(params()) as (read, write):
         async with ClientSession(read, write) as session:
             await session.initialize()
-            # No boundary: the workflow's goal (its last round's eval).
+            # No boundary: the workflow's goal (the comparison after its last round).
             reply(await session.call_tool("start", {}))
             done = reply(await session.call_tool("wait", {"timeout_s": 900}, progress_callback=on_progress))
             assert done["state"] == "done", done
             jobs = reply(await session.call_tool("jobs", {}))["jobs"]
             resources = (await session.list_resources()).resources
             reports = {}
-            for name in ("eval", "r1/eval"):
+            for name in ("eval", "r1/eval", "compare"):
                 path = os.path.join(os.path.abspath(RUN), name, "report.json")
                 found = [r for r in resources if str(r.uri) == f"file://{path}"]
                 assert found, [str(r.uri) for r in resources]
                 reports[name] = json.loads((await session.read_resource(found[0].uri)).contents[0].text)
+            assert len(reports["compare"]["reports"][0]["rounds"]) == 2, reports["compare"]
+            del reports["compare"]
             log = await session.call_tool("log", {"id": jobs[-1]["id"]})
             assert "job-exec: exit code 0" in log.content[0].text, log
             return jobs, reports, progress

@@ -99,7 +99,7 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     // The uninterrupted run.
     let straight = dir.path().join("straight");
     init(&straight, SPEC);
-    let o = embodirsi(&["workflow", "run", "--to", "r1/eval"], &straight);
+    let o = embodirsi(&["workflow", "run"], &straight);
     assert!(o.status.success(), "{}", text(&o));
     let expected = trials(&straight);
     for skill in skills() {
@@ -171,15 +171,15 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     };
     use supervisor::Status::{Invalid, Valid};
 
-    // R0's report corrupted: only R0's evaluation is redone; the round, which reads R0's
-    // policy and data but not its report, stays valid.
+    // R0's report corrupted: only R0's evaluation and the comparison, which reads it, are
+    // redone; the round, which reads R0's policy and data but not its report, stays valid.
     std::fs::write(supervisor::skill::report_path(&straight, 0), "{").unwrap();
     let plan = plan_of(&straight);
     let invalid: Vec<SkillId> = plan.iter().filter(|r| r.status != Valid).map(|r| r.skill).collect();
-    assert_eq!(invalid, [SkillId::r0(SkillKind::Eval)], "{plan:?}");
+    assert_eq!(invalid, [SkillId::r0(SkillKind::Eval), SkillId::COMPARE], "{plan:?}");
     let o = embodirsi(&["workflow", "run"], &straight);
     assert!(o.status.success(), "{}", text(&o));
-    redone(&straight, &[SkillId::r0(SkillKind::Eval)]);
+    redone(&straight, &[SkillId::r0(SkillKind::Eval), SkillId::COMPARE]);
     assert_eq!(trials(&straight), expected);
 
     // A dataset file truncated: scene stays, R0's motion and everything that reads it,
@@ -323,4 +323,114 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     let o = embodirsi(&["workflow", "plan", "--to", "grasp"], &straight);
     assert!(!o.status.success());
     assert!(text(&o).contains("unknown skill \"grasp\""), "{}", text(&o));
+}
+
+/// A tiny workflow with the static baseline beside the loop (no value model, to keep it
+/// short).
+const STATIC_SPEC: &str = r#"
+scene = "s3"
+task = "S3-2"
+seed = 0
+threads = 2
+rounds = 1
+
+[scene_check]
+attempts = 1
+image_size = 32
+
+[motion]
+episodes = 2
+image_size = 32
+
+[train]
+epochs = 4
+image_size = 16
+
+[eval]
+episodes = 2
+max_seconds = 8.0
+image_size = 32
+
+[round]
+rollouts = 2
+retain = 1
+max_seconds = 20.0
+episodes = 1
+epochs = 2
+value_epochs = 0
+static_baseline = true
+attribute_args = ["--grid-min-observations", "1", "--grid-min-failures", "1"]
+"#;
+
+#[test]
+fn the_static_baseline_runs_beside_the_loop_from_the_same_r0_and_compare_pairs_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    init(&run, STATIC_SPEC);
+    // The baseline's arm alone first: R0 and static/r1, nothing of the loop's round.
+    let o = embodirsi(&["workflow", "run", "--to", "static/r1/eval"], &run);
+    assert!(o.status.success(), "{}", text(&o));
+    let store = Store::open(&run).unwrap();
+    let ran: Vec<String> = store.jobs().unwrap().iter().map(|j| j.skill.name()).collect();
+    assert!(ran.iter().all(|n| !n.starts_with("r1/")), "{ran:?}");
+    assert!(ran.contains(&"eval".to_string()) && ran.contains(&"static/r1/eval".to_string()), "{ran:?}");
+
+    // Then the goal: the loop's round and the comparison; nothing of the baseline again.
+    let o = embodirsi(&["workflow", "run"], &run);
+    assert!(o.status.success(), "{}", text(&o));
+    let spec = supervisor::WorkflowSpec::from_toml(STATIC_SPEC, Path::new("spec.toml")).unwrap();
+    for s in supervisor::skill::workflow(&spec, &run).unwrap() {
+        let jobs = jobs_of(&run, s.id);
+        assert_eq!(jobs.iter().map(|j| j.state).collect::<Vec<_>>(), [JobState::Succeeded], "{}", s.id);
+    }
+    // The baseline's round: episodes + retain new demonstrations from p_0, accumulated on
+    // R0's two.
+    let baseline = |p: &str| record::lerobot::Dataset::open(&run.join(p)).unwrap().info.total_episodes;
+    assert_eq!(baseline("static/r1/motion/demos"), 2);
+    assert_eq!(baseline("static/r1/data/merged"), 2 + 2);
+    let motion = jobs_of(&run, SkillId::baseline(1, SkillKind::Motion)).pop().unwrap();
+    assert!(!motion.argv.iter().any(|a| a == "--distribution"), "{:?}", motion.argv);
+
+    // Both arms' evaluations drew the same resets; the comparison pairs them.
+    let resets = |p: &str| -> Vec<serde_json::Value> {
+        let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join(p)).unwrap()).unwrap();
+        r["trials"].as_array().unwrap().iter().map(|t| t["reset"].clone()).collect()
+    };
+    assert_eq!(resets("static/r1/eval/report.json"), resets("r1/eval/report.json"));
+    let compare: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("compare/report.json")).unwrap()).unwrap();
+    let rounds = compare["reports"][0]["rounds"].as_array().unwrap();
+    let budgets: Vec<u64> = rounds.iter().map(|r| r["cumulative_per_task"].as_u64().unwrap()).collect();
+    assert_eq!(budgets, [2, 4], "{compare}");
+    let comparison = &compare["comparisons"][0];
+    let r1_rate = |p: &str| -> f64 {
+        let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join(p)).unwrap()).unwrap();
+        r["tasks"][0]["success_percent"].as_f64().unwrap()
+    };
+    assert_eq!(comparison["tasks"][0][1].as_f64(), Some(r1_rate("static/r1/eval/report.json")), "{comparison}");
+    assert_eq!(comparison["tasks"][0][2].as_f64(), Some(r1_rate("r1/eval/report.json")), "{comparison}");
+    let md = std::fs::read_to_string(run.join("compare/report.md")).unwrap();
+    assert!(md.contains("Static versus adaptive"), "{md}");
+    assert!(run.join("compare/report.png").is_file());
+
+    // Bad input: budgets or baseline reports that do not match the rounds are refused by
+    // name, and the comparison is left as it was.
+    let report_rounds = |extra: &[&str]| {
+        let mut args = vec!["report", "rounds", "--out"];
+        let out = run.join("compare").display().to_string();
+        let (r0, r1) = (run.join("eval").display().to_string(), run.join("r1/eval").display().to_string());
+        args.extend([out.as_str(), r0.as_str(), r1.as_str()]);
+        args.extend(extra);
+        Command::new(env!("CARGO_BIN_EXE_embodirsi")).args(&args).output().unwrap()
+    };
+    let o = report_rounds(&["--budgets", "2"]);
+    assert!(!o.status.success() && text(&o).contains("--budgets: 1 budgets for 2 rounds"), "{}", text(&o));
+    let o = report_rounds(&["--budgets", "2,4", "--static", "a.json", "--static", "b.json"]);
+    assert!(!o.status.success() && text(&o).contains("a.json"), "{}", text(&o));
+    assert_eq!(std::fs::read_to_string(run.join("compare/report.md")).unwrap(), md);
+
+    // Bad input: the baseline has no rollouts.
+    let o = embodirsi(&["workflow", "plan", "--to", "static/r1/rollouts"], &run);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("unknown skill \"static/r1/rollouts\""), "{}", text(&o));
 }

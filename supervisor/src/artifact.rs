@@ -72,6 +72,16 @@ pub enum Artifact {
         /// Trials per subtask.
         episodes: u32,
     },
+    /// `report rounds`' comparison: R0 and `rounds` rounds, each with every subtask, and
+    /// (when `paired`) the static baseline against the RSI loop at every round's budget.
+    Rounds {
+        /// The subtasks.
+        tasks: Vec<String>,
+        /// Rounds after R0.
+        rounds: u32,
+        /// Whether the static baseline ran beside the loop.
+        paired: bool,
+    },
 }
 
 impl Artifact {
@@ -83,6 +93,7 @@ impl Artifact {
             Artifact::Checkpoint { .. } => "checkpoint",
             Artifact::ExternalCheckpoint => "external checkpoint",
             Artifact::Report { .. } => "report",
+            Artifact::Rounds { .. } => "rounds report",
             Artifact::Rollouts { .. } => "rollouts",
             Artifact::Distribution => "collection distribution",
             Artifact::Accumulated { .. } => "accumulated dataset",
@@ -103,6 +114,7 @@ impl Artifact {
             Artifact::Checkpoint { epochs, tasks } => checkpoint(path, *epochs, *tasks),
             Artifact::ExternalCheckpoint => external_checkpoint(path),
             Artifact::Report { tasks, episodes } => report(path, tasks, *episodes),
+            Artifact::Rounds { tasks, rounds, paired } => rounds_report(path, tasks, *rounds, *paired),
             Artifact::Rollouts { tasks, per_task } => rollouts(path, tasks, *per_task),
             Artifact::Distribution => distribution(path),
             Artifact::Accumulated { inputs } => accumulated(path, inputs),
@@ -211,6 +223,47 @@ fn report(path: &Path, tasks: &[String], episodes: u32) -> Result<(), String> {
             }
             Some(_) => {}
         }
+    }
+    Ok(())
+}
+
+/// `report rounds`' report.json (the fields read here).
+#[derive(Deserialize)]
+struct RoundsReport {
+    reports: Vec<RoundsOfScene>,
+    comparisons: Vec<serde_json::Value>,
+}
+
+#[derive(Deserialize)]
+struct RoundsOfScene {
+    rounds: Vec<RoundEvaluation>,
+}
+
+#[derive(Deserialize)]
+struct RoundEvaluation {
+    evaluation: record::evaluation::EvaluationReport,
+}
+
+fn rounds_report(path: &Path, tasks: &[String], rounds: u32, paired: bool) -> Result<(), String> {
+    let report: RoundsReport = read_json(path)?;
+    let [scene] = &report.reports[..] else {
+        return Err(format!("{}: {} scenes, the workflow has one", path.display(), report.reports.len()));
+    };
+    if scene.rounds.len() != rounds as usize + 1 {
+        return Err(format!("{}: {} rounds, the workflow has R0 and {rounds}", path.display(), scene.rounds.len()));
+    }
+    for (k, round) in scene.rounds.iter().enumerate() {
+        if let Some(task) = tasks.iter().find(|t| !round.evaluation.tasks.iter().any(|r| &r.task == *t)) {
+            return Err(format!("{}: R{k} has no result for subtask {task}", path.display()));
+        }
+    }
+    let expected = if paired { rounds as usize } else { 0 };
+    if report.comparisons.len() != expected {
+        let n = report.comparisons.len();
+        return Err(format!(
+            "{}: {n} static-against-adaptive comparisons, the workflow makes {expected}",
+            path.display()
+        ));
     }
     Ok(())
 }

@@ -174,7 +174,8 @@ impl Supervisor {
         SkillId::parse(name).ok().filter(|id| self.skills.iter().any(|s| s.id == *id)).ok_or_else(|| self.unknown(name))
     }
 
-    /// The workflow's goal: its last skill (the last round's evaluation).
+    /// The workflow's goal: its last skill (`compare` after rounds, R0's evaluation
+    /// without).
     pub fn goal(&self) -> SkillId {
         self.skills.last().map_or(SkillId::r0(crate::skill::SkillKind::Eval), |s| s.id)
     }
@@ -288,11 +289,28 @@ impl Supervisor {
         Ok(events)
     }
 
-    /// Where every skill up to and including `boundary` stands, in dependency order.
+    /// The skills a run to `boundary` covers, in dependency order: every skill of R0 and
+    /// of the boundary's arm up to it, and every skill it reads, directly or not (the
+    /// comparison reads both arms). So `r2/eval` is the RSI loop to round 2 with R0's
+    /// evaluation, `static/r2/eval` the static baseline's, `compare` the whole workflow.
+    pub fn covered(&self, boundary: SkillId) -> Vec<SkillId> {
+        let mut read: std::collections::HashSet<SkillId> = [boundary].into();
+        for s in self.skills.iter().rev() {
+            if read.contains(&s.id) {
+                read.extend(s.needs.iter().copied());
+            }
+        }
+        let in_order = |s: SkillId| s <= boundary && (s.round == 0 || s.arm == boundary.arm);
+        self.skills.iter().map(|s| s.id).filter(|&s| read.contains(&s) || in_order(s)).collect()
+    }
+
+    /// Where every skill the run to `boundary` covers ([`Self::covered`]) stands, in
+    /// dependency order.
     pub fn plan(&self, boundary: SkillId) -> Result<Vec<SkillStatus>> {
         let mut valid: HashMap<SkillId, i64> = HashMap::new();
         let mut rows = Vec::new();
-        for s in self.skills.iter().filter(|s| s.id <= boundary) {
+        let covered = self.covered(boundary);
+        for s in self.skills.iter().filter(|s| covered.contains(&s.id)) {
             let latest = self.store.latest(s.id)?;
             let row = |status, detail: Option<String>| SkillStatus {
                 skill: s.id,
@@ -332,7 +350,9 @@ impl Supervisor {
     pub fn step(&mut self, boundary: SkillId) -> Result<Step> {
         self.poll()?;
         // One job at a time; while it runs, the others' artifacts are not validated again.
-        if let Some(active) = self.store.jobs()?.into_iter().find(|j| j.state.is_active() && j.skill <= boundary) {
+        let covered = self.covered(boundary);
+        if let Some(active) = self.store.jobs()?.into_iter().find(|j| j.state.is_active() && covered.contains(&j.skill))
+        {
             return Ok(Step::Waiting(active.id));
         }
         let plan = self.plan(boundary)?;
@@ -446,5 +466,35 @@ impl Supervisor {
             self.store.event(Some(id), "cancelled")?;
         }
         self.store.job(id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_boundary_covers_r0_its_arm_up_to_it_and_what_it_reads() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut spec = WorkflowSpec::new("s3");
+        spec.task = Some("S3-2".into());
+        spec.rounds = 2;
+        spec.round.static_baseline = true;
+        let (sup, _) = Supervisor::create(dir.path(), &spec, Path::new("embodirsi")).unwrap();
+        assert_eq!(sup.goal(), SkillId::COMPARE);
+        let names = |b: &str| -> Vec<String> { sup.covered(sup.skill(b).unwrap()).iter().map(|s| s.name()).collect() };
+        assert_eq!(names("compare").len(), sup.skills().len(), "the goal is the whole workflow");
+        let r1 = names("r1/eval");
+        assert_eq!(r1[..4], ["scene", "motion", "train", "eval"]);
+        assert!(r1.iter().all(|n| !n.starts_with("static/") && !n.starts_with("r2/")), "{r1:?}");
+        assert_eq!(r1.last().unwrap(), "r1/eval");
+        let baseline = names("static/r2/eval");
+        assert!(baseline.iter().all(|n| !n.starts_with("r1/") && !n.starts_with("r2/")), "{baseline:?}");
+        assert!(baseline.contains(&"eval".to_string()) && baseline.contains(&"static/r1/eval".to_string()));
+        // A skill of round 1 that round 2 does not read stays out of a round-2 run of the
+        // other arm; one it reads is in.
+        let adaptive = names("r2/train");
+        assert!(adaptive.contains(&"r1/eval".to_string()) && !adaptive.contains(&"static/r1/train".to_string()));
+        assert!(matches!(sup.skill("static/r3/eval"), Err(Error::UnknownSkill { .. })));
     }
 }

@@ -14,7 +14,8 @@ use crate::spec::WorkflowSpec;
 
 /// The kinds of skill of the scene-to-policy workflow, in dependency order within a
 /// round (R0 has scene, motion, train and eval; every later round rollouts, attribute,
-/// motion, data, train and eval).
+/// motion, data, value, annotate, train and eval; the static baseline's rounds motion,
+/// data, value, annotate, train and eval), and the comparison after the last round.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum SkillKind {
@@ -38,11 +39,15 @@ pub enum SkillKind {
     Train,
     /// Autonomous evaluation of the policy in the twin: a report.
     Eval,
+    /// Every round's evaluation side by side (and the static baseline's against the
+    /// adaptive arm's at matched budgets): the paper's tables and plot
+    /// (`report rounds`).
+    Compare,
 }
 
 impl SkillKind {
     /// Every kind, in dependency order.
-    pub const ALL: [SkillKind; 9] = [
+    pub const ALL: [SkillKind; 10] = [
         SkillKind::Scene,
         SkillKind::Rollouts,
         SkillKind::Attribute,
@@ -52,6 +57,7 @@ impl SkillKind {
         SkillKind::Annotate,
         SkillKind::Train,
         SkillKind::Eval,
+        SkillKind::Compare,
     ];
 
     /// The kind's name (as in `workflow.toml`, the CLI and the MCP tools).
@@ -66,6 +72,7 @@ impl SkillKind {
             SkillKind::Annotate => "annotate",
             SkillKind::Train => "train",
             SkillKind::Eval => "eval",
+            SkillKind::Compare => "compare",
         }
     }
 }
@@ -76,33 +83,67 @@ impl std::fmt::Display for SkillKind {
     }
 }
 
-/// One skill of a workflow: a kind in a round. Its name is the kind's for R0 (`train`)
-/// and `rK/kind` after (`r1/train`), which is also its folder in the run. The order is
-/// the workflow's dependency order: by round, then by kind.
+/// Which collection a round's skills follow: the RSI loop's (rollouts, attribution and
+/// the adapted distribution; R0's skills, which both arms share, count as its) or the
+/// paper's static baseline (the same budget as new demonstrations from `p_0`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Arm {
+    /// R0 and the RSI loop's rounds.
+    Adaptive,
+    /// The static baseline's rounds (`static/rK/...`).
+    Static,
+}
+
+/// One skill of a workflow: a kind in a round of an arm. Its name is the kind's for R0
+/// (`train`), `rK/kind` for the RSI loop's rounds (`r1/train`), `static/rK/kind` for the
+/// static baseline's and `compare` for the comparison; the name is also its folder in
+/// the run. The order is the workflow's dependency order: by round, then arm, then kind
+/// (the comparison last).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct SkillId {
-    /// 0 for R0.
+    /// 0 for R0; [`SkillId::COMPARE`]'s is `u32::MAX`, after every round.
     pub round: u32,
+    /// Adaptive (R0's skills too) or static.
+    pub arm: Arm,
     /// What it does.
     pub kind: SkillKind,
 }
 
 impl SkillId {
+    /// The comparison of every round's evaluation, after the last round.
+    pub const COMPARE: SkillId = SkillId { round: u32::MAX, arm: Arm::Adaptive, kind: SkillKind::Compare };
+
     /// A skill of R0.
     pub const fn r0(kind: SkillKind) -> SkillId {
-        SkillId { round: 0, kind }
+        SkillId { round: 0, arm: Arm::Adaptive, kind }
     }
 
-    /// A skill of round `round`.
+    /// A skill of the RSI loop's round `round` (R0's for 0).
     pub const fn of(round: u32, kind: SkillKind) -> SkillId {
-        SkillId { round, kind }
+        SkillId { round, arm: Arm::Adaptive, kind }
     }
 
-    /// `train`, `r1/train`.
+    /// A skill of the static baseline's round `round` (R0's, which it shares, for 0).
+    pub const fn baseline(round: u32, kind: SkillKind) -> SkillId {
+        let arm = if round == 0 { Arm::Adaptive } else { Arm::Static };
+        SkillId { round, arm, kind }
+    }
+
+    /// The same skill in `arm` (R0's and the comparison stay as they are).
+    pub const fn in_arm(self, arm: Arm) -> SkillId {
+        match (self.round, self.kind) {
+            (0, _) | (_, SkillKind::Compare) => self,
+            (round, kind) => SkillId { round, arm, kind },
+        }
+    }
+
+    /// `train`, `r1/train`, `static/r1/train`, `compare`.
     pub fn name(&self) -> String {
-        match self.round {
-            0 => self.kind.name().to_string(),
-            k => format!("r{k}/{}", self.kind.name()),
+        match (self.round, self.arm, self.kind) {
+            (_, _, SkillKind::Compare) => self.kind.name().to_string(),
+            (0, _, kind) => kind.name().to_string(),
+            (k, Arm::Adaptive, kind) => format!("r{k}/{kind}"),
+            (k, Arm::Static, kind) => format!("static/r{k}/{kind}"),
         }
     }
 
@@ -113,18 +154,31 @@ impl SkillId {
             name: name.into(),
             known: SkillKind::ALL.iter().map(|k| k.name().to_string()).collect(),
         };
-        let (round, kind) = match name.split_once('/') {
+        if name == SkillKind::Compare.name() {
+            return Ok(SkillId::COMPARE);
+        }
+        let (arm, rest) = match name.strip_prefix("static/") {
+            Some(rest) => (Arm::Static, rest),
+            None => (Arm::Adaptive, name),
+        };
+        let (round, kind) = match rest.split_once('/') {
             Some((r, kind)) => {
                 let k: u32 = r.strip_prefix('r').and_then(|n| n.parse().ok()).ok_or_else(unknown)?;
-                if k == 0 {
+                if k == 0 || k == u32::MAX {
                     return Err(unknown());
                 }
                 (k, kind)
             }
-            None => (0, name),
+            None if arm == Arm::Adaptive => (0, rest),
+            None => return Err(unknown()),
         };
         let kind = SkillKind::ALL.into_iter().find(|k| k.name() == kind).ok_or_else(unknown)?;
-        Ok(SkillId { round, kind })
+        // The static baseline has no rollouts or attribution; the comparison no round.
+        let static_has = !matches!(kind, SkillKind::Scene | SkillKind::Rollouts | SkillKind::Attribute);
+        if kind == SkillKind::Compare || (arm == Arm::Static && !static_has) {
+            return Err(unknown());
+        }
+        Ok(SkillId { round, arm, kind })
     }
 
     /// The folder of the run that holds the skill's outputs.
@@ -160,7 +214,7 @@ impl schemars::JsonSchema for SkillId {
     fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
         schemars::json_schema!({
             "type": "string",
-            "description": "A skill: scene, motion, train or eval of R0, or rK/KIND of round K (rollouts, attribute, motion, data, train, eval)"
+            "description": "A skill: scene, motion, train or eval of R0; rK/KIND of round K (rollouts, attribute, motion, data, value, annotate, train, eval); static/rK/KIND of the static baseline's round K (motion, data, value, annotate, train, eval); or compare"
         })
     }
 }
@@ -214,21 +268,33 @@ pub const JOB_DIR: &str = "{job_dir}";
 
 /// The demonstrations `motion` of round `round` writes.
 pub fn dataset_dir(run: &Path, round: u32) -> PathBuf {
-    SkillId::of(round, SkillKind::Motion).dir(run).join("demos")
+    dataset_dir_in(run, SkillId::of(round, SkillKind::Motion))
+}
+
+fn dataset_dir_in(run: &Path, motion: SkillId) -> PathBuf {
+    motion.dir(run).join("demos")
 }
 
 /// The data of round `round`: R0's demonstrations, later the accumulated data (what the
 /// next round accumulates onto).
 pub fn training_data(run: &Path, round: u32) -> PathBuf {
+    training_data_in(run, round, Arm::Adaptive)
+}
+
+fn training_data_in(run: &Path, round: u32, arm: Arm) -> PathBuf {
     match round {
         0 => dataset_dir(run, 0),
-        k => SkillId::of(k, SkillKind::Data).dir(run).join("merged"),
+        k => SkillId::of(k, SkillKind::Data).in_arm(arm).dir(run).join("merged"),
     }
 }
 
 /// The value model `value` of round `round` writes.
 pub fn value_dir(run: &Path, round: u32) -> PathBuf {
-    SkillId::of(round, SkillKind::Value).dir(run).join("model")
+    value_dir_in(run, SkillId::of(round, SkillKind::Value))
+}
+
+fn value_dir_in(run: &Path, value: SkillId) -> PathBuf {
+    value.dir(run).join("model")
 }
 
 /// The labelled copy `annotate` of round `round` writes.
@@ -236,24 +302,36 @@ pub fn annotated_dir(run: &Path, round: u32) -> PathBuf {
     SkillId::of(round, SkillKind::Annotate).dir(run).join("data")
 }
 
-/// What round `round`'s policy trains on, and the skill that makes it: the labelled
-/// copy when the rounds train a value model, the data itself otherwise.
-fn policy_data(spec: &WorkflowSpec, run: &Path, round: u32) -> (PathBuf, SkillId) {
+/// What round `round`'s policy of `arm` trains on, and the skill that makes it: the
+/// labelled copy when the rounds train a value model, the data itself otherwise.
+fn policy_data(spec: &WorkflowSpec, run: &Path, round: u32, arm: Arm) -> (PathBuf, SkillId) {
     match round {
         0 => (dataset_dir(run, 0), SkillId::r0(SkillKind::Motion)),
-        k if spec.round.value_epochs > 0 => (annotated_dir(run, k), SkillId::of(k, SkillKind::Annotate)),
-        k => (training_data(run, k), SkillId::of(k, SkillKind::Data)),
+        k if spec.round.value_epochs > 0 => {
+            let annotate = SkillId::of(k, SkillKind::Annotate).in_arm(arm);
+            (annotate.dir(run).join("data"), annotate)
+        }
+        k => (training_data_in(run, k, arm), SkillId::of(k, SkillKind::Data).in_arm(arm)),
     }
 }
 
 /// The checkpoint folder `train` of round `round` writes.
 pub fn checkpoint_dir(run: &Path, round: u32) -> PathBuf {
-    SkillId::of(round, SkillKind::Train).dir(run).join("policy")
+    checkpoint_dir_in(run, SkillId::of(round, SkillKind::Train))
+}
+
+fn checkpoint_dir_in(run: &Path, train: SkillId) -> PathBuf {
+    train.dir(run).join("policy")
 }
 
 /// The report `eval` of round `round` writes.
 pub fn report_path(run: &Path, round: u32) -> PathBuf {
-    SkillId::of(round, SkillKind::Eval).dir(run).join("report.json")
+    report_path_in(run, SkillId::of(round, SkillKind::Eval))
+}
+
+/// The report the evaluation `eval` (of either arm) writes.
+pub fn report_path_in(run: &Path, eval: SkillId) -> PathBuf {
+    eval.dir(run).join("report.json")
 }
 
 /// The scene check's report `scene` writes.
@@ -294,31 +372,41 @@ impl Common<'_> {
         }
     }
 
-    /// The demonstrations of round `round`: p_0 for R0, the adapted distribution after.
-    fn motion(&self, round: u32, episodes: u32) -> Skill {
+    /// The demonstrations of round `round` of `arm`: p_0 for R0 and the static
+    /// baseline, the adapted distribution after R0 in the RSI loop.
+    fn motion(&self, round: u32, arm: Arm, episodes: u32) -> Skill {
         let (spec, run) = (self.spec, self.run);
-        let id = SkillId::of(round, SkillKind::Motion);
+        let id = SkillId::of(round, SkillKind::Motion).in_arm(arm);
         let mut argv = argv![PROGRAM, "collect", "--scene", spec.scene];
         argv.extend(self.task_args.iter().cloned());
         argv.extend(argv!["--episodes", episodes, "--image-size", spec.motion.image_size]);
-        argv.extend(argv!["--out", dataset_dir(run, round).display()]);
-        // Each round's resets (and so its episodes' ids) are its own.
-        argv.extend(argv!["--seed", spec.seed ^ (u64::from(round) << 40)]);
+        argv.extend(argv!["--out", dataset_dir_in(run, id).display()]);
+        // Each round's resets (and so its episodes' ids) are its own, and each arm's (as
+        // `embodirsi rsi --static` draws them).
+        let arm_bit = u64::from(id.arm == Arm::Static) << 48;
+        argv.extend(argv!["--seed", spec.seed ^ (u64::from(round) << 40) ^ arm_bit]);
         let mut needs = vec![SkillId::r0(SkillKind::Scene)];
-        if round > 0 {
-            let attribute = SkillId::of(round, SkillKind::Attribute);
-            argv.extend(argv!["--round", round, "--distribution", attribute.dir(run).join(DISTRIBUTION).display()]);
-            needs = vec![attribute];
+        match id.arm {
+            _ if round == 0 => {}
+            Arm::Adaptive => {
+                let attribute = SkillId::of(round, SkillKind::Attribute);
+                argv.extend(argv!["--round", round, "--distribution", attribute.dir(run).join(DISTRIBUTION).display()]);
+                needs = vec![attribute];
+            }
+            Arm::Static => argv.extend(argv!["--round", round]),
         }
         argv.extend(self.threads.iter().cloned());
         let artifact = Artifact::Dataset { episodes: u64::from(episodes) * self.tasks.len() as u64 };
-        self.skill(id, needs, dataset_dir(run, round), artifact, argv)
+        self.skill(id, needs, dataset_dir_in(run, id), artifact, argv)
     }
 
-    fn train(&self, round: u32, epochs: u32) -> Skill {
+    fn train(&self, round: u32, arm: Arm, epochs: u32) -> Skill {
         let (spec, run) = (self.spec, self.run);
-        let ((data, data_skill), checkpoint) = (policy_data(spec, run, round), checkpoint_dir(run, round));
-        let id = SkillId::of(round, SkillKind::Train);
+        let id = SkillId::of(round, SkillKind::Train).in_arm(arm);
+        let ((data, data_skill), checkpoint) = (policy_data(spec, run, round, arm), checkpoint_dir_in(run, id));
+        // The paper's rounds continue from the previous round's policy (of the same arm;
+        // both arms' first rounds from R0's).
+        let previous = (round > 0).then(|| SkillId::of(round - 1, SkillKind::Train).in_arm(arm));
         let t = &spec.train;
         match &t.command {
             Some(template) => {
@@ -330,10 +418,10 @@ impl Common<'_> {
                 };
                 let mut argv: Vec<String> = template.iter().map(fill).collect();
                 let mut needs = vec![data_skill];
-                if round > 0 && !t.init_args.is_empty() {
-                    let init = checkpoint_dir(run, round - 1).display().to_string();
+                if let Some(previous) = previous.filter(|_| !t.init_args.is_empty()) {
+                    let init = checkpoint_dir_in(run, previous).display().to_string();
                     argv.extend(t.init_args.iter().map(|a| fill(a).replace("{init}", &init)));
-                    needs.push(SkillId::of(round - 1, SkillKind::Train));
+                    needs.push(previous);
                 }
                 let skill = self.skill(id, needs, checkpoint, Artifact::ExternalCheckpoint, argv);
                 Skill { backend: Backend::External, ..skill }
@@ -342,10 +430,9 @@ impl Common<'_> {
                 let mut argv = argv![PROGRAM, "train", "--dataset", data.display(), "--out", checkpoint.display()];
                 argv.extend(argv!["--epochs", epochs, "--image-size", t.image_size, "--seed", spec.seed]);
                 let mut needs = vec![data_skill];
-                if round > 0 {
-                    // The paper's rounds continue from the previous round's policy.
-                    argv.extend(argv!["--init", checkpoint_dir(run, round - 1).display()]);
-                    needs.push(SkillId::of(round - 1, SkillKind::Train));
+                if let Some(previous) = previous {
+                    argv.extend(argv!["--init", checkpoint_dir_in(run, previous).display()]);
+                    needs.push(previous);
                 }
                 argv.extend(t.args.iter().cloned());
                 let artifact = Artifact::Checkpoint { epochs, tasks: self.tasks.len() };
@@ -354,25 +441,26 @@ impl Common<'_> {
         }
     }
 
-    fn eval(&self, round: u32) -> Skill {
+    fn eval(&self, round: u32, arm: Arm) -> Skill {
         let (spec, run) = (self.spec, self.run);
         let e = &spec.eval;
-        let id = SkillId::of(round, SkillKind::Eval);
-        let (policy, server, backend) = self.policy(&checkpoint_dir(run, round));
+        let id = SkillId::of(round, SkillKind::Eval).in_arm(arm);
+        let train = SkillId::of(round, SkillKind::Train).in_arm(arm);
+        let (policy, server, backend) = self.policy(&checkpoint_dir_in(run, train));
         let mut argv = argv![PROGRAM, "eval", "--scene", spec.scene, "--policy", policy];
         argv.extend(self.task_args.iter().cloned());
         argv.extend(argv!["--episodes", e.episodes, "--max-seconds", e.max_seconds, "--image-size", e.image_size]);
-        // Every round is evaluated on the same resets: its figures pair with R0's.
+        // Every round of both arms is evaluated on the same resets: its figures pair with
+        // R0's and the other arm's.
         argv.extend(argv!["--out", id.dir(run).display(), "--seed", spec.seed]);
         argv.extend(self.threads.iter().cloned());
         argv.extend(e.args.iter().cloned());
         let artifact = Artifact::Report { tasks: self.tasks.clone(), episodes: e.episodes };
-        let needs = vec![SkillId::of(round, SkillKind::Train)];
-        Skill { backend, server, ..self.skill(id, needs, report_path(run, round), artifact, argv) }
+        Skill { backend, server, ..self.skill(id, vec![train], report_path_in(run, id), artifact, argv) }
     }
 
-    /// Round `k`'s rollouts (of round `k - 1`'s policy), attribution and accumulation.
-    fn round_skills(&self, k: u32) -> [Skill; 3] {
+    /// Round `k`'s rollouts (of round `k - 1`'s policy) and attribution.
+    fn round_skills(&self, k: u32) -> [Skill; 2] {
         let (spec, run, r) = (self.spec, self.run, &self.spec.round);
         let rollouts = SkillId::of(k, SkillKind::Rollouts);
         let (policy, server, backend) = self.policy(&checkpoint_dir(run, k - 1));
@@ -393,40 +481,75 @@ impl Common<'_> {
         argv.extend(r.attribute_args.iter().cloned());
         let attribute_skill =
             self.skill(attribute, vec![rollouts], attribute.dir(run).join(DISTRIBUTION), Artifact::Distribution, argv);
-
-        let data = SkillId::of(k, SkillKind::Data);
-        let previous = if k == 1 { SkillId::r0(SkillKind::Motion) } else { SkillId::of(k - 1, SkillKind::Data) };
-        let inputs = vec![training_data(run, k - 1), rollouts.dir(run).join("data"), dataset_dir(run, k)];
-        let mut argv = argv![PROGRAM, "dataset", "merge", "--out", training_data(run, k).display()];
-        argv.extend(inputs.iter().map(|p| p.display().to_string()));
-        let needs = vec![previous, rollouts, SkillId::of(k, SkillKind::Motion)];
-        let data_skill = self.skill(data, needs, training_data(run, k), Artifact::Accumulated { inputs }, argv);
-        [rollout_skill, attribute_skill, data_skill]
+        [rollout_skill, attribute_skill]
     }
 
-    /// Round `k`'s value model and the labelled copy of its data.
-    fn value_skills(&self, k: u32) -> [Skill; 2] {
+    /// Round `k`'s accumulated data in `arm` (paper eq. data_update): the previous
+    /// round's data, the kept rollouts (adaptive only) and the round's demonstrations.
+    fn data(&self, k: u32, arm: Arm) -> Skill {
+        let run = self.run;
+        let data = SkillId::of(k, SkillKind::Data).in_arm(arm);
+        let motion = SkillId::of(k, SkillKind::Motion).in_arm(arm);
+        let previous =
+            if k == 1 { SkillId::r0(SkillKind::Motion) } else { SkillId::of(k - 1, SkillKind::Data).in_arm(arm) };
+        let mut inputs = vec![training_data_in(run, k - 1, arm)];
+        let mut needs = vec![previous];
+        if arm == Arm::Adaptive {
+            let rollouts = SkillId::of(k, SkillKind::Rollouts);
+            inputs.push(rollouts.dir(run).join("data"));
+            needs.push(rollouts);
+        }
+        inputs.push(dataset_dir_in(run, motion));
+        needs.push(motion);
+        let out = training_data_in(run, k, arm);
+        let mut argv = argv![PROGRAM, "dataset", "merge", "--out", out.display()];
+        argv.extend(inputs.iter().map(|p| p.display().to_string()));
+        self.skill(data, needs, out, Artifact::Accumulated { inputs }, argv)
+    }
+
+    /// Round `k`'s value model and the labelled copy of its data, in `arm`.
+    fn value_skills(&self, k: u32, arm: Arm) -> [Skill; 2] {
         let (spec, run, r) = (self.spec, self.run, &self.spec.round);
-        let (data, model) = (training_data(run, k), value_dir(run, k));
-        let id = SkillId::of(k, SkillKind::Value);
+        let data_skill = SkillId::of(k, SkillKind::Data).in_arm(arm);
+        let id = SkillId::of(k, SkillKind::Value).in_arm(arm);
+        let (data, model) = (training_data_in(run, k, arm), value_dir_in(run, id));
         let mut argv = argv![PROGRAM, "train", "--value", "--dataset", data.display(), "--out", model.display()];
         argv.extend(argv!["--epochs", r.value_epochs, "--image-size", spec.train.image_size, "--seed", spec.seed]);
-        let mut needs = vec![SkillId::of(k, SkillKind::Data)];
+        let mut needs = vec![data_skill];
         if k > 1 {
             // As the policy, each round's value model continues from the previous one's.
-            argv.extend(argv!["--init", value_dir(run, k - 1).display()]);
-            needs.push(SkillId::of(k - 1, SkillKind::Value));
+            let previous = SkillId::of(k - 1, SkillKind::Value).in_arm(arm);
+            argv.extend(argv!["--init", value_dir_in(run, previous).display()]);
+            needs.push(previous);
         }
         let artifact = Artifact::ValueModel { epochs: r.value_epochs, tasks: self.tasks.len() };
         let value = self.skill(id, needs, model.clone(), artifact, argv);
 
-        let id = SkillId::of(k, SkillKind::Annotate);
-        let out = annotated_dir(run, k);
+        let annotate = SkillId::of(k, SkillKind::Annotate).in_arm(arm);
+        let out = annotate.dir(run).join("data");
         let mut argv = argv![PROGRAM, "annotate", "--dataset", data.display(), "--value", model.display()];
         argv.extend(argv!["--out", out.display()]);
         argv.extend(r.annotate_args.iter().cloned());
-        let needs = vec![SkillId::of(k, SkillKind::Data), SkillId::of(k, SkillKind::Value)];
-        [value, self.skill(id, needs, out, Artifact::Annotated { source: data }, argv)]
+        [value, self.skill(annotate, vec![data_skill, id], out, Artifact::Annotated { source: data }, argv)]
+    }
+
+    /// Every round's evaluation of both arms in the paper's tables and plot, with the
+    /// cumulative demonstrations per subtask of each round.
+    fn compare(&self, evals: &[SkillId]) -> Skill {
+        let (spec, run) = (self.spec, self.run);
+        let id = SkillId::COMPARE;
+        let budget = |k: u32| spec.motion.episodes + k * (spec.round.episodes + spec.round.retain);
+        let budgets: Vec<String> = (0..=spec.rounds).map(|k| budget(k).to_string()).collect();
+        let mut argv =
+            argv![PROGRAM, "report", "rounds", "--out", id.dir(run).display(), "--budgets", budgets.join(",")];
+        let report = |e: &SkillId| report_path_in(run, *e).display().to_string();
+        argv.extend(evals.iter().filter(|e| e.arm == Arm::Adaptive).map(report));
+        for e in evals.iter().filter(|e| e.arm == Arm::Static) {
+            argv.extend(argv!["--static", report(e)]);
+        }
+        let artifact =
+            Artifact::Rounds { tasks: self.tasks.clone(), rounds: spec.rounds, paired: spec.round.static_baseline };
+        self.skill(id, evals.to_vec(), id.dir(run).join("report.json"), artifact, argv)
     }
 }
 
@@ -453,14 +576,33 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
     argv.extend(c.threads.iter().cloned());
     let scene = c.skill(id, Vec::new(), scene_check_path(run), Artifact::SceneCheck { tasks }, argv);
 
-    let mut skills = vec![scene, c.motion(0, spec.motion.episodes), c.train(0, spec.train.epochs), c.eval(0)];
+    let adaptive = Arm::Adaptive;
+    let mut skills = vec![scene, c.motion(0, adaptive, spec.motion.episodes), c.train(0, adaptive, spec.train.epochs)];
+    skills.push(c.eval(0, adaptive));
+    let r = &spec.round;
+    let mut arms = vec![adaptive];
+    if r.static_baseline {
+        arms.push(Arm::Static);
+    }
     for k in 1..=spec.rounds {
-        let [rollouts, attribute, data] = c.round_skills(k);
-        skills.extend([rollouts, attribute, c.motion(k, spec.round.episodes), data]);
-        if spec.round.value_epochs > 0 {
-            skills.extend(c.value_skills(k));
+        for &arm in &arms {
+            if arm == Arm::Adaptive {
+                skills.extend(c.round_skills(k));
+                skills.extend([c.motion(k, arm, r.episodes), c.data(k, arm)]);
+            } else {
+                // The same cumulative budget as the RSI loop's round, all new p_0
+                // demonstrations (`embodirsi rsi --static`).
+                skills.extend([c.motion(k, arm, r.episodes + r.retain), c.data(k, arm)]);
+            }
+            if r.value_epochs > 0 {
+                skills.extend(c.value_skills(k, arm));
+            }
+            skills.extend([c.train(k, arm, r.epochs), c.eval(k, arm)]);
         }
-        skills.extend([c.train(k, spec.round.epochs), c.eval(k)]);
+    }
+    if spec.rounds > 0 {
+        let evals: Vec<SkillId> = skills.iter().filter(|s| s.id.kind == SkillKind::Eval).map(|s| s.id).collect();
+        skills.push(c.compare(&evals));
     }
     if let Some(cluster) = &spec.cluster {
         for s in skills.iter_mut().filter(|s| cluster.skills.iter().any(|k| k == s.id.kind.name())) {
@@ -547,7 +689,8 @@ mod tests {
         let mut spec = WorkflowSpec::new("s3");
         spec.rounds = 2;
         let skills = workflow(&spec, Path::new("/run")).unwrap();
-        assert_eq!(skills.len(), 4 + 2 * 8);
+        assert_eq!(skills.len(), 4 + 2 * 8 + 1);
+        assert_eq!(skills.last().unwrap().id, SkillId::COMPARE);
         for (i, s) in skills.iter().enumerate() {
             assert!(i == 0 || skills[i - 1].id < s.id, "{} is out of order", s.id);
             assert_eq!(SkillId::parse(&s.id.name()).unwrap(), s.id);
@@ -569,15 +712,70 @@ mod tests {
         assert!(named("r2/value").argv.windows(2).any(|w| w == ["--init", "/run/r1/value/model"]));
         spec.round.value_epochs = 0;
         let plain = workflow(&spec, Path::new("/run")).unwrap();
-        assert_eq!(plain.len(), 4 + 2 * 6, "no value model: no value or annotate skills");
+        assert_eq!(plain.len(), 4 + 2 * 6 + 1, "no value model: no value or annotate skills");
         let train = plain.iter().find(|s| s.id.name() == "r2/train").unwrap();
         assert!(train.argv.windows(2).any(|w| w == ["--dataset", "/run/r2/data/merged"]));
         assert!(
             named("r2/motion").argv.windows(2).any(|w| w == ["--distribution", "/run/r2/attribute/distribution.json"])
         );
-        for bad in ["r0/train", "r/train", "rx/eval", "r1/grasp", "r1/"] {
+        for bad in
+            ["r0/train", "r/train", "rx/eval", "r1/grasp", "r1/", "static/train", "static/r1/rollouts", "r1/compare"]
+        {
             assert!(SkillId::parse(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn the_static_baseline_spends_the_rounds_budget_on_initial_demonstrations_from_the_same_r0() {
+        let mut spec = WorkflowSpec::new("s3");
+        spec.rounds = 2;
+        spec.round.static_baseline = true;
+        let skills = workflow(&spec, Path::new("/run")).unwrap();
+        assert_eq!(skills.len(), 4 + 2 * 8 + 2 * 6 + 1);
+        for (i, s) in skills.iter().enumerate() {
+            assert!(i == 0 || skills[i - 1].id < s.id, "{} is out of order", s.id);
+            assert_eq!(SkillId::parse(&s.id.name()).unwrap(), s.id, "{}", s.id);
+            for need in &s.needs {
+                assert!(skills[..i].iter().any(|e| e.id == *need), "{} needs {need}, which is not before it", s.id);
+            }
+        }
+        let named = |n: &str| skills.iter().find(|s| s.id.name() == n).unwrap_or_else(|| panic!("no {n}"));
+        let has = |n: &str, w: [&str; 2]| named(n).argv.windows(2).any(|x| x == w);
+        // All new p_0 demonstrations, as many as the loop's new and kept ones.
+        let motion = named("static/r1/motion");
+        assert!(!motion.argv.iter().any(|a| a == "--distribution"), "{:?}", motion.argv);
+        assert!(has("static/r1/motion", ["--episodes", "110"]));
+        assert!(has("static/r1/motion", ["--out", "/run/static/r1/motion/demos"]));
+        assert_eq!(motion.needs, [SkillId::r0(SkillKind::Scene)]);
+        assert_eq!(motion.outputs[0].artifact, Artifact::Dataset { episodes: 110 * 4 });
+        let seed = |n: &str| named(n).argv.windows(2).find(|w| w[0] == "--seed").unwrap()[1].clone();
+        assert_ne!(seed("static/r1/motion"), seed("r1/motion"), "the arms' resets are their own");
+        // It accumulates on R0's data, then its own, and trains from R0's policy, then its own.
+        assert!(
+            named("static/r1/data")
+                .argv
+                .ends_with(&["/run/motion/demos", "/run/static/r1/motion/demos"].map(String::from))
+        );
+        assert!(
+            named("static/r2/data")
+                .argv
+                .ends_with(&["/run/static/r1/data/merged", "/run/static/r2/motion/demos"].map(String::from))
+        );
+        assert!(has("static/r1/train", ["--init", "/run/train/policy"]));
+        assert!(has("static/r2/train", ["--init", "/run/static/r1/train/policy"]));
+        assert!(has("static/r2/train", ["--dataset", "/run/static/r2/annotate/data"]));
+        assert!(has("static/r2/value", ["--init", "/run/static/r1/value/model"]));
+        // Evaluated on the loop's resets; compared round by round.
+        assert_eq!(seed("static/r2/eval"), seed("r2/eval"));
+        assert!(has("static/r2/eval", ["--policy", "/run/static/r2/train/policy"]));
+        let compare = named("compare");
+        assert_eq!(compare.needs.len(), 5, "R0 and two rounds of each arm: {:?}", compare.needs);
+        assert!(compare.argv.windows(2).any(|w| w == ["--budgets", "50,160,270"]), "{:?}", compare.argv);
+        assert!(compare.argv.windows(2).any(|w| w == ["--static", "/run/static/r2/eval/report.json"]));
+        assert_eq!(
+            compare.outputs[0].artifact,
+            Artifact::Rounds { tasks: spec.tasks().unwrap(), rounds: 2, paired: true }
+        );
     }
 
     #[test]

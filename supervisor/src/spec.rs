@@ -127,6 +127,13 @@ pub struct RoundSpec {
     /// Further `embodirsi attribute` flags (the grid's thresholds).
     #[serde(default)]
     pub attribute_args: Vec<String>,
+    /// Also run the paper's static baseline beside the RSI loop: from the same R0, each
+    /// of its rounds (`static/rK/...`) spends the same budget, `episodes + retain` per
+    /// subtask, on new demonstrations from the initial distribution, with no rollouts
+    /// or attribution; it accumulates, trains and is evaluated as the loop is, on the
+    /// same resets, and `compare` pairs the two arms round by round.
+    #[serde(default)]
+    pub static_baseline: bool,
 }
 
 impl Default for RoundSpec {
@@ -142,6 +149,7 @@ impl Default for RoundSpec {
             annotate_args: Vec::new(),
             rollout_args: Vec::new(),
             attribute_args: Vec::new(),
+            static_baseline: false,
         }
     }
 }

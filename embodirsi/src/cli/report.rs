@@ -1,4 +1,4 @@
-//! `embodirsi report merge | merge-shards`.
+//! `embodirsi report merge | merge-shards | rounds`.
 
 use std::path::PathBuf;
 
@@ -20,6 +20,32 @@ pub enum ReportCmd {
     /// unless --allow-mixed, a shard's report, and a report given twice. Writes
     /// report.json, report.md and resets.png into --out.
     Merge(MergeArgs),
+    /// Every round's evaluation of an RSI run side by side, R0 first, and with --static
+    /// the static baseline's rounds against the loop's at matched budgets: the tables
+    /// and plot `embodirsi rsi` writes (report.md, report.json, report.png into --out).
+    /// The supervisor's `compare` skill runs it on its workflow's evaluations. Refuses
+    /// reports of other scenes or subtasks than R0's, and budgets that do not match the
+    /// rounds.
+    Rounds(RoundsArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct RoundsArgs {
+    /// The RSI loop's evaluation reports of R0, R1, ..., in order (report.json files or
+    /// the folders holding them).
+    #[arg(required = true)]
+    pub(crate) reports: Vec<PathBuf>,
+    /// The static baseline's reports of R1, R2, ... (it shares R0), one per round after
+    /// R0; give it once per report.
+    #[arg(long = "static")]
+    pub(crate) static_reports: Vec<PathBuf>,
+    /// Cumulative demonstrations per subtask of each round, R0 first, comma-separated
+    /// (the tables' budgets: the static baseline's round K has the loop's).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub(crate) budgets: Vec<usize>,
+    /// Folder for report.md, report.json and report.png.
+    #[arg(long)]
+    pub(crate) out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -61,6 +87,7 @@ pub fn report(which: &ReportCmd) -> Result<bool> {
     match which {
         ReportCmd::MergeShards(args) => merge_shards(args),
         ReportCmd::Merge(args) => merge(args),
+        ReportCmd::Rounds(args) => rounds(args),
     }
 }
 
@@ -108,5 +135,55 @@ fn merge_shards(args: &MergeShardsArgs) -> Result<bool> {
     std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&merged)?)?;
     rsi::eval::write_views(&merged, &scene, &args.out)?;
     emit(&record::evaluation::table(&merged));
+    Ok(true)
+}
+
+fn rounds(args: &RoundsArgs) -> Result<bool> {
+    use rsi::rounds::{Collection, RoundResult, RsiReport};
+    let adaptive = read_reports(&args.reports)?;
+    let baseline = read_reports(&args.static_reports)?;
+    if args.budgets.len() != adaptive.len() {
+        bail!("--budgets: {} budgets for {} rounds (R0 and after)", args.budgets.len(), adaptive.len());
+    }
+    if !baseline.is_empty() && baseline.len() + 1 != adaptive.len() {
+        bail!("--static: {} reports; the loop has {} rounds after R0", baseline.len(), adaptive.len() - 1);
+    }
+    let tasks = |r: &record::evaluation::EvaluationReport| r.tasks.iter().map(|t| t.task.clone()).collect::<Vec<_>>();
+    let r0 = &adaptive[0];
+    let [scene] = &r0.scenes[..] else {
+        bail!("{}: {} scenes; a rounds report is of one scene", args.reports[0].display(), r0.scenes.len());
+    };
+    let named = args.reports.iter().chain(&args.static_reports);
+    for (r, path) in adaptive.iter().chain(&baseline).zip(named) {
+        if r.scenes.iter().map(|s| &s.scene).ne([&scene.scene]) || tasks(r) != tasks(r0) {
+            bail!("{}: not an evaluation of R0's scene {} and subtasks {:?}", path.display(), scene.scene, tasks(r0));
+        }
+    }
+    let arm = |collection: Collection, reports: Vec<record::evaluation::EvaluationReport>, first: usize| RsiReport {
+        scene: scene.scene.clone(),
+        rounds: reports
+            .into_iter()
+            .enumerate()
+            .map(|(i, evaluation)| RoundResult {
+                round: first + i,
+                collection: if first + i == 0 { Collection::Adaptive } else { collection },
+                cumulative_per_task: args.budgets[first + i],
+                datasets: Vec::new(),
+                checkpoint: PathBuf::from(&evaluation.policy),
+                evaluation,
+                rollouts: Vec::new(),
+                selected_cells: 0,
+                from_other_builds: Vec::new(),
+            })
+            .collect(),
+    };
+    let paired = !baseline.is_empty();
+    let loop_report = arm(Collection::Adaptive, adaptive.clone(), 0);
+    let pairs = match paired {
+        true => vec![(arm(Collection::Static, [vec![adaptive[0].clone()], baseline].concat(), 0), loop_report.clone())],
+        false => Vec::new(),
+    };
+    let md = super::rsi::write_reports(&args.out, std::slice::from_ref(&loop_report), &pairs)?;
+    emit(&md);
     Ok(true)
 }

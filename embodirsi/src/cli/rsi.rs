@@ -257,7 +257,7 @@ fn run_one(scene: &sim_twin::Scene, o: &RsiOptions) -> Result<RsiReport> {
     r
 }
 
-fn write_reports(out: &Path, reports: &[RsiReport], pairs: &[(RsiReport, RsiReport)]) -> Result<String> {
+pub(crate) fn write_reports(out: &Path, reports: &[RsiReport], pairs: &[(RsiReport, RsiReport)]) -> Result<String> {
     let mut md = format!(
         "# RSI in the twin\n\n## Task-level autonomous success (%) per round\n\n{}",
         rsi::report::rounds_table(reports)

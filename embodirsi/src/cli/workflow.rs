@@ -59,9 +59,11 @@ pub struct InitArgs {
 pub struct RunArgs {
     #[command(flatten)]
     pub(crate) dir: DirArgs,
-    /// The last skill to run: scene, motion, train or eval of R0, or rK/KIND of round K
-    /// (rollouts, attribute, motion, data, train, eval; e.g. r1/eval). Default: the
-    /// workflow's goal, its last round's eval.
+    /// The last skill to run: scene, motion, train or eval of R0; rK/KIND of round K of
+    /// the RSI loop (rollouts, attribute, motion, data, value, annotate, train, eval; e.g.
+    /// r1/eval); static/rK/KIND of the static baseline's (motion, data, value, annotate,
+    /// train, eval); or compare. A run covers R0, the boundary's arm up to it and what it
+    /// reads. Default: the workflow's goal (compare after rounds, R0's eval without).
     #[arg(long)]
     pub(crate) to: Option<String>,
 }
@@ -116,12 +118,13 @@ fn program() -> Result<PathBuf> {
 }
 
 fn table(plan: &[SkillStatus]) -> String {
-    let mut out = format!("{:<13}{:<10}{:>6}  detail\n", "skill", "status", "job");
+    let w = plan.iter().map(|r| r.skill.name().len() + 1).max().unwrap_or(0).max(13);
+    let mut out = format!("{:<w$}{:<10}{:>6}  detail\n", "skill", "status", "job");
     for row in plan {
         let job = row.job.map(|j| j.to_string()).unwrap_or_else(|| "-".into());
         let status =
             serde_json::to_value(row.status).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
-        out += &format!("{:<13}{:<10}{:>6}  {}\n", row.skill.name(), status, job, row.detail.as_deref().unwrap_or(""));
+        out += &format!("{:<w$}{:<10}{:>6}  {}\n", row.skill.name(), status, job, row.detail.as_deref().unwrap_or(""));
     }
     out
 }
@@ -185,6 +188,11 @@ pub fn workflow(which: &WorkflowCmd) -> Result<bool> {
             let mut sup = open(&args.dir.run)?;
             let boundary = boundary(&sup, args)?;
             let plan = sup.run_to(boundary, &mut |e| eprintln!("{}", describe(e)))?;
+            let compare = supervisor::SkillId::COMPARE.dir(&args.dir.run).join("report.md");
+            if plan.iter().any(|r| r.skill == supervisor::SkillId::COMPARE) {
+                let md = std::fs::read_to_string(&compare).with_context(|| format!("{}", compare.display()))?;
+                eprintln!("{}\nthe rounds compared: {}", md.trim_end(), compare.display());
+            }
             emit(table(&plan).trim_end());
             emit(&serde_json::to_string(&plan)?);
             Ok(true)
@@ -194,7 +202,7 @@ pub fn workflow(which: &WorkflowCmd) -> Result<bool> {
             for j in &jobs {
                 let code = j.exit_code.map(|c| c.to_string()).unwrap_or_else(|| "-".into());
                 emit(&format!(
-                    "{:>4}  {:<12} {:<10} exit {code:<4} {}",
+                    "{:>4}  {:<17} {:<10} exit {code:<4} {}",
                     j.id,
                     j.skill.name(),
                     format!("{:?}", j.state),

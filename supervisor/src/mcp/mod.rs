@@ -90,9 +90,11 @@ pub struct InitArgs {
 /// Arguments naming a boundary skill.
 #[derive(Debug, Deserialize, schemars::JsonSchema)]
 pub struct BoundaryArgs {
-    /// The last skill to run: `scene`, `motion`, `train` or `eval` of R0, or `rK/KIND` of
-    /// round K (`r1/rollouts`, `r1/attribute`, `r1/motion`, `r1/data`, `r1/train`,
-    /// `r1/eval`). Default: the workflow's goal, its last round's `eval`.
+    /// The last skill to run: `scene`, `motion`, `train` or `eval` of R0; `rK/KIND` of
+    /// round K of the RSI loop (`r1/rollouts`, `r1/attribute`, `r1/motion`, `r1/data`,
+    /// `r1/value`, `r1/annotate`, `r1/train`, `r1/eval`); `static/rK/KIND` of the static
+    /// baseline's (`static/r1/motion` ... `static/r1/eval`); or `compare`. Default: the
+    /// workflow's goal (`compare` after rounds, R0's `eval` without).
     #[serde(default)]
     pub boundary: Option<String>,
 }
