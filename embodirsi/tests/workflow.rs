@@ -434,3 +434,57 @@ fn the_static_baseline_runs_beside_the_loop_from_the_same_r0_and_compare_pairs_t
     assert!(!o.status.success());
     assert!(text(&o).contains("unknown skill \"static/r1/rollouts\""), "{}", text(&o));
 }
+
+/// R0 with a training command of `train_argv` and a stall time of 3 s.
+fn stall_spec(train_argv: &str) -> String {
+    format!(
+        "scene = \"s3\"\ntask = \"S3-2\"\nthreads = 2\nstall_minutes = 0.05\n\n[scene_check]\nattempts = 1\nimage_size = 32\n\n\
+         [motion]\nepisodes = 1\nimage_size = 32\n\n[train]\ncommand = {train_argv}\n"
+    )
+}
+
+/// The processes of session `sid` still alive.
+fn session_members(sid: i64) -> Vec<i64> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Some(pid) = entry.file_name().to_str().and_then(|n| n.parse::<i64>().ok()) else { continue };
+        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else { continue };
+        let rest = &stat[stat.rfind(')').unwrap() + 1..];
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        if f[3].parse::<i64>().ok() == Some(sid) && f[0] != "Z" {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+#[test]
+fn a_stalled_job_is_stopped_and_failed_naming_why_and_a_busy_silent_one_is_not() {
+    let dir = tempfile::tempdir().unwrap();
+    // Silent, idle and deaf to SIGTERM: stopped with SIGKILL after the grace.
+    let hung = dir.path().join("hung");
+    init(&hung, &stall_spec(r#"["sh", "-c", "trap '' TERM; echo waiting; sleep 600"]"#));
+    let t0 = Instant::now();
+    let o = embodirsi(&["workflow", "run"], &hung);
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("stalled: no output"), "{}", text(&o));
+    let job = jobs_of(&hung, R0_TRAIN).pop().unwrap();
+    assert_eq!(job.state, JobState::Failed);
+    assert!(job.detail.as_deref().unwrap().starts_with("stalled"), "{job:?}");
+    let (sid, _) = supervisor::job::wrapper_pid(&job.dir).unwrap();
+    assert_eq!(session_members(sid), Vec::<i64>::new(), "the job's processes outlived its stop");
+    assert!(t0.elapsed() < Duration::from_secs(120), "{:?}", t0.elapsed());
+    // The skills before it stay valid; the plan says why it failed.
+    let o = embodirsi(&["workflow", "plan"], &hung);
+    assert!(text(&o).contains("stalled"), "{}", text(&o));
+    assert_eq!(jobs_of(&hung, SkillId::r0(SkillKind::Motion)).len(), 1);
+
+    // Silent but busy for twice the stall time: it runs to its end (and fails on its exit
+    // code, not as stalled).
+    let busy = dir.path().join("busy");
+    init(&busy, &stall_spec(r#"["timeout", "6", "sh", "-c", "while :; do :; done"]"#));
+    let o = embodirsi(&["workflow", "run"], &busy);
+    assert!(!o.status.success(), "{}", text(&o));
+    let job = jobs_of(&busy, R0_TRAIN).pop().unwrap();
+    assert_eq!((job.state, job.exit_code, job.detail.as_deref()), (JobState::Failed, Some(124), Some("exit code 124")));
+}

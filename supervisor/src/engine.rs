@@ -32,6 +32,11 @@ pub const SUPERSEDED: &str = ".superseded";
 pub const POLL: Duration = Duration::from_millis(200);
 /// How long a job recorded as starting may take to write its pid before it counts as lost.
 pub const START_GRACE: Duration = Duration::from_secs(10);
+/// How long a stalled or cancelled job has after SIGTERM before SIGKILL.
+pub const STOP_GRACE: Duration = Duration::from_secs(5);
+/// The share of one core a job's processes must use over the stall time, when its log
+/// does not grow, not to count as stalled.
+pub const STALL_CPU_SHARE: f64 = 0.01;
 
 /// Where a skill stands.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -92,6 +97,20 @@ pub struct Supervisor {
     spec: WorkflowSpec,
     skills: Vec<Skill>,
     children: HashMap<i64, Child>,
+    /// Per running job, the last time it showed work ([`Progress`]).
+    progress: HashMap<i64, Progress>,
+}
+
+/// When a running job last showed work (its log grew, or its processes used
+/// [`STALL_CPU_SHARE`] of a core over the stall time) and what it had done then.
+#[derive(Clone, Copy, Debug)]
+struct Progress {
+    /// Unix time, s.
+    at: f64,
+    /// When it was last looked at, unix time, s.
+    checked: f64,
+    log_len: u64,
+    cpu_s: f64,
 }
 
 /// The first top-level field in which two specs differ.
@@ -150,7 +169,8 @@ impl Supervisor {
         let text = store.spec()?.ok_or_else(|| Error::NoWorkflow(run.into()))?;
         let spec = WorkflowSpec::from_toml(&text, &run.join(WORKFLOW_FILE))?;
         let skills = skill::workflow(&spec, run)?;
-        Ok(Supervisor { run: run.into(), program: program.into(), store, spec, skills, children: HashMap::new() })
+        let (children, progress) = (HashMap::new(), HashMap::new());
+        Ok(Supervisor { run: run.into(), program: program.into(), store, spec, skills, children, progress })
     }
 
     /// The workflow.
@@ -271,7 +291,18 @@ impl Supervisor {
                 let _ = child.try_wait();
             }
             match job::liveness(&job.dir) {
-                Liveness::Alive => {}
+                Liveness::Alive => {
+                    if let Some(why) = self.stalled(&job) {
+                        self.store.finish(job.id, JobState::Failed, None, Some(&why))?;
+                        self.store.event(Some(job.id), &why)?;
+                        job::stop_job(&job.dir, STOP_GRACE);
+                        if let Some(mut child) = self.children.remove(&job.id) {
+                            let _ = child.wait();
+                        }
+                        self.progress.remove(&job.id);
+                        events.push(Event::Ended(self.store.job(job.id)?));
+                    }
+                }
                 Liveness::Exited(status) => events.push(Event::Ended(self.complete(&job, status)?)),
                 // Its wrapper has not written its pid yet (it was started a moment ago).
                 Liveness::Gone
@@ -287,6 +318,39 @@ impl Supervisor {
             }
         }
         Ok(events)
+    }
+
+    /// Why running `job` counts as stalled (see [`WorkflowSpec::stall_minutes`]), or
+    /// `None` while it shows work. Its progress is measured from when this supervisor
+    /// first saw it (a restart gives a job the whole stall time again).
+    fn stalled(&mut self, job: &JobRecord) -> Option<String> {
+        let stall_s = self.spec.stall_minutes * 60.0;
+        if stall_s <= 0.0 {
+            return None;
+        }
+        let at = crate::store::now();
+        // Reading every process's CPU time once a second is enough.
+        if self.progress.get(&job.id).is_some_and(|p| at - p.checked < 1.0) {
+            return None;
+        }
+        let now =
+            Progress { at, checked: at, log_len: job::log_len(&job.dir), cpu_s: job::session_cpu_seconds(&job.dir)? };
+        let last = self.progress.entry(job.id).or_insert(now);
+        last.checked = at;
+        let last = *last;
+        if now.log_len != last.log_len || now.cpu_s - last.cpu_s >= STALL_CPU_SHARE * stall_s {
+            self.progress.insert(job.id, now);
+            return None;
+        }
+        (now.at - last.at >= stall_s).then(|| {
+            format!(
+                "stalled: no output and {:.2} CPU-s in {:.0} s (under {} % of a core; stall_minutes = {}); stopped",
+                now.cpu_s - last.cpu_s,
+                now.at - last.at,
+                STALL_CPU_SHARE * 100.0,
+                self.spec.stall_minutes
+            )
+        })
     }
 
     /// The skills a run to `boundary` covers, in dependency order: every skill of R0 and
@@ -454,12 +518,13 @@ impl Supervisor {
         }
     }
 
-    /// Cancels job `id` if it is active (its process group gets SIGTERM).
+    /// Cancels job `id` if it is active (its process group gets SIGTERM, and SIGKILL
+    /// after [`STOP_GRACE`]).
     pub fn cancel(&mut self, id: i64) -> Result<JobRecord> {
         let job = self.store.job(id)?;
         if job.state.is_active() {
             self.store.finish(id, JobState::Cancelled, None, Some("cancelled on request"))?;
-            job::terminate(&job.dir);
+            job::stop_job(&job.dir, STOP_GRACE);
             if let Some(mut child) = self.children.remove(&id) {
                 let _ = child.wait();
             }

@@ -145,6 +145,61 @@ pub fn spawn(program: &Path, dir: &Path, argv: &[String], server: Option<&[Strin
     cmd.spawn().map_err(|e| Error::io(program, e))
 }
 
+/// CPU time used so far by the processes of the job's session (the skill, a policy server
+/// it started; not the wrapper, whose heartbeat is not the job's work), s. `None` when
+/// the job's wrapper is not alive.
+pub fn session_cpu_seconds(dir: &Path) -> Option<f64> {
+    let (sid, started) = wrapper_pid(dir)?;
+    if process_start(sid).is_none_or(|(s, zombie)| s != started || zombie) {
+        return None;
+    }
+    // SAFETY: sysconf has no memory effects.
+    let ticks_per_s = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+    let ticks: u64 = session_processes(sid).iter().filter(|(pid, _)| *pid != sid).map(|(_, t)| t).sum();
+    Some(ticks as f64 / ticks_per_s)
+}
+
+/// Every process of session `sid` with the CPU time it used, clock ticks.
+fn session_processes(sid: i64) -> Vec<(i64, u64)> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = entry.file_name().to_str().and_then(|n| n.parse::<i64>().ok()) else { continue };
+        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else { continue };
+        // Fields after the command name: state is field 3, session 6, utime 14, stime 15.
+        let Some(rest) = stat.rfind(')').map(|i| &stat[i + 1..]) else { continue };
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        if f.get(3).and_then(|s| s.parse::<i64>().ok()) == Some(sid) {
+            let field = |i: usize| f.get(i).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+            out.push((pid, field(11) + field(12)));
+        }
+    }
+    out
+}
+
+/// Bytes in the job's log so far.
+pub fn log_len(dir: &Path) -> u64 {
+    std::fs::metadata(dir.join(LOG)).map_or(0, |m| m.len())
+}
+
+/// Ends a running job and waits up to `grace` for it: SIGTERM to its session's process
+/// group, then SIGKILL to what is left (a process that ignores SIGTERM).
+pub fn stop_job(dir: &Path, grace: Duration) {
+    terminate(dir);
+    let t0 = Instant::now();
+    while liveness(dir) == Liveness::Alive && t0.elapsed() < grace {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // What is left of the job's session (a session id is not reused while it has a
+    // process, so these are the job's even after the wrapper ended).
+    let Some((sid, _)) = wrapper_pid(dir) else { return };
+    for (pid, _) in session_processes(sid) {
+        // SAFETY: kill has no memory effects.
+        unsafe {
+            libc::kill(pid as libc::pid_t, libc::SIGKILL);
+        }
+    }
+}
+
 /// Ends a running job: SIGTERM to its session's process group (the wrapper, the skill,
 /// a policy server).
 pub fn terminate(dir: &Path) {

@@ -30,6 +30,13 @@ pub struct WorkflowSpec {
     /// evaluates. 0: R0 alone (scene, motion, train, eval).
     #[serde(default)]
     pub rounds: u32,
+    /// A running job that wrote nothing to its log and whose processes (the skill and a
+    /// policy server it started) used under 1 % of a core for this long is stalled: the
+    /// supervisor stops it (SIGTERM, then SIGKILL) and fails it, naming why, instead of
+    /// waiting on it forever. 0: never. A Ray job counts its driver only: raise it above
+    /// the longest shard when the driver prints nothing between shards.
+    #[serde(default = "thirty_minutes")]
+    pub stall_minutes: f64,
     /// The `scene` skill.
     #[serde(default)]
     pub scene_check: SceneCheckSpec,
@@ -76,6 +83,10 @@ pub struct ClusterSpec {
     /// The kinds of skill that shard: any of `motion`, `rollouts`, `eval` (default: all).
     #[serde(default = "sharded_kinds")]
     pub skills: Vec<String>,
+}
+
+fn thirty_minutes() -> f64 {
+    30.0
 }
 
 fn one_cpu() -> u32 {
@@ -258,6 +269,7 @@ impl WorkflowSpec {
             seed: 0,
             threads: None,
             rounds: 0,
+            stall_minutes: thirty_minutes(),
             scene_check: SceneCheckSpec::default(),
             motion: MotionSpec::default(),
             train: TrainSpec::default(),
@@ -333,6 +345,9 @@ impl WorkflowSpec {
         }
         if let Some(c) = &self.cluster {
             self.check_cluster(c)?;
+        }
+        if !(self.stall_minutes >= 0.0 && self.stall_minutes <= 10_080.0) {
+            return bad("stall_minutes", format!("{} is not in 0..=10080 (a week; 0: never)", self.stall_minutes));
         }
         if self.threads == Some(0) {
             return bad("threads", "0 threads".into());

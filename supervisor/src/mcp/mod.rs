@@ -313,11 +313,16 @@ impl SupervisorServer {
 
     /// Cancels a job.
     #[tool(
-        description = "Cancel a running job (SIGTERM to its processes); its outputs are kept and redone on the next run",
+        description = "Cancel a running job (SIGTERM to its processes, SIGKILL to what is left after 5 s); its outputs are kept and redone on the next run",
         input_schema = schema_for_type::<JobArgs>()
     )]
     async fn cancel(&self, Args(args): Args<JobArgs>) -> Result<Json<JobRecord>, ErrorData> {
-        self.open()?.cancel(args.id).map(Json).map_err(to_mcp)
+        let mut sup = self.open()?;
+        // Waiting for the job to end blocks; the server's other tools and notifications do not.
+        let ended = tokio::task::spawn_blocking(move || sup.cancel(args.id))
+            .await
+            .map_err(|e| ErrorData::internal_error(format!("cancel: {e}"), None))?;
+        ended.map(Json).map_err(to_mcp)
     }
 
     /// A job's log.
