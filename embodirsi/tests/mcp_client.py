@@ -80,7 +80,7 @@ async def first_session():
             bad = dict(SPEC, train=dict(SPEC["train"], epochs=0))
             errors["bad_spec"] = await expect_error(session, "init", {"spec": bad})
             reply(await session.call_tool("init", {"spec": SPEC}))
-            errors["unknown_skill"] = await expect_error(session, "plan", {"boundary": "grasp"})
+            errors["unknown_skill"] = await expect_error(session, "plan", {"boundary": "r1/grasp"})
             errors["malformed"] = await expect_error(session, "plan", {"boundary": 5})
             errors["unknown_job"] = await expect_error(session, "job", {"id": 999})
             plan = reply(await session.call_tool("start", {"boundary": "r1/eval"}))

@@ -189,20 +189,24 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     std::fs::write(&parquet, &bytes[..bytes.len() / 2]).unwrap();
     let plan = plan_of(&straight);
     let statuses: Vec<supervisor::Status> = plan.iter().map(|r| r.status).collect();
-    assert_eq!(statuses[..2], [Valid, Invalid], "{plan:?}");
-    assert!(statuses[2..].iter().all(|s| *s == Invalid), "{plan:?}");
-    assert!(plan[1].detail.as_deref().unwrap().contains("dataset"), "{plan:?}");
+    // The scene's check and preparation (config, grasp, capture), then the dataset.
+    assert_eq!(statuses[..5], [Valid, Valid, Valid, Valid, Invalid], "{plan:?}");
+    assert!(statuses[5..].iter().all(|s| *s == Invalid), "{plan:?}");
+    assert!(plan[4].detail.as_deref().unwrap().contains("dataset"), "{plan:?}");
 
     let o = embodirsi(&["workflow", "run"], &straight);
     assert!(o.status.success(), "{}", text(&o));
     let all = skills();
-    let without_scene: Vec<SkillId> = all.iter().copied().filter(|s| s.kind != SkillKind::Scene).collect();
+    let preparation = [SkillKind::Scene, SkillKind::Config, SkillKind::Grasp, SkillKind::Capture];
+    let without_scene: Vec<SkillId> = all.iter().copied().filter(|s| !preparation.contains(&s.kind)).collect();
     for skill in &without_scene {
         let jobs = jobs_of(&straight, *skill);
         assert_eq!(jobs.last().map(|j| j.state), Some(JobState::Succeeded), "{skill}");
         assert_eq!(jobs[jobs.len() - 2].state, JobState::Stale, "{skill}");
     }
-    assert_eq!(jobs_of(&straight, all[0]).len(), 1, "the valid scene check was redone");
+    for skill in &all[..4] {
+        assert_eq!(jobs_of(&straight, *skill).len(), 1, "the valid {skill} was redone");
+    }
     assert_eq!(trials(&straight), expected);
     // Nothing produced was deleted: the truncated dataset is kept aside.
     let aside = straight.join(".superseded");
@@ -291,7 +295,7 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     let plan: serde_json::Value =
         serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
     let statuses: Vec<&serde_json::Value> = plan["skills"].as_array().unwrap().iter().map(|r| &r["status"]).collect();
-    assert_eq!(statuses, ["valid"; 4], "{plan}"); // to R0's eval, as the client asked
+    assert_eq!(statuses, ["valid"; 7], "{plan}"); // to R0's eval, as the client asked
 
     // The external backends: training by a command template (here the built-in learner's
     // own command, as a lab's script would be), evaluation through a websocket policy
@@ -320,9 +324,9 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     assert_eq!(trials(&external), expected, "the external backends' reports differ from the in-process run's");
 
     // Bad input: an unknown boundary names the skills there are.
-    let o = embodirsi(&["workflow", "plan", "--to", "grasp"], &straight);
+    let o = embodirsi(&["workflow", "plan", "--to", "r1/grasp"], &straight);
     assert!(!o.status.success());
-    assert!(text(&o).contains("unknown skill \"grasp\""), "{}", text(&o));
+    assert!(text(&o).contains("unknown skill \"r1/grasp\""), "{}", text(&o));
 }
 
 /// A tiny workflow with the static baseline beside the loop (no value model, to keep it

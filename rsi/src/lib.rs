@@ -29,5 +29,6 @@ pub mod recovery;
 pub mod report;
 pub mod rounds;
 pub mod scene_check;
+pub mod scene_setup;
 pub mod shard;
 pub mod sim_run;

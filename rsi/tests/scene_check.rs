@@ -97,3 +97,42 @@ fn a_subtask_that_plans_but_finds_no_grasp_says_so() {
     assert!(wide.first_rejection.as_deref().unwrap().starts_with("planning: WIDE-1: no grasp"), "{}", report.table());
     assert!(report.subtasks[0].ok(), "{}", report.table());
 }
+
+#[test]
+fn the_scene_setup_records_name_the_arm_the_graspless_subtask_and_each_view() {
+    let mut scene = Scene::load("s1").unwrap();
+    let mut crate_ = scene.spec.objects.iter().find(|o| o.name == "mouse").unwrap().clone();
+    crate_.name = "wide_crate".into();
+    crate_.shape = sim_twin::scene::ShapeSpec::Box { size: [0.16, 0.16, 0.08] };
+    crate_.pose.xyz = [0.3, 0.0, 0.0];
+    scene.spec.objects.push(crate_);
+    let mut task = scene.spec.tasks[0].clone();
+    (task.id, task.source) = ("WIDE-1".into(), "wide_crate".into());
+    scene.spec.tasks = vec![scene.spec.tasks[0].clone(), task];
+    let station = Station::new(sim_twin::ArmKind::Piper).unwrap();
+
+    let config = rsi::scene_setup::config(&scene, &station).unwrap();
+    let ids: Vec<&str> = config.tasks.iter().map(|t| t.task.as_str()).collect();
+    assert_eq!(ids, [scene.spec.tasks[0].id.as_str(), "WIDE-1"]);
+    assert_eq!(config.tasks[1].source, "wide_crate");
+    assert_eq!(config.reset_groups.len(), scene.spec.reset_groups.len());
+
+    let limits = control::LoopConfig::default().validate().unwrap().limits;
+    let grasps = rsi::scene_setup::grasps(&scene, &station, &limits).unwrap();
+    assert_eq!(grasps.graspless(), ["WIDE-1"], "{grasps:?}");
+    let wide = &grasps.tasks[1];
+    // Too wide for the jaws: no candidate to screen (every one made would be counted).
+    assert_eq!((wide.candidates, wide.rejected.values().sum::<usize>()), (0, 0), "{wide:?}");
+    let first = &grasps.tasks[0];
+    assert!(!first.passed.is_empty() && first.passed.windows(2).all(|w| w[0].quality >= w[1].quality), "{first:?}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let capture = rsi::scene_setup::capture(&scene, &station, 32, dir.path()).unwrap();
+    let names: Vec<&str> = capture.cameras.iter().map(|c| c.camera.as_str()).collect();
+    assert_eq!(names, ["cam_high", "cam_left_wrist", "cam_right_wrist"]);
+    for c in &capture.cameras {
+        let png = std::fs::read(dir.path().join(&c.file)).unwrap();
+        assert!(png.starts_with(b"\x89PNG") && (c.width, c.height) == (32, 32), "{c:?}");
+    }
+    assert_eq!(capture.cameras[1].mount, "left_wrist");
+}

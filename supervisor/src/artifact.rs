@@ -20,6 +20,24 @@ pub enum Artifact {
         /// The subtasks.
         tasks: Vec<String>,
     },
+    /// `scene config`'s record: every one of these subtasks with its arm, and reset
+    /// groups whose ranges are finite and ordered.
+    SceneConfig {
+        /// The subtasks.
+        tasks: Vec<String>,
+    },
+    /// `scene grasps`' record: every one of these subtasks with at least one grasp that
+    /// passed screening.
+    Grasps {
+        /// The subtasks.
+        tasks: Vec<String>,
+    },
+    /// `scene capture`'s folder: `cameras.json` and every view it lists, each a PNG that
+    /// decodes whole at `size` x `size` px.
+    Capture {
+        /// Side of the views, px.
+        size: u32,
+    },
     /// A LeRobot v3.0 dataset with this many committed episodes, every frame valid.
     Dataset {
         /// Episodes.
@@ -89,6 +107,9 @@ impl Artifact {
     pub fn type_name(&self) -> &'static str {
         match self {
             Artifact::SceneCheck { .. } => "scene check",
+            Artifact::SceneConfig { .. } => "scene configuration",
+            Artifact::Grasps { .. } => "grasp record",
+            Artifact::Capture { .. } => "camera capture",
             Artifact::Dataset { .. } => "dataset",
             Artifact::Checkpoint { .. } => "checkpoint",
             Artifact::ExternalCheckpoint => "external checkpoint",
@@ -110,6 +131,9 @@ impl Artifact {
         }
         match self {
             Artifact::SceneCheck { tasks } => scene_check(path, tasks),
+            Artifact::SceneConfig { tasks } => scene_config(path, tasks),
+            Artifact::Grasps { tasks } => grasps(path, tasks),
+            Artifact::Capture { size } => capture(path, *size),
             Artifact::Dataset { episodes } => dataset(path, *episodes),
             Artifact::Checkpoint { epochs, tasks } => checkpoint(path, *epochs, *tasks),
             Artifact::ExternalCheckpoint => external_checkpoint(path),
@@ -223,6 +247,111 @@ fn report(path: &Path, tasks: &[String], episodes: u32) -> Result<(), String> {
             }
             Some(_) => {}
         }
+    }
+    Ok(())
+}
+
+/// `scene config`'s record (the fields read here).
+#[derive(Deserialize)]
+struct SceneConfigRecord {
+    tasks: Vec<TaskConfigRecord>,
+    reset_groups: Vec<ResetGroupRecord>,
+}
+
+#[derive(Deserialize)]
+struct TaskConfigRecord {
+    task: String,
+    arm: String,
+}
+
+#[derive(Deserialize)]
+struct ResetGroupRecord {
+    name: String,
+    x: [f64; 2],
+    y: [f64; 2],
+    yaw: [f64; 2],
+}
+
+fn scene_config(path: &Path, tasks: &[String]) -> Result<(), String> {
+    let record: SceneConfigRecord = read_json(path)?;
+    for task in tasks {
+        match record.tasks.iter().find(|t| &t.task == task) {
+            None => return Err(format!("{}: no configuration of subtask {task}", path.display())),
+            Some(t) if t.arm != "left" && t.arm != "right" => {
+                return Err(format!("{}: {task}'s arm {:?} is neither left nor right", path.display(), t.arm));
+            }
+            Some(_) => {}
+        }
+    }
+    for g in &record.reset_groups {
+        for (axis, [lo, hi]) in [("x", g.x), ("y", g.y), ("yaw", g.yaw)] {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(format!(
+                    "{}: reset group {}'s {axis} range [{lo}, {hi}] is not one",
+                    path.display(),
+                    g.name
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `scene grasps`' record (the fields read here).
+#[derive(Deserialize)]
+struct GraspsRecord {
+    tasks: Vec<TaskGraspsRecord>,
+}
+
+#[derive(Deserialize)]
+struct TaskGraspsRecord {
+    task: String,
+    passed: Vec<serde_json::Value>,
+}
+
+fn grasps(path: &Path, tasks: &[String]) -> Result<(), String> {
+    let record: GraspsRecord = read_json(path)?;
+    for task in tasks {
+        match record.tasks.iter().find(|t| &t.task == task) {
+            None => return Err(format!("{}: no grasps of subtask {task}", path.display())),
+            Some(t) if t.passed.is_empty() => return Err(format!("{}: no grasp of {task} passed", path.display())),
+            Some(_) => {}
+        }
+    }
+    Ok(())
+}
+
+/// `scene capture`'s cameras.json (the fields read here).
+#[derive(Deserialize)]
+struct CaptureRecord {
+    cameras: Vec<CameraRecord>,
+}
+
+#[derive(Deserialize)]
+struct CameraRecord {
+    camera: String,
+    file: std::path::PathBuf,
+}
+
+fn capture(dir: &Path, size: u32) -> Result<(), String> {
+    let record: CaptureRecord = read_json(&dir.join("cameras.json"))?;
+    if record.cameras.is_empty() {
+        return Err(format!("{}: no camera", dir.display()));
+    }
+    for c in &record.cameras {
+        if c.file.is_absolute() || c.file.components().count() != 1 {
+            return Err(format!("{}: {}'s file {} is not in the folder", dir.display(), c.camera, c.file.display()));
+        }
+        let path = dir.join(&c.file);
+        let bad = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
+        let file = std::fs::File::open(&path).map_err(|e| bad(&e))?;
+        let mut reader = png::Decoder::new(std::io::BufReader::new(file)).read_info().map_err(|e| bad(&e))?;
+        let (w, h) = (reader.info().width, reader.info().height);
+        if (w, h) != (size, size) {
+            return Err(format!("{}: {w} x {h} px, the skill renders {size} x {size}", path.display()));
+        }
+        let mut pixels = vec![0; reader.output_buffer_size().ok_or_else(|| bad(&"an image too large"))?];
+        reader.next_frame(&mut pixels).map_err(|e| bad(&e))?;
     }
     Ok(())
 }
@@ -386,5 +515,55 @@ mod tests {
         assert!(one.validate(&check).is_err());
         let not_a_checkpoint = Artifact::Checkpoint { epochs: 1, tasks: 1 }.validate(dir.path()).unwrap_err();
         assert!(not_a_checkpoint.contains("policy.json"), "{not_a_checkpoint}");
+    }
+}
+
+#[cfg(test)]
+mod scene_setup_tests {
+    use super::*;
+
+    #[test]
+    fn the_scene_setup_records_are_checked_for_every_subtask_and_a_whole_view() {
+        let dir = tempfile::tempdir().unwrap();
+        let tasks = vec!["S3-1".to_string(), "S3-2".to_string()];
+        let config = dir.path().join("config.json");
+        let group = |x: &str| format!(r#"{{"name":"g","members":["a"],"x":{x},"y":[0,0],"yaw":[0,0]}}"#);
+        let write_config = |x: &str| {
+            let t = r#"[{"task":"S3-1","arm":"left"},{"task":"S3-2","arm":"right"}]"#;
+            std::fs::write(&config, format!(r#"{{"tasks":{t},"reset_groups":[{}]}}"#, group(x))).unwrap();
+        };
+        write_config("[-0.03,0.03]");
+        assert_eq!(Artifact::SceneConfig { tasks: tasks.clone() }.validate(&config), Ok(()));
+        write_config("[0.03,-0.03]");
+        let why = Artifact::SceneConfig { tasks: tasks.clone() }.validate(&config).unwrap_err();
+        assert!(why.contains("reset group g's x range"), "{why}");
+
+        let grasps = dir.path().join("grasp.json");
+        std::fs::write(&grasps, r#"{"tasks":[{"task":"S3-1","passed":[{}]},{"task":"S3-2","passed":[]}]}"#).unwrap();
+        assert_eq!(Artifact::Grasps { tasks: tasks[..1].to_vec() }.validate(&grasps), Ok(()));
+        let why = Artifact::Grasps { tasks: tasks.clone() }.validate(&grasps).unwrap_err();
+        assert!(why.contains("no grasp of S3-2 passed"), "{why}");
+
+        let views = dir.path().join("views");
+        std::fs::create_dir(&views).unwrap();
+        let png_of = |side: u32| {
+            let mut bytes = Vec::new();
+            let mut enc = png::Encoder::new(&mut bytes, side, side);
+            enc.set_color(png::ColorType::Rgb);
+            let mut w = enc.write_header().unwrap();
+            w.write_image_data(&vec![128; (side * side * 3) as usize]).unwrap();
+            w.finish().unwrap();
+            bytes
+        };
+        std::fs::write(views.join("cameras.json"), r#"{"cameras":[{"camera":"cam_high","file":"cam_high.png"}]}"#)
+            .unwrap();
+        let image = png_of(32);
+        std::fs::write(views.join("cam_high.png"), &image).unwrap();
+        assert_eq!(Artifact::Capture { size: 32 }.validate(&views), Ok(()));
+        assert!(Artifact::Capture { size: 64 }.validate(&views).unwrap_err().contains("32 x 32 px"));
+        std::fs::write(views.join("cam_high.png"), &image[..image.len() - 20]).unwrap();
+        assert!(Artifact::Capture { size: 32 }.validate(&views).is_err(), "a truncated view passed");
+        std::fs::write(views.join("cameras.json"), r#"{"cameras":[{"camera":"cam_high","file":"../x.png"}]}"#).unwrap();
+        assert!(Artifact::Capture { size: 32 }.validate(&views).unwrap_err().contains("not in the folder"));
     }
 }

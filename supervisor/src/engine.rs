@@ -550,7 +550,7 @@ mod tests {
         let names = |b: &str| -> Vec<String> { sup.covered(sup.skill(b).unwrap()).iter().map(|s| s.name()).collect() };
         assert_eq!(names("compare").len(), sup.skills().len(), "the goal is the whole workflow");
         let r1 = names("r1/eval");
-        assert_eq!(r1[..4], ["scene", "motion", "train", "eval"]);
+        assert_eq!(r1[..7], ["scene", "config", "grasp", "capture", "motion", "train", "eval"]);
         assert!(r1.iter().all(|n| !n.starts_with("static/") && !n.starts_with("r2/")), "{r1:?}");
         assert_eq!(r1.last().unwrap(), "r1/eval");
         let baseline = names("static/r2/eval");

@@ -21,6 +21,14 @@ use crate::spec::WorkflowSpec;
 pub enum SkillKind {
     /// The scene compiles and every subtask makes demonstrations (`scene check`).
     Scene,
+    /// The task and reset-group configuration as the planner compiles it, with the arm
+    /// of each subtask (`scene config`).
+    Config,
+    /// Grasp candidates of each subtask's source object, screened for reach and
+    /// clearance (`scene grasps`).
+    Grasp,
+    /// Each camera's view of the scene with its settings (`scene capture`).
+    Capture,
     /// Monitored rollouts of the previous round's policy with Collaborative Error
     /// Correction (`rollouts`): the kept episodes and every rollout's record.
     Rollouts,
@@ -47,8 +55,11 @@ pub enum SkillKind {
 
 impl SkillKind {
     /// Every kind, in dependency order.
-    pub const ALL: [SkillKind; 10] = [
+    pub const ALL: [SkillKind; 13] = [
         SkillKind::Scene,
+        SkillKind::Config,
+        SkillKind::Grasp,
+        SkillKind::Capture,
         SkillKind::Rollouts,
         SkillKind::Attribute,
         SkillKind::Motion,
@@ -64,6 +75,9 @@ impl SkillKind {
     pub fn name(self) -> &'static str {
         match self {
             SkillKind::Scene => "scene",
+            SkillKind::Config => "config",
+            SkillKind::Grasp => "grasp",
+            SkillKind::Capture => "capture",
             SkillKind::Rollouts => "rollouts",
             SkillKind::Attribute => "attribute",
             SkillKind::Motion => "motion",
@@ -173,9 +187,11 @@ impl SkillId {
             None => return Err(unknown()),
         };
         let kind = SkillKind::ALL.into_iter().find(|k| k.name() == kind).ok_or_else(unknown)?;
-        // The static baseline has no rollouts or attribution; the comparison no round.
-        let static_has = !matches!(kind, SkillKind::Scene | SkillKind::Rollouts | SkillKind::Attribute);
-        if kind == SkillKind::Compare || (arm == Arm::Static && !static_has) {
+        // The scene's preparation is R0's; the static baseline has no rollouts or
+        // attribution; the comparison no round.
+        let of_r0 = matches!(kind, SkillKind::Scene | SkillKind::Config | SkillKind::Grasp | SkillKind::Capture);
+        let static_has = !of_r0 && !matches!(kind, SkillKind::Rollouts | SkillKind::Attribute);
+        if kind == SkillKind::Compare || (round > 0 && of_r0) || (arm == Arm::Static && !static_has) {
             return Err(unknown());
         }
         Ok(SkillId { round, arm, kind })
@@ -214,7 +230,7 @@ impl schemars::JsonSchema for SkillId {
     fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
         schemars::json_schema!({
             "type": "string",
-            "description": "A skill: scene, motion, train or eval of R0; rK/KIND of round K (rollouts, attribute, motion, data, value, annotate, train, eval); static/rK/KIND of the static baseline's round K (motion, data, value, annotate, train, eval); or compare"
+            "description": "A skill: scene, config, grasp, capture, motion, train or eval of R0; rK/KIND of round K (rollouts, attribute, motion, data, value, annotate, train, eval); static/rK/KIND of the static baseline's round K (motion, data, value, annotate, train, eval); or compare"
         })
     }
 }
@@ -339,6 +355,11 @@ pub fn scene_check_path(run: &Path) -> PathBuf {
     SkillId::r0(SkillKind::Scene).dir(run).join("check.json")
 }
 
+/// The record `kind` (config or grasp) writes.
+fn scene_record_path(run: &Path, kind: SkillKind) -> PathBuf {
+    SkillId::r0(kind).dir(run).join(format!("{kind}.json"))
+}
+
 /// An argv from anything that displays (flags, numbers, paths as `.display()`).
 macro_rules! argv {
     ($($arg:expr),* $(,)?) => { vec![$($arg.to_string()),*] };
@@ -387,7 +408,8 @@ impl Common<'_> {
         argv.extend(argv!["--seed", spec.seed ^ (u64::from(round) << 40) ^ arm_bit]);
         let mut needs = vec![SkillId::r0(SkillKind::Scene)];
         match id.arm {
-            _ if round == 0 => {}
+            // R0's demonstrations wait for the scene's preparation.
+            _ if round == 0 => needs.extend([SkillKind::Config, SkillKind::Grasp, SkillKind::Capture].map(SkillId::r0)),
             Arm::Adaptive => {
                 let attribute = SkillId::of(round, SkillKind::Attribute);
                 argv.extend(argv!["--round", round, "--distribution", attribute.dir(run).join(DISTRIBUTION).display()]);
@@ -571,13 +593,36 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
     let mut argv = argv![PROGRAM, "scene", "check", "--scene", spec.scene];
     argv.extend(c.task_args.iter().cloned());
     argv.extend(argv!["--attempts", check.attempts, "--image-size", check.image_size]);
-    argv.extend(argv!["--out", id.dir(run).join("views").display()]);
     argv.extend(argv!["--report", scene_check_path(run).display(), "--seed", spec.seed]);
     argv.extend(c.threads.iter().cloned());
-    let scene = c.skill(id, Vec::new(), scene_check_path(run), Artifact::SceneCheck { tasks }, argv);
+    let scene = c.skill(id, Vec::new(), scene_check_path(run), Artifact::SceneCheck { tasks: tasks.clone() }, argv);
+    let prepare = |kind: SkillKind, out: PathBuf, artifact: Artifact, needs: Vec<SkillId>| {
+        let verb = match kind {
+            SkillKind::Config => "config",
+            SkillKind::Grasp => "grasps",
+            _ => "capture",
+        };
+        let mut argv = argv![PROGRAM, "scene", verb, "--scene", spec.scene];
+        argv.extend(c.task_args.iter().cloned());
+        if kind == SkillKind::Capture {
+            argv.extend(argv!["--image-size", check.image_size]);
+        }
+        argv.extend(argv!["--out", out.display()]);
+        c.skill(SkillId::r0(kind), needs, out, artifact, argv)
+    };
+    let needs_scene = vec![id];
+    let config_path = scene_record_path(run, SkillKind::Config);
+    let config =
+        prepare(SkillKind::Config, config_path, Artifact::SceneConfig { tasks: tasks.clone() }, needs_scene.clone());
+    let grasp_path = scene_record_path(run, SkillKind::Grasp);
+    let needs_config = vec![SkillId::r0(SkillKind::Config)];
+    let grasp = prepare(SkillKind::Grasp, grasp_path, Artifact::Grasps { tasks: tasks.clone() }, needs_config);
+    let views = SkillId::r0(SkillKind::Capture).dir(run).join("views");
+    let capture = prepare(SkillKind::Capture, views, Artifact::Capture { size: check.image_size }, needs_scene);
 
     let adaptive = Arm::Adaptive;
-    let mut skills = vec![scene, c.motion(0, adaptive, spec.motion.episodes), c.train(0, adaptive, spec.train.epochs)];
+    let mut skills = vec![scene, config, grasp, capture];
+    skills.extend([c.motion(0, adaptive, spec.motion.episodes), c.train(0, adaptive, spec.train.epochs)]);
     skills.push(c.eval(0, adaptive));
     let r = &spec.round;
     let mut arms = vec![adaptive];
@@ -669,19 +714,32 @@ mod tests {
         spec.task = Some("S3-2".into());
         let skills = workflow(&spec, Path::new("/run")).unwrap();
         let ids: Vec<SkillId> = skills.iter().map(|s| s.id).collect();
-        let r0 = [SkillKind::Scene, SkillKind::Motion, SkillKind::Train, SkillKind::Eval].map(SkillId::r0);
-        assert_eq!(ids, r0);
-        assert!(matches!(SkillId::parse("grasp"), Err(Error::UnknownSkill { .. })));
-        assert_eq!(skills[1].outputs[0].artifact, Artifact::Dataset { episodes: 50 });
-        assert!(skills[3].argv.windows(2).any(|w| w == ["--policy", "/run/train/policy"]));
+        let r0 = [
+            SkillKind::Scene,
+            SkillKind::Config,
+            SkillKind::Grasp,
+            SkillKind::Capture,
+            SkillKind::Motion,
+            SkillKind::Train,
+            SkillKind::Eval,
+        ];
+        assert_eq!(ids, r0.map(SkillId::r0));
+        assert!(matches!(SkillId::parse("grasps"), Err(Error::UnknownSkill { .. })));
+        assert_eq!(skills[4].outputs[0].artifact, Artifact::Dataset { episodes: 50 });
+        // The demonstrations wait for the scene's check and preparation.
+        assert_eq!(skills[4].needs, r0[..4].iter().map(|k| SkillId::r0(*k)).collect::<Vec<_>>());
+        assert_eq!(skills[2].argv[..3], [PROGRAM, "scene", "grasps"].map(String::from));
+        assert_eq!(skills[2].needs, [SkillId::r0(SkillKind::Config)]);
+        assert_eq!(skills[3].outputs[0].artifact, Artifact::Capture { size: 224 });
+        assert!(skills[6].argv.windows(2).any(|w| w == ["--policy", "/run/train/policy"]));
 
         spec.train.command = Some(vec!["python".into(), "train.py".into(), "{dataset}".into(), "{out}".into()]);
         spec.eval.policy_server = Some(vec!["serve".into(), "{checkpoint}".into(), "{port}".into()]);
         let skills = workflow(&spec, Path::new("/run")).unwrap();
-        assert_eq!(skills[2].argv, ["python", "train.py", "/run/motion/demos", "/run/train/policy"]);
-        assert_eq!(skills[2].outputs[0].artifact, Artifact::ExternalCheckpoint);
-        assert_eq!(skills[3].server.as_deref().unwrap(), ["serve", "/run/train/policy", "{port}"]);
-        assert!(skills[3].argv.windows(2).any(|w| w == ["--policy", "ws://127.0.0.1:{port}"]));
+        assert_eq!(skills[5].argv, ["python", "train.py", "/run/motion/demos", "/run/train/policy"]);
+        assert_eq!(skills[5].outputs[0].artifact, Artifact::ExternalCheckpoint);
+        assert_eq!(skills[6].server.as_deref().unwrap(), ["serve", "/run/train/policy", "{port}"]);
+        assert!(skills[6].argv.windows(2).any(|w| w == ["--policy", "ws://127.0.0.1:{port}"]));
     }
 
     #[test]
@@ -689,7 +747,7 @@ mod tests {
         let mut spec = WorkflowSpec::new("s3");
         spec.rounds = 2;
         let skills = workflow(&spec, Path::new("/run")).unwrap();
-        assert_eq!(skills.len(), 4 + 2 * 8 + 1);
+        assert_eq!(skills.len(), 7 + 2 * 8 + 1);
         assert_eq!(skills.last().unwrap().id, SkillId::COMPARE);
         for (i, s) in skills.iter().enumerate() {
             assert!(i == 0 || skills[i - 1].id < s.id, "{} is out of order", s.id);
@@ -712,15 +770,23 @@ mod tests {
         assert!(named("r2/value").argv.windows(2).any(|w| w == ["--init", "/run/r1/value/model"]));
         spec.round.value_epochs = 0;
         let plain = workflow(&spec, Path::new("/run")).unwrap();
-        assert_eq!(plain.len(), 4 + 2 * 6 + 1, "no value model: no value or annotate skills");
+        assert_eq!(plain.len(), 7 + 2 * 6 + 1, "no value model: no value or annotate skills");
         let train = plain.iter().find(|s| s.id.name() == "r2/train").unwrap();
         assert!(train.argv.windows(2).any(|w| w == ["--dataset", "/run/r2/data/merged"]));
         assert!(
             named("r2/motion").argv.windows(2).any(|w| w == ["--distribution", "/run/r2/attribute/distribution.json"])
         );
-        for bad in
-            ["r0/train", "r/train", "rx/eval", "r1/grasp", "r1/", "static/train", "static/r1/rollouts", "r1/compare"]
-        {
+        for bad in [
+            "r0/train",
+            "r/train",
+            "rx/eval",
+            "r1/grasp",
+            "r1/",
+            "static/train",
+            "static/r1/rollouts",
+            "r1/compare",
+            "r2/config",
+        ] {
             assert!(SkillId::parse(bad).is_err(), "{bad}");
         }
     }
@@ -731,7 +797,7 @@ mod tests {
         spec.rounds = 2;
         spec.round.static_baseline = true;
         let skills = workflow(&spec, Path::new("/run")).unwrap();
-        assert_eq!(skills.len(), 4 + 2 * 8 + 2 * 6 + 1);
+        assert_eq!(skills.len(), 7 + 2 * 8 + 2 * 6 + 1);
         for (i, s) in skills.iter().enumerate() {
             assert!(i == 0 || skills[i - 1].id < s.id, "{} is out of order", s.id);
             assert_eq!(SkillId::parse(&s.id.name()).unwrap(), s.id, "{}", s.id);

@@ -1,6 +1,6 @@
-//! `embodirsi scene check`.
+//! `embodirsi scene check | config | grasps | capture`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
@@ -16,6 +16,162 @@ pub enum SceneCmd {
     /// Prints one row per subtask with why it fails, then one JSON line; exits non-zero
     /// when a subtask makes none.
     Check(SceneCheckArgs),
+    /// The task and reset-group configuration as the planner compiles it: each subtask's
+    /// source, target, relation and the arm that does it, and each reset group's
+    /// objects and ranges. Prints a table and writes the JSON to --out; fails naming a
+    /// subtask that does not compile (an unknown object, no arm reaching it).
+    Config(SceneConfigArgs),
+    /// The grasp candidates of each subtask's source object on the scene as placed,
+    /// screened as `collect` screens them (the pads clear the table, the arm that does
+    /// the subtask reaches the pre-grasp, grasp and lift, and clears everything), the
+    /// best that pass with their kind, quality and span, the others counted per reason.
+    /// Writes the JSON to --out; exits non-zero when a subtask has no grasp.
+    Grasps(SceneGraspsArgs),
+    /// Each camera's view of the scene (its reset of seed 0) as a PNG in --out, with
+    /// cameras.json: each camera's file, size, field of view and mount.
+    Capture(SceneCaptureArgs),
+}
+
+/// The scene a `scene` subcommand looks at.
+#[derive(clap::Args, Debug)]
+pub struct SceneSelect {
+    /// The scene: s1, s2, s3 or a scene TOML file.
+    #[arg(long)]
+    pub(crate) scene: String,
+    /// A station file of the lab's layout (default: the Cobot Magic layout of the Piper).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) station: Option<PathBuf>,
+    /// Only this subtask (e.g. S3-2); every subtask of the scene otherwise.
+    #[arg(long)]
+    pub(crate) task: Option<String>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SceneConfigArgs {
+    #[command(flatten)]
+    pub(crate) select: SceneSelect,
+    /// The JSON file to write (atomically).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SceneGraspsArgs {
+    #[command(flatten)]
+    pub(crate) select: SceneSelect,
+    /// The JSON file to write (atomically), whether or not every subtask has a grasp.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SceneCaptureArgs {
+    #[command(flatten)]
+    pub(crate) select: SceneSelect,
+    /// Side of the rendered views, px.
+    #[arg(long, default_value_t = 224)]
+    pub(crate) image_size: usize,
+    /// Folder for the PNGs and cameras.json.
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+}
+
+/// The scene (only `task` of it, if given) and the station.
+fn load(scene: &str, task: Option<&str>, station: Option<&Path>) -> Result<(sim_twin::Scene, sim_twin::Station)> {
+    let mut scene = sim_twin::Scene::load(scene).context("--scene")?;
+    if let Some(task) = task {
+        let id = scene.task(task).context("--task")?.id.clone();
+        scene.spec.tasks.retain(|t| t.id == id);
+    }
+    let station = match station {
+        Some(file) => sim_twin::Station::load(file).context("--station")?,
+        None => sim_twin::Station::new(sim_twin::ArmKind::Piper)?,
+    };
+    Ok((scene, station))
+}
+
+/// Writes `json` to `file`, whole or not at all (a validator never reads half).
+fn write_json(file: &Path, json: &str) -> Result<()> {
+    if let Some(dir) = file.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("--out: {}", dir.display()))?;
+    }
+    record::durable::write_atomic(file, json.as_bytes()).context("--out")?;
+    Ok(())
+}
+
+fn config(args: &SceneConfigArgs) -> Result<bool> {
+    let sel = &args.select;
+    let (scene, station) = load(&sel.scene, sel.task.as_deref(), sel.station.as_deref())?;
+    let config = rsi::scene_setup::config(&scene, &station)?;
+    let mut table = format!("{:<8}{:<7}{:<18}{:<12}{}\n", "task", "arm", "source", "relation", "target");
+    for t in &config.tasks {
+        let relation = serde_json::to_value(t.relation)?.as_str().unwrap_or_default().to_string();
+        let arm = format!("{:?}", t.arm).to_lowercase();
+        table += &format!("{:<8}{arm:<7}{:<18}{relation:<12}{}\n", t.task, t.source, t.target);
+    }
+    for g in &config.reset_groups {
+        table += &format!(
+            "reset group {}: {} (x {:?} m, y {:?} m, yaw {:?} rad)\n",
+            g.name,
+            g.members.join(", "),
+            g.x,
+            g.y,
+            g.yaw
+        );
+    }
+    emit(table.trim_end());
+    write_json(&args.out, &serde_json::to_string_pretty(&config)?)?;
+    Ok(true)
+}
+
+fn grasps(args: &SceneGraspsArgs) -> Result<bool> {
+    let sel = &args.select;
+    let (scene, station) = load(&sel.scene, sel.task.as_deref(), sel.station.as_deref())?;
+    let limits = control::LoopConfig::default().validate().context("loop configuration")?.limits;
+    let grasps = rsi::scene_setup::grasps(&scene, &station, &limits)?;
+    let mut table = format!("{:<8}{:<18}{:>10}{:>8}  best / rejected\n", "task", "source", "candidates", "passed");
+    for t in &grasps.tasks {
+        let best =
+            t.passed.first().map_or("-".into(), |g| format!("{} q {:.2} span {:.3} m", g.kind, g.quality, g.span_m));
+        let rejected: Vec<String> = t.rejected.iter().map(|(k, n)| format!("{k} {n}")).collect();
+        table += &format!(
+            "{:<8}{:<18}{:>10}{:>8}  {best} / {}\n",
+            t.task,
+            t.source,
+            t.candidates,
+            t.passed.len(),
+            rejected.join(", ")
+        );
+    }
+    let none = grasps.graspless();
+    table += &match none.is_empty() {
+        true => "every subtask has a grasp".to_string(),
+        false => format!("no grasp for {}", none.join(", ")),
+    };
+    emit(&table);
+    write_json(&args.out, &serde_json::to_string_pretty(&grasps)?)?;
+    Ok(none.is_empty())
+}
+
+fn capture(args: &SceneCaptureArgs) -> Result<bool> {
+    if !(16..=1024).contains(&args.image_size) {
+        bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
+    }
+    let sel = &args.select;
+    let (scene, station) = load(&sel.scene, sel.task.as_deref(), sel.station.as_deref())?;
+    let capture = rsi::scene_setup::capture(&scene, &station, args.image_size, &args.out)?;
+    for c in &capture.cameras {
+        emit(&format!(
+            "{} ({} x {} px, {}): {}",
+            c.camera,
+            c.width,
+            c.height,
+            c.mount,
+            args.out.join(&c.file).display()
+        ));
+    }
+    write_json(&args.out.join(rsi::scene_setup::CAPTURE_FILE), &serde_json::to_string_pretty(&capture)?)?;
+    Ok(true)
 }
 
 #[derive(clap::Args, Debug)]
@@ -51,22 +207,22 @@ pub struct SceneCheckArgs {
 }
 
 pub fn scene(which: &SceneCmd) -> Result<bool> {
-    let SceneCmd::Check(args) = which;
+    match which {
+        SceneCmd::Check(args) => check(args),
+        SceneCmd::Config(args) => config(args),
+        SceneCmd::Grasps(args) => grasps(args),
+        SceneCmd::Capture(args) => capture(args),
+    }
+}
+
+fn check(args: &SceneCheckArgs) -> Result<bool> {
     if !(1..=100).contains(&args.attempts) {
         bail!("--attempts: {} is invalid, expected 1..=100", args.attempts);
     }
     if !(16..=1024).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
-    let mut scene = sim_twin::Scene::load(&args.scene).context("--scene")?;
-    if let Some(task) = &args.task {
-        let id = scene.task(task).context("--task")?.id.clone();
-        scene.spec.tasks.retain(|t| t.id == id);
-    }
-    let station = match &args.station {
-        Some(file) => sim_twin::Station::load(file).context("--station")?,
-        None => sim_twin::Station::new(sim_twin::ArmKind::Piper)?,
-    };
+    let (scene, station) = load(&args.scene, args.task.as_deref(), args.station.as_deref())?;
     let options = rsi::scene_check::CheckOptions {
         attempts: args.attempts,
         seed: args.seed,

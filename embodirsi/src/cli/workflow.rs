@@ -59,7 +59,7 @@ pub struct InitArgs {
 pub struct RunArgs {
     #[command(flatten)]
     pub(crate) dir: DirArgs,
-    /// The last skill to run: scene, motion, train or eval of R0; rK/KIND of round K of
+    /// The last skill to run: scene, config, grasp, capture, motion, train or eval of R0; rK/KIND of round K of
     /// the RSI loop (rollouts, attribute, motion, data, value, annotate, train, eval; e.g.
     /// r1/eval); static/rK/KIND of the static baseline's (motion, data, value, annotate,
     /// train, eval); or compare. A run covers R0, the boundary's arm up to it and what it

@@ -90,7 +90,8 @@ pub struct InitArgs {
 /// Arguments naming a boundary skill.
 #[derive(Debug, Deserialize, schemars::JsonSchema)]
 pub struct BoundaryArgs {
-    /// The last skill to run: `scene`, `motion`, `train` or `eval` of R0; `rK/KIND` of
+    /// The last skill to run: `scene`, `config`, `grasp`, `capture`, `motion`, `train` or
+    /// `eval` of R0; `rK/KIND` of
     /// round K of the RSI loop (`r1/rollouts`, `r1/attribute`, `r1/motion`, `r1/data`,
     /// `r1/value`, `r1/annotate`, `r1/train`, `r1/eval`); `static/rK/KIND` of the static
     /// baseline's (`static/r1/motion` ... `static/r1/eval`); or `compare`. Default: the
@@ -349,6 +350,7 @@ fn resources(sup: &Supervisor) -> Vec<(String, PathBuf, &'static str)> {
                     o.path.join("meta").join("info.json")
                 }
                 crate::artifact::Artifact::Rollouts { .. } => o.path.join("summary.json"),
+                crate::artifact::Artifact::Capture { .. } => o.path.join("cameras.json"),
                 crate::artifact::Artifact::Checkpoint { .. } => o.path.join("policy.json"),
                 _ => o.path.clone(),
             };
