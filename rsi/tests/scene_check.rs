@@ -80,8 +80,8 @@ fn a_scene_from_a_manifest_and_a_task_list_is_checked_and_collected() {
     assert_eq!(r.episodes, 1, "{:?}", r.tasks);
 }
 
-#[test]
-fn a_subtask_that_plans_but_finds_no_grasp_says_so() {
+/// S1 with its first subtask and WIDE-1, which moves a crate wider than the jaws open.
+fn with_a_wide_crate() -> Scene {
     let mut scene = Scene::load("s1").unwrap();
     let mut crate_ = scene.spec.objects.iter().find(|o| o.name == "mouse").unwrap().clone();
     crate_.name = "wide_crate".into();
@@ -91,6 +91,12 @@ fn a_subtask_that_plans_but_finds_no_grasp_says_so() {
     let mut task = scene.spec.tasks[0].clone();
     (task.id, task.source) = ("WIDE-1".into(), "wide_crate".into());
     scene.spec.tasks = vec![scene.spec.tasks[0].clone(), task];
+    scene
+}
+
+#[test]
+fn a_subtask_that_plans_but_finds_no_grasp_says_so() {
+    let scene = with_a_wide_crate();
     let report = check(scene, Station::new(sim_twin::ArmKind::Piper).unwrap(), &options(None)).unwrap();
     let wide = report.subtasks.iter().find(|s| s.task == "WIDE-1").unwrap();
     assert_eq!((wide.accepted, wide.attempts), (0, 2), "{}", report.table());
@@ -100,15 +106,7 @@ fn a_subtask_that_plans_but_finds_no_grasp_says_so() {
 
 #[test]
 fn the_scene_setup_records_name_the_arm_the_graspless_subtask_and_each_view() {
-    let mut scene = Scene::load("s1").unwrap();
-    let mut crate_ = scene.spec.objects.iter().find(|o| o.name == "mouse").unwrap().clone();
-    crate_.name = "wide_crate".into();
-    crate_.shape = sim_twin::scene::ShapeSpec::Box { size: [0.16, 0.16, 0.08] };
-    crate_.pose.xyz = [0.3, 0.0, 0.0];
-    scene.spec.objects.push(crate_);
-    let mut task = scene.spec.tasks[0].clone();
-    (task.id, task.source) = ("WIDE-1".into(), "wide_crate".into());
-    scene.spec.tasks = vec![scene.spec.tasks[0].clone(), task];
+    let scene = with_a_wide_crate();
     let station = Station::new(sim_twin::ArmKind::Piper).unwrap();
 
     let config = rsi::scene_setup::config(&scene, &station).unwrap();

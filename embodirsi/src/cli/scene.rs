@@ -20,13 +20,13 @@ pub enum SceneCmd {
     /// source, target, relation and the arm that does it, and each reset group's
     /// objects and ranges. Prints a table and writes the JSON to --out; fails naming a
     /// subtask that does not compile (an unknown object, no arm reaching it).
-    Config(SceneConfigArgs),
+    Config(SceneRecordArgs),
     /// The grasp candidates of each subtask's source object on the scene as placed,
     /// screened as `collect` screens them (the pads clear the table, the arm that does
     /// the subtask reaches the pre-grasp, grasp and lift, and clears everything), the
     /// best that pass with their kind, quality and span, the others counted per reason.
     /// Writes the JSON to --out; exits non-zero when a subtask has no grasp.
-    Grasps(SceneGraspsArgs),
+    Grasps(SceneRecordArgs),
     /// Each camera's view of the scene (its reset of seed 0) as a PNG in --out, with
     /// cameras.json: each camera's file, size, field of view and mount.
     Capture(SceneCaptureArgs),
@@ -47,19 +47,11 @@ pub struct SceneSelect {
 }
 
 #[derive(clap::Args, Debug)]
-pub struct SceneConfigArgs {
+pub struct SceneRecordArgs {
     #[command(flatten)]
     pub(crate) select: SceneSelect,
-    /// The JSON file to write (atomically).
-    #[arg(long, value_name = "FILE")]
-    pub(crate) out: PathBuf,
-}
-
-#[derive(clap::Args, Debug)]
-pub struct SceneGraspsArgs {
-    #[command(flatten)]
-    pub(crate) select: SceneSelect,
-    /// The JSON file to write (atomically), whether or not every subtask has a grasp.
+    /// The JSON file to write (atomically; `grasps` writes it whether or not every
+    /// subtask has a grasp).
     #[arg(long, value_name = "FILE")]
     pub(crate) out: PathBuf,
 }
@@ -77,13 +69,13 @@ pub struct SceneCaptureArgs {
 }
 
 /// The scene (only `task` of it, if given) and the station.
-fn load(scene: &str, task: Option<&str>, station: Option<&Path>) -> Result<(sim_twin::Scene, sim_twin::Station)> {
-    let mut scene = sim_twin::Scene::load(scene).context("--scene")?;
-    if let Some(task) = task {
+fn load(select: &SceneSelect) -> Result<(sim_twin::Scene, sim_twin::Station)> {
+    let mut scene = sim_twin::Scene::load(&select.scene).context("--scene")?;
+    if let Some(task) = &select.task {
         let id = scene.task(task).context("--task")?.id.clone();
         scene.spec.tasks.retain(|t| t.id == id);
     }
-    let station = match station {
+    let station = match &select.station {
         Some(file) => sim_twin::Station::load(file).context("--station")?,
         None => sim_twin::Station::new(sim_twin::ArmKind::Piper)?,
     };
@@ -99,9 +91,8 @@ fn write_json(file: &Path, json: &str) -> Result<()> {
     Ok(())
 }
 
-fn config(args: &SceneConfigArgs) -> Result<bool> {
-    let sel = &args.select;
-    let (scene, station) = load(&sel.scene, sel.task.as_deref(), sel.station.as_deref())?;
+fn config(args: &SceneRecordArgs) -> Result<bool> {
+    let (scene, station) = load(&args.select)?;
     let config = rsi::scene_setup::config(&scene, &station)?;
     let mut table = format!("{:<8}{:<7}{:<18}{:<12}{}\n", "task", "arm", "source", "relation", "target");
     for t in &config.tasks {
@@ -124,9 +115,8 @@ fn config(args: &SceneConfigArgs) -> Result<bool> {
     Ok(true)
 }
 
-fn grasps(args: &SceneGraspsArgs) -> Result<bool> {
-    let sel = &args.select;
-    let (scene, station) = load(&sel.scene, sel.task.as_deref(), sel.station.as_deref())?;
+fn grasps(args: &SceneRecordArgs) -> Result<bool> {
+    let (scene, station) = load(&args.select)?;
     let limits = control::LoopConfig::default().validate().context("loop configuration")?.limits;
     let grasps = rsi::scene_setup::grasps(&scene, &station, &limits)?;
     let mut table = format!("{:<8}{:<18}{:>10}{:>8}  best / rejected\n", "task", "source", "candidates", "passed");
@@ -157,8 +147,7 @@ fn capture(args: &SceneCaptureArgs) -> Result<bool> {
     if !(16..=1024).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
-    let sel = &args.select;
-    let (scene, station) = load(&sel.scene, sel.task.as_deref(), sel.station.as_deref())?;
+    let (scene, station) = load(&args.select)?;
     let capture = rsi::scene_setup::capture(&scene, &station, args.image_size, &args.out)?;
     for c in &capture.cameras {
         emit(&format!(
@@ -176,15 +165,8 @@ fn capture(args: &SceneCaptureArgs) -> Result<bool> {
 
 #[derive(clap::Args, Debug)]
 pub struct SceneCheckArgs {
-    /// The scene: s1, s2, s3 or a scene TOML file.
-    #[arg(long)]
-    pub(crate) scene: String,
-    /// A station file of the lab's layout (default: the Cobot Magic layout of the Piper).
-    #[arg(long, value_name = "FILE")]
-    pub(crate) station: Option<PathBuf>,
-    /// Only this subtask (e.g. S3-2); every subtask of the scene otherwise.
-    #[arg(long)]
-    pub(crate) task: Option<String>,
+    #[command(flatten)]
+    pub(crate) select: SceneSelect,
     /// Attempts per subtask, each from its own reset.
     #[arg(long, default_value_t = 3)]
     pub(crate) attempts: usize,
@@ -222,7 +204,7 @@ fn check(args: &SceneCheckArgs) -> Result<bool> {
     if !(16..=1024).contains(&args.image_size) {
         bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
     }
-    let (scene, station) = load(&args.scene, args.task.as_deref(), args.station.as_deref())?;
+    let (scene, station) = load(&args.select)?;
     let options = rsi::scene_check::CheckOptions {
         attempts: args.attempts,
         seed: args.seed,
