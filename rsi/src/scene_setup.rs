@@ -10,8 +10,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use control::LoopSettings;
 use motion::collision::CollisionWorld;
+use motion::demo::DemoGenerator;
 use motion::grasps::{self, GraspKind};
+use motion::tasks::CompiledTask;
 use serde::{Deserialize, Serialize};
 use sim_twin::render::{Camera, CameraMount, Renderer};
 use sim_twin::scene::spec::Relation;
@@ -30,8 +33,9 @@ pub struct TaskConfig {
     pub target: String,
     /// The goal relation.
     pub relation: Relation,
-    /// The arm that does it (the one whose base is nearer both ends; `collect` may hand
-    /// it to the other when this one misses the place).
+    /// The arm of the subtask's stored program, which every demonstration starts from:
+    /// the planner's pick, or the other arm when that one misses the place on the
+    /// nominal scene. A reset's repair may still take the other arm or another grasp.
     pub arm: control::Arm,
 }
 
@@ -62,12 +66,16 @@ pub struct SceneConfig {
     pub reset_groups: Vec<ResetGroupConfig>,
 }
 
-/// The task and reset-group configuration of `scene` on `station`; an error naming the
-/// subtask or object when a subtask does not compile.
-pub fn config(scene: &Scene, station: &Station) -> Result<SceneConfig> {
-    let nominal = nominal_twin(scene, station)?;
+/// The subtasks as `collect` makes them, each with the arm of its stored program.
+fn stored_tasks(scene: &Scene, station: &Station, settings: &LoopSettings) -> Result<Vec<CompiledTask>> {
+    Ok(DemoGenerator::new(scene.clone(), station.clone(), settings.clone())?.tasks().to_vec())
+}
+
+/// The task and reset-group configuration of `scene` on `station` with the loop's
+/// `settings`; an error naming the subtask or object when a subtask does not compile.
+pub fn config(scene: &Scene, station: &Station, settings: &LoopSettings) -> Result<SceneConfig> {
     let objects = &scene.spec.objects;
-    let tasks = motion::tasks::compile(&nominal)?
+    let tasks = stored_tasks(scene, station, settings)?
         .into_iter()
         .map(|t| TaskConfig {
             task: t.id,
@@ -138,15 +146,15 @@ impl SceneGrasps {
 pub const MAX_GRASPS: usize = 12;
 
 /// The screened grasps of each subtask's source object on `scene` as placed, for the arm
-/// that does the subtask, with the planning model `collect` uses.
-pub fn grasps(scene: &Scene, station: &Station, limits: &control::JointLimits) -> Result<SceneGrasps> {
+/// of its stored program, with the planning model `collect` uses.
+pub fn grasps(scene: &Scene, station: &Station, settings: &LoopSettings) -> Result<SceneGrasps> {
     let nominal = nominal_twin(scene, station)?;
-    let model = motion::authoring::planning_model(&station.model, limits);
+    let model = motion::authoring::planning_model(&station.model, &settings.limits);
     let world = CollisionWorld::from_twin(&nominal);
     // Where `collect`'s programs screen from (motion::authoring).
     let near = [0.0, 1.5, -1.5, 0.0, 0.8, 0.0];
     let mut tasks = Vec::new();
-    for t in motion::tasks::compile(&nominal)? {
+    for t in stored_tasks(scene, station, settings)? {
         let object = &scene.spec.objects[t.source];
         let pose = nominal.object_pose(t.source);
         let candidates = grasps::candidates(&object.shape, &pose).len();

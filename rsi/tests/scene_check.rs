@@ -109,14 +109,14 @@ fn the_scene_setup_records_name_the_arm_the_graspless_subtask_and_each_view() {
     let scene = with_a_wide_crate();
     let station = Station::new(sim_twin::ArmKind::Piper).unwrap();
 
-    let config = rsi::scene_setup::config(&scene, &station).unwrap();
+    let settings = control::LoopConfig::default().validate().unwrap();
+    let config = rsi::scene_setup::config(&scene, &station, &settings).unwrap();
     let ids: Vec<&str> = config.tasks.iter().map(|t| t.task.as_str()).collect();
     assert_eq!(ids, [scene.spec.tasks[0].id.as_str(), "WIDE-1"]);
     assert_eq!(config.tasks[1].source, "wide_crate");
     assert_eq!(config.reset_groups.len(), scene.spec.reset_groups.len());
 
-    let limits = control::LoopConfig::default().validate().unwrap().limits;
-    let grasps = rsi::scene_setup::grasps(&scene, &station, &limits).unwrap();
+    let grasps = rsi::scene_setup::grasps(&scene, &station, &settings).unwrap();
     assert_eq!(grasps.graspless(), ["WIDE-1"], "{grasps:?}");
     let wide = &grasps.tasks[1];
     // Too wide for the jaws: no candidate to screen (every one made would be counted).

@@ -93,7 +93,8 @@ fn write_json(file: &Path, json: &str) -> Result<()> {
 
 fn config(args: &SceneRecordArgs) -> Result<bool> {
     let (scene, station) = load(&args.select)?;
-    let config = rsi::scene_setup::config(&scene, &station)?;
+    let settings = control::LoopConfig::default().validate().context("loop configuration")?;
+    let config = rsi::scene_setup::config(&scene, &station, &settings)?;
     let mut table = format!("{:<8}{:<7}{:<18}{:<12}{}\n", "task", "arm", "source", "relation", "target");
     for t in &config.tasks {
         let relation = serde_json::to_value(t.relation)?.as_str().unwrap_or_default().to_string();
@@ -117,8 +118,8 @@ fn config(args: &SceneRecordArgs) -> Result<bool> {
 
 fn grasps(args: &SceneRecordArgs) -> Result<bool> {
     let (scene, station) = load(&args.select)?;
-    let limits = control::LoopConfig::default().validate().context("loop configuration")?.limits;
-    let grasps = rsi::scene_setup::grasps(&scene, &station, &limits)?;
+    let settings = control::LoopConfig::default().validate().context("loop configuration")?;
+    let grasps = rsi::scene_setup::grasps(&scene, &station, &settings)?;
     let mut table = format!("{:<8}{:<18}{:>10}{:>8}  best / rejected\n", "task", "source", "candidates", "passed");
     for t in &grasps.tasks {
         let best =
