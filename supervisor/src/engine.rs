@@ -286,10 +286,9 @@ impl Supervisor {
     pub fn poll(&mut self) -> Result<Vec<Event>> {
         let mut events = Vec::new();
         for job in self.store.jobs()?.into_iter().filter(|j| j.state.is_active()) {
-            if let Some(child) = self.children.get_mut(&job.id) {
-                // Reap our own child, so that it is not left a zombie that reads as alive.
-                let _ = child.try_wait();
-            }
+            // Reap our own child, so that it is not left a zombie that reads as alive; while
+            // it runs, it is alive whatever its folder says yet.
+            let ours_running = self.children.get_mut(&job.id).is_some_and(|child| matches!(child.try_wait(), Ok(None)));
             match job::liveness(&job.dir) {
                 Liveness::Alive => {
                     if let Some(why) = self.stalled(&job) {
@@ -304,7 +303,10 @@ impl Supervisor {
                     }
                 }
                 Liveness::Exited(status) => events.push(Event::Ended(self.complete(&job, status)?)),
-                // Its wrapper has not written its pid yet (it was started a moment ago).
+                // Its wrapper has not written its pid yet: our child that still runs (its
+                // first durable write can take seconds on a loaded disk), or one started a
+                // moment ago by a supervisor before a restart.
+                Liveness::Gone if ours_running => {}
                 Liveness::Gone
                     if job::wrapper_pid(&job.dir).is_none()
                         && crate::store::now() - job.started_at < START_GRACE.as_secs_f64() => {}
@@ -537,6 +539,30 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_running_child_that_is_slow_to_write_its_pid_is_not_lost() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        // A wrapper that takes longer than the start grace before its first write (as a
+        // durable write can on a loaded disk), then exits 0 without making the output.
+        let wrapper = dir.path().join("slow-wrapper");
+        let wait = START_GRACE.as_secs() + 2;
+        let script = format!("#!/bin/sh\nsleep {wait}\necho '{{\"code\":0,\"signal\":null}}' > \"$4/exit.json\"\n");
+        std::fs::write(&wrapper, script).unwrap();
+        std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let mut spec = WorkflowSpec::new("s3");
+        spec.task = Some("S3-2".into());
+        let (mut sup, _) = Supervisor::create(&dir.path().join("run"), &spec, &wrapper).unwrap();
+        let Step::Started(job) = sup.step(sup.goal()).unwrap() else { panic!("nothing started") };
+        while sup.job(job.id).unwrap().state.is_active() {
+            sup.poll().unwrap();
+            std::thread::sleep(POLL);
+        }
+        let ended = sup.job(job.id).unwrap();
+        assert_eq!(ended.state, JobState::Failed, "{ended:?}");
+        assert!(ended.detail.as_deref().unwrap().starts_with("exit code 0, but its scene check"), "{ended:?}");
+    }
 
     #[test]
     fn a_boundary_covers_r0_its_arm_up_to_it_and_what_it_reads() {
