@@ -447,19 +447,14 @@ fn stall_spec(train_argv: &str) -> String {
     )
 }
 
-/// The processes of session `sid` still alive.
+/// The processes of session `sid` still alive (not zombies, which are only waiting to
+/// be reaped).
 fn session_members(sid: i64) -> Vec<i64> {
-    let mut out = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Some(pid) = entry.file_name().to_str().and_then(|n| n.parse::<i64>().ok()) else { continue };
-        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else { continue };
-        let rest = &stat[stat.rfind(')').unwrap() + 1..];
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        if f[3].parse::<i64>().ok() == Some(sid) && f[0] != "Z" {
-            out.push(pid);
-        }
-    }
-    out
+    let zombie = |pid: i64| {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .map_or(true, |s| s.rfind(')').is_some_and(|i| s[i + 1..].trim_start().starts_with('Z')))
+    };
+    supervisor::job::session_processes(sid).into_iter().map(|(pid, _)| pid).filter(|p| !zombie(*p)).collect()
 }
 
 #[test]

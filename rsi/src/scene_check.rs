@@ -7,12 +7,11 @@
 //! A subtask no attempt of which is accepted is reported with why.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use motion::demo::DemoGenerator;
 use serde::Serialize;
-use sim_twin::render::{Camera, Renderer};
 use sim_twin::{Scene, Station};
 
 /// How to check.
@@ -120,7 +119,11 @@ pub fn check_with(
     let objects = scene.spec.objects.len();
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
     let renders = match &options.out {
-        Some(dir) => render_cameras(&scene, &station, dir, options.image_size)?,
+        Some(dir) => crate::scene_setup::capture(&scene, &station, options.image_size, dir)?
+            .cameras
+            .into_iter()
+            .map(|c| dir.join(c.file))
+            .collect(),
         None => Vec::new(),
     };
     let numbers: Vec<u64> = (0..options.attempts.max(1) as u64).collect();
@@ -178,19 +181,4 @@ pub fn check_with(
         subtasks.push(check);
     }
     Ok(SceneCheck { scene: name, objects, subtasks, renders })
-}
-
-/// Each camera of the default rig, on the scene at its reset of seed 0, into `dir`.
-fn render_cameras(scene: &Scene, station: &Station, dir: &Path, size: usize) -> Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let twin = sim_twin::Twin::new(scene.clone(), station.clone(), 0)?;
-    let renderer = Renderer::new(&twin);
-    let mut out = Vec::new();
-    for camera in Camera::default_rig(size, size) {
-        let frame = crate::cameras::render(&twin, &renderer, &camera)?;
-        let path = dir.join(format!("{}.png", camera.name.as_str()));
-        frame.write_png(&path).with_context(|| format!("writing {}", path.display()))?;
-        out.push(path);
-    }
-    Ok(out)
 }

@@ -159,18 +159,21 @@ pub fn session_cpu_seconds(dir: &Path) -> Option<f64> {
     Some(ticks as f64 / ticks_per_s)
 }
 
-/// Every process of session `sid` with the CPU time it used, clock ticks.
-fn session_processes(sid: i64) -> Vec<(i64, u64)> {
+/// Every process of session `sid` with the CPU time it and its reaped children used,
+/// clock ticks (so that the session's sum does not drop when a child exits; the
+/// wrapper's own children are the skill itself, counted while it runs).
+pub fn session_processes(sid: i64) -> Vec<(i64, u64)> {
     let mut out = Vec::new();
     for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
         let Some(pid) = entry.file_name().to_str().and_then(|n| n.parse::<i64>().ok()) else { continue };
         let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else { continue };
-        // Fields after the command name: state is field 3, session 6, utime 14, stime 15.
+        // Fields after the command name: state is field 3, session 6, utime 14, stime 15,
+        // the reaped children's cutime 16 and cstime 17.
         let Some(rest) = stat.rfind(')').map(|i| &stat[i + 1..]) else { continue };
         let f: Vec<&str> = rest.split_whitespace().collect();
         if f.get(3).and_then(|s| s.parse::<i64>().ok()) == Some(sid) {
             let field = |i: usize| f.get(i).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
-            out.push((pid, field(11) + field(12)));
+            out.push((pid, field(11) + field(12) + field(13) + field(14)));
         }
     }
     out

@@ -596,12 +596,7 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
     argv.extend(argv!["--report", scene_check_path(run).display(), "--seed", spec.seed]);
     argv.extend(c.threads.iter().cloned());
     let scene = c.skill(id, Vec::new(), scene_check_path(run), Artifact::SceneCheck { tasks: tasks.clone() }, argv);
-    let prepare = |kind: SkillKind, out: PathBuf, artifact: Artifact, needs: Vec<SkillId>| {
-        let verb = match kind {
-            SkillKind::Config => "config",
-            SkillKind::Grasp => "grasps",
-            _ => "capture",
-        };
+    let prepare = |kind: SkillKind, verb: &str, out: PathBuf, artifact: Artifact, needs: Vec<SkillId>| {
         let mut argv = argv![PROGRAM, "scene", verb, "--scene", spec.scene];
         argv.extend(c.task_args.iter().cloned());
         if kind == SkillKind::Capture {
@@ -612,13 +607,20 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
     };
     let needs_scene = vec![id];
     let config_path = scene_record_path(run, SkillKind::Config);
-    let config =
-        prepare(SkillKind::Config, config_path, Artifact::SceneConfig { tasks: tasks.clone() }, needs_scene.clone());
+    let config = prepare(
+        SkillKind::Config,
+        "config",
+        config_path,
+        Artifact::SceneConfig { tasks: tasks.clone() },
+        needs_scene.clone(),
+    );
     let grasp_path = scene_record_path(run, SkillKind::Grasp);
     let needs_config = vec![SkillId::r0(SkillKind::Config)];
-    let grasp = prepare(SkillKind::Grasp, grasp_path, Artifact::Grasps { tasks: tasks.clone() }, needs_config);
+    let grasp =
+        prepare(SkillKind::Grasp, "grasps", grasp_path, Artifact::Grasps { tasks: tasks.clone() }, needs_config);
     let views = SkillId::r0(SkillKind::Capture).dir(run).join("views");
-    let capture = prepare(SkillKind::Capture, views, Artifact::Capture { size: check.image_size }, needs_scene);
+    let capture =
+        prepare(SkillKind::Capture, "capture", views, Artifact::Capture { size: check.image_size }, needs_scene);
 
     let adaptive = Arm::Adaptive;
     let mut skills = vec![scene, config, grasp, capture];

@@ -159,15 +159,16 @@ fn rounds(args: &RoundsArgs) -> Result<bool> {
             bail!("{}: not an evaluation of R0's scene {} and subtasks {:?}", path.display(), scene.scene, tasks(r0));
         }
     }
-    let arm = |collection: Collection, reports: Vec<record::evaluation::EvaluationReport>, first: usize| RsiReport {
+    // R0 first (shared by both arms), then the arm's rounds.
+    let arm = |collection: Collection, reports: Vec<record::evaluation::EvaluationReport>| RsiReport {
         scene: scene.scene.clone(),
         rounds: reports
             .into_iter()
             .enumerate()
-            .map(|(i, evaluation)| RoundResult {
-                round: first + i,
-                collection: if first + i == 0 { Collection::Adaptive } else { collection },
-                cumulative_per_task: args.budgets[first + i],
+            .map(|(round, evaluation)| RoundResult {
+                round,
+                collection: if round == 0 { Collection::Adaptive } else { collection },
+                cumulative_per_task: args.budgets[round],
                 datasets: Vec::new(),
                 checkpoint: PathBuf::from(&evaluation.policy),
                 evaluation,
@@ -178,9 +179,9 @@ fn rounds(args: &RoundsArgs) -> Result<bool> {
             .collect(),
     };
     let paired = !baseline.is_empty();
-    let loop_report = arm(Collection::Adaptive, adaptive.clone(), 0);
+    let loop_report = arm(Collection::Adaptive, adaptive.clone());
     let pairs = match paired {
-        true => vec![(arm(Collection::Static, [vec![adaptive[0].clone()], baseline].concat(), 0), loop_report.clone())],
+        true => vec![(arm(Collection::Static, [vec![adaptive[0].clone()], baseline].concat()), loop_report.clone())],
         false => Vec::new(),
     };
     let md = super::rsi::write_reports(&args.out, std::slice::from_ref(&loop_report), &pairs)?;
