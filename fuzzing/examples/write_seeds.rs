@@ -100,7 +100,7 @@ fn openpi() {
         step: 0,
         timestamp_ns: 0,
     };
-    let request = pack(&request_value(&obs, 4));
+    let request = pack(&request_value(&obs, Some(4)));
     let reply = pack(&reply_value(&[[0.5; 14]; 3], 1.0, 2.0));
     write("msgpack_numpy", "request", &request);
     write("msgpack_numpy", "reply", &reply);

@@ -352,6 +352,8 @@ impl policy_bridge::Policy for BuiltinPolicy {
             "action_horizon": c.shape.horizon,
             "cameras": c.cameras,
             "tasks": c.tasks,
+            // It box-filters whatever size it gets to its own: send images as taken.
+            (policy_bridge::openpi::RESIZES_IMAGES_KEY): true,
         })
     }
 

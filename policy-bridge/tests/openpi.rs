@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use policy_bridge::openpi::{OpenpiClient, OpenpiServer, ServerLimits};
 use policy_bridge::protocol::CAMERAS;
-use policy_bridge::{BridgeError, EchoPolicy, Image, Observation, Policy};
+use policy_bridge::{BridgeError, EchoPolicy, Image, Observation, ObservationView, Policy};
 
 fn obs(step: u64) -> Observation {
     let image = |seed: u8| Image {
@@ -54,6 +54,45 @@ fn our_client_and_server_round_trip_a_chunk() {
         assert_eq!(chunk.start_step, step);
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Answers with the height and width of the first image it was sent, and says in its
+/// metadata whether it resizes images itself.
+struct SizeReporter {
+    resizes: bool,
+}
+
+impl Policy for SizeReporter {
+    fn metadata(&self) -> serde_json::Value {
+        match self.resizes {
+            true => serde_json::json!({ (policy_bridge::openpi::RESIZES_IMAGES_KEY): true }),
+            false => serde_json::json!({}),
+        }
+    }
+
+    fn infer(&mut self, obs: &ObservationView<'_>) -> Result<Vec<[f32; 14]>, String> {
+        let (_, image) = obs.images.first().ok_or("no image")?;
+        let mut action = [0.0; 14];
+        (action[0], action[1]) = (image.height as f32, image.width as f32);
+        Ok(vec![action; 2])
+    }
+}
+
+#[test]
+fn images_go_as_taken_to_a_server_that_resizes_them_and_at_224_to_any_other() {
+    for resizes in [false, true] {
+        let server = OpenpiServer::bind("127.0.0.1:0", None).unwrap();
+        let addr = server.local_addr();
+        let stop = Arc::new(AtomicBool::new(false));
+        let policy: Arc<Mutex<dyn Policy>> = Arc::new(Mutex::new(SizeReporter { resizes }));
+        let s = stop.clone();
+        std::thread::spawn(move || server.serve(policy, s));
+        let mut c = OpenpiClient::connect(&format!("ws://{addr}"), None, Duration::from_secs(5)).unwrap();
+        let r = c.infer(&obs(0)).unwrap();
+        let want = if resizes { [480.0, 640.0] } else { [224.0, 224.0] };
+        assert_eq!(r.actions[0][..2], want, "resizes_images: {resizes}");
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 #[test]

@@ -26,7 +26,7 @@ pub fn messages(data: &[u8]) {
         if let Ok(observation) = parse_request(&value) {
             let _ = observation.view();
             // The client's side of the same observation: resized and packed for a server.
-            let _ = pack(&request_value(&observation, 8));
+            let _ = pack(&request_value(&observation, Some(8)));
         }
     } else if let Ok(reply) = parse_reply(&value, 0) {
         let _ = reply.validate();

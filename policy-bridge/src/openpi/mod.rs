@@ -25,25 +25,39 @@ use crate::protocol::{ActionReply, Image, Observation, resize_with_pad};
 /// Metadata key with our protocol version (openpi servers do not send it; that is fine).
 pub const VERSION_KEY: &str = "embodirsi_protocol";
 
+/// Metadata key of a server that resizes images itself (`true`): the client then sends
+/// them as the cameras took them, not resized to openpi's 224 px. A policy that box-filters
+/// its own input (the built-in one) then sees the same pixels served as in process; an
+/// upsampling to 224 and back would blur them.
+pub const RESIZES_IMAGES_KEY: &str = "resizes_images";
+
+/// Image side openpi's ALOHA policies take, px.
+pub const OPENPI_IMAGE_SIZE: usize = 224;
+
 fn str_value(s: &str) -> Value {
     Value::String(s.into())
 }
 
-/// The request openpi's ALOHA policies expect; images resized with padding to `size`.
-pub fn request_value(obs: &Observation, size: usize) -> Value {
+/// The request openpi's ALOHA policies expect; images resized with padding to `size`
+/// (`None`: as they are).
+pub fn request_value(obs: &Observation, size: Option<usize>) -> Value {
     let images = obs
         .images
         .iter()
         .map(|(name, img)| {
-            let img = resize_with_pad(img, size);
+            let img = match size {
+                Some(size) => resize_with_pad(img, size),
+                None => img.clone(),
+            };
+            let plane = img.height * img.width;
             // HWC -> CHW.
-            let mut chw = vec![0u8; 3 * size * size];
-            for (p, px) in img.rgb.chunks_exact(3).enumerate() {
+            let mut chw = vec![0u8; 3 * plane];
+            for (p, px) in img.rgb.chunks_exact(3).take(plane).enumerate() {
                 for c in 0..3 {
-                    chw[c * size * size + p] = px[c];
+                    chw[c * plane + p] = px[c];
                 }
             }
-            (str_value(name), NdArray::u8(vec![3, size, size], chw).to_value())
+            (str_value(name), NdArray::u8(vec![3, img.height, img.width], chw).to_value())
         })
         .collect();
     let mut m = vec![
@@ -191,8 +205,9 @@ pub struct OpenpiClient {
     metadata: serde_json::Value,
     /// The longest wait for one reply, whatever the server sends meanwhile.
     timeout: Duration,
-    /// Image side sent to the server, px (openpi: 224).
-    pub image_size: usize,
+    /// Image side sent to the server, px: openpi's [`OPENPI_IMAGE_SIZE`], or `None` (as
+    /// captured) for a server whose metadata says [`RESIZES_IMAGES_KEY`].
+    pub image_size: Option<usize>,
 }
 
 impl OpenpiClient {
@@ -228,7 +243,9 @@ impl OpenpiClient {
         {
             return Err(BridgeError::Version { ours: crate::PROTOCOL_VERSION, theirs: theirs as u32 });
         }
-        Ok(OpenpiClient { ws, metadata, timeout, image_size: 224 })
+        let resizes = metadata.get(RESIZES_IMAGES_KEY).and_then(|v| v.as_bool()) == Some(true);
+        let image_size = if resizes { None } else { Some(OPENPI_IMAGE_SIZE) };
+        Ok(OpenpiClient { ws, metadata, timeout, image_size })
     }
 
     /// The server's metadata.
