@@ -1,6 +1,7 @@
-//! `embodirsi rsi` end to end at a tiny budget: every stage runs and writes its
-//! manifest, the reports are written, every final failure is attributed, a rerun reuses
-//! every valid stage, and a stage made invalid is redone with everything after it.
+//! `embodirsi rsi` end to end at a tiny budget, as a client of the supervisor's skill
+//! graph: every skill runs, the reports are written, every final failure is attributed,
+//! a rerun keeps every valid skill, and an artifact made invalid is redone with what
+//! read it.
 
 use std::path::Path;
 use std::process::Command;
@@ -13,8 +14,9 @@ fn rsi(out: &Path, extra: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_embodirsi"))
         .args(["rsi", "--scene", "s3", "--rounds", "1", "--budget-divisor", "100", "--eval-episodes", "1"])
         .args(["--epochs", "1", "--value-epochs", "1", "--max-seconds", "14", "--collect-image-size", "32"])
-        .args(["--policy-image-size", "32", "--image-size", "16", "--threads", "2", "--out"])
+        .args(["--policy-image-size", "32", "--image-size", "16", "--out"])
         .arg(out)
+        .args(if extra.contains(&"--threads") { &[][..] } else { &["--threads", "2"][..] })
         .args(extra)
         .output()
         .unwrap()
@@ -25,7 +27,7 @@ fn stderr(o: &std::process::Output) -> String {
 }
 
 #[test]
-fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage() {
+fn the_loop_runs_every_skill_reports_and_resumes_from_the_earliest_invalid_one() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("rsi");
     let first = rsi(&out, &[]);
@@ -36,31 +38,24 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
     for f in ["report.md", "report.json", "report.png"] {
         assert!(out.join("adaptive").join(f).exists(), "{f}");
     }
-    for stage in ["r0/demos", "r0/value", "r0/policy", "r0/eval"] {
-        assert!(out.join(stage).join("manifest.json").exists(), "{stage}");
-    }
+    // The run folder is the supervisor's: its workflow, and every skill's artifact.
+    assert!(out.join("workflow.toml").exists() && out.join("supervisor.db").exists());
+    assert!(stderr(&first).contains("15 skills valid (15 run now, 0 kept)"), "{}", stderr(&first));
     // pi_0 trains on the demonstrations alone (Algorithm 1); labels start with R1, whose
-    // policy trains on the annotated copies.
-    let trained_on = |round: &str| -> Vec<String> {
-        let config = std::fs::read_to_string(out.join(round).join("policy/ckpt/policy.json")).unwrap();
+    // policy trains on the labelled copy of the accumulated data.
+    let trained_on = |skill: &str| -> Vec<String> {
+        let config = std::fs::read_to_string(out.join(skill).join("policy/policy.json")).unwrap();
         let config: serde_json::Value = serde_json::from_str(&config).unwrap();
         config["datasets"].as_array().unwrap().iter().map(|d| d.as_str().unwrap().to_owned()).collect()
     };
-    assert_eq!(trained_on("r0"), [out.join("r0/demos/data").display().to_string()]);
-    assert!(out.join("r0/value/ckpt/model.safetensors").exists());
-    assert!(
-        trained_on("adaptive/r1").iter().all(|d| d.contains("/r1/value/annotated-")),
-        "{:?}",
-        trained_on("adaptive/r1")
-    );
+    assert_eq!(trained_on("train"), [out.join("motion/demos").display().to_string()]);
+    assert_eq!(trained_on("r1/train"), [out.join("r1/annotate/data").display().to_string()]);
+    assert!(out.join("r1/value/model/model.safetensors").exists());
     // Each evaluation says how its failures ended and maps them over the resets.
     for f in ["report.md", "resets.png"] {
-        assert!(out.join("r0/eval").join(f).exists(), "r0/eval/{f}");
+        assert!(out.join("eval").join(f).exists(), "eval/{f}");
     }
-    for stage in ["rollouts", "demos", "value", "policy", "eval"] {
-        assert!(out.join("adaptive/r1").join(stage).join("manifest.json").exists(), "{stage}");
-    }
-    let rollouts = out.join("adaptive/r1/rollouts");
+    let rollouts = out.join("r1/rollouts");
     let records: Vec<serde_json::Value> = std::fs::read_to_string(rollouts.join("rollouts.jsonl"))
         .unwrap()
         .lines()
@@ -72,7 +67,7 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
         let failed = r["completed"] == true && r["success"] == false;
         assert_eq!(failed, !r["attribution"].is_null(), "{r}");
     }
-    assert!(rollouts.join("grid.json").exists() && rollouts.join("distribution.json").exists());
+    assert!(out.join("r1/attribute/grid.json").exists() && out.join("r1/attribute/distribution.json").exists());
     // Corrected successes are retained, and their labels follow the interventions: the
     // correction's frames positive, the policy's frame just before it negative. The tiny
     // run makes at least one (deterministically: same seed, same episodes), so the check
@@ -80,7 +75,7 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
     // (learner/tests/value.rs).
     let corrected = records.iter().filter(|r| r["success"] == true && r["corrections_executed"] != 0).count();
     assert!(corrected > 0, "the tiny run made no corrected success: {records:?}");
-    let labelled = out.join("adaptive/r1/value/annotated-1-rollouts");
+    let labelled = out.join("r1/annotate/data");
     let ds = record::lerobot::Dataset::open(&labelled).unwrap();
     let mut handovers = 0;
     for e in &ds.episodes {
@@ -108,58 +103,31 @@ fn the_loop_runs_every_stage_reports_and_resumes_from_the_earliest_invalid_stage
         );
     }
 
-    // Everything valid: all reused.
-    let again = rsi(&out, &[]);
+    // Everything valid: nothing runs, and the same report comes out. Another thread
+    // count is the same workflow.
+    let again = rsi(&out, &["--threads", "1"]);
     assert!(again.status.success(), "{}", stderr(&again));
-    let e = stderr(&again);
-    assert!(!e.contains(" done"), "{e}");
-    assert_eq!(e.matches(" reused").count(), 9, "{e}");
+    assert!(stderr(&again).contains("15 skills valid (0 run now, 15 kept)"), "{}", stderr(&again));
+    assert_eq!(String::from_utf8_lossy(&again.stdout), stdout);
 
-    // The R1 policy made invalid: it is redone, nothing before it; training is
-    // deterministic, so the weights come out bit-identical and the evaluation, keyed on
-    // them, stays valid.
-    let weights = std::fs::read(out.join("adaptive/r1/policy/ckpt/model.safetensors")).unwrap();
-    std::fs::remove_file(out.join("adaptive/r1/policy/manifest.json")).unwrap();
+    // The R1 checkpoint made invalid: it is redone and the evaluation that read it,
+    // nothing before it; training is deterministic, so the weights come out
+    // bit-identical.
+    let weights_file = out.join("r1/train/policy/model.safetensors");
+    let weights = std::fs::read(&weights_file).unwrap();
+    std::fs::write(&weights_file, &weights[..weights.len() / 2]).unwrap();
     let third = rsi(&out, &[]);
     assert!(third.status.success(), "{}", stderr(&third));
     let e = stderr(&third);
-    assert!(e.contains("R1 policy done") && e.contains("R1 evaluation reused"), "{e}");
-    assert!(e.contains("R1 demonstrations reused") && e.contains("R1 monitored rollouts reused"), "{e}");
-    assert!(std::fs::read(out.join("adaptive/r1/policy/ckpt/model.safetensors")).unwrap() == weights);
-    // The evaluation made invalid is redone alone.
-    std::fs::write(out.join("adaptive/r1/eval/manifest.json"), "{").unwrap();
-    let e = stderr(&rsi(&out, &[]));
-    assert!(e.contains("R1 policy reused") && e.contains("R1 evaluation done"), "{e}");
+    assert!(e.contains("15 skills valid (2 run now, 13 kept)"), "{e}");
+    assert!(e.contains("(r1/train) started") && e.contains("(r1/eval) started"), "{e}");
+    assert!(std::fs::read(&weights_file).unwrap() == weights);
 
-    // A changed setting of an early stage redoes it and what follows.
-    let fourth = rsi(&out, &["--alpha", "0.9"]);
-    assert!(fourth.status.success(), "{}", stderr(&fourth));
-    let e = stderr(&fourth);
-    assert!(e.contains("R1 monitored rollouts reused") && e.contains("R1 demonstrations done"), "{e}");
-
-    // A stage another build made is redone by default, and kept with --reuse-other-builds,
-    // which the report then says.
-    let as_if_another_build_made = |stage: &str| {
-        let path = out.join(stage).join("manifest.json");
-        let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-        m["build"] = serde_json::json!({"version": "0.0.1", "executable": "00000000deadbeef"});
-        std::fs::write(&path, m.to_string()).unwrap();
-    };
-    as_if_another_build_made("adaptive/r1/eval");
-    let e = stderr(&rsi(&out, &["--alpha", "0.9"]));
-    assert!(e.contains("R1 policy reused") && e.contains("R1 evaluation done"), "{e}");
-    assert!(!std::fs::read_to_string(out.join("adaptive/report.md")).unwrap().contains("Provenance"));
-    as_if_another_build_made("adaptive/r1/eval");
-    let kept = rsi(&out, &["--alpha", "0.9", "--reuse-other-builds"]);
-    assert!(kept.status.success(), "{}", stderr(&kept));
-    let e = stderr(&kept);
-    assert!(
-        e.contains("R1 evaluation reused, made by another build (version 0.0.1, executable 00000000deadbeef)"),
-        "{e}"
-    );
-    assert!(!e.contains(" done"), "{e}");
-    let md = std::fs::read_to_string(out.join("adaptive/report.md")).unwrap();
-    assert!(md.contains("## Provenance") && md.contains("R1 evaluation (version 0.0.1"), "{md}");
+    // Other settings are another workflow: refused, naming what differs, nothing touched.
+    let other = rsi(&out, &["--alpha", "0.9"]);
+    assert!(!other.status.success());
+    assert!(stderr(&other).contains("holds a run of other settings (round differs"), "{}", stderr(&other));
+    assert!(std::fs::read(&weights_file).unwrap() == weights);
 }
 
 #[test]
@@ -203,16 +171,16 @@ fn the_loop_runs_on_a_station_file() {
     let tail: String = stderr(&o).lines().rev().take(8).collect::<Vec<_>>().join("\n");
     assert!(o.status.success(), "{tail}");
     // R0 is shared by both arms of the comparison: it sits above them.
-    let demos = out.join("r0/demos/data");
+    let demos = out.join("motion/demos");
     let ds = record::lerobot::Dataset::open(&demos).unwrap_or_else(|e| panic!("{}: {e}", demos.display()));
     assert!(!ds.episodes.is_empty());
     let first = &ds.read_episode(0).unwrap()[0];
     for (got, want) in first.state.iter().zip(home) {
         assert!((f64::from(*got) - want).abs() < 0.02, "starts at {:?}, the file's home is {home:?}", first.state);
     }
-    // Mounts 5 cm further out leave S3-4 without a demonstration at this budget (its
-    // attempts fail in execution): the loop says so after R0's collection, naming it,
-    // instead of failing at the evaluation.
+    // Mounts 5 cm further out leave S3-4 without a demonstration (its attempts fail in
+    // execution): the scene skill, the first, fails naming it and why, before any
+    // collection.
     let wide = dir.path().join("wide.toml");
     let mounts = "[mounts.left]\nposition_m = [0.0, 0.35, 0.0]\n[mounts.right]\nposition_m = [0.0, -0.35, 0.0]\n";
     std::fs::write(&wide, format!("arm = \"piper\"\nhome = {home:?}\n{mounts}")).unwrap();
@@ -224,7 +192,9 @@ fn the_loop_runs_on_a_station_file() {
         .arg(dir.path().join("wide"))
         .output()
         .unwrap();
-    assert!(!o.status.success() && stderr(&o).contains("R0 collected no demonstration of S3-4"), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("skill scene failed") && e.contains("subtasks make none: S3-4"), "{e}");
+    assert!(e.contains("the candy_wrapper is outside the can's walls"), "{e}");
     // The file and --arm name the arm twice: refused.
     let both = Command::new(env!("CARGO_BIN_EXE_embodirsi"))
         .args(["rsi", "--scene", "s3", "--arm", "piper", "--station"])

@@ -322,6 +322,20 @@ fn a_killed_supervisor_reconciles_its_running_job_and_a_corrupt_artifact_redoes_
     let rollouts = |run: &Path| std::fs::read_to_string(run.join("r1/rollouts/rollouts.jsonl")).unwrap();
     assert_eq!(rollouts(&external), rollouts(&straight), "the rollouts through the server differ");
     assert_eq!(trials(&external), expected, "the external backends' reports differ from the in-process run's");
+    // Each training job probed what the trainer wrote, served as the evaluation serves it,
+    // and the validator knows a checkpoint changed since.
+    for skill in [SkillId::r0(SkillKind::Train), SkillId::of(1, SkillKind::Train)] {
+        let job = jobs_of(&external, skill).pop().unwrap();
+        let log = supervisor::job::log_tail(&job.dir, 1 << 20).unwrap();
+        assert!(log.contains("the checkpoint answers the probe: 50 steps"), "{log}");
+        assert!(log.contains("served by the policy server"), "{log}");
+    }
+    let weights = external.join("r1/train/policy/model.safetensors");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    bytes.push(0);
+    std::fs::write(&weights, bytes).unwrap();
+    let o = embodirsi(&["workflow", "plan"], &external);
+    assert!(text(&o).contains("changed since its probe"), "{}", text(&o));
 
     // Bad input: an unknown boundary names the skills there are.
     let o = embodirsi(&["workflow", "plan", "--to", "r1/grasp"], &straight);

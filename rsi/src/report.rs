@@ -243,12 +243,8 @@ mod tests {
                     round: k,
                     collection: Collection::Adaptive,
                     cumulative_per_task: [5, 20, 40][k],
-                    datasets: Vec::new(),
                     checkpoint: "c".into(),
                     evaluation: summarize("p", "sim", trials),
-                    rollouts: Vec::new(),
-                    selected_cells: 0,
-                    from_other_builds: Vec::new(),
                 }
             })
             .collect();

@@ -50,16 +50,20 @@ pub enum Artifact {
         /// Tasks of its instruction vocabulary.
         tasks: usize,
     },
-    /// A lab's own checkpoint (an external trainer's): a folder that holds files. Its
-    /// real check is the `eval` skill's policy server serving it.
+    /// A lab's own checkpoint (an external trainer's): its job served it (or loaded it as
+    /// the built-in policy) and it answered a probe observation ([`crate::probe`]), and
+    /// it is the checkpoint that answered (its fingerprint is the probe record's).
     ExternalCheckpoint,
     /// A `rollouts` folder: `per_task` records of each subtask in `rollouts.jsonl`, a
-    /// summary that agrees, and the kept episodes' dataset holding what it says.
+    /// summary that agrees, and the kept episodes' dataset holding what it says, its
+    /// cameras `image_size` px square (the demonstrations' size).
     Rollouts {
         /// The subtasks.
         tasks: Vec<String>,
         /// Rollouts per subtask.
         per_task: u32,
+        /// Side of the kept episodes' camera images, px.
+        image_size: u32,
     },
     /// `attribute`'s collection distribution: a mixture weight in [0, 1] and weak regions
     /// of positive weight.
@@ -139,7 +143,7 @@ impl Artifact {
             Artifact::ExternalCheckpoint => external_checkpoint(path),
             Artifact::Report { tasks, episodes } => report(path, tasks, *episodes),
             Artifact::Rounds { tasks, rounds, paired } => rounds_report(path, tasks, *rounds, *paired),
-            Artifact::Rollouts { tasks, per_task } => rollouts(path, tasks, *per_task),
+            Artifact::Rollouts { tasks, per_task, image_size } => rollouts(path, tasks, *per_task, *image_size),
             Artifact::Distribution => distribution(path),
             Artifact::Accumulated { inputs } => accumulated(path, inputs),
             Artifact::ValueModel { epochs, tasks } => value_model(path, *epochs, *tasks),
@@ -198,20 +202,18 @@ fn checkpoint(path: &Path, epochs: u32, tasks: usize) -> Result<(), String> {
         return Err(format!("{}: {} tasks, the workflow has {tasks}", path.display(), config.tasks.len()));
     }
     let mut policy = learner::model::BuiltinPolicy::load(path).map_err(|e| format!("{e:#}"))?;
-    probe(&mut policy).map_err(|e| format!("{}: the probe observation: {e}", path.display()))
+    probe(&mut policy).map(|_| ()).map_err(|e| format!("{}: the probe observation: {e}", path.display()))
 }
 
+/// An external trainer's checkpoint: probed by its job ([`crate::probe`]) and unchanged since.
 fn external_checkpoint(path: &Path) -> Result<(), String> {
-    let mut entries = std::fs::read_dir(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    match entries.next() {
-        Some(_) => Ok(()),
-        None => Err(format!("{} is empty", path.display())),
-    }
+    crate::probe::validate(path, &crate::probe::record_path(path))
 }
 
 /// Asks the policy for one chunk on a mid-grey observation at the zero joint state, for
-/// its first task, and checks that the chunk is the checkpoint's horizon of finite steps.
-fn probe(policy: &mut learner::model::BuiltinPolicy) -> Result<(), String> {
+/// its first task, and checks that the chunk is the checkpoint's horizon of finite steps
+/// (returned).
+pub(crate) fn probe(policy: &mut learner::model::BuiltinPolicy) -> Result<usize, String> {
     let config = &policy.model().config;
     let (side, horizon) = (config.shape.image_size, config.shape.horizon);
     let cameras = config.cameras.clone();
@@ -234,7 +236,7 @@ fn probe(policy: &mut learner::model::BuiltinPolicy) -> Result<(), String> {
     if chunk.iter().flatten().any(|v| !v.is_finite()) {
         return Err("a non-finite action".into());
     }
-    Ok(())
+    Ok(horizon)
 }
 
 fn report(path: &Path, tasks: &[String], episodes: u32) -> Result<(), String> {
@@ -416,7 +418,7 @@ struct RolloutLine {
     task: String,
 }
 
-fn rollouts(dir: &Path, tasks: &[String], per_task: u32) -> Result<(), String> {
+fn rollouts(dir: &Path, tasks: &[String], per_task: u32, image_size: u32) -> Result<(), String> {
     let summary: RolloutSummary = read_json(&dir.join("summary.json"))?;
     let log = dir.join("rollouts.jsonl");
     let text = std::fs::read_to_string(&log).map_err(|e| format!("{}: {e}", log.display()))?;
@@ -437,7 +439,17 @@ fn rollouts(dir: &Path, tasks: &[String], per_task: u32) -> Result<(), String> {
         }
     }
     let kept: u64 = summary.tasks.iter().map(|t| t.retained).sum();
-    dataset(&dir.join("data"), kept)
+    dataset(&dir.join("data"), kept)?;
+    // The round's data merges them with the demonstrations: their cameras' size.
+    let data = record::lerobot::Dataset::open(&dir.join("data")).map_err(|e| e.to_string())?;
+    let side = image_size as usize;
+    if let Some((camera, h, w)) = data.cameras().into_iter().find(|(_, h, w)| (*h, *w) != (side, side)) {
+        return Err(format!(
+            "{}: {camera} is {w} x {h} px, the demonstrations it merges with {side} x {side}",
+            dir.join("data").display()
+        ));
+    }
+    Ok(())
 }
 
 fn distribution(path: &Path) -> Result<(), String> {

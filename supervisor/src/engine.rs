@@ -137,8 +137,18 @@ impl Supervisor {
         match store.spec()? {
             Some(text) => {
                 let stored = WorkflowSpec::from_toml(&text, &run.join(WORKFLOW_FILE))?;
+                if stored.identity() != spec.identity() {
+                    return Err(Error::OtherWorkflow {
+                        path: run.into(),
+                        field: first_difference(&spec.identity(), &stored.identity()),
+                    });
+                }
                 if &stored != spec {
-                    return Err(Error::OtherWorkflow { path: run.into(), field: first_difference(spec, &stored) });
+                    // The same workflow, watched or run otherwise (threads, live view).
+                    let text = spec.to_toml();
+                    let file = run.join(WORKFLOW_FILE);
+                    std::fs::write(&file, &text).map_err(|e| Error::io(&file, e))?;
+                    store.update_spec(&text)?;
                 }
             }
             None => {
@@ -587,5 +597,28 @@ mod tests {
         let adaptive = names("r2/train");
         assert!(adaptive.contains(&"r1/eval".to_string()) && !adaptive.contains(&"static/r1/train".to_string()));
         assert!(matches!(sup.skill("static/r3/eval"), Err(Error::UnknownSkill { .. })));
+    }
+
+    #[test]
+    fn a_run_folder_resumes_with_other_threads_or_live_view_but_not_another_workflow() {
+        let dir = tempfile::tempdir().unwrap();
+        let spec = WorkflowSpec::new("s3");
+        drop(Supervisor::create(dir.path(), &spec, Path::new("embodirsi")).unwrap());
+        let watched = WorkflowSpec {
+            threads: Some(1),
+            live: Some(crate::spec::LiveSpec { bind: "127.0.0.1:8765".into(), wait_s: 0.0 }),
+            ..spec.clone()
+        };
+        let (sup, _) = Supervisor::create(dir.path(), &watched, Path::new("embodirsi")).unwrap();
+        assert_eq!(sup.spec(), &watched);
+        let text = std::fs::read_to_string(dir.path().join(WORKFLOW_FILE)).unwrap();
+        assert_eq!(WorkflowSpec::from_toml(&text, Path::new("w")).unwrap(), watched);
+        drop(sup);
+        let other = WorkflowSpec { seed: 7, ..spec };
+        match Supervisor::create(dir.path(), &other, Path::new("embodirsi")) {
+            Err(Error::OtherWorkflow { field, .. }) => assert_eq!(field, "seed"),
+            Err(e) => panic!("{e}"),
+            Ok(_) => panic!("another workflow was accepted"),
+        }
     }
 }

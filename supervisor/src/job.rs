@@ -223,12 +223,12 @@ fn write_atomic(path: &Path, text: &str) -> record::Result<()> {
 
 /// A free loopback port (the kernel's pick; a race with another process binding it is
 /// caught by the server failing to start).
-fn free_port() -> std::io::Result<u16> {
+pub(crate) fn free_port() -> std::io::Result<u16> {
     Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
 /// Starts the policy server and waits until it accepts connections on `port`.
-fn start_server(argv: &[String], port: &str) -> anyhow::Result<Child> {
+pub(crate) fn start_server(argv: &[String], port: &str) -> anyhow::Result<Child> {
     let argv: Vec<String> = argv.iter().map(|a| a.replace("{port}", port)).collect();
     eprintln!("job-exec: starting the policy server: {}", argv.join(" "));
     let mut child = Command::new(&argv[0]).args(&argv[1..]).stdin(Stdio::null()).spawn()?;
@@ -249,7 +249,8 @@ fn start_server(argv: &[String], port: &str) -> anyhow::Result<Child> {
     }
 }
 
-fn stop(child: &mut Child) {
+/// Stops a policy server: SIGTERM, then SIGKILL after 10 s.
+pub(crate) fn stop(child: &mut Child) {
     // SAFETY: kill has no memory effects.
     unsafe {
         libc::kill(child.id() as libc::pid_t, libc::SIGTERM);

@@ -374,6 +374,12 @@ struct Common<'a> {
     task_args: Vec<String>,
     /// `--threads N` when the spec sets it.
     threads: Vec<String>,
+    /// `--arm A` or `--station FILE` when the spec sets one.
+    station: Vec<String>,
+    /// The arm model's name, for the trainer's forward kinematics of the tools.
+    arm: String,
+    /// The first subtask's instruction: an external checkpoint's probe prompt.
+    prompt: String,
 }
 
 impl Common<'_> {
@@ -402,6 +408,7 @@ impl Common<'_> {
         argv.extend(self.task_args.iter().cloned());
         argv.extend(argv!["--episodes", episodes, "--image-size", spec.motion.image_size]);
         argv.extend(argv!["--out", dataset_dir_in(run, id).display()]);
+        argv.extend(self.station.iter().cloned());
         // Each round's resets (and so its episodes' ids) are its own, and each arm's (as
         // `embodirsi rsi --static` draws them).
         let arm_bit = u64::from(id.arm == Arm::Static) << 48;
@@ -438,19 +445,30 @@ impl Common<'_> {
                         .replace("{epochs}", &epochs.to_string())
                         .replace("{seed}", &spec.seed.to_string())
                 };
-                let mut argv: Vec<String> = template.iter().map(fill).collect();
+                let mut trainer: Vec<String> = template.iter().map(fill).collect();
                 let mut needs = vec![data_skill];
                 if let Some(previous) = previous.filter(|_| !t.init_args.is_empty()) {
                     let init = checkpoint_dir_in(run, previous).display().to_string();
-                    argv.extend(t.init_args.iter().map(|a| fill(a).replace("{init}", &init)));
+                    trainer.extend(t.init_args.iter().map(|a| fill(a).replace("{init}", &init)));
                     needs.push(previous);
                 }
+                // The job trains, then probes what it wrote: served as `eval` will serve
+                // it, or loaded as the built-in policy without a server.
+                let record = crate::probe::record_path(&checkpoint);
+                let mut argv = argv![PROGRAM, "workflow", "external-train", "--checkpoint", checkpoint.display()];
+                argv.extend(argv!["--record", record.display(), "--prompt", self.prompt]);
+                if let Some(server) = &spec.eval.policy_server {
+                    argv.extend(argv!["--server", serde_json::to_string(server).unwrap_or_default()]);
+                }
+                argv.push("--".into());
+                argv.extend(trainer);
                 let skill = self.skill(id, needs, checkpoint, Artifact::ExternalCheckpoint, argv);
                 Skill { backend: Backend::External, ..skill }
             }
             None => {
                 let mut argv = argv![PROGRAM, "train", "--dataset", data.display(), "--out", checkpoint.display()];
                 argv.extend(argv!["--epochs", epochs, "--image-size", t.image_size, "--seed", spec.seed]);
+                argv.extend(argv!["--arm", self.arm]);
                 let mut needs = vec![data_skill];
                 if let Some(previous) = previous {
                     argv.extend(argv!["--init", checkpoint_dir_in(run, previous).display()]);
@@ -476,6 +494,8 @@ impl Common<'_> {
         // R0's and the other arm's.
         argv.extend(argv!["--out", id.dir(run).display(), "--seed", spec.seed]);
         argv.extend(self.threads.iter().cloned());
+        argv.extend(self.station.iter().cloned());
+        argv.extend(spec.live_args());
         argv.extend(e.args.iter().cloned());
         let artifact = Artifact::Report { tasks: self.tasks.clone(), episodes: e.episodes };
         Skill { backend, server, ..self.skill(id, vec![train], report_path_in(run, id), artifact, argv) }
@@ -484,16 +504,26 @@ impl Common<'_> {
     /// Round `k`'s rollouts (of round `k - 1`'s policy) and attribution.
     fn round_skills(&self, k: u32) -> [Skill; 2] {
         let (spec, run, r) = (self.spec, self.run, &self.spec.round);
+        let budget = r.budget(k);
         let rollouts = SkillId::of(k, SkillKind::Rollouts);
         let (policy, server, backend) = self.policy(&checkpoint_dir(run, k - 1));
         let mut argv = argv![PROGRAM, "rollouts", "--scene", spec.scene, "--policy", policy];
         argv.extend(self.task_args.iter().cloned());
-        argv.extend(argv!["--per-task", r.rollouts, "--retain", r.retain, "--round", k]);
+        argv.extend(argv!["--per-task", budget.rollouts, "--retain", budget.retain, "--round", k]);
         argv.extend(argv!["--seed", spec.seed ^ (u64::from(k) << 32), "--max-seconds", r.max_seconds]);
-        argv.extend(argv!["--image-size", spec.eval.image_size, "--out", rollouts.dir(run).display()]);
+        // The policy sees what `eval` shows it; the kept episodes are the size of the
+        // demonstrations they are merged with.
+        argv.extend(argv!["--image-size", spec.eval.image_size, "--record-image-size", spec.motion.image_size]);
+        argv.extend(argv!["--out", rollouts.dir(run).display()]);
         argv.extend(self.threads.iter().cloned());
+        argv.extend(self.station.iter().cloned());
+        argv.extend(spec.live_args());
         argv.extend(r.rollout_args.iter().cloned());
-        let artifact = Artifact::Rollouts { tasks: self.tasks.clone(), per_task: r.rollouts };
+        let artifact = Artifact::Rollouts {
+            tasks: self.tasks.clone(),
+            per_task: budget.rollouts,
+            image_size: spec.motion.image_size,
+        };
         let needs = vec![SkillId::of(k - 1, SkillKind::Train)];
         let rollout_skill = Skill { backend, server, ..self.skill(rollouts, needs, rollouts.dir(run), artifact, argv) };
 
@@ -560,7 +590,9 @@ impl Common<'_> {
     fn compare(&self, evals: &[SkillId]) -> Skill {
         let (spec, run) = (self.spec, self.run);
         let id = SkillId::COMPARE;
-        let budget = |k: u32| spec.motion.episodes + k * (spec.round.episodes + spec.round.retain);
+        // Cumulative per subtask: R0's demonstrations, then each round's new and kept ones.
+        let added = |k: u32| spec.round.budget(k).episodes + spec.round.budget(k).retain;
+        let budget = |k: u32| spec.motion.episodes + (1..=k).map(added).sum::<u32>();
         let budgets: Vec<String> = (0..=spec.rounds).map(|k| budget(k).to_string()).collect();
         let mut argv =
             argv![PROGRAM, "report", "rounds", "--out", id.dir(run).display(), "--budgets", budgets.join(",")];
@@ -586,6 +618,9 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
         run,
         task_args: spec.task.iter().flat_map(|t| argv!["--task", t]).collect(),
         threads: spec.threads.iter().flat_map(|t| argv!["--threads", t]).collect(),
+        station: spec.station_args(),
+        arm: spec.arm_name()?,
+        prompt: spec.instructions()?.into_iter().next().unwrap_or_default(),
         tasks: tasks.clone(),
     };
     let check = &spec.scene_check;
@@ -595,6 +630,7 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
     argv.extend(argv!["--attempts", check.attempts, "--image-size", check.image_size]);
     argv.extend(argv!["--report", scene_check_path(run).display(), "--seed", spec.seed]);
     argv.extend(c.threads.iter().cloned());
+    argv.extend(c.station.iter().cloned());
     let scene = c.skill(id, Vec::new(), scene_check_path(run), Artifact::SceneCheck { tasks: tasks.clone() }, argv);
     let prepare = |kind: SkillKind, verb: &str, out: PathBuf, artifact: Artifact, needs: Vec<SkillId>| {
         let mut argv = argv![PROGRAM, "scene", verb, "--scene", spec.scene];
@@ -603,6 +639,7 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
             argv.extend(argv!["--image-size", check.image_size]);
         }
         argv.extend(argv!["--out", out.display()]);
+        argv.extend(c.station.iter().cloned());
         c.skill(SkillId::r0(kind), needs, out, artifact, argv)
     };
     let needs_scene = vec![id];
@@ -633,13 +670,14 @@ pub fn workflow(spec: &WorkflowSpec, run: &Path) -> Result<Vec<Skill>> {
     }
     for k in 1..=spec.rounds {
         for &arm in &arms {
+            let budget = r.budget(k);
             if arm == Arm::Adaptive {
                 skills.extend(c.round_skills(k));
-                skills.extend([c.motion(k, arm, r.episodes), c.data(k, arm)]);
+                skills.extend([c.motion(k, arm, budget.episodes), c.data(k, arm)]);
             } else {
                 // The same cumulative budget as the RSI loop's round, all new p_0
-                // demonstrations (`embodirsi rsi --static`).
-                skills.extend([c.motion(k, arm, r.episodes + r.retain), c.data(k, arm)]);
+                // demonstrations.
+                skills.extend([c.motion(k, arm, budget.episodes + budget.retain), c.data(k, arm)]);
             }
             if r.value_epochs > 0 {
                 skills.extend(c.value_skills(k, arm));
@@ -738,7 +776,12 @@ mod tests {
         spec.train.command = Some(vec!["python".into(), "train.py".into(), "{dataset}".into(), "{out}".into()]);
         spec.eval.policy_server = Some(vec!["serve".into(), "{checkpoint}".into(), "{port}".into()]);
         let skills = workflow(&spec, Path::new("/run")).unwrap();
-        assert_eq!(skills[5].argv, ["python", "train.py", "/run/motion/demos", "/run/train/policy"]);
+        let argv = &skills[5].argv;
+        assert_eq!(argv[..5], [PROGRAM, "workflow", "external-train", "--checkpoint", "/run/train/policy"]);
+        assert!(argv.windows(2).any(|w| w == ["--record", "/run/train/probe.json"]), "{argv:?}");
+        assert!(argv.windows(2).any(|w| w == ["--server", r#"["serve","{checkpoint}","{port}"]"#]), "{argv:?}");
+        let trainer = &argv[argv.iter().position(|a| a == "--").unwrap() + 1..];
+        assert_eq!(trainer, ["python", "train.py", "/run/motion/demos", "/run/train/policy"]);
         assert_eq!(skills[5].outputs[0].artifact, Artifact::ExternalCheckpoint);
         assert_eq!(skills[6].server.as_deref().unwrap(), ["serve", "/run/train/policy", "{port}"]);
         assert!(skills[6].argv.windows(2).any(|w| w == ["--policy", "ws://127.0.0.1:{port}"]));
@@ -844,6 +887,45 @@ mod tests {
             compare.outputs[0].artifact,
             Artifact::Rounds { tasks: spec.tasks().unwrap(), rounds: 2, paired: true }
         );
+    }
+
+    #[test]
+    fn per_round_budgets_and_the_station_reach_every_skill_that_needs_them() {
+        use crate::spec::{LiveSpec, RoundBudget};
+        let mut spec = WorkflowSpec::new("s3");
+        spec.rounds = 2;
+        spec.round.static_baseline = true;
+        spec.motion.episodes = 5;
+        spec.round.budgets = vec![
+            RoundBudget { rollouts: 10, retain: 5, episodes: 10 },
+            RoundBudget { rollouts: 20, retain: 10, episodes: 10 },
+        ];
+        spec.arm = Some("vx300s".into());
+        spec.live = Some(LiveSpec { bind: "127.0.0.1:9000".into(), wait_s: 0.0 });
+        spec.motion.image_size = 64;
+        let skills = workflow(&spec, Path::new("/run")).unwrap();
+        let named = |n: &str| skills.iter().find(|s| s.id.name() == n).unwrap_or_else(|| panic!("{n}"));
+        let value = |n: &str, flag: &str| {
+            named(n).argv.windows(2).find(|w| w[0] == flag).map(|w| w[1].clone()).unwrap_or_default()
+        };
+        assert_eq!(value("r1/rollouts", "--per-task"), "10");
+        assert_eq!(value("r2/rollouts", "--retain"), "10");
+        assert_eq!(value("r2/motion", "--episodes"), "10");
+        assert_eq!(value("static/r1/motion", "--episodes"), "15");
+        assert_eq!(value("static/r2/motion", "--episodes"), "20");
+        assert_eq!(value("compare", "--budgets"), "5,20,40");
+        // The kept rollouts merge with the demonstrations: their size, not the policy's view.
+        assert_eq!(value("r1/rollouts", "--record-image-size"), "64");
+        assert_eq!(value("r1/rollouts", "--image-size"), "224");
+        for n in ["scene", "config", "grasp", "capture", "motion", "eval", "r1/rollouts", "static/r2/motion"] {
+            assert_eq!(value(n, "--arm"), "vx300s", "{n}");
+        }
+        // The trainer gets the model for the tools' forward kinematics.
+        assert_eq!(value("r2/train", "--arm"), "vx300s");
+        for n in ["eval", "r1/rollouts", "static/r1/eval"] {
+            assert_eq!(value(n, "--live-bind"), "127.0.0.1:9000", "{n}");
+        }
+        assert_eq!(value("motion", "--live-bind"), "");
     }
 
     #[test]

@@ -24,6 +24,14 @@ pub struct WorkflowSpec {
     /// Worker threads each skill may use (default: all cores). Results do not depend on it.
     #[serde(default)]
     pub threads: Option<u32>,
+    /// Arm model of the default station layout: `piper` (default) or `vx300s`.
+    #[serde(default)]
+    pub arm: Option<String>,
+    /// A lab's station file (arm model, mounts, table, home pose, joint limits;
+    /// `sim_twin::station::file` documents it) instead of the default layout: every
+    /// skill that plans, simulates or trains on the arms gets it.
+    #[serde(default)]
+    pub station: Option<String>,
     /// RSI rounds after R0 (paper Algorithm alg:evolution): each rolls the previous
     /// round's policy out under the monitor, attributes the failures, collects new
     /// demonstrations under the adapted distribution, accumulates the data, trains and
@@ -56,6 +64,22 @@ pub struct WorkflowSpec {
     /// machine, in one process each, when absent.
     #[serde(default)]
     pub cluster: Option<ClusterSpec>,
+    /// A live view for Foxglove of the monitored rollouts and the evaluations, one
+    /// episode at a time (`--live`); none when absent. Like `threads` it changes how a
+    /// run is watched, not what it makes: a run folder may be resumed with it changed.
+    #[serde(default)]
+    pub live: Option<LiveSpec>,
+}
+
+/// The live view of the `rollouts` and `eval` skills (their `--live` flags).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LiveSpec {
+    /// The Foxglove WebSocket address (loopback unless on purpose).
+    pub bind: String,
+    /// Seconds the first episode shown waits for a client to connect.
+    #[serde(default)]
+    pub wait_s: f64,
 }
 
 /// A cluster backend for the skills that shard (`motion`, `rollouts`, `eval`): each such
@@ -121,6 +145,11 @@ pub struct RoundSpec {
     pub episodes: u32,
     /// Mixture weight alpha of the adapted distribution (eq. collection_distribution).
     pub alpha: f64,
+    /// Per-round budgets instead of `rollouts`, `retain` and `episodes` for every round:
+    /// one entry per round after R0, R1 first (the paper's table si-tab:data_schedule
+    /// grows them: R1 100 new + 50 kept, R2 100 + 100). Empty: every round alike.
+    #[serde(default)]
+    pub budgets: Vec<RoundBudget>,
     /// Epochs of the built-in learner, starting from the previous round's checkpoint. An
     /// external trainer gets them as `{epochs}` and trains on the accumulated data.
     pub epochs: u32,
@@ -147,6 +176,26 @@ pub struct RoundSpec {
     pub static_baseline: bool,
 }
 
+/// What one round after R0 adds per subtask.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RoundBudget {
+    /// Monitored rollouts of the previous round's policy.
+    pub rollouts: u32,
+    /// Successful rollouts kept, at most (`D_k^roll`).
+    pub retain: u32,
+    /// New demonstrations under the adapted distribution (`D_k^new`).
+    pub episodes: u32,
+}
+
+impl RoundSpec {
+    /// Round `k`'s budget (`k` >= 1): its entry of `budgets`, or the shared one.
+    pub fn budget(&self, k: u32) -> RoundBudget {
+        let shared = RoundBudget { rollouts: self.rollouts, retain: self.retain, episodes: self.episodes };
+        k.checked_sub(1).and_then(|i| self.budgets.get(i as usize).copied()).unwrap_or(shared)
+    }
+}
+
 impl Default for RoundSpec {
     fn default() -> Self {
         Self {
@@ -155,6 +204,7 @@ impl Default for RoundSpec {
             max_seconds: 20.0,
             episodes: 100,
             alpha: 0.5,
+            budgets: Vec::new(),
             epochs: 4,
             value_epochs: 2,
             annotate_args: Vec::new(),
@@ -268,6 +318,8 @@ impl WorkflowSpec {
             task: None,
             seed: 0,
             threads: None,
+            arm: None,
+            station: None,
             rounds: 0,
             stall_minutes: thirty_minutes(),
             scene_check: SceneCheckSpec::default(),
@@ -276,6 +328,7 @@ impl WorkflowSpec {
             eval: EvalSpec::default(),
             round: RoundSpec::default(),
             cluster: None,
+            live: None,
         }
     }
 
@@ -326,16 +379,32 @@ impl WorkflowSpec {
         if self.rounds > 10 {
             return bad("rounds", format!("{} is not in 0..=10", self.rounds));
         }
-        for (field, n) in [("round.rollouts", r.rollouts), ("round.episodes", r.episodes), ("round.epochs", r.epochs)] {
-            if !(1..=100_000).contains(&n) {
-                return bad(field, format!("{n} is not in 1..=100000"));
+        if !r.budgets.is_empty() && r.budgets.len() != self.rounds as usize {
+            return bad(
+                "round.budgets",
+                format!("{} entries for {} rounds after R0: one per round, or none", r.budgets.len(), self.rounds),
+            );
+        }
+        for k in 1..=self.rounds.max(1) {
+            let b = r.budget(k);
+            let field = |name: &str| match r.budgets.is_empty() {
+                true => format!("round.{name}"),
+                false => format!("round.budgets[{}].{name}", k - 1),
+            };
+            for (name, n) in [("rollouts", b.rollouts), ("episodes", b.episodes)] {
+                if !(1..=100_000).contains(&n) {
+                    return bad(&field(name), format!("{n} is not in 1..=100000"));
+                }
             }
+            if b.retain > b.rollouts {
+                return bad(&field("retain"), format!("{} is more than its rollouts ({})", b.retain, b.rollouts));
+            }
+        }
+        if !(1..=100_000).contains(&r.epochs) {
+            return bad("round.epochs", format!("{} is not in 1..=100000", r.epochs));
         }
         if r.value_epochs > 10_000 {
             return bad("round.value_epochs", format!("{} is not in 0..=10000", r.value_epochs));
-        }
-        if r.retain > r.rollouts {
-            return bad("round.retain", format!("{} is more than round.rollouts ({})", r.retain, r.rollouts));
         }
         if !(0.0..=1.0).contains(&r.alpha) {
             return bad("round.alpha", format!("{} is not a weight in [0, 1]", r.alpha));
@@ -351,6 +420,15 @@ impl WorkflowSpec {
         }
         if self.threads == Some(0) {
             return bad("threads", "0 threads".into());
+        }
+        self.station()?;
+        if let Some(live) = &self.live {
+            if live.bind.parse::<std::net::SocketAddr>().is_err() {
+                return bad("live.bind", format!("{:?} is not an address (e.g. 127.0.0.1:8765)", live.bind));
+            }
+            if !(live.wait_s.is_finite() && (0.0..=3600.0).contains(&live.wait_s)) {
+                return bad("live.wait_s", format!("{} s is not in 0..=3600", live.wait_s));
+            }
         }
         for (field, argv) in [("train.command", &self.train.command), ("eval.policy_server", &self.eval.policy_server)]
         {
@@ -406,6 +484,62 @@ impl WorkflowSpec {
         Ok(())
     }
 
+    /// The station the skills run on: the `station` file, or the default layout of `arm`.
+    pub fn station(&self) -> Result<sim_twin::Station> {
+        let bad = |field: &str, reason: String| Error::InvalidSpec { field: field.into(), reason };
+        match (&self.station, &self.arm) {
+            (Some(_), Some(_)) => {
+                Err(bad("arm", "a station file names its arm model: give one of arm and station".into()))
+            }
+            (Some(file), None) => {
+                sim_twin::Station::load(Path::new(file)).map_err(|e| bad("station", format!("{e:#}")))
+            }
+            (None, arm) => {
+                let kind = sim_twin::ArmKind::from_name(arm.as_deref().unwrap_or("piper"))
+                    .map_err(|e| bad("arm", format!("{e:#}")))?;
+                sim_twin::Station::new(kind).map_err(|e| bad("arm", format!("{e:#}")))
+            }
+        }
+    }
+
+    /// The spec without what may change when a run folder is resumed (`threads`,
+    /// `live`): two specs of one workflow compare equal here.
+    pub fn identity(&self) -> WorkflowSpec {
+        WorkflowSpec { threads: None, live: None, ..self.clone() }
+    }
+
+    /// The `--live` flags of the skills that show episodes, when the spec asks for them.
+    pub fn live_args(&self) -> Vec<String> {
+        match &self.live {
+            Some(l) => {
+                vec!["--live".into(), "--live-bind".into(), l.bind.clone(), "--live-wait".into(), l.wait_s.to_string()]
+            }
+            None => Vec::new(),
+        }
+    }
+
+    /// The `--arm` / `--station` flags of the skills that take them.
+    pub fn station_args(&self) -> Vec<String> {
+        match (&self.station, &self.arm) {
+            (Some(file), _) => vec!["--station".into(), file.clone()],
+            (None, Some(arm)) => vec!["--arm".into(), arm.clone()],
+            (None, None) => Vec::new(),
+        }
+    }
+
+    /// The arm model's name (`piper`, `vx300s`): the station file's, or `arm`'s.
+    pub fn arm_name(&self) -> Result<String> {
+        Ok(self.station()?.kind.name().to_string())
+    }
+
+    /// The instructions of the subtasks the workflow covers, in the scene's order.
+    pub fn instructions(&self) -> Result<Vec<String>> {
+        let scene = sim_twin::Scene::load(&self.scene)
+            .map_err(|e| Error::InvalidSpec { field: "scene".into(), reason: e.to_string() })?;
+        let tasks = self.tasks()?;
+        Ok(scene.spec.tasks.iter().filter(|t| tasks.contains(&t.id)).map(|t| t.instruction.clone()).collect())
+    }
+
     /// The subtasks the workflow covers, in the scene's order.
     pub fn tasks(&self) -> Result<Vec<String>> {
         let scene = sim_twin::Scene::load(&self.scene)
@@ -445,5 +579,57 @@ mod tests {
         assert!(matches!(spec.check(), Err(Error::InvalidSpec { field, .. }) if field == "task"));
         let unknown = "scene = \"s3\"\nbogus = 1\n";
         assert!(WorkflowSpec::from_toml(unknown, Path::new("w.toml")).is_err());
+    }
+
+    fn field_of(spec: &WorkflowSpec) -> String {
+        match spec.check() {
+            Err(Error::InvalidSpec { field, .. }) => field,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn per_round_budgets_are_one_per_round_each_checked_by_its_index() {
+        let mut spec = WorkflowSpec::new("s3");
+        spec.rounds = 2;
+        let b = |rollouts, retain, episodes| RoundBudget { rollouts, retain, episodes };
+        spec.round.budgets = vec![b(10, 5, 10)];
+        assert_eq!(field_of(&spec), "round.budgets");
+        spec.round.budgets = vec![b(10, 5, 10), b(20, 30, 10)];
+        assert_eq!(field_of(&spec), "round.budgets[1].retain");
+        spec.round.budgets[1] = b(20, 10, 10);
+        spec.check().unwrap();
+        assert_eq!(spec.round.budget(1), b(10, 5, 10));
+        assert_eq!(spec.round.budget(2), b(20, 10, 10));
+        spec.round.budgets.clear();
+        assert_eq!(spec.round.budget(2), b(20, 10, 100));
+    }
+
+    #[test]
+    fn the_station_is_a_file_or_an_arm_model_and_the_live_view_an_address() {
+        let mut spec = WorkflowSpec::new("s3");
+        assert!(spec.station_args().is_empty());
+        assert_eq!(spec.arm_name().unwrap(), "piper");
+        spec.arm = Some("vx300s".into());
+        assert_eq!(spec.station_args(), ["--arm", "vx300s"]);
+        assert_eq!(spec.arm_name().unwrap(), "vx300s");
+        spec.arm = Some("ur5".into());
+        assert_eq!(field_of(&spec), "arm");
+        spec.arm = Some("piper".into());
+        spec.station = Some("/no/such/station.toml".into());
+        assert_eq!(field_of(&spec), "arm");
+        spec.arm = None;
+        assert_eq!(field_of(&spec), "station");
+        spec.station = None;
+        spec.live = Some(LiveSpec { bind: "localhost".into(), wait_s: 0.0 });
+        assert_eq!(field_of(&spec), "live.bind");
+        spec.live = Some(LiveSpec { bind: "127.0.0.1:8765".into(), wait_s: 5.0 });
+        spec.check().unwrap();
+        assert_eq!(spec.live_args(), ["--live", "--live-bind", "127.0.0.1:8765", "--live-wait", "5"]);
+        // How a run is watched and how many threads it uses are not the workflow.
+        let plain = WorkflowSpec::new("s3");
+        assert_eq!(WorkflowSpec { threads: Some(3), ..spec.clone() }.identity(), plain.identity());
+        spec.seed = 1;
+        assert_ne!(spec.identity(), plain.identity());
     }
 }

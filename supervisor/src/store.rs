@@ -152,6 +152,13 @@ impl Store {
         Ok(())
     }
 
+    /// Replaces the stored spec with `toml`, the same workflow run otherwise (threads,
+    /// live view); its creation time stays.
+    pub fn update_spec(&self, toml: &str) -> Result<()> {
+        self.conn.execute("UPDATE workflow SET spec = ?1 WHERE id = 1", params![toml])?;
+        Ok(())
+    }
+
     /// Records a new job of `skill` in [`JobState::Starting`] and returns it.
     pub fn insert_job(&self, skill: SkillId, argv: &[String], inputs: &[(SkillId, i64)]) -> Result<JobRecord> {
         let argv_json = serde_json::to_string(argv).unwrap_or_default();

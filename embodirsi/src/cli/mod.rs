@@ -88,7 +88,7 @@ pub(crate) fn shard(index: Option<u32>, count: Option<u32>) -> Result<Option<::r
 }
 
 /// `--live`, `--live-bind` and `--live-wait` of the commands that show one episode at a
-/// time (`eval`, `rsi`).
+/// time (`eval`, `rollouts`, `rsi`).
 #[derive(clap::Args, Debug, Clone)]
 pub struct WatchFlags {
     /// Serve a live view for Foxglove (WebSocket: the arms, the objects, cam_high while

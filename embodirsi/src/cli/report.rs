@@ -92,7 +92,7 @@ pub fn report(which: &ReportCmd) -> Result<bool> {
 }
 
 /// Reads every report of `paths` (files, or folders holding a report.json).
-fn read_reports(paths: &[PathBuf]) -> Result<Vec<record::evaluation::EvaluationReport>> {
+pub(crate) fn read_reports(paths: &[PathBuf]) -> Result<Vec<record::evaluation::EvaluationReport>> {
     let mut reports = Vec::with_capacity(paths.len());
     for path in paths {
         let file = if path.is_dir() { path.join("report.json") } else { path.clone() };
@@ -139,52 +139,63 @@ fn merge_shards(args: &MergeShardsArgs) -> Result<bool> {
 }
 
 fn rounds(args: &RoundsArgs) -> Result<bool> {
-    use rsi::rounds::{Collection, RoundResult, RsiReport};
     let adaptive = read_reports(&args.reports)?;
     let baseline = read_reports(&args.static_reports)?;
-    if args.budgets.len() != adaptive.len() {
-        bail!("--budgets: {} budgets for {} rounds (R0 and after)", args.budgets.len(), adaptive.len());
+    let named: Vec<PathBuf> = args.reports.iter().chain(&args.static_reports).cloned().collect();
+    let (loop_report, static_report) = round_records(adaptive, baseline, &args.budgets, &named)?;
+    let pairs: Vec<_> = static_report.into_iter().map(|s| (s, loop_report.clone())).collect();
+    let md = super::rsi::write_reports(&args.out, std::slice::from_ref(&loop_report), &pairs)?;
+    emit(&md);
+    Ok(true)
+}
+
+/// The RSI loop's rounds from its evaluation reports (R0 first) and, when `baseline` has
+/// any, the static arm's (R1 on; it shares R0), with `budgets` cumulative demonstrations
+/// per subtask of each round. Refuses reports of other scenes or subtasks than R0's
+/// (`named` names each report, the loop's first) and budgets that do not match.
+pub(crate) fn round_records(
+    adaptive: Vec<record::evaluation::EvaluationReport>,
+    baseline: Vec<record::evaluation::EvaluationReport>,
+    budgets: &[usize],
+    named: &[PathBuf],
+) -> Result<(rsi::rounds::RsiReport, Option<rsi::rounds::RsiReport>)> {
+    use rsi::rounds::{Collection, RoundResult, RsiReport};
+    if budgets.len() != adaptive.len() {
+        bail!("--budgets: {} budgets for {} rounds (R0 and after)", budgets.len(), adaptive.len());
     }
     if !baseline.is_empty() && baseline.len() + 1 != adaptive.len() {
         bail!("--static: {} reports; the loop has {} rounds after R0", baseline.len(), adaptive.len() - 1);
     }
     let tasks = |r: &record::evaluation::EvaluationReport| r.tasks.iter().map(|t| t.task.clone()).collect::<Vec<_>>();
-    let r0 = &adaptive[0];
+    let Some(r0) = adaptive.first() else { bail!("no evaluation report of R0") };
+    let name = |i: usize| named.get(i).map_or_else(|| format!("report {i}"), |p| p.display().to_string());
     let [scene] = &r0.scenes[..] else {
-        bail!("{}: {} scenes; a rounds report is of one scene", args.reports[0].display(), r0.scenes.len());
+        bail!("{}: {} scenes; a rounds report is of one scene", name(0), r0.scenes.len());
     };
-    let named = args.reports.iter().chain(&args.static_reports);
-    for (r, path) in adaptive.iter().chain(&baseline).zip(named) {
+    for (i, r) in adaptive.iter().chain(&baseline).enumerate() {
         if r.scenes.iter().map(|s| &s.scene).ne([&scene.scene]) || tasks(r) != tasks(r0) {
-            bail!("{}: not an evaluation of R0's scene {} and subtasks {:?}", path.display(), scene.scene, tasks(r0));
+            bail!("{}: not an evaluation of R0's scene {} and subtasks {:?}", name(i), scene.scene, tasks(r0));
         }
     }
+    let (scene, r0) = (scene.scene.clone(), r0.clone());
     // R0 first (shared by both arms), then the arm's rounds.
     let arm = |collection: Collection, reports: Vec<record::evaluation::EvaluationReport>| RsiReport {
-        scene: scene.scene.clone(),
+        scene: scene.clone(),
         rounds: reports
             .into_iter()
             .enumerate()
             .map(|(round, evaluation)| RoundResult {
                 round,
                 collection: if round == 0 { Collection::Adaptive } else { collection },
-                cumulative_per_task: args.budgets[round],
-                datasets: Vec::new(),
+                cumulative_per_task: budgets[round],
                 checkpoint: PathBuf::from(&evaluation.policy),
                 evaluation,
-                rollouts: Vec::new(),
-                selected_cells: 0,
-                from_other_builds: Vec::new(),
             })
             .collect(),
     };
-    let paired = !baseline.is_empty();
-    let loop_report = arm(Collection::Adaptive, adaptive.clone());
-    let pairs = match paired {
-        true => vec![(arm(Collection::Static, [vec![adaptive[0].clone()], baseline].concat()), loop_report.clone())],
-        false => Vec::new(),
+    let static_report = match baseline.is_empty() {
+        true => None,
+        false => Some(arm(Collection::Static, [vec![r0], baseline].concat())),
     };
-    let md = super::rsi::write_reports(&args.out, std::slice::from_ref(&loop_report), &pairs)?;
-    emit(&md);
-    Ok(true)
+    Ok((arm(Collection::Adaptive, adaptive), static_report))
 }

@@ -48,9 +48,14 @@ pub struct RolloutsArgs {
     /// Round number written to the kept episodes.
     #[arg(long, default_value_t = 1)]
     pub(crate) round: u32,
-    /// Camera image side, px: the recorded episodes' and the policy's.
+    /// Camera image side the policy sees, px; also the recorded episodes' unless
+    /// --record-image-size.
     #[arg(long, default_value_t = 96)]
     pub(crate) image_size: usize,
+    /// Camera image side of the kept episodes, px (default: --image-size): the
+    /// demonstrations' size, so that a round's data merges with them.
+    #[arg(long)]
+    pub(crate) record_image_size: Option<usize>,
     /// Give up on a rollout after this many simulated seconds.
     #[arg(long, default_value_t = 20.0)]
     pub(crate) max_seconds: f64,
@@ -66,6 +71,11 @@ pub struct RolloutsArgs {
     /// What a correction provides: continue (the remaining program) or entry-to-grasp.
     #[arg(long, value_enum, default_value_t = rsi::recovery::CorrectionMode::Continue)]
     pub(crate) correction: rsi::recovery::CorrectionMode,
+    /// In a correction, the arm that would hold stands aside (up and home on a planned
+    /// path, then the rest is planned again) when it is within 1 cm of the object or
+    /// blocks every plan. Off by default (docs/results/rsi-loop.md says why).
+    #[arg(long)]
+    pub(crate) stand_aside: bool,
     /// A VLM judge process for failure attribution (JSON lines on stdin/stdout, see
     /// rsi::monitor::judge); the programmatic attributor otherwise.
     #[arg(long)]
@@ -94,6 +104,8 @@ pub struct RolloutsArgs {
     /// Shards the rollouts are split into.
     #[arg(long)]
     pub(crate) num_shards: Option<u32>,
+    #[command(flatten)]
+    pub(crate) watch: super::WatchFlags,
 }
 
 #[derive(clap::Args, Debug)]
@@ -148,8 +160,11 @@ pub fn rollouts(args: &RolloutsArgs) -> Result<bool> {
     if args.retain > args.per_task {
         bail!("--retain: {} is invalid, expected at most --per-task ({})", args.retain, args.per_task);
     }
-    if !(16..=1024).contains(&args.image_size) {
-        bail!("--image-size: {} is invalid, expected 16..=1024 px", args.image_size);
+    let record_image_size = args.record_image_size.unwrap_or(args.image_size);
+    for (flag, px) in [("--image-size", args.image_size), ("--record-image-size", record_image_size)] {
+        if !(16..=1024).contains(&px) {
+            bail!("{flag}: {px} is invalid, expected 16..=1024 px");
+        }
     }
     if args.out.join("data").exists() || args.out.join("rollouts.jsonl").exists() {
         bail!("--out {}: holds rollouts already; name a new folder", args.out.display());
@@ -159,6 +174,7 @@ pub fn rollouts(args: &RolloutsArgs) -> Result<bool> {
     let threads = if builtin { super::threads(args.threads)? } else { 1 };
     let (replan_steps, temporal_ensemble) = super::eval::pacing(builtin, args.replan_steps, args.temporal_ensemble);
     let settings = control::LoopConfig::default().validate().context("loop configuration")?;
+    let watch = args.watch.watch(|| Ok(station.clone()))?;
     let generator = motion::demo::DemoGenerator::for_task(scene.clone(), station, settings, args.task.as_deref())
         .with_context(|| format!("--task {}", args.task.as_deref().unwrap_or("(all)")))?;
     let plan = RolloutPlan {
@@ -166,7 +182,7 @@ pub fn rollouts(args: &RolloutsArgs) -> Result<bool> {
         retain: args.retain,
         seed: args.seed,
         round: args.round,
-        image_size: args.image_size,
+        image_size: record_image_size,
         monitored: MonitoredOptions {
             rollout: RolloutOptions {
                 max_seconds: args.max_seconds,
@@ -176,6 +192,8 @@ pub fn rollouts(args: &RolloutsArgs) -> Result<bool> {
                 ..Default::default()
             },
             correction: args.correction,
+            stand_aside: args.stand_aside,
+            watch,
             ..Default::default()
         },
         judge: args.judge.clone(),

@@ -38,9 +38,12 @@ pub struct SceneSelect {
     /// The scene: s1, s2, s3 or a scene TOML file.
     #[arg(long)]
     pub(crate) scene: String,
-    /// A station file of the lab's layout (default: the Cobot Magic layout of the Piper).
-    #[arg(long, value_name = "FILE")]
+    /// A station file of the lab's layout (default: the Cobot Magic layout of --arm).
+    #[arg(long, value_name = "FILE", conflicts_with = "arm")]
     pub(crate) station: Option<PathBuf>,
+    /// Arm model of the default layout: piper or vx300s.
+    #[arg(long, default_value = "piper")]
+    pub(crate) arm: String,
     /// Only this subtask (e.g. S3-2); every subtask of the scene otherwise.
     #[arg(long)]
     pub(crate) task: Option<String>,
@@ -75,11 +78,7 @@ fn load(select: &SceneSelect) -> Result<(sim_twin::Scene, sim_twin::Station)> {
         let id = scene.task(task).context("--task")?.id.clone();
         scene.spec.tasks.retain(|t| t.id == id);
     }
-    let station = match &select.station {
-        Some(file) => sim_twin::Station::load(file).context("--station")?,
-        None => sim_twin::Station::new(sim_twin::ArmKind::Piper)?,
-    };
-    Ok((scene, station))
+    Ok((scene, super::station(select.station.as_deref(), &select.arm)?))
 }
 
 /// Writes `json` to `file`, whole or not at all (a validator never reads half).

@@ -30,6 +30,30 @@ pub enum WorkflowCmd {
     /// The wrapper a job runs under (started by the supervisor, not by hand).
     #[command(hide = true)]
     JobExec(JobExecArgs),
+    /// An external trainer's `train` job (started by the supervisor): the training
+    /// command, then the probe of the checkpoint it wrote.
+    #[command(hide = true)]
+    ExternalTrain(ExternalTrainArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ExternalTrainArgs {
+    /// The checkpoint folder the trainer writes.
+    #[arg(long)]
+    pub(crate) checkpoint: PathBuf,
+    /// Where the probe's record goes.
+    #[arg(long)]
+    pub(crate) record: PathBuf,
+    /// The probe observation's instruction.
+    #[arg(long)]
+    pub(crate) prompt: String,
+    /// The policy server that serves the checkpoint, as a JSON argv with `{checkpoint}`
+    /// and `{port}`; without it the checkpoint is loaded as the built-in policy.
+    #[arg(long)]
+    pub(crate) server: Option<String>,
+    /// The training command.
+    #[arg(last = true, required = true, num_args = 1..)]
+    pub(crate) argv: Vec<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -129,7 +153,7 @@ fn table(plan: &[SkillStatus]) -> String {
     out
 }
 
-fn describe(event: &Event) -> String {
+pub(crate) fn describe(event: &Event) -> String {
     match event {
         Event::Started(j) => {
             format!("job {} ({}) started; log: {}", j.id, j.skill, supervisor::job::log_path(&j.dir).display())
@@ -159,6 +183,11 @@ fn open(run: &Path) -> Result<Supervisor> {
         eprintln!("{}", describe(e));
     }
     Ok(sup)
+}
+
+/// A job's `--server`: a JSON argv.
+fn server_argv(json: Option<&str>) -> Result<Option<Vec<String>>> {
+    json.map(|j| serde_json::from_str(j).context("--server: a JSON argv")).transpose()
 }
 
 pub fn workflow(which: &WorkflowCmd) -> Result<bool> {
@@ -223,12 +252,31 @@ pub fn workflow(which: &WorkflowCmd) -> Result<bool> {
             Ok(true)
         }
         WorkflowCmd::JobExec(args) => {
-            let server: Option<Vec<String>> = match &args.server {
-                Some(json) => Some(serde_json::from_str(json).context("--server: a JSON argv")?),
-                None => None,
-            };
+            let server = server_argv(args.server.as_deref())?;
             let code = supervisor::job::exec(&args.job_dir, &args.argv, server.as_deref())?;
             Ok(code == 0)
+        }
+        WorkflowCmd::ExternalTrain(args) => {
+            let server = server_argv(args.server.as_deref())?;
+            // As a job's own policy server: `{embodirsi}` is this program.
+            let exe = program()?.display().to_string();
+            let server = server.map(|argv| {
+                argv.into_iter()
+                    .map(|a| if a == supervisor::skill::PROGRAM { exe.clone() } else { a })
+                    .collect::<Vec<_>>()
+            });
+            let code = supervisor::probe::train_then_probe(
+                &args.argv,
+                &args.checkpoint,
+                &args.record,
+                server.as_deref(),
+                &args.prompt,
+            )?;
+            // The job's exit status is the trainer's (a timeout's 124 stays 124).
+            if code != 0 {
+                std::process::exit(code);
+            }
+            Ok(true)
         }
     }
 }

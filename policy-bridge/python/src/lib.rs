@@ -16,8 +16,8 @@
 //! shared memory, so a view would be unsafe); actions are read from the returned array
 //! without a copy when it is C-contiguous float32.
 
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use numpy::prelude::*;
@@ -130,6 +130,73 @@ fn serve(py: Python<'_>, name: &str, policy: Py<PyAny>, max_requests: Option<u64
     Ok(server.served)
 }
 
+/// A Python callable as a [`Policy`] the websocket server's workers share.
+struct SharedPyPolicy {
+    callable: Py<PyAny>,
+    answered: Arc<AtomicU64>,
+}
+
+impl Policy for SharedPyPolicy {
+    fn infer(&mut self, obs: &ObservationView<'_>) -> Result<Vec<[f32; 14]>, String> {
+        self.answered.fetch_add(1, Ordering::Relaxed);
+        Python::attach(|py| {
+            observation_dict(py, obs)
+                .and_then(|d| self.callable.bind(py).call1((d,)))
+                .and_then(|r| actions_from(py, r))
+                .map_err(|e| e.to_string())
+        })
+    }
+}
+
+/// Serves `policy` (the callable `serve` takes) over the openpi websocket protocol on
+/// `addr` (`HOST:PORT`; loopback unless on purpose) until Ctrl-C, or after
+/// `max_requests` inferences: what `embodirsi eval --policy ws://...` and the
+/// supervisor's `policy_server` speak, so a model of any Python library (a LeRobot
+/// policy: `embodirsi.lerobot`) is evaluated and rolled out with corrections as an
+/// openpi server is. Clients must send `Authorization: Api-Key <api_key>` when one is
+/// given. An exception in the callable reaches the client as a server error. Returns the
+/// inferences served.
+#[pyfunction]
+#[pyo3(signature = (addr, policy, *, max_requests = None, api_key = None))]
+fn serve_websocket(
+    py: Python<'_>,
+    addr: &str,
+    policy: Py<PyAny>,
+    max_requests: Option<u64>,
+    api_key: Option<String>,
+) -> PyResult<u64> {
+    let server = policy_bridge::openpi::OpenpiServer::bind(addr, api_key).map_err(to_py)?;
+    let answered = Arc::new(AtomicU64::new(0));
+    let shared: Arc<Mutex<dyn Policy>> =
+        Arc::new(Mutex::new(SharedPyPolicy { callable: policy, answered: answered.clone() }));
+    let stop = Arc::new(AtomicBool::new(false));
+    let serving = {
+        let stop = stop.clone();
+        std::thread::Builder::new()
+            .name("openpi-accept".into())
+            .spawn(move || server.serve(shared, stop))
+            .map_err(|e| PyRuntimeError::new_err(format!("starting the server thread: {e}")))?
+    };
+    let interrupted = py.detach(|| {
+        loop {
+            std::thread::sleep(Duration::from_millis(50));
+            if max_requests.is_some_and(|m| answered.load(Ordering::Relaxed) >= m) || serving.is_finished() {
+                return None;
+            }
+            // Ctrl-C: Python notes the signal.
+            if let Err(e) = Python::attach(|py| py.check_signals()) {
+                return Some(e);
+            }
+        }
+    });
+    stop.store(true, Ordering::Relaxed);
+    let _ = py.detach(|| serving.join());
+    match interrupted {
+        Some(e) => Err(e),
+        None => Ok(answered.load(Ordering::Relaxed)),
+    }
+}
+
 /// A client of a policy served over shared memory (what the loop does, from Python).
 #[pyclass]
 struct Client {
@@ -209,6 +276,7 @@ impl Client {
 #[pyo3(name = "_embodirsi")]
 fn embodirsi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(serve, m)?)?;
+    m.add_function(wrap_pyfunction!(serve_websocket, m)?)?;
     m.add_class::<Client>()?;
     m.add("PROTOCOL_VERSION", policy_bridge::PROTOCOL_VERSION)?;
     Ok(())

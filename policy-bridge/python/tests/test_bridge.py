@@ -108,3 +108,54 @@ def test_the_python_client_talks_to_the_rust_policy_process():
 def test_no_policy_is_a_connection_error():
     with pytest.raises(ConnectionError, match="no policy server"):
         embodirsi.Client(f"nobody-{os.getpid()}", timeout_s=0.2)
+
+
+def free_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_python_policy_served_over_websocket_is_evaluated_by_the_rust_loop(tmp_path):
+    """`serve_websocket` speaks openpi's protocol: `embodirsi eval --policy ws://...`
+    runs the paper's evaluation through it, as through an openpi server (the adapter
+    `embodirsi.lerobot` serves a LeRobot policy this way)."""
+    port = free_port()
+    seen = tmp_path / "seen.txt"
+    code = "\n".join(
+        [
+            "import numpy as np, embodirsi",
+            "def policy(obs):",
+            "    assert obs['images']['cam_high'].shape == (224, 224, 3), obs['images']['cam_high'].shape",
+            f"    open({str(seen)!r}, 'a').write(obs['prompt'] + '\\n')",
+            "    return np.tile(obs['state'], (50, 1))",
+            f"embodirsi.serve_websocket('127.0.0.1:{port}', policy)",
+        ]
+    )
+    server = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.time() + 20
+        import socket
+
+        while socket.socket().connect_ex(("127.0.0.1", port)) != 0:
+            assert time.time() < deadline and server.poll() is None, "the server did not start"
+            time.sleep(0.1)
+        exe = os.environ.get("EMBODIRSI_BIN", str(ROOT / "target/debug/embodirsi"))
+        out = tmp_path / "eval"
+        run = subprocess.run(
+            [exe, "eval", "--scene", "s3", "--task", "S3-2", "--policy", f"ws://127.0.0.1:{port}"]
+            + ["--episodes", "1", "--max-seconds", "2", "--image-size", "224", "--out", str(out)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert run.returncode == 0, run.stderr
+        assert (out / "report.json").exists()
+        prompts = seen.read_text().splitlines()
+        # 2 s at 50 Hz, a whole 50-step chunk per request: two requests.
+        assert len(prompts) == 2 and set(prompts) == {"Put the pencil case in the metal box."}, prompts
+    finally:
+        server.kill()
+        server.wait()
