@@ -170,6 +170,12 @@ pub struct PolicyConfig {
     /// keypoints settle on the objects before the actions shape them.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub object_encoder_epochs: u32,
+    /// The object loss covered every task's objects on every frame, not only the
+    /// frame's own task's: a frame of one task's demonstration shows the other tasks'
+    /// objects where their resets put them, whatever the arm does there, so the head
+    /// learns to place each object from its image, not from a hand ending on it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub every_task_labels: bool,
     /// The arm model whose forward kinematics gives the tools' positions (`piper`,
     /// `vx300s`).
     #[serde(default = "default_arm")]

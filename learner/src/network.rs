@@ -331,29 +331,47 @@ impl PolicyNet {
         low: &Tensor,
         given: Option<GivenObjects<'_>>,
     ) -> Result<(Tensor, Option<Tensor>)> {
-        self.forward_training(unfolded, low, given, ActionGradient::ReachesEncoder)
+        let out = self.forward_training(unfolded, low, given, ActionGradient::ReachesEncoder, false)?;
+        Ok((out.actions, out.objects))
     }
 
     /// [`PolicyNet::forward_with_objects`], with the choice of whether the action loss's
     /// gradient reaches the image encoder and the object head (the values are the same
-    /// either way).
+    /// either way), and, with `every_task`, the object head asked for every task of the
+    /// vocabulary on each sample ([`Forward::every_task_objects`]).
     pub fn forward_training(
         &self,
         unfolded: &Tensor,
         low: &Tensor,
         given: Option<GivenObjects<'_>>,
         gradient: ActionGradient,
-    ) -> Result<(Tensor, Option<Tensor>)> {
+        every_task: bool,
+    ) -> Result<Forward> {
         let b = low.dim(0)?;
         let keypoints = (self.keypoints(unfolded, b)? * f64::from(self.keypoint_gain))?;
         let low = low.to_dtype(DType::F32)?;
-        let predicted = match &self.objects {
-            Some([hidden, out]) => {
-                let task = low.narrow(1, self.task_columns.0, self.task_columns.1)?;
-                let h = relu(&affine(&Tensor::cat(&[&keypoints, &task], 1)?, hidden, Input::Computed)?)?;
-                Some(affine(&h, out, Input::Computed)?)
+        let object_head = |keypoints: &Tensor, task: &Tensor| -> Result<Option<Tensor>> {
+            let Some([hidden, out]) = &self.objects else { return Ok(None) };
+            let h = relu(&affine(&Tensor::cat(&[keypoints, task], 1)?, hidden, Input::Computed)?)?;
+            Ok(Some(affine(&h, out, Input::Computed)?))
+        };
+        let predicted = object_head(&keypoints, &low.narrow(1, self.task_columns.0, self.task_columns.1)?)?;
+        let every_task_objects = match every_task && self.objects.is_some() {
+            true => {
+                // Each sample's keypoints once per task, beside that task's one-hot:
+                // [B * T, 2K] and [B * T, T], sample-major.
+                let (tasks, width) = (self.task_columns.1, keypoints.dim(1)?);
+                let tiled = keypoints
+                    .unsqueeze(1)?
+                    .broadcast_as((b, tasks, width))?
+                    .contiguous()?
+                    .reshape((b * tasks, width))?;
+                let eye = Tensor::eye(tasks, DType::F32, keypoints.device())?;
+                let onehots =
+                    eye.unsqueeze(0)?.broadcast_as((b, tasks, tasks))?.contiguous()?.reshape((b * tasks, tasks))?;
+                object_head(&tiled, &onehots)?
             }
-            None => None,
+            false => None,
         };
         let seen = |t: &Tensor| match gradient {
             ActionGradient::ReachesEncoder => t.clone(),
@@ -376,8 +394,21 @@ impl PolicyNet {
         let z = Tensor::cat(&parts, 1)?;
         let z = relu(&affine(&z, &self.head[0], Input::Computed)?)?;
         let z = relu(&affine(&z, &self.head[1], Input::Computed)?)?;
-        Ok((affine(&z, &self.head[2], Input::Computed)?, predicted))
+        Ok(Forward { actions: affine(&z, &self.head[2], Input::Computed)?, objects: predicted, every_task_objects })
     }
+}
+
+/// What [`PolicyNet::forward_training`] computes.
+pub struct Forward {
+    /// The normalised action chunks, [B, horizon * action_dim].
+    pub actions: Tensor,
+    /// With the object head, its normalised poses for each sample's own task, [B,
+    /// OBJECT_LABELS].
+    pub objects: Option<Tensor>,
+    /// When asked for, with the object head: its poses for every task of the vocabulary
+    /// on each sample, [B * T, OBJECT_LABELS], sample-major (row `i * T + t` is sample
+    /// `i` asked for task `t`).
+    pub every_task_objects: Option<Tensor>,
 }
 
 /// Whether the action loss trains the image encoder (and the object head) or only the

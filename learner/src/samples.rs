@@ -12,7 +12,7 @@ use record::OBJECT_POSE_LEN;
 use record::lerobot::Dataset;
 
 use super::checkpoint::ROBOT_DOF;
-use super::objects::{OBJECT_LABELS, TaskObjectResolver, TaskObjects, frame_label};
+use super::objects::{OBJECT_LABELS, ObjectLabel, TaskObjectResolver, TaskObjects, frame_label};
 
 /// How samples are cut from episodes.
 #[derive(Clone, Debug)]
@@ -34,6 +34,9 @@ pub struct SampleOptions {
     pub include_failures: bool,
     /// Steps to success that map to value -1 (value targets, RECAP).
     pub value_horizon: usize,
+    /// Also label every frame with every task's objects ([`Samples::task_labels`]), not
+    /// only with its own episode's.
+    pub every_task_labels: bool,
 }
 
 /// Samples in flat arrays (one allocation per field, not one per sample).
@@ -62,6 +65,16 @@ pub struct Samples {
     /// Weight of each label value in the object loss ([`OBJECT_LABELS`] per sample): 0
     /// for samples without labels (robot and LeRobot data) and for round objects' yaw.
     pub label_weights: Vec<f32>,
+    /// With [`SampleOptions::every_task_labels`]: every task's object label at each
+    /// sample, `tasks.len() * OBJECT_LABELS` per sample in task order (the sample's own
+    /// task's row equals [`Samples::object_labels`]); empty otherwise. In a frame of one
+    /// task's demonstration the other tasks' objects lie where their resets put them,
+    /// whatever the arm does, so these rows teach the object head to place an object
+    /// from its own image and not from a hand that, in its own task, ends on it.
+    pub task_labels: Vec<f32>,
+    /// The weights of [`Samples::task_labels`], as [`Samples::label_weights`] are of theirs
+    /// (0 where the frame's scene lacks that task or its objects).
+    pub task_label_weights: Vec<f32>,
     /// Instructions, index = task id.
     pub tasks: Vec<String>,
     /// Episodes the samples come from.
@@ -93,6 +106,8 @@ impl Samples {
         self.values.extend(other.values);
         self.object_labels.extend(other.object_labels);
         self.label_weights.extend(other.label_weights);
+        self.task_labels.extend(other.task_labels);
+        self.task_label_weights.extend(other.task_label_weights);
         self.episodes += other.episodes;
         self.frames += other.frames;
     }
@@ -226,6 +241,15 @@ pub fn load(
         .iter()
         .map(|e| resolver.resolve(&e.meta.scene, e.tasks.first().map_or("", String::as_str), &privileged))
         .collect();
+    // Every vocabulary task's objects in each episode's scene (a task of another scene
+    // resolves to none, and its rows weigh nothing).
+    let every_task: Vec<Vec<Option<TaskObjects>>> = match options.every_task_labels {
+        true => episodes
+            .iter()
+            .map(|e| vocabulary.iter().map(|t| resolver.resolve(&e.meta.scene, t, &privileged)).collect())
+            .collect(),
+        false => vec![Vec::new(); episodes.len()],
+    };
     let labelled = task_objects.iter().filter(|t| t.is_some()).count();
     if !privileged.is_empty() && labelled < episodes.len() {
         tracing::warn!(
@@ -242,11 +266,12 @@ pub fn load(
         let handles: Vec<_> = episodes
             .chunks(per)
             .zip(task_objects.chunks(per))
-            .map(|(chunk, objects)| {
+            .zip(every_task.chunks(per))
+            .map(|((chunk, objects), every_task)| {
                 let (dataset, vocabulary, camera_index, bar) = (&dataset, &vocabulary, &camera_index, &bar);
                 s.spawn(move || {
                     let mut out = Samples::default();
-                    for (e, objects) in chunk.iter().zip(objects) {
+                    for ((e, objects), every_task) in chunk.iter().zip(objects).zip(every_task) {
                         let task = e.tasks.first().cloned().unwrap_or_default();
                         let Some(t) = vocabulary.iter().position(|v| *v == task) else {
                             bail!("episode {} has task {task:?}, which the checkpoint was not trained on", e.index);
@@ -255,7 +280,7 @@ pub fn load(
                         let stride = options.stride.max(1);
                         let frames = dataset.read_episode_where(e.index, &|t| t % stride == 0)?;
                         let success = e.meta.success != Some(false);
-                        let cut = Cut { camera_index, task: t as u16, success, objects: *objects };
+                        let cut = Cut { camera_index, task: t as u16, success, objects: *objects, every_task };
                         out.append(episode_samples(&frames, &cut, options)?);
                         bar.inc(1);
                     }
@@ -283,6 +308,9 @@ struct Cut<'a> {
     success: bool,
     /// The task's objects in the privileged poses, where the episode has labels.
     objects: Option<TaskObjects>,
+    /// Every vocabulary task's objects in the episode's scene, in vocabulary order
+    /// ([`SampleOptions::every_task_labels`]; empty without).
+    every_task: &'a [Option<TaskObjects>],
 }
 
 fn episode_samples(frames: &[record::RecordedFrame], cut: &Cut<'_>, options: &SampleOptions) -> Result<Samples> {
@@ -307,23 +335,29 @@ fn episode_samples(frames: &[record::RecordedFrame], cut: &Cut<'_>, options: &Sa
         out.advantage.push(f.advantage.unwrap_or(true));
         out.values.push(values[t] as f32);
         let start = &frames[0].privileged_object_poses;
-        let holds = |poses: &[f32], o: &TaskObjects| poses.len() >= (o.source.max(o.target) + 1) * OBJECT_POSE_LEN;
-        match cut.objects.filter(|o| holds(&f.privileged_object_poses, o) && holds(start, o)) {
-            Some(objects) => {
-                let (label, weight) = frame_label(&f.privileged_object_poses, start, &objects);
-                out.object_labels.extend(label);
-                out.label_weights.extend(weight);
-            }
-            None => {
-                out.object_labels.extend([0.0; OBJECT_LABELS]);
-                out.label_weights.extend([0.0; OBJECT_LABELS]);
-            }
+        let (label, weight) = label_of(cut.objects, &f.privileged_object_poses, start);
+        out.object_labels.extend(label);
+        out.label_weights.extend(weight);
+        for objects in cut.every_task {
+            let (label, weight) = label_of(*objects, &f.privileged_object_poses, start);
+            out.task_labels.extend(label);
+            out.task_label_weights.extend(weight);
         }
         for k in 0..options.horizon {
             out.actions.extend_from_slice(&frames[(t + k).min(frames.len() - 1)].action);
         }
     }
     Ok(out)
+}
+
+/// The label of `objects` in a frame whose privileged poses are `poses` (the episode's
+/// first frame's are `start`), or zeros of weight zero where there is none.
+fn label_of(objects: Option<TaskObjects>, poses: &[f32], start: &[f32]) -> ObjectLabel {
+    let holds = |poses: &[f32], o: &TaskObjects| poses.len() >= (o.source.max(o.target) + 1) * OBJECT_POSE_LEN;
+    match objects.filter(|o| holds(poses, o) && holds(start, o)) {
+        Some(objects) => frame_label(poses, start, &objects),
+        None => ([0.0; OBJECT_LABELS], [0.0; OBJECT_LABELS]),
+    }
 }
 
 #[cfg(test)]

@@ -102,6 +102,9 @@ pub struct TrainOptions {
     /// With the object head, the first this many epochs train the image encoder on the
     /// object loss alone ([`PolicyConfig::object_encoder_epochs`]).
     pub object_encoder_epochs: u32,
+    /// With the object head, its loss covers every task's objects on every frame
+    /// ([`PolicyConfig::every_task_labels`]).
+    pub every_task_labels: bool,
 }
 
 /// What a run did.
@@ -139,6 +142,7 @@ fn read_all(options: &TrainOptions, vocabulary: Option<&[String]>) -> Result<Sam
         per_task: options.per_task,
         include_failures: options.kind == ModelKind::Value,
         value_horizon: options.value_horizon.max(1),
+        every_task_labels: every_task_labels(options),
     };
     if options.datasets.is_empty() {
         bail!("give at least one --dataset");
@@ -234,6 +238,7 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
             config.object_encoder_epochs.to_string(),
             object_encoder_epochs(options).to_string(),
         ),
+        ("--every-task-labels", config.every_task_labels.to_string(), every_task_labels(options).to_string()),
     ];
     let mut out: Vec<String> = pairs
         .into_iter()
@@ -364,6 +369,7 @@ fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig
         teacher_poses: options.teacher_poses && options.object_head,
         pose_noise: teacher_noise(options),
         object_encoder_epochs: object_encoder_epochs(options),
+        every_task_labels: every_task_labels(options),
         arm: options.arm.clone(),
         delta_actions: options.delta_actions && !value,
         planned_epochs: options.epochs,
@@ -383,28 +389,46 @@ fn object_encoder_epochs(options: &TrainOptions) -> u32 {
     if options.object_head { options.object_encoder_epochs } else { 0 }
 }
 
+/// Whether a run's object loss covers every task's objects (never without the object head).
+fn every_task_labels(options: &TrainOptions) -> bool {
+    options.object_head && options.every_task_labels
+}
+
 /// The object loss's weight a run asks for (none without the object head).
 fn object_weight(options: &TrainOptions) -> f32 {
     if options.object_head { options.object_weight } else { 0.0 }
 }
 
 /// Normalisation of the object labels, per task, over the samples that have them (each
-/// value over the samples where it counts); mean 0 and SD 1 where none does.
+/// value over the samples where it counts; with every task's labels, over all of that
+/// task's rows); mean 0 and SD 1 where none does.
 fn fit_labels(data: &Samples) -> Vec<Normalizer> {
     use super::objects::OBJECT_LABELS;
-    (0..data.tasks.len())
+    let tasks = data.tasks.len();
+    // (label row, weight row, task) of every row the object loss reads.
+    let rows: Vec<(&[f32], &[f32], usize)> = match data.task_labels.is_empty() {
+        true => data
+            .object_labels
+            .chunks_exact(OBJECT_LABELS)
+            .zip(data.label_weights.chunks_exact(OBJECT_LABELS))
+            .zip(&data.task)
+            .map(|((l, w), t)| (l, w, usize::from(*t)))
+            .collect(),
+        false => data
+            .task_labels
+            .chunks_exact(OBJECT_LABELS)
+            .zip(data.task_label_weights.chunks_exact(OBJECT_LABELS))
+            .enumerate()
+            .map(|(r, (l, w))| (l, w, r % tasks.max(1)))
+            .collect(),
+    };
+    (0..tasks)
         .map(|task| {
             let mut mean = vec![0.0f32; OBJECT_LABELS];
             let mut std = vec![1.0f32; OBJECT_LABELS];
             for d in 0..OBJECT_LABELS {
-                let values: Vec<f32> = data
-                    .object_labels
-                    .chunks_exact(OBJECT_LABELS)
-                    .zip(data.label_weights.chunks_exact(OBJECT_LABELS))
-                    .zip(&data.task)
-                    .filter(|((_, w), t)| w[d] > 0.0 && usize::from(**t) == task)
-                    .map(|((l, _), _)| l[d])
-                    .collect();
+                let values: Vec<f32> =
+                    rows.iter().filter(|(_, w, t)| w[d] > 0.0 && *t == task).map(|(l, _, _)| l[d]).collect();
                 if !values.is_empty() {
                     let n = Normalizer::fit(&values, 1, 1e-3);
                     (mean[d], std[d]) = (n.mean[0], n.std[0]);
@@ -511,6 +535,27 @@ fn batch_labels(model: &Model, data: &Samples, batch: &[usize]) -> Result<(Tenso
     Ok((model.object_tensor(&labels, &tasks)?, weights))
 }
 
+/// [`batch_labels`] for every task of the vocabulary at each sample of the batch
+/// ([`Samples::task_labels`]), [B * T, OBJECT_LABELS] sample-major, as
+/// [`super::network::Forward::every_task_objects`] predicts them.
+fn batch_every_task_labels(model: &Model, data: &Samples, batch: &[usize]) -> Result<(Tensor, Tensor)> {
+    use super::objects::OBJECT_LABELS;
+    let tasks = data.tasks.len();
+    let per_sample = tasks * OBJECT_LABELS;
+    if data.task_labels.len() != data.len() * per_sample || data.task_label_weights.len() != data.task_labels.len() {
+        bail!("the samples hold no label of every task (read them with every_task_labels)");
+    }
+    let rows = |v: &[f32]| -> Vec<f32> {
+        batch.iter().flat_map(|&i| v[i * per_sample..(i + 1) * per_sample].iter().copied()).collect()
+    };
+    let (labels, weights) = (rows(&data.task_labels), rows(&data.task_label_weights));
+    let labels: Vec<[f32; OBJECT_LABELS]> =
+        labels.chunks_exact(OBJECT_LABELS).map(|l| std::array::from_fn(|d| l[d])).collect();
+    let row_tasks: Vec<usize> = (0..batch.len() * tasks).map(|r| r % tasks).collect();
+    let weights = Tensor::from_vec(weights, (batch.len() * tasks, OBJECT_LABELS), model.device())?;
+    Ok((model.object_tensor(&labels, &row_tasks)?, weights))
+}
+
 /// The object head's loss on one batch: the squared error on the normalised labels,
 /// weighted per value and averaged over the batch's values.
 fn object_loss(predicted: &Tensor, (target, weights): &(Tensor, Tensor)) -> Result<Tensor> {
@@ -615,14 +660,23 @@ fn run_epoch(model: &Model, adam: &mut Adam, data: &Samples, epoch: u32, epochs:
             true => ActionGradient::StopsAtHead,
             false => ActionGradient::ReachesEncoder,
         };
-        let (actions, objects) = model.net.forward_training(&images, &low, given, gradient)?;
+        let every_task = config.every_task_labels && config.object_weight > 0.0;
+        let forward = model.net.forward_training(&images, &low, given, gradient, every_task)?;
+        let (actions, objects) = (forward.actions, forward.objects);
         let error = (actions - target)?.abs()?;
         let mut loss = match &loss_weights {
             Some(w) => error.broadcast_mul(w)?.mean_all()?,
             None => error.mean_all()?,
         };
-        if let (Some(predicted), Some(labels)) = (objects.filter(|_| config.object_weight > 0.0), &labels) {
-            loss = (loss + object_loss(&predicted, labels)? * f64::from(config.object_weight))?;
+        // With every task's labels the object loss is over all of them (the sample's
+        // own task among them); otherwise over its own task's.
+        let object_term = match (forward.every_task_objects, objects.filter(|_| config.object_weight > 0.0), &labels) {
+            (Some(every), _, Some(_)) => Some(object_loss(&every, &batch_every_task_labels(model, data, batch)?)?),
+            (None, Some(predicted), Some(labels)) => Some(object_loss(&predicted, labels)?),
+            _ => None,
+        };
+        if let Some(term) = object_term {
+            loss = (loss + term * f64::from(config.object_weight))?;
         }
         sum += f64::from(loss.to_scalar::<f32>()?);
         batches += 1;

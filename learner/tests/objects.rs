@@ -77,6 +77,7 @@ fn sample_options() -> SampleOptions {
         per_task: None,
         include_failures: false,
         value_horizon: 1,
+        every_task_labels: false,
     }
 }
 
@@ -253,4 +254,58 @@ fn object_encoder_epochs_keep_the_action_loss_out_of_the_encoder() {
         train(&TrainOptions { resume: true, object_weight: 0.0, teacher_poses: true, ..object_options(&data, two, 3) })
             .unwrap_err();
     assert!(e.to_string().contains("--object-encoder-epochs 2 (asked: 0)"), "{e}");
+}
+
+#[test]
+fn every_task_labels_teach_the_head_each_tasks_objects_on_every_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    write(&data, Some(&poses));
+    let every = SampleOptions { every_task_labels: true, ..sample_options() };
+    let s = samples::load(&data, &every, None, &mut Default::default()).unwrap();
+    let tasks = s.tasks.len();
+    assert_eq!(s.task_labels.len(), s.len() * tasks * OBJECT_LABELS);
+    // The pencil case (the source of the tiny dataset's first task) asked on a frame of
+    // the bottle's episodes: where the fixture put it for every one of them, and counted.
+    let index = |instruction: &str| s.tasks.iter().position(|t| t == instruction).unwrap();
+    let (case, bottle) = (index(TASKS[0]), index(TASKS[1]));
+    let case_at = [0.5, 0.1 * OBJECTS.iter().position(|o| *o == "pencil_case").unwrap() as f32 - 0.3];
+    let frame = (0..s.len()).find(|&i| usize::from(s.task[i]) == bottle).unwrap();
+    let row = |i: usize, t: usize| (i * tasks + t) * OBJECT_LABELS;
+    let (labels, weights) = (&s.task_labels, &s.task_label_weights);
+    let near = |a: f32, b: f32| (a - b).abs() < 1e-6;
+    assert!(near(labels[row(frame, case)], case_at[0]) && near(labels[row(frame, case) + 1], case_at[1]));
+    assert_eq!(weights[row(frame, case)], 1.0);
+    // The frame's own task's row is its own label.
+    let own = frame * OBJECT_LABELS..(frame + 1) * OBJECT_LABELS;
+    assert_eq!(&labels[row(frame, bottle)..row(frame, bottle) + OBJECT_LABELS], &s.object_labels[own]);
+
+    // Trained with them, the head places the pencil case on the bottle's frames; trained
+    // on each frame's own task alone, it was never asked there and does not.
+    let error_on_other_frames = |every_task_labels: bool, out: &str| {
+        let ckpt = dir.path().join(out);
+        let options = TrainOptions { object_weight: 5.0, every_task_labels, ..object_options(&data, ckpt.clone(), 30) };
+        train(&options).unwrap();
+        let model = Model::load(&ckpt).unwrap();
+        assert_eq!(model.config.every_task_labels, every_task_labels);
+        let frames: Vec<usize> = (0..s.len()).filter(|&i| usize::from(s.task[i]) == bottle).collect();
+        let inputs: Vec<SampleInput<'_>> = frames
+            .iter()
+            .map(|&i| SampleInput {
+                images: &s.images[i * s.image_len..(i + 1) * s.image_len],
+                state: &s.states[i * 14..(i + 1) * 14],
+                task: case,
+                advantage: true,
+                time_s: 0.0,
+            })
+            .collect();
+        let predicted = model.predict_objects(&inputs).unwrap();
+        let squared: f32 = predicted.iter().map(|p| (p[0] - case_at[0]).powi(2) + (p[1] - case_at[1]).powi(2)).sum();
+        (squared / frames.len() as f32).sqrt()
+    };
+    let (with, without) = (error_on_other_frames(true, "every"), error_on_other_frames(false, "own"));
+    assert!(
+        with < 0.25 * without,
+        "the pencil case on the bottle's frames: {with:.4} m rms with, {without:.4} m without"
+    );
 }

@@ -110,6 +110,7 @@ fn annotation_writes_the_labels_the_value_model_implies() {
             per_task: None,
             include_failures: false,
             value_horizon: 80,
+            every_task_labels: false,
         },
         None,
         &mut Default::default(),

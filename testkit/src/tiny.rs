@@ -143,6 +143,7 @@ pub fn train_options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         teacher_poses: false,
         pose_noise: 0.0,
         object_encoder_epochs: 0,
+        every_task_labels: false,
     }
 }
 

@@ -110,6 +110,10 @@ pub struct TrainArgs {
     /// Steps to success that map to value -1 (value model).
     #[arg(long, default_value_t = 1000)]
     pub(crate) value_horizon: usize,
+    /// Arm model (piper or vx300s) whose forward kinematics gives --object-head the
+    /// tools' positions.
+    #[arg(long, default_value = "piper")]
+    pub(crate) arm: String,
 }
 
 /// Image encoders of the built-in policy (`--encoder`).
@@ -224,6 +228,61 @@ pub struct TrainingFlags {
     /// passing its gradient back), so that the keypoints settle on the objects first.
     #[arg(long, value_name = "N", default_value_t = 0, requires = "object_head")]
     pub(crate) object_encoder_epochs: u32,
+    /// With --object-head, the object loss covers every task's objects on every frame,
+    /// not only the frame's own task's (the head is asked once per task): in one task's
+    /// demonstration the other tasks' objects lie where their resets put them whatever
+    /// the arm does, so the head learns to place each object from its image rather than
+    /// from a hand that ends on it.
+    #[arg(long, requires = "object_head")]
+    pub(crate) every_task_labels: bool,
+}
+
+impl TrainingFlags {
+    /// The flags as `embodirsi train` arguments, all but --epochs, --seed and
+    /// --image-size (a workflow's own fields): what a client of the supervisor passes
+    /// its `train` skill.
+    pub(crate) fn train_args(&self) -> Vec<String> {
+        fn name<E: clap::ValueEnum>(e: &E) -> String {
+            e.to_possible_value().map(|v| v.get_name().to_string()).unwrap_or_default()
+        }
+        let mut args: Vec<String> = [
+            ("--batch", self.batch.to_string()),
+            ("--lr", self.lr.to_string()),
+            ("--cameras", self.cameras.join(",")),
+            ("--keypoints", self.keypoints.to_string()),
+            ("--encoder", name(&self.encoder)),
+            ("--keypoint-gain", self.keypoint_gain.to_string()),
+            ("--hidden", self.hidden.to_string()),
+            ("--horizon", self.horizon.to_string()),
+            ("--stride", self.stride.to_string()),
+            ("--shift-px", self.shift_px.to_string()),
+            ("--shift-cameras", name(&self.shift_cameras)),
+            ("--state-noise", self.state_noise.to_string()),
+            ("--gripper-weight", self.gripper_weight.to_string()),
+            ("--lr-schedule", name(&self.lr_schedule)),
+            ("--object-weight", self.object_weight.to_string()),
+        ]
+        .into_iter()
+        .flat_map(|(flag, value)| [flag.to_string(), value])
+        .collect();
+        let switches = [
+            ("--time-input", self.time_input),
+            ("--delta-actions", self.delta_actions),
+            ("--object-head", self.object_head),
+            ("--no-head-keypoints", self.no_head_keypoints),
+            ("--teacher-poses", self.teacher_poses),
+            ("--every-task-labels", self.every_task_labels),
+        ];
+        args.extend(switches.into_iter().filter(|(_, on)| *on).map(|(flag, _)| flag.to_string()));
+        // These require their switch, so they go only with it.
+        if self.teacher_poses {
+            args.extend(["--pose-noise".to_string(), self.pose_noise.to_string()]);
+        }
+        if self.object_head {
+            args.extend(["--object-encoder-epochs".to_string(), self.object_encoder_epochs.to_string()]);
+        }
+        args
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -355,6 +414,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         teacher_poses: args.teacher_poses,
         pose_noise: args.pose_noise,
         object_encoder_epochs: args.object_encoder_epochs,
+        every_task_labels: args.every_task_labels,
     })
 }
 
@@ -371,6 +431,7 @@ pub fn train(args: &TrainArgs) -> Result<bool> {
         per_task: args.per_task,
         kind: if args.value { learner::checkpoint::ModelKind::Value } else { learner::checkpoint::ModelKind::Policy },
         value_horizon: args.value_horizon,
+        arm: sim_twin::ArmKind::from_name(&args.arm).context("--arm")?.name().to_string(),
         ..training_options(&args.training, super::threads(args.threads)?, 20)?
     };
     let r = run_training(&options)?;
