@@ -4,8 +4,13 @@
 //! checkpoint drives evaluation episodes (the evaluation's own reset seeds, asked and
 //! ensembled as `eval` asks a built-in checkpoint); at every request while the source
 //! still stands where it was put, the head's source and target positions are compared
-//! with the twin's. Prints, per subtask, each cell's episodes and rms source error, then
-//! the worst cell of all.
+//! with the twin's. Prints, per subtask, each cell's episodes and rms source error, the
+//! source error split by where the arms are (the first request, arms at home; later
+//! requests with the nearest tool point farther or nearer than [`NEAR_M`] horizontally
+//! from the source), then the worst cell of all. The split separates two causes: a head
+//! that cannot interpolate between the demonstrations' resets is off already at the first
+//! request; a head that reads the arm's own image (in the demonstrations the hand ends
+//! on the object) is off when a hand comes near but not onto it.
 //!
 //! `cargo run --release -p rsi --example object_error_grid -- CKPT s3 [episodes per subtask] [eval seed] [seconds]`
 
@@ -13,17 +18,32 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use learner::model::BuiltinPolicy;
+use learner::objects::ToolKinematics;
 use policy_bridge::protocol::{ActionReply, Observation};
 use rsi::eval::oracle::TrueObjects;
 use rsi::eval::rollout::{ChunkSource, RolloutOptions, rollout};
 use sim_twin::{ArmKind, Scene, Station, Twin};
 
+/// Horizontal distance (m) from the source within which a tool point counts as near it.
+const NEAR_M: f32 = 0.08;
+
+/// Squared source errors (m^2) by where the arms were: the first request, then later
+/// ones with the nearest tool point farther / nearer than [`NEAR_M`].
+#[derive(Default)]
+struct ByArm {
+    first: Vec<f64>,
+    far: Vec<f64>,
+    near: Vec<f64>,
+}
+
 /// The checkpoint, and the squared errors (m^2) of its requests so far.
 struct Measured {
     policy: BuiltinPolicy,
     truth: TrueObjects,
+    tools: ToolKinematics,
     source: Vec<f64>,
     target: Vec<f64>,
+    by_arm: ByArm,
 }
 
 impl ChunkSource for Measured {
@@ -37,7 +57,15 @@ impl ChunkSource for Measured {
         // in the hand, which the head is not asked to see.
         if truth[8] > 0.0 {
             let p = self.policy.objects(&obs.view())?;
-            self.source.push(f64::from((p[0] - truth[0]).powi(2) + (p[1] - truth[1]).powi(2)));
+            let error = f64::from((p[0] - truth[0]).powi(2) + (p[1] - truth[1]).powi(2));
+            self.source.push(error);
+            let t = self.tools.tools(&obs.state);
+            let reach = |k: usize| (t[3 * k] - truth[0]).hypot(t[3 * k + 1] - truth[1]);
+            match (obs.step, reach(0).min(reach(1)) < NEAR_M) {
+                (0, _) => self.by_arm.first.push(error),
+                (_, false) => self.by_arm.far.push(error),
+                (_, true) => self.by_arm.near.push(error),
+            }
             self.target.push(f64::from((p[4] - truth[4]).powi(2) + (p[5] - truth[5]).powi(2)));
         }
         let t0 = std::time::Instant::now();
@@ -71,7 +99,14 @@ fn main() -> Result<()> {
         max_seconds: seconds,
         ..Default::default()
     };
-    let mut measured = Measured { policy, truth: TrueObjects::default(), source: Vec::new(), target: Vec::new() };
+    let mut measured = Measured {
+        policy,
+        truth: TrueObjects::default(),
+        tools: ToolKinematics::new(ArmKind::Piper)?,
+        source: Vec::new(),
+        target: Vec::new(),
+        by_arm: ByArm::default(),
+    };
     let cells = 3;
     let mut worst: Option<(String, [usize; 2], f64)> = None;
     for task in &scene.spec.tasks {
@@ -87,6 +122,7 @@ fn main() -> Result<()> {
             }
         };
         let mut grid: Vec<(Vec<f64>, Vec<f64>, u32)> = vec![(Vec::new(), Vec::new(), 0); cells * cells];
+        measured.by_arm = ByArm::default();
         for k in 0..episodes {
             measured.source.clear();
             measured.target.clear();
@@ -112,6 +148,17 @@ fn main() -> Result<()> {
                 .collect();
             println!("  {}", line.join("   "));
         }
+        let b = &measured.by_arm;
+        println!(
+            "  source by arm: first request {:.2} cm ({} requests), tools farther than {:.0} cm {:.2} cm ({}), nearer {:.2} cm ({})",
+            rms_cm(&b.first),
+            b.first.len(),
+            100.0 * NEAR_M,
+            rms_cm(&b.far),
+            b.far.len(),
+            rms_cm(&b.near),
+            b.near.len()
+        );
         for (i, (s, _, _)) in grid.iter().enumerate().filter(|(_, c)| !c.0.is_empty()) {
             let e = rms_cm(s);
             if worst.as_ref().is_none_or(|w| e > w.2) {
