@@ -78,6 +78,17 @@ pub struct NetShape {
     /// predicted object poses.
     #[serde(default = "yes")]
     pub head_keypoints: bool,
+    /// With [`NetShape::object_head`]: the action head reads a keypoint set of its own,
+    /// this many per encoder, in place of the object head's keypoints: a second spatial
+    /// soft-argmax over the same encoder features, whose maps only the action loss
+    /// trains, so the object loss cannot pull the cues the actions use (the arm, the
+    /// grasp) onto the objects. 0: none (every checkpoint written before this field).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub action_keypoints: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 fn yes() -> bool {
@@ -105,7 +116,11 @@ impl NetShape {
     /// Width of the action head's input: the keypoints (unless dropped), the predicted
     /// object poses (with the object head) and the low-dimensional input.
     pub fn head_in(&self) -> usize {
-        let keypoints = if self.object_head && !self.head_keypoints { 0 } else { 2 * self.total_keypoints() };
+        let keypoints = match (self.object_head, self.action_keypoints, self.head_keypoints) {
+            (true, n, _) if n > 0 => n.saturating_mul(self.encoders()).saturating_mul(2),
+            (true, _, false) => 0,
+            _ => 2 * self.total_keypoints(),
+        };
         let objects = if self.object_head { crate::objects::OBJECT_LABELS } else { 0 };
         keypoints.saturating_add(objects).saturating_add(self.low_dim())
     }
@@ -136,7 +151,12 @@ impl NetShape {
         let dense = |inputs: usize, outputs: usize| inputs.saturating_add(1).saturating_mul(outputs);
         let encoder = dense(unfolded_len(self.cameras_per_encoder()), WIDTH)
             .saturating_add(dense(WIDTH, WIDTH))
-            .saturating_add(dense(WIDTH, self.keypoints));
+            .saturating_add(dense(WIDTH, self.keypoints))
+            .saturating_add(if self.object_head && self.action_keypoints > 0 {
+                dense(WIDTH, self.action_keypoints)
+            } else {
+                0
+            });
         let objects = match self.object_head {
             true => dense(self.object_in(), OBJECT_HIDDEN)
                 .saturating_add(dense(OBJECT_HIDDEN, crate::objects::OBJECT_LABELS)),
@@ -174,6 +194,9 @@ const OBJECT_HIDDEN: usize = 128;
 /// input holds every camera's rows in turn (camera-major).
 pub struct PolicyNet {
     encoders: Vec<[Linear; 3]>,
+    /// Per encoder, the maps of the action head's own keypoints
+    /// ([`NetShape::action_keypoints`]; empty without them).
+    action_maps: Vec<Linear>,
     /// The object head ([`NetShape::object_head`]).
     objects: Option<[Linear; 2]>,
     head_keypoints: bool,
@@ -266,6 +289,13 @@ impl PolicyNet {
         } else {
             vec![encoder(vb.clone())?]
         };
+        let action_maps = match shape.object_head && shape.action_keypoints > 0 {
+            true if shape.per_camera => (0..shape.cameras)
+                .map(|c| linear(WIDTH, shape.action_keypoints, vb.pp(format!("cam{c}")).pp("act3")))
+                .collect::<Result<Vec<_>>>()?,
+            true => vec![linear(WIDTH, shape.action_keypoints, vb.pp("act3"))?],
+            false => Vec::new(),
+        };
         let objects = match shape.object_head {
             true => Some([
                 linear(shape.object_in(), OBJECT_HIDDEN, vb.pp("obj1"))?,
@@ -275,6 +305,7 @@ impl PolicyNet {
         };
         Ok(PolicyNet {
             encoders,
+            action_maps,
             objects,
             head_keypoints: !shape.object_head || shape.head_keypoints,
             task_columns: (shape.action_dim, shape.tasks),
@@ -297,21 +328,46 @@ impl PolicyNet {
     /// Keypoints of `b` samples given their unfolded images ([E * B * cells, row], E
     /// the encoders, see [`unfold`]): [B, 2 E K], for each encoder x then y in [-1, 1].
     pub fn keypoints(&self, unfolded: &Tensor, b: usize) -> Result<Tensor> {
+        Ok(self.encode(unfolded, b, ActionGradient::ReachesEncoder)?.0)
+    }
+
+    /// [`PolicyNet::keypoints`], and the action head's own keypoints ([B, 2 E A], A =
+    /// [`NetShape::action_keypoints`], laid out alike) when the network has them; with
+    /// [`ActionGradient::StopsAtHead`] their gradient trains their maps, not the encoder.
+    fn encode(&self, unfolded: &Tensor, b: usize, gradient: ActionGradient) -> Result<(Tensor, Option<Tensor>)> {
         let rows = b * self.cells();
         let mut parts = Vec::with_capacity(2 * self.encoders.len());
+        let mut action_parts = Vec::with_capacity(2 * self.action_maps.len());
         for (e, layers) in self.encoders.iter().enumerate() {
             // A narrow along rows of the input (not a variable) is a contiguous view.
             let input = if self.encoders.len() == 1 { unfolded.clone() } else { unfolded.narrow(0, e * rows, rows)? };
             let h = relu(&affine(&input, &layers[0], Input::Data)?)?;
             let h = relu(&affine(&h, &layers[1], Input::Computed)?)?;
-            let maps = affine(&h, &layers[2], Input::Computed)?; // [B*cells, K]
-            let k = maps.dim(1)?;
-            let maps = maps.reshape((b, self.cells(), k))?.transpose(1, 2)?.contiguous()?; // [B, K, cells]
-            let p = candle_nn::ops::softmax(&maps, D::Minus1)?;
-            parts.push(p.broadcast_mul(&self.grid.0)?.sum(D::Minus1)?);
-            parts.push(p.broadcast_mul(&self.grid.1)?.sum(D::Minus1)?);
+            self.soft_argmax(&affine(&h, &layers[2], Input::Computed)?, b, &mut parts)?;
+            if let Some(maps) = self.action_maps.get(e) {
+                let h = match gradient {
+                    ActionGradient::ReachesEncoder => h,
+                    ActionGradient::StopsAtHead => h.detach(),
+                };
+                self.soft_argmax(&affine(&h, maps, Input::Computed)?, b, &mut action_parts)?;
+            }
         }
-        Tensor::cat(&parts, 1)
+        let action = match action_parts.is_empty() {
+            true => None,
+            false => Some(Tensor::cat(&action_parts, 1)?),
+        };
+        Ok((Tensor::cat(&parts, 1)?, action))
+    }
+
+    /// The expected image x and y of each of `maps`' ([B * cells, K]) K maps, pushed to
+    /// `parts` as [B, K] each.
+    fn soft_argmax(&self, maps: &Tensor, b: usize, parts: &mut Vec<Tensor>) -> Result<()> {
+        let k = maps.dim(1)?;
+        let maps = maps.reshape((b, self.cells(), k))?.transpose(1, 2)?.contiguous()?; // [B, K, cells]
+        let p = candle_nn::ops::softmax(&maps, D::Minus1)?;
+        parts.push(p.broadcast_mul(&self.grid.0)?.sum(D::Minus1)?);
+        parts.push(p.broadcast_mul(&self.grid.1)?.sum(D::Minus1)?);
+        Ok(())
     }
 
     /// `unfolded`: [E * B * cells, row] (see [`PolicyNet::keypoints`]); `low`: [B,
@@ -348,7 +404,10 @@ impl PolicyNet {
         every_task: bool,
     ) -> Result<Forward> {
         let b = low.dim(0)?;
-        let keypoints = (self.keypoints(unfolded, b)? * f64::from(self.keypoint_gain))?;
+        let gain = f64::from(self.keypoint_gain);
+        let (keypoints, action_keypoints) = self.encode(unfolded, b, gradient)?;
+        let keypoints = (keypoints * gain)?;
+        let action_keypoints = action_keypoints.map(|k| k * gain).transpose()?;
         let low = low.to_dtype(DType::F32)?;
         let object_head = |keypoints: &Tensor, task: &Tensor| -> Result<Option<Tensor>> {
             let Some([hidden, out]) = &self.objects else { return Ok(None) };
@@ -377,10 +436,15 @@ impl PolicyNet {
             ActionGradient::ReachesEncoder => t.clone(),
             ActionGradient::StopsAtHead => t.detach(),
         };
-        let head_keypoints = seen(&keypoints);
+        // The action head's own keypoints: the object loss never reaches them.
+        let head_keypoints = match action_keypoints {
+            Some(own) => Some(own),
+            None if self.head_keypoints => Some(seen(&keypoints)),
+            None => None,
+        };
         let mut parts: Vec<&Tensor> = Vec::with_capacity(3);
-        if self.head_keypoints {
-            parts.push(&head_keypoints);
+        if let Some(k) = &head_keypoints {
+            parts.push(k);
         }
         let read = match (predicted.as_ref().map(seen), given) {
             (Some(p), Some(g)) => Some((g.poses.mul(g.weights)? + p.mul(&g.weights.affine(-1.0, 1.0)?)?)?),
@@ -477,5 +541,62 @@ mod tests {
         }
         // The border cells' windows reach outside on every side.
         assert!(zeros > 0 && zeros < out.len() / 2);
+    }
+    /// The variable of `vars` named `name`.
+    fn var(vars: &candle_nn::VarMap, name: &str) -> Tensor {
+        let data = vars.data().lock().unwrap();
+        data.get(name).unwrap_or_else(|| panic!("no variable {name}")).as_tensor().clone()
+    }
+
+    #[test]
+    fn the_action_heads_own_keypoints_are_out_of_the_object_losss_reach() {
+        let shape = NetShape {
+            image_size: 16,
+            cameras: 1,
+            keypoints: 4,
+            tasks: 2,
+            action_dim: 14,
+            horizon: 2,
+            hidden: 8,
+            value_head: false,
+            time_input: false,
+            per_camera: false,
+            keypoint_gain: 1.0,
+            object_head: true,
+            head_keypoints: true,
+            action_keypoints: 3,
+        };
+        let device = Device::Cpu;
+        let vars = candle_nn::VarMap::new();
+        let net = PolicyNet::new(VarBuilder::from_varmap(&vars, DType::F32, &device), &shape, &device).unwrap();
+        crate::optim::seeded_init(&vars, 7, &device).unwrap();
+        let counted: usize = vars.all_vars().iter().map(|v| v.elem_count()).sum();
+        assert_eq!(counted, shape.parameters());
+        // The head reads the action set (2 x 3), not the object set (2 x 4).
+        let fc1 = var(&vars, "fc1.weight");
+        assert_eq!(fc1.dims()[1], 2 * 3 + crate::objects::OBJECT_LABELS + shape.low_dim());
+
+        let b = 2;
+        let rows = b * net.cells();
+        let pixels: Vec<f32> = (0..rows * unfolded_len(1)).map(|i| ((i * 31 % 17) as f32) / 17.0 - 0.5).collect();
+        let unfolded = Tensor::from_vec(pixels, (rows, unfolded_len(1)), &device).unwrap();
+        let low: Vec<f32> = (0..b * shape.low_dim()).map(|i| (i % 5) as f32 * 0.1).collect();
+        let low = Tensor::from_vec(low, (b, shape.low_dim()), &device).unwrap();
+        let grad_norm = |loss: &Tensor, name: &str| -> f32 {
+            let grads = loss.backward().unwrap();
+            grads.get(&var(&vars, name)).map_or(0.0, |g| g.sqr().unwrap().sum_all().unwrap().to_scalar().unwrap())
+        };
+        for gradient in [ActionGradient::ReachesEncoder, ActionGradient::StopsAtHead] {
+            let out = net.forward_training(&unfolded, &low, None, gradient, false).unwrap();
+            let object_loss = out.objects.unwrap().sqr().unwrap().sum_all().unwrap();
+            let action_loss = out.actions.sqr().unwrap().sum_all().unwrap();
+            assert_eq!(grad_norm(&object_loss, "act3.weight"), 0.0);
+            assert!(grad_norm(&object_loss, "enc3.weight") > 0.0);
+            assert!(grad_norm(&action_loss, "act3.weight") > 0.0);
+            // The encoder's trunk takes the action loss through the action set unless
+            // it is held back.
+            let trunk = grad_norm(&action_loss, "enc2.weight") > 0.0;
+            assert_eq!(trunk, gradient == ActionGradient::ReachesEncoder, "{gradient:?}");
+        }
     }
 }

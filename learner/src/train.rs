@@ -90,6 +90,9 @@ pub struct TrainOptions {
     pub object_head: bool,
     /// With the object head, the raw keypoints reach the action head too.
     pub head_keypoints: bool,
+    /// With the object head, the action head's own keypoints per encoder, in place of
+    /// the object head's ([`NetShape::action_keypoints`]; 0: none).
+    pub action_keypoints: usize,
     /// Factor on the object head's loss ([`PolicyConfig::object_weight`]).
     pub object_weight: f32,
     /// Arm model of the tools' forward kinematics (`piper`, `vx300s`).
@@ -225,6 +228,7 @@ pub fn differing_settings(config: &PolicyConfig, options: &TrainOptions) -> Vec<
         ("--time-input", shape.time_input.to_string(), (options.time_input || value).to_string()),
         ("--object-head", shape.object_head.to_string(), options.object_head.to_string()),
         ("--head-keypoints", shape.head_keypoints.to_string(), options.head_keypoints.to_string()),
+        ("--action-keypoints", shape.action_keypoints.to_string(), action_keypoints(options).to_string()),
         ("--object-weight", config.object_weight.to_string(), object_weight(options).to_string()),
         ("--arm", config.arm.clone(), options.arm.clone()),
         (
@@ -331,6 +335,7 @@ fn new_config(options: &TrainOptions, data: &Samples, init: Option<&PolicyConfig
         keypoint_gain: options.keypoint_gain,
         object_head: options.object_head,
         head_keypoints: options.head_keypoints || !options.object_head,
+        action_keypoints: action_keypoints(options),
     };
     let (object_norm, tool_norm) = match (options.object_head, init) {
         (false, _) => (None, None),
@@ -385,6 +390,10 @@ fn teacher_noise(options: &TrainOptions) -> f32 {
 }
 
 /// The object-only encoder epochs a run asks for (none without the object head).
+fn action_keypoints(options: &TrainOptions) -> usize {
+    if options.object_head { options.action_keypoints } else { 0 }
+}
+
 fn object_encoder_epochs(options: &TrainOptions) -> u32 {
     if options.object_head { options.object_encoder_epochs } else { 0 }
 }

@@ -309,3 +309,24 @@ fn every_task_labels_teach_the_head_each_tasks_objects_on_every_frame() {
         "the pencil case on the bottle's frames: {with:.4} m rms with, {without:.4} m without"
     );
 }
+
+#[test]
+fn action_keypoints_are_a_second_set_the_checkpoint_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    write(&data, Some(&poses));
+    let (plain, own) = (dir.path().join("plain"), dir.path().join("own"));
+    train(&object_options(&data, plain.clone(), 2)).unwrap();
+    let with = TrainOptions { action_keypoints: 3, ..object_options(&data, own.clone(), 2) };
+    train(&with).unwrap();
+    let (a, b) = (Model::load(&plain).unwrap(), Model::load(&own).unwrap());
+    assert_eq!((a.config.shape.action_keypoints, b.config.shape.action_keypoints), (0, 3));
+    // The second set's maps (weight and bias) are stored with the rest, and the head
+    // reads them: the two policies act differently on the same frames.
+    assert_eq!(weights(&own, "act3").len(), 2);
+    let s = samples::load(&data, &sample_options(), Some(&b.config.tasks), &mut Default::default()).unwrap();
+    assert_ne!(predictions(&a, &s), predictions(&b, &s));
+    // A resume that asks otherwise is refused, naming the flag.
+    let e = train(&TrainOptions { resume: true, action_keypoints: 0, ..with.clone() }).unwrap_err();
+    assert!(e.to_string().contains("--action-keypoints 3 (asked: 0)"), "{e}");
+}

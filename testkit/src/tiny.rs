@@ -138,6 +138,7 @@ pub fn train_options(data: &Path, out: PathBuf, epochs: u32) -> TrainOptions {
         value_horizon: 0,
         object_head: false,
         head_keypoints: true,
+        action_keypoints: 0,
         object_weight: 1.0,
         arm: "piper".into(),
         teacher_poses: false,

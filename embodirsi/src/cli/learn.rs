@@ -209,6 +209,12 @@ pub struct TrainingFlags {
     /// the images is then the predicted object poses.
     #[arg(long, requires = "object_head")]
     pub(crate) no_head_keypoints: bool,
+    /// With --object-head, the action head reads N keypoints of its own (a second
+    /// soft-argmax set over the encoder's features, which the object loss never reaches)
+    /// in place of the object head's: the object loss then shapes the keypoints that
+    /// place the objects, and the action loss alone the ones the actions read (0: none).
+    #[arg(long, value_name = "N", default_value_t = 0, requires = "object_head", conflicts_with = "no_head_keypoints")]
+    pub(crate) action_keypoints: usize,
     /// Factor on the object head's loss (squared error on the normalised poses) added to
     /// the action loss.
     #[arg(long, default_value_t = 1.0)]
@@ -280,6 +286,7 @@ impl TrainingFlags {
         }
         if self.object_head {
             args.extend(["--object-encoder-epochs".to_string(), self.object_encoder_epochs.to_string()]);
+            args.extend(["--action-keypoints".to_string(), self.action_keypoints.to_string()]);
         }
         args
     }
@@ -409,6 +416,7 @@ pub(crate) fn training_options(args: &TrainingFlags, threads: usize, default_epo
         value_horizon: 0,
         object_head: args.object_head,
         head_keypoints: !args.no_head_keypoints,
+        action_keypoints: args.action_keypoints,
         object_weight: args.object_weight,
         arm: "piper".into(),
         teacher_poses: args.teacher_poses,
