@@ -90,18 +90,23 @@ fn main() -> Result<()> {
     let tool = |q: &[f32; 14], arm: Arm| tool_point(&station, q, arm);
     let mut asked = Vec::new();
     for_each_demonstration(&data, &root, task, group, |demo| {
-        // Only the stored program's arm: a reach by the other arm is another path.
-        let (true, Some(k)) = (demo.arm == Arm::Right, demo.close.checked_sub(lead)) else { return Ok(true) };
+        let Some(k) = demo.close.checked_sub(lead) else { return Ok(true) };
         let f = &demo.frames[k];
         let prompt = data.frame_tasks(demo.index)?.into_iter().next().unwrap_or_default();
         let images = f.images.iter().map(|i| (i.height, i.width, i.rgb.clone())).collect();
         let truth = source_position(&data, demo.index, &prompt, &f.privileged_object_poses);
         asked.push(Asked { offset: demo.offset, arm: demo.arm, state: f.state, images, prompt, step: k as u64, truth });
-        Ok(asked.len() < most)
+        Ok(true)
     })?;
+    // Only the arm most demonstrations close (the stored program's: S3-1's right, S3-3's
+    // left): a reach by the other arm is another path.
+    let right = asked.iter().filter(|a| a.arm == Arm::Right).count();
+    let arm = if 2 * right >= asked.len() { Arm::Right } else { Arm::Left };
+    asked.retain(|a| a.arm == arm);
+    asked.truncate(most);
     let n = asked.len();
     if n < 4 {
-        bail!("only {n} demonstrations of {task} by the right arm with {lead} steps before the close");
+        bail!("only {n} demonstrations of {task} by the {arm:?} arm with {lead} steps before the close");
     }
     let object_head = policy.model().config.shape.object_head;
     // The object head's own poses at each asked frame, and their error against the truth.
