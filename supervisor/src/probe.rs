@@ -41,24 +41,35 @@ pub struct ProbeRecord {
 }
 
 /// The checkpoint folder's fingerprint (SHA-256 over every file's relative path, size
-/// and modification time, in path order), its file count and its bytes.
+/// and modification time, in path order), its file count and its bytes. Links are
+/// followed (a trainer may link its own checkpoint folder in), but each real folder is
+/// walked once, at the first path to it in name order: a `last` link beside the step it
+/// names counts that step's files once.
 pub fn fingerprint(dir: &Path) -> Result<(String, u64, u64), String> {
     let mut files: Vec<(String, u64, u128)> = Vec::new();
-    let mut pending = vec![dir.to_path_buf()];
-    while let Some(folder) = pending.pop() {
-        let entries = std::fs::read_dir(&folder).map_err(|e| format!("{}: {e}", folder.display()))?;
-        for entry in entries {
-            let entry = entry.map_err(|e| format!("{}: {e}", folder.display()))?;
-            // Through symlinks: a trainer may link its own checkpoint folder in.
-            let meta = std::fs::metadata(entry.path()).map_err(|e| format!("{}: {e}", entry.path().display()))?;
+    let mut walked = std::collections::BTreeSet::new();
+    let mut pending = std::collections::VecDeque::from([dir.to_path_buf()]);
+    while let Some(folder) = pending.pop_front() {
+        let real = std::fs::canonicalize(&folder).map_err(|e| format!("{}: {e}", folder.display()))?;
+        if !walked.insert(real) {
+            continue;
+        }
+        let mut entries = std::fs::read_dir(&folder)
+            .map_err(|e| format!("{}: {e}", folder.display()))?
+            .map(|e| e.map(|e| e.path()))
+            .collect::<std::io::Result<Vec<_>>>()
+            .map_err(|e| format!("{}: {e}", folder.display()))?;
+        entries.sort();
+        for path in entries {
+            let meta = std::fs::metadata(&path).map_err(|e| format!("{}: {e}", path.display()))?;
             if meta.is_dir() {
-                pending.push(entry.path());
+                pending.push_back(path);
                 continue;
             }
             if files.len() == MAX_FILES {
                 return Err(format!("{}: more than {MAX_FILES} files", dir.display()));
             }
-            let relative = entry.path().strip_prefix(dir).unwrap_or(&entry.path()).display().to_string();
+            let relative = path.strip_prefix(dir).unwrap_or(&path).display().to_string();
             let modified = meta
                 .modified()
                 .ok()
@@ -229,6 +240,24 @@ mod tests {
         validate(&ckpt, &record).unwrap();
         std::fs::write(ckpt.join("params/a.bin"), b"12").unwrap();
         assert!(validate(&ckpt, &record).unwrap_err().contains("changed since its probe"));
+    }
+
+    #[test]
+    fn a_linked_folder_counts_once_and_a_link_loop_ends() {
+        let dir = tempfile::tempdir().unwrap();
+        let ckpt = dir.path().join("policy");
+        std::fs::create_dir_all(ckpt.join("step-1000")).unwrap();
+        std::fs::write(ckpt.join("step-1000/params.bin"), b"1234").unwrap();
+        let (alone, files, bytes) = fingerprint(&ckpt).unwrap();
+        assert_eq!((files, bytes), (1, 4));
+        // `last` sorts before `step-1000`, so the files are named through it.
+        std::os::unix::fs::symlink("step-1000", ckpt.join("last")).unwrap();
+        let (linked, files, bytes) = fingerprint(&ckpt).unwrap();
+        assert_eq!((files, bytes), (1, 4), "the step's files once, not twice");
+        assert_ne!(linked, alone, "their path changed");
+        assert_eq!(fingerprint(&ckpt).unwrap().0, linked);
+        std::os::unix::fs::symlink("..", ckpt.join("step-1000/up")).unwrap();
+        assert_eq!(fingerprint(&ckpt).unwrap().1, 1, "a link back up is walked once");
     }
 
     #[test]
