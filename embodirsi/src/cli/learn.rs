@@ -563,8 +563,8 @@ pub fn bench_learn(args: &BenchLearnArgs) -> Result<bool> {
         "unperturbed demonstrations".to_string()
     };
     let mut table = format!(
-        "built-in policy on {} ({collection}, collection and evaluation seed {}, training seed {}, {} evaluation episodes per subtask)\n",
-        r.scene, bench.seed, bench.train.seed, args.eval_episodes
+        "built-in policy on {} ({collection} {}, collection and evaluation seed {}, training seed {}, {} evaluation episodes per subtask)\n",
+        r.scene, r.demos_digest, bench.seed, bench.train.seed, args.eval_episodes
     );
     table += &format!("{:>8}{:>9}{:>7}{:>10}{:>9}", "demos", "samples", "epochs", "min/epoch", "CPU-min");
     for t in &tasks {

@@ -102,6 +102,9 @@ pub struct LearnReport {
     pub collection: CollectionKey,
     /// Wall seconds collecting (0 when reused).
     pub collect_s: f64,
+    /// [`demos_digest`] of the demonstrations trained on: two runs with the same digest
+    /// trained on the same episodes, whatever build or folder collected them.
+    pub demos_digest: String,
     /// Per budget.
     pub budgets: Vec<BudgetFigures>,
 }
@@ -144,8 +147,22 @@ fn check_collection(out: &Path, key: &CollectionKey) -> Result<()> {
             .and_then(|s| s.trim().parse::<u32>().ok())
             .map(|physics_revision| CollectionKey { physics_revision, perturb_rad: 0.0, ..key.clone() }),
     };
+    let has_stages = |out: &Path| -> bool {
+        std::fs::read_dir(out).into_iter().flatten().flatten().any(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            name == "demos" || name.starts_with("ckpt-") || name.starts_with("eval-")
+        })
+    };
     match stored {
         Some(stored) if stored == *key => {}
+        // Nothing says how these were made: clearing them could lose a collection.
+        None if has_stages(out) => bail!(
+            "{} holds demonstrations or checkpoints but no {COLLECTION_FILE} saying what they were collected \
+             with; give another --out, or write {} as {}",
+            out.display(),
+            marker.display(),
+            serde_json::to_string(key)?
+        ),
         Some(stored) if stored.physics_revision == key.physics_revision => bail!(
             "{} holds demonstrations collected with {} (this run asks for {}); give another --out or remove the folder",
             out.display(),
@@ -326,7 +343,21 @@ pub fn run(scene: &Scene, bench: &LearnBench) -> Result<LearnReport> {
         });
         previous = Some(ckpt);
     }
-    Ok(LearnReport { scene: scene.spec.name.clone(), collection: key, collect_s, budgets: figures })
+    let demos_digest = demos_digest(&record::lerobot::Dataset::open(&demos)?);
+    Ok(LearnReport { scene: scene.spec.name.clone(), collection: key, collect_s, demos_digest, budgets: figures })
+}
+
+/// The first 16 hex digits of the SHA-256 of a dataset's episode ids in index order. A
+/// collected episode's id is its reset's config id and the twin's state hash at its end,
+/// so the digest tells two collections apart even when their settings agree.
+pub fn demos_digest(dataset: &record::lerobot::Dataset) -> String {
+    use sha2::Digest;
+    let mut hash = sha2::Sha256::new();
+    for e in &dataset.episodes {
+        hash.update(e.meta.episode_id.as_bytes());
+        hash.update(b"\n");
+    }
+    hash.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect()
 }
 
 #[cfg(test)]
@@ -371,6 +402,18 @@ mod tests {
         let e = check_collection(out, &key(0.03)).unwrap_err();
         assert!(format!("{e:#}").contains("another --out"), "{e:#}");
         assert!(out.join("demos").exists(), "a collection made otherwise is refused, not removed");
+    }
+
+    #[test]
+    fn demonstrations_without_a_record_of_their_settings_are_refused_not_cleared() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path();
+        check_collection(&out.join("fresh"), &key(0.0)).unwrap();
+        assert!(out.join("fresh").join(COLLECTION_FILE).exists(), "a new folder is keyed");
+        std::fs::create_dir_all(out.join("linked/demos")).unwrap();
+        let e = check_collection(&out.join("linked"), &key(0.0)).unwrap_err();
+        assert!(format!("{e:#}").contains("no collection.json"), "{e:#}");
+        assert!(out.join("linked/demos").exists(), "nothing is removed");
     }
 
     #[test]
