@@ -34,7 +34,8 @@ fn state_hash(stdout: &[u8]) -> serde_json::Value {
 #[test]
 fn a_foxglove_client_watches_the_twin_and_the_run_stays_bit_identical() {
     let d = tempfile::tempdir().unwrap();
-    let args = ["sim", "--scene", "s1", "--seed", "3", "--seconds", "5"];
+    // Paced to real time; longer than the client reads, since Node may start late.
+    let args = ["sim", "--scene", "s1", "--seed", "3", "--seconds", "7"];
     let plain = exe().args(args).output().unwrap();
     assert!(plain.status.success(), "{}", String::from_utf8_lossy(&plain.stderr));
 
@@ -54,13 +55,23 @@ fn a_foxglove_client_watches_the_twin_and_the_run_stays_bit_identical() {
     assert!(out.status.success(), "{}", std::fs::read_to_string(&log).unwrap_or_default());
     let seen: serde_json::Value = serde_json::from_slice(&client.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&client.stderr)));
+    let log_ns = |topic: &str| -> Vec<u128> {
+        seen[topic]["log_ns"].as_array().unwrap().iter().map(|x| x.as_str().unwrap().parse().unwrap()).collect()
+    };
+    // The rates over the loop time the client saw: on a loaded machine it connects late
+    // and the run may end before its `seconds` are up (CI saw 1.9 s of the 3).
+    let states = log_ns("/joint_states");
+    let window = (states.last().unwrap_or(&0) - states.first().unwrap_or(&0)) as f64 * 1e-9 + 0.02;
+    assert!(window >= 1.0, "the client saw {window} s of the run: {seen:.500}");
     // `/tf`: the arms' links with each joint state and the objects every policy step, two
     // messages at the same loop time.
     for (topic, hz) in [("/joint_states", 50.0), ("/camera/cam_high", 50.0 / 3.0), ("/tf", 100.0), ("/session", 2.0)] {
-        let log_ns: Vec<u128> =
-            seen[topic]["log_ns"].as_array().unwrap().iter().map(|x| x.as_str().unwrap().parse().unwrap()).collect();
+        let log_ns = log_ns(topic);
         let n = log_ns.len() as f64;
-        assert!(n >= 0.6 * hz * seconds && n <= 1.3 * hz * seconds + 2.0, "{topic}: {n} in {seconds} s: {seen:.500}");
+        assert!(
+            n >= (0.6 * hz * window).floor() && n <= 1.3 * hz * window + 2.0,
+            "{topic}: {n} in {window} s: {seen:.500}"
+        );
         let same_time = usize::from(topic == "/tf");
         assert!(log_ns.windows(2).all(|w| w[0] < w[1] + same_time as u128), "{topic}: out of order");
     }
