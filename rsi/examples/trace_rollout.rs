@@ -10,7 +10,10 @@
 //! Asks and ensembles as `eval` does for a built-in checkpoint, and uses the
 //! evaluation's own reset seeds.
 //!
-//! `cargo run --release -p rsi --example trace_rollout -- CKPT s3 S3-1 [episodes] [eval seed | DATASET/attempts.jsonl] [first episode]`
+//! `cargo run --release -p rsi --example trace_rollout -- CKPT s3 S3-1 [episodes] [eval seed | DATASET/attempts.jsonl] [first episode] [--oracle-objects]`
+//!
+//! With `--oracle-objects` (a checkpoint with an object head) the action head is fed the
+//! true object poses (`rsi::eval::oracle`): the upper-bound diagnostic, traced.
 //!
 //! Given a collection's `attempts.jsonl` instead of an evaluation seed, it traces the
 //! resets of the task's accepted attempts (the ones a checkpoint trained on).
@@ -22,6 +25,7 @@ use control::Arm;
 use learner::model::BuiltinPolicy;
 use nalgebra::Vector3;
 use policy_bridge::protocol::{ActionReply, Observation};
+use rsi::eval::oracle::OracleObjects;
 use rsi::eval::rollout::{ChunkSource, InProcess, RolloutOptions, rollout_observed};
 use sim_twin::{ArmKind, Scene, Station, Twin};
 
@@ -30,37 +34,51 @@ mod fit;
 use fit::slope;
 
 /// Prints each request's state and the chunk's joint travel per arm.
-struct Traced(InProcess<BuiltinPolicy>);
+struct Traced(Box<dyn ChunkSource>);
 
 impl ChunkSource for Traced {
     fn chunk(&mut self, obs: &Observation) -> Result<ActionReply> {
         let reply = self.0.chunk(obs)?;
-        let travel = |from: usize| -> f32 {
-            let mut prev = &obs.state;
-            let mut sum = 0.0;
-            for a in &reply.actions {
-                sum += (from..from + 6).map(|j| (a[j] - prev[j]).abs()).sum::<f32>();
-                prev = a;
-            }
-            sum
-        };
-        let last = reply.actions.last().copied().unwrap_or(obs.state);
-        println!(
-            "  step {:4}  left: grip {:.3} -> {:.3} travel {:.2} rad   right: grip {:.3} -> {:.3} travel {:.2} rad",
-            obs.step,
-            obs.state[6],
-            last[6],
-            travel(0),
-            obs.state[13],
-            last[13],
-            travel(7)
-        );
+        print_request(obs, &reply);
+        Ok(reply)
+    }
+
+    fn chunk_in_twin(&mut self, obs: &Observation, twin: &Twin) -> Result<ActionReply> {
+        let reply = self.0.chunk_in_twin(obs, twin)?;
+        print_request(obs, &reply);
         Ok(reply)
     }
 }
 
+/// One line per request: each arm's measured gripper, the chunk's last gripper command
+/// and its joint travel.
+fn print_request(obs: &Observation, reply: &ActionReply) {
+    let travel = |from: usize| -> f32 {
+        let mut prev = &obs.state;
+        let mut sum = 0.0;
+        for a in &reply.actions {
+            sum += (from..from + 6).map(|j| (a[j] - prev[j]).abs()).sum::<f32>();
+            prev = a;
+        }
+        sum
+    };
+    let last = reply.actions.last().copied().unwrap_or(obs.state);
+    println!(
+        "  step {:4}  left: grip {:.3} -> {:.3} travel {:.2} rad   right: grip {:.3} -> {:.3} travel {:.2} rad",
+        obs.step,
+        obs.state[6],
+        last[6],
+        travel(0),
+        obs.state[13],
+        last[13],
+        travel(7)
+    );
+}
+
 fn main() -> Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let oracle = args.iter().any(|a| a == "--oracle-objects");
+    args.retain(|a| a != "--oracle-objects");
     let [ckpt, scene, task, rest @ ..] = args.as_slice() else {
         bail!("usage: trace_rollout CKPT SCENE TASK [episodes] [eval seed | DATASET/attempts.jsonl] [first episode]");
     };
@@ -75,7 +93,11 @@ fn main() -> Result<()> {
     let scene = Scene::load(scene)?;
     let station = Station::new(ArmKind::Piper)?;
     let Some(spec) = scene.spec.tasks.iter().find(|t| &t.id == task) else { bail!("no task {task} in the scene") };
-    let mut policy = Traced(InProcess(BuiltinPolicy::load(&PathBuf::from(ckpt))?));
+    let dir = PathBuf::from(ckpt);
+    let mut policy = Traced(match oracle {
+        true => Box::new(OracleObjects::load(&dir)?),
+        false => Box::new(InProcess(BuiltinPolicy::load(&dir)?)),
+    });
     let options =
         RolloutOptions { image_size: 96, replan_steps: Some(10), temporal_ensemble: Some(0.01), ..Default::default() };
     // (source's reset x, y; hand x, y) at each episode's nearest approach, m.
