@@ -542,6 +542,7 @@ mod tests {
         // The border cells' windows reach outside on every side.
         assert!(zeros > 0 && zeros < out.len() / 2);
     }
+
     /// The variable of `vars` named `name`.
     fn var(vars: &candle_nn::VarMap, name: &str) -> Tensor {
         let data = vars.data().lock().unwrap();

@@ -389,11 +389,12 @@ fn teacher_noise(options: &TrainOptions) -> f32 {
     if options.teacher_poses && options.object_head { options.pose_noise } else { 0.0 }
 }
 
-/// The object-only encoder epochs a run asks for (none without the object head).
+/// The action head's own keypoints a run asks for (none without the object head).
 fn action_keypoints(options: &TrainOptions) -> usize {
     if options.object_head { options.action_keypoints } else { 0 }
 }
 
+/// The object-only encoder epochs a run asks for (none without the object head).
 fn object_encoder_epochs(options: &TrainOptions) -> u32 {
     if options.object_head { options.object_encoder_epochs } else { 0 }
 }

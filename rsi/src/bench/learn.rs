@@ -147,11 +147,8 @@ fn check_collection(out: &Path, key: &CollectionKey) -> Result<()> {
             .and_then(|s| s.trim().parse::<u32>().ok())
             .map(|physics_revision| CollectionKey { physics_revision, perturb_rad: 0.0, ..key.clone() }),
     };
-    let has_stages = |out: &Path| -> bool {
-        std::fs::read_dir(out).into_iter().flatten().flatten().any(|e| {
-            let name = e.file_name().to_string_lossy().to_string();
-            name == "demos" || name.starts_with("ckpt-") || name.starts_with("eval-")
-        })
+    let has_stages = |out: &Path| {
+        std::fs::read_dir(out).into_iter().flatten().flatten().any(|e| is_stage(&e.file_name().to_string_lossy()))
     };
     match stored {
         Some(stored) if stored == *key => {}
@@ -175,6 +172,12 @@ fn check_collection(out: &Path, key: &CollectionKey) -> Result<()> {
     std::fs::write(&marker, serde_json::to_string_pretty(key)?).with_context(|| format!("writing {}", marker.display()))
 }
 
+/// Whether `name` in an output folder is one of our stages: the demonstrations, a
+/// checkpoint or an evaluation.
+fn is_stage(name: &str) -> bool {
+    name == "demos" || name.starts_with("ckpt-") || name.starts_with("eval-")
+}
+
 /// Removes the folder's demonstrations, checkpoints and evaluations (nothing else).
 fn forget_stages(out: &Path) -> Result<()> {
     if !out.exists() {
@@ -183,7 +186,7 @@ fn forget_stages(out: &Path) -> Result<()> {
     for entry in std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))? {
         let path = entry?.path();
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
-        if path.is_dir() && (name == "demos" || name.starts_with("ckpt-") || name.starts_with("eval-")) {
+        if path.is_dir() && is_stage(&name) {
             std::fs::remove_dir_all(&path)
                 .with_context(|| format!("{} (made with another physics revision)", path.display()))?;
         }
